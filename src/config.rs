@@ -1,0 +1,1 @@
+//! Behavior-set configuration.
