@@ -1,3 +1,5 @@
 //! The simulator: worlds (TOML and ARIA `.map`), Pioneer 3-DX kinematics with acceleration
 //! limits, the 16-sonar ring, footprint collisions, the ARCOS robot emulator (server side)
 //! and the lockstep episode harness. Everything is deterministic by seed.
+
+pub mod body;
