@@ -1,1 +1,376 @@
-//! Behavior-set configuration.
+//! The behavior-set config (TOML): which robot to talk to, the velocity and acceleration
+//! limits, the safety parameters and the behaviors to run.
+//!
+//! Raw serde structs (`deny_unknown_fields`, so a misspelt key is an error, not a silent
+//! default) are resolved into a validated `Config`. Every error names the file, the key
+//! path, the offending value and what is allowed. `omnipilot run --print-default-config`
+//! prints `DEFAULT_CONFIG_TOML`, a complete annotated example.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::act::SafetyParams;
+use crate::decide::wander::WanderParams;
+use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
+
+/// A complete, commented behavior set: what `--print-default-config` prints.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../models/wander.toml");
+
+/// Errors of reading a config; each names the key and what is allowed.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("{file}: {key}: {message}")]
+    Parse { file: String, key: String, message: String },
+    #[error("{file}: {key} = {value} is not allowed: {allowed}")]
+    Invalid { file: String, key: String, value: String, allowed: String },
+}
+
+/// Where the robot is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Connection {
+    /// The in-process simulator, spoken to over a pseudo-terminal pair.
+    Sim,
+    /// A robot endpoint: `serial:/dev/ttyUSB0[@9600]` or `tcp:HOST:PORT`.
+    Endpoint(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSection {
+    pub connection: Connection,
+    /// Switch the serial link to this baud rate after the handshake (HOSTBAUD).
+    pub host_baud: Option<u32>,
+    /// No valid SIP for this long means the link is lost (s).
+    pub link_timeout_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimSection {
+    /// The world file (TOML or ARIA `.map`), resolved against the config's folder.
+    pub world: PathBuf,
+    /// Name of the world's start pose to use; the first one if absent.
+    pub start: Option<String>,
+    pub seed: u64,
+}
+
+/// Velocity and acceleration limits sent to the robot and enforced by the safety layer.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    pub max_v_m_s: f64,
+    pub max_rot_deg_s: f64,
+    pub accel_m_s2: f64,
+    pub decel_m_s2: f64,
+    pub rot_accel_deg_s2: f64,
+    pub rot_decel_deg_s2: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_v_m_s: 0.4, max_rot_deg_s: 45.0, accel_m_s2: 0.3, decel_m_s2: 0.5, rot_accel_deg_s2: 100.0, rot_decel_deg_s2: 100.0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlSection {
+    pub rate_hz: f64,
+    /// Seed of every random choice a behavior makes.
+    pub seed: u64,
+}
+
+/// The behaviors that exist so far.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BehaviorConfig {
+    SonarWander(WanderParams),
+}
+
+/// A validated behavior set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    pub name: String,
+    /// Where the config was read from (for messages); `<default>` for the built-in one.
+    pub source: String,
+    pub robot: RobotSection,
+    pub sim: SimSection,
+    pub limits: Limits,
+    pub safety: SafetyParams,
+    pub control: ControlSection,
+    pub behavior: BehaviorConfig,
+}
+
+// ---- raw file structs ----
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    name: String,
+    #[serde(default)]
+    robot: RawRobot,
+    #[serde(default)]
+    sim: RawSim,
+    #[serde(default)]
+    limits: Limits,
+    #[serde(default)]
+    safety: RawSafety,
+    #[serde(default)]
+    control: RawControl,
+    behaviors: Vec<RawBehavior>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawRobot {
+    connection: String,
+    host_baud: Option<u32>,
+    link_timeout_ms: f64,
+}
+
+impl Default for RawRobot {
+    fn default() -> Self {
+        Self { connection: "sim".into(), host_baud: None, link_timeout_ms: 1000.0 }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawSim {
+    world: String,
+    start: Option<String>,
+    seed: u64,
+}
+
+impl Default for RawSim {
+    fn default() -> Self {
+        Self { world: "../worlds/office.toml".into(), start: None, seed: 1 }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawSafety {
+    stop_time_s: f64,
+    hard_stop_distance_m: f64,
+    margin_m: f64,
+    sonar_cone_half_deg: f64,
+    max_command_age_ms: f64,
+    max_state_age_ms: f64,
+    max_sonar_age_ms: f64,
+}
+
+impl Default for RawSafety {
+    fn default() -> Self {
+        let d = SafetyParams::default();
+        Self {
+            stop_time_s: d.stop_time_s,
+            hard_stop_distance_m: d.hard_stop_distance_m,
+            margin_m: d.margin_m,
+            sonar_cone_half_deg: d.sonar_cone_half_rad.to_degrees(),
+            max_command_age_ms: d.max_command_age_s * 1e3,
+            max_state_age_ms: d.max_state_age_s * 1e3,
+            max_sonar_age_ms: d.max_sonar_age_s * 1e3,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawControl {
+    rate_hz: f64,
+    seed: u64,
+}
+
+impl Default for RawControl {
+    fn default() -> Self {
+        Self { rate_hz: 10.0, seed: 1 }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum RawBehavior {
+    SonarWander(WanderParams),
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::from_toml_str(&text, &file, base)
+    }
+
+    /// Parses and validates config text; relative paths resolve against `base_dir`.
+    pub fn from_toml_str(text: &str, file: &str, base_dir: &Path) -> Result<Config, ConfigError> {
+        let parse_err = |key: String, message: String| ConfigError::Parse { file: file.to_string(), key, message };
+        let de = toml::Deserializer::parse(text).map_err(|e| parse_err("(syntax)".into(), e.to_string().trim().to_string()))?;
+        let raw: RawConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let key = e.path().to_string();
+            parse_err(if key == "." { "(top level)".into() } else { key }, e.into_inner().message().trim().to_string())
+        })?;
+        resolve(raw, file, base_dir)
+    }
+
+    /// The built-in default behavior set (the shipped `models/wander.toml`).
+    pub fn default_config() -> Config {
+        Self::from_toml_str(DEFAULT_CONFIG_TOML, "<default>", Path::new("models")).expect("the shipped default config is valid (tested)")
+    }
+
+    /// The period of the control loop (s).
+    pub fn control_period_s(&self) -> f64 {
+        1.0 / self.control.rate_hz
+    }
+}
+
+fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, ConfigError> {
+    let invalid = |key: &str, value: String, allowed: &str| ConfigError::Invalid {
+        file: file.to_string(),
+        key: key.to_string(),
+        value,
+        allowed: allowed.to_string(),
+    };
+    let range = |key: &str, v: f64, lo: f64, hi: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && v > lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(invalid(key, v.to_string(), &format!("a number in ({lo}, {hi}]")))
+        }
+    };
+
+    let non_negative = |key: &str, v: f64, hi: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && (0.0..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(invalid(key, v.to_string(), &format!("a number in [0, {hi}]")))
+        }
+    };
+
+    let connection = match raw.robot.connection.as_str() {
+        "sim" => Connection::Sim,
+        s if s.starts_with("serial:") || s.starts_with("tcp:") => Connection::Endpoint(s.to_string()),
+        s => return Err(invalid("robot.connection", format!("{s:?}"), "\"sim\", \"serial:/dev/ttyUSB0[@BAUD]\" or \"tcp:HOST:PORT\"")),
+    };
+    if let Some(b) = raw.robot.host_baud {
+        if ![9600, 19200, 38400, 57600, 115200].contains(&b) {
+            return Err(invalid("robot.host_baud", b.to_string(), "one of 9600, 19200, 38400, 57600, 115200"));
+        }
+    }
+    let robot = RobotSection {
+        connection,
+        host_baud: raw.robot.host_baud,
+        link_timeout_s: range("robot.link_timeout_ms", raw.robot.link_timeout_ms, 100.0, 60_000.0)? / 1e3,
+    };
+
+    let l = raw.limits;
+    range("limits.max_v_m_s", l.max_v_m_s, 0.0, MAX_V_M_S)?;
+    range("limits.max_rot_deg_s", l.max_rot_deg_s, 0.0, MAX_W_DEG_S)?;
+    range("limits.accel_m_s2", l.accel_m_s2, 0.0, 5.0)?;
+    range("limits.decel_m_s2", l.decel_m_s2, 0.0, 5.0)?;
+    range("limits.rot_accel_deg_s2", l.rot_accel_deg_s2, 0.0, 2000.0)?;
+    range("limits.rot_decel_deg_s2", l.rot_decel_deg_s2, 0.0, 2000.0)?;
+
+    let s = raw.safety;
+    let safety = SafetyParams {
+        stop_time_s: range("safety.stop_time_s", s.stop_time_s, 0.0, 10.0)?,
+        hard_stop_distance_m: range("safety.hard_stop_distance_m", s.hard_stop_distance_m, 0.0, 2.0)?,
+        margin_m: non_negative("safety.margin_m", s.margin_m, 0.5)?,
+        sonar_cone_half_rad: range("safety.sonar_cone_half_deg", s.sonar_cone_half_deg, 0.0, 45.0)?.to_radians(),
+        max_command_age_s: range("safety.max_command_age_ms", s.max_command_age_ms, 0.0, 5000.0)? / 1e3,
+        max_state_age_s: range("safety.max_state_age_ms", s.max_state_age_ms, 0.0, 5000.0)? / 1e3,
+        max_sonar_age_s: range("safety.max_sonar_age_ms", s.max_sonar_age_ms, 0.0, 5000.0)? / 1e3,
+        max_v_m_s: l.max_v_m_s,
+        max_w_rad_s: l.max_rot_deg_s.to_radians(),
+        decel_m_s2: l.decel_m_s2,
+        rot_decel_rad_s2: l.rot_decel_deg_s2.to_radians(),
+    };
+
+    let control = ControlSection { rate_hz: range("control.rate_hz", raw.control.rate_hz, 0.5, 100.0)?, seed: raw.control.seed };
+
+    let behavior = match raw.behaviors.as_slice() {
+        [RawBehavior::SonarWander(w)] => {
+            let k = |f: &str| format!("behaviors[0].{f}");
+            range(&k("cruise_v_m_s"), w.cruise_v_m_s, 0.0, l.max_v_m_s)
+                .map_err(|_| invalid(&k("cruise_v_m_s"), w.cruise_v_m_s.to_string(), &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s)))?;
+            range(&k("turn_rate_deg_s"), w.turn_rate_deg_s, 0.0, l.max_rot_deg_s)
+                .map_err(|_| invalid(&k("turn_rate_deg_s"), w.turn_rate_deg_s.to_string(), &format!("a rate in (0, limits.max_rot_deg_s = {}]", l.max_rot_deg_s)))?;
+            range(&k("front_stop_m"), w.front_stop_m, 0.0, 5.0)?;
+            if !(w.front_turn_m > w.front_stop_m && w.front_turn_m <= 5.0) {
+                return Err(invalid(&k("front_turn_m"), w.front_turn_m.to_string(), "a range in (front_stop_m, 5]"));
+            }
+            non_negative(&k("front_hysteresis_m"), w.front_hysteresis_m, 5.0)?;
+            non_negative(&k("side_keep_m"), w.side_keep_m, 5.0)?;
+            non_negative(&k("side_gain_rad_s_per_m"), w.side_gain_rad_s_per_m, 100.0)?;
+            non_negative(&k("perturb_mean_interval_s"), w.perturb_mean_interval_s, 1e6)?;
+            range(&k("perturb_max_deg"), w.perturb_max_deg, 0.0, 180.0)?;
+            range(&k("max_sonar_age_s"), w.max_sonar_age_s, 0.0, 10.0)?;
+            BehaviorConfig::SonarWander(*w)
+        }
+        [] => return Err(invalid("behaviors", "[]".into(), "exactly one behavior (kind = \"sonar_wander\")")),
+        many => {
+            return Err(invalid(
+                "behaviors",
+                format!("{} entries", many.len()),
+                "exactly one behavior for now: coordination of several behaviors is not built yet",
+            ))
+        }
+    };
+
+    let sim = SimSection { world: base_dir.join(&raw.sim.world), start: raw.sim.start, seed: raw.sim.seed };
+    if raw.name.trim().is_empty() {
+        return Err(invalid("name", "\"\"".into(), "a non-empty name"));
+    }
+    Ok(Config { name: raw.name, source: file.to_string(), robot, sim, limits: l, safety, control, behavior })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::from_toml_str(text, "test.toml", Path::new("."))
+    }
+
+    const MINIMAL: &str = "name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\n";
+
+    #[test]
+    fn the_default_config_parses_and_names_the_wander() {
+        let c = Config::default_config();
+        assert!(matches!(c.behavior, BehaviorConfig::SonarWander(_)));
+        assert_eq!(c.robot.connection, Connection::Sim);
+    }
+
+    #[test]
+    fn minimal_config_gets_documented_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.limits, Limits::default());
+        assert_eq!(c.control.rate_hz, 10.0);
+        assert!((c.safety.stop_time_s - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn misspelt_key_is_named_with_its_path() {
+        let err = parse("name = \"t\"\n[limits]\nmax_vv_m_s = 0.3\n[[behaviors]]\nkind = \"sonar_wander\"\n").unwrap_err().to_string();
+        assert!(err.contains("limits") && err.contains("max_vv_m_s"), "{err}");
+        assert!(err.contains("max_v_m_s"), "lists the allowed keys: {err}");
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_speed = 1\n").unwrap_err().to_string();
+        assert!(err.contains("behaviors[0]") && err.contains("cruise_speed"), "{err}");
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wonder\"\n").unwrap_err().to_string();
+        assert!(err.contains("sonar_wonder") && err.contains("sonar_wander"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_name_key_value_and_range() {
+        let err = parse(&format!("{MINIMAL}[limits]\nmax_v_m_s = 3.0\n")).unwrap_err().to_string();
+        assert!(err.contains("limits.max_v_m_s = 3") && err.contains("(0, 2.2]"), "{err}");
+        let err = parse(&format!("{MINIMAL}[robot]\nconnection = \"usb0\"\n")).unwrap_err().to_string();
+        assert!(err.contains("robot.connection") && err.contains("usb0") && err.contains("tcp:HOST:PORT"), "{err}");
+        let err = parse(&format!("{MINIMAL}[robot]\nhost_baud = 1234\n")).unwrap_err().to_string();
+        assert!(err.contains("robot.host_baud = 1234") && err.contains("115200"), "{err}");
+        let err = parse("name = \"t\"\nbehaviors = []\n").unwrap_err().to_string();
+        assert!(err.contains("behaviors"), "{err}");
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_v_m_s = 0.9\n").unwrap_err().to_string();
+        assert!(err.contains("behaviors[0].cruise_v_m_s = 0.9"), "{err}");
+    }
+}

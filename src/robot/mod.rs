@@ -1,7 +1,9 @@
 //! The robot side: the ARCOS protocol of the Pioneer 3-DX spoken directly (no ARIA).
 //!
-//! `params` holds the P3-DX geometry and conversion factors (SPEC §1). The pure protocol
-//! layer (packets, commands, SIP, CONFIG) never does I/O; the transports and the
-//! connection driver sit on top of it.
+//! `params` holds the P3-DX geometry and conversion factors (SPEC §1); `state` is what the
+//! rest of the program knows about the robot, in SI units. The pure protocol layer
+//! (packets, commands, SIP, CONFIG) never does I/O; the transports and the connection
+//! driver sit on top of it.
 
 pub mod params;
+pub mod state;

@@ -1,0 +1,482 @@
+//! The safety layer of SPEC §7 (thesis §4.2.2): limits, the sonar stop and the stops for
+//! bumpers, stalls and stale inputs.
+//!
+//! The sonar stop is v = min(v, d/ts) with d the free travel of the robot's footprint
+//! along the *commanded arc* before it would touch any fresh sonar echo, and ts the stop
+//! time (2 s in the thesis). The robot can also brake at only `decel_m_s2`, so v is further
+//! bounded by √(2·a·(d − d_stop)) — without that, at 1 m/s the d/ts rule asks for
+//! 0.5 m/s² of braking, more than the P3-DX's default 0.3 m/s². Scaling v and ω by the same
+//! factor keeps the path the behavior asked for, so the distance checked is the distance
+//! driven. When the arc is blocked the robot may still turn in place, if the swept
+//! footprint is free for that rotation.
+//!
+//! Echoes are points in the odometry frame (see `RobotState::sonar_point`), so a reading
+//! taken 300 ms ago is carried along with the robot instead of being trusted in place;
+//! each echo stands for three points across its beam cone, because the sonar reports the
+//! nearest reflector anywhere inside it.
+
+use crate::decide::Command;
+use crate::geom::{Pose2, Vec2};
+use crate::robot::params::{FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M};
+use crate::robot::state::RobotState;
+
+/// Tunables of the safety layer (from the `[safety]` and `[limits]` config sections).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetyParams {
+    /// ts of v = d/ts (s).
+    pub stop_time_s: f64,
+    /// Free travel below which translation stops outright (m).
+    pub hard_stop_distance_m: f64,
+    /// Inflation of the footprint rectangle on every side (m).
+    pub margin_m: f64,
+    /// Half-angle of a sonar beam cone (rad).
+    pub sonar_cone_half_rad: f64,
+    /// Commands older than this stop the robot (s).
+    pub max_command_age_s: f64,
+    /// Robot state (SIP) older than this stops the robot (s).
+    pub max_state_age_s: f64,
+    /// Echoes older than this are ignored; if the transducers facing the motion have
+    /// none fresher, the robot stops (s).
+    pub max_sonar_age_s: f64,
+    pub max_v_m_s: f64,
+    pub max_w_rad_s: f64,
+    /// The braking the robot is configured to (m/s², rad/s²).
+    pub decel_m_s2: f64,
+    pub rot_decel_rad_s2: f64,
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        Self {
+            stop_time_s: 2.0,
+            hard_stop_distance_m: 0.05,
+            margin_m: 0.05,
+            sonar_cone_half_rad: 15f64.to_radians(),
+            max_command_age_s: 0.5,
+            max_state_age_s: 0.5,
+            max_sonar_age_s: 1.0,
+            max_v_m_s: 0.5,
+            max_w_rad_s: 60f64.to_radians(),
+            decel_m_s2: 0.5,
+            rot_decel_rad_s2: 100f64.to_radians(),
+        }
+    }
+}
+
+/// Why the safety layer changed a command (the first reason that applied).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Passed unchanged.
+    Clear,
+    /// Scaled down to the velocity limits.
+    LimitedVelocity,
+    /// Slowed by the sonar stop along the arc.
+    SonarSlowed,
+    /// The arc was blocked: replaced by a turn in place (or nothing).
+    ArcBlocked,
+    StaleCommand,
+    StaleState,
+    StaleSonar,
+    Bumper,
+    Stall,
+}
+
+impl Verdict {
+    pub const ALL: [Verdict; 9] = [
+        Verdict::Clear,
+        Verdict::LimitedVelocity,
+        Verdict::SonarSlowed,
+        Verdict::ArcBlocked,
+        Verdict::StaleCommand,
+        Verdict::StaleState,
+        Verdict::StaleSonar,
+        Verdict::Bumper,
+        Verdict::Stall,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::Clear => "clear",
+            Verdict::LimitedVelocity => "limited_velocity",
+            Verdict::SonarSlowed => "sonar_slowed",
+            Verdict::ArcBlocked => "arc_blocked",
+            Verdict::StaleCommand => "stale_command",
+            Verdict::StaleState => "stale_state",
+            Verdict::StaleSonar => "stale_sonar",
+            Verdict::Bumper => "bumper",
+            Verdict::Stall => "stall",
+        }
+    }
+    /// True when the robot was stopped because an input could not be trusted.
+    pub fn is_fault(self) -> bool {
+        matches!(self, Verdict::StaleCommand | Verdict::StaleState | Verdict::StaleSonar | Verdict::Bumper | Verdict::Stall)
+    }
+}
+
+/// A command after the safety layer, with the reason it differs from the request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeCommand {
+    pub command: Command,
+    pub verdict: Verdict,
+    /// Free travel along the commanded arc (m), `INFINITY` when nothing is in the way.
+    pub free_travel_m: f64,
+}
+
+/// How many commands ended with each verdict.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct SafetyStats {
+    pub counts: std::collections::BTreeMap<&'static str, u64>,
+}
+
+/// Most echo points the layer considers at once: 16 transducers × 3 points per cone.
+const MAX_POINTS: usize = SONAR_COUNT * 3;
+/// Resolution of the swept-footprint search: 1 cm of travel, 1° of rotation.
+const TRAVEL_STEP_M: f64 = 0.01;
+const ROTATION_STEP_RAD: f64 = std::f64::consts::PI / 180.0;
+/// Below this, a slowed arc is useless and the layer tries a turn in place instead.
+const MIN_USEFUL_V_M_S: f64 = 0.01;
+/// Rotation that must stay free before the robot may turn in place at all.
+const MIN_FREE_ROTATION_RAD: f64 = 3.0 * std::f64::consts::PI / 180.0;
+
+/// The safety layer. `new` sizes everything; `filter` allocates nothing.
+#[derive(Debug, Clone)]
+pub struct SafetyLayer {
+    params: SafetyParams,
+    counts: [u64; Verdict::ALL.len()],
+    points: [Vec2; MAX_POINTS],
+    n_points: usize,
+}
+
+impl SafetyLayer {
+    pub fn new(params: SafetyParams) -> Self {
+        Self { params, counts: [0; Verdict::ALL.len()], points: [Vec2::default(); MAX_POINTS], n_points: 0 }
+    }
+
+    pub fn params(&self) -> &SafetyParams {
+        &self.params
+    }
+
+    pub fn stats(&self) -> SafetyStats {
+        let mut s = SafetyStats::default();
+        for (v, n) in Verdict::ALL.iter().zip(self.counts) {
+            s.counts.insert(v.name(), n);
+        }
+        s
+    }
+
+    /// Filters `cmd` (issued at `cmd_stamp_s`) against `state` at time `now_s`.
+    pub fn filter(&mut self, cmd: Command, cmd_stamp_s: f64, state: &RobotState, now_s: f64) -> SafeCommand {
+        let out = self.decide(cmd, cmd_stamp_s, state, now_s);
+        self.counts[Verdict::ALL.iter().position(|v| *v == out.verdict).unwrap_or(0)] += 1;
+        out
+    }
+
+    fn decide(&mut self, cmd: Command, cmd_stamp_s: f64, state: &RobotState, now_s: f64) -> SafeCommand {
+        let p = self.params;
+        let stop = |verdict| SafeCommand { command: Command::STOP, verdict, free_travel_m: 0.0 };
+        if !(now_s - cmd_stamp_s <= p.max_command_age_s) || !cmd.v_m_s.is_finite() || !cmd.w_rad_s.is_finite() {
+            return stop(Verdict::StaleCommand);
+        }
+        if !(now_s - state.stamp_s <= p.max_state_age_s) {
+            return stop(Verdict::StaleState);
+        }
+        if state.bumped() {
+            return stop(Verdict::Bumper);
+        }
+        if state.stalled() {
+            return stop(Verdict::Stall);
+        }
+        // Velocity limits, scaling both components so the curvature is kept.
+        let mut verdict = Verdict::Clear;
+        let mut scale: f64 = 1.0;
+        if cmd.v_m_s.abs() > p.max_v_m_s {
+            scale = scale.min(p.max_v_m_s / cmd.v_m_s.abs());
+        }
+        if cmd.w_rad_s.abs() > p.max_w_rad_s {
+            scale = scale.min(p.max_w_rad_s / cmd.w_rad_s.abs());
+        }
+        if scale < 1.0 {
+            verdict = Verdict::LimitedVelocity;
+        }
+        let want = Command { v_m_s: cmd.v_m_s * scale, w_rad_s: cmd.w_rad_s * scale };
+        if want.v_m_s == 0.0 && want.w_rad_s == 0.0 {
+            return SafeCommand { command: want, verdict, free_travel_m: f64::INFINITY };
+        }
+        if !self.motion_sonar_fresh(state, want, now_s) {
+            return stop(Verdict::StaleSonar);
+        }
+        self.collect_points(state, now_s);
+
+        if want.v_m_s != 0.0 {
+            let kappa = want.w_rad_s / want.v_m_s;
+            let horizon_m = p.max_v_m_s * p.stop_time_s + 0.5;
+            let free_m = self.free_travel_m(kappa, want.v_m_s.signum(), horizon_m);
+            let allowed = self.allowed_speed(free_m, p.hard_stop_distance_m, p.stop_time_s, p.decel_m_s2);
+            if want.v_m_s.abs() <= allowed {
+                return SafeCommand { command: want, verdict, free_travel_m: free_m };
+            }
+            let f = allowed / want.v_m_s.abs();
+            if f * want.v_m_s.abs() >= MIN_USEFUL_V_M_S {
+                let slowed = Command { v_m_s: want.v_m_s * f, w_rad_s: want.w_rad_s * f };
+                return SafeCommand { command: slowed, verdict: Verdict::SonarSlowed, free_travel_m: free_m };
+            }
+            // The arc is blocked: the only motion left is a turn in place, if one was asked.
+            if want.w_rad_s == 0.0 {
+                return SafeCommand { command: Command::STOP, verdict: Verdict::ArcBlocked, free_travel_m: free_m };
+            }
+            let w = self.allowed_rotation(want.w_rad_s);
+            return SafeCommand { command: Command { v_m_s: 0.0, w_rad_s: w }, verdict: Verdict::ArcBlocked, free_travel_m: free_m };
+        }
+        let w = self.allowed_rotation(want.w_rad_s);
+        let verdict = if w != want.w_rad_s { Verdict::SonarSlowed } else { verdict };
+        SafeCommand { command: Command { v_m_s: 0.0, w_rad_s: w }, verdict, free_travel_m: f64::INFINITY }
+    }
+
+    /// The largest speed from which the robot stops within `free_m − stop_m`: the d/ts rule
+    /// and the braking bound, whichever is smaller.
+    fn allowed_speed(&self, free_m: f64, stop_m: f64, stop_time_s: f64, decel: f64) -> f64 {
+        if free_m <= stop_m {
+            return 0.0;
+        }
+        (free_m / stop_time_s).min((2.0 * decel * (free_m - stop_m)).sqrt())
+    }
+
+    fn allowed_rotation(&self, w_rad_s: f64) -> f64 {
+        let p = self.params;
+        let free_rad = self.free_rotation_rad(w_rad_s.signum(), std::f64::consts::FRAC_PI_2);
+        let allowed = self.allowed_speed(free_rad, MIN_FREE_ROTATION_RAD, p.stop_time_s, p.rot_decel_rad_s2);
+        w_rad_s.signum() * w_rad_s.abs().min(allowed)
+    }
+
+    /// Each transducer group facing the motion must have at least one fresh echo time.
+    fn motion_sonar_fresh(&self, state: &RobotState, want: Command, now_s: f64) -> bool {
+        let fresh = |i: usize| now_s - state.sonar[i].stamp_s <= self.params.max_sonar_age_s;
+        let front = [2usize, 3, 4, 5].iter().all(|&i| fresh(i));
+        let rear = [10usize, 11, 12, 13].iter().all(|&i| fresh(i));
+        if want.v_m_s > 0.0 {
+            front
+        } else if want.v_m_s < 0.0 {
+            rear
+        } else {
+            front && rear
+        }
+    }
+
+    fn collect_points(&mut self, state: &RobotState, now_s: f64) {
+        self.n_points = 0;
+        let half = self.params.sonar_cone_half_rad;
+        for i in 0..SONAR_COUNT {
+            let Some(axis) = state.sonar_point(i, now_s, self.params.max_sonar_age_s) else { continue };
+            // The beam origin, carried along the same way as the echo.
+            let r = &state.sonar[i];
+            let mount = SONAR_MOUNTS[i];
+            let origin_odom = r.odom_from_robot.transform_point(mount.position());
+            let origin = state.odom_from_robot.inverse_transform_point(origin_odom);
+            let ray = axis - origin;
+            for a in [-half, 0.0, half] {
+                self.points[self.n_points] = origin + ray.rotated(a);
+                self.n_points += 1;
+            }
+        }
+    }
+
+    fn inside_footprint(&self, p: Vec2) -> bool {
+        let m = self.params.margin_m;
+        p.x <= FRONT_FROM_AXLE_M + m && p.x >= -REAR_FROM_AXLE_M - m && p.y.abs() <= WIDTH_M / 2.0 + m
+    }
+
+    /// Travel (m, ≥ 0) along the arc of curvature `kappa` in direction `dir` (±1) before
+    /// the inflated footprint touches an echo point; `INFINITY` if none within `horizon_m`.
+    pub fn free_travel_m(&self, kappa: f64, dir: f64, horizon_m: f64) -> f64 {
+        let pts = &self.points[..self.n_points];
+        if pts.iter().any(|&p| self.inside_footprint(p)) {
+            return 0.0;
+        }
+        let reach = horizon_m + REAR_FROM_AXLE_M + WIDTH_M + self.params.margin_m;
+        if pts.iter().all(|p| p.norm() > reach) {
+            return f64::INFINITY;
+        }
+        let steps = (horizon_m / TRAVEL_STEP_M).ceil() as usize;
+        for k in 1..=steps {
+            let s = dir * k as f64 * TRAVEL_STEP_M;
+            let pose = arc_pose(kappa, s);
+            if pts.iter().any(|&p| self.inside_footprint(pose.inverse_transform_point(p))) {
+                return (k - 1) as f64 * TRAVEL_STEP_M;
+            }
+        }
+        f64::INFINITY
+    }
+
+    /// Rotation in place (rad, ≥ 0) in direction `dir` before contact, up to `horizon_rad`.
+    pub fn free_rotation_rad(&self, dir: f64, horizon_rad: f64) -> f64 {
+        let pts = &self.points[..self.n_points];
+        if pts.iter().any(|&p| self.inside_footprint(p)) {
+            return 0.0;
+        }
+        let steps = (horizon_rad / ROTATION_STEP_RAD).ceil() as usize;
+        for k in 1..=steps {
+            let pose = Pose2::new(0.0, 0.0, dir * k as f64 * ROTATION_STEP_RAD);
+            if pts.iter().any(|&p| self.inside_footprint(pose.inverse_transform_point(p))) {
+                return (k - 1) as f64 * ROTATION_STEP_RAD;
+            }
+        }
+        f64::INFINITY
+    }
+
+    /// Replaces the echo points (for tests and for callers with their own obstacle list).
+    pub fn set_points(&mut self, pts: &[Vec2]) {
+        let n = pts.len().min(MAX_POINTS);
+        self.points[..n].copy_from_slice(&pts[..n]);
+        self.n_points = n;
+    }
+}
+
+/// The pose reached after travelling arc length `s_m` (signed) with curvature `kappa`.
+pub fn arc_pose(kappa: f64, s_m: f64) -> Pose2 {
+    let th = kappa * s_m;
+    if th.abs() < 1e-9 {
+        return Pose2::new(s_m, 0.0, 0.0);
+    }
+    Pose2::new(th.sin() / kappa, (1.0 - th.cos()) / kappa, th)
+}
+
+impl Command {
+    pub const STOP: Command = Command { v_m_s: 0.0, w_rad_s: 0.0 };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fresh_state(now_s: f64) -> RobotState {
+        let mut s = RobotState::default();
+        s.stamp_s = now_s;
+        for i in 0..SONAR_COUNT {
+            s.record_sonar(i, 5.0, now_s); // fresh, no echo
+        }
+        s
+    }
+
+    #[test]
+    fn free_travel_to_a_point_ahead_matches_geometry() {
+        let mut layer = SafetyLayer::new(SafetyParams { margin_m: 0.0, ..Default::default() });
+        layer.set_points(&[Vec2::new(1.21, 0.0)]);
+        // Front face at 0.21 m: 1.00 m of travel, found at 1 cm resolution.
+        let d = layer.free_travel_m(0.0, 1.0, 3.0);
+        assert!((d - 1.0).abs() <= 0.011, "{d}");
+        // A point beside the path (0.3 m left, half width 0.2125 m) never blocks a straight line.
+        layer.set_points(&[Vec2::new(1.0, 0.3)]);
+        assert_eq!(layer.free_travel_m(0.0, 1.0, 3.0), f64::INFINITY);
+        // …but blocks a left arc through it: radius 1 m, the point at (1, 0.3) sits at
+        // distance 0.7 m from the centre (0, 1), within 1 ± 0.2125 m: it is hit.
+        let d = layer.free_travel_m(1.0, 1.0, 3.0);
+        assert!(d.is_finite() && d < 1.2, "{d}");
+        // Reversing away from a point ahead is free.
+        layer.set_points(&[Vec2::new(1.21, 0.0)]);
+        assert_eq!(layer.free_travel_m(0.0, -1.0, 3.0), f64::INFINITY);
+    }
+
+    #[test]
+    fn arc_pose_closed_form() {
+        // Quarter circle of radius 2: ends at (2, 2) facing +y.
+        let p = arc_pose(0.5, std::f64::consts::PI);
+        assert!((p.x_m - 2.0).abs() < 1e-12 && (p.y_m - 2.0).abs() < 1e-12);
+        assert!((p.heading_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sonar_stop_obeys_d_over_ts_and_braking() {
+        let params = SafetyParams { margin_m: 0.0, max_v_m_s: 2.0, decel_m_s2: 10.0, ..Default::default() };
+        let mut layer = SafetyLayer::new(params);
+        let mut s = fresh_state(0.0);
+        // Sonar 3 (10° left) and 4 (10° right) see a wall ~1.0 m ahead of their transducers.
+        s.record_sonar(3, 1.0, 0.0);
+        s.record_sonar(4, 1.0, 0.0);
+        let out = layer.filter(Command { v_m_s: 2.0, w_rad_s: 0.0 }, 0.0, &s, 0.0);
+        assert_eq!(out.verdict, Verdict::SonarSlowed);
+        // Independent computation for straight travel: of the six echo points (axis and
+        // cone edges of sonars 3 and 4), those within the half width block at x − 0.21 m.
+        let mut expected_free = f64::INFINITY;
+        for i in [3usize, 4] {
+            let m = SONAR_MOUNTS[i];
+            for a in [-15f64, 0.0, 15.0] {
+                let h = (m.heading_deg + a).to_radians();
+                let (x, y) = (m.x_m + h.cos(), m.y_m + h.sin());
+                if y.abs() <= WIDTH_M / 2.0 {
+                    expected_free = expected_free.min(x - FRONT_FROM_AXLE_M);
+                }
+            }
+        }
+        assert!((out.free_travel_m - expected_free).abs() <= 0.011, "{} vs {expected_free}", out.free_travel_m);
+        assert!((out.command.v_m_s - out.free_travel_m / 2.0).abs() < 1e-9);
+        // With a weak brake the braking bound is the tighter one.
+        let mut weak = SafetyLayer::new(SafetyParams { decel_m_s2: 0.1, ..params });
+        let out = weak.filter(Command { v_m_s: 2.0, w_rad_s: 0.0 }, 0.0, &s, 0.0);
+        let expect = (2.0 * 0.1 * (out.free_travel_m - params.hard_stop_distance_m)).sqrt();
+        assert!((out.command.v_m_s - expect).abs() < 1e-9);
+    }
+
+    #[test]
+    fn slowing_keeps_the_curvature() {
+        let mut layer = SafetyLayer::new(SafetyParams::default());
+        let mut s = fresh_state(0.0);
+        s.record_sonar(3, 0.6, 0.0);
+        let cmd = Command { v_m_s: 0.4, w_rad_s: 0.2 };
+        let out = layer.filter(cmd, 0.0, &s, 0.0);
+        assert!(out.command.v_m_s < cmd.v_m_s);
+        if out.command.v_m_s > 0.0 {
+            let k_in = cmd.w_rad_s / cmd.v_m_s;
+            let k_out = out.command.w_rad_s / out.command.v_m_s;
+            assert!((k_in - k_out).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn blocked_arc_becomes_a_turn_in_place_when_rotation_is_free() {
+        let mut layer = SafetyLayer::new(SafetyParams::default());
+        let mut s = fresh_state(0.0);
+        // Wall 0.3 m in front of the sonars: travel ≈ 0.3 − 0.05 margin → blocked soon.
+        s.record_sonar(3, 0.12, 0.0);
+        s.record_sonar(4, 0.12, 0.0);
+        let out = layer.filter(Command { v_m_s: 0.3, w_rad_s: 0.5 }, 0.0, &s, 0.0);
+        assert_eq!(out.verdict, Verdict::ArcBlocked);
+        assert_eq!(out.command.v_m_s, 0.0);
+        // The echo points at x ≈ 0.28 m lie within the rear corners' sweep (0.37 m):
+        // the free rotation is finite and the turn rate respects it.
+        let free = layer.free_rotation_rad(1.0, std::f64::consts::FRAC_PI_2);
+        let bound = if free <= MIN_FREE_ROTATION_RAD { 0.0 } else { (free / 2.0).min((2.0 * layer.params.rot_decel_rad_s2 * (free - MIN_FREE_ROTATION_RAD)).sqrt()) };
+        assert!(out.command.w_rad_s <= bound.min(0.5) + 1e-12);
+    }
+
+    #[test]
+    fn stale_inputs_bumpers_and_stalls_stop() {
+        let mut layer = SafetyLayer::new(SafetyParams::default());
+        let go = Command { v_m_s: 0.3, w_rad_s: 0.0 };
+        let s = fresh_state(10.0);
+        assert_eq!(layer.filter(go, 10.0, &s, 10.1).verdict, Verdict::Clear);
+        assert_eq!(layer.filter(go, 9.0, &s, 10.1).verdict, Verdict::StaleCommand);
+        assert_eq!(layer.filter(go, 10.9, &s, 11.0).verdict, Verdict::StaleState);
+        let mut old_sonar = s;
+        old_sonar.stamp_s = 12.0;
+        assert_eq!(layer.filter(go, 12.0, &old_sonar, 12.0).verdict, Verdict::StaleSonar);
+        let mut b = s;
+        b.bumpers_front = 1 << 2;
+        assert_eq!(layer.filter(go, 10.0, &b, 10.0).verdict, Verdict::Bumper);
+        let mut st = s;
+        st.stall_right = true;
+        let out = layer.filter(go, 10.0, &st, 10.0);
+        assert_eq!((out.verdict, out.command), (Verdict::Stall, Command::STOP));
+        let nan = Command { v_m_s: f64::NAN, w_rad_s: 0.0 };
+        assert_eq!(layer.filter(nan, 10.0, &s, 10.0).verdict, Verdict::StaleCommand);
+        assert_eq!(layer.stats().counts["stale_command"], 2);
+    }
+
+    #[test]
+    fn velocity_limits_keep_curvature() {
+        let mut layer = SafetyLayer::new(SafetyParams { max_v_m_s: 0.5, max_w_rad_s: 1.0, ..Default::default() });
+        let s = fresh_state(0.0);
+        let out = layer.filter(Command { v_m_s: 1.0, w_rad_s: 1.0 }, 0.0, &s, 0.0);
+        assert_eq!(out.verdict, Verdict::LimitedVelocity);
+        assert!((out.command.v_m_s - 0.5).abs() < 1e-12 && (out.command.w_rad_s - 0.5).abs() < 1e-12);
+    }
+}
