@@ -1,0 +1,41 @@
+# omnipilot — the two commands a fresh machine needs are `make run` and `make test`.
+# Everything else installs itself: missing system packages come from apt-get.
+
+CARGO    ?= cargo
+CONFIG   ?= models/wander.toml
+OUT      ?= out/run
+DURATION ?= 60
+# System packages the build needs (Debian names). serialport is built without libudev, so
+# nothing is needed yet; v4l capture (perception issue) will add libclang-dev here.
+APT_PACKAGES ?=
+
+.PHONY: all deps build run test bench clean
+
+all: build
+
+deps:
+	@command -v $(CARGO) >/dev/null || { echo "cargo not found: install Rust with rustup (https://rustup.rs)"; exit 1; }
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing:$$missing"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+build: deps
+	$(CARGO) build --release
+
+# Drives the simulated Pioneer in the office world for $(DURATION) s over the real ARCOS path
+# (in-process simulator on a pseudo-terminal) and writes $(OUT)/trajectory.svg and summary.json.
+run: build
+	./target/release/omnipilot run --config $(CONFIG) --out $(OUT) --duration-s $(DURATION)
+
+test: deps
+	$(CARGO) test --all-targets -- --test-threads=2
+
+bench: deps
+	$(CARGO) bench
+
+clean:
+	$(CARGO) clean
+	rm -rf out
