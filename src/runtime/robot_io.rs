@@ -1,0 +1,192 @@
+//! The robot I/O thread: it owns the ARCOS link, folds every SIP into the `RobotState`,
+//! and at SIP rate passes the newest command through the safety layer with the freshest
+//! sonar and sends it. Because safety runs here and not in the control thread, a stalled
+//! camera or a slow stage never disables it: a command that stops arriving goes stale and
+//! the robot stops.
+//!
+//! On every exit path (normal end, error, panic unwinding) the `MotorGuard` stops the robot
+//! and disables the motors.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::act::{SafetyLayer, SafetyParams, Verdict};
+use crate::config::Limits;
+use crate::decide::Command;
+use crate::robot::command::Command as ArcosCommand;
+use crate::robot::driver::{DriverEvent, RobotDriver};
+use crate::robot::odometry::Odometry;
+use crate::robot::sip::Sip;
+use crate::robot::state::RobotState;
+use crate::runtime::clock::Clock;
+use crate::runtime::slot::{SlotReader, SlotWriter};
+
+/// What the robot thread measured, for the run report.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RobotIoStats {
+    pub sips: u64,
+    pub motion_commands: u64,
+    /// Longest time between two motion commands sent to the robot (ms).
+    pub max_command_gap_ms: f64,
+    pub packets_ok: u64,
+    pub packets_dropped: u64,
+    pub bytes_discarded: u64,
+    pub reconnects: u64,
+    pub link_losses: u64,
+    /// Smallest fresh sonar range seen (m): the clearance estimate without ground truth.
+    pub min_sonar_range_m: f64,
+    /// Rising edges of the stall flags.
+    pub stall_events: u64,
+    pub last_verdict: Option<Verdict>,
+    /// How many commands ended with each safety verdict.
+    pub safety: std::collections::BTreeMap<&'static str, u64>,
+}
+
+/// Stops the robot and disables its motors when dropped, whatever the reason.
+pub struct MotorGuard {
+    driver: Option<RobotDriver>,
+}
+
+impl MotorGuard {
+    pub fn new(driver: RobotDriver) -> Self {
+        Self { driver: Some(driver) }
+    }
+    pub fn driver(&mut self) -> &mut RobotDriver {
+        self.driver.as_mut().expect("driver present until drop")
+    }
+}
+
+impl Drop for MotorGuard {
+    fn drop(&mut self) {
+        if let Some(mut d) = self.driver.take() {
+            d.send_motion(0, 0);
+            d.close();
+        }
+    }
+}
+
+/// The ARCOS limit commands for a behavior set's limits (SETV, SETRV, SETA, SETRA; a
+/// negative SETA/SETRA sets the deceleration).
+pub fn limit_commands(l: &Limits) -> [ArcosCommand; 6] {
+    let mm = |v: f64| (v * 1000.0).round() as i16;
+    let deg = |v: f64| v.round() as i16;
+    [
+        ArcosCommand::SetV(mm(l.max_v_m_s)),
+        ArcosCommand::SetRv(deg(l.max_rot_deg_s)),
+        ArcosCommand::SetA(mm(l.accel_m_s2)),
+        ArcosCommand::SetA(-mm(l.decel_m_s2)),
+        ArcosCommand::SetRa(deg(l.rot_accel_deg_s2)),
+        ArcosCommand::SetRa(-deg(l.rot_decel_deg_s2)),
+    ]
+}
+
+/// Folds one SIP into the state at time `now_s`.
+pub fn apply_sip(state: &mut RobotState, odometry: &mut Odometry, sip: &Sip, now_s: f64) {
+    state.stamp_s = now_s;
+    state.odom_from_robot = odometry.update(sip);
+    let l = sip.left_vel_mm_s as f64 / 1000.0;
+    let r = sip.right_vel_mm_s as f64 / 1000.0;
+    state.v_m_s = 0.5 * (l + r);
+    state.w_rad_s = match sip.rot_vel_ddeg_s {
+        Some(w) => (w as f64 / 10.0).to_radians(),
+        None => (r - l) / crate::robot::params::WHEEL_BASE_M,
+    };
+    state.stall_left = sip.stall_bump.left_stall;
+    state.stall_right = sip.stall_bump.right_stall;
+    state.bumpers_front = sip.stall_bump.front_bumpers;
+    state.bumpers_rear = sip.stall_bump.rear_bumpers;
+    state.motors_enabled = sip.flags.motors_enabled;
+    state.battery_v = sip.battery_v();
+    for r in sip.sonar.as_slice() {
+        state.record_sonar(r.number as usize, r.range_mm as f64 / 1000.0, now_s);
+    }
+}
+
+/// Runs the robot thread until `stop` is set; every SIP updates all `states` slots (one per
+/// reader). Returns its statistics.
+#[allow(clippy::too_many_arguments)]
+pub fn robot_loop(
+    mut guard: MotorGuard,
+    clock: Arc<dyn Clock>,
+    limits: Limits,
+    safety: SafetyParams,
+    mut commands: SlotReader<Command>,
+    mut states: Vec<SlotWriter<RobotState>>,
+    mut verdicts: SlotWriter<(Command, Verdict)>,
+    stop: Arc<AtomicBool>,
+) -> RobotIoStats {
+    let mut layer = SafetyLayer::new(safety);
+    let mut odometry = Odometry::new();
+    let mut state = RobotState::default();
+    let mut stats = RobotIoStats { min_sonar_range_m: f64::INFINITY, ..Default::default() };
+    let mut last_motion_s: Option<f64> = None;
+    let mut was_stalled = false;
+    let mut stopped_for_staleness = false;
+    for c in limit_commands(&limits) {
+        guard.driver().send(c);
+    }
+    while !stop.load(Ordering::Relaxed) {
+        let event = guard.driver().poll(Duration::from_millis(20));
+        let now_s = clock.now_s();
+        match event {
+            DriverEvent::Sip(sip) => {
+                stats.sips += 1;
+                apply_sip(&mut state, &mut odometry, &sip, now_s);
+                for r in sip.sonar.as_slice() {
+                    let range_m = r.range_mm as f64 / 1000.0;
+                    if range_m < crate::robot::params::SONAR_MAX_RANGE_M {
+                        stats.min_sonar_range_m = stats.min_sonar_range_m.min(range_m);
+                    }
+                }
+                if state.stalled() && !was_stalled {
+                    stats.stall_events += 1;
+                }
+                was_stalled = state.stalled();
+                for w in states.iter_mut() {
+                    w.publish(state, now_s);
+                }
+                let cmd = commands.latest();
+                let out = layer.filter(cmd.value, cmd.stamp_s, &state, now_s);
+                let v_mm_s = (out.command.v_m_s * 1000.0).round() as i16;
+                let w_deg_s = out.command.w_rad_s.to_degrees().round() as i16;
+                guard.driver().send_motion(v_mm_s, w_deg_s);
+                stats.motion_commands += 1;
+                if let Some(t) = last_motion_s {
+                    stats.max_command_gap_ms = stats.max_command_gap_ms.max((now_s - t) * 1e3);
+                }
+                last_motion_s = Some(now_s);
+                stats.last_verdict = Some(out.verdict);
+                verdicts.publish((out.command, out.verdict), now_s);
+                stopped_for_staleness = false;
+            }
+            DriverEvent::Idle => {
+                // No SIP: our own staleness stop, in case the link still carries commands.
+                if !stopped_for_staleness && now_s - state.stamp_s > safety.max_state_age_s {
+                    guard.driver().send_motion(0, 0);
+                    stopped_for_staleness = true;
+                    verdicts.publish((Command::STOP, Verdict::StaleState), now_s);
+                }
+            }
+            DriverEvent::LinkLost => {
+                stats.link_losses += 1;
+                tracing::warn!("robot link lost; reconnecting");
+                verdicts.publish((Command::STOP, Verdict::StaleState), now_s);
+            }
+            DriverEvent::Reconnected => {
+                stats.reconnects += 1;
+                tracing::info!("robot link re-established");
+                odometry.resync();
+                for c in limit_commands(&limits) {
+                    guard.driver().send(c);
+                }
+            }
+        }
+    }
+    let ls = guard.driver().stats();
+    stats.packets_ok = ls.packets_ok;
+    stats.packets_dropped = ls.packets_dropped;
+    stats.bytes_discarded = ls.bytes_discarded;
+    stats.safety = layer.stats().counts;
+    stats
+}

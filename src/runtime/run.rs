@@ -1,0 +1,257 @@
+//! `omnipilot run`: connect to the robot (or start the in-process simulator and speak ARCOS
+//! to it over a pseudo-terminal pair), start the robot and control threads, show a live
+//! status line, stop on the deadline, Ctrl-C or SIGTERM, and leave a report behind:
+//! `trajectory.svg` and `summary.json` in the output folder.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context;
+use serde::Serialize;
+
+use crate::act::Verdict;
+use crate::config::{Config, Connection};
+use crate::decide::{Command, Controller};
+use crate::geom::Vec2;
+use crate::plot::TrajectoryPlot;
+use crate::robot::driver::{LinkOptions, RobotDriver};
+use crate::robot::state::RobotState;
+use crate::robot::transport::RobotEndpoint;
+use crate::runtime::clock::{Clock, MonotonicClock};
+use crate::runtime::control::{control_loop, ControlStats};
+use crate::runtime::robot_io::{robot_loop, MotorGuard, RobotIoStats};
+use crate::runtime::slot::latest_slot;
+use crate::sim::emulator::{Emulator, EmulatorHandle, EmulatorOptions};
+use crate::sim::robot::{SimParams, SimRobot};
+use crate::sim::world::World;
+
+/// Options of one run, from the command line.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub out_dir: PathBuf,
+    /// Stop after this long (s); `None` runs until Ctrl-C.
+    pub duration_s: Option<f64>,
+    /// Overrides `robot.connection` (e.g. `tcp:127.0.0.1:8101`).
+    pub robot: Option<String>,
+    /// Overrides `sim.world`; with a real robot or MobileSim it is only drawn in the plot.
+    pub world: Option<PathBuf>,
+    pub status_line: bool,
+}
+
+/// The report of a run (`summary.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub config: String,
+    pub behavior: String,
+    pub robot: String,
+    pub robot_identity: Option<[String; 3]>,
+    pub world: Option<String>,
+    pub duration_s: f64,
+    pub distance_m: f64,
+    /// Smallest distance between the robot body and any obstacle (m).
+    pub min_clearance_m: f64,
+    /// `sim_truth` (the in-process simulator's geometry) or `sonar` (the smallest echo).
+    pub clearance_source: &'static str,
+    /// Contacts of the body with an obstacle (sim truth), or stall events (sonar robots).
+    pub collisions: u64,
+    pub packets_dropped: u64,
+    pub packets_ok: u64,
+    pub max_command_gap_ms: f64,
+    pub reconnects: u64,
+    pub safety: std::collections::BTreeMap<&'static str, u64>,
+    pub robot_io: RobotIoStats,
+    pub control: ControlStats,
+}
+
+/// The in-process simulator behind a pty.
+struct InProcessSim {
+    world: Arc<World>,
+    body: Arc<Mutex<SimRobot>>,
+    emulator: EmulatorHandle,
+}
+
+fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim, String)> {
+    let world = Arc::new(World::load(world_path).with_context(|| format!("loading world {}", world_path.display()))?);
+    let start = match &config.sim.start {
+        Some(name) => world.start(name).with_context(|| format!("sim.start = {name:?}: the world has no start pose of that name"))?,
+        None => world.starts.first().map(|s| s.pose).context("the world has no start pose")?,
+    };
+    let params = SimParams { limits: super::body_limits(&config.limits), ..SimParams::default() };
+    let body = Arc::new(Mutex::new(SimRobot::new(world.clone(), start, params, config.sim.seed)));
+    let (emulator, slave_path) = Emulator::new(body.clone(), EmulatorOptions::default()).spawn_pty().context("starting the simulated robot on a pseudo-terminal")?;
+    Ok((InProcessSim { world, body, emulator }, slave_path))
+}
+
+/// Runs the behavior set until the deadline or a signal, and writes the report.
+pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
+    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+
+    let connection = match &opts.robot {
+        Some(s) if s == "sim" => Connection::Sim,
+        Some(s) => Connection::Endpoint(s.clone()),
+        None => config.robot.connection.clone(),
+    };
+    let world_path = opts.world.clone().unwrap_or_else(|| config.sim.world.clone());
+    let (sim, endpoint_text) = match &connection {
+        Connection::Sim => {
+            let (sim, slave) = start_sim(config, &world_path)?;
+            (Some(sim), format!("serial:{slave}"))
+        }
+        Connection::Endpoint(e) => (None, e.clone()),
+    };
+    let endpoint = RobotEndpoint::parse(&endpoint_text).with_context(|| format!("robot endpoint {endpoint_text:?}"))?;
+    let link_opts = LinkOptions { host_baud: config.robot.host_baud, link_timeout: Duration::from_secs_f64(config.robot.link_timeout_s), ..LinkOptions::default() };
+    let driver = RobotDriver::connect(endpoint, link_opts).with_context(|| format!("connecting to the robot at {endpoint_text}"))?;
+    let identity = driver.identity().map(|i| [i.name.clone(), i.class.clone(), i.subclass.clone()]);
+    tracing::info!(robot = %endpoint_text, ?identity, "connected");
+
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let (state_w, state_r) = latest_slot(RobotState::default());
+    let (cmd_w, cmd_r) = latest_slot(Command::STOP);
+    let (verdict_w, mut verdict_r) = latest_slot((Command::STOP, Verdict::StaleState));
+    let (report_state_w, mut report_state_r) = latest_slot(RobotState::default());
+
+    let robot_thread = {
+        let (clock, stop, limits, safety) = (clock.clone(), stop.clone(), config.limits, config.safety);
+        let guard = MotorGuard::new(driver);
+        let writers = vec![state_w, report_state_w];
+        std::thread::Builder::new()
+            .name("robot-io".into())
+            .spawn(move || robot_loop(guard, clock, limits, safety, cmd_r, writers, verdict_w, stop))?
+    };
+    let control_thread = {
+        let (clock, stop) = (clock.clone(), stop.clone());
+        let controller = Controller::new(config);
+        let period = config.control_period_s();
+        std::thread::Builder::new().name("control".into()).spawn(move || control_loop(controller, clock, period, state_r, cmd_w, stop))?
+    };
+
+    // Main thread: status line, trajectory and clearance sampling at 20 Hz.
+    let t_start = clock.now_s();
+    let mut path: Vec<Vec2> = Vec::new();
+    let mut min_clearance_m = f64::INFINITY;
+    let mut last_status_s = f64::NEG_INFINITY;
+    let tty = std::io::stderr().is_terminal();
+    let mut control_died = false;
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        let now = clock.now_s() - t_start;
+        if stop.load(Ordering::Relaxed) || opts.duration_s.is_some_and(|d| now >= d) {
+            break;
+        }
+        if control_thread.is_finished() || robot_thread.is_finished() {
+            control_died = true;
+            break;
+        }
+        let state = report_state_r.latest();
+        let pose = match &sim {
+            Some(s) => {
+                let b = s.body.lock().map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
+                min_clearance_m = min_clearance_m.min(b.clearance_m());
+                b.pose()
+            }
+            None => state.value.odom_from_robot,
+        };
+        path.push(pose.position());
+        if opts.status_line && now - last_status_s >= if tty { 0.25 } else { 5.0 } {
+            last_status_s = now;
+            let (cmd, verdict) = verdict_r.latest().value;
+            let front = [2usize, 3, 4, 5].iter().map(|&i| state.value.sonar[i].range_m).fold(f64::INFINITY, f64::min);
+            let line = format!(
+                "[{now:6.1} s] v {:5.2} m/s  ω {:6.1}°/s  front {:4.2} m  safety {:<16} battery {:4.1} V",
+                cmd.v_m_s,
+                cmd.w_rad_s.to_degrees(),
+                front,
+                verdict.name(),
+                state.value.battery_v
+            );
+            let mut err = std::io::stderr().lock();
+            if tty {
+                let _ = write!(err, "\r{line}\x1b[K");
+            } else {
+                let _ = writeln!(err, "{line}");
+            }
+            let _ = err.flush();
+        }
+    }
+    if tty && opts.status_line {
+        eprintln!();
+    }
+    stop.store(true, Ordering::Relaxed);
+    let control_result = control_thread.join();
+    let robot_result = robot_thread.join();
+    let duration_s = clock.now_s() - t_start;
+    let robot_io = robot_result.map_err(|_| anyhow::anyhow!("the robot thread panicked (motors were disabled by its guard)"))?;
+    let control = control_result.map_err(|_| anyhow::anyhow!("the control thread panicked (the robot stopped: stale command)"))?;
+    if control_died {
+        anyhow::bail!("a worker thread ended early; the robot was stopped");
+    }
+
+    let (collisions, clearance_source, world) = match &sim {
+        Some(s) => {
+            let b = s.body.lock().map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
+            (b.collisions() as u64, "sim_truth", Some(s.world.clone()))
+        }
+        None => {
+            min_clearance_m = robot_io.min_sonar_range_m;
+            let w = opts.world.as_ref().and_then(|p| World::load(p).ok()).map(Arc::new);
+            (robot_io.stall_events, "sonar", w)
+        }
+    };
+    if let Some(s) = sim {
+        s.emulator.stop();
+    }
+    let distance_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    let summary = RunSummary {
+        config: config.source.clone(),
+        behavior: config.name.clone(),
+        robot: endpoint_text.clone(),
+        robot_identity: identity,
+        world: world.as_ref().map(|w| w.name.clone()),
+        duration_s,
+        distance_m,
+        min_clearance_m,
+        clearance_source,
+        collisions,
+        packets_dropped: robot_io.packets_dropped,
+        packets_ok: robot_io.packets_ok,
+        max_command_gap_ms: robot_io.max_command_gap_ms,
+        reconnects: robot_io.reconnects,
+        safety: robot_io.safety.clone(),
+        robot_io,
+        control,
+    };
+    write_report(&summary, world.as_deref(), &path, &opts.out_dir)?;
+    Ok(summary)
+}
+
+/// Walls and boxes of a world, in the plot's terms.
+pub fn world_plot(world: &World, title: String) -> TrajectoryPlot {
+    TrajectoryPlot {
+        title,
+        walls: world.walls.iter().map(|w| (w.a, w.b)).collect(),
+        boxes: world.boxes.iter().map(|b| b.corners().to_vec()).collect(),
+        ..Default::default()
+    }
+}
+
+fn write_report(summary: &RunSummary, world: Option<&World>, path: &[Vec2], out_dir: &Path) -> anyhow::Result<()> {
+    let title = format!("{} — {:.0} s, {:.1} m, min clearance {:.2} m, {} collisions", summary.behavior, summary.duration_s, summary.distance_m, summary.min_clearance_m, summary.collisions);
+    let mut plot = match world {
+        Some(w) => world_plot(w, title),
+        None => TrajectoryPlot { title, ..Default::default() },
+    };
+    plot.paths.push(path.to_vec());
+    let svg = out_dir.join("trajectory.svg");
+    plot.write_svg(&svg).with_context(|| format!("writing {}", svg.display()))?;
+    let json = out_dir.join("summary.json");
+    std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n").with_context(|| format!("writing {}", json.display()))?;
+    Ok(())
+}
