@@ -6,7 +6,13 @@
 //! from `rig.toml`, `lut` holds the per-pixel tables (masks, floor point, sector, metric
 //! radial bin, area weight) and `remap` the panoramic and bird's-eye views.
 
+pub mod lut;
 pub mod ocam;
+pub mod remap;
+pub mod rig;
 pub mod simrig;
 
+pub use lut::{FloorPixel, LutError, LutParams, OmniLut};
 pub use ocam::{OcamError, OcamLoadError, OcamModel};
+pub use remap::{BirdsEyeParams, PanoramaParams, Remap, RemapError};
+pub use rig::{OmniRig, RigError, RigFile};
