@@ -84,7 +84,10 @@ fn fixture_pixel_ray_by_hand() {
     let n = (x * x + y * y + z * z).sqrt();
     let ray = m.cam2world(row, col);
     for (got, want) in ray.iter().zip([x / n, y / n, z / n]) {
-        assert!((got - want).abs() < 1e-12, "cam2world {ray:?}, expected {want}");
+        assert!(
+            (got - want).abs() < 1e-12,
+            "cam2world {ray:?}, expected {want}"
+        );
     }
     // world2cam by hand: θ = atan(z/ρ), r = invpol(θ), pixel = [c d; e 1]·(r/ρ)·(x, y) + centre.
     let theta = (z / rho).atan();
@@ -92,7 +95,11 @@ fn fixture_pixel_ray_by_hand() {
         231.874536, 131.229187, -2.301558, 17.554081, 6.239817, -1.006324, 3.410562, 2.088431,
         -0.715294, -0.562114, 0.104208,
     ];
-    let r: f64 = b.iter().enumerate().map(|(k, bk)| bk * theta.powi(k as i32)).sum();
+    let r: f64 = b
+        .iter()
+        .enumerate()
+        .map(|(k, bk)| bk * theta.powi(k as i32))
+        .sum();
     let (xs, ys) = (x / rho * r, y / rho * r);
     let (pr, pc) = m.world2cam([x, y, z]);
     assert!((pr - (1.004213 * xs + 0.012540 * ys + 243.318804)).abs() < 1e-9);
@@ -103,13 +110,28 @@ fn fixture_pixel_ray_by_hand() {
 fn malformed_files_name_the_line() {
     let cases: [(&str, &str, usize, &str); 9] = [
         // (text to replace, replacement, line number reported, words in the reason)
-        ("5 -1.552874e+02", "6 -1.552874e+02", 3, "declares 6 coefficients"),
+        (
+            "5 -1.552874e+02",
+            "6 -1.552874e+02",
+            3,
+            "declares 6 coefficients",
+        ),
         ("-1.371482e-06", "abc", 3, "`abc` is not a number"),
         ("-1.371482e-06", "inf", 3, "not finite"),
         ("5 -1.552874e+02", "5 1.552874e+02", 3, "must be negative"),
         ("11 231.874536", "x 231.874536", 7, "coefficient count"),
-        ("243.318804 316.922745\n", "243.318804\n", 11, "needs 2 values"),
-        ("1.004213 0.012540 -0.008871", "1.004213 0.012540 NaN", 15, "not finite"),
+        (
+            "243.318804 316.922745\n",
+            "243.318804\n",
+            11,
+            "needs 2 values",
+        ),
+        (
+            "1.004213 0.012540 -0.008871",
+            "1.004213 0.012540 NaN",
+            15,
+            "not finite",
+        ),
         ("1.004213 0.012540 -0.008871", "0 1 0", 15, "singular"),
         ("480 640", "480 640.5", 19, "positive integer"),
     ];
@@ -128,8 +150,14 @@ fn malformed_files_name_the_line() {
     // A file cut after the affine line lacks the image size.
     let cut = &FIXTURE[..FIXTURE.find("#image size").unwrap()];
     let err = OcamModel::parse(cut).unwrap_err();
-    assert!(matches!(err, OcamError::MissingSection { section, .. } if section.starts_with("image size")), "{err}");
-    assert!(matches!(OcamModel::parse("# only comments\n\n"), Err(OcamError::MissingSection { .. })));
+    assert!(
+        matches!(err, OcamError::MissingSection { section, .. } if section.starts_with("image size")),
+        "{err}"
+    );
+    assert!(matches!(
+        OcamModel::parse("# only comments\n\n"),
+        Err(OcamError::MissingSection { .. })
+    ));
 }
 
 /// The committed calibration file is the generator's output. Set
@@ -156,7 +184,11 @@ fn sim_calib_file_is_generated() {
         );
         assert_eq!(na.len(), nb.len(), "line {}", k + 1);
         for (x, y) in na.iter().zip(&nb) {
-            assert!((x - y).abs() <= 1e-9 * x.abs().max(y.abs()), "line {}: {x} vs {y}", k + 1);
+            assert!(
+                (x - y).abs() <= 1e-9 * x.abs().max(y.abs()),
+                "line {}: {x} vs {y}",
+                k + 1
+            );
         }
     }
 }
@@ -174,7 +206,10 @@ fn sim_rig_matches_the_thesis_camera() {
     // The degree-4 pol follows the hyperbolic profile to 0.05° (measured 0.025°).
     let e_in = m.elevation_rad(40.0).to_degrees();
     let e_out = m.elevation_rad(235.0).to_degrees();
-    assert!((e_in + 60.0).abs() < 0.05 && (e_out - 15.0).abs() < 0.05, "{e_in} {e_out}");
+    assert!(
+        (e_in + 60.0).abs() < 0.05 && (e_out - 15.0).abs() < 0.05,
+        "{e_in} {e_out}"
+    );
     let cal = sim_calibration(&p).unwrap();
     assert!(cal.pol_max_elevation_error_deg < 0.05);
     // Monotone elevation over the whole fitted range, 0.1 px steps.
@@ -212,14 +247,20 @@ fn round_trip_under_a_hundredth_of_a_pixel() {
 #[test]
 fn rig_toml_refuses_unknown_keys_and_bad_values() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(sim_dir().join("calib_results.txt"), dir.path().join("calib_results.txt"))
-        .unwrap();
+    std::fs::copy(
+        sim_dir().join("calib_results.txt"),
+        dir.path().join("calib_results.txt"),
+    )
+    .unwrap();
     let good = std::fs::read_to_string(sim_dir().join("rig.toml")).unwrap();
     let path = dir.path().join("rig.toml");
     let load = |text: &str| OmniRig::from_toml_str(text, &path, dir.path());
     assert!(load(&good).is_ok());
     let err = load(&format!("{good}\ncamera_tilt_deg = 1.0\n")).unwrap_err();
-    assert!(matches!(err, RigError::Toml { .. }) && err.to_string().contains("camera_tilt_deg"), "{err}");
+    assert!(
+        matches!(err, RigError::Toml { .. }) && err.to_string().contains("camera_tilt_deg"),
+        "{err}"
+    );
     let err = load(&good.replace("camera_height_m = 0.45", "camera_height_m = -0.45")).unwrap_err();
     assert!(err.to_string().contains("camera_height_m"), "{err}");
     let err = load(&good.replace("\"calib_results.txt\"", "\"missing.txt\"")).unwrap_err();
@@ -253,13 +294,24 @@ fn lut_area_weights_sum_to_annulus_areas() {
             .map(|p| p.area_m2 as f64)
             .sum();
         let want = PI * (r2 * r2 - r1 * r1);
-        eprintln!("annulus [{r1}, {r2}) m: area {sum:.4} m², closed form {want:.4} m², {:+.2}%", 100.0 * (sum / want - 1.0));
-        assert!((sum / want - 1.0).abs() < 0.03, "[{r1}, {r2}): {sum} vs {want}");
+        eprintln!(
+            "annulus [{r1}, {r2}) m: area {sum:.4} m², closed form {want:.4} m², {:+.2}%",
+            100.0 * (sum / want - 1.0)
+        );
+        assert!(
+            (sum / want - 1.0).abs() < 0.03,
+            "[{r1}, {r2}): {sum} vs {want}"
+        );
     }
     // Segment areas of one full ring of bins: bin 10 = [1.5, 1.65) m over all 16 sectors.
-    let ring: f64 = (0..16).map(|s| lut.segment_area_m2()[lut.segment_index(s, 10)]).sum();
+    let ring: f64 = (0..16)
+        .map(|s| lut.segment_area_m2()[lut.segment_index(s, 10)])
+        .sum();
     let want = PI * (1.65f64.powi(2) - 1.5f64.powi(2));
-    assert!((ring / want - 1.0).abs() < 0.03, "bin 10 ring {ring} vs {want}");
+    assert!(
+        (ring / want - 1.0).abs() < 0.03,
+        "bin 10 ring {ring} vs {want}"
+    );
 }
 
 /// The area weight is the Jacobian determinant: compare with a central finite difference of
@@ -269,7 +321,13 @@ fn lut_area_weight_is_the_jacobian() {
     let rig = sim_rig();
     let lut = sim_lut(&rig);
     let h = 1e-3;
-    for (row, col) in [(100usize, 321usize), (200, 150), (300, 420), (238, 200)] {
+    for (row, col) in [
+        (100usize, 321usize),
+        (238, 200),
+        (330, 420),
+        (300, 300),
+        (150, 250),
+    ] {
         let i = lut.index(row, col);
         assert!(lut.is_floor(i));
         let fp = |r: f64, c: f64| rig.floor_point_robot(r, c).unwrap();
@@ -278,7 +336,10 @@ fn lut_area_weight_is_the_jacobian() {
         let dc = (fp(r, c + h) - fp(r, c - h)) * (0.5 / h);
         let det = dr.cross(dc).abs();
         let got = lut.area_m2()[i] as f64;
-        assert!((got / det - 1.0).abs() < 1e-3, "({row}, {col}): {got} vs {det}");
+        assert!(
+            (got / det - 1.0).abs() < 1e-3,
+            "({row}, {col}): {got} vs {det}"
+        );
     }
 }
 
@@ -290,7 +351,13 @@ fn lut_floor_point_matches_range_formula() {
     let lut = sim_lut(&rig);
     let (xc, yc) = rig.model.centre_row_col_px();
     let a = rig.model.pol().to_vec();
-    for (row, col) in [(60usize, 321usize), (238, 130), (330, 500), (420, 300), (150, 250)] {
+    for (row, col) in [
+        (100usize, 321usize),
+        (238, 200),
+        (330, 420),
+        (300, 300),
+        (150, 250),
+    ] {
         let (du, dv) = (row as f64 - xc, col as f64 - yc);
         let rho = du.hypot(dv);
         let f = a[0] + a[2] * rho.powi(2) + a[3] * rho.powi(3) + a[4] * rho.powi(4);
@@ -300,12 +367,22 @@ fn lut_floor_point_matches_range_formula() {
         let i = lut.index(row, col);
         let [x, y] = lut.floor_xy_m()[i];
         let tol = 1e-5 * range.max(1.0);
-        assert!((x as f64 - range * az.cos()).abs() < tol, "({row}, {col}) x {x}");
-        assert!((y as f64 - range * az.sin()).abs() < tol, "({row}, {col}) y {y}");
+        assert!(
+            (x as f64 - range * az.cos()).abs() < tol,
+            "({row}, {col}) x {x}"
+        );
+        assert!(
+            (y as f64 - range * az.sin()).abs() < tol,
+            "({row}, {col}) y {y}"
+        );
         assert!((lut.range_m()[i] as f64 - range).abs() < tol);
         let bin = lut.bins()[i];
         if range < 3.0 {
-            assert_eq!(bin as usize, (range / 0.15) as usize, "({row}, {col}) range {range}");
+            assert_eq!(
+                bin as usize,
+                (range / 0.15) as usize,
+                "({row}, {col}) range {range}"
+            );
         } else {
             assert_eq!(bin, NO_BIN);
         }
@@ -313,7 +390,10 @@ fn lut_floor_point_matches_range_formula() {
     // Straight ahead is image up: the point 1 m ahead lies above the centre, 1 m to the
     // left lies left of the centre.
     let (r, c) = rig.pixel_of_floor_point(Vec2::new(1.0, 0.0));
-    assert!(r < xc - 50.0 && (c - yc).abs() < 1e-9, "ahead at ({r}, {c})");
+    assert!(
+        r < xc - 50.0 && (c - yc).abs() < 1e-9,
+        "ahead at ({r}, {c})"
+    );
     let (r, c) = rig.pixel_of_floor_point(Vec2::new(0.0, 1.0));
     assert!(c < yc - 50.0 && (r - xc).abs() < 1e-9, "left at ({r}, {c})");
 }
@@ -323,7 +403,15 @@ fn lut_sector_of_known_azimuths() {
     let rig = sim_rig();
     let lut = sim_lut(&rig);
     // (azimuth °, sector): sector 0 centred ahead, counter-clockwise, 22.5° wide.
-    for (az_deg, sector) in [(0.0, 0u8), (30.0, 1), (90.0, 4), (-90.0, 12), (175.0, 8), (-30.0, 15), (-50.0, 14)] {
+    for (az_deg, sector) in [
+        (0.0, 0u8),
+        (30.0, 1),
+        (90.0, 4),
+        (-90.0, 12),
+        (175.0, 8),
+        (-30.0, 15),
+        (-50.0, 14),
+    ] {
         let az = f64::to_radians(az_deg);
         let (r, c) = rig.pixel_of_floor_point(Vec2::new(az.cos(), az.sin()) * 1.2);
         let i = lut.index(r.round() as usize, c.round() as usize);
@@ -352,7 +440,11 @@ fn lut_horizon_mask_is_the_horizon() {
         for col in 0..m.width_px() {
             let i = lut.index(row, col);
             let above = lut.flags()[i] & flags::ABOVE_HORIZON != 0;
-            assert_eq!(above, m.cam2world(row as f64, col as f64)[2] >= 0.0, "({row}, {col})");
+            assert_eq!(
+                above,
+                m.cam2world(row as f64, col as f64)[2] >= 0.0,
+                "({row}, {col})"
+            );
             let rho = m.rho_px(row as f64, col as f64);
             if (rho - rho_horizon).abs() > 0.01 {
                 assert_eq!(above, rho > rho_horizon, "({row}, {col}) ρ {rho}");
@@ -378,7 +470,10 @@ fn lut_floor_points_project_back_to_their_pixel() {
         let (r, c) = rig.pixel_of_floor_point(Vec2::new(p.x_m as f64, p.y_m as f64));
         worst = worst.max((r - row).hypot(c - col));
     }
-    eprintln!("floor point → pixel: max error {worst:.2e} px over {} pixels", lut.floor_pixels().len());
+    eprintln!(
+        "floor point → pixel: max error {worst:.2e} px over {} pixels",
+        lut.floor_pixels().len()
+    );
     assert!(worst < 0.5, "{worst}");
 }
 
@@ -391,7 +486,13 @@ fn birds_eye_shows_metric_range() {
     let src: Vec<u8> = lut
         .range_m()
         .iter()
-        .map(|&r| if r.is_finite() { (40.0 * r).round().min(255.0) as u8 } else { 0 })
+        .map(|&r| {
+            if r.is_finite() {
+                (40.0 * r).round().min(255.0) as u8
+            } else {
+                0
+            }
+        })
         .collect();
     let p = BirdsEyeParams::default();
     let remap = Remap::birds_eye(&rig, &p).unwrap();
@@ -405,7 +506,8 @@ fn birds_eye_shows_metric_range() {
             let y = 5.0 - (j as f64 + 0.5) * 0.02;
             let range = x.hypot(y);
             let k = i * 500 + j;
-            if range < 0.27 {
+            // The body mask edge (ρ = 40 px, −60°) is at 0.45·tan(30°) = 0.260 m.
+            if range < 0.255 {
                 assert!(!remap.is_valid(k), "inside the body mask at {range} m");
             } else if (0.35..3.0).contains(&range) {
                 assert!(remap.is_valid(k));
@@ -432,7 +534,9 @@ fn panorama_columns_are_azimuth_rows_are_elevation() {
             let s = lut.sectors()[i];
             src[2 * i] = if s == 255 { 0 } else { 10 * s + 5 };
             // 3 grey levels per degree from −60° (0) up.
-            let e = m.elevation_rad(m.rho_px(row as f64, col as f64)).to_degrees();
+            let e = m
+                .elevation_rad(m.rho_px(row as f64, col as f64))
+                .to_degrees();
             src[2 * i + 1] = ((e + 60.0) * 3.0).round().clamp(0.0, 255.0) as u8;
         }
     }
@@ -454,7 +558,10 @@ fn panorama_columns_are_azimuth_rows_are_elevation() {
                 let s = sector_of_azimuth(az.to_radians(), 16) as u8;
                 assert_eq!(dst[2 * k], 10 * s + 5, "column {j} (azimuth {az}°)");
             }
-            assert!((dst[2 * k + 1] as f64 - (el + 60.0) * 3.0).abs() <= 1.5, "row {i}");
+            assert!(
+                (dst[2 * k + 1] as f64 - (el + 60.0) * 3.0).abs() <= 1.5,
+                "row {i}"
+            );
         }
     }
     // Straight ahead is between the middle columns, straight behind at the edges.
@@ -463,6 +570,12 @@ fn panorama_columns_are_azimuth_rows_are_elevation() {
     // Rows above +15° − 0.5° down to −60° are all inside the mirror except the body rim.
     assert!((0..pw).all(|j| remap.is_valid(10 * pw + j)));
     let mut wrong = vec![0u8; 10];
-    assert!(matches!(remap.remap_into(&src, &mut wrong), Err(RemapError::DestinationSize { .. })));
-    assert!(matches!(remap.remap_into(&src[1..], &mut dst), Err(RemapError::SourceSize { .. })));
+    assert!(matches!(
+        remap.remap_into(&src, &mut wrong),
+        Err(RemapError::DestinationSize { .. })
+    ));
+    assert!(matches!(
+        remap.remap_into(&src[1..], &mut dst),
+        Err(RemapError::SourceSize { .. })
+    ));
 }

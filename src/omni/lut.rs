@@ -57,7 +57,11 @@ impl Default for LutParams {
     /// The thesis' visual sonar: 16 × 20 segments; 3 m is the range SPEC §4 names as the
     /// start of the image's outer rim, so bins are 0.15 m wide.
     fn default() -> Self {
-        Self { sectors: 16, radial_bins: 20, max_range_m: 3.0 }
+        Self {
+            sectors: 16,
+            radial_bins: 20,
+            max_range_m: 3.0,
+        }
     }
 }
 
@@ -178,7 +182,11 @@ impl OmniLut {
                     let p = rig.robot_from_camera(qx * scale, qy * scale);
                     let range = rho * scale;
                     let d_range = height_m * (rho * model.f_prime(rho) - f) / (f * f);
-                    let area = if rho > 0.0 { (range * d_range / rho).abs() * inv_det } else { 0.0 };
+                    let area = if rho > 0.0 {
+                        (range * d_range / rho).abs() * inv_det
+                    } else {
+                        0.0
+                    };
                     let bin = if range < lut.params.max_range_m {
                         ((range / bin_width_m) as usize).min(lut.params.radial_bins - 1) as u8
                     } else {

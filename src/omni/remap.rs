@@ -46,16 +46,30 @@ pub struct BirdsEyeParams {
 impl Default for BirdsEyeParams {
     /// 2 cm per pixel over ±5 m: 500 × 500.
     fn default() -> Self {
-        Self { resolution_m_per_px: 0.02, half_extent_m: 5.0 }
+        Self {
+            resolution_m_per_px: 0.02,
+            half_extent_m: 5.0,
+        }
     }
 }
 
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum RemapError {
     #[error("source has {len} bytes, not a multiple of {pixels} pixels ({width}×{height})")]
-    SourceSize { len: usize, pixels: usize, width: usize, height: usize },
+    SourceSize {
+        len: usize,
+        pixels: usize,
+        width: usize,
+        height: usize,
+    },
     #[error("destination has {len} bytes, expected {expected} ({width}×{height}×{channels})")]
-    DestinationSize { len: usize, expected: usize, width: usize, height: usize, channels: usize },
+    DestinationSize {
+        len: usize,
+        expected: usize,
+        width: usize,
+        height: usize,
+        channels: usize,
+    },
     #[error("invalid remap parameters: {0}")]
     Params(&'static str),
 }
@@ -107,14 +121,28 @@ impl Remap {
                         let (fr, fc) = ((r - r0) as f32, (c - c0) as f32);
                         Some(Entry {
                             base: (r0 as usize * sw + c0 as usize) as u32,
-                            w: [(1.0 - fr) * (1.0 - fc), (1.0 - fr) * fc, fr * (1.0 - fc), fr * fc],
+                            w: [
+                                (1.0 - fr) * (1.0 - fc),
+                                (1.0 - fr) * fc,
+                                fr * (1.0 - fc),
+                                fr * fc,
+                            ],
                         })
                     })
-                    .unwrap_or(Entry { base: INVALID, w: [0.0; 4] });
+                    .unwrap_or(Entry {
+                        base: INVALID,
+                        w: [0.0; 4],
+                    });
                 entries.push(entry);
             }
         }
-        Self { src_width_px: sw, src_height_px: sh, dst_width_px, dst_height_px, entries }
+        Self {
+            src_width_px: sw,
+            src_height_px: sh,
+            dst_width_px,
+            dst_height_px,
+            entries,
+        }
     }
 
     /// The panoramic (unwrapped) view.
@@ -126,7 +154,9 @@ impl Remap {
             || p.elevation_min_rad <= -std::f64::consts::FRAC_PI_2
             || p.elevation_max_rad >= std::f64::consts::FRAC_PI_2
         {
-            return Err(RemapError::Params("elevations must satisfy −90° < min < max < 90°"));
+            return Err(RemapError::Params(
+                "elevations must satisfy −90° < min < max < 90°",
+            ));
         }
         let d_az = std::f64::consts::TAU / p.width_px as f64;
         let d_el = (p.elevation_max_rad - p.elevation_min_rad) / p.height_px as f64;

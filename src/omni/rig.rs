@@ -83,7 +83,11 @@ impl OmniRig {
     ) -> Result<Self, RigError> {
         let bad = |key, value, reason| Err(RigError::Invalid { key, value, reason });
         if !(camera_height_m.is_finite() && camera_height_m > 0.0) {
-            return bad("camera_height_m", camera_height_m, "must be a positive number of metres");
+            return bad(
+                "camera_height_m",
+                camera_height_m,
+                "must be a positive number of metres",
+            );
         }
         if !forward_azimuth_rad.is_finite() {
             return bad("forward_azimuth", forward_azimuth_rad, "must be finite");
@@ -92,7 +96,11 @@ impl OmniRig {
             return bad("body_mask_radius_px", body_mask_radius_px, "must be ≥ 0 px");
         }
         if !(mirror_radius_px.is_finite() && mirror_radius_px > body_mask_radius_px) {
-            return bad("mirror_radius_px", mirror_radius_px, "must exceed body_mask_radius_px");
+            return bad(
+                "mirror_radius_px",
+                mirror_radius_px,
+                "must exceed body_mask_radius_px",
+            );
         }
         Ok(Self {
             model,
@@ -105,8 +113,10 @@ impl OmniRig {
 
     /// Parses a `rig.toml`; `calib_results` is resolved relative to `base_dir`.
     pub fn from_toml_str(text: &str, path: &Path, base_dir: &Path) -> Result<Self, RigError> {
-        let raw: RigFile = toml::from_str(text)
-            .map_err(|source| RigError::Toml { path: path.to_owned(), source })?;
+        let raw: RigFile = toml::from_str(text).map_err(|source| RigError::Toml {
+            path: path.to_owned(),
+            source,
+        })?;
         let model = OcamModel::load(&base_dir.join(&raw.calib_results))?;
         Self::new(
             model,
@@ -119,8 +129,10 @@ impl OmniRig {
 
     /// Loads `rig.toml` and the calibration file it names.
     pub fn load(path: &Path) -> Result<Self, RigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| RigError::Io { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_toml_str(&text, path, base)
     }
