@@ -97,7 +97,8 @@ pub struct Remap {
 
 impl Remap {
     /// Builds the table from a function giving the source point (row, col) of each
-    /// destination pixel (row, col), or `None`; `valid` accepts a source point.
+    /// destination pixel (row, col), or `None`; source points in the body mask or outside
+    /// the mirror are refused.
     fn build(
         rig: &OmniRig,
         dst_width_px: usize,
