@@ -579,3 +579,63 @@ fn panorama_columns_are_azimuth_rows_are_elevation() {
         Err(RemapError::SourceSize { .. })
     ));
 }
+
+mod parse_properties {
+    use super::FIXTURE;
+    use omnipilot::omni::{OcamError, OcamModel};
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any text is either a model or an error naming a line that exists.
+        #[test]
+        fn any_text_parses_or_names_a_line(text in "[0-9ae .#+\\-\\n]{0,300}") {
+            match OcamModel::parse(&text) {
+                Ok(_) | Err(OcamError::MissingSection { .. }) => {}
+                Err(OcamError::Line { line, .. }) => {
+                    prop_assert!(line >= 1 && line <= text.lines().count());
+                }
+                Err(e) => prop_assert!(false, "unexpected {e}"),
+            }
+        }
+
+        /// Corrupting any token of the five data lines is reported at that line.
+        #[test]
+        fn a_corrupt_token_names_its_line(section in 0usize..5, token in 0usize..13) {
+            let data_lines = [3usize, 7, 11, 15, 19];
+            let line_no = data_lines[section];
+            let lines: Vec<&str> = FIXTURE.lines().collect();
+            let tokens: Vec<&str> = lines[line_no - 1].split_whitespace().collect();
+            let k = token % tokens.len();
+            let bad: Vec<String> = tokens
+                .iter()
+                .enumerate()
+                .map(|(i, t)| if i == k { format!("{t}q") } else { t.to_string() })
+                .collect();
+            let mut out: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+            out[line_no - 1] = bad.join(" ");
+            match OcamModel::parse(&out.join("\n")) {
+                Err(OcamError::Line { line, .. }) => prop_assert_eq!(line, line_no),
+                other => prop_assert!(false, "expected line {line_no}, got {other:?}"),
+            }
+        }
+
+        /// Whatever we write parses back to the identical model.
+        #[test]
+        fn written_models_parse_back(
+            a0 in -500.0..-1.0f64,
+            a in prop::collection::vec(-1e-2..1e-2f64, 0..6),
+            inv in prop::collection::vec(-1e3..1e3f64, 1..20),
+            xc in 0.0..2000.0f64,
+            yc in 0.0..2000.0f64,
+            c in 0.9..1.1f64,
+            d in -0.05..0.05f64,
+            e in -0.05..0.05f64,
+            h in 1usize..4000,
+            w in 1usize..4000,
+        ) {
+            let pol: Vec<f64> = std::iter::once(a0).chain(a).collect();
+            let m = OcamModel::new(pol, inv, (xc, yc), (c, d, e), h, w).unwrap();
+            prop_assert_eq!(OcamModel::parse(&m.to_calib_results_string()).unwrap(), m);
+        }
+    }
+}
