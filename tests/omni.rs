@@ -278,7 +278,8 @@ fn sim_lut(rig: &OmniRig) -> OmniLut {
     lut
 }
 
-/// Σ area over floor pixels with range in [r1, r2) ≈ π(r2² − r1²), within 3%.
+/// Σ area over floor pixels with range in [r1, r2) ≈ π(r2² − r1²), within 1% (measured
+/// ≤ 0.3%: the pixel grid cuts the ring edges at random, so partial pixels average out).
 #[test]
 fn lut_area_weights_sum_to_annulus_areas() {
     let rig = sim_rig();

@@ -23,7 +23,8 @@
 //!
 //! Area weight: the pixel → floor map is (row, col) → q = A⁻¹(u − centre) → R(ρ)·q/ρ with
 //! R(ρ) = H·ρ/(−f(ρ)); its Jacobian determinant is R·R′/(ρ·(c − d·e)) with
-//! R′ = H·(ρ·f′ − f)/f².
+//! R′ = H·(ρ·f′ − f)/f². Weights grow without bound towards the horizon (a pixel 1 px
+//! below it covers square metres), which is why the radial bins stop at `max_range_m`.
 
 use thiserror::Error;
 
@@ -176,8 +177,8 @@ impl OmniLut {
                 }
                 if fl == flags::IN_MIRROR {
                     fl |= flags::FLOOR;
-                    // rho > 0 here: the body mask radius is ≥ 0 and f(0) = a0 < 0, but a
-                    // zero body mask leaves the centre pixel; its range is 0 and area 0.
+                    // With a zero body mask the centre pixel (ρ = 0) is floor: range 0, and
+                    // area 0 since R·R′/ρ has no finite value to evaluate there.
                     let scale = height_m / -f;
                     let p = rig.robot_from_camera(qx * scale, qy * scale);
                     let range = rho * scale;
