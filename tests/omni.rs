@@ -496,7 +496,12 @@ fn birds_eye_shows_metric_range() {
         })
         .collect();
     let p = BirdsEyeParams::default();
+    let t0 = Instant::now();
     let remap = Remap::birds_eye(&rig, &p).unwrap();
+    eprintln!(
+        "Remap::birds_eye 500×500: {:.1} ms",
+        t0.elapsed().as_secs_f64() * 1e3
+    );
     assert_eq!((remap.dst_width_px(), remap.dst_height_px()), (500, 500));
     let mut dst = vec![0u8; 500 * 500];
     remap.remap_into(&src, &mut dst).unwrap();
@@ -542,7 +547,12 @@ fn panorama_columns_are_azimuth_rows_are_elevation() {
         }
     }
     let p = PanoramaParams::default();
+    let t0 = Instant::now();
     let remap = Remap::panorama(&rig, &p).unwrap();
+    eprintln!(
+        "Remap::panorama 720×150: {:.1} ms",
+        t0.elapsed().as_secs_f64() * 1e3
+    );
     let (pw, ph) = (remap.dst_width_px(), remap.dst_height_px());
     let mut dst = vec![0u8; pw * ph * 2];
     remap.remap_into(&src, &mut dst).unwrap();
