@@ -9,8 +9,7 @@
 
 pub mod clock;
 pub mod control;
-pub mod robot_io;
-pub mod run;
+// robot_io and run join when the ARCOS driver lands (same session).
 pub mod slot;
 
 use crate::config::Limits;
