@@ -3,3 +3,7 @@
 //! and the lockstep episode harness. Everything is deterministic by seed.
 
 pub mod body;
+pub mod kinematics;
+pub mod robot;
+pub mod sonar;
+pub mod world;
