@@ -29,11 +29,11 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
         }
         let world = World::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert!(
-            !world.starts.is_empty(),
+            !world.starts().is_empty(),
             "{}: no start pose",
             path.display()
         );
-        for s in &world.starts {
+        for s in world.starts() {
             let c = world.footprint_clearance_m(&s.pose);
             assert!(
                 c >= 0.3,
@@ -78,10 +78,11 @@ fn shipped_toml_worlds_have_the_described_layout() {
     }
     // 20 m long: 1.5 m to the west end, 18.5 m to the east end (box at x 12.8 is off-axis).
     assert!((office.raycast(Vec2::new(1.5, 0.5), 0.0, 50.0).unwrap() - 18.5).abs() < 1e-12);
-    assert_eq!(office.boxes.len(), 7);
-    assert_eq!(office.floor.regions.len(), 3);
+    assert_eq!(office.boxes().len(), 7);
+    assert_eq!(office.floor().regions.len(), 3);
     let room = load("cluttered_room.toml");
-    assert_eq!(room.boxes.len(), 9);
+    assert_eq!(room.boxes().len(), 9);
+    // Box 1 (centre x 2.5, 0.6 m wide) shows its west face at x = 2.2.
     assert!((room.raycast(Vec2::new(0.5, 2.0), 0.0, 50.0).unwrap() - 1.7).abs() < 1e-12);
     let corridor = load("corridor_straight.toml");
     let up = corridor
@@ -96,17 +97,17 @@ fn shipped_toml_worlds_have_the_described_layout() {
 #[test]
 fn office_map_import_yields_its_walls_boxes_goals_and_markers() {
     let w = load("office.map");
-    assert_eq!(w.walls.len(), 6);
-    assert_eq!(w.boxes.len(), 2);
-    assert_eq!(w.goals.len(), 2);
-    assert_eq!(w.markers.len(), 2);
+    assert_eq!(w.walls().len(), 6);
+    assert_eq!(w.boxes().len(), 2);
+    assert_eq!(w.goals().len(), 2);
+    assert_eq!(w.markers().len(), 2);
     let home = w.start("home").unwrap();
     assert!((home.x_m - 1.5).abs() < 1e-12 && (home.y_m - 3.0).abs() < 1e-12);
-    let b = &w.boxes[0];
+    let b = &w.boxes()[0];
     assert!((b.centre - Vec2::new(3.0, 1.5)).norm() < 1e-12);
     assert!((b.size_x_m - 0.6).abs() < 1e-12 && (b.size_y_m - 0.6).abs() < 1e-12);
     // Goal "dock" at (8.5, 1.5) facing +x: red 0.5 m to its left (+y), green to its right.
-    let dock = w.markers.iter().find(|m| m.name == "dock").unwrap();
+    let dock = w.markers().iter().find(|m| m.name == "dock").unwrap();
     assert!(
         (dock.red - Vec2::new(8.5, 2.0)).norm() < 1e-12
             && (dock.green - Vec2::new(8.5, 1.0)).norm() < 1e-12
@@ -114,12 +115,12 @@ fn office_map_import_yields_its_walls_boxes_goals_and_markers() {
     // GoalWithHeading "window" at (7.5, 3.0) facing −x: its left is −y.
     let win = w.goal("window").unwrap();
     assert!((win.heading_rad.abs() - std::f64::consts::PI).abs() < 1e-12);
-    let m = w.markers.iter().find(|m| m.name == "window").unwrap();
+    let m = w.markers().iter().find(|m| m.name == "window").unwrap();
     assert!(
         (m.red - Vec2::new(7.5, 2.5)).norm() < 1e-9
             && (m.green - Vec2::new(7.5, 3.5)).norm() < 1e-9
     );
-    assert_eq!(w.bounds.max, Vec2::new(10.0, 6.0));
+    assert_eq!(w.bounds().max, Vec2::new(10.0, 6.0));
 }
 
 #[test]
@@ -210,7 +211,7 @@ fn expected_echo(world: &World, pose: &Pose2, index: usize) -> f64 {
 #[test]
 fn sonar_in_the_office_matches_ray_casts_within_the_noise() {
     let world = load("office.toml");
-    let mut poses: Vec<Pose2> = world.starts.iter().map(|s| s.pose).collect();
+    let mut poses: Vec<Pose2> = world.starts().iter().map(|s| s.pose).collect();
     poses.extend([
         Pose2::new(12.0, 0.3, 0.2),
         Pose2::new(4.5, 0.0, 1.4),

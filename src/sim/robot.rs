@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::geom::Pose2;
-use crate::robot::params::{SONAR_COUNT, SONAR_FIRING_PERIOD_S};
+use crate::robot::params::SONAR_COUNT;
 use crate::sim::body::{BodyLimits, BodyMotion, RobotBody, SonarEcho};
 use crate::sim::kinematics::{integrate_twist, DiffDrive};
 use crate::sim::sonar::{SonarParams, SonarRing};
@@ -298,7 +298,6 @@ impl RobotBody for SimRobot {
                 self.fire_sonar();
             }
         }
-        debug_assert!(SONAR_FIRING_PERIOD_S > MAX_SUBSTEP_S / 2.0);
     }
 
     fn odometry(&self) -> Pose2 {

@@ -166,15 +166,16 @@ impl Edge {
 
 /// A complete simulation world.
 #[derive(Debug, Clone)]
+/// Fields are read through accessors: the obstacle edges are derived from them once.
 pub struct World {
-    pub name: String,
-    pub walls: Vec<Wall>,
-    pub boxes: Vec<BoxObstacle>,
-    pub floor: Floor,
-    pub markers: Vec<MarkerPair>,
-    pub starts: Vec<NamedPose>,
-    pub goals: Vec<NamedPose>,
-    pub bounds: Bounds,
+    name: String,
+    walls: Vec<Wall>,
+    boxes: Vec<BoxObstacle>,
+    floor: Floor,
+    markers: Vec<MarkerPair>,
+    starts: Vec<NamedPose>,
+    goals: Vec<NamedPose>,
+    bounds: Bounds,
     edges: Vec<Edge>,
     /// Bounding boxes of `boxes`, same order, for the containment tests.
     box_aabbs: Vec<(Vec2, Vec2)>,
@@ -275,6 +276,32 @@ impl World {
     /// Parses an ARIA/MobileSim `.map` file (see `worlds/README.md` for what is imported).
     pub fn from_map_str(text: &str, path: &str, default_name: &str) -> Result<World, WorldError> {
         parse_map(text, path, default_name)
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    pub fn walls(&self) -> &[Wall] {
+        &self.walls
+    }
+    pub fn boxes(&self) -> &[BoxObstacle] {
+        &self.boxes
+    }
+    pub fn floor(&self) -> &Floor {
+        &self.floor
+    }
+    /// Homing marker pairs.
+    pub fn markers(&self) -> &[MarkerPair] {
+        &self.markers
+    }
+    pub fn starts(&self) -> &[NamedPose] {
+        &self.starts
+    }
+    pub fn goals(&self) -> &[NamedPose] {
+        &self.goals
+    }
+    pub fn bounds(&self) -> Bounds {
+        self.bounds
     }
 
     /// The start pose called `name`.
@@ -1219,27 +1246,28 @@ mod tests {
             Cairn: Crate 0 2000 0.0 \"\" ICON \"c\"\n\
             LINES\n0 0 4000 0\n0 0 0 0\nDATA\n10 10\n";
         let w = World::from_map_str(text, "t.map", "t").unwrap();
-        assert_eq!(w.walls.len(), 1);
-        assert_eq!(w.walls[0].b, Vec2::new(4.0, 0.0));
-        assert_eq!(w.boxes.len(), 2);
+        assert_eq!(w.walls().len(), 1);
+        assert_eq!(w.walls()[0].b, Vec2::new(4.0, 0.0));
+        assert_eq!(w.boxes().len(), 2);
         assert!(
-            (w.boxes[0].size_x_m - 0.4).abs() < 1e-12 && (w.boxes[0].size_y_m - 0.6).abs() < 1e-12
+            (w.boxes()[0].size_x_m - 0.4).abs() < 1e-12
+                && (w.boxes()[0].size_y_m - 0.6).abs() < 1e-12
         );
-        assert_eq!(w.boxes[1].size_x_m, DEFAULT_BOX_SIZE_M);
+        assert_eq!(w.boxes()[1].size_x_m, DEFAULT_BOX_SIZE_M);
         let home = w.start("dock").unwrap();
         assert!(
             (home.x_m - 0.5).abs() < 1e-12
                 && (home.heading_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12
         );
         // Goal facing +y: left is −x, so red at x = 3 − 0.5, green at x = 3 + 0.5.
-        let m = &w.markers[0];
+        let m = &w.markers()[0];
         assert!((m.red - Vec2::new(2.5, 1.0)).norm() < 1e-12, "{:?}", m.red);
         assert!(
             (m.green - Vec2::new(3.5, 1.0)).norm() < 1e-12,
             "{:?}",
             m.green
         );
-        assert_eq!(w.bounds.max, Vec2::new(5.0, 3.0));
+        assert_eq!(w.bounds().max, Vec2::new(5.0, 3.0));
         let e = World::from_map_str("2D-Map\nLINES\n0 0 x 1\n", "t.map", "t").unwrap_err();
         assert!(e.to_string().contains("line 3"), "{e}");
     }
