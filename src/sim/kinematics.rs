@@ -255,9 +255,10 @@ mod tests {
         d.step(0.01);
         assert!((d.twist().0 - 0.6).abs() < 1e-12);
         // Reversing to −0.3 decelerates 0.6 → 0, then accelerates 0 → −0.3.
-        let mut limits = BodyLimits::default();
-        limits.decel_m_s2 = 0.6;
-        d.set_limits(limits);
+        d.set_limits(BodyLimits {
+            decel_m_s2: 0.6,
+            ..Default::default()
+        });
         d.command(BodyMotion::Twist {
             v_m_s: -0.3,
             w_rad_s: 1.0,

@@ -208,8 +208,7 @@ mod tests {
         };
         let ring = SonarRing::new(params, 1);
         let pose = Pose2::new(0.5, 0.2, 0.1);
-        for i in 0..8 {
-            let m = SONAR_MOUNTS[i];
+        for (i, m) in SONAR_MOUNTS.iter().enumerate().take(8) {
             let o = pose.transform_point(m.position());
             let a = pose.heading_rad + m.heading_rad();
             let expect = (3.0 - o.x) / a.cos();
