@@ -3,6 +3,7 @@
 //! and the lockstep episode harness. Everything is deterministic by seed.
 
 pub mod body;
+mod edge_grid;
 pub mod kinematics;
 pub mod robot;
 pub mod sonar;

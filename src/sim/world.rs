@@ -14,6 +14,9 @@ use serde::Deserialize;
 
 use crate::geom::{Pose2, Vec2};
 use crate::robot::params::footprint_corners;
+use crate::sim::edge_grid::{Edge, EdgeGrid};
+
+pub use crate::sim::edge_grid::point_segment_distance;
 
 /// An sRGB colour, 0–255 per channel.
 pub type Rgb = [u8; 3];
@@ -144,26 +147,6 @@ pub enum WorldError {
     Extension { path: String },
 }
 
-/// One obstacle edge with its bounding box, precomputed for the queries.
-#[derive(Debug, Clone, Copy)]
-struct Edge {
-    a: Vec2,
-    b: Vec2,
-    lo: Vec2,
-    hi: Vec2,
-}
-
-impl Edge {
-    fn new(a: Vec2, b: Vec2) -> Self {
-        Self {
-            a,
-            b,
-            lo: Vec2::new(a.x.min(b.x), a.y.min(b.y)),
-            hi: Vec2::new(a.x.max(b.x), a.y.max(b.y)),
-        }
-    }
-}
-
 /// A complete simulation world.
 #[derive(Debug, Clone)]
 /// Fields are read through accessors: the obstacle edges are derived from them once.
@@ -176,7 +159,7 @@ pub struct World {
     starts: Vec<NamedPose>,
     goals: Vec<NamedPose>,
     bounds: Bounds,
-    edges: Vec<Edge>,
+    grid: EdgeGrid,
     /// Bounding boxes of `boxes`, same order, for the containment tests.
     box_aabbs: Vec<(Vec2, Vec2)>,
 }
@@ -239,7 +222,7 @@ impl World {
             starts,
             goals,
             bounds,
-            edges,
+            grid: EdgeGrid::new(edges),
             box_aabbs,
         }
     }
@@ -316,57 +299,23 @@ impl World {
 
     /// Number of obstacle edges (walls plus four per box).
     pub fn edge_count(&self) -> usize {
-        self.edges.len()
+        self.grid.len()
     }
 
     /// Distance along the ray from `origin` with direction `dir_rad` to the first wall or
     /// box edge within `max_range_m`, or `None`.
     pub fn raycast(&self, origin: Vec2, dir_rad: f64, max_range_m: f64) -> Option<f64> {
         let (s, c) = dir_rad.sin_cos();
-        let d = Vec2::new(c, s);
-        let end = origin + d * max_range_m;
-        let (rlo, rhi) = (
-            Vec2::new(origin.x.min(end.x), origin.y.min(end.y)),
-            Vec2::new(origin.x.max(end.x), origin.y.max(end.y)),
-        );
-        let mut best = max_range_m;
-        let mut hit = false;
-        for e in &self.edges {
-            if e.hi.x < rlo.x || e.lo.x > rhi.x || e.hi.y < rlo.y || e.lo.y > rhi.y {
-                continue;
-            }
-            let seg = e.b - e.a;
-            let denom = d.cross(seg);
-            // Parallel rays never hit a segment's face; 1e-12 is far below any real angle.
-            if denom.abs() < 1e-12 {
-                continue;
-            }
-            let ao = e.a - origin;
-            let t = ao.cross(seg) / denom;
-            let u = ao.cross(d) / denom;
-            if t >= 0.0 && t <= best && (0.0..=1.0).contains(&u) {
-                best = t;
-                hit = true;
-            }
-        }
-        hit.then_some(best)
+        self.grid.raycast(origin, Vec2::new(c, s), max_range_m)
     }
 
     /// Distance from `p` to the nearest obstacle edge; 0 inside a box.
     pub fn distance_to_obstacle_m(&self, p: Vec2) -> f64 {
-        for (b, (lo, hi)) in self.boxes.iter().zip(&self.box_aabbs) {
-            if p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y && b.contains(p) {
-                return 0.0;
-            }
+        if self.box_holds(p, p, p) {
+            return 0.0;
         }
-        let mut best = f64::INFINITY;
-        for e in &self.edges {
-            if aabb_point_distance(e.lo, e.hi, p) >= best {
-                continue;
-            }
-            best = best.min(point_segment_distance(p, e.a, e.b));
-        }
-        best
+        self.grid
+            .nearest(p, p, |e| point_segment_distance(p, e.a, e.b))
     }
 
     /// Whether the P3-DX footprint rectangle at `pose` touches or overlaps any obstacle.
@@ -384,46 +333,41 @@ impl World {
         if self.polygon_intersects(&fp, lo, hi) {
             return 0.0;
         }
-        let mut best = f64::INFINITY;
-        for e in &self.edges {
-            if aabb_aabb_distance(lo, hi, e.lo, e.hi) >= best {
-                continue;
-            }
+        // Disjoint convex polygon and segment: the distance is reached at a vertex of one.
+        self.grid.nearest(lo, hi, |e| {
+            let mut best = f64::INFINITY;
             for i in 0..4 {
                 let (p, q) = (fp[i], fp[(i + 1) % 4]);
                 best = best.min(point_segment_distance(e.a, p, q));
                 best = best.min(point_segment_distance(e.b, p, q));
                 best = best.min(point_segment_distance(p, e.a, e.b));
             }
-        }
-        best
+            best
+        })
     }
 
     fn polygon_intersects(&self, poly: &[Vec2; 4], lo: Vec2, hi: Vec2) -> bool {
-        for e in &self.edges {
+        let crosses = self.grid.any_near(lo, hi, |e| {
             if e.hi.x < lo.x || e.lo.x > hi.x || e.hi.y < lo.y || e.lo.y > hi.y {
-                continue;
+                return false;
             }
             // An edge inside the polygon crosses none of its sides: test an endpoint too.
-            if convex_contains(poly, e.a) {
-                return true;
-            }
-            for i in 0..4 {
-                if segments_intersect(poly[i], poly[(i + 1) % 4], e.a, e.b) {
-                    return true;
-                }
-            }
-        }
-        // The polygon entirely inside a box crosses no edge.
+            convex_contains(poly, e.a)
+                || (0..4).any(|i| segments_intersect(poly[i], poly[(i + 1) % 4], e.a, e.b))
+        });
+        // A polygon entirely inside a box crosses no edge.
+        crosses || self.box_holds(lo, hi, poly[0])
+    }
+
+    /// Whether a box whose bounding box holds `lo`–`hi` contains the point `p` (a convex
+    /// shape inside that bounding box is inside the box when one of its vertices is and no
+    /// edge crosses it).
+    fn box_holds(&self, lo: Vec2, hi: Vec2, p: Vec2) -> bool {
         self.boxes
             .iter()
             .zip(&self.box_aabbs)
             .any(|(b, (blo, bhi))| {
-                lo.x >= blo.x
-                    && hi.x <= bhi.x
-                    && lo.y >= blo.y
-                    && hi.y <= bhi.y
-                    && b.contains(poly[0])
+                lo.x >= blo.x && hi.x <= bhi.x && lo.y >= blo.y && hi.y <= bhi.y && b.contains(p)
             })
     }
 }
@@ -441,30 +385,6 @@ fn aabb_of(pts: &[Vec2; 4]) -> (Vec2, Vec2) {
         hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
     }
     (lo, hi)
-}
-
-fn aabb_point_distance(lo: Vec2, hi: Vec2, p: Vec2) -> f64 {
-    let dx = (lo.x - p.x).max(0.0).max(p.x - hi.x);
-    let dy = (lo.y - p.y).max(0.0).max(p.y - hi.y);
-    dx.hypot(dy)
-}
-
-fn aabb_aabb_distance(alo: Vec2, ahi: Vec2, blo: Vec2, bhi: Vec2) -> f64 {
-    let dx = (blo.x - ahi.x).max(alo.x - bhi.x).max(0.0);
-    let dy = (blo.y - ahi.y).max(alo.y - bhi.y).max(0.0);
-    dx.hypot(dy)
-}
-
-/// Distance from point `p` to the segment `a`–`b`.
-pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
-    let ab = b - a;
-    let len2 = ab.dot(ab);
-    let t = if len2 > 0.0 {
-        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p - (a + ab * t)).norm()
 }
 
 /// Whether closed segments `p1`–`p2` and `q1`–`q2` share a point (touching counts).
