@@ -124,6 +124,43 @@ fn office_map_import_yields_its_walls_boxes_goals_and_markers() {
 }
 
 #[test]
+fn marker_pairs_of_goals_are_centred_and_red_is_on_the_left() {
+    for name in ["office.toml", "cluttered_room.toml", "office.map"] {
+        let w = load(name);
+        let mut paired = 0;
+        for m in w.markers() {
+            let Some(goal) = w.goal(&m.name) else {
+                continue;
+            };
+            paired += 1;
+            let mid = (m.red + m.green) * 0.5;
+            // Positions are written with 1 mm resolution in the TOML files.
+            assert!(
+                (mid - goal.position()).norm() < 2e-3,
+                "{name} {}: midpoint {mid:?}",
+                m.name
+            );
+            assert!(
+                ((m.red - m.green).norm() - 1.0).abs() < 2e-3,
+                "{name} {}: spacing",
+                m.name
+            );
+            let left = Vec2::new(-goal.heading_rad.sin(), goal.heading_rad.cos());
+            let forward = Vec2::new(goal.heading_rad.cos(), goal.heading_rad.sin());
+            let red_dir = (m.red - m.green) * (1.0 / (m.red - m.green).norm());
+            // Red lies to the left, the pair across the heading within 0.2°.
+            assert!(
+                red_dir.dot(left) > 0.99999,
+                "{name} {}: red not on the left",
+                m.name
+            );
+            assert!(red_dir.dot(forward).abs() < 0.2f64.to_radians().sin());
+        }
+        assert!(paired >= 1, "{name}: no goal with a marker pair");
+    }
+}
+
+#[test]
 fn bad_world_files_name_file_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.toml");

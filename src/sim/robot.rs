@@ -298,6 +298,8 @@ impl RobotBody for SimRobot {
                 self.fire_sonar();
             }
         }
+        // Absorb the sub-nanosecond remainder so the clock never drifts over many calls.
+        self.time_s = self.time_s.max(t_end);
     }
 
     fn odometry(&self) -> Pose2 {

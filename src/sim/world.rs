@@ -3,9 +3,10 @@
 //!
 //! Worlds come from our TOML format (schema in `worlds/README.md`) or from an ARIA/MobileSim
 //! `.map` file; both are converted to SI units (m, rad) here, at the edge. Every obstacle is
-//! reduced once, at construction, to a flat list of line segments with their axis-aligned
-//! bounding boxes; the queries (`raycast`, `distance_to_obstacle_m`, `footprint_intersects`,
-//! `footprint_clearance_m`) walk that list with bounding-box culling and allocate nothing.
+//! reduced once, at construction, to line segments filed in a uniform grid
+//! (`sim::edge_grid`); the queries (`raycast`, `distance_to_obstacle_m`,
+//! `footprint_intersects`, `footprint_clearance_m`) visit only nearby cells and allocate
+//! nothing.
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -147,9 +148,9 @@ pub enum WorldError {
     Extension { path: String },
 }
 
-/// A complete simulation world.
+/// A complete simulation world. Fields are read through accessors because the obstacle
+/// grid is derived from them once, at construction.
 #[derive(Debug, Clone)]
-/// Fields are read through accessors: the obstacle edges are derived from them once.
 pub struct World {
     name: String,
     walls: Vec<Wall>,
@@ -164,16 +165,19 @@ pub struct World {
     box_aabbs: Vec<(Vec2, Vec2)>,
 }
 
-/// Default wall height: 1 m is above the 0.5 m sonar plane and tall enough for the camera.
+/// Default wall height: 1 m is taller than the P3-DX with its camera, so a wall hides
+/// everything behind it in the rendered image.
 pub const DEFAULT_WALL_HEIGHT_M: f64 = 1.0;
 pub const DEFAULT_WALL_COLOUR: Rgb = [230, 230, 220];
 /// MobileSim's stock box is 0.5 × 0.5 m; we use that when a `.map` box has no extent.
 pub const DEFAULT_BOX_SIZE_M: f64 = 0.5;
 pub const DEFAULT_BOX_HEIGHT_M: f64 = 0.5;
 pub const DEFAULT_BOX_COLOUR: Rgb = [200, 170, 40];
-/// Homing disc radius: 0.1 m discs are a few pixels wide at 3 m in a 640×480 omni image.
+/// Homing disc radius. The thesis fixes the spacing (1 m), not the disc size; 0.2 m
+/// across keeps a disc several pixels wide in the omni image at the 2–3 m homing range.
 pub const DEFAULT_MARKER_RADIUS_M: f64 = 0.1;
-/// Distance between the red and the green disc of a pair created for a `.map` goal.
+/// Distance between the red and the green disc of a pair created for a `.map` goal: the
+/// thesis places its two homing markers 1 m apart, the goal at their midpoint (§6.1).
 pub const GOAL_MARKER_SPACING_M: f64 = 1.0;
 
 impl World {
@@ -1127,6 +1131,66 @@ mod tests {
         // Beside it, the clearance is the lateral gap: 0.5 − 0.025 − WIDTH/2.
         let c = w.footprint_clearance_m(&Pose2::new(2.0, 0.5, 0.0));
         assert!((c - (0.5 - 0.025 - WIDTH_M / 2.0)).abs() < 1e-12, "{c}");
+    }
+
+    #[test]
+    fn footprint_queries_agree_with_an_exhaustive_scan() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let boxes: Vec<BoxObstacle> = (0..25)
+            .map(|_| BoxObstacle {
+                centre: Vec2::new(rng.random_range(-4.0..4.0), rng.random_range(-4.0..4.0)),
+                size_x_m: rng.random_range(0.05..1.2),
+                size_y_m: rng.random_range(0.05..1.2),
+                heading_rad: rng.random_range(-3.0..3.0),
+                height_m: 0.5,
+                colour: [0; 3],
+            })
+            .collect();
+        let w = square_room(5.0, boxes);
+        // All obstacle edges, independently of the grid.
+        let mut edges: Vec<(Vec2, Vec2)> = w.walls().iter().map(|x| (x.a, x.b)).collect();
+        for b in w.boxes() {
+            let c = b.corners();
+            edges.extend((0..4).map(|i| (c[i], c[(i + 1) % 4])));
+        }
+        let (mut hits, mut free) = (0, 0);
+        for _ in 0..2000 {
+            let pose = Pose2::new(
+                rng.random_range(-5.5..5.5),
+                rng.random_range(-5.5..5.5),
+                rng.random_range(-3.2..3.2),
+            );
+            let fp = footprint_at(&pose);
+            let crosses = edges.iter().any(|&(a, b)| {
+                convex_contains(&fp, a)
+                    || (0..4).any(|i| segments_intersect(fp[i], fp[(i + 1) % 4], a, b))
+            });
+            let inside = w.boxes().iter().any(|b| fp.iter().all(|&p| b.contains(p)));
+            assert_eq!(w.footprint_intersects(&pose), crosses || inside, "{pose:?}");
+            if crosses || inside {
+                hits += 1;
+                assert_eq!(w.footprint_clearance_m(&pose), 0.0);
+                continue;
+            }
+            free += 1;
+            let brute = edges
+                .iter()
+                .map(|&(a, b)| {
+                    (0..4)
+                        .map(|i| {
+                            let (p, q) = (fp[i], fp[(i + 1) % 4]);
+                            point_segment_distance(a, p, q)
+                                .min(point_segment_distance(b, p, q))
+                                .min(point_segment_distance(p, a, b))
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(w.footprint_clearance_m(&pose), brute, "{pose:?}");
+        }
+        // Both branches were exercised.
+        assert!(hits > 100 && free > 100, "{hits} {free}");
     }
 
     #[test]
