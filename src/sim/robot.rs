@@ -425,6 +425,29 @@ mod tests {
     }
 
     #[test]
+    fn encoder_noise_perturbs_odometry_by_about_its_fraction() {
+        let params = SimParams {
+            encoder_noise_frac: 0.01,
+            ..Default::default()
+        };
+        let mut r = SimRobot::new(box_room(), Pose2::default(), params, 9);
+        r.command(BodyMotion::Twist {
+            v_m_s: 0.3,
+            w_rad_s: 0.0,
+        });
+        r.advance(3.0);
+        // Independent 1 % errors on 300 sub-steps of up to 3 mm: σ = 1 % · √(Σ dᵢ²)
+        // ≈ 1 % · 3 mm · √200 ≈ 0.4 mm, so 5 mm is a bound of more than 10σ.
+        let (odo, truth) = (r.odometry(), r.pose());
+        assert!((odo.x_m - truth.x_m).abs() < 5e-3, "{odo:?} vs {truth:?}");
+        assert!(odo.x_m != truth.x_m, "noise must change the reading");
+        assert!(
+            odo.heading_rad.abs() < 1e-12,
+            "no rotation, so no rotation error"
+        );
+    }
+
+    #[test]
     fn pushing_a_wall_stalls_and_counts_one_collision() {
         let mut r = SimRobot::new(
             box_room(),
