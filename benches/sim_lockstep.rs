@@ -23,7 +23,7 @@ fn bench(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = Config::load(&root.join("models/wander.toml")).expect("shipped config");
     let world = Arc::new(World::load(root.join("worlds/office.toml")).expect("office world"));
-    let start = world.starts[0].pose;
+    let start = world.starts()[0].pose;
     let mut g = c.benchmark_group("lockstep");
     g.throughput(Throughput::Elements(SIM_SECONDS as u64));
     g.sample_size(20);

@@ -21,7 +21,7 @@ fn root() -> &'static Path {
 /// A free pose (≥ 0.3 m clearance) facing the nearest obstacle, which lies within
 /// `reach_m` so a straight drive at full speed reaches it.
 fn pose_facing_obstacle(world: &World, rng: &mut ChaCha8Rng, reach_m: f64) -> Pose2 {
-    let b = &world.bounds;
+    let b = world.bounds();
     loop {
         let p = Pose2::new(rng.random_range(b.min.x..b.max.x), rng.random_range(b.min.y..b.max.y), 0.0);
         if world.footprint_clearance_m(&p) < 0.3 {

@@ -77,7 +77,7 @@ fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim
     let world = Arc::new(World::load(world_path).with_context(|| format!("loading world {}", world_path.display()))?);
     let start = match &config.sim.start {
         Some(name) => world.start(name).with_context(|| format!("sim.start = {name:?}: the world has no start pose of that name"))?,
-        None => world.starts.first().map(|s| s.pose).context("the world has no start pose")?,
+        None => world.starts().first().map(|s| s.pose).context("the world has no start pose")?,
     };
     let params = SimParams { limits: super::body_limits(&config.limits), ..SimParams::default() };
     let body = Arc::new(Mutex::new(SimRobot::new(world.clone(), start, params, config.sim.seed)));
@@ -214,7 +214,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         behavior: config.name.clone(),
         robot: endpoint_text.clone(),
         robot_identity: identity,
-        world: world.as_ref().map(|w| w.name.clone()),
+        world: world.as_ref().map(|w| w.name().to_string()),
         duration_s,
         distance_m,
         min_clearance_m,
@@ -236,8 +236,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
 pub fn world_plot(world: &World, title: String) -> TrajectoryPlot {
     TrajectoryPlot {
         title,
-        walls: world.walls.iter().map(|w| (w.a, w.b)).collect(),
-        boxes: world.boxes.iter().map(|b| b.corners().to_vec()).collect(),
+        walls: world.walls().iter().map(|w| (w.a, w.b)).collect(),
+        boxes: world.boxes().iter().map(|b| b.corners().to_vec()).collect(),
         ..Default::default()
     }
 }

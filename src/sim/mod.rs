@@ -3,6 +3,7 @@
 //! and the lockstep episode harness. Everything is deterministic by seed.
 
 pub mod body;
+pub mod lockstep;
 mod edge_grid;
 pub mod kinematics;
 pub mod robot;
