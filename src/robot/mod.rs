@@ -5,3 +5,4 @@
 //! connection driver sit on top of it.
 
 pub mod params;
+pub mod packet;
