@@ -6,3 +6,4 @@
 
 pub mod params;
 pub mod packet;
+pub mod command;
