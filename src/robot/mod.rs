@@ -7,3 +7,4 @@
 pub mod params;
 pub mod packet;
 pub mod command;
+pub mod sip;

@@ -67,6 +67,13 @@ impl Packet {
         })
     }
 
+    /// A packet with no arguments; infallible.
+    pub fn empty(id: u8) -> Self {
+        let mut body = [0u8; 255];
+        body[0] = id;
+        Self { body, len: 1 }
+    }
+
     /// Builds a packet from a body (ID followed by arguments); `None` if empty or too long.
     fn from_body(body_bytes: &[u8]) -> Option<Self> {
         let (&id, args) = body_bytes.split_first()?;
