@@ -4,7 +4,10 @@
 //! layer (packets, commands, SIP, CONFIG) never does I/O; the transports and the
 //! connection driver sit on top of it.
 
-pub mod params;
-pub mod packet;
 pub mod command;
+pub mod config_packet;
+pub mod odometry;
+pub mod packet;
+pub mod params;
 pub mod sip;
+pub mod sync;

@@ -21,7 +21,11 @@ impl SonarMount {
 }
 
 const fn mount(x_mm: f64, y_mm: f64, heading_deg: f64) -> SonarMount {
-    SonarMount { x_m: x_mm / 1000.0, y_m: y_mm / 1000.0, heading_deg }
+    SonarMount {
+        x_m: x_mm / 1000.0,
+        y_m: y_mm / 1000.0,
+        heading_deg,
+    }
 }
 
 /// The 16 sonars of the P3-DX (front ring 0–7, rear ring 8–15), +x forward, +y left.
