@@ -6,8 +6,11 @@
 
 pub mod command;
 pub mod config_packet;
+pub mod driver;
+pub mod link;
 pub mod odometry;
 pub mod packet;
 pub mod params;
 pub mod sip;
 pub mod sync;
+pub mod transport;
