@@ -3,3 +3,4 @@
 //! and the lockstep episode harness. Everything is deterministic by seed.
 
 pub mod body;
+pub mod emulator;
