@@ -1,1 +1,2 @@
 //! Integration tests: one test binary, one module per area.
+mod robot;

@@ -188,12 +188,12 @@ impl<B: RobotBody + 'static> Emulator<B> {
     /// Creates a pty pair and serves its master on a new thread. Creating pty pairs is not
     /// thread-safe in `serialport`; callers that create several must serialise the calls.
     pub fn spawn_pty(self) -> io::Result<PtyEmulator> {
-        let (master, mut slave) = TTYPort::pair().map_err(io::Error::from)?;
+        let (master, slave) = TTYPort::pair().map_err(io::Error::from)?;
         let slave_path = slave
             .name()
             .ok_or_else(|| io::Error::new(io::ErrorKind::NotFound, "pty slave has no name"))?;
-        // Clients reopen the slave by path on reconnect; they must not be locked out.
-        slave.set_exclusive(false).map_err(io::Error::from)?;
+        // `pair()` neither sets TIOCEXCL nor takes a flock on the slave, so clients can open
+        // (and on reconnect reopen) it by path exclusively while this descriptor stays open.
         let handle = self.handle();
         let join = std::thread::Builder::new()
             .name("arcos-emulator".into())
