@@ -229,6 +229,22 @@ fn pty_sync_drive_sonar_and_sip_rate() {
     );
     assert!(dth > 0.5, "robot should have turned ~0.7 rad, turned {dth}");
 
+    // Keep-alive: after the handshake the client never stayed silent for more than 500 ms
+    // (PULSE after 400 ms idle), although the test sent nothing for over 2 s.
+    let timed = emu.handle.command_log_timed();
+    let open_at = timed.iter().position(|(_, c)| *c == Command::Open).unwrap();
+    let gaps: Vec<Duration> = timed[open_at..]
+        .windows(2)
+        .map(|w| w[1].0.duration_since(w[0].0))
+        .collect();
+    let max_gap = gaps.iter().max().copied().unwrap_or_default();
+    assert!(
+        max_gap <= Duration::from_millis(500),
+        "client silent for {max_gap:?}"
+    );
+    let pulses = timed.iter().filter(|(_, c)| *c == Command::Pulse).count();
+    assert!(pulses >= 4, "{pulses} keep-alive PULSEs in ~2.3 s of idle");
+
     driver.close().unwrap();
     std::thread::sleep(Duration::from_millis(200));
     assert_eq!(
@@ -432,4 +448,104 @@ fn connect_fails_cleanly_without_robot() {
         .port();
     let endpoint = RobotEndpoint::parse(&format!("tcp:127.0.0.1:{port}")).unwrap();
     assert!(RobotDriver::connect(endpoint, DriverOptions::default()).is_err());
+}
+
+/// Polls until a SIP satisfying `pred` arrives (or 2 s pass).
+fn wait_sip(driver: &mut RobotDriver, pred: impl Fn(&Sip) -> bool) -> Option<Sip> {
+    let end = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < end {
+        if let DriverEvent::Sip(s) = driver.poll(Duration::from_millis(50)) {
+            if pred(&s) {
+                return Some(s);
+            }
+        }
+    }
+    None
+}
+
+#[test]
+fn tcp_limits_seto_estop_and_disabled_motors() {
+    let body = Arc::new(Mutex::new(FakeBody::new()));
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
+    let handle = emulator.handle();
+    let server = std::thread::spawn(move || emulator.serve_tcp(listener));
+    let endpoint = RobotEndpoint::parse(&format!("tcp:127.0.0.1:{port}")).unwrap();
+    let mut opts = DriverOptions::default();
+    // HOSTBAUD is a no-op on TCP but must still be sent and leave the link working.
+    opts.link.host_baud = Some(38400);
+    let mut driver = RobotDriver::connect(endpoint, opts).expect("tcp connect");
+    assert!(handle.command_log().contains(&Command::HostBaud(2)));
+
+    // Limit setters: SETA/SETRA positive = acceleration, negative = deceleration.
+    for c in [
+        Command::SetV(800),
+        Command::SetRv(120),
+        Command::SetA(400),
+        Command::SetA(-250),
+        Command::SetRa(90),
+        Command::SetRa(-45),
+    ] {
+        driver.send(&c).unwrap();
+    }
+    wait_sip(&mut driver, |_| true).expect("SIP");
+    let l = body.lock().unwrap().limits;
+    let want = [
+        0.8,
+        120f64.to_radians(),
+        0.4,
+        0.25,
+        90f64.to_radians(),
+        45f64.to_radians(),
+    ];
+    let got = [
+        l.max_v_m_s,
+        l.max_w_rad_s,
+        l.accel_m_s2,
+        l.decel_m_s2,
+        l.rot_accel_rad_s2,
+        l.rot_decel_rad_s2,
+    ];
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-12, "limits {l:?}");
+    }
+
+    // Drive 0.5 m/s for a while, then SETO: the next SIPs report positions near the origin.
+    driver.send_motion(500, 0).unwrap();
+    let far = wait_sip(&mut driver, |s| s.x_raw > 200).expect("robot moved");
+    assert!(far.moving);
+    driver.send(&Command::SetO).unwrap();
+    // After SETO x restarts near 0 (at most about one SIP period of travel, 50 mm).
+    let reset = wait_sip(&mut driver, |s| s.x_raw < 100).expect("SETO reset the odometry");
+    assert!(reset.y_raw < 5 || reset.y_raw > 0x7FFB, "y {}", reset.y_raw);
+
+    // E_STOP stops at once and raises the e-stop flag.
+    driver.send(&Command::EStop).unwrap();
+    let stopped = wait_sip(&mut driver, |s| s.flags.e_stop).expect("e-stop flag");
+    assert_eq!((stopped.left_vel_mm_s, stopped.right_vel_mm_s), (0, 0));
+    assert_eq!(velocities(&body), (0.0, 0.0));
+
+    // Motors disabled: motion commands only set the remembered setpoint; ENABLE applies it.
+    driver.send(&Command::Enable(false)).unwrap();
+    driver.send_motion(100, 10).unwrap();
+    let off = wait_sip(&mut driver, |s| !s.flags.motors_enabled).expect("motors off");
+    assert_eq!((off.left_vel_mm_s, off.right_vel_mm_s), (0, 0));
+    assert_eq!(velocities(&body), (0.0, 0.0));
+    driver.send(&Command::Enable(true)).unwrap();
+    wait_sip(&mut driver, |s| s.flags.motors_enabled && !s.flags.e_stop).expect("motors on");
+    let (v, w) = velocities(&body);
+    assert!(
+        (v - 0.1).abs() < 1e-12 && (w - 10f64.to_radians()).abs() < 1e-12,
+        "v={v} w={w}"
+    );
+
+    // STOP zeroes the motion.
+    driver.send(&Command::Stop).unwrap();
+    wait_sip(&mut driver, |s| !s.moving).expect("stopped");
+    assert_eq!(velocities(&body), (0.0, 0.0));
+
+    driver.close().unwrap();
+    handle.stop();
+    server.join().unwrap().unwrap();
 }

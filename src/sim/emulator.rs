@@ -84,7 +84,7 @@ struct Shared {
     stop: AtomicBool,
     cut: AtomicBool,
     stats: Mutex<EmulatorStats>,
-    log: Mutex<Vec<Command>>,
+    log: Mutex<Vec<(Instant, Command)>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -118,6 +118,13 @@ impl EmulatorHandle {
     }
     /// Every decoded client command so far, in arrival order.
     pub fn command_log(&self) -> Vec<Command> {
+        lock(&self.shared.log)
+            .iter()
+            .map(|(_, c)| c.clone())
+            .collect()
+    }
+    /// The command log with arrival times.
+    pub fn command_log_timed(&self) -> Vec<(Instant, Command)> {
         lock(&self.shared.log).clone()
     }
     fn stopped(&self) -> bool {
@@ -356,7 +363,7 @@ impl<B: RobotBody + 'static> Emulator<B> {
             lock(&self.handle.shared.stats).commands += 1;
             let mut log = lock(&self.handle.shared.log);
             if log.len() < LOG_CAPACITY {
-                log.push(cmd.clone());
+                log.push((s.last_rx, cmd.clone()));
             }
         }
         if let Err(e) = self.execute(s, cmd, t) {
