@@ -338,3 +338,148 @@ impl Link {
         self.send(&Command::Close)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::sip::Sip;
+    use std::collections::VecDeque;
+    use std::sync::{Arc, Mutex};
+
+    /// In-memory robot: echoes SYNCs (if `answers`), optionally sends one SIP first (a robot
+    /// still open from an earlier session) until it sees CLOSE, never answers CONFIG.
+    struct Scripted {
+        answers: bool,
+        still_open: bool,
+        synced: bool,
+        reader: PacketReader,
+        outbox: VecDeque<u8>,
+        log: Arc<Mutex<Vec<Command>>>,
+    }
+
+    impl Transport for Scripted {
+        fn read(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+            if self.still_open && self.outbox.is_empty() {
+                let mut v = Vec::new();
+                Sip::default().to_packet().encode_into(&mut v);
+                self.outbox.extend(v);
+            }
+            if self.outbox.is_empty() {
+                std::thread::sleep(timeout.min(Duration::from_millis(5)));
+                return Ok(0);
+            }
+            let n = buf.len().min(self.outbox.len());
+            for b in buf.iter_mut().take(n) {
+                *b = self.outbox.pop_front().unwrap_or(0);
+            }
+            Ok(n)
+        }
+        fn write_all(&mut self, data: &[u8]) -> io::Result<()> {
+            self.reader.push(data);
+            while let Some(p) = self.reader.pop() {
+                // An open robot reads IDs 0–2 as PULSE/OPEN/CLOSE.
+                let Ok(cmd) = Command::decode(&p, self.synced || self.still_open) else {
+                    continue;
+                };
+                self.log
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .push(cmd.clone());
+                let mut reply = Vec::new();
+                match cmd {
+                    Command::Close => self.still_open = false,
+                    Command::Sync0 | Command::Sync1 if self.answers && !self.still_open => {
+                        Packet::empty(p.id()).encode_into(&mut reply)
+                    }
+                    Command::Sync2 if self.answers && !self.still_open => {
+                        self.synced = true;
+                        RobotIdentity::new("n", "c", "s")
+                            .to_packet()
+                            .map_err(io::Error::other)?
+                            .encode_into(&mut reply)
+                    }
+                    _ => {}
+                }
+                self.outbox.extend(reply);
+            }
+            Ok(())
+        }
+        fn set_baud(&mut self, _baud: u32) -> io::Result<()> {
+            Ok(())
+        }
+        fn describe(&self) -> String {
+            "scripted".into()
+        }
+    }
+
+    fn scripted(answers: bool, still_open: bool) -> (Box<dyn Transport>, Arc<Mutex<Vec<Command>>>) {
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let t = Scripted {
+            answers,
+            still_open,
+            synced: false,
+            reader: PacketReader::new(),
+            outbox: VecDeque::new(),
+            log: log.clone(),
+        };
+        (Box::new(t), log)
+    }
+
+    fn fast() -> LinkOptions {
+        LinkOptions {
+            echo_timeout: Duration::from_millis(20),
+            close_wait: Duration::from_millis(20),
+            config_timeout: Duration::from_millis(30),
+            ..LinkOptions::default()
+        }
+    }
+
+    #[test]
+    fn handshake_order_without_config_reply() {
+        let (t, log) = scripted(true, false);
+        let link = Link::connect(t, &fast()).expect("handshake");
+        assert_eq!(link.identity(), &RobotIdentity::new("n", "c", "s"));
+        assert!(link.config().is_none(), "no CONFIG reply was sent");
+        use Command::*;
+        let want = vec![
+            Sync0,
+            Sync1,
+            Sync2,
+            Open,
+            Config,
+            Vel(0),
+            RVel(0),
+            Enable(true),
+            Sonar(true),
+        ];
+        assert_eq!(*log.lock().unwrap(), want);
+    }
+
+    #[test]
+    fn still_open_robot_gets_close_then_resync() {
+        let (t, log) = scripted(true, true);
+        let link = Link::connect(t, &fast()).expect("handshake");
+        assert_eq!(link.stats().still_open_closes, 1);
+        let log = log.lock().unwrap();
+        use Command::*;
+        // The first SYNC0 reaches an open robot, which reads it as PULSE.
+        assert_eq!(&log[..2], &[Pulse, Close]);
+        assert_eq!(&log[2..5], &[Sync0, Sync1, Sync2]);
+    }
+
+    #[test]
+    fn silent_robot_fails_after_all_rounds() {
+        let (t, log) = scripted(false, false);
+        let opts = fast();
+        match Link::connect(t, &opts) {
+            Err(LinkError::NoSync {
+                stage: 0,
+                rounds: 3,
+            }) => {}
+            Err(e) => panic!("wrong error {e}"),
+            Ok(_) => panic!("a silent robot cannot sync"),
+        }
+        // 3 rounds × 3 tries of SYNC0.
+        assert_eq!(log.lock().unwrap().len(), 9);
+    }
+}
