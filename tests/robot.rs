@@ -549,3 +549,38 @@ fn tcp_limits_seto_estop_and_disabled_motors() {
     handle.stop();
     server.join().unwrap().unwrap();
 }
+
+#[test]
+fn tcp_noisy_line_drops_and_counts_bad_sips() {
+    let body = Arc::new(Mutex::new(FakeBody::new()));
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let opts = EmulatorOptions {
+        corrupt_every_nth_sip: Some(3),
+        ..EmulatorOptions::default()
+    };
+    let emulator = Emulator::new(body.clone(), opts);
+    let handle = emulator.handle();
+    let server = std::thread::spawn(move || emulator.serve_tcp(listener));
+    let endpoint = RobotEndpoint::parse(&format!("tcp:127.0.0.1:{port}")).unwrap();
+    let mut driver = RobotDriver::connect(endpoint, DriverOptions::default()).expect("connect");
+    let before = driver.stats();
+    let sips = collect_sips(&mut driver, Duration::from_millis(1500));
+    let after = driver.stats();
+    let sent = handle.stats().sips_sent;
+    // Every third SIP has a bad checksum: it is dropped and counted, the rest get through
+    // (±1 for SIPs in flight at the window edges), and the link is never declared lost.
+    let dropped = after.packets_dropped - before.packets_dropped;
+    assert!(dropped >= 3, "dropped {dropped}");
+    assert!(
+        (sent / 3).abs_diff(after.packets_dropped) <= 1,
+        "sent {sent}, dropped {}",
+        after.packets_dropped
+    );
+    assert!(sips.len() >= 8, "{} SIPs got through", sips.len());
+    assert!(after.bytes_discarded > before.bytes_discarded);
+    assert_eq!(after.link_losses, 0);
+    driver.close().unwrap();
+    handle.stop();
+    server.join().unwrap().unwrap();
+}

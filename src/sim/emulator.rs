@@ -43,6 +43,8 @@ pub struct EmulatorOptions {
     /// Body integration step; 10 ms keeps the pose error of a 2 m/s robot under 2 cm per step.
     pub step_period: Duration,
     pub watchdog: Duration,
+    /// Fault injection: corrupt the checksum of every n-th SIP (a noisy serial line).
+    pub corrupt_every_nth_sip: Option<u32>,
 }
 
 impl Default for EmulatorOptions {
@@ -53,6 +55,7 @@ impl Default for EmulatorOptions {
             sip_period: Duration::from_secs_f64(SIP_PERIOD_S),
             step_period: Duration::from_millis(10),
             watchdog: Duration::from_secs_f64(WATCHDOG_S),
+            corrupt_every_nth_sip: None,
         }
     }
 }
@@ -306,8 +309,13 @@ impl<B: RobotBody + 'static> Emulator<B> {
                 }
                 let sip = self.build_sip(&mut s);
                 if s.open && !self.handle.is_cut() {
-                    self.write(&mut s, t, &sip.to_packet())?;
-                    lock(&self.handle.shared.stats).sips_sent += 1;
+                    let sent = lock(&self.handle.shared.stats).sips_sent + 1;
+                    let corrupt = self
+                        .opts
+                        .corrupt_every_nth_sip
+                        .is_some_and(|n| n > 0 && sent % u64::from(n) == 0);
+                    self.write_maybe_corrupt(&mut s, t, &sip.to_packet(), corrupt)?;
+                    lock(&self.handle.shared.stats).sips_sent = sent;
                 }
             }
         }
@@ -315,8 +323,23 @@ impl<B: RobotBody + 'static> Emulator<B> {
     }
 
     fn write(&self, s: &mut Session, t: &mut dyn Transport, p: &Packet) -> io::Result<()> {
+        self.write_maybe_corrupt(s, t, p, false)
+    }
+
+    fn write_maybe_corrupt(
+        &self,
+        s: &mut Session,
+        t: &mut dyn Transport,
+        p: &Packet,
+        corrupt: bool,
+    ) -> io::Result<()> {
         s.tx.clear();
         p.encode_into(&mut s.tx);
+        if corrupt {
+            if let Some(last) = s.tx.last_mut() {
+                *last ^= 0x01;
+            }
+        }
         match t.write_all(&s.tx) {
             Ok(()) => Ok(()),
             // A full pty buffer (nobody reading the slave) is not fatal: the bytes are lost,
