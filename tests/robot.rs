@@ -528,7 +528,7 @@ fn tcp_limits_seto_estop_and_disabled_motors() {
 
     // Motors disabled: motion commands only set the remembered setpoint; ENABLE applies it.
     driver.send(&Command::Enable(false)).unwrap();
-    driver.send_motion(100, 10).unwrap();
+    driver.send_twist(0.1, 10f64.to_radians()).unwrap();
     let off = wait_sip(&mut driver, |s| !s.flags.motors_enabled).expect("motors off");
     assert_eq!((off.left_vel_mm_s, off.right_vel_mm_s), (0, 0));
     assert_eq!(velocities(&body), (0.0, 0.0));

@@ -8,7 +8,7 @@
 use thiserror::Error;
 
 use super::packet::{Packet, PacketError, MAX_ARGS_LEN};
-use super::params::VEL2_DIVISOR_MM_S;
+use super::params::{MAX_V_M_S, MAX_W_DEG_S, VEL2_DIVISOR_MM_S};
 
 /// Argument type byte of a non-negative integer.
 pub const ARG_INT_POS: u8 = 0x3B;
@@ -163,6 +163,22 @@ fn read_string(args: &[u8]) -> Option<&[u8]> {
         [ARG_STRING, n, rest @ ..] => Some(&rest[..(*n as usize).min(rest.len())]),
         _ => None,
     }
+}
+
+/// SI twist to the VEL (mm/s) and RVEL (deg/s) wire values, rounded and clamped to the
+/// P3-DX limits (2200 mm/s, 500 deg/s); NaN becomes 0 so a bad input stops the robot.
+pub fn twist_to_wire(v_m_s: f64, w_rad_s: f64) -> (i16, i16) {
+    let clamp = |x: f64, max: f64| {
+        if x.is_nan() {
+            0
+        } else {
+            x.round().clamp(-max, max) as i16
+        }
+    };
+    (
+        clamp(v_m_s * 1000.0, MAX_V_M_S * 1000.0),
+        clamp(w_rad_s.to_degrees(), MAX_W_DEG_S),
+    )
 }
 
 impl Command {
@@ -411,6 +427,14 @@ mod tests {
             let p = Packet::new(pid, &args).unwrap();
             let _ = Command::decode(&p, synced);
         }
+    }
+
+    #[test]
+    fn twist_conversion_rounds_and_clamps() {
+        assert_eq!(twist_to_wire(0.3, 20f64.to_radians()), (300, 20));
+        assert_eq!(twist_to_wire(-0.1004, -0.5f64.to_radians()), (-100, -1));
+        assert_eq!(twist_to_wire(9.0, -100.0), (2200, -500));
+        assert_eq!(twist_to_wire(f64::NAN, f64::INFINITY), (0, 500));
     }
 
     #[test]

@@ -227,6 +227,12 @@ impl RobotDriver {
         self.send(&Command::RVel(w_deg_s))
     }
 
+    /// Sends an SI twist (m/s, rad/s) as VEL + RVEL, rounded and clamped to the P3-DX limits.
+    pub fn send_twist(&mut self, v_m_s: f64, w_rad_s: f64) -> Result<(), DriverError> {
+        let (v_mm_s, w_deg_s) = super::command::twist_to_wire(v_m_s, w_rad_s);
+        self.send_motion(v_mm_s, w_deg_s)
+    }
+
     /// Sends any command; fails while the link is down.
     pub fn send(&mut self, cmd: &Command) -> Result<(), DriverError> {
         let link = self.link.as_mut().ok_or(DriverError::NotConnected)?;
