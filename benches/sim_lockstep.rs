@@ -29,7 +29,15 @@ fn bench(c: &mut Criterion) {
     g.sample_size(20);
     g.bench_function("wander_office_60s_with_safety", |b| {
         b.iter(|| {
-            let mut ls = Lockstep::new(world.clone(), start, limits(&config), Controller::new(&config), Some(config.safety), config.control_period_s(), 1);
+            let mut ls = Lockstep::new(
+                world.clone(),
+                start,
+                limits(&config),
+                Controller::new(&config),
+                Some(config.safety),
+                config.control_period_s(),
+                1,
+            );
             ls.run_for(SIM_SECONDS, |t| {
                 black_box(t);
             });
@@ -38,8 +46,19 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("physics_and_sonar_only_60s", |b| {
         b.iter(|| {
-            let policy = |_: &omnipilot::robot::state::RobotState, _t: f64| Command { v_m_s: 0.0, w_rad_s: 0.3 };
-            let mut ls = Lockstep::new(world.clone(), start, limits(&config), policy, None, config.control_period_s(), 1);
+            let policy = |_: &omnipilot::robot::state::RobotState, _t: f64| Command {
+                v_m_s: 0.0,
+                w_rad_s: 0.3,
+            };
+            let mut ls = Lockstep::new(
+                world.clone(),
+                start,
+                limits(&config),
+                policy,
+                None,
+                config.control_period_s(),
+                1,
+            );
             ls.run_for(SIM_SECONDS, |t| {
                 black_box(t);
             });

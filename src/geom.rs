@@ -62,7 +62,11 @@ pub struct Pose2 {
 
 impl Pose2 {
     pub fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
-        Self { x_m, y_m, heading_rad: wrap_angle(heading_rad) }
+        Self {
+            x_m,
+            y_m,
+            heading_rad: wrap_angle(heading_rad),
+        }
     }
     pub fn position(&self) -> Vec2 {
         Vec2::new(self.x_m, self.y_m)

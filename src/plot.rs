@@ -24,7 +24,12 @@ pub struct TrajectoryPlot {
 
 impl TrajectoryPlot {
     fn bounds(&self) -> (f64, f64, f64, f64) {
-        let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let mut b = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         let mut add = |p: &Vec2| {
             b.0 = b.0.min(p.x);
             b.1 = b.1.max(p.x);
@@ -48,7 +53,9 @@ impl TrajectoryPlot {
     /// Writes the plot as SVG, with equal scales on both axes.
     pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
         let (x0, x1, y0, y1) = self.bounds();
-        let scale_px_per_m = (1000.0 / (x1 - x0)).min(800.0 / (y1 - y0)).clamp(10.0, 200.0);
+        let scale_px_per_m = (1000.0 / (x1 - x0))
+            .min(800.0 / (y1 - y0))
+            .clamp(10.0, 200.0);
         let w = ((x1 - x0) * scale_px_per_m) as u32 + 80;
         let h = ((y1 - y0) * scale_px_per_m) as u32 + 80;
         let root = SVGBackend::new(path, (w, h)).into_drawing_area();
@@ -59,24 +66,56 @@ impl TrajectoryPlot {
             .x_label_area_size(30)
             .y_label_area_size(40)
             .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart.configure_mesh().x_desc("x (m)").y_desc("y (m)").light_line_style(WHITE.mix(0.0)).draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
         for b in &self.boxes {
             let pts: Vec<(f64, f64)> = b.iter().map(|p| (p.x, p.y)).collect();
-            chart.draw_series(std::iter::once(Polygon::new(pts, RGBColor(180, 140, 90).filled())))?;
+            chart.draw_series(std::iter::once(Polygon::new(
+                pts,
+                RGBColor(180, 140, 90).filled(),
+            )))?;
         }
-        chart.draw_series(self.walls.iter().map(|(a, b)| PathElement::new(vec![(a.x, a.y), (b.x, b.y)], BLACK.stroke_width(2))))?;
-        let colours = [RGBColor(30, 90, 200), RGBColor(0, 150, 120), RGBColor(200, 100, 0), RGBColor(130, 60, 170)];
+        chart.draw_series(
+            self.walls.iter().map(|(a, b)| {
+                PathElement::new(vec![(a.x, a.y), (b.x, b.y)], BLACK.stroke_width(2))
+            }),
+        )?;
+        let colours = [
+            RGBColor(30, 90, 200),
+            RGBColor(0, 150, 120),
+            RGBColor(200, 100, 0),
+            RGBColor(130, 60, 170),
+        ];
         for (i, p) in self.paths.iter().enumerate() {
             let c = colours[i % colours.len()];
-            chart.draw_series(LineSeries::new(p.iter().map(|q| (q.x, q.y)), c.stroke_width(2)))?;
+            chart.draw_series(LineSeries::new(
+                p.iter().map(|q| (q.x, q.y)),
+                c.stroke_width(2),
+            ))?;
             if let Some(s) = p.first() {
                 chart.draw_series(std::iter::once(Circle::new((s.x, s.y), 4, c.filled())))?;
             }
         }
-        chart.draw_series(self.marks.iter().map(|p| Circle::new((p.x, p.y), 5, GREEN.filled())))?;
+        chart.draw_series(
+            self.marks
+                .iter()
+                .map(|p| Circle::new((p.x, p.y), 5, GREEN.filled())),
+        )?;
         for (p, label) in &self.events {
-            chart.draw_series(std::iter::once(Cross::new((p.x, p.y), 6, RED.stroke_width(2))))?;
-            chart.draw_series(std::iter::once(Text::new(label.clone(), (p.x, p.y), ("sans-serif", 12).into_font().color(&RED))))?;
+            chart.draw_series(std::iter::once(Cross::new(
+                (p.x, p.y),
+                6,
+                RED.stroke_width(2),
+            )))?;
+            chart.draw_series(std::iter::once(Text::new(
+                label.clone(),
+                (p.x, p.y),
+                ("sans-serif", 12).into_font().color(&RED),
+            )))?;
         }
         root.present()?;
         Ok(())
@@ -94,13 +133,24 @@ mod tests {
         let plot = TrajectoryPlot {
             title: "test".into(),
             walls: vec![(Vec2::new(0.0, 0.0), Vec2::new(4.0, 0.0))],
-            boxes: vec![vec![Vec2::new(1.0, 1.0), Vec2::new(2.0, 1.0), Vec2::new(2.0, 2.0)]],
+            boxes: vec![vec![
+                Vec2::new(1.0, 1.0),
+                Vec2::new(2.0, 1.0),
+                Vec2::new(2.0, 2.0),
+            ]],
             paths: vec![vec![Vec2::new(0.5, 0.5), Vec2::new(3.0, 0.5)]],
             events: vec![(Vec2::new(3.0, 0.5), "stop".into())],
             marks: vec![],
         };
         plot.write_svg(&f).unwrap();
         let s = std::fs::read_to_string(&f).unwrap();
-        assert!(s.starts_with("<svg") && s.contains("polyline") && s.contains("polygon") && s.contains("stop"), "{}", &s[..200.min(s.len())]);
+        assert!(
+            s.starts_with("<svg")
+                && s.contains("polyline")
+                && s.contains("polygon")
+                && s.contains("stop"),
+            "{}",
+            &s[..200.min(s.len())]
+        );
     }
 }

@@ -23,7 +23,11 @@ fn root() -> &'static Path {
 fn pose_facing_obstacle(world: &World, rng: &mut ChaCha8Rng, reach_m: f64) -> Pose2 {
     let b = world.bounds();
     loop {
-        let p = Pose2::new(rng.random_range(b.min.x..b.max.x), rng.random_range(b.min.y..b.max.y), 0.0);
+        let p = Pose2::new(
+            rng.random_range(b.min.x..b.max.x),
+            rng.random_range(b.min.y..b.max.y),
+            0.0,
+        );
         if world.footprint_clearance_m(&p) < 0.3 {
             continue;
         }
@@ -49,7 +53,14 @@ struct Outcome {
     min_clearance_m: f64,
 }
 
-fn drive_at(world: &Arc<World>, start: Pose2, config: &Config, cmd: Command, safety: bool, seed: u64) -> Outcome {
+fn drive_at(
+    world: &Arc<World>,
+    start: Pose2,
+    config: &Config,
+    cmd: Command,
+    safety: bool,
+    seed: u64,
+) -> Outcome {
     let policy = move |_: &RobotState, _t: f64| cmd;
     let mut ls = Lockstep::new(
         world.clone(),
@@ -61,8 +72,13 @@ fn drive_at(world: &Arc<World>, start: Pose2, config: &Config, cmd: Command, saf
         seed,
     );
     let mut min_clearance_m = f64::INFINITY;
-    ls.run_for(8.0, |t| min_clearance_m = min_clearance_m.min(t.clearance_m));
-    Outcome { collisions: ls.robot().collisions(), min_clearance_m }
+    ls.run_for(8.0, |t| {
+        min_clearance_m = min_clearance_m.min(t.clearance_m)
+    });
+    Outcome {
+        collisions: ls.robot().collisions(),
+        min_clearance_m,
+    }
 }
 
 fn check_worlds(config: &Config, v_m_s: f64, n_per_world: usize, w_max_rad_s: f64) {
@@ -72,18 +88,32 @@ fn check_worlds(config: &Config, v_m_s: f64, n_per_world: usize, w_max_rad_s: f6
         let world = Arc::new(World::load(root().join("worlds").join(name)).unwrap());
         for i in 0..n_per_world {
             let start = pose_facing_obstacle(&world, &mut rng, 0.9 * v_m_s * 8.0);
-            let w = if w_max_rad_s > 0.0 { rng.random_range(-w_max_rad_s..w_max_rad_s) } else { 0.0 };
+            let w = if w_max_rad_s > 0.0 {
+                rng.random_range(-w_max_rad_s..w_max_rad_s)
+            } else {
+                0.0
+            };
             let cmd = Command { v_m_s, w_rad_s: w };
             let on = drive_at(&world, start, config, cmd, true, i as u64);
-            assert_eq!(on.collisions, 0, "{name} start {start:?} cmd {cmd:?}: touched with safety on");
-            assert!(on.min_clearance_m > 0.0, "{name} start {start:?}: clearance {}", on.min_clearance_m);
+            assert_eq!(
+                on.collisions, 0,
+                "{name} start {start:?} cmd {cmd:?}: touched with safety on"
+            );
+            assert!(
+                on.min_clearance_m > 0.0,
+                "{name} start {start:?}: clearance {}",
+                on.min_clearance_m
+            );
             let off = drive_at(&world, start, config, cmd, false, i as u64);
             n += 1;
             touched_off += (off.collisions > 0) as usize;
         }
     }
     // Without the layer (nearly) every one of these drives ends in a wall or a box.
-    assert!(touched_off as f64 >= 0.9 * n as f64, "only {touched_off}/{n} touched with safety off");
+    assert!(
+        touched_off as f64 >= 0.9 * n as f64,
+        "only {touched_off}/{n} touched with safety off"
+    );
 }
 
 #[test]

@@ -2,5 +2,6 @@
 
 mod config;
 mod omni;
+mod robot;
 mod safety;
 mod sim;

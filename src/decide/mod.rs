@@ -50,7 +50,9 @@ pub struct Controller {
 impl Controller {
     pub fn new(config: &Config) -> Self {
         let behavior = match &config.behavior {
-            BehaviorConfig::SonarWander(p) => Behavior::Wander(wander::SonarWander::new(*p, config.control.seed)),
+            BehaviorConfig::SonarWander(p) => {
+                Behavior::Wander(wander::SonarWander::new(*p, config.control.seed))
+            }
         };
         Self { behavior }
     }

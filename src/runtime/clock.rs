@@ -18,7 +18,9 @@ pub struct MonotonicClock {
 
 impl MonotonicClock {
     pub fn new() -> Self {
-        Self { start: Instant::now() }
+        Self {
+            start: Instant::now(),
+        }
     }
 }
 
@@ -45,10 +47,12 @@ impl SimClock {
         Self::default()
     }
     pub fn advance(&self, dt_s: f64) {
-        self.t_ns.fetch_add((dt_s * 1e9).round() as u64, Ordering::SeqCst);
+        self.t_ns
+            .fetch_add((dt_s * 1e9).round() as u64, Ordering::SeqCst);
     }
     pub fn set(&self, t_s: f64) {
-        self.t_ns.store((t_s * 1e9).round() as u64, Ordering::SeqCst);
+        self.t_ns
+            .store((t_s * 1e9).round() as u64, Ordering::SeqCst);
     }
 }
 

@@ -9,7 +9,8 @@
 
 pub mod clock;
 pub mod control;
-// robot_io and run join when the ARCOS driver lands (same session).
+pub mod robot_io;
+pub mod run;
 pub mod slot;
 
 use crate::config::Limits;

@@ -14,7 +14,7 @@ use std::time::Duration;
 use crate::act::{SafetyLayer, SafetyParams, Verdict};
 use crate::config::Limits;
 use crate::decide::Command;
-use crate::robot::command::Command as ArcosCommand;
+use crate::robot::command::{twist_to_wire, Command as ArcosCommand};
 use crate::robot::driver::{DriverEvent, RobotDriver};
 use crate::robot::odometry::Odometry;
 use crate::robot::sip::Sip;
@@ -39,7 +39,8 @@ pub struct RobotIoStats {
     /// Rising edges of the stall flags.
     pub stall_events: u64,
     pub last_verdict: Option<Verdict>,
-    /// How many commands ended with each safety verdict.
+    /// How many commands ended with each safety verdict (reported at the top of the summary).
+    #[serde(skip)]
     pub safety: std::collections::BTreeMap<&'static str, u64>,
 }
 
@@ -50,7 +51,9 @@ pub struct MotorGuard {
 
 impl MotorGuard {
     pub fn new(driver: RobotDriver) -> Self {
-        Self { driver: Some(driver) }
+        Self {
+            driver: Some(driver),
+        }
     }
     pub fn driver(&mut self) -> &mut RobotDriver {
         self.driver.as_mut().expect("driver present until drop")
@@ -60,8 +63,11 @@ impl MotorGuard {
 impl Drop for MotorGuard {
     fn drop(&mut self) {
         if let Some(mut d) = self.driver.take() {
-            d.send_motion(0, 0);
-            d.close();
+            // Best effort: if the link is down the robot's own watchdog stops it within 2 s.
+            let _ = d.send_motion(0, 0);
+            if let Err(e) = d.close() {
+                tracing::warn!("closing the robot link: {e}");
+            }
         }
     }
 }
@@ -119,12 +125,15 @@ pub fn robot_loop(
     let mut layer = SafetyLayer::new(safety);
     let mut odometry = Odometry::new();
     let mut state = RobotState::default();
-    let mut stats = RobotIoStats { min_sonar_range_m: f64::INFINITY, ..Default::default() };
+    let mut stats = RobotIoStats {
+        min_sonar_range_m: f64::INFINITY,
+        ..Default::default()
+    };
     let mut last_motion_s: Option<f64> = None;
     let mut was_stalled = false;
     let mut stopped_for_staleness = false;
     for c in limit_commands(&limits) {
-        guard.driver().send(c);
+        let _ = guard.driver().send(&c);
     }
     while !stop.load(Ordering::Relaxed) {
         let event = guard.driver().poll(Duration::from_millis(20));
@@ -148,9 +157,9 @@ pub fn robot_loop(
                 }
                 let cmd = commands.latest();
                 let out = layer.filter(cmd.value, cmd.stamp_s, &state, now_s);
-                let v_mm_s = (out.command.v_m_s * 1000.0).round() as i16;
-                let w_deg_s = out.command.w_rad_s.to_degrees().round() as i16;
-                guard.driver().send_motion(v_mm_s, w_deg_s);
+                let (v_mm_s, w_deg_s) = twist_to_wire(out.command.v_m_s, out.command.w_rad_s);
+                // A failed send is a link problem the driver reports as LinkLost.
+                let _ = guard.driver().send_motion(v_mm_s, w_deg_s);
                 stats.motion_commands += 1;
                 if let Some(t) = last_motion_s {
                     stats.max_command_gap_ms = stats.max_command_gap_ms.max((now_s - t) * 1e3);
@@ -163,7 +172,7 @@ pub fn robot_loop(
             DriverEvent::Idle => {
                 // No SIP: our own staleness stop, in case the link still carries commands.
                 if !stopped_for_staleness && now_s - state.stamp_s > safety.max_state_age_s {
-                    guard.driver().send_motion(0, 0);
+                    let _ = guard.driver().send_motion(0, 0);
                     stopped_for_staleness = true;
                     verdicts.publish((Command::STOP, Verdict::StaleState), now_s);
                 }
@@ -176,9 +185,10 @@ pub fn robot_loop(
             DriverEvent::Reconnected => {
                 stats.reconnects += 1;
                 tracing::info!("robot link re-established");
-                odometry.resync();
+                // The robot kept counting while we were away; start unwrapping afresh.
+                odometry.reset();
                 for c in limit_commands(&limits) {
-                    guard.driver().send(c);
+                    let _ = guard.driver().send(&c);
                 }
             }
         }

@@ -23,14 +23,22 @@ pub struct SlotReader<T: Send> {
 
 /// Creates a slot holding `initial` with sequence 0 and stamp −∞.
 pub fn latest_slot<T: Clone + Send>(initial: T) -> (SlotWriter<T>, SlotReader<T>) {
-    let (input, output) = triple_buffer(&Stamped { stamp_s: f64::NEG_INFINITY, seq: 0, value: initial });
+    let (input, output) = triple_buffer(&Stamped {
+        stamp_s: f64::NEG_INFINITY,
+        seq: 0,
+        value: initial,
+    });
     (SlotWriter { input, seq: 0 }, SlotReader { output })
 }
 
 impl<T: Clone + Send> SlotWriter<T> {
     pub fn publish(&mut self, value: T, stamp_s: f64) {
         self.seq += 1;
-        self.input.write(Stamped { stamp_s, seq: self.seq, value });
+        self.input.write(Stamped {
+            stamp_s,
+            seq: self.seq,
+            value,
+        });
     }
 }
 
