@@ -17,7 +17,7 @@ use omnipilot::sim::body::{BodyLimits, BodyMotion, RobotBody, SonarEcho};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 
 /// `TTYPort::pair()` is not thread-safe; every pty creation in this binary goes through here.
-static PTY_LOCK: Mutex<()> = Mutex::new(());
+pub static PTY_LOCK: Mutex<()> = Mutex::new(());
 
 /// Range the fake body reports for transducer `i`: 0.5 m + 0.25 m·i.
 fn fake_range_m(i: u8) -> f64 {

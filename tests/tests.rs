@@ -3,5 +3,6 @@
 mod config;
 mod omni;
 mod robot;
+mod run;
 mod safety;
 mod sim;

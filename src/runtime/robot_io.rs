@@ -39,12 +39,15 @@ pub struct RobotIoStats {
     /// Rising edges of the stall flags.
     pub stall_events: u64,
     pub last_verdict: Option<Verdict>,
+    /// VEL 0 / RVEL 0, ENABLE 0 and CLOSE reached the robot when the thread ended.
+    pub motors_disabled_on_exit: bool,
     /// How many commands ended with each safety verdict (reported at the top of the summary).
     #[serde(skip)]
     pub safety: std::collections::BTreeMap<&'static str, u64>,
 }
 
-/// Stops the robot and disables its motors when dropped, whatever the reason.
+/// Stops the robot and disables its motors (VEL 0, RVEL 0, ENABLE 0, CLOSE) on `shutdown`,
+/// or when dropped on any other path — an error return or a panic unwinding the thread.
 pub struct MotorGuard {
     driver: Option<RobotDriver>,
 }
@@ -56,19 +59,28 @@ impl MotorGuard {
         }
     }
     pub fn driver(&mut self) -> &mut RobotDriver {
-        self.driver.as_mut().expect("driver present until drop")
+        self.driver.as_mut().expect("driver present until shutdown")
+    }
+    /// Stops and disables the motors and closes the link; true if every packet went out.
+    pub fn shutdown(&mut self) -> bool {
+        let Some(mut d) = self.driver.take() else {
+            return false;
+        };
+        // If the link is down the robot's own watchdog stops it within 2 s.
+        let stopped = d.send_motion(0, 0).is_ok();
+        match d.close() {
+            Ok(()) => stopped,
+            Err(e) => {
+                tracing::warn!("closing the robot link: {e}");
+                false
+            }
+        }
     }
 }
 
 impl Drop for MotorGuard {
     fn drop(&mut self) {
-        if let Some(mut d) = self.driver.take() {
-            // Best effort: if the link is down the robot's own watchdog stops it within 2 s.
-            let _ = d.send_motion(0, 0);
-            if let Err(e) = d.close() {
-                tracing::warn!("closing the robot link: {e}");
-            }
-        }
+        self.shutdown();
     }
 }
 
@@ -198,5 +210,6 @@ pub fn robot_loop(
     stats.packets_dropped = ls.packets_dropped;
     stats.bytes_discarded = ls.bytes_discarded;
     stats.safety = layer.stats().counts;
+    stats.motors_disabled_on_exit = guard.shutdown();
     stats
 }

@@ -62,6 +62,8 @@ pub struct RunSummary {
     pub packets_ok: u64,
     pub max_command_gap_ms: f64,
     pub reconnects: u64,
+    /// The robot was stopped and its motors disabled before the program ended.
+    pub motors_disabled_on_exit: bool,
     pub safety: std::collections::BTreeMap<&'static str, u64>,
     pub robot_io: RobotIoStats,
     pub control: ControlStats,
@@ -290,6 +292,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         packets_ok: robot_io.packets_ok,
         max_command_gap_ms: robot_io.max_command_gap_ms,
         reconnects: robot_io.reconnects,
+        motors_disabled_on_exit: robot_io.motors_disabled_on_exit,
         safety: robot_io.safety.clone(),
         robot_io,
         control,

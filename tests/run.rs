@@ -1,0 +1,192 @@
+//! `omnipilot run` end to end: the in-process simulator over a pty, the simulator served
+//! over TCP as MobileSim would be, a panicking robot thread, and SIGTERM to the binary. The
+//! simulator's ground truth (pose, contacts) checks what the report says.
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::Command as Process;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use omnipilot::config::Config;
+use omnipilot::robot::command::Command;
+use omnipilot::robot::driver::{DriverOptions, RobotDriver};
+use omnipilot::robot::transport::RobotEndpoint;
+use omnipilot::runtime::robot_io::MotorGuard;
+use omnipilot::runtime::run::{run, RunOptions};
+use omnipilot::sim::emulator::{Emulator, EmulatorOptions};
+use omnipilot::sim::robot::{SimParams, SimRobot};
+use omnipilot::sim::world::World;
+
+use crate::robot::PTY_LOCK;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn wander() -> Config {
+    Config::load(&root().join("models/wander.toml")).unwrap()
+}
+
+#[test]
+fn run_on_the_in_process_sim_drives_and_writes_the_report() {
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(6.0),
+        robot: None,
+        world: None,
+        status_line: false,
+    };
+    let s = run(&wander(), &opts).unwrap();
+    assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
+    // 0.3 m/s cruise for ~5 s once the sonar ring has filled: well over a metre.
+    assert!(s.distance_m > 1.0, "distance {}", s.distance_m);
+    assert_eq!(s.collisions, 0);
+    assert!(s.min_clearance_m > 0.0 && s.clearance_source == "sim_truth");
+    assert_eq!(s.packets_dropped, 0);
+    // A SIP every 100 ms, a motion command per SIP: no gap near the 500 ms keep-alive bound.
+    assert!(s.max_command_gap_ms < 250.0, "gap {}", s.max_command_gap_ms);
+    assert!(s.motors_disabled_on_exit);
+    assert_eq!(s.robot_identity[2], "p3dx-sh");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    for key in [
+        "duration_s",
+        "distance_m",
+        "min_clearance_m",
+        "collisions",
+        "packets_dropped",
+        "max_command_gap_ms",
+    ] {
+        assert!(json[key].is_number(), "summary.json lacks {key}");
+    }
+    let svg = std::fs::read_to_string(out.path().join("trajectory.svg")).unwrap();
+    assert!(svg.contains("<polyline"), "trajectory drawn");
+}
+
+#[test]
+fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
+    let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
+    let start = world.starts()[0].pose;
+    let body = Arc::new(Mutex::new(SimRobot::new(
+        world,
+        start,
+        SimParams::default(),
+        3,
+    )));
+    let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
+    let handle = emulator.handle();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || emulator.serve_tcp(listener));
+
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(4.0),
+        robot: Some(format!("tcp:127.0.0.1:{port}")),
+        world: Some(root().join("worlds/office.toml")),
+        status_line: false,
+    };
+    let s = run(&wander(), &opts).unwrap();
+    handle.stop();
+    server.join().unwrap().unwrap();
+    assert_eq!(s.clearance_source, "sonar");
+    assert!(s.robot_io.sips >= 30, "sips {}", s.robot_io.sips);
+    // The odometry path in the report and the simulator's truth agree on the distance.
+    let moved = (body.lock().unwrap().pose().position() - start.position()).norm();
+    assert!(moved > 0.3, "truth moved {moved}");
+    assert!(
+        s.distance_m >= moved - 0.05,
+        "odometry path {} vs straight-line truth {moved}",
+        s.distance_m
+    );
+    assert!(s.motors_disabled_on_exit);
+}
+
+#[test]
+fn a_panicking_robot_thread_still_disables_the_motors() {
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let world = Arc::new(World::load(root().join("worlds/corridor_straight.toml")).unwrap());
+    let start = world.starts()[0].pose;
+    let body = Arc::new(Mutex::new(SimRobot::new(
+        world,
+        start,
+        SimParams::default(),
+        1,
+    )));
+    let pty = Emulator::new(body, EmulatorOptions::default())
+        .spawn_pty()
+        .unwrap();
+    let endpoint = RobotEndpoint::parse(&format!("serial:{}", pty.slave_path)).unwrap();
+    let driver = RobotDriver::connect(endpoint, DriverOptions::default()).unwrap();
+    let worker = std::thread::spawn(move || {
+        let mut guard = MotorGuard::new(driver);
+        guard.driver().send_motion(200, 0).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        panic!("a bug in the robot thread");
+    });
+    assert!(worker.join().is_err(), "the thread panicked");
+    // Wait for the emulator to read what the guard sent while unwinding.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let log = loop {
+        let log = pty.handle.command_log();
+        if log.contains(&Command::Close) || Instant::now() > deadline {
+            break log;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let last_vel = log
+        .iter()
+        .rposition(|c| *c == Command::Vel(200))
+        .expect("VEL 200 sent");
+    let tail = &log[last_vel + 1..];
+    let stop = tail
+        .iter()
+        .position(|c| *c == Command::Vel(0))
+        .expect("VEL 0 after the panic");
+    let disable = tail
+        .iter()
+        .position(|c| *c == Command::Enable(false))
+        .expect("ENABLE 0 after the panic");
+    let close = tail
+        .iter()
+        .position(|c| *c == Command::Close)
+        .expect("CLOSE after the panic");
+    assert!(stop < disable && disable < close, "{tail:?}");
+    pty.handle.stop();
+    pty.join.join().unwrap();
+}
+
+#[test]
+fn sigterm_stops_the_binary_cleanly_with_a_report() {
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .current_dir(root())
+        .args(["run", "--quiet", "--duration-s", "60", "--out"])
+        .arg(out.path())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let t0 = Instant::now();
+    let kill = Process::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "exit status {status:?}");
+    assert!(t0.elapsed() < Duration::from_secs(5), "stopped promptly");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert!(json["duration_s"].as_f64().unwrap() < 10.0);
+    assert_eq!(
+        json["motors_disabled_on_exit"],
+        serde_json::Value::Bool(true)
+    );
+}
