@@ -131,3 +131,39 @@ fn fast_arcs_toward_obstacles_never_touch_with_safety_on() {
     config.safety.max_v_m_s = 1.2;
     check_worlds(&config, 1.2, 25, 0.4);
 }
+
+/// Ten simulated minutes of the shipped wander (random heading perturbations on) in each
+/// world, safety on: no contact, and the robot keeps moving (never 30 s within 0.3 m).
+#[test]
+fn the_wander_roams_for_ten_minutes_without_touching_anything() {
+    let config = Config::load(&root().join("models/wander.toml")).unwrap();
+    for name in ["office.toml", "cluttered_room.toml"] {
+        let world = Arc::new(World::load(root().join("worlds").join(name)).unwrap());
+        let start = world.starts()[0].pose;
+        let controller = omnipilot::decide::Controller::new(&config);
+        let mut ls = Lockstep::new(
+            world.clone(),
+            start,
+            omnipilot::runtime::body_limits(&config.limits),
+            controller,
+            Some(config.safety),
+            config.control_period_s(),
+            7,
+        );
+        let (mut distance_m, mut last) = (0.0, start.position());
+        let (mut anchor, mut anchor_t) = (start.position(), 0.0);
+        let mut longest_stuck_s: f64 = 0.0;
+        ls.run_for(600.0, |t| {
+            distance_m += (t.pose.position() - last).norm();
+            last = t.pose.position();
+            if (t.pose.position() - anchor).norm() > 0.3 {
+                (anchor, anchor_t) = (t.pose.position(), t.t_s);
+            }
+            longest_stuck_s = longest_stuck_s.max(t.t_s - anchor_t);
+        });
+        assert_eq!(ls.robot().collisions(), 0, "{name}");
+        // Cruise is 0.3 m/s; turning and slowing take time, but most of it is driving.
+        assert!(distance_m > 60.0, "{name}: only {distance_m:.1} m in 10 min");
+        assert!(longest_stuck_s < 30.0, "{name}: stuck for {longest_stuck_s:.1} s");
+    }
+}
