@@ -30,8 +30,11 @@ build: deps
 run: build
 	./target/release/omnipilot run --config $(CONFIG) --out $(OUT) --duration-s $(DURATION)
 
+# Unit and integration tests on two threads, then every criterion bench once in test mode
+# (criterion's own harness takes no libtest flags, so benches run in a second invocation).
 test: deps
-	$(CARGO) test --all-targets -- --test-threads=2
+	$(CARGO) test --lib --bins --tests -- --test-threads=2
+	$(CARGO) test --benches
 
 bench: deps
 	$(CARGO) bench

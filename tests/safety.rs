@@ -163,7 +163,13 @@ fn the_wander_roams_for_ten_minutes_without_touching_anything() {
         });
         assert_eq!(ls.robot().collisions(), 0, "{name}");
         // Cruise is 0.3 m/s; turning and slowing take time, but most of it is driving.
-        assert!(distance_m > 60.0, "{name}: only {distance_m:.1} m in 10 min");
-        assert!(longest_stuck_s < 30.0, "{name}: stuck for {longest_stuck_s:.1} s");
+        assert!(
+            distance_m > 60.0,
+            "{name}: only {distance_m:.1} m in 10 min"
+        );
+        assert!(
+            longest_stuck_s < 30.0,
+            "{name}: stuck for {longest_stuck_s:.1} s"
+        );
     }
 }

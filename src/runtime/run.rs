@@ -81,16 +81,9 @@ fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim
         World::load(world_path)
             .with_context(|| format!("loading world {}", world_path.display()))?,
     );
-    let start = match &config.sim.start {
-        Some(name) => world.start(name).with_context(|| {
-            format!("sim.start = {name:?}: the world has no start pose of that name")
-        })?,
-        None => world
-            .starts()
-            .first()
-            .map(|s| s.pose)
-            .context("the world has no start pose")?,
-    };
+    let start = world
+        .start_or_first(config.sim.start.as_deref())
+        .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
     let params = SimParams {
         limits: super::body_limits(&config.limits),
         ..SimParams::default()

@@ -25,17 +25,9 @@ pub fn serve_tcp(
         World::load(world_path)
             .with_context(|| format!("loading world {}", world_path.display()))?,
     );
-    let start_pose = match start {
-        Some(name) => world.start(name).with_context(|| {
-            let names: Vec<&str> = world.starts().iter().map(|s| s.name.as_str()).collect();
-            format!("--start {name:?}: the world's start poses are {names:?}")
-        })?,
-        None => world
-            .starts()
-            .first()
-            .map(|s| s.pose)
-            .context("the world has no start pose")?,
-    };
+    let start_pose = world
+        .start_or_first(start)
+        .map_err(|e| anyhow::anyhow!("--start: {e}"))?;
     let body = Arc::new(Mutex::new(SimRobot::new(
         world.clone(),
         start_pose,

@@ -301,6 +301,27 @@ impl World {
         self.goals.iter().find(|s| s.name == name).map(|s| s.pose)
     }
 
+    /// The start pose called `name`, or the first one when `name` is `None`; the error
+    /// lists the names there are.
+    pub fn start_or_first(&self, name: Option<&str>) -> Result<Pose2, String> {
+        let names = || {
+            self.starts
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+        };
+        match name {
+            Some(n) => self
+                .start(n)
+                .ok_or_else(|| format!("the world has no start pose {n:?}; it has {:?}", names())),
+            None => self
+                .starts
+                .first()
+                .map(|s| s.pose)
+                .ok_or_else(|| "the world has no start pose".to_string()),
+        }
+    }
+
     /// Number of obstacle edges (walls plus four per box).
     pub fn edge_count(&self) -> usize {
         self.grid.len()
