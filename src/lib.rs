@@ -6,11 +6,12 @@
 //! `decide` (the pure `Controller::step`) and `act` (the safety layer every command passes).
 
 pub mod act; // safety layer between every command and the motors
+pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest frame wins)
 pub mod config; // behavior-set TOML → validated Config
 pub mod decide; // behaviors and the Controller (pure: percept + state → command)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod omni; // OCamCalib camera model and per-pixel lookup tables
-pub mod plot;
+pub mod plot; // SVG plots (trajectories)
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
 pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
-pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness // SVG plots (trajectories)
+pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness

@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use crate::camera::grabber::FrameReader;
 use crate::decide::{Command, Controller, Percept};
 use crate::robot::state::RobotState;
 use crate::runtime::clock::Clock;
@@ -22,17 +23,20 @@ pub struct ControlStats {
     pub max_step_us: f64,
 }
 
+/// Runs until `stop`. `frames` is the grabber's reader when the behavior set uses the camera
+/// (the newest frame, if a new one arrived, updates the percept before the step).
 pub fn control_loop(
     mut controller: Controller,
     clock: Arc<dyn Clock>,
     period_s: f64,
     mut states: SlotReader<RobotState>,
+    mut frames: Option<FrameReader>,
     mut commands: SlotWriter<Command>,
     stop: Arc<AtomicBool>,
 ) -> ControlStats {
     let mut stats = ControlStats::default();
     let mut next_s = clock.now_s();
-    let percept = Percept::default();
+    let mut percept = Percept::default();
     while !stop.load(Ordering::Relaxed) {
         let now_s = clock.now_s();
         if now_s < next_s {
@@ -40,6 +44,9 @@ pub fn control_loop(
             continue;
         }
         let state = states.latest();
+        if let Some(frame) = frames.as_mut().and_then(|r| r.take_new()) {
+            percept.frame_stamp_s = Some(frame.stamp_s);
+        }
         let t0 = clock.now_s();
         let cmd = controller.step(&percept, &state.value, t0);
         let t1 = clock.now_s();

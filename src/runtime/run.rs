@@ -173,7 +173,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let period = config.control_period_s();
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(controller, clock, period, state_r, cmd_w, stop))?
+            .spawn(move || control_loop(controller, clock, period, state_r, None, cmd_w, stop))?
     };
 
     // Main thread: status line, trajectory and clearance sampling at 20 Hz.
