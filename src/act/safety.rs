@@ -142,6 +142,8 @@ const MAX_POINTS: usize = SONAR_COUNT * 3;
 /// Resolution of the swept-footprint search: 1 cm of travel, 1° of rotation.
 const TRAVEL_STEP_M: f64 = 0.01;
 const ROTATION_STEP_RAD: f64 = std::f64::consts::PI / 180.0;
+/// Steps tested together by one grown-footprint check in `first_contact` (even).
+const BLOCK_STEPS: usize = 10;
 /// Below this, a slowed arc is useless and the layer tries a turn in place instead.
 const MIN_USEFUL_V_M_S: f64 = 0.01;
 /// Rotation that must stay free before the robot may turn in place at all.
@@ -365,7 +367,12 @@ impl SafetyLayer {
     }
 
     fn inside_footprint(&self, p: Vec2) -> bool {
-        let m = self.params.margin_m;
+        self.inside_footprint_grown(p, 0.0)
+    }
+
+    /// Inside the footprint inflated by the margin plus `extra_m`.
+    fn inside_footprint_grown(&self, p: Vec2, extra_m: f64) -> bool {
+        let m = self.params.margin_m + extra_m;
         p.x <= FRONT_FROM_AXLE_M + m
             && p.x >= -REAR_FROM_AXLE_M - m
             && p.y.abs() <= WIDTH_M / 2.0 + m
@@ -374,45 +381,84 @@ impl SafetyLayer {
     /// Travel (m, ≥ 0) along the arc of curvature `kappa` in direction `dir` (±1) before
     /// the inflated footprint touches an echo point; `INFINITY` if none within `horizon_m`.
     pub fn free_travel_m(&self, kappa: f64, dir: f64, horizon_m: f64) -> f64 {
-        let pts = &self.points[..self.n_points];
-        if pts.iter().any(|&p| self.inside_footprint(p)) {
-            return 0.0;
-        }
         let reach = horizon_m + REAR_FROM_AXLE_M + WIDTH_M + self.params.margin_m;
-        if pts.iter().all(|p| p.norm() > reach) {
-            return f64::INFINITY;
-        }
         let steps = (horizon_m / TRAVEL_STEP_M).ceil() as usize;
-        for k in 1..=steps {
-            let s = dir * k as f64 * TRAVEL_STEP_M;
-            let pose = arc_pose(kappa, s);
-            if pts
-                .iter()
-                .any(|&p| self.inside_footprint(pose.inverse_transform_point(p)))
-            {
-                return (k - 1) as f64 * TRAVEL_STEP_M;
-            }
-        }
-        f64::INFINITY
+        // A footprint point at radius r from the axle moves at most δs·(1 + |κ|·r) per step.
+        let per_step_m = TRAVEL_STEP_M * (1.0 + kappa.abs() * self.footprint_radius_m());
+        self.first_contact(reach, steps, per_step_m, |k| {
+            arc_pose(kappa, dir * k as f64 * TRAVEL_STEP_M)
+        })
+        .map_or(f64::INFINITY, |k| k as f64 * TRAVEL_STEP_M)
     }
 
     /// Rotation in place (rad, ≥ 0) in direction `dir` before contact, up to `horizon_rad`.
     pub fn free_rotation_rad(&self, dir: f64, horizon_rad: f64) -> f64 {
+        let reach = self.footprint_radius_m() + 1e-9;
+        let steps = (horizon_rad / ROTATION_STEP_RAD).ceil() as usize;
+        let per_step_m = ROTATION_STEP_RAD * self.footprint_radius_m();
+        self.first_contact(reach, steps, per_step_m, |k| {
+            Pose2::new(0.0, 0.0, dir * k as f64 * ROTATION_STEP_RAD)
+        })
+        .map_or(f64::INFINITY, |k| k as f64 * ROTATION_STEP_RAD)
+    }
+
+    /// Distance from the axle to the farthest corner of the inflated footprint (m).
+    fn footprint_radius_m(&self) -> f64 {
+        let m = self.params.margin_m;
+        (FRONT_FROM_AXLE_M.max(REAR_FROM_AXLE_M) + m).hypot(WIDTH_M / 2.0 + m)
+    }
+
+    /// Number of whole steps the inflated footprint can take along `pose_at(1..=steps)`
+    /// before it holds an echo point (`Some(0)` if it already does), or `None` if it never
+    /// does — exactly the first hit of testing every step in turn, found faster: only
+    /// points within `reach_m` of the axle are tested, and blocks of [`BLOCK_STEPS`] steps
+    /// are first tested at their middle pose with the footprint grown by the farthest any
+    /// footprint point moves within half a block (`per_step_m` per step). A point a step of
+    /// the block would hold is then surely held by the grown middle footprint, so blocks
+    /// without a hit there are skipped and only the others are stepped through.
+    fn first_contact(
+        &self,
+        reach_m: f64,
+        steps: usize,
+        per_step_m: f64,
+        pose_at: impl Fn(usize) -> Pose2,
+    ) -> Option<usize> {
         let pts = &self.points[..self.n_points];
         if pts.iter().any(|&p| self.inside_footprint(p)) {
-            return 0.0;
+            return Some(0);
         }
-        let steps = (horizon_rad / ROTATION_STEP_RAD).ceil() as usize;
-        for k in 1..=steps {
-            let pose = Pose2::new(0.0, 0.0, dir * k as f64 * ROTATION_STEP_RAD);
-            if pts
-                .iter()
-                .any(|&p| self.inside_footprint(pose.inverse_transform_point(p)))
-            {
-                return (k - 1) as f64 * ROTATION_STEP_RAD;
+        let mut near = [Vec2::default(); MAX_POINTS];
+        let mut n = 0;
+        for &p in pts {
+            if p.norm() <= reach_m {
+                near[n] = p;
+                n += 1;
             }
         }
-        f64::INFINITY
+        let near = &near[..n];
+        let holds_any = |pose: &Pose2, extra_m: f64| {
+            let (sin, cos) = pose.heading_rad.sin_cos();
+            near.iter().any(|&p| {
+                let (dx, dy) = (p.x - pose.x_m, p.y - pose.y_m);
+                let local = Vec2::new(cos * dx + sin * dy, -sin * dx + cos * dy);
+                self.inside_footprint_grown(local, extra_m)
+            })
+        };
+        if near.is_empty() {
+            return None;
+        }
+        let grow_m = (BLOCK_STEPS / 2) as f64 * per_step_m + 1e-9;
+        let mut first = 1;
+        while first <= steps {
+            let last = (first + BLOCK_STEPS - 1).min(steps);
+            if holds_any(&pose_at(first + BLOCK_STEPS / 2), grow_m) {
+                if let Some(k) = (first..=last).find(|&k| holds_any(&pose_at(k), 0.0)) {
+                    return Some(k - 1);
+                }
+            }
+            first = last + 1;
+        }
+        None
     }
 
     /// Replaces the echo points (for tests and for callers with their own obstacle list).
@@ -472,6 +518,56 @@ mod tests {
         // Reversing away from a point ahead is free.
         layer.set_points(&[Vec2::new(1.21, 0.0)]);
         assert_eq!(layer.free_travel_m(0.0, -1.0, 3.0), f64::INFINITY);
+    }
+
+    /// The block search must give exactly what stepping through every pose gives.
+    #[test]
+    fn blocked_search_equals_stepping_every_pose() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut layer = SafetyLayer::new(SafetyParams::default());
+        let brute = |layer: &SafetyLayer, steps: usize, pose_at: &dyn Fn(usize) -> Pose2| {
+            let pts = &layer.points[..layer.n_points];
+            (0..=steps)
+                .find(|&k| {
+                    let pose = pose_at(k);
+                    pts.iter()
+                        .any(|&p| layer.inside_footprint(pose.inverse_transform_point(p)))
+                })
+                .map(|k| k.saturating_sub(1))
+        };
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let n = rng.random_range(1..MAX_POINTS);
+            let pts: Vec<Vec2> = (0..n)
+                .map(|_| Vec2::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)))
+                .collect();
+            layer.set_points(&pts);
+            let kappa = rng.random_range(-4.0..4.0) * rng.random_range(0.0f64..1.0).powi(3);
+            let dir = if rng.random_bool(0.8) { 1.0 } else { -1.0 };
+            let horizon_m = rng.random_range(0.05..2.5);
+            let steps = (horizon_m / TRAVEL_STEP_M).ceil() as usize;
+            let want = brute(&layer, steps, &|k| {
+                arc_pose(kappa, dir * k as f64 * TRAVEL_STEP_M)
+            })
+            .map_or(f64::INFINITY, |k| k as f64 * TRAVEL_STEP_M);
+            assert_eq!(
+                layer.free_travel_m(kappa, dir, horizon_m),
+                want,
+                "κ {kappa} {pts:?}"
+            );
+            hits += want.is_finite() as usize;
+            let steps = (1.5 / ROTATION_STEP_RAD).ceil() as usize;
+            let want = brute(&layer, steps, &|k| {
+                Pose2::new(0.0, 0.0, dir * k as f64 * ROTATION_STEP_RAD)
+            })
+            .map_or(f64::INFINITY, |k| k as f64 * ROTATION_STEP_RAD);
+            assert_eq!(layer.free_rotation_rad(dir, 1.5), want);
+        }
+        assert!(
+            hits > 200,
+            "the random cases must include contacts ({hits})"
+        );
     }
 
     #[test]
