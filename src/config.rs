@@ -111,6 +111,8 @@ pub struct Config {
     pub name: String,
     /// Where the config was read from (for messages); `<default>` for the built-in one.
     pub source: String,
+    /// The TOML text it was parsed from (stored with every run's recording).
+    pub text: String,
     pub robot: RobotSection,
     pub sim: SimSection,
     pub limits: Limits,
@@ -255,7 +257,9 @@ impl Config {
                 e.into_inner().message().trim().to_string(),
             )
         })?;
-        resolve(raw, file, base_dir)
+        let mut config = resolve(raw, file, base_dir)?;
+        config.text = text.to_string();
+        Ok(config)
     }
 
     /// The built-in default behavior set (the shipped `models/wander.toml`).
@@ -447,6 +451,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
     Ok(Config {
         name: raw.name,
         source: file.to_string(),
+        text: String::new(),
         robot,
         sim,
         limits: l,

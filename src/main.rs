@@ -22,7 +22,8 @@ struct Cli {
 enum Cmd {
     /// Drive the robot with a behavior set: the real robot over serial, MobileSim/AMRISim over
     /// TCP, or (default) the built-in simulator over a pseudo-terminal, through the real
-    /// ARCOS path. Writes OUT/trajectory.svg and OUT/summary.json.
+    /// ARCOS path. Writes OUT/trajectory.svg, OUT/summary.json and OUT/run.mcap (robot
+    /// state, odometry, commands with their safety verdicts; open it in Foxglove).
     Run {
         /// The behavior-set config (TOML).
         #[arg(long, default_value = "models/wander.toml")]
@@ -47,6 +48,9 @@ enum Cmd {
         /// No live status line.
         #[arg(long)]
         quiet: bool,
+        /// Do not write OUT/run.mcap.
+        #[arg(long)]
+        no_record: bool,
     },
     /// Serve a simulated Pioneer over ARCOS/TCP, as MobileSim does on port 8101, so that
     /// ARIA-style clients (and `omnipilot run --robot tcp:...`) can drive it.
@@ -95,6 +99,7 @@ fn real_main() -> anyhow::Result<()> {
             duration_s,
             print_default_config,
             quiet,
+            no_record,
         } => {
             if print_default_config {
                 print!("{DEFAULT_CONFIG_TOML}");
@@ -113,14 +118,20 @@ fn real_main() -> anyhow::Result<()> {
                 robot,
                 world,
                 status_line: !quiet,
+                record: !no_record,
             };
             let s = omnipilot::runtime::run::run(&config, &opts)?;
             println!(
                 "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms",
                 s.behavior, s.duration_s, s.distance_m, s.min_clearance_m, s.clearance_source, s.collisions, s.packets_dropped, s.max_command_gap_ms
             );
+            let recording = s
+                .recording
+                .as_deref()
+                .map(|r| format!(", {r} ({} messages)", s.recorded_messages))
+                .unwrap_or_default();
             println!(
-                "report: {}/trajectory.svg, {}/summary.json",
+                "report: {}/trajectory.svg, {}/summary.json{recording}",
                 out.display(),
                 out.display()
             );

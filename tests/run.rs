@@ -38,6 +38,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
         robot: None,
         world: None,
         status_line: false,
+        record: true,
     };
     let s = run(&wander(), &opts).unwrap();
     assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
@@ -65,6 +66,40 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
     }
     let svg = std::fs::read_to_string(out.path().join("trajectory.svg")).unwrap();
     assert!(svg.contains("<polyline"), "trajectory drawn");
+
+    // The MCAP recording: one state per SIP, and the recorded true path is the one the
+    // report measured (sampled at 10 Hz instead of 20 Hz: within 5 cm).
+    let bytes = std::fs::read(out.path().join("run.mcap")).unwrap();
+    let (mut states, mut all) = (0u64, 0u64);
+    let mut truth = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        all += 1;
+        match m.channel.topic.as_str() {
+            "/robot/state" => states += 1,
+            "/sim/truth" => {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                let p = &v["pose"]["position"];
+                truth.push((p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap()));
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        states + 3 >= s.robot_io.sips && states <= s.robot_io.sips,
+        "{states} states, {} SIPs",
+        s.robot_io.sips
+    );
+    let recorded_m: f64 = truth
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    assert!(
+        (recorded_m - s.distance_m).abs() < 0.05,
+        "recorded {recorded_m} vs report {}",
+        s.distance_m
+    );
+    assert_eq!(all, s.recorded_messages);
 }
 
 #[test]
@@ -90,6 +125,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
         robot: Some(format!("tcp:127.0.0.1:{port}")),
         world: Some(root().join("worlds/office.toml")),
         status_line: false,
+        record: true,
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();

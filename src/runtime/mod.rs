@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod control;
+pub mod recorder;
 pub mod robot_io;
 pub mod run;
 pub mod slot;

@@ -1,7 +1,8 @@
 //! `omnipilot run`: connect to the robot (or start the in-process simulator and speak ARCOS
 //! to it over a pseudo-terminal pair), start the robot and control threads, show a live
 //! status line, stop on the deadline, Ctrl-C or SIGTERM, and leave a report behind:
-//! `trajectory.svg` and `summary.json` in the output folder.
+//! `trajectory.svg`, `summary.json` and the MCAP recording `run.mcap` (Foxglove opens it)
+//! in the output folder.
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -22,6 +23,7 @@ use crate::robot::state::RobotState;
 use crate::robot::transport::RobotEndpoint;
 use crate::runtime::clock::{Clock, MonotonicClock};
 use crate::runtime::control::{control_loop, ControlStats};
+use crate::runtime::recorder::Recorder;
 use crate::runtime::robot_io::{robot_loop, MotorGuard, RobotIoStats};
 use crate::runtime::slot::latest_slot;
 use crate::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
@@ -39,6 +41,8 @@ pub struct RunOptions {
     /// Overrides `sim.world`; with a real robot or MobileSim it is only drawn in the plot.
     pub world: Option<PathBuf>,
     pub status_line: bool,
+    /// Write `run.mcap` (robot state, commands, truth) into `out_dir`.
+    pub record: bool,
 }
 
 /// The report of a run (`summary.json`).
@@ -65,6 +69,9 @@ pub struct RunSummary {
     /// The robot was stopped and its motors disabled before the program ended.
     pub motors_disabled_on_exit: bool,
     pub safety: std::collections::BTreeMap<&'static str, u64>,
+    /// The MCAP recording of the run, if one was written, and its message count.
+    pub recording: Option<String>,
+    pub recorded_messages: u64,
     pub robot_io: RobotIoStats,
     pub control: ControlStats,
 }
@@ -176,7 +183,31 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
             .spawn(move || control_loop(controller, clock, period, state_r, None, cmd_w, stop))?
     };
 
-    // Main thread: status line, trajectory and clearance sampling at 20 Hz.
+    let recording_path = opts.out_dir.join("run.mcap");
+    let mut recorder = if opts.record {
+        let metadata = [
+            ("robot", endpoint_text.clone()),
+            ("robot_name", identity[0].clone()),
+            ("robot_class", identity[1].clone()),
+            ("robot_subclass", identity[2].clone()),
+            ("behavior_set", config.name.clone()),
+            ("world", world_path.display().to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Some(Recorder::create(
+            &recording_path,
+            &config.source,
+            &config.text,
+            &metadata,
+        )?)
+    } else {
+        None
+    };
+    let (mut recorded_state_seq, mut recorded_verdict_seq) = (0, 0);
+
+    // Main thread: status line, trajectory, clearance and recording, sampled at 20 Hz.
     let t_start = clock.now_s();
     let mut path: Vec<Vec2> = Vec::new();
     let mut min_clearance_m = f64::INFINITY;
@@ -206,6 +237,21 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
             None => state.value.odom_from_robot,
         };
         path.push(pose.position());
+        if let Some(rec) = recorder.as_mut() {
+            if state.seq != recorded_state_seq {
+                recorded_state_seq = state.seq;
+                rec.record_state(&state.value, state.stamp_s - t_start)?;
+                if sim.is_some() {
+                    rec.record_truth(&pose, state.stamp_s - t_start)?;
+                }
+            }
+            let verdict = verdict_r.latest();
+            if verdict.seq != recorded_verdict_seq {
+                recorded_verdict_seq = verdict.seq;
+                rec.record_command(verdict.value.0, verdict.value.1, verdict.stamp_s - t_start)?;
+            }
+            rec.maybe_flush(now)?;
+        }
         if opts.status_line && now - last_status_s >= if tty { 0.25 } else { 5.0 } {
             last_status_s = now;
             let (cmd, verdict) = verdict_r.latest().value;
@@ -269,6 +315,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         s.emulator.handle.stop();
         let _ = s.emulator.join.join();
     }
+    let recorded_messages = match recorder {
+        Some(rec) => rec.finish().context("finishing the recording")?,
+        None => 0,
+    };
     let distance_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     let summary = RunSummary {
         config: config.source.clone(),
@@ -287,6 +337,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         reconnects: robot_io.reconnects,
         motors_disabled_on_exit: robot_io.motors_disabled_on_exit,
         safety: robot_io.safety.clone(),
+        recording: opts.record.then(|| recording_path.display().to_string()),
+        recorded_messages,
         robot_io,
         control,
     };

@@ -1,0 +1,516 @@
+//! The run recorder: an MCAP file that Foxglove opens as it is. Every channel is JSON with a
+//! JSON Schema; the robot pose uses Foxglove's own `foxglove.PoseInFrame` and
+//! `foxglove.FrameTransform` schemas (so the 3D and Map panels draw it), the rest are
+//! omnipilot schemas any Plot or Raw Messages panel reads:
+//!
+//! | topic | schema | what |
+//! |---|---|---|
+//! | `/odom` | `foxglove.PoseInFrame` | the odometry pose, frame `odom` |
+//! | `/tf` | `foxglove.FrameTransform` | `odom` → `base_link` |
+//! | `/robot/state` | `omnipilot.RobotState` | velocities, sonar ranges, stall, bumpers, battery |
+//! | `/command` | `omnipilot.SafeCommand` | the command the safety layer let through, its verdict |
+//! | `/sim/truth` | `foxglove.PoseInFrame` | the simulator's true pose, frame `world` (sim only) |
+//!
+//! The behavior-set config is stored as an attachment and the robot identity as metadata.
+//! Chunks are closed and written out every [`FLUSH_PERIOD_S`], so a run that is killed or
+//! loses power leaves a file readable up to the last flush (a reader streams it without the
+//! summary); a normal end writes the summary and index.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use anyhow::Context;
+use serde::Serialize;
+use serde_json::json;
+
+use crate::act::Verdict;
+use crate::decide::Command;
+use crate::geom::Pose2;
+use crate::robot::params::SONAR_COUNT;
+use crate::robot::state::RobotState;
+
+/// Longest time between two flushes of the recording (s).
+pub const FLUSH_PERIOD_S: f64 = 1.0;
+
+/// The topics, for readers and tests.
+pub mod topics {
+    pub const ODOM: &str = "/odom";
+    pub const TF: &str = "/tf";
+    pub const ROBOT_STATE: &str = "/robot/state";
+    pub const COMMAND: &str = "/command";
+    pub const SIM_TRUTH: &str = "/sim/truth";
+}
+
+/// Writes one run's MCAP file.
+pub struct Recorder {
+    writer: mcap::Writer<BufWriter<File>>,
+    /// Wall-clock time of run time 0 (ns since the Unix epoch).
+    epoch_ns: u64,
+    odom: u16,
+    tf: u16,
+    state: u16,
+    command: u16,
+    truth: u16,
+    sequence: u32,
+    last_flush_s: f64,
+    scratch: Vec<u8>,
+    messages: u64,
+}
+
+#[derive(Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u32,
+}
+
+#[derive(Serialize)]
+struct StateMessage {
+    timestamp: Time,
+    v_m_s: f64,
+    w_rad_s: f64,
+    /// Range of each transducer's newest echo (m); 5 m means no echo.
+    sonar_range_m: [f64; SONAR_COUNT],
+    stall_left: bool,
+    stall_right: bool,
+    bumpers_front: u8,
+    bumpers_rear: u8,
+    motors_enabled: bool,
+    battery_v: f64,
+}
+
+#[derive(Serialize)]
+struct CommandMessage {
+    timestamp: Time,
+    v_m_s: f64,
+    w_rad_s: f64,
+    verdict: &'static str,
+}
+
+impl Recorder {
+    /// Creates `path`, registers the channels and stores `config_toml` (named
+    /// `config_name`) as an attachment and `metadata` as the `run` metadata record.
+    pub fn create(
+        path: &Path,
+        config_name: &str,
+        config_toml: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> anyhow::Result<Self> {
+        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(concat!("omnipilot ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .with_context(|| format!("starting the MCAP file {}", path.display()))?;
+        let epoch_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let pose_schema = schema(&mut writer, "foxglove.PoseInFrame", pose_in_frame_schema())?;
+        let tf_schema = schema(
+            &mut writer,
+            "foxglove.FrameTransform",
+            frame_transform_schema(),
+        )?;
+        let state_schema = schema(&mut writer, "omnipilot.RobotState", robot_state_schema())?;
+        let command_schema = schema(&mut writer, "omnipilot.SafeCommand", command_schema())?;
+        let none = BTreeMap::new();
+        let odom = writer.add_channel(pose_schema, topics::ODOM, "json", &none)?;
+        let tf = writer.add_channel(tf_schema, topics::TF, "json", &none)?;
+        let state = writer.add_channel(state_schema, topics::ROBOT_STATE, "json", &none)?;
+        let command = writer.add_channel(command_schema, topics::COMMAND, "json", &none)?;
+        let truth = writer.add_channel(pose_schema, topics::SIM_TRUTH, "json", &none)?;
+        writer.attach(&mcap::Attachment {
+            log_time: epoch_ns,
+            create_time: epoch_ns,
+            name: config_name.to_string(),
+            media_type: "application/toml".into(),
+            data: std::borrow::Cow::Borrowed(config_toml.as_bytes()),
+        })?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "run".into(),
+            metadata: metadata.clone(),
+        })?;
+        Ok(Self {
+            writer,
+            epoch_ns,
+            odom,
+            tf,
+            state,
+            command,
+            truth,
+            sequence: 0,
+            last_flush_s: 0.0,
+            scratch: Vec::with_capacity(1024),
+            messages: 0,
+        })
+    }
+
+    /// Messages written so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    fn time(&self, t_s: f64) -> (u64, Time) {
+        let ns = self.epoch_ns + (t_s.max(0.0) * 1e9) as u64;
+        (
+            ns,
+            Time {
+                sec: ns / 1_000_000_000,
+                nsec: (ns % 1_000_000_000) as u32,
+            },
+        )
+    }
+
+    fn write(
+        &mut self,
+        channel_id: u16,
+        log_time_ns: u64,
+        message: &impl Serialize,
+    ) -> anyhow::Result<()> {
+        self.scratch.clear();
+        serde_json::to_writer(&mut self.scratch, message)?;
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: self.sequence,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &self.scratch,
+        )?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Records one robot state (time `t_s` on the run clock): `/odom`, `/tf` and
+    /// `/robot/state`.
+    pub fn record_state(&mut self, state: &RobotState, t_s: f64) -> anyhow::Result<()> {
+        let (ns, _) = self.time(t_s);
+        let p = &state.odom_from_robot;
+        self.write(self.odom, ns, &pose_in_frame(self.time(t_s).1, "odom", p))?;
+        let (qz, qw) = yaw_quaternion(p.heading_rad);
+        let tf = json!({
+            "timestamp": self.time(t_s).1,
+            "parent_frame_id": "odom",
+            "child_frame_id": "base_link",
+            "translation": {"x": p.x_m, "y": p.y_m, "z": 0.0},
+            "rotation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw},
+        });
+        self.write(self.tf, ns, &tf)?;
+        let msg = StateMessage {
+            timestamp: self.time(t_s).1,
+            v_m_s: state.v_m_s,
+            w_rad_s: state.w_rad_s,
+            sonar_range_m: std::array::from_fn(|i| state.sonar[i].range_m),
+            stall_left: state.stall_left,
+            stall_right: state.stall_right,
+            bumpers_front: state.bumpers_front,
+            bumpers_rear: state.bumpers_rear,
+            motors_enabled: state.motors_enabled,
+            battery_v: state.battery_v,
+        };
+        self.write(self.state, ns, &msg)
+    }
+
+    /// Records the command the safety layer let through and its verdict.
+    pub fn record_command(
+        &mut self,
+        sent: Command,
+        verdict: Verdict,
+        t_s: f64,
+    ) -> anyhow::Result<()> {
+        let (ns, timestamp) = self.time(t_s);
+        let msg = CommandMessage {
+            timestamp,
+            v_m_s: sent.v_m_s,
+            w_rad_s: sent.w_rad_s,
+            verdict: verdict.name(),
+        };
+        self.write(self.command, ns, &msg)
+    }
+
+    /// Records the simulator's true pose (world frame).
+    pub fn record_truth(&mut self, pose: &Pose2, t_s: f64) -> anyhow::Result<()> {
+        let (ns, timestamp) = self.time(t_s);
+        self.write(self.truth, ns, &pose_in_frame(timestamp, "world", pose))
+    }
+
+    /// Closes the current chunk and writes it out when the last flush is older than
+    /// [`FLUSH_PERIOD_S`] at run time `t_s`.
+    pub fn maybe_flush(&mut self, t_s: f64) -> anyhow::Result<()> {
+        if t_s - self.last_flush_s >= FLUSH_PERIOD_S {
+            self.writer.flush()?;
+            self.last_flush_s = t_s;
+        }
+        Ok(())
+    }
+
+    /// Writes the summary and index and closes the file.
+    pub fn finish(mut self) -> anyhow::Result<u64> {
+        self.writer.finish()?;
+        Ok(self.messages)
+    }
+}
+
+fn schema(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    name: &str,
+    schema: serde_json::Value,
+) -> anyhow::Result<u16> {
+    Ok(writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?)
+}
+
+/// (z, w) of the quaternion of a rotation by `yaw_rad` about +z.
+fn yaw_quaternion(yaw_rad: f64) -> (f64, f64) {
+    let (s, c) = (0.5 * yaw_rad).sin_cos();
+    (s, c)
+}
+
+fn pose_in_frame(timestamp: Time, frame_id: &str, p: &Pose2) -> serde_json::Value {
+    let (qz, qw) = yaw_quaternion(p.heading_rad);
+    json!({
+        "timestamp": timestamp,
+        "frame_id": frame_id,
+        "pose": {
+            "position": {"x": p.x_m, "y": p.y_m, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw},
+        },
+    })
+}
+
+fn time_schema() -> serde_json::Value {
+    json!({"type": "object", "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+    }})
+}
+
+fn vector3_schema() -> serde_json::Value {
+    json!({"type": "object", "properties": {
+        "x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"},
+    }})
+}
+
+fn quaternion_schema() -> serde_json::Value {
+    json!({"type": "object", "properties": {
+        "x": {"type": "number"}, "y": {"type": "number"},
+        "z": {"type": "number"}, "w": {"type": "number"},
+    }})
+}
+
+fn pose_in_frame_schema() -> serde_json::Value {
+    json!({
+        "title": "foxglove.PoseInFrame",
+        "description": "A timestamped pose for an object or reference frame in 3D space",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": {"type": "string"},
+            "pose": {"type": "object", "properties": {
+                "position": vector3_schema(),
+                "orientation": quaternion_schema(),
+            }},
+        },
+    })
+}
+
+fn frame_transform_schema() -> serde_json::Value {
+    json!({
+        "title": "foxglove.FrameTransform",
+        "description": "A transform between two reference frames in 3D space",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": vector3_schema(),
+            "rotation": quaternion_schema(),
+        },
+    })
+}
+
+fn robot_state_schema() -> serde_json::Value {
+    json!({
+        "title": "omnipilot.RobotState",
+        "description": "The robot state folded from ARCOS SIPs",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "v_m_s": {"type": "number", "description": "translational velocity (m/s)"},
+            "w_rad_s": {"type": "number", "description": "rotational velocity (rad/s, CCW)"},
+            "sonar_range_m": {"type": "array", "items": {"type": "number"}, "minItems": SONAR_COUNT, "maxItems": SONAR_COUNT,
+                "description": "newest echo range of each transducer (m), 5 = no echo"},
+            "stall_left": {"type": "boolean"},
+            "stall_right": {"type": "boolean"},
+            "bumpers_front": {"type": "integer", "description": "front bumper bits"},
+            "bumpers_rear": {"type": "integer", "description": "rear bumper bits"},
+            "motors_enabled": {"type": "boolean"},
+            "battery_v": {"type": "number", "description": "battery voltage (V)"},
+        },
+    })
+}
+
+fn command_schema() -> serde_json::Value {
+    json!({
+        "title": "omnipilot.SafeCommand",
+        "description": "The motion command after the safety layer",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "v_m_s": {"type": "number"},
+            "w_rad_s": {"type": "number"},
+            "verdict": {"type": "string", "enum": Verdict::ALL.iter().map(|v| v.name()).collect::<Vec<_>>()},
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::Pose2;
+
+    fn state_at(t_s: f64) -> RobotState {
+        let mut s = RobotState {
+            stamp_s: t_s,
+            odom_from_robot: Pose2::new(0.3 * t_s, 0.0, 0.1 * t_s),
+            v_m_s: 0.3,
+            w_rad_s: 0.1,
+            battery_v: 12.5,
+            ..RobotState::default()
+        };
+        for i in 0..SONAR_COUNT {
+            s.record_sonar(i, 1.0 + i as f64 * 0.1, t_s);
+        }
+        s
+    }
+
+    fn messages(bytes: &[u8]) -> (Vec<mcap::Message<'static>>, Option<mcap::McapError>) {
+        let mut out = Vec::new();
+        for m in mcap::MessageStream::new(bytes).expect("header readable") {
+            match m {
+                Ok(m) => out.push(m),
+                Err(e) => return (out, Some(e)),
+            }
+        }
+        (out, None)
+    }
+
+    #[test]
+    fn a_finished_recording_has_every_message_the_schemas_and_the_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let meta = BTreeMap::from([("robot".to_string(), "sim".to_string())]);
+        let mut rec = Recorder::create(&path, "wander.toml", "name = \"w\"\n", &meta).unwrap();
+        for k in 0..50 {
+            let t = k as f64 * 0.1;
+            rec.record_state(&state_at(t), t).unwrap();
+            rec.record_command(
+                Command {
+                    v_m_s: 0.3,
+                    w_rad_s: 0.1,
+                },
+                Verdict::SonarSlowed,
+                t,
+            )
+            .unwrap();
+            rec.maybe_flush(t).unwrap();
+        }
+        assert_eq!(rec.finish().unwrap(), 200);
+        let bytes = std::fs::read(&path).unwrap();
+        let (msgs, err) = messages(&bytes);
+        assert!(err.is_none(), "{err:?}");
+        assert_eq!(msgs.len(), 200);
+        let on = |topic: &str| msgs.iter().filter(|m| m.channel.topic == topic).count();
+        assert_eq!(
+            [
+                on(topics::ODOM),
+                on(topics::TF),
+                on(topics::ROBOT_STATE),
+                on(topics::COMMAND)
+            ],
+            [50; 4]
+        );
+        // Poses decode to what was recorded: heading from the quaternion, position as given.
+        let last = msgs
+            .iter()
+            .rev()
+            .find(|m| m.channel.topic == topics::ODOM)
+            .unwrap();
+        let schema = last.channel.schema.as_ref().unwrap();
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("foxglove.PoseInFrame", "jsonschema")
+        );
+        let v: serde_json::Value = serde_json::from_slice(&last.data).unwrap();
+        let (z, w) = (
+            v["pose"]["orientation"]["z"].as_f64().unwrap(),
+            v["pose"]["orientation"]["w"].as_f64().unwrap(),
+        );
+        assert!((2.0 * z.atan2(w) - 0.49).abs() < 1e-12);
+        assert!((v["pose"]["position"]["x"].as_f64().unwrap() - 0.3 * 4.9).abs() < 1e-12);
+        assert_eq!(v["frame_id"], "odom");
+        let t_ns = v["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
+            + v["timestamp"]["nsec"].as_u64().unwrap();
+        assert_eq!(t_ns, last.log_time);
+        let first = msgs
+            .iter()
+            .find(|m| m.channel.topic == topics::ODOM)
+            .unwrap();
+        assert!(((last.log_time - first.log_time) as f64 * 1e-9 - 4.9).abs() < 1e-6);
+        let cmd = msgs
+            .iter()
+            .find(|m| m.channel.topic == topics::COMMAND)
+            .unwrap();
+        let c: serde_json::Value = serde_json::from_slice(&cmd.data).unwrap();
+        assert_eq!(c["verdict"], "sonar_slowed");
+        let st = msgs
+            .iter()
+            .find(|m| m.channel.topic == topics::ROBOT_STATE)
+            .unwrap();
+        let s: serde_json::Value = serde_json::from_slice(&st.data).unwrap();
+        assert!((s["sonar_range_m"][15].as_f64().unwrap() - 2.5).abs() < 1e-12);
+        // The config travels with the recording, and the metadata names the robot.
+        let summary = mcap::read::Summary::read(&bytes).unwrap().expect("summary");
+        assert_eq!(summary.attachment_indexes.len(), 1);
+        let a = mcap::read::attachment(&bytes, &summary.attachment_indexes[0]).unwrap();
+        assert_eq!(
+            (a.name.as_str(), &a.data[..]),
+            ("wander.toml", &b"name = \"w\"\n"[..])
+        );
+        let m = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+        assert_eq!(m.metadata["robot"], "sim");
+    }
+
+    #[test]
+    fn a_killed_run_leaves_a_file_readable_up_to_the_last_flush() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut rec = Recorder::create(&path, "c.toml", "", &BTreeMap::new()).unwrap();
+        let mut at_flush = 0;
+        for k in 0..=35 {
+            let t = k as f64 * 0.1;
+            rec.record_state(&state_at(t), t).unwrap();
+            rec.maybe_flush(t).unwrap();
+            if (t - 3.0).abs() < 1e-9 {
+                at_flush = rec.messages();
+            }
+        }
+        // What is on disk now is what a power cut would leave: no summary, no footer.
+        let bytes = std::fs::read(&path).unwrap();
+        let (msgs, _) = messages(&bytes);
+        assert_eq!(
+            msgs.len() as u64,
+            at_flush,
+            "everything up to the flush at 3.0 s, nothing torn"
+        );
+        assert_eq!(at_flush, 31 * 3);
+        assert!(
+            mcap::read::Summary::read(&bytes).is_err()
+                || mcap::read::Summary::read(&bytes).unwrap().is_none()
+        );
+        drop(rec);
+    }
+}
