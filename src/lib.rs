@@ -14,3 +14,4 @@ pub mod act; // safety layer between every command and the motors
 pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness
 pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
 pub mod plot; // SVG plots (trajectories)
+pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, model files

@@ -1,0 +1,1017 @@
+//! Gaussian mixture models with full covariances: EM fitting (k-means++ seeding, several
+//! restarts, warm starts across K by splitting a component), the log-likelihood by
+//! log-sum-exp, and model selection by BIC over K = 1..k_max (SPEC §6, thesis §7.1 Eq. 7.1.4).
+//!
+//! Layout for speed: the data is copied once into structure-of-arrays columns, each E-step
+//! factors every covariance once (Cholesky, inverse factor, log-determinant) and then makes
+//! vectorisable passes over the points per component; responsibilities are stored K×N and
+//! reused in place. BIC counts p = K·D(D+1)/2 + K·D + K − 1 parameters, as scikit-learn does.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::linalg::{cholesky_lower, dot, exp_nonpositive, half_log_det, lower_inverse, sum};
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Errors of mixture fitting and evaluation.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum GmmError {
+    #[error("data length {len} is not a multiple of the dimension {dim}")]
+    Shape { len: usize, dim: usize },
+    #[error("dimension must be at least 1")]
+    ZeroDimension,
+    #[error("{points} points cannot support {components} components (need at least one point per component)")]
+    TooFewPoints { points: usize, components: usize },
+    #[error("data contains a non-finite value at point {point}, dimension {dim}")]
+    NonFinite { point: usize, dim: usize },
+    #[error("the number of components must be at least 1")]
+    ZeroComponents,
+    #[error("covariance of component {component} is not positive definite")]
+    NotPositiveDefinite { component: usize },
+    #[error("the mixture weights must be positive and sum to 1 (sum {sum})")]
+    Weights { sum: f64 },
+}
+
+/// A Gaussian mixture in `dim` dimensions, stored flat: `means` is K×D row-major and
+/// `covariances` K×D×D (each D×D block row-major, symmetric).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gmm {
+    pub dim: usize,
+    pub weights: Vec<f64>,
+    pub means: Vec<f64>,
+    pub covariances: Vec<f64>,
+}
+
+impl Gmm {
+    /// Checks shapes, weights (positive, sum 1 within 1e-9) and positive-definite covariances.
+    pub fn new(
+        dim: usize,
+        weights: Vec<f64>,
+        means: Vec<f64>,
+        covariances: Vec<f64>,
+    ) -> Result<Self, GmmError> {
+        if dim == 0 {
+            return Err(GmmError::ZeroDimension);
+        }
+        let k = weights.len();
+        if k == 0 {
+            return Err(GmmError::ZeroComponents);
+        }
+        if means.len() != k * dim {
+            return Err(GmmError::Shape {
+                len: means.len(),
+                dim,
+            });
+        }
+        if covariances.len() != k * dim * dim {
+            return Err(GmmError::Shape {
+                len: covariances.len(),
+                dim: dim * dim,
+            });
+        }
+        let total: f64 = weights.iter().sum();
+        if weights.iter().any(|w| !(*w > 0.0)) || (total - 1.0).abs() > 1e-9 {
+            return Err(GmmError::Weights { sum: total });
+        }
+        let mut l = vec![0.0; dim * dim];
+        for c in 0..k {
+            if !cholesky_lower(
+                &covariances[c * dim * dim..(c + 1) * dim * dim],
+                dim,
+                &mut l,
+            ) {
+                return Err(GmmError::NotPositiveDefinite { component: c });
+            }
+        }
+        Ok(Self {
+            dim,
+            weights,
+            means,
+            covariances,
+        })
+    }
+
+    pub fn n_components(&self) -> usize {
+        self.weights.len()
+    }
+
+    pub fn mean(&self, k: usize) -> &[f64] {
+        &self.means[k * self.dim..(k + 1) * self.dim]
+    }
+
+    pub fn covariance(&self, k: usize) -> &[f64] {
+        let dd = self.dim * self.dim;
+        &self.covariances[k * dd..(k + 1) * dd]
+    }
+
+    /// Free parameters of a full-covariance mixture: K·D(D+1)/2 + K·D + K − 1.
+    pub fn parameter_count(components: usize, dim: usize) -> usize {
+        components * dim * (dim + 1) / 2 + components * dim + components - 1
+    }
+
+    /// BIC = −2L + ln(N)·p (lower is better).
+    pub fn bic(log_likelihood: f64, points: usize, components: usize, dim: usize) -> f64 {
+        -2.0 * log_likelihood + (points as f64).ln() * Self::parameter_count(components, dim) as f64
+    }
+
+    /// Total log-likelihood of row-major N×D `data` (log-sum-exp over components).
+    pub fn log_likelihood(&self, data: &[f64]) -> Result<f64, GmmError> {
+        let d = self.dim;
+        if data.len() % d != 0 {
+            return Err(GmmError::Shape {
+                len: data.len(),
+                dim: d,
+            });
+        }
+        let k = self.n_components();
+        let (consts, inv_factors) = self.factor()?;
+        let mut terms = vec![0.0; k];
+        let mut z = vec![0.0; d];
+        let mut total = 0.0;
+        for x in data.chunks_exact(d) {
+            for c in 0..k {
+                terms[c] = consts[c]
+                    - 0.5 * mahalanobis_sq(x, self.mean(c), &inv_factors[c * d * d..], d, &mut z);
+            }
+            total += log_sum_exp(&terms);
+        }
+        Ok(total)
+    }
+
+    /// Per component: ln π_k − ½D ln 2π − ½ ln|Σ_k| and the inverse Cholesky factor.
+    fn factor(&self) -> Result<(Vec<f64>, Vec<f64>), GmmError> {
+        let d = self.dim;
+        let k = self.n_components();
+        let mut consts = vec![0.0; k];
+        let mut inv = vec![0.0; k * d * d];
+        let mut l = vec![0.0; d * d];
+        for c in 0..k {
+            if !cholesky_lower(self.covariance(c), d, &mut l) {
+                return Err(GmmError::NotPositiveDefinite { component: c });
+            }
+            lower_inverse(&l, d, &mut inv[c * d * d..(c + 1) * d * d]);
+            consts[c] = self.weights[c].ln() - 0.5 * d as f64 * LN_2PI - half_log_det(&l, d);
+        }
+        Ok((consts, inv))
+    }
+}
+
+/// (x − μ)ᵀ Σ⁻¹ (x − μ) = ‖U (x − μ)‖² with U = L⁻¹ (lower, row-major).
+fn mahalanobis_sq(x: &[f64], mu: &[f64], u: &[f64], d: usize, z: &mut [f64]) -> f64 {
+    for i in 0..d {
+        z[i] = x[i] - mu[i];
+    }
+    let mut s = 0.0;
+    for i in 0..d {
+        let mut zi = 0.0;
+        for j in 0..=i {
+            zi += u[i * d + j] * z[j];
+        }
+        s += zi * zi;
+    }
+    s
+}
+
+/// ln Σ exp(t_i), stable for any range of t.
+pub fn log_sum_exp(terms: &[f64]) -> f64 {
+    let m = terms.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return m;
+    }
+    m + terms.iter().map(|t| (t - m).exp()).sum::<f64>().ln()
+}
+
+/// EM settings. The defaults were chosen on 10,000 3-D points from a 4-component mixture:
+/// relative tolerance 1e-6 stops within 0.02 nats of the 1e-9 optimum; 200 iterations are
+/// never reached on separated data and bound the cost on overlapping data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmConfig {
+    /// Iteration cap per EM run.
+    pub max_iterations: usize,
+    /// Stop when |L_t − L_{t−1}| ≤ tol·|L_t|.
+    pub relative_tolerance: f64,
+    /// k-means++ initialised runs per K (the best log-likelihood is kept).
+    pub restarts: usize,
+    /// In a K sweep, also start K from the best (K−1) fit with its widest component split
+    /// along its principal axis.
+    pub warm_start: bool,
+    /// λ added to every covariance diagonal, relative to the mean per-dimension variance of
+    /// the data: λ = reg · mean_d var_d. 1e-6 (scikit-learn's absolute default, made
+    /// scale-free) keeps a component on a few collinear points invertible while moving the
+    /// log-likelihood by ≈ 1e-6 nats per point.
+    pub regularization_relative: f64,
+    /// Lloyd iterations after k-means++ seeding, before the first M-step.
+    pub kmeans_iterations: usize,
+    pub seed: u64,
+}
+
+impl Default for EmConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 200,
+            relative_tolerance: 1e-6,
+            restarts: 1,
+            warm_start: true,
+            regularization_relative: 1e-6,
+            kmeans_iterations: 5,
+            seed: 0,
+        }
+    }
+}
+
+/// One EM result: the mixture, its log-likelihood (evaluated at the returned parameters),
+/// the log-likelihood after every iteration, and whether the tolerance was met.
+#[derive(Debug, Clone)]
+pub struct EmFit {
+    pub gmm: Gmm,
+    pub log_likelihood: f64,
+    pub log_likelihood_trace: Vec<f64>,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// One point of the BIC curve.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BicPoint {
+    pub components: usize,
+    pub log_likelihood: f64,
+    pub bic: f64,
+}
+
+/// Result of a K sweep: the fit with the lowest BIC and the whole curve.
+#[derive(Debug, Clone)]
+pub struct BicSelection {
+    pub best: EmFit,
+    pub curve: Vec<BicPoint>,
+}
+
+/// Fits a K-component mixture to row-major N×D `data`.
+pub fn fit(
+    data: &[f64],
+    dim: usize,
+    components: usize,
+    config: &EmConfig,
+) -> Result<EmFit, GmmError> {
+    let mut em = Em::new(data, dim, components)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut best: Option<EmFit> = None;
+    for _ in 0..config.restarts.max(1) {
+        em.init_kmeans_pp(components, config, &mut rng);
+        let run = em.run(config);
+        if best
+            .as_ref()
+            .is_none_or(|b| run.log_likelihood > b.log_likelihood)
+        {
+            best = Some(run);
+        }
+    }
+    Ok(best.expect("at least one restart"))
+}
+
+/// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K values with fewer
+/// points than components are skipped.
+pub fn select_by_bic(
+    data: &[f64],
+    dim: usize,
+    k_max: usize,
+    config: &EmConfig,
+) -> Result<BicSelection, GmmError> {
+    if k_max == 0 {
+        return Err(GmmError::ZeroComponents);
+    }
+    let mut em = Em::new(data, dim, k_max.min(data.len() / dim.max(1)).max(1))?;
+    let n = em.n;
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut curve = Vec::with_capacity(k_max);
+    let mut best: Option<(f64, EmFit)> = None;
+    let mut previous: Option<Gmm> = None;
+    for k in 1..=k_max.min(n) {
+        let mut best_k: Option<EmFit> = None;
+        if config.warm_start {
+            if let Some(prev) = &previous {
+                em.init_split(prev, config);
+                best_k = Some(em.run(config));
+            }
+        }
+        let restarts = if k == 1 {
+            1
+        } else {
+            config.restarts.max(if config.warm_start { 0 } else { 1 })
+        };
+        for _ in 0..restarts {
+            em.init_kmeans_pp(k, config, &mut rng);
+            let run = em.run(config);
+            if best_k
+                .as_ref()
+                .is_none_or(|b| run.log_likelihood > b.log_likelihood)
+            {
+                best_k = Some(run);
+            }
+        }
+        let fit_k = best_k.expect("K = 1 always runs");
+        let bic = Gmm::bic(fit_k.log_likelihood, n, k, dim);
+        curve.push(BicPoint {
+            components: k,
+            log_likelihood: fit_k.log_likelihood,
+            bic,
+        });
+        previous = Some(fit_k.gmm.clone());
+        if best.as_ref().is_none_or(|(b, _)| bic < *b) {
+            best = Some((bic, fit_k));
+        }
+    }
+    Ok(BicSelection {
+        best: best.expect("K = 1 always runs").1,
+        curve,
+    })
+}
+
+/// EM state over one data set: SoA columns and K_cap×N scratch, reused across runs.
+struct Em {
+    n: usize,
+    d: usize,
+    /// D×N: column i holds dimension i of every point.
+    cols: Vec<f64>,
+    /// Mean per-dimension variance of the data, the scale of λ.
+    mean_variance: f64,
+    /// Regularisation λ (absolute) of the current run.
+    lambda: f64,
+    /// K_cap×N: log π_k N(x_n | k), then responsibilities in place.
+    resp: Vec<f64>,
+    /// N: per-point running max, then per-point normaliser.
+    point_max: Vec<f64>,
+    point_sum: Vec<f64>,
+    /// D×N: centered (or transformed) coordinates of one component.
+    centered: Vec<f64>,
+    /// N: per-point accumulator (Mahalanobis distance, weighted coordinate).
+    acc: Vec<f64>,
+    /// Current parameters.
+    k: usize,
+    weights: Vec<f64>,
+    means: Vec<f64>,
+    covs: Vec<f64>,
+    // Per-component factor scratch.
+    chol: Vec<f64>,
+    inv_chol: Vec<f64>,
+}
+
+impl Em {
+    fn new(data: &[f64], d: usize, k_cap: usize) -> Result<Self, GmmError> {
+        if d == 0 {
+            return Err(GmmError::ZeroDimension);
+        }
+        if k_cap == 0 {
+            return Err(GmmError::ZeroComponents);
+        }
+        if data.len() % d != 0 {
+            return Err(GmmError::Shape {
+                len: data.len(),
+                dim: d,
+            });
+        }
+        let n = data.len() / d;
+        if n < k_cap {
+            return Err(GmmError::TooFewPoints {
+                points: n,
+                components: k_cap,
+            });
+        }
+        let mut cols = vec![0.0; d * n];
+        for (p, x) in data.chunks_exact(d).enumerate() {
+            for i in 0..d {
+                if !x[i].is_finite() {
+                    return Err(GmmError::NonFinite { point: p, dim: i });
+                }
+                cols[i * n + p] = x[i];
+            }
+        }
+        let mut mean_var = 0.0;
+        for i in 0..d {
+            let c = &cols[i * n..(i + 1) * n];
+            let m = sum(c) / n as f64;
+            mean_var += c.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n as f64;
+        }
+        mean_var /= d as f64;
+        Ok(Self {
+            n,
+            d,
+            cols,
+            mean_variance: mean_var,
+            lambda: 0.0,
+            resp: vec![0.0; k_cap * n],
+            point_max: vec![0.0; n],
+            point_sum: vec![0.0; n],
+            centered: vec![0.0; d * n],
+            acc: vec![0.0; n],
+            k: 0,
+            weights: Vec::with_capacity(k_cap),
+            means: Vec::with_capacity(k_cap * d),
+            covs: Vec::with_capacity(k_cap * d * d),
+            chol: vec![0.0; d * d],
+            inv_chol: vec![0.0; d * d],
+        })
+    }
+
+    fn col(&self, i: usize) -> &[f64] {
+        &self.cols[i * self.n..(i + 1) * self.n]
+    }
+
+    /// Grows the responsibility buffer when a run needs more components than allocated.
+    fn ensure_capacity(&mut self, k: usize) {
+        if self.resp.len() < k * self.n {
+            self.resp.resize(k * self.n, 0.0);
+        }
+    }
+
+    /// k-means++ seeding, a few Lloyd iterations, then hard responsibilities → M-step.
+    fn init_kmeans_pp(&mut self, k: usize, config: &EmConfig, rng: &mut ChaCha8Rng) {
+        let (n, d) = (self.n, self.d);
+        self.ensure_capacity(k);
+        self.lambda_from(config);
+        let mut centres = vec![0.0; k * d];
+        let first = rng.random_range(0..n);
+        for i in 0..d {
+            centres[i] = self.cols[i * n + first];
+        }
+        // point_max holds the squared distance to the nearest chosen centre.
+        self.point_max.iter_mut().for_each(|v| *v = f64::INFINITY);
+        for c in 0..k {
+            if c > 0 {
+                let total = sum(&self.point_max);
+                let chosen = if total > 0.0 {
+                    let mut target = rng.random::<f64>() * total;
+                    let mut idx = n - 1;
+                    for (p, w) in self.point_max.iter().enumerate() {
+                        target -= w;
+                        if target <= 0.0 {
+                            idx = p;
+                            break;
+                        }
+                    }
+                    idx
+                } else {
+                    rng.random_range(0..n)
+                };
+                for i in 0..d {
+                    centres[c * d + i] = self.cols[i * n + chosen];
+                }
+            }
+            self.acc.iter_mut().for_each(|v| *v = 0.0);
+            for i in 0..d {
+                let ci = centres[c * d + i];
+                let col = &self.cols[i * n..(i + 1) * n];
+                for (a, x) in self.acc.iter_mut().zip(col) {
+                    *a += (x - ci) * (x - ci);
+                }
+            }
+            for (m, a) in self.point_max.iter_mut().zip(&self.acc) {
+                *m = m.min(*a);
+            }
+        }
+        // Lloyd: labels in point_sum (as f64 indices), distances in point_max.
+        let mut counts = vec![0usize; k];
+        for iter in 0..=config.kmeans_iterations {
+            self.point_max.iter_mut().for_each(|v| *v = f64::INFINITY);
+            for c in 0..k {
+                self.acc.iter_mut().for_each(|v| *v = 0.0);
+                for i in 0..d {
+                    let ci = centres[c * d + i];
+                    let col = &self.cols[i * n..(i + 1) * n];
+                    for (a, x) in self.acc.iter_mut().zip(col) {
+                        *a += (x - ci) * (x - ci);
+                    }
+                }
+                for p in 0..n {
+                    if self.acc[p] < self.point_max[p] {
+                        self.point_max[p] = self.acc[p];
+                        self.point_sum[p] = c as f64;
+                    }
+                }
+            }
+            if iter == config.kmeans_iterations {
+                break;
+            }
+            centres.iter_mut().for_each(|v| *v = 0.0);
+            counts.iter_mut().for_each(|v| *v = 0);
+            for p in 0..n {
+                let c = self.point_sum[p] as usize;
+                counts[c] += 1;
+                for i in 0..d {
+                    centres[c * d + i] += self.cols[i * n + p];
+                }
+            }
+            for c in 0..k {
+                if counts[c] == 0 {
+                    // An empty cluster restarts at a random point.
+                    let p = rng.random_range(0..n);
+                    for i in 0..d {
+                        centres[c * d + i] = self.cols[i * n + p];
+                    }
+                } else {
+                    for i in 0..d {
+                        centres[c * d + i] /= counts[c] as f64;
+                    }
+                }
+            }
+        }
+        self.k = k;
+        for c in 0..k {
+            let r = &mut self.resp[c * n..(c + 1) * n];
+            for p in 0..n {
+                r[p] = if self.point_sum[p] as usize == c {
+                    1.0
+                } else {
+                    0.0
+                };
+            }
+        }
+        self.m_step();
+    }
+
+    /// Starts K+1 components from `prev` (K components) by splitting the component with the
+    /// largest π·λ_max along its principal axis: means μ ± √λ_max·v, that variance quartered.
+    fn init_split(&mut self, prev: &Gmm, config: &EmConfig) {
+        let d = self.d;
+        self.lambda_from(config);
+        let k = prev.n_components() + 1;
+        self.ensure_capacity(k);
+        let mut widest = (0, f64::NEG_INFINITY, 0.0, vec![0.0; d]);
+        for c in 0..prev.n_components() {
+            let m = nalgebra::DMatrix::from_row_slice(d, d, prev.covariance(c));
+            let eig = nalgebra::SymmetricEigen::new(m);
+            let (imax, lmax) =
+                eig.eigenvalues
+                    .iter()
+                    .enumerate()
+                    .fold(
+                        (0, f64::NEG_INFINITY),
+                        |a, (i, &v)| if v > a.1 { (i, v) } else { a },
+                    );
+            let score = prev.weights[c] * lmax;
+            if score > widest.1 {
+                widest = (
+                    c,
+                    score,
+                    lmax,
+                    eig.eigenvectors.column(imax).iter().cloned().collect(),
+                );
+            }
+        }
+        let (split, _, lmax, v) = widest;
+        self.k = k;
+        self.weights.clear();
+        self.means.clear();
+        self.covs.clear();
+        self.weights.extend_from_slice(&prev.weights);
+        self.means.extend_from_slice(&prev.means);
+        self.covs.extend_from_slice(&prev.covariances);
+        let half = prev.weights[split] / 2.0;
+        self.weights[split] = half;
+        self.weights.push(half);
+        let s = lmax.max(0.0).sqrt();
+        let mut cov = prev.covariance(split).to_vec();
+        for i in 0..d {
+            for j in 0..d {
+                cov[i * d + j] -= 0.75 * lmax * v[i] * v[j];
+            }
+            cov[i * d + i] += self.lambda;
+        }
+        for i in 0..d {
+            let m = prev.mean(split)[i];
+            self.means[split * d + i] = m - s * v[i];
+            self.means.push(m + s * v[i]);
+        }
+        self.covs[split * d * d..(split + 1) * d * d].copy_from_slice(&cov);
+        self.covs.extend_from_slice(&cov);
+    }
+
+    fn lambda_from(&mut self, config: &EmConfig) {
+        // A constant data set (variance 0) still gets a positive λ so Cholesky succeeds.
+        let scale = if self.mean_variance > 0.0 {
+            self.mean_variance
+        } else {
+            1.0
+        };
+        self.lambda = config.regularization_relative * scale;
+    }
+
+    /// E-step: responsibilities of the current parameters into `resp`; returns the total
+    /// log-likelihood of the current parameters.
+    fn e_step(&mut self) -> f64 {
+        let (n, d, k) = (self.n, self.d, self.k);
+        for c in 0..k {
+            let cov = &self.covs[c * d * d..(c + 1) * d * d];
+            if !cholesky_lower(cov, d, &mut self.chol) {
+                // M-step covariances carry +λI, so this only happens when λ = 0 and a
+                // component collapsed; treat the component as absent.
+                self.resp[c * n..(c + 1) * n]
+                    .iter_mut()
+                    .for_each(|v| *v = f64::NEG_INFINITY);
+                continue;
+            }
+            lower_inverse(&self.chol, d, &mut self.inv_chol);
+            let log_norm =
+                self.weights[c].ln() - 0.5 * d as f64 * LN_2PI - half_log_det(&self.chol, d);
+            // centered_i = x_i − μ_i, then z_i = Σ_{j≤i} U_ij centered_j, maha = Σ z_i².
+            for i in 0..d {
+                let mu = self.means[c * d + i];
+                let (src, dst) = (
+                    &self.cols[i * n..(i + 1) * n],
+                    &mut self.centered[i * n..(i + 1) * n],
+                );
+                for (o, x) in dst.iter_mut().zip(src) {
+                    *o = x - mu;
+                }
+            }
+            self.acc.iter_mut().for_each(|v| *v = 0.0);
+            let out = &mut self.resp[c * n..(c + 1) * n];
+            for i in 0..d {
+                let u_ii = self.inv_chol[i * d + i];
+                out.iter_mut()
+                    .zip(&self.centered[i * n..(i + 1) * n])
+                    .for_each(|(o, x)| *o = u_ii * x);
+                for j in 0..i {
+                    let u_ij = self.inv_chol[i * d + j];
+                    out.iter_mut()
+                        .zip(&self.centered[j * n..(j + 1) * n])
+                        .for_each(|(o, x)| *o += u_ij * x);
+                }
+                for (a, z) in self.acc.iter_mut().zip(out.iter()) {
+                    *a += z * z;
+                }
+            }
+            for (o, m) in out.iter_mut().zip(&self.acc) {
+                *o = log_norm - 0.5 * m;
+            }
+        }
+        self.point_max
+            .iter_mut()
+            .for_each(|v| *v = f64::NEG_INFINITY);
+        for c in 0..k {
+            for (m, l) in self
+                .point_max
+                .iter_mut()
+                .zip(&self.resp[c * n..(c + 1) * n])
+            {
+                *m = m.max(*l);
+            }
+        }
+        self.point_sum.iter_mut().for_each(|v| *v = 0.0);
+        for c in 0..k {
+            let r = &mut self.resp[c * n..(c + 1) * n];
+            for ((l, m), s) in r
+                .iter_mut()
+                .zip(&self.point_max)
+                .zip(self.point_sum.iter_mut())
+            {
+                let e = exp_nonpositive(*l - m);
+                *l = e;
+                *s += e;
+            }
+        }
+        let mut total = 0.0;
+        for (m, s) in self.point_max.iter().zip(self.point_sum.iter_mut()) {
+            total += m + s.ln();
+            *s = 1.0 / *s;
+        }
+        for c in 0..k {
+            for (r, inv) in self.resp[c * n..(c + 1) * n]
+                .iter_mut()
+                .zip(&self.point_sum)
+            {
+                *r *= inv;
+            }
+        }
+        total
+    }
+
+    /// M-step from `resp`: weights, means, and two-pass (centered) covariances + λI.
+    fn m_step(&mut self) {
+        let (n, d, k) = (self.n, self.d, self.k);
+        self.weights.clear();
+        self.means.clear();
+        self.covs.clear();
+        self.weights.resize(k, 0.0);
+        self.means.resize(k * d, 0.0);
+        self.covs.resize(k * d * d, 0.0);
+        for c in 0..k {
+            let r = &self.resp[c * n..(c + 1) * n];
+            // 10·ε floor as in scikit-learn: an emptied component keeps finite parameters
+            // (its weight ≈ 1e-15/N makes it irrelevant) instead of dividing by zero.
+            let nk = sum(r) + 10.0 * f64::EPSILON;
+            self.weights[c] = nk / n as f64;
+            for i in 0..d {
+                let mu = dot(r, &self.cols[i * n..(i + 1) * n]) / nk;
+                self.means[c * d + i] = mu;
+                let (src, dst) = (
+                    &self.cols[i * n..(i + 1) * n],
+                    &mut self.centered[i * n..(i + 1) * n],
+                );
+                for (o, x) in dst.iter_mut().zip(src) {
+                    *o = x - mu;
+                }
+            }
+            for i in 0..d {
+                for (a, (rv, x)) in self
+                    .acc
+                    .iter_mut()
+                    .zip(r.iter().zip(&self.centered[i * n..(i + 1) * n]))
+                {
+                    *a = rv * x;
+                }
+                for j in 0..=i {
+                    let v = dot(&self.acc, &self.centered[j * n..(j + 1) * n]) / nk;
+                    self.covs[c * d * d + i * d + j] = v;
+                    self.covs[c * d * d + j * d + i] = v;
+                }
+                self.covs[c * d * d + i * d + i] += self.lambda;
+            }
+        }
+        let total: f64 = self.weights.iter().sum();
+        self.weights.iter_mut().for_each(|w| *w /= total);
+    }
+
+    /// Alternates E and M steps from the current parameters until the relative change of
+    /// the log-likelihood is below the tolerance or the cap is reached. The returned
+    /// parameters are those the final log-likelihood was evaluated at.
+    fn run(&mut self, config: &EmConfig) -> EmFit {
+        let mut trace = Vec::with_capacity(config.max_iterations + 1);
+        let mut converged = false;
+        let mut ll = self.e_step();
+        trace.push(ll);
+        let mut iterations = 0;
+        while iterations < config.max_iterations {
+            self.m_step();
+            iterations += 1;
+            let next = self.e_step();
+            trace.push(next);
+            let change = (next - ll).abs();
+            ll = next;
+            if change <= config.relative_tolerance * ll.abs().max(1.0) {
+                converged = true;
+                break;
+            }
+        }
+        EmFit {
+            gmm: Gmm {
+                dim: self.d,
+                weights: self.weights.clone(),
+                means: self.means.clone(),
+                covariances: self.covs.clone(),
+            },
+            log_likelihood: ll,
+            log_likelihood_trace: trace,
+            iterations,
+            converged,
+        }
+    }
+}
+
+/// Draws `n` points (row-major) from a mixture, seeded; used by tests and benches.
+pub fn sample(gmm: &Gmm, n: usize, seed: u64) -> Vec<f64> {
+    use rand_distr::{Distribution, StandardNormal};
+    let d = gmm.dim;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut chols = vec![0.0; gmm.n_components() * d * d];
+    for c in 0..gmm.n_components() {
+        let ok = cholesky_lower(gmm.covariance(c), d, &mut chols[c * d * d..(c + 1) * d * d]);
+        assert!(ok, "sample: Gmm invariant (PD covariances) violated");
+    }
+    let mut out = Vec::with_capacity(n * d);
+    let mut z = vec![0.0; d];
+    for _ in 0..n {
+        let mut u: f64 = rng.random();
+        let mut c = 0;
+        while c + 1 < gmm.n_components() && u >= gmm.weights[c] {
+            u -= gmm.weights[c];
+            c += 1;
+        }
+        for v in z.iter_mut() {
+            *v = StandardNormal.sample(&mut rng);
+        }
+        let l = &chols[c * d * d..(c + 1) * d * d];
+        for i in 0..d {
+            let mut x = gmm.mean(c)[i];
+            for j in 0..=i {
+                x += l[i * d + j] * z[j];
+            }
+            out.push(x);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// Three well-separated 3-D components (means 10 apart, unit-scale covariances).
+    fn three_component_truth() -> Gmm {
+        Gmm::new(
+            3,
+            vec![0.5, 0.3, 0.2],
+            vec![0.0, 0.0, 0.0, 10.0, 0.0, 5.0, -5.0, 10.0, 0.0],
+            vec![
+                1.0, 0.3, 0.0, 0.3, 0.5, 0.1, 0.0, 0.1, 0.8, //
+                0.6, -0.2, 0.0, -0.2, 1.2, 0.0, 0.0, 0.0, 0.4, //
+                1.5, 0.0, 0.5, 0.0, 1.0, 0.0, 0.5, 0.0, 0.9,
+            ],
+        )
+        .unwrap()
+    }
+
+    /// Independent density: π N(x; μ, Σ) with nalgebra's inverse and determinant.
+    fn naive_log_likelihood(g: &Gmm, data: &[f64]) -> f64 {
+        let d = g.dim;
+        let mut total = 0.0;
+        for x in data.chunks_exact(d) {
+            let x = DVector::from_row_slice(x);
+            let mut p = 0.0;
+            for c in 0..g.n_components() {
+                let s = DMatrix::from_row_slice(d, d, g.covariance(c));
+                let r = &x - DVector::from_row_slice(g.mean(c));
+                let q = (r.transpose() * s.clone().try_inverse().unwrap() * &r)[(0, 0)];
+                let norm = ((2.0 * std::f64::consts::PI).powi(d as i32) * s.determinant()).sqrt();
+                p += g.weights[c] * (-0.5 * q).exp() / norm;
+            }
+            total += p.ln();
+        }
+        total
+    }
+
+    #[test]
+    fn em_log_likelihood_never_decreases() {
+        // Overlapping components (means 2.5 apart at unit scale), so EM needs many
+        // iterations; on the separated mixture it converges in one.
+        let mut overlapping = three_component_truth();
+        overlapping.means.iter_mut().for_each(|m| *m *= 0.25);
+        let data = sample(&overlapping, 2000, 1);
+        // Without regularisation EM is an exact ascent method: allow only rounding, 1e-12
+        // relative. With λ = 1e-6·var the M-step is off the exact maximiser by O(λ), so
+        // allow 1e-9 relative.
+        for (reg, tol) in [(0.0, 1e-12), (1e-6, 1e-9)] {
+            for k in [2, 3, 5] {
+                let config = EmConfig {
+                    regularization_relative: reg,
+                    relative_tolerance: 1e-12,
+                    seed: k as u64,
+                    ..Default::default()
+                };
+                let run = fit(&data, 3, k, &config).unwrap();
+                assert!(
+                    run.log_likelihood_trace.len() > 10,
+                    "K={k}: {} iterations",
+                    run.iterations
+                );
+                for w in run.log_likelihood_trace.windows(2) {
+                    assert!(
+                        w[1] >= w[0] - tol * w[0].abs(),
+                        "K={k} reg={reg}: {} -> {}",
+                        w[0],
+                        w[1]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn reported_log_likelihood_matches_direct_density() {
+        let data = sample(&three_component_truth(), 1500, 2);
+        for k in [1, 3, 4] {
+            let run = fit(
+                &data,
+                3,
+                k,
+                &EmConfig {
+                    seed: 7,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            let direct = naive_log_likelihood(&run.gmm, &data);
+            let rel = (run.log_likelihood - direct).abs() / direct.abs();
+            assert!(
+                rel < 1e-9,
+                "K={k}: EM {} vs direct {direct} (rel {rel:e})",
+                run.log_likelihood
+            );
+            let method = run.gmm.log_likelihood(&data).unwrap();
+            assert!((method - direct).abs() / direct.abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn em_recovers_well_separated_mixture() {
+        let truth = three_component_truth();
+        let n = 6000;
+        let data = sample(&truth, n, 3);
+        let run = fit(
+            &data,
+            3,
+            3,
+            &EmConfig {
+                restarts: 3,
+                seed: 11,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(run.converged);
+        // Tolerances ≈ 4 standard errors with ≥ 1200 points per component: weights
+        // √(0.25/6000) ≈ 0.0065 → 0.03; means σ/√1200 ≤ 0.035 → 0.15; covariance entries
+        // ≈ σ²√(2/1200) ≤ 0.06 → 0.25.
+        for c in 0..3 {
+            let m = truth.mean(c);
+            let e = (0..3)
+                .min_by(|&a, &b| {
+                    let da: f64 = (0..3).map(|i| (run.gmm.mean(a)[i] - m[i]).powi(2)).sum();
+                    let db: f64 = (0..3).map(|i| (run.gmm.mean(b)[i] - m[i]).powi(2)).sum();
+                    da.total_cmp(&db)
+                })
+                .unwrap();
+            assert!((run.gmm.weights[e] - truth.weights[c]).abs() < 0.03);
+            for i in 0..3 {
+                assert!((run.gmm.mean(e)[i] - m[i]).abs() < 0.15, "mean {c},{i}");
+            }
+            for (a, b) in run.gmm.covariance(e).iter().zip(truth.covariance(c)) {
+                assert!((a - b).abs() < 0.25, "cov of {c}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn bic_selects_true_component_count() {
+        let data = sample(&three_component_truth(), 3000, 4);
+        let sel = select_by_bic(
+            &data,
+            3,
+            8,
+            &EmConfig {
+                seed: 5,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(sel.best.gmm.n_components(), 3, "curve {:?}", sel.curve);
+        assert_eq!(sel.curve.len(), 8);
+        for p in &sel.curve {
+            let expected = -2.0 * p.log_likelihood
+                + (3000f64).ln() * Gmm::parameter_count(p.components, 3) as f64;
+            assert!((p.bic - expected).abs() < 1e-9 * expected.abs());
+        }
+        // 2-D, 5 components on a ring, radius 8, unit variances.
+        let mut means = Vec::new();
+        let mut covs = Vec::new();
+        for c in 0..5 {
+            let a = c as f64 * 2.0 * std::f64::consts::PI / 5.0;
+            means.extend([8.0 * a.cos(), 8.0 * a.sin()]);
+            covs.extend([1.0, 0.0, 0.0, 1.0]);
+        }
+        let ring = Gmm::new(2, vec![0.2; 5], means, covs).unwrap();
+        let data = sample(&ring, 2500, 6);
+        let sel = select_by_bic(
+            &data,
+            2,
+            10,
+            &EmConfig {
+                seed: 8,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(sel.best.gmm.n_components(), 5, "curve {:?}", sel.curve);
+    }
+
+    #[test]
+    fn parameter_count_matches_scikit_learn() {
+        // scikit-learn `_n_parameters` for 'full': K·D(D+1)/2 + K·D + K − 1; K=4, D=3: 24+12+3.
+        assert_eq!(Gmm::parameter_count(4, 3), 39);
+        assert_eq!(Gmm::parameter_count(1, 2), 5);
+    }
+
+    #[test]
+    fn refuses_bad_input() {
+        assert_eq!(
+            fit(&[1.0, 2.0, 3.0], 2, 1, &EmConfig::default()).unwrap_err(),
+            GmmError::Shape { len: 3, dim: 2 }
+        );
+        assert_eq!(
+            fit(&[1.0, f64::NAN], 2, 1, &EmConfig::default()).unwrap_err(),
+            GmmError::NonFinite { point: 0, dim: 1 }
+        );
+        assert_eq!(
+            fit(&[1.0, 2.0], 2, 2, &EmConfig::default()).unwrap_err(),
+            GmmError::TooFewPoints {
+                points: 1,
+                components: 2
+            }
+        );
+        assert!(matches!(
+            Gmm::new(1, vec![1.0], vec![0.0], vec![-1.0]),
+            Err(GmmError::NotPositiveDefinite { component: 0 })
+        ));
+    }
+}

@@ -1,0 +1,10 @@
+//! Learning behaviors from demonstrations (SPEC §6): Gaussian mixtures fitted by EM with the
+//! number of components chosen by BIC (`gmm`), Gaussian mixture regression (`gmr`), stable
+//! dynamical systems ẋ = Σ h_k(x) A_k x by SEDS (`seds`, with its L-BFGS in `lbfgs`), error
+//! metrics and trajectory-wise cross-validation (`metrics`), demonstration CSV files
+//! (`dataset`), versioned JSON model files (`model`), and the `train`/`rollout` entry points
+//! the CLI calls (`train`).
+
+mod linalg;
+
+pub mod gmm;
