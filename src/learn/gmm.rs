@@ -413,10 +413,6 @@ impl Em {
         })
     }
 
-    fn col(&self, i: usize) -> &[f64] {
-        &self.cols[i * self.n..(i + 1) * self.n]
-    }
-
     /// Grows the responsibility buffer when a run needs more components than allocated.
     fn ensure_capacity(&mut self, k: usize) {
         if self.resp.len() < k * self.n {

@@ -8,3 +8,4 @@
 mod linalg;
 
 pub mod gmm;
+pub mod gmr;
