@@ -9,3 +9,4 @@ mod linalg;
 
 pub mod gmm;
 pub mod gmr;
+pub mod lbfgs;
