@@ -221,17 +221,6 @@ where
     let (mut lo, mut hi);
     loop {
         let (fa, da) = eval(alpha, x_trial, g_trial, &mut evaluations);
-        if evaluations >= config.max_line_search_evaluations {
-            return fallback(
-                a_prev,
-                f_prev,
-                f0,
-                &mut eval,
-                x_trial,
-                g_trial,
-                &mut evaluations,
-            );
-        }
         if fa > f0 + c1 * alpha * d0 || (a_prev > 0.0 && fa >= f_prev) || !da.is_finite() {
             lo = (a_prev, f_prev, d_prev);
             hi = (alpha, fa, da);
@@ -252,6 +241,17 @@ where
         f_prev = fa;
         d_prev = da;
         alpha *= 2.0;
+        if evaluations >= config.max_line_search_evaluations {
+            return fallback(
+                a_prev,
+                f_prev,
+                f0,
+                &mut eval,
+                x_trial,
+                g_trial,
+                &mut evaluations,
+            );
+        }
     }
     // Zoom phase: lo always satisfies sufficient decrease and has the lowest value so far.
     loop {
