@@ -10,3 +10,4 @@ mod linalg;
 pub mod gmm;
 pub mod gmr;
 pub mod lbfgs;
+pub mod seds;
