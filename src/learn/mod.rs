@@ -10,4 +10,5 @@ mod linalg;
 pub mod gmm;
 pub mod gmr;
 pub mod lbfgs;
+pub mod metrics;
 pub mod seds;

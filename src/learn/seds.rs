@@ -831,8 +831,8 @@ mod tests {
                 starts.push(vec![-12.0 + 6.0 * i as f64, -12.0 + 6.0 * j as f64]);
             }
         }
-        // NMSE 0.05: the field is smooth and close to a mixture of linear maps.
-        check_training(&xs, &vs, 2, &starts, 0.05);
+        // NMSE 1e-3: the field is smooth and noise-free; 6 linear maps reach ≈ 1e-6 (3-D ≈ 1e-4).
+        check_training(&xs, &vs, 2, &starts, 1e-3);
     }
 
     #[test]
@@ -856,7 +856,7 @@ mod tests {
                     .flat_map(move |b| [-10.0, 10.0].into_iter().map(move |c| vec![a, b, c]))
             })
             .collect();
-        check_training(&xs, &vs, 3, &grid, 0.05);
+        check_training(&xs, &vs, 3, &grid, 1e-3);
     }
 
     #[test]
