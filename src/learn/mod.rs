@@ -7,6 +7,7 @@
 
 mod linalg;
 
+pub mod dataset;
 pub mod gmm;
 pub mod gmr;
 pub mod lbfgs;
