@@ -12,4 +12,5 @@ pub mod gmm;
 pub mod gmr;
 pub mod lbfgs;
 pub mod metrics;
+pub mod model;
 pub mod seds;

@@ -1,0 +1,377 @@
+//! Versioned JSON model files for learned dynamical systems (DESIGN "Formats"). A file names
+//! the state and velocity features it reads, the attractor (in data coordinates; the
+//! parameters live in the frame with the attractor at the origin) and, per component, the
+//! prior, state mean, state covariance and A matrix of ẋ = Σ h_k(x) A_k (x − attractor).
+//!
+//! Loading refuses a file with its reason: unknown version or kind, unknown keys, wrong
+//! dimensions, non-finite values (JSON has no NaN, so a NaN arrives as `null` or an
+//! unparsable token and is refused by the parser with its path), priors that are not a
+//! distribution, covariances that are not symmetric positive definite, and A_k with
+//! A_k + A_kᵀ not negative definite (the stability certificate of SEDS).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::seds::{SedsError, SedsModel};
+
+/// The only version written and read so far.
+pub const FORMAT_VERSION: u32 = 1;
+/// `kind` of a SEDS dynamical system.
+pub const KIND_SEDS: &str = "seds_dynamical_system";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("cannot read or write {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a valid model file at {at}: {message}")]
+    Parse {
+        path: String,
+        at: String,
+        message: String,
+    },
+    #[error("format_version {found} is not supported (this build reads {FORMAT_VERSION})")]
+    Version { found: u32 },
+    #[error("kind {found:?} is not supported (expected {KIND_SEDS:?})")]
+    Kind { found: String },
+    #[error("{what}: expected {expected} values, got {got}")]
+    Dimension {
+        what: String,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{what} is not finite")]
+    NonFinite { what: String },
+    #[error("priors must be positive and sum to 1 (sum {sum})")]
+    Priors { sum: f64 },
+    #[error("component {component}: covariance is not symmetric")]
+    Asymmetric { component: usize },
+    #[error("component {component}: covariance is not positive definite")]
+    NotPositiveDefinite { component: usize },
+    #[error("component {component}: A + Aᵀ is not negative definite, the system is not certified stable")]
+    Unstable { component: usize },
+    #[error("no components")]
+    Empty,
+    #[error("{message}")]
+    Invalid { message: String },
+}
+
+/// One mixture component of a file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComponentFile {
+    pub prior: f64,
+    pub mean: Vec<f64>,
+    /// Row by row.
+    pub covariance: Vec<Vec<f64>>,
+    /// Row by row.
+    pub a: Vec<Vec<f64>>,
+}
+
+/// The file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    pub format_version: u32,
+    pub kind: String,
+    pub state_features: Vec<String>,
+    pub velocity_features: Vec<String>,
+    pub attractor: Vec<f64>,
+    pub components: Vec<ComponentFile>,
+}
+
+impl ModelFile {
+    /// A file for `model` reading `state_features` (velocities `velocity_features`) with the
+    /// attractor at `attractor` in data coordinates.
+    pub fn from_seds(
+        model: &SedsModel,
+        state_features: &[String],
+        velocity_features: &[String],
+        attractor: &[f64],
+    ) -> Self {
+        let d = model.dim;
+        let rows = |m: &[f64]| m.chunks_exact(d).map(|r| r.to_vec()).collect::<Vec<_>>();
+        Self {
+            format_version: FORMAT_VERSION,
+            kind: KIND_SEDS.to_string(),
+            state_features: state_features.to_vec(),
+            velocity_features: velocity_features.to_vec(),
+            attractor: attractor.to_vec(),
+            components: (0..model.n_components())
+                .map(|k| ComponentFile {
+                    prior: model.priors[k],
+                    mean: model.means[k * d..(k + 1) * d].to_vec(),
+                    covariance: rows(&model.covariances[k * d * d..(k + 1) * d * d]),
+                    a: rows(model.a_matrix(k)),
+                })
+                .collect(),
+        }
+    }
+
+    /// All the load-time checks (see the module doc).
+    pub fn validate(&self) -> Result<(), ModelError> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(ModelError::Version {
+                found: self.format_version,
+            });
+        }
+        if self.kind != KIND_SEDS {
+            return Err(ModelError::Kind {
+                found: self.kind.clone(),
+            });
+        }
+        let d = self.state_features.len();
+        let dim = |what: String, got: usize| {
+            if got == d {
+                Ok(())
+            } else {
+                Err(ModelError::Dimension {
+                    what,
+                    expected: d,
+                    got,
+                })
+            }
+        };
+        if d == 0 {
+            return Err(ModelError::Dimension {
+                what: "state_features".into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+        dim("velocity_features".into(), self.velocity_features.len())?;
+        dim("attractor".into(), self.attractor.len())?;
+        finite("attractor", &self.attractor)?;
+        if self.components.is_empty() {
+            return Err(ModelError::Empty);
+        }
+        for (k, c) in self.components.iter().enumerate() {
+            dim(format!("components[{k}].mean"), c.mean.len())?;
+            dim(
+                format!("components[{k}].covariance rows"),
+                c.covariance.len(),
+            )?;
+            dim(format!("components[{k}].a rows"), c.a.len())?;
+            for (i, row) in c.covariance.iter().enumerate() {
+                dim(format!("components[{k}].covariance[{i}]"), row.len())?;
+                finite(&format!("components[{k}].covariance[{i}]"), row)?;
+            }
+            for (i, row) in c.a.iter().enumerate() {
+                dim(format!("components[{k}].a[{i}]"), row.len())?;
+                finite(&format!("components[{k}].a[{i}]"), row)?;
+            }
+            finite(&format!("components[{k}].mean"), &c.mean)?;
+            finite(&format!("components[{k}].prior"), &[c.prior])?;
+            for i in 0..d {
+                for j in 0..i {
+                    let (a, b) = (c.covariance[i][j], c.covariance[j][i]);
+                    // Written values round-trip exactly; 1e-9 relative admits hand edits.
+                    if (a - b).abs() > 1e-9 * a.abs().max(b.abs()).max(f64::MIN_POSITIVE) {
+                        return Err(ModelError::Asymmetric { component: k });
+                    }
+                }
+            }
+        }
+        let sum: f64 = self.components.iter().map(|c| c.prior).sum();
+        if self.components.iter().any(|c| !(c.prior > 0.0)) || (sum - 1.0).abs() > 1e-9 {
+            return Err(ModelError::Priors { sum });
+        }
+        self.seds_unchecked().check().map_err(|e| match e {
+            SedsError::NotPositiveDefinite { component } => {
+                ModelError::NotPositiveDefinite { component }
+            }
+            SedsError::Unstable { component } => ModelError::Unstable { component },
+            other => ModelError::Invalid { message: other.to_string() },
+        })
+    }
+
+    fn seds_unchecked(&self) -> SedsModel {
+        let flat = |m: &Vec<Vec<f64>>| m.iter().flatten().cloned().collect::<Vec<f64>>();
+        SedsModel {
+            dim: self.state_features.len(),
+            priors: self.components.iter().map(|c| c.prior).collect(),
+            means: self
+                .components
+                .iter()
+                .flat_map(|c| c.mean.iter().cloned())
+                .collect(),
+            covariances: self
+                .components
+                .iter()
+                .flat_map(|c| flat(&c.covariance))
+                .collect(),
+            a_matrices: self.components.iter().flat_map(|c| flat(&c.a)).collect(),
+        }
+    }
+
+    /// The dynamical system (in the attractor-at-origin frame), after validation.
+    pub fn to_seds(&self) -> Result<SedsModel, ModelError> {
+        self.validate()?;
+        Ok(self.seds_unchecked())
+    }
+
+    /// Parses and validates JSON text; `origin` names the source in errors.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let file: ModelFile =
+            serde_path_to_error::deserialize(de).map_err(|e| ModelError::Parse {
+                path: origin.to_string(),
+                at: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        file.validate()?;
+        Ok(file)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_json(&text, &path.display().to_string())
+    }
+
+    /// Validates, then writes pretty JSON (f64 values are written in shortest round-trip
+    /// form, so a load returns identical numbers).
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        self.validate()?;
+        let text =
+            serde_json::to_string_pretty(self).expect("a validated model has only finite numbers");
+        std::fs::write(path, text + "\n").map_err(|source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+}
+
+fn finite(what: &str, values: &[f64]) -> Result<(), ModelError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ModelError::NonFinite {
+            what: what.to_string(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> ModelFile {
+        let model = SedsModel {
+            dim: 2,
+            priors: vec![0.25, 0.75],
+            means: vec![1.0, -0.5, 0.1, 0.2],
+            covariances: vec![1.0, 0.2, 0.2, 0.5, 0.3, 0.0, 0.0, 0.3],
+            a_matrices: vec![-1.0, 0.4, -0.4, -2.0, -0.5, 0.1, 0.0, -0.5],
+        };
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        ModelFile::from_seds(
+            &model,
+            &names(&["alpha_rad", "beta_rad"]),
+            &names(&["dalpha", "dbeta"]),
+            &[0.5, -1.0 / 3.0],
+        )
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        let m = example();
+        m.save(&path).unwrap();
+        let back = ModelFile::load(&path).unwrap();
+        assert_eq!(back, m);
+        assert_eq!(back.to_seds().unwrap(), m.seds_unchecked());
+    }
+
+    fn refused(edit: impl FnOnce(&mut ModelFile)) -> ModelError {
+        let mut m = example();
+        edit(&mut m);
+        // Through the JSON path where the value can be written, else through validate.
+        match serde_json::to_string(&m) {
+            Ok(text) => ModelFile::from_json(&text, "test").unwrap_err(),
+            Err(_) => m.validate().unwrap_err(),
+        }
+    }
+
+    #[test]
+    fn refuses_wrong_dimension() {
+        let e = refused(|m| m.components[1].mean.push(0.0));
+        assert!(
+            matches!(&e, ModelError::Dimension { what, expected: 2, got: 3 } if what == "components[1].mean"),
+            "{e}"
+        );
+        let e = refused(|m| m.velocity_features.pop().map(|_| ()).unwrap());
+        assert!(matches!(e, ModelError::Dimension { .. }), "{e}");
+    }
+
+    #[test]
+    fn refuses_nan() {
+        // In memory: named by validate.
+        let mut m = example();
+        m.components[0].a[1][0] = f64::NAN;
+        let e = m.validate().unwrap_err();
+        assert_eq!(e.to_string(), "components[0].a[1] is not finite");
+        // On disk, serde_json writes NaN as null; the parser refuses it with its path.
+        let text = serde_json::to_string(&m).unwrap();
+        let e = ModelFile::from_json(&text, "m.json").unwrap_err();
+        assert!(
+            matches!(&e, ModelError::Parse { at, .. } if at == "components[0].a[1][0]"),
+            "{e}"
+        );
+        let bare = serde_json::to_string(&example())
+            .unwrap()
+            .replacen("-0.4", "NaN", 1);
+        assert!(matches!(
+            ModelFile::from_json(&bare, "m.json"),
+            Err(ModelError::Parse { .. })
+        ));
+    }
+
+    #[test]
+    fn refuses_non_positive_definite_covariance() {
+        // Eigenvalues of [[1, 2], [2, 1]] are 3 and −1.
+        let e = refused(|m| m.components[1].covariance = vec![vec![1.0, 2.0], vec![2.0, 1.0]]);
+        assert!(
+            matches!(e, ModelError::NotPositiveDefinite { component: 1 }),
+            "{e}"
+        );
+        let e = refused(|m| m.components[0].covariance[0][1] = 0.3);
+        assert!(matches!(e, ModelError::Asymmetric { component: 0 }), "{e}");
+    }
+
+    #[test]
+    fn refuses_unstable_a() {
+        // [[0.1, 0], [0, −1]]: x₁ grows.
+        let e = refused(|m| m.components[0].a = vec![vec![0.1, 0.0], vec![0.0, -1.0]]);
+        assert!(matches!(e, ModelError::Unstable { component: 0 }), "{e}");
+    }
+
+    #[test]
+    fn refuses_version_kind_priors_and_unknown_keys() {
+        assert!(matches!(
+            refused(|m| m.format_version = 2),
+            ModelError::Version { found: 2 }
+        ));
+        assert!(matches!(
+            refused(|m| m.kind = "gmm".into()),
+            ModelError::Kind { .. }
+        ));
+        assert!(matches!(
+            refused(|m| m.components[0].prior = 0.5),
+            ModelError::Priors { .. }
+        ));
+        let text = serde_json::to_string(&example())
+            .unwrap()
+            .replacen("{", "{\"extra\":1,", 1);
+        assert!(matches!(
+            ModelFile::from_json(&text, "m.json"),
+            Err(ModelError::Parse { .. })
+        ));
+    }
+}
