@@ -14,3 +14,6 @@ pub mod lbfgs;
 pub mod metrics;
 pub mod model;
 pub mod seds;
+pub mod train;
+
+pub use train::{rollout, train_ds_from_csv, TrainReport};

@@ -184,7 +184,9 @@ impl ModelFile {
                 ModelError::NotPositiveDefinite { component }
             }
             SedsError::Unstable { component } => ModelError::Unstable { component },
-            other => ModelError::Invalid { message: other.to_string() },
+            other => ModelError::Invalid {
+                message: other.to_string(),
+            },
         })
     }
 

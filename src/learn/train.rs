@@ -1,0 +1,317 @@
+//! The two CLI entry points of dynamical-system learning: `train_ds_from_csv` (EM with K by
+//! BIC on (x, ẋ), then SEDS, then the model file) and `rollout` (integrate a model file from
+//! a start and write the states as CSV). Errors rise as anyhow chains with context; the
+//! modules below return typed errors.
+//!
+//! The attractor is the mean of the trajectories' last states; states are shifted so it is
+//! the origin (SEDS builds b_k = 0 in), and the model file keeps it in data coordinates.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use super::dataset::{read_csv, Dataset};
+use super::gmm::{select_by_bic, BicPoint, EmConfig};
+use super::metrics::{mse, variance};
+use super::model::ModelFile;
+use super::seds::{train, SedsConfig};
+
+/// What a training run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// K chosen by BIC.
+    pub components: usize,
+    pub bic_curve: Vec<BicPoint>,
+    pub points: usize,
+    pub trajectories: usize,
+    /// In data coordinates.
+    pub attractor: Vec<f64>,
+    /// MSE of ẋ of the feasible EM-derived start (mean over points and dimensions).
+    pub initial_mse: f64,
+    /// MSE of ẋ of the trained model, evaluated afresh on the data.
+    pub training_mse: f64,
+    /// Σ_d SSE_d / Σ_d SST_d = training_mse / mean_d var(ẋ_d).
+    pub training_nmse: f64,
+    pub lbfgs_iterations: usize,
+    pub lbfgs_status: String,
+    pub em_seconds: f64,
+    pub seds_seconds: f64,
+    pub total_seconds: f64,
+}
+
+/// Attractor = mean of every trajectory's last state.
+pub fn attractor_of(data: &Dataset) -> Vec<f64> {
+    let d = data.state_names.len();
+    let mut last = vec![usize::MAX; data.n_groups()];
+    for (row, &g) in data.groups.iter().enumerate() {
+        last[g] = row;
+    }
+    let mut a = vec![0.0; d];
+    for &row in &last {
+        for (ai, v) in a.iter_mut().zip(data.state(row)) {
+            *ai += v / last.len() as f64;
+        }
+    }
+    a
+}
+
+/// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS).
+pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
+    let started = Instant::now();
+    let d = data.state_names.len();
+    if data.velocity_names.len() != d {
+        bail!(
+            "a dynamical system needs one velocity column per state column ({} states: {}; {} velocities: {})",
+            d,
+            data.state_names.join(", "),
+            data.velocity_names.len(),
+            data.velocity_names.join(", ")
+        );
+    }
+    let mut mean_var = 0.0;
+    for i in 0..d {
+        let col: Vec<f64> = data.velocities.iter().skip(i).step_by(d).cloned().collect();
+        mean_var += variance(&col)? / d as f64;
+    }
+    if !(mean_var > 0.0) {
+        bail!("the velocity columns are constant, there is no motion to learn");
+    }
+    let attractor = attractor_of(data);
+    let states: Vec<f64> = data
+        .states
+        .chunks_exact(d)
+        .flat_map(|x| x.iter().zip(&attractor).map(|(v, a)| v - a))
+        .collect();
+    let joint: Vec<f64> = states
+        .chunks_exact(d)
+        .zip(data.velocities.chunks_exact(d))
+        .flat_map(|(x, v)| x.iter().chain(v).cloned())
+        .collect();
+    let em_config = EmConfig {
+        seed,
+        ..EmConfig::default()
+    };
+    let selection =
+        select_by_bic(&joint, 2 * d, k_max, &em_config).context("EM on (state, velocity)")?;
+    let em_seconds = started.elapsed().as_secs_f64();
+    let seds_started = Instant::now();
+    let trained = train(
+        &states,
+        &data.velocities,
+        d,
+        &selection.best.gmm,
+        &SedsConfig::default(),
+    )
+    .context("SEDS")?;
+    let seds_seconds = seds_started.elapsed().as_secs_f64();
+    // Training error, recomputed from the final model with the metrics module.
+    let mut eval = trained.model.evaluator()?;
+    let mut predicted = vec![0.0; states.len()];
+    for (x, p) in states.chunks_exact(d).zip(predicted.chunks_exact_mut(d)) {
+        eval.velocity(x, p);
+    }
+    let training_mse = mse(&predicted, &data.velocities)?;
+    let file = ModelFile::from_seds(
+        &trained.model,
+        &data.state_names,
+        &data.velocity_names,
+        &attractor,
+    );
+    let report = TrainReport {
+        components: trained.model.n_components(),
+        bic_curve: selection.curve,
+        points: data.len(),
+        trajectories: data.n_groups(),
+        attractor,
+        initial_mse: trained.initial_mse,
+        training_mse,
+        training_nmse: training_mse / mean_var,
+        lbfgs_iterations: trained.iterations,
+        lbfgs_status: format!("{:?}", trained.status),
+        em_seconds,
+        seds_seconds,
+        total_seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok((file, report))
+}
+
+/// `omnipilot train`: reads the CSV, learns the system, writes the model file to `out`.
+pub fn train_ds_from_csv(
+    csv: &Path,
+    state: &[String],
+    velocity: &[String],
+    group: Option<&str>,
+    k_max: usize,
+    seed: u64,
+    out: &Path,
+) -> Result<TrainReport> {
+    let data = read_csv(csv, state, velocity, group)
+        .with_context(|| format!("reading demonstrations {}", csv.display()))?;
+    let (file, report) =
+        train_ds(&data, k_max, seed).with_context(|| format!("training on {}", csv.display()))?;
+    file.save(out)
+        .with_context(|| format!("writing model {}", out.display()))?;
+    Ok(report)
+}
+
+/// `omnipilot rollout`: integrates the model file from `start` (data coordinates) with RK4
+/// steps of `dt_s` and writes CSV: a header of the state feature names, then steps + 1 rows
+/// (the start, then one row per step), the state columns in the file's order.
+pub fn rollout(
+    model: &Path,
+    start: &[f64],
+    dt_s: f64,
+    steps: usize,
+    out: &mut impl Write,
+) -> Result<()> {
+    let file =
+        ModelFile::load(model).with_context(|| format!("loading model {}", model.display()))?;
+    let d = file.state_features.len();
+    if start.len() != d {
+        bail!(
+            "the start has {} values; the model's states are {} ({})",
+            start.len(),
+            d,
+            file.state_features.join(", ")
+        );
+    }
+    let seds = file.to_seds()?;
+    let shifted: Vec<f64> = start
+        .iter()
+        .zip(&file.attractor)
+        .map(|(s, a)| s - a)
+        .collect();
+    let path = seds.rollout(&shifted, dt_s, steps)?;
+    writeln!(out, "{}", file.state_features.join(",")).context("writing rollout")?;
+    let mut line = String::new();
+    for x in path.chunks_exact(d) {
+        line.clear();
+        for (i, (v, a)) in x.iter().zip(&file.attractor).enumerate() {
+            if i > 0 {
+                line.push(',');
+            }
+            line.push_str(&format!("{}", v + a));
+        }
+        writeln!(out, "{line}").context("writing rollout")?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Five demonstrations of ẋ = −(x − g) + 0.8 J (x − g) (a stable spiral) towards
+    /// g = (1, 2), as CSV with a trajectory column, Euler-sampled at 0.05 s.
+    fn write_demos(path: &Path) {
+        let mut text = String::from("t,traj,px,py,vx,vy\n");
+        for tr in 0..5 {
+            let a = tr as f64 * 1.3;
+            let (mut x, mut y) = (1.0 + 4.0 * a.cos(), 2.0 + 4.0 * a.sin());
+            for i in 0..120 {
+                let (dx, dy) = (x - 1.0, y - 2.0);
+                let (vx, vy) = (-dx - 0.8 * dy, -dy + 0.8 * dx);
+                text.push_str(&format!("{},{tr},{x},{y},{vx},{vy}\n", i as f64 * 0.05));
+                x += 0.05 * vx;
+                y += 0.05 * vy;
+            }
+        }
+        std::fs::write(path, text).unwrap();
+    }
+
+    fn names(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn train_then_rollout_reaches_the_attractor() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("demos.csv");
+        let model = dir.path().join("model.json");
+        write_demos(&csv);
+        let report = train_ds_from_csv(
+            &csv,
+            &names(&["px", "py"]),
+            &names(&["vx", "vy"]),
+            Some("traj"),
+            4,
+            7,
+            &model,
+        )
+        .unwrap();
+        assert_eq!(
+            (report.points, report.trajectories, report.bic_curve.len()),
+            (600, 5, 4)
+        );
+        let best = report
+            .bic_curve
+            .iter()
+            .min_by(|a, b| a.bic.total_cmp(&b.bic))
+            .unwrap();
+        assert_eq!(best.components, report.components);
+        assert!(report.training_mse < report.initial_mse);
+        // A linear spiral is inside the model class (one component suffices): near-exact fit.
+        assert!(report.training_nmse < 1e-4, "NMSE {}", report.training_nmse);
+        // Last states are ≈ (1, 2) ± e^{−6}·4 ≈ 0.01.
+        assert!(
+            (report.attractor[0] - 1.0).abs() < 0.02 && (report.attractor[1] - 2.0).abs() < 0.02
+        );
+        let mut out = Vec::new();
+        rollout(&model, &[-5.0, 9.0], 0.05, 400, &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "px,py");
+        assert_eq!(lines.len(), 1 + 401);
+        assert_eq!(lines[1], "-5,9");
+        let last: Vec<f64> = lines[401].split(',').map(|v| v.parse().unwrap()).collect();
+        let r = ((last[0] - report.attractor[0]).powi(2) + (last[1] - report.attractor[1]).powi(2))
+            .sqrt();
+        assert!(r < 1e-3, "ends {r} from the attractor");
+    }
+
+    #[test]
+    fn errors_carry_context() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("demos.csv");
+        write_demos(&csv);
+        let model = dir.path().join("m.json");
+        let e = train_ds_from_csv(
+            &csv,
+            &names(&["px", "pz"]),
+            &names(&["vx", "vy"]),
+            None,
+            3,
+            0,
+            &model,
+        )
+        .unwrap_err();
+        let chain = format!("{e:#}");
+        assert!(
+            chain.contains("no column named \"pz\"; the file has: t, traj, px, py, vx, vy"),
+            "{chain}"
+        );
+        let e = train_ds_from_csv(
+            &csv,
+            &names(&["px", "py"]),
+            &names(&["vx"]),
+            None,
+            3,
+            0,
+            &model,
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("one velocity column per state column"));
+        let e = rollout(
+            &dir.path().join("missing.json"),
+            &[0.0, 0.0],
+            0.1,
+            3,
+            &mut Vec::new(),
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("loading model"));
+    }
+}
