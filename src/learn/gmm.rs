@@ -10,7 +10,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::linalg::{cholesky_lower, dot, exp_nonpositive, half_log_det, lower_inverse, sum};
+use super::linalg::{cholesky_lower, exp_nonpositive, half_log_det, lower_inverse, sum};
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
@@ -25,6 +25,8 @@ pub enum GmmError {
     TooFewPoints { points: usize, components: usize },
     #[error("data contains a non-finite value at point {point}, dimension {dim}")]
     NonFinite { point: usize, dim: usize },
+    #[error("dimension {dim} exceeds the supported {MAX_DIM}")]
+    TooManyDimensions { dim: usize },
     #[error("the number of components must be at least 1")]
     ZeroComponents,
     #[error("covariance of component {component} is not positive definite")]
@@ -203,6 +205,9 @@ pub struct EmConfig {
     pub regularization_relative: f64,
     /// Lloyd iterations after k-means++ seeding, before the first M-step.
     pub kmeans_iterations: usize,
+    /// With several starting points for one K, each runs this many iterations and only
+    /// the best continues; 0 runs every start to convergence.
+    pub screening_iterations: usize,
     pub seed: u64,
 }
 
@@ -215,6 +220,7 @@ impl Default for EmConfig {
             warm_start: true,
             regularization_relative: 1e-6,
             kmeans_iterations: 5,
+            screening_iterations: 10,
             seed: 0,
         }
     }
@@ -246,7 +252,8 @@ pub struct BicSelection {
     pub curve: Vec<BicPoint>,
 }
 
-/// Fits a K-component mixture to row-major N×D `data`.
+/// Fits a K-component mixture to row-major N×D `data`: `restarts` k-means++ starts, each
+/// screened by a short run, the best continued to convergence.
 pub fn fit(
     data: &[f64],
     dim: usize,
@@ -255,22 +262,16 @@ pub fn fit(
 ) -> Result<EmFit, GmmError> {
     let mut em = Em::new(data, dim, components)?;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut best: Option<EmFit> = None;
+    let mut candidates = Vec::with_capacity(config.restarts.max(1));
     for _ in 0..config.restarts.max(1) {
         em.init_kmeans_pp(components, config, &mut rng);
-        let run = em.run(config);
-        if best
-            .as_ref()
-            .is_none_or(|b| run.log_likelihood > b.log_likelihood)
-        {
-            best = Some(run);
-        }
+        candidates.push(em.save());
     }
-    Ok(best.expect("at least one restart"))
+    Ok(em.best_of(candidates, config))
 }
 
-/// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K values with fewer
-/// points than components are skipped.
+/// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
+/// number of points.
 pub fn select_by_bic(
     data: &[f64],
     dim: usize,
@@ -280,36 +281,28 @@ pub fn select_by_bic(
     if k_max == 0 {
         return Err(GmmError::ZeroComponents);
     }
-    let mut em = Em::new(data, dim, k_max.min(data.len() / dim.max(1)).max(1))?;
+    let mut em = Em::new(data, dim, 1)?;
     let n = em.n;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut curve = Vec::with_capacity(k_max);
     let mut best: Option<(f64, EmFit)> = None;
     let mut previous: Option<Gmm> = None;
     for k in 1..=k_max.min(n) {
-        let mut best_k: Option<EmFit> = None;
-        if config.warm_start {
-            if let Some(prev) = &previous {
-                em.init_split(prev, config);
-                best_k = Some(em.run(config));
-            }
+        let mut candidates = Vec::new();
+        if let (true, Some(prev)) = (config.warm_start, &previous) {
+            em.init_split(prev, config);
+            candidates.push(em.save());
         }
-        let restarts = if k == 1 {
-            1
+        let restarts = if candidates.is_empty() {
+            config.restarts.max(1)
         } else {
-            config.restarts.max(if config.warm_start { 0 } else { 1 })
+            config.restarts
         };
         for _ in 0..restarts {
             em.init_kmeans_pp(k, config, &mut rng);
-            let run = em.run(config);
-            if best_k
-                .as_ref()
-                .is_none_or(|b| run.log_likelihood > b.log_likelihood)
-            {
-                best_k = Some(run);
-            }
+            candidates.push(em.save());
         }
-        let fit_k = best_k.expect("K = 1 always runs");
+        let fit_k = em.best_of(candidates, config);
         let bic = Gmm::bic(fit_k.log_likelihood, n, k, dim);
         curve.push(BicPoint {
             components: k,
@@ -327,41 +320,57 @@ pub fn select_by_bic(
     })
 }
 
-/// EM state over one data set: SoA columns and K_cap×N scratch, reused across runs.
-struct Em {
-    n: usize,
-    d: usize,
-    /// D×N: column i holds dimension i of every point.
-    cols: Vec<f64>,
-    /// Mean per-dimension variance of the data, the scale of λ.
-    mean_variance: f64,
-    /// Regularisation λ (absolute) of the current run.
-    lambda: f64,
-    /// K_cap×N: log π_k N(x_n | k), then responsibilities in place.
-    resp: Vec<f64>,
-    /// N: per-point running max, then per-point normaliser.
-    point_max: Vec<f64>,
-    point_sum: Vec<f64>,
-    /// D×N: centered (or transformed) coordinates of one component.
-    centered: Vec<f64>,
-    /// N: per-point accumulator (Mahalanobis distance, weighted coordinate).
-    acc: Vec<f64>,
-    /// Current parameters.
-    k: usize,
+/// Largest dimension with a specialised (unrolled) EM pass: SEDS joint spaces of 6-D
+/// states are 12-D.
+pub const MAX_DIM: usize = 12;
+
+/// Parameters of a run in progress.
+#[derive(Debug, Clone)]
+struct Params {
     weights: Vec<f64>,
     means: Vec<f64>,
     covs: Vec<f64>,
-    // Per-component factor scratch.
-    chol: Vec<f64>,
-    inv_chol: Vec<f64>,
+}
+
+/// EM state over one data set, reused across runs and K.
+struct Em {
+    n: usize,
+    d: usize,
+    /// N×D row-major copy of the data (the fused pass reads one point at a time).
+    rows: Vec<f64>,
+    /// D×N columns for the k-means passes, which vectorise over points.
+    cols: Vec<f64>,
+    mean_variance: f64,
+    lambda: f64,
+    k: usize,
+    params: Params,
+    // Factors of the current parameters: packed lower-triangular L⁻¹ and ln π − ½ ln|Σ| − ½D ln 2π.
+    inv_packed: Vec<f64>,
+    log_norm: Vec<f64>,
+    /// K × (1 + D + D(D+1)/2) sufficient statistics about the current means.
+    stats: Vec<f64>,
+    // Per-point scratch of the fused pass: K log-terms and K×D residuals.
+    terms: Vec<f64>,
+    residuals: Vec<f64>,
+    // k-means scratch (N each).
+    nearest: Vec<f64>,
+    dist: Vec<f64>,
+    labels: Vec<usize>,
+}
+
+fn tri_len(d: usize) -> usize {
+    d * (d + 1) / 2
 }
 
 impl Em {
-    fn new(data: &[f64], d: usize, k_cap: usize) -> Result<Self, GmmError> {
+    fn new(data: &[f64], d: usize, k_min: usize) -> Result<Self, GmmError> {
         if d == 0 {
             return Err(GmmError::ZeroDimension);
         }
-        if k_cap == 0 {
+        if d > MAX_DIM {
+            return Err(GmmError::TooManyDimensions { dim: d });
+        }
+        if k_min == 0 {
             return Err(GmmError::ZeroComponents);
         }
         if data.len() % d != 0 {
@@ -371,10 +380,10 @@ impl Em {
             });
         }
         let n = data.len() / d;
-        if n < k_cap {
+        if n < k_min {
             return Err(GmmError::TooFewPoints {
                 points: n,
-                components: k_cap,
+                components: k_min,
             });
         }
         let mut cols = vec![0.0; d * n];
@@ -396,49 +405,119 @@ impl Em {
         Ok(Self {
             n,
             d,
+            rows: data.to_vec(),
             cols,
             mean_variance: mean_var,
             lambda: 0.0,
-            resp: vec![0.0; k_cap * n],
-            point_max: vec![0.0; n],
-            point_sum: vec![0.0; n],
-            centered: vec![0.0; d * n],
-            acc: vec![0.0; n],
             k: 0,
-            weights: Vec::with_capacity(k_cap),
-            means: Vec::with_capacity(k_cap * d),
-            covs: Vec::with_capacity(k_cap * d * d),
-            chol: vec![0.0; d * d],
-            inv_chol: vec![0.0; d * d],
+            params: Params {
+                weights: Vec::new(),
+                means: Vec::new(),
+                covs: Vec::new(),
+            },
+            inv_packed: Vec::new(),
+            log_norm: Vec::new(),
+            stats: Vec::new(),
+            terms: Vec::new(),
+            residuals: Vec::new(),
+            nearest: vec![0.0; n],
+            dist: vec![0.0; n],
+            labels: vec![0; n],
         })
     }
 
-    /// Grows the responsibility buffer when a run needs more components than allocated.
-    fn ensure_capacity(&mut self, k: usize) {
-        if self.resp.len() < k * self.n {
-            self.resp.resize(k * self.n, 0.0);
-        }
+    fn lambda_from(&mut self, config: &EmConfig) {
+        // A constant data set (variance 0) still gets a positive λ so Cholesky succeeds.
+        let scale = if self.mean_variance > 0.0 {
+            self.mean_variance
+        } else {
+            1.0
+        };
+        self.lambda = config.regularization_relative * scale;
     }
 
-    /// k-means++ seeding, a few Lloyd iterations, then hard responsibilities → M-step.
+    /// Sizes the per-K buffers.
+    fn set_k(&mut self, k: usize) {
+        let d = self.d;
+        self.k = k;
+        self.params.weights.resize(k, 0.0);
+        self.params.means.resize(k * d, 0.0);
+        self.params.covs.resize(k * d * d, 0.0);
+        self.inv_packed.resize(k * tri_len(d), 0.0);
+        self.log_norm.resize(k, 0.0);
+        self.stats.resize(k * (1 + d + tri_len(d)), 0.0);
+        self.terms.resize(k, 0.0);
+        self.residuals.resize(k * d, 0.0);
+    }
+
+    fn save(&self) -> Params {
+        self.params.clone()
+    }
+
+    fn load(&mut self, p: Params) {
+        self.set_k(p.weights.len());
+        self.params = p;
+    }
+
+    /// Short runs of every candidate (Biernacki, Celeux & Govaert 2003, "small EM"), then
+    /// the one with the highest log-likelihood continues to convergence. A single candidate
+    /// runs straight to convergence.
+    fn best_of(&mut self, candidates: Vec<Params>, config: &EmConfig) -> EmFit {
+        let screen = config.screening_iterations.min(config.max_iterations);
+        let mut best: Option<(Params, EmFit)> = None;
+        let many = candidates.len() > 1 && screen > 0;
+        for c in candidates {
+            self.load(c);
+            let run = self.run(
+                if many { screen } else { config.max_iterations },
+                config.relative_tolerance,
+            );
+            if best
+                .as_ref()
+                .is_none_or(|(_, b)| run.log_likelihood > b.log_likelihood)
+            {
+                best = Some((self.save(), run));
+            }
+        }
+        let (params, mut run) = best.expect("at least one candidate");
+        if many && !run.converged {
+            // `save` after `run` holds the parameters of the next M-step; continue from them.
+            self.load(params);
+            let more = self.run(
+                config.max_iterations - run.iterations,
+                config.relative_tolerance,
+            );
+            run.log_likelihood_trace
+                .extend_from_slice(&more.log_likelihood_trace);
+            run = EmFit {
+                iterations: run.iterations + more.iterations,
+                log_likelihood_trace: run.log_likelihood_trace,
+                ..more
+            };
+        }
+        run
+    }
+
+    /// k-means++ seeding and Lloyd iterations; the first parameters are the clusters'
+    /// proportions, means and covariances (+λI).
     fn init_kmeans_pp(&mut self, k: usize, config: &EmConfig, rng: &mut ChaCha8Rng) {
         let (n, d) = (self.n, self.d);
-        self.ensure_capacity(k);
         self.lambda_from(config);
+        self.set_k(k);
         let mut centres = vec![0.0; k * d];
         let first = rng.random_range(0..n);
         for i in 0..d {
             centres[i] = self.cols[i * n + first];
         }
-        // point_max holds the squared distance to the nearest chosen centre.
-        self.point_max.iter_mut().for_each(|v| *v = f64::INFINITY);
+        self.nearest.iter_mut().for_each(|v| *v = f64::INFINITY);
         for c in 0..k {
             if c > 0 {
-                let total = sum(&self.point_max);
+                // Next centre with probability ∝ squared distance to the nearest chosen one.
+                let total = sum(&self.nearest);
                 let chosen = if total > 0.0 {
                     let mut target = rng.random::<f64>() * total;
                     let mut idx = n - 1;
-                    for (p, w) in self.point_max.iter().enumerate() {
+                    for (p, w) in self.nearest.iter().enumerate() {
                         target -= w;
                         if target <= 0.0 {
                             idx = p;
@@ -453,35 +532,20 @@ impl Em {
                     centres[c * d + i] = self.cols[i * n + chosen];
                 }
             }
-            self.acc.iter_mut().for_each(|v| *v = 0.0);
-            for i in 0..d {
-                let ci = centres[c * d + i];
-                let col = &self.cols[i * n..(i + 1) * n];
-                for (a, x) in self.acc.iter_mut().zip(col) {
-                    *a += (x - ci) * (x - ci);
-                }
-            }
-            for (m, a) in self.point_max.iter_mut().zip(&self.acc) {
+            self.squared_distances(&centres[c * d..(c + 1) * d]);
+            for (m, a) in self.nearest.iter_mut().zip(&self.dist) {
                 *m = m.min(*a);
             }
         }
-        // Lloyd: labels in point_sum (as f64 indices), distances in point_max.
         let mut counts = vec![0usize; k];
         for iter in 0..=config.kmeans_iterations {
-            self.point_max.iter_mut().for_each(|v| *v = f64::INFINITY);
+            self.nearest.iter_mut().for_each(|v| *v = f64::INFINITY);
             for c in 0..k {
-                self.acc.iter_mut().for_each(|v| *v = 0.0);
-                for i in 0..d {
-                    let ci = centres[c * d + i];
-                    let col = &self.cols[i * n..(i + 1) * n];
-                    for (a, x) in self.acc.iter_mut().zip(col) {
-                        *a += (x - ci) * (x - ci);
-                    }
-                }
+                self.squared_distances(&centres[c * d..(c + 1) * d]);
                 for p in 0..n {
-                    if self.acc[p] < self.point_max[p] {
-                        self.point_max[p] = self.acc[p];
-                        self.point_sum[p] = c as f64;
+                    if self.dist[p] < self.nearest[p] {
+                        self.nearest[p] = self.dist[p];
+                        self.labels[p] = c;
                     }
                 }
             }
@@ -490,20 +554,18 @@ impl Em {
             }
             centres.iter_mut().for_each(|v| *v = 0.0);
             counts.iter_mut().for_each(|v| *v = 0);
-            for p in 0..n {
-                let c = self.point_sum[p] as usize;
+            for (p, x) in self.rows.chunks_exact(d).enumerate() {
+                let c = self.labels[p];
                 counts[c] += 1;
                 for i in 0..d {
-                    centres[c * d + i] += self.cols[i * n + p];
+                    centres[c * d + i] += x[i];
                 }
             }
             for c in 0..k {
                 if counts[c] == 0 {
                     // An empty cluster restarts at a random point.
                     let p = rng.random_range(0..n);
-                    for i in 0..d {
-                        centres[c * d + i] = self.cols[i * n + p];
-                    }
+                    centres[c * d..(c + 1) * d].copy_from_slice(&self.rows[p * d..(p + 1) * d]);
                 } else {
                     for i in 0..d {
                         centres[c * d + i] /= counts[c] as f64;
@@ -511,18 +573,35 @@ impl Em {
                 }
             }
         }
-        self.k = k;
-        for c in 0..k {
-            let r = &mut self.resp[c * n..(c + 1) * n];
-            for p in 0..n {
-                r[p] = if self.point_sum[p] as usize == c {
-                    1.0
-                } else {
-                    0.0
-                };
+        // Hard-assignment statistics about the centres, then the usual M-step.
+        self.params.means.copy_from_slice(&centres);
+        let stride = 1 + d + tri_len(d);
+        self.stats.iter_mut().for_each(|v| *v = 0.0);
+        for (p, x) in self.rows.chunks_exact(d).enumerate() {
+            let c = self.labels[p];
+            let s = &mut self.stats[c * stride..(c + 1) * stride];
+            s[0] += 1.0;
+            let mut t = 1 + d;
+            for i in 0..d {
+                let ri = x[i] - centres[c * d + i];
+                s[1 + i] += ri;
+                for j in 0..=i {
+                    s[t] += ri * (x[j] - centres[c * d + j]);
+                    t += 1;
+                }
             }
         }
         self.m_step();
+    }
+
+    fn squared_distances(&mut self, centre: &[f64]) {
+        let n = self.n;
+        self.dist.iter_mut().for_each(|v| *v = 0.0);
+        for (i, &ci) in centre.iter().enumerate() {
+            for (a, x) in self.dist.iter_mut().zip(&self.cols[i * n..(i + 1) * n]) {
+                *a += (x - ci) * (x - ci);
+            }
+        }
     }
 
     /// Starts K+1 components from `prev` (K components) by splitting the component with the
@@ -531,7 +610,7 @@ impl Em {
         let d = self.d;
         self.lambda_from(config);
         let k = prev.n_components() + 1;
-        self.ensure_capacity(k);
+        self.set_k(k);
         let mut widest = (0, f64::NEG_INFINITY, 0.0, vec![0.0; d]);
         for c in 0..prev.n_components() {
             let m = nalgebra::DMatrix::from_row_slice(d, d, prev.covariance(c));
@@ -555,16 +634,13 @@ impl Em {
             }
         }
         let (split, _, lmax, v) = widest;
-        self.k = k;
-        self.weights.clear();
-        self.means.clear();
-        self.covs.clear();
-        self.weights.extend_from_slice(&prev.weights);
-        self.means.extend_from_slice(&prev.means);
-        self.covs.extend_from_slice(&prev.covariances);
+        let p = &mut self.params;
+        p.weights[..k - 1].copy_from_slice(&prev.weights);
+        p.means[..(k - 1) * d].copy_from_slice(&prev.means);
+        p.covs[..(k - 1) * d * d].copy_from_slice(&prev.covariances);
         let half = prev.weights[split] / 2.0;
-        self.weights[split] = half;
-        self.weights.push(half);
+        p.weights[split] = half;
+        p.weights[k - 1] = half;
         let s = lmax.max(0.0).sqrt();
         let mut cov = prev.covariance(split).to_vec();
         for i in 0..d {
@@ -575,191 +651,200 @@ impl Em {
         }
         for i in 0..d {
             let m = prev.mean(split)[i];
-            self.means[split * d + i] = m - s * v[i];
-            self.means.push(m + s * v[i]);
+            p.means[split * d + i] = m - s * v[i];
+            p.means[(k - 1) * d + i] = m + s * v[i];
         }
-        self.covs[split * d * d..(split + 1) * d * d].copy_from_slice(&cov);
-        self.covs.extend_from_slice(&cov);
+        p.covs[split * d * d..(split + 1) * d * d].copy_from_slice(&cov);
+        p.covs[(k - 1) * d * d..k * d * d].copy_from_slice(&cov);
     }
 
-    fn lambda_from(&mut self, config: &EmConfig) {
-        // A constant data set (variance 0) still gets a positive λ so Cholesky succeeds.
-        let scale = if self.mean_variance > 0.0 {
-            self.mean_variance
-        } else {
-            1.0
-        };
-        self.lambda = config.regularization_relative * scale;
-    }
-
-    /// E-step: responsibilities of the current parameters into `resp`; returns the total
-    /// log-likelihood of the current parameters.
-    fn e_step(&mut self) -> f64 {
-        let (n, d, k) = (self.n, self.d, self.k);
-        for c in 0..k {
-            let cov = &self.covs[c * d * d..(c + 1) * d * d];
-            if !cholesky_lower(cov, d, &mut self.chol) {
-                // M-step covariances carry +λI, so this only happens when λ = 0 and a
-                // component collapsed; treat the component as absent.
-                self.resp[c * n..(c + 1) * n]
+    /// Factors of the current parameters. A covariance that is not positive definite (only
+    /// possible with λ = 0 after a collapse) makes its component absent (ln-weight −∞).
+    fn factor(&mut self) {
+        let d = self.d;
+        let t = tri_len(d);
+        let mut l = [0.0; MAX_DIM * MAX_DIM];
+        let mut u = [0.0; MAX_DIM * MAX_DIM];
+        for c in 0..self.k {
+            let cov = &self.params.covs[c * d * d..(c + 1) * d * d];
+            if !cholesky_lower(cov, d, &mut l[..d * d]) {
+                self.log_norm[c] = f64::NEG_INFINITY;
+                self.inv_packed[c * t..(c + 1) * t]
                     .iter_mut()
-                    .for_each(|v| *v = f64::NEG_INFINITY);
+                    .for_each(|v| *v = 0.0);
                 continue;
             }
-            lower_inverse(&self.chol, d, &mut self.inv_chol);
-            let log_norm =
-                self.weights[c].ln() - 0.5 * d as f64 * LN_2PI - half_log_det(&self.chol, d);
-            // centered_i = x_i − μ_i, then z_i = Σ_{j≤i} U_ij centered_j, maha = Σ z_i².
+            lower_inverse(&l[..d * d], d, &mut u[..d * d]);
+            let packed = &mut self.inv_packed[c * t..(c + 1) * t];
+            let mut q = 0;
             for i in 0..d {
-                let mu = self.means[c * d + i];
-                let (src, dst) = (
-                    &self.cols[i * n..(i + 1) * n],
-                    &mut self.centered[i * n..(i + 1) * n],
-                );
-                for (o, x) in dst.iter_mut().zip(src) {
-                    *o = x - mu;
+                for j in 0..=i {
+                    packed[q] = u[i * d + j];
+                    q += 1;
                 }
             }
-            self.acc.iter_mut().for_each(|v| *v = 0.0);
-            let out = &mut self.resp[c * n..(c + 1) * n];
-            for i in 0..d {
-                let u_ii = self.inv_chol[i * d + i];
-                out.iter_mut()
-                    .zip(&self.centered[i * n..(i + 1) * n])
-                    .for_each(|(o, x)| *o = u_ii * x);
-                for j in 0..i {
-                    let u_ij = self.inv_chol[i * d + j];
-                    out.iter_mut()
-                        .zip(&self.centered[j * n..(j + 1) * n])
-                        .for_each(|(o, x)| *o += u_ij * x);
-                }
-                for (a, z) in self.acc.iter_mut().zip(out.iter()) {
-                    *a += z * z;
-                }
-            }
-            for (o, m) in out.iter_mut().zip(&self.acc) {
-                *o = log_norm - 0.5 * m;
-            }
+            self.log_norm[c] = self.params.weights[c].ln()
+                - 0.5 * d as f64 * LN_2PI
+                - half_log_det(&l[..d * d], d);
         }
-        self.point_max
-            .iter_mut()
-            .for_each(|v| *v = f64::NEG_INFINITY);
-        for c in 0..k {
-            for (m, l) in self
-                .point_max
-                .iter_mut()
-                .zip(&self.resp[c * n..(c + 1) * n])
-            {
-                *m = m.max(*l);
-            }
+    }
+
+    /// One fused E/M pass over the data at the current parameters: returns their
+    /// log-likelihood and leaves the sufficient statistics of the next M-step in `stats`.
+    fn pass(&mut self) -> f64 {
+        self.factor();
+        match self.d {
+            1 => self.pass_d::<1>(),
+            2 => self.pass_d::<2>(),
+            3 => self.pass_d::<3>(),
+            4 => self.pass_d::<4>(),
+            5 => self.pass_d::<5>(),
+            6 => self.pass_d::<6>(),
+            7 => self.pass_d::<7>(),
+            8 => self.pass_d::<8>(),
+            9 => self.pass_d::<9>(),
+            10 => self.pass_d::<10>(),
+            11 => self.pass_d::<11>(),
+            12 => self.pass_d::<12>(),
+            d => unreachable!("Em::new refuses D = {d} > MAX_DIM"),
         }
-        self.point_sum.iter_mut().for_each(|v| *v = 0.0);
-        for c in 0..k {
-            let r = &mut self.resp[c * n..(c + 1) * n];
-            for ((l, m), s) in r
-                .iter_mut()
-                .zip(&self.point_max)
-                .zip(self.point_sum.iter_mut())
-            {
-                let e = exp_nonpositive(*l - m);
-                *l = e;
-                *s += e;
-            }
-        }
+    }
+
+    /// The pass for a compile-time D, so the per-point loops over dimensions unroll. Per
+    /// point: residuals r_k = x − μ_k, ln π_k N(x | k) through the packed L_k⁻¹,
+    /// responsibilities by log-sum-exp, then the statistics Σw, Σw r, Σw r rᵀ about μ_k
+    /// (shifting by the current mean keeps the one-pass covariance free of cancellation).
+    fn pass_d<const D: usize>(&mut self) -> f64 {
+        let k = self.k;
+        let t = tri_len(D);
+        let stride = 1 + D + t;
+        self.stats.iter_mut().for_each(|v| *v = 0.0);
+        let means = &self.params.means[..k * D];
+        let inv = &self.inv_packed[..k * t];
+        let log_norm = &self.log_norm[..k];
+        let terms = &mut self.terms[..k];
+        let residuals = &mut self.residuals[..k * D];
+        let stats = &mut self.stats[..k * stride];
         let mut total = 0.0;
-        for (m, s) in self.point_max.iter().zip(self.point_sum.iter_mut()) {
-            total += m + s.ln();
-            *s = 1.0 / *s;
-        }
-        for c in 0..k {
-            for (r, inv) in self.resp[c * n..(c + 1) * n]
-                .iter_mut()
-                .zip(&self.point_sum)
-            {
-                *r *= inv;
+        for x in self.rows.chunks_exact(D) {
+            let x: &[f64; D] = x.try_into().expect("chunks_exact(D)");
+            let mut max = f64::NEG_INFINITY;
+            for c in 0..k {
+                let mu = &means[c * D..(c + 1) * D];
+                let u = &inv[c * t..(c + 1) * t];
+                let r = &mut residuals[c * D..(c + 1) * D];
+                let mut q = 0.0;
+                let mut p = 0;
+                for i in 0..D {
+                    r[i] = x[i] - mu[i];
+                    let mut z = 0.0;
+                    for j in 0..=i {
+                        z += u[p + j] * r[j];
+                    }
+                    p += i + 1;
+                    q += z * z;
+                }
+                let lt = log_norm[c] - 0.5 * q;
+                terms[c] = lt;
+                max = max.max(lt);
+            }
+            let mut s = 0.0;
+            for lt in terms.iter_mut() {
+                let e = exp_nonpositive(*lt - max);
+                *lt = e;
+                s += e;
+            }
+            total += max + s.ln();
+            let inv_s = 1.0 / s;
+            for c in 0..k {
+                let w = terms[c] * inv_s;
+                // Weights below 1e-18 change no statistic beyond rounding (relative 1e-18
+                // per point against sums of O(1)); skipping them saves the D(D+3)/2 + 1
+                // accumulations for components far from the point.
+                if w < 1e-18 {
+                    continue;
+                }
+                let r = &residuals[c * D..(c + 1) * D];
+                let st = &mut stats[c * stride..(c + 1) * stride];
+                st[0] += w;
+                let mut q = 1 + D;
+                for i in 0..D {
+                    let wr = w * r[i];
+                    st[1 + i] += wr;
+                    for j in 0..=i {
+                        st[q + j] += wr * r[j];
+                    }
+                    q += i + 1;
+                }
             }
         }
         total
     }
 
-    /// M-step from `resp`: weights, means, and two-pass (centered) covariances + λI.
+    /// M-step from `stats` (about the current means): weights, means, covariances + λI.
     fn m_step(&mut self) {
-        let (n, d, k) = (self.n, self.d, self.k);
-        self.weights.clear();
-        self.means.clear();
-        self.covs.clear();
-        self.weights.resize(k, 0.0);
-        self.means.resize(k * d, 0.0);
-        self.covs.resize(k * d * d, 0.0);
+        let (d, k) = (self.d, self.k);
+        let stride = 1 + d + tri_len(d);
+        let p = &mut self.params;
+        let mut total = 0.0;
         for c in 0..k {
-            let r = &self.resp[c * n..(c + 1) * n];
+            let s = &self.stats[c * stride..(c + 1) * stride];
             // 10·ε floor as in scikit-learn: an emptied component keeps finite parameters
             // (its weight ≈ 1e-15/N makes it irrelevant) instead of dividing by zero.
-            let nk = sum(r) + 10.0 * f64::EPSILON;
-            self.weights[c] = nk / n as f64;
+            let nk = s[0] + 10.0 * f64::EPSILON;
+            total += nk;
+            p.weights[c] = nk;
+            let mut shift = [0.0; MAX_DIM];
             for i in 0..d {
-                let mu = dot(r, &self.cols[i * n..(i + 1) * n]) / nk;
-                self.means[c * d + i] = mu;
-                let (src, dst) = (
-                    &self.cols[i * n..(i + 1) * n],
-                    &mut self.centered[i * n..(i + 1) * n],
-                );
-                for (o, x) in dst.iter_mut().zip(src) {
-                    *o = x - mu;
-                }
+                shift[i] = s[1 + i] / nk;
+                p.means[c * d + i] += shift[i];
             }
+            let cov = &mut p.covs[c * d * d..(c + 1) * d * d];
+            let mut q = 1 + d;
             for i in 0..d {
-                for (a, (rv, x)) in self
-                    .acc
-                    .iter_mut()
-                    .zip(r.iter().zip(&self.centered[i * n..(i + 1) * n]))
-                {
-                    *a = rv * x;
-                }
                 for j in 0..=i {
-                    let v = dot(&self.acc, &self.centered[j * n..(j + 1) * n]) / nk;
-                    self.covs[c * d * d + i * d + j] = v;
-                    self.covs[c * d * d + j * d + i] = v;
+                    let v = s[q + j] / nk - shift[i] * shift[j];
+                    cov[i * d + j] = v;
+                    cov[j * d + i] = v;
                 }
-                self.covs[c * d * d + i * d + i] += self.lambda;
+                q += i + 1;
+                cov[i * d + i] += self.lambda;
             }
         }
-        let total: f64 = self.weights.iter().sum();
-        self.weights.iter_mut().for_each(|w| *w /= total);
+        p.weights.iter_mut().for_each(|w| *w /= total);
     }
 
-    /// Alternates E and M steps from the current parameters until the relative change of
-    /// the log-likelihood is below the tolerance or the cap is reached. The returned
-    /// parameters are those the final log-likelihood was evaluated at.
-    fn run(&mut self, config: &EmConfig) -> EmFit {
-        let mut trace = Vec::with_capacity(config.max_iterations + 1);
-        let mut converged = false;
-        let mut ll = self.e_step();
-        trace.push(ll);
+    /// EM from the current parameters until |ΔL| ≤ tol·|L| or `max_iterations` M-steps.
+    /// The returned mixture is the one the final log-likelihood was evaluated at; the
+    /// current parameters are left one M-step further (to continue a screened run).
+    fn run(&mut self, max_iterations: usize, tolerance: f64) -> EmFit {
+        let mut trace = Vec::with_capacity(max_iterations + 1);
+        let mut previous = f64::NAN;
         let mut iterations = 0;
-        while iterations < config.max_iterations {
-            self.m_step();
-            iterations += 1;
-            let next = self.e_step();
-            trace.push(next);
-            let change = (next - ll).abs();
-            ll = next;
-            if change <= config.relative_tolerance * ll.abs().max(1.0) {
-                converged = true;
-                break;
+        loop {
+            let ll = self.pass();
+            trace.push(ll);
+            let converged =
+                iterations > 0 && (ll - previous).abs() <= tolerance * ll.abs().max(1.0);
+            if converged || iterations == max_iterations {
+                let fit = EmFit {
+                    gmm: Gmm {
+                        dim: self.d,
+                        weights: self.params.weights.clone(),
+                        means: self.params.means.clone(),
+                        covariances: self.params.covs.clone(),
+                    },
+                    log_likelihood: ll,
+                    log_likelihood_trace: trace,
+                    iterations,
+                    converged,
+                };
+                self.m_step();
+                return fit;
             }
-        }
-        EmFit {
-            gmm: Gmm {
-                dim: self.d,
-                weights: self.weights.clone(),
-                means: self.means.clone(),
-                covariances: self.covs.clone(),
-            },
-            log_likelihood: ll,
-            log_likelihood_trace: trace,
-            iterations,
-            converged,
+            self.m_step();
+            previous = ll;
+            iterations += 1;
         }
     }
 }
