@@ -23,13 +23,21 @@ fn bench(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = Config::load(&root.join("models/wander.toml")).expect("shipped config");
     let world = Arc::new(World::load(root.join("worlds/office.toml")).expect("office world"));
-    let start = world.starts[0].pose;
+    let start = world.starts()[0].pose;
     let mut g = c.benchmark_group("lockstep");
     g.throughput(Throughput::Elements(SIM_SECONDS as u64));
     g.sample_size(20);
     g.bench_function("wander_office_60s_with_safety", |b| {
         b.iter(|| {
-            let mut ls = Lockstep::new(world.clone(), start, limits(&config), Controller::new(&config), Some(config.safety), config.control_period_s(), 1);
+            let mut ls = Lockstep::new(
+                world.clone(),
+                start,
+                limits(&config),
+                Controller::new(&config),
+                Some(config.safety),
+                config.control_period_s(),
+                1,
+            );
             ls.run_for(SIM_SECONDS, |t| {
                 black_box(t);
             });
@@ -38,8 +46,19 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("physics_and_sonar_only_60s", |b| {
         b.iter(|| {
-            let policy = |_: &omnipilot::robot::state::RobotState, _t: f64| Command { v_m_s: 0.0, w_rad_s: 0.3 };
-            let mut ls = Lockstep::new(world.clone(), start, limits(&config), policy, None, config.control_period_s(), 1);
+            let policy = |_: &omnipilot::robot::state::RobotState, _t: f64| Command {
+                v_m_s: 0.0,
+                w_rad_s: 0.3,
+            };
+            let mut ls = Lockstep::new(
+                world.clone(),
+                start,
+                limits(&config),
+                policy,
+                None,
+                config.control_period_s(),
+                1,
+            );
             ls.run_for(SIM_SECONDS, |t| {
                 black_box(t);
             });

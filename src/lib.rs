@@ -5,13 +5,14 @@
 //! simulator and the run-time loop around that spine. Start reading at `runtime` (the loop),
 //! `decide` (the pure `Controller::step`) and `act` (the safety layer every command passes).
 
-pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
-pub mod config; // behavior-set TOML → validated Config
-pub mod omni; // OCamCalib camera model and per-pixel lookup tables
-pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
-pub mod decide; // behaviors and the Controller (pure: percept + state → command)
 pub mod act; // safety layer between every command and the motors
-pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness
-pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
+pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest frame wins)
+pub mod config; // behavior-set TOML → validated Config
+pub mod decide; // behaviors and the Controller (pure: percept + state → command)
+pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
+pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, demonstration CSV, model files
+pub mod omni; // OCamCalib camera model and per-pixel lookup tables
 pub mod plot; // SVG plots (trajectories)
-pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, model files
+pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
+pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
+pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness

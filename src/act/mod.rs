@@ -4,4 +4,4 @@
 
 pub mod safety;
 
-pub use safety::{SafetyLayer, SafetyParams, SafetyStats, SafeCommand, Verdict};
+pub use safety::{SafeCommand, SafetyLayer, SafetyParams, SafetyStats, Verdict};

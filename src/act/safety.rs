@@ -17,7 +17,9 @@
 
 use crate::decide::Command;
 use crate::geom::{Pose2, Vec2};
-use crate::robot::params::{FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M};
+use crate::robot::params::{
+    FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M,
+};
 use crate::robot::state::RobotState;
 
 /// Tunables of the safety layer (from the `[safety]` and `[limits]` config sections).
@@ -109,7 +111,14 @@ impl Verdict {
     }
     /// True when the robot was stopped because an input could not be trusted.
     pub fn is_fault(self) -> bool {
-        matches!(self, Verdict::StaleCommand | Verdict::StaleState | Verdict::StaleSonar | Verdict::Bumper | Verdict::Stall)
+        matches!(
+            self,
+            Verdict::StaleCommand
+                | Verdict::StaleState
+                | Verdict::StaleSonar
+                | Verdict::Bumper
+                | Verdict::Stall
+        )
     }
 }
 
@@ -149,7 +158,12 @@ pub struct SafetyLayer {
 
 impl SafetyLayer {
     pub fn new(params: SafetyParams) -> Self {
-        Self { params, counts: [0; Verdict::ALL.len()], points: [Vec2::default(); MAX_POINTS], n_points: 0 }
+        Self {
+            params,
+            counts: [0; Verdict::ALL.len()],
+            points: [Vec2::default(); MAX_POINTS],
+            n_points: 0,
+        }
     }
 
     pub fn params(&self) -> &SafetyParams {
@@ -165,16 +179,38 @@ impl SafetyLayer {
     }
 
     /// Filters `cmd` (issued at `cmd_stamp_s`) against `state` at time `now_s`.
-    pub fn filter(&mut self, cmd: Command, cmd_stamp_s: f64, state: &RobotState, now_s: f64) -> SafeCommand {
+    pub fn filter(
+        &mut self,
+        cmd: Command,
+        cmd_stamp_s: f64,
+        state: &RobotState,
+        now_s: f64,
+    ) -> SafeCommand {
         let out = self.decide(cmd, cmd_stamp_s, state, now_s);
-        self.counts[Verdict::ALL.iter().position(|v| *v == out.verdict).unwrap_or(0)] += 1;
+        self.counts[Verdict::ALL
+            .iter()
+            .position(|v| *v == out.verdict)
+            .unwrap_or(0)] += 1;
         out
     }
 
-    fn decide(&mut self, cmd: Command, cmd_stamp_s: f64, state: &RobotState, now_s: f64) -> SafeCommand {
+    fn decide(
+        &mut self,
+        cmd: Command,
+        cmd_stamp_s: f64,
+        state: &RobotState,
+        now_s: f64,
+    ) -> SafeCommand {
         let p = self.params;
-        let stop = |verdict| SafeCommand { command: Command::STOP, verdict, free_travel_m: 0.0 };
-        if !(now_s - cmd_stamp_s <= p.max_command_age_s) || !cmd.v_m_s.is_finite() || !cmd.w_rad_s.is_finite() {
+        let stop = |verdict| SafeCommand {
+            command: Command::STOP,
+            verdict,
+            free_travel_m: 0.0,
+        };
+        if !(now_s - cmd_stamp_s <= p.max_command_age_s)
+            || !cmd.v_m_s.is_finite()
+            || !cmd.w_rad_s.is_finite()
+        {
             return stop(Verdict::StaleCommand);
         }
         if !(now_s - state.stamp_s <= p.max_state_age_s) {
@@ -198,9 +234,16 @@ impl SafetyLayer {
         if scale < 1.0 {
             verdict = Verdict::LimitedVelocity;
         }
-        let want = Command { v_m_s: cmd.v_m_s * scale, w_rad_s: cmd.w_rad_s * scale };
+        let want = Command {
+            v_m_s: cmd.v_m_s * scale,
+            w_rad_s: cmd.w_rad_s * scale,
+        };
         if want.v_m_s == 0.0 && want.w_rad_s == 0.0 {
-            return SafeCommand { command: want, verdict, free_travel_m: f64::INFINITY };
+            return SafeCommand {
+                command: want,
+                verdict,
+                free_travel_m: f64::INFINITY,
+            };
         }
         if !self.motion_sonar_fresh(state, want, now_s) {
             return stop(Verdict::StaleSonar);
@@ -211,25 +254,59 @@ impl SafetyLayer {
             let kappa = want.w_rad_s / want.v_m_s;
             let horizon_m = p.max_v_m_s * p.stop_time_s + 0.5;
             let free_m = self.free_travel_m(kappa, want.v_m_s.signum(), horizon_m);
-            let allowed = self.allowed_speed(free_m, p.hard_stop_distance_m, p.stop_time_s, p.decel_m_s2);
+            let allowed =
+                self.allowed_speed(free_m, p.hard_stop_distance_m, p.stop_time_s, p.decel_m_s2);
             if want.v_m_s.abs() <= allowed {
-                return SafeCommand { command: want, verdict, free_travel_m: free_m };
+                return SafeCommand {
+                    command: want,
+                    verdict,
+                    free_travel_m: free_m,
+                };
             }
             let f = allowed / want.v_m_s.abs();
             if f * want.v_m_s.abs() >= MIN_USEFUL_V_M_S {
-                let slowed = Command { v_m_s: want.v_m_s * f, w_rad_s: want.w_rad_s * f };
-                return SafeCommand { command: slowed, verdict: Verdict::SonarSlowed, free_travel_m: free_m };
+                let slowed = Command {
+                    v_m_s: want.v_m_s * f,
+                    w_rad_s: want.w_rad_s * f,
+                };
+                return SafeCommand {
+                    command: slowed,
+                    verdict: Verdict::SonarSlowed,
+                    free_travel_m: free_m,
+                };
             }
             // The arc is blocked: the only motion left is a turn in place, if one was asked.
             if want.w_rad_s == 0.0 {
-                return SafeCommand { command: Command::STOP, verdict: Verdict::ArcBlocked, free_travel_m: free_m };
+                return SafeCommand {
+                    command: Command::STOP,
+                    verdict: Verdict::ArcBlocked,
+                    free_travel_m: free_m,
+                };
             }
             let w = self.allowed_rotation(want.w_rad_s);
-            return SafeCommand { command: Command { v_m_s: 0.0, w_rad_s: w }, verdict: Verdict::ArcBlocked, free_travel_m: free_m };
+            return SafeCommand {
+                command: Command {
+                    v_m_s: 0.0,
+                    w_rad_s: w,
+                },
+                verdict: Verdict::ArcBlocked,
+                free_travel_m: free_m,
+            };
         }
         let w = self.allowed_rotation(want.w_rad_s);
-        let verdict = if w != want.w_rad_s { Verdict::SonarSlowed } else { verdict };
-        SafeCommand { command: Command { v_m_s: 0.0, w_rad_s: w }, verdict, free_travel_m: f64::INFINITY }
+        let verdict = if w != want.w_rad_s {
+            Verdict::SonarSlowed
+        } else {
+            verdict
+        };
+        SafeCommand {
+            command: Command {
+                v_m_s: 0.0,
+                w_rad_s: w,
+            },
+            verdict,
+            free_travel_m: f64::INFINITY,
+        }
     }
 
     /// The largest speed from which the robot stops within `free_m − stop_m`: the d/ts rule
@@ -244,7 +321,12 @@ impl SafetyLayer {
     fn allowed_rotation(&self, w_rad_s: f64) -> f64 {
         let p = self.params;
         let free_rad = self.free_rotation_rad(w_rad_s.signum(), std::f64::consts::FRAC_PI_2);
-        let allowed = self.allowed_speed(free_rad, MIN_FREE_ROTATION_RAD, p.stop_time_s, p.rot_decel_rad_s2);
+        let allowed = self.allowed_speed(
+            free_rad,
+            MIN_FREE_ROTATION_RAD,
+            p.stop_time_s,
+            p.rot_decel_rad_s2,
+        );
         w_rad_s.signum() * w_rad_s.abs().min(allowed)
     }
 
@@ -266,7 +348,9 @@ impl SafetyLayer {
         self.n_points = 0;
         let half = self.params.sonar_cone_half_rad;
         for i in 0..SONAR_COUNT {
-            let Some(axis) = state.sonar_point(i, now_s, self.params.max_sonar_age_s) else { continue };
+            let Some(axis) = state.sonar_point(i, now_s, self.params.max_sonar_age_s) else {
+                continue;
+            };
             // The beam origin, carried along the same way as the echo.
             let r = &state.sonar[i];
             let mount = SONAR_MOUNTS[i];
@@ -282,7 +366,9 @@ impl SafetyLayer {
 
     fn inside_footprint(&self, p: Vec2) -> bool {
         let m = self.params.margin_m;
-        p.x <= FRONT_FROM_AXLE_M + m && p.x >= -REAR_FROM_AXLE_M - m && p.y.abs() <= WIDTH_M / 2.0 + m
+        p.x <= FRONT_FROM_AXLE_M + m
+            && p.x >= -REAR_FROM_AXLE_M - m
+            && p.y.abs() <= WIDTH_M / 2.0 + m
     }
 
     /// Travel (m, ≥ 0) along the arc of curvature `kappa` in direction `dir` (±1) before
@@ -300,7 +386,10 @@ impl SafetyLayer {
         for k in 1..=steps {
             let s = dir * k as f64 * TRAVEL_STEP_M;
             let pose = arc_pose(kappa, s);
-            if pts.iter().any(|&p| self.inside_footprint(pose.inverse_transform_point(p))) {
+            if pts
+                .iter()
+                .any(|&p| self.inside_footprint(pose.inverse_transform_point(p)))
+            {
                 return (k - 1) as f64 * TRAVEL_STEP_M;
             }
         }
@@ -316,7 +405,10 @@ impl SafetyLayer {
         let steps = (horizon_rad / ROTATION_STEP_RAD).ceil() as usize;
         for k in 1..=steps {
             let pose = Pose2::new(0.0, 0.0, dir * k as f64 * ROTATION_STEP_RAD);
-            if pts.iter().any(|&p| self.inside_footprint(pose.inverse_transform_point(p))) {
+            if pts
+                .iter()
+                .any(|&p| self.inside_footprint(pose.inverse_transform_point(p)))
+            {
                 return (k - 1) as f64 * ROTATION_STEP_RAD;
             }
         }
@@ -341,7 +433,10 @@ pub fn arc_pose(kappa: f64, s_m: f64) -> Pose2 {
 }
 
 impl Command {
-    pub const STOP: Command = Command { v_m_s: 0.0, w_rad_s: 0.0 };
+    pub const STOP: Command = Command {
+        v_m_s: 0.0,
+        w_rad_s: 0.0,
+    };
 }
 
 #[cfg(test)]
@@ -359,7 +454,10 @@ mod tests {
 
     #[test]
     fn free_travel_to_a_point_ahead_matches_geometry() {
-        let mut layer = SafetyLayer::new(SafetyParams { margin_m: 0.0, ..Default::default() });
+        let mut layer = SafetyLayer::new(SafetyParams {
+            margin_m: 0.0,
+            ..Default::default()
+        });
         layer.set_points(&[Vec2::new(1.21, 0.0)]);
         // Front face at 0.21 m: 1.00 m of travel, found at 1 cm resolution.
         let d = layer.free_travel_m(0.0, 1.0, 3.0);
@@ -386,13 +484,26 @@ mod tests {
 
     #[test]
     fn sonar_stop_obeys_d_over_ts_and_braking() {
-        let params = SafetyParams { margin_m: 0.0, max_v_m_s: 2.0, decel_m_s2: 10.0, ..Default::default() };
+        let params = SafetyParams {
+            margin_m: 0.0,
+            max_v_m_s: 2.0,
+            decel_m_s2: 10.0,
+            ..Default::default()
+        };
         let mut layer = SafetyLayer::new(params);
         let mut s = fresh_state(0.0);
         // Sonar 3 (10° left) and 4 (10° right) see a wall ~1.0 m ahead of their transducers.
         s.record_sonar(3, 1.0, 0.0);
         s.record_sonar(4, 1.0, 0.0);
-        let out = layer.filter(Command { v_m_s: 2.0, w_rad_s: 0.0 }, 0.0, &s, 0.0);
+        let out = layer.filter(
+            Command {
+                v_m_s: 2.0,
+                w_rad_s: 0.0,
+            },
+            0.0,
+            &s,
+            0.0,
+        );
         assert_eq!(out.verdict, Verdict::SonarSlowed);
         // Independent computation for straight travel: of the six echo points (axis and
         // cone edges of sonars 3 and 4), those within the half width block at x − 0.21 m.
@@ -407,11 +518,26 @@ mod tests {
                 }
             }
         }
-        assert!((out.free_travel_m - expected_free).abs() <= 0.011, "{} vs {expected_free}", out.free_travel_m);
+        assert!(
+            (out.free_travel_m - expected_free).abs() <= 0.011,
+            "{} vs {expected_free}",
+            out.free_travel_m
+        );
         assert!((out.command.v_m_s - out.free_travel_m / 2.0).abs() < 1e-9);
         // With a weak brake the braking bound is the tighter one.
-        let mut weak = SafetyLayer::new(SafetyParams { decel_m_s2: 0.1, ..params });
-        let out = weak.filter(Command { v_m_s: 2.0, w_rad_s: 0.0 }, 0.0, &s, 0.0);
+        let mut weak = SafetyLayer::new(SafetyParams {
+            decel_m_s2: 0.1,
+            ..params
+        });
+        let out = weak.filter(
+            Command {
+                v_m_s: 2.0,
+                w_rad_s: 0.0,
+            },
+            0.0,
+            &s,
+            0.0,
+        );
         let expect = (2.0 * 0.1 * (out.free_travel_m - params.hard_stop_distance_m)).sqrt();
         assert!((out.command.v_m_s - expect).abs() < 1e-9);
     }
@@ -421,7 +547,10 @@ mod tests {
         let mut layer = SafetyLayer::new(SafetyParams::default());
         let mut s = fresh_state(0.0);
         s.record_sonar(3, 0.6, 0.0);
-        let cmd = Command { v_m_s: 0.4, w_rad_s: 0.2 };
+        let cmd = Command {
+            v_m_s: 0.4,
+            w_rad_s: 0.2,
+        };
         let out = layer.filter(cmd, 0.0, &s, 0.0);
         assert!(out.command.v_m_s < cmd.v_m_s);
         if out.command.v_m_s > 0.0 {
@@ -438,27 +567,52 @@ mod tests {
         // Wall 0.3 m in front of the sonars: travel ≈ 0.3 − 0.05 margin → blocked soon.
         s.record_sonar(3, 0.12, 0.0);
         s.record_sonar(4, 0.12, 0.0);
-        let out = layer.filter(Command { v_m_s: 0.3, w_rad_s: 0.5 }, 0.0, &s, 0.0);
+        let out = layer.filter(
+            Command {
+                v_m_s: 0.3,
+                w_rad_s: 0.5,
+            },
+            0.0,
+            &s,
+            0.0,
+        );
         assert_eq!(out.verdict, Verdict::ArcBlocked);
         assert_eq!(out.command.v_m_s, 0.0);
         // The echo points at x ≈ 0.28 m lie within the rear corners' sweep (0.37 m):
         // the free rotation is finite and the turn rate respects it.
         let free = layer.free_rotation_rad(1.0, std::f64::consts::FRAC_PI_2);
-        let bound = if free <= MIN_FREE_ROTATION_RAD { 0.0 } else { (free / 2.0).min((2.0 * layer.params.rot_decel_rad_s2 * (free - MIN_FREE_ROTATION_RAD)).sqrt()) };
+        let bound = if free <= MIN_FREE_ROTATION_RAD {
+            0.0
+        } else {
+            (free / 2.0)
+                .min((2.0 * layer.params.rot_decel_rad_s2 * (free - MIN_FREE_ROTATION_RAD)).sqrt())
+        };
         assert!(out.command.w_rad_s <= bound.min(0.5) + 1e-12);
     }
 
     #[test]
     fn stale_inputs_bumpers_and_stalls_stop() {
         let mut layer = SafetyLayer::new(SafetyParams::default());
-        let go = Command { v_m_s: 0.3, w_rad_s: 0.0 };
+        let go = Command {
+            v_m_s: 0.3,
+            w_rad_s: 0.0,
+        };
         let s = fresh_state(10.0);
         assert_eq!(layer.filter(go, 10.0, &s, 10.1).verdict, Verdict::Clear);
-        assert_eq!(layer.filter(go, 9.0, &s, 10.1).verdict, Verdict::StaleCommand);
-        assert_eq!(layer.filter(go, 10.9, &s, 11.0).verdict, Verdict::StaleState);
+        assert_eq!(
+            layer.filter(go, 9.0, &s, 10.1).verdict,
+            Verdict::StaleCommand
+        );
+        assert_eq!(
+            layer.filter(go, 10.9, &s, 11.0).verdict,
+            Verdict::StaleState
+        );
         let mut old_sonar = s;
         old_sonar.stamp_s = 12.0;
-        assert_eq!(layer.filter(go, 12.0, &old_sonar, 12.0).verdict, Verdict::StaleSonar);
+        assert_eq!(
+            layer.filter(go, 12.0, &old_sonar, 12.0).verdict,
+            Verdict::StaleSonar
+        );
         let mut b = s;
         b.bumpers_front = 1 << 2;
         assert_eq!(layer.filter(go, 10.0, &b, 10.0).verdict, Verdict::Bumper);
@@ -466,17 +620,37 @@ mod tests {
         st.stall_right = true;
         let out = layer.filter(go, 10.0, &st, 10.0);
         assert_eq!((out.verdict, out.command), (Verdict::Stall, Command::STOP));
-        let nan = Command { v_m_s: f64::NAN, w_rad_s: 0.0 };
-        assert_eq!(layer.filter(nan, 10.0, &s, 10.0).verdict, Verdict::StaleCommand);
+        let nan = Command {
+            v_m_s: f64::NAN,
+            w_rad_s: 0.0,
+        };
+        assert_eq!(
+            layer.filter(nan, 10.0, &s, 10.0).verdict,
+            Verdict::StaleCommand
+        );
         assert_eq!(layer.stats().counts["stale_command"], 2);
     }
 
     #[test]
     fn velocity_limits_keep_curvature() {
-        let mut layer = SafetyLayer::new(SafetyParams { max_v_m_s: 0.5, max_w_rad_s: 1.0, ..Default::default() });
+        let mut layer = SafetyLayer::new(SafetyParams {
+            max_v_m_s: 0.5,
+            max_w_rad_s: 1.0,
+            ..Default::default()
+        });
         let s = fresh_state(0.0);
-        let out = layer.filter(Command { v_m_s: 1.0, w_rad_s: 1.0 }, 0.0, &s, 0.0);
+        let out = layer.filter(
+            Command {
+                v_m_s: 1.0,
+                w_rad_s: 1.0,
+            },
+            0.0,
+            &s,
+            0.0,
+        );
         assert_eq!(out.verdict, Verdict::LimitedVelocity);
-        assert!((out.command.v_m_s - 0.5).abs() < 1e-12 && (out.command.w_rad_s - 0.5).abs() < 1e-12);
+        assert!(
+            (out.command.v_m_s - 0.5).abs() < 1e-12 && (out.command.w_rad_s - 0.5).abs() < 1e-12
+        );
     }
 }

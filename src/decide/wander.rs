@@ -82,7 +82,13 @@ pub struct SonarWander {
 
 impl SonarWander {
     pub fn new(p: WanderParams, seed: u64) -> Self {
-        let mut w = Self { p, turn_flag: 0, rng: ChaCha8Rng::seed_from_u64(seed), next_perturb_s: f64::INFINITY, perturbation: None };
+        let mut w = Self {
+            p,
+            turn_flag: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            next_perturb_s: f64::INFINITY,
+            perturbation: None,
+        };
         w.next_perturb_s = w.draw_interval(0.0);
         w
     }
@@ -96,7 +102,8 @@ impl SonarWander {
         if self.p.perturb_mean_interval_s <= 0.0 {
             return f64::INFINITY;
         }
-        let exp = Exp::new(1.0 / self.p.perturb_mean_interval_s).expect("mean interval > 0 checked above");
+        let exp = Exp::new(1.0 / self.p.perturb_mean_interval_s)
+            .expect("mean interval > 0 checked above");
         now_s + exp.sample(&mut self.rng)
     }
 
@@ -124,15 +131,21 @@ impl SonarWander {
             self.perturbation = None;
         }
         if self.turn_flag != 0 {
-            let ramp = ((front - p.front_stop_m) / (p.front_turn_m - p.front_stop_m)).clamp(0.0, 1.0);
+            let ramp =
+                ((front - p.front_stop_m) / (p.front_turn_m - p.front_stop_m)).clamp(0.0, 1.0);
             let w = -(self.turn_flag as f64) * turn_rate;
-            return Command { v_m_s: p.cruise_v_m_s * ramp, w_rad_s: w };
+            return Command {
+                v_m_s: p.cruise_v_m_s * ramp,
+                w_rad_s: w,
+            };
         }
 
         if self.perturbation.is_none() && t_s >= self.next_perturb_s {
             let max = p.perturb_max_deg.to_radians();
             let delta = self.rng.random_range(-max..=max);
-            self.perturbation = Some(Perturbation { target_heading_rad: wrap_angle(state.odom_from_robot.heading_rad + delta) });
+            self.perturbation = Some(Perturbation {
+                target_heading_rad: wrap_angle(state.odom_from_robot.heading_rad + delta),
+            });
         }
         if let Some(pert) = self.perturbation {
             let err = wrap_angle(pert.target_heading_rad - state.odom_from_robot.heading_rad);
@@ -141,7 +154,10 @@ impl SonarWander {
                 self.next_perturb_s = self.draw_interval(t_s);
             } else {
                 // Half speed while re-orienting; 2 (rad/s)/rad brings the error down in ~0.5 s.
-                return Command { v_m_s: 0.5 * p.cruise_v_m_s, w_rad_s: (2.0 * err).clamp(-turn_rate, turn_rate) };
+                return Command {
+                    v_m_s: 0.5 * p.cruise_v_m_s,
+                    w_rad_s: (2.0 * err).clamp(-turn_rate, turn_rate),
+                };
             }
         }
 
@@ -149,7 +165,10 @@ impl SonarWander {
         let push_left = (p.side_keep_m - right).max(0.0);
         let push_right = (p.side_keep_m - left).max(0.0);
         let w = (p.side_gain_rad_s_per_m * (push_left - push_right)).clamp(-turn_rate, turn_rate);
-        Command { v_m_s: p.cruise_v_m_s, w_rad_s: w }
+        Command {
+            v_m_s: p.cruise_v_m_s,
+            w_rad_s: w,
+        }
     }
 }
 
@@ -171,7 +190,13 @@ mod tests {
     fn drives_straight_when_free() {
         let mut w = SonarWander::new(WanderParams::default(), 1);
         let c = w.step(&state_with([5.0; 16], 0.0), 0.0);
-        assert_eq!(c, Command { v_m_s: 0.3, w_rad_s: 0.0 });
+        assert_eq!(
+            c,
+            Command {
+                v_m_s: 0.3,
+                w_rad_s: 0.0
+            }
+        );
         assert_eq!(w.turn_flag(), 0);
     }
 
@@ -207,14 +232,20 @@ mod tests {
 
     #[test]
     fn perturbations_are_seeded_and_reach_their_heading() {
-        let p = WanderParams { perturb_mean_interval_s: 5.0, ..Default::default() };
+        let p = WanderParams {
+            perturb_mean_interval_s: 5.0,
+            ..Default::default()
+        };
         let mut a = SonarWander::new(p, 42);
         let b = SonarWander::new(p, 42);
         assert_eq!(a.next_perturb_s, b.next_perturb_s);
         let t = a.next_perturb_s;
         let mut s = state_with([5.0; 16], t);
         let c = a.step(&s, t);
-        let target = a.perturbation.expect("perturbation started").target_heading_rad;
+        let target = a
+            .perturbation
+            .expect("perturbation started")
+            .target_heading_rad;
         if target.abs() >= 3f64.to_radians() {
             assert_eq!(c.w_rad_s.signum(), target.signum());
         }

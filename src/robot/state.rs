@@ -22,7 +22,11 @@ pub struct SonarReading {
 
 impl Default for SonarReading {
     fn default() -> Self {
-        Self { range_m: SONAR_MAX_RANGE_M, stamp_s: f64::NEG_INFINITY, odom_from_robot: Pose2::default() }
+        Self {
+            range_m: SONAR_MAX_RANGE_M,
+            stamp_s: f64::NEG_INFINITY,
+            odom_from_robot: Pose2::default(),
+        }
     }
 }
 
@@ -73,7 +77,11 @@ impl RobotState {
     /// Records one echo of transducer `index`, taken at the current odometry pose.
     pub fn record_sonar(&mut self, index: usize, range_m: f64, stamp_s: f64) {
         if let Some(r) = self.sonar.get_mut(index) {
-            *r = SonarReading { range_m, stamp_s, odom_from_robot: self.odom_from_robot };
+            *r = SonarReading {
+                range_m,
+                stamp_s,
+                odom_from_robot: self.odom_from_robot,
+            };
         }
     }
 

@@ -60,8 +60,19 @@ pub struct Lockstep<P: Policy> {
 
 impl<P: Policy> Lockstep<P> {
     /// `safety = None` bypasses the safety layer (behavior evaluation only; never on a robot).
-    pub fn new(world: Arc<World>, start: Pose2, limits: BodyLimits, policy: P, safety: Option<SafetyParams>, control_period_s: f64, seed: u64) -> Self {
-        let params = SimParams { limits, ..SimParams::default() };
+    pub fn new(
+        world: Arc<World>,
+        start: Pose2,
+        limits: BodyLimits,
+        policy: P,
+        safety: Option<SafetyParams>,
+        control_period_s: f64,
+        seed: u64,
+    ) -> Self {
+        let params = SimParams {
+            limits,
+            ..SimParams::default()
+        };
         let robot = SimRobot::new(world, start, params, seed);
         Self {
             robot,
@@ -123,10 +134,20 @@ impl<P: Policy> Lockstep<P> {
             }
             None => (requested, Verdict::Clear),
         };
-        self.robot.command(BodyMotion::Twist { v_m_s: sent.v_m_s, w_rad_s: sent.w_rad_s });
+        self.robot.command(BodyMotion::Twist {
+            v_m_s: sent.v_m_s,
+            w_rad_s: sent.w_rad_s,
+        });
         self.robot.advance(self.control_period_s);
         self.t_s += self.control_period_s;
-        Tick { t_s: self.t_s, pose: self.robot.pose(), requested, sent, verdict, clearance_m: self.robot.clearance_m() }
+        Tick {
+            t_s: self.t_s,
+            pose: self.robot.pose(),
+            requested,
+            sent,
+            verdict,
+            clearance_m: self.robot.clearance_m(),
+        }
     }
 
     /// Runs for `duration_s`, calling `on_tick` after every control period.

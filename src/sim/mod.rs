@@ -3,3 +3,11 @@
 //! and the lockstep episode harness. Everything is deterministic by seed.
 
 pub mod body;
+mod edge_grid;
+pub mod emulator;
+pub mod kinematics;
+pub mod lockstep;
+pub mod robot;
+pub mod serve;
+pub mod sonar;
+pub mod world;
