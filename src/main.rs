@@ -64,11 +64,72 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Learn from demonstrations. `train ds` learns a stable dynamical system from a CSV.
+    Train {
+        #[command(subcommand)]
+        what: TrainCmd,
+    },
+    /// Integrate a learned dynamical system (RK4) from a start state and write the states as
+    /// CSV to stdout: a header of the model's state column names, then the start and one row
+    /// per step.
+    Rollout {
+        /// Model file written by `omnipilot train ds`.
+        #[arg(long)]
+        model: PathBuf,
+        /// Start state, comma-separated in the model's state column order, e.g. `-0.5,1.2`.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            required = true
+        )]
+        start: Vec<f64>,
+        /// Integration step (seconds).
+        #[arg(long, default_value_t = 0.05)]
+        dt: f64,
+        /// Number of steps.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+    },
     /// Check behavior-set configs and report the first error in each.
     CheckConfig {
         /// Config files.
         #[arg(required = true)]
         files: Vec<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum TrainCmd {
+    /// Learn a globally stable dynamical system ẋ = f(x) from demonstrations (SPEC §6): EM
+    /// on (x, ẋ) with the number of Gaussians K chosen by BIC over 1..=K_MAX, then SEDS
+    /// (every A_k + A_kᵀ negative definite, the attractor is the mean of the trajectories'
+    /// last states). Writes a versioned JSON model naming its state and velocity columns,
+    /// prints the chosen K, the BIC per K and the training MSE, and for a 2-D state writes
+    /// an SVG beside the model (OUT with extension .svg): the BIC curve and stream lines of
+    /// the learned field over the demonstrations.
+    Ds {
+        /// Demonstrations: CSV with a header line naming the columns.
+        #[arg(long)]
+        csv: PathBuf,
+        /// State columns, comma-separated, e.g. `x,y`.
+        #[arg(long, value_delimiter = ',', required = true)]
+        state: Vec<String>,
+        /// Velocity columns (time derivatives of the states, same order), e.g. `vx,vy`.
+        #[arg(long, value_delimiter = ',', required = true)]
+        velocity: Vec<String>,
+        /// Column holding the trajectory id; without it, blank lines separate trajectories.
+        #[arg(long)]
+        group: Option<String>,
+        /// Largest number of Gaussians tried by BIC.
+        #[arg(long, default_value_t = 10)]
+        k_max: usize,
+        /// Seed of EM's k-means++ starts (training is deterministic for a seed).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Model file to write (JSON).
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -132,6 +193,79 @@ fn real_main() -> anyhow::Result<()> {
             start,
             seed,
         } => omnipilot::sim::serve::serve_tcp(&world, &listen, start.as_deref(), seed),
+        Cmd::Train {
+            what:
+                TrainCmd::Ds {
+                    csv,
+                    state,
+                    velocity,
+                    group,
+                    k_max,
+                    seed,
+                    out,
+                },
+        } => {
+            anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
+            let r = omnipilot::learn::train_ds_from_csv(
+                &csv,
+                &state,
+                &velocity,
+                group.as_deref(),
+                k_max,
+                seed,
+                &out,
+            )?;
+            println!(
+                "{} points in {} trajectories; attractor ({})",
+                r.points,
+                r.trajectories,
+                r.attractor
+                    .iter()
+                    .map(|v| format!("{v:.4}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            println!("K  BIC");
+            for p in &r.bic_curve {
+                let mark = if p.components == r.components {
+                    "  <- chosen"
+                } else {
+                    ""
+                };
+                println!("{:<2} {:.2}{mark}", p.components, p.bic);
+            }
+            println!("chosen K = {}", r.components);
+            println!(
+                "training MSE {:.6e} (NMSE {:.3e}; EM start {:.6e}), L-BFGS {} iterations ({}), {:.2} s",
+                r.training_mse,
+                r.training_nmse,
+                r.initial_mse,
+                r.lbfgs_iterations,
+                r.lbfgs_status,
+                r.total_seconds
+            );
+            println!("model: {}", out.display());
+            if let Some(svg) = &r.plot {
+                println!("plot: {svg}");
+            }
+            Ok(())
+        }
+        Cmd::Rollout {
+            model,
+            start,
+            dt,
+            steps,
+        } => {
+            anyhow::ensure!(
+                dt.is_finite() && dt > 0.0,
+                "--dt {dt}: must be a positive number of seconds"
+            );
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            omnipilot::learn::rollout(&model, &start, dt, steps, &mut out)?;
+            std::io::Write::flush(&mut out)?;
+            Ok(())
+        }
         Cmd::CheckConfig { files } => {
             let mut bad = 0;
             for f in &files {

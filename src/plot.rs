@@ -1,5 +1,6 @@
-//! Plots people would rather look at than read: the trajectory of a run over the world's
-//! walls and boxes, as SVG (plotters' SVG backend, no fonts needed).
+//! Plots people would rather look at than read, as SVG (plotters' SVG backend, no fonts
+//! needed): the trajectory of a run over the world's walls and boxes, and a learned 2-D
+//! dynamical system (its BIC curve beside stream lines of the field over the demonstrations).
 
 use std::path::Path;
 
@@ -122,6 +123,127 @@ impl TrajectoryPlot {
     }
 }
 
+/// A learned 2-D dynamical system: the BIC curve of the K sweep (left) and stream lines of
+/// the field with the demonstrations overlaid (right), in data units.
+#[derive(Debug, Clone, Default)]
+pub struct DsPlot {
+    pub title: String,
+    /// Axis names of the state plane (the model's state columns).
+    pub x_name: String,
+    pub y_name: String,
+    /// (K, BIC) for every K tried.
+    pub bic: Vec<(usize, f64)>,
+    /// The chosen K, marked on the curve.
+    pub chosen: usize,
+    /// Demonstrations, one polyline each.
+    pub demos: Vec<Vec<(f64, f64)>>,
+    /// Integral curves of the learned field, one polyline each, seed first.
+    pub streams: Vec<Vec<(f64, f64)>>,
+    pub attractor: (f64, f64),
+    /// The plane shown, (x0, x1, y0, y1).
+    pub bounds: (f64, f64, f64, f64),
+}
+
+impl DsPlot {
+    /// Writes both panels side by side.
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let root = SVGBackend::new(path, (1200, 560)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(&self.title, ("sans-serif", 18))?;
+        let (left, right) = root.split_horizontally(460);
+        // BIC panel.
+        let k_max = self.bic.iter().map(|p| p.0).max().unwrap_or(1);
+        let (lo, hi) = self
+            .bic
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            let pad = 0.05 * (hi - lo);
+            (lo - pad, hi + pad)
+        } else {
+            (lo - 1.0, lo + 1.0)
+        };
+        let mut chart = ChartBuilder::on(&left)
+            .caption("BIC = -2 ln L + ln(N) p", ("sans-serif", 14))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.5..k_max as f64 + 0.5, lo..hi)?;
+        chart
+            .configure_mesh()
+            .x_desc("K (components)")
+            .y_desc("BIC")
+            .x_labels(k_max.min(10))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let blue = RGBColor(30, 90, 200);
+        chart.draw_series(LineSeries::new(
+            self.bic.iter().map(|&(k, b)| (k as f64, b)),
+            blue.stroke_width(2),
+        ))?;
+        chart.draw_series(
+            self.bic
+                .iter()
+                .map(|&(k, b)| Circle::new((k as f64, b), 3, blue.filled())),
+        )?;
+        if let Some(&(k, b)) = self.bic.iter().find(|p| p.0 == self.chosen) {
+            chart.draw_series(std::iter::once(Circle::new(
+                (k as f64, b),
+                7,
+                RED.stroke_width(2),
+            )))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("K = {k}"),
+                (k as f64, b),
+                ("sans-serif", 13).into_font().color(&RED),
+            )))?;
+        }
+        // Field panel.
+        let (x0, x1, y0, y1) = self.bounds;
+        let mut chart = ChartBuilder::on(&right)
+            .caption(
+                "stream lines of the learned field (grey), demonstrations (colour)",
+                ("sans-serif", 14),
+            )
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_name.as_str())
+            .y_desc(self.y_name.as_str())
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let grey = RGBColor(150, 150, 150);
+        for s in &self.streams {
+            chart.draw_series(LineSeries::new(s.iter().cloned(), grey.stroke_width(1)))?;
+            if let Some(&p) = s.first() {
+                chart.draw_series(std::iter::once(Circle::new(p, 2, grey.filled())))?;
+            }
+        }
+        let colours = [
+            RGBColor(30, 90, 200),
+            RGBColor(0, 150, 120),
+            RGBColor(200, 100, 0),
+            RGBColor(130, 60, 170),
+        ];
+        for (i, d) in self.demos.iter().enumerate() {
+            let c = colours[i % colours.len()];
+            chart.draw_series(LineSeries::new(d.iter().cloned(), c.stroke_width(2)))?;
+        }
+        chart.draw_series(std::iter::once(Cross::new(
+            self.attractor,
+            7,
+            RED.stroke_width(3),
+        )))?;
+        root.present()?;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,5 +274,27 @@ mod tests {
             "{}",
             &s[..200.min(s.len())]
         );
+    }
+
+    #[test]
+    fn ds_svg_has_both_panels() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("ds.svg");
+        let plot = DsPlot {
+            title: "ds".into(),
+            x_name: "px".into(),
+            y_name: "py".into(),
+            bic: vec![(1, 10.0), (2, 5.0), (3, 7.0)],
+            chosen: 2,
+            demos: vec![vec![(1.0, 1.0), (0.5, 0.2), (0.0, 0.0)]],
+            streams: vec![vec![(-1.0, 1.0), (-0.5, 0.4), (0.0, 0.0)]],
+            attractor: (0.0, 0.0),
+            bounds: (-1.5, 1.5, -1.5, 1.5),
+        };
+        plot.write_svg(&f).unwrap();
+        let s = std::fs::read_to_string(&f).unwrap();
+        assert!(s.starts_with("<svg") && s.contains("K = 2") && s.contains("px"));
+        // BIC curve, one demo and one stream line.
+        assert!(s.matches("<polyline").count() >= 3, "{s}");
     }
 }

@@ -4,6 +4,8 @@
 //! allocated once per `minimize` call; the objective writes its gradient into a caller
 //! buffer.
 
+use super::linalg::dot;
+
 /// Stopping and line-search settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LbfgsConfig {
@@ -54,10 +56,6 @@ pub struct LbfgsResult {
     pub iterations: usize,
     pub evaluations: usize,
     pub status: LbfgsStatus,
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Minimises `objective(x, grad) -> f` from `x0`.

@@ -3,6 +3,9 @@
 //! a start and write the states as CSV). Errors rise as anyhow chains with context; the
 //! modules below return typed errors.
 //!
+//! For a 2-D state, training also writes an SVG beside the model file (`M.json` →
+//! `M.svg`): the BIC curve and stream lines of the learned field over the demonstrations.
+//!
 //! The attractor is the mean of the trajectories' last states; states are shifted so it is
 //! the origin (SEDS builds b_k = 0 in), and the model file keeps it in data coordinates.
 
@@ -18,6 +21,7 @@ use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
 use super::model::ModelFile;
 use super::seds::{train, SedsConfig};
+use crate::plot::DsPlot;
 
 /// What a training run did.
 #[derive(Debug, Clone, Serialize)]
@@ -40,6 +44,8 @@ pub struct TrainReport {
     pub em_seconds: f64,
     pub seds_seconds: f64,
     pub total_seconds: f64,
+    /// The SVG written beside the model (2-D states only).
+    pub plot: Option<String>,
 }
 
 /// Attractor = mean of every trajectory's last state.
@@ -134,11 +140,13 @@ pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, T
         em_seconds,
         seds_seconds,
         total_seconds: started.elapsed().as_secs_f64(),
+        plot: None,
     };
     Ok((file, report))
 }
 
-/// `omnipilot train`: reads the CSV, learns the system, writes the model file to `out`.
+/// `omnipilot train ds`: reads the CSV, learns the system, writes the model file to `out`
+/// and, for a 2-D state, the plot beside it (`out` with extension `svg`).
 pub fn train_ds_from_csv(
     csv: &Path,
     state: &[String],
@@ -154,7 +162,100 @@ pub fn train_ds_from_csv(
         train_ds(&data, k_max, seed).with_context(|| format!("training on {}", csv.display()))?;
     file.save(out)
         .with_context(|| format!("writing model {}", out.display()))?;
+    let mut report = report;
+    if data.state_names.len() == 2 {
+        let svg = out.with_extension("svg");
+        write_ds_svg(&file, &data, &report, &svg)
+            .with_context(|| format!("writing plot {}", svg.display()))?;
+        report.plot = Some(svg.display().to_string());
+    }
     Ok(report)
+}
+
+/// Seeds per side of the stream-line grid: 7×7 = 49 lines fill the plane without hiding
+/// the demonstrations.
+const STREAM_GRID: usize = 7;
+/// RK4 steps per stream line; with dt = 1/200 of the time to cross the plane at the
+/// data's top speed, 600 steps cross it three times at that speed.
+const STREAM_STEPS: usize = 600;
+
+/// The SVG of a 2-D model: BIC curve, stream lines of the learned field from a grid of
+/// seeds over the demonstrations' bounding box (padded 15%), the demonstrations on top.
+pub fn write_ds_svg(
+    file: &ModelFile,
+    data: &Dataset,
+    report: &TrainReport,
+    path: &Path,
+) -> Result<()> {
+    if file.state_features.len() != 2 {
+        bail!(
+            "the plot needs a 2-D state, the model has {}",
+            file.state_features.len()
+        );
+    }
+    let seds = file.to_seds()?;
+    let at = (file.attractor[0], file.attractor[1]);
+    let (mut x0, mut x1, mut y0, mut y1) = (at.0, at.0, at.1, at.1);
+    for x in data.states.chunks_exact(2) {
+        x0 = x0.min(x[0]);
+        x1 = x1.max(x[0]);
+        y0 = y0.min(x[1]);
+        y1 = y1.max(x[1]);
+    }
+    let pad = 0.15 * (x1 - x0).max(y1 - y0).max(1e-9);
+    let bounds = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let diag = ((bounds.1 - bounds.0).powi(2) + (bounds.3 - bounds.2).powi(2)).sqrt();
+    let top_speed = data
+        .velocities
+        .chunks_exact(2)
+        .map(|v| v[0].hypot(v[1]))
+        .fold(0.0, f64::max)
+        .max(1e-12);
+    let dt = diag / top_speed / 200.0;
+    let mut streams = Vec::with_capacity(STREAM_GRID * STREAM_GRID);
+    for i in 0..STREAM_GRID {
+        for j in 0..STREAM_GRID {
+            let f = |a: f64, b: f64, t: usize| a + (b - a) * (t as f64 + 0.5) / STREAM_GRID as f64;
+            let start = [
+                f(bounds.0, bounds.1, i) - at.0,
+                f(bounds.2, bounds.3, j) - at.1,
+            ];
+            let path = seds.rollout(&start, dt, STREAM_STEPS)?;
+            let mut line = Vec::new();
+            for x in path.chunks_exact(2) {
+                line.push((x[0] + at.0, x[1] + at.1));
+                // Stop at the attractor (1e-3 of the plane) so lines do not pile up there.
+                if x[0].hypot(x[1]) < 1e-3 * diag {
+                    break;
+                }
+            }
+            streams.push(line);
+        }
+    }
+    let mut demos = vec![Vec::new(); data.n_groups()];
+    for (row, &g) in data.groups.iter().enumerate() {
+        let x = data.state(row);
+        demos[g].push((x[0], x[1]));
+    }
+    let plot = DsPlot {
+        title: format!(
+            "SEDS: K = {} by BIC, training NMSE {:.2e}, {} demonstrations",
+            report.components, report.training_nmse, report.trajectories
+        ),
+        x_name: file.state_features[0].clone(),
+        y_name: file.state_features[1].clone(),
+        bic: report
+            .bic_curve
+            .iter()
+            .map(|p| (p.components, p.bic))
+            .collect(),
+        chosen: report.components,
+        demos,
+        streams,
+        attractor: at,
+        bounds,
+    };
+    plot.write_svg(path)
 }
 
 /// `omnipilot rollout`: integrates the model file from `start` (data coordinates) with RK4
@@ -253,6 +354,12 @@ mod tests {
             .unwrap();
         assert_eq!(best.components, report.components);
         assert!(report.training_mse < report.initial_mse);
+        let svg = std::fs::read_to_string(dir.path().join("model.svg")).unwrap();
+        assert!(svg.contains("K = ") && svg.matches("<polyline").count() >= 5 + 49);
+        assert_eq!(
+            report.plot.as_deref(),
+            Some(dir.path().join("model.svg").to_str().unwrap())
+        );
         // A linear spiral is inside the model class (one component suffices): near-exact fit.
         assert!(report.training_nmse < 1e-4, "NMSE {}", report.training_nmse);
         // Last states are ≈ (1, 2) ± e^{−6}·4 ≈ 0.01.
