@@ -30,6 +30,7 @@ fn wander() -> Config {
 
 #[test]
 fn run_on_the_in_process_sim_drives_and_writes_the_report() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
@@ -69,6 +70,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
 
 #[test]
 fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
     let start = world.starts()[0].pose;
     let body = Arc::new(Mutex::new(SimRobot::new(
@@ -109,6 +111,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
 
 #[test]
 fn a_panicking_robot_thread_still_disables_the_motors() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let world = Arc::new(World::load(root().join("worlds/corridor_straight.toml")).unwrap());
     let start = world.starts()[0].pose;
@@ -163,6 +166,7 @@ fn a_panicking_robot_thread_still_disables_the_motors() {
 
 #[test]
 fn sigterm_stops_the_binary_cleanly_with_a_report() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))

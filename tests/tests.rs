@@ -1,5 +1,13 @@
 //! Integration tests: one test binary, one module per area.
 
+use std::sync::Mutex;
+
+/// Held by tests that assert wall-clock timing (`run`: command gaps, odometry against truth
+/// over a few seconds) and by CPU-heavy tests (`learn`: training subprocesses). On two cores
+/// a concurrent training run starved the real-time loop (a 258 ms command gap against the
+/// 250 ms bound), so the two kinds never overlap. Take it before `robot::PTY_LOCK`.
+pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
+
 mod config;
 mod learn;
 mod omni;
