@@ -64,14 +64,17 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
-    /// Learn from demonstrations. `train ds` learns a stable dynamical system from a CSV.
+    /// Learn from demonstrations (`train ds`: a stable dynamical system from a CSV).
     Train {
         #[command(subcommand)]
         what: TrainCmd,
     },
-    /// Integrate a learned dynamical system (RK4) from a start state and write the states as
-    /// CSV to stdout: a header of the model's state column names, then the start and one row
-    /// per step.
+    /// Integrate a learned dynamical system from a start state; CSV to stdout.
+    ///
+    /// RK4 steps of --dt seconds. The header is the model's state column names; then the
+    /// start and one row per step (steps + 1 rows). A damaged model file (unparsable,
+    /// unknown version, non-finite values, covariances not positive definite, an A_k with
+    /// A_k + A_kᵀ not negative definite) is refused with its reason.
     Rollout {
         /// Model file written by `omnipilot train ds`.
         #[arg(long)]
@@ -101,8 +104,9 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum TrainCmd {
-    /// Learn a globally stable dynamical system ẋ = f(x) from demonstrations (SPEC §6): EM
-    /// on (x, ẋ) with the number of Gaussians K chosen by BIC over 1..=K_MAX, then SEDS
+    /// Learn a globally stable dynamical system ẋ = f(x) from a CSV (EM + BIC, then SEDS).
+    ///
+    /// EM on (x, ẋ) with the number of Gaussians K chosen by BIC over 1..=K_MAX, then SEDS
     /// (every A_k + A_kᵀ negative definite, the attractor is the mean of the trajectories'
     /// last states). Writes a versioned JSON model naming its state and velocity columns,
     /// prints the chosen K, the BIC per K and the training MSE, and for a 2-D state writes

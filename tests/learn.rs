@@ -37,7 +37,10 @@ fn ok(out: Output) -> String {
 /// Five demonstrations from a circle of radius 3, 300 samples every 0.05 s (15 s, so the
 /// last states are within 3·e^(−0.65·15) ≈ 2e-4 of the origin), integrated by RK4 with 10
 /// substeps; the velocity column is the exact A x at each sample.
-fn write_demos(path: &Path) -> Vec<([f64; 2], [f64; 2])> {
+/// (state, true velocity) at every demonstration sample.
+type Samples = Vec<([f64; 2], [f64; 2])>;
+
+fn write_demos(path: &Path) -> Samples {
     let mut text = String::from("t,demo,x,y,vx,vy\n");
     let mut points = Vec::new();
     let h = 0.005;
@@ -71,7 +74,7 @@ fn write_demos(path: &Path) -> Vec<([f64; 2], [f64; 2])> {
     points
 }
 
-fn train(dir: &Path) -> (PathBuf, Vec<([f64; 2], [f64; 2])>, String) {
+fn train(dir: &Path) -> (PathBuf, Samples, String) {
     let csv = dir.join("demos.csv");
     let model = dir.join("linear.json");
     let points = write_demos(&csv);

@@ -103,10 +103,12 @@ pub fn sum(a: &[f64]) -> f64 {
 pub fn exp_nonpositive(x: f64) -> f64 {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;
     // ln 2 split so k·LN2_HI is exact for |k| < 2^11 (Cody–Waite reduction).
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     // 1.5·2^52: adding it rounds to the nearest integer in the default rounding mode.
     const ROUND: f64 = 6_755_399_441_055_744.0;
+    // max/min rather than clamp: a NaN input becomes −700 instead of propagating.
+    #[allow(clippy::manual_clamp)]
     let x = x.max(-700.0).min(0.0);
     let k = (x * LOG2_E + ROUND) - ROUND;
     let r = (x - k * LN2_HI) - k * LN2_LO;

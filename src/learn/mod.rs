@@ -5,6 +5,10 @@
 //! (`dataset`), versioned JSON model files (`model`), and the `train`/`rollout` entry points
 //! the CLI calls (`train`).
 
+// `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
+// several parallel arrays with one loop variable, which iterator chains would obscure.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+
 mod linalg;
 
 pub mod dataset;
