@@ -10,6 +10,7 @@ pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest fram
 pub mod config; // behavior-set TOML → validated Config
 pub mod decide; // behaviors and the Controller (pure: percept + state → command)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
+pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, demonstration CSV, model files
 pub mod omni; // OCamCalib camera model and per-pixel lookup tables
 pub mod plot; // SVG plots (trajectories)
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
