@@ -422,11 +422,20 @@ mod tests {
         (stream, intact, broken_bodies)
     }
 
-    /// True if `needle` is a subsequence of `hay`.
-    fn is_subsequence(needle: &[Packet], hay: &[Packet]) -> bool {
+    /// How many of `needle` appear in `hay` in order (greedy, which is optimal for this).
+    fn matched_in_order(needle: &[Packet], hay: &[Packet]) -> usize {
         let mut it = hay.iter();
-        needle.iter().all(|n| it.any(|h| h == n))
+        let mut n = 0;
+        for p in needle {
+            let mut rest = it.clone();
+            if rest.any(|h| h == p) {
+                it = rest;
+                n += 1;
+            }
+        }
+        n
     }
+
 
     proptest! {
         #[test]
@@ -461,7 +470,15 @@ mod tests {
             let mut r = PacketReader::new();
             let mut got = Vec::new();
             for c in stream.chunks(chunk) { r.feed(c, |p| got.push(p)); }
-            prop_assert!(is_subsequence(&intact, &got), "intact {:?}\n got {:?}", intact, got);
+            // A 16-bit checksum can be satisfied by accident: a truncated frame completed by
+            // the first bytes of the next one (`FA FB 03 FA 00` + the next packet's `FA` is
+            // the whole packet 0xFA again) is valid, and it swallows that next packet's
+            // header. Each such extra packet (found, but not one of the intact ones) may cost
+            // the one intact packet it overlaps; every other intact packet comes through, in
+            // order, and without extras all of them do.
+            let matched = matched_in_order(&intact, &got);
+            let (missed, extra) = (intact.len() - matched, got.len() - matched);
+            prop_assert!(missed <= extra, "missed {} with {} extra\nintact {:?}\n got {:?}", missed, extra, intact, got);
             let s = r.stats();
             prop_assert_eq!(s.packets_ok, got.len() as u64);
             // Every packet with a flipped body byte fails its checksum and is counted.
