@@ -3,3 +3,4 @@
 mod config;
 mod omni;
 mod safety;
+mod sim;
