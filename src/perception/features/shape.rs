@@ -1,0 +1,566 @@
+//! Shape descriptors of the free floor (thesis §3.2.3), on the bird's-eye grid in metres.
+//!
+//! The region is the 8-connected floor component of the grid that contains the robot (the
+//! robot's body disc counts as floor). Its outer boundary is traced with the Moore /
+//! chain-code inner-boundary follower (Sonka, Hlavac & Boyle, Alg. 6.6) through the cell
+//! centres, then smoothed with a circular Gaussian of σ = 2 samples (0.1 m): without it the
+//! 8-connected staircase adds ≈ 5 % to the perimeter of a disc and its curvature is a train
+//! of ±1/res spikes. Curvature κ = (x′y″ − y′x″)/(x′² + y′²)^{3/2} by central differences,
+//! signed so that convex parts of a counter-clockwise boundary are positive.
+//!
+//! Grid statistics (entropy, multiscale) use every valid cell, not only the region; the
+//! landmark norms use the 16 visual-sonar sector ranges (so `SectorStage` runs first).
+
+use std::f64::consts::PI;
+
+use super::catalog::{Feature, FeatureVector, SECTOR_DMIN};
+use super::pass::{FloorPass, PassGeometry};
+use crate::geom::Vec2;
+
+const SMOOTH_SIGMA: f64 = 2.0;
+const SMOOTH_RADIUS: usize = 6;
+/// Hysteresis for counting inflections: ±0.2 1/m (a 5 m radius) is above the residual
+/// curvature noise of smoothed straight grid edges (≈ 0.05 1/m) and below any real bend.
+const INFLECTION_HYSTERESIS_PER_M: f64 = 0.2;
+
+/// Anticlockwise neighbour offsets (drow, dcol), 0 = east, 2 = north (row − 1).
+const DIRS: [(i32, i32); 8] = [
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+];
+
+/// Entropy in bits of a two-valued histogram with fraction `p` of ones.
+pub fn entropy2_bits(p: f64) -> f64 {
+    let h = |q: f64| if q > 0.0 { -q * q.log2() } else { 0.0 };
+    h(p) + h(1.0 - p)
+}
+
+/// Region facts the moments stage and tests read after `process`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RegionSummary {
+    pub area_m2: f64,
+    pub centroid: Vec2,
+    pub axis_angle_rad: f64,
+    pub perimeter_m: f64,
+    pub hull_perimeter_m: f64,
+    pub contour_len: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct ShapeStage {
+    n: usize,
+    member: Vec<u8>,
+    queue: Vec<u32>,
+    contour: Vec<(u16, u16)>,
+    pts: Vec<[f64; 2]>,
+    smooth: Vec<[f64; 2]>,
+    kappa: Vec<f64>,
+    ds: Vec<f64>,
+    scratch: Vec<f64>,
+    hull_in: Vec<[f64; 2]>,
+    hull: Vec<[f64; 2]>,
+    kernel: [f64; 2 * SMOOTH_RADIUS + 1],
+    pub summary: RegionSummary,
+}
+
+impl ShapeStage {
+    pub fn new(geom: &PassGeometry) -> Self {
+        let n = geom.grid.n;
+        let cells = n * n;
+        // The Moore follower visits a boundary cell at most 4 times; 4·cells bounds any
+        // contour the grid can hold.
+        let cap = 4 * cells;
+        let mut kernel = [0.0; 2 * SMOOTH_RADIUS + 1];
+        for (i, k) in kernel.iter_mut().enumerate() {
+            let d = i as f64 - SMOOTH_RADIUS as f64;
+            *k = (-0.5 * d * d / (SMOOTH_SIGMA * SMOOTH_SIGMA)).exp();
+        }
+        let s: f64 = kernel.iter().sum();
+        kernel.iter_mut().for_each(|k| *k /= s);
+        Self {
+            n,
+            member: vec![0; cells],
+            queue: Vec::with_capacity(cells),
+            contour: Vec::with_capacity(cap),
+            pts: Vec::with_capacity(cap),
+            smooth: Vec::with_capacity(cap),
+            kappa: Vec::with_capacity(cap),
+            ds: Vec::with_capacity(cap),
+            scratch: Vec::with_capacity(cap),
+            hull_in: Vec::with_capacity(cap),
+            hull: Vec::with_capacity(2 * cap + 1),
+            kernel,
+            summary: RegionSummary::default(),
+        }
+    }
+
+    /// Shape features from `grid` (1 = floor, `n × n`, layout of [`PassGeometry`]).
+    pub fn process(&mut self, geom: &PassGeometry, pass: &FloorPass, out: &mut FeatureVector) {
+        self.process_grid(geom, &pass.grid, out);
+        self.grid_statistics(geom, &pass.grid, out);
+        self.landmarks(out);
+    }
+
+    /// The region-based part on an arbitrary binary grid (tests feed synthetic shapes).
+    pub fn process_grid(&mut self, geom: &PassGeometry, grid: &[u8], out: &mut FeatureVector) {
+        let g = &geom.grid;
+        let res = g.resolution_m;
+        self.flood_from_robot(geom, grid);
+        // Region moments over cell centres.
+        let (mut cnt, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..self.member.len() {
+            if self.member[i] == 0 {
+                continue;
+            }
+            let [x, y] = g.centre_m[i];
+            let (x, y) = (x as f64, y as f64);
+            cnt += 1.0;
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            syy += y * y;
+        }
+        let zero = |out: &mut FeatureVector| {
+            for f in SHAPE_REGION_FEATURES {
+                out.set(*f, 0.0);
+            }
+        };
+        if cnt == 0.0 {
+            self.summary = RegionSummary::default();
+            zero(out);
+            return;
+        }
+        let (cx, cy) = (sx / cnt, sy / cnt);
+        let mu20 = sxx / cnt - cx * cx;
+        let mu02 = syy / cnt - cy * cy;
+        let mu11 = sxy / cnt - cx * cy;
+        let axis = 0.5 * (2.0 * mu11).atan2(mu20 - mu02);
+        let area = cnt * res * res;
+
+        self.trace_contour();
+        let m = self.contour.len();
+        if m < 3 {
+            self.summary = RegionSummary {
+                area_m2: area,
+                centroid: Vec2::new(cx, cy),
+                axis_angle_rad: axis,
+                ..Default::default()
+            };
+            zero(out);
+            return;
+        }
+        self.pts.clear();
+        for &(r, c) in &self.contour {
+            let p = g.cell_centre(r as usize, c as usize);
+            self.pts.push([p.x, p.y]);
+        }
+        self.smooth.clear();
+        for i in 0..m {
+            let (mut x, mut y) = (0.0, 0.0);
+            for (k, w) in self.kernel.iter().enumerate() {
+                let j = (i + m * SMOOTH_RADIUS + k - SMOOTH_RADIUS) % m;
+                x += w * self.pts[j][0];
+                y += w * self.pts[j][1];
+            }
+            self.smooth.push([x, y]);
+        }
+        // Perimeter, orientation.
+        let (mut perim, mut twice_area) = (0.0, 0.0);
+        for i in 0..m {
+            let a = self.smooth[i];
+            let b = self.smooth[(i + 1) % m];
+            perim += (b[0] - a[0]).hypot(b[1] - a[1]);
+            twice_area += a[0] * b[1] - b[0] * a[1];
+        }
+        let orient = if twice_area >= 0.0 { 1.0 } else { -1.0 };
+        // Curvature.
+        self.kappa.clear();
+        self.ds.clear();
+        for i in 0..m {
+            let p = self.smooth[(i + m - 1) % m];
+            let q = self.smooth[i];
+            let r = self.smooth[(i + 1) % m];
+            let (dx, dy) = (0.5 * (r[0] - p[0]), 0.5 * (r[1] - p[1]));
+            let (ddx, ddy) = (r[0] - 2.0 * q[0] + p[0], r[1] - 2.0 * q[1] + p[1]);
+            let speed2 = dx * dx + dy * dy;
+            let k = if speed2 > 0.0 {
+                orient * (dx * ddy - dy * ddx) / speed2.powf(1.5)
+            } else {
+                0.0
+            };
+            self.kappa.push(k);
+            let d0 = (q[0] - p[0]).hypot(q[1] - p[1]);
+            let d1 = (r[0] - q[0]).hypot(r[1] - q[1]);
+            self.ds.push(0.5 * (d0 + d1));
+        }
+        let (mean, var, kmin, kmax) = stats(&self.kappa);
+        out.set(Feature::CurvMean, mean);
+        out.set(Feature::CurvMedian, median(&self.kappa, &mut self.scratch));
+        out.set(Feature::CurvVar, var);
+        out.set(Feature::CurvStd, var.sqrt());
+        out.set(Feature::CurvMax, kmax);
+        out.set(Feature::CurvMin, kmin);
+        out.set(Feature::CurvInflections, inflections(&self.kappa) as f64);
+        let bend: f64 = self.kappa.iter().zip(&self.ds).map(|(k, d)| k * k * d).sum();
+        out.set(Feature::BendingEnergy, if perim > 0.0 { bend / perim } else { 0.0 });
+
+        // Boundary-to-centroid distances (reuse `kappa`'s sibling buffer `ds`).
+        self.ds.clear();
+        for p in &self.smooth {
+            self.ds.push((p[0] - cx).hypot(p[1] - cy));
+        }
+        let (dmean, dvar, dmin, dmax) = stats(&self.ds);
+        out.set(Feature::DistMean, dmean);
+        out.set(Feature::DistMedian, median(&self.ds, &mut self.scratch));
+        out.set(Feature::DistMax, dmax);
+        out.set(Feature::DistMin, dmin);
+        let (mut m3, mut m4) = (0.0, 0.0);
+        for d in &self.ds {
+            let e = d - dmean;
+            m3 += e * e * e;
+            m4 += e * e * e * e;
+        }
+        m3 /= m as f64;
+        m4 /= m as f64;
+        // A spread below 1 µm is a perfect circle up to rounding: no shape to the histogram.
+        let (skew, kurt) = if dvar > 1e-12 {
+            (m3 / dvar.powf(1.5), m4 / (dvar * dvar))
+        } else {
+            (0.0, 0.0)
+        };
+        out.set(Feature::DistSkewness, skew);
+        out.set(Feature::DistKurtosis, kurt);
+
+        out.set(Feature::Thinness, 4.0 * PI * area / (perim * perim));
+        out.set(Feature::AreaPerimeter, area / perim);
+        // Bounding box along the principal axes, over the cell centres of the boundary plus
+        // half a cell on each side (exact for an axis-aligned rectangle of cells).
+        let (ca, sa) = (axis.cos(), axis.sin());
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for p in &self.pts {
+            let u = p[0] * ca + p[1] * sa;
+            let v = -p[0] * sa + p[1] * ca;
+            u0 = u0.min(u);
+            u1 = u1.max(u);
+            v0 = v0.min(v);
+            v1 = v1.max(v);
+        }
+        let bbox = (u1 - u0 + res) * (v1 - v0 + res);
+        out.set(Feature::Rectangularity, area / bbox);
+        let hull_p = self.hull_perimeter();
+        let temp = if perim > hull_p {
+            1.0 / (2.0 * perim / (perim - hull_p)).log2()
+        } else {
+            0.0
+        };
+        out.set(Feature::Temperature, temp);
+        out.set(Feature::Symmetry, self.symmetry(geom, cx, cy, axis));
+        self.summary = RegionSummary {
+            area_m2: area,
+            centroid: Vec2::new(cx, cy),
+            axis_angle_rad: axis,
+            perimeter_m: perim,
+            hull_perimeter_m: hull_p,
+            contour_len: m,
+        };
+    }
+
+    fn flood_from_robot(&mut self, geom: &PassGeometry, grid: &[u8]) {
+        let n = self.n;
+        self.member.fill(0);
+        self.queue.clear();
+        let Some(start) = geom.grid.cell_of(Vec2::new(0.0, 0.0)) else {
+            return;
+        };
+        if grid[start] == 0 {
+            return;
+        }
+        self.member[start] = 1;
+        self.queue.push(start as u32);
+        let mut head = 0;
+        while head < self.queue.len() {
+            let i = self.queue[head] as usize;
+            head += 1;
+            let (r, c) = ((i / n) as i32, (i % n) as i32);
+            for (dr, dc) in DIRS {
+                let (rr, cc) = (r + dr, c + dc);
+                if rr < 0 || cc < 0 || rr >= n as i32 || cc >= n as i32 {
+                    continue;
+                }
+                let j = rr as usize * n + cc as usize;
+                if grid[j] != 0 && self.member[j] == 0 {
+                    self.member[j] = 1;
+                    self.queue.push(j as u32);
+                }
+            }
+        }
+    }
+
+    fn is_member(&self, r: i32, c: i32) -> bool {
+        let n = self.n as i32;
+        r >= 0 && c >= 0 && r < n && c < n && self.member[(r * n + c) as usize] != 0
+    }
+
+    /// Sonka's inner boundary tracing (8-connectivity) from the raster-first member cell.
+    fn trace_contour(&mut self) {
+        self.contour.clear();
+        let Some(first) = self.member.iter().position(|&v| v != 0) else {
+            return;
+        };
+        let n = self.n;
+        let (mut r, mut c) = ((first / n) as i32, (first % n) as i32);
+        self.contour.push((r as u16, c as u16));
+        let mut dir = 7usize;
+        let cap = self.contour.capacity();
+        loop {
+            let start = if dir % 2 == 0 { (dir + 7) % 8 } else { (dir + 6) % 8 };
+            let mut found = false;
+            for i in 0..8 {
+                let d = (start + i) % 8;
+                let (rr, cc) = (r + DIRS[d].0, c + DIRS[d].1);
+                if self.is_member(rr, cc) {
+                    r = rr;
+                    c = cc;
+                    dir = d;
+                    found = true;
+                    break;
+                }
+            }
+            if !found {
+                return; // a single isolated cell
+            }
+            self.contour.push((r as u16, c as u16));
+            let k = self.contour.len();
+            if k >= 4 && self.contour[k - 1] == self.contour[1] && self.contour[k - 2] == self.contour[0]
+            {
+                self.contour.truncate(k - 2);
+                return;
+            }
+            if k >= cap {
+                return;
+            }
+        }
+    }
+
+    /// Andrew's monotone chain over the smoothed boundary; returns the hull perimeter.
+    fn hull_perimeter(&mut self) -> f64 {
+        self.hull_in.clear();
+        self.hull_in.extend_from_slice(&self.smooth);
+        self.hull_in
+            .sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+            (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+        };
+        self.hull.clear();
+        for &p in &self.hull_in {
+            while self.hull.len() >= 2
+                && cross(self.hull[self.hull.len() - 2], self.hull[self.hull.len() - 1], p) <= 0.0
+            {
+                self.hull.pop();
+            }
+            self.hull.push(p);
+        }
+        let lower = self.hull.len() + 1;
+        for &p in self.hull_in.iter().rev().skip(1) {
+            while self.hull.len() >= lower
+                && cross(self.hull[self.hull.len() - 2], self.hull[self.hull.len() - 1], p) <= 0.0
+            {
+                self.hull.pop();
+            }
+            self.hull.push(p);
+        }
+        // The chain ends where it started; its length is the closed hull's perimeter.
+        self.hull
+            .windows(2)
+            .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+            .sum()
+    }
+
+    /// Overlap / union of the region and its mirror image about the major axis.
+    fn symmetry(&self, geom: &PassGeometry, cx: f64, cy: f64, axis: f64) -> f64 {
+        let g = &geom.grid;
+        let (c2, s2) = ((2.0 * axis).cos(), (2.0 * axis).sin());
+        let (mut count, mut overlap) = (0usize, 0usize);
+        for i in 0..self.member.len() {
+            if self.member[i] == 0 {
+                continue;
+            }
+            count += 1;
+            let [x, y] = g.centre_m[i];
+            let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+            let q = Vec2::new(cx + c2 * dx + s2 * dy, cy + s2 * dx - c2 * dy);
+            if let Some(j) = g.cell_of(q) {
+                overlap += self.member[j] as usize;
+            }
+        }
+        if count == 0 {
+            return 0.0;
+        }
+        overlap as f64 / (2 * count - overlap) as f64
+    }
+
+    fn grid_statistics(&mut self, geom: &PassGeometry, grid: &[u8], out: &mut FeatureVector) {
+        let g = &geom.grid;
+        let (mut valid, mut floor, mut fvalid, mut ffloor) = (0usize, 0usize, 0usize, 0usize);
+        for i in 0..grid.len() {
+            if g.valid[i] == 0 {
+                continue;
+            }
+            valid += 1;
+            floor += grid[i] as usize;
+            if g.centre_m[i][0] > 0.0 {
+                fvalid += 1;
+                ffloor += grid[i] as usize;
+            }
+        }
+        let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+        out.set(Feature::EntropyImage, entropy2_bits(frac(floor, valid)));
+        out.set(Feature::EntropyFront, entropy2_bits(frac(ffloor, fvalid)));
+        let (s1, e1) = multiscale(geom, grid, 2);
+        let (s2, e2) = multiscale(geom, grid, 4);
+        out.set(Feature::Ms1Std, s1);
+        out.set(Feature::Ms1Entropy, e1);
+        out.set(Feature::Ms2Std, s2);
+        out.set(Feature::Ms2Entropy, e2);
+    }
+
+    fn landmarks(&self, out: &mut FeatureVector) {
+        let mut pts = [[0.0f64; 2]; 16];
+        let (mut mx, mut my) = (0.0, 0.0);
+        for (s, f) in SECTOR_DMIN.iter().enumerate() {
+            let az = s as f64 * PI / 8.0;
+            let d = out.get(*f);
+            pts[s] = [d * az.cos(), d * az.sin()];
+            mx += pts[s][0] / 16.0;
+            my += pts[s][1] / 16.0;
+        }
+        let norm2: f64 = pts.iter().map(|p| p[0] * p[0] + p[1] * p[1]).sum();
+        let centred2: f64 = pts
+            .iter()
+            .map(|p| (p[0] - mx).powi(2) + (p[1] - my).powi(2))
+            .sum();
+        let centred1: f64 = pts.iter().map(|p| (p[0] - mx).hypot(p[1] - my)).sum();
+        out.set(Feature::LandmarkNorm, norm2.sqrt());
+        out.set(Feature::LandmarkRms, (centred2 / 16.0).sqrt());
+        out.set(Feature::LandmarkMean, centred1 / 16.0);
+        out.set(Feature::LandmarkCentroid, centred2.sqrt());
+    }
+}
+
+/// Features `process_grid` writes (zeroed when the robot's cell is not floor).
+const SHAPE_REGION_FEATURES: &[Feature] = &[
+    Feature::CurvMean,
+    Feature::CurvMedian,
+    Feature::CurvVar,
+    Feature::CurvStd,
+    Feature::CurvMax,
+    Feature::CurvMin,
+    Feature::CurvInflections,
+    Feature::BendingEnergy,
+    Feature::DistMean,
+    Feature::DistMedian,
+    Feature::DistMax,
+    Feature::DistMin,
+    Feature::DistSkewness,
+    Feature::DistKurtosis,
+    Feature::Thinness,
+    Feature::AreaPerimeter,
+    Feature::Rectangularity,
+    Feature::Temperature,
+    Feature::Symmetry,
+];
+
+/// (mean, population variance, min, max); zeros for an empty slice.
+fn stats(v: &[f64]) -> (f64, f64, f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0, 0.0, 0.0);
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (mean, var, min, max)
+}
+
+/// Median (upper median for even lengths) via selection on a reused scratch copy.
+fn median(v: &[f64], scratch: &mut Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    scratch.clear();
+    scratch.extend_from_slice(v);
+    let mid = scratch.len() / 2;
+    *scratch.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+}
+
+/// Sign changes of κ around the closed boundary, with hysteresis.
+fn inflections(kappa: &[f64]) -> usize {
+    let t = INFLECTION_HYSTERESIS_PER_M;
+    let Some(start) = kappa.iter().position(|k| k.abs() > t) else {
+        return 0;
+    };
+    let mut state = kappa[start] > 0.0;
+    let mut count = 0;
+    for i in 1..=kappa.len() {
+        let k = kappa[(start + i) % kappa.len()];
+        if (state && k < -t) || (!state && k > t) {
+            state = !state;
+            count += 1;
+        }
+    }
+    count
+}
+
+/// (std, entropy in bits) of the block means of the valid cells, blocks of `b × b` cells;
+/// block values are rounded to the b² + 1 levels a full block can take.
+fn multiscale(geom: &PassGeometry, grid: &[u8], b: usize) -> (f64, f64) {
+    let g = &geom.grid;
+    let n = g.n;
+    let levels = b * b;
+    let mut hist = [0usize; 17];
+    let (mut count, mut sum, mut sum2) = (0usize, 0.0, 0.0);
+    for br in 0..n / b {
+        for bc in 0..n / b {
+            let (mut valid, mut floor) = (0usize, 0usize);
+            for r in br * b..(br + 1) * b {
+                for c in bc * b..(bc + 1) * b {
+                    let i = r * n + c;
+                    if g.valid[i] == 1 {
+                        valid += 1;
+                        floor += grid[i] as usize;
+                    }
+                }
+            }
+            if valid == 0 {
+                continue;
+            }
+            let v = floor as f64 / valid as f64;
+            count += 1;
+            sum += v;
+            sum2 += v * v;
+            hist[(v * levels as f64).round() as usize] += 1;
+        }
+    }
+    if count == 0 {
+        return (0.0, 0.0);
+    }
+    let mean = sum / count as f64;
+    let std = (sum2 / count as f64 - mean * mean).max(0.0).sqrt();
+    let entropy = hist[..=levels]
+        .iter()
+        .filter(|&&h| h > 0)
+        .map(|&h| {
+            let p = h as f64 / count as f64;
+            -p * p.log2()
+        })
+        .sum();
+    (std, entropy)
+}
