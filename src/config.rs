@@ -21,11 +21,23 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../models/wander.toml");
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{file}: cannot read: {source}")]
-    Io { file: String, source: std::io::Error },
+    Io {
+        file: String,
+        source: std::io::Error,
+    },
     #[error("{file}: {key}: {message}")]
-    Parse { file: String, key: String, message: String },
+    Parse {
+        file: String,
+        key: String,
+        message: String,
+    },
     #[error("{file}: {key} = {value} is not allowed: {allowed}")]
-    Invalid { file: String, key: String, value: String, allowed: String },
+    Invalid {
+        file: String,
+        key: String,
+        value: String,
+        allowed: String,
+    },
 }
 
 /// Where the robot is.
@@ -69,7 +81,14 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_v_m_s: 0.4, max_rot_deg_s: 45.0, accel_m_s2: 0.3, decel_m_s2: 0.5, rot_accel_deg_s2: 100.0, rot_decel_deg_s2: 100.0 }
+        Self {
+            max_v_m_s: 0.4,
+            max_rot_deg_s: 45.0,
+            accel_m_s2: 0.3,
+            decel_m_s2: 0.5,
+            rot_accel_deg_s2: 100.0,
+            rot_decel_deg_s2: 100.0,
+        }
     }
 }
 
@@ -129,7 +148,11 @@ struct RawRobot {
 
 impl Default for RawRobot {
     fn default() -> Self {
-        Self { connection: "sim".into(), host_baud: None, link_timeout_ms: 1000.0 }
+        Self {
+            connection: "sim".into(),
+            host_baud: None,
+            link_timeout_ms: 1000.0,
+        }
     }
 }
 
@@ -143,7 +166,11 @@ struct RawSim {
 
 impl Default for RawSim {
     fn default() -> Self {
-        Self { world: "../worlds/office.toml".into(), start: None, seed: 1 }
+        Self {
+            world: "../worlds/office.toml".into(),
+            start: None,
+            seed: 1,
+        }
     }
 }
 
@@ -183,7 +210,10 @@ struct RawControl {
 
 impl Default for RawControl {
     fn default() -> Self {
-        Self { rate_hz: 10.0, seed: 1 }
+        Self {
+            rate_hz: 10.0,
+            seed: 1,
+        }
     }
 }
 
@@ -197,25 +227,41 @@ impl Config {
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_toml_str(&text, &file, base)
     }
 
     /// Parses and validates config text; relative paths resolve against `base_dir`.
     pub fn from_toml_str(text: &str, file: &str, base_dir: &Path) -> Result<Config, ConfigError> {
-        let parse_err = |key: String, message: String| ConfigError::Parse { file: file.to_string(), key, message };
-        let de = toml::Deserializer::parse(text).map_err(|e| parse_err("(syntax)".into(), e.to_string().trim().to_string()))?;
+        let parse_err = |key: String, message: String| ConfigError::Parse {
+            file: file.to_string(),
+            key,
+            message,
+        };
+        let de = toml::Deserializer::parse(text)
+            .map_err(|e| parse_err("(syntax)".into(), e.to_string().trim().to_string()))?;
         let raw: RawConfig = serde_path_to_error::deserialize(de).map_err(|e| {
             let key = e.path().to_string();
-            parse_err(if key == "." { "(top level)".into() } else { key }, e.into_inner().message().trim().to_string())
+            parse_err(
+                if key == "." {
+                    "(top level)".into()
+                } else {
+                    key
+                },
+                e.into_inner().message().trim().to_string(),
+            )
         })?;
         resolve(raw, file, base_dir)
     }
 
     /// The built-in default behavior set (the shipped `models/wander.toml`).
     pub fn default_config() -> Config {
-        Self::from_toml_str(DEFAULT_CONFIG_TOML, "<default>", Path::new("models")).expect("the shipped default config is valid (tested)")
+        Self::from_toml_str(DEFAULT_CONFIG_TOML, "<default>", Path::new("models"))
+            .expect("the shipped default config is valid (tested)")
     }
 
     /// The period of the control loop (s).
@@ -235,7 +281,11 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         if v.is_finite() && v > lo && v <= hi {
             Ok(v)
         } else {
-            Err(invalid(key, v.to_string(), &format!("a number in ({lo}, {hi}]")))
+            Err(invalid(
+                key,
+                v.to_string(),
+                &format!("a number in ({lo}, {hi}]"),
+            ))
         }
     };
 
@@ -243,24 +293,45 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         if v.is_finite() && (0.0..=hi).contains(&v) {
             Ok(v)
         } else {
-            Err(invalid(key, v.to_string(), &format!("a number in [0, {hi}]")))
+            Err(invalid(
+                key,
+                v.to_string(),
+                &format!("a number in [0, {hi}]"),
+            ))
         }
     };
 
     let connection = match raw.robot.connection.as_str() {
         "sim" => Connection::Sim,
-        s if s.starts_with("serial:") || s.starts_with("tcp:") => Connection::Endpoint(s.to_string()),
-        s => return Err(invalid("robot.connection", format!("{s:?}"), "\"sim\", \"serial:/dev/ttyUSB0[@BAUD]\" or \"tcp:HOST:PORT\"")),
+        s if s.starts_with("serial:") || s.starts_with("tcp:") => {
+            Connection::Endpoint(s.to_string())
+        }
+        s => {
+            return Err(invalid(
+                "robot.connection",
+                format!("{s:?}"),
+                "\"sim\", \"serial:/dev/ttyUSB0[@BAUD]\" or \"tcp:HOST:PORT\"",
+            ))
+        }
     };
     if let Some(b) = raw.robot.host_baud {
         if ![9600, 19200, 38400, 57600, 115200].contains(&b) {
-            return Err(invalid("robot.host_baud", b.to_string(), "one of 9600, 19200, 38400, 57600, 115200"));
+            return Err(invalid(
+                "robot.host_baud",
+                b.to_string(),
+                "one of 9600, 19200, 38400, 57600, 115200",
+            ));
         }
     }
     let robot = RobotSection {
         connection,
         host_baud: raw.robot.host_baud,
-        link_timeout_s: range("robot.link_timeout_ms", raw.robot.link_timeout_ms, 100.0, 60_000.0)? / 1e3,
+        link_timeout_s: range(
+            "robot.link_timeout_ms",
+            raw.robot.link_timeout_ms,
+            100.0,
+            60_000.0,
+        )? / 1e3,
     };
 
     let l = raw.limits;
@@ -274,10 +345,26 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
     let s = raw.safety;
     let safety = SafetyParams {
         stop_time_s: range("safety.stop_time_s", s.stop_time_s, 0.0, 10.0)?,
-        hard_stop_distance_m: range("safety.hard_stop_distance_m", s.hard_stop_distance_m, 0.0, 2.0)?,
+        hard_stop_distance_m: range(
+            "safety.hard_stop_distance_m",
+            s.hard_stop_distance_m,
+            0.0,
+            2.0,
+        )?,
         margin_m: non_negative("safety.margin_m", s.margin_m, 0.5)?,
-        sonar_cone_half_rad: range("safety.sonar_cone_half_deg", s.sonar_cone_half_deg, 0.0, 45.0)?.to_radians(),
-        max_command_age_s: range("safety.max_command_age_ms", s.max_command_age_ms, 0.0, 5000.0)? / 1e3,
+        sonar_cone_half_rad: range(
+            "safety.sonar_cone_half_deg",
+            s.sonar_cone_half_deg,
+            0.0,
+            45.0,
+        )?
+        .to_radians(),
+        max_command_age_s: range(
+            "safety.max_command_age_ms",
+            s.max_command_age_ms,
+            0.0,
+            5000.0,
+        )? / 1e3,
         max_state_age_s: range("safety.max_state_age_ms", s.max_state_age_ms, 0.0, 5000.0)? / 1e3,
         max_sonar_age_s: range("safety.max_sonar_age_ms", s.max_sonar_age_ms, 0.0, 5000.0)? / 1e3,
         max_v_m_s: l.max_v_m_s,
@@ -286,42 +373,87 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         rot_decel_rad_s2: l.rot_decel_deg_s2.to_radians(),
     };
 
-    let control = ControlSection { rate_hz: range("control.rate_hz", raw.control.rate_hz, 0.5, 100.0)?, seed: raw.control.seed };
+    let control = ControlSection {
+        rate_hz: range("control.rate_hz", raw.control.rate_hz, 0.5, 100.0)?,
+        seed: raw.control.seed,
+    };
 
-    let behavior = match raw.behaviors.as_slice() {
-        [RawBehavior::SonarWander(w)] => {
-            let k = |f: &str| format!("behaviors[0].{f}");
-            range(&k("cruise_v_m_s"), w.cruise_v_m_s, 0.0, l.max_v_m_s)
-                .map_err(|_| invalid(&k("cruise_v_m_s"), w.cruise_v_m_s.to_string(), &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s)))?;
-            range(&k("turn_rate_deg_s"), w.turn_rate_deg_s, 0.0, l.max_rot_deg_s)
-                .map_err(|_| invalid(&k("turn_rate_deg_s"), w.turn_rate_deg_s.to_string(), &format!("a rate in (0, limits.max_rot_deg_s = {}]", l.max_rot_deg_s)))?;
-            range(&k("front_stop_m"), w.front_stop_m, 0.0, 5.0)?;
-            if !(w.front_turn_m > w.front_stop_m && w.front_turn_m <= 5.0) {
-                return Err(invalid(&k("front_turn_m"), w.front_turn_m.to_string(), "a range in (front_stop_m, 5]"));
+    let behavior =
+        match raw.behaviors.as_slice() {
+            [RawBehavior::SonarWander(w)] => {
+                let k = |f: &str| format!("behaviors[0].{f}");
+                range(&k("cruise_v_m_s"), w.cruise_v_m_s, 0.0, l.max_v_m_s).map_err(|_| {
+                    invalid(
+                        &k("cruise_v_m_s"),
+                        w.cruise_v_m_s.to_string(),
+                        &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
+                    )
+                })?;
+                range(
+                    &k("turn_rate_deg_s"),
+                    w.turn_rate_deg_s,
+                    0.0,
+                    l.max_rot_deg_s,
+                )
+                .map_err(|_| {
+                    invalid(
+                        &k("turn_rate_deg_s"),
+                        w.turn_rate_deg_s.to_string(),
+                        &format!("a rate in (0, limits.max_rot_deg_s = {}]", l.max_rot_deg_s),
+                    )
+                })?;
+                range(&k("front_stop_m"), w.front_stop_m, 0.0, 5.0)?;
+                if !(w.front_turn_m > w.front_stop_m && w.front_turn_m <= 5.0) {
+                    return Err(invalid(
+                        &k("front_turn_m"),
+                        w.front_turn_m.to_string(),
+                        "a range in (front_stop_m, 5]",
+                    ));
+                }
+                non_negative(&k("front_hysteresis_m"), w.front_hysteresis_m, 5.0)?;
+                non_negative(&k("side_keep_m"), w.side_keep_m, 5.0)?;
+                non_negative(&k("side_gain_rad_s_per_m"), w.side_gain_rad_s_per_m, 100.0)?;
+                non_negative(
+                    &k("perturb_mean_interval_s"),
+                    w.perturb_mean_interval_s,
+                    1e6,
+                )?;
+                range(&k("perturb_max_deg"), w.perturb_max_deg, 0.0, 180.0)?;
+                range(&k("max_sonar_age_s"), w.max_sonar_age_s, 0.0, 10.0)?;
+                BehaviorConfig::SonarWander(*w)
             }
-            non_negative(&k("front_hysteresis_m"), w.front_hysteresis_m, 5.0)?;
-            non_negative(&k("side_keep_m"), w.side_keep_m, 5.0)?;
-            non_negative(&k("side_gain_rad_s_per_m"), w.side_gain_rad_s_per_m, 100.0)?;
-            non_negative(&k("perturb_mean_interval_s"), w.perturb_mean_interval_s, 1e6)?;
-            range(&k("perturb_max_deg"), w.perturb_max_deg, 0.0, 180.0)?;
-            range(&k("max_sonar_age_s"), w.max_sonar_age_s, 0.0, 10.0)?;
-            BehaviorConfig::SonarWander(*w)
-        }
-        [] => return Err(invalid("behaviors", "[]".into(), "exactly one behavior (kind = \"sonar_wander\")")),
-        many => {
-            return Err(invalid(
+            [] => {
+                return Err(invalid(
+                    "behaviors",
+                    "[]".into(),
+                    "exactly one behavior (kind = \"sonar_wander\")",
+                ))
+            }
+            many => return Err(invalid(
                 "behaviors",
                 format!("{} entries", many.len()),
                 "exactly one behavior for now: coordination of several behaviors is not built yet",
-            ))
-        }
-    };
+            )),
+        };
 
-    let sim = SimSection { world: base_dir.join(&raw.sim.world), start: raw.sim.start, seed: raw.sim.seed };
+    let sim = SimSection {
+        world: base_dir.join(&raw.sim.world),
+        start: raw.sim.start,
+        seed: raw.sim.seed,
+    };
     if raw.name.trim().is_empty() {
         return Err(invalid("name", "\"\"".into(), "a non-empty name"));
     }
-    Ok(Config { name: raw.name, source: file.to_string(), robot, sim, limits: l, safety, control, behavior })
+    Ok(Config {
+        name: raw.name,
+        source: file.to_string(),
+        robot,
+        sim,
+        limits: l,
+        safety,
+        control,
+        behavior,
+    })
 }
 
 #[cfg(test)]
@@ -351,26 +483,65 @@ mod tests {
 
     #[test]
     fn misspelt_key_is_named_with_its_path() {
-        let err = parse("name = \"t\"\n[limits]\nmax_vv_m_s = 0.3\n[[behaviors]]\nkind = \"sonar_wander\"\n").unwrap_err().to_string();
-        assert!(err.contains("limits") && err.contains("max_vv_m_s"), "{err}");
+        let err = parse(
+            "name = \"t\"\n[limits]\nmax_vv_m_s = 0.3\n[[behaviors]]\nkind = \"sonar_wander\"\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("limits") && err.contains("max_vv_m_s"),
+            "{err}"
+        );
         assert!(err.contains("max_v_m_s"), "lists the allowed keys: {err}");
-        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_speed = 1\n").unwrap_err().to_string();
-        assert!(err.contains("behaviors[0]") && err.contains("cruise_speed"), "{err}");
-        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wonder\"\n").unwrap_err().to_string();
-        assert!(err.contains("sonar_wonder") && err.contains("sonar_wander"), "{err}");
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_speed = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("behaviors[0]") && err.contains("cruise_speed"),
+            "{err}"
+        );
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wonder\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sonar_wonder") && err.contains("sonar_wander"),
+            "{err}"
+        );
     }
 
     #[test]
     fn bad_values_name_key_value_and_range() {
-        let err = parse(&format!("{MINIMAL}[limits]\nmax_v_m_s = 3.0\n")).unwrap_err().to_string();
-        assert!(err.contains("limits.max_v_m_s = 3") && err.contains("(0, 2.2]"), "{err}");
-        let err = parse(&format!("{MINIMAL}[robot]\nconnection = \"usb0\"\n")).unwrap_err().to_string();
-        assert!(err.contains("robot.connection") && err.contains("usb0") && err.contains("tcp:HOST:PORT"), "{err}");
-        let err = parse(&format!("{MINIMAL}[robot]\nhost_baud = 1234\n")).unwrap_err().to_string();
-        assert!(err.contains("robot.host_baud = 1234") && err.contains("115200"), "{err}");
-        let err = parse("name = \"t\"\nbehaviors = []\n").unwrap_err().to_string();
+        let err = parse(&format!("{MINIMAL}[limits]\nmax_v_m_s = 3.0\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("limits.max_v_m_s = 3") && err.contains("(0, 2.2]"),
+            "{err}"
+        );
+        let err = parse(&format!("{MINIMAL}[robot]\nconnection = \"usb0\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("robot.connection")
+                && err.contains("usb0")
+                && err.contains("tcp:HOST:PORT"),
+            "{err}"
+        );
+        let err = parse(&format!("{MINIMAL}[robot]\nhost_baud = 1234\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("robot.host_baud = 1234") && err.contains("115200"),
+            "{err}"
+        );
+        let err = parse("name = \"t\"\nbehaviors = []\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("behaviors"), "{err}");
-        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_v_m_s = 0.9\n").unwrap_err().to_string();
+        let err =
+            parse("name = \"t\"\n[[behaviors]]\nkind = \"sonar_wander\"\ncruise_v_m_s = 0.9\n")
+                .unwrap_err()
+                .to_string();
         assert!(err.contains("behaviors[0].cruise_v_m_s = 0.9"), "{err}");
     }
 }

@@ -74,33 +74,64 @@ enum Cmd {
 
 fn init_logging(filter: &str) {
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| filter.to_string());
-    let env = tracing_subscriber::EnvFilter::try_new(&filter).unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    tracing_subscriber::fmt().with_env_filter(env).with_writer(std::io::stderr).with_target(false).init();
+    let env = tracing_subscriber::EnvFilter::try_new(&filter)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(env)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
 }
 
 fn real_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     init_logging(&cli.log);
     match cli.command {
-        Cmd::Run { config, out, robot, world, duration_s, print_default_config, quiet } => {
+        Cmd::Run {
+            config,
+            out,
+            robot,
+            world,
+            duration_s,
+            print_default_config,
+            quiet,
+        } => {
             if print_default_config {
                 print!("{DEFAULT_CONFIG_TOML}");
                 return Ok(());
             }
             let config = Config::load(&config)?;
             if let Some(d) = duration_s {
-                anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s {d}: must be a positive number of seconds");
+                anyhow::ensure!(
+                    d.is_finite() && d > 0.0,
+                    "--duration-s {d}: must be a positive number of seconds"
+                );
             }
-            let opts = omnipilot::runtime::run::RunOptions { out_dir: out.clone(), duration_s, robot, world, status_line: !quiet };
+            let opts = omnipilot::runtime::run::RunOptions {
+                out_dir: out.clone(),
+                duration_s,
+                robot,
+                world,
+                status_line: !quiet,
+            };
             let s = omnipilot::runtime::run::run(&config, &opts)?;
             println!(
                 "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms",
                 s.behavior, s.duration_s, s.distance_m, s.min_clearance_m, s.clearance_source, s.collisions, s.packets_dropped, s.max_command_gap_ms
             );
-            println!("report: {}/trajectory.svg, {}/summary.json", out.display(), out.display());
+            println!(
+                "report: {}/trajectory.svg, {}/summary.json",
+                out.display(),
+                out.display()
+            );
             Ok(())
         }
-        Cmd::Sim { world, listen, start, seed } => omnipilot::sim::serve::serve_tcp(&world, &listen, start.as_deref(), seed),
+        Cmd::Sim {
+            world,
+            listen,
+            start,
+            seed,
+        } => omnipilot::sim::serve::serve_tcp(&world, &listen, start.as_deref(), seed),
         Cmd::CheckConfig { files } => {
             let mut bad = 0;
             for f in &files {

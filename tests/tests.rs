@@ -2,5 +2,7 @@
 
 mod config;
 mod omni;
+mod robot;
+mod run;
 mod safety;
 mod sim;

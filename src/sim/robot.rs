@@ -298,6 +298,8 @@ impl RobotBody for SimRobot {
                 self.fire_sonar();
             }
         }
+        // Absorb the sub-nanosecond remainder so the clock never drifts over many calls.
+        self.time_s = self.time_s.max(t_end);
     }
 
     fn odometry(&self) -> Pose2 {
@@ -420,6 +422,29 @@ mod tests {
         assert!((p.y_m - (1.0 + 0.75 * 0.5f64.sin())).abs() < 1e-9);
         assert_eq!(r.collisions(), 0);
         assert!((r.battery_v() - (12.5 - 0.5 * 3.0 / 3600.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn encoder_noise_perturbs_odometry_by_about_its_fraction() {
+        let params = SimParams {
+            encoder_noise_frac: 0.01,
+            ..Default::default()
+        };
+        let mut r = SimRobot::new(box_room(), Pose2::default(), params, 9);
+        r.command(BodyMotion::Twist {
+            v_m_s: 0.3,
+            w_rad_s: 0.0,
+        });
+        r.advance(3.0);
+        // Independent 1 % errors on 300 sub-steps of up to 3 mm: σ = 1 % · √(Σ dᵢ²)
+        // ≈ 1 % · 3 mm · √200 ≈ 0.4 mm, so 5 mm is a bound of more than 10σ.
+        let (odo, truth) = (r.odometry(), r.pose());
+        assert!((odo.x_m - truth.x_m).abs() < 5e-3, "{odo:?} vs {truth:?}");
+        assert!(odo.x_m != truth.x_m, "noise must change the reading");
+        assert!(
+            odo.heading_rad.abs() < 1e-12,
+            "no rotation, so no rotation error"
+        );
     }
 
     #[test]

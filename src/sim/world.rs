@@ -3,9 +3,10 @@
 //!
 //! Worlds come from our TOML format (schema in `worlds/README.md`) or from an ARIA/MobileSim
 //! `.map` file; both are converted to SI units (m, rad) here, at the edge. Every obstacle is
-//! reduced once, at construction, to a flat list of line segments with their axis-aligned
-//! bounding boxes; the queries (`raycast`, `distance_to_obstacle_m`, `footprint_intersects`,
-//! `footprint_clearance_m`) walk that list with bounding-box culling and allocate nothing.
+//! reduced once, at construction, to line segments filed in a uniform grid
+//! (`sim::edge_grid`); the queries (`raycast`, `distance_to_obstacle_m`,
+//! `footprint_intersects`, `footprint_clearance_m`) visit only nearby cells and allocate
+//! nothing.
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -14,6 +15,9 @@ use serde::Deserialize;
 
 use crate::geom::{Pose2, Vec2};
 use crate::robot::params::footprint_corners;
+use crate::sim::edge_grid::{Edge, EdgeGrid};
+
+pub use crate::sim::edge_grid::point_segment_distance;
 
 /// An sRGB colour, 0–255 per channel.
 pub type Rgb = [u8; 3];
@@ -144,29 +148,9 @@ pub enum WorldError {
     Extension { path: String },
 }
 
-/// One obstacle edge with its bounding box, precomputed for the queries.
-#[derive(Debug, Clone, Copy)]
-struct Edge {
-    a: Vec2,
-    b: Vec2,
-    lo: Vec2,
-    hi: Vec2,
-}
-
-impl Edge {
-    fn new(a: Vec2, b: Vec2) -> Self {
-        Self {
-            a,
-            b,
-            lo: Vec2::new(a.x.min(b.x), a.y.min(b.y)),
-            hi: Vec2::new(a.x.max(b.x), a.y.max(b.y)),
-        }
-    }
-}
-
-/// A complete simulation world.
+/// A complete simulation world. Fields are read through accessors because the obstacle
+/// grid is derived from them once, at construction.
 #[derive(Debug, Clone)]
-/// Fields are read through accessors: the obstacle edges are derived from them once.
 pub struct World {
     name: String,
     walls: Vec<Wall>,
@@ -176,21 +160,24 @@ pub struct World {
     starts: Vec<NamedPose>,
     goals: Vec<NamedPose>,
     bounds: Bounds,
-    edges: Vec<Edge>,
+    grid: EdgeGrid,
     /// Bounding boxes of `boxes`, same order, for the containment tests.
     box_aabbs: Vec<(Vec2, Vec2)>,
 }
 
-/// Default wall height: 1 m is above the 0.5 m sonar plane and tall enough for the camera.
+/// Default wall height: 1 m is taller than the P3-DX with its camera, so a wall hides
+/// everything behind it in the rendered image.
 pub const DEFAULT_WALL_HEIGHT_M: f64 = 1.0;
 pub const DEFAULT_WALL_COLOUR: Rgb = [230, 230, 220];
 /// MobileSim's stock box is 0.5 × 0.5 m; we use that when a `.map` box has no extent.
 pub const DEFAULT_BOX_SIZE_M: f64 = 0.5;
 pub const DEFAULT_BOX_HEIGHT_M: f64 = 0.5;
 pub const DEFAULT_BOX_COLOUR: Rgb = [200, 170, 40];
-/// Homing disc radius: 0.1 m discs are a few pixels wide at 3 m in a 640×480 omni image.
+/// Homing disc radius. The thesis fixes the spacing (1 m), not the disc size; 0.2 m
+/// across keeps a disc several pixels wide in the omni image at the 2–3 m homing range.
 pub const DEFAULT_MARKER_RADIUS_M: f64 = 0.1;
-/// Distance between the red and the green disc of a pair created for a `.map` goal.
+/// Distance between the red and the green disc of a pair created for a `.map` goal: the
+/// thesis places its two homing markers 1 m apart, the goal at their midpoint (§6.1).
 pub const GOAL_MARKER_SPACING_M: f64 = 1.0;
 
 impl World {
@@ -239,7 +226,7 @@ impl World {
             starts,
             goals,
             bounds,
-            edges,
+            grid: EdgeGrid::new(edges),
             box_aabbs,
         }
     }
@@ -314,59 +301,46 @@ impl World {
         self.goals.iter().find(|s| s.name == name).map(|s| s.pose)
     }
 
+    /// The start pose called `name`, or the first one when `name` is `None`; the error
+    /// lists the names there are.
+    pub fn start_or_first(&self, name: Option<&str>) -> Result<Pose2, String> {
+        let names = || {
+            self.starts
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+        };
+        match name {
+            Some(n) => self
+                .start(n)
+                .ok_or_else(|| format!("the world has no start pose {n:?}; it has {:?}", names())),
+            None => self
+                .starts
+                .first()
+                .map(|s| s.pose)
+                .ok_or_else(|| "the world has no start pose".to_string()),
+        }
+    }
+
     /// Number of obstacle edges (walls plus four per box).
     pub fn edge_count(&self) -> usize {
-        self.edges.len()
+        self.grid.len()
     }
 
     /// Distance along the ray from `origin` with direction `dir_rad` to the first wall or
     /// box edge within `max_range_m`, or `None`.
     pub fn raycast(&self, origin: Vec2, dir_rad: f64, max_range_m: f64) -> Option<f64> {
         let (s, c) = dir_rad.sin_cos();
-        let d = Vec2::new(c, s);
-        let end = origin + d * max_range_m;
-        let (rlo, rhi) = (
-            Vec2::new(origin.x.min(end.x), origin.y.min(end.y)),
-            Vec2::new(origin.x.max(end.x), origin.y.max(end.y)),
-        );
-        let mut best = max_range_m;
-        let mut hit = false;
-        for e in &self.edges {
-            if e.hi.x < rlo.x || e.lo.x > rhi.x || e.hi.y < rlo.y || e.lo.y > rhi.y {
-                continue;
-            }
-            let seg = e.b - e.a;
-            let denom = d.cross(seg);
-            // Parallel rays never hit a segment's face; 1e-12 is far below any real angle.
-            if denom.abs() < 1e-12 {
-                continue;
-            }
-            let ao = e.a - origin;
-            let t = ao.cross(seg) / denom;
-            let u = ao.cross(d) / denom;
-            if t >= 0.0 && t <= best && (0.0..=1.0).contains(&u) {
-                best = t;
-                hit = true;
-            }
-        }
-        hit.then_some(best)
+        self.grid.raycast(origin, Vec2::new(c, s), max_range_m)
     }
 
     /// Distance from `p` to the nearest obstacle edge; 0 inside a box.
     pub fn distance_to_obstacle_m(&self, p: Vec2) -> f64 {
-        for (b, (lo, hi)) in self.boxes.iter().zip(&self.box_aabbs) {
-            if p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y && b.contains(p) {
-                return 0.0;
-            }
+        if self.box_holds(p, p, p) {
+            return 0.0;
         }
-        let mut best = f64::INFINITY;
-        for e in &self.edges {
-            if aabb_point_distance(e.lo, e.hi, p) >= best {
-                continue;
-            }
-            best = best.min(point_segment_distance(p, e.a, e.b));
-        }
-        best
+        self.grid
+            .nearest(p, p, |e| point_segment_distance(p, e.a, e.b))
     }
 
     /// Whether the P3-DX footprint rectangle at `pose` touches or overlaps any obstacle.
@@ -384,46 +358,41 @@ impl World {
         if self.polygon_intersects(&fp, lo, hi) {
             return 0.0;
         }
-        let mut best = f64::INFINITY;
-        for e in &self.edges {
-            if aabb_aabb_distance(lo, hi, e.lo, e.hi) >= best {
-                continue;
-            }
+        // Disjoint convex polygon and segment: the distance is reached at a vertex of one.
+        self.grid.nearest(lo, hi, |e| {
+            let mut best = f64::INFINITY;
             for i in 0..4 {
                 let (p, q) = (fp[i], fp[(i + 1) % 4]);
                 best = best.min(point_segment_distance(e.a, p, q));
                 best = best.min(point_segment_distance(e.b, p, q));
                 best = best.min(point_segment_distance(p, e.a, e.b));
             }
-        }
-        best
+            best
+        })
     }
 
     fn polygon_intersects(&self, poly: &[Vec2; 4], lo: Vec2, hi: Vec2) -> bool {
-        for e in &self.edges {
+        let crosses = self.grid.any_near(lo, hi, |e| {
             if e.hi.x < lo.x || e.lo.x > hi.x || e.hi.y < lo.y || e.lo.y > hi.y {
-                continue;
+                return false;
             }
             // An edge inside the polygon crosses none of its sides: test an endpoint too.
-            if convex_contains(poly, e.a) {
-                return true;
-            }
-            for i in 0..4 {
-                if segments_intersect(poly[i], poly[(i + 1) % 4], e.a, e.b) {
-                    return true;
-                }
-            }
-        }
-        // The polygon entirely inside a box crosses no edge.
+            convex_contains(poly, e.a)
+                || (0..4).any(|i| segments_intersect(poly[i], poly[(i + 1) % 4], e.a, e.b))
+        });
+        // A polygon entirely inside a box crosses no edge.
+        crosses || self.box_holds(lo, hi, poly[0])
+    }
+
+    /// Whether a box whose bounding box holds `lo`–`hi` contains the point `p` (a convex
+    /// shape inside that bounding box is inside the box when one of its vertices is and no
+    /// edge crosses it).
+    fn box_holds(&self, lo: Vec2, hi: Vec2, p: Vec2) -> bool {
         self.boxes
             .iter()
             .zip(&self.box_aabbs)
             .any(|(b, (blo, bhi))| {
-                lo.x >= blo.x
-                    && hi.x <= bhi.x
-                    && lo.y >= blo.y
-                    && hi.y <= bhi.y
-                    && b.contains(poly[0])
+                lo.x >= blo.x && hi.x <= bhi.x && lo.y >= blo.y && hi.y <= bhi.y && b.contains(p)
             })
     }
 }
@@ -441,30 +410,6 @@ fn aabb_of(pts: &[Vec2; 4]) -> (Vec2, Vec2) {
         hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
     }
     (lo, hi)
-}
-
-fn aabb_point_distance(lo: Vec2, hi: Vec2, p: Vec2) -> f64 {
-    let dx = (lo.x - p.x).max(0.0).max(p.x - hi.x);
-    let dy = (lo.y - p.y).max(0.0).max(p.y - hi.y);
-    dx.hypot(dy)
-}
-
-fn aabb_aabb_distance(alo: Vec2, ahi: Vec2, blo: Vec2, bhi: Vec2) -> f64 {
-    let dx = (blo.x - ahi.x).max(alo.x - bhi.x).max(0.0);
-    let dy = (blo.y - ahi.y).max(alo.y - bhi.y).max(0.0);
-    dx.hypot(dy)
-}
-
-/// Distance from point `p` to the segment `a`–`b`.
-pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
-    let ab = b - a;
-    let len2 = ab.dot(ab);
-    let t = if len2 > 0.0 {
-        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p - (a + ab * t)).norm()
 }
 
 /// Whether closed segments `p1`–`p2` and `q1`–`q2` share a point (touching counts).
@@ -1207,6 +1152,66 @@ mod tests {
         // Beside it, the clearance is the lateral gap: 0.5 − 0.025 − WIDTH/2.
         let c = w.footprint_clearance_m(&Pose2::new(2.0, 0.5, 0.0));
         assert!((c - (0.5 - 0.025 - WIDTH_M / 2.0)).abs() < 1e-12, "{c}");
+    }
+
+    #[test]
+    fn footprint_queries_agree_with_an_exhaustive_scan() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let boxes: Vec<BoxObstacle> = (0..25)
+            .map(|_| BoxObstacle {
+                centre: Vec2::new(rng.random_range(-4.0..4.0), rng.random_range(-4.0..4.0)),
+                size_x_m: rng.random_range(0.05..1.2),
+                size_y_m: rng.random_range(0.05..1.2),
+                heading_rad: rng.random_range(-3.0..3.0),
+                height_m: 0.5,
+                colour: [0; 3],
+            })
+            .collect();
+        let w = square_room(5.0, boxes);
+        // All obstacle edges, independently of the grid.
+        let mut edges: Vec<(Vec2, Vec2)> = w.walls().iter().map(|x| (x.a, x.b)).collect();
+        for b in w.boxes() {
+            let c = b.corners();
+            edges.extend((0..4).map(|i| (c[i], c[(i + 1) % 4])));
+        }
+        let (mut hits, mut free) = (0, 0);
+        for _ in 0..2000 {
+            let pose = Pose2::new(
+                rng.random_range(-5.5..5.5),
+                rng.random_range(-5.5..5.5),
+                rng.random_range(-3.2..3.2),
+            );
+            let fp = footprint_at(&pose);
+            let crosses = edges.iter().any(|&(a, b)| {
+                convex_contains(&fp, a)
+                    || (0..4).any(|i| segments_intersect(fp[i], fp[(i + 1) % 4], a, b))
+            });
+            let inside = w.boxes().iter().any(|b| fp.iter().all(|&p| b.contains(p)));
+            assert_eq!(w.footprint_intersects(&pose), crosses || inside, "{pose:?}");
+            if crosses || inside {
+                hits += 1;
+                assert_eq!(w.footprint_clearance_m(&pose), 0.0);
+                continue;
+            }
+            free += 1;
+            let brute = edges
+                .iter()
+                .map(|&(a, b)| {
+                    (0..4)
+                        .map(|i| {
+                            let (p, q) = (fp[i], fp[(i + 1) % 4]);
+                            point_segment_distance(a, p, q)
+                                .min(point_segment_distance(b, p, q))
+                                .min(point_segment_distance(p, a, b))
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(w.footprint_clearance_m(&pose), brute, "{pose:?}");
+        }
+        // Both branches were exercised.
+        assert!(hits > 100 && free > 100, "{hits} {free}");
     }
 
     #[test]
