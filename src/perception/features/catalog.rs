@@ -184,19 +184,71 @@ catalog! {
 }
 
 /// The 16 visual-sonar sectors, sector 0 straight ahead, counter-clockwise.
-pub const SECTOR_DMIN: [Feature; 16] = [Feature::SectorDmin00, Feature::SectorDmin01, Feature::SectorDmin02, Feature::SectorDmin03, Feature::SectorDmin04, Feature::SectorDmin05, Feature::SectorDmin06, Feature::SectorDmin07, Feature::SectorDmin08, Feature::SectorDmin09, Feature::SectorDmin10, Feature::SectorDmin11, Feature::SectorDmin12, Feature::SectorDmin13, Feature::SectorDmin14, Feature::SectorDmin15];
+pub const SECTOR_DMIN: [Feature; 16] = [
+    Feature::SectorDmin00,
+    Feature::SectorDmin01,
+    Feature::SectorDmin02,
+    Feature::SectorDmin03,
+    Feature::SectorDmin04,
+    Feature::SectorDmin05,
+    Feature::SectorDmin06,
+    Feature::SectorDmin07,
+    Feature::SectorDmin08,
+    Feature::SectorDmin09,
+    Feature::SectorDmin10,
+    Feature::SectorDmin11,
+    Feature::SectorDmin12,
+    Feature::SectorDmin13,
+    Feature::SectorDmin14,
+    Feature::SectorDmin15,
+];
 
 /// Front partitions (1/dmin, θmin inputs of thesis Table 7.5), right to left: `(dmin, θmin)`.
-pub const PART2: [(Feature, Feature); 2] = [(Feature::Part2_0Dmin, Feature::Part2_0Theta), (Feature::Part2_1Dmin, Feature::Part2_1Theta)];
+pub const PART2: [(Feature, Feature); 2] = [
+    (Feature::Part2_0Dmin, Feature::Part2_0Theta),
+    (Feature::Part2_1Dmin, Feature::Part2_1Theta),
+];
 /// Four front partitions of 45°, right to left.
-pub const PART4: [(Feature, Feature); 4] = [(Feature::Part4_0Dmin, Feature::Part4_0Theta), (Feature::Part4_1Dmin, Feature::Part4_1Theta), (Feature::Part4_2Dmin, Feature::Part4_2Theta), (Feature::Part4_3Dmin, Feature::Part4_3Theta)];
+pub const PART4: [(Feature, Feature); 4] = [
+    (Feature::Part4_0Dmin, Feature::Part4_0Theta),
+    (Feature::Part4_1Dmin, Feature::Part4_1Theta),
+    (Feature::Part4_2Dmin, Feature::Part4_2Theta),
+    (Feature::Part4_3Dmin, Feature::Part4_3Theta),
+];
 /// Eight front partitions of 22.5°, right to left.
-pub const PART8: [(Feature, Feature); 8] = [(Feature::Part8_0Dmin, Feature::Part8_0Theta), (Feature::Part8_1Dmin, Feature::Part8_1Theta), (Feature::Part8_2Dmin, Feature::Part8_2Theta), (Feature::Part8_3Dmin, Feature::Part8_3Theta), (Feature::Part8_4Dmin, Feature::Part8_4Theta), (Feature::Part8_5Dmin, Feature::Part8_5Theta), (Feature::Part8_6Dmin, Feature::Part8_6Theta), (Feature::Part8_7Dmin, Feature::Part8_7Theta)];
+pub const PART8: [(Feature, Feature); 8] = [
+    (Feature::Part8_0Dmin, Feature::Part8_0Theta),
+    (Feature::Part8_1Dmin, Feature::Part8_1Theta),
+    (Feature::Part8_2Dmin, Feature::Part8_2Theta),
+    (Feature::Part8_3Dmin, Feature::Part8_3Theta),
+    (Feature::Part8_4Dmin, Feature::Part8_4Theta),
+    (Feature::Part8_5Dmin, Feature::Part8_5Theta),
+    (Feature::Part8_6Dmin, Feature::Part8_6Theta),
+    (Feature::Part8_7Dmin, Feature::Part8_7Theta),
+];
 
 /// Panoramic column heights, columns 1..8 (rear-left to rear-right through ahead).
-pub const COL_HEIGHT: [Feature; 8] = [Feature::ColHeight1, Feature::ColHeight2, Feature::ColHeight3, Feature::ColHeight4, Feature::ColHeight5, Feature::ColHeight6, Feature::ColHeight7, Feature::ColHeight8];
+pub const COL_HEIGHT: [Feature; 8] = [
+    Feature::ColHeight1,
+    Feature::ColHeight2,
+    Feature::ColHeight3,
+    Feature::ColHeight4,
+    Feature::ColHeight5,
+    Feature::ColHeight6,
+    Feature::ColHeight7,
+    Feature::ColHeight8,
+];
 /// Panoramic column floor areas, columns 1..8.
-pub const COL_FLOOR: [Feature; 8] = [Feature::ColFloor1, Feature::ColFloor2, Feature::ColFloor3, Feature::ColFloor4, Feature::ColFloor5, Feature::ColFloor6, Feature::ColFloor7, Feature::ColFloor8];
+pub const COL_FLOOR: [Feature; 8] = [
+    Feature::ColFloor1,
+    Feature::ColFloor2,
+    Feature::ColFloor3,
+    Feature::ColFloor4,
+    Feature::ColFloor5,
+    Feature::ColFloor6,
+    Feature::ColFloor7,
+    Feature::ColFloor8,
+];
 
 /// The whole catalog, in index order.
 pub fn catalog() -> &'static [FeatureInfo] {
@@ -256,10 +308,19 @@ impl FeatureVector {
 /// for `omnipilot features --list`.
 pub fn catalog_table() -> String {
     let name_w = CATALOG.iter().map(|i| i.name.len()).max().unwrap_or(4);
-    let unit_w = CATALOG.iter().map(|i| i.unit.len()).max().unwrap_or(4).max(4);
+    let unit_w = CATALOG
+        .iter()
+        .map(|i| i.unit.len())
+        .max()
+        .unwrap_or(4)
+        .max(4);
     let mut s = String::new();
     // Writing into a String cannot fail.
-    let _ = writeln!(s, "{:>3}  {:<name_w$}  {:<unit_w$}  definition", "#", "name", "unit");
+    let _ = writeln!(
+        s,
+        "{:>3}  {:<name_w$}  {:<unit_w$}  definition",
+        "#", "name", "unit"
+    );
     for info in &CATALOG {
         let _ = writeln!(
             s,

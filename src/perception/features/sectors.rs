@@ -83,7 +83,8 @@ impl SectorStage {
         let bins = geom.bins;
         for (s, &f) in SECTOR_DMIN.iter().enumerate().take(geom.sectors) {
             let r = s * bins..(s + 1) * bins;
-            let d = match self.first_occupied(&geom.seg16_area_m2[r.clone()], &pass.seg16_nonfloor_m2[r])
+            let d = match self
+                .first_occupied(&geom.seg16_area_m2[r.clone()], &pass.seg16_nonfloor_m2[r])
             {
                 Some((k, _)) => self.dmin_of_bin(geom, k),
                 None => geom.max_range_m,

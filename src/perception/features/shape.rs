@@ -208,8 +208,16 @@ impl ShapeStage {
         out.set(Feature::CurvMax, kmax);
         out.set(Feature::CurvMin, kmin);
         out.set(Feature::CurvInflections, inflections(&self.kappa) as f64);
-        let bend: f64 = self.kappa.iter().zip(&self.ds).map(|(k, d)| k * k * d).sum();
-        out.set(Feature::BendingEnergy, if perim > 0.0 { bend / perim } else { 0.0 });
+        let bend: f64 = self
+            .kappa
+            .iter()
+            .zip(&self.ds)
+            .map(|(k, d)| k * k * d)
+            .sum();
+        out.set(
+            Feature::BendingEnergy,
+            if perim > 0.0 { bend / perim } else { 0.0 },
+        );
 
         // Boundary-to-centroid distances (reuse `kappa`'s sibling buffer `ds`).
         self.ds.clear();
@@ -320,7 +328,11 @@ impl ShapeStage {
         let mut dir = 7usize;
         let cap = self.contour.capacity();
         loop {
-            let start = if dir % 2 == 0 { (dir + 7) % 8 } else { (dir + 6) % 8 };
+            let start = if dir % 2 == 0 {
+                (dir + 7) % 8
+            } else {
+                (dir + 6) % 8
+            };
             let mut found = false;
             for i in 0..8 {
                 let d = (start + i) % 8;
@@ -338,7 +350,9 @@ impl ShapeStage {
             }
             self.contour.push((r as u16, c as u16));
             let k = self.contour.len();
-            if k >= 4 && self.contour[k - 1] == self.contour[1] && self.contour[k - 2] == self.contour[0]
+            if k >= 4
+                && self.contour[k - 1] == self.contour[1]
+                && self.contour[k - 2] == self.contour[0]
             {
                 self.contour.truncate(k - 2);
                 return;
@@ -361,7 +375,11 @@ impl ShapeStage {
         self.hull.clear();
         for &p in &self.hull_in {
             while self.hull.len() >= 2
-                && cross(self.hull[self.hull.len() - 2], self.hull[self.hull.len() - 1], p) <= 0.0
+                && cross(
+                    self.hull[self.hull.len() - 2],
+                    self.hull[self.hull.len() - 1],
+                    p,
+                ) <= 0.0
             {
                 self.hull.pop();
             }
@@ -370,7 +388,11 @@ impl ShapeStage {
         let lower = self.hull.len() + 1;
         for &p in self.hull_in.iter().rev().skip(1) {
             while self.hull.len() >= lower
-                && cross(self.hull[self.hull.len() - 2], self.hull[self.hull.len() - 1], p) <= 0.0
+                && cross(
+                    self.hull[self.hull.len() - 2],
+                    self.hull[self.hull.len() - 1],
+                    p,
+                ) <= 0.0
             {
                 self.hull.pop();
             }
