@@ -1,6 +1,7 @@
 //! Integration tests: one test binary, one module per area.
 
 mod config;
+mod features;
 mod omni;
 mod robot;
 mod run;

@@ -2,8 +2,8 @@
 //!
 //! Input: the two marker masks of the segmentation stage (its HSV thresholds pick the
 //! colours). Only floor pixels of the LUT nearer than `homing_max_range_m` are read; each
-//! set pixel stands for its floor point in the robot frame. Clustering: 8-connected
-//! components in the image, each summarised by its area-weighted floor centroid (the metric
+//! set pixel stands for its floor point in the robot frame. Clustering: connected
+//! components in the image (5 × 5 neighbourhood), each summarised by its area-weighted floor centroid (the metric
 //! centre of the visible disc, independent of how the mirror stretches it); components
 //! under `marker_min_pixels` are dropped as noise (instead of the thesis' erosion, which
 //! would erase a distant 0.2 m disc that covers only a few pixels). Pairing: among red ×
@@ -28,6 +28,11 @@ use crate::omni::OmniLut;
 /// discs and some segmentation noise produce.
 const MAX_CLUSTERS: usize = 16;
 const NOT_CANDIDATE: u32 = u32::MAX;
+/// Pixels up to this many rows/columns apart join one cluster (5 × 5 neighbourhood): beyond
+/// 3 m a 0.2 m disc covers 5–10 pixels of the simulated rig, and pixel centres that fall in
+/// the disc are not always 8-connected there, so plain 8-connectivity split one disc into
+/// fragments below the noise floor.
+const LINK_PX: i64 = 2;
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Cluster {
@@ -142,8 +147,8 @@ impl HomingStage {
                 c.y_m += a * y as f64;
                 let idx = self.cand_index[k] as i64;
                 let (r, col) = (idx / w, idx % w);
-                for dr in -1..=1 {
-                    for dc in -1..=1 {
+                for dr in -LINK_PX..=LINK_PX {
+                    for dc in -LINK_PX..=LINK_PX {
                         let (rr, cc) = (r + dr, col + dc);
                         if (dr == 0 && dc == 0) || rr < 0 || cc < 0 || rr >= h || cc >= w {
                             continue;

@@ -70,7 +70,7 @@ impl Default for FeatureParams {
             safe_lookahead_m: 1.0,
             lookahead_m: 2.0,
             homing_max_range_m: 5.0,
-            marker_min_pixels: 4,
+            marker_min_pixels: 3,
             marker_pair_min_m: 0.3,
             marker_pair_max_m: 3.0,
         }

@@ -22,9 +22,12 @@ use crate::omni::{OmniLut, OmniRig};
 
 /// Marks "no segment / wedge / cell" in the u16 tables.
 pub const NONE16: u16 = u16::MAX;
-/// Front wedges of 7.5°: 24 across [−90°, 90°], so the 2/4/8 partitions (90°, 45°, 22.5°)
+/// Front wedges of 2.5°: 72 across [−90°, 90°], so the 2/4/8 partitions (90°, 45°, 22.5°)
 /// and the ±30° critical zone are unions of whole wedges.
-pub const FRONT_WEDGES: usize = 24;
+/// 2.5° rather than 7.5°: with 7.5° wedges a wall seen at a grazing angle at the ±90° edge
+/// of the half plane spans ~0.3 m of range inside one wedge and its segments fill late,
+/// which put 4 % of 210 random poses outside max(0.1 m, 10 %) of the true dmin.
+pub const FRONT_WEDGES: usize = 72;
 pub const FRONT_WEDGE_RAD: f64 = PI / FRONT_WEDGES as f64;
 /// Panoramic columns of 45° (thesis Fig. 3.6).
 pub const COLUMNS: usize = 8;
@@ -407,9 +410,10 @@ mod tests {
         assert_eq!(column_of_azimuth(d(-10.0)), 4);
         assert_eq!(column_of_azimuth(d(-179.0)), 7);
         assert_eq!(front_wedge_of_azimuth(d(-90.0)), Some(0));
-        assert_eq!(front_wedge_of_azimuth(d(0.1)), Some(12));
-        assert_eq!(front_wedge_of_azimuth(d(-29.9)), Some(8));
-        assert_eq!(front_wedge_of_azimuth(d(90.0)), Some(23));
+        assert_eq!(front_wedge_of_azimuth(d(0.1)), Some(36));
+        assert_eq!(front_wedge_of_azimuth(d(-29.9)), Some(24));
+        assert_eq!(front_wedge_of_azimuth(d(-30.1)), Some(23));
+        assert_eq!(front_wedge_of_azimuth(d(90.0)), Some(71));
         assert_eq!(front_wedge_of_azimuth(d(91.0)), None);
         assert_eq!(beam_of_azimuth(d(-180.0)), 0);
         assert_eq!(beam_of_azimuth(d(0.5)), 180);

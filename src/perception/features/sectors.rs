@@ -10,7 +10,7 @@
 //! Ranges are from the robot centre (the mirror axis); max range if nothing is occupied.
 //!
 //! Two angular layouts: the thesis' 16 sectors of 22.5° (sector 0 centred ahead, from the
-//! LUT), and 24 front wedges of 7.5° over [−90°, 90°] (wedge 0 at the right) so that the
+//! LUT), and 72 front wedges of 2.5° over [−90°, 90°] (wedge 0 at the right) so that the
 //! front half plane, the ±30° critical zone and the 2/4/8 frontal partitions of Table 7.5
 //! are exact unions of wedges; a partition's dmin is the min over its wedges. θsafe uses the
 //! 1° polar scan of the bird's-eye grid.
@@ -120,8 +120,8 @@ impl SectorStage {
         out.set(Feature::InvDminFront, 1.0 / dmin);
         out.set(Feature::ThetaMinFront, theta_min);
         out.set(Feature::CosThetaMinOverDmin, theta_min.cos() / dmin);
-        // ±30° = wedges 8..16 of 7.5°.
-        let crit = self.nearest(8, 16);
+        // ±30° = the middle third of the wedges.
+        let crit = self.nearest(FRONT_WEDGES / 3, 2 * FRONT_WEDGES / 3);
         out.set(Feature::Dc, crit.dmin_m);
         out.set(Feature::InvDc, 1.0 / crit.dmin_m);
         out.set(Feature::ThetaC, if crit.hit { crit.theta_rad } else { 0.0 });
