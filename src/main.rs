@@ -64,6 +64,13 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// The visual feature catalog (index, name, unit, definition) that models name their
+    /// inputs from.
+    Features {
+        /// Print the catalog, one feature a line.
+        #[arg(long)]
+        list: bool,
+    },
     /// Check behavior-set configs and report the first error in each.
     CheckConfig {
         /// Config files.
@@ -132,6 +139,14 @@ fn real_main() -> anyhow::Result<()> {
             start,
             seed,
         } => omnipilot::sim::serve::serve_tcp(&world, &listen, start.as_deref(), seed),
+        Cmd::Features { list } => {
+            anyhow::ensure!(
+                list,
+                "nothing to do: `omnipilot features --list` prints the catalog"
+            );
+            print!("{}", omnipilot::perception::features::catalog_table());
+            Ok(())
+        }
         Cmd::CheckConfig { files } => {
             let mut bad = 0;
             for f in &files {

@@ -348,3 +348,23 @@ fn features_are_finite_and_sizes_checked() {
         )
         .is_err());
 }
+
+/// `omnipilot features --list` prints the catalog: a header and one line per feature, each
+/// with its index, name and unit.
+#[test]
+fn cli_lists_the_catalog() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .args(["features", "--list"])
+        .output()
+        .expect("binary runs");
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).expect("utf-8");
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), catalog().len() + 1);
+    for (info, line) in catalog().iter().zip(&lines[1..]) {
+        let cols: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(cols[0], info.index().to_string());
+        assert_eq!(cols[1], info.name);
+        assert_eq!(cols[2], info.unit);
+    }
+}
