@@ -368,3 +368,48 @@ fn cli_lists_the_catalog() {
         assert_eq!(cols[2], info.unit);
     }
 }
+
+/// θsafe against the geometry: facing a box across the corridor, θsafe turns away from the
+/// heading and the lane of half-width D along it is free of obstacles for the look-ahead
+/// (checked on the world's edges); in the empty corridor θsafe is the heading.
+#[test]
+fn theta_safe_keeps_a_free_lane() {
+    let mut s = setup();
+    let params = FeatureParams::default();
+    let text = "[[walls]]\npoints_m = [[-20.0, -1.5], [20.0, -1.5], [20.0, 1.5], [-20.0, 1.5]]\nclosed = true\n\
+                [[boxes]]\ncentre_m = [1.0, 0.2]\nsize_m = [0.4, 0.8]\n";
+    let w = World::from_toml_str(text, "box world", "box").unwrap();
+    let empty = corridor(3.0);
+    let mut mask = Vec::new();
+    let pose = Pose2::new(0.0, 0.0, 0.0);
+    let mut synth = Synth::new(&empty, s.rig.camera_height_m, 3.0);
+    synth.floor_mask(&empty, &s.lut, &pose, &mut mask);
+    let f = run(&mut s.fx, &mask, None);
+    assert_eq!(f.get(Feature::ThetaSafe), 0.0);
+    let mut synth = Synth::new(&w, s.rig.camera_height_m, 3.0);
+    synth.floor_mask(&w, &s.lut, &pose, &mut mask);
+    let f = run(&mut s.fx, &mask, None);
+    let theta = f.get(Feature::ThetaSafe);
+    // The box blocks [−0.2, 0.6] m across at 0.8 m (inside the 1 m look-ahead): the free side is the right (θ < 0).
+    assert!(theta < -5f64.to_radians(), "θsafe = {:.1}°", theta.to_degrees());
+    // Lane check on the true edges, sampled every 2 cm along the look-ahead; the grid's
+    // 0.05 m cells allow that much slack on the clearance.
+    let dir = Vec2::new(theta.cos(), theta.sin());
+    for k in 0..=((params.safe_lookahead_m / 0.02) as usize) {
+        let p = dir * (k as f64 * 0.02);
+        let clear = synth::edges(&w)
+            .iter()
+            .map(|e| synth::point_segment_m(p, e.a, e.b))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            clear >= params.safe_clearance_m - 0.05,
+            "θsafe {:.1}°: obstacle {clear:.3} m from the lane centre at {:.2} m",
+            theta.to_degrees(),
+            k as f64 * 0.02
+        );
+    }
+    // Nearest front obstacle: the box face at 0.8 m, ahead.
+    assert!((f.get(Feature::DminFront) - 0.8).abs() <= 0.1);
+    assert!(f.get(Feature::ThetaMinFront).abs() < 20f64.to_radians());
+    assert!((f.get(Feature::Dc) - 0.8).abs() <= 0.1);
+}
