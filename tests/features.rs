@@ -391,7 +391,11 @@ fn theta_safe_keeps_a_free_lane() {
     let f = run(&mut s.fx, &mask, None);
     let theta = f.get(Feature::ThetaSafe);
     // The box blocks [−0.2, 0.6] m across at 0.8 m (inside the 1 m look-ahead): the free side is the right (θ < 0).
-    assert!(theta < -5f64.to_radians(), "θsafe = {:.1}°", theta.to_degrees());
+    assert!(
+        theta < -5f64.to_radians(),
+        "θsafe = {:.1}°",
+        theta.to_degrees()
+    );
     // Lane check on the true edges, sampled every 2 cm along the look-ahead; the grid's
     // 0.05 m cells allow that much slack on the clearance.
     let dir = Vec2::new(theta.cos(), theta.sin());

@@ -3,10 +3,13 @@
 //! The region is the 8-connected floor component of the grid that contains the robot (the
 //! robot's body disc counts as floor). Its outer boundary is traced with the Moore /
 //! chain-code inner-boundary follower (Sonka, Hlavac & Boyle, Alg. 6.6) through the cell
-//! centres, then smoothed with a circular Gaussian of σ = 2 samples (0.1 m): without it the
-//! 8-connected staircase adds ≈ 5 % to the perimeter of a disc and its curvature is a train
-//! of ±1/res spikes. Curvature κ = (x′y″ − y′x″)/(x′² + y′²)^{3/2} by central differences,
-//! signed so that convex parts of a counter-clockwise boundary are positive.
+//! centres. Without smoothing the 8-connected staircase adds ≈ 5 % to the perimeter of a
+//! disc and its curvature is a train of ±1/res spikes, but smoothing cuts corners, so two
+//! scales are used: the perimeter is the length of the contour smoothed with a circular
+//! Gaussian of σ = 1 sample (0.05 m; within 3 % on a disc and on a 30°-rotated rectangle),
+//! curvature and the boundary statistics use σ = 3 samples (0.15 m). Curvature is the
+//! turning angle between successive chords over their mean length, the discrete form of
+//! κ = (x′y″ − y′x″)/(x′² + y′²)^{3/2}, signed so that convex parts are positive.
 //!
 //! Grid statistics (entropy, multiscale) use every valid cell, not only the region; the
 //! landmark norms use the 16 visual-sonar sector ranges (so `SectorStage` runs first).
@@ -17,8 +20,11 @@ use super::catalog::{Feature, FeatureVector, SECTOR_DMIN};
 use super::pass::{FloorPass, PassGeometry};
 use crate::geom::Vec2;
 
-const SMOOTH_SIGMA: f64 = 2.0;
-const SMOOTH_RADIUS: usize = 6;
+const SMOOTH_SIGMA: f64 = 3.0;
+const SMOOTH_RADIUS: usize = 9;
+/// The perimeter's lighter smoothing (see the module doc).
+const PERIM_SIGMA: f64 = 1.0;
+const PERIM_RADIUS: usize = 3;
 /// Hysteresis for counting inflections: ±0.2 1/m (a 5 m radius) is above the residual
 /// curvature noise of smoothed straight grid edges (≈ 0.05 1/m) and below any real bend.
 const INFLECTION_HYSTERESIS_PER_M: f64 = 0.2;
@@ -66,6 +72,7 @@ pub struct ShapeStage {
     hull_in: Vec<[f64; 2]>,
     hull: Vec<[f64; 2]>,
     kernel: [f64; 2 * SMOOTH_RADIUS + 1],
+    kernel_perim: [f64; 2 * PERIM_RADIUS + 1],
     pub summary: RegionSummary,
 }
 
@@ -83,6 +90,13 @@ impl ShapeStage {
         }
         let s: f64 = kernel.iter().sum();
         kernel.iter_mut().for_each(|k| *k /= s);
+        let mut kernel_perim = [0.0; 2 * PERIM_RADIUS + 1];
+        for (i, k) in kernel_perim.iter_mut().enumerate() {
+            let d = i as f64 - PERIM_RADIUS as f64;
+            *k = (-0.5 * d * d / (PERIM_SIGMA * PERIM_SIGMA)).exp();
+        }
+        let s: f64 = kernel_perim.iter().sum();
+        kernel_perim.iter_mut().for_each(|k| *k /= s);
         Self {
             n,
             member: vec![0; cells],
@@ -96,6 +110,7 @@ impl ShapeStage {
             hull_in: Vec::with_capacity(cap),
             hull: Vec::with_capacity(2 * cap + 1),
             kernel,
+            kernel_perim,
             summary: RegionSummary::default(),
         }
     }
@@ -171,13 +186,28 @@ impl ShapeStage {
             }
             self.smooth.push([x, y]);
         }
-        // Perimeter, orientation.
-        let (mut perim, mut twice_area) = (0.0, 0.0);
+        // Orientation from the smoothed contour; perimeter from the lightly smoothed one.
+        let mut twice_area = 0.0;
         for i in 0..m {
             let a = self.smooth[i];
             let b = self.smooth[(i + 1) % m];
-            perim += (b[0] - a[0]).hypot(b[1] - a[1]);
             twice_area += a[0] * b[1] - b[0] * a[1];
+        }
+        let light = |i: usize| {
+            let (mut x, mut y) = (0.0, 0.0);
+            for (k, w) in self.kernel_perim.iter().enumerate() {
+                let j = (i + m * PERIM_RADIUS + k - PERIM_RADIUS) % m;
+                x += w * self.pts[j][0];
+                y += w * self.pts[j][1];
+            }
+            [x, y]
+        };
+        let first = light(0);
+        let (mut perim, mut prev) = (0.0, first);
+        for i in 1..=m {
+            let q = if i == m { first } else { light(i) };
+            perim += (q[0] - prev[0]).hypot(q[1] - prev[1]);
+            prev = q;
         }
         let orient = if twice_area >= 0.0 { 1.0 } else { -1.0 };
         // Curvature.
@@ -187,18 +217,21 @@ impl ShapeStage {
             let p = self.smooth[(i + m - 1) % m];
             let q = self.smooth[i];
             let r = self.smooth[(i + 1) % m];
-            let (dx, dy) = (0.5 * (r[0] - p[0]), 0.5 * (r[1] - p[1]));
-            let (ddx, ddy) = (r[0] - 2.0 * q[0] + p[0], r[1] - 2.0 * q[1] + p[1]);
-            let speed2 = dx * dx + dy * dy;
-            let k = if speed2 > 0.0 {
-                orient * (dx * ddy - dy * ddx) / speed2.powf(1.5)
+            let (ax, ay) = (q[0] - p[0], q[1] - p[1]);
+            let (bx, by) = (r[0] - q[0], r[1] - q[1]);
+            let d0 = ax.hypot(ay);
+            let d1 = bx.hypot(by);
+            let ds = 0.5 * (d0 + d1);
+            // Turning angle over arc length: exact for the polygon whatever the spacing of
+            // its vertices (the chain code alternates steps of 1 and √2 cells, which the
+            // central-difference formula mistakes for curvature).
+            let k = if ds > 0.0 {
+                orient * (ax * by - ay * bx).atan2(ax * bx + ay * by) / ds
             } else {
                 0.0
             };
             self.kappa.push(k);
-            let d0 = (q[0] - p[0]).hypot(q[1] - p[1]);
-            let d1 = (r[0] - q[0]).hypot(r[1] - q[1]);
-            self.ds.push(0.5 * (d0 + d1));
+            self.ds.push(ds);
         }
         let (mean, var, kmin, kmax) = stats(&self.kappa);
         out.set(Feature::CurvMean, mean);
@@ -585,4 +618,129 @@ fn multiscale(geom: &PassGeometry, grid: &[u8], b: usize) -> (f64, f64) {
         })
         .sum();
     (std, entropy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::omni::{LutParams, OmniLut, OmniRig};
+
+    fn geometry() -> PassGeometry {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
+        let rig = OmniRig::load(&dir.join("rig.toml")).unwrap();
+        let lut = OmniLut::new(&rig, LutParams::default()).unwrap();
+        PassGeometry::new(&rig, &lut)
+    }
+
+    /// Grid with the cells whose centre satisfies `inside` set.
+    fn grid_of(geom: &PassGeometry, inside: impl Fn(f64, f64) -> bool) -> Vec<u8> {
+        let g = &geom.grid;
+        (0..g.n * g.n)
+            .map(|i| {
+                let [x, y] = g.centre_m[i];
+                inside(x as f64, y as f64) as u8
+            })
+            .collect()
+    }
+
+    /// A disc of radius 1.5 m against closed forms: perimeter 2πR, curvature 1/R, bending
+    /// energy 1/R², thinness 1, rectangularity π/4, symmetry 1, boundary distance R. The
+    /// 0.05 m cells allow 3 % on lengths and mean curvature and 5 % on ratios; bending
+    /// energy is the mean of κ², so the staircase roughness left after the σ = 0.15 m
+    /// smoothing adds its variance: measured +6 %, allowed 8 %.
+    #[test]
+    fn disc_matches_closed_forms() {
+        let geom = geometry();
+        let r = 1.5;
+        let grid = grid_of(&geom, |x, y| x.hypot(y) <= r);
+        let mut st = ShapeStage::new(&geom);
+        let mut out = FeatureVector::default();
+        st.process_grid(&geom, &grid, &mut out);
+        let close = |got: f64, want: f64, rel: f64, what: &str| {
+            assert!(
+                (got - want).abs() <= rel * want.abs(),
+                "{what}: {got} vs {want}"
+            );
+        };
+        close(st.summary.perimeter_m, 2.0 * PI * r, 0.03, "perimeter");
+        close(st.summary.area_m2, PI * r * r, 0.03, "area");
+        close(out.get(Feature::CurvMean), 1.0 / r, 0.03, "mean curvature");
+        close(
+            out.get(Feature::CurvMedian),
+            1.0 / r,
+            0.1,
+            "median curvature",
+        );
+        close(
+            out.get(Feature::BendingEnergy),
+            1.0 / (r * r),
+            0.08,
+            "bending energy",
+        );
+        close(out.get(Feature::DistMean), r, 0.03, "boundary distance");
+        close(out.get(Feature::Thinness), 1.0, 0.05, "thinness");
+        close(
+            out.get(Feature::Rectangularity),
+            PI / 4.0,
+            0.05,
+            "rectangularity",
+        );
+        close(out.get(Feature::Symmetry), 1.0, 0.05, "symmetry");
+        assert_eq!(out.get(Feature::CurvInflections), 0.0);
+        assert!(
+            out.get(Feature::CurvMin) > 0.0,
+            "a disc is convex everywhere"
+        );
+        assert!(out.get(Feature::Temperature) < 0.2);
+        assert!(st.summary.centroid.norm() < 0.01);
+    }
+
+    /// A 4 m × 1 m rectangle: axis-aligned, rectangularity 1 within 1 %; rotated by 30°, the
+    /// principal axis is the long side within 1°, thinness 4π·4/10² within 7 % (the contour runs
+    /// through the boundary cell centres, half a cell inside the edge: P measured 2.4 % short,
+    /// so 4πA/P² is 5 % high) and
+    /// rectangularity within 7 % of 1 (the bounding box spans the boundary cell centres plus
+    /// one cell, exact on axis-aligned edges, up to one cell too wide on slanted ones: 4.25
+    /// instead of 4 m² measured). A plus-shaped region is non-convex: inflections, negative
+    /// curvature and a positive temperature.
+    #[test]
+    fn rectangle_and_cross() {
+        let geom = geometry();
+        let a = 30f64.to_radians();
+        let (c, s) = (a.cos(), a.sin());
+        let grid = grid_of(&geom, |x, y| {
+            let (u, v) = (x * c + y * s, -x * s + y * c);
+            u.abs() <= 2.0 && v.abs() <= 0.5
+        });
+        let mut st = ShapeStage::new(&geom);
+        let mut out = FeatureVector::default();
+        st.process_grid(&geom, &grid, &mut out);
+        assert!((st.summary.axis_angle_rad - a).abs() < 1f64.to_radians());
+        assert!((out.get(Feature::Rectangularity) - 1.0).abs() < 0.07);
+        let thin = 4.0 * PI * 4.0 / 100.0;
+        assert!((out.get(Feature::Thinness) - thin).abs() < 0.07 * thin);
+        assert!(out.get(Feature::Symmetry) > 0.95);
+
+        let aligned = grid_of(&geom, |x, y| x.abs() <= 2.0 && y.abs() <= 0.5);
+        st.process_grid(&geom, &aligned, &mut out);
+        assert!((out.get(Feature::Rectangularity) - 1.0).abs() < 0.01);
+        assert!(st.summary.axis_angle_rad.abs() < 1e-9);
+
+        let cross = grid_of(&geom, |x, y| {
+            (x.abs() <= 2.0 && y.abs() <= 0.4) || (x.abs() <= 0.4 && y.abs() <= 2.0)
+        });
+        st.process_grid(&geom, &cross, &mut out);
+        assert!(out.get(Feature::CurvInflections) >= 8.0);
+        assert!(out.get(Feature::CurvMin) < 0.0);
+        assert!(out.get(Feature::Temperature) > 0.0);
+        assert!(st.summary.hull_perimeter_m < st.summary.perimeter_m);
+    }
+
+    #[test]
+    fn entropy_of_two_levels() {
+        assert_eq!(entropy2_bits(0.5), 1.0);
+        assert_eq!(entropy2_bits(0.0), 0.0);
+        assert_eq!(entropy2_bits(1.0), 0.0);
+        assert!((entropy2_bits(0.25) - 0.811_278_124_459_132_9).abs() < 1e-12);
+    }
 }
