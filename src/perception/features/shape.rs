@@ -464,15 +464,15 @@ impl ShapeStage {
     fn grid_statistics(&mut self, geom: &PassGeometry, grid: &[u8], out: &mut FeatureVector) {
         let g = &geom.grid;
         let (mut valid, mut floor, mut fvalid, mut ffloor) = (0usize, 0usize, 0usize, 0usize);
-        for i in 0..grid.len() {
-            if g.valid[i] == 0 {
+        for ((&v, &cell), centre) in g.valid.iter().zip(grid).zip(&g.centre_m) {
+            if v == 0 {
                 continue;
             }
             valid += 1;
-            floor += grid[i] as usize;
-            if g.centre_m[i][0] > 0.0 {
+            floor += cell as usize;
+            if centre[0] > 0.0 {
                 fvalid += 1;
-                ffloor += grid[i] as usize;
+                ffloor += cell as usize;
             }
         }
         let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
