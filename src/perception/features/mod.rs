@@ -18,9 +18,10 @@
 //! `new` allocates every buffer; `process` allocates nothing (an integration test counts).
 //!
 //! Absent from the catalog (not implemented here, so not listed): PCA projections and
-//! reconstruction (SPEC §4 "PCA", a separate stage), HSV thresholding of the markers (the
-//! segmentation stage delivers the marker masks), and the thesis' pixel-domain variants of
-//! the features (everything here is metric, on the floor plane).
+//! reconstruction (SPEC §4 "PCA", a separate stage); HSV thresholding of the markers (the
+//! segmentation stage delivers the marker masks) and the thesis' marker erosion (replaced by
+//! a minimum cluster size, see `homing`); the thesis' pixel-domain variants of the features
+//! (everything here is metric, on the floor plane: moments, areas and widths in m, not px).
 
 pub mod catalog;
 pub mod homing;

@@ -324,12 +324,15 @@ impl ShapeStage {
             return;
         }
         self.member[start] = 1;
-        self.queue.push(start as u32);
+        // Queue entries are (row << 16 | col): no division per visited cell (the `i / n`
+        // of a plain index was the hottest instruction of the shape stage in a profile).
+        let pack = |r: usize, c: usize| ((r as u32) << 16) | c as u32;
+        self.queue.push(pack(start / n, start % n));
         let mut head = 0;
         while head < self.queue.len() {
-            let i = self.queue[head] as usize;
+            let e = self.queue[head];
             head += 1;
-            let (r, c) = ((i / n) as i32, (i % n) as i32);
+            let (r, c) = ((e >> 16) as i32, (e & 0xffff) as i32);
             for (dr, dc) in DIRS {
                 let (rr, cc) = (r + dr, c + dc);
                 if rr < 0 || cc < 0 || rr >= n as i32 || cc >= n as i32 {
@@ -338,7 +341,7 @@ impl ShapeStage {
                 let j = rr as usize * n + cc as usize;
                 if grid[j] != 0 && self.member[j] == 0 {
                     self.member[j] = 1;
-                    self.queue.push(j as u32);
+                    self.queue.push(pack(rr as usize, cc as usize));
                 }
             }
         }
