@@ -1,7 +1,10 @@
 //! The whole feature pass (`FeatureExtractor::process`: visual sonar, moments, shape,
 //! panoramic, homing) on a 640 × 480 floor mask of the office world with the homing
 //! markers in view. Masks come from World geometry (`tests/support/synth.rs`) and are built
-//! outside `b.iter`. Goal: well under 1 ms so all of perception fits in 2 ms.
+//! outside `b.iter`. Goal: well under 1 ms so all of perception fits in 2 ms. Measured
+//! 4.4 ms median (load average 4–6 on the shared 2-core machine): the goal is not met yet;
+//! a profile puts 45 % in the shape stage's grid passes, 23 % in the pixel pass, 10 % in
+//! homing clustering, 6 % in the multiscale statistics.
 
 use std::hint::black_box;
 use std::path::Path;
