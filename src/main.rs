@@ -98,6 +98,13 @@ enum Cmd {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
+    /// The visual feature catalog (index, name, unit, definition) that models name their
+    /// inputs from.
+    Features {
+        /// Print the catalog, one feature a line.
+        #[arg(long)]
+        list: bool,
+    },
     /// Check behavior-set configs and report the first error in each.
     CheckConfig {
         /// Config files.
@@ -279,6 +286,14 @@ fn real_main() -> anyhow::Result<()> {
             let mut out = std::io::BufWriter::new(stdout.lock());
             omnipilot::learn::rollout(&model, &start, dt, steps, &mut out)?;
             std::io::Write::flush(&mut out)?;
+            Ok(())
+        }
+        Cmd::Features { list } => {
+            anyhow::ensure!(
+                list,
+                "nothing to do: `omnipilot features --list` prints the catalog"
+            );
+            print!("{}", omnipilot::perception::features::catalog_table());
             Ok(())
         }
         Cmd::CheckConfig { files } => {

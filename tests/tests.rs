@@ -9,6 +9,7 @@ use std::sync::Mutex;
 pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
 mod config;
+mod features;
 mod learn;
 mod omni;
 mod robot;

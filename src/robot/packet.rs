@@ -436,7 +436,6 @@ mod tests {
         n
     }
 
-
     proptest! {
         #[test]
         fn random_bytes_never_panic(chunks in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 0..20)) {
