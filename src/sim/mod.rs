@@ -1,9 +1,11 @@
 //! The simulator: worlds (TOML and ARIA `.map`), Pioneer 3-DX kinematics with acceleration
-//! limits, the 16-sonar ring, footprint collisions, the ARCOS robot emulator (server side)
-//! and the lockstep episode harness. Everything is deterministic by seed.
+//! limits, the 16-sonar ring, footprint collisions, the omnidirectional camera renderer, the
+//! ARCOS robot emulator (server side) and the lockstep episode harness. Everything is
+//! deterministic by seed.
 
 pub mod body;
 pub mod kinematics;
+pub mod render;
 pub mod robot;
 pub mod sonar;
 pub mod world;
