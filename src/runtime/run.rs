@@ -17,14 +17,14 @@ use crate::config::{Config, Connection};
 use crate::decide::{Command, Controller};
 use crate::geom::Vec2;
 use crate::plot::TrajectoryPlot;
-use crate::robot::driver::{LinkOptions, RobotDriver};
+use crate::robot::driver::{DriverOptions, RobotDriver};
 use crate::robot::state::RobotState;
 use crate::robot::transport::RobotEndpoint;
 use crate::runtime::clock::{Clock, MonotonicClock};
 use crate::runtime::control::{control_loop, ControlStats};
 use crate::runtime::robot_io::{robot_loop, MotorGuard, RobotIoStats};
 use crate::runtime::slot::latest_slot;
-use crate::sim::emulator::{Emulator, EmulatorHandle, EmulatorOptions};
+use crate::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 use crate::sim::robot::{SimParams, SimRobot};
 use crate::sim::world::World;
 
@@ -47,7 +47,8 @@ pub struct RunSummary {
     pub config: String,
     pub behavior: String,
     pub robot: String,
-    pub robot_identity: Option<[String; 3]>,
+    /// Name, class and subclass from the SYNC2 echo.
+    pub robot_identity: [String; 3],
     pub world: Option<String>,
     pub duration_s: f64,
     pub distance_m: f64,
@@ -61,6 +62,8 @@ pub struct RunSummary {
     pub packets_ok: u64,
     pub max_command_gap_ms: f64,
     pub reconnects: u64,
+    /// The robot was stopped and its motors disabled before the program ended.
+    pub motors_disabled_on_exit: bool,
     pub safety: std::collections::BTreeMap<&'static str, u64>,
     pub robot_io: RobotIoStats,
     pub control: ControlStats,
@@ -70,24 +73,45 @@ pub struct RunSummary {
 struct InProcessSim {
     world: Arc<World>,
     body: Arc<Mutex<SimRobot>>,
-    emulator: EmulatorHandle,
+    emulator: PtyEmulator,
 }
 
 fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim, String)> {
-    let world = Arc::new(World::load(world_path).with_context(|| format!("loading world {}", world_path.display()))?);
-    let start = match &config.sim.start {
-        Some(name) => world.start(name).with_context(|| format!("sim.start = {name:?}: the world has no start pose of that name"))?,
-        None => world.starts.first().map(|s| s.pose).context("the world has no start pose")?,
+    let world = Arc::new(
+        World::load(world_path)
+            .with_context(|| format!("loading world {}", world_path.display()))?,
+    );
+    let start = world
+        .start_or_first(config.sim.start.as_deref())
+        .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
+    let params = SimParams {
+        limits: super::body_limits(&config.limits),
+        ..SimParams::default()
     };
-    let params = SimParams { limits: super::body_limits(&config.limits), ..SimParams::default() };
-    let body = Arc::new(Mutex::new(SimRobot::new(world.clone(), start, params, config.sim.seed)));
-    let (emulator, slave_path) = Emulator::new(body.clone(), EmulatorOptions::default()).spawn_pty().context("starting the simulated robot on a pseudo-terminal")?;
-    Ok((InProcessSim { world, body, emulator }, slave_path))
+    let body = Arc::new(Mutex::new(SimRobot::new(
+        world.clone(),
+        start,
+        params,
+        config.sim.seed,
+    )));
+    let emulator = Emulator::new(body.clone(), EmulatorOptions::default())
+        .spawn_pty()
+        .context("starting the simulated robot on a pseudo-terminal")?;
+    let slave_path = emulator.slave_path.clone();
+    Ok((
+        InProcessSim {
+            world,
+            body,
+            emulator,
+        },
+        slave_path,
+    ))
 }
 
 /// Runs the behavior set until the deadline or a signal, and writes the report.
 pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
-    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
@@ -98,7 +122,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         Some(s) => Connection::Endpoint(s.clone()),
         None => config.robot.connection.clone(),
     };
-    let world_path = opts.world.clone().unwrap_or_else(|| config.sim.world.clone());
+    let world_path = opts
+        .world
+        .clone()
+        .unwrap_or_else(|| config.sim.world.clone());
     let (sim, endpoint_text) = match &connection {
         Connection::Sim => {
             let (sim, slave) = start_sim(config, &world_path)?;
@@ -106,10 +133,19 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         }
         Connection::Endpoint(e) => (None, e.clone()),
     };
-    let endpoint = RobotEndpoint::parse(&endpoint_text).with_context(|| format!("robot endpoint {endpoint_text:?}"))?;
-    let link_opts = LinkOptions { host_baud: config.robot.host_baud, link_timeout: Duration::from_secs_f64(config.robot.link_timeout_s), ..LinkOptions::default() };
-    let driver = RobotDriver::connect(endpoint, link_opts).with_context(|| format!("connecting to the robot at {endpoint_text}"))?;
-    let identity = driver.identity().map(|i| [i.name.clone(), i.class.clone(), i.subclass.clone()]);
+    let endpoint = RobotEndpoint::parse(&endpoint_text)
+        .with_context(|| format!("robot endpoint {endpoint_text:?}"))?;
+    let mut driver_opts = DriverOptions {
+        link_timeout: Duration::from_secs_f64(config.robot.link_timeout_s),
+        ..DriverOptions::default()
+    };
+    driver_opts.link.host_baud = config.robot.host_baud;
+    let driver = RobotDriver::connect(endpoint, driver_opts)
+        .with_context(|| format!("connecting to the robot at {endpoint_text}"))?;
+    let identity = {
+        let i = driver.identity();
+        [i.name.clone(), i.class.clone(), i.subclass.clone()]
+    };
     tracing::info!(robot = %endpoint_text, ?identity, "connected");
 
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
@@ -119,18 +155,25 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let (report_state_w, mut report_state_r) = latest_slot(RobotState::default());
 
     let robot_thread = {
-        let (clock, stop, limits, safety) = (clock.clone(), stop.clone(), config.limits, config.safety);
+        let (clock, stop, limits, safety) =
+            (clock.clone(), stop.clone(), config.limits, config.safety);
         let guard = MotorGuard::new(driver);
         let writers = vec![state_w, report_state_w];
         std::thread::Builder::new()
             .name("robot-io".into())
-            .spawn(move || robot_loop(guard, clock, limits, safety, cmd_r, writers, verdict_w, stop))?
+            .spawn(move || {
+                robot_loop(
+                    guard, clock, limits, safety, cmd_r, writers, verdict_w, stop,
+                )
+            })?
     };
     let control_thread = {
         let (clock, stop) = (clock.clone(), stop.clone());
         let controller = Controller::new(config);
         let period = config.control_period_s();
-        std::thread::Builder::new().name("control".into()).spawn(move || control_loop(controller, clock, period, state_r, cmd_w, stop))?
+        std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || control_loop(controller, clock, period, state_r, cmd_w, stop))?
     };
 
     // Main thread: status line, trajectory and clearance sampling at 20 Hz.
@@ -153,7 +196,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let state = report_state_r.latest();
         let pose = match &sim {
             Some(s) => {
-                let b = s.body.lock().map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
+                let b = s
+                    .body
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
                 min_clearance_m = min_clearance_m.min(b.clearance_m());
                 b.pose()
             }
@@ -163,7 +209,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         if opts.status_line && now - last_status_s >= if tty { 0.25 } else { 5.0 } {
             last_status_s = now;
             let (cmd, verdict) = verdict_r.latest().value;
-            let front = [2usize, 3, 4, 5].iter().map(|&i| state.value.sonar[i].range_m).fold(f64::INFINITY, f64::min);
+            let front = [2usize, 3, 4, 5]
+                .iter()
+                .map(|&i| state.value.sonar[i].range_m)
+                .fold(f64::INFINITY, f64::min);
             let line = format!(
                 "[{now:6.1} s] v {:5.2} m/s  ω {:6.1}°/s  front {:4.2} m  safety {:<16} battery {:4.1} V",
                 cmd.v_m_s,
@@ -188,25 +237,37 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let control_result = control_thread.join();
     let robot_result = robot_thread.join();
     let duration_s = clock.now_s() - t_start;
-    let robot_io = robot_result.map_err(|_| anyhow::anyhow!("the robot thread panicked (motors were disabled by its guard)"))?;
-    let control = control_result.map_err(|_| anyhow::anyhow!("the control thread panicked (the robot stopped: stale command)"))?;
+    let robot_io = robot_result.map_err(|_| {
+        anyhow::anyhow!("the robot thread panicked (motors were disabled by its guard)")
+    })?;
+    let control = control_result.map_err(|_| {
+        anyhow::anyhow!("the control thread panicked (the robot stopped: stale command)")
+    })?;
     if control_died {
         anyhow::bail!("a worker thread ended early; the robot was stopped");
     }
 
     let (collisions, clearance_source, world) = match &sim {
         Some(s) => {
-            let b = s.body.lock().map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
+            let b = s
+                .body
+                .lock()
+                .map_err(|_| anyhow::anyhow!("simulator thread panicked"))?;
             (b.collisions() as u64, "sim_truth", Some(s.world.clone()))
         }
         None => {
             min_clearance_m = robot_io.min_sonar_range_m;
-            let w = opts.world.as_ref().and_then(|p| World::load(p).ok()).map(Arc::new);
+            let w = opts
+                .world
+                .as_ref()
+                .and_then(|p| World::load(p).ok())
+                .map(Arc::new);
             (robot_io.stall_events, "sonar", w)
         }
     };
     if let Some(s) = sim {
-        s.emulator.stop();
+        s.emulator.handle.stop();
+        let _ = s.emulator.join.join();
     }
     let distance_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     let summary = RunSummary {
@@ -214,7 +275,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         behavior: config.name.clone(),
         robot: endpoint_text.clone(),
         robot_identity: identity,
-        world: world.as_ref().map(|w| w.name.clone()),
+        world: world.as_ref().map(|w| w.name().to_string()),
         duration_s,
         distance_m,
         min_clearance_m,
@@ -224,6 +285,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         packets_ok: robot_io.packets_ok,
         max_command_gap_ms: robot_io.max_command_gap_ms,
         reconnects: robot_io.reconnects,
+        motors_disabled_on_exit: robot_io.motors_disabled_on_exit,
         safety: robot_io.safety.clone(),
         robot_io,
         control,
@@ -236,22 +298,39 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
 pub fn world_plot(world: &World, title: String) -> TrajectoryPlot {
     TrajectoryPlot {
         title,
-        walls: world.walls.iter().map(|w| (w.a, w.b)).collect(),
-        boxes: world.boxes.iter().map(|b| b.corners().to_vec()).collect(),
+        walls: world.walls().iter().map(|w| (w.a, w.b)).collect(),
+        boxes: world.boxes().iter().map(|b| b.corners().to_vec()).collect(),
         ..Default::default()
     }
 }
 
-fn write_report(summary: &RunSummary, world: Option<&World>, path: &[Vec2], out_dir: &Path) -> anyhow::Result<()> {
-    let title = format!("{} — {:.0} s, {:.1} m, min clearance {:.2} m, {} collisions", summary.behavior, summary.duration_s, summary.distance_m, summary.min_clearance_m, summary.collisions);
+fn write_report(
+    summary: &RunSummary,
+    world: Option<&World>,
+    path: &[Vec2],
+    out_dir: &Path,
+) -> anyhow::Result<()> {
+    let title = format!(
+        "{} — {:.0} s, {:.1} m, min clearance {:.2} m, {} collisions",
+        summary.behavior,
+        summary.duration_s,
+        summary.distance_m,
+        summary.min_clearance_m,
+        summary.collisions
+    );
     let mut plot = match world {
         Some(w) => world_plot(w, title),
-        None => TrajectoryPlot { title, ..Default::default() },
+        None => TrajectoryPlot {
+            title,
+            ..Default::default()
+        },
     };
     plot.paths.push(path.to_vec());
     let svg = out_dir.join("trajectory.svg");
-    plot.write_svg(&svg).with_context(|| format!("writing {}", svg.display()))?;
+    plot.write_svg(&svg)
+        .with_context(|| format!("writing {}", svg.display()))?;
     let json = out_dir.join("summary.json");
-    std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n").with_context(|| format!("writing {}", json.display()))?;
+    std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n")
+        .with_context(|| format!("writing {}", json.display()))?;
     Ok(())
 }

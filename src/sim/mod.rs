@@ -4,8 +4,12 @@
 //! deterministic by seed.
 
 pub mod body;
+mod edge_grid;
+pub mod emulator;
 pub mod kinematics;
+pub mod lockstep;
 pub mod render;
 pub mod robot;
+pub mod serve;
 pub mod sonar;
 pub mod world;
