@@ -10,6 +10,7 @@ pub mod config; // behavior-set TOML → validated Config
 pub mod decide; // behaviors and the Controller (pure: percept + state → command)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod omni; // OCamCalib camera model and per-pixel lookup tables
+pub mod perception; // free-floor segmentation of the omni frame
 pub mod plot;
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
 pub mod runtime; // the real-time loop, its threads, the injected clock, run reports

@@ -2,7 +2,9 @@
 
 mod config;
 mod omni;
+mod render;
 mod robot;
 mod run;
 mod safety;
+mod segment;
 mod sim;

@@ -17,8 +17,8 @@
 //! Pixels use the ray cast of their bucket: with 1440 buckets (0.25°, one bucket per pixel
 //! on the 235 px mirror rim, 2π·235 ≈ 1477 px) a surface edge is misplaced by at most
 //! 0.125°, i.e. ≤ 1 px in the image. Floor appearance is procedural in world coordinates
-//! (tiles with grout, carpet speckle, wood planks with grain, plain), from integer hashes,
-//! so it is deterministic and identical from every pose. Illumination is a global gain, a
+//! (tiles with grout, carpet speckle, wood planks with grain, terrazzo chips, plain), from
+//! integer hashes, so it is deterministic and identical from every pose. Illumination is a global gain, a
 //! colour-temperature tilt and a linear brightness gradient over the world; faces are shaded
 //! by a fixed overhead-and-side light so adjacent box faces differ. Sensor noise and a JPEG
 //! round trip are separate post steps ([`SensorNoise`], [`JpegRoundTrip`]).
@@ -55,6 +55,8 @@ const PLANK_WIDTH_M: f32 = 0.12;
 const PLANK_LENGTH_M: f32 = 1.0;
 const PLANK_GAP_M: f32 = 0.006;
 const GRAIN_M: f32 = 0.004;
+/// Terrazzo: 3 cm chip cells, each holding one chip with probability 0.6.
+const CHIP_M: f32 = 0.03;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderParams {
@@ -326,6 +328,26 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
             let grain = unit(hash2((y / GRAIN_M).floor() as i32, ix, 6));
             scale3(c, (0.92 + 0.16 * unit(hp)) * (0.93 + 0.14 * grain))
         }
+        FloorTexture::Terrazzo => {
+            // Matrix in colour 0; chips (a disc per cell, jittered) in the other colours,
+            // or darker/lighter matrix when there is only one colour.
+            let (fx, fy) = (x / CHIP_M, y / CHIP_M);
+            let (ix, iy) = (fx.floor() as i32, fy.floor() as i32);
+            let h = hash2(ix, iy, 7);
+            let (cx, cy) = (0.3 + 0.4 * unit(h), 0.3 + 0.4 * unit(h.rotate_left(11)));
+            let (u, v) = (fx - ix as f32 - cx, fy - iy as f32 - cy);
+            let radius = 0.2 + 0.2 * unit(h.rotate_left(22));
+            let matrix = scale3(style.colours[0], 0.97 + 0.06 * unit(hash2(ix, iy, 8)));
+            if unit(h.rotate_left(5)) < 0.6 && u * u + v * v < radius * radius {
+                if n > 1 {
+                    style.colours[1 + (h >> 3) as usize % (n - 1)]
+                } else {
+                    scale3(style.colours[0], if h & 1 == 0 { 0.6 } else { 1.25 })
+                }
+            } else {
+                matrix
+            }
+        }
     }
 }
 
@@ -479,6 +501,22 @@ impl OmniRenderer {
             world_centre_m: (bounds.min + bounds.max) * 0.5,
             params,
         })
+    }
+
+    /// Replaces the floor appearance (base texture and regions), e.g. to test how
+    /// perception copes with a floor it has not seen. Markers are kept.
+    pub fn set_floor(&mut self, floor: &Floor) {
+        self.base_floor = FloorStyle::new(floor.texture, &floor.colours);
+        self.regions = floor
+            .regions
+            .iter()
+            .rev()
+            .map(|r| RegionStyle {
+                min: [r.min.x as f32, r.min.y as f32],
+                max: [r.max.x as f32, r.max.y as f32],
+                style: FloorStyle::new(r.texture, &r.colours),
+            })
+            .collect();
     }
 
     pub fn width_px(&self) -> usize {

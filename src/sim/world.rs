@@ -70,6 +70,9 @@ pub enum FloorTexture {
     Carpet,
     Plain,
     Wood,
+    /// Stone chips in a cement matrix; no shipped world uses it (the segmentation tests hold
+    /// it out as an unseen floor).
+    Terrazzo,
 }
 
 /// An axis-aligned floor region with its own texture (a rug, a tiled hall).

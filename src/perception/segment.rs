@@ -1,0 +1,642 @@
+//! Free-floor segmentation (SPEC §3, thesis §3.1): a floor similarity map P ∈ [0, 1] per
+//! pixel of the mirror annulus and the binary floor image P ≥ 0.7.
+//!
+//! Three appearance experts, each a pair of fixed-size histograms (floor / non-floor), are
+//! fused by naive Bayes into the log-odds of "floor": a chromaticity expert on
+//! (r, g) = (R, G)/(R+G+B) (invariant to exposure and shading), an intensity expert on
+//! R+G+B, and a texture expert on the local gradient magnitude (carpet speckle, grout and
+//! grain versus flat paint). The log-odds are averaged over a small window (the experts are
+//! per pixel; surfaces are not) and squashed into P.
+//!
+//! The models are seeded and kept up to date without a depth camera: the floor model from
+//! the pixels whose floor point lies in the strip just in front of the robot that the sonar
+//! reports free (given per frame as [`FloorSeed::free_ahead_m`]), the non-floor model from
+//! the pixels above the horizon (walls, ceiling, never floor) and from the pixels the
+//! previous frame classified as confidently not floor. Both adapt with exponential
+//! forgetting (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
+//! a new floor texture is absorbed within a few seconds of driving over it.
+//!
+//! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
+//! nothing. Per pixel the work is a handful of table lookups (u8/u16 codes into fixed-size
+//! histograms, a reciprocal table instead of a division for chromaticity).
+
+use thiserror::Error;
+
+use crate::omni::lut::flags;
+use crate::omni::OmniLut;
+
+/// Chromaticity bins per axis: 1/32 = 0.031 in r or g. The darkest/most similar pair the
+/// shipped worlds hold (a brown box on wood, r = 0.50 vs 0.45) lands two bins apart.
+pub const CHROMA_BINS: usize = 32;
+/// Intensity bins over R+G+B ∈ 0..=765: 12 sum levels (4 grey levels) each.
+pub const INTENSITY_BINS: usize = 64;
+/// Texture bins, logarithmic in the gradient magnitude (see [`texture_bin`]).
+pub const TEXTURE_BINS: usize = 8;
+
+const N_CHROMA: usize = CHROMA_BINS * CHROMA_BINS;
+
+/// Fixed point of the log-odds: 1/32 nat.
+const LOGIT_ONE: f32 = 32.0;
+/// Sigmoid table over the averaged log-odds: ±12 nats in 1/32 nat steps.
+const SIGMOID_HALF: i32 = 12 * 32;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentParams {
+    /// Floor threshold on P (the thesis' 0.7).
+    pub floor_threshold: f32,
+    /// Seed strip in the robot frame: x from `seed_min_x_m` to
+    /// min(`free_ahead_m` − `seed_margin_m`, `seed_max_x_m`), |y| ≤ `seed_half_width_m`.
+    pub seed_min_x_m: f32,
+    pub seed_max_x_m: f32,
+    pub seed_half_width_m: f32,
+    pub seed_margin_m: f32,
+    /// Per-frame forgetting factors: model ← (1 − α)·model + α·frame histogram.
+    pub floor_forgetting: f32,
+    pub non_floor_forgetting: f32,
+    /// Pixels with P below this feed the non-floor model of the next frame.
+    pub obstacle_confidence: f32,
+    /// Share of the non-floor likelihood given to "anything" (a uniform histogram), so a
+    /// colour seen in neither model counts as an obstacle.
+    pub non_floor_uniform: f32,
+    /// Same for the floor model (keeps every log ratio finite).
+    pub floor_uniform: f32,
+    /// Per-expert bound on |log likelihood ratio|, nats.
+    pub max_expert_logit: f32,
+    /// Weights of the chroma, intensity and texture experts in the naive-Bayes sum.
+    pub expert_weights: [f32; 3],
+    /// Half-size of the square window the log-odds are averaged over (2 → 5×5 pixels).
+    pub smoothing_radius_px: usize,
+    /// Prior log-odds of floor added to the averaged sum, nats.
+    pub prior_logit: f32,
+}
+
+impl Default for SegmentParams {
+    fn default() -> Self {
+        Self {
+            floor_threshold: 0.7,
+            // The body mask ends at 0.26 m range; the front bumper at 0.21 m.
+            seed_min_x_m: 0.3,
+            seed_max_x_m: 1.2,
+            // The robot is 0.425 m wide: the strip it is about to drive over.
+            seed_half_width_m: 0.3,
+            seed_margin_m: 0.15,
+            floor_forgetting: 0.1,
+            non_floor_forgetting: 0.2,
+            obstacle_confidence: 0.1,
+            non_floor_uniform: 0.2,
+            floor_uniform: 0.01,
+            max_expert_logit: 4.0,
+            expert_weights: [1.0, 1.0, 1.0],
+            smoothing_radius_px: 2,
+            prior_logit: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SegmentError {
+    #[error("{name} = {value}: {allowed}")]
+    Param {
+        name: &'static str,
+        value: f32,
+        allowed: &'static str,
+    },
+    #[error("{name} holds {got} bytes; the {width}×{height} LUT needs {expected}")]
+    BufferSize {
+        name: &'static str,
+        expected: usize,
+        got: usize,
+        width: usize,
+        height: usize,
+    },
+}
+
+/// What the sonar says about the strip in front of the robot this frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorSeed {
+    /// Distance from the robot origin along +x that is free of obstacles (m); 0 when the
+    /// front is blocked (then the floor model is not updated this frame).
+    pub free_ahead_m: f32,
+}
+
+/// The output: similarity P·255 and the binary floor image (255 floor, 0 not), full frame
+/// size, row-major; pixels outside the LUT's floor set are 0.
+#[derive(Debug, Clone)]
+pub struct Segmentation {
+    pub width_px: usize,
+    pub height_px: usize,
+    pub similarity: Vec<u8>,
+    pub floor_mask: Vec<u8>,
+}
+
+impl Segmentation {
+    pub fn new(width_px: usize, height_px: usize) -> Self {
+        Self {
+            width_px,
+            height_px,
+            similarity: vec![0; width_px * height_px],
+            floor_mask: vec![0; width_px * height_px],
+        }
+    }
+}
+
+/// Feature codes of one pixel.
+#[derive(Debug, Clone, Copy, Default)]
+struct Code {
+    chroma: u16,
+    intensity: u8,
+    texture: u8,
+}
+
+/// One appearance expert: floor and non-floor histograms (normalised, sum 1), the frame
+/// accumulators and the log-ratio table.
+#[derive(Debug, Clone)]
+struct Expert {
+    floor: Vec<f32>,
+    non_floor: Vec<f32>,
+    frame_floor: Vec<u32>,
+    frame_horizon: Vec<u32>,
+    frame_obstacle: Vec<u32>,
+    /// Log likelihood ratio per bin, 1/32 nat.
+    logit: Vec<i16>,
+    scratch_floor: Vec<f32>,
+    scratch_non_floor: Vec<f32>,
+    initialised_floor: bool,
+    initialised_non_floor: bool,
+}
+
+impl Expert {
+    fn new(bins: usize) -> Self {
+        Self {
+            floor: vec![0.0; bins],
+            non_floor: vec![0.0; bins],
+            frame_floor: vec![0; bins],
+            frame_horizon: vec![0; bins],
+            frame_obstacle: vec![0; bins],
+            logit: vec![0; bins],
+            scratch_floor: vec![0.0; bins],
+            scratch_non_floor: vec![0.0; bins],
+            initialised_floor: false,
+            initialised_non_floor: false,
+        }
+    }
+
+    fn clear_frame(&mut self) {
+        self.frame_floor.fill(0);
+        self.frame_horizon.fill(0);
+    }
+
+    /// Blends this frame's counts into the models and rebuilds the log-ratio table.
+    /// `blur` smooths a histogram into the scratch buffer (the bins' neighbourhood).
+    fn update(&mut self, p: &SegmentParams, blur: impl Fn(&[f32], &mut [f32])) {
+        let floor_total: u32 = self.frame_floor.iter().sum();
+        if floor_total > 0 {
+            let a = if self.initialised_floor {
+                p.floor_forgetting
+            } else {
+                1.0
+            };
+            let k = a / floor_total as f32;
+            for (m, &c) in self.floor.iter_mut().zip(&self.frame_floor) {
+                *m = (1.0 - a) * *m + k * c as f32;
+            }
+            self.initialised_floor = true;
+        }
+        let horizon_total: u32 = self.frame_horizon.iter().sum();
+        let obstacle_total: u32 = self.frame_obstacle.iter().sum();
+        if horizon_total + obstacle_total > 0 {
+            let a = if self.initialised_non_floor {
+                p.non_floor_forgetting
+            } else {
+                1.0
+            };
+            // Horizon and obstacle pixels share the frame's weight equally when both exist:
+            // the horizon ring alone is ~90k pixels and would drown a small box.
+            let (wh, wo) = match (horizon_total > 0, obstacle_total > 0) {
+                (true, true) => (0.5 / horizon_total as f32, 0.5 / obstacle_total as f32),
+                (true, false) => (1.0 / horizon_total as f32, 0.0),
+                _ => (0.0, 1.0 / obstacle_total as f32),
+            };
+            for ((m, &h), &o) in self
+                .non_floor
+                .iter_mut()
+                .zip(&self.frame_horizon)
+                .zip(&self.frame_obstacle)
+            {
+                *m = (1.0 - a) * *m + a * (wh * h as f32 + wo * o as f32);
+            }
+            self.initialised_non_floor = true;
+        }
+        self.frame_obstacle.fill(0);
+
+        let n = self.floor.len() as f32;
+        blur(&self.floor, &mut self.scratch_floor);
+        blur(&self.non_floor, &mut self.scratch_non_floor);
+        let (uf, un) = (p.floor_uniform / n, p.non_floor_uniform / n);
+        let max = p.max_expert_logit;
+        for ((l, &f), &nf) in self
+            .logit
+            .iter_mut()
+            .zip(&self.scratch_floor)
+            .zip(&self.scratch_non_floor)
+        {
+            let pf = (1.0 - p.floor_uniform) * f + uf;
+            let pn = (1.0 - p.non_floor_uniform) * nf + un;
+            *l = ((pf / pn).ln().clamp(-max, max) * LOGIT_ONE).round() as i16;
+        }
+    }
+}
+
+/// 1-D [1 2 1]/4 smoothing with reflected ends.
+fn blur_1d(src: &[f32], dst: &mut [f32]) {
+    let n = src.len();
+    for i in 0..n {
+        let a = src[i.saturating_sub(1)];
+        let c = src[(i + 1).min(n - 1)];
+        dst[i] = 0.25 * a + 0.5 * src[i] + 0.25 * c;
+    }
+}
+
+/// 2-D [1 2 1]ᵀ[1 2 1]/16 smoothing of a CHROMA_BINS² histogram (clamped edges).
+fn blur_chroma(src: &[f32], dst: &mut [f32]) {
+    let b = CHROMA_BINS;
+    let at = |r: usize, g: usize| src[r * b + g];
+    for r in 0..b {
+        let (r0, r2) = (r.saturating_sub(1), (r + 1).min(b - 1));
+        for g in 0..b {
+            let (g0, g2) = (g.saturating_sub(1), (g + 1).min(b - 1));
+            let row = |rr| 0.25 * at(rr, g0) + 0.5 * at(rr, g) + 0.25 * at(rr, g2);
+            dst[r * b + g] = 0.25 * row(r0) + 0.5 * row(r) + 0.25 * row(r2);
+        }
+    }
+}
+
+/// Texture bin of a gradient magnitude |∂x S| + |∂y S| of the channel sum S (central
+/// differences): bin 0 below 8 (flat paint under σ = 2 sensor noise measures ≈ 8), then one
+/// bin per octave, 7 from 512 up.
+pub fn texture_bin(gradient: u32) -> u8 {
+    if gradient < 8 {
+        0
+    } else {
+        ((32 - (gradient >> 3).leading_zeros()) as u8).min(TEXTURE_BINS as u8 - 1)
+    }
+}
+
+/// A pixel the segmenter looks at: in the mirror, outside the body mask.
+#[derive(Debug, Clone, Copy)]
+struct Pixel {
+    index: u32,
+    below_horizon: bool,
+}
+
+/// The segmentation stage; see the module docs.
+#[derive(Debug, Clone)]
+pub struct Segmenter {
+    params: SegmentParams,
+    width_px: usize,
+    height_px: usize,
+    pixels: Vec<Pixel>,
+    /// Positions in `pixels` of the seed strip's candidates, sorted by floor x.
+    seed_order: Vec<(u32, f32)>,
+    codes: Vec<Code>,
+    chroma: Expert,
+    intensity: Expert,
+    texture: Expert,
+    /// Chroma bin of (R+G+B): `CHROMA_BINS · 2¹⁶ / (sum + 1)`.
+    reciprocal: Vec<u32>,
+    intensity_of_sum: Vec<u8>,
+    /// Per-pixel log-odds (1/32 nat), full frame; 0 outside the pixel set.
+    logit: Vec<i16>,
+    /// Horizontal window sums of `logit`.
+    row_sums: Vec<i32>,
+    sigmoid: Vec<u8>,
+    /// Rows and columns spanned by the pixel set.
+    rows: (usize, usize),
+    cols: (usize, usize),
+    floor_threshold_u8: u8,
+    obstacle_u8: u8,
+}
+
+impl Segmenter {
+    /// Builds the pixel set, the tables and every buffer from the LUT; the only allocating
+    /// step.
+    pub fn new(lut: &OmniLut, params: SegmentParams) -> Result<Self, SegmentError> {
+        let check = |name, value: f32, ok: bool, allowed| {
+            if ok {
+                Ok(())
+            } else {
+                Err(SegmentError::Param {
+                    name,
+                    value,
+                    allowed,
+                })
+            }
+        };
+        let unit = |v: f32| v.is_finite() && v > 0.0 && v <= 1.0;
+        check(
+            "floor_threshold",
+            params.floor_threshold,
+            params.floor_threshold > 0.0 && params.floor_threshold < 1.0,
+            "must lie in (0, 1)",
+        )?;
+        check(
+            "floor_forgetting",
+            params.floor_forgetting,
+            unit(params.floor_forgetting),
+            "must lie in (0, 1]",
+        )?;
+        check(
+            "non_floor_forgetting",
+            params.non_floor_forgetting,
+            unit(params.non_floor_forgetting),
+            "must lie in (0, 1]",
+        )?;
+        check(
+            "non_floor_uniform",
+            params.non_floor_uniform,
+            unit(params.non_floor_uniform),
+            "must lie in (0, 1]",
+        )?;
+        check(
+            "floor_uniform",
+            params.floor_uniform,
+            unit(params.floor_uniform),
+            "must lie in (0, 1]",
+        )?;
+        check(
+            "max_expert_logit",
+            params.max_expert_logit,
+            params.max_expert_logit.is_finite() && params.max_expert_logit > 0.0,
+            "must be a positive number of nats",
+        )?;
+        check(
+            "seed_half_width_m",
+            params.seed_half_width_m,
+            params.seed_half_width_m.is_finite() && params.seed_half_width_m > 0.0,
+            "must be a positive number of metres",
+        )?;
+        check(
+            "smoothing_radius_px",
+            params.smoothing_radius_px as f32,
+            params.smoothing_radius_px <= 8,
+            "must be 0..=8",
+        )?;
+
+        let (w, h) = (lut.width_px(), lut.height_px());
+        let mut pixels = Vec::new();
+        let mut seed_order = Vec::new();
+        let (mut r0, mut r1, mut c0, mut c1) = (h, 0, w, 0);
+        for row in 0..h {
+            for col in 0..w {
+                let i = row * w + col;
+                let fl = lut.flags()[i];
+                if fl & flags::IN_MIRROR == 0 || fl & flags::BODY != 0 {
+                    continue;
+                }
+                // Central differences need both neighbours.
+                if row == 0 || col == 0 || row + 1 == h || col + 1 == w {
+                    continue;
+                }
+                let below_horizon = fl & flags::FLOOR != 0;
+                if below_horizon {
+                    let [x, y] = lut.floor_xy_m()[i];
+                    if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
+                        seed_order.push((pixels.len() as u32, x));
+                    }
+                }
+                pixels.push(Pixel {
+                    index: i as u32,
+                    below_horizon,
+                });
+                (r0, r1, c0, c1) = (r0.min(row), r1.max(row), c0.min(col), c1.max(col));
+            }
+        }
+        seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let reciprocal = (0..=765u32)
+            .map(|s| ((CHROMA_BINS as u64) << 16).div_ceil(s as u64 + 1) as u32)
+            .collect();
+        let intensity_of_sum = (0..=765usize)
+            .map(|s| (s * INTENSITY_BINS / 766) as u8)
+            .collect();
+        let sigmoid = (-SIGMOID_HALF..=SIGMOID_HALF)
+            .map(|l| {
+                let x = l as f32 / LOGIT_ONE;
+                (255.0 / (1.0 + (-x).exp())).round() as u8
+            })
+            .collect();
+        let floor_threshold_u8 = (params.floor_threshold * 255.0).ceil() as u8;
+        let obstacle_u8 = (params.obstacle_confidence * 255.0).floor() as u8;
+        let n_pixels = pixels.len();
+        Ok(Self {
+            width_px: w,
+            height_px: h,
+            pixels,
+            seed_order,
+            codes: vec![Code::default(); n_pixels],
+            chroma: Expert::new(N_CHROMA),
+            intensity: Expert::new(INTENSITY_BINS),
+            texture: Expert::new(TEXTURE_BINS),
+            reciprocal,
+            intensity_of_sum,
+            logit: vec![0; w * h],
+            row_sums: vec![0; w * h],
+            sigmoid,
+            rows: (r0, r1),
+            cols: (c0, c1),
+            floor_threshold_u8,
+            obstacle_u8,
+            params,
+        })
+    }
+
+    pub fn params(&self) -> &SegmentParams {
+        &self.params
+    }
+
+    /// Number of pixels segmented per frame (the mirror annulus without the body).
+    pub fn pixel_count(&self) -> usize {
+        self.pixels.len()
+    }
+
+    /// Forgets both appearance models (e.g. after the robot was carried elsewhere).
+    pub fn reset(&mut self) {
+        for e in [&mut self.chroma, &mut self.intensity, &mut self.texture] {
+            e.initialised_floor = false;
+            e.initialised_non_floor = false;
+            e.frame_obstacle.fill(0);
+        }
+    }
+
+    /// Segments one RGB8 frame (row-major, 3·width·height bytes) into `out`. Allocates
+    /// nothing.
+    pub fn process(
+        &mut self,
+        rgb: &[u8],
+        seed: &FloorSeed,
+        out: &mut Segmentation,
+    ) -> Result<(), SegmentError> {
+        let (w, h) = (self.width_px, self.height_px);
+        let n = w * h;
+        let size_error = |name, expected, got| SegmentError::BufferSize {
+            name,
+            expected,
+            got,
+            width: w,
+            height: h,
+        };
+        if rgb.len() != 3 * n {
+            return Err(size_error("rgb", 3 * n, rgb.len()));
+        }
+        if out.similarity.len() != n || out.floor_mask.len() != n {
+            return Err(size_error(
+                "out",
+                n,
+                out.similarity.len().min(out.floor_mask.len()),
+            ));
+        }
+
+        // 1. Feature codes, and the horizon pixels into the non-floor frame histograms.
+        self.chroma.clear_frame();
+        self.intensity.clear_frame();
+        self.texture.clear_frame();
+        let stride = 3 * w;
+        for (p, code) in self.pixels.iter().zip(self.codes.iter_mut()) {
+            let i = p.index as usize;
+            let o = 3 * i;
+            let (r, g, b) = (rgb[o] as u32, rgb[o + 1] as u32, rgb[o + 2] as u32);
+            let sum = r + g + b;
+            let k = self.reciprocal[sum as usize];
+            let rb = ((r * k) >> 16).min(CHROMA_BINS as u32 - 1);
+            let gb = ((g * k) >> 16).min(CHROMA_BINS as u32 - 1);
+            let s = |j: usize| rgb[j] as i32 + rgb[j + 1] as i32 + rgb[j + 2] as i32;
+            let gx = (s(o + 3) - s(o - 3)).unsigned_abs();
+            let gy = (s(o + stride) - s(o - stride)).unsigned_abs();
+            *code = Code {
+                chroma: (rb as usize * CHROMA_BINS + gb as usize) as u16,
+                intensity: self.intensity_of_sum[sum as usize],
+                texture: texture_bin(gx + gy),
+            };
+            if !p.below_horizon {
+                self.chroma.frame_horizon[code.chroma as usize] += 1;
+                self.intensity.frame_horizon[code.intensity as usize] += 1;
+                self.texture.frame_horizon[code.texture as usize] += 1;
+            }
+        }
+
+        // 2. The sonar-verified seed strip into the floor frame histograms.
+        let limit_m = (seed.free_ahead_m - self.params.seed_margin_m).min(self.params.seed_max_x_m);
+        for &(pos, x) in &self.seed_order {
+            if x > limit_m {
+                break;
+            }
+            let c = self.codes[pos as usize];
+            self.chroma.frame_floor[c.chroma as usize] += 1;
+            self.intensity.frame_floor[c.intensity as usize] += 1;
+            self.texture.frame_floor[c.texture as usize] += 1;
+        }
+
+        // 3. Models and log-ratio tables.
+        let p = &self.params;
+        self.chroma.update(p, blur_chroma);
+        self.intensity.update(p, blur_1d);
+        self.texture.update(p, |s, d| d.copy_from_slice(s));
+
+        // 4. Naive-Bayes fusion per pixel.
+        let [wc, wi, wt] = p.expert_weights;
+        // Weights in 1/16 so the sum stays integer.
+        let (wc, wi, wt) = (
+            (wc * 16.0).round() as i32,
+            (wi * 16.0).round() as i32,
+            (wt * 16.0).round() as i32,
+        );
+        for (px, c) in self.pixels.iter().zip(&self.codes) {
+            let l = wc * self.chroma.logit[c.chroma as usize] as i32
+                + wi * self.intensity.logit[c.intensity as usize] as i32
+                + wt * self.texture.logit[c.texture as usize] as i32;
+            self.logit[px.index as usize] = (l >> 4).clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+        }
+
+        // 5. Window average (separable box sum) and squashing into P.
+        let r = self.params.smoothing_radius_px;
+        let (r0, r1) = self.rows;
+        let (c0, c1) = self.cols;
+        for row in r0..=r1 {
+            let line = &self.logit[row * w..(row + 1) * w];
+            let sums = &mut self.row_sums[row * w..(row + 1) * w];
+            let mut acc: i32 = line[c0.saturating_sub(r)..=(c0 + r).min(w - 1)]
+                .iter()
+                .map(|&v| v as i32)
+                .sum();
+            sums[c0] = acc;
+            for col in c0 + 1..=c1 {
+                if col + r < w {
+                    acc += line[col + r] as i32;
+                }
+                if col > r {
+                    acc -= line[col - r - 1] as i32;
+                }
+                sums[col] = acc;
+            }
+        }
+        let window = ((2 * r + 1) * (2 * r + 1)) as i32;
+        let prior = (self.params.prior_logit * LOGIT_ONE).round() as i32;
+        out.similarity.fill(0);
+        out.floor_mask.fill(0);
+        for (px, c) in self.pixels.iter().zip(&self.codes) {
+            if !px.below_horizon {
+                continue;
+            }
+            let i = px.index as usize;
+            let (row, col) = (i / w, i % w);
+            let mut acc = 0i32;
+            for rr in row.saturating_sub(r)..=(row + r).min(h - 1) {
+                acc += self.row_sums[rr * w + col];
+            }
+            let mean = acc / window + prior;
+            let s = self.sigmoid[(mean.clamp(-SIGMOID_HALF, SIGMOID_HALF) + SIGMOID_HALF) as usize];
+            out.similarity[i] = s;
+            if s >= self.floor_threshold_u8 {
+                out.floor_mask[i] = 255;
+            } else if s <= self.obstacle_u8 {
+                self.chroma.frame_obstacle[c.chroma as usize] += 1;
+                self.intensity.frame_obstacle[c.intensity as usize] += 1;
+                self.texture.frame_obstacle[c.texture as usize] += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn texture_bins_are_octaves() {
+        assert_eq!(texture_bin(0), 0);
+        assert_eq!(texture_bin(7), 0);
+        assert_eq!(texture_bin(8), 1);
+        assert_eq!(texture_bin(15), 1);
+        assert_eq!(texture_bin(16), 2);
+        assert_eq!(texture_bin(255), 5);
+        assert_eq!(texture_bin(256), 6);
+        assert_eq!(texture_bin(511), 6);
+        assert_eq!(texture_bin(512), 7);
+        assert_eq!(texture_bin(100_000), 7);
+    }
+
+    #[test]
+    fn blurs_preserve_mass() {
+        let mut h = vec![0.0f32; N_CHROMA];
+        h[5 * CHROMA_BINS + 7] = 1.0;
+        let mut d = vec![0.0f32; N_CHROMA];
+        blur_chroma(&h, &mut d);
+        let total: f32 = d.iter().sum();
+        assert!((total - 1.0).abs() < 1e-6, "{total}");
+        assert!((d[5 * CHROMA_BINS + 7] - 0.25).abs() < 1e-6);
+        let h1 = [0.0, 0.0, 1.0, 0.0, 0.0];
+        let mut d1 = [0.0; 5];
+        blur_1d(&h1, &mut d1);
+        assert_eq!(d1, [0.0, 0.25, 0.5, 0.25, 0.0]);
+    }
+}

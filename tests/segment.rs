@@ -1,0 +1,345 @@
+//! Free-floor segmentation against the renderer's true floor mask: IoU over random
+//! collision-free poses in three worlds on their own floors, on a floor texture and a
+//! lighting never used while tuning, and recovery after the floor changes under the robot.
+
+use std::path::PathBuf;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use omnipilot::geom::{Pose2, Vec2};
+use omnipilot::omni::lut::flags;
+use omnipilot::omni::{LutParams, OmniLut, OmniRig};
+use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter};
+use omnipilot::robot::params::SONAR_MOUNTS;
+use omnipilot::sim::render::{Illumination, OmniRenderer, RenderParams, SensorNoise};
+use omnipilot::sim::sonar::{SonarParams, SonarRing};
+use omnipilot::sim::world::{Floor, FloorTexture, World};
+
+/// Frame period of the simulated camera (15 fps, the thesis' rate).
+const FRAME_S: f64 = 1.0 / 15.0;
+/// Driving speed while adapting: the thesis ran at 60–150 mm/s, 0.3 m/s is quicker.
+const SPEED_M_S: f64 = 0.3;
+
+fn rig() -> OmniRig {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
+    OmniRig::load(&dir.join("rig.toml")).expect("shipped rig loads")
+}
+
+fn world(name: &str) -> World {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("worlds")
+        .join(name);
+    World::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+/// The sonar's word on the strip ahead: the nearest noise-free echo of the four front
+/// transducers (2–5, ±30°), projected on the robot's x axis.
+fn free_ahead_m(sonar: &SonarRing, world: &World, pose: &Pose2) -> f32 {
+    let mut free = 5.0f64;
+    for i in 2..=5 {
+        if let Some(r) = sonar.beam_range_m(world, pose, i) {
+            let m = SONAR_MOUNTS[i];
+            free = free.min(m.x_m + r * m.heading_rad().cos());
+        }
+    }
+    free as f32
+}
+
+/// IoU of `mask` against `truth` over the LUT's floor pixels (255 = floor in both).
+fn iou(lut: &OmniLut, mask: &[u8], truth: &[u8]) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for p in lut.floor_pixels() {
+        let i = p.index as usize;
+        let (a, b) = (mask[i] == 255, truth[i] == 255);
+        inter += (a && b) as usize;
+        union += (a || b) as usize;
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+/// Everything one simulated camera + segmenter run needs, allocated once.
+struct Rig {
+    lut: OmniLut,
+    rgb: Vec<u8>,
+    noisy: Vec<u8>,
+    truth: Vec<u8>,
+    out: Segmentation,
+    noise: SensorNoise,
+    sonar: SonarRing,
+}
+
+impl Rig {
+    fn new(rig: &OmniRig, seed: u64) -> Self {
+        let lut = OmniLut::new(rig, LutParams::default()).unwrap();
+        let n = lut.width_px() * lut.height_px();
+        Self {
+            out: Segmentation::new(lut.width_px(), lut.height_px()),
+            lut,
+            rgb: vec![0; 3 * n],
+            noisy: vec![0; 3 * n],
+            truth: vec![0; n],
+            // σ = 2 grey levels: a decent CCD in office light.
+            noise: SensorNoise::new(2.0, seed).unwrap(),
+            sonar: SonarRing::new(SonarParams::default(), seed),
+        }
+    }
+
+    /// Renders, segments, and returns the IoU of this frame.
+    fn frame(
+        &mut self,
+        world: &World,
+        renderer: &mut OmniRenderer,
+        seg: &mut Segmenter,
+        pose: &Pose2,
+        ill: &Illumination,
+    ) -> f64 {
+        renderer
+            .render(pose, ill, &mut self.rgb, &mut self.truth)
+            .unwrap();
+        self.noise.apply(&self.rgb, &mut self.noisy).unwrap();
+        let seed = FloorSeed {
+            free_ahead_m: free_ahead_m(&self.sonar, world, pose),
+        };
+        seg.process(&self.noisy, &seed, &mut self.out).unwrap();
+        iou(&self.lut, &self.out.floor_mask, &self.truth)
+    }
+}
+
+/// The next pose of a simple sonar-guided drive: straight on while the path ahead is clear,
+/// else turn on the spot (towards the side with more room).
+fn step(world: &World, pose: &Pose2, turn_sign: f64) -> Pose2 {
+    let d = SPEED_M_S * FRAME_S;
+    let ahead = Pose2::new(
+        pose.x_m + d * pose.heading_rad.cos(),
+        pose.y_m + d * pose.heading_rad.sin(),
+        pose.heading_rad,
+    );
+    let probe = Pose2::new(
+        pose.x_m + 0.4 * pose.heading_rad.cos(),
+        pose.y_m + 0.4 * pose.heading_rad.sin(),
+        pose.heading_rad,
+    );
+    if world.footprint_clearance_m(&probe) > 0.05 {
+        ahead
+    } else {
+        // 30°/s on the spot.
+        Pose2::new(
+            pose.x_m,
+            pose.y_m,
+            pose.heading_rad + turn_sign * 0.5 * FRAME_S,
+        )
+    }
+}
+
+/// A random pose with at least 0.25 m clearance, from which every one of 16 rays meets a
+/// wall within 30 m (inside the world, not in a walled-off void).
+fn random_pose(world: &World, rng: &mut ChaCha8Rng) -> Pose2 {
+    let b = world.bounds();
+    loop {
+        let pose = Pose2::new(
+            rng.random_range(b.min.x..b.max.x),
+            rng.random_range(b.min.y..b.max.y),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        );
+        if world.footprint_clearance_m(&pose) < 0.25 {
+            continue;
+        }
+        let inside = (0..16).all(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 16.0;
+            world.raycast(pose.position(), a, 30.0).is_some()
+        });
+        if inside {
+            return pose;
+        }
+    }
+}
+
+/// Mean IoU over `poses` random poses in each world: at each pose the robot drives
+/// `frames` frames (the segmenter adapting as it goes, its models carried from pose to
+/// pose as on a robot that keeps driving) and the last frame is scored.
+fn mean_iou(
+    worlds: &[&str],
+    floor: Option<&Floor>,
+    ill: &Illumination,
+    poses: usize,
+    frames: usize,
+    seed: u64,
+) -> (f64, f64, Vec<(String, f64)>) {
+    let rig = rig();
+    let mut sim = Rig::new(&rig, seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut total, mut count, mut worst) = (0.0, 0usize, 1.0f64);
+    let mut per_world = Vec::new();
+    for name in worlds {
+        let world = world(name);
+        let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+        if let Some(f) = floor {
+            renderer.set_floor(f);
+        }
+        let mut seg = Segmenter::new(&sim.lut, SegmentParams::default()).unwrap();
+        let mut world_total = 0.0;
+        for _ in 0..poses {
+            let mut pose = random_pose(&world, &mut rng);
+            let turn = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let mut last = 0.0;
+            for _ in 0..frames {
+                last = sim.frame(&world, &mut renderer, &mut seg, &pose, ill);
+                pose = step(&world, &pose, turn);
+            }
+            world_total += last;
+            worst = worst.min(last);
+        }
+        per_world.push((name.to_string(), world_total / poses as f64));
+        total += world_total;
+        count += poses;
+    }
+    (total / count as f64, worst, per_world)
+}
+
+const WORLDS: [&str; 3] = ["office.toml", "cluttered_room.toml", "corridor_straight.toml"];
+/// 70 poses × 3 worlds = 210 scored frames, each after 4 frames (0.27 s) of driving.
+const POSES_PER_WORLD: usize = 70;
+const FRAMES_PER_POSE: usize = 4;
+
+#[test]
+fn segmentation_matches_true_floor_on_the_worlds_own_floors() {
+    let (mean, worst, per_world) = mean_iou(
+        &WORLDS,
+        None,
+        &Illumination::default(),
+        POSES_PER_WORLD,
+        FRAMES_PER_POSE,
+        11,
+    );
+    println!("default floors: mean IoU {mean:.4}, worst {worst:.4}, {per_world:?}");
+    assert!(mean >= 0.95, "mean IoU {mean:.4} < 0.95 ({per_world:?})");
+}
+
+/// A floor and a lighting held out: no shipped world uses terrazzo, and these parameters
+/// were fixed before the segmenter was first run on them.
+fn held_out_floor() -> Floor {
+    Floor {
+        texture: FloorTexture::Terrazzo,
+        colours: vec![[178, 172, 160], [95, 92, 96], [150, 75, 60], [220, 215, 205]],
+        regions: vec![],
+    }
+}
+
+fn held_out_illumination() -> Illumination {
+    Illumination {
+        gain: 0.8,
+        colour_temperature: 0.4,
+        gradient_per_m: Vec2::new(0.03, -0.02),
+    }
+}
+
+#[test]
+fn segmentation_generalises_to_a_held_out_floor_and_lighting() {
+    let (mean, worst, per_world) = mean_iou(
+        &WORLDS,
+        Some(&held_out_floor()),
+        &held_out_illumination(),
+        POSES_PER_WORLD,
+        FRAMES_PER_POSE,
+        12,
+    );
+    println!("held-out floor and light: mean IoU {mean:.4}, worst {worst:.4}, {per_world:?}");
+    assert!(mean >= 0.90, "mean IoU {mean:.4} < 0.90 ({per_world:?})");
+}
+
+#[test]
+fn a_new_floor_texture_is_absorbed_within_seconds_of_driving() {
+    let rig = rig();
+    let mut sim = Rig::new(&rig, 13);
+    let world = world("corridor_straight.toml");
+    let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let mut seg = Segmenter::new(&sim.lut, SegmentParams::default()).unwrap();
+    // The same segmenter with a floor model that all but stops learning after its first
+    // frame: it shows the change is real, i.e. that adaptation is what the test measures.
+    let mut frozen = Segmenter::new(
+        &sim.lut,
+        SegmentParams {
+            floor_forgetting: 1e-6,
+            ..SegmentParams::default()
+        },
+    )
+    .unwrap();
+    let mut frozen_out = Segmentation::new(sim.lut.width_px(), sim.lut.height_px());
+    let ill = Illumination::default();
+    let mut pose = Pose2::new(1.0, 0.0, 0.0);
+    let mut frame = |sim: &mut Rig, renderer: &mut OmniRenderer, seg: &mut Segmenter, pose: &Pose2| {
+        let adaptive = sim.frame(&world, renderer, seg, pose, &ill);
+        let seed = FloorSeed {
+            free_ahead_m: free_ahead_m(&sim.sonar, &world, pose),
+        };
+        frozen.process(&sim.noisy, &seed, &mut frozen_out).unwrap();
+        (adaptive, iou(&sim.lut, &frozen_out.floor_mask, &sim.truth))
+    };
+    // 2 s on the corridor's own plain grey floor.
+    let mut before = (0.0, 0.0);
+    for _ in 0..30 {
+        before = frame(&mut sim, &mut renderer, &mut seg, &pose);
+        pose = step(&world, &pose, 1.0);
+    }
+    assert!(before.0 > 0.9 && before.1 > 0.9, "before the change: IoU {before:.3?}");
+    // The floor becomes brown carpet: nothing of the old floor model fits it.
+    renderer.set_floor(&Floor {
+        texture: FloorTexture::Carpet,
+        colours: vec![[110, 70, 45], [95, 60, 40]],
+        regions: vec![],
+    });
+    let mut trace = Vec::new();
+    let mut frozen_trace = Vec::new();
+    for _ in 0..45 {
+        let (a, f) = frame(&mut sim, &mut renderer, &mut seg, &pose);
+        trace.push(a);
+        frozen_trace.push(f);
+        pose = step(&world, &pose, 1.0);
+    }
+    println!("IoU after the change, per frame (15 fps): {trace:.3?}");
+    println!("same, floor model frozen: {frozen_trace:.3?}");
+    let recovered = trace.iter().position(|&v| v > 0.9);
+    println!(
+        "recovered above 0.9 after {:?} s",
+        recovered.map(|k| k as f64 * FRAME_S)
+    );
+    assert!(
+        frozen_trace[30..].iter().all(|&v| v < 0.5),
+        "a frozen floor model copes with the new floor, the test measures nothing: {:.3?}",
+        &frozen_trace[30..]
+    );
+    // Within 2 s (30 frames) IoU is back above 0.9 and stays there for the third second.
+    assert!(
+        trace[30..].iter().all(|&v| v > 0.9),
+        "IoU in the third second: {:.3?}",
+        &trace[30..]
+    );
+}
+
+#[test]
+fn segmentation_marks_nothing_outside_the_floor_pixel_set() {
+    let rig = rig();
+    let mut sim = Rig::new(&rig, 14);
+    let world = world("office.toml");
+    let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let mut seg = Segmenter::new(&sim.lut, SegmentParams::default()).unwrap();
+    let pose = world.start("corridor_west").unwrap();
+    sim.frame(
+        &world,
+        &mut renderer,
+        &mut seg,
+        &pose,
+        &Illumination::default(),
+    );
+    for (i, &fl) in sim.lut.flags().iter().enumerate() {
+        if fl & flags::FLOOR == 0 {
+            assert_eq!(sim.out.floor_mask[i], 0, "pixel {i} flags {fl}");
+            assert_eq!(sim.out.similarity[i], 0, "pixel {i} flags {fl}");
+        }
+    }
+}
