@@ -35,10 +35,16 @@ fn bench(c: &mut Criterion) {
 
     let lut = OmniLut::new(&rig, LutParams::default()).unwrap();
     let mut noisy = vec![0u8; 3 * w * h];
-    SensorNoise::new(2.0, 1).unwrap().apply(&rgb, &mut noisy).unwrap();
+    SensorNoise::new(2.0, 1)
+        .unwrap()
+        .apply(&rgb, &mut noisy)
+        .unwrap();
     let mut seg = Segmenter::new(&lut, SegmentParams::default()).unwrap();
     let mut out = Segmentation::new(w, h);
-    let seed = FloorSeed { free_ahead_m: 2.0 };
+    let seed = FloorSeed {
+        free_ahead_m: 2.0,
+        sonar_range_m: [1.5; 16],
+    };
     // Warm the models up as a driving robot would have.
     for _ in 0..10 {
         seg.process(&noisy, &seed, &mut out).unwrap();

@@ -11,9 +11,7 @@ use omnipilot::omni::{LutParams, OmniLut, OmniRig};
 use omnipilot::sim::render::{
     Illumination, JpegRoundTrip, OmniRenderer, RenderParams, SensorNoise,
 };
-use omnipilot::sim::world::{
-    point_segment_distance, Floor, FloorTexture, MarkerPair, Wall, World,
-};
+use omnipilot::sim::world::{point_segment_distance, Floor, FloorTexture, MarkerPair, Wall, World};
 
 fn rig() -> OmniRig {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
@@ -116,7 +114,10 @@ fn true_floor_mask_agrees_with_an_independent_ray_cast() {
         let (mut checked, mut floor, mut wrong) = (0usize, 0usize, 0usize);
         for (i, &fl) in lut.flags().iter().enumerate() {
             if fl & flags::FLOOR == 0 {
-                assert_eq!(mask[i], 0, "{name}: non-floor pixel {i} (flags {fl}) in the mask");
+                assert_eq!(
+                    mask[i], 0,
+                    "{name}: non-floor pixel {i} (flags {fl}) in the mask"
+                );
                 continue;
             }
             if i % 5 != 0 {
@@ -124,8 +125,7 @@ fn true_floor_mask_agrees_with_an_independent_ray_cast() {
             }
             let [x, y] = lut.floor_xy_m()[i];
             let p_world = pose.transform_point(Vec2::new(x as f64, y as f64));
-            let Some(expect) =
-                expected_floor(&world, &pose, p_world, rig.camera_height_m, tol_rad)
+            let Some(expect) = expected_floor(&world, &pose, p_world, rig.camera_height_m, tol_rad)
             else {
                 continue;
             };
@@ -140,7 +140,10 @@ fn true_floor_mask_agrees_with_an_independent_ray_cast() {
             "{name} {pose:?}: {checked} checked, {floor} floor"
         );
         // Exclusions leave only pixels whose verdict is unambiguous: no disagreement at all.
-        assert_eq!(wrong, 0, "{name} {pose:?}: {wrong} of {checked} pixels disagree");
+        assert_eq!(
+            wrong, 0,
+            "{name} {pose:?}: {wrong} of {checked} pixels disagree"
+        );
     }
 }
 
@@ -253,8 +256,14 @@ fn frames_are_deterministic_for_a_seed() {
     let a = frame(7);
     let b = frame(7);
     let c = frame(8);
-    assert!(a == b, "same seed, same frame, mask and post-processed image");
-    assert_eq!(a.0, c.0, "the clean render does not depend on the noise seed");
+    assert!(
+        a == b,
+        "same seed, same frame, mask and post-processed image"
+    );
+    assert_eq!(
+        a.0, c.0,
+        "the clean render does not depend on the noise seed"
+    );
     assert_ne!(a.2, c.2, "another seed gives other noise");
 }
 
@@ -338,7 +347,10 @@ fn textures_and_illumination_change_the_floor() {
     for c in 0..3 {
         assert!((dim[c] - 0.5 * base[c]).abs() < 1.0, "{dim:?} vs {base:?}");
     }
-    assert!(warm[0] > base[0] + 15.0 && warm[2] < base[2] - 15.0, "{warm:?}");
+    assert!(
+        warm[0] > base[0] + 15.0 && warm[2] < base[2] - 15.0,
+        "{warm:?}"
+    );
     // The corridor's centre is x = 7.5: at x = 5 the floor around the robot is darker.
     assert!(graded[1] < base[1] - 3.0, "{graded:?} vs {base:?}");
 }

@@ -46,6 +46,20 @@ fn free_ahead_m(sonar: &SonarRing, world: &World, pose: &Pose2) -> f32 {
     free as f32
 }
 
+/// Every transducer's noise-free echo (+∞ when nothing is within its range).
+fn floor_seed(sonar: &SonarRing, world: &World, pose: &Pose2) -> FloorSeed {
+    let mut sonar_range_m = [f32::INFINITY; 16];
+    for (i, r) in sonar_range_m.iter_mut().enumerate() {
+        if let Some(d) = sonar.beam_range_m(world, pose, i) {
+            *r = d as f32;
+        }
+    }
+    FloorSeed {
+        free_ahead_m: free_ahead_m(sonar, world, pose),
+        sonar_range_m,
+    }
+}
+
 /// IoU of `mask` against `truth` over the LUT's floor pixels (255 = floor in both).
 fn iou(lut: &OmniLut, mask: &[u8], truth: &[u8]) -> f64 {
     let (mut inter, mut union) = (0usize, 0usize);
@@ -102,9 +116,7 @@ impl Rig {
             .render(pose, ill, &mut self.rgb, &mut self.truth)
             .unwrap();
         self.noise.apply(&self.rgb, &mut self.noisy).unwrap();
-        let seed = FloorSeed {
-            free_ahead_m: free_ahead_m(&self.sonar, world, pose),
-        };
+        let seed = floor_seed(&self.sonar, world, pose);
         seg.process(&self.noisy, &seed, &mut self.out).unwrap();
         iou(&self.lut, &self.out.floor_mask, &self.truth)
     }
@@ -160,8 +172,9 @@ fn random_pose(world: &World, rng: &mut ChaCha8Rng) -> Pose2 {
 }
 
 /// Mean IoU over `poses` random poses in each world: at each pose the robot drives
-/// `frames` frames (the segmenter adapting as it goes, its models carried from pose to
-/// pose as on a robot that keeps driving) and the last frame is scored.
+/// `frames` frames from a freshly reset segmenter (which adapts as it goes, as after
+/// switching on) and the last frame is scored. (Carrying the models from pose to pose
+/// instead teleports the robot between floors, which no driving robot sees.)
 fn mean_iou(
     worlds: &[&str],
     floor: Option<&Floor>,
@@ -185,11 +198,16 @@ fn mean_iou(
         let mut world_total = 0.0;
         for _ in 0..poses {
             let mut pose = random_pose(&world, &mut rng);
+            let start = pose;
+            seg.reset();
             let turn = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             let mut last = 0.0;
             for _ in 0..frames {
                 last = sim.frame(&world, &mut renderer, &mut seg, &pose, ill);
                 pose = step(&world, &pose, turn);
+            }
+            if last < 0.8 {
+                println!("{name}: IoU {last:.3} driving from {start:?}");
             }
             world_total += last;
             worst = worst.min(last);
@@ -201,7 +219,11 @@ fn mean_iou(
     (total / count as f64, worst, per_world)
 }
 
-const WORLDS: [&str; 3] = ["office.toml", "cluttered_room.toml", "corridor_straight.toml"];
+const WORLDS: [&str; 3] = [
+    "office.toml",
+    "cluttered_room.toml",
+    "corridor_straight.toml",
+];
 /// 70 poses × 3 worlds = 210 scored frames, each after 4 frames (0.27 s) of driving.
 const POSES_PER_WORLD: usize = 70;
 const FRAMES_PER_POSE: usize = 4;
@@ -225,7 +247,12 @@ fn segmentation_matches_true_floor_on_the_worlds_own_floors() {
 fn held_out_floor() -> Floor {
     Floor {
         texture: FloorTexture::Terrazzo,
-        colours: vec![[178, 172, 160], [95, 92, 96], [150, 75, 60], [220, 215, 205]],
+        colours: vec![
+            [178, 172, 160],
+            [95, 92, 96],
+            [150, 75, 60],
+            [220, 215, 205],
+        ],
         regions: vec![],
     }
 }
@@ -272,21 +299,23 @@ fn a_new_floor_texture_is_absorbed_within_seconds_of_driving() {
     let mut frozen_out = Segmentation::new(sim.lut.width_px(), sim.lut.height_px());
     let ill = Illumination::default();
     let mut pose = Pose2::new(1.0, 0.0, 0.0);
-    let mut frame = |sim: &mut Rig, renderer: &mut OmniRenderer, seg: &mut Segmenter, pose: &Pose2| {
-        let adaptive = sim.frame(&world, renderer, seg, pose, &ill);
-        let seed = FloorSeed {
-            free_ahead_m: free_ahead_m(&sim.sonar, &world, pose),
+    let mut frame =
+        |sim: &mut Rig, renderer: &mut OmniRenderer, seg: &mut Segmenter, pose: &Pose2| {
+            let adaptive = sim.frame(&world, renderer, seg, pose, &ill);
+            let seed = floor_seed(&sim.sonar, &world, pose);
+            frozen.process(&sim.noisy, &seed, &mut frozen_out).unwrap();
+            (adaptive, iou(&sim.lut, &frozen_out.floor_mask, &sim.truth))
         };
-        frozen.process(&sim.noisy, &seed, &mut frozen_out).unwrap();
-        (adaptive, iou(&sim.lut, &frozen_out.floor_mask, &sim.truth))
-    };
     // 2 s on the corridor's own plain grey floor.
     let mut before = (0.0, 0.0);
     for _ in 0..30 {
         before = frame(&mut sim, &mut renderer, &mut seg, &pose);
         pose = step(&world, &pose, 1.0);
     }
-    assert!(before.0 > 0.9 && before.1 > 0.9, "before the change: IoU {before:.3?}");
+    assert!(
+        before.0 > 0.9 && before.1 > 0.9,
+        "before the change: IoU {before:.3?}"
+    );
     // The floor becomes brown carpet: nothing of the old floor model fits it.
     renderer.set_floor(&Floor {
         texture: FloorTexture::Carpet,

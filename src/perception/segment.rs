@@ -10,7 +10,8 @@
 //!
 //! The models are seeded and kept up to date without a depth camera: the floor model from
 //! the pixels whose floor point lies in the strip just in front of the robot that the sonar
-//! reports free (given per frame as [`FloorSeed::free_ahead_m`]), the non-floor model from
+//! reports free (given per frame as [`FloorSeed::free_ahead_m`]) and from the axis of every
+//! sonar beam up to its echo ([`FloorSeed::sonar_range_m`]), the non-floor model from
 //! the pixels above the horizon (walls, ceiling, never floor) and from the pixels the
 //! previous frame classified as confidently not floor. Both adapt with exponential
 //! forgetting (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
@@ -24,12 +25,16 @@ use thiserror::Error;
 
 use crate::omni::lut::flags;
 use crate::omni::OmniLut;
+use crate::robot::params::SONAR_MOUNTS;
+
+/// Transducers on the P3-DX ring.
+pub const SONARS: usize = 16;
 
 /// Chromaticity bins per axis: 1/32 = 0.031 in r or g. The darkest/most similar pair the
 /// shipped worlds hold (a brown box on wood, r = 0.50 vs 0.45) lands two bins apart.
 pub const CHROMA_BINS: usize = 32;
-/// Intensity bins over R+G+B ∈ 0..=765: 12 sum levels (4 grey levels) each.
-pub const INTENSITY_BINS: usize = 64;
+/// Intensity bins over R+G+B ∈ 0..=765: 6 sum levels (2 grey levels) each.
+pub const INTENSITY_BINS: usize = 128;
 /// Texture bins, logarithmic in the gradient magnitude (see [`texture_bin`]).
 pub const TEXTURE_BINS: usize = 8;
 
@@ -50,9 +55,19 @@ pub struct SegmentParams {
     pub seed_max_x_m: f32,
     pub seed_half_width_m: f32,
     pub seed_margin_m: f32,
+    /// Every sonar beam seeds too: pixels within ±`sonar_seed_half_angle_rad` of the beam
+    /// axis nearer to the transducer than its echo − `seed_margin_m`, and nearer than
+    /// `sonar_seed_max_m` (the beam is 30° wide, so its axis ±10° is free up to the echo
+    /// whatever part of the cone returned it).
+    pub sonar_seed_half_angle_rad: f32,
+    pub sonar_seed_max_m: f32,
     /// Per-frame forgetting factors: model ← (1 − α)·model + α·frame histogram.
     pub floor_forgetting: f32,
     pub non_floor_forgetting: f32,
+    /// Forgetting of the long-term floor memory (the floors driven over in the last
+    /// minute or so), and its share of the floor likelihood.
+    pub floor_memory_forgetting: f32,
+    pub floor_memory_share: f32,
     /// Pixels with P below this feed the non-floor model of the next frame.
     pub obstacle_confidence: f32,
     /// Share of the non-floor likelihood given to "anything" (a uniform histogram), so a
@@ -80,8 +95,15 @@ impl Default for SegmentParams {
             // The robot is 0.425 m wide: the strip it is about to drive over.
             seed_half_width_m: 0.3,
             seed_margin_m: 0.15,
+            sonar_seed_half_angle_rad: 10f32.to_radians(),
+            sonar_seed_max_m: 2.0,
+            // 1/0.1 = 10 frames, 0.7 s at 15 fps: a new floor is absorbed within a second.
             floor_forgetting: 0.1,
             non_floor_forgetting: 0.2,
+            // 1/0.002 = 500 frames, 33 s at 15 fps: the carpet of the room just left is
+            // still floor when seen through its door from the corridor.
+            floor_memory_forgetting: 0.002,
+            floor_memory_share: 0.3,
             obstacle_confidence: 0.1,
             non_floor_uniform: 0.2,
             floor_uniform: 0.01,
@@ -117,6 +139,18 @@ pub struct FloorSeed {
     /// Distance from the robot origin along +x that is free of obstacles (m); 0 when the
     /// front is blocked (then the floor model is not updated this frame).
     pub free_ahead_m: f32,
+    /// Echo range of each transducer, from its mount (m); +∞ when it heard nothing.
+    pub sonar_range_m: [f32; SONARS],
+}
+
+impl FloorSeed {
+    /// A seed from the front strip only (the other beams heard nothing usable).
+    pub fn ahead_only(free_ahead_m: f32) -> Self {
+        Self {
+            free_ahead_m,
+            sonar_range_m: [0.0; SONARS],
+        }
+    }
 }
 
 /// The output: similarity P·255 and the binary floor image (255 floor, 0 not), full frame
@@ -153,12 +187,18 @@ struct Code {
 #[derive(Debug, Clone)]
 struct Expert {
     floor: Vec<f32>,
+    floor_memory: Vec<f32>,
     non_floor: Vec<f32>,
     frame_floor: Vec<u32>,
     frame_horizon: Vec<u32>,
     frame_obstacle: Vec<u32>,
     /// Log likelihood ratio per bin, 1/32 nat.
     logit: Vec<i16>,
+    /// Bins the floor holds now or in memory (≥ 1/4 of a uniform share) or this frame's
+    /// seed holds: never fed to the non-floor model as "confident obstacle", so a floor
+    /// that is momentarily misread (no seed while blocked, a sudden change) cannot teach
+    /// the non-floor model its own colours.
+    floorish: Vec<bool>,
     scratch_floor: Vec<f32>,
     scratch_non_floor: Vec<f32>,
     initialised_floor: bool,
@@ -169,11 +209,13 @@ impl Expert {
     fn new(bins: usize) -> Self {
         Self {
             floor: vec![0.0; bins],
+            floor_memory: vec![0.0; bins],
             non_floor: vec![0.0; bins],
             frame_floor: vec![0; bins],
             frame_horizon: vec![0; bins],
             frame_obstacle: vec![0; bins],
             logit: vec![0; bins],
+            floorish: vec![false; bins],
             scratch_floor: vec![0.0; bins],
             scratch_non_floor: vec![0.0; bins],
             initialised_floor: false,
@@ -196,9 +238,20 @@ impl Expert {
             } else {
                 1.0
             };
-            let k = a / floor_total as f32;
-            for (m, &c) in self.floor.iter_mut().zip(&self.frame_floor) {
-                *m = (1.0 - a) * *m + k * c as f32;
+            let am = if self.initialised_floor {
+                p.floor_memory_forgetting
+            } else {
+                1.0
+            };
+            let k = 1.0 / floor_total as f32;
+            for ((m, l), &c) in self
+                .floor
+                .iter_mut()
+                .zip(self.floor_memory.iter_mut())
+                .zip(&self.frame_floor)
+            {
+                *m = (1.0 - a) * *m + a * k * c as f32;
+                *l = (1.0 - am) * *l + am * k * c as f32;
             }
             self.initialised_floor = true;
         }
@@ -230,7 +283,16 @@ impl Expert {
         self.frame_obstacle.fill(0);
 
         let n = self.floor.len() as f32;
-        blur(&self.floor, &mut self.scratch_floor);
+        let share = p.floor_memory_share;
+        for ((d, &f), &l) in self
+            .scratch_non_floor
+            .iter_mut()
+            .zip(&self.floor)
+            .zip(&self.floor_memory)
+        {
+            *d = (1.0 - share) * f + share * l;
+        }
+        blur(&self.scratch_non_floor, &mut self.scratch_floor);
         blur(&self.non_floor, &mut self.scratch_non_floor);
         let (uf, un) = (p.floor_uniform / n, p.non_floor_uniform / n);
         let max = p.max_expert_logit;
@@ -243,6 +305,16 @@ impl Expert {
             let pf = (1.0 - p.floor_uniform) * f + uf;
             let pn = (1.0 - p.non_floor_uniform) * nf + un;
             *l = ((pf / pn).ln().clamp(-max, max) * LOGIT_ONE).round() as i16;
+        }
+        let quarter = 0.25 / n;
+        for (((fl, &f), &m), &c) in self
+            .floorish
+            .iter_mut()
+            .zip(&self.floor)
+            .zip(&self.floor_memory)
+            .zip(&self.frame_floor)
+        {
+            *fl = c > 0 || f > quarter || m > quarter;
         }
     }
 }
@@ -298,6 +370,9 @@ pub struct Segmenter {
     pixels: Vec<Pixel>,
     /// Positions in `pixels` of the seed strip's candidates, sorted by floor x.
     seed_order: Vec<(u32, f32)>,
+    /// Per transducer: positions in `pixels` inside its seed wedge, sorted by distance
+    /// from the mount.
+    sonar_order: Vec<Vec<(u32, f32)>>,
     codes: Vec<Code>,
     chroma: Expert,
     intensity: Expert,
@@ -385,6 +460,7 @@ impl Segmenter {
         let (w, h) = (lut.width_px(), lut.height_px());
         let mut pixels = Vec::new();
         let mut seed_order = Vec::new();
+        let mut sonar_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
         let (mut r0, mut r1, mut c0, mut c1) = (h, 0, w, 0);
         for row in 0..h {
             for col in 0..w {
@@ -403,6 +479,19 @@ impl Segmenter {
                     if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
                         seed_order.push((pixels.len() as u32, x));
                     }
+                    if lut.range_m()[i] >= params.seed_min_x_m {
+                        for (k, m) in SONAR_MOUNTS.iter().enumerate() {
+                            let (dx, dy) = (x - m.x_m as f32, y - m.y_m as f32);
+                            let d = dx.hypot(dy);
+                            let off = crate::geom::wrap_angle(dy.atan2(dx) as f64 - m.heading_rad())
+                                .abs() as f32;
+                            if off <= params.sonar_seed_half_angle_rad
+                                && d <= params.sonar_seed_max_m
+                            {
+                                sonar_order[k].push((pixels.len() as u32, d));
+                            }
+                        }
+                    }
                 }
                 pixels.push(Pixel {
                     index: i as u32,
@@ -412,6 +501,9 @@ impl Segmenter {
             }
         }
         seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
+        for list in &mut sonar_order {
+            list.sort_by(|a, b| a.1.total_cmp(&b.1));
+        }
         let reciprocal = (0..=765u32)
             .map(|s| ((CHROMA_BINS as u64) << 16).div_ceil(s as u64 + 1) as u32)
             .collect();
@@ -432,6 +524,7 @@ impl Segmenter {
             height_px: h,
             pixels,
             seed_order,
+            sonar_order,
             codes: vec![Code::default(); n_pixels],
             chroma: Expert::new(N_CHROMA),
             intensity: Expert::new(INTENSITY_BINS),
@@ -458,7 +551,7 @@ impl Segmenter {
         self.pixels.len()
     }
 
-    /// Forgets both appearance models (e.g. after the robot was carried elsewhere).
+    /// Forgets every appearance model, the floor memory included.
     pub fn reset(&mut self) {
         for e in [&mut self.chroma, &mut self.intensity, &mut self.texture] {
             e.initialised_floor = false;
@@ -534,6 +627,18 @@ impl Segmenter {
             self.intensity.frame_floor[c.intensity as usize] += 1;
             self.texture.frame_floor[c.texture as usize] += 1;
         }
+        for (list, &range_m) in self.sonar_order.iter().zip(&seed.sonar_range_m) {
+            let limit_m = range_m - self.params.seed_margin_m;
+            for &(pos, d) in list {
+                if d > limit_m {
+                    break;
+                }
+                let c = self.codes[pos as usize];
+                self.chroma.frame_floor[c.chroma as usize] += 1;
+                self.intensity.frame_floor[c.intensity as usize] += 1;
+                self.texture.frame_floor[c.texture as usize] += 1;
+            }
+        }
 
         // 3. Models and log-ratio tables.
         let p = &self.params;
@@ -597,7 +702,7 @@ impl Segmenter {
             out.similarity[i] = s;
             if s >= self.floor_threshold_u8 {
                 out.floor_mask[i] = 255;
-            } else if s <= self.obstacle_u8 {
+            } else if s <= self.obstacle_u8 && !self.chroma.floorish[c.chroma as usize] {
                 self.chroma.frame_obstacle[c.chroma as usize] += 1;
                 self.intensity.frame_obstacle[c.intensity as usize] += 1;
                 self.texture.frame_obstacle[c.texture as usize] += 1;
