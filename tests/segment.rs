@@ -292,6 +292,7 @@ fn a_new_floor_texture_is_absorbed_within_seconds_of_driving() {
         &sim.lut,
         SegmentParams {
             floor_forgetting: 1e-6,
+            floor_memory_forgetting: 1e-6,
             ..SegmentParams::default()
         },
     )
@@ -343,6 +344,8 @@ fn a_new_floor_texture_is_absorbed_within_seconds_of_driving() {
         &frozen_trace[30..]
     );
     // Within 2 s (30 frames) IoU is back above 0.9 and stays there for the third second.
+    // (The seed strip is read before the frame is classified, so in practice the dip lasts
+    // a frame or two.)
     assert!(
         trace[30..].iter().all(|&v| v > 0.9),
         "IoU in the third second: {:.3?}",
