@@ -37,9 +37,8 @@ fn world(name: &str) -> World {
 /// transducers (2–5, ±30°), projected on the robot's x axis.
 fn free_ahead_m(sonar: &SonarRing, world: &World, pose: &Pose2) -> f32 {
     let mut free = 5.0f64;
-    for i in 2..=5 {
+    for (i, m) in SONAR_MOUNTS.iter().enumerate().take(6).skip(2) {
         if let Some(r) = sonar.beam_range_m(world, pose, i) {
-            let m = SONAR_MOUNTS[i];
             free = free.min(m.x_m + r * m.heading_rad().cos());
         }
     }
