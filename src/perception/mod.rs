@@ -1,5 +1,7 @@
-//! Perception: from the camera frame to the percept the controller reads. So far this holds
-//! the visual features computed from the binary floor image and the homing marker masks
-//! (`features`); segmentation and PCA are built on other branches and join here.
+//! Perception: from an omnidirectional frame to what the behaviors read. `segment` turns
+//! the frame into the floor similarity map and the binary floor image (SPEC §3);
+//! `features` computes the visual feature catalog (SPEC §4) from the floor image and the
+//! homing marker masks. PCA is not built yet.
 
 pub mod features;
+pub mod segment;
