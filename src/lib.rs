@@ -5,6 +5,10 @@
 //! simulator and the run-time loop around that spine. Start reading at `runtime` (the loop),
 //! `decide` (the pure `Controller::step`) and `act` (the safety layer every command passes).
 
+// `!(x > 0.0)` is how this crate refuses NaN together with out-of-range values; clippy's
+// suggested `partial_cmp` spelling hides that intent.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod act; // safety layer between every command and the motors
 pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest frame wins)
 pub mod config; // behavior-set TOML → validated Config

@@ -349,13 +349,12 @@ impl SafetyLayer {
     fn collect_points(&mut self, state: &RobotState, now_s: f64) {
         self.n_points = 0;
         let half = self.params.sonar_cone_half_rad;
-        for i in 0..SONAR_COUNT {
+        for (i, mount) in SONAR_MOUNTS.iter().enumerate() {
             let Some(axis) = state.sonar_point(i, now_s, self.params.max_sonar_age_s) else {
                 continue;
             };
             // The beam origin, carried along the same way as the echo.
             let r = &state.sonar[i];
-            let mount = SONAR_MOUNTS[i];
             let origin_odom = r.odom_from_robot.transform_point(mount.position());
             let origin = state.odom_from_robot.inverse_transform_point(origin_odom);
             let ray = axis - origin;
@@ -490,8 +489,10 @@ mod tests {
     use super::*;
 
     fn fresh_state(now_s: f64) -> RobotState {
-        let mut s = RobotState::default();
-        s.stamp_s = now_s;
+        let mut s = RobotState {
+            stamp_s: now_s,
+            ..RobotState::default()
+        };
         for i in 0..SONAR_COUNT {
             s.record_sonar(i, 5.0, now_s); // fresh, no echo
         }

@@ -178,8 +178,10 @@ mod tests {
     use crate::robot::params::SONAR_COUNT;
 
     fn state_with(ranges: [f64; SONAR_COUNT], t_s: f64) -> RobotState {
-        let mut s = RobotState::default();
-        s.stamp_s = t_s;
+        let mut s = RobotState {
+            stamp_s: t_s,
+            ..RobotState::default()
+        };
         for (i, r) in ranges.iter().enumerate() {
             s.record_sonar(i, *r, t_s);
         }

@@ -82,7 +82,7 @@ impl HyperbolicProfile {
         let (si, ci) = beta_i.sin_cos();
         let (so, co) = beta_o.sin_cos();
         let xi = (k * si * co - so * ci) / (so - k * si);
-        if !(xi > 0.0 && xi < 1.0) || !(p.inner_radius_px > 0.0) {
+        if !(xi > 0.0 && xi < 1.0 && p.inner_radius_px > 0.0) {
             return Err(SimRigError::NotHyperbolic { xi });
         }
         let gamma_px = p.inner_radius_px * (xi + ci) / si;
