@@ -34,7 +34,7 @@ run: build
 # (criterion's own harness takes no libtest flags, so benches run in a second invocation).
 test: deps
 	$(CARGO) test --lib --bins --tests -- --test-threads=2
-	$(CARGO) test --benches
+	$(CARGO) test --bench '*'
 
 bench: deps
 	$(CARGO) bench
