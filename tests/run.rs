@@ -68,7 +68,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
     let svg = std::fs::read_to_string(out.path().join("trajectory.svg")).unwrap();
     assert!(svg.contains("<polyline"), "trajectory drawn");
 
-    // The MCAP recording: one state per SIP, and the recorded true path is the one the
+    // The MCAP recording: a state per SIP, and the recorded true path is the one the
     // report measured (sampled at 10 Hz instead of 20 Hz: within 5 cm).
     let bytes = std::fs::read(out.path().join("run.mcap")).unwrap();
     let (mut states, mut all) = (0u64, 0u64);
@@ -86,8 +86,10 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
             _ => {}
         }
     }
+    // The recorder samples the newest state at 20 Hz (newest wins), so on an idle machine it
+    // records every 10 Hz SIP; a heavily loaded one may skip a few (54 of 60 seen at load 8).
     assert!(
-        states + 3 >= s.robot_io.sips && states <= s.robot_io.sips,
+        states * 10 >= s.robot_io.sips * 8 && states <= s.robot_io.sips,
         "{states} states, {} SIPs",
         s.robot_io.sips
     );
