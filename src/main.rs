@@ -105,6 +105,43 @@ enum Cmd {
         #[arg(long)]
         list: bool,
     },
+    /// Perceive one frame: segment the floor and compute the feature catalog, from a
+    /// simulated view of a world at a pose or from a recorded 640×480 PNG.
+    ///
+    /// Writes an overlay PNG (floor tinted green, the 16 visual-sonar sector ranges as yellow
+    /// rays, homing-marker pixels magenta/cyan with a ring at each cluster). A single frame is
+    /// segmented --passes times so the adaptive floor model settles on it. With --json,
+    /// prints {"features": {name: value}, "marker_pixels": ..., "truth": ...}; the truth (for
+    /// --world/--pose only) holds the nearest obstacle per front sector and over the front
+    /// half plane from the world's geometry, the nearest obstacle in any direction, the
+    /// markers in the robot frame and the IoU of the floor mask against the rendered truth.
+    Perceive {
+        /// World file (TOML or ARIA .map) to render; needs --pose.
+        #[arg(long, requires = "pose", conflicts_with = "image")]
+        world: Option<PathBuf>,
+        /// Simulated robot pose in the world: x_m,y_m,heading_deg, e.g. `2.0,0.5,30`.
+        #[arg(long, allow_hyphen_values = true, requires = "world")]
+        pose: Option<String>,
+        /// A recorded RGB frame (PNG) of the calibration's size instead of a simulated one.
+        #[arg(long, required_unless_present = "world")]
+        image: Option<PathBuf>,
+        /// Camera rig (calibration) file.
+        #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+        calib: PathBuf,
+        /// Overlay PNG to write.
+        #[arg(long, default_value = "overlay.png")]
+        out: PathBuf,
+        /// Print the features (and the truth for a simulated pose) as a JSON object.
+        #[arg(long)]
+        json: bool,
+        /// Segmentation passes over the frame (the segmenter adapts between passes).
+        #[arg(long, default_value_t = 8)]
+        passes: usize,
+        /// With --image (no sonar): free floor assumed ahead of the robot, seeding the floor
+        /// model (m).
+        #[arg(long, default_value_t = 0.8)]
+        free_ahead_m: f32,
+    },
     /// Check behavior-set configs and report the first error in each.
     CheckConfig {
         /// Config files.
@@ -294,6 +331,56 @@ fn real_main() -> anyhow::Result<()> {
                 "nothing to do: `omnipilot features --list` prints the catalog"
             );
             print!("{}", omnipilot::perception::features::catalog_table());
+            Ok(())
+        }
+        Cmd::Perceive {
+            world,
+            pose,
+            image,
+            calib,
+            out,
+            json,
+            passes,
+            free_ahead_m,
+        } => {
+            use omnipilot::perception::perceive::{self, PerceiveOptions, PerceiveSource};
+            let source = match (world, pose, image) {
+                (Some(world), Some(pose), None) => PerceiveSource::Sim {
+                    world,
+                    pose: perceive::parse_pose(&pose).map_err(anyhow::Error::msg)?,
+                },
+                (None, None, Some(image)) => PerceiveSource::Image(image),
+                _ => anyhow::bail!("give either --world W --pose POSE or --image F.png"),
+            };
+            anyhow::ensure!(
+                free_ahead_m.is_finite() && free_ahead_m >= 0.0,
+                "--free-ahead-m {free_ahead_m}: must be a non-negative number of metres"
+            );
+            let p = perceive::perceive(&PerceiveOptions {
+                source,
+                calib,
+                out: Some(out.clone()),
+                passes,
+                free_ahead_m,
+            })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&p.to_json())?);
+            } else {
+                use omnipilot::perception::features::Feature;
+                println!(
+                    "dmin_front {:.3} m, dc {:.3} m, theta_safe {:.1} deg",
+                    p.features.get(Feature::DminFront),
+                    p.features.get(Feature::Dc),
+                    p.features.get(Feature::ThetaSafe).to_degrees()
+                );
+                if let Some(t) = &p.truth {
+                    println!(
+                        "truth: dmin_front {:.3} m, nearest obstacle {:.3} m, segmentation IoU {:.3}",
+                        t.dmin_front_m, t.nearest_obstacle_m, t.iou
+                    );
+                }
+                println!("overlay: {}", out.display());
+            }
             Ok(())
         }
         Cmd::CheckConfig { files } => {

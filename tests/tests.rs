@@ -12,6 +12,7 @@ mod config;
 mod features;
 mod learn;
 mod omni;
+mod perceive;
 mod render;
 mod robot;
 mod run;

@@ -3,11 +3,13 @@
 //! [`grabber`] thread that keeps only the newest frame for the control loop.
 //!
 //! A source fills a frame the caller owns, so steady-state capture reuses the same few
-//! buffers and allocates nothing. Sources available now: none shipped yet — V4L2 capture,
-//! MCAP replay and the simulated omnidirectional camera arrive with the perception stage;
-//! the trait and the grabber are here so they plug into the loop unchanged.
+//! buffers and allocates nothing. Sources available now: [`sim::SimCamera`], the simulated
+//! omnidirectional camera (renders a world at a pose, optional noise and JPEG, paced or
+//! lockstep). V4L2 capture and MCAP replay are not built yet; they plug into the same trait
+//! and grabber.
 
 pub mod grabber;
+pub mod sim;
 
 use thiserror::Error;
 

@@ -1,7 +1,9 @@
 //! Perception: from an omnidirectional frame to what the behaviors read. `segment` turns
 //! the frame into the floor similarity map and the binary floor image (SPEC §3);
 //! `features` computes the visual feature catalog (SPEC §4) from the floor image and the
-//! homing marker masks. PCA is not built yet.
+//! homing marker masks; `perceive` runs both on one frame (simulated or a PNG) for
+//! `omnipilot perceive`, with an overlay and the world's truth. PCA is not built yet.
 
 pub mod features;
+pub mod perceive;
 pub mod segment;

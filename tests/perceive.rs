@@ -1,0 +1,93 @@
+//! `omnipilot perceive` end to end: the binary on a simulated corridor pose with --json,
+//! checked against the feature catalog and against the truth computed here from the world's
+//! own geometry (not from the binary's truth block); and a malformed --pose.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use omnipilot::geom::Pose2;
+use omnipilot::perception::features::Feature;
+use omnipilot::sim::world::World;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Nearest wall over the front half plane [−90°, 90°], rays every 0.25°, capped at the
+/// visual sonar's 3 m.
+fn front_truth_m(world: &World, pose: &Pose2) -> f64 {
+    (0..=720)
+        .map(|k| {
+            let a = (-90.0 + 0.25 * k as f64).to_radians();
+            world
+                .raycast(pose.position(), pose.heading_rad + a, 3.0)
+                .unwrap_or(3.0)
+        })
+        .fold(3.0, f64::min)
+}
+
+#[test]
+fn perceive_json_matches_catalog_and_world_truth() {
+    let out = std::env::temp_dir().join(format!("omnipilot-perceive-{}.png", std::process::id()));
+    let world_path = root().join("worlds/corridor_straight.toml");
+    let output = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .current_dir(root())
+        .args(["perceive", "--world"])
+        .arg(&world_path)
+        .args(["--pose", "5.0,0.4,20", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "perceive failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let features = v["features"].as_object().expect("features object");
+    for f in Feature::all() {
+        assert!(
+            features.get(f.name()).is_some(),
+            "feature {} missing from the JSON",
+            f.name()
+        );
+    }
+    assert_eq!(features.len(), Feature::all().len());
+
+    let iou = v["truth"]["segmentation_iou"].as_f64().unwrap();
+    assert!(iou >= 0.9, "segmentation IoU {iou:.3} < 0.9");
+
+    let world = World::load(&world_path).unwrap();
+    let pose = Pose2::new(5.0, 0.4, 20f64.to_radians());
+    let truth = front_truth_m(&world, &pose);
+    let got = features[Feature::DminFront.name()].as_f64().unwrap();
+    let tol = (0.1f64).max(0.1 * truth);
+    assert!(
+        (got - truth).abs() <= tol,
+        "dmin_front {got:.3} m vs world truth {truth:.3} m (tolerance {tol:.3} m)"
+    );
+    let printed = v["truth"]["dmin_front_m"].as_f64().unwrap();
+    assert!((printed - truth).abs() < 0.01, "printed truth {printed}");
+
+    let png = image::open(&out).expect("overlay PNG readable");
+    assert_eq!((png.width(), png.height()), (640, 480));
+    let _ = std::fs::remove_file(&out);
+}
+
+#[test]
+fn a_malformed_pose_names_the_expected_form() {
+    let output = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .current_dir(root())
+        .args([
+            "perceive",
+            "--world",
+            "worlds/corridor_straight.toml",
+            "--pose",
+            "5.0;0.4",
+        ])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(err.contains("x_m,y_m,heading_deg"), "stderr: {err}");
+}
