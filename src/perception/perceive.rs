@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use serde_json::{json, Map, Value};
 
-use crate::camera::sim::{fixed_pose, SimCamera, SimCameraOptions};
+use crate::camera::sim::{fixed_pose, SimCamera};
 use crate::camera::{Frame, FrameSource};
 use crate::geom::{Pose2, Vec2};
 use crate::omni::lut::sector_centre_rad;
@@ -192,7 +192,7 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
     fx.process(
         &FeatureInput {
             floor_mask: &out.floor_mask,
-            markers: Some((&red, &green)),
+            markers: Some((&red[..], &green[..])),
             turn_flag: 0,
         },
         &mut features,
@@ -357,7 +357,7 @@ fn overlay(
             ];
         }
     }
-    let mut put = |img: &mut image::RgbImage, row: f64, col: f64, c: [u8; 3]| {
+    let put = |img: &mut image::RgbImage, row: f64, col: f64, c: [u8; 3]| {
         let (r, c0) = (row.round(), col.round());
         if r >= 0.0 && c0 >= 0.0 && (r as usize) < h && (c0 as usize) < w {
             img.put_pixel(c0 as u32, r as u32, image::Rgb(c));
