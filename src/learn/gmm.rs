@@ -184,15 +184,16 @@ pub fn log_sum_exp(terms: &[f64]) -> f64 {
     m + terms.iter().map(|t| (t - m).exp()).sum::<f64>().ln()
 }
 
-/// EM settings. The defaults were chosen on 10,000 3-D points from a 4-component mixture:
-/// relative tolerance 1e-6 stops within 0.02 nats of the 1e-9 optimum; 200 iterations are
-/// never reached on separated data and bound the cost on overlapping data.
+/// EM settings. The stopping rule is scikit-learn's: the change of the mean log-likelihood
+/// per point below 1e-3 nats. The previous rule (relative 1e-6 of the total, ≈ 5e-6 nats per
+/// point on 3-D data) made every K beyond the true one creep to the 200-iteration cap while
+/// moving BIC by less than a nat; 200 iterations now only bound pathological runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmConfig {
     /// Iteration cap per EM run.
     pub max_iterations: usize,
-    /// Stop when |L_t − L_{t−1}| ≤ tol·|L_t|.
-    pub relative_tolerance: f64,
+    /// Stop when |L_t − L_{t−1}| / N ≤ this (nats per point, scikit-learn's `tol`).
+    pub tolerance: f64,
     /// k-means++ initialised runs per K (the best log-likelihood is kept).
     pub restarts: usize,
     /// In a K sweep, also start K from the best (K−1) fit with its widest component split
@@ -215,7 +216,7 @@ impl Default for EmConfig {
     fn default() -> Self {
         Self {
             max_iterations: 200,
-            relative_tolerance: 1e-6,
+            tolerance: 1e-3,
             restarts: 1,
             warm_start: true,
             regularization_relative: 1e-6,
@@ -470,7 +471,7 @@ impl Em {
             self.load(c);
             let run = self.run(
                 if many { screen } else { config.max_iterations },
-                config.relative_tolerance,
+                config.tolerance,
             );
             if best
                 .as_ref()
@@ -483,10 +484,7 @@ impl Em {
         if many && !run.converged {
             // `save` after `run` holds the parameters of the next M-step; continue from them.
             self.load(params);
-            let more = self.run(
-                config.max_iterations - run.iterations,
-                config.relative_tolerance,
-            );
+            let more = self.run(config.max_iterations - run.iterations, config.tolerance);
             run.log_likelihood_trace
                 .extend_from_slice(&more.log_likelihood_trace);
             run = EmFit {
@@ -814,7 +812,7 @@ impl Em {
         p.weights.iter_mut().for_each(|w| *w /= total);
     }
 
-    /// EM from the current parameters until |ΔL| ≤ tol·|L| or `max_iterations` M-steps.
+    /// EM from the current parameters until |ΔL| ≤ tol·N or `max_iterations` M-steps.
     /// The returned mixture is the one the final log-likelihood was evaluated at; the
     /// current parameters are left one M-step further (to continue a screened run).
     fn run(&mut self, max_iterations: usize, tolerance: f64) -> EmFit {
@@ -824,8 +822,7 @@ impl Em {
         loop {
             let ll = self.pass();
             trace.push(ll);
-            let converged =
-                iterations > 0 && (ll - previous).abs() <= tolerance * ll.abs().max(1.0);
+            let converged = iterations > 0 && (ll - previous).abs() <= tolerance * self.n as f64;
             if converged || iterations == max_iterations {
                 let fit = EmFit {
                     gmm: Gmm {
@@ -936,7 +933,7 @@ mod tests {
             for k in [2, 3, 5] {
                 let config = EmConfig {
                     regularization_relative: reg,
-                    relative_tolerance: 1e-12,
+                    tolerance: 1e-12,
                     seed: k as u64,
                     ..Default::default()
                 };
