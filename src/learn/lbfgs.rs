@@ -14,8 +14,14 @@ pub struct LbfgsConfig {
     pub max_iterations: usize,
     /// Stop when ‖∇f‖∞ ≤ this.
     pub gradient_tolerance: f64,
-    /// Stop when (f_prev − f) ≤ this · max(|f_prev|, |f|) over one iteration.
+    /// Stop when ‖∇f‖∞ ≤ this · ‖∇f(x0)‖∞ (0 disables).
+    pub initial_relative_gradient_tolerance: f64,
+    /// Stop when (f_prev − f) ≤ this · max(|f_prev|, |f|, floor·|f(x0)|) over one iteration.
     pub relative_function_tolerance: f64,
+    /// The floor above, relative to the initial objective. With 0 the test is purely
+    /// relative, and an objective that goes to 0 (an exact fit) never meets it: each
+    /// iteration still halves f, so the run ends at `max_iterations`.
+    pub objective_floor_relative: f64,
     /// Sufficient decrease (Armijo) constant c1 = 1e-4 and curvature constant c2 = 0.9, the
     /// values Nocedal & Wright recommend for quasi-Newton methods.
     pub c1: f64,
@@ -30,7 +36,9 @@ impl Default for LbfgsConfig {
             memory: 10,
             max_iterations: 1000,
             gradient_tolerance: 1e-10,
+            initial_relative_gradient_tolerance: 0.0,
             relative_function_tolerance: 1e-12,
+            objective_floor_relative: 0.0,
             c1: 1e-4,
             c2: 0.9,
             max_line_search_evaluations: 40,
@@ -88,8 +96,13 @@ where
             status: LbfgsStatus::LineSearchFailed,
         };
     }
+    let g0 = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let g_stop = config
+        .gradient_tolerance
+        .max(config.initial_relative_gradient_tolerance * g0);
+    let f_floor = config.objective_floor_relative * f.abs();
     while iterations < config.max_iterations {
-        if g.iter().fold(0.0f64, |a, v| a.max(v.abs())) <= config.gradient_tolerance {
+        if g.iter().fold(0.0f64, |a, v| a.max(v.abs())) <= g_stop {
             status = LbfgsStatus::GradientTolerance;
             break;
         }
@@ -161,7 +174,7 @@ where
         x.copy_from_slice(&x_trial);
         g.copy_from_slice(&g_trial);
         let decrease = f - f_new;
-        let scale = f.abs().max(f_new.abs()).max(f64::MIN_POSITIVE);
+        let scale = f.abs().max(f_new.abs()).max(f_floor).max(f64::MIN_POSITIVE);
         f = f_new;
         if decrease <= config.relative_function_tolerance * scale {
             status = LbfgsStatus::FunctionTolerance;
@@ -377,6 +390,43 @@ mod tests {
             assert!(r.f < 1e-12, "n={n}: f = {}", r.f);
             assert!(r.iterations < 200, "n={n}: {} iterations", r.iterations);
         }
+    }
+
+    #[test]
+    fn objective_floor_stops_an_exact_fit_early() {
+        // f = Σ (x_i − 1)⁴ / 4 goes to 0 at x = 1 but L-BFGS only shrinks it geometrically:
+        // the purely relative test never triggers before the cap. The floor 1e-8·f(x0) must
+        // stop it with f within 1e-6 of f(x0) (one iteration below the floor decreases f by
+        // at most the floor times the tolerance ratio, so f ends near the floor or below).
+        let quartic = |x: &[f64], g: &mut [f64]| {
+            let mut v = 0.0;
+            for i in 0..x.len() {
+                let r = x[i] - 1.0;
+                g[i] = r * r * r;
+                v += 0.25 * r * r * r * r;
+            }
+            v
+        };
+        let x0 = [3.0, -2.0, 0.5, 4.0];
+        let f0 = quartic(&x0, &mut [0.0; 4]);
+        let plain = LbfgsConfig {
+            max_iterations: 300,
+            gradient_tolerance: 0.0,
+            ..LbfgsConfig::default()
+        };
+        let floored = LbfgsConfig {
+            objective_floor_relative: 1e-8,
+            relative_function_tolerance: 1e-3,
+            ..plain.clone()
+        };
+        let r_plain = minimize(quartic, &x0, &plain);
+        let r_floor = minimize(quartic, &x0, &floored);
+        assert_eq!(r_floor.status, LbfgsStatus::FunctionTolerance);
+        assert!(
+            r_floor.iterations < r_plain.iterations,
+            "{r_floor:?} vs {r_plain:?}"
+        );
+        assert!(r_floor.f < 1e-6 * f0, "f {} vs f0 {f0}", r_floor.f);
     }
 
     #[test]

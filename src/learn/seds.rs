@@ -227,9 +227,13 @@ impl Default for SedsConfig {
         Self {
             lbfgs: LbfgsConfig {
                 max_iterations: 2000,
-                // Relative 1e-9 change per iteration: below that the MSE moves < 1e-6 of
-                // itself over the last 1000 iterations.
-                relative_function_tolerance: 1e-9,
+                // Stop when one iteration lowers the MSE by < 1e-8 of the initial MSE. The
+                // old test (1e-9 of the current MSE) never triggered on a near-exact fit:
+                // on the bench set (5 × 200 points, K = 10) the MSE went 0.30 → 3.7e-4
+                // (200 it.) → 8.1e-6 (800) → 6.3e-6 (1200), i.e. ≈ 1.5e-8·f0 per
+                // iteration after 800, and every run used all 2000 iterations.
+                relative_function_tolerance: 1e-8,
+                objective_floor_relative: 1.0,
                 gradient_tolerance: 1e-9,
                 ..LbfgsConfig::default()
             },
