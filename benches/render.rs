@@ -1,11 +1,15 @@
 //! Omni camera stages on one core: rendering a 640×480 frame of the office (goal ≤ 5 ms)
-//! and segmenting it into the floor image (goal well under 1 ms). Throughput is in frames.
+//! and segmenting it into the floor image (goal well under 1 ms), and the whole perception of
+//! a frame (segmentation + feature pass, goal ≤ 2 ms). Throughput is in frames.
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use omnipilot::omni::{LutParams, OmniLut, OmniRig};
+use omnipilot::perception::features::{
+    FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
+};
 use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter};
 use omnipilot::sim::render::{Illumination, OmniRenderer, RenderParams, SensorNoise};
 use omnipilot::sim::world::World;
@@ -53,6 +57,29 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             seg.process(black_box(&noisy), &seed, &mut out).unwrap();
             black_box(&out.floor_mask);
+        })
+    });
+    g.finish();
+
+    // Segmentation then the whole feature pass on the same frame (no markers: the feature
+    // pass reads the segmenter's floor mask only). PCA projection is not included.
+    let mut fx = FeatureExtractor::new(&rig, &lut, &FeatureParams::default()).unwrap();
+    let mut features = FeatureVector::default();
+    let mut g = c.benchmark_group("perception");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("whole_frame", |b| {
+        b.iter(|| {
+            seg.process(black_box(&noisy), &seed, &mut out).unwrap();
+            fx.process(
+                &FeatureInput {
+                    floor_mask: &out.floor_mask,
+                    markers: None,
+                    turn_flag: 0,
+                },
+                &mut features,
+            )
+            .unwrap();
+            black_box(&features);
         })
     });
     g.finish();

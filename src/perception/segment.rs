@@ -358,6 +358,9 @@ pub fn texture_bin(gradient: u32) -> u8 {
 #[derive(Debug, Clone, Copy)]
 struct Pixel {
     index: u32,
+    /// Row and column of `index` (stored so the hot loops never divide).
+    row: u16,
+    col: u16,
     below_horizon: bool,
 }
 
@@ -384,7 +387,10 @@ pub struct Segmenter {
     logit: Vec<i16>,
     /// Horizontal window sums of `logit`.
     row_sums: Vec<i32>,
-    sigmoid: Vec<u8>,
+    /// P·255 indexed by the window *sum* of log-odds plus `window_sum_limit`: the mean,
+    /// prior and clamp folded in, so the per-pixel division by the window size disappears.
+    sigmoid_of_sum: Vec<u8>,
+    window_sum_limit: i32,
     /// Rows and columns spanned by the pixel set.
     rows: (usize, usize),
     cols: (usize, usize),
@@ -495,6 +501,8 @@ impl Segmenter {
                 }
                 pixels.push(Pixel {
                     index: i as u32,
+                    row: row as u16,
+                    col: col as u16,
                     below_horizon,
                 });
                 (r0, r1, c0, c1) = (r0.min(row), r1.max(row), c0.min(col), c1.max(col));
@@ -510,10 +518,16 @@ impl Segmenter {
         let intensity_of_sum = (0..=765usize)
             .map(|s| (s * INTENSITY_BINS / 766) as u8)
             .collect();
-        let sigmoid = (-SIGMOID_HALF..=SIGMOID_HALF)
-            .map(|l| {
-                let x = l as f32 / LOGIT_ONE;
-                (255.0 / (1.0 + (-x).exp())).round() as u8
+        // Beyond ±limit the mean is past the sigmoid table's clamp whatever the prior, so
+        // clamping the sum there changes nothing.
+        let window = ((2 * params.smoothing_radius_px + 1) * (2 * params.smoothing_radius_px + 1)) as i32;
+        let prior = (params.prior_logit * LOGIT_ONE).round() as i32;
+        let window_sum_limit = (2 * SIGMOID_HALF + prior.abs() + 1) * window;
+        let sigmoid_of_sum = (-window_sum_limit..=window_sum_limit)
+            .map(|acc| {
+                let mean = acc / window + prior;
+                let l = mean.clamp(-SIGMOID_HALF, SIGMOID_HALF) as f32 / LOGIT_ONE;
+                (255.0 / (1.0 + (-l).exp())).round() as u8
             })
             .collect();
         let floor_threshold_u8 = (params.floor_threshold * 255.0).ceil() as u8;
@@ -533,7 +547,8 @@ impl Segmenter {
             intensity_of_sum,
             logit: vec![0; w * h],
             row_sums: vec![0; w * h],
-            sigmoid,
+            sigmoid_of_sum,
+            window_sum_limit,
             rows: (r0, r1),
             cols: (c0, c1),
             floor_threshold_u8,
@@ -683,8 +698,7 @@ impl Segmenter {
                 sums[col] = acc;
             }
         }
-        let window = ((2 * r + 1) * (2 * r + 1)) as i32;
-        let prior = (self.params.prior_logit * LOGIT_ONE).round() as i32;
+        let limit = self.window_sum_limit;
         out.similarity.fill(0);
         out.floor_mask.fill(0);
         for (px, c) in self.pixels.iter().zip(&self.codes) {
@@ -692,13 +706,12 @@ impl Segmenter {
                 continue;
             }
             let i = px.index as usize;
-            let (row, col) = (i / w, i % w);
+            let (row, col) = (px.row as usize, px.col as usize);
             let mut acc = 0i32;
             for rr in row.saturating_sub(r)..=(row + r).min(h - 1) {
                 acc += self.row_sums[rr * w + col];
             }
-            let mean = acc / window + prior;
-            let s = self.sigmoid[(mean.clamp(-SIGMOID_HALF, SIGMOID_HALF) + SIGMOID_HALF) as usize];
+            let s = self.sigmoid_of_sum[(acc.clamp(-limit, limit) + limit) as usize];
             out.similarity[i] = s;
             if s >= self.floor_threshold_u8 {
                 out.floor_mask[i] = 255;

@@ -110,12 +110,18 @@ impl GridGeometry {
     /// Cell of robot-frame point `p`, if inside the grid square.
     pub fn cell_of(&self, p: Vec2) -> Option<usize> {
         let r = self.half_extent_m;
-        let row = ((r - p.x) / self.resolution_m).floor();
-        let col = ((r - p.y) / self.resolution_m).floor();
-        if row < 0.0 || col < 0.0 || row >= self.n as f64 || col >= self.n as f64 {
+        let row = (r - p.x) / self.resolution_m;
+        let col = (r - p.y) / self.resolution_m;
+        // Negative (or NaN) values are outside; on the rest truncation is floor, without
+        // the library call `f64::floor` compiles to on baseline x86-64.
+        if !(row >= 0.0 && col >= 0.0) {
             return None;
         }
-        Some(row as usize * self.n + col as usize)
+        let (row, col) = (row as usize, col as usize);
+        if row >= self.n || col >= self.n {
+            return None;
+        }
+        Some(row * self.n + col)
     }
 }
 

@@ -73,6 +73,9 @@ pub struct ShapeStage {
     hull: Vec<[f64; 2]>,
     kernel: [f64; 2 * SMOOTH_RADIUS + 1],
     kernel_perim: [f64; 2 * PERIM_RADIUS + 1],
+    /// Floor and valid cell counts of the 2 × 2 blocks (multiscale statistics).
+    block_floor: Vec<u16>,
+    block_valid: Vec<u16>,
     pub summary: RegionSummary,
 }
 
@@ -111,6 +114,8 @@ impl ShapeStage {
             hull: Vec::with_capacity(2 * cap + 1),
             kernel,
             kernel_perim,
+            block_floor: vec![0; (n / 2) * (n / 2)],
+            block_valid: vec![0; (n / 2) * (n / 2)],
             summary: RegionSummary::default(),
         }
     }
@@ -129,10 +134,10 @@ impl ShapeStage {
         self.flood_from_robot(geom, grid);
         // Region moments over cell centres.
         let (mut cnt, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for i in 0..self.member.len() {
-            if self.member[i] == 0 {
-                continue;
-            }
+        // The flood queue lists exactly the member cells: no scan of the whole grid.
+        let n = self.n;
+        for &e in &self.queue {
+            let i = (e >> 16) as usize * n + (e & 0xffff) as usize;
             let [x, y] = g.centre_m[i];
             let (x, y) = (x as f64, y as f64);
             cnt += 1.0;
@@ -446,10 +451,9 @@ impl ShapeStage {
         let g = &geom.grid;
         let (c2, s2) = ((2.0 * axis).cos(), (2.0 * axis).sin());
         let (mut count, mut overlap) = (0usize, 0usize);
-        for i in 0..self.member.len() {
-            if self.member[i] == 0 {
-                continue;
-            }
+        let n = self.n;
+        for &e in &self.queue {
+            let i = (e >> 16) as usize * n + (e & 0xffff) as usize;
             count += 1;
             let [x, y] = g.centre_m[i];
             let (dx, dy) = (x as f64 - cx, y as f64 - cy);
@@ -481,8 +485,7 @@ impl ShapeStage {
         let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
         out.set(Feature::EntropyImage, entropy2_bits(frac(floor, valid)));
         out.set(Feature::EntropyFront, entropy2_bits(frac(ffloor, fvalid)));
-        let (s1, e1) = multiscale(geom, grid, 2);
-        let (s2, e2) = multiscale(geom, grid, 4);
+        let ((s1, e1), (s2, e2)) = self.multiscale(geom, grid);
         out.set(Feature::Ms1Std, s1);
         out.set(Feature::Ms1Entropy, e1);
         out.set(Feature::Ms2Std, s2);
@@ -577,50 +580,88 @@ fn inflections(kappa: &[f64]) -> usize {
     count
 }
 
-/// (std, entropy in bits) of the block means of the valid cells, blocks of `b × b` cells;
-/// block values are rounded to the b² + 1 levels a full block can take.
-fn multiscale(geom: &PassGeometry, grid: &[u8], b: usize) -> (f64, f64) {
-    let g = &geom.grid;
-    let n = g.n;
-    let levels = b * b;
-    let mut hist = [0usize; 17];
-    let (mut count, mut sum, mut sum2) = (0usize, 0.0, 0.0);
-    for br in 0..n / b {
-        for bc in 0..n / b {
-            let (mut valid, mut floor) = (0usize, 0usize);
-            for r in br * b..(br + 1) * b {
-                for c in bc * b..(bc + 1) * b {
-                    let i = r * n + c;
-                    if g.valid[i] == 1 {
-                        valid += 1;
-                        floor += grid[i] as usize;
-                    }
-                }
-            }
-            if valid == 0 {
-                continue;
-            }
-            let v = floor as f64 / valid as f64;
-            count += 1;
-            sum += v;
-            sum2 += v * v;
-            hist[(v * levels as f64).round() as usize] += 1;
+/// Running (count, Σv, Σv², histogram) of block means for one block size.
+#[derive(Default)]
+struct BlockStats {
+    count: usize,
+    sum: f64,
+    sum2: f64,
+    hist: [usize; 17],
+}
+
+impl BlockStats {
+    /// Adds a block with `floor` of its `valid` cells floor; blocks without valid cells
+    /// do not count. Block values are rounded to the `levels + 1` values a full block takes.
+    fn add(&mut self, floor: u32, valid: u32, levels: usize) {
+        if valid == 0 {
+            return;
         }
+        let v = floor as f64 / valid as f64;
+        self.count += 1;
+        self.sum += v;
+        self.sum2 += v * v;
+        self.hist[(v * levels as f64).round() as usize] += 1;
     }
-    if count == 0 {
-        return (0.0, 0.0);
+
+    /// (std, entropy in bits).
+    fn finish(&self, levels: usize) -> (f64, f64) {
+        if self.count == 0 {
+            return (0.0, 0.0);
+        }
+        let count = self.count as f64;
+        let mean = self.sum / count;
+        let std = (self.sum2 / count - mean * mean).max(0.0).sqrt();
+        let entropy = self.hist[..=levels]
+            .iter()
+            .filter(|&&h| h > 0)
+            .map(|&h| {
+                let p = h as f64 / count;
+                -p * p.log2()
+            })
+            .sum();
+        (std, entropy)
     }
-    let mean = sum / count as f64;
-    let std = (sum2 / count as f64 - mean * mean).max(0.0).sqrt();
-    let entropy = hist[..=levels]
-        .iter()
-        .filter(|&&h| h > 0)
-        .map(|&h| {
-            let p = h as f64 / count as f64;
-            -p * p.log2()
-        })
-        .sum();
-    (std, entropy)
+}
+
+impl ShapeStage {
+    /// (std, entropy in bits) of the block means of the valid cells for blocks of 2 × 2
+    /// and 4 × 4 cells, in one pass: the 2 × 2 block counts are summed from the grid, the
+    /// 4 × 4 ones from those (a 4-block is the four 2-blocks it covers).
+    fn multiscale(&mut self, geom: &PassGeometry, grid: &[u8]) -> ((f64, f64), (f64, f64)) {
+        let g = &geom.grid;
+        let n = g.n;
+        let n2 = n / 2;
+        let mut s2 = BlockStats::default();
+        for br in 0..n2 {
+            let (a, b) = (2 * br * n, (2 * br + 1) * n);
+            for bc in 0..n2 {
+                let c = 2 * bc;
+                let (mut floor, mut valid) = (0u32, 0u32);
+                for i in [a + c, a + c + 1, b + c, b + c + 1] {
+                    let v = g.valid[i] as u32;
+                    valid += v;
+                    floor += v * grid[i] as u32;
+                }
+                self.block_floor[br * n2 + bc] = floor as u16;
+                self.block_valid[br * n2 + bc] = valid as u16;
+                s2.add(floor, valid, 4);
+            }
+        }
+        let mut s4 = BlockStats::default();
+        for br in 0..n / 4 {
+            let (a, b) = (2 * br * n2, (2 * br + 1) * n2);
+            for bc in 0..n / 4 {
+                let c = 2 * bc;
+                let (mut floor, mut valid) = (0u32, 0u32);
+                for i in [a + c, a + c + 1, b + c, b + c + 1] {
+                    floor += self.block_floor[i] as u32;
+                    valid += self.block_valid[i] as u32;
+                }
+                s4.add(floor, valid, 16);
+            }
+        }
+        (s2.finish(4), s4.finish(16))
+    }
 }
 
 #[cfg(test)]
