@@ -3,27 +3,15 @@
 //! at the pixel `world2cam` predicts, determinism by seed, and the floor textures and
 //! illumination it offers.
 
-use std::path::PathBuf;
+use crate::fixtures::{rig, world};
 
 use omnipilot::geom::{Pose2, Vec2};
 use omnipilot::omni::lut::flags;
-use omnipilot::omni::{LutParams, OmniLut, OmniRig};
+use omnipilot::omni::{LutParams, OmniLut};
 use omnipilot::sim::render::{
     Illumination, JpegRoundTrip, OmniRenderer, RenderParams, SensorNoise,
 };
 use omnipilot::sim::world::{point_segment_distance, Floor, FloorTexture, MarkerPair, Wall, World};
-
-fn rig() -> OmniRig {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
-    OmniRig::load(&dir.join("rig.toml")).expect("shipped rig loads")
-}
-
-fn world(name: &str) -> World {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("worlds")
-        .join(name);
-    World::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"))
-}
 
 /// Height of the obstacle whose edge passes through `q` (the highest if several meet there).
 fn obstacle_height_at(world: &World, q: Vec2) -> Option<f64> {

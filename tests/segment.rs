@@ -2,7 +2,7 @@
 //! collision-free poses in three worlds on their own floors, on a floor texture and a
 //! lighting never used while tuning, and recovery after the floor changes under the robot.
 
-use std::path::PathBuf;
+use crate::fixtures::{rig, world};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -20,18 +20,6 @@ use omnipilot::sim::world::{Floor, FloorTexture, World};
 const FRAME_S: f64 = 1.0 / 15.0;
 /// Driving speed while adapting: the thesis ran at 60–150 mm/s, 0.3 m/s is quicker.
 const SPEED_M_S: f64 = 0.3;
-
-fn rig() -> OmniRig {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
-    OmniRig::load(&dir.join("rig.toml")).expect("shipped rig loads")
-}
-
-fn world(name: &str) -> World {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("worlds")
-        .join(name);
-    World::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"))
-}
 
 /// The sonar's word on the strip ahead: the nearest noise-free echo of the four front
 /// transducers (2–5, ±30°), projected on the robot's x axis.

@@ -10,6 +10,7 @@ pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
 mod config;
 mod features;
+mod fixtures;
 mod learn;
 mod omni;
 mod perceive;

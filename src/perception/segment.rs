@@ -520,7 +520,8 @@ impl Segmenter {
             .collect();
         // Beyond ±limit the mean is past the sigmoid table's clamp whatever the prior, so
         // clamping the sum there changes nothing.
-        let window = ((2 * params.smoothing_radius_px + 1) * (2 * params.smoothing_radius_px + 1)) as i32;
+        let window =
+            ((2 * params.smoothing_radius_px + 1) * (2 * params.smoothing_radius_px + 1)) as i32;
         let prior = (params.prior_logit * LOGIT_ONE).round() as i32;
         let window_sum_limit = (2 * SIGMOID_HALF + prior.abs() + 1) * window;
         let sigmoid_of_sum = (-window_sum_limit..=window_sum_limit)
