@@ -17,7 +17,7 @@
 //!
 //! `new` allocates every buffer; `process` allocates nothing (an integration test counts).
 //!
-//! Absent from the catalog (not implemented here, so not listed): PCA projections and
+//! Outside this catalog, and so not listed in it: PCA projections and
 //! reconstruction (SPEC §4 "PCA", a separate stage); HSV thresholding of the markers (the
 //! segmentation stage delivers the marker masks) and the thesis' marker erosion (replaced by
 //! a minimum cluster size, see `homing`); the thesis' pixel-domain variants of the features
