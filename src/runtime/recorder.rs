@@ -188,12 +188,12 @@ impl Recorder {
     /// Records one robot state (time `t_s` on the run clock): `/odom`, `/tf` and
     /// `/robot/state`.
     pub fn record_state(&mut self, state: &RobotState, t_s: f64) -> anyhow::Result<()> {
-        let (ns, _) = self.time(t_s);
+        let (ns, timestamp) = self.time(t_s);
         let p = &state.odom_from_robot;
-        self.write(self.odom, ns, &pose_in_frame(self.time(t_s).1, "odom", p))?;
+        self.write(self.odom, ns, &pose_in_frame(&timestamp, "odom", p))?;
         let (qz, qw) = yaw_quaternion(p.heading_rad);
         let tf = json!({
-            "timestamp": self.time(t_s).1,
+            "timestamp": timestamp,
             "parent_frame_id": "odom",
             "child_frame_id": "base_link",
             "translation": {"x": p.x_m, "y": p.y_m, "z": 0.0},
@@ -201,7 +201,7 @@ impl Recorder {
         });
         self.write(self.tf, ns, &tf)?;
         let msg = StateMessage {
-            timestamp: self.time(t_s).1,
+            timestamp,
             v_m_s: state.v_m_s,
             w_rad_s: state.w_rad_s,
             sonar_range_m: std::array::from_fn(|i| state.sonar[i].range_m),
@@ -235,7 +235,7 @@ impl Recorder {
     /// Records the simulator's true pose (world frame).
     pub fn record_truth(&mut self, pose: &Pose2, t_s: f64) -> anyhow::Result<()> {
         let (ns, timestamp) = self.time(t_s);
-        self.write(self.truth, ns, &pose_in_frame(timestamp, "world", pose))
+        self.write(self.truth, ns, &pose_in_frame(&timestamp, "world", pose))
     }
 
     /// Closes the current chunk and writes it out when the last flush is older than
@@ -269,7 +269,7 @@ fn yaw_quaternion(yaw_rad: f64) -> (f64, f64) {
     (s, c)
 }
 
-fn pose_in_frame(timestamp: Time, frame_id: &str, p: &Pose2) -> serde_json::Value {
+fn pose_in_frame(timestamp: &Time, frame_id: &str, p: &Pose2) -> serde_json::Value {
     let (qz, qw) = yaw_quaternion(p.heading_rad);
     json!({
         "timestamp": timestamp,
