@@ -9,6 +9,7 @@
 pub mod wander;
 
 use crate::config::{BehaviorConfig, Config};
+use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 
 /// A motion command: translational velocity (m/s, + forward) and rotational velocity
@@ -19,12 +20,13 @@ pub struct Command {
     pub w_rad_s: f64,
 }
 
-/// What perception delivers to the controller for one control tick. Only the frame time
-/// exists so far; the visual feature vector joins it with the perception stage.
+/// What perception delivers to the controller for one control tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Percept {
     /// Capture time of the frame the percept was computed from (s), if any.
     pub frame_stamp_s: Option<f64>,
+    /// That frame's visual features (`perception::pipeline`), if a frame was perceived.
+    pub features: Option<FeatureVector>,
 }
 
 /// One behavior of the behavior set.

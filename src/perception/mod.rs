@@ -2,8 +2,11 @@
 //! the frame into the floor similarity map and the binary floor image (SPEC §3);
 //! `features` computes the visual feature catalog (SPEC §4) from the floor image and the
 //! homing marker masks; `perceive` runs both on one frame (simulated or a PNG) for
-//! `omnipilot perceive`, with an overlay and the world's truth. PCA is not built yet.
+//! `omnipilot perceive`, with an overlay and the world's truth; `pipeline` is the run-time
+//! stage (frame and sonar in, feature vector out, allocation-free) that the control loop and
+//! the lockstep evaluator call. PCA is not built yet.
 
 pub mod features;
 pub mod perceive;
+pub mod pipeline;
 pub mod segment;

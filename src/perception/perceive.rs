@@ -26,6 +26,7 @@ use crate::perception::features::catalog::SECTOR_DMIN;
 use crate::perception::features::{
     Feature, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
+use crate::perception::pipeline::marker_masks_into;
 use crate::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
 use crate::robot::params::SONAR_MOUNTS;
 use crate::sim::sonar::{SonarParams, SonarRing};
@@ -290,28 +291,11 @@ pub fn iou(lut: &OmniLut, mask: &[u8], truth: &[u8]) -> f64 {
     }
 }
 
-/// Red and green marker masks by chromaticity (see the module docs).
+/// Red and green marker masks by chromaticity (see the module docs), freshly allocated.
 pub fn marker_masks(lut: &OmniLut, rgb: &[u8]) -> (Vec<u8>, Vec<u8>) {
     let n = lut.width_px() * lut.height_px();
     let (mut red, mut green) = (vec![0u8; n], vec![0u8; n]);
-    for p in lut.floor_pixels() {
-        let i = p.index as usize;
-        let (r, g, b) = (
-            rgb[3 * i] as f32,
-            rgb[3 * i + 1] as f32,
-            rgb[3 * i + 2] as f32,
-        );
-        let sum = r + g + b;
-        if sum < 90.0 {
-            continue;
-        }
-        let (cr, cg) = (r / sum, g / sum);
-        if cr >= 0.55 && cg <= 0.25 {
-            red[i] = 255;
-        } else if cg >= 0.5 && cr <= 0.3 {
-            green[i] = 255;
-        }
-    }
+    marker_masks_into(lut, rgb, &mut red, &mut green);
     (red, green)
 }
 

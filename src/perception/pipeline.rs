@@ -1,0 +1,172 @@
+//! The run-time perception stage: one camera frame and the robot's sonar in, the feature
+//! vector out — segmentation (SPEC §3), the homing-marker masks and every catalog feature
+//! (SPEC §4). The control loop on the robot and the lockstep evaluator both call
+//! [`Pipeline::process`] once per frame; `new` allocates every buffer and `process`
+//! allocates nothing.
+//!
+//! The floor seed comes from the sonar ([`floor_seed`]): each transducer's freshest echo,
+//! and as the strip known to be free ahead the nearest forward projection of the four front
+//! transducers (±30°), capped at `max_free_ahead_m`.
+
+use crate::camera::Frame;
+use crate::omni::{OmniLut, OmniRig};
+use crate::perception::features::{
+    FeatureError, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
+};
+use crate::perception::segment::{
+    FloorSeed, SegmentError, SegmentParams, Segmentation, Segmenter, SONARS,
+};
+use crate::robot::params::SONAR_MOUNTS;
+use crate::robot::state::RobotState;
+
+/// Marker chromaticity thresholds (the saturated red and green floor discs): red where
+/// r = R/(R+G+B) ≥ 0.55 and g ≤ 0.25, green where g ≥ 0.5 and r ≤ 0.3, both with
+/// R+G+B ≥ 90, over floor-plane pixels only.
+const MARKER_MIN_SUM: u32 = 90;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error("segmentation: {0}")]
+    Segment(#[from] SegmentError),
+    #[error("features: {0}")]
+    Features(#[from] FeatureError),
+    #[error("frame is {got_w}×{got_h}, the calibration is for {want_w}×{want_h}")]
+    FrameSize {
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
+}
+
+/// Segmenter, marker masks and feature extractor with their buffers.
+pub struct Pipeline {
+    lut: OmniLut,
+    segmenter: Segmenter,
+    segmentation: Segmentation,
+    red: Vec<u8>,
+    green: Vec<u8>,
+    extractor: FeatureExtractor,
+    features: FeatureVector,
+}
+
+impl Pipeline {
+    pub fn new(
+        rig: &OmniRig,
+        lut: OmniLut,
+        segment: SegmentParams,
+        features: &FeatureParams,
+    ) -> Result<Self, PipelineError> {
+        let (w, h) = (lut.width_px(), lut.height_px());
+        Ok(Self {
+            segmenter: Segmenter::new(&lut, segment)?,
+            segmentation: Segmentation::new(w, h),
+            red: vec![0; w * h],
+            green: vec![0; w * h],
+            extractor: FeatureExtractor::new(rig, &lut, features)?,
+            features: FeatureVector::default(),
+            lut,
+        })
+    }
+
+    pub fn lut(&self) -> &OmniLut {
+        &self.lut
+    }
+
+    /// The last frame's segmentation (similarity and floor mask).
+    pub fn segmentation(&self) -> &Segmentation {
+        &self.segmentation
+    }
+
+    /// The last frame's red and green marker masks.
+    pub fn marker_masks(&self) -> (&[u8], &[u8]) {
+        (&self.red, &self.green)
+    }
+
+    /// The last frame's features.
+    pub fn features(&self) -> &FeatureVector {
+        &self.features
+    }
+
+    /// Forgets the adapted appearance models (a new episode, another floor).
+    pub fn reset(&mut self) {
+        self.segmenter.reset();
+    }
+
+    /// Perceives one frame; allocates nothing.
+    pub fn process(
+        &mut self,
+        frame: &Frame,
+        seed: &FloorSeed,
+        turn_flag: i8,
+    ) -> Result<&FeatureVector, PipelineError> {
+        let (w, h) = (self.lut.width_px(), self.lut.height_px());
+        if (frame.width_px, frame.height_px) != (w, h) {
+            return Err(PipelineError::FrameSize {
+                got_w: frame.width_px,
+                got_h: frame.height_px,
+                want_w: w,
+                want_h: h,
+            });
+        }
+        self.segmenter
+            .process(&frame.rgb, seed, &mut self.segmentation)?;
+        marker_masks_into(&self.lut, &frame.rgb, &mut self.red, &mut self.green);
+        self.extractor.process(
+            &FeatureInput {
+                floor_mask: &self.segmentation.floor_mask,
+                markers: Some((&self.red, &self.green)),
+                turn_flag,
+            },
+            &mut self.features,
+        )?;
+        Ok(&self.features)
+    }
+}
+
+/// Red and green marker masks by chromaticity (thresholds above) into `red` and `green`
+/// (frame size, 255 = marker colour); pixels off the floor plane are left 0.
+pub fn marker_masks_into(lut: &OmniLut, rgb: &[u8], red: &mut [u8], green: &mut [u8]) {
+    red.fill(0);
+    green.fill(0);
+    for p in lut.floor_pixels() {
+        let i = p.index as usize;
+        let (r, g, b) = (
+            rgb[3 * i] as u32,
+            rgb[3 * i + 1] as u32,
+            rgb[3 * i + 2] as u32,
+        );
+        let sum = r + g + b;
+        if sum < MARKER_MIN_SUM {
+            continue;
+        }
+        // r/sum ≥ 0.55 ⇔ 20 r ≥ 11 sum, and so on: integer tests, no division.
+        if 20 * r >= 11 * sum && 4 * g <= sum {
+            red[i] = 255;
+        } else if 2 * g >= sum && 10 * r <= 3 * sum {
+            green[i] = 255;
+        }
+    }
+}
+
+/// The floor seed from the robot's sonar: every transducer's reading younger than
+/// `max_age_s` (a beam without echo reads the sonar's maximum range; a stale or missing
+/// reading seeds nothing, range 0) and the free strip ahead, the nearest forward projection
+/// x_mount + d·cos(heading) of the front transducers 2–5, capped at `max_free_ahead_m`.
+pub fn floor_seed(state: &RobotState, now_s: f64, max_age_s: f64, max_free_ahead_m: f64) -> FloorSeed {
+    let mut sonar_range_m = [0.0f32; SONARS];
+    let mut free = max_free_ahead_m;
+    for (i, r) in sonar_range_m.iter_mut().enumerate().take(SONAR_MOUNTS.len()) {
+        if let Some(d) = state.sonar_range_m(i, now_s, max_age_s) {
+            *r = d as f32;
+            if (2..6).contains(&i) {
+                let m = SONAR_MOUNTS[i];
+                free = free.min(m.x_m + d * m.heading_rad().cos());
+            }
+        }
+    }
+    FloorSeed {
+        free_ahead_m: free.max(0.0) as f32,
+        sonar_range_m,
+    }
+}
