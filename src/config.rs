@@ -11,7 +11,10 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::act::SafetyParams;
+use crate::decide::coordinate::{CoordinationParams, Mode};
+use crate::decide::learned::BehaviorKind;
 use crate::decide::wander::WanderParams;
+use crate::perception::features::Feature;
 use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
 
 /// A complete, commented behavior set: what `--print-default-config` prints.
@@ -99,10 +102,32 @@ pub struct ControlSection {
     pub seed: u64,
 }
 
-/// The behaviors that exist so far.
+/// The behavior set: the sonar wander alone, or learned visual behaviors with their
+/// coordination.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BehaviorConfig {
     SonarWander(WanderParams),
+    Learned(LearnedSet),
+}
+
+/// One learned behavior of a set (models resolved against the config's folder).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedBehaviorConfig {
+    pub kind: BehaviorKind,
+    /// The behavior's dynamical-system model file (`omnipilot train behavior`).
+    pub model: PathBuf,
+    /// Its speed law (avoid, homing); `None`: drive at `cruise_v_m_s`.
+    pub speed_model: Option<PathBuf>,
+    pub cruise_v_m_s: f64,
+}
+
+/// Learned behaviors (each kind at most once) and how they are coordinated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedSet {
+    pub behaviors: Vec<LearnedBehaviorConfig>,
+    pub coordination: CoordinationParams,
+    /// Features of a frame older than this stop the robot (s).
+    pub max_feature_age_s: f64,
 }
 
 /// A validated behavior set.
@@ -137,7 +162,51 @@ struct RawConfig {
     safety: RawSafety,
     #[serde(default)]
     control: RawControl,
+    #[serde(default)]
+    coordination: RawCoordination,
     behaviors: Vec<RawBehavior>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawCoordination {
+    mode: String,
+    obstacle_feature: String,
+    critical_m: f64,
+    safe_m: f64,
+    homing_far_m: f64,
+    homing_close_m: f64,
+    homing_near_m: f64,
+    max_feature_age_ms: f64,
+}
+
+impl Default for RawCoordination {
+    fn default() -> Self {
+        let d = CoordinationParams::default();
+        Self {
+            mode: "arbitration".into(),
+            obstacle_feature: d.obstacle_feature.name().into(),
+            critical_m: d.critical_m,
+            safe_m: d.safe_m,
+            homing_far_m: d.homing_far_m,
+            homing_close_m: d.homing_close_m,
+            homing_near_m: d.homing_near_m,
+            max_feature_age_ms: 500.0,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLearned {
+    model: String,
+    speed_model: Option<String>,
+    #[serde(default = "default_cruise_v_m_s")]
+    cruise_v_m_s: f64,
+}
+
+fn default_cruise_v_m_s() -> f64 {
+    0.3
 }
 
 #[derive(Debug, Deserialize)]
@@ -223,6 +292,9 @@ impl Default for RawControl {
 #[serde(tag = "kind", rename_all = "snake_case")]
 enum RawBehavior {
     SonarWander(WanderParams),
+    Corridor(RawLearned),
+    Avoid(RawLearned),
+    Homing(RawLearned),
 }
 
 impl Config {
@@ -430,14 +502,10 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
                 return Err(invalid(
                     "behaviors",
                     "[]".into(),
-                    "exactly one behavior (kind = \"sonar_wander\")",
+                    "one sonar_wander, or one to three of corridor, avoid, homing",
                 ))
             }
-            many => return Err(invalid(
-                "behaviors",
-                format!("{} entries", many.len()),
-                "exactly one behavior for now: coordination of several behaviors is not built yet",
-            )),
+            many => BehaviorConfig::Learned(resolve_learned(many, &raw.coordination, &l, &invalid, base_dir)?),
         };
 
     let sim = SimSection {
@@ -458,6 +526,114 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         safety,
         control,
         behavior,
+    })
+}
+
+/// The learned behaviors and the coordination section.
+fn resolve_learned(
+    raw: &[RawBehavior],
+    c: &RawCoordination,
+    l: &Limits,
+    invalid: &dyn Fn(&str, String, &str) -> ConfigError,
+    base_dir: &Path,
+) -> Result<LearnedSet, ConfigError> {
+    let mut behaviors = Vec::new();
+    for (i, b) in raw.iter().enumerate() {
+        let (kind, r) = match b {
+            RawBehavior::SonarWander(_) => {
+                return Err(invalid(
+                    &format!("behaviors[{i}].kind"),
+                    "\"sonar_wander\"".into(),
+                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing",
+                ))
+            }
+            RawBehavior::Corridor(r) => (BehaviorKind::Corridor, r),
+            RawBehavior::Avoid(r) => (BehaviorKind::Avoid, r),
+            RawBehavior::Homing(r) => (BehaviorKind::Homing, r),
+        };
+        if behaviors.iter().any(|b: &LearnedBehaviorConfig| b.kind == kind) {
+            return Err(invalid(
+                &format!("behaviors[{i}].kind"),
+                format!("{:?}", kind.name()),
+                "each of corridor, avoid, homing at most once",
+            ));
+        }
+        if !(r.cruise_v_m_s > 0.0 && r.cruise_v_m_s <= l.max_v_m_s) {
+            return Err(invalid(
+                &format!("behaviors[{i}].cruise_v_m_s"),
+                r.cruise_v_m_s.to_string(),
+                &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
+            ));
+        }
+        behaviors.push(LearnedBehaviorConfig {
+            kind,
+            model: base_dir.join(&r.model),
+            speed_model: r.speed_model.as_ref().map(|m| base_dir.join(m)),
+            cruise_v_m_s: r.cruise_v_m_s,
+        });
+    }
+    let mode = match c.mode.as_str() {
+        "arbitration" => Mode::Arbitration,
+        "fusion" => Mode::Fusion,
+        m => {
+            return Err(invalid(
+                "coordination.mode",
+                format!("{m:?}"),
+                "\"arbitration\" or \"fusion\"",
+            ))
+        }
+    };
+    let obstacle_feature = Feature::from_name(&c.obstacle_feature)
+        .filter(|f| f.info().unit == "m")
+        .ok_or_else(|| {
+            invalid(
+                "coordination.obstacle_feature",
+                format!("{:?}", c.obstacle_feature),
+                "a distance feature of the catalog (unit m), e.g. \"dc_m\" or \"dmin_front_m\"",
+            )
+        })?;
+    let positive = |key: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(invalid(key, v.to_string(), "a positive distance in m"))
+        }
+    };
+    let p = CoordinationParams {
+        mode,
+        obstacle_feature,
+        critical_m: positive("coordination.critical_m", c.critical_m)?,
+        safe_m: positive("coordination.safe_m", c.safe_m)?,
+        homing_far_m: positive("coordination.homing_far_m", c.homing_far_m)?,
+        homing_close_m: positive("coordination.homing_close_m", c.homing_close_m)?,
+        homing_near_m: positive("coordination.homing_near_m", c.homing_near_m)?,
+    };
+    if !(p.critical_m < p.safe_m) {
+        return Err(invalid(
+            "coordination.safe_m",
+            p.safe_m.to_string(),
+            &format!("greater than coordination.critical_m = {}", p.critical_m),
+        ));
+    }
+    if !(p.homing_near_m < p.homing_close_m && p.homing_close_m < p.homing_far_m) {
+        return Err(invalid(
+            "coordination.homing_close_m",
+            p.homing_close_m.to_string(),
+            "homing_near_m < homing_close_m < homing_far_m",
+        ));
+    }
+    let age = c.max_feature_age_ms;
+    if !(age.is_finite() && age > 0.0 && age <= 5000.0) {
+        return Err(invalid(
+            "coordination.max_feature_age_ms",
+            age.to_string(),
+            "a number in (0, 5000]",
+        ));
+    }
+    Ok(LearnedSet {
+        behaviors,
+        coordination: p,
+        max_feature_age_s: age / 1e3,
     })
 }
 

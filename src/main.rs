@@ -148,6 +148,82 @@ enum Cmd {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Evaluate a behavior set in lockstep episodes from random starts, scored against the
+    /// simulator's truth. Writes OUT/summary.json (episodes, success_rate, collisions,
+    /// stuck_episodes, the final errors per task as mean and max, and every episode) and
+    /// OUT/trajectories.svg.
+    ///
+    /// Success: corridor — |offset| < 0.10 m and |heading| < 5° reached without contact;
+    /// avoid/wander — no contact and never < 0.05 m progress for > 20 s; homing/course —
+    /// within 0.15 m and 5° of the goal at the end, no contact. Starts: corridor —
+    /// offset within ±80 % of the free half width, heading ±60°; homing — 2–4 m in front of
+    /// a marker pair, markers in line of sight; course — the world's start ± 0.2 m, ± 15°.
+    Eval {
+        /// The behavior set (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// World (TOML or ARIA .map); use worlds not used for recording or tuning.
+        #[arg(long)]
+        world: PathBuf,
+        /// corridor | avoid | wander | homing | course
+        #[arg(long)]
+        task: String,
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Seconds per episode (default: corridor 60, avoid 120, homing 60, wander 300,
+        /// course 180).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Bypass the safety layer (behavior metrics only; never on a robot).
+        #[arg(long)]
+        no_safety: bool,
+        /// Camera rig (calibration) file.
+        #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+        calib: PathBuf,
+        /// Worker threads (default: the available cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Record demonstrations of a scripted teacher in the simulator, with the simulated omni
+    /// camera and the run-time perception, as a CSV data set.
+    ///
+    /// Teachers (they read the simulator's ground truth): corridor centering from misaligned
+    /// starts; obstacle evasion alternating left/right preference with the stop behavior;
+    /// homing to the nearest marker pair from 2–4 m in front of it; the sonar wander with
+    /// random heading perturbations. One row per control tick: demo id, task, time, true
+    /// pose, the command after the safety layer, the truth variables and every catalog
+    /// feature by name. Deterministic by --seed.
+    Record {
+        /// corridor | avoid | homing | wander
+        #[arg(long)]
+        task: String,
+        /// World file (TOML or ARIA .map).
+        #[arg(long)]
+        world: PathBuf,
+        /// Number of episodes (demonstrations).
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Seed of the starts, lighting, noise and teacher choices.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Seconds per episode (default per task: corridor 30, avoid 90, homing 40, wander 120).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Behavior set whose limits, safety and control rate apply.
+        #[arg(long, default_value = "models/wander.toml")]
+        config: PathBuf,
+        /// Camera rig (calibration) file.
+        #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+        calib: PathBuf,
+        /// CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -177,6 +253,38 @@ enum TrainCmd {
         #[arg(long, default_value_t = 10)]
         k_max: usize,
         /// Seed of EM's k-means++ starts (training is deterministic for a seed).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Model file to write (JSON).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Learn one visual behavior from recorded demonstrations (`omnipilot record` CSVs).
+    ///
+    /// The behavior triplet x = (u, f1, f2) — u the rotational command ω (or curvature κ
+    /// with --command kappa), f1, f2 the behavior's two catalog features (defaults:
+    /// corridor alpha_rad, beta_rad, mirrored; avoid sin_theta_safe,
+    /// cos_theta_min_over_dmin_per_m; homing alpha_g_scaled_rad, beta_g_scaled_rad while the
+    /// markers are seen) — with ẋ by central differences, learned as a stable dynamical
+    /// system with its attractor at the origin (EM + BIC, then SEDS). Writes OUT and, for
+    /// avoid and homing, OUT_speed.json: the speed law v/v_max = clamp(a·s + b, 0, 1) fitted
+    /// on the demonstrated speeds (s = dc_m, rho_g_m).
+    Behavior {
+        /// corridor | avoid | homing
+        #[arg(long)]
+        task: String,
+        /// Demonstration CSVs (comma-separated or repeated).
+        #[arg(long, value_delimiter = ',', required = true)]
+        csv: Vec<PathBuf>,
+        /// omega | kappa
+        #[arg(long, default_value = "omega")]
+        command: String,
+        /// Override the two input features (catalog names), e.g. `alpha_g_rad,beta_g_rad`.
+        #[arg(long, value_delimiter = ',')]
+        inputs: Option<Vec<String>>,
+        /// Largest number of Gaussians tried by BIC.
+        #[arg(long, default_value_t = 6)]
+        k_max: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Model file to write (JSON).
@@ -309,6 +417,54 @@ fn real_main() -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Cmd::Train {
+            what:
+                TrainCmd::Behavior {
+                    task,
+                    csv,
+                    command,
+                    inputs,
+                    k_max,
+                    seed,
+                    out,
+                },
+        } => {
+            use omnipilot::learn::behavior::{train_behavior_files, BehaviorSpec, CommandVariable};
+            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let command = match command.as_str() {
+                "omega" => CommandVariable::Omega,
+                "kappa" => CommandVariable::Curvature,
+                c => anyhow::bail!("--command {c:?}: one of omega, kappa"),
+            };
+            let mut spec = BehaviorSpec::default_for(task, command)?;
+            if let Some(i) = inputs {
+                anyhow::ensure!(i.len() == 2, "--inputs: give exactly two feature names, not {}", i.len());
+                spec.inputs = i;
+            }
+            anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
+            let (r, law) = train_behavior_files(&csv, &spec, k_max, seed, &out)?;
+            println!(
+                "{} behavior: {} points in {} stretches, state ({}, {}, {}), K = {} by BIC",
+                task, r.points, r.trajectories, spec.command.state_name(), spec.inputs[0], spec.inputs[1], r.components
+            );
+            println!(
+                "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
+                r.training_mse, r.training_nmse, r.lbfgs_iterations, r.lbfgs_status, r.total_seconds
+            );
+            println!("model: {}", out.display());
+            if let Some(l) = law {
+                println!(
+                    "speed law: v/v_max = clamp({:.3}·{} + {:.3}, 0, 1) (v_max {:.2} m/s, {} points): {}",
+                    l.slope,
+                    l.input,
+                    l.intercept,
+                    l.v_max_m_s,
+                    l.points,
+                    omnipilot::learn::behavior::speed_law_path(&out).display()
+                );
+            }
+            Ok(())
+        }
         Cmd::Rollout {
             model,
             start,
@@ -381,6 +537,92 @@ fn real_main() -> anyhow::Result<()> {
                 }
                 println!("overlay: {}", out.display());
             }
+            Ok(())
+        }
+        Cmd::Eval {
+            config,
+            world,
+            task,
+            episodes,
+            seed,
+            duration,
+            no_safety,
+            calib,
+            threads,
+            out,
+        } => {
+            use omnipilot::eval::{eval, EvalOptions};
+            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let config = Config::load(&config)?;
+            let threads = threads.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            });
+            let s = eval(
+                &EvalOptions {
+                    config,
+                    world,
+                    rig: calib,
+                    task,
+                    episodes,
+                    seed,
+                    duration_s: duration,
+                    safety: !no_safety,
+                    out: out.clone(),
+                    threads,
+                },
+                |i, n| eprint!("\repisode {i}/{n}"),
+            )?;
+            eprintln!();
+            let mm = |name: &str, m: Option<omnipilot::eval::MeanMax>| {
+                m.map(|m| format!(", {name} mean {:.3} max {:.3}", m.mean, m.max))
+                    .unwrap_or_default()
+            };
+            println!(
+                "{} in {}: {} episodes, success {:.1} %, {} collisions, {} stuck{}{}{}{}{}{}",
+                s.task,
+                s.world,
+                s.episodes,
+                100.0 * s.success_rate,
+                s.collisions,
+                s.stuck_episodes,
+                mm("final_offset_m", s.final_offset_m),
+                mm("final_heading_deg", s.final_heading_deg),
+                mm("final_pos_err_m", s.final_pos_err_m),
+                mm("final_goal_heading_err_deg", s.final_goal_heading_err_deg),
+                mm("final_alpha_g_deg", s.final_alpha_g_deg),
+                mm("final_beta_g_deg", s.final_beta_g_deg),
+            );
+            println!("written: {}/summary.json, {}/trajectories.svg", out.display(), out.display());
+            Ok(())
+        }
+        Cmd::Record {
+            task,
+            world,
+            episodes,
+            seed,
+            duration,
+            config,
+            calib,
+            out,
+        } => {
+            use omnipilot::demo::record::{record, RecordOptions};
+            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let config = Config::load(&config)?;
+            let summary = record(
+                &RecordOptions {
+                    task,
+                    world,
+                    rig: calib,
+                    episodes,
+                    seed,
+                    duration_s: duration,
+                    out_csv: out,
+                    config,
+                },
+                |i, n| eprint!("\rrecording episode {}/{n}", i + 1),
+            )?;
+            eprintln!();
+            println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
         Cmd::CheckConfig { files } => {

@@ -3,12 +3,18 @@
 //! allocates nothing, so the same controller runs in real time on the robot and in lockstep
 //! in the simulator.
 //!
-//! Behaviors available now: the sonar wander (the thesis's teacher behavior, §5.1.3, §7.2).
-//! The learned, vision-based behaviors and their coordination are not built yet.
+//! Behaviors: the sonar wander (the thesis's teacher behavior, §5.1.3, §7.2), or the learned
+//! visual behaviors (`learned`: corridor following, obstacle avoidance, homing) coordinated
+//! by arbitration or command fusion (`coordinate`). Without fresh visual features the learned
+//! set stops the robot.
 
+pub mod coordinate;
+pub mod learned;
 pub mod wander;
 
 use crate::config::{BehaviorConfig, Config};
+use coordinate::{CoordinationParams, Mode};
+use learned::{LearnedBehavior, Proposal};
 use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 
@@ -29,16 +35,31 @@ pub struct Percept {
     pub features: Option<FeatureVector>,
 }
 
-/// One behavior of the behavior set.
+/// The learned behaviors of a set and their coordination.
+#[derive(Debug, Clone)]
+pub struct LearnedController {
+    /// Indexed corridor, avoid, homing.
+    behaviors: [Option<LearnedBehavior>; 3],
+    coordination: CoordinationParams,
+    max_feature_age_s: f64,
+    dt_s: f64,
+    /// The command executed last tick (the state the dynamical systems integrate from).
+    last: Proposal,
+    weights: [f64; 3],
+}
+
+/// What decides: the sonar wander or the learned set.
 #[derive(Debug, Clone)]
 pub enum Behavior {
     Wander(wander::SonarWander),
+    Learned(Box<LearnedController>),
 }
 
 impl Behavior {
     pub fn name(&self) -> &'static str {
         match self {
             Behavior::Wander(_) => "sonar_wander",
+            Behavior::Learned(_) => "learned",
         }
     }
 }
@@ -50,23 +71,100 @@ pub struct Controller {
 }
 
 impl Controller {
-    pub fn new(config: &Config) -> Self {
+    /// Builds the controller; learned models are loaded here and a bad file is refused with
+    /// its reason.
+    pub fn new(config: &Config) -> anyhow::Result<Self> {
         let behavior = match &config.behavior {
             BehaviorConfig::SonarWander(p) => {
                 Behavior::Wander(wander::SonarWander::new(*p, config.control.seed))
             }
+            BehaviorConfig::Learned(set) => {
+                let mut behaviors: [Option<LearnedBehavior>; 3] = [None, None, None];
+                for b in &set.behaviors {
+                    let i = b.kind as usize;
+                    behaviors[i] = Some(LearnedBehavior::load(
+                        b.kind,
+                        &b.model,
+                        b.speed_model.as_deref(),
+                        b.cruise_v_m_s,
+                        config.limits.max_v_m_s,
+                        config.limits.max_rot_deg_s.to_radians(),
+                    )?);
+                }
+                Behavior::Learned(Box::new(LearnedController {
+                    behaviors,
+                    coordination: set.coordination,
+                    max_feature_age_s: set.max_feature_age_s,
+                    dt_s: config.control_period_s(),
+                    last: Proposal::default(),
+                    weights: [0.0; 3],
+                }))
+            }
         };
-        Self { behavior }
+        Ok(Self { behavior })
     }
 
     pub fn behavior_name(&self) -> &'static str {
         self.behavior.name()
     }
 
+    /// The coordination weights of the last tick [corridor, avoid, homing] (0 for the
+    /// wander).
+    pub fn weights(&self) -> [f64; 3] {
+        match &self.behavior {
+            Behavior::Learned(c) => c.weights,
+            Behavior::Wander(_) => [0.0; 3],
+        }
+    }
+
     /// Decides the command for time `t_s` from the percept and the robot state.
-    pub fn step(&mut self, _percept: &Percept, state: &RobotState, t_s: f64) -> Command {
+    pub fn step(&mut self, percept: &Percept, state: &RobotState, t_s: f64) -> Command {
         match &mut self.behavior {
             Behavior::Wander(w) => w.step(state, t_s),
+            Behavior::Learned(c) => c.step(percept, t_s),
+        }
+    }
+}
+
+impl LearnedController {
+    /// Without fresh features the robot stops (and the integrated state restarts from rest).
+    fn step(&mut self, percept: &Percept, t_s: f64) -> Command {
+        let fresh = percept
+            .frame_stamp_s
+            .is_some_and(|s| t_s - s <= self.max_feature_age_s);
+        let Some(f) = percept.features.as_ref().filter(|_| fresh) else {
+            self.last = Proposal::default();
+            self.weights = [0.0; 3];
+            return Command::default();
+        };
+        let present = [0, 1, 2].map(|i| self.behaviors[i].as_ref().is_some_and(|b| b.applicable(f)));
+        self.weights = coordinate::weights(&self.coordination, f, present);
+        let mut out = Proposal::default();
+        let mut best = (0usize, f64::NEG_INFINITY);
+        let mut proposals = [Proposal::default(); 3];
+        for i in 0..3 {
+            if self.weights[i] > 0.0 {
+                if let Some(b) = self.behaviors[i].as_mut() {
+                    proposals[i] = b.propose(f, self.last, self.dt_s);
+                    if self.weights[i] > best.1 {
+                        best = (i, self.weights[i]);
+                    }
+                }
+            }
+        }
+        match self.coordination.mode {
+            Mode::Arbitration => out = proposals[best.0],
+            Mode::Fusion => {
+                for i in 0..3 {
+                    out.v_m_s += self.weights[i] * proposals[i].v_m_s;
+                    out.w_rad_s += self.weights[i] * proposals[i].w_rad_s;
+                }
+            }
+        }
+        self.last = out;
+        Command {
+            v_m_s: out.v_m_s,
+            w_rad_s: out.w_rad_s,
         }
     }
 }

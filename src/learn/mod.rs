@@ -2,8 +2,9 @@
 //! number of components chosen by BIC (`gmm`), Gaussian mixture regression (`gmr`), stable
 //! dynamical systems ẋ = Σ h_k(x) A_k x by SEDS (`seds`, with its L-BFGS in `lbfgs`), error
 //! metrics and trajectory-wise cross-validation (`metrics`), demonstration CSV files
-//! (`dataset`), versioned JSON model files (`model`), and the `train`/`rollout` entry points
-//! the CLI calls (`train`).
+//! (`dataset`), versioned JSON model files (`model`), the `train`/`rollout` entry points
+//! the CLI calls (`train`), and the behavior triplets learned from recorded demonstrations
+//! (`behavior`).
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
 // several parallel arrays with one loop variable, which iterator chains would obscure.
@@ -11,6 +12,7 @@
 
 mod linalg;
 
+pub mod behavior;
 pub mod dataset;
 pub mod gmm;
 pub mod gmr;

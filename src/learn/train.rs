@@ -64,8 +64,20 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
     a
 }
 
-/// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS).
+/// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS) with the
+/// attractor at the mean of the trajectories' last states.
 pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
+    train_ds_at(data, attractor_of(data), k_max, seed)
+}
+
+/// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
+/// coordinates).
+pub fn train_ds_at(
+    data: &Dataset,
+    attractor: Vec<f64>,
+    k_max: usize,
+    seed: u64,
+) -> Result<(ModelFile, TrainReport)> {
     let started = Instant::now();
     let d = data.state_names.len();
     if data.velocity_names.len() != d {
@@ -85,7 +97,11 @@ pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, T
     if !(mean_var > 0.0) {
         bail!("the velocity columns are constant, there is no motion to learn");
     }
-    let attractor = attractor_of(data);
+    anyhow::ensure!(
+        attractor.len() == d,
+        "the attractor has {} coordinates, the state {d}",
+        attractor.len()
+    );
     let states: Vec<f64> = data
         .states
         .chunks_exact(d)

@@ -176,7 +176,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     };
     let control_thread = {
         let (clock, stop) = (clock.clone(), stop.clone());
-        let controller = Controller::new(config);
+        let controller = Controller::new(config)?;
         let period = config.control_period_s();
         std::thread::Builder::new()
             .name("control".into())

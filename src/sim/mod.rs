@@ -1,7 +1,8 @@
 //! The simulator: worlds (TOML and ARIA `.map`), Pioneer 3-DX kinematics with acceleration
 //! limits, the 16-sonar ring, footprint collisions, the omnidirectional camera renderer, the
-//! ARCOS robot emulator (server side) and the lockstep episode harness. Everything is
-//! deterministic by seed.
+//! ARCOS robot emulator (server side), the lockstep episode harness and the ground truth
+//! (`truth`) the scripted teachers and the evaluator read. Everything is deterministic by
+//! seed.
 
 pub mod body;
 mod edge_grid;
@@ -12,4 +13,5 @@ pub mod render;
 pub mod robot;
 pub mod serve;
 pub mod sonar;
+pub mod truth;
 pub mod world;

@@ -1,0 +1,233 @@
+//! Recording demonstrations: lockstep episodes of a scripted teacher with the simulated
+//! camera and the run-time perception, one CSV row per control tick.
+//!
+//! Columns: `demo` (episode id), `task`, `t_s`, the true pose (`x_m`, `y_m`,
+//! `heading_rad`), the command sent after the safety layer (`v_m_s`, `w_rad_s`), the truth
+//! variables (`truth_offset_m`, `truth_heading_rad` in corridors; `truth_rho_g_m`,
+//! `truth_alpha_g_rad`, `truth_beta_g_rad` near a marker pair; empty where undefined),
+//! then every catalog feature by name. Rows where the frame could not be perceived are
+//! skipped. The file is flushed after every episode, so an interrupted recording keeps
+//! every finished episode.
+//!
+//! Each episode renders with its own illumination (gain 0.85–1.15, colour temperature
+//! ±0.3) and sensor noise σ = 2 grey levels, so the data covers some lighting variation.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Context;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::camera::sim::SimCameraOptions;
+use crate::config::Config;
+use crate::decide::wander::SonarWander;
+use crate::decide::Command;
+use crate::demo::starts::sample_start;
+use crate::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
+use crate::demo::Task;
+use crate::geom::Pose2;
+use crate::omni::OmniRig;
+use crate::perception::features::{catalog, FeatureParams};
+use crate::perception::segment::SegmentParams;
+use crate::runtime::body_limits;
+use crate::sim::lockstep::{Lockstep, Policy};
+use crate::sim::render::Illumination;
+use crate::sim::truth::{corridor_truth, homing_truth};
+use crate::sim::world::World;
+
+/// What to record.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    pub task: Task,
+    pub world: PathBuf,
+    pub rig: PathBuf,
+    pub episodes: usize,
+    pub seed: u64,
+    /// Per episode; `None`: the task's recording default (corridor 30 s, avoid 90 s,
+    /// homing 40 s, wander 120 s).
+    pub duration_s: Option<f64>,
+    pub out_csv: PathBuf,
+    /// Limits, safety and control rate come from this behavior set.
+    pub config: Config,
+}
+
+/// What a recording produced.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecordSummary {
+    pub task: String,
+    pub world: String,
+    pub episodes: usize,
+    pub rows: usize,
+    pub unperceived_ticks: usize,
+    pub collisions: u32,
+    pub csv: String,
+}
+
+fn record_duration_s(task: Task) -> f64 {
+    match task {
+        Task::Corridor => 30.0,
+        Task::Avoid => 90.0,
+        Task::Homing => 40.0,
+        Task::Wander => 120.0,
+        Task::Course => 180.0,
+    }
+}
+
+/// A teacher for `task`, as a boxed policy.
+pub fn teacher_for(
+    task: Task,
+    world: &Arc<World>,
+    start: &Pose2,
+    dt_s: f64,
+    episode: usize,
+    config: &Config,
+) -> anyhow::Result<Box<dyn Policy>> {
+    Ok(match task {
+        Task::Corridor => Box::new(CorridorTeacher::new(world.clone(), dt_s)),
+        Task::Avoid => Box::new(AvoidTeacher::new(world.clone(), dt_s, episode % 2 == 0)),
+        Task::Homing => {
+            let pair = HomingTeacher::nearest_pair(world, start)
+                .with_context(|| format!("world {} has no homing markers", world.name()))?;
+            Box::new(HomingTeacher::new(pair, dt_s))
+        }
+        Task::Wander => {
+            let mut p = match &config.behavior {
+                crate::config::BehaviorConfig::SonarWander(p) => *p,
+                _ => Default::default(),
+            };
+            if p.perturb_mean_interval_s == 0.0 {
+                p.perturb_mean_interval_s = 15.0;
+            }
+            let mut w = SonarWander::new(p, config.control.seed.wrapping_add(episode as u64));
+            Box::new(move |s: &crate::robot::state::RobotState, t: f64| -> Command { w.step(s, t) })
+        }
+        Task::Course => anyhow::bail!("there is no scripted teacher for the course (it is an evaluation task)"),
+    })
+}
+
+/// Camera options of episode `episode` (see the module docs).
+pub fn episode_camera(rng: &mut impl Rng) -> SimCameraOptions {
+    SimCameraOptions {
+        illumination: Illumination {
+            gain: rng.random_range(0.85..1.15),
+            colour_temperature: rng.random_range(-0.3..0.3),
+            ..Illumination::default()
+        },
+        noise_sigma: Some(2.0),
+        seed: rng.random(),
+        ..SimCameraOptions::default()
+    }
+}
+
+/// Records `opts.episodes` demonstrations into the CSV.
+pub fn record(opts: &RecordOptions, mut progress: impl FnMut(usize, usize)) -> anyhow::Result<RecordSummary> {
+    let world = Arc::new(World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?);
+    let rig = OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+    let dt_s = opts.config.control_period_s();
+    let duration_s = opts.duration_s.unwrap_or_else(|| record_duration_s(opts.task));
+    if let Some(dir) = opts.out_csv.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    let file = std::fs::File::create(&opts.out_csv)
+        .with_context(|| format!("creating {}", opts.out_csv.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    write_header(&mut out)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut summary = RecordSummary {
+        task: opts.task.to_string(),
+        world: world.name().to_string(),
+        episodes: opts.episodes,
+        rows: 0,
+        unperceived_ticks: 0,
+        collisions: 0,
+        csv: opts.out_csv.display().to_string(),
+    };
+    for episode in 0..opts.episodes {
+        progress(episode, opts.episodes);
+        let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
+        let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
+        let mut ls = Lockstep::new(
+            world.clone(),
+            start,
+            body_limits(&opts.config.limits),
+            teacher,
+            Some(opts.config.safety),
+            dt_s,
+            rng.random(),
+        )
+        .with_camera(&rig, episode_camera(&mut rng), SegmentParams::default(), &FeatureParams::default())?;
+        let ticks = (duration_s / dt_s).round() as usize;
+        for _ in 0..ticks {
+            // The features and the command of a tick belong to the pose before it moves.
+            let (pose, t_s) = (ls.robot().pose(), ls.time_s());
+            let tick = ls.tick();
+            match ls.percept().features {
+                Some(f) => {
+                    write_row(&mut out, &world, episode, opts.task, t_s, &pose, &tick.sent, &f.0)?;
+                    summary.rows += 1;
+                }
+                None => summary.unperceived_ticks += 1,
+            }
+        }
+        summary.collisions += ls.robot().collisions();
+        out.flush()?;
+    }
+    out.flush()?;
+    Ok(summary)
+}
+
+fn write_header(out: &mut impl Write) -> std::io::Result<()> {
+    write!(
+        out,
+        "demo,task,t_s,x_m,y_m,heading_rad,v_m_s,w_rad_s,truth_offset_m,truth_heading_rad,truth_rho_g_m,truth_alpha_g_rad,truth_beta_g_rad"
+    )?;
+    for f in catalog() {
+        write!(out, ",{}", f.name)?;
+    }
+    writeln!(out)
+}
+
+/// Writes one tick's row.
+#[allow(clippy::too_many_arguments)]
+fn write_row(
+    out: &mut impl Write,
+    world: &World,
+    demo: usize,
+    task: Task,
+    t_s: f64,
+    pose: &Pose2,
+    sent: &Command,
+    features: &[f64],
+) -> std::io::Result<()> {
+    let p = *pose;
+    write!(
+        out,
+        "{demo},{task},{t_s:.3},{:.4},{:.4},{:.5},{:.4},{:.5}",
+        p.x_m, p.y_m, p.heading_rad, sent.v_m_s, sent.w_rad_s
+    )?;
+    match corridor_truth(world, &p, 4.0) {
+        Some(c) => write!(out, ",{:.4},{:.5}", c.offset_left_m, c.heading_rad)?,
+        None => write!(out, ",,")?,
+    }
+    let pair = world.markers().iter().min_by(|a, b| {
+        homing_truth(a, &p).rho_m.total_cmp(&homing_truth(b, &p).rho_m)
+    });
+    match pair {
+        Some(m) => {
+            let h = homing_truth(m, &p);
+            write!(out, ",{:.4},{:.5},{:.5}", h.rho_m, h.alpha_g_rad, h.beta_g_rad)?
+        }
+        None => write!(out, ",,,")?,
+    }
+    for v in features {
+        write!(out, ",{v:.6}")?;
+    }
+    writeln!(out)
+}
+
+/// The default calibration of the simulated rig, relative to the crate root.
+pub fn default_rig_path(root: &Path) -> PathBuf {
+    root.join("calib/sim_omni_640x480/rig.toml")
+}

@@ -1,0 +1,221 @@
+//! Scripted teachers: closed-loop controllers on the simulator's ground truth that produce
+//! the demonstrations the behaviors learn from (SPEC §5: "scripted teachers in simulation
+//! stand in for the human").
+//!
+//! Every teacher passes its rotational command through a first-order lag
+//! ω ← ω + (dt/τ)(ω_target − ω), as a human on a joystick does, so that the demonstrated
+//! (ω, x₁, x₂) trajectories are smooth and ω̇ is a function of the state (the dynamical
+//! systems of SPEC §6 learn exactly that).
+//! - Corridor: ω_target = −k_y·offset − k_θ·sin(heading), constant cruise speed.
+//! - Avoid: steer toward the true θsafe (the lane of the catalog's definition, ties to the
+//!   previous turn), ω_target = k·θsafe; v/vmax = clamp((dc − d_stop)/(d_slow − d_stop), 0, 1)
+//!   with dc the true critical-zone distance (the stop model); no free lane: turn on the
+//!   spot toward the previous turn side.
+//! - Homing: the polar pose controller (Astolfi): ω_target = k_α·αg + k_β·βg,
+//!   v = min(v_max, k_ρ·ρg), stop inside `stop_radius_m`.
+
+use std::sync::Arc;
+
+use crate::decide::Command;
+use crate::geom::Pose2;
+use crate::sim::lockstep::{Policy, PolicyInput};
+use crate::sim::truth::{corridor_truth, homing_truth, min_range_m, safe_heading_truth};
+use crate::sim::world::{MarkerPair, World};
+
+/// The joystick lag shared by every teacher.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lag {
+    /// Time constant τ (s).
+    pub tau_s: f64,
+    /// Control period dt (s).
+    pub dt_s: f64,
+    w_rad_s: f64,
+}
+
+impl Lag {
+    pub fn new(tau_s: f64, dt_s: f64) -> Self {
+        Self {
+            tau_s,
+            dt_s,
+            w_rad_s: 0.0,
+        }
+    }
+    fn step(&mut self, target_rad_s: f64) -> f64 {
+        self.w_rad_s += (self.dt_s / self.tau_s).min(1.0) * (target_rad_s - self.w_rad_s);
+        self.w_rad_s
+    }
+}
+
+fn clamp_abs(x: f64, max: f64) -> f64 {
+    x.clamp(-max, max)
+}
+
+/// Corridor centering.
+#[derive(Debug, Clone)]
+pub struct CorridorTeacher {
+    pub world: Arc<World>,
+    pub cruise_v_m_s: f64,
+    pub max_w_rad_s: f64,
+    /// rad/s per metre of offset.
+    pub k_offset: f64,
+    /// rad/s per unit sin(heading).
+    pub k_heading: f64,
+    pub lag: Lag,
+}
+
+impl CorridorTeacher {
+    pub fn new(world: Arc<World>, dt_s: f64) -> Self {
+        Self {
+            world,
+            cruise_v_m_s: 0.3,
+            max_w_rad_s: 40f64.to_radians(),
+            // ÿ + k_θ ẏ + v k_y y = 0 critically damped at v = 0.3: k_θ² = 4 v k_y.
+            k_offset: 0.8,
+            k_heading: 1.0,
+            lag: Lag::new(0.4, dt_s),
+        }
+    }
+}
+
+impl Policy for CorridorTeacher {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        let target = match corridor_truth(&self.world, &input.true_pose, 5.0) {
+            Some(c) => clamp_abs(
+                -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
+                self.max_w_rad_s,
+            ),
+            None => 0.0,
+        };
+        Command {
+            v_m_s: self.cruise_v_m_s,
+            w_rad_s: self.lag.step(target),
+        }
+    }
+}
+
+/// Obstacle evasion with the stop behavior.
+#[derive(Debug, Clone)]
+pub struct AvoidTeacher {
+    pub world: Arc<World>,
+    pub max_v_m_s: f64,
+    pub max_w_rad_s: f64,
+    /// rad/s per rad of θsafe.
+    pub k_safe: f64,
+    /// The lane θsafe keeps free (the catalog's defaults).
+    pub lane_half_width_m: f64,
+    pub lane_length_m: f64,
+    /// Stop model: v = 0 at dc ≤ d_stop, v_max at dc ≥ d_slow.
+    pub d_stop_m: f64,
+    pub d_slow_m: f64,
+    /// +1 last turned left, −1 right.
+    turn_sign: f64,
+    pub lag: Lag,
+}
+
+impl AvoidTeacher {
+    pub fn new(world: Arc<World>, dt_s: f64, first_turn_left: bool) -> Self {
+        Self {
+            world,
+            max_v_m_s: 0.3,
+            max_w_rad_s: 40f64.to_radians(),
+            k_safe: 1.5,
+            lane_half_width_m: 0.3,
+            lane_length_m: 1.0,
+            d_stop_m: 0.45,
+            d_slow_m: 1.2,
+            turn_sign: if first_turn_left { 1.0 } else { -1.0 },
+            lag: Lag::new(0.4, dt_s),
+        }
+    }
+}
+
+impl Policy for AvoidTeacher {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        let pose = input.true_pose;
+        let (dc, _) = min_range_m(&self.world, &pose, -30f64.to_radians(), 30f64.to_radians(), 5.0);
+        let safe = safe_heading_truth(
+            &self.world,
+            &pose,
+            self.lane_half_width_m,
+            self.lane_length_m,
+            self.turn_sign,
+        );
+        let (target, v) = match safe {
+            Some(b) => {
+                if b.abs() > 1e-9 {
+                    self.turn_sign = b.signum();
+                }
+                let frac = ((dc - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
+                (clamp_abs(self.k_safe * b, self.max_w_rad_s), self.max_v_m_s * frac)
+            }
+            None => (self.turn_sign * self.max_w_rad_s, 0.0),
+        };
+        Command {
+            v_m_s: v,
+            w_rad_s: self.lag.step(target),
+        }
+    }
+}
+
+/// Homing to a marker pair's goal pose.
+#[derive(Debug, Clone)]
+pub struct HomingTeacher {
+    pub pair: MarkerPair,
+    pub max_v_m_s: f64,
+    pub max_w_rad_s: f64,
+    pub k_rho: f64,
+    pub k_alpha: f64,
+    pub k_beta: f64,
+    pub stop_radius_m: f64,
+    pub lag: Lag,
+}
+
+impl HomingTeacher {
+    pub fn new(pair: MarkerPair, dt_s: f64) -> Self {
+        // Astolfi's conditions k_ρ > 0, k_β < 0 (here the sign is folded into βg's
+        // convention), k_α > k_ρ + 5/3|k_β| + 2/π k_ρ for convergence from |α| < π/2.
+        Self {
+            pair,
+            max_v_m_s: 0.3,
+            max_w_rad_s: 40f64.to_radians(),
+            k_rho: 0.3,
+            k_alpha: 1.2,
+            k_beta: 0.3,
+            stop_radius_m: 0.02,
+            lag: Lag::new(0.3, dt_s),
+        }
+    }
+
+    /// The pair nearest to `pose` in `world`.
+    pub fn nearest_pair(world: &World, pose: &Pose2) -> Option<MarkerPair> {
+        world
+            .markers()
+            .iter()
+            .min_by(|a, b| {
+                let da = homing_truth(a, pose).rho_m;
+                let db = homing_truth(b, pose).rho_m;
+                da.total_cmp(&db)
+            })
+            .cloned()
+    }
+}
+
+impl Policy for HomingTeacher {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        let h = homing_truth(&self.pair, &input.true_pose);
+        if h.rho_m < self.stop_radius_m {
+            return Command {
+                v_m_s: 0.0,
+                w_rad_s: self.lag.step(0.0),
+            };
+        }
+        let target = clamp_abs(
+            self.k_alpha * h.alpha_g_rad + self.k_beta * h.beta_g_rad,
+            self.max_w_rad_s,
+        );
+        Command {
+            v_m_s: (self.k_rho * h.rho_m * h.alpha_g_rad.cos().max(0.0)).min(self.max_v_m_s),
+            w_rad_s: self.lag.step(target),
+        }
+    }
+}

@@ -1,0 +1,329 @@
+//! `omnipilot eval`: lockstep episodes of a behavior set from random starts, scored against
+//! the simulator's ground truth (the must-show figures of the learning issue).
+//!
+//! Every episode renders the omni camera at the true pose each control period and runs the
+//! same perception `Pipeline` and `Controller::step` as the robot (optionally without the
+//! safety layer, to measure a behavior on its own). Episodes run in parallel on the
+//! available cores, each deterministic by its own seed derived from `--seed`, so the
+//! summary does not depend on the thread count.
+//!
+//! Success per task:
+//! - corridor: |offset| < 0.10 m and |heading| < 5° (truth, relative to the corridor axis)
+//!   reached before the end and before any contact; the episode ends there.
+//! - avoid / wander: no contact, and never stuck (< 0.05 m progress) for more than 20 s.
+//! - homing and course: at the end, within 0.15 m and 5° of the goal pose of the nearest
+//!   marker pair (course: the world's goal pose), no contact.
+//!
+//! Starts come from `demo::starts` (the same samplers as the demonstrations, on other
+//! worlds). Outputs: `OUT/summary.json` (see [`EvalSummary`]) and `OUT/trajectories.svg`.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::decide::Controller;
+use crate::demo::record::episode_camera;
+use crate::demo::starts::sample_start;
+use crate::demo::Task;
+use crate::geom::{wrap_angle, Pose2, Vec2};
+use crate::omni::OmniRig;
+use crate::perception::features::FeatureParams;
+use crate::perception::segment::SegmentParams;
+use crate::runtime::body_limits;
+use crate::runtime::run::world_plot;
+use crate::sim::lockstep::Lockstep;
+use crate::sim::truth::{corridor_truth, homing_truth, marker_goal};
+use crate::sim::world::World;
+
+/// Corridor success thresholds.
+pub const CORRIDOR_OFFSET_M: f64 = 0.10;
+pub const CORRIDOR_HEADING_DEG: f64 = 5.0;
+/// Homing / course success thresholds.
+pub const GOAL_POSITION_M: f64 = 0.15;
+pub const GOAL_HEADING_DEG: f64 = 5.0;
+/// Stuck: less than this progress …
+pub const STUCK_PROGRESS_M: f64 = 0.05;
+/// … for longer than this.
+pub const STUCK_TIME_S: f64 = 20.0;
+
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub config: Config,
+    pub world: PathBuf,
+    pub rig: PathBuf,
+    pub task: Task,
+    pub episodes: usize,
+    pub seed: u64,
+    pub duration_s: Option<f64>,
+    pub safety: bool,
+    pub out: PathBuf,
+    /// Worker threads (≥ 1).
+    pub threads: usize,
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeResult {
+    pub episode: usize,
+    pub start: [f64; 3],
+    pub end: [f64; 3],
+    pub success: bool,
+    pub collisions: u32,
+    pub stuck: bool,
+    pub longest_stall_s: f64,
+    pub duration_s: f64,
+    pub distance_m: f64,
+    /// Corridor: at the end.
+    pub final_offset_m: Option<f64>,
+    pub final_heading_deg: Option<f64>,
+    /// Homing / course: at the end.
+    pub final_pos_err_m: Option<f64>,
+    pub final_goal_heading_err_deg: Option<f64>,
+    pub final_alpha_g_deg: Option<f64>,
+    pub final_beta_g_deg: Option<f64>,
+    #[serde(skip)]
+    pub path: Vec<Vec2>,
+}
+
+/// Mean and max of |x| over the episodes that have it.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct MeanMax {
+    pub mean: f64,
+    pub max: f64,
+}
+
+fn mean_max(values: impl Iterator<Item = f64>) -> Option<MeanMax> {
+    let v: Vec<f64> = values.map(f64::abs).collect();
+    (!v.is_empty()).then(|| MeanMax {
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+        max: v.iter().cloned().fold(0.0, f64::max),
+    })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalSummary {
+    pub task: String,
+    pub world: String,
+    pub config: String,
+    pub safety: bool,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub collisions: u32,
+    pub stuck_episodes: usize,
+    pub simulated_s: f64,
+    pub final_offset_m: Option<MeanMax>,
+    pub final_heading_deg: Option<MeanMax>,
+    pub final_pos_err_m: Option<MeanMax>,
+    pub final_goal_heading_err_deg: Option<MeanMax>,
+    pub final_alpha_g_deg: Option<MeanMax>,
+    pub final_beta_g_deg: Option<MeanMax>,
+    pub results: Vec<EpisodeResult>,
+}
+
+/// Runs the evaluation and writes the outputs.
+pub fn eval(opts: &EvalOptions, progress: impl Fn(usize, usize) + Sync) -> anyhow::Result<EvalSummary> {
+    let world = Arc::new(World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?);
+    let rig = OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+    // Fail on a bad model before spawning anything.
+    Controller::new(&opts.config)?;
+    let duration_s = opts.duration_s.unwrap_or_else(|| opts.task.default_duration_s());
+    anyhow::ensure!(duration_s > 0.0, "--duration must be positive");
+    // Starts and seeds first, in order, so results do not depend on the threads.
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut plans = Vec::new();
+    for _ in 0..opts.episodes {
+        let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
+        plans.push((start, rng.random::<u64>()));
+    }
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let mut results: Vec<anyhow::Result<EpisodeResult>> = Vec::new();
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..opts.threads.max(1))
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= plans.len() {
+                            break;
+                        }
+                        let (start, seed) = plans[i];
+                        mine.push((i, run_episode(opts, &world, &rig, i, start, seed, duration_s)));
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
+                    }
+                    mine
+                })
+            })
+            .collect();
+        let mut all: Vec<(usize, anyhow::Result<EpisodeResult>)> =
+            workers.into_iter().flat_map(|w| w.join().expect("eval worker panicked")).collect();
+        all.sort_by_key(|(i, _)| *i);
+        results = all.into_iter().map(|(_, r)| r).collect();
+    });
+    let results: Vec<EpisodeResult> = results.into_iter().collect::<anyhow::Result<_>>()?;
+    let n = results.len().max(1) as f64;
+    let summary = EvalSummary {
+        task: opts.task.to_string(),
+        world: world.name().to_string(),
+        config: opts.config.source.clone(),
+        safety: opts.safety,
+        episodes: results.len(),
+        success_rate: results.iter().filter(|r| r.success).count() as f64 / n,
+        collisions: results.iter().map(|r| r.collisions).sum(),
+        stuck_episodes: results.iter().filter(|r| r.stuck).count(),
+        simulated_s: results.iter().map(|r| r.duration_s).sum(),
+        final_offset_m: mean_max(results.iter().filter_map(|r| r.final_offset_m)),
+        final_heading_deg: mean_max(results.iter().filter_map(|r| r.final_heading_deg)),
+        final_pos_err_m: mean_max(results.iter().filter_map(|r| r.final_pos_err_m)),
+        final_goal_heading_err_deg: mean_max(results.iter().filter_map(|r| r.final_goal_heading_err_deg)),
+        final_alpha_g_deg: mean_max(results.iter().filter_map(|r| r.final_alpha_g_deg)),
+        final_beta_g_deg: mean_max(results.iter().filter_map(|r| r.final_beta_g_deg)),
+        results,
+    };
+    write_outputs(&summary, &world, &opts.out)?;
+    Ok(summary)
+}
+
+fn run_episode(
+    opts: &EvalOptions,
+    world: &Arc<World>,
+    rig: &OmniRig,
+    episode: usize,
+    start: Pose2,
+    seed: u64,
+    duration_s: f64,
+) -> anyhow::Result<EpisodeResult> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let controller = Controller::new(&opts.config)?;
+    let dt_s = opts.config.control_period_s();
+    let mut ls = Lockstep::new(
+        world.clone(),
+        start,
+        body_limits(&opts.config.limits),
+        controller,
+        opts.safety.then_some(opts.config.safety),
+        dt_s,
+        rng.random(),
+    )
+    .with_camera(rig, episode_camera(&mut rng), SegmentParams::default(), &FeatureParams::default())?;
+    let goal = match opts.task {
+        Task::Homing => crate::demo::teacher::HomingTeacher::nearest_pair(world, &start).map(|p| marker_goal(&p)),
+        Task::Course => world.goals().first().map(|g| g.pose),
+        _ => None,
+    };
+    let pair = (opts.task == Task::Homing)
+        .then(|| crate::demo::teacher::HomingTeacher::nearest_pair(world, &start))
+        .flatten();
+    let ticks = (duration_s / dt_s).round() as usize;
+    let mut path = vec![start.position()];
+    let mut distance_m = 0.0;
+    let (mut anchor, mut anchor_t) = (start.position(), 0.0);
+    let mut longest_stall_s: f64 = 0.0;
+    let mut success = false;
+    let mut t_end = 0.0;
+    for k in 0..ticks {
+        let before = ls.robot().pose();
+        let tick = ls.tick();
+        t_end = tick.t_s;
+        let p = tick.pose.position();
+        distance_m += (p - before.position()).norm();
+        if k % 5 == 4 {
+            path.push(p);
+        }
+        if (p - anchor).norm() > STUCK_PROGRESS_M {
+            anchor = p;
+            anchor_t = tick.t_s;
+        }
+        longest_stall_s = longest_stall_s.max(tick.t_s - anchor_t);
+        if opts.task == Task::Corridor && ls.robot().collisions() == 0 {
+            if let Some(c) = corridor_truth(world, &tick.pose, 4.0) {
+                if c.offset_left_m.abs() < CORRIDOR_OFFSET_M && c.heading_rad.to_degrees().abs() < CORRIDOR_HEADING_DEG {
+                    success = true;
+                    break;
+                }
+            }
+        }
+    }
+    path.push(ls.robot().pose().position());
+    let end = ls.robot().pose();
+    let collisions = ls.robot().collisions();
+    let stuck = longest_stall_s > STUCK_TIME_S;
+    let mut r = EpisodeResult {
+        episode,
+        start: [start.x_m, start.y_m, start.heading_rad.to_degrees()],
+        end: [end.x_m, end.y_m, end.heading_rad.to_degrees()],
+        success,
+        collisions,
+        stuck,
+        longest_stall_s,
+        duration_s: t_end,
+        distance_m,
+        final_offset_m: None,
+        final_heading_deg: None,
+        final_pos_err_m: None,
+        final_goal_heading_err_deg: None,
+        final_alpha_g_deg: None,
+        final_beta_g_deg: None,
+        path,
+    };
+    match opts.task {
+        Task::Corridor => {
+            if let Some(c) = corridor_truth(world, &end, 4.0) {
+                r.final_offset_m = Some(c.offset_left_m);
+                r.final_heading_deg = Some(c.heading_rad.to_degrees());
+            }
+            r.success = success && collisions == 0;
+        }
+        Task::Avoid | Task::Wander => r.success = collisions == 0 && !stuck,
+        Task::Homing | Task::Course => {
+            if let Some(g) = goal {
+                let err = (end.position() - g.position()).norm();
+                let head = wrap_angle(end.heading_rad - g.heading_rad).to_degrees();
+                r.final_pos_err_m = Some(err);
+                r.final_goal_heading_err_deg = Some(head);
+                r.success = collisions == 0 && err <= GOAL_POSITION_M && head.abs() <= GOAL_HEADING_DEG;
+            }
+            if let Some(p) = &pair {
+                let h = homing_truth(p, &end);
+                r.final_alpha_g_deg = Some(h.alpha_g_rad.to_degrees());
+                r.final_beta_g_deg = Some(h.beta_g_rad.to_degrees());
+            }
+        }
+    }
+    Ok(r)
+}
+
+fn write_outputs(summary: &EvalSummary, world: &World, out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let title = format!(
+        "{} in {} — {} episodes, success {:.0} %, {} collisions, {} stuck{}",
+        summary.task,
+        summary.world,
+        summary.episodes,
+        100.0 * summary.success_rate,
+        summary.collisions,
+        summary.stuck_episodes,
+        if summary.safety { "" } else { " (no safety layer)" }
+    );
+    let mut plot = world_plot(world, title);
+    for r in &summary.results {
+        plot.paths.push(r.path.clone());
+        plot.marks.push(Vec2::new(r.start[0], r.start[1]));
+        if !r.success {
+            plot.events.push((Vec2::new(r.end[0], r.end[1]), format!("#{}", r.episode)));
+        }
+    }
+    let svg = out.join("trajectories.svg");
+    plot.write_svg(&svg).with_context(|| format!("writing {}", svg.display()))?;
+    let json = out.join("summary.json");
+    std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n")
+        .with_context(|| format!("writing {}", json.display()))?;
+    Ok(())
+}

@@ -1,0 +1,345 @@
+//! Training the three behaviors from recorded demonstrations (SPEC §6, thesis §7.1): the
+//! demonstration CSV of `omnipilot record` → the behavior triplet x = (u, f₁, f₂) per tick,
+//! with u the rotational command (ω, rad/s) or the curvature (κ = ω/v, 1/m) and f₁, f₂ the
+//! behavior's two visual features, and ẋ by central differences within each demonstration
+//! → a stable dynamical system ẋ = Σ h_k(x) A_k x with the attractor at the origin (EM + BIC,
+//! then SEDS). At run time the behavior integrates only the u row: u ← u + dt·u̇(u, f₁, f₂).
+//!
+//! Defaults per task (the thesis' triplets): corridor (ω, alpha_rad, beta_rad), mirrored
+//! (every demonstration also enters with α, β and ω negated, §6.2.1); avoid
+//! (ω, sin_theta_safe, cos_theta_min_over_dmin_per_m); homing (ω, alpha_g_scaled_rad,
+//! beta_g_scaled_rad), only rows with both markers seen. The translational speed of avoid
+//! and homing is a [`SpeedLaw`] v/v_max = clamp(a·s + b, 0, 1) fitted by least squares on the
+//! demonstrated speeds (s = dc_m for avoid, rho_g_m for homing).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::dataset::Dataset;
+use super::model::ModelFile;
+use super::train::{train_ds_at, TrainReport};
+use crate::demo::Task;
+
+/// The command variable a behavior's dynamical system integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandVariable {
+    /// ω (rad/s); model state name `omega_rad_s`.
+    Omega,
+    /// κ = ω/v (1/m); model state name `kappa_per_m`; rows with v < 0.05 m/s are left out.
+    Curvature,
+}
+
+impl CommandVariable {
+    pub fn state_name(self) -> &'static str {
+        match self {
+            CommandVariable::Omega => "omega_rad_s",
+            CommandVariable::Curvature => "kappa_per_m",
+        }
+    }
+
+    /// The variable a model file's first state names.
+    pub fn from_state_name(name: &str) -> Option<Self> {
+        match name {
+            "omega_rad_s" => Some(CommandVariable::Omega),
+            "kappa_per_m" => Some(CommandVariable::Curvature),
+            _ => None,
+        }
+    }
+}
+
+/// What to learn for one behavior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BehaviorSpec {
+    pub task: Task,
+    pub command: CommandVariable,
+    /// Catalog names of the two visual inputs.
+    pub inputs: Vec<String>,
+    pub mirror: bool,
+    /// Only rows where this column is 1 (homing: `markers_visible`).
+    pub require: Option<String>,
+    /// The column the speed law reads (`None`: constant speed).
+    pub speed_input: Option<String>,
+}
+
+impl BehaviorSpec {
+    /// The thesis' triplet for `task` (see the module docs).
+    pub fn default_for(task: Task, command: CommandVariable) -> Result<Self> {
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        Ok(match task {
+            Task::Corridor => Self {
+                task,
+                command,
+                inputs: names(&["alpha_rad", "beta_rad"]),
+                mirror: true,
+                require: None,
+                speed_input: None,
+            },
+            Task::Avoid | Task::Wander => Self {
+                task,
+                command,
+                inputs: names(&["sin_theta_safe", "cos_theta_min_over_dmin_per_m"]),
+                mirror: false,
+                require: None,
+                speed_input: Some("dc_m".into()),
+            },
+            Task::Homing => Self {
+                task,
+                command,
+                inputs: names(&["alpha_g_scaled_rad", "beta_g_scaled_rad"]),
+                mirror: false,
+                require: Some("markers_visible".into()),
+                speed_input: Some("rho_g_m".into()),
+            },
+            Task::Course => bail!("the course is coordinated from the three behaviors; it has no model of its own"),
+        })
+    }
+}
+
+/// A demonstration CSV read into columns; empty fields are NaN.
+#[derive(Debug, Clone)]
+pub struct DemoTable {
+    pub columns: Vec<String>,
+    index: HashMap<String, usize>,
+    pub rows: Vec<Vec<f64>>,
+    /// Demonstration id per row (`file#demo`).
+    pub demo: Vec<String>,
+}
+
+impl DemoTable {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    pub fn parse(text: &str, origin: &str) -> Result<Self> {
+        let mut lines = text.lines();
+        let header = lines.next().with_context(|| format!("{origin}: empty file"))?;
+        let columns: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
+        let index: HashMap<String, usize> = columns.iter().cloned().enumerate().map(|(i, c)| (c, i)).collect();
+        let demo_col = *index
+            .get("demo")
+            .with_context(|| format!("{origin}: no `demo` column (is this a file of `omnipilot record`?)"))?;
+        let mut rows = Vec::new();
+        let mut demo = Vec::new();
+        for (n, line) in lines.enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let fields: Vec<&str> = line.split(',').collect();
+            if fields.len() != columns.len() {
+                bail!("{origin}: line {}: {} fields, the header has {}", n + 2, fields.len(), columns.len());
+            }
+            demo.push(format!("{origin}#{}", fields[demo_col].trim()));
+            rows.push(
+                fields
+                    .iter()
+                    .map(|f| f.trim().parse::<f64>().unwrap_or(f64::NAN))
+                    .collect(),
+            );
+        }
+        if rows.is_empty() {
+            bail!("{origin}: no data rows");
+        }
+        Ok(Self { columns, index, rows, demo })
+    }
+
+    pub fn column(&self, name: &str) -> Result<usize> {
+        self.index.get(name).copied().with_context(|| {
+            format!("the demonstrations have no column {name:?} (see `omnipilot features --list` for feature names)")
+        })
+    }
+}
+
+/// The triplet data set of `spec` from `tables`: states (u, f₁, f₂), velocities by central
+/// differences, one group per contiguous stretch of a demonstration (and per mirror).
+pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Dataset> {
+    let mut states = Vec::new();
+    let mut velocities = Vec::new();
+    let mut groups = Vec::new();
+    let mut labels = Vec::new();
+    for table in tables {
+        let t_col = table.column("t_s")?;
+        let v_col = table.column("v_m_s")?;
+        let w_col = table.column("w_rad_s")?;
+        let in_cols: Vec<usize> = spec.inputs.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
+        let req = spec.require.as_deref().map(|n| table.column(n)).transpose()?;
+        // Stretches: same demo, usable rows, consecutive ticks.
+        let mut stretches: Vec<Vec<usize>> = Vec::new();
+        let mut last: Option<(usize, f64)> = None;
+        for (i, row) in table.rows.iter().enumerate() {
+            let usable = req.is_none_or(|c| row[c] == 1.0)
+                && in_cols.iter().all(|&c| row[c].is_finite())
+                && row[w_col].is_finite()
+                && (spec.command == CommandVariable::Omega || row[v_col] >= 0.05);
+            if !usable {
+                last = None;
+                continue;
+            }
+            let continues = matches!(last, Some((j, t)) if table.demo[j] == table.demo[i] && row[t_col] - t < 0.15 + 1e-9 && row[t_col] > t);
+            if !continues {
+                stretches.push(Vec::new());
+            }
+            stretches.last_mut().expect("pushed").push(i);
+            last = Some((i, row[t_col]));
+        }
+        for stretch in stretches.iter().filter(|s| s.len() >= 3) {
+            let signs: &[f64] = if spec.mirror { &[1.0, -1.0] } else { &[1.0] };
+            for &sign in signs {
+                let g = labels.len();
+                labels.push(format!("{}{}", table.demo[stretch[0]], if sign < 0.0 { " (mirrored)" } else { "" }));
+                let x_of = |i: usize| -> [f64; 3] {
+                    let r = &table.rows[i];
+                    let u = match spec.command {
+                        CommandVariable::Omega => r[w_col],
+                        CommandVariable::Curvature => r[w_col] / r[v_col],
+                    };
+                    [sign * u, sign * r[in_cols[0]], sign * r[in_cols[1]]]
+                };
+                for k in 1..stretch.len() - 1 {
+                    let (a, b, c) = (stretch[k - 1], stretch[k], stretch[k + 1]);
+                    let dt = table.rows[c][t_col] - table.rows[a][t_col];
+                    let (xa, xb, xc) = (x_of(a), x_of(b), x_of(c));
+                    states.extend_from_slice(&xb);
+                    for d in 0..3 {
+                        velocities.push((xc[d] - xa[d]) / dt);
+                    }
+                    groups.push(g);
+                }
+            }
+        }
+    }
+    if groups.is_empty() {
+        bail!("no usable rows for the {} behavior (inputs {:?})", spec.task, spec.inputs);
+    }
+    let mut state_names = vec![spec.command.state_name().to_string()];
+    state_names.extend(spec.inputs.iter().cloned());
+    Ok(Dataset {
+        velocity_names: state_names.iter().map(|n| format!("d_{n}")).collect(),
+        state_names,
+        states,
+        velocities,
+        groups,
+        group_labels: labels,
+    })
+}
+
+/// Learns the behavior's dynamical system (attractor at the origin).
+pub fn train_behavior_ds(tables: &[DemoTable], spec: &BehaviorSpec, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
+    let data = triplet_dataset(tables, spec)?;
+    train_ds_at(&data, vec![0.0; 3], k_max, seed)
+}
+
+/// Version of the speed-law file.
+pub const SPEED_FORMAT_VERSION: u32 = 1;
+pub const KIND_SPEED: &str = "linear_speed_law";
+
+/// v/v_max = clamp(slope·s + intercept, 0, 1) of one input s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedLaw {
+    pub format_version: u32,
+    pub kind: String,
+    /// Catalog name of s.
+    pub input: String,
+    /// The v_max the fraction was measured against (m/s).
+    pub v_max_m_s: f64,
+    pub slope: f64,
+    pub intercept: f64,
+    /// Rows the fit used (0 < v < v_max).
+    pub points: usize,
+}
+
+impl SpeedLaw {
+    /// The fraction of v_max at input `s`.
+    pub fn fraction(&self, s: f64) -> f64 {
+        (self.slope * s + self.intercept).clamp(0.0, 1.0)
+    }
+
+    /// Least squares on the rows whose speed is strictly between 2 % and 98 % of the
+    /// demonstrated maximum (the saturated rows say nothing about the slope).
+    pub fn fit(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Option<SpeedLaw>> {
+        let Some(input) = &spec.speed_input else {
+            return Ok(None);
+        };
+        let mut pts = Vec::new();
+        let mut v_max: f64 = 0.0;
+        for t in tables {
+            let (s_col, v_col) = (t.column(input)?, t.column("v_m_s")?);
+            let req = spec.require.as_deref().map(|n| t.column(n)).transpose()?;
+            for r in &t.rows {
+                if req.is_none_or(|c| r[c] == 1.0) && r[s_col].is_finite() && r[v_col].is_finite() {
+                    v_max = v_max.max(r[v_col]);
+                    pts.push((r[s_col], r[v_col]));
+                }
+            }
+        }
+        if !(v_max > 0.0) {
+            bail!("the demonstrations never move: no speed law for {input}");
+        }
+        let inner: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|&(s, v)| (s, v / v_max))
+            .filter(|&(_, f)| f > 0.02 && f < 0.98)
+            .collect();
+        if inner.len() < 10 {
+            bail!("only {} unsaturated speed samples for {input}: too few for a speed law", inner.len());
+        }
+        let n = inner.len() as f64;
+        let (ms, mf) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| (a.0 + s / n, a.1 + f / n));
+        let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| (a.0 + (s - ms) * (f - mf), a.1 + (s - ms).powi(2)));
+        if !(sxx > 0.0) {
+            bail!("{input} is constant over the unsaturated speed samples");
+        }
+        let slope = sxy / sxx;
+        Ok(Some(SpeedLaw {
+            format_version: SPEED_FORMAT_VERSION,
+            kind: KIND_SPEED.into(),
+            input: input.clone(),
+            v_max_m_s: v_max,
+            slope,
+            intercept: mf - slope * ms,
+            points: inner.len(),
+        }))
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let law: SpeedLaw = serde_json::from_str(&text).with_context(|| format!("{}: not a speed-law file", path.display()))?;
+        if law.format_version != SPEED_FORMAT_VERSION || law.kind != KIND_SPEED {
+            bail!("{}: format_version {} kind {:?}; this build reads version {SPEED_FORMAT_VERSION} of {KIND_SPEED:?}", path.display(), law.format_version, law.kind);
+        }
+        if !(law.slope.is_finite() && law.intercept.is_finite() && law.v_max_m_s.is_finite() && law.v_max_m_s > 0.0) {
+            bail!("{}: non-finite or non-positive coefficients", path.display());
+        }
+        if crate::perception::features::Feature::from_name(&law.input).is_none() {
+            bail!("{}: input {:?} is not a catalog feature", path.display(), law.input);
+        }
+        Ok(law)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        std::fs::write(path, serde_json::to_string_pretty(self)? + "\n").with_context(|| format!("writing {}", path.display()))
+    }
+}
+
+/// `omnipilot train behavior`: reads the CSVs, trains the DS (and the speed law), writes
+/// `out` (the DS) and, when the behavior has one, `out` with `_speed.json` for the law.
+pub fn train_behavior_files(csvs: &[PathBuf], spec: &BehaviorSpec, k_max: usize, seed: u64, out: &Path) -> Result<(TrainReport, Option<SpeedLaw>)> {
+    let tables: Vec<DemoTable> = csvs.iter().map(|p| DemoTable::read(p)).collect::<Result<_>>()?;
+    let (file, report) = train_behavior_ds(&tables, spec, k_max, seed)?;
+    file.save(out)?;
+    let law = SpeedLaw::fit(&tables, spec)?;
+    if let Some(l) = &law {
+        l.save(&speed_law_path(out))?;
+    }
+    Ok((report, law))
+}
+
+/// Where the speed law of the DS model at `model` is written.
+pub fn speed_law_path(model: &Path) -> PathBuf {
+    let stem = model.file_stem().and_then(|s| s.to_str()).unwrap_or("model");
+    model.with_file_name(format!("{stem}_speed.json"))
+}
