@@ -9,7 +9,7 @@ DURATION ?= 60
 # nothing is needed yet; v4l capture (perception issue) will add libclang-dev here.
 APT_PACKAGES ?=
 
-.PHONY: all deps build run test bench clean
+.PHONY: all deps build run test bench eval models clean
 
 all: build
 
@@ -38,6 +38,40 @@ test: deps
 
 bench: deps
 	$(CARGO) bench
+
+BIN  := ./target/release/omnipilot
+DEMO := out/demo
+
+# Regenerates every shipped model from scratch: scripted demonstrations in the training
+# worlds (omnipilot record), then the behavior dynamical systems and speed laws (omnipilot
+# train behavior). Deterministic by seed; the two recordings that take longest run in
+# parallel.
+models: build
+	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv
+	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json
+
+$(DEMO)/corridor.csv:
+	$(BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
+$(DEMO)/avoid.csv:
+	$(BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
+$(DEMO)/homing.csv:
+	$(BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 30 --out $@
+
+models/corridor_ds.json: $(DEMO)/corridor.csv
+	$(BIN) train behavior --task corridor --csv $< --seed 1 --out $@
+models/avoid_ds.json: $(DEMO)/avoid.csv
+	$(BIN) train behavior --task avoid --csv $< --seed 1 --out $@
+models/homing_ds.json: $(DEMO)/homing.csv
+	$(BIN) train behavior --task homing --csv $< --seed 1 --out $@
+
+# The full evaluations of the learned behaviors in worlds not used for recording or tuning
+# (behavior metrics without the safety layer; the coordinated course with it). Each writes
+# out/eval/TASK/summary.json and trajectories.svg and prints its figures.
+eval: build
+	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
+	$(BIN) eval --config models/avoid.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid
+	$(BIN) eval --config models/homing.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing
+	$(BIN) eval --config models/learned.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course
 
 clean:
 	$(CARGO) clean

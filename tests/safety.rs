@@ -140,7 +140,7 @@ fn the_wander_roams_for_ten_minutes_without_touching_anything() {
     for name in ["office.toml", "cluttered_room.toml"] {
         let world = Arc::new(World::load(root().join("worlds").join(name)).unwrap());
         let start = world.starts()[0].pose;
-        let controller = omnipilot::decide::Controller::new(&config);
+        let controller = omnipilot::decide::Controller::new(&config).expect("controller");
         let mut ls = Lockstep::new(
             world.clone(),
             start,

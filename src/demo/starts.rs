@@ -5,7 +5,8 @@
 //! - Corridor: a point where the corridor truth exists with a width in 1.7–3.1 m, moved
 //!   across the axis to a lateral offset uniform within ±80 % of the free half width
 //!   (half width − the P3-DX's 0.26 m turning radius), heading within ±60° of the axis,
-//!   footprint clearance ≥ 5 cm and ≥ 6 m of corridor ahead.
+//!   footprint clearance ≥ 5 cm, ≥ 6 m of corridor ahead along the axis and ≥ 0.8 m free
+//!   along the heading (a start the robot can still turn out of at its turn-rate limit).
 //! - Avoid / wander: anywhere with ≥ 0.3 m footprint clearance, any heading.
 //! - Homing: 2–4 m in front of a marker pair's goal (bearing from the goal within ±60° of
 //!   the reverse goal heading), heading at the goal ±45°, both markers in line of sight,
@@ -90,6 +91,7 @@ fn corridor_start(world: &World, rng: &mut impl Rng) -> Option<Pose2> {
     ((check.width_m - c.width_m).abs() < 0.05
         && (check.offset_left_m - target).abs() < 0.05
         && ahead.is_none()
+        && world.raycast(q, pose.heading_rad, 0.8).is_none()
         && world.footprint_clearance_m(&pose) >= 0.05)
         .then_some(pose)
 }

@@ -7,19 +7,22 @@
 //! (ω, x₁, x₂) trajectories are smooth and ω̇ is a function of the state (the dynamical
 //! systems of SPEC §6 learn exactly that).
 //! - Corridor: ω_target = −k_y·offset − k_θ·sin(heading), constant cruise speed.
-//! - Avoid: steer toward the true θsafe (the lane of the catalog's definition, ties to the
-//!   previous turn), ω_target = k·θsafe; v/vmax = clamp((dc − d_stop)/(d_slow − d_stop), 0, 1)
-//!   with dc the true critical-zone distance (the stop model); no free lane: turn on the
-//!   spot toward the previous turn side.
+//! - Avoid: steer toward the true θsafe (a free lane as in the catalog's definition, ties to
+//!   the previous turn), ω_target = k·θsafe; v/vmax = clamp((L − d_stop)/(d_slow − d_stop),
+//!   0, 1)·cos²θsafe with L the free length of that lane (the stop model: slow down as the
+//!   free space ahead shrinks, turn before driving); no free lane: turn on the spot toward
+//!   the previous turn side.
 //! - Homing: the polar pose controller (Astolfi): ω_target = k_α·αg + k_β·βg,
-//!   v = min(v_max, k_ρ·ρg), stop inside `stop_radius_m`.
+//!   v = min(v_max, k_ρ·ρg·cos αg), stop inside `stop_radius_m`. The gains put both roots of
+//!   the linearised (α, β) dynamics, λ² + (k_α − k_ρ)λ + k_ρk_β = 0, at 0.25 and 0.6 s⁻¹,
+//!   faster than ρ's k_ρ = 0.15 s⁻¹, so the heading has converged when the robot arrives.
 
 use std::sync::Arc;
 
 use crate::decide::Command;
 use crate::geom::Pose2;
 use crate::sim::lockstep::{Policy, PolicyInput};
-use crate::sim::truth::{corridor_truth, homing_truth, min_range_m, safe_heading_truth};
+use crate::sim::truth::{corridor_truth, homing_truth, lane_free_length_m, safe_heading_truth};
 use crate::sim::world::{MarkerPair, World};
 
 /// The joystick lag shared by every teacher.
@@ -101,7 +104,7 @@ pub struct AvoidTeacher {
     pub max_w_rad_s: f64,
     /// rad/s per rad of θsafe.
     pub k_safe: f64,
-    /// The lane θsafe keeps free (the catalog's defaults).
+    /// The lane the teacher's θsafe keeps free.
     pub lane_half_width_m: f64,
     pub lane_length_m: f64,
     /// Stop model: v = 0 at dc ≤ d_stop, v_max at dc ≥ d_slow.
@@ -119,8 +122,10 @@ impl AvoidTeacher {
             max_v_m_s: 0.3,
             max_w_rad_s: 40f64.to_radians(),
             k_safe: 1.5,
-            lane_half_width_m: 0.3,
-            lane_length_m: 1.0,
+            // Wider and longer than the catalog's θsafe lane (0.3 m, 1 m): the teacher keeps
+            // away from walls it drives along instead of grazing them into the safety stop.
+            lane_half_width_m: 0.45,
+            lane_length_m: 1.2,
             d_stop_m: 0.45,
             d_slow_m: 1.2,
             turn_sign: if first_turn_left { 1.0 } else { -1.0 },
@@ -132,7 +137,6 @@ impl AvoidTeacher {
 impl Policy for AvoidTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
         let pose = input.true_pose;
-        let (dc, _) = min_range_m(&self.world, &pose, -30f64.to_radians(), 30f64.to_radians(), 5.0);
         let safe = safe_heading_truth(
             &self.world,
             &pose,
@@ -145,8 +149,10 @@ impl Policy for AvoidTeacher {
                 if b.abs() > 1e-9 {
                     self.turn_sign = b.signum();
                 }
-                let frac = ((dc - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
-                (clamp_abs(self.k_safe * b, self.max_w_rad_s), self.max_v_m_s * frac)
+                let free_m = lane_free_length_m(&self.world, &pose, b, self.lane_half_width_m, 5.0);
+                let frac = ((free_m - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
+                let align = b.cos().powi(2);
+                (clamp_abs(self.k_safe * b, self.max_w_rad_s), self.max_v_m_s * frac * align)
             }
             None => (self.turn_sign * self.max_w_rad_s, 0.0),
         };
@@ -173,15 +179,15 @@ pub struct HomingTeacher {
 impl HomingTeacher {
     pub fn new(pair: MarkerPair, dt_s: f64) -> Self {
         // Astolfi's conditions k_ρ > 0, k_β < 0 (here the sign is folded into βg's
-        // convention), k_α > k_ρ + 5/3|k_β| + 2/π k_ρ for convergence from |α| < π/2.
+        // convention: β_Astolfi = −βg), k_α > k_ρ; roots see the module docs.
         Self {
             pair,
             max_v_m_s: 0.3,
             max_w_rad_s: 40f64.to_radians(),
-            k_rho: 0.3,
-            k_alpha: 1.2,
-            k_beta: 0.3,
-            stop_radius_m: 0.02,
+            k_rho: 0.15,
+            k_alpha: 1.0,
+            k_beta: 1.0,
+            stop_radius_m: 0.01,
             lag: Lag::new(0.3, dt_s),
         }
     }

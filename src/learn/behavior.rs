@@ -226,9 +226,30 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
     })
 }
 
-/// Learns the behavior's dynamical system (attractor at the origin).
+/// At most this many triplets enter EM and SEDS: ticks 0.1 s apart are strongly
+/// correlated, and a uniform stride over them keeps every demonstration while bounding the
+/// training time.
+pub const MAX_TRAINING_POINTS: usize = 4000;
+
+/// Every `stride`-th row of `data` (groups and labels kept).
+pub fn thin(data: &Dataset, stride: usize) -> Dataset {
+    let d = data.state_names.len();
+    let keep: Vec<usize> = (0..data.len()).step_by(stride.max(1)).collect();
+    Dataset {
+        state_names: data.state_names.clone(),
+        velocity_names: data.velocity_names.clone(),
+        states: keep.iter().flat_map(|&i| data.states[i * d..(i + 1) * d].iter().cloned()).collect(),
+        velocities: keep.iter().flat_map(|&i| data.velocities[i * d..(i + 1) * d].iter().cloned()).collect(),
+        groups: keep.iter().map(|&i| data.groups[i]).collect(),
+        group_labels: data.group_labels.clone(),
+    }
+}
+
+/// Learns the behavior's dynamical system (attractor at the origin) on at most
+/// [`MAX_TRAINING_POINTS`] triplets.
 pub fn train_behavior_ds(tables: &[DemoTable], spec: &BehaviorSpec, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
     let data = triplet_dataset(tables, spec)?;
+    let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
     train_ds_at(&data, vec![0.0; 3], k_max, seed)
 }
 

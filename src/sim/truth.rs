@@ -100,15 +100,35 @@ pub fn min_range_m(world: &World, pose: &Pose2, lo_rad: f64, hi_rad: f64, cap_m:
     best
 }
 
+/// Rays across a lane are at most this far apart, so no obstacle narrower than the lane
+/// slips between them.
+const LANE_RAY_SPACING_M: f64 = 0.05;
+
+/// Lateral offsets of the rays sampling a lane of half-width `half_width_m`.
+fn lane_offsets(half_width_m: f64) -> impl Iterator<Item = f64> {
+    let n = (2.0 * half_width_m / LANE_RAY_SPACING_M).ceil().max(1.0) as usize;
+    (0..=n).map(move |i| -half_width_m + 2.0 * half_width_m * i as f64 / n as f64)
+}
+
 /// Whether a lane of half-width `half_width_m` from the robot centre along robot bearing
-/// `bearing_rad` is free for `length_m` (three rays: the centre line and both edges).
+/// `bearing_rad` is free for `length_m` (parallel rays ≤ 5 cm apart across it).
 pub fn lane_free(world: &World, pose: &Pose2, bearing_rad: f64, half_width_m: f64, length_m: f64) -> bool {
+    lane_free_length_m(world, pose, bearing_rad, half_width_m, length_m) >= length_m
+}
+
+/// Free length (capped at `cap_m`) of the lane of half-width `half_width_m` along robot
+/// bearing `bearing_rad`: the nearest hit of its parallel rays.
+pub fn lane_free_length_m(world: &World, pose: &Pose2, bearing_rad: f64, half_width_m: f64, cap_m: f64) -> f64 {
     let dir = pose.heading_rad + bearing_rad;
     let normal = Vec2::new(-dir.sin(), dir.cos());
     let p = pose.position();
-    [0.0, half_width_m, -half_width_m]
-        .iter()
-        .all(|&o| world.raycast(p + normal * o, dir, length_m).is_none())
+    let mut free = cap_m;
+    for o in lane_offsets(half_width_m) {
+        if let Some(d) = world.raycast(p + normal * o, dir, free) {
+            free = free.min(d);
+        }
+    }
+    free
 }
 
 /// θsafe by the catalog's definition from the true geometry: the bearing in [−90°, 90°]

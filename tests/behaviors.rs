@@ -1,0 +1,199 @@
+//! Learning from demonstration end to end: the scripted teachers do their tasks on the
+//! ground truth, the shipped behavior models are stable and converge, small evaluations of
+//! the shipped learned behaviors from camera features alone, and the behavior-set config.
+//! (`make eval` runs the full evaluations; these are the CI-sized versions.)
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use omnipilot::config::{BehaviorConfig, Config};
+use omnipilot::decide::Controller;
+use omnipilot::demo::starts::sample_start;
+use omnipilot::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
+use omnipilot::demo::Task;
+use omnipilot::eval::{eval, EvalOptions};
+use omnipilot::learn::model::ModelFile;
+use omnipilot::sim::body::BodyLimits;
+use omnipilot::sim::lockstep::{Lockstep, Policy};
+use omnipilot::sim::truth::{corridor_truth, homing_truth};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::fixtures::world;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn limits() -> BodyLimits {
+    omnipilot::runtime::body_limits(&Config::default_config().limits)
+}
+
+fn run<P: Policy>(w: &Arc<omnipilot::sim::world::World>, start: omnipilot::geom::Pose2, p: P, secs: f64) -> Lockstep<P> {
+    let mut ls = Lockstep::new(w.clone(), start, limits(), p, None, 0.1, 7);
+    ls.run_for(secs, |_| {});
+    ls
+}
+
+/// The corridor teacher (ground truth, no safety layer) ends within 0.10 m and 5° of the
+/// centre line from 12 random starts in the evaluation corridors, without contact.
+#[test]
+fn corridor_teacher_centres_from_misaligned_starts() {
+    let w = Arc::new(world("corridor_eval.toml"));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for i in 0..12 {
+        let start = sample_start(Task::Corridor, &w, &mut rng).unwrap();
+        // The evaluator's criterion: reached within 25 s, no contact before.
+        let mut ls = Lockstep::new(w.clone(), start, limits(), CorridorTeacher::new(w.clone(), 0.1), None, 0.1, 7);
+        let mut reached = None;
+        for _ in 0..250 {
+            let t = ls.tick();
+            let c = corridor_truth(&w, &t.pose, 4.0);
+            if c.is_some_and(|c| c.offset_left_m.abs() < 0.10 && c.heading_rad.to_degrees().abs() < 5.0) {
+                reached = Some(t.t_s);
+                break;
+            }
+        }
+        assert_eq!(ls.robot().collisions(), 0, "start {i} {start:?}");
+        assert!(reached.is_some(), "start {i} {start:?}: not centred in 25 s, at {:?}", ls.robot().pose());
+    }
+}
+
+/// The homing teacher reaches the goal within 0.15 m and 5° from 12 starts 2–4 m away.
+#[test]
+fn homing_teacher_reaches_the_goal_pose() {
+    let w = Arc::new(world("homing_eval.toml"));
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for i in 0..12 {
+        let start = sample_start(Task::Homing, &w, &mut rng).unwrap();
+        let pair = HomingTeacher::nearest_pair(&w, &start).unwrap();
+        let ls = run(&w, start, HomingTeacher::new(pair.clone(), 0.1), 60.0);
+        let h = homing_truth(&pair, &ls.robot().pose());
+        let heading_err = omnipilot::geom::wrap_angle(ls.robot().pose().heading_rad - h.goal.heading_rad);
+        assert_eq!(ls.robot().collisions(), 0, "start {i}");
+        assert!(
+            h.rho_m < 0.15 && heading_err.to_degrees().abs() < 5.0,
+            "start {i} {start:?}: rho {:.3} m, heading error {:.1} deg",
+            h.rho_m,
+            heading_err.to_degrees()
+        );
+    }
+}
+
+/// The avoidance teacher drives 3 simulated minutes through the evaluation clutter without
+/// contact and keeps moving.
+#[test]
+fn avoid_teacher_wanders_clutter_without_contact() {
+    let w = Arc::new(world("cluttered_eval.toml"));
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for i in 0..2 {
+        let start = sample_start(Task::Avoid, &w, &mut rng).unwrap();
+        let mut ls = Lockstep::new(w.clone(), start, limits(), AvoidTeacher::new(w.clone(), 0.1, i == 0), None, 0.1, 9);
+        let mut distance = 0.0;
+        let mut last = start.position();
+        ls.run_for(180.0, |t| {
+            distance += (t.pose.position() - last).norm();
+            last = t.pose.position();
+        });
+        assert_eq!(ls.robot().collisions(), 0, "episode {i}");
+        assert!(distance > 15.0, "episode {i}: only {distance:.1} m in 180 s");
+    }
+}
+
+/// Every shipped behavior model loads (the loader refuses unstable A_k), and RK4 rollouts
+/// from a grid of starts over the demonstrated range converge to the attractor.
+#[test]
+fn shipped_behavior_models_are_stable_and_converge() {
+    for name in ["corridor_ds.json", "avoid_ds.json", "homing_ds.json"] {
+        let file = ModelFile::load(&root().join("models").join(name)).unwrap();
+        let seds = file.to_seds().unwrap();
+        for k in 0..seds.n_components() {
+            let a = seds.a_matrix(k);
+            // A + Aᵀ negative definite ⇔ Cholesky of −(A + Aᵀ) exists (3 × 3 by hand).
+            let s = |i: usize, j: usize| -(a[i * 3 + j] + a[j * 3 + i]);
+            let l00 = s(0, 0).sqrt();
+            let l10 = s(1, 0) / l00;
+            let l11 = (s(1, 1) - l10 * l10).sqrt();
+            let l20 = s(2, 0) / l00;
+            let l21 = (s(2, 1) - l20 * l10) / l11;
+            let l22sq = s(2, 2) - l20 * l20 - l21 * l21;
+            assert!(l00 > 0.0 && l11 > 0.0 && l22sq > 0.0, "{name}: component {k} not negative definite");
+        }
+        for u in [-0.5, 0.0, 0.5] {
+            for f1 in [-0.5, 0.0, 0.5] {
+                for f2 in [-0.5, 0.0, 0.5] {
+                    let path = seds.rollout(&[u, f1, f2], 0.05, 20_000).unwrap();
+                    let end = &path[path.len() - 3..];
+                    let norm = end.iter().map(|v| v * v).sum::<f64>().sqrt();
+                    assert!(norm < 1e-2, "{name}: from ({u}, {f1}, {f2}) ends at {end:?}");
+                }
+            }
+        }
+    }
+}
+
+fn eval_shipped(config: &str, world: &str, task: Task, episodes: usize, duration: Option<f64>, out: &Path) -> omnipilot::eval::EvalSummary {
+    let config = Config::load(&root().join("models").join(config)).unwrap();
+    eval(
+        &EvalOptions {
+            config,
+            world: root().join("worlds").join(world),
+            rig: root().join("calib/sim_omni_640x480/rig.toml"),
+            task,
+            episodes,
+            seed: 21,
+            duration_s: duration,
+            safety: false,
+            out: out.to_path_buf(),
+            threads: 2,
+        },
+        |_, _| {},
+    )
+    .unwrap()
+}
+
+/// The shipped corridor behavior, on camera features only, centres the robot from 6 random
+/// starts in the evaluation corridors (`make eval` runs 100).
+#[test]
+fn learned_corridor_following_reaches_the_centre_line() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let s = eval_shipped("corridor.toml", "corridor_eval.toml", Task::Corridor, 6, None, dir.path());
+    assert_eq!(s.collisions, 0, "{:#?}", s.results);
+    assert!(s.success_rate >= 5.0 / 6.0, "{:#?}", s.results);
+    assert!(dir.path().join("trajectories.svg").exists());
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap()).unwrap();
+    for key in ["episodes", "success_rate", "collisions", "stuck_episodes", "final_offset_m", "final_heading_deg"] {
+        assert!(json.get(key).is_some(), "summary.json lacks {key}");
+    }
+}
+
+/// A learned behavior set parses; a model whose input is not a catalog feature is refused at
+/// load naming the file and the feature.
+#[test]
+fn learned_set_config_and_a_bad_model_are_reported() {
+    let c = Config::load(&root().join("models/learned.toml")).unwrap();
+    let BehaviorConfig::Learned(set) = &c.behavior else {
+        panic!("learned.toml is not a learned set")
+    };
+    assert_eq!(set.behaviors.len(), 3);
+    Controller::new(&c).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("models/corridor_ds.json")).unwrap();
+    std::fs::write(dir.path().join("bad.json"), text.replace("\"alpha_rad\"", "\"alpha_degrees\"")).unwrap();
+    let cfg = format!("name = \"t\"\n[[behaviors]]\nkind = \"corridor\"\nmodel = \"bad.json\"\n");
+    std::fs::write(dir.path().join("set.toml"), cfg).unwrap();
+    let c = Config::load(&dir.path().join("set.toml")).unwrap();
+    let err = format!("{:#}", Controller::new(&c).unwrap_err());
+    assert!(err.contains("bad.json") && err.contains("alpha_degrees"), "{err}");
+
+    let err = Config::from_toml_str(
+        "name = \"t\"\n[coordination]\nmode = \"vote\"\n[[behaviors]]\nkind = \"corridor\"\nmodel = \"m.json\"\n",
+        "t.toml",
+        Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("coordination.mode") && err.contains("arbitration"), "{err}");
+}
