@@ -233,8 +233,47 @@ pub const MAX_TRAINING_POINTS: usize = 4000;
 
 /// Every `stride`-th row of `data` (groups and labels kept).
 pub fn thin(data: &Dataset, stride: usize) -> Dataset {
-    let d = data.state_names.len();
     let keep: Vec<usize> = (0..data.len()).step_by(stride.max(1)).collect();
+    select_rows(data, &keep)
+}
+
+/// A triplet is "at rest" when every coordinate is within this fraction of its standard
+/// deviation over the data set.
+pub const REST_FRACTION_OF_STD: f64 = 0.1;
+/// Of the points at rest only every this-many-th is kept.
+pub const REST_KEEP_EVERY: usize = 10;
+
+/// Drops most points at rest: a demonstration that has converged sits at the attractor for
+/// the rest of its time, and left in, those points make EM spend its components on the
+/// noise around the origin instead of on the motion toward it (measured on the corridor
+/// demonstrations: 4 of 6 components at the origin with no coupling of ω̇ to α and β).
+pub fn drop_rest(data: &Dataset) -> Dataset {
+    let d = data.state_names.len();
+    let n = data.len() as f64;
+    let std: Vec<f64> = (0..d)
+        .map(|j| {
+            let m = data.states.iter().skip(j).step_by(d).sum::<f64>() / n;
+            (data.states.iter().skip(j).step_by(d).map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt()
+        })
+        .collect();
+    let mut rest_seen = 0usize;
+    let keep: Vec<usize> = (0..data.len())
+        .filter(|&i| {
+            let x = data.state(i);
+            let at_rest = x.iter().zip(&std).all(|(v, s)| v.abs() < REST_FRACTION_OF_STD * s);
+            if at_rest {
+                rest_seen += 1;
+                rest_seen % REST_KEEP_EVERY == 1
+            } else {
+                true
+            }
+        })
+        .collect();
+    select_rows(data, &keep)
+}
+
+fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
+    let d = data.state_names.len();
     Dataset {
         state_names: data.state_names.clone(),
         velocity_names: data.velocity_names.clone(),
@@ -246,9 +285,9 @@ pub fn thin(data: &Dataset, stride: usize) -> Dataset {
 }
 
 /// Learns the behavior's dynamical system (attractor at the origin) on at most
-/// [`MAX_TRAINING_POINTS`] triplets.
+/// [`MAX_TRAINING_POINTS`] triplets, most points at rest dropped.
 pub fn train_behavior_ds(tables: &[DemoTable], spec: &BehaviorSpec, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
-    let data = triplet_dataset(tables, spec)?;
+    let data = drop_rest(&triplet_dataset(tables, spec)?);
     let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
     train_ds_at(&data, vec![0.0; 3], k_max, seed)
 }
