@@ -1,15 +1,18 @@
 //! Omni camera stages on one core: rendering a 640×480 frame of the office (goal ≤ 5 ms)
-//! and segmenting it into the floor image (goal well under 1 ms), and the whole perception of
-//! a frame (segmentation + feature pass, goal ≤ 2 ms). Throughput is in frames.
+//! and segmenting it into the floor image (goal ≈ 1 ms), and the whole perception of a frame
+//! through the run-time `Pipeline` (segmentation, marker masks, every feature and the
+//! projection onto 20 PCA components; goal ≤ 2 ms). Throughput is in frames.
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use omnipilot::camera::Frame;
+use omnipilot::geom::Pose2;
 use omnipilot::omni::{LutParams, OmniLut, OmniRig};
-use omnipilot::perception::features::{
-    FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
-};
+use omnipilot::perception::features::FeatureParams;
+use omnipilot::perception::pca::{MaskGrid, Pca, DEFAULT_GRID_SIDE};
+use omnipilot::perception::pipeline::Pipeline;
 use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter};
 use omnipilot::sim::render::{Illumination, OmniRenderer, RenderParams, SensorNoise};
 use omnipilot::sim::world::World;
@@ -61,25 +64,47 @@ fn bench(c: &mut Criterion) {
     });
     g.finish();
 
-    // Segmentation then the whole feature pass on the same frame (no markers: the feature
-    // pass reads the segmenter's floor mask only). PCA projection is not included.
-    let mut fx = FeatureExtractor::new(&rig, &lut, &FeatureParams::default()).unwrap();
-    let mut features = FeatureVector::default();
+    // The whole run-time perception: segmentation, marker masks, every feature and the
+    // projection onto 20 PCA components. The PCA is fitted on the true floor masks of 40
+    // frames along the corridor (its training images; built outside `b.iter`).
+    let mut grid = MaskGrid::new(&lut, DEFAULT_GRID_SIDE).unwrap();
+    let mut images = Vec::new();
+    let (mut scratch_rgb, mut truth) = (vec![0u8; 3 * w * h], vec![0u8; w * h]);
+    for k in 0..40 {
+        let d = 0.15 * k as f64;
+        let heading = pose.heading_rad + 0.05 * (k % 7) as f64 - 0.15;
+        let p = Pose2::new(
+            pose.x_m + d * pose.heading_rad.cos(),
+            pose.y_m + d * pose.heading_rad.sin(),
+            heading,
+        );
+        renderer
+            .render(&p, &ill, &mut scratch_rgb, &mut truth)
+            .unwrap();
+        let mut img = vec![0.0; grid.dim()];
+        grid.downsample(&truth, &mut img);
+        images.push(img);
+    }
+    let pca = Pca::fit(&images, DEFAULT_GRID_SIDE, 20).unwrap();
+    let mut pipeline = Pipeline::new(
+        &rig,
+        lut.clone(),
+        SegmentParams::default(),
+        &FeatureParams::default(),
+    )
+    .unwrap();
+    pipeline.set_pca(pca, 20).unwrap();
+    let mut frame = Frame::new(w, h);
+    frame.rgb.copy_from_slice(&noisy);
+    for _ in 0..10 {
+        pipeline.process(&frame, &seed, 0).unwrap();
+    }
     let mut g = c.benchmark_group("perception");
     g.throughput(Throughput::Elements(1));
     g.bench_function("whole_frame", |b| {
         b.iter(|| {
-            seg.process(black_box(&noisy), &seed, &mut out).unwrap();
-            fx.process(
-                &FeatureInput {
-                    floor_mask: &out.floor_mask,
-                    markers: None,
-                    turn_flag: 0,
-                },
-                &mut features,
-            )
-            .unwrap();
-            black_box(&features);
+            pipeline.process(black_box(&frame), &seed, 0).unwrap();
+            black_box(pipeline.projection());
         })
     });
     g.finish();

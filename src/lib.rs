@@ -16,8 +16,8 @@ pub mod decide; // behaviors and the Controller (pure: percept + state → comma
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, demonstration CSV, model files
 pub mod omni; // OCamCalib camera model and per-pixel lookup tables
-pub mod perception; // floor segmentation and visual features of the omni frame (PCA to come)
-pub mod plot; // SVG plots (trajectories)
+pub mod perception; // floor segmentation, visual features and PCA of the omni frame
+pub mod plot; // SVG plots (trajectories, learned fields, PCA scree)
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
 pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
 pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness

@@ -1,6 +1,7 @@
 //! Plots people would rather look at than read, as SVG (plotters' SVG backend, no fonts
-//! needed): the trajectory of a run over the world's walls and boxes, and a learned 2-D
-//! dynamical system (its BIC curve beside stream lines of the field over the demonstrations).
+//! needed): the trajectory of a run over the world's walls and boxes, a learned 2-D
+//! dynamical system (its BIC curve beside stream lines of the field over the demonstrations),
+//! and the scree plot of a PCA (explained variance per component and cumulative).
 
 use std::path::Path;
 
@@ -239,6 +240,59 @@ impl DsPlot {
             7,
             RED.stroke_width(3),
         )))?;
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// The scree plot of a PCA: the fraction of variance each component explains (bars) and
+/// the cumulative fraction (line), components numbered from 1.
+#[derive(Debug, Clone, Default)]
+pub struct ScreePlot {
+    pub title: String,
+    /// Explained-variance ratios, strongest component first.
+    pub explained: Vec<f64>,
+}
+
+impl ScreePlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let k = self.explained.len().max(1);
+        let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.5..k as f64 + 0.5, 0.0..1.0)?;
+        chart
+            .configure_mesh()
+            .x_desc("component")
+            .y_desc("fraction of variance")
+            .x_labels(k.min(20))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let blue = RGBColor(30, 90, 200);
+        chart.draw_series(self.explained.iter().enumerate().map(|(i, &r)| {
+            let x = (i + 1) as f64;
+            Rectangle::new([(x - 0.35, 0.0), (x + 0.35, r)], blue.mix(0.6).filled())
+        }))?;
+        let mut cumulative = 0.0;
+        let line: Vec<(f64, f64)> = self
+            .explained
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| {
+                cumulative += r;
+                ((i + 1) as f64, cumulative)
+            })
+            .collect();
+        let orange = RGBColor(200, 100, 0);
+        chart.draw_series(LineSeries::new(
+            line.iter().cloned(),
+            orange.stroke_width(2),
+        ))?;
+        chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, orange.filled())))?;
         root.present()?;
         Ok(())
     }

@@ -1,17 +1,24 @@
-//! A steady-state feature pass allocates nothing: a counting global allocator (per test
-//! binary, hence this separate `[[test]]`) counts the allocations made on the test's own
-//! thread while `FeatureExtractor::process` runs on floor and marker masks of real scenes.
+//! A steady-state feature pass allocates nothing, nor does a steady-state frame through the
+//! whole run-time perception: a counting global allocator (per test binary, hence this
+//! separate `[[test]]`) counts the allocations made on the test's own thread while
+//! `FeatureExtractor::process` runs on floor and marker masks of real scenes, and while
+//! `Pipeline::process` (segmentation, marker masks, features, PCA projection) runs on
+//! rendered frames.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
+use omnipilot::camera::Frame;
 use omnipilot::geom::Pose2;
 use omnipilot::omni::{LutParams, OmniLut, OmniRig};
 use omnipilot::perception::features::{
     Feature, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
+use omnipilot::perception::pca::{MaskGrid, Pca};
+use omnipilot::perception::pipeline::Pipeline;
+use omnipilot::perception::segment::{FloorSeed, SegmentParams};
+use omnipilot::sim::render::{Illumination, OmniRenderer, RenderParams};
 use omnipilot::sim::world::World;
 
 #[path = "support/synth.rs"]
@@ -19,18 +26,32 @@ mod synth;
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+// Both the flag and the count are per thread: the tests of this binary run in parallel and
+// must not reset or count each other's allocations.
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    if COUNTING.with(|c| c.get()) {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|n| n.get())
+}
+
+fn reset_allocations() {
+    ALLOCATIONS.with(|n| n.set(0));
 }
 
 // SAFETY: every call is forwarded unchanged to the system allocator; the counter only
-// reads a thread-local flag (const-initialised, so it never allocates).
+// touches thread-local cells (const-initialised, so they never allocate).
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count_one();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -39,9 +60,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count_one();
         // SAFETY: `ptr` came from `System.alloc` with this layout.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -85,7 +104,7 @@ fn steady_state_feature_pass_allocates_nothing() {
         .unwrap();
     };
     step(&mut fx, &mut out, 0, 0);
-    ALLOCATIONS.store(0, Ordering::Relaxed);
+    reset_allocations();
     COUNTING.with(|c| c.set(true));
     let mut seen_markers = 0.0;
     for k in 0..3 * frames.len() {
@@ -93,17 +112,13 @@ fn steady_state_feature_pass_allocates_nothing() {
         seen_markers += out.get(Feature::MarkersVisible);
     }
     COUNTING.with(|c| c.set(false));
-    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    let n = allocations();
     // The counter itself works: a Vec allocates once.
     COUNTING.with(|c| c.set(true));
     let v: Vec<u64> = Vec::with_capacity(4);
     COUNTING.with(|c| c.set(false));
     drop(v);
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::Relaxed),
-        n + 1,
-        "the counter missed an allocation"
-    );
+    assert_eq!(allocations(), n + 1, "the counter missed an allocation");
     // The homing stage really ran its clustering (the last scene sees the pair).
     assert!(seen_markers >= 3.0, "markers seen in {seen_markers} frames");
     assert_eq!(
@@ -111,5 +126,75 @@ fn steady_state_feature_pass_allocates_nothing() {
         0,
         "{n} allocations in {} steady-state passes",
         3 * frames.len()
+    );
+}
+
+#[test]
+fn steady_state_pipeline_frame_allocates_nothing() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let rig = OmniRig::load(&root.join("calib/sim_omni_640x480/rig.toml")).unwrap();
+    let lut = OmniLut::new(&rig, LutParams::default()).unwrap();
+    let world = World::load(root.join("worlds/office.toml")).unwrap();
+    let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let (w, h) = (lut.width_px(), lut.height_px());
+    // Frames from every start pose and one facing the homing pair (markers in view).
+    let mut poses: Vec<Pose2> = world.starts().iter().map(|s| s.pose).collect();
+    poses.push(Pose2::new(15.5, 3.2, std::f64::consts::FRAC_PI_2));
+    let mut frames = Vec::new();
+    let mut truth = vec![0u8; w * h];
+    let mut grid = MaskGrid::new(&lut, 32).unwrap();
+    let mut images = Vec::new();
+    for pose in &poses {
+        let mut frame = Frame::new(w, h);
+        renderer
+            .render(pose, &Illumination::default(), &mut frame.rgb, &mut truth)
+            .unwrap();
+        let mut img = vec![0.0; grid.dim()];
+        grid.downsample(&truth, &mut img);
+        images.push(img);
+        frames.push(frame);
+    }
+    let k = (images.len() - 1).min(20);
+    let pca = Pca::fit(&images, 32, k).unwrap();
+    assert!(pca.n_components() >= 2, "{} components", pca.n_components());
+    let k = pca.n_components();
+    let mut pipeline = Pipeline::new(
+        &rig,
+        lut,
+        SegmentParams::default(),
+        &FeatureParams::default(),
+    )
+    .unwrap();
+    pipeline.set_pca(pca, k).unwrap();
+    let seed = FloorSeed {
+        free_ahead_m: 1.0,
+        sonar_range_m: [1.5; 16],
+    };
+    // Warm-up: the segmenter's models initialise on the first frames.
+    for f in frames.iter().take(3) {
+        pipeline.process(f, &seed, 0).unwrap();
+    }
+    reset_allocations();
+    COUNTING.with(|c| c.set(true));
+    let mut seen_markers = 0.0;
+    let mut projected = 0.0;
+    for i in 0..2 * frames.len() {
+        let f = pipeline
+            .process(&frames[i % frames.len()], &seed, (i % 3) as i8 - 1)
+            .unwrap();
+        seen_markers += f.get(Feature::MarkersVisible);
+        projected += pipeline.projection().iter().map(|y| y.abs()).sum::<f64>();
+    }
+    COUNTING.with(|c| c.set(false));
+    let n = allocations();
+    // Every stage really ran: markers were found and the projection is not all zero.
+    assert!(seen_markers >= 1.0, "markers seen in {seen_markers} frames");
+    assert!(projected > 0.0, "the PCA projection stayed 0");
+    assert_eq!(pipeline.projection().len(), k);
+    assert_eq!(
+        n,
+        0,
+        "{n} allocations in {} steady-state pipeline frames",
+        2 * frames.len()
     );
 }

@@ -1,6 +1,7 @@
 //! The run-time perception stage: one camera frame and the robot's sonar in, the feature
-//! vector out — segmentation (SPEC §3), the homing-marker masks and every catalog feature
-//! (SPEC §4). The control loop on the robot and the lockstep evaluator both call
+//! vector out — segmentation (SPEC §3), the homing-marker masks, every catalog feature
+//! (SPEC §4) and, when a PCA model is set, the projection of the floor mask onto its first
+//! k components (SPEC §4 "PCA"). The control loop on the robot and the lockstep evaluator both call
 //! [`Pipeline::process`] once per frame; `new` allocates every buffer and `process`
 //! allocates nothing.
 //!
@@ -13,6 +14,7 @@ use crate::omni::{OmniLut, OmniRig};
 use crate::perception::features::{
     FeatureError, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
+use crate::perception::pca::{MaskGrid, Pca, PcaError};
 use crate::perception::segment::{
     FloorSeed, SegmentError, SegmentParams, Segmentation, Segmenter, SONARS,
 };
@@ -30,6 +32,8 @@ pub enum PipelineError {
     Segment(#[from] SegmentError),
     #[error("features: {0}")]
     Features(#[from] FeatureError),
+    #[error("PCA: {0}")]
+    Pca(#[from] PcaError),
     #[error("frame is {got_w}×{got_h}, the calibration is for {want_w}×{want_h}")]
     FrameSize {
         got_w: usize,
@@ -48,6 +52,15 @@ pub struct Pipeline {
     green: Vec<u8>,
     extractor: FeatureExtractor,
     features: FeatureVector,
+    pca: Option<PcaStage>,
+}
+
+/// The optional PCA projection with its buffers.
+struct PcaStage {
+    pca: Pca,
+    grid: MaskGrid,
+    image: Vec<f64>,
+    projection: Vec<f64>,
 }
 
 impl Pipeline {
@@ -65,8 +78,35 @@ impl Pipeline {
             green: vec![0; w * h],
             extractor: FeatureExtractor::new(rig, &lut, features)?,
             features: FeatureVector::default(),
+            pca: None,
             lut,
         })
+    }
+
+    /// Projects every following frame's floor mask onto the first `k` components of
+    /// `pca` (its images are block averages over the model's grid, [`MaskGrid`], built
+    /// here from this pipeline's LUT). Allocates; call it before the control loop.
+    pub fn set_pca(&mut self, pca: Pca, k: usize) -> Result<(), PipelineError> {
+        if k > pca.n_components() {
+            return Err(PcaError::TooManyComponents {
+                k,
+                available: pca.n_components(),
+            }
+            .into());
+        }
+        let grid = MaskGrid::new(&self.lut, pca.grid_side())?;
+        self.pca = Some(PcaStage {
+            image: vec![0.0; grid.dim()],
+            projection: vec![0.0; k],
+            grid,
+            pca,
+        });
+        Ok(())
+    }
+
+    /// The last frame's PCA projection (k values; empty without a PCA model).
+    pub fn projection(&self) -> &[f64] {
+        self.pca.as_ref().map_or(&[], |s| &s.projection)
     }
 
     pub fn lut(&self) -> &OmniLut {
@@ -120,6 +160,11 @@ impl Pipeline {
             },
             &mut self.features,
         )?;
+        if let Some(s) = &mut self.pca {
+            s.grid
+                .downsample(&self.segmentation.floor_mask, &mut s.image);
+            s.pca.project(&s.image, &mut s.projection)?;
+        }
         Ok(&self.features)
     }
 }
@@ -153,10 +198,19 @@ pub fn marker_masks_into(lut: &OmniLut, rgb: &[u8], red: &mut [u8], green: &mut 
 /// `max_age_s` (a beam without echo reads the sonar's maximum range; a stale or missing
 /// reading seeds nothing, range 0) and the free strip ahead, the nearest forward projection
 /// x_mount + d·cos(heading) of the front transducers 2–5, capped at `max_free_ahead_m`.
-pub fn floor_seed(state: &RobotState, now_s: f64, max_age_s: f64, max_free_ahead_m: f64) -> FloorSeed {
+pub fn floor_seed(
+    state: &RobotState,
+    now_s: f64,
+    max_age_s: f64,
+    max_free_ahead_m: f64,
+) -> FloorSeed {
     let mut sonar_range_m = [0.0f32; SONARS];
     let mut free = max_free_ahead_m;
-    for (i, r) in sonar_range_m.iter_mut().enumerate().take(SONAR_MOUNTS.len()) {
+    for (i, r) in sonar_range_m
+        .iter_mut()
+        .enumerate()
+        .take(SONAR_MOUNTS.len())
+    {
         if let Some(d) = state.sonar_range_m(i, now_s, max_age_s) {
             *r = d as f32;
             if (2..6).contains(&i) {

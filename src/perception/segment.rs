@@ -17,9 +17,19 @@
 //! forgetting (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
 //! a new floor texture is absorbed within a few seconds of driving over it.
 //!
+//! The experts classify a grid of nodes, one every [`GRID_STEP_PX`] = 2 pixels in each
+//! direction (a quarter of the pixels), not every pixel: the appearance models are
+//! histograms, which a quarter of the samples estimates as well, and the log-odds are
+//! averaged over a window of several pixels anyway. Every floor pixel then gets the window
+//! sum interpolated bilinearly from its four surrounding nodes (integer arithmetic, exact
+//! at the half-node offsets), so the floor boundary is not blocky. On the office bench
+//! frame this took the stage from ≈ 10 ms to ≈ 1 ms (see `benches/render.rs`); the IoU of
+//! the segmentation tests moved by less than 0.01 (numbers in the commit message).
+//!
 //! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
-//! nothing. Per pixel the work is a handful of table lookups (u8/u16 codes into fixed-size
-//! histograms, a reciprocal table instead of a division for chromaticity).
+//! nothing. Per node the work is a handful of table lookups (u8/u16 codes into fixed-size
+//! histograms, a reciprocal table instead of a division for chromaticity); per floor pixel
+//! four integer loads, a sigmoid table lookup and a compare.
 
 use thiserror::Error;
 
@@ -79,7 +89,8 @@ pub struct SegmentParams {
     pub max_expert_logit: f32,
     /// Weights of the chroma, intensity and texture experts in the naive-Bayes sum.
     pub expert_weights: [f32; 3],
-    /// Half-size of the square window the log-odds are averaged over (2 → 5×5 pixels).
+    /// Half-size of the square window the log-odds are averaged over, pixels; on the node
+    /// grid the radius is ⌈this/2⌉ nodes (2 → 3×3 nodes spanning 5×5 pixels).
     pub smoothing_radius_px: usize,
     /// Prior log-odds of floor added to the averaged sum, nats.
     pub prior_logit: f32,
@@ -354,14 +365,26 @@ pub fn texture_bin(gradient: u32) -> u8 {
     }
 }
 
-/// A pixel the segmenter looks at: in the mirror, outside the body mask.
+/// Spacing of the classification grid, px: node (gr, gc) samples pixel (2·gr, 2·gc).
+pub const GRID_STEP_PX: usize = 2;
+
+/// A node of the classification grid whose sample pixel the segmenter looks at: in the
+/// mirror, outside the body mask, not on the image border.
 #[derive(Debug, Clone, Copy)]
-struct Pixel {
-    index: u32,
-    /// Row and column of `index` (stored so the hot loops never divide).
-    row: u16,
-    col: u16,
+struct Node {
+    /// Row-major index of the sample pixel in the image.
+    pixel: u32,
+    /// Row-major index in the node grid.
+    node: u32,
     below_horizon: bool,
+}
+
+/// A run of floor pixels on one image row, `col_lo..=col_hi`.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    row: u16,
+    col_lo: u16,
+    col_hi: u16,
 }
 
 /// The segmentation stage; see the module docs.
@@ -370,10 +393,17 @@ pub struct Segmenter {
     params: SegmentParams,
     width_px: usize,
     height_px: usize,
-    pixels: Vec<Pixel>,
-    /// Positions in `pixels` of the seed strip's candidates, sorted by floor x.
+    /// Node grid size: `width_px/2 + 1` × `height_px/2 + 1`, so the bilinear upsampling of
+    /// the last pixel row/column reads a node (of log-odds 0) without a bounds branch.
+    grid_w: usize,
+    grid_h: usize,
+    nodes: Vec<Node>,
+    /// The floor pixels (LUT floor set, off the image border) as row runs.
+    floor_spans: Vec<Span>,
+    floor_pixel_count: usize,
+    /// Positions in `nodes` of the seed strip's candidates, sorted by floor x.
     seed_order: Vec<(u32, f32)>,
-    /// Per transducer: positions in `pixels` inside its seed wedge, sorted by distance
+    /// Per transducer: positions in `nodes` inside its seed wedge, sorted by distance
     /// from the mount.
     sonar_order: Vec<Vec<(u32, f32)>>,
     codes: Vec<Code>,
@@ -383,23 +413,31 @@ pub struct Segmenter {
     /// Chroma bin of (R+G+B): `CHROMA_BINS · 2¹⁶ / (sum + 1)`.
     reciprocal: Vec<u32>,
     intensity_of_sum: Vec<u8>,
-    /// Per-pixel log-odds (1/32 nat), full frame; 0 outside the pixel set.
+    /// Per-node log-odds (1/32 nat), node grid; 0 outside the node set.
     logit: Vec<i16>,
-    /// Horizontal window sums of `logit`.
+    /// Horizontal window sums of `logit`, then the full window sums.
     row_sums: Vec<i32>,
-    /// P·255 indexed by the window *sum* of log-odds plus `window_sum_limit`: the mean,
-    /// prior and clamp folded in, so the per-pixel division by the window size disappears.
+    window_sums: Vec<i32>,
+    /// Window radius in nodes: ⌈`smoothing_radius_px` / 2⌉, and the node count of a window.
+    radius_nodes: usize,
+    window_nodes: i32,
+    /// Per image row: the vertical node-pair sums of the window sums (step 7 scratch).
+    column_sums: Vec<i32>,
+    /// Smallest 4 × window sum whose P reaches the floor threshold.
+    floor_sum: i32,
+    /// P·255 indexed by 4 × the window *sum* of log-odds plus `window_sum_limit` (4 × a
+    /// window sum is what the bilinear upsampling at half-node offsets produces without a
+    /// division): the mean, prior and clamp folded in.
     sigmoid_of_sum: Vec<u8>,
     window_sum_limit: i32,
-    /// Rows and columns spanned by the pixel set.
+    /// Node rows and columns spanned by the node set, widened by the window radius.
     rows: (usize, usize),
     cols: (usize, usize),
-    floor_threshold_u8: u8,
     obstacle_u8: u8,
 }
 
 impl Segmenter {
-    /// Builds the pixel set, the tables and every buffer from the LUT; the only allocating
+    /// Builds the node set, the tables and every buffer from the LUT; the only allocating
     /// step.
     pub fn new(lut: &OmniLut, params: SegmentParams) -> Result<Self, SegmentError> {
         let check = |name, value: f32, ok: bool, allowed| {
@@ -464,26 +502,34 @@ impl Segmenter {
         )?;
 
         let (w, h) = (lut.width_px(), lut.height_px());
-        let mut pixels = Vec::new();
+        // A pixel the segmenter can code: in the mirror, not body, and with both
+        // neighbours in each direction (central differences).
+        let codable = |row: usize, col: usize| {
+            let fl = lut.flags()[row * w + col];
+            fl & flags::IN_MIRROR != 0
+                && fl & flags::BODY == 0
+                && row > 0
+                && col > 0
+                && row + 1 < h
+                && col + 1 < w
+        };
+        let (grid_w, grid_h) = (w / GRID_STEP_PX + 1, h / GRID_STEP_PX + 1);
+        let mut nodes = Vec::new();
         let mut seed_order = Vec::new();
         let mut sonar_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
-        let (mut r0, mut r1, mut c0, mut c1) = (h, 0, w, 0);
-        for row in 0..h {
-            for col in 0..w {
+        let (mut r0, mut r1, mut c0, mut c1) = (grid_h, 0, grid_w, 0);
+        for gr in 0..grid_h {
+            for gc in 0..grid_w {
+                let (row, col) = (GRID_STEP_PX * gr, GRID_STEP_PX * gc);
+                if row >= h || col >= w || !codable(row, col) {
+                    continue;
+                }
                 let i = row * w + col;
-                let fl = lut.flags()[i];
-                if fl & flags::IN_MIRROR == 0 || fl & flags::BODY != 0 {
-                    continue;
-                }
-                // Central differences need both neighbours.
-                if row == 0 || col == 0 || row + 1 == h || col + 1 == w {
-                    continue;
-                }
-                let below_horizon = fl & flags::FLOOR != 0;
+                let below_horizon = lut.flags()[i] & flags::FLOOR != 0;
                 if below_horizon {
                     let [x, y] = lut.floor_xy_m()[i];
                     if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
-                        seed_order.push((pixels.len() as u32, x));
+                        seed_order.push((nodes.len() as u32, x));
                     }
                     if lut.range_m()[i] >= params.seed_min_x_m {
                         for (k, m) in SONAR_MOUNTS.iter().enumerate() {
@@ -494,23 +540,46 @@ impl Segmenter {
                             if off <= params.sonar_seed_half_angle_rad
                                 && d <= params.sonar_seed_max_m
                             {
-                                sonar_order[k].push((pixels.len() as u32, d));
+                                sonar_order[k].push((nodes.len() as u32, d));
                             }
                         }
                     }
                 }
-                pixels.push(Pixel {
-                    index: i as u32,
-                    row: row as u16,
-                    col: col as u16,
+                nodes.push(Node {
+                    pixel: i as u32,
+                    node: (gr * grid_w + gc) as u32,
                     below_horizon,
                 });
-                (r0, r1, c0, c1) = (r0.min(row), r1.max(row), c0.min(col), c1.max(col));
+                (r0, r1, c0, c1) = (r0.min(gr), r1.max(gr), c0.min(gc), c1.max(gc));
             }
         }
         seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
         for list in &mut sonar_order {
             list.sort_by(|a, b| a.1.total_cmp(&b.1));
+        }
+        let mut floor_spans = Vec::new();
+        let mut floor_pixel_count = 0;
+        for row in 0..h {
+            let mut col = 0;
+            while col < w {
+                let is_floor =
+                    |c: usize| codable(row, c) && lut.flags()[row * w + c] & flags::FLOOR != 0;
+                if !is_floor(col) {
+                    col += 1;
+                    continue;
+                }
+                let lo = col;
+                while col + 1 < w && is_floor(col + 1) {
+                    col += 1;
+                }
+                floor_spans.push(Span {
+                    row: row as u16,
+                    col_lo: lo as u16,
+                    col_hi: col as u16,
+                });
+                floor_pixel_count += col + 1 - lo;
+                col += 1;
+            }
         }
         let reciprocal = (0..=765u32)
             .map(|s| ((CHROMA_BINS as u64) << 16).div_ceil(s as u64 + 1) as u32)
@@ -518,13 +587,14 @@ impl Segmenter {
         let intensity_of_sum = (0..=765usize)
             .map(|s| (s * INTENSITY_BINS / 766) as u8)
             .collect();
+        let radius_nodes = params.smoothing_radius_px.div_ceil(GRID_STEP_PX);
         // Beyond ±limit the mean is past the sigmoid table's clamp whatever the prior, so
         // clamping the sum there changes nothing.
-        let window =
-            ((2 * params.smoothing_radius_px + 1) * (2 * params.smoothing_radius_px + 1)) as i32;
+        let window_nodes = ((2 * radius_nodes + 1) * (2 * radius_nodes + 1)) as i32;
+        let window = 4 * window_nodes;
         let prior = (params.prior_logit * LOGIT_ONE).round() as i32;
         let window_sum_limit = (2 * SIGMOID_HALF + prior.abs() + 1) * window;
-        let sigmoid_of_sum = (-window_sum_limit..=window_sum_limit)
+        let sigmoid_of_sum: Vec<u8> = (-window_sum_limit..=window_sum_limit)
             .map(|acc| {
                 let mean = acc / window + prior;
                 let l = mean.clamp(-SIGMOID_HALF, SIGMOID_HALF) as f32 / LOGIT_ONE;
@@ -532,27 +602,47 @@ impl Segmenter {
             })
             .collect();
         let floor_threshold_u8 = (params.floor_threshold * 255.0).ceil() as u8;
+        let floor_sum = (-window_sum_limit..=window_sum_limit)
+            .zip(&sigmoid_of_sum)
+            .find(|&(_, &p)| p >= floor_threshold_u8)
+            .map_or(window_sum_limit + 1, |(v, _)| v);
         let obstacle_u8 = (params.obstacle_confidence * 255.0).floor() as u8;
-        let n_pixels = pixels.len();
+        let n_nodes = nodes.len();
+        let rows = (
+            r0.saturating_sub(radius_nodes),
+            (r1 + radius_nodes).min(grid_h - 1),
+        );
+        let cols = (
+            c0.saturating_sub(radius_nodes),
+            (c1 + radius_nodes).min(grid_w - 1),
+        );
         Ok(Self {
             width_px: w,
             height_px: h,
-            pixels,
+            grid_w,
+            grid_h,
+            nodes,
+            floor_spans,
+            floor_pixel_count,
             seed_order,
             sonar_order,
-            codes: vec![Code::default(); n_pixels],
+            codes: vec![Code::default(); n_nodes],
             chroma: Expert::new(N_CHROMA),
             intensity: Expert::new(INTENSITY_BINS),
             texture: Expert::new(TEXTURE_BINS),
             reciprocal,
             intensity_of_sum,
-            logit: vec![0; w * h],
-            row_sums: vec![0; w * h],
+            logit: vec![0; grid_w * grid_h],
+            row_sums: vec![0; grid_w * grid_h],
+            window_sums: vec![0; grid_w * grid_h],
+            radius_nodes,
+            window_nodes,
+            column_sums: vec![0; grid_w],
+            floor_sum,
             sigmoid_of_sum,
             window_sum_limit,
-            rows: (r0, r1),
-            cols: (c0, c1),
-            floor_threshold_u8,
+            rows,
+            cols,
             obstacle_u8,
             params,
         })
@@ -562,9 +652,15 @@ impl Segmenter {
         &self.params
     }
 
-    /// Number of pixels segmented per frame (the mirror annulus without the body).
-    pub fn pixel_count(&self) -> usize {
-        self.pixels.len()
+    /// Number of grid nodes classified per frame (the mirror annulus without the body,
+    /// sampled every [`GRID_STEP_PX`] pixels in each direction).
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Number of floor pixels whose similarity is written per frame.
+    pub fn floor_pixel_count(&self) -> usize {
+        self.floor_pixel_count
     }
 
     /// Forgets every appearance model, the floor memory included.
@@ -604,14 +700,14 @@ impl Segmenter {
             ));
         }
 
-        // 1. Feature codes, and the horizon pixels into the non-floor frame histograms.
+        // 1. Feature codes of the nodes, and the horizon nodes into the non-floor frame
+        //    histograms.
         self.chroma.clear_frame();
         self.intensity.clear_frame();
         self.texture.clear_frame();
         let stride = 3 * w;
-        for (p, code) in self.pixels.iter().zip(self.codes.iter_mut()) {
-            let i = p.index as usize;
-            let o = 3 * i;
+        for (p, code) in self.nodes.iter().zip(self.codes.iter_mut()) {
+            let o = 3 * p.pixel as usize;
             let (r, g, b) = (rgb[o] as u32, rgb[o + 1] as u32, rgb[o + 2] as u32);
             let sum = r + g + b;
             let k = self.reciprocal[sum as usize];
@@ -662,7 +758,7 @@ impl Segmenter {
         self.intensity.update(p, blur_1d);
         self.texture.update(p, |s, d| d.copy_from_slice(s));
 
-        // 4. Naive-Bayes fusion per pixel.
+        // 4. Naive-Bayes fusion per node.
         let [wc, wi, wt] = p.expert_weights;
         // Weights in 1/16 so the sum stays integer.
         let (wc, wi, wt) = (
@@ -670,27 +766,32 @@ impl Segmenter {
             (wi * 16.0).round() as i32,
             (wt * 16.0).round() as i32,
         );
-        for (px, c) in self.pixels.iter().zip(&self.codes) {
+        // Node log-odds clamped so that 4 × any window sum stays inside the sigmoid table
+        // (a mean beyond ±(2·SIGMOID_HALF + |prior|) is past its clamp anyway); with the
+        // default weights |l| ≤ 3·4 nats = 384 never reaches it.
+        let node_limit = self.window_sum_limit / (4 * self.window_nodes);
+        for (node, c) in self.nodes.iter().zip(&self.codes) {
             let l = wc * self.chroma.logit[c.chroma as usize] as i32
                 + wi * self.intensity.logit[c.intensity as usize] as i32
                 + wt * self.texture.logit[c.texture as usize] as i32;
-            self.logit[px.index as usize] = (l >> 4).clamp(i16::MIN as i32, i16::MAX as i32) as i16;
+            self.logit[node.node as usize] = (l >> 4).clamp(-node_limit, node_limit) as i16;
         }
 
-        // 5. Window average (separable box sum) and squashing into P.
-        let r = self.params.smoothing_radius_px;
+        // 5. Window sums over the node grid (separable box sum): rows, then columns.
+        let gw = self.grid_w;
+        let r = self.radius_nodes;
         let (r0, r1) = self.rows;
         let (c0, c1) = self.cols;
         for row in r0..=r1 {
-            let line = &self.logit[row * w..(row + 1) * w];
-            let sums = &mut self.row_sums[row * w..(row + 1) * w];
-            let mut acc: i32 = line[c0.saturating_sub(r)..=(c0 + r).min(w - 1)]
+            let line = &self.logit[row * gw..(row + 1) * gw];
+            let sums = &mut self.row_sums[row * gw..(row + 1) * gw];
+            let mut acc: i32 = line[c0.saturating_sub(r)..=(c0 + r).min(gw - 1)]
                 .iter()
                 .map(|&v| v as i32)
                 .sum();
             sums[c0] = acc;
             for col in c0 + 1..=c1 {
-                if col + r < w {
+                if col + r < gw {
                     acc += line[col + r] as i32;
                 }
                 if col > r {
@@ -699,27 +800,58 @@ impl Segmenter {
                 sums[col] = acc;
             }
         }
+        for row in r0..=r1 {
+            let dst = &mut self.window_sums[row * gw + c0..=row * gw + c1];
+            dst.fill(0);
+            for rr in row.saturating_sub(r)..=(row + r).min(self.grid_h - 1) {
+                let src = &self.row_sums[rr * gw + c0..=rr * gw + c1];
+                for (d, &s) in dst.iter_mut().zip(src) {
+                    *d += s;
+                }
+            }
+        }
+
+        // 6. Confident obstacles at the nodes feed the next frame's non-floor model.
         let limit = self.window_sum_limit;
-        out.similarity.fill(0);
-        out.floor_mask.fill(0);
-        for (px, c) in self.pixels.iter().zip(&self.codes) {
-            if !px.below_horizon {
+        for (node, c) in self.nodes.iter().zip(&self.codes) {
+            if !node.below_horizon {
                 continue;
             }
-            let i = px.index as usize;
-            let (row, col) = (px.row as usize, px.col as usize);
-            let mut acc = 0i32;
-            for rr in row.saturating_sub(r)..=(row + r).min(h - 1) {
-                acc += self.row_sums[rr * w + col];
-            }
-            let s = self.sigmoid_of_sum[(acc.clamp(-limit, limit) + limit) as usize];
-            out.similarity[i] = s;
-            if s >= self.floor_threshold_u8 {
-                out.floor_mask[i] = 255;
-            } else if s <= self.obstacle_u8 && !self.chroma.floorish[c.chroma as usize] {
+            let v = 4 * self.window_sums[node.node as usize];
+            let s = self.sigmoid_of_sum[(v + limit) as usize];
+            if s <= self.obstacle_u8 && !self.chroma.floorish[c.chroma as usize] {
                 self.chroma.frame_obstacle[c.chroma as usize] += 1;
                 self.intensity.frame_obstacle[c.intensity as usize] += 1;
                 self.texture.frame_obstacle[c.texture as usize] += 1;
+            }
+        }
+
+        // 7. Every floor pixel: the window sum interpolated bilinearly from the four
+        //    surrounding nodes (pixel (row, col) lies at node (row/2, col/2); at odd rows
+        //    or columns halfway between two), squashed into P. The vertical pair sums of a
+        //    row go to `column_sums` first, so a pixel costs two loads and one lookup; the
+        //    mask compares the sum itself against the smallest floor sum (the table is
+        //    monotone, so this equals P ≥ threshold).
+        out.similarity.fill(0);
+        out.floor_mask.fill(0);
+        let floor_sum = self.floor_sum;
+        for span in &self.floor_spans {
+            let row = span.row as usize;
+            let top = &self.window_sums[(row >> 1) * gw..][..gw];
+            let bottom = &self.window_sums[((row + 1) >> 1) * gw..][..gw];
+            let (lo, hi) = (span.col_lo as usize, span.col_hi as usize);
+            let (a0, a1) = (lo >> 1, (hi + 1) >> 1);
+            let pairs = &mut self.column_sums[a0..=a1];
+            for ((d, &t), &b) in pairs.iter_mut().zip(&top[a0..=a1]).zip(&bottom[a0..=a1]) {
+                *d = t + b;
+            }
+            let sim = &mut out.similarity[row * w + lo..=row * w + hi];
+            let mask = &mut out.floor_mask[row * w + lo..=row * w + hi];
+            for ((col, s_out), m_out) in (lo..=hi).zip(sim.iter_mut()).zip(mask.iter_mut()) {
+                let v = self.column_sums[col >> 1] + self.column_sums[(col + 1) >> 1];
+                // In range by the node clamp of step 4: |v| ≤ window_sum_limit.
+                *s_out = self.sigmoid_of_sum[(v + limit) as usize];
+                *m_out = if v >= floor_sum { 255 } else { 0 };
             }
         }
         Ok(())
