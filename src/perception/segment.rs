@@ -23,8 +23,10 @@
 //! averaged over a window of several pixels anyway. Every floor pixel then gets the window
 //! sum interpolated bilinearly from its four surrounding nodes (integer arithmetic, exact
 //! at the half-node offsets), so the floor boundary is not blocky. On the office bench
-//! frame this took the stage from ≈ 10 ms to ≈ 1 ms (see `benches/render.rs`); the IoU of
-//! the segmentation tests moved by less than 0.01 (numbers in the commit message).
+//! frame (`benches/render.rs`, alternating runs at load average ≈ 8 on the shared 2-core
+//! machine) the stage went from 20.7–22.2 ms to 6.9–8.1 ms per frame, 2.7–3× faster; the
+//! mean IoU of `tests/segment.rs` dropped from 0.9721 to 0.9699 on the default floors and
+//! from 0.9114 to 0.9078 on the held-out floor and lighting.
 //!
 //! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
 //! nothing. Per node the work is a handful of table lookups (u8/u16 codes into fixed-size
