@@ -82,6 +82,19 @@ fn fixture_pixel_ray_by_hand() {
     let z = -155.2874 + 2.095631e-3 * rho.powi(2) - 1.371482e-6 * rho.powi(3)
         + 3.820455e-9 * rho.powi(4);
     let n = (x * x + y * y + z * z).sqrt();
+    // The same numbers written out (evaluated with a calculator, 9 digits):
+    //   du = 120 − 243.318804 = −123.318804,  dv = 470 − 316.922745 = 153.077255
+    //   det = 1.004213 − 0.012540·(−0.008871) = 1.00432424
+    //   x = (−123.318804 − 0.012540·153.077255)/det = −124.699163
+    //   y = (1.004213·153.077255 + 0.008871·(−123.318804))/det = 151.971049
+    //   ρ = √(x² + y²) = 196.583522;  ρ² = 38645.0810, ρ³ = 7.59698612e6, ρ⁴ = 1.49344229e9
+    //   f(ρ) = −155.2874 + 80.9858297 − 10.4191297 + 5.70562905 = −79.0150709
+    //   |(x, y, f)| = 211.868975  →  ray = (−0.588567361, 0.717287885, −0.372943094)
+    let by_calculator = [-0.588567361, 0.717287885, -0.372943094];
+    for (want, calc) in [x / n, y / n, z / n].iter().zip(by_calculator) {
+        // 9 written digits: within 1e-9.
+        assert!((want - calc).abs() < 1e-9, "{want} vs {calc}");
+    }
     let ray = m.cam2world(row, col);
     for (got, want) in ray.iter().zip([x / n, y / n, z / n]) {
         assert!(
