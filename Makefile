@@ -5,11 +5,12 @@ CARGO    ?= cargo
 CONFIG   ?= models/wander.toml
 OUT      ?= out/run
 DURATION ?= 60
-# System packages the build needs (Debian names). serialport is built without libudev, so
-# nothing is needed yet; v4l capture (perception issue) will add libclang-dev here.
-APT_PACKAGES ?=
+# System packages the build needs (Debian names). serialport is built without libudev;
+# the v4l crate (V4L2 capture, cargo feature `v4l`, on by default) runs bindgen, which needs
+# libclang.
+APT_PACKAGES ?= libclang-dev
 
-.PHONY: all deps build run test bench clean
+.PHONY: all deps build run test bench bench-data clean
 
 all: build
 
@@ -36,8 +37,14 @@ test: deps
 	$(CARGO) test --lib --bins --tests -- --test-threads=2
 	$(CARGO) test --bench '*'
 
+# Every criterion bench. `OMNIPILOT_FRAMES=file.mcap make bench` runs the perception bench
+# on that recording's /camera/image frames instead of benches/data/frames.mcap.
 bench: deps
 	$(CARGO) bench
+
+# Re-renders the committed perception bench recording (30 simulated frames, seed 1).
+bench-data: deps
+	$(CARGO) run --release -- bench-data --out benches/data/frames.mcap --seed 1
 
 clean:
 	$(CARGO) clean

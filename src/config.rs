@@ -5,12 +5,31 @@
 //! default) are resolved into a validated `Config`. Every error names the file, the key
 //! path, the offending value and what is allowed. `omnipilot run --print-default-config`
 //! prints `DEFAULT_CONFIG_TOML`, a complete annotated example.
+//!
+//! The optional `[camera]` section (absent from the shipped sonar-only `wander.toml`):
+//!
+//! ```toml
+//! [camera]
+//! source = "auto"     # auto | none | sim | sim:WORLD | v4l:DEVICE[,WxH][,yuyv|mjpeg][,FPSfps] | replay:FILE.mcap
+//! calib = "../calib/sim_omni_640x480/rig.toml"   # the rig (OCamCalib calib_results.txt + mounting)
+//! fps = 15.0                 # simulated camera rate and the V4L2 request
+//! format = "mjpeg"           # V4L2 pixel format: yuyv or mjpeg (size = the calibration's)
+//! max_frame_age_ms = 500     # older frames leave the percept without features
+//! record_image_hz = 5.0      # /camera/image and /perception/floor_mask rate in run.mcap; 0 = none
+//! jpeg_quality = 85          # of the recorded frames, 1..=100
+//! max_free_ahead_m = 1.5     # cap of the sonar-verified free floor that seeds segmentation
+//! ```
+//!
+//! `auto` is `sim` when the robot is the in-process simulator and a behavior reads visual
+//! features, else `none` (the sonar wander reads none, so `make run` has no camera unless
+//! asked: `--camera sim`).
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
 use crate::act::SafetyParams;
+use crate::camera::spec::{CameraSpec, PixelFormat};
 use crate::decide::wander::WanderParams;
 use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
 
@@ -99,10 +118,39 @@ pub struct ControlSection {
     pub seed: u64,
 }
 
+/// The camera: where frames come from, the calibration, and how they are perceived and
+/// recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSection {
+    /// `None` = auto (see the module docs).
+    pub source: Option<CameraSpec>,
+    /// The rig file (`rig.toml`), resolved against the config's folder.
+    pub calib: PathBuf,
+    pub fps: f64,
+    /// V4L2 pixel format (unless the source names one).
+    pub format: PixelFormat,
+    /// A frame older than this leaves `Percept::features` empty (s).
+    pub max_frame_age_s: f64,
+    /// Rate of recorded images (Hz); 0 records none (features are recorded anyway).
+    pub record_image_hz: f64,
+    pub jpeg_quality: u8,
+    /// Cap of the free floor ahead that seeds the floor model (m).
+    pub max_free_ahead_m: f64,
+}
+
 /// The behaviors that exist so far.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BehaviorConfig {
     SonarWander(WanderParams),
+}
+
+impl BehaviorConfig {
+    /// Whether the behavior reads visual features (so a camera is needed).
+    pub fn needs_vision(&self) -> bool {
+        match self {
+            BehaviorConfig::SonarWander(_) => false,
+        }
+    }
 }
 
 /// A validated behavior set.
@@ -118,6 +166,7 @@ pub struct Config {
     pub limits: Limits,
     pub safety: SafetyParams,
     pub control: ControlSection,
+    pub camera: CameraSection,
     pub behavior: BehaviorConfig,
 }
 
@@ -137,7 +186,37 @@ struct RawConfig {
     safety: RawSafety,
     #[serde(default)]
     control: RawControl,
+    #[serde(default)]
+    camera: RawCamera,
     behaviors: Vec<RawBehavior>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawCamera {
+    source: String,
+    calib: String,
+    fps: f64,
+    format: String,
+    max_frame_age_ms: f64,
+    record_image_hz: f64,
+    jpeg_quality: i64,
+    max_free_ahead_m: f64,
+}
+
+impl Default for RawCamera {
+    fn default() -> Self {
+        Self {
+            source: "auto".into(),
+            calib: "../calib/sim_omni_640x480/rig.toml".into(),
+            fps: 15.0,
+            format: "mjpeg".into(),
+            max_frame_age_ms: 500.0,
+            record_image_hz: 5.0,
+            jpeg_quality: 85,
+            max_free_ahead_m: 1.5,
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -440,6 +519,39 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
             )),
         };
 
+    let c = raw.camera;
+    let source = match c.source.as_str() {
+        "auto" => None,
+        text => Some(CameraSpec::parse(text, base_dir).map_err(|e| {
+            invalid(
+                "camera.source",
+                format!("{text:?}"),
+                &format!("\"auto\" or {}", e.split_once(": one of ").map_or(e.as_str(), |x| x.1)),
+            )
+        })?),
+    };
+    let camera = CameraSection {
+        source,
+        calib: base_dir.join(&c.calib),
+        fps: range("camera.fps", c.fps, 0.0, 120.0)?,
+        format: PixelFormat::parse(&c.format).map_err(|_| {
+            invalid("camera.format", format!("{:?}", c.format), PixelFormat::ALLOWED)
+        })?,
+        max_frame_age_s: range("camera.max_frame_age_ms", c.max_frame_age_ms, 0.0, 10_000.0)?
+            / 1e3,
+        record_image_hz: non_negative("camera.record_image_hz", c.record_image_hz, 60.0)?,
+        jpeg_quality: if (1..=100).contains(&c.jpeg_quality) {
+            c.jpeg_quality as u8
+        } else {
+            return Err(invalid(
+                "camera.jpeg_quality",
+                c.jpeg_quality.to_string(),
+                "an integer in 1..=100",
+            ));
+        },
+        max_free_ahead_m: range("camera.max_free_ahead_m", c.max_free_ahead_m, 0.0, 5.0)?,
+    };
+
     let sim = SimSection {
         world: base_dir.join(&raw.sim.world),
         start: raw.sim.start,
@@ -457,6 +569,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         limits: l,
         safety,
         control,
+        camera,
         behavior,
     })
 }
@@ -512,6 +625,39 @@ mod tests {
             err.contains("sonar_wonder") && err.contains("sonar_wander"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn the_camera_section_defaults_to_auto_and_bad_values_name_the_allowed() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.camera.source, None);
+        assert_eq!(c.camera.format, PixelFormat::Mjpeg);
+        assert!((c.camera.max_frame_age_s - 0.5).abs() < 1e-12);
+        assert!(c.camera.calib.ends_with("calib/sim_omni_640x480/rig.toml"));
+        let c = parse(&format!(
+            "{MINIMAL}[camera]\nsource = \"v4l:/dev/video1,yuyv\"\nrecord_image_hz = 0\n"
+        ))
+        .unwrap();
+        assert!(matches!(c.camera.source, Some(CameraSpec::V4l(_))));
+        let err = parse(&format!("{MINIMAL}[camera]\nsource = \"usb0\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("camera.source") && err.contains("usb0") && err.contains("replay:FILE.mcap"),
+            "{err}"
+        );
+        let err = parse(&format!("{MINIMAL}[camera]\nformat = \"h264\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("camera.format") && err.contains("yuyv, mjpeg"), "{err}");
+        let err = parse(&format!("{MINIMAL}[camera]\njpeg_quality = 0\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("1..=100"), "{err}");
+        let err = parse(&format!("{MINIMAL}[camera]\nsourse = \"sim\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("sourse") && err.contains("source"), "{err}");
     }
 
     #[test]

@@ -51,6 +51,33 @@ enum Cmd {
         /// Do not write OUT/run.mcap.
         #[arg(long)]
         no_record: bool,
+        /// Camera, overriding camera.source: `none`; `sim` (the in-process simulator's view
+        /// at its true pose); `sim:WORLD` (render WORLD, TOML or ARIA .map, at its start pose
+        /// plus the SIP odometry: for MobileSim/AMRISim over tcp:); a V4L2 camera
+        /// `v4l:DEVICE[,WxH][,yuyv|mjpeg][,FPSfps]`, e.g. `v4l:/dev/video0,640x480,mjpeg,30fps`
+        /// (size defaults to the calibration's, format and rate to camera.format/camera.fps);
+        /// `replay:FILE.mcap` (the /camera/image frames of a recording, at their recorded
+        /// pace). Default (camera.source = "auto"): `sim` with the in-process simulator
+        /// when a behavior reads visual features, else none. Each new frame is perceived
+        /// before the control step; OUT/run.mcap then also holds /camera/image (JPEG,
+        /// camera.record_image_hz), /perception/floor_mask (PNG), /perception/features and
+        /// the calibration as attachments.
+        #[arg(long)]
+        camera: Option<String>,
+    },
+    /// Render the committed bench recording (benches/data/frames.mcap): 10 simulated frames
+    /// in each of three worlds at seeded random poses, with sonar and true floor masks.
+    #[command(hide = true)]
+    BenchData {
+        /// Output MCAP file.
+        #[arg(long, default_value = "benches/data/frames.mcap")]
+        out: PathBuf,
+        /// Camera rig (calibration) file.
+        #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+        calib: PathBuf,
+        /// Seed of the poses and the sensor noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Serve a simulated Pioneer over ARCOS/TCP, as MobileSim does on port 8101, so that
     /// ARIA-style clients (and `omnipilot run --robot tcp:...`) can drive it.
@@ -209,6 +236,7 @@ fn real_main() -> anyhow::Result<()> {
             print_default_config,
             quiet,
             no_record,
+            camera,
         } => {
             if print_default_config {
                 print!("{DEFAULT_CONFIG_TOML}");
@@ -228,6 +256,7 @@ fn real_main() -> anyhow::Result<()> {
                 world,
                 status_line: !quiet,
                 record: !no_record,
+                camera,
             };
             let s = omnipilot::runtime::run::run(&config, &opts)?;
             println!(
@@ -244,6 +273,17 @@ fn real_main() -> anyhow::Result<()> {
                 out.display(),
                 out.display()
             );
+            Ok(())
+        }
+        Cmd::BenchData { out, calib, seed } => {
+            let n = omnipilot::camera::bench_data::write_bench_recording(
+                std::path::Path::new("."),
+                &calib,
+                &out,
+                seed,
+            )?;
+            let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+            println!("{}: {n} frames, {bytes} bytes", out.display());
             Ok(())
         }
         Cmd::Sim {

@@ -40,6 +40,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
         world: None,
         status_line: false,
         record: true,
+        camera: None,
     };
     let s = run(&wander(), &opts).unwrap();
     assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
@@ -130,6 +131,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
         world: Some(root().join("worlds/office.toml")),
         status_line: false,
         record: true,
+        camera: None,
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -231,4 +233,138 @@ fn sigterm_stops_the_binary_cleanly_with_a_report() {
         json["motors_disabled_on_exit"],
         serde_json::Value::Bool(true)
     );
+}
+
+/// Messages of a recording by topic.
+fn topic_counts(bytes: &[u8]) -> std::collections::BTreeMap<String, u64> {
+    let mut counts = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(bytes).unwrap() {
+        *counts.entry(m.unwrap().channel.topic.clone()).or_insert(0) += 1;
+    }
+    counts
+}
+
+#[test]
+fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_features() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(5.0),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: true,
+        camera: Some("sim".into()),
+    };
+    let s = run(&wander(), &opts).unwrap();
+    let cam = s.camera.as_ref().expect("a camera report");
+    assert!(cam.source.starts_with("sim:"), "{}", cam.source);
+    // 15 fps rendered, 10 Hz control: most ticks perceive a new frame (a loaded machine
+    // renders slower; 25 of ~50 ticks is the floor).
+    assert!(cam.frames_perceived >= 25, "{cam:?}");
+    assert_eq!(cam.perception_errors, 0, "{:?}", s.control.first_perception_error);
+    assert!(cam.grabber.frames >= cam.frames_perceived);
+    // Every published frame was perceived or skipped, except at most the last few in flight.
+    assert!(cam.frames_perceived + cam.frames_skipped <= cam.grabber.frames);
+    assert!(cam.grabber.frames - (cam.frames_perceived + cam.frames_skipped) <= 3, "{cam:?}");
+    assert!(!cam.grabber.gave_up && cam.grabber.errors == 0);
+    // Safety was not disturbed by the camera: no collision, no long command gap.
+    assert_eq!(s.collisions, 0);
+    assert!(s.max_command_gap_ms < 250.0, "gap {}", s.max_command_gap_ms);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert!(json["camera"]["frames_perceived"].is_u64(), "summary.json lacks the camera");
+    assert!(json["camera"]["frames_skipped"].is_u64());
+    assert!(json["camera"]["perception_errors"].is_u64());
+
+    let bytes = std::fs::read(out.path().join("run.mcap")).unwrap();
+    let counts = topic_counts(&bytes);
+    let n = |t: &str| counts.get(t).copied().unwrap_or(0);
+    // Every perceived frame's features, and images at ≤ 5 Hz (≈ 25 in 5 s).
+    assert_eq!(n("/perception/features"), cam.features_recorded);
+    assert_eq!(
+        cam.features_recorded + s.control.features_dropped,
+        cam.frames_perceived
+    );
+    assert_eq!(n("/camera/image"), cam.images_recorded);
+    assert_eq!(n("/perception/floor_mask"), cam.images_recorded);
+    assert!(
+        (10..=27).contains(&cam.images_recorded),
+        "{} images in 5 s at 5 Hz",
+        cam.images_recorded
+    );
+    // The calibration travels with the recording.
+    let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+    let names: Vec<String> = summary
+        .attachment_indexes
+        .iter()
+        .map(|a| a.name.clone())
+        .collect();
+    assert!(
+        names.contains(&"rig.toml".to_string()) && names.contains(&"calib_results.txt".to_string()),
+        "{names:?}"
+    );
+    // The recorded frames replay as a camera.
+    let rec = omnipilot::camera::replay::ImageRecording::open(
+        &out.path().join("run.mcap"),
+        None,
+        Some((640, 480)),
+    )
+    .unwrap();
+    assert_eq!(rec.frames.len() as u64, cam.images_recorded);
+}
+
+#[test]
+fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    // The bench recording: 30 frames at 15 fps, i.e. 2 s of camera, then the source ends.
+    let replay = root().join("benches/data/frames.mcap");
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(4.0),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: Some(format!("replay:{}", replay.display())),
+    };
+    let s = run(&wander(), &opts).unwrap();
+    let cam = s.camera.as_ref().unwrap();
+    assert_eq!(cam.grabber.frames, 30);
+    assert!(cam.grabber.ended);
+    // 2 s of 15 fps frames at a 10 Hz control rate: ≈ 20 perceived, the rest skipped.
+    assert!(cam.frames_perceived >= 12, "{cam:?}");
+    assert_eq!(cam.frames_perceived + cam.frames_skipped, 30, "{cam:?}");
+    // After the recording ends the frames age past 0.5 s: those ticks have no features
+    // (≈ 1.5 s of the 4 s run at 10 Hz), and the robot kept driving safely on sonar.
+    assert!(s.control.ticks_without_features >= 10, "{:?}", s.control);
+    assert_eq!(s.collisions, 0);
+    assert!(s.motors_disabled_on_exit);
+}
+
+#[test]
+fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let opts = |camera: &str| RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(1.0),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: Some(camera.into()),
+    };
+    let e = format!("{:#}", run(&wander(), &opts("webcam0")).unwrap_err());
+    assert!(e.contains("webcam0") && e.contains("v4l:DEVICE"), "{e}");
+    let e = format!("{:#}", run(&wander(), &opts("replay:/nonexistent.mcap")).unwrap_err());
+    assert!(e.contains("/nonexistent.mcap"), "{e}");
+    let e = format!("{:#}", run(&wander(), &opts("v4l:/dev/omnipilot-no-such-camera")).unwrap_err());
+    assert!(e.contains("/dev/omnipilot-no-such-camera"), "{e}");
 }

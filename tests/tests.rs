@@ -8,6 +8,7 @@ use std::sync::Mutex;
 /// 250 ms bound), so the two kinds never overlap. Take it before `robot::PTY_LOCK`.
 pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
+mod camera;
 mod config;
 mod features;
 mod fixtures;

@@ -54,9 +54,17 @@ impl FrameReader {
 }
 
 /// The running grabber thread.
+/// Dropping it without [`Grabber::stop`] (an early error return) still tells the thread to
+/// end after its current grab.
 pub struct Grabber {
     stop: Arc<AtomicBool>,
-    handle: JoinHandle<GrabberStats>,
+    handle: Option<JoinHandle<GrabberStats>>,
+}
+
+impl Drop for Grabber {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 impl Grabber {
@@ -111,18 +119,27 @@ impl Grabber {
             last_seq: 0,
             skipped: 0,
         };
-        Ok((Grabber { stop, handle }, reader))
+        Ok((
+            Grabber {
+                stop,
+                handle: Some(handle),
+            },
+            reader,
+        ))
     }
 
     /// True once the thread has ended on its own (source ended or gave up).
     pub fn is_finished(&self) -> bool {
-        self.handle.is_finished()
+        self.handle.as_ref().is_none_or(|h| h.is_finished())
     }
 
     /// Stops the thread (after the grab in progress) and returns its statistics.
-    pub fn stop(self) -> GrabberStats {
+    pub fn stop(mut self) -> GrabberStats {
         self.stop.store(true, Ordering::Relaxed);
-        self.handle.join().unwrap_or_else(|_| GrabberStats {
+        let Some(handle) = self.handle.take() else {
+            return GrabberStats::default();
+        };
+        handle.join().unwrap_or_else(|_| GrabberStats {
             last_error: Some("grabber thread panicked".into()),
             gave_up: true,
             ..GrabberStats::default()

@@ -3,13 +3,21 @@
 //! [`grabber`] thread that keeps only the newest frame for the control loop.
 //!
 //! A source fills a frame the caller owns, so steady-state capture reuses the same few
-//! buffers and allocates nothing. Sources available now: [`sim::SimCamera`], the simulated
-//! omnidirectional camera (renders a world at a pose, optional noise and JPEG, paced or
-//! lockstep). V4L2 capture and MCAP replay are not built yet; they plug into the same trait
-//! and grabber.
+//! buffers and allocates nothing (beyond a JPEG/PNG codec's internal tables). Sources:
+//! [`sim::SimCamera`], the simulated omnidirectional camera (renders a world at a pose,
+//! optional noise and JPEG, paced or lockstep); [`replay::ReplayCamera`], the frames of an
+//! MCAP recording; `v4l::V4lCamera`, a V4L2 camera (YUYV or MJPEG; cargo feature `v4l`, on
+//! by default). [`spec::CameraSpec`] is the text a user names one by; [`decode`] holds the
+//! pixel decoders they share.
 
+pub mod bench_data;
+pub mod decode;
 pub mod grabber;
+pub mod replay;
 pub mod sim;
+pub mod spec;
+#[cfg(feature = "v4l")]
+pub mod v4l;
 
 use thiserror::Error;
 

@@ -10,8 +10,16 @@
 //! | `/robot/state` | `omnipilot.RobotState` | velocities, sonar ranges, stall, bumpers, battery |
 //! | `/command` | `omnipilot.SafeCommand` | the command the safety layer let through, its verdict |
 //! | `/sim/truth` | `foxglove.PoseInFrame` | the simulator's true pose, frame `world` (sim only) |
+//! | `/camera/image` | `foxglove.CompressedImage` | camera frames as JPEG, at the image record rate (default 5 Hz) |
+//! | `/perception/floor_mask` | `foxglove.CompressedImage` | the binary floor image (PNG, grey 0/255), same frames |
+//! | `/perception/features` | `omnipilot.Features` | the feature vector of every perceived frame, one key per catalog name (non-finite values as `null`) |
 //!
-//! The behavior-set config is stored as an attachment and the robot identity as metadata.
+//! The camera channels exist once [`Recorder::add_camera`] was called (a run with a camera);
+//! it also attaches the calibration (`rig.toml` and `calib_results.txt`). Image messages
+//! carry the compressed bytes base64-encoded in `data`, as Foxglove's JSON encoding of the
+//! schema wants. The behavior-set config is stored as an attachment and the robot identity
+//! (and `epoch_ns`, the wall-clock time of run time 0, which replay uses as its origin) as
+//! metadata.
 //! Chunks are closed and written out every [`FLUSH_PERIOD_S`], so a run that is killed or
 //! loses power leaves a file readable up to the last flush (a reader streams it without the
 //! summary); a normal end writes the summary and index.
@@ -28,6 +36,7 @@ use serde_json::json;
 use crate::act::Verdict;
 use crate::decide::Command;
 use crate::geom::Pose2;
+use crate::perception::features::{catalog, FeatureVector};
 use crate::robot::params::SONAR_COUNT;
 use crate::robot::state::RobotState;
 
@@ -41,6 +50,18 @@ pub mod topics {
     pub const ROBOT_STATE: &str = "/robot/state";
     pub const COMMAND: &str = "/command";
     pub const SIM_TRUTH: &str = "/sim/truth";
+    pub const CAMERA_IMAGE: &str = "/camera/image";
+    pub const FLOOR_MASK: &str = "/perception/floor_mask";
+    pub const FEATURES: &str = "/perception/features";
+}
+
+/// The camera channels and the encoders' reused buffers.
+struct CameraChannels {
+    image: u16,
+    mask: u16,
+    features: u16,
+    encoded: Vec<u8>,
+    base64: String,
 }
 
 /// Writes one run's MCAP file.
@@ -57,6 +78,7 @@ pub struct Recorder {
     last_flush_s: f64,
     scratch: Vec<u8>,
     messages: u64,
+    camera: Option<CameraChannels>,
 }
 
 #[derive(Serialize)]
@@ -128,9 +150,11 @@ impl Recorder {
             media_type: "application/toml".into(),
             data: std::borrow::Cow::Borrowed(config_toml.as_bytes()),
         })?;
+        let mut metadata = metadata.clone();
+        metadata.insert("epoch_ns".into(), epoch_ns.to_string());
         writer.write_metadata(&mcap::records::Metadata {
             name: "run".into(),
-            metadata: metadata.clone(),
+            metadata,
         })?;
         Ok(Self {
             writer,
@@ -144,7 +168,140 @@ impl Recorder {
             last_flush_s: 0.0,
             scratch: Vec::with_capacity(1024),
             messages: 0,
+            camera: None,
         })
+    }
+
+    /// Registers the camera channels and stores `attachments` (name, media type, bytes: the
+    /// calibration files) in the file. Call once, before the first camera message.
+    pub fn add_camera(&mut self, attachments: &[(String, String, Vec<u8>)]) -> anyhow::Result<()> {
+        anyhow::ensure!(self.camera.is_none(), "the camera channels exist already");
+        let image_schema = schema(
+            &mut self.writer,
+            "foxglove.CompressedImage",
+            compressed_image_schema(),
+        )?;
+        let features_schema = schema(&mut self.writer, "omnipilot.Features", features_schema())?;
+        let none = BTreeMap::new();
+        let image = self
+            .writer
+            .add_channel(image_schema, topics::CAMERA_IMAGE, "json", &none)?;
+        let mask = self
+            .writer
+            .add_channel(image_schema, topics::FLOOR_MASK, "json", &none)?;
+        let features =
+            self.writer
+                .add_channel(features_schema, topics::FEATURES, "json", &none)?;
+        for (name, media_type, data) in attachments {
+            self.writer.attach(&mcap::Attachment {
+                log_time: self.epoch_ns,
+                create_time: self.epoch_ns,
+                name: name.clone(),
+                media_type: media_type.clone(),
+                data: std::borrow::Cow::Borrowed(data),
+            })?;
+        }
+        self.camera = Some(CameraChannels {
+            image,
+            mask,
+            features,
+            encoded: Vec::with_capacity(256 * 1024),
+            base64: String::with_capacity(512 * 1024),
+        });
+        Ok(())
+    }
+
+    /// Records one camera frame (RGB8) as a JPEG of `quality` (1..=100) on `/camera/image`.
+    pub fn record_image(
+        &mut self,
+        rgb: &[u8],
+        width_px: usize,
+        height_px: usize,
+        quality: u8,
+        t_s: f64,
+    ) -> anyhow::Result<()> {
+        let cam = self.camera_mut()?;
+        cam.encoded.clear();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut cam.encoded, quality.clamp(1, 100))
+            .encode(
+                rgb,
+                width_px as u32,
+                height_px as u32,
+                image::ExtendedColorType::Rgb8,
+            )
+            .context("encoding a camera frame as JPEG")?;
+        let channel = cam.image;
+        self.write_compressed(channel, "jpeg", t_s)
+    }
+
+    /// Records a binary floor image (one byte a pixel, 0 or 255) as a grey PNG on
+    /// `/perception/floor_mask`.
+    pub fn record_floor_mask(
+        &mut self,
+        mask: &[u8],
+        width_px: usize,
+        height_px: usize,
+        t_s: f64,
+    ) -> anyhow::Result<()> {
+        use image::ImageEncoder;
+        let cam = self.camera_mut()?;
+        cam.encoded.clear();
+        image::codecs::png::PngEncoder::new_with_quality(
+            &mut cam.encoded,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Sub,
+        )
+        .write_image(
+            mask,
+            width_px as u32,
+            height_px as u32,
+            image::ExtendedColorType::L8,
+        )
+        .context("encoding the floor mask as PNG")?;
+        let channel = cam.mask;
+        self.write_compressed(channel, "png", t_s)
+    }
+
+    /// Records one frame's feature vector by catalog name on `/perception/features`.
+    pub fn record_features(&mut self, features: &FeatureVector, t_s: f64) -> anyhow::Result<()> {
+        use std::io::Write;
+        let channel = self.camera_mut()?.features;
+        let (ns, timestamp) = self.time(t_s);
+        self.scratch.clear();
+        write!(
+            self.scratch,
+            "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}}",
+            timestamp.sec, timestamp.nsec
+        )?;
+        for info in catalog() {
+            write!(self.scratch, ",\"{}\":", info.name)?;
+            serde_json::to_writer(&mut self.scratch, &features.as_slice()[info.index()])?;
+        }
+        self.scratch.push(b'}');
+        self.write_scratch(channel, ns)
+    }
+
+    fn camera_mut(&mut self) -> anyhow::Result<&mut CameraChannels> {
+        self.camera
+            .as_mut()
+            .context("the recording has no camera channels (add_camera was not called)")
+    }
+
+    /// Writes the camera scratch's encoded image as a CompressedImage message.
+    fn write_compressed(&mut self, channel: u16, format: &str, t_s: f64) -> anyhow::Result<()> {
+        use base64::Engine;
+        use std::io::Write;
+        let (ns, timestamp) = self.time(t_s);
+        let cam = self.camera.as_mut().context("no camera channels")?;
+        cam.base64.clear();
+        base64::engine::general_purpose::STANDARD.encode_string(&cam.encoded, &mut cam.base64);
+        self.scratch.clear();
+        write!(
+            self.scratch,
+            "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}},\"frame_id\":\"camera\",\"format\":\"{format}\",\"data\":\"{}\"}}",
+            timestamp.sec, timestamp.nsec, cam.base64
+        )?;
+        self.write_scratch(channel, ns)
     }
 
     /// Messages written so far.
@@ -171,6 +328,11 @@ impl Recorder {
     ) -> anyhow::Result<()> {
         self.scratch.clear();
         serde_json::to_writer(&mut self.scratch, message)?;
+        self.write_scratch(channel_id, log_time_ns)
+    }
+
+    /// Writes the JSON in `scratch` as one message.
+    fn write_scratch(&mut self, channel_id: u16, log_time_ns: u64) -> anyhow::Result<()> {
         self.sequence = self.sequence.wrapping_add(1);
         self.writer.write_to_known_channel(
             &mcap::records::MessageHeader {
@@ -253,6 +415,27 @@ impl Recorder {
         self.writer.finish()?;
         Ok(self.messages)
     }
+}
+
+/// The calibration of a rig as recording attachments (name, media type, bytes): the
+/// `rig.toml` itself and the OCamCalib `calib_results.txt` it names.
+pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, String, Vec<u8>)>> {
+    let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let name = |p: &Path| {
+        p.file_name()
+            .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+    };
+    let rig_bytes = read(rig_path)?;
+    let rig: crate::omni::rig::RigFile = toml::from_str(std::str::from_utf8(&rig_bytes)?)
+        .with_context(|| format!("parsing {}", rig_path.display()))?;
+    let results = rig_path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&rig.calib_results);
+    Ok(vec![
+        (name(rig_path), "application/toml".into(), rig_bytes),
+        (name(&results), "text/plain".into(), read(&results)?),
+    ])
 }
 
 fn schema(
@@ -350,6 +533,37 @@ fn robot_state_schema() -> serde_json::Value {
             "motors_enabled": {"type": "boolean"},
             "battery_v": {"type": "number", "description": "battery voltage (V)"},
         },
+    })
+}
+
+fn compressed_image_schema() -> serde_json::Value {
+    json!({
+        "title": "foxglove.CompressedImage",
+        "description": "A compressed image",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
+            "format": {"type": "string", "description": "Image format: jpeg or png"},
+        },
+    })
+}
+
+fn features_schema() -> serde_json::Value {
+    let mut properties = serde_json::Map::new();
+    properties.insert("timestamp".into(), time_schema());
+    for f in catalog() {
+        properties.insert(
+            f.name.to_string(),
+            json!({"type": ["number", "null"], "description": format!("{} ({})", f.definition, f.unit)}),
+        );
+    }
+    json!({
+        "title": "omnipilot.Features",
+        "description": "The visual feature vector of one frame, by catalog name (`omnipilot features --list`)",
+        "type": "object",
+        "properties": properties,
     })
 }
 
@@ -484,15 +698,135 @@ mod tests {
         assert_eq!(m.metadata["robot"], "sim");
     }
 
+    /// PSNR (dB) of `a` against `b`.
+    fn psnr_db(a: &[u8], b: &[u8]) -> f64 {
+        let mse = a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+            .sum::<f64>()
+            / a.len() as f64;
+        10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
+    }
+
+    #[test]
+    fn camera_channels_hold_decodable_frames_masks_features_by_name_and_the_calibration() {
+        use crate::camera::decode::{png_to_rgb, JpegToRgb};
+        use crate::camera::sim::{fixed_pose, SimCamera};
+        use crate::camera::{Frame, FrameSource};
+        use base64::Engine;
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let rig_path = root.join("calib/sim_omni_640x480/rig.toml");
+        let rig = crate::omni::OmniRig::load(&rig_path).unwrap();
+        let world = crate::sim::world::World::load(root.join("worlds/office.toml")).unwrap();
+        let pose = world.starts()[0].pose;
+        let mut cam = SimCamera::new(&rig, &world, fixed_pose(pose), Default::default()).unwrap();
+        let (w, h) = cam.size_px();
+        let mut frame = Frame::new(w, h);
+        cam.grab(&mut frame, 0.0).unwrap();
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut rec = Recorder::create(&path, "c.toml", "", &BTreeMap::new()).unwrap();
+        rec.add_camera(&calibration_attachments(&rig_path).unwrap())
+            .unwrap();
+        rec.record_image(&frame.rgb, w, h, 85, 1.5).unwrap();
+        rec.record_floor_mask(cam.truth_mask(), w, h, 1.5).unwrap();
+        let mut features = FeatureVector::default();
+        for (i, v) in features.0.iter_mut().enumerate() {
+            *v = 0.25 + i as f64 * 0.5;
+        }
+        features.0[3] = f64::NAN;
+        rec.record_features(&features, 1.5).unwrap();
+        rec.finish().unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        let (msgs, err) = messages(&bytes);
+        assert!(err.is_none(), "{err:?}");
+        let on = |topic: &str| msgs.iter().find(|m| m.channel.topic == topic).unwrap();
+        // The frame: a foxglove.CompressedImage whose base64 JPEG decodes to the rendered
+        // frame within JPEG loss (q85: PSNR > 30 dB).
+        let img = on(topics::CAMERA_IMAGE);
+        assert_eq!(
+            img.channel.schema.as_ref().unwrap().name,
+            "foxglove.CompressedImage"
+        );
+        let v: serde_json::Value = serde_json::from_slice(&img.data).unwrap();
+        assert_eq!(v["format"], "jpeg");
+        let t_ns = v["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
+            + v["timestamp"]["nsec"].as_u64().unwrap();
+        assert_eq!(t_ns, img.log_time);
+        let jpeg = base64::engine::general_purpose::STANDARD
+            .decode(v["data"].as_str().unwrap())
+            .unwrap();
+        let mut decoded = vec![0u8; w * h * 3];
+        JpegToRgb::new()
+            .decode_into(&jpeg, w, h, &mut decoded)
+            .unwrap();
+        let p = psnr_db(&decoded, &frame.rgb);
+        assert!(p > 30.0, "PSNR {p:.1} dB");
+        // The mask: a lossless PNG, equal to the truth mask.
+        let m: serde_json::Value =
+            serde_json::from_slice(&on(topics::FLOOR_MASK).data).unwrap();
+        assert_eq!(m["format"], "png");
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(m["data"].as_str().unwrap())
+            .unwrap();
+        let (mut scratch, mut mask_rgb) = (Vec::new(), vec![0u8; w * h * 3]);
+        png_to_rgb(&png, w, h, &mut scratch, &mut mask_rgb).unwrap();
+        assert!(mask_rgb
+            .chunks_exact(3)
+            .zip(cam.truth_mask())
+            .all(|(px, &t)| px == [t; 3]));
+        // Features by catalog name; the NaN is recorded as null.
+        let f: serde_json::Value = serde_json::from_slice(&on(topics::FEATURES).data).unwrap();
+        for info in catalog() {
+            let want = features.0[info.index()];
+            if want.is_finite() {
+                assert_eq!(f[info.name].as_f64(), Some(want), "{}", info.name);
+            } else {
+                assert!(f[info.name].is_null(), "{}", info.name);
+            }
+        }
+        // The calibration files are attached, byte for byte.
+        let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+        let attached: BTreeMap<String, Vec<u8>> = summary
+            .attachment_indexes
+            .iter()
+            .map(|i| {
+                let a = mcap::read::attachment(&bytes, i).unwrap();
+                (a.name.clone(), a.data.into_owned())
+            })
+            .collect();
+        assert_eq!(attached["rig.toml"], std::fs::read(&rig_path).unwrap());
+        assert_eq!(
+            attached["calib_results.txt"],
+            std::fs::read(root.join("calib/sim_omni_640x480/calib_results.txt")).unwrap()
+        );
+        // And the run metadata carries the epoch replay uses as its origin.
+        let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+        assert!(meta.metadata["epoch_ns"].parse::<u64>().is_ok());
+    }
+
     #[test]
     fn a_killed_run_leaves_a_file_readable_up_to_the_last_flush() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("r.mcap");
         let mut rec = Recorder::create(&path, "c.toml", "", &BTreeMap::new()).unwrap();
+        rec.add_camera(&[("rig.toml".into(), "application/toml".into(), b"x".to_vec())])
+            .unwrap();
+        let (w, h) = (64, 48);
+        let rgb = vec![90u8; w * h * 3];
+        let mask = vec![255u8; w * h];
         let mut at_flush = 0;
         for k in 0..=35 {
             let t = k as f64 * 0.1;
             rec.record_state(&state_at(t), t).unwrap();
+            rec.record_features(&FeatureVector::default(), t).unwrap();
+            if k % 2 == 0 {
+                rec.record_image(&rgb, w, h, 80, t).unwrap();
+                rec.record_floor_mask(&mask, w, h, t).unwrap();
+            }
             rec.maybe_flush(t).unwrap();
             if (t - 3.0).abs() < 1e-9 {
                 at_flush = rec.messages();
@@ -506,7 +840,13 @@ mod tests {
             at_flush,
             "everything up to the flush at 3.0 s, nothing torn"
         );
-        assert_eq!(at_flush, 31 * 3);
+        // 31 states (3 messages each) and 31 feature vectors up to 3.0 s, 16 image pairs.
+        assert_eq!(at_flush, 31 * 3 + 31 + 16 * 2);
+        let images = msgs
+            .iter()
+            .filter(|m| m.channel.topic == topics::CAMERA_IMAGE)
+            .count();
+        assert_eq!(images, 16, "the camera channel is readable after the kill too");
         assert!(
             mcap::read::Summary::read(&bytes).is_err()
                 || mcap::read::Summary::read(&bytes).unwrap().is_none()

@@ -3,6 +3,13 @@
 //! status line, stop on the deadline, Ctrl-C or SIGTERM, and leave a report behind:
 //! `trajectory.svg`, `summary.json` and the MCAP recording `run.mcap` (Foxglove opens it)
 //! in the output folder.
+//!
+//! With a camera (`--camera` or `camera.source`, see [`crate::camera::spec`]) a grabber
+//! thread feeds the control thread, which perceives each new frame before the step; the
+//! main thread records frames, floor masks and features. `sim` renders the in-process
+//! simulator's world at its true pose; `sim:WORLD` renders WORLD at the world's start pose
+//! (`sim.start`) composed with the odometry travelled since the first SIP the camera saw,
+//! for MobileSim/AMRISim, whose map the omnipilot world must match.
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -14,18 +21,29 @@ use anyhow::Context;
 use serde::Serialize;
 
 use crate::act::Verdict;
+use crate::camera::grabber::{Grabber, GrabberStats};
+use crate::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
+use crate::camera::sim::{Pacing, PoseProvider, SimCamera, SimCameraOptions};
+use crate::camera::spec::CameraSpec;
+use crate::camera::FrameSource;
 use crate::config::{Config, Connection};
 use crate::decide::{Command, Controller};
-use crate::geom::Vec2;
+use crate::geom::{Pose2, Vec2};
+use crate::omni::{LutParams, OmniLut, OmniRig};
+use crate::perception::features::{FeatureParams, FeatureVector};
+use crate::perception::pipeline::Pipeline;
+use crate::perception::segment::SegmentParams;
 use crate::plot::TrajectoryPlot;
 use crate::robot::driver::{DriverOptions, RobotDriver};
 use crate::robot::state::RobotState;
 use crate::robot::transport::RobotEndpoint;
 use crate::runtime::clock::{Clock, MonotonicClock};
-use crate::runtime::control::{control_loop, ControlStats};
-use crate::runtime::recorder::Recorder;
+use crate::runtime::control::{
+    control_loop, ControlStats, PerceptionStage, PerceptionTap, TappedFrame,
+};
+use crate::runtime::recorder::{calibration_attachments, Recorder};
 use crate::runtime::robot_io::{robot_loop, MotorGuard, RobotIoStats};
-use crate::runtime::slot::latest_slot;
+use crate::runtime::slot::{latest_slot, SlotReader};
 use crate::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 use crate::sim::robot::{SimParams, SimRobot};
 use crate::sim::world::World;
@@ -43,6 +61,21 @@ pub struct RunOptions {
     pub status_line: bool,
     /// Write `run.mcap` (robot state, commands, truth) into `out_dir`.
     pub record: bool,
+    /// Overrides `camera.source` (text form of [`CameraSpec`]; paths relative to the
+    /// working directory).
+    pub camera: Option<String>,
+}
+
+/// What the camera did in a run (`summary.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct CameraReport {
+    pub source: String,
+    pub grabber: GrabberStats,
+    pub frames_perceived: u64,
+    pub frames_skipped: u64,
+    pub perception_errors: u64,
+    pub images_recorded: u64,
+    pub features_recorded: u64,
 }
 
 /// The report of a run (`summary.json`).
@@ -74,6 +107,8 @@ pub struct RunSummary {
     pub recorded_messages: u64,
     pub robot_io: RobotIoStats,
     pub control: ControlStats,
+    /// `None` without a camera.
+    pub camera: Option<CameraReport>,
 }
 
 /// The in-process simulator behind a pty.
@@ -112,6 +147,218 @@ fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim
             emulator,
         },
         slave_path,
+    ))
+}
+
+/// The camera a run uses: the command line's, the config's, or the automatic choice.
+pub fn resolve_camera(config: &Config, opts: &RunOptions, in_process_sim: bool) -> anyhow::Result<CameraSpec> {
+    Ok(match (&opts.camera, &config.camera.source) {
+        (Some(text), _) => CameraSpec::parse(text, Path::new("")).map_err(anyhow::Error::msg)?,
+        (None, Some(spec)) => spec.clone(),
+        (None, None) if in_process_sim && config.behavior.needs_vision() => CameraSpec::Sim,
+        (None, None) => CameraSpec::None,
+    })
+}
+
+/// A pose provider for `sim:WORLD`: `start` composed with the odometry travelled since the
+/// first robot state it reads (the start pose itself until a state arrives).
+fn odometry_pose(start: Pose2, mut states: SlotReader<RobotState>) -> PoseProvider {
+    let mut odom0: Option<Pose2> = None;
+    Box::new(move || {
+        let s = states.latest();
+        if s.seq == 0 {
+            return start;
+        }
+        let o = s.value.odom_from_robot;
+        let o0 = *odom0.get_or_insert(o);
+        let p = o0.inverse_transform_point(o.position());
+        start.compose(&Pose2::new(p.x, p.y, o.heading_rad - o0.heading_rad))
+    })
+}
+
+/// Opens the frame source of `spec` (not `None`).
+fn open_source(
+    spec: &CameraSpec,
+    config: &Config,
+    rig: &OmniRig,
+    sim: Option<&InProcessSim>,
+    odometry: Option<SlotReader<RobotState>>,
+    clock: &Arc<dyn Clock>,
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    let (w, h) = (rig.model.width_px(), rig.model.height_px());
+    let sim_options = SimCameraOptions {
+        pacing: Pacing::Paced {
+            fps: config.camera.fps,
+            clock: clock.clone(),
+        },
+        ..SimCameraOptions::default()
+    };
+    Ok(match spec {
+        CameraSpec::None => anyhow::bail!("no camera"),
+        CameraSpec::Sim => {
+            let s = sim.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "camera sim renders the in-process simulator; with an external robot use \
+                     sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
+                )
+            })?;
+            let body = s.body.clone();
+            let true_pose: PoseProvider = Box::new(move || match body.lock() {
+                Ok(b) => b.pose(),
+                Err(poisoned) => poisoned.into_inner().pose(),
+            });
+            Box::new(SimCamera::new(rig, &s.world, true_pose, sim_options)?)
+        }
+        CameraSpec::SimWorld(path) => {
+            let world = World::load(path)
+                .with_context(|| format!("loading the camera world {}", path.display()))?;
+            let start = world
+                .start_or_first(config.sim.start.as_deref())
+                .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
+            let states = odometry.context("the odometry slot of sim:WORLD")?;
+            Box::new(SimCamera::new(rig, &world, odometry_pose(start, states), sim_options)?)
+        }
+        CameraSpec::Replay(path) => {
+            let recording = ImageRecording::open(path, None, Some((w, h)))?;
+            if let Some(why) = &recording.truncated {
+                tracing::warn!("{}: read up to a cut ({why})", path.display());
+            }
+            Box::new(ReplayCamera::new(
+                recording,
+                ReplayPacing::Recorded {
+                    clock: clock.clone(),
+                },
+            ))
+        }
+        CameraSpec::V4l(v) => open_v4l(v, config, (w, h))?,
+    })
+}
+
+#[cfg(feature = "v4l")]
+fn open_v4l(
+    v: &crate::camera::spec::V4lSpec,
+    config: &Config,
+    calib_size_px: (usize, usize),
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    let (width_px, height_px) = v.size_px.unwrap_or(calib_size_px);
+    let options = crate::camera::v4l::V4lOptions {
+        width_px,
+        height_px,
+        format: v.format.unwrap_or(config.camera.format),
+        fps: v.fps.unwrap_or(config.camera.fps),
+    };
+    Ok(Box::new(crate::camera::v4l::V4lCamera::open(&v.device, options)?))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn open_v4l(
+    v: &crate::camera::spec::V4lSpec,
+    _config: &Config,
+    _calib_size_px: (usize, usize),
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "camera v4l:{}: this omnipilot was built without V4L2 support: rebuild with the cargo feature `v4l` (on by default; needs libclang-dev)",
+        v.device.display()
+    )
+}
+
+/// The camera end of a run: the grabber, the stage for the control thread, and the
+/// recorder's ends of the tap.
+struct CameraRun {
+    source: String,
+    grabber: Grabber,
+    images: Option<triple_buffer::Output<TappedFrame>>,
+    features: std::sync::mpsc::Receiver<(f64, FeatureVector)>,
+    size_px: (usize, usize),
+    images_recorded: u64,
+    features_recorded: u64,
+    last_image_seq: u64,
+}
+
+impl CameraRun {
+    /// Writes the features and the tapped image that arrived since the last call.
+    fn record(&mut self, rec: &mut Recorder, t_start: f64, jpeg_quality: u8) -> anyhow::Result<()> {
+        while let Ok((stamp_s, features)) = self.features.try_recv() {
+            rec.record_features(&features, stamp_s - t_start)?;
+            self.features_recorded += 1;
+        }
+        if let Some(images) = self.images.as_mut() {
+            let tapped = images.read();
+            if tapped.seq != 0 && tapped.seq != self.last_image_seq {
+                self.last_image_seq = tapped.seq;
+                let (w, h) = self.size_px;
+                let t_s = tapped.stamp_s - t_start;
+                rec.record_image(&tapped.rgb, w, h, jpeg_quality, t_s)?;
+                rec.record_floor_mask(&tapped.floor_mask, w, h, t_s)?;
+                self.images_recorded += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn start_camera(
+    spec: &CameraSpec,
+    config: &Config,
+    sim: Option<&InProcessSim>,
+    odometry: Option<SlotReader<RobotState>>,
+    clock: &Arc<dyn Clock>,
+    record: bool,
+) -> anyhow::Result<(CameraRun, PerceptionStage)> {
+    let calib = &config.camera.calib;
+    let rig = OmniRig::load(calib)
+        .with_context(|| format!("loading the camera calibration {}", calib.display()))?;
+    let source = open_source(spec, config, &rig, sim, odometry, clock)
+        .with_context(|| format!("opening the camera {spec}"))?;
+    let (w, h) = source.size_px();
+    let (cw, ch) = (rig.model.width_px(), rig.model.height_px());
+    anyhow::ensure!(
+        (w, h) == (cw, ch),
+        "camera {} delivers {w}×{h} frames but the calibration {} is for {cw}×{ch}",
+        source.describe(),
+        calib.display()
+    );
+    let lut = OmniLut::new(&rig, LutParams::default())?;
+    let pipeline = Pipeline::new(&rig, lut, SegmentParams::default(), &FeatureParams::default())?;
+    let describe = source.describe();
+    // 64 feature vectors ≈ 6 s at 10 Hz: the recorder drains them every 50 ms.
+    let (features_tx, features_rx) = std::sync::mpsc::sync_channel(64);
+    let (images_in, images_out) = if record && config.camera.record_image_hz > 0.0 {
+        let (i, o) = triple_buffer::triple_buffer(&TappedFrame::new(w, h));
+        (Some(i), Some(o))
+    } else {
+        (None, None)
+    };
+    let (grabber, frames) = Grabber::spawn(source, clock.clone(), 50)?;
+    let stage = PerceptionStage {
+        frames,
+        pipeline,
+        max_frame_age_s: config.camera.max_frame_age_s,
+        max_sonar_age_s: config.safety.max_sonar_age_s,
+        max_free_ahead_m: config.camera.max_free_ahead_m,
+        tap: record.then(|| PerceptionTap {
+            images: images_in,
+            image_period_s: if config.camera.record_image_hz > 0.0 {
+                1.0 / config.camera.record_image_hz
+            } else {
+                f64::INFINITY
+            },
+            features: features_tx,
+        }),
+        last_image_stamp_s: f64::NEG_INFINITY,
+    };
+    Ok((
+        CameraRun {
+            source: describe,
+            grabber,
+            images: images_out,
+            features: features_rx,
+            size_px: (w, h),
+            images_recorded: 0,
+            features_recorded: 0,
+            last_image_seq: 0,
+        },
+        stage,
     ))
 }
 
@@ -160,12 +407,28 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let (cmd_w, cmd_r) = latest_slot(Command::STOP);
     let (verdict_w, mut verdict_r) = latest_slot((Command::STOP, Verdict::StaleState));
     let (report_state_w, mut report_state_r) = latest_slot(RobotState::default());
+    let camera_spec = resolve_camera(config, opts, sim.is_some())?;
+    let mut writers = vec![state_w, report_state_w];
+    let odometry = if matches!(camera_spec, CameraSpec::SimWorld(_)) {
+        let (w, r) = latest_slot(RobotState::default());
+        writers.push(w);
+        Some(r)
+    } else {
+        None
+    };
+    let (mut camera, stage) = if camera_spec.is_none() {
+        (None, None)
+    } else {
+        let (c, stage) =
+            start_camera(&camera_spec, config, sim.as_ref(), odometry, &clock, opts.record)?;
+        tracing::info!(camera = %c.source, "camera started");
+        (Some(c), Some(stage))
+    };
 
     let robot_thread = {
         let (clock, stop, limits, safety) =
             (clock.clone(), stop.clone(), config.limits, config.safety);
         let guard = MotorGuard::new(driver);
-        let writers = vec![state_w, report_state_w];
         std::thread::Builder::new()
             .name("robot-io".into())
             .spawn(move || {
@@ -180,7 +443,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let period = config.control_period_s();
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(controller, clock, period, state_r, None, cmd_w, stop))?
+            .spawn(move || control_loop(controller, clock, period, state_r, stage, cmd_w, stop))?
     };
 
     let recording_path = opts.out_dir.join("run.mcap");
@@ -192,16 +455,17 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
             ("robot_subclass", identity[2].clone()),
             ("behavior_set", config.name.clone()),
             ("world", world_path.display().to_string()),
+            ("camera", camera.as_ref().map_or_else(|| "none".to_string(), |c| c.source.clone())),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        Some(Recorder::create(
-            &recording_path,
-            &config.source,
-            &config.text,
-            &metadata,
-        )?)
+        let mut rec = Recorder::create(&recording_path, &config.source, &config.text, &metadata)?;
+        if let Some(c) = &camera {
+            rec.add_camera(&calibration_attachments(&config.camera.calib)?)?;
+            tracing::debug!(camera = %c.source, "recording camera frames");
+        }
+        Some(rec)
     } else {
         None
     };
@@ -250,6 +514,9 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
                 recorded_verdict_seq = verdict.seq;
                 rec.record_command(verdict.value.0, verdict.value.1, verdict.stamp_s - t_start)?;
             }
+            if let Some(c) = camera.as_mut() {
+                c.record(rec, t_start, config.camera.jpeg_quality)?;
+            }
             rec.maybe_flush(now)?;
         }
         if opts.status_line && now - last_status_s >= if tty { 0.25 } else { 5.0 } {
@@ -289,6 +556,25 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let control = control_result.map_err(|_| {
         anyhow::anyhow!("the control thread panicked (the robot stopped: stale command)")
     })?;
+    let camera_report = match camera.take() {
+        Some(mut c) => {
+            // What the control thread perceived before it stopped goes into the file too.
+            if let Some(rec) = recorder.as_mut() {
+                c.record(rec, t_start, config.camera.jpeg_quality)?;
+            }
+            let grabber = c.grabber.stop();
+            Some(CameraReport {
+                source: c.source.clone(),
+                grabber,
+                frames_perceived: control.frames_perceived,
+                frames_skipped: control.frames_skipped,
+                perception_errors: control.perception_errors,
+                images_recorded: c.images_recorded,
+                features_recorded: c.features_recorded,
+            })
+        }
+        None => None,
+    };
     if control_died {
         anyhow::bail!("a worker thread ended early; the robot was stopped");
     }
@@ -341,6 +627,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         recorded_messages,
         robot_io,
         control,
+        camera: camera_report,
     };
     write_report(&summary, world.as_deref(), &path, &opts.out_dir)?;
     Ok(summary)

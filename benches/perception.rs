@@ -1,0 +1,189 @@
+//! Perception on recorded frames, one bench per stage and one for the whole frame:
+//! `jpeg_decode` (zune-jpeg into the reused frame buffer), `segmentation`
+//! (`Segmenter::process`), `marker_masks`, `features` (`FeatureExtractor::process` on the
+//! segmenter's floor mask) and `pipeline` (`Pipeline::process`: segmentation, markers and
+//! every feature). Each iteration takes the next recorded frame, cycling through them, so the
+//! figures are means over the recording's views, not one lucky frame.
+//!
+//! Frames: `benches/data/frames.mcap` (30 simulated frames from three worlds, made by
+//! `make bench-data`, i.e. `omnipilot bench-data`), or any recording with
+//! `foxglove.CompressedImage` frames of the calibration's size:
+//! `OMNIPILOT_FRAMES=out/run/run.mcap make bench` (or `cargo bench --bench perception`).
+//! The floor model is seeded from the recording's `/robot/state` sonar (the state at or
+//! before each frame) when it has one, else with 0.8 m of free floor ahead; all inputs are
+//! decoded and the segmenter warmed up outside `b.iter`.
+
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use omnipilot::camera::decode::JpegToRgb;
+use omnipilot::camera::replay::{ImageFormat, ImageRecording, ReplayCamera, ReplayPacing};
+use omnipilot::camera::Frame;
+use omnipilot::omni::{LutParams, OmniLut, OmniRig};
+use omnipilot::perception::features::{
+    FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
+};
+use omnipilot::perception::pipeline::{floor_seed, marker_masks_into, Pipeline};
+use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
+use omnipilot::robot::state::RobotState;
+
+/// The sonar seed of every frame: from the newest `/robot/state` at or before it.
+fn seeds(path: &Path, rec: &ImageRecording) -> Vec<FloorSeed> {
+    let bytes = std::fs::read(path).expect("recording readable");
+    let mut states: Vec<(u64, [f64; 16])> = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).expect("MCAP").flatten() {
+        if m.channel.topic == "/robot/state" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("JSON state");
+            let mut r = [5.0; 16];
+            for (i, x) in r.iter_mut().enumerate() {
+                *x = v["sonar_range_m"][i].as_f64().unwrap_or(5.0);
+            }
+            states.push((m.log_time, r));
+        }
+    }
+    states.sort_by_key(|s| s.0);
+    rec.frames
+        .iter()
+        .map(|f| {
+            match states.iter().rev().find(|s| s.0 <= f.log_time_ns) {
+                Some((_, ranges)) => {
+                    let mut st = RobotState::default();
+                    for (i, &r) in ranges.iter().enumerate() {
+                        st.record_sonar(i, r, 0.0);
+                    }
+                    floor_seed(&st, 0.0, 1.0, 1.5)
+                }
+                None => FloorSeed {
+                    free_ahead_m: 0.8,
+                    sonar_range_m: [f32::INFINITY; SONARS],
+                },
+            }
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let path = std::env::var_os("OMNIPILOT_FRAMES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("benches/data/frames.mcap"));
+    let rig = OmniRig::load(&root.join("calib/sim_omni_640x480/rig.toml")).expect("rig");
+    let lut = OmniLut::new(&rig, LutParams::default()).expect("lut");
+    let (w, h) = (lut.width_px(), lut.height_px());
+    let rec = ImageRecording::open(&path, None, Some((w, h)))
+        .unwrap_or_else(|e| panic!("{e} (set OMNIPILOT_FRAMES to a recording)"));
+    let seeds = seeds(&path, &rec);
+    let n = rec.frames.len();
+    eprintln!("perception bench: {n} frames of {} ({w}×{h})", path.display());
+    let jpegs: Vec<Vec<u8>> = rec
+        .frames
+        .iter()
+        .filter(|f| f.format == ImageFormat::Jpeg)
+        .map(|f| f.bytes.clone())
+        .collect();
+    let mut replay = ReplayCamera::new(rec, ReplayPacing::Fast);
+    let frames: Vec<Frame> = (0..n)
+        .map(|k| {
+            let mut f = Frame::new(w, h);
+            replay.decode(k, &mut f).expect("recorded frame decodes");
+            f
+        })
+        .collect();
+
+    // Floor masks for the marker and feature benches: the segmenter's, after warming up.
+    let mut segmenter = Segmenter::new(&lut, SegmentParams::default()).expect("segmenter");
+    let mut seg = Segmentation::new(w, h);
+    let mut masks = Vec::with_capacity(n);
+    for pass in 0..3 {
+        for (f, s) in frames.iter().zip(&seeds) {
+            segmenter.process(&f.rgb, s, &mut seg).expect("segments");
+            if pass == 2 {
+                masks.push(seg.floor_mask.clone());
+            }
+        }
+    }
+    let (mut red, mut green) = (vec![0u8; w * h], vec![0u8; w * h]);
+    let markers: Vec<(Vec<u8>, Vec<u8>)> = frames
+        .iter()
+        .map(|f| {
+            marker_masks_into(&lut, &f.rgb, &mut red, &mut green);
+            (red.clone(), green.clone())
+        })
+        .collect();
+
+    let mut g = c.benchmark_group("perception");
+    g.throughput(Throughput::Elements(1));
+    if !jpegs.is_empty() {
+        let mut dec = JpegToRgb::new();
+        let mut out = Frame::new(w, h);
+        let mut k = 0;
+        g.bench_function("jpeg_decode_640x480", |b| {
+            b.iter(|| {
+                dec.decode_into(black_box(&jpegs[k % jpegs.len()]), w, h, &mut out.rgb)
+                    .expect("decodes");
+                k += 1;
+                black_box(&out.rgb);
+            })
+        });
+    }
+    let mut k = 0;
+    g.bench_function("segmentation", |b| {
+        b.iter(|| {
+            let i = k % n;
+            segmenter
+                .process(black_box(&frames[i].rgb), &seeds[i], &mut seg)
+                .expect("segments");
+            k += 1;
+            black_box(&seg.floor_mask);
+        })
+    });
+    let mut k = 0;
+    g.bench_function("marker_masks", |b| {
+        b.iter(|| {
+            marker_masks_into(&lut, black_box(&frames[k % n].rgb), &mut red, &mut green);
+            k += 1;
+            black_box((&red, &green));
+        })
+    });
+    let params = FeatureParams::default();
+    let mut fx = FeatureExtractor::new(&rig, &lut, &params).expect("extractor");
+    let mut features = FeatureVector::default();
+    let mut k = 0;
+    g.bench_function("features", |b| {
+        b.iter(|| {
+            let i = k % n;
+            fx.process(
+                &FeatureInput {
+                    floor_mask: black_box(&masks[i]),
+                    markers: Some((&markers[i].0, &markers[i].1)),
+                    turn_flag: 0,
+                },
+                &mut features,
+            )
+            .expect("sizes match");
+            k += 1;
+            black_box(&features);
+        })
+    });
+    let mut pipeline = Pipeline::new(&rig, lut.clone(), SegmentParams::default(), &params)
+        .expect("pipeline");
+    for (f, s) in frames.iter().zip(&seeds) {
+        pipeline.process(f, s, 0).expect("perceives");
+    }
+    let mut k = 0;
+    g.bench_function("pipeline_whole_frame", |b| {
+        b.iter(|| {
+            let i = k % n;
+            let out = pipeline
+                .process(black_box(&frames[i]), &seeds[i], 0)
+                .expect("perceives");
+            black_box(out);
+            k += 1;
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
