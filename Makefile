@@ -44,7 +44,7 @@ bench: deps
 
 # Re-renders the committed perception bench recording (30 simulated frames, seed 1).
 bench-data: deps
-	$(CARGO) run --release -- bench-data --out benches/data/frames.mcap --seed 1
+	$(CARGO) run -- bench-data --out benches/data/frames.mcap --seed 1
 
 clean:
 	$(CARGO) clean
