@@ -45,8 +45,8 @@ fn seeds(path: &Path, rec: &ImageRecording) -> Vec<FloorSeed> {
     states.sort_by_key(|s| s.0);
     rec.frames
         .iter()
-        .map(|f| {
-            match states.iter().rev().find(|s| s.0 <= f.log_time_ns) {
+        .map(
+            |f| match states.iter().rev().find(|s| s.0 <= f.log_time_ns) {
                 Some((_, ranges)) => {
                     let mut st = RobotState::default();
                     for (i, &r) in ranges.iter().enumerate() {
@@ -58,8 +58,8 @@ fn seeds(path: &Path, rec: &ImageRecording) -> Vec<FloorSeed> {
                     free_ahead_m: 0.8,
                     sonar_range_m: [f32::INFINITY; SONARS],
                 },
-            }
-        })
+            },
+        )
         .collect()
 }
 
@@ -75,7 +75,10 @@ fn bench(c: &mut Criterion) {
         .unwrap_or_else(|e| panic!("{e} (set OMNIPILOT_FRAMES to a recording)"));
     let seeds = seeds(&path, &rec);
     let n = rec.frames.len();
-    eprintln!("perception bench: {n} frames of {} ({w}×{h})", path.display());
+    eprintln!(
+        "perception bench: {n} frames of {} ({w}×{h})",
+        path.display()
+    );
     let jpegs: Vec<Vec<u8>> = rec
         .frames
         .iter()
@@ -166,8 +169,8 @@ fn bench(c: &mut Criterion) {
             black_box(&features);
         })
     });
-    let mut pipeline = Pipeline::new(&rig, lut.clone(), SegmentParams::default(), &params)
-        .expect("pipeline");
+    let mut pipeline =
+        Pipeline::new(&rig, lut.clone(), SegmentParams::default(), &params).expect("pipeline");
     for (f, s) in frames.iter().zip(&seeds) {
         pipeline.process(f, s, 0).expect("perceives");
     }

@@ -526,7 +526,10 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
             invalid(
                 "camera.source",
                 format!("{text:?}"),
-                &format!("\"auto\" or {}", e.split_once(": one of ").map_or(e.as_str(), |x| x.1)),
+                &format!(
+                    "\"auto\" or {}",
+                    e.split_once(": one of ").map_or(e.as_str(), |x| x.1)
+                ),
             )
         })?),
     };
@@ -535,10 +538,13 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         calib: base_dir.join(&c.calib),
         fps: range("camera.fps", c.fps, 0.0, 120.0)?,
         format: PixelFormat::parse(&c.format).map_err(|_| {
-            invalid("camera.format", format!("{:?}", c.format), PixelFormat::ALLOWED)
+            invalid(
+                "camera.format",
+                format!("{:?}", c.format),
+                PixelFormat::ALLOWED,
+            )
         })?,
-        max_frame_age_s: range("camera.max_frame_age_ms", c.max_frame_age_ms, 0.0, 10_000.0)?
-            / 1e3,
+        max_frame_age_s: range("camera.max_frame_age_ms", c.max_frame_age_ms, 0.0, 10_000.0)? / 1e3,
         record_image_hz: non_negative("camera.record_image_hz", c.record_image_hz, 60.0)?,
         jpeg_quality: if (1..=100).contains(&c.jpeg_quality) {
             c.jpeg_quality as u8
@@ -643,13 +649,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("camera.source") && err.contains("usb0") && err.contains("replay:FILE.mcap"),
+            err.contains("camera.source")
+                && err.contains("usb0")
+                && err.contains("replay:FILE.mcap"),
             "{err}"
         );
         let err = parse(&format!("{MINIMAL}[camera]\nformat = \"h264\"\n"))
             .unwrap_err()
             .to_string();
-        assert!(err.contains("camera.format") && err.contains("yuyv, mjpeg"), "{err}");
+        assert!(
+            err.contains("camera.format") && err.contains("yuyv, mjpeg"),
+            "{err}"
+        );
         let err = parse(&format!("{MINIMAL}[camera]\njpeg_quality = 0\n"))
             .unwrap_err()
             .to_string();

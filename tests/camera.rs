@@ -75,12 +75,19 @@ fn recorded_frames_replay_in_order_with_their_times_within_jpeg_tolerance() {
     for (k, (want, t)) in frames.iter().zip(&times).enumerate() {
         assert_eq!(cam.grab(&mut f, -1.0).unwrap(), Grab::Frame);
         // The recorded time comes back to the nanosecond the recorder rounds to.
-        assert!((f.stamp_s - t).abs() < 2e-9, "frame {k}: {} vs {t}", f.stamp_s);
+        assert!(
+            (f.stamp_s - t).abs() < 2e-9,
+            "frame {k}: {} vs {t}",
+            f.stamp_s
+        );
         let p = psnr_db(&f.rgb, want);
         assert!(p > 30.0, "frame {k}: PSNR {p:.1} dB");
         // In order: the frame is nearer its own rendering than its neighbour's.
         if k + 1 < frames.len() {
-            assert!(p > psnr_db(&f.rgb, &frames[k + 1]), "frame {k} out of order");
+            assert!(
+                p > psnr_db(&f.rgb, &frames[k + 1]),
+                "frame {k} out of order"
+            );
         }
     }
     assert_eq!(cam.grab(&mut f, 0.0).unwrap(), Grab::Ended);
@@ -149,7 +156,10 @@ fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_r
     let e = ImageRecording::open(&path, Some("/front/image"), None)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("/front/image") && e.contains("/camera/image"), "{e}");
+    assert!(
+        e.contains("/front/image") && e.contains("/camera/image"),
+        "{e}"
+    );
     // Not MCAP at all.
     let junk = dir.path().join("junk.mcap");
     std::fs::write(&junk, b"this is not an MCAP file at all").unwrap();
@@ -162,7 +172,10 @@ fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_r
     match ImageRecording::open(&cut, None, None) {
         Ok(r) => assert!(r.truncated.is_some()),
         Err(e) => assert!(
-            matches!(e, ReplayError::NotMcap { .. } | ReplayError::NoImages { .. }),
+            matches!(
+                e,
+                ReplayError::NotMcap { .. } | ReplayError::NoImages { .. }
+            ),
             "{e}"
         ),
     }
@@ -177,7 +190,10 @@ fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_r
 fn the_committed_bench_recording_has_thirty_frames_with_sonar_and_truth_masks() {
     let path = root().join("benches/data/frames.mcap");
     let size = std::fs::metadata(&path).unwrap().len();
-    assert!(size < 4_000_000, "bench recording is {size} bytes: keep it a few MB");
+    assert!(
+        size < 4_000_000,
+        "bench recording is {size} bytes: keep it a few MB"
+    );
     let rec = ImageRecording::open(&path, None, Some((640, 480))).unwrap();
     assert_eq!(
         rec.frames.len(),

@@ -264,11 +264,18 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     // 15 fps rendered, 10 Hz control: most ticks perceive a new frame (a loaded machine
     // renders slower; 25 of ~50 ticks is the floor).
     assert!(cam.frames_perceived >= 25, "{cam:?}");
-    assert_eq!(cam.perception_errors, 0, "{:?}", s.control.first_perception_error);
+    assert_eq!(
+        cam.perception_errors, 0,
+        "{:?}",
+        s.control.first_perception_error
+    );
     assert!(cam.grabber.frames >= cam.frames_perceived);
     // Every published frame was perceived or skipped, except at most the last few in flight.
     assert!(cam.frames_perceived + cam.frames_skipped <= cam.grabber.frames);
-    assert!(cam.grabber.frames - (cam.frames_perceived + cam.frames_skipped) <= 3, "{cam:?}");
+    assert!(
+        cam.grabber.frames - (cam.frames_perceived + cam.frames_skipped) <= 3,
+        "{cam:?}"
+    );
     assert!(!cam.grabber.gave_up && cam.grabber.errors == 0);
     // Safety was not disturbed by the camera: no collision, no long command gap.
     assert_eq!(s.collisions, 0);
@@ -276,7 +283,10 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
             .unwrap();
-    assert!(json["camera"]["frames_perceived"].is_u64(), "summary.json lacks the camera");
+    assert!(
+        json["camera"]["frames_perceived"].is_u64(),
+        "summary.json lacks the camera"
+    );
     assert!(json["camera"]["frames_skipped"].is_u64());
     assert!(json["camera"]["perception_errors"].is_u64());
 
@@ -363,8 +373,60 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
     };
     let e = format!("{:#}", run(&wander(), &opts("webcam0")).unwrap_err());
     assert!(e.contains("webcam0") && e.contains("v4l:DEVICE"), "{e}");
-    let e = format!("{:#}", run(&wander(), &opts("replay:/nonexistent.mcap")).unwrap_err());
+    let e = format!(
+        "{:#}",
+        run(&wander(), &opts("replay:/nonexistent.mcap")).unwrap_err()
+    );
     assert!(e.contains("/nonexistent.mcap"), "{e}");
-    let e = format!("{:#}", run(&wander(), &opts("v4l:/dev/omnipilot-no-such-camera")).unwrap_err());
+    let e = format!(
+        "{:#}",
+        run(&wander(), &opts("v4l:/dev/omnipilot-no-such-camera")).unwrap_err()
+    );
     assert!(e.contains("/dev/omnipilot-no-such-camera"), "{e}");
+}
+
+#[test]
+fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
+    let start = world.starts()[0].pose;
+    let body = Arc::new(Mutex::new(SimRobot::new(
+        world,
+        start,
+        SimParams::default(),
+        5,
+    )));
+    let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
+    let handle = emulator.handle();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || emulator.serve_tcp(listener));
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(3.0),
+        robot: Some(format!("tcp:127.0.0.1:{port}")),
+        world: None,
+        status_line: false,
+        record: false,
+        camera: Some(format!(
+            "sim:{}",
+            root().join("worlds/office.toml").display()
+        )),
+    };
+    let s = run(&wander(), &opts).unwrap();
+    handle.stop();
+    server.join().unwrap().unwrap();
+    let cam = s.camera.as_ref().unwrap();
+    assert!(cam.source.starts_with("sim:"), "{}", cam.source);
+    assert!(cam.frames_perceived >= 10, "{cam:?}");
+    assert_eq!(cam.perception_errors, 0);
+    // `sim` without the in-process simulator is refused with the alternative named.
+    let opts = RunOptions {
+        camera: Some("sim".into()),
+        robot: Some("tcp:127.0.0.1:1".into()),
+        ..opts
+    };
+    let e = format!("{:#}", run(&wander(), &opts).unwrap_err());
+    assert!(e.contains("camera sim") && e.contains("sim:WORLD"), "{e}");
 }

@@ -40,7 +40,12 @@ const FRAME_PERIOD_S: f64 = 1.0 / 15.0;
 
 /// Renders the bench frames of the worlds under `root` through the rig `rig_path` into
 /// `out`; returns the number of frames.
-pub fn write_bench_recording(root: &Path, rig_path: &Path, out: &Path, seed: u64) -> anyhow::Result<usize> {
+pub fn write_bench_recording(
+    root: &Path,
+    rig_path: &Path,
+    out: &Path,
+    seed: u64,
+) -> anyhow::Result<usize> {
     let rig = OmniRig::load(rig_path)
         .with_context(|| format!("loading the calibration {}", rig_path.display()))?;
     if let Some(dir) = out.parent() {
@@ -57,8 +62,8 @@ pub fn write_bench_recording(root: &Path, rig_path: &Path, out: &Path, seed: u64
     let mut t_s = 0.0;
     let mut frames = 0;
     for world_file in WORLDS {
-        let world = World::load(root.join(world_file))
-            .with_context(|| format!("loading {world_file}"))?;
+        let world =
+            World::load(root.join(world_file)).with_context(|| format!("loading {world_file}"))?;
         for _ in 0..FRAMES_PER_WORLD {
             let pose = free_pose(&world, &mut rng)
                 .with_context(|| format!("{world_file}: no free pose found"))?;
@@ -110,7 +115,11 @@ pub fn sonar_state(world: &World, pose: &Pose2, t_s: f64) -> RobotState {
     for (i, m) in SONAR_MOUNTS.iter().enumerate() {
         let origin = pose.transform_point(m.position());
         let range = world
-            .raycast(origin, pose.heading_rad + m.heading_deg.to_radians(), SONAR_MAX_M)
+            .raycast(
+                origin,
+                pose.heading_rad + m.heading_deg.to_radians(),
+                SONAR_MAX_M,
+            )
             .unwrap_or(SONAR_MAX_M)
             .min(SONAR_MAX_M);
         state.record_sonar(i, range, t_s);

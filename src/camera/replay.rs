@@ -48,7 +48,9 @@ pub enum ReplayError {
         wanted: String,
         topics: String,
     },
-    #[error("recording {path}: several image topics ({topics}) and none is /camera/image: name one")]
+    #[error(
+        "recording {path}: several image topics ({topics}) and none is /camera/image: name one"
+    )]
     Ambiguous { path: String, topics: String },
     #[error("recording {path}: image message {index} (topic {topic}): {reason}")]
     Message {
@@ -205,12 +207,13 @@ impl ImageRecording {
                 bytes,
             });
         }
-        let (width_px, height_px) = image_size(&frames[0]).map_err(|reason| ReplayError::Message {
-            path: p.clone(),
-            topic: chosen.clone(),
-            index: 0,
-            reason,
-        })?;
+        let (width_px, height_px) =
+            image_size(&frames[0]).map_err(|reason| ReplayError::Message {
+                path: p.clone(),
+                topic: chosen.clone(),
+                index: 0,
+                reason,
+            })?;
         if let Some((want_w, want_h)) = expect_size_px {
             if (want_w, want_h) != (width_px, height_px) {
                 return Err(ReplayError::WrongSize {
@@ -308,7 +311,9 @@ fn protobuf_image(mut b: &[u8]) -> Result<(String, Vec<u8>), String> {
             }
             2 => {
                 let n = varint(&mut b)? as usize;
-                let v = b.get(..n).ok_or("protobuf: truncated length-delimited field")?;
+                let v = b
+                    .get(..n)
+                    .ok_or("protobuf: truncated length-delimited field")?;
                 b = &b[n..];
                 match field {
                     2 => data = Some(v.to_vec()),
@@ -443,7 +448,10 @@ mod tests {
         m.extend_from_slice(&[0x22, 0x03]);
         m.extend_from_slice(b"cam");
         let (format, data) = compressed_image("protobuf", &m).unwrap();
-        assert_eq!((format, &data[..]), (ImageFormat::Jpeg, &[0xFF, 0xD8, 0xFF][..]));
+        assert_eq!(
+            (format, &data[..]),
+            (ImageFormat::Jpeg, &[0xFF, 0xD8, 0xFF][..])
+        );
         assert!(compressed_image("protobuf", &m[..8]).is_err());
         let e = compressed_image("cdr", &m).unwrap_err();
         assert!(e.contains("json or protobuf"), "{e}");
@@ -451,7 +459,8 @@ mod tests {
 
     #[test]
     fn json_images_need_base64_data_and_a_known_format() {
-        let ok = br#"{"timestamp":{"sec":0,"nsec":0},"frame_id":"c","data":"/9j/","format":"jpeg"}"#;
+        let ok =
+            br#"{"timestamp":{"sec":0,"nsec":0},"frame_id":"c","data":"/9j/","format":"jpeg"}"#;
         let (f, d) = compressed_image("json", ok).unwrap();
         assert_eq!((f, &d[..]), (ImageFormat::Jpeg, &[0xFF, 0xD8, 0xFF][..]));
         let e = compressed_image("json", br#"{"data":"@@","format":"jpeg"}"#).unwrap_err();

@@ -76,7 +76,8 @@ pub enum CameraSpec {
 }
 
 /// The forms `parse` accepts, for error messages.
-pub const ALLOWED_FORMS: &str = "none, sim, sim:WORLD, v4l:DEVICE[,WxH][,yuyv|mjpeg][,FPSfps], replay:FILE.mcap";
+pub const ALLOWED_FORMS: &str =
+    "none, sim, sim:WORLD, v4l:DEVICE[,WxH][,yuyv|mjpeg][,FPSfps], replay:FILE.mcap";
 
 impl CameraSpec {
     /// Parses the text form; relative paths are joined to `base_dir` (the config's folder,
@@ -138,11 +139,11 @@ impl CameraSpec {
                         }
                     }
                 } else {
-                    spec.format = Some(
-                        PixelFormat::parse(opt).map_err(|e| {
-                            format!("camera {text:?}: option {opt:?}: {e}; or a size WxH or a rate FPSfps")
-                        })?,
-                    );
+                    spec.format = Some(PixelFormat::parse(opt).map_err(|e| {
+                        format!(
+                            "camera {text:?}: option {opt:?}: {e}; or a size WxH or a rate FPSfps"
+                        )
+                    })?);
                 }
             }
             return Ok(CameraSpec::V4l(spec));
@@ -227,7 +228,11 @@ mod tests {
         assert!(e.contains("640x480"), "{e}");
         let e = CameraSpec::parse("v4l:/dev/video0,-3fps", base).unwrap_err();
         assert!(e.contains("30fps"), "{e}");
-        assert!(CameraSpec::parse("v4l:", base).unwrap_err().contains("device"));
-        assert!(CameraSpec::parse("sim:", base).unwrap_err().contains("world"));
+        assert!(CameraSpec::parse("v4l:", base)
+            .unwrap_err()
+            .contains("device"));
+        assert!(CameraSpec::parse("sim:", base)
+            .unwrap_err()
+            .contains("world"));
     }
 }

@@ -189,9 +189,9 @@ impl Recorder {
         let mask = self
             .writer
             .add_channel(image_schema, topics::FLOOR_MASK, "json", &none)?;
-        let features =
-            self.writer
-                .add_channel(features_schema, topics::FEATURES, "json", &none)?;
+        let features = self
+            .writer
+            .add_channel(features_schema, topics::FEATURES, "json", &none)?;
         for (name, media_type, data) in attachments {
             self.writer.attach(&mcap::Attachment {
                 log_time: self.epoch_ns,
@@ -422,8 +422,10 @@ impl Recorder {
 pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, String, Vec<u8>)>> {
     let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
     let name = |p: &Path| {
-        p.file_name()
-            .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+        p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
     };
     let rig_bytes = read(rig_path)?;
     let rig: crate::omni::rig::RigFile = toml::from_str(std::str::from_utf8(&rig_bytes)?)
@@ -766,8 +768,7 @@ mod tests {
         let p = psnr_db(&decoded, &frame.rgb);
         assert!(p > 30.0, "PSNR {p:.1} dB");
         // The mask: a lossless PNG, equal to the truth mask.
-        let m: serde_json::Value =
-            serde_json::from_slice(&on(topics::FLOOR_MASK).data).unwrap();
+        let m: serde_json::Value = serde_json::from_slice(&on(topics::FLOOR_MASK).data).unwrap();
         assert_eq!(m["format"], "png");
         let png = base64::engine::general_purpose::STANDARD
             .decode(m["data"].as_str().unwrap())
@@ -846,7 +847,10 @@ mod tests {
             .iter()
             .filter(|m| m.channel.topic == topics::CAMERA_IMAGE)
             .count();
-        assert_eq!(images, 16, "the camera channel is readable after the kill too");
+        assert_eq!(
+            images, 16,
+            "the camera channel is readable after the kill too"
+        );
         assert!(
             mcap::read::Summary::read(&bytes).is_err()
                 || mcap::read::Summary::read(&bytes).unwrap().is_none()

@@ -151,7 +151,11 @@ fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<(InProcessSim
 }
 
 /// The camera a run uses: the command line's, the config's, or the automatic choice.
-pub fn resolve_camera(config: &Config, opts: &RunOptions, in_process_sim: bool) -> anyhow::Result<CameraSpec> {
+pub fn resolve_camera(
+    config: &Config,
+    opts: &RunOptions,
+    in_process_sim: bool,
+) -> anyhow::Result<CameraSpec> {
     Ok(match (&opts.camera, &config.camera.source) {
         (Some(text), _) => CameraSpec::parse(text, Path::new("")).map_err(anyhow::Error::msg)?,
         (None, Some(spec)) => spec.clone(),
@@ -216,7 +220,12 @@ fn open_source(
                 .start_or_first(config.sim.start.as_deref())
                 .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
             let states = odometry.context("the odometry slot of sim:WORLD")?;
-            Box::new(SimCamera::new(rig, &world, odometry_pose(start, states), sim_options)?)
+            Box::new(SimCamera::new(
+                rig,
+                &world,
+                odometry_pose(start, states),
+                sim_options,
+            )?)
         }
         CameraSpec::Replay(path) => {
             let recording = ImageRecording::open(path, None, Some((w, h)))?;
@@ -247,7 +256,9 @@ fn open_v4l(
         format: v.format.unwrap_or(config.camera.format),
         fps: v.fps.unwrap_or(config.camera.fps),
     };
-    Ok(Box::new(crate::camera::v4l::V4lCamera::open(&v.device, options)?))
+    Ok(Box::new(crate::camera::v4l::V4lCamera::open(
+        &v.device, options,
+    )?))
 }
 
 #[cfg(not(feature = "v4l"))]
@@ -319,7 +330,12 @@ fn start_camera(
         calib.display()
     );
     let lut = OmniLut::new(&rig, LutParams::default())?;
-    let pipeline = Pipeline::new(&rig, lut, SegmentParams::default(), &FeatureParams::default())?;
+    let pipeline = Pipeline::new(
+        &rig,
+        lut,
+        SegmentParams::default(),
+        &FeatureParams::default(),
+    )?;
     let describe = source.describe();
     // 64 feature vectors ≈ 6 s at 10 Hz: the recorder drains them every 50 ms.
     let (features_tx, features_rx) = std::sync::mpsc::sync_channel(64);
@@ -380,6 +396,14 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         .world
         .clone()
         .unwrap_or_else(|| config.sim.world.clone());
+    // The camera is checked before anything starts, so a bad one costs no connection.
+    let camera_spec = resolve_camera(config, opts, connection == Connection::Sim)?;
+    if let (CameraSpec::Sim, Connection::Endpoint(e)) = (&camera_spec, &connection) {
+        anyhow::bail!(
+            "camera sim renders the in-process simulator; with the robot {e} use \
+             sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
+        );
+    }
     let (sim, endpoint_text) = match &connection {
         Connection::Sim => {
             let (sim, slave) = start_sim(config, &world_path)?;
@@ -407,7 +431,6 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let (cmd_w, cmd_r) = latest_slot(Command::STOP);
     let (verdict_w, mut verdict_r) = latest_slot((Command::STOP, Verdict::StaleState));
     let (report_state_w, mut report_state_r) = latest_slot(RobotState::default());
-    let camera_spec = resolve_camera(config, opts, sim.is_some())?;
     let mut writers = vec![state_w, report_state_w];
     let odometry = if matches!(camera_spec, CameraSpec::SimWorld(_)) {
         let (w, r) = latest_slot(RobotState::default());
@@ -419,8 +442,14 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let (mut camera, stage) = if camera_spec.is_none() {
         (None, None)
     } else {
-        let (c, stage) =
-            start_camera(&camera_spec, config, sim.as_ref(), odometry, &clock, opts.record)?;
+        let (c, stage) = start_camera(
+            &camera_spec,
+            config,
+            sim.as_ref(),
+            odometry,
+            &clock,
+            opts.record,
+        )?;
         tracing::info!(camera = %c.source, "camera started");
         (Some(c), Some(stage))
     };
@@ -455,7 +484,12 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
             ("robot_subclass", identity[2].clone()),
             ("behavior_set", config.name.clone()),
             ("world", world_path.display().to_string()),
-            ("camera", camera.as_ref().map_or_else(|| "none".to_string(), |c| c.source.clone())),
+            (
+                "camera",
+                camera
+                    .as_ref()
+                    .map_or_else(|| "none".to_string(), |c| c.source.clone()),
+            ),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -672,4 +706,31 @@ fn write_report(
     std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n")
         .with_context(|| format!("writing {}", json.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim_world_pose_is_the_start_composed_with_the_odometry_travelled() {
+        // Start at (1, 2) facing +y; the odometry starts at (5, 5, 0) and then moves 1 m
+        // along its +x and turns 30°: in the world that is 1 m along +y, heading 120°.
+        let start = Pose2::new(1.0, 2.0, 90f64.to_radians());
+        let (mut w, r) = latest_slot(RobotState::default());
+        let mut pose = odometry_pose(start, r);
+        assert_eq!(pose(), start, "no state yet: the start pose");
+        let at = |x: f64, y: f64, h_deg: f64| RobotState {
+            odom_from_robot: Pose2::new(x, y, h_deg.to_radians()),
+            ..RobotState::default()
+        };
+        w.publish(at(5.0, 5.0, 0.0), 0.1);
+        let p = pose();
+        assert!((p.x_m - 1.0).abs() < 1e-12 && (p.y_m - 2.0).abs() < 1e-12);
+        w.publish(at(6.0, 5.0, 30.0), 0.2);
+        let p = pose();
+        assert!((p.x_m - 1.0).abs() < 1e-12, "{p:?}");
+        assert!((p.y_m - 3.0).abs() < 1e-12, "{p:?}");
+        assert!((p.heading_rad - 120f64.to_radians()).abs() < 1e-12, "{p:?}");
+    }
 }
