@@ -197,7 +197,7 @@ impl JpegToRgb {
         let mut d = JpegDecoder::new(ZCursor::new(jpeg));
         d.decode_headers().map_err(|e| format!("JPEG: {e:?}"))?;
         let (w, h) = d.dimensions().ok_or("JPEG: no frame header")?;
-        Ok((w as usize, h as usize))
+        Ok((w, h))
     }
 
     /// Decodes `jpeg` into `dst` (RGB8, `width_px × height_px × 3` bytes); a frame of another
@@ -227,7 +227,7 @@ impl JpegToRgb {
         let mut d = JpegDecoder::new_with_options(ZCursor::new(data), options);
         d.decode_headers().map_err(|e| format!("JPEG: {e:?}"))?;
         let (w, h) = d.dimensions().ok_or("JPEG: no frame header")?;
-        if (w as usize, h as usize) != (width_px, height_px) {
+        if (w, h) != (width_px, height_px) {
             return Err(format!(
                 "JPEG frame is {w}×{h}, expected {width_px}×{height_px}"
             ));
