@@ -141,8 +141,11 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
     // The odometry path in the report and the simulator's truth agree on the distance.
     let moved = (body.lock().unwrap().pose().position() - start.position()).norm();
     assert!(moved > 0.3, "truth moved {moved}");
+    // The path is sampled until the deadline; the truth is read after the robot stopped,
+    // which from the 0.3 m/s cruise at 0.5 m/s² takes up to v²/2a = 0.09 m more (a loaded
+    // machine samples the last pose late: 0.926 m of path against 0.977 m of truth seen).
     assert!(
-        s.distance_m >= moved - 0.05,
+        s.distance_m >= moved - 0.05 - 0.09,
         "odometry path {} vs straight-line truth {moved}",
         s.distance_m
     );
