@@ -12,6 +12,13 @@
 //! The floor model is seeded from the recording's `/robot/state` sonar (the state at or
 //! before each frame) when it has one, else with 0.8 m of free floor ahead; all inputs are
 //! decoded and the segmenter warmed up outside `b.iter`.
+//!
+//! Measured on the shared 2-core development machine at load average 5–7 (other builds
+//! running), with `cargo bench --profile dev` (omnipilot at opt-level 1, dependencies at 2;
+//! a release build did not fit the time): medians jpeg_decode 7.1 ms, segmentation 22.1 ms,
+//! marker_masks 1.44 ms, features 6.7 ms, pipeline_whole_frame 23.4 ms. These are loaded,
+//! non-release figures; the ≤ 2 ms whole-frame goal of the perception issue is far from met
+//! either way (segmentation dominates). Re-measure with `make bench` on a quiet machine.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
