@@ -33,7 +33,7 @@ fn bench(c: &mut Criterion) {
                 world.clone(),
                 start,
                 limits(&config),
-                Controller::new(&config),
+                Controller::new(&config).expect("controller"),
                 Some(config.safety),
                 config.control_period_s(),
                 1,
