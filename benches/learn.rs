@@ -1,13 +1,15 @@
 //! Learning-core speed (SPEC §6): a GMR query with K = 10 in 3-D (2 inputs → 1 output,
 //! the control-tick path; goal ≤ 1 µs), EM with K chosen by BIC over 1..=10 on 10,000 3-D
 //! points (goal ≤ 0.1 s), and SEDS training of one 2-D behavior from 5 demonstrations of
-//! 200 points starting from the BIC-selected EM mixture (goal ≤ 5 s). Inputs are built
-//! outside `b.iter`.
+//! 200 points starting from the BIC-selected EM mixture (goal ≤ 5 s), and an ANN query with
+//! 9 tanh hidden neurons on 3 inputs (the control-tick path of the ANN behaviors). Inputs are
+//! built outside `b.iter`.
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use omnipilot::learn::ann::Ann;
 use omnipilot::learn::gmm::{sample, select_by_bic, EmConfig, Gmm};
 use omnipilot::learn::gmr::Gmr;
 use omnipilot::learn::seds::{train, SedsConfig};
@@ -125,5 +127,35 @@ fn seds_train(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, gmr_query, em_bic, seds_train);
+fn ann_predict(c: &mut Criterion) {
+    // 9 hidden × (3 + 1) and 1 × (9 + 1) deterministic weights of order 1.
+    let hidden: Vec<f64> = (0..36).map(|i| (i as f64 * 0.77).sin()).collect();
+    let output: Vec<f64> = (0..10).map(|i| (i as f64 * 1.3).cos()).collect();
+    let ann = Ann::new(
+        &hidden,
+        &output,
+        vec![0.1, -0.2, 0.3],
+        vec![1.5, 0.7, 2.0],
+        vec![0.05],
+        vec![0.2],
+    )
+    .expect("consistent sizes");
+    let queries: Vec<[f64; 3]> = (0..64)
+        .map(|i| {
+            let t = i as f64 * 0.37;
+            [t.cos(), t.sin(), 0.1 * t]
+        })
+        .collect();
+    let mut out = [0.0];
+    let mut i = 0;
+    c.bench_function("ann/predict_h9_3in", |b| {
+        b.iter(|| {
+            i = (i + 1) % queries.len();
+            ann.predict(black_box(&queries[i]), &mut out).unwrap();
+            black_box(out[0])
+        })
+    });
+}
+
+criterion_group!(benches, gmr_query, em_bic, seds_train, ann_predict);
 criterion_main!(benches);

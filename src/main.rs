@@ -68,7 +68,8 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
-    /// Learn from demonstrations (`train ds`: a stable dynamical system from a CSV).
+    /// Learn from demonstrations (`train ds`: a stable dynamical system from a CSV; `train
+    /// ann`: a feedforward network from a CSV).
     Train {
         #[command(subcommand)]
         what: TrainCmd,
@@ -183,7 +184,44 @@ enum TrainCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Learn a feedforward network (one tanh hidden layer, linear outputs) from a CSV.
+    ///
+    /// Levenberg–Marquardt as MATLAB's trainlm (μ from 1e-3, ×10 / ×0.1, early stop after
+    /// 6 validation failures, best-validation weights kept) on standardised inputs and
+    /// outputs. The trajectories are split 60/20/20 into train, validation and test; the
+    /// hidden size is chosen over 1..=9 by test NMSE unless --hidden fixes it. Prints the
+    /// NMSE per hidden size (progress lines on stderr) and writes a versioned JSON model
+    /// naming its input and output columns.
+    Ann {
+        /// Samples: CSV with a header line naming the columns.
+        #[arg(long)]
+        csv: PathBuf,
+        /// Input columns, comma-separated, e.g. `alpha,beta`.
+        #[arg(long, value_delimiter = ',', required = true)]
+        inputs: Vec<String>,
+        /// Output columns, comma-separated, e.g. `omega`.
+        #[arg(long, value_delimiter = ',', required = true)]
+        outputs: Vec<String>,
+        /// Column holding the trajectory id; without it, blank lines separate trajectories.
+        #[arg(long)]
+        group: Option<String>,
+        /// Hidden neurons (1..=9 tried when absent).
+        #[arg(long)]
+        hidden: Option<usize>,
+        /// Seed of the split and of the Nguyen–Widrow starts (deterministic for a seed).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Epoch cap per network.
+        #[arg(long, default_value_t = 1000)]
+        max_epochs: usize,
+        /// Model file to write (JSON).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
+
+/// Epochs between two progress lines of `train ann`.
+const ANN_PROGRESS_EPOCHS: usize = 50;
 
 fn init_logging(filter: &str) {
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| filter.to_string());
@@ -307,6 +345,80 @@ fn real_main() -> anyhow::Result<()> {
             if let Some(svg) = &r.plot {
                 println!("plot: {svg}");
             }
+            Ok(())
+        }
+        Cmd::Train {
+            what:
+                TrainCmd::Ann {
+                    csv,
+                    inputs,
+                    outputs,
+                    group,
+                    hidden,
+                    seed,
+                    max_epochs,
+                    out,
+                },
+        } => {
+            let max = omnipilot::learn::ann::MAX_HIDDEN;
+            let range = match hidden {
+                Some(h) => {
+                    anyhow::ensure!((1..=max).contains(&h), "--hidden {h}: must be 1..={max}");
+                    h..=h
+                }
+                None => 1..=9,
+            };
+            anyhow::ensure!(
+                max_epochs >= 1,
+                "--max-epochs {max_epochs}: must be at least 1"
+            );
+            let config = omnipilot::learn::ann::LmConfig {
+                seed,
+                max_epochs,
+                ..Default::default()
+            };
+            let job = omnipilot::learn::AnnTrainJob {
+                csv: &csv,
+                inputs: &inputs,
+                outputs: &outputs,
+                group: group.as_deref(),
+                hidden: range,
+                out: &out,
+            };
+            let mut last_hidden = 0;
+            let r = omnipilot::learn::train_ann_from_csv(&job, &config, &mut |p| {
+                if p.hidden != last_hidden {
+                    last_hidden = p.hidden;
+                    eprintln!("hidden {}: training", p.hidden);
+                }
+                if p.epoch % ANN_PROGRESS_EPOCHS == 0 {
+                    eprintln!(
+                        "hidden {}: epoch {}, training MSE {:.3e}, validation MSE {:.3e}, mu {:.1e}",
+                        p.hidden, p.epoch, p.training_mse, p.validation_mse, p.mu
+                    );
+                }
+            })?;
+            println!(
+                "{} rows in {} trajectories; train/validation/test rows {}/{}/{}",
+                r.points, r.trajectories, r.split_rows[0], r.split_rows[1], r.split_rows[2]
+            );
+            println!("hidden  train_NMSE  validation_NMSE  test_NMSE  epochs  stop");
+            for p in &r.curve {
+                let mark = if p.hidden == r.hidden {
+                    "  <- chosen"
+                } else {
+                    ""
+                };
+                println!(
+                    "{:<6}  {:.4e}  {:.4e}  {:.4e}  {:>6}  {:?}{mark}",
+                    p.hidden, p.training_nmse, p.validation_nmse, p.test_nmse, p.epochs, p.stop
+                );
+            }
+            println!(
+                "chosen hidden = {} (test NMSE {:.4e}), {:.2} s",
+                r.hidden, r.test_nmse, r.seconds
+            );
+            println!("model: {}", out.display());
             Ok(())
         }
         Cmd::Rollout {

@@ -1,12 +1,13 @@
 //! `omnipilot train ds` and `omnipilot rollout` end to end through the binary: demonstrations
 //! of a known stable linear system ẋ = A x are learned, the rollouts must reach the origin
 //! and the learned field must match A x at the demonstration points; damaged model files
-//! must be refused at load with their reason.
+//! must be refused at load with their reason. `omnipilot train ann` learns a known smooth
+//! function of two inputs, and the written network must reproduce it on fresh points.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use omnipilot::learn::model::ModelFile;
+use omnipilot::learn::model::{AnnFile, ModelFile};
 
 /// The true system. A + Aᵀ = [[−1.2, 0.2], [0.2, −1.4]] is negative definite, so it lies in
 /// SEDS's model class (one component reproduces it exactly); eigenvalues −0.65 ± 1.09i.
@@ -229,4 +230,127 @@ fn damaged_model_files_are_refused_with_their_reason() {
     }
     // The untouched file still loads.
     ok(rollout(&model, "1,1", "0.05", "10"));
+}
+
+/// y = sin(x₁) + ½x₂² on [−2, 2]²: 24 trajectories of 30 points, each a seeded random walk
+/// (steps ≤ 0.3, reflected at the box) so neighbouring samples are correlated as in a
+/// demonstration.
+fn write_function_samples(path: &Path) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let mut text = String::from("demo,x1,x2,y\n");
+    let reflect = |v: f64| {
+        if v > 2.0 {
+            4.0 - v
+        } else if v < -2.0 {
+            -4.0 - v
+        } else {
+            v
+        }
+    };
+    for demo in 0..24 {
+        let (mut a, mut b): (f64, f64) = (rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0));
+        for _ in 0..30 {
+            text.push_str(&format!("{demo},{a},{b},{}\n", a.sin() + 0.5 * b * b));
+            a = reflect(a + rng.random_range(-0.3..0.3));
+            b = reflect(b + rng.random_range(-0.3..0.3));
+        }
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn train_ann_learns_a_smooth_function_through_the_binary() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("samples.csv");
+    let model = dir.path().join("ann.json");
+    write_function_samples(&csv);
+    let out = bin()
+        .args(["train", "ann", "--csv"])
+        .arg(&csv)
+        .args([
+            "--inputs",
+            "x1,x2",
+            "--outputs",
+            "y",
+            "--group",
+            "demo",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(&model)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    let stdout = ok(out);
+    // One NMSE line per hidden size 1..=9, the choice, progress on stderr.
+    for h in 1..=9 {
+        assert!(
+            stdout.lines().any(|l| l.starts_with(&format!("{h} "))),
+            "no line for hidden = {h}:\n{stdout}"
+        );
+    }
+    assert!(stdout.contains("chosen hidden = "), "{stdout}");
+    assert!(stderr.contains("hidden 9: training"), "{stderr}");
+    assert!(
+        stdout.contains("train/validation/test rows 420/150/150"),
+        "{stdout}"
+    );
+
+    // The file names its columns; the network reproduces the function on a fresh grid
+    // inside the sampled box (NMSE < 1e-2: a 1-neuron net scores ≈ 0.5, a good one < 1e-3).
+    let file = AnnFile::load(&model).unwrap();
+    assert_eq!(file.input_features, ["x1", "x2"]);
+    assert_eq!(file.output_features, ["y"]);
+    let ann = file.to_ann().unwrap();
+    assert!(ann.n_hidden() >= 2);
+    let (mut sse, mut sum, mut sum_sq, mut n) = (0.0, 0.0, 0.0, 0.0);
+    let mut y = [0.0];
+    for i in 0..21 {
+        for j in 0..21 {
+            let x = [-1.8 + 0.18 * i as f64, -1.8 + 0.18 * j as f64];
+            let truth = x[0].sin() + 0.5 * x[1] * x[1];
+            ann.predict(&x, &mut y).unwrap();
+            sse += (y[0] - truth).powi(2);
+            sum += truth;
+            sum_sq += truth * truth;
+            n += 1.0;
+        }
+    }
+    let nmse = sse / n / (sum_sq / n - (sum / n).powi(2));
+    assert!(nmse < 1e-2, "grid NMSE {nmse:e}");
+
+    // A fixed size trains only that size; a missing column is refused naming it.
+    let fixed = dir.path().join("fixed.json");
+    let stdout = ok(bin()
+        .args(["train", "ann", "--csv"])
+        .arg(&csv)
+        .args([
+            "--inputs",
+            "x1,x2",
+            "--outputs",
+            "y",
+            "--group",
+            "demo",
+            "--hidden",
+            "4",
+            "--out",
+        ])
+        .arg(&fixed)
+        .output()
+        .unwrap());
+    assert!(stdout.contains("chosen hidden = 4"), "{stdout}");
+    assert_eq!(AnnFile::load(&fixed).unwrap().hidden_layer.len(), 4);
+    let out = bin()
+        .args(["train", "ann", "--csv"])
+        .arg(&csv)
+        .args(["--inputs", "x1,x3", "--outputs", "y", "--out"])
+        .arg(dir.path().join("none.json"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no column named \"x3\""), "{stderr}");
 }

@@ -1,9 +1,10 @@
 //! Learning behaviors from demonstrations (SPEC §6): Gaussian mixtures fitted by EM with the
-//! number of components chosen by BIC (`gmm`), Gaussian mixture regression (`gmr`), stable
-//! dynamical systems ẋ = Σ h_k(x) A_k x by SEDS (`seds`, with its L-BFGS in `lbfgs`), error
-//! metrics and trajectory-wise cross-validation (`metrics`), demonstration CSV files
-//! (`dataset`), versioned JSON model files (`model`), and the `train`/`rollout` entry points
-//! the CLI calls (`train`).
+//! number of components chosen by BIC (`gmm`), feedforward networks trained by
+//! Levenberg–Marquardt with the hidden size chosen by test NMSE (`ann`), Gaussian mixture
+//! regression (`gmr`), stable dynamical systems ẋ = Σ h_k(x) A_k x by SEDS (`seds`, with its
+//! L-BFGS in `lbfgs`), error metrics and trajectory-wise cross-validation (`metrics`),
+//! demonstration CSV files (`dataset`), versioned JSON model files (`model`), and the
+//! `train`/`rollout` entry points the CLI calls (`train`).
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
 // several parallel arrays with one loop variable, which iterator chains would obscure.
@@ -11,6 +12,7 @@
 
 mod linalg;
 
+pub mod ann;
 pub mod dataset;
 pub mod gmm;
 pub mod gmr;
@@ -20,4 +22,6 @@ pub mod model;
 pub mod seds;
 pub mod train;
 
-pub use train::{rollout, train_ds_from_csv, TrainReport};
+pub use train::{
+    rollout, train_ann_from_csv, train_ds_from_csv, AnnTrainJob, AnnTrainReport, TrainReport,
+};

@@ -1,5 +1,7 @@
-//! Versioned JSON model files for learned dynamical systems (DESIGN "Formats"). A file names
-//! the state and velocity features it reads, the attractor (in data coordinates; the
+//! Versioned JSON model files (DESIGN "Formats"): learned dynamical systems
+//! ([`ModelFile`], kind `seds_dynamical_system`) and feedforward networks ([`AnnFile`], kind
+//! `ann`); [`AnyModel`] loads either by its `kind`. A SEDS file names the state and velocity
+//! features it reads, the attractor (in data coordinates; the
 //! parameters live in the frame with the attractor at the origin) and, per component, the
 //! prior, state mean, state covariance and A matrix of ẋ = Σ h_k(x) A_k (x − attractor).
 //!
@@ -8,17 +10,26 @@
 //! unparsable token and is refused by the parser with its path), priors that are not a
 //! distribution, covariances that are not symmetric positive definite, and A_k with
 //! A_k + A_kᵀ not negative definite (the stability certificate of SEDS).
+//!
+//! An ANN file names its input and output features, stores the standardisation (mean and
+//! standard deviation per input and per output) and the two layers row by row (each row's
+//! weights, then its bias). Loading refuses the same kinds of damage: version, kind, unknown
+//! keys, sizes that do not match the feature lists, non-finite values, standard deviations
+//! that are not positive, duplicate feature names.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::ann::{Ann, AnnError, MAX_HIDDEN};
 use super::seds::{SedsError, SedsModel};
 
 /// The only version written and read so far.
 pub const FORMAT_VERSION: u32 = 1;
 /// `kind` of a SEDS dynamical system.
 pub const KIND_SEDS: &str = "seds_dynamical_system";
+/// `kind` of a feedforward network.
+pub const KIND_ANN: &str = "ann";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
@@ -35,8 +46,15 @@ pub enum ModelError {
     },
     #[error("format_version {found} is not supported (this build reads {FORMAT_VERSION})")]
     Version { found: u32 },
-    #[error("kind {found:?} is not supported (expected {KIND_SEDS:?})")]
-    Kind { found: String },
+    #[error("kind {found:?} is not supported (expected {expected:?})")]
+    Kind {
+        found: String,
+        expected: &'static str,
+    },
+    #[error("{what} must be positive")]
+    NotPositive { what: String },
+    #[error("feature name {name:?} appears twice")]
+    DuplicateFeature { name: String },
     #[error("{what}: expected {expected} values, got {got}")]
     Dimension {
         what: String,
@@ -121,6 +139,7 @@ impl ModelFile {
         if self.kind != KIND_SEDS {
             return Err(ModelError::Kind {
                 found: self.kind.clone(),
+                expected: KIND_SEDS,
             });
         }
         let d = self.state_features.len();
@@ -217,35 +236,265 @@ impl ModelFile {
 
     /// Parses and validates JSON text; `origin` names the source in errors.
     pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let file: ModelFile =
-            serde_path_to_error::deserialize(de).map_err(|e| ModelError::Parse {
-                path: origin.to_string(),
-                at: e.path().to_string(),
-                message: e.inner().to_string(),
-            })?;
+        let file: ModelFile = parse(text, origin)?;
         file.validate()?;
         Ok(file)
     }
 
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_json(&text, &path.display().to_string())
+        Self::from_json(&read(path)?, &path.display().to_string())
     }
 
     /// Validates, then writes pretty JSON (f64 values are written in shortest round-trip
     /// form, so a load returns identical numbers).
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         self.validate()?;
-        let text =
-            serde_json::to_string_pretty(self).expect("a validated model has only finite numbers");
-        std::fs::write(path, text + "\n").map_err(|source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
+        write(self, path)
+    }
+}
+
+/// Deserialises with the JSON path of the first error.
+fn parse<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T, ModelError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(|e| ModelError::Parse {
+        path: origin.to_string(),
+        at: e.path().to_string(),
+        message: e.inner().to_string(),
+    })
+}
+
+fn read(path: &Path) -> Result<String, ModelError> {
+    std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn write<T: Serialize>(file: &T, path: &Path) -> Result<(), ModelError> {
+    let text =
+        serde_json::to_string_pretty(file).expect("a validated model has only finite numbers");
+    std::fs::write(path, text + "\n").map_err(|source| ModelError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Mean and standard deviation per feature (population, of the training rows).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Standardisation {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+/// A feedforward network file (kind `ann`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnnFile {
+    pub format_version: u32,
+    pub kind: String,
+    pub input_features: Vec<String>,
+    pub output_features: Vec<String>,
+    pub input_standardisation: Standardisation,
+    pub output_standardisation: Standardisation,
+    /// One row per hidden (tanh) neuron: the weights of the standardised inputs, then the
+    /// bias.
+    pub hidden_layer: Vec<Vec<f64>>,
+    /// One row per (linear, standardised) output: the weights of the hidden activations,
+    /// then the bias.
+    pub output_layer: Vec<Vec<f64>>,
+}
+
+impl AnnFile {
+    /// A file for `ann` reading `input_features` and predicting `output_features`.
+    pub fn from_ann(
+        ann: &Ann,
+        input_features: &[String],
+        output_features: &[String],
+    ) -> Result<Self, ModelError> {
+        let count = |what: &str, expected: usize, got: usize| {
+            if expected == got {
+                Ok(())
+            } else {
+                Err(ModelError::Dimension {
+                    what: what.to_string(),
+                    expected,
+                    got,
+                })
+            }
+        };
+        count("input_features", ann.n_inputs(), input_features.len())?;
+        count("output_features", ann.n_outputs(), output_features.len())?;
+        let rows = |m: &[f64], w: usize| m.chunks_exact(w).map(|r| r.to_vec()).collect();
+        let file = Self {
+            format_version: FORMAT_VERSION,
+            kind: KIND_ANN.to_string(),
+            input_features: input_features.to_vec(),
+            output_features: output_features.to_vec(),
+            input_standardisation: Standardisation {
+                mean: ann.input_mean().to_vec(),
+                std: ann.input_std().to_vec(),
+            },
+            output_standardisation: Standardisation {
+                mean: ann.output_mean().to_vec(),
+                std: ann.output_std().to_vec(),
+            },
+            hidden_layer: rows(ann.hidden_layer(), ann.n_inputs() + 1),
+            output_layer: rows(ann.output_layer(), ann.n_hidden() + 1),
+        };
+        file.validate()?;
+        Ok(file)
+    }
+
+    /// All the load-time checks (see the module doc).
+    pub fn validate(&self) -> Result<(), ModelError> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(ModelError::Version {
+                found: self.format_version,
+            });
+        }
+        if self.kind != KIND_ANN {
+            return Err(ModelError::Kind {
+                found: self.kind.clone(),
+                expected: KIND_ANN,
+            });
+        }
+        let (ni, no, nh) = (
+            self.input_features.len(),
+            self.output_features.len(),
+            self.hidden_layer.len(),
+        );
+        let dim = |what: String, expected: usize, got: usize| {
+            if expected == got {
+                Ok(())
+            } else {
+                Err(ModelError::Dimension {
+                    what,
+                    expected,
+                    got,
+                })
+            }
+        };
+        for (what, n) in [("input_features", ni), ("output_features", no)] {
+            if n == 0 {
+                return Err(ModelError::Dimension {
+                    what: what.into(),
+                    expected: 1,
+                    got: 0,
+                });
+            }
+        }
+        for (i, name) in self
+            .input_features
+            .iter()
+            .chain(&self.output_features)
+            .enumerate()
+        {
+            let earlier = self.input_features.iter().chain(&self.output_features);
+            if earlier.take(i).any(|n| n == name) {
+                return Err(ModelError::DuplicateFeature { name: name.clone() });
+            }
+        }
+        for (what, st, n) in [
+            ("input_standardisation", &self.input_standardisation, ni),
+            ("output_standardisation", &self.output_standardisation, no),
+        ] {
+            dim(format!("{what}.mean"), n, st.mean.len())?;
+            dim(format!("{what}.std"), n, st.std.len())?;
+            finite(&format!("{what}.mean"), &st.mean)?;
+            finite(&format!("{what}.std"), &st.std)?;
+            if let Some(i) = st.std.iter().position(|v| !(*v > 0.0)) {
+                return Err(ModelError::NotPositive {
+                    what: format!("{what}.std[{i}]"),
+                });
+            }
+        }
+        if nh == 0 || nh > MAX_HIDDEN {
+            return Err(ModelError::Invalid {
+                message: format!("hidden_layer has {nh} rows, must be 1..={MAX_HIDDEN}"),
+            });
+        }
+        for (h, row) in self.hidden_layer.iter().enumerate() {
+            dim(format!("hidden_layer[{h}]"), ni + 1, row.len())?;
+            finite(&format!("hidden_layer[{h}]"), row)?;
+        }
+        dim("output_layer rows".into(), no, self.output_layer.len())?;
+        for (o, row) in self.output_layer.iter().enumerate() {
+            dim(format!("output_layer[{o}]"), nh + 1, row.len())?;
+            finite(&format!("output_layer[{o}]"), row)?;
+        }
+        Ok(())
+    }
+
+    /// The network, after validation.
+    pub fn to_ann(&self) -> Result<Ann, ModelError> {
+        self.validate()?;
+        let flat = |m: &Vec<Vec<f64>>| m.iter().flatten().cloned().collect::<Vec<f64>>();
+        Ann::new(
+            &flat(&self.hidden_layer),
+            &flat(&self.output_layer),
+            self.input_standardisation.mean.clone(),
+            self.input_standardisation.std.clone(),
+            self.output_standardisation.mean.clone(),
+            self.output_standardisation.std.clone(),
+        )
+        .map_err(|e: AnnError| ModelError::Invalid {
+            message: e.to_string(),
         })
+    }
+
+    /// Parses and validates JSON text; `origin` names the source in errors.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
+        let file: AnnFile = parse(text, origin)?;
+        file.validate()?;
+        Ok(file)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        Self::from_json(&read(path)?, &path.display().to_string())
+    }
+
+    /// Validates, then writes pretty JSON (exact round trip, as [`ModelFile::save`]).
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        self.validate()?;
+        write(self, path)
+    }
+}
+
+/// Any model file, told apart by its `kind`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyModel {
+    Seds(ModelFile),
+    Ann(AnnFile),
+}
+
+impl AnyModel {
+    /// Reads `format_version` and `kind` first, then parses and validates the file as that
+    /// kind; an unknown kind is refused naming the kinds this build reads.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
+        #[derive(Deserialize)]
+        struct Header {
+            format_version: u32,
+            kind: String,
+        }
+        let header: Header = parse(text, origin)?;
+        if header.format_version != FORMAT_VERSION {
+            return Err(ModelError::Version {
+                found: header.format_version,
+            });
+        }
+        match header.kind.as_str() {
+            KIND_SEDS => Ok(Self::Seds(ModelFile::from_json(text, origin)?)),
+            KIND_ANN => Ok(Self::Ann(AnnFile::from_json(text, origin)?)),
+            _ => Err(ModelError::Kind {
+                found: header.kind,
+                expected: "seds_dynamical_system or ann",
+            }),
+        }
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        Self::from_json(&read(path)?, &path.display().to_string())
     }
 }
 
@@ -375,5 +624,128 @@ mod tests {
             ModelFile::from_json(&text, "m.json"),
             Err(ModelError::Parse { .. })
         ));
+    }
+
+    fn ann_example() -> AnnFile {
+        // I = 2, H = 3, O = 1.
+        let ann = Ann::new(
+            &[0.5, -1.0, 0.25, 2.0, 0.1, -0.3, -0.7, 0.4, 0.9],
+            &[1.5, -0.5, 0.3, 0.2],
+            vec![1.0, -2.0],
+            vec![2.0, 0.5],
+            vec![10.0],
+            vec![3.0],
+        )
+        .unwrap();
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        AnnFile::from_ann(&ann, &names(&["beta_rad", "alpha_rad"]), &names(&["omega"])).unwrap()
+    }
+
+    #[test]
+    fn ann_round_trip_is_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ann.json");
+        let m = ann_example();
+        m.save(&path).unwrap();
+        let back = AnnFile::load(&path).unwrap();
+        assert_eq!(back, m);
+        let ann = back.to_ann().unwrap();
+        assert_eq!((ann.n_inputs(), ann.n_hidden(), ann.n_outputs()), (2, 3, 1));
+        assert_eq!(ann.hidden_layer()[3..6], [2.0, 0.1, -0.3]);
+        // Either kind through the dispatcher.
+        assert_eq!(AnyModel::load(&path).unwrap(), AnyModel::Ann(m));
+        let seds = dir.path().join("seds.json");
+        example().save(&seds).unwrap();
+        assert_eq!(AnyModel::load(&seds).unwrap(), AnyModel::Seds(example()));
+    }
+
+    /// The refusal by the ANN loader and by the dispatcher.
+    fn ann_refused(edit: impl FnOnce(&mut serde_json::Value)) -> (String, String) {
+        let mut j = serde_json::to_value(ann_example()).unwrap();
+        edit(&mut j);
+        let text = serde_json::to_string(&j).unwrap();
+        let e = AnnFile::from_json(&text, "ann.json")
+            .unwrap_err()
+            .to_string();
+        let any = AnyModel::from_json(&text, "ann.json")
+            .unwrap_err()
+            .to_string();
+        (e, any)
+    }
+
+    #[test]
+    fn ann_files_are_refused_with_their_reason() {
+        use serde_json::json;
+        let cases: Vec<(Box<dyn FnOnce(&mut serde_json::Value)>, &str)> = vec![
+            (
+                Box::new(|j| j["format_version"] = json!(7)),
+                "format_version 7 is not supported",
+            ),
+            (
+                Box::new(|j| j["kind"] = json!("svm")),
+                "kind \"svm\" is not supported",
+            ),
+            (
+                Box::new(|j| j["hidden_layer"][1] = json!([1.0, 2.0])),
+                "hidden_layer[1]: expected 3 values, got 2",
+            ),
+            (
+                Box::new(|j| j["output_layer"][0] = json!([1.0, 2.0, 3.0])),
+                "output_layer[0]: expected 4 values, got 3",
+            ),
+            (
+                Box::new(|j| j["output_features"] = json!(["omega", "v"])),
+                "output_standardisation.mean: expected 2 values, got 1",
+            ),
+            (
+                Box::new(|j| j["output_layer"] = json!([])),
+                "output_layer rows: expected 1 values, got 0",
+            ),
+            (
+                Box::new(|j| j["input_standardisation"]["mean"] = json!([0.0])),
+                "input_standardisation.mean: expected 2 values, got 1",
+            ),
+            (
+                Box::new(|j| j["output_standardisation"]["std"] = json!([0.0])),
+                "output_standardisation.std[0] must be positive",
+            ),
+            (
+                Box::new(|j| j["hidden_layer"][2][0] = json!(null)),
+                "at hidden_layer[2][0]",
+            ),
+            (
+                Box::new(|j| j["input_features"] = json!(["beta_rad", "omega"])),
+                "feature name \"omega\" appears twice",
+            ),
+            (
+                Box::new(|j| j["hidden_layer"] = json!([])),
+                "hidden_layer has 0 rows",
+            ),
+            (Box::new(|j| j["extra"] = json!(1)), "unknown field `extra`"),
+        ];
+        for (edit, reason) in cases {
+            let (e, any) = ann_refused(edit);
+            assert!(e.contains(reason), "{e:?} lacks {reason:?}");
+            assert!(any.contains(reason), "dispatcher: {any:?} lacks {reason:?}");
+        }
+        // A NaN in memory is named by validate; a SEDS file is refused by the ANN loader.
+        let mut m = ann_example();
+        m.output_layer[0][1] = f64::NAN;
+        assert_eq!(
+            m.validate().unwrap_err().to_string(),
+            "output_layer[0] is not finite"
+        );
+        let seds = serde_json::to_string(&example()).unwrap();
+        assert!(matches!(
+            AnnFile::from_json(&seds, "m.json"),
+            Err(ModelError::Parse { .. })
+        ));
+        let e = AnyModel::from_json(&seds.replace(KIND_SEDS, "gp"), "m.json").unwrap_err();
+        assert!(
+            e.to_string().contains("kind \"gp\" is not supported"),
+            "{e}"
+        );
+        let text = serde_json::to_string(&ann_example()).unwrap();
+        assert!(ModelFile::from_json(&text, "m.json").is_err());
     }
 }

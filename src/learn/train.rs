@@ -1,7 +1,8 @@
-//! The two CLI entry points of dynamical-system learning: `train_ds_from_csv` (EM with K by
-//! BIC on (x, ẋ), then SEDS, then the model file) and `rollout` (integrate a model file from
-//! a start and write the states as CSV). Errors rise as anyhow chains with context; the
-//! modules below return typed errors.
+//! The CLI entry points of learning: `train_ds_from_csv` (EM with K by BIC on (x, ẋ), then
+//! SEDS, then the model file), `rollout` (integrate a model file from a start and write the
+//! states as CSV) and `train_ann_from_csv` (a feedforward network by Levenberg–Marquardt,
+//! the hidden size by test NMSE on a 60/20/20 split by trajectory, then the model file).
+//! Errors rise as anyhow chains with context; the modules below return typed errors.
 //!
 //! For a 2-D state, training also writes an SVG beside the model file (`M.json` →
 //! `M.svg`): the BIC curve and stream lines of the learned field over the demonstrations.
@@ -16,10 +17,11 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
+use super::ann::{select_hidden, EpochProgress, HiddenPoint, LmConfig, Samples};
 use super::dataset::{read_csv, Dataset};
 use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
-use super::model::ModelFile;
+use super::model::{AnnFile, ModelFile};
 use super::seds::{train, SedsConfig};
 use crate::plot::DsPlot;
 
@@ -299,6 +301,83 @@ pub fn rollout(
         writeln!(out, "{line}").context("writing rollout")?;
     }
     Ok(())
+}
+
+/// What an ANN training run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct AnnTrainReport {
+    pub points: usize,
+    pub trajectories: usize,
+    /// Rows in the train / validation / test parts of the split by trajectory.
+    pub split_rows: [usize; 3],
+    /// NMSE per hidden size tried (mean over outputs, data units).
+    pub curve: Vec<HiddenPoint>,
+    /// The hidden size written (lowest test NMSE).
+    pub hidden: usize,
+    pub test_nmse: f64,
+    pub seconds: f64,
+}
+
+/// What `omnipilot train ann` reads and writes.
+#[derive(Debug, Clone)]
+pub struct AnnTrainJob<'a> {
+    pub csv: &'a Path,
+    pub inputs: &'a [String],
+    pub outputs: &'a [String],
+    /// Trajectory-id column; without it, blank lines separate trajectories.
+    pub group: Option<&'a str>,
+    /// Hidden sizes tried (1..=9 in the thesis; N..=N for a fixed size).
+    pub hidden: std::ops::RangeInclusive<usize>,
+    pub out: &'a Path,
+}
+
+/// `omnipilot train ann`: reads the job's input and output columns, trains one network per
+/// hidden size (Levenberg–Marquardt, `config`), writes the lowest-test-NMSE one to
+/// `job.out`. `on_epoch` sees every epoch (for progress lines).
+pub fn train_ann_from_csv(
+    job: &AnnTrainJob,
+    config: &LmConfig,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<AnnTrainReport> {
+    let AnnTrainJob {
+        csv,
+        inputs,
+        outputs,
+        group,
+        ref hidden,
+        out,
+    } = *job;
+    let started = Instant::now();
+    // The dataset reader's "state" columns are the inputs, its "velocity" columns the outputs.
+    let data = read_csv(csv, inputs, outputs, group)
+        .with_context(|| format!("reading {}", csv.display()))?;
+    let samples = Samples::new(&data.states, &data.velocities, inputs.len(), outputs.len())?;
+    let selection = select_hidden(&samples, &data.groups, hidden.clone(), config, on_epoch)
+        .with_context(|| {
+            format!(
+                "training on {} ({} rows in {} trajectories; the split by trajectory needs at least 3)",
+                csv.display(),
+                data.len(),
+                data.n_groups()
+            )
+        })?;
+    let file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
+    file.save(out)
+        .with_context(|| format!("writing model {}", out.display()))?;
+    let best = *selection.best_point();
+    Ok(AnnTrainReport {
+        points: data.len(),
+        trajectories: data.n_groups(),
+        split_rows: [
+            selection.split.train.len(),
+            selection.split.validation.len(),
+            selection.split.test.len(),
+        ],
+        curve: selection.curve,
+        hidden: best.hidden,
+        test_nmse: best.test_nmse,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }
 
 #[cfg(test)]
