@@ -402,7 +402,10 @@ fn real_main() -> anyhow::Result<()> {
                 "{} rows in {} trajectories; train/validation/test rows {}/{}/{}",
                 r.points, r.trajectories, r.split_rows[0], r.split_rows[1], r.split_rows[2]
             );
-            println!("hidden  train_NMSE  validation_NMSE  test_NMSE  epochs  stop");
+            println!(
+                "{:<6}  {:>10}  {:>10}  {:>10}  {:>6}  stop",
+                "hidden", "train_NMSE", "valid_NMSE", "test_NMSE", "epochs"
+            );
             for p in &r.curve {
                 let mark = if p.hidden == r.hidden {
                     "  <- chosen"
@@ -410,7 +413,7 @@ fn real_main() -> anyhow::Result<()> {
                     ""
                 };
                 println!(
-                    "{:<6}  {:.4e}  {:.4e}  {:.4e}  {:>6}  {:?}{mark}",
+                    "{:<6}  {:>10.4e}  {:>10.4e}  {:>10.4e}  {:>6}  {:?}{mark}",
                     p.hidden, p.training_nmse, p.validation_nmse, p.test_nmse, p.epochs, p.stop
                 );
             }
