@@ -100,6 +100,17 @@ fn em_bic(c: &mut Criterion) {
             black_box(sel.best.gmm.n_components())
         })
     });
+    // The previous default (and `train ds`'s EM): a k-means++ start beside every warm start.
+    let with_restart = EmConfig {
+        warm_start_restarts: 1,
+        ..EmConfig::default()
+    };
+    g.bench_function("bic_k1_to_10_10000x3d_kmeans_restart", |b| {
+        b.iter(|| {
+            let sel = select_by_bic(black_box(&data), 3, 10, &with_restart).unwrap();
+            black_box(sel.best.gmm.n_components())
+        })
+    });
     g.finish();
 }
 
@@ -110,10 +121,12 @@ fn seds_train(c: &mut Criterion) {
         .zip(vs.chunks_exact(2))
         .flat_map(|(x, v)| x.iter().chain(v).cloned())
         .collect();
-    let init = select_by_bic(&joint, 4, 10, &EmConfig::default())
-        .unwrap()
-        .best
-        .gmm;
+    // The EM settings of `train ds`.
+    let em = EmConfig {
+        warm_start_restarts: 1,
+        ..EmConfig::default()
+    };
+    let init = select_by_bic(&joint, 4, 10, &em).unwrap().best.gmm;
     let config = SedsConfig::default();
     let mut g = c.benchmark_group("seds");
     g.sample_size(10);

@@ -194,11 +194,17 @@ pub struct EmConfig {
     pub max_iterations: usize,
     /// Stop when |L_t − L_{t−1}| / N ≤ this (nats per point, scikit-learn's `tol`).
     pub tolerance: f64,
-    /// k-means++ initialised runs per K (the best log-likelihood is kept).
+    /// k-means++ initialised runs per K without a warm start (the best log-likelihood is
+    /// kept; at least 1).
     pub restarts: usize,
-    /// In a K sweep, also start K from the best (K−1) fit with its widest component split
-    /// along its principal axis.
+    /// In a K sweep, start K from the best (K−1) fit with its widest component split along
+    /// its principal axis.
     pub warm_start: bool,
+    /// k-means++ runs per K besides the warm start. 0: on the bench data (10,000 3-D
+    /// points, K = 1..10) the split start converged in 3–7 iterations and a k-means++
+    /// start only added its 10 screening iterations and its seeding (≈ 3/4 of the sweep's
+    /// time) for a BIC curve within a few nats.
+    pub warm_start_restarts: usize,
     /// λ added to every covariance diagonal, relative to the mean per-dimension variance of
     /// the data: λ = reg · mean_d var_d. 1e-6 (scikit-learn's absolute default, made
     /// scale-free) keeps a component on a few collinear points invertible while moving the
@@ -219,6 +225,7 @@ impl Default for EmConfig {
             tolerance: 1e-3,
             restarts: 1,
             warm_start: true,
+            warm_start_restarts: 0,
             regularization_relative: 1e-6,
             kmeans_iterations: 5,
             screening_iterations: 10,
@@ -272,7 +279,8 @@ pub fn fit(
 }
 
 /// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
-/// number of points.
+/// number of points. K = 1 starts from k-means++ (`restarts` runs); every further K from the
+/// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs.
 pub fn select_by_bic(
     data: &[f64],
     dim: usize,
@@ -297,7 +305,7 @@ pub fn select_by_bic(
         let restarts = if candidates.is_empty() {
             config.restarts.max(1)
         } else {
-            config.restarts
+            config.warm_start_restarts
         };
         for _ in 0..restarts {
             em.init_kmeans_pp(k, config, &mut rng);

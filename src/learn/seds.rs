@@ -781,8 +781,10 @@ mod tests {
             &joint(xs, vs, d),
             2 * d,
             6,
+            // As `train::train_ds` does: the k-means++ restart beside the warm start.
             &EmConfig {
                 seed: 1,
+                warm_start_restarts: 1,
                 ..Default::default()
             },
         )

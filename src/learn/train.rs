@@ -98,8 +98,12 @@ pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, T
         .zip(data.velocities.chunks_exact(d))
         .flat_map(|(x, v)| x.iter().chain(v).cloned())
         .collect();
+    // The k-means++ restart beside the warm start costs EM ≈ 3× its time, still small
+    // against SEDS (seconds); the SEDS fit of the 3-D test behavior (seds tests) was 2%
+    // worse in NMSE from the split start alone.
     let em_config = EmConfig {
         seed,
+        warm_start_restarts: 1,
         ..EmConfig::default()
     };
     let selection =
