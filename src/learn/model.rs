@@ -673,10 +673,13 @@ mod tests {
         (e, any)
     }
 
+    /// An edit of a file's JSON.
+    type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+
     #[test]
     fn ann_files_are_refused_with_their_reason() {
         use serde_json::json;
-        let cases: Vec<(Box<dyn FnOnce(&mut serde_json::Value)>, &str)> = vec![
+        let cases: Vec<(Edit, &str)> = vec![
             (
                 Box::new(|j| j["format_version"] = json!(7)),
                 "format_version 7 is not supported",
