@@ -58,7 +58,7 @@ $(DEMO)/corridor.csv:
 $(DEMO)/avoid.csv:
 	$(BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
 $(DEMO)/homing.csv:
-	$(BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 30 --out $@
+	$(BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
 
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(BIN) train behavior --task corridor --csv $< --seed 1 --out $@

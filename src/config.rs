@@ -29,9 +29,9 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::act::SafetyParams;
+use crate::camera::spec::{CameraSpec, PixelFormat};
 use crate::decide::coordinate::{CoordinationParams, Mode};
 use crate::decide::learned::BehaviorKind;
-use crate::camera::spec::{CameraSpec, PixelFormat};
 use crate::decide::wander::WanderParams;
 use crate::perception::features::Feature;
 use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
@@ -214,6 +214,7 @@ struct RawConfig {
     control: RawControl,
     #[serde(default)]
     coordination: RawCoordination,
+    #[serde(default)]
     camera: RawCamera,
     behaviors: Vec<RawBehavior>,
 }
@@ -533,59 +534,64 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         seed: raw.control.seed,
     };
 
-    let behavior =
-        match raw.behaviors.as_slice() {
-            [RawBehavior::SonarWander(w)] => {
-                let k = |f: &str| format!("behaviors[0].{f}");
-                range(&k("cruise_v_m_s"), w.cruise_v_m_s, 0.0, l.max_v_m_s).map_err(|_| {
-                    invalid(
-                        &k("cruise_v_m_s"),
-                        w.cruise_v_m_s.to_string(),
-                        &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
-                    )
-                })?;
-                range(
-                    &k("turn_rate_deg_s"),
-                    w.turn_rate_deg_s,
-                    0.0,
-                    l.max_rot_deg_s,
+    let behavior = match raw.behaviors.as_slice() {
+        [RawBehavior::SonarWander(w)] => {
+            let k = |f: &str| format!("behaviors[0].{f}");
+            range(&k("cruise_v_m_s"), w.cruise_v_m_s, 0.0, l.max_v_m_s).map_err(|_| {
+                invalid(
+                    &k("cruise_v_m_s"),
+                    w.cruise_v_m_s.to_string(),
+                    &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
                 )
-                .map_err(|_| {
-                    invalid(
-                        &k("turn_rate_deg_s"),
-                        w.turn_rate_deg_s.to_string(),
-                        &format!("a rate in (0, limits.max_rot_deg_s = {}]", l.max_rot_deg_s),
-                    )
-                })?;
-                range(&k("front_stop_m"), w.front_stop_m, 0.0, 5.0)?;
-                if !(w.front_turn_m > w.front_stop_m && w.front_turn_m <= 5.0) {
-                    return Err(invalid(
-                        &k("front_turn_m"),
-                        w.front_turn_m.to_string(),
-                        "a range in (front_stop_m, 5]",
-                    ));
-                }
-                non_negative(&k("front_hysteresis_m"), w.front_hysteresis_m, 5.0)?;
-                non_negative(&k("side_keep_m"), w.side_keep_m, 5.0)?;
-                non_negative(&k("side_gain_rad_s_per_m"), w.side_gain_rad_s_per_m, 100.0)?;
-                non_negative(
-                    &k("perturb_mean_interval_s"),
-                    w.perturb_mean_interval_s,
-                    1e6,
-                )?;
-                range(&k("perturb_max_deg"), w.perturb_max_deg, 0.0, 180.0)?;
-                range(&k("max_sonar_age_s"), w.max_sonar_age_s, 0.0, 10.0)?;
-                BehaviorConfig::SonarWander(*w)
-            }
-            [] => {
+            })?;
+            range(
+                &k("turn_rate_deg_s"),
+                w.turn_rate_deg_s,
+                0.0,
+                l.max_rot_deg_s,
+            )
+            .map_err(|_| {
+                invalid(
+                    &k("turn_rate_deg_s"),
+                    w.turn_rate_deg_s.to_string(),
+                    &format!("a rate in (0, limits.max_rot_deg_s = {}]", l.max_rot_deg_s),
+                )
+            })?;
+            range(&k("front_stop_m"), w.front_stop_m, 0.0, 5.0)?;
+            if !(w.front_turn_m > w.front_stop_m && w.front_turn_m <= 5.0) {
                 return Err(invalid(
-                    "behaviors",
-                    "[]".into(),
-                    "one sonar_wander, or one to three of corridor, avoid, homing",
-                ))
+                    &k("front_turn_m"),
+                    w.front_turn_m.to_string(),
+                    "a range in (front_stop_m, 5]",
+                ));
             }
-            many => BehaviorConfig::Learned(resolve_learned(many, &raw.coordination, &l, &invalid, base_dir)?),
-        };
+            non_negative(&k("front_hysteresis_m"), w.front_hysteresis_m, 5.0)?;
+            non_negative(&k("side_keep_m"), w.side_keep_m, 5.0)?;
+            non_negative(&k("side_gain_rad_s_per_m"), w.side_gain_rad_s_per_m, 100.0)?;
+            non_negative(
+                &k("perturb_mean_interval_s"),
+                w.perturb_mean_interval_s,
+                1e6,
+            )?;
+            range(&k("perturb_max_deg"), w.perturb_max_deg, 0.0, 180.0)?;
+            range(&k("max_sonar_age_s"), w.max_sonar_age_s, 0.0, 10.0)?;
+            BehaviorConfig::SonarWander(*w)
+        }
+        [] => {
+            return Err(invalid(
+                "behaviors",
+                "[]".into(),
+                "one sonar_wander, or one to three of corridor, avoid, homing",
+            ))
+        }
+        many => BehaviorConfig::Learned(resolve_learned(
+            many,
+            &raw.coordination,
+            &l,
+            &invalid,
+            base_dir,
+        )?),
+    };
 
     let c = raw.camera;
     let source = match c.source.as_str() {
@@ -658,19 +664,21 @@ fn resolve_learned(
 ) -> Result<LearnedSet, ConfigError> {
     let mut behaviors = Vec::new();
     for (i, b) in raw.iter().enumerate() {
-        let (kind, r) = match b {
-            RawBehavior::SonarWander(_) => {
-                return Err(invalid(
+        let (kind, r) =
+            match b {
+                RawBehavior::SonarWander(_) => return Err(invalid(
                     &format!("behaviors[{i}].kind"),
                     "\"sonar_wander\"".into(),
                     "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing",
-                ))
-            }
-            RawBehavior::Corridor(r) => (BehaviorKind::Corridor, r),
-            RawBehavior::Avoid(r) => (BehaviorKind::Avoid, r),
-            RawBehavior::Homing(r) => (BehaviorKind::Homing, r),
-        };
-        if behaviors.iter().any(|b: &LearnedBehaviorConfig| b.kind == kind) {
+                )),
+                RawBehavior::Corridor(r) => (BehaviorKind::Corridor, r),
+                RawBehavior::Avoid(r) => (BehaviorKind::Avoid, r),
+                RawBehavior::Homing(r) => (BehaviorKind::Homing, r),
+            };
+        if behaviors
+            .iter()
+            .any(|b: &LearnedBehaviorConfig| b.kind == kind)
+        {
             return Err(invalid(
                 &format!("behaviors[{i}].kind"),
                 format!("{:?}", kind.name()),

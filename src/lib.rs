@@ -12,8 +12,8 @@
 pub mod act; // safety layer between every command and the motors
 pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest frame wins)
 pub mod config; // behavior-set TOML → validated Config
-pub mod demo; // scripted teachers, start poses, demonstration recording
 pub mod decide; // behaviors and the Controller (pure: percept + state → command)
+pub mod demo; // scripted teachers, start poses, demonstration recording
 pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, demonstration CSV, model files

@@ -516,18 +516,32 @@ fn real_main() -> anyhow::Result<()> {
             };
             let mut spec = BehaviorSpec::default_for(task, command)?;
             if let Some(i) = inputs {
-                anyhow::ensure!(i.len() == 2, "--inputs: give exactly two feature names, not {}", i.len());
+                anyhow::ensure!(
+                    i.len() == 2,
+                    "--inputs: give exactly two feature names, not {}",
+                    i.len()
+                );
                 spec.inputs = i;
             }
             anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
             let (r, law) = train_behavior_files(&csv, &spec, k_max, seed, &out)?;
             println!(
                 "{} behavior: {} points in {} stretches, state ({}, {}, {}), K = {} by BIC",
-                task, r.points, r.trajectories, spec.command.state_name(), spec.inputs[0], spec.inputs[1], r.components
+                task,
+                r.points,
+                r.trajectories,
+                spec.command.state_name(),
+                spec.inputs[0],
+                spec.inputs[1],
+                r.components
             );
             println!(
                 "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
-                r.training_mse, r.training_nmse, r.lbfgs_iterations, r.lbfgs_status, r.total_seconds
+                r.training_mse,
+                r.training_nmse,
+                r.lbfgs_iterations,
+                r.lbfgs_status,
+                r.total_seconds
             );
             println!("model: {}", out.display());
             if let Some(l) = law {
@@ -709,9 +723,8 @@ fn real_main() -> anyhow::Result<()> {
             use omnipilot::eval::{eval, EvalOptions};
             let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
             let config = Config::load(&config)?;
-            let threads = threads.unwrap_or_else(|| {
-                std::thread::available_parallelism().map_or(1, |n| n.get())
-            });
+            let threads = threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let s = eval(
                 &EvalOptions {
                     config,
@@ -747,7 +760,11 @@ fn real_main() -> anyhow::Result<()> {
                 mm("final_alpha_g_deg", s.final_alpha_g_deg),
                 mm("final_beta_g_deg", s.final_beta_g_deg),
             );
-            println!("written: {}/summary.json, {}/trajectories.svg", out.display(), out.display());
+            println!(
+                "written: {}/summary.json, {}/trajectories.svg",
+                out.display(),
+                out.display()
+            );
             Ok(())
         }
         Cmd::Record {

@@ -59,7 +59,10 @@ pub fn weights(p: &CoordinationParams, f: &FeatureVector, present: [bool; 3]) ->
     let o = ramp(f.get(p.obstacle_feature), p.safe_m, p.critical_m);
     let (h, n) = if present[2] && f.get(Feature::MarkersVisible) == 1.0 {
         let rho = f.get(Feature::RhoG);
-        (ramp(rho, p.homing_far_m, p.homing_close_m), ramp(rho, p.homing_close_m, p.homing_near_m))
+        (
+            ramp(rho, p.homing_far_m, p.homing_close_m),
+            ramp(rho, p.homing_close_m, p.homing_near_m),
+        )
     } else {
         (0.0, 0.0)
     };
@@ -103,7 +106,10 @@ mod tests {
         assert_eq!(weights(&p, &features(0.5, None), all), [0.0, 1.0, 0.0]);
         // Half way between safe and critical: o = 0.5, weights 0.5 / 0.5.
         let w = weights(&p, &features(0.95, None), all);
-        assert!((w[0] - 0.5).abs() < 1e-12 && (w[1] - 0.5).abs() < 1e-12, "{w:?}");
+        assert!(
+            (w[0] - 0.5).abs() < 1e-12 && (w[1] - 0.5).abs() < 1e-12,
+            "{w:?}"
+        );
         // Markers close (ρ ≤ close), free: homing only.
         assert_eq!(weights(&p, &features(3.0, Some(2.0)), all), [0.0, 0.0, 1.0]);
         // Near the goal next to an obstacle: homing keeps the lead (n = 1 → avoid 0).
@@ -111,12 +117,18 @@ mod tests {
         // Markers far beyond homing_far_m: ignored.
         assert_eq!(weights(&p, &features(3.0, Some(6.0)), all), [1.0, 0.0, 0.0]);
         // A set without avoidance falls back to what it has.
-        assert_eq!(weights(&p, &features(0.5, None), [true, false, false]), [1.0, 0.0, 0.0]);
+        assert_eq!(
+            weights(&p, &features(0.5, None), [true, false, false]),
+            [1.0, 0.0, 0.0]
+        );
         // Weights always sum to 1.
         for dc in [0.3, 0.8, 1.0, 2.0] {
             for rho in [None, Some(0.5), Some(2.0), Some(4.0)] {
                 let w = weights(&p, &features(dc, rho), all);
-                assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{dc} {rho:?} {w:?}");
+                assert!(
+                    (w.iter().sum::<f64>() - 1.0).abs() < 1e-12,
+                    "{dc} {rho:?} {w:?}"
+                );
             }
         }
     }
@@ -125,7 +137,7 @@ mod tests {
     fn ramp_is_linear_and_clamped_in_both_orders() {
         assert_eq!(ramp(0.5, 0.0, 1.0), 0.5);
         assert_eq!(ramp(2.0, 0.0, 1.0), 1.0);
-        assert_eq!(ramp(0.9, 1.2, 0.6), 0.5);
+        assert!((ramp(0.9, 1.2, 0.6) - 0.5).abs() < 1e-12);
         assert_eq!(ramp(0.1, 1.2, 0.6), 1.0);
     }
 }

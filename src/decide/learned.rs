@@ -73,7 +73,8 @@ impl LearnedBehavior {
         v_max_m_s: f64,
         w_max_rad_s: f64,
     ) -> Result<Self> {
-        let file = ModelFile::load(model).with_context(|| format!("behavior {} model", kind.name()))?;
+        let file =
+            ModelFile::load(model).with_context(|| format!("behavior {} model", kind.name()))?;
         if file.state_features.len() != 3 {
             bail!(
                 "{}: a behavior model has the triplet (u, f1, f2) as its state; this one has {:?}",
@@ -81,21 +82,32 @@ impl LearnedBehavior {
                 file.state_features
             );
         }
-        let command = CommandVariable::from_state_name(&file.state_features[0]).with_context(|| {
-            format!(
-                "{}: the first state must be omega_rad_s or kappa_per_m, not {:?}",
-                model.display(),
-                file.state_features[0]
-            )
-        })?;
+        let command =
+            CommandVariable::from_state_name(&file.state_features[0]).with_context(|| {
+                format!(
+                    "{}: the first state must be omega_rad_s or kappa_per_m, not {:?}",
+                    model.display(),
+                    file.state_features[0]
+                )
+            })?;
         let feature = |name: &str| {
             Feature::from_name(name).with_context(|| {
-                format!("{}: input {name:?} is not a catalog feature (`omnipilot features --list`)", model.display())
+                format!(
+                    "{}: input {name:?} is not a catalog feature (`omnipilot features --list`)",
+                    model.display()
+                )
             })
         };
-        let inputs = [feature(&file.state_features[1])?, feature(&file.state_features[2])?];
+        let inputs = [
+            feature(&file.state_features[1])?,
+            feature(&file.state_features[2])?,
+        ];
         if file.attractor.iter().any(|a| a.abs() > 1e-12) {
-            bail!("{}: a behavior's attractor is the origin; this model's is {:?}", model.display(), file.attractor);
+            bail!(
+                "{}: a behavior's attractor is the origin; this model's is {:?}",
+                model.display(),
+                file.attractor
+            );
         }
         let ds = file.to_seds()?.evaluator()?;
         let speed = speed_model.map(SpeedLaw::load).transpose()?;

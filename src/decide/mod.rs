@@ -13,10 +13,10 @@ pub mod learned;
 pub mod wander;
 
 use crate::config::{BehaviorConfig, Config};
-use coordinate::{CoordinationParams, Mode};
-use learned::{LearnedBehavior, Proposal};
 use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
+use coordinate::{CoordinationParams, Mode};
+use learned::{LearnedBehavior, Proposal};
 
 /// A motion command: translational velocity (m/s, + forward) and rotational velocity
 /// (rad/s, + counter-clockwise).
@@ -137,7 +137,8 @@ impl LearnedController {
             self.weights = [0.0; 3];
             return Command::default();
         };
-        let present = [0, 1, 2].map(|i| self.behaviors[i].as_ref().is_some_and(|b| b.applicable(f)));
+        let present =
+            [0, 1, 2].map(|i| self.behaviors[i].as_ref().is_some_and(|b| b.applicable(f)));
         self.weights = coordinate::weights(&self.coordination, f, present);
         let mut out = Proposal::default();
         let mut best = (0usize, f64::NEG_INFINITY);

@@ -103,7 +103,9 @@ pub fn teacher_for(
             let mut w = SonarWander::new(p, config.control.seed.wrapping_add(episode as u64));
             Box::new(move |s: &crate::robot::state::RobotState, t: f64| -> Command { w.step(s, t) })
         }
-        Task::Course => anyhow::bail!("there is no scripted teacher for the course (it is an evaluation task)"),
+        Task::Course => {
+            anyhow::bail!("there is no scripted teacher for the course (it is an evaluation task)")
+        }
     })
 }
 
@@ -122,11 +124,19 @@ pub fn episode_camera(rng: &mut impl Rng) -> SimCameraOptions {
 }
 
 /// Records `opts.episodes` demonstrations into the CSV.
-pub fn record(opts: &RecordOptions, mut progress: impl FnMut(usize, usize)) -> anyhow::Result<RecordSummary> {
-    let world = Arc::new(World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?);
-    let rig = OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+pub fn record(
+    opts: &RecordOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> anyhow::Result<RecordSummary> {
+    let world = Arc::new(
+        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
+    );
+    let rig =
+        OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
     let dt_s = opts.config.control_period_s();
-    let duration_s = opts.duration_s.unwrap_or_else(|| record_duration_s(opts.task));
+    let duration_s = opts
+        .duration_s
+        .unwrap_or_else(|| record_duration_s(opts.task));
     if let Some(dir) = opts.out_csv.parent() {
         std::fs::create_dir_all(dir).ok();
     }
@@ -157,7 +167,12 @@ pub fn record(opts: &RecordOptions, mut progress: impl FnMut(usize, usize)) -> a
             dt_s,
             rng.random(),
         )
-        .with_camera(&rig, episode_camera(&mut rng), SegmentParams::default(), &FeatureParams::default())?;
+        .with_camera(
+            &rig,
+            episode_camera(&mut rng),
+            SegmentParams::default(),
+            &FeatureParams::default(),
+        )?;
         let ticks = (duration_s / dt_s).round() as usize;
         for _ in 0..ticks {
             // The features and the command of a tick belong to the pose before it moves.
@@ -165,7 +180,9 @@ pub fn record(opts: &RecordOptions, mut progress: impl FnMut(usize, usize)) -> a
             let tick = ls.tick();
             match ls.percept().features {
                 Some(f) => {
-                    write_row(&mut out, &world, episode, opts.task, t_s, &pose, &tick.sent, &f.0)?;
+                    write_row(
+                        &mut out, &world, episode, opts.task, t_s, &pose, &tick.sent, &f.0,
+                    )?;
                     summary.rows += 1;
                 }
                 None => summary.unperceived_ticks += 1,
@@ -212,12 +229,18 @@ fn write_row(
         None => write!(out, ",,")?,
     }
     let pair = world.markers().iter().min_by(|a, b| {
-        homing_truth(a, &p).rho_m.total_cmp(&homing_truth(b, &p).rho_m)
+        homing_truth(a, &p)
+            .rho_m
+            .total_cmp(&homing_truth(b, &p).rho_m)
     });
     match pair {
         Some(m) => {
             let h = homing_truth(m, &p);
-            write!(out, ",{:.4},{:.5},{:.5}", h.rho_m, h.alpha_g_rad, h.beta_g_rad)?
+            write!(
+                out,
+                ",{:.4},{:.5},{:.5}",
+                h.rho_m, h.alpha_g_rad, h.beta_g_rad
+            )?
         }
         None => write!(out, ",,,")?,
     }

@@ -30,7 +30,11 @@ pub fn sample_start(task: Task, world: &World, rng: &mut impl Rng) -> Result<Pos
         Task::Corridor => (0..TRIES).find_map(|_| corridor_start(world, rng)),
         Task::Avoid | Task::Wander => (0..TRIES).find_map(|_| {
             let p = uniform_point(world, rng);
-            let pose = Pose2::new(p.x, p.y, rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+            let pose = Pose2::new(
+                p.x,
+                p.y,
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            );
             (world.footprint_clearance_m(&pose) >= 0.3).then_some(pose)
         }),
         Task::Homing => {
@@ -99,13 +103,19 @@ fn corridor_start(world: &World, rng: &mut impl Rng) -> Option<Pose2> {
 fn homing_start(world: &World, pair: &MarkerPair, rng: &mut impl Rng) -> Option<Pose2> {
     let goal = marker_goal(pair);
     let rho = rng.random_range(2.0..=4.0);
-    let dir = goal.heading_rad + std::f64::consts::PI + rng.random_range(-60f64..=60.0).to_radians();
+    let dir =
+        goal.heading_rad + std::f64::consts::PI + rng.random_range(-60f64..=60.0).to_radians();
     let p = goal.position() + Vec2::new(dir.cos(), dir.sin()) * rho;
     let to_goal = (goal.position() - p).y.atan2((goal.position() - p).x);
-    let pose = Pose2::new(p.x, p.y, wrap_angle(to_goal + rng.random_range(-45f64..=45.0).to_radians()));
+    let pose = Pose2::new(
+        p.x,
+        p.y,
+        wrap_angle(to_goal + rng.random_range(-45f64..=45.0).to_radians()),
+    );
     let seen = |m: Vec2| {
         let d = m - p;
         world.raycast(p, d.y.atan2(d.x), d.norm()).is_none()
     };
-    (seen(pair.red) && seen(pair.green) && world.footprint_clearance_m(&pose) >= 0.1).then_some(pose)
+    (seen(pair.red) && seen(pair.green) && world.footprint_clearance_m(&pose) >= 0.1)
+        .then_some(pose)
 }

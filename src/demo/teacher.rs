@@ -150,9 +150,13 @@ impl Policy for AvoidTeacher {
                     self.turn_sign = b.signum();
                 }
                 let free_m = lane_free_length_m(&self.world, &pose, b, self.lane_half_width_m, 5.0);
-                let frac = ((free_m - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
+                let frac =
+                    ((free_m - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
                 let align = b.cos().powi(2);
-                (clamp_abs(self.k_safe * b, self.max_w_rad_s), self.max_v_m_s * frac * align)
+                (
+                    clamp_abs(self.k_safe * b, self.max_w_rad_s),
+                    self.max_v_m_s * frac * align,
+                )
             }
             None => (self.turn_sign * self.max_w_rad_s, 0.0),
         };

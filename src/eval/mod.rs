@@ -127,12 +127,20 @@ pub struct EvalSummary {
 }
 
 /// Runs the evaluation and writes the outputs.
-pub fn eval(opts: &EvalOptions, progress: impl Fn(usize, usize) + Sync) -> anyhow::Result<EvalSummary> {
-    let world = Arc::new(World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?);
-    let rig = OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+pub fn eval(
+    opts: &EvalOptions,
+    progress: impl Fn(usize, usize) + Sync,
+) -> anyhow::Result<EvalSummary> {
+    let world = Arc::new(
+        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
+    );
+    let rig =
+        OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
     // Fail on a bad model before spawning anything.
     Controller::new(&opts.config)?;
-    let duration_s = opts.duration_s.unwrap_or_else(|| opts.task.default_duration_s());
+    let duration_s = opts
+        .duration_s
+        .unwrap_or_else(|| opts.task.default_duration_s());
     anyhow::ensure!(duration_s > 0.0, "--duration must be positive");
     // Starts and seeds first, in order, so results do not depend on the threads.
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
@@ -155,15 +163,20 @@ pub fn eval(opts: &EvalOptions, progress: impl Fn(usize, usize) + Sync) -> anyho
                             break;
                         }
                         let (start, seed) = plans[i];
-                        mine.push((i, run_episode(opts, &world, &rig, i, start, seed, duration_s)));
+                        mine.push((
+                            i,
+                            run_episode(opts, &world, &rig, i, start, seed, duration_s),
+                        ));
                         progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
                     }
                     mine
                 })
             })
             .collect();
-        let mut all: Vec<(usize, anyhow::Result<EpisodeResult>)> =
-            workers.into_iter().flat_map(|w| w.join().expect("eval worker panicked")).collect();
+        let mut all: Vec<(usize, anyhow::Result<EpisodeResult>)> = workers
+            .into_iter()
+            .flat_map(|w| w.join().expect("eval worker panicked"))
+            .collect();
         all.sort_by_key(|(i, _)| *i);
         results = all.into_iter().map(|(_, r)| r).collect();
     });
@@ -182,7 +195,9 @@ pub fn eval(opts: &EvalOptions, progress: impl Fn(usize, usize) + Sync) -> anyho
         final_offset_m: mean_max(results.iter().filter_map(|r| r.final_offset_m)),
         final_heading_deg: mean_max(results.iter().filter_map(|r| r.final_heading_deg)),
         final_pos_err_m: mean_max(results.iter().filter_map(|r| r.final_pos_err_m)),
-        final_goal_heading_err_deg: mean_max(results.iter().filter_map(|r| r.final_goal_heading_err_deg)),
+        final_goal_heading_err_deg: mean_max(
+            results.iter().filter_map(|r| r.final_goal_heading_err_deg),
+        ),
         final_alpha_g_deg: mean_max(results.iter().filter_map(|r| r.final_alpha_g_deg)),
         final_beta_g_deg: mean_max(results.iter().filter_map(|r| r.final_beta_g_deg)),
         results,
@@ -212,9 +227,15 @@ fn run_episode(
         dt_s,
         rng.random(),
     )
-    .with_camera(rig, episode_camera(&mut rng), SegmentParams::default(), &FeatureParams::default())?;
+    .with_camera(
+        rig,
+        episode_camera(&mut rng),
+        SegmentParams::default(),
+        &FeatureParams::default(),
+    )?;
     let goal = match opts.task {
-        Task::Homing => crate::demo::teacher::HomingTeacher::nearest_pair(world, &start).map(|p| marker_goal(&p)),
+        Task::Homing => crate::demo::teacher::HomingTeacher::nearest_pair(world, &start)
+            .map(|p| marker_goal(&p)),
         Task::Course => world.goals().first().map(|g| g.pose),
         _ => None,
     };
@@ -244,7 +265,9 @@ fn run_episode(
         longest_stall_s = longest_stall_s.max(tick.t_s - anchor_t);
         if opts.task == Task::Corridor && ls.robot().collisions() == 0 {
             if let Some(c) = corridor_truth(world, &tick.pose, 4.0) {
-                if c.offset_left_m.abs() < CORRIDOR_OFFSET_M && c.heading_rad.to_degrees().abs() < CORRIDOR_HEADING_DEG {
+                if c.offset_left_m.abs() < CORRIDOR_OFFSET_M
+                    && c.heading_rad.to_degrees().abs() < CORRIDOR_HEADING_DEG
+                {
                     success = true;
                     break;
                 }
@@ -288,7 +311,8 @@ fn run_episode(
                 let head = wrap_angle(end.heading_rad - g.heading_rad).to_degrees();
                 r.final_pos_err_m = Some(err);
                 r.final_goal_heading_err_deg = Some(head);
-                r.success = collisions == 0 && err <= GOAL_POSITION_M && head.abs() <= GOAL_HEADING_DEG;
+                r.success =
+                    collisions == 0 && err <= GOAL_POSITION_M && head.abs() <= GOAL_HEADING_DEG;
             }
             if let Some(p) = &pair {
                 let h = homing_truth(p, &end);
@@ -310,18 +334,24 @@ fn write_outputs(summary: &EvalSummary, world: &World, out: &Path) -> anyhow::Re
         100.0 * summary.success_rate,
         summary.collisions,
         summary.stuck_episodes,
-        if summary.safety { "" } else { " (no safety layer)" }
+        if summary.safety {
+            ""
+        } else {
+            " (no safety layer)"
+        }
     );
     let mut plot = world_plot(world, title);
     for r in &summary.results {
         plot.paths.push(r.path.clone());
         plot.marks.push(Vec2::new(r.start[0], r.start[1]));
         if !r.success {
-            plot.events.push((Vec2::new(r.end[0], r.end[1]), format!("#{}", r.episode)));
+            plot.events
+                .push((Vec2::new(r.end[0], r.end[1]), format!("#{}", r.episode)));
         }
     }
     let svg = out.join("trajectories.svg");
-    plot.write_svg(&svg).with_context(|| format!("writing {}", svg.display()))?;
+    plot.write_svg(&svg)
+        .with_context(|| format!("writing {}", svg.display()))?;
     let json = out.join("summary.json");
     std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n")
         .with_context(|| format!("writing {}", json.display()))?;

@@ -93,7 +93,9 @@ impl BehaviorSpec {
                 require: Some("markers_visible".into()),
                 speed_input: Some("rho_g_m".into()),
             },
-            Task::Course => bail!("the course is coordinated from the three behaviors; it has no model of its own"),
+            Task::Course => bail!(
+                "the course is coordinated from the three behaviors; it has no model of its own"
+            ),
         })
     }
 }
@@ -110,18 +112,26 @@ pub struct DemoTable {
 
 impl DemoTable {
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         Self::parse(&text, &path.display().to_string())
     }
 
     pub fn parse(text: &str, origin: &str) -> Result<Self> {
         let mut lines = text.lines();
-        let header = lines.next().with_context(|| format!("{origin}: empty file"))?;
+        let header = lines
+            .next()
+            .with_context(|| format!("{origin}: empty file"))?;
         let columns: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
-        let index: HashMap<String, usize> = columns.iter().cloned().enumerate().map(|(i, c)| (c, i)).collect();
-        let demo_col = *index
-            .get("demo")
-            .with_context(|| format!("{origin}: no `demo` column (is this a file of `omnipilot record`?)"))?;
+        let index: HashMap<String, usize> = columns
+            .iter()
+            .cloned()
+            .enumerate()
+            .map(|(i, c)| (c, i))
+            .collect();
+        let demo_col = *index.get("demo").with_context(|| {
+            format!("{origin}: no `demo` column (is this a file of `omnipilot record`?)")
+        })?;
         let mut rows = Vec::new();
         let mut demo = Vec::new();
         for (n, line) in lines.enumerate() {
@@ -130,7 +140,12 @@ impl DemoTable {
             }
             let fields: Vec<&str> = line.split(',').collect();
             if fields.len() != columns.len() {
-                bail!("{origin}: line {}: {} fields, the header has {}", n + 2, fields.len(), columns.len());
+                bail!(
+                    "{origin}: line {}: {} fields, the header has {}",
+                    n + 2,
+                    fields.len(),
+                    columns.len()
+                );
             }
             demo.push(format!("{origin}#{}", fields[demo_col].trim()));
             rows.push(
@@ -143,7 +158,12 @@ impl DemoTable {
         if rows.is_empty() {
             bail!("{origin}: no data rows");
         }
-        Ok(Self { columns, index, rows, demo })
+        Ok(Self {
+            columns,
+            index,
+            rows,
+            demo,
+        })
     }
 
     pub fn column(&self, name: &str) -> Result<usize> {
@@ -164,8 +184,16 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
         let t_col = table.column("t_s")?;
         let v_col = table.column("v_m_s")?;
         let w_col = table.column("w_rad_s")?;
-        let in_cols: Vec<usize> = spec.inputs.iter().map(|n| table.column(n)).collect::<Result<_>>()?;
-        let req = spec.require.as_deref().map(|n| table.column(n)).transpose()?;
+        let in_cols: Vec<usize> = spec
+            .inputs
+            .iter()
+            .map(|n| table.column(n))
+            .collect::<Result<_>>()?;
+        let req = spec
+            .require
+            .as_deref()
+            .map(|n| table.column(n))
+            .transpose()?;
         // Stretches: same demo, usable rows, consecutive ticks.
         let mut stretches: Vec<Vec<usize>> = Vec::new();
         let mut last: Option<(usize, f64)> = None;
@@ -189,7 +217,11 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
             let signs: &[f64] = if spec.mirror { &[1.0, -1.0] } else { &[1.0] };
             for &sign in signs {
                 let g = labels.len();
-                labels.push(format!("{}{}", table.demo[stretch[0]], if sign < 0.0 { " (mirrored)" } else { "" }));
+                labels.push(format!(
+                    "{}{}",
+                    table.demo[stretch[0]],
+                    if sign < 0.0 { " (mirrored)" } else { "" }
+                ));
                 let x_of = |i: usize| -> [f64; 3] {
                     let r = &table.rows[i];
                     let u = match spec.command {
@@ -212,7 +244,11 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
         }
     }
     if groups.is_empty() {
-        bail!("no usable rows for the {} behavior (inputs {:?})", spec.task, spec.inputs);
+        bail!(
+            "no usable rows for the {} behavior (inputs {:?})",
+            spec.task,
+            spec.inputs
+        );
     }
     let mut state_names = vec![spec.command.state_name().to_string()];
     state_names.extend(spec.inputs.iter().cloned());
@@ -253,14 +289,25 @@ pub fn drop_rest(data: &Dataset) -> Dataset {
     let std: Vec<f64> = (0..d)
         .map(|j| {
             let m = data.states.iter().skip(j).step_by(d).sum::<f64>() / n;
-            (data.states.iter().skip(j).step_by(d).map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt()
+            (data
+                .states
+                .iter()
+                .skip(j)
+                .step_by(d)
+                .map(|v| (v - m).powi(2))
+                .sum::<f64>()
+                / n)
+                .sqrt()
         })
         .collect();
     let mut rest_seen = 0usize;
     let keep: Vec<usize> = (0..data.len())
         .filter(|&i| {
             let x = data.state(i);
-            let at_rest = x.iter().zip(&std).all(|(v, s)| v.abs() < REST_FRACTION_OF_STD * s);
+            let at_rest = x
+                .iter()
+                .zip(&std)
+                .all(|(v, s)| v.abs() < REST_FRACTION_OF_STD * s);
             if at_rest {
                 rest_seen += 1;
                 rest_seen % REST_KEEP_EVERY == 1
@@ -277,8 +324,14 @@ fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
     Dataset {
         state_names: data.state_names.clone(),
         velocity_names: data.velocity_names.clone(),
-        states: keep.iter().flat_map(|&i| data.states[i * d..(i + 1) * d].iter().cloned()).collect(),
-        velocities: keep.iter().flat_map(|&i| data.velocities[i * d..(i + 1) * d].iter().cloned()).collect(),
+        states: keep
+            .iter()
+            .flat_map(|&i| data.states[i * d..(i + 1) * d].iter().cloned())
+            .collect(),
+        velocities: keep
+            .iter()
+            .flat_map(|&i| data.velocities[i * d..(i + 1) * d].iter().cloned())
+            .collect(),
         groups: keep.iter().map(|&i| data.groups[i]).collect(),
         group_labels: data.group_labels.clone(),
     }
@@ -286,7 +339,12 @@ fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
 
 /// Learns the behavior's dynamical system (attractor at the origin) on at most
 /// [`MAX_TRAINING_POINTS`] triplets, most points at rest dropped.
-pub fn train_behavior_ds(tables: &[DemoTable], spec: &BehaviorSpec, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
+pub fn train_behavior_ds(
+    tables: &[DemoTable],
+    spec: &BehaviorSpec,
+    k_max: usize,
+    seed: u64,
+) -> Result<(ModelFile, TrainReport)> {
     let data = drop_rest(&triplet_dataset(tables, spec)?);
     let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
     train_ds_at(&data, vec![0.0; 3], k_max, seed)
@@ -345,11 +403,18 @@ impl SpeedLaw {
             .filter(|&(_, f)| f > 0.02 && f < 0.98)
             .collect();
         if inner.len() < 10 {
-            bail!("only {} unsaturated speed samples for {input}: too few for a speed law", inner.len());
+            bail!(
+                "only {} unsaturated speed samples for {input}: too few for a speed law",
+                inner.len()
+            );
         }
         let n = inner.len() as f64;
-        let (ms, mf) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| (a.0 + s / n, a.1 + f / n));
-        let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| (a.0 + (s - ms) * (f - mf), a.1 + (s - ms).powi(2)));
+        let (ms, mf) = inner
+            .iter()
+            .fold((0.0, 0.0), |a, &(s, f)| (a.0 + s / n, a.1 + f / n));
+        let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| {
+            (a.0 + (s - ms) * (f - mf), a.1 + (s - ms).powi(2))
+        });
         if !(sxx > 0.0) {
             bail!("{input} is constant over the unsaturated speed samples");
         }
@@ -366,29 +431,52 @@ impl SpeedLaw {
     }
 
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let law: SpeedLaw = serde_json::from_str(&text).with_context(|| format!("{}: not a speed-law file", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let law: SpeedLaw = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a speed-law file", path.display()))?;
         if law.format_version != SPEED_FORMAT_VERSION || law.kind != KIND_SPEED {
             bail!("{}: format_version {} kind {:?}; this build reads version {SPEED_FORMAT_VERSION} of {KIND_SPEED:?}", path.display(), law.format_version, law.kind);
         }
-        if !(law.slope.is_finite() && law.intercept.is_finite() && law.v_max_m_s.is_finite() && law.v_max_m_s > 0.0) {
-            bail!("{}: non-finite or non-positive coefficients", path.display());
+        if !(law.slope.is_finite()
+            && law.intercept.is_finite()
+            && law.v_max_m_s.is_finite()
+            && law.v_max_m_s > 0.0)
+        {
+            bail!(
+                "{}: non-finite or non-positive coefficients",
+                path.display()
+            );
         }
         if crate::perception::features::Feature::from_name(&law.input).is_none() {
-            bail!("{}: input {:?} is not a catalog feature", path.display(), law.input);
+            bail!(
+                "{}: input {:?} is not a catalog feature",
+                path.display(),
+                law.input
+            );
         }
         Ok(law)
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, serde_json::to_string_pretty(self)? + "\n").with_context(|| format!("writing {}", path.display()))
+        std::fs::write(path, serde_json::to_string_pretty(self)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))
     }
 }
 
 /// `omnipilot train behavior`: reads the CSVs, trains the DS (and the speed law), writes
 /// `out` (the DS) and, when the behavior has one, `out` with `_speed.json` for the law.
-pub fn train_behavior_files(csvs: &[PathBuf], spec: &BehaviorSpec, k_max: usize, seed: u64, out: &Path) -> Result<(TrainReport, Option<SpeedLaw>)> {
-    let tables: Vec<DemoTable> = csvs.iter().map(|p| DemoTable::read(p)).collect::<Result<_>>()?;
+pub fn train_behavior_files(
+    csvs: &[PathBuf],
+    spec: &BehaviorSpec,
+    k_max: usize,
+    seed: u64,
+    out: &Path,
+) -> Result<(TrainReport, Option<SpeedLaw>)> {
+    let tables: Vec<DemoTable> = csvs
+        .iter()
+        .map(|p| DemoTable::read(p))
+        .collect::<Result<_>>()?;
     let (file, report) = train_behavior_ds(&tables, spec, k_max, seed)?;
     file.save(out)?;
     let law = SpeedLaw::fit(&tables, spec)?;
@@ -400,6 +488,9 @@ pub fn train_behavior_files(csvs: &[PathBuf], spec: &BehaviorSpec, k_max: usize,
 
 /// Where the speed law of the DS model at `model` is written.
 pub fn speed_law_path(model: &Path) -> PathBuf {
-    let stem = model.file_stem().and_then(|s| s.to_str()).unwrap_or("model");
+    let stem = model
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("model");
     model.with_file_name(format!("{stem}_speed.json"))
 }

@@ -246,7 +246,10 @@ impl<P: Policy> Lockstep<P> {
         );
         self.percept.frame_stamp_s = Some(self.t_s);
         self.percept.features = if grabbed {
-            v.pipeline.process(&v.frame, &seed, v.turn_flag).ok().copied()
+            v.pipeline
+                .process(&v.frame, &seed, v.turn_flag)
+                .ok()
+                .copied()
         } else {
             None
         };

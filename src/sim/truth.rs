@@ -86,7 +86,13 @@ pub fn homing_truth(pair: &MarkerPair, pose: &Pose2) -> HomingTruth {
 
 /// Nearest obstacle over robot-frame bearings [lo, hi] (rad), rays every 0.5°, capped at
 /// `cap_m`; measured from the robot centre.
-pub fn min_range_m(world: &World, pose: &Pose2, lo_rad: f64, hi_rad: f64, cap_m: f64) -> (f64, f64) {
+pub fn min_range_m(
+    world: &World,
+    pose: &Pose2,
+    lo_rad: f64,
+    hi_rad: f64,
+    cap_m: f64,
+) -> (f64, f64) {
     let steps = (((hi_rad - lo_rad).to_degrees() / 0.5).round() as usize).max(1);
     let mut best = (cap_m, 0.0);
     for i in 0..=steps {
@@ -112,13 +118,25 @@ fn lane_offsets(half_width_m: f64) -> impl Iterator<Item = f64> {
 
 /// Whether a lane of half-width `half_width_m` from the robot centre along robot bearing
 /// `bearing_rad` is free for `length_m` (parallel rays ≤ 5 cm apart across it).
-pub fn lane_free(world: &World, pose: &Pose2, bearing_rad: f64, half_width_m: f64, length_m: f64) -> bool {
+pub fn lane_free(
+    world: &World,
+    pose: &Pose2,
+    bearing_rad: f64,
+    half_width_m: f64,
+    length_m: f64,
+) -> bool {
     lane_free_length_m(world, pose, bearing_rad, half_width_m, length_m) >= length_m
 }
 
 /// Free length (capped at `cap_m`) of the lane of half-width `half_width_m` along robot
 /// bearing `bearing_rad`: the nearest hit of its parallel rays.
-pub fn lane_free_length_m(world: &World, pose: &Pose2, bearing_rad: f64, half_width_m: f64, cap_m: f64) -> f64 {
+pub fn lane_free_length_m(
+    world: &World,
+    pose: &Pose2,
+    bearing_rad: f64,
+    half_width_m: f64,
+    cap_m: f64,
+) -> f64 {
     let dir = pose.heading_rad + bearing_rad;
     let normal = Vec2::new(-dir.sin(), dir.cos());
     let p = pose.position();
@@ -195,7 +213,11 @@ mod tests {
         assert!(g.x_m.abs() < 1e-12 && g.y_m.abs() < 1e-12 && g.heading_rad.abs() < 1e-12);
         // On the approach line, facing the goal: everything 0, ρ = 2.
         let t = homing_truth(&pair, &Pose2::new(-2.0, 0.0, 0.0));
-        assert!((t.rho_m - 2.0).abs() < 1e-12 && t.alpha_g_rad.abs() < 1e-12 && t.beta_g_rad.abs() < 1e-12);
+        assert!(
+            (t.rho_m - 2.0).abs() < 1e-12
+                && t.alpha_g_rad.abs() < 1e-12
+                && t.beta_g_rad.abs() < 1e-12
+        );
         // 2 m left of the line at x = −2, facing +x: goal bearing −45°, and the
         // robot-to-goal line is rotated −45° from u: βg = −45°.
         let t = homing_truth(&pair, &Pose2::new(-2.0, 2.0, 0.0));
@@ -203,7 +225,10 @@ mod tests {
         assert!((t.beta_g_rad + std::f64::consts::FRAC_PI_4).abs() < 1e-12);
         // Same place, facing the goal: α = 0, β unchanged (it does not depend on heading).
         let t = homing_truth(&pair, &Pose2::new(-2.0, 2.0, -std::f64::consts::FRAC_PI_4));
-        assert!(t.alpha_g_rad.abs() < 1e-12 && (t.beta_g_rad + std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        assert!(
+            t.alpha_g_rad.abs() < 1e-12
+                && (t.beta_g_rad + std::f64::consts::FRAC_PI_4).abs() < 1e-12
+        );
     }
 
     #[test]
@@ -214,7 +239,10 @@ mod tests {
         let b = safe_heading_truth(&w, &pose, 0.3, 1.0, 1.0);
         assert!(b.map_or(true, |b| b.abs() > 0.3), "{b:?}");
         // In the middle of the corridor facing along it: straight ahead is free.
-        assert_eq!(safe_heading_truth(&w, &Pose2::new(5.0, 0.0, 0.0), 0.3, 1.0, 1.0), Some(0.0));
+        assert_eq!(
+            safe_heading_truth(&w, &Pose2::new(5.0, 0.0, 0.0), 0.3, 1.0, 1.0),
+            Some(0.0)
+        );
         let (d, b) = min_range_m(&w, &Pose2::new(5.0, 0.0, 0.0), -1.6, 1.6, 5.0);
         assert!((d - 1.2).abs() < 0.01 && (b.abs() - std::f64::consts::FRAC_PI_2).abs() < 0.02);
     }
