@@ -60,8 +60,14 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
     assert_eq!(
         names,
         [
+            "cluttered_eval.toml",
             "cluttered_room.toml",
+            "corridor_eval.toml",
             "corridor_straight.toml",
+            "corridor_train.toml",
+            "course.toml",
+            "homing_eval.toml",
+            "homing_train.toml",
             "office.map",
             "office.toml"
         ]
