@@ -294,7 +294,8 @@ enum TrainCmd {
     /// corridor alpha_rad, beta_rad, mirrored; avoid sin_theta_safe,
     /// cos_theta_min_over_dmin_per_m; homing alpha_g_scaled_rad, beta_g_scaled_rad while the
     /// markers are seen) — with ẋ by central differences, learned as a stable dynamical
-    /// system with its attractor at the origin (EM + BIC, then SEDS). Writes OUT and, for
+    /// system with its attractor at the origin (EM + BIC, then SEDS), or with
+    /// --representation ann as a network (f1, f2) → u. Writes OUT and, for
     /// avoid and homing, OUT_speed.json: the speed law v/v_max = clamp(a·s + b, 0, 1) fitted
     /// on the demonstrated speeds (s = dc_m, rho_g_m).
     Behavior {
@@ -307,6 +308,11 @@ enum TrainCmd {
         /// omega | kappa
         #[arg(long, default_value = "omega")]
         command: String,
+        /// ds (stable dynamical system over (u, f1, f2), EM + BIC then SEDS) | ann
+        /// (feedforward network (f1, f2) → u, Levenberg–Marquardt, hidden size 1..=9 by
+        /// test NMSE).
+        #[arg(long, default_value = "ds")]
+        representation: String,
         /// Override the two input features (catalog names), e.g. `alpha_g_rad,beta_g_rad`.
         #[arg(long, value_delimiter = ',')]
         inputs: Option<Vec<String>>,
@@ -501,13 +507,19 @@ fn real_main() -> anyhow::Result<()> {
                     task,
                     csv,
                     command,
+                    representation,
                     inputs,
                     k_max,
                     seed,
                     out,
                 },
         } => {
-            use omnipilot::learn::behavior::{train_behavior_files, BehaviorSpec, CommandVariable};
+            use omnipilot::learn::behavior::{
+                train_behavior_files, BehaviorReport, BehaviorSpec, CommandVariable,
+                Representation,
+            };
+            let representation: Representation =
+                representation.parse().map_err(anyhow::Error::msg)?;
             let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
             let command = match command.as_str() {
                 "omega" => CommandVariable::Omega,
@@ -524,25 +536,68 @@ fn real_main() -> anyhow::Result<()> {
                 spec.inputs = i;
             }
             anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
-            let (r, law) = train_behavior_files(&csv, &spec, k_max, seed, &out)?;
-            println!(
-                "{} behavior: {} points in {} stretches, state ({}, {}, {}), K = {} by BIC",
-                task,
-                r.points,
-                r.trajectories,
-                spec.command.state_name(),
-                spec.inputs[0],
-                spec.inputs[1],
-                r.components
-            );
-            println!(
-                "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
-                r.training_mse,
-                r.training_nmse,
-                r.lbfgs_iterations,
-                r.lbfgs_status,
-                r.total_seconds
-            );
+            let mut last_hidden = 0;
+            let (report, law) = train_behavior_files(
+                &csv,
+                &spec,
+                representation,
+                k_max,
+                seed,
+                &out,
+                &mut |p| {
+                    if p.hidden != last_hidden {
+                        last_hidden = p.hidden;
+                        eprintln!("hidden {}: training", p.hidden);
+                    }
+                },
+            )?;
+            match report {
+                BehaviorReport::Ds(r) => {
+                    println!(
+                        "{} behavior: {} points in {} stretches, state ({}, {}, {}), K = {} by BIC",
+                        task,
+                        r.points,
+                        r.trajectories,
+                        spec.command.state_name(),
+                        spec.inputs[0],
+                        spec.inputs[1],
+                        r.components
+                    );
+                    println!(
+                        "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
+                        r.training_mse,
+                        r.training_nmse,
+                        r.lbfgs_iterations,
+                        r.lbfgs_status,
+                        r.total_seconds
+                    );
+                }
+                BehaviorReport::Ann(r) => {
+                    println!(
+                        "{} behavior: network ({}, {}) -> {} on {} ticks in {} stretches",
+                        task,
+                        spec.inputs[0],
+                        spec.inputs[1],
+                        spec.command.state_name(),
+                        r.points,
+                        r.trajectories
+                    );
+                    for p in &r.curve {
+                        println!(
+                            "  hidden {}: train NMSE {:.4}, validation {:.4}, test {:.4}{}",
+                            p.hidden,
+                            p.training_nmse,
+                            p.validation_nmse,
+                            p.test_nmse,
+                            if p.hidden == r.hidden { "  <- chosen" } else { "" }
+                        );
+                    }
+                    println!(
+                        "chosen hidden = {} (test NMSE {:.4}), {:.1} s",
+                        r.hidden, r.test_nmse, r.seconds
+                    );
+                }
+            }
             println!("model: {}", out.display());
             if let Some(l) = law {
                 println!(

@@ -154,7 +154,7 @@ fn shipped_behavior_models_are_stable_and_converge() {
                 "{name}: component {k} not negative definite"
             );
         }
-        for u in [-0.5, 0.0, 0.5] {
+        for u in [-0.5f64, 0.0, 0.5] {
             for f1 in [-0.5, 0.0, 0.5] {
                 for f2 in [-0.5, 0.0, 0.5] {
                     // Contraction near the attractor is slow (the corridor model from

@@ -2,11 +2,15 @@
 //! avoidance and homing, each a map from two visual features to the rotational command,
 //! learned from demonstrations.
 //!
-//! Representation: the behavior's stable dynamical system over the triplet x = (u, f₁, f₂)
-//! (`learn::behavior`), u = ω or κ as its model file names it. Each tick the behavior
-//! integrates the u row from the command actually executed last tick:
-//! u ← u + dt·u̇(u, f₁, f₂), so the closed loop follows the learned dynamics toward the
-//! attractor (0, 0, 0). κ is turned into ω = κ·v with the behavior's speed.
+//! Representation, told apart by the model file's `kind` (`learn::behavior`), u = ω or κ as
+//! the file names it:
+//! - the stable dynamical system over the triplet x = (u, f₁, f₂): each tick the behavior
+//!   integrates the u row from the command actually executed last tick,
+//!   u ← u + dt·u̇(u, f₁, f₂), so the closed loop follows the learned dynamics toward the
+//!   attractor (0, 0, 0);
+//! - the feedforward network: u = net(f₁, …, f_n), a static map of this tick's features.
+//!
+//! κ is turned into ω = κ·v with the behavior's speed.
 //!
 //! Speed: corridor following drives at its configured cruise speed; obstacle avoidance and
 //! homing scale v_max by their learned speed laws (v/v_max = clamp(a·s + b, 0, 1) of dc and
@@ -16,8 +20,9 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 
+use crate::learn::ann::Ann;
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
-use crate::learn::model::ModelFile;
+use crate::learn::model::AnyModel;
 use crate::learn::seds::SedsEvaluator;
 use crate::perception::features::{Feature, FeatureVector};
 
@@ -46,20 +51,35 @@ pub struct Proposal {
     pub w_rad_s: f64,
 }
 
+/// Most features a behavior network reads (the size of its stack input buffer).
+pub const MAX_NETWORK_INPUTS: usize = 8;
+
+/// The learned map of one behavior, with its scratch.
+#[derive(Debug, Clone)]
+enum Map {
+    Ds {
+        ds: SedsEvaluator,
+        inputs: [Feature; 2],
+        state: [f64; 3],
+        rate: [f64; 3],
+    },
+    Network {
+        ann: Ann,
+        inputs: Vec<Feature>,
+    },
+}
+
 /// A learned behavior with its model and scratch.
 #[derive(Debug, Clone)]
 pub struct LearnedBehavior {
     pub kind: BehaviorKind,
     command: CommandVariable,
-    inputs: [Feature; 2],
-    ds: SedsEvaluator,
+    map: Map,
     speed: Option<SpeedLaw>,
     speed_input: Option<Feature>,
     cruise_v_m_s: f64,
     v_max_m_s: f64,
     w_max_rad_s: f64,
-    state: [f64; 3],
-    rate: [f64; 3],
 }
 
 impl LearnedBehavior {
@@ -74,22 +94,7 @@ impl LearnedBehavior {
         w_max_rad_s: f64,
     ) -> Result<Self> {
         let file =
-            ModelFile::load(model).with_context(|| format!("behavior {} model", kind.name()))?;
-        if file.state_features.len() != 3 {
-            bail!(
-                "{}: a behavior model has the triplet (u, f1, f2) as its state; this one has {:?}",
-                model.display(),
-                file.state_features
-            );
-        }
-        let command =
-            CommandVariable::from_state_name(&file.state_features[0]).with_context(|| {
-                format!(
-                    "{}: the first state must be omega_rad_s or kappa_per_m, not {:?}",
-                    model.display(),
-                    file.state_features[0]
-                )
-            })?;
+            AnyModel::load(model).with_context(|| format!("behavior {} model", kind.name()))?;
         let feature = |name: &str| {
             Feature::from_name(name).with_context(|| {
                 format!(
@@ -98,32 +103,78 @@ impl LearnedBehavior {
                 )
             })
         };
-        let inputs = [
-            feature(&file.state_features[1])?,
-            feature(&file.state_features[2])?,
-        ];
-        if file.attractor.iter().any(|a| a.abs() > 1e-12) {
-            bail!(
-                "{}: a behavior's attractor is the origin; this model's is {:?}",
-                model.display(),
-                file.attractor
-            );
-        }
-        let ds = file.to_seds()?.evaluator()?;
+        let command_of = |name: &str| {
+            CommandVariable::from_state_name(name).with_context(|| {
+                format!(
+                    "{}: the command must be omega_rad_s or kappa_per_m, not {name:?}",
+                    model.display()
+                )
+            })
+        };
+        let (command, map) = match file {
+            AnyModel::Seds(file) => {
+                if file.state_features.len() != 3 {
+                    bail!(
+                        "{}: a behavior model has the triplet (u, f1, f2) as its state; this one has {:?}",
+                        model.display(),
+                        file.state_features
+                    );
+                }
+                if file.attractor.iter().any(|a| a.abs() > 1e-12) {
+                    bail!(
+                        "{}: a behavior's attractor is the origin; this model's is {:?}",
+                        model.display(),
+                        file.attractor
+                    );
+                }
+                let map = Map::Ds {
+                    inputs: [
+                        feature(&file.state_features[1])?,
+                        feature(&file.state_features[2])?,
+                    ],
+                    ds: file.to_seds()?.evaluator()?,
+                    state: [0.0; 3],
+                    rate: [0.0; 3],
+                };
+                (command_of(&file.state_features[0])?, map)
+            }
+            AnyModel::Ann(file) => {
+                if file.output_features.len() != 1 {
+                    bail!(
+                        "{}: a behavior network has one output (omega_rad_s or kappa_per_m); this one has {:?}",
+                        model.display(),
+                        file.output_features
+                    );
+                }
+                if file.input_features.len() > MAX_NETWORK_INPUTS {
+                    bail!(
+                        "{}: {} inputs; a behavior network reads at most {MAX_NETWORK_INPUTS}",
+                        model.display(),
+                        file.input_features.len()
+                    );
+                }
+                let map = Map::Network {
+                    inputs: file
+                        .input_features
+                        .iter()
+                        .map(|n| feature(n))
+                        .collect::<Result<_>>()?,
+                    ann: file.to_ann()?,
+                };
+                (command_of(&file.output_features[0])?, map)
+            }
+        };
         let speed = speed_model.map(SpeedLaw::load).transpose()?;
         let speed_input = speed.as_ref().map(|s| feature(&s.input)).transpose()?;
         Ok(Self {
             kind,
             command,
-            inputs,
-            ds,
+            map,
             speed,
             speed_input,
             cruise_v_m_s,
             v_max_m_s,
             w_max_rad_s,
-            state: [0.0; 3],
-            rate: [0.0; 3],
         })
     }
 
@@ -144,16 +195,122 @@ impl LearnedBehavior {
             CommandVariable::Curvature if last.v_m_s.abs() > 0.05 => last.w_rad_s / last.v_m_s,
             CommandVariable::Curvature => 0.0,
         };
-        self.state = [u_last, f.get(self.inputs[0]), f.get(self.inputs[1])];
-        self.ds.velocity(&self.state, &mut self.rate);
-        let u = u_last + dt_s * self.rate[0];
+        let u = match &mut self.map {
+            Map::Ds {
+                ds,
+                inputs,
+                state,
+                rate,
+            } => {
+                *state = [u_last, f.get(inputs[0]), f.get(inputs[1])];
+                ds.velocity(state, rate);
+                u_last + dt_s * rate[0]
+            }
+            Map::Network { ann, inputs } => {
+                let mut x = [0.0; MAX_NETWORK_INPUTS];
+                for (xi, &feature) in x.iter_mut().zip(inputs.iter()) {
+                    *xi = f.get(feature);
+                }
+                let mut out = [0.0];
+                match ann.predict(&x[..inputs.len()], &mut out) {
+                    Ok(()) => out[0],
+                    // The shapes were checked at load; a failure here is a bug, and the
+                    // behavior then holds the last command.
+                    Err(_) => u_last,
+                }
+            }
+        };
         let w = match self.command {
             CommandVariable::Omega => u,
             CommandVariable::Curvature => u * v.max(0.05),
         };
+        if !(w.is_finite() && v.is_finite()) {
+            // A feature the map needs is missing this tick: propose to stand still.
+            return Proposal::default();
+        }
         Proposal {
             v_m_s: v,
             w_rad_s: w.clamp(-self.w_max_rad_s, self.w_max_rad_s),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::model::AnnFile;
+
+    /// A 2-input, 2-hidden network written as a model file, loaded as the corridor
+    /// behavior: its ω is the closed-form network output, clamped to ω_max, and κ models
+    /// are turned into ω = κ·v.
+    #[test]
+    fn network_behavior_is_the_closed_form_network() {
+        let hidden = [0.5, -1.0, 0.1, 2.0, 0.3, -0.2];
+        let output = [0.7, -0.4, 0.05];
+        let (im, is) = (vec![0.1, -0.2], vec![0.5, 2.0]);
+        let (om, os) = (vec![0.02], vec![0.3]);
+        let ann = Ann::new(&hidden, &output, im.clone(), is.clone(), om.clone(), os.clone())
+            .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let path = dir.path().join("net.json");
+        AnnFile::from_ann(&ann, &names(&["alpha_rad", "beta_rad"]), &names(&["omega_rad_s"]))
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
+            .unwrap();
+        let mut f = FeatureVector::default();
+        let (a, be) = (0.3, -0.1);
+        f.set(Feature::Alpha, a);
+        f.set(Feature::Beta, be);
+        let x = [(a - im[0]) / is[0], (be - im[1]) / is[1]];
+        let h0 = (hidden[0] * x[0] + hidden[1] * x[1] + hidden[2]).tanh();
+        let h1 = (hidden[3] * x[0] + hidden[4] * x[1] + hidden[5]).tanh();
+        let w = om[0] + os[0] * (output[0] * h0 + output[1] * h1 + output[2]);
+        let p = b.propose(&f, Proposal::default(), 0.1);
+        assert!((p.w_rad_s - w).abs() < 1e-12, "{} vs {w}", p.w_rad_s);
+        assert_eq!(p.v_m_s, 0.3);
+
+        // The same network read as curvature: ω = κ·v.
+        AnnFile::from_ann(&ann, &names(&["alpha_rad", "beta_rad"]), &names(&["kappa_per_m"]))
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
+            .unwrap();
+        let p = b.propose(&f, Proposal::default(), 0.1);
+        assert!((p.w_rad_s - (w * 0.3).clamp(-0.8, 0.8)).abs() < 1e-12);
+
+        // A missing feature proposes to stand still.
+        f.set(Feature::Beta, f64::NAN);
+        assert_eq!(b.propose(&f, Proposal::default(), 0.1), Proposal::default());
+    }
+
+    #[test]
+    fn a_network_with_two_outputs_is_refused_naming_them() {
+        let ann = Ann::new(
+            &[1.0, 0.0],
+            &[1.0, 0.0, 0.5, 0.1],
+            vec![0.0],
+            vec![1.0],
+            vec![0.0, 0.0],
+            vec![1.0, 1.0],
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("net.json");
+        AnnFile::from_ann(
+            &ann,
+            &["alpha_rad".to_string()],
+            &["omega_rad_s".to_string(), "v_m_s".to_string()],
+        )
+        .unwrap()
+        .save(&path)
+        .unwrap();
+        let err = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
+            .unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("one output") && text.contains("v_m_s"), "{text}");
     }
 }

@@ -11,6 +11,12 @@
 //! beta_g_scaled_rad), only rows with both markers seen. The translational speed of avoid
 //! and homing is a [`SpeedLaw`] v/v_max = clamp(a·s + b, 0, 1) fitted by least squares on the
 //! demonstrated speeds (s = dc_m for avoid, rho_g_m for homing).
+//!
+//! Each behavior is learned as one of two representations ([`Representation`]): the
+//! dynamical system above, or a feedforward network (thesis ch. 6) mapping the two features
+//! straight to u, trained by Levenberg–Marquardt on the same demonstration ticks (mirrored
+//! the same way) with the hidden size 1..=9 chosen by test NMSE on a split by
+//! demonstration.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -18,9 +24,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use super::ann::{EpochProgress, LmConfig};
 use super::dataset::Dataset;
-use super::model::ModelFile;
-use super::train::{train_ds_at, TrainReport};
+use super::model::{AnnFile, ModelFile};
+use super::train::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
 use crate::demo::Task;
 
 /// The command variable a behavior's dynamical system integrates.
@@ -46,6 +53,27 @@ impl CommandVariable {
             "omega_rad_s" => Some(CommandVariable::Omega),
             "kappa_per_m" => Some(CommandVariable::Curvature),
             _ => None,
+        }
+    }
+}
+
+/// How a behavior maps what it sees to its command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Representation {
+    /// The stable dynamical system over (u, f₁, f₂) by EM + BIC and SEDS; the behavior
+    /// integrates its u row.
+    Ds,
+    /// A feedforward network (f₁, f₂) → u.
+    Ann,
+}
+
+impl std::str::FromStr for Representation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ds" => Ok(Self::Ds),
+            "ann" => Ok(Self::Ann),
+            _ => Err(format!("representation {s:?}: one of ds, ann")),
         }
     }
 }
@@ -464,21 +492,80 @@ impl SpeedLaw {
     }
 }
 
-/// `omnipilot train behavior`: reads the CSVs, trains the DS (and the speed law), writes
-/// `out` (the DS) and, when the behavior has one, `out` with `_speed.json` for the law.
+/// The network's data set from the triplets: inputs (f₁, f₂), output u, the same groups.
+pub fn ann_dataset(triplets: &Dataset) -> Dataset {
+    let rows = triplets.len();
+    let (mut inputs, mut outputs) = (Vec::with_capacity(2 * rows), Vec::with_capacity(rows));
+    for i in 0..rows {
+        let x = triplets.state(i);
+        inputs.extend_from_slice(&x[1..]);
+        outputs.push(x[0]);
+    }
+    Dataset {
+        state_names: triplets.state_names[1..].to_vec(),
+        velocity_names: triplets.state_names[..1].to_vec(),
+        states: inputs,
+        velocities: outputs,
+        groups: triplets.groups.clone(),
+        group_labels: triplets.group_labels.clone(),
+    }
+}
+
+/// At most this many ticks train a behavior network (Levenberg–Marquardt's Jacobian is
+/// rows × weights).
+pub const MAX_ANN_POINTS: usize = 8000;
+
+/// Learns the behavior's network (f₁, f₂) → u, hidden size 1..=9 by test NMSE.
+pub fn train_behavior_ann(
+    tables: &[DemoTable],
+    spec: &BehaviorSpec,
+    seed: u64,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(AnnFile, AnnTrainReport)> {
+    let data = ann_dataset(&triplet_dataset(tables, spec)?);
+    let data = thin(&data, data.len().div_ceil(MAX_ANN_POINTS));
+    let config = LmConfig {
+        seed,
+        ..LmConfig::default()
+    };
+    fit_ann(&data, 1..=9, &config, on_epoch)
+}
+
+/// What training one behavior reported.
+#[derive(Debug, Clone)]
+pub enum BehaviorReport {
+    Ds(TrainReport),
+    Ann(AnnTrainReport),
+}
+
+/// `omnipilot train behavior`: reads the CSVs, trains the behavior as `representation`
+/// (and its speed law), writes `out` (the model) and, when the behavior has one, `out`
+/// with `_speed.json` for the law.
 pub fn train_behavior_files(
     csvs: &[PathBuf],
     spec: &BehaviorSpec,
+    representation: Representation,
     k_max: usize,
     seed: u64,
     out: &Path,
-) -> Result<(TrainReport, Option<SpeedLaw>)> {
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(BehaviorReport, Option<SpeedLaw>)> {
     let tables: Vec<DemoTable> = csvs
         .iter()
         .map(|p| DemoTable::read(p))
         .collect::<Result<_>>()?;
-    let (file, report) = train_behavior_ds(&tables, spec, k_max, seed)?;
-    file.save(out)?;
+    let report = match representation {
+        Representation::Ds => {
+            let (file, report) = train_behavior_ds(&tables, spec, k_max, seed)?;
+            file.save(out)?;
+            BehaviorReport::Ds(report)
+        }
+        Representation::Ann => {
+            let (file, report) = train_behavior_ann(&tables, spec, seed, on_epoch)?;
+            file.save(out)?;
+            BehaviorReport::Ann(report)
+        }
+    };
     let law = SpeedLaw::fit(&tables, spec)?;
     if let Some(l) = &law {
         l.save(&speed_law_path(out))?;
@@ -486,7 +573,7 @@ pub fn train_behavior_files(
     Ok((report, law))
 }
 
-/// Where the speed law of the DS model at `model` is written.
+/// Where the speed law of the behavior model at `model` is written.
 pub fn speed_law_path(model: &Path) -> PathBuf {
     let stem = model
         .file_stem()

@@ -367,25 +367,39 @@ pub fn train_ann_from_csv(
         ref hidden,
         out,
     } = *job;
-    let started = Instant::now();
     // The dataset reader's "state" columns are the inputs, its "velocity" columns the outputs.
     let data = read_csv(csv, inputs, outputs, group)
         .with_context(|| format!("reading {}", csv.display()))?;
+    let (file, report) = fit_ann(&data, hidden.clone(), config, on_epoch)
+        .with_context(|| format!("training on {}", csv.display()))?;
+    file.save(out)
+        .with_context(|| format!("writing model {}", out.display()))?;
+    Ok(report)
+}
+
+/// One network per hidden size in `hidden` on `data` (its state columns are the inputs,
+/// its velocity columns the outputs, its groups the trajectories of the 60/20/20 split);
+/// the lowest test NMSE wins.
+pub fn fit_ann(
+    data: &Dataset,
+    hidden: std::ops::RangeInclusive<usize>,
+    config: &LmConfig,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(AnnFile, AnnTrainReport)> {
+    let started = Instant::now();
+    let (inputs, outputs) = (&data.state_names, &data.velocity_names);
     let samples = Samples::new(&data.states, &data.velocities, inputs.len(), outputs.len())?;
-    let selection = select_hidden(&samples, &data.groups, hidden.clone(), config, on_epoch)
-        .with_context(|| {
+    let selection =
+        select_hidden(&samples, &data.groups, hidden, config, on_epoch).with_context(|| {
             format!(
-                "training on {} ({} rows in {} trajectories; the split by trajectory needs at least 3)",
-                csv.display(),
+                "{} rows in {} trajectories (the split by trajectory needs at least 3)",
                 data.len(),
                 data.n_groups()
             )
         })?;
     let file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
-    file.save(out)
-        .with_context(|| format!("writing model {}", out.display()))?;
     let best = *selection.best_point();
-    Ok(AnnTrainReport {
+    let report = AnnTrainReport {
         points: data.len(),
         trajectories: data.n_groups(),
         split_rows: [
@@ -397,7 +411,8 @@ pub fn train_ann_from_csv(
         hidden: best.hidden,
         test_nmse: best.test_nmse,
         seconds: started.elapsed().as_secs_f64(),
-    })
+    };
+    Ok((file, report))
 }
 
 #[cfg(test)]
