@@ -47,11 +47,12 @@ DEMO := out/demo
 
 # Regenerates every shipped model from scratch: scripted demonstrations in the training
 # worlds (omnipilot record), then the behavior dynamical systems and speed laws (omnipilot
-# train behavior). Deterministic by seed; the two recordings that take longest run in
-# parallel.
+# train behavior), each behavior both as a dynamical system (_ds) and as a network (_ann).
+# Deterministic by seed; the two recordings that take longest run in parallel.
 models: build
 	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv
-	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json
+	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
+	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json
 
 $(DEMO)/corridor.csv:
 	$(BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
@@ -66,6 +67,12 @@ models/avoid_ds.json: $(DEMO)/avoid.csv
 	$(BIN) train behavior --task avoid --csv $< --seed 1 --out $@
 models/homing_ds.json: $(DEMO)/homing.csv
 	$(BIN) train behavior --task homing --csv $< --seed 1 --out $@
+models/corridor_ann.json: $(DEMO)/corridor.csv
+	$(BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
+models/avoid_ann.json: $(DEMO)/avoid.csv
+	$(BIN) train behavior --task avoid --representation ann --csv $< --seed 1 --out $@
+models/homing_ann.json: $(DEMO)/homing.csv
+	$(BIN) train behavior --task homing --representation ann --csv $< --seed 1 --out $@
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
 # (behavior metrics without the safety layer; the coordinated course with it). Each writes

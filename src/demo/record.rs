@@ -7,7 +7,8 @@
 //! `truth_alpha_g_rad`, `truth_beta_g_rad` near a marker pair; empty where undefined),
 //! then every catalog feature by name. Rows where the frame could not be perceived are
 //! skipped. The file is flushed after every episode, so an interrupted recording keeps
-//! every finished episode.
+//! every finished episode. A corridor demonstration ends early where the corridor ends or
+//! bends out of the teacher's view (no corridor truth any more).
 //!
 //! Each episode renders with its own illumination (gain 0.85–1.15, colour temperature
 //! ±0.3) and sensor noise σ = 2 grey levels, so the data covers some lighting variation.
@@ -25,7 +26,9 @@ use crate::config::Config;
 use crate::decide::wander::SonarWander;
 use crate::decide::Command;
 use crate::demo::starts::sample_start;
-use crate::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
+use crate::demo::teacher::{
+    AvoidTeacher, CorridorTeacher, HomingTeacher, CORRIDOR_TEACHER_LOOKAHEAD_M,
+};
 use crate::demo::Task;
 use crate::geom::Pose2;
 use crate::omni::OmniRig;
@@ -61,6 +64,8 @@ pub struct RecordSummary {
     pub episodes: usize,
     pub rows: usize,
     pub unperceived_ticks: usize,
+    /// Corridor demonstrations that ended early at the corridor's end or bend.
+    pub corridor_ends: usize,
     pub collisions: u32,
     pub csv: String,
 }
@@ -151,6 +156,7 @@ pub fn record(
         episodes: opts.episodes,
         rows: 0,
         unperceived_ticks: 0,
+        corridor_ends: 0,
         collisions: 0,
         csv: opts.out_csv.display().to_string(),
     };
@@ -177,6 +183,15 @@ pub fn record(
         for _ in 0..ticks {
             // The features and the command of a tick belong to the pose before it moves.
             let (pose, t_s) = (ls.robot().pose(), ls.time_s());
+            if opts.task == Task::Corridor
+                && corridor_truth(&world, &pose, CORRIDOR_TEACHER_LOOKAHEAD_M).is_none()
+            {
+                // The corridor ends (or bends) here: so does the demonstration, as a
+                // teacher stops recording there; what follows would pair the end wall's
+                // features with a command that no longer follows anything.
+                summary.corridor_ends += 1;
+                break;
+            }
             let tick = ls.tick();
             match ls.percept().features {
                 Some(f) => {

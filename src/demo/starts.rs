@@ -5,8 +5,10 @@
 //! - Corridor: a point where the corridor truth exists with a width in 1.7–3.1 m, moved
 //!   across the axis to a lateral offset uniform within ±80 % of the free half width
 //!   (half width − the P3-DX's 0.26 m turning radius), heading within ±60° of the axis,
-//!   footprint clearance ≥ 5 cm, ≥ 6 m of corridor ahead along the axis and ≥ 0.8 m free
-//!   along the heading (a start the robot can still turn out of at its turn-rate limit).
+//!   footprint clearance ≥ 5 cm, ≥ 6 m of corridor ahead along the axis, the same two
+//!   walls 1.5 m behind and ahead (inside a corridor, not in the gap between the end of one
+//!   and the side of another) and ≥ 0.8 m free along the heading (a start the robot can
+//!   still turn out of at its turn-rate limit).
 //! - Avoid / wander: anywhere with ≥ 0.3 m footprint clearance, any heading.
 //! - Homing: 2–4 m in front of a marker pair's goal (bearing from the goal within ±60° of
 //!   the reverse goal heading), heading at the goal ±45°, both markers in line of sight,
@@ -74,6 +76,9 @@ fn uniform_point(world: &World, rng: &mut impl Rng) -> Vec2 {
     )
 }
 
+/// How far the walls of a corridor start must continue on both sides along the axis (m).
+const CORRIDOR_START_WALLS_M: f64 = 1.5;
+
 fn corridor_start(world: &World, rng: &mut impl Rng) -> Option<Pose2> {
     let p = uniform_point(world, rng);
     let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
@@ -92,7 +97,18 @@ fn corridor_start(world: &World, rng: &mut impl Rng) -> Option<Pose2> {
     );
     let check = corridor_truth(world, &pose, 4.0)?;
     let ahead = world.raycast(q, c.axis_rad, 6.0);
-    ((check.width_m - c.width_m).abs() < 0.05
+    // Inside a corridor, not in a gap between two: the same two walls continue at least
+    // CORRIDOR_START_WALLS_M behind and ahead along the axis.
+    let axis = Vec2::new(c.axis_rad.cos(), c.axis_rad.sin());
+    let walls_continue = [-CORRIDOR_START_WALLS_M, CORRIDOR_START_WALLS_M]
+        .iter()
+        .all(|&s| {
+            let p = q + axis * s;
+            corridor_truth(world, &Pose2::new(p.x, p.y, c.axis_rad), 4.0)
+                .is_some_and(|o| (o.width_m - c.width_m).abs() < 0.05)
+        });
+    (walls_continue
+        && (check.width_m - c.width_m).abs() < 0.05
         && (check.offset_left_m - target).abs() < 0.05
         && ahead.is_none()
         && world.raycast(q, pose.heading_rad, 0.8).is_none()

@@ -53,6 +53,10 @@ fn clamp_abs(x: f64, max: f64) -> f64 {
     x.clamp(-max, max)
 }
 
+/// How far along its axis the corridor teacher looks for the two walls (m); without them
+/// it has no corridor to follow.
+pub const CORRIDOR_TEACHER_LOOKAHEAD_M: f64 = 5.0;
+
 /// Corridor centering.
 #[derive(Debug, Clone)]
 pub struct CorridorTeacher {
@@ -82,7 +86,7 @@ impl CorridorTeacher {
 
 impl Policy for CorridorTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        let target = match corridor_truth(&self.world, &input.true_pose, 5.0) {
+        let target = match corridor_truth(&self.world, &input.true_pose, CORRIDOR_TEACHER_LOOKAHEAD_M) {
             Some(c) => clamp_abs(
                 -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
                 self.max_w_rad_s,

@@ -15,8 +15,8 @@
 //! Each behavior is learned as one of two representations ([`Representation`]): the
 //! dynamical system above, or a feedforward network (thesis ch. 6) mapping the two features
 //! straight to u, trained by Levenberg–Marquardt on the same demonstration ticks (mirrored
-//! the same way) with the hidden size 1..=9 chosen by test NMSE on a split by
-//! demonstration.
+//! the same way; each tick's features paired with the u demonstrated a reaction time
+//! later) with the hidden size 1..=9 chosen by test NMSE on a split by demonstration.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -348,7 +348,7 @@ pub fn drop_rest(data: &Dataset) -> Dataset {
 }
 
 fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
-    let d = data.state_names.len();
+    let (d, dv) = (data.state_names.len(), data.velocity_names.len());
     Dataset {
         state_names: data.state_names.clone(),
         velocity_names: data.velocity_names.clone(),
@@ -358,7 +358,7 @@ fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
             .collect(),
         velocities: keep
             .iter()
-            .flat_map(|&i| data.velocities[i * d..(i + 1) * d].iter().cloned())
+            .flat_map(|&i| data.velocities[i * dv..(i + 1) * dv].iter().cloned())
             .collect(),
         groups: keep.iter().map(|&i| data.groups[i]).collect(),
         group_labels: data.group_labels.clone(),
@@ -492,37 +492,72 @@ impl SpeedLaw {
     }
 }
 
-/// The network's data set from the triplets: inputs (f₁, f₂), output u, the same groups.
-pub fn ann_dataset(triplets: &Dataset) -> Dataset {
+/// The network's data set from the triplets: inputs (f₁, f₂) of one tick, output the u
+/// demonstrated `reaction_rows` ticks later in the same stretch (rows without a later tick
+/// are left out), the same groups.
+pub fn ann_dataset(triplets: &Dataset, reaction_rows: usize) -> Dataset {
     let rows = triplets.len();
     let (mut inputs, mut outputs) = (Vec::with_capacity(2 * rows), Vec::with_capacity(rows));
+    let mut groups = Vec::with_capacity(rows);
     for i in 0..rows {
-        let x = triplets.state(i);
-        inputs.extend_from_slice(&x[1..]);
-        outputs.push(x[0]);
+        let j = i + reaction_rows;
+        if j >= rows || triplets.groups[j] != triplets.groups[i] {
+            continue;
+        }
+        inputs.extend_from_slice(&triplets.state(i)[1..]);
+        outputs.push(triplets.state(j)[0]);
+        groups.push(triplets.groups[i]);
     }
     Dataset {
         state_names: triplets.state_names[1..].to_vec(),
         velocity_names: triplets.state_names[..1].to_vec(),
         states: inputs,
         velocities: outputs,
-        groups: triplets.groups.clone(),
+        groups,
         group_labels: triplets.group_labels.clone(),
     }
+}
+
+/// The teacher's reaction time a behavior network is trained across: the features of one
+/// tick are paired with the command demonstrated this much later. Measured on the corridor
+/// demonstrations (joystick lag τ = 0.4 s plus the frame, tick and acceleration delays):
+/// the linear fit of ω on (α, β) has NMSE 0.46 at no delay, 0.18 at 0.4 s, 0.15 at 0.6 s;
+/// the correlation of ω with the teacher's target peaks at 0.6 s.
+pub const REACTION_DELAY_S: f64 = 0.6;
+
+/// The median tick period of the demonstrations (s).
+fn median_tick_s(tables: &[DemoTable]) -> Result<f64> {
+    let mut dts = Vec::new();
+    for t in tables {
+        let c = t.column("t_s")?;
+        for w in t.rows.windows(2) {
+            let dt = w[1][c] - w[0][c];
+            if dt > 0.0 && dt.is_finite() {
+                dts.push(dt);
+            }
+        }
+    }
+    if dts.is_empty() {
+        bail!("the demonstrations have no two consecutive ticks");
+    }
+    dts.sort_by(f64::total_cmp);
+    Ok(dts[dts.len() / 2])
 }
 
 /// At most this many ticks train a behavior network (Levenberg–Marquardt's Jacobian is
 /// rows × weights).
 pub const MAX_ANN_POINTS: usize = 8000;
 
-/// Learns the behavior's network (f₁, f₂) → u, hidden size 1..=9 by test NMSE.
+/// Learns the behavior's network (f₁, f₂) → u (u [`REACTION_DELAY_S`] later), hidden size
+/// 1..=9 by test NMSE.
 pub fn train_behavior_ann(
     tables: &[DemoTable],
     spec: &BehaviorSpec,
     seed: u64,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<(AnnFile, AnnTrainReport)> {
-    let data = ann_dataset(&triplet_dataset(tables, spec)?);
+    let reaction_rows = (REACTION_DELAY_S / median_tick_s(tables)?).round() as usize;
+    let data = ann_dataset(&triplet_dataset(tables, spec)?, reaction_rows);
     let data = thin(&data, data.len().div_ceil(MAX_ANN_POINTS));
     let config = LmConfig {
         seed,

@@ -1,0 +1,106 @@
+//! Criterion bench of one whole control tick without perception (the learning issue's
+//! ≤ 20 µs goal): the bytes of one SIP (16 sonar readings, as the simulated P3-DX sends it)
+//! through the packet reader and the SIP parser, folded into the robot state and odometry,
+//! the learned behavior set of `models/learned.toml` (corridor, avoid and homing with their
+//! coordination) deciding on one feature vector, the safety layer, and the VEL + RVEL
+//! frames encoded for the wire. The feature vector is the perception's output and is held
+//! fixed: perception is benched in `benches/perception.rs`.
+//!
+//! `cargo bench --bench control`.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use omnipilot::act::safety::SafetyLayer;
+use omnipilot::config::Config;
+use omnipilot::decide::{Controller, Percept};
+use omnipilot::perception::features::{Feature, FeatureVector};
+use omnipilot::robot::command::{twist_to_wire, Command as Wire};
+use omnipilot::robot::odometry::Odometry;
+use omnipilot::robot::packet::PacketReader;
+use omnipilot::robot::sip::{Sip, SonarReading, SonarReadings};
+use omnipilot::robot::state::RobotState;
+use omnipilot::runtime::robot_io::apply_sip;
+
+/// One SIP frame of a robot driving at 0.3 m/s with every sonar reporting 2–3.5 m.
+fn sip_frame() -> Vec<u8> {
+    let mut sonar = SonarReadings::new();
+    for n in 0..16u8 {
+        sonar.push(SonarReading {
+            number: n,
+            range_mm: 2000 + 100 * u16::from(n),
+        });
+    }
+    let sip = Sip {
+        moving: true,
+        x_raw: 1200,
+        y_raw: 340,
+        th_raw: 120,
+        left_vel_mm_s: 290,
+        right_vel_mm_s: 310,
+        battery_dv: 130,
+        sonar,
+        ..Sip::default()
+    };
+    sip.to_packet().to_frame()
+}
+
+/// Features of a robot in a corridor with an obstacle ahead-left and both markers in view,
+/// so all three behaviors are applicable and weighted.
+fn features() -> FeatureVector {
+    let mut f = FeatureVector::default();
+    for (feature, value) in [
+        (Feature::Alpha, 0.12),
+        (Feature::Beta, -0.08),
+        (Feature::SinThetaSafe, 0.3),
+        (Feature::CosThetaMinOverDmin, 0.9),
+        (Feature::Dc, 0.9),
+        (Feature::MarkersVisible, 1.0),
+        (Feature::AlphaG, 0.2),
+        (Feature::BetaG, -0.1),
+        (Feature::RhoG, 3.0),
+        (Feature::AlphaGScaled, 0.12),
+        (Feature::BetaGScaled, -0.06),
+    ] {
+        f.set(feature, value);
+    }
+    f
+}
+
+fn bench(c: &mut Criterion) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = Config::load(&root.join("models/learned.toml")).expect("models/learned.toml");
+    let mut controller = Controller::new(&config).expect("the learned set loads");
+    let mut layer = SafetyLayer::new(config.safety);
+    let mut reader = PacketReader::new();
+    let mut odometry = Odometry::new();
+    let mut state = RobotState::default();
+    let frame = sip_frame();
+    let features = features();
+    let mut wire = Vec::with_capacity(64);
+    let mut t_s = 0.0;
+    c.bench_function("control/tick_learned_set_no_perception", |b| {
+        b.iter(|| {
+            t_s += 0.1;
+            reader.push(black_box(&frame));
+            let packet = reader.pop().expect("a whole SIP frame");
+            let sip = Sip::from_packet(&packet).expect("a valid SIP");
+            apply_sip(&mut state, &mut odometry, &sip, t_s);
+            let percept = Percept {
+                frame_stamp_s: Some(t_s - 0.03),
+                features: Some(black_box(features)),
+            };
+            let cmd = controller.step(&percept, &state, t_s);
+            let safe = layer.filter(cmd, t_s, &state, t_s);
+            let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
+            wire.clear();
+            Wire::Vel(v_mm_s).encode_into(&mut wire).expect("VEL");
+            Wire::RVel(w_deg_s).encode_into(&mut wire).expect("RVEL");
+            black_box(&wire);
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
