@@ -213,6 +213,10 @@ enum Cmd {
         /// Worker threads (default: the available cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Also write each episode's ticks to OUT/trace_EEE.csv (the `record` CSV format:
+        /// pose, command, truth, every feature), to see why an episode failed.
+        #[arg(long)]
+        trace: bool,
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
@@ -773,6 +777,7 @@ fn real_main() -> anyhow::Result<()> {
             no_safety,
             calib,
             threads,
+            trace,
             out,
         } => {
             use omnipilot::eval::{eval, EvalOptions};
@@ -792,6 +797,7 @@ fn real_main() -> anyhow::Result<()> {
                     safety: !no_safety,
                     out: out.clone(),
                     threads,
+                    trace,
                 },
                 |i, n| eprint!("\repisode {i}/{n}"),
             )?;

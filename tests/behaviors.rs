@@ -195,6 +195,7 @@ fn eval_shipped(
             safety: false,
             out: out.to_path_buf(),
             threads: 2,
+            trace: false,
         },
         |_, _| {},
     )

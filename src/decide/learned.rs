@@ -8,13 +8,15 @@
 //!   integrates the u row from the command actually executed last tick,
 //!   u ← u + dt·u̇(u, f₁, f₂), so the closed loop follows the learned dynamics toward the
 //!   attractor (0, 0, 0);
-//! - the feedforward network: u = net(f₁, …, f_n), a static map of this tick's features.
+//! - the feedforward network: u = net(f₁, …, f_n), a static map of this tick's features,
+//!   each clamped to the range it had in training (a network extrapolates arbitrarily).
 //!
 //! κ is turned into ω = κ·v with the behavior's speed.
 //!
 //! Speed: corridor following drives at its configured cruise speed; obstacle avoidance and
 //! homing scale v_max by their learned speed laws (v/v_max = clamp(a·s + b, 0, 1) of dc and
-//! ρg). Homing is applicable only while both markers are seen.
+//! ρg). Homing is applicable only while both markers are seen, and once ρg is below the
+//! distance at which its demonstrations came to rest it has arrived and stands still.
 
 use std::path::Path;
 
@@ -66,6 +68,10 @@ enum Map {
     Network {
         ann: Ann,
         inputs: Vec<Feature>,
+        /// Per input the training range the features are clamped to (±∞ when the file
+        /// has none).
+        lo: Vec<f64>,
+        hi: Vec<f64>,
     },
 }
 
@@ -153,7 +159,14 @@ impl LearnedBehavior {
                         file.input_features.len()
                     );
                 }
+                let n = file.input_features.len();
+                let (lo, hi) = match &file.input_range {
+                    Some(r) => (r.min.clone(), r.max.clone()),
+                    None => (vec![f64::NEG_INFINITY; n], vec![f64::INFINITY; n]),
+                };
                 let map = Map::Network {
+                    lo,
+                    hi,
                     inputs: file
                         .input_features
                         .iter()
@@ -187,6 +200,7 @@ impl LearnedBehavior {
     /// the control period. Allocates nothing.
     pub fn propose(&mut self, f: &FeatureVector, last: Proposal, dt_s: f64) -> Proposal {
         let v = match (&self.speed, self.speed_input) {
+            (Some(law), Some(input)) if law.arrived(f.get(input)) => return Proposal::default(),
             (Some(law), Some(input)) => self.v_max_m_s * law.fraction(f.get(input)),
             _ => self.cruise_v_m_s,
         };
@@ -206,10 +220,16 @@ impl LearnedBehavior {
                 ds.velocity(state, rate);
                 u_last + dt_s * rate[0]
             }
-            Map::Network { ann, inputs } => {
+            Map::Network {
+                ann,
+                inputs,
+                lo,
+                hi,
+            } => {
                 let mut x = [0.0; MAX_NETWORK_INPUTS];
-                for (xi, &feature) in x.iter_mut().zip(inputs.iter()) {
-                    *xi = f.get(feature);
+                for (i, &feature) in inputs.iter().enumerate() {
+                    // NaN stays NaN (and the proposal becomes standing still).
+                    x[i] = f.get(feature).clamp(lo[i], hi[i]);
                 }
                 let mut out = [0.0];
                 match ann.predict(&x[..inputs.len()], &mut out) {

@@ -210,7 +210,7 @@ pub fn record(
     Ok(summary)
 }
 
-fn write_header(out: &mut impl Write) -> std::io::Result<()> {
+pub(crate) fn write_header(out: &mut impl Write) -> std::io::Result<()> {
     write!(
         out,
         "demo,task,t_s,x_m,y_m,heading_rad,v_m_s,w_rad_s,truth_offset_m,truth_heading_rad,truth_rho_g_m,truth_alpha_g_rad,truth_beta_g_rad"
@@ -223,7 +223,7 @@ fn write_header(out: &mut impl Write) -> std::io::Result<()> {
 
 /// Writes one tick's row.
 #[allow(clippy::too_many_arguments)]
-fn write_row(
+pub(crate) fn write_row(
     out: &mut impl Write,
     world: &World,
     demo: usize,

@@ -7,11 +7,11 @@
 //! (ω, x₁, x₂) trajectories are smooth and ω̇ is a function of the state (the dynamical
 //! systems of SPEC §6 learn exactly that).
 //! - Corridor: ω_target = −k_y·offset − k_θ·sin(heading), constant cruise speed.
-//! - Avoid: steer toward the true θsafe (a free lane as in the catalog's definition, ties to
-//!   the previous turn), ω_target = k·θsafe; v/vmax = clamp((L − d_stop)/(d_slow − d_stop),
-//!   0, 1)·cos²θsafe with L the free length of that lane (the stop model: slow down as the
-//!   free space ahead shrinks, turn before driving); no free lane: turn on the spot toward
-//!   the previous turn side.
+//! - Avoid: steer toward the true θsafe (a free lane as in the catalog's definition and
+//!   parameters, ties to the previous turn), ω_target = k·θsafe; the stop model
+//!   v/vmax = clamp((dc − d_stop)/(d_slow − d_stop), 0, 1) with dc the true nearest obstacle
+//!   over ±30° (slow down as the free space ahead shrinks, turn on the spot when it is
+//!   gone); no free lane: turn on the spot toward the previous turn side.
 //! - Homing: the polar pose controller (Astolfi): ω_target = k_α·αg + k_β·βg,
 //!   v = min(v_max, k_ρ·ρg·cos αg), stop inside `stop_radius_m`. The gains put both roots of
 //!   the linearised (α, β) dynamics, λ² + (k_α − k_ρ)λ + k_ρk_β = 0, at 0.25 and 0.6 s⁻¹,
@@ -21,8 +21,9 @@ use std::sync::Arc;
 
 use crate::decide::Command;
 use crate::geom::Pose2;
+use crate::perception::features::FeatureParams;
 use crate::sim::lockstep::{Policy, PolicyInput};
-use crate::sim::truth::{corridor_truth, homing_truth, lane_free_length_m, safe_heading_truth};
+use crate::sim::truth::{corridor_truth, homing_truth, min_range_m, safe_heading_truth};
 use crate::sim::world::{MarkerPair, World};
 
 /// The joystick lag shared by every teacher.
@@ -52,6 +53,9 @@ impl Lag {
 fn clamp_abs(x: f64, max: f64) -> f64 {
     x.clamp(-max, max)
 }
+
+/// Half-width of the critical zone dc is measured over (the catalog's ±30°).
+const CRITICAL_ZONE_HALF_DEG: f64 = 30.0;
 
 /// How far along its axis the corridor teacher looks for the two walls (m); without them
 /// it has no corridor to follow.
@@ -111,7 +115,9 @@ pub struct AvoidTeacher {
     /// The lane the teacher's θsafe keeps free.
     pub lane_half_width_m: f64,
     pub lane_length_m: f64,
-    /// Stop model: v = 0 at dc ≤ d_stop, v_max at dc ≥ d_slow.
+    /// Stop model: v = 0 at dc ≤ d_stop, v_max at dc ≥ d_slow. With d_stop below
+    /// lane half-width / sin 30° (0.9 m) an obstacle that stops the robot always lies in
+    /// the lane straight ahead, so θsafe ≠ 0 then and the robot turns: no deadlock.
     pub d_stop_m: f64,
     pub d_slow_m: f64,
     /// +1 last turned left, −1 right.
@@ -126,10 +132,10 @@ impl AvoidTeacher {
             max_v_m_s: 0.3,
             max_w_rad_s: 40f64.to_radians(),
             k_safe: 1.5,
-            // Wider and longer than the catalog's θsafe lane (0.3 m, 1 m): the teacher keeps
-            // away from walls it drives along instead of grazing them into the safety stop.
-            lane_half_width_m: 0.45,
-            lane_length_m: 1.2,
+            // The catalog's θsafe lane, so the feature the behavior learns from describes
+            // the lane the teacher steers along.
+            lane_half_width_m: FeatureParams::default().safe_clearance_m,
+            lane_length_m: FeatureParams::default().safe_lookahead_m,
             d_stop_m: 0.45,
             d_slow_m: 1.2,
             turn_sign: if first_turn_left { 1.0 } else { -1.0 },
@@ -153,13 +159,13 @@ impl Policy for AvoidTeacher {
                 if b.abs() > 1e-9 {
                     self.turn_sign = b.signum();
                 }
-                let free_m = lane_free_length_m(&self.world, &pose, b, self.lane_half_width_m, 5.0);
+                let zone = CRITICAL_ZONE_HALF_DEG.to_radians();
+                let (dc_m, _) = min_range_m(&self.world, &pose, -zone, zone, 5.0);
                 let frac =
-                    ((free_m - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
-                let align = b.cos().powi(2);
+                    ((dc_m - self.d_stop_m) / (self.d_slow_m - self.d_stop_m)).clamp(0.0, 1.0);
                 (
                     clamp_abs(self.k_safe * b, self.max_w_rad_s),
-                    self.max_v_m_s * frac * align,
+                    self.max_v_m_s * frac,
                 )
             }
             None => (self.turn_sign * self.max_w_rad_s, 0.0),

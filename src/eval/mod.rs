@@ -65,6 +65,9 @@ pub struct EvalOptions {
     pub out: PathBuf,
     /// Worker threads (≥ 1).
     pub threads: usize,
+    /// Also write every episode's ticks as `OUT/trace_EEE.csv`, in the demonstration
+    /// format of `omnipilot record` (pose, command, truth, every feature).
+    pub trace: bool,
 }
 
 /// One episode's outcome.
@@ -243,6 +246,18 @@ fn run_episode(
         .then(|| crate::demo::teacher::HomingTeacher::nearest_pair(world, &start))
         .flatten();
     let ticks = (duration_s / dt_s).round() as usize;
+    let mut trace = if opts.trace {
+        std::fs::create_dir_all(&opts.out)
+            .with_context(|| format!("creating {}", opts.out.display()))?;
+        let file = opts.out.join(format!("trace_{episode:03}.csv"));
+        let f = std::fs::File::create(&file)
+            .with_context(|| format!("creating {}", file.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        crate::demo::record::write_header(&mut w)?;
+        Some(w)
+    } else {
+        None
+    };
     let mut path = vec![start.position()];
     let mut distance_m = 0.0;
     let (mut anchor, mut anchor_t) = (start.position(), 0.0);
@@ -251,14 +266,22 @@ fn run_episode(
     let mut t_end = 0.0;
     for k in 0..ticks {
         let before = ls.robot().pose();
+        let t_before_s = ls.time_s();
         let tick = ls.tick();
+        if let (Some(w), Some(f)) = (trace.as_mut(), ls.percept().features) {
+            crate::demo::record::write_row(
+                w, world, episode, opts.task, t_before_s, &before, &tick.sent, &f.0,
+            )?;
+        }
         t_end = tick.t_s;
         let p = tick.pose.position();
         distance_m += (p - before.position()).norm();
         if k % 5 == 4 {
             path.push(p);
         }
-        if (p - anchor).norm() > STUCK_PROGRESS_M {
+        // A robot resting at its goal has arrived, it is not stuck.
+        let at_goal = goal.is_some_and(|g| (p - g.position()).norm() <= GOAL_POSITION_M);
+        if at_goal || (p - anchor).norm() > STUCK_PROGRESS_M {
             anchor = p;
             anchor_t = tick.t_s;
         }

@@ -5,12 +5,15 @@
 //! → a stable dynamical system ẋ = Σ h_k(x) A_k x with the attractor at the origin (EM + BIC,
 //! then SEDS). At run time the behavior integrates only the u row: u ← u + dt·u̇(u, f₁, f₂).
 //!
-//! Defaults per task (the thesis' triplets): corridor (ω, alpha_rad, beta_rad), mirrored
-//! (every demonstration also enters with α, β and ω negated, §6.2.1); avoid
+//! Defaults per task (the thesis' triplets): corridor (ω, alpha_rad, beta_rad); avoid
 //! (ω, sin_theta_safe, cos_theta_min_over_dmin_per_m); homing (ω, alpha_g_scaled_rad,
-//! beta_g_scaled_rad), only rows with both markers seen. The translational speed of avoid
-//! and homing is a [`SpeedLaw`] v/v_max = clamp(a·s + b, 0, 1) fitted by least squares on the
-//! demonstrated speeds (s = dc_m for avoid, rho_g_m for homing).
+//! beta_g_scaled_rad), only rows with both markers seen. Every demonstration also enters
+//! mirrored (§6.2.1, for corridors in the thesis; the other two scenes are as symmetric):
+//! ω and the features odd under reflection negated (α, β, sin θsafe, αg, βg), the even one
+//! kept (cos θmin/dmin). The translational speed of avoid and homing is a [`SpeedLaw`]
+//! v/v_max = clamp(a·s + b, 0, 1) fitted by least squares on the demonstrated speeds
+//! (s = dc_m for avoid, rho_g_m for homing); homing arrives: below the ρg at which its
+//! demonstrations came to rest it stands still.
 //!
 //! Each behavior is learned as one of two representations ([`Representation`]): the
 //! dynamical system above, or a feedforward network (thesis ch. 6) mapping the two features
@@ -85,11 +88,17 @@ pub struct BehaviorSpec {
     pub command: CommandVariable,
     /// Catalog names of the two visual inputs.
     pub inputs: Vec<String>,
-    pub mirror: bool,
+    /// Mirroring (thesis §6.2.1): every demonstration also enters as its mirror image, u
+    /// negated and the two inputs multiplied by these signs (−1 for a feature odd under
+    /// left–right reflection, +1 for an even one). `None`: not mirrored.
+    pub mirror: Option<[f64; 2]>,
     /// Only rows where this column is 1 (homing: `markers_visible`).
     pub require: Option<String>,
     /// The column the speed law reads (`None`: constant speed).
     pub speed_input: Option<String>,
+    /// The behavior arrives: below the speed input's value at which the demonstrations came
+    /// to rest it commands standing still (homing at the goal).
+    pub arrives: bool,
 }
 
 impl BehaviorSpec {
@@ -101,25 +110,28 @@ impl BehaviorSpec {
                 task,
                 command,
                 inputs: names(&["alpha_rad", "beta_rad"]),
-                mirror: true,
+                mirror: Some([-1.0, -1.0]),
                 require: None,
                 speed_input: None,
+                arrives: false,
             },
             Task::Avoid | Task::Wander => Self {
                 task,
                 command,
                 inputs: names(&["sin_theta_safe", "cos_theta_min_over_dmin_per_m"]),
-                mirror: false,
+                mirror: Some([-1.0, 1.0]),
                 require: None,
                 speed_input: Some("dc_m".into()),
+                arrives: false,
             },
             Task::Homing => Self {
                 task,
                 command,
                 inputs: names(&["alpha_g_scaled_rad", "beta_g_scaled_rad"]),
-                mirror: false,
+                mirror: Some([-1.0, -1.0]),
                 require: Some("markers_visible".into()),
                 speed_input: Some("rho_g_m".into()),
+                arrives: true,
             },
             Task::Course => bail!(
                 "the course is coordinated from the three behaviors; it has no model of its own"
@@ -242,21 +254,28 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
             last = Some((i, row[t_col]));
         }
         for stretch in stretches.iter().filter(|s| s.len() >= 3) {
-            let signs: &[f64] = if spec.mirror { &[1.0, -1.0] } else { &[1.0] };
-            for &sign in signs {
+            let mirrors: &[Option<[f64; 2]>] = match &spec.mirror {
+                Some(m) => &[None, Some(*m)],
+                None => &[None],
+            };
+            for mirror in mirrors {
                 let g = labels.len();
                 labels.push(format!(
                     "{}{}",
                     table.demo[stretch[0]],
-                    if sign < 0.0 { " (mirrored)" } else { "" }
+                    if mirror.is_some() { " (mirrored)" } else { "" }
                 ));
+                let (sign, [s1, s2]) = match mirror {
+                    Some(m) => (-1.0, *m),
+                    None => (1.0, [1.0, 1.0]),
+                };
                 let x_of = |i: usize| -> [f64; 3] {
                     let r = &table.rows[i];
                     let u = match spec.command {
                         CommandVariable::Omega => r[w_col],
                         CommandVariable::Curvature => r[w_col] / r[v_col],
                     };
-                    [sign * u, sign * r[in_cols[0]], sign * r[in_cols[1]]]
+                    [sign * u, s1 * r[in_cols[0]], s2 * r[in_cols[1]]]
                 };
                 for k in 1..stretch.len() - 1 {
                     let (a, b, c) = (stretch[k - 1], stretch[k], stretch[k + 1]);
@@ -396,6 +415,11 @@ pub struct SpeedLaw {
     pub intercept: f64,
     /// Rows the fit used (0 < v < v_max).
     pub points: usize,
+    /// Below this input the behavior has arrived and commands standing still (v = ω = 0):
+    /// the largest input at which a demonstration had come to rest (v < 5 mm/s) and stayed
+    /// there to its end. `None`: the behavior never arrives.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arrived_below: Option<f64>,
 }
 
 impl SpeedLaw {
@@ -404,8 +428,14 @@ impl SpeedLaw {
         (self.slope * s + self.intercept).clamp(0.0, 1.0)
     }
 
-    /// Least squares on the rows whose speed is strictly between 2 % and 98 % of the
-    /// demonstrated maximum (the saturated rows say nothing about the slope).
+    /// Whether input `s` means the behavior has arrived.
+    pub fn arrived(&self, s: f64) -> bool {
+        self.arrived_below.is_some_and(|a| s < a)
+    }
+
+    /// The stop model's ramp fitted by least squares over every demonstrated row (the
+    /// behavior's rows: `spec.require`), v_max the largest demonstrated speed; see
+    /// [`fit_ramp`].
     pub fn fit(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Option<SpeedLaw>> {
         let Some(input) = &spec.speed_input else {
             return Ok(None);
@@ -425,36 +455,23 @@ impl SpeedLaw {
         if !(v_max > 0.0) {
             bail!("the demonstrations never move: no speed law for {input}");
         }
-        let inner: Vec<(f64, f64)> = pts
-            .iter()
-            .map(|&(s, v)| (s, v / v_max))
-            .filter(|&(_, f)| f > 0.02 && f < 0.98)
-            .collect();
-        if inner.len() < 10 {
-            bail!(
-                "only {} unsaturated speed samples for {input}: too few for a speed law",
-                inner.len()
-            );
-        }
-        let n = inner.len() as f64;
-        let (ms, mf) = inner
-            .iter()
-            .fold((0.0, 0.0), |a, &(s, f)| (a.0 + s / n, a.1 + f / n));
-        let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, &(s, f)| {
-            (a.0 + (s - ms) * (f - mf), a.1 + (s - ms).powi(2))
-        });
-        if !(sxx > 0.0) {
-            bail!("{input} is constant over the unsaturated speed samples");
-        }
-        let slope = sxy / sxx;
+        let fractions: Vec<(f64, f64)> = pts.iter().map(|&(s, v)| (s, v / v_max)).collect();
+        let ramp = fit_ramp(&fractions).with_context(|| format!("speed law on {input}"))?;
+        let slope = 1.0 / (ramp.full - ramp.zero);
+        let arrived_below = if spec.arrives {
+            Some(arrival_input(tables, spec, input)?)
+        } else {
+            None
+        };
         Ok(Some(SpeedLaw {
             format_version: SPEED_FORMAT_VERSION,
             kind: KIND_SPEED.into(),
             input: input.clone(),
             v_max_m_s: v_max,
             slope,
-            intercept: mf - slope * ms,
-            points: inner.len(),
+            intercept: -ramp.zero * slope,
+            points: fractions.len(),
+            arrived_below,
         }))
     }
 
@@ -468,6 +485,7 @@ impl SpeedLaw {
         }
         if !(law.slope.is_finite()
             && law.intercept.is_finite()
+            && law.arrived_below.is_none_or(|a| a.is_finite() && a >= 0.0)
             && law.v_max_m_s.is_finite()
             && law.v_max_m_s > 0.0)
         {
@@ -571,6 +589,107 @@ pub fn train_behavior_ann(
 pub enum BehaviorReport {
     Ds(TrainReport),
     Ann(AnnTrainReport),
+}
+
+/// A ramp clamp((s − zero)/(full − zero), 0, 1): 0 at and below `zero`, 1 at and above
+/// `full`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ramp {
+    pub zero: f64,
+    pub full: f64,
+    /// Mean squared error of the fit.
+    pub mse: f64,
+}
+
+impl Ramp {
+    pub fn at(&self, s: f64) -> f64 {
+        ((s - self.zero) / (self.full - self.zero)).clamp(0.0, 1.0)
+    }
+}
+
+/// Grid steps per axis of [`fit_ramp`]'s coarse search.
+const RAMP_GRID: usize = 120;
+
+/// The ramp closest in least squares to the points (s, fraction), saturated points
+/// included (they place the ends; a line through the unsaturated points alone is pulled
+/// flat by the outliers of a noisy input). Grid search of (zero, full) over the inputs'
+/// range widened by half its span on both sides, then a 20 × 20 refinement around the
+/// best cell.
+pub fn fit_ramp(points: &[(f64, f64)]) -> Result<Ramp> {
+    if points.len() < 10 {
+        bail!("{} samples: too few for a speed law", points.len());
+    }
+    let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+        (a.0.min(p.0), a.1.max(p.0))
+    });
+    let span = hi - lo;
+    if !(span > 0.0) {
+        bail!("the input is constant ({lo}) over the samples");
+    }
+    let mse = |zero: f64, full: f64| {
+        let r = Ramp { zero, full, mse: 0.0 };
+        points.iter().map(|&(s, f)| (r.at(s) - f).powi(2)).sum::<f64>() / points.len() as f64
+    };
+    // Every (zero, full) on a steps × steps grid over [zero range] × [full range], full > zero.
+    let search = |zeros: (f64, f64), fulls: (f64, f64), steps: usize, best: &mut Ramp| {
+        for i in 0..=steps {
+            let zero = zeros.0 + (zeros.1 - zeros.0) * i as f64 / steps as f64;
+            for j in 0..=steps {
+                let full = fulls.0 + (fulls.1 - fulls.0) * j as f64 / steps as f64;
+                if full > zero {
+                    let e = mse(zero, full);
+                    if e < best.mse {
+                        *best = Ramp { zero, full, mse: e };
+                    }
+                }
+            }
+        }
+    };
+    let mut best = Ramp {
+        zero: lo,
+        full: hi,
+        mse: mse(lo, hi),
+    };
+    let range = (lo - 0.5 * span, hi + 0.5 * span);
+    search(range, range, RAMP_GRID, &mut best);
+    let h = (range.1 - range.0) / RAMP_GRID as f64;
+    let c = best;
+    search((c.zero - h, c.zero + h), (c.full - h, c.full + h), 20, &mut best);
+    Ok(best)
+}
+
+/// Rest: the demonstrated speed below this (m/s).
+const REST_SPEED_M_S: f64 = 0.005;
+
+/// The largest speed input at which a demonstration came to rest for good: per
+/// demonstration the input at the first tick of its final stretch at rest (usable rows
+/// only), the largest over demonstrations. Refused when no demonstration ends at rest.
+fn arrival_input(tables: &[DemoTable], spec: &BehaviorSpec, input: &str) -> Result<f64> {
+    let mut arrival: Option<f64> = None;
+    for t in tables {
+        let (s_col, v_col) = (t.column(input)?, t.column("v_m_s")?);
+        let req = spec.require.as_deref().map(|n| t.column(n)).transpose()?;
+        let mut i = t.rows.len();
+        while i > 0 {
+            let demo = &t.demo[i - 1];
+            let start = t.demo[..i].iter().rposition(|d| d != demo).map_or(0, |p| p + 1);
+            let rows = &t.rows[start..i];
+            let usable = |r: &&Vec<f64>| req.is_none_or(|c| r[c] == 1.0) && r[s_col].is_finite();
+            let at_rest: Vec<&Vec<f64>> = rows
+                .iter()
+                .rev()
+                .take_while(|r| r[v_col].abs() < REST_SPEED_M_S)
+                .filter(usable)
+                .collect();
+            if let Some(first) = at_rest.last() {
+                arrival = Some(arrival.map_or(first[s_col], |a: f64| a.max(first[s_col])));
+            }
+            i = start;
+        }
+    }
+    arrival.with_context(|| {
+        format!("no {} demonstration ends at rest: no arrival distance for {input}", spec.task)
+    })
 }
 
 /// `omnipilot train behavior`: reads the CSVs, trains the behavior as `representation`

@@ -303,6 +303,19 @@ pub struct AnnFile {
     /// One row per (linear, standardised) output: the weights of the hidden activations,
     /// then the bias.
     pub output_layer: Vec<Vec<f64>>,
+    /// The range of each input over the training rows. A network's output outside the
+    /// data it saw is arbitrary, so the behaviors clamp their inputs to it. Optional (older
+    /// files and `train ann` models without it are read unclamped).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_range: Option<InputRange>,
+}
+
+/// Per-input minimum and maximum over the training rows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputRange {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
 }
 
 impl AnnFile {
@@ -341,6 +354,7 @@ impl AnnFile {
             },
             hidden_layer: rows(ann.hidden_layer(), ann.n_inputs() + 1),
             output_layer: rows(ann.output_layer(), ann.n_hidden() + 1),
+            input_range: None,
         };
         file.validate()?;
         Ok(file)
@@ -422,6 +436,20 @@ impl AnnFile {
         for (o, row) in self.output_layer.iter().enumerate() {
             dim(format!("output_layer[{o}]"), nh + 1, row.len())?;
             finite(&format!("output_layer[{o}]"), row)?;
+        }
+        if let Some(r) = &self.input_range {
+            dim("input_range.min".into(), ni, r.min.len())?;
+            dim("input_range.max".into(), ni, r.max.len())?;
+            finite("input_range.min", &r.min)?;
+            finite("input_range.max", &r.max)?;
+            if let Some(i) = (0..ni).find(|&i| !(r.min[i] <= r.max[i])) {
+                return Err(ModelError::Invalid {
+                    message: format!(
+                        "input_range: min[{i}] = {} exceeds max[{i}] = {}",
+                        r.min[i], r.max[i]
+                    ),
+                });
+            }
         }
         Ok(())
     }

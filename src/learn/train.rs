@@ -21,7 +21,7 @@ use super::ann::{select_hidden, EpochProgress, HiddenPoint, LmConfig, Samples};
 use super::dataset::{read_csv, Dataset};
 use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
-use super::model::{AnnFile, ModelFile};
+use super::model::{AnnFile, InputRange, ModelFile};
 use super::seds::{train, SedsConfig};
 use crate::plot::DsPlot;
 
@@ -397,7 +397,14 @@ pub fn fit_ann(
                 data.n_groups()
             )
         })?;
-    let file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
+    let mut file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
+    let ni = inputs.len();
+    let column = |i: usize| data.states.iter().skip(i).step_by(ni).cloned();
+    file.input_range = Some(InputRange {
+        min: (0..ni).map(|i| column(i).fold(f64::INFINITY, f64::min)).collect(),
+        max: (0..ni).map(|i| column(i).fold(f64::NEG_INFINITY, f64::max)).collect(),
+    });
+    file.validate()?;
     let best = *selection.best_point();
     let report = AnnTrainReport {
         points: data.len(),

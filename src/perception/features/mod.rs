@@ -43,10 +43,11 @@ pub struct FeatureParams {
     /// A visual-sonar segment is occupied when more than this fraction of its floor area is
     /// non-floor. 0.3: a wall edge crossing a segment marks it once it covers 30 % of it.
     pub occupancy_threshold: f64,
-    /// Half-width D of the lane θsafe must keep free: the P3-DX half-width 0.2125 m plus
-    /// 0.09 m margin.
+    /// Half-width D of the lane θsafe must keep free: the P3-DX's 0.26 m swept radius plus
+    /// a 0.19 m margin, so a robot steering along θsafe keeps away from the walls it passes
+    /// (the obstacle-avoidance teacher steers along the true lane of this width).
     pub safe_clearance_m: f64,
-    /// How far the θsafe lane must be free.
+    /// How far the θsafe lane must be free (1.2 m: four seconds at the 0.3 m/s cruise).
     pub safe_lookahead_m: f64,
     /// Distance of the look-ahead point A from the centroid along the major axis (thesis
     /// §3.2.2: 2 m).
@@ -67,8 +68,8 @@ impl Default for FeatureParams {
     fn default() -> Self {
         Self {
             occupancy_threshold: 0.3,
-            safe_clearance_m: 0.3,
-            safe_lookahead_m: 1.0,
+            safe_clearance_m: 0.45,
+            safe_lookahead_m: 1.2,
             lookahead_m: 2.0,
             homing_max_range_m: 5.0,
             marker_min_pixels: 3,
