@@ -2,9 +2,9 @@
 # Everything else installs itself: missing system packages come from apt-get.
 
 CARGO    ?= cargo
-CONFIG   ?= models/wander.toml
+CONFIG   ?= models/learned.toml
 OUT      ?= out/run
-DURATION ?= 60
+DURATION ?= 90
 # System packages the build needs (Debian names). serialport is built without libudev;
 # the v4l crate (V4L2 capture, cargo feature `v4l`, on by default) runs bindgen, which needs
 # libclang.
@@ -26,8 +26,11 @@ deps:
 build: deps
 	$(CARGO) build --release
 
-# Drives the simulated Pioneer in the office world for $(DURATION) s over the real ARCOS path
-# (in-process simulator on a pseudo-terminal) and writes $(OUT)/trajectory.svg and summary.json.
+# Drives the simulated Pioneer through the course world (corridor with boxes, a marked door,
+# the goal in the room beyond) for $(DURATION) s with the learned vision-based behavior set,
+# over the real ARCOS path (in-process simulator on a pseudo-terminal), the simulated omni
+# camera feeding the perception pipeline; writes $(OUT)/trajectory.svg, summary.json and
+# run.mcap (open it in Foxglove). `make run CONFIG=models/wander.toml` runs the sonar wander.
 run: build
 	./target/release/omnipilot run --config $(CONFIG) --out $(OUT) --duration-s $(DURATION)
 
@@ -71,8 +74,11 @@ models/corridor_ann.json: $(DEMO)/corridor.csv
 	$(BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
 models/avoid_ann.json: $(DEMO)/avoid.csv
 	$(BIN) train behavior --task avoid --representation ann --csv $< --seed 1 --out $@
+# The homing network reads αg and βg themselves: on the thesis's scaled features
+# (αg·ρg/ρmax, βg·ρg/ρmax) the angles vanish with ρg, and the network ended 0/20 episodes
+# within 5° of the goal heading (measured); on the unscaled ones 49/50.
 models/homing_ann.json: $(DEMO)/homing.csv
-	$(BIN) train behavior --task homing --representation ann --csv $< --seed 1 --out $@
+	$(BIN) train behavior --task homing --representation ann --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
 # (behavior metrics without the safety layer; the coordinated course with it). Each writes

@@ -180,6 +180,7 @@ fn eval_shipped(
     task: Task,
     episodes: usize,
     duration: Option<f64>,
+    safety: bool,
     out: &Path,
 ) -> omnipilot::eval::EvalSummary {
     let config = Config::load(&root().join("models").join(config)).unwrap();
@@ -192,7 +193,7 @@ fn eval_shipped(
             episodes,
             seed: 21,
             duration_s: duration,
-            safety: false,
+            safety,
             out: out.to_path_buf(),
             threads: 2,
             trace: false,
@@ -214,6 +215,7 @@ fn learned_corridor_following_reaches_the_centre_line() {
         Task::Corridor,
         6,
         None,
+        false,
         dir.path(),
     );
     assert_eq!(s.collisions, 0, "{:#?}", s.results);
@@ -232,6 +234,71 @@ fn learned_corridor_following_reaches_the_centre_line() {
     ] {
         assert!(json.get(key).is_some(), "summary.json lacks {key}");
     }
+}
+
+/// The shipped homing behavior ends within 0.15 m and 5° of the goal pose from 6 random
+/// starts 2–4 m away in the held-out room (`make eval` runs 50), its final |αg| and |βg|
+/// (truth) within 3°.
+#[test]
+fn learned_homing_reaches_the_goal_pose() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let s = eval_shipped(
+        "homing.toml",
+        "homing_eval.toml",
+        Task::Homing,
+        6,
+        None,
+        false,
+        dir.path(),
+    );
+    assert!(s.success_rate >= 5.0 / 6.0, "{:#?}", s.results);
+    for r in s.results.iter().filter(|r| r.success) {
+        assert!(r.final_alpha_g_deg.unwrap().abs() <= 3.0, "{r:#?}");
+        assert!(r.final_beta_g_deg.unwrap().abs() <= 3.0, "{r:#?}");
+    }
+}
+
+/// The shipped obstacle avoidance wanders the held-out cluttered room for 2 × 60 s without
+/// contact or a stall (`make eval` runs 30 minutes), covering ground.
+#[test]
+fn learned_avoidance_wanders_without_contact() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let s = eval_shipped(
+        "avoid.toml",
+        "cluttered_eval.toml",
+        Task::Avoid,
+        2,
+        Some(60.0),
+        false,
+        dir.path(),
+    );
+    assert_eq!(s.collisions, 0, "{:#?}", s.results);
+    assert_eq!(s.stuck_episodes, 0, "{:#?}", s.results);
+    for r in &s.results {
+        assert!(r.distance_m > 8.0, "only {:.1} m in 60 s", r.distance_m);
+    }
+}
+
+/// The coordinated learned set with the safety layer drives the course (corridor with
+/// boxes, marked door, goal in the room) to the goal pose from 2 starts (`make eval` runs
+/// 20).
+#[test]
+fn learned_set_drives_the_course_to_the_goal() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let s = eval_shipped(
+        "learned.toml",
+        "course.toml",
+        Task::Course,
+        2,
+        None,
+        true,
+        dir.path(),
+    );
+    assert_eq!(s.collisions, 0, "{:#?}", s.results);
+    assert_eq!(s.success_rate, 1.0, "{:#?}", s.results);
 }
 
 /// A learned behavior set parses; a model whose input is not a catalog feature is refused at

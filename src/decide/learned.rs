@@ -305,6 +305,30 @@ mod tests {
         // A missing feature proposes to stand still.
         f.set(Feature::Beta, f64::NAN);
         assert_eq!(b.propose(&f, Proposal::default(), 0.1), Proposal::default());
+
+        // With a training range in the file, inputs beyond it read as its edge.
+        let mut file = AnnFile::from_ann(
+            &ann,
+            &names(&["alpha_rad", "beta_rad"]),
+            &names(&["omega_rad_s"]),
+        )
+        .unwrap();
+        file.input_range = Some(crate::learn::model::InputRange {
+            min: vec![-0.2, -0.3],
+            max: vec![0.2, 0.3],
+        });
+        file.save(&path).unwrap();
+        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
+            .unwrap();
+        let mut inside = FeatureVector::default();
+        inside.set(Feature::Alpha, 0.2);
+        inside.set(Feature::Beta, -0.1);
+        let mut beyond = inside;
+        beyond.set(Feature::Alpha, 0.9);
+        assert_eq!(
+            b.propose(&beyond, Proposal::default(), 0.1),
+            b.propose(&inside, Proposal::default(), 0.1)
+        );
     }
 
     #[test]

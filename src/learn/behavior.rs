@@ -735,3 +735,72 @@ pub fn speed_law_path(model: &Path) -> PathBuf {
         .unwrap_or("model");
     model.with_file_name(format!("{stem}_speed.json"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points on a known ramp (zero 0.45, full 1.2) with ±0.05 noise and a fifth of the
+    /// inputs replaced by outliers far beyond `full` whose fraction is 0.7: the ramp is
+    /// recovered within 0.06 m at both ends, where a line through the unsaturated points
+    /// alone is flattened (its slope well under the true 1/0.75).
+    #[test]
+    fn ramp_fit_recovers_the_stop_model_despite_outliers() {
+        let truth = Ramp {
+            zero: 0.45,
+            full: 1.2,
+            mse: 0.0,
+        };
+        let mut pts = Vec::new();
+        for i in 0..2000 {
+            let s = 0.2 + 2.0 * (i as f64 * 0.618_034).fract();
+            let noise = 0.05 * ((i as f64 * 12.9898).sin() * 43_758.545).fract();
+            if i % 5 == 0 {
+                pts.push((2.0 + s, 0.7));
+            } else {
+                pts.push((s, (truth.at(s) + noise).clamp(0.0, 1.0)));
+            }
+        }
+        let r = fit_ramp(&pts).unwrap();
+        assert!((r.zero - 0.45).abs() < 0.06, "{r:?}");
+        assert!((r.full - 1.2).abs() < 0.06, "{r:?}");
+        // The old fit: least squares through the unsaturated points.
+        let inner: Vec<_> = pts.iter().filter(|p| p.1 > 0.02 && p.1 < 0.98).collect();
+        let n = inner.len() as f64;
+        let (ms, mf) = inner.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+        let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, p| {
+            (a.0 + (p.0 - ms) * (p.1 - mf), a.1 + (p.0 - ms).powi(2))
+        });
+        assert!(sxy / sxx < 0.5 / 0.75, "line slope {}", sxy / sxx);
+    }
+
+    #[test]
+    fn ramp_fit_refuses_too_few_or_constant_inputs() {
+        assert!(fit_ramp(&[(1.0, 0.5); 5]).is_err());
+        let err = fit_ramp(&[(1.0, 0.5); 50]).unwrap_err().to_string();
+        assert!(err.contains("constant"), "{err}");
+    }
+
+    /// The reaction shift pairs each tick's inputs with the u `reaction_rows` later in the
+    /// same group and drops the rows without one.
+    #[test]
+    fn ann_dataset_pairs_features_with_the_later_command() {
+        let triplets = Dataset {
+            state_names: vec!["omega_rad_s".into(), "a".into(), "b".into()],
+            velocity_names: vec!["d_omega".into(), "d_a".into(), "d_b".into()],
+            // group 0: rows 0..3, group 1: rows 3..5; u = 10·row, inputs (row, −row).
+            states: (0..5)
+                .flat_map(|i| [10.0 * i as f64, i as f64, -(i as f64)])
+                .collect(),
+            velocities: vec![0.0; 15],
+            groups: vec![0, 0, 0, 1, 1],
+            group_labels: vec!["g0".into(), "g1".into()],
+        };
+        let d = ann_dataset(&triplets, 1);
+        assert_eq!(d.state_names, ["a", "b"]);
+        assert_eq!(d.velocity_names, ["omega_rad_s"]);
+        assert_eq!(d.groups, [0, 0, 1]);
+        assert_eq!(d.states, [0.0, 0.0, 1.0, -1.0, 3.0, -3.0]);
+        assert_eq!(d.velocities, [10.0, 20.0, 40.0]);
+    }
+}
