@@ -126,6 +126,20 @@ enum Cmd {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
+    /// The quality of each demonstration of a data set (thesis §4.3.2).
+    ///
+    /// Per demonstration: duration from the first to the last non-zero command (s), the
+    /// number of commands (changes of the commanded turn rate in whole °/s), the mean
+    /// translational velocity (m/s), the mean and variance of the curvature κ = ω/v over
+    /// the ticks moving faster than 0.05 m/s, and the smoothness SNR = mean(κ)/std(κ).
+    DemoQuality {
+        /// Demonstration CSVs of `omnipilot record` (comma-separated or repeated).
+        #[arg(long, value_delimiter = ',', required = true)]
+        csv: Vec<PathBuf>,
+        /// Print JSON (an array of objects, one per demonstration) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// The visual feature catalog (index, name, unit, definition) that models name their
     /// inputs from.
     Features {
@@ -707,6 +721,22 @@ fn real_main() -> anyhow::Result<()> {
             let mut out = std::io::BufWriter::new(stdout.lock());
             omnipilot::learn::rollout(&model, &start, dt, steps, &mut out)?;
             std::io::Write::flush(&mut out)?;
+            Ok(())
+        }
+        Cmd::DemoQuality { csv, json } => {
+            use omnipilot::demo::quality::{demo_quality, format_table};
+            let mut all = Vec::new();
+            for path in &csv {
+                let table = omnipilot::learn::behavior::DemoTable::read(path)?;
+                all.extend(anyhow::Context::with_context(demo_quality(&table), || {
+                    path.display().to_string()
+                })?);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&all)?);
+            } else {
+                print!("{}", format_table(&all));
+            }
             Ok(())
         }
         Cmd::Features { list } => {

@@ -10,10 +10,12 @@
 //! - `record`: lockstep episodes with the simulated camera and the run-time perception,
 //!   written as a CSV data set (one row per control tick: demonstration id, task, time, the
 //!   true pose, the command, the truth variables and every catalog feature by name).
+//! - `quality`: the §4.3.2 measures per demonstration (`omnipilot demo-quality`).
 //!
-//! Not built: the joystick (evdev) and remote teleoperation inputs, MCAP demonstration
-//! recordings (the data sets are CSV), and `omnipilot demo-quality`.
+//! Not built: the joystick (evdev) and remote teleoperation inputs, and MCAP demonstration
+//! recordings (the data sets are CSV).
 
+pub mod quality;
 pub mod record;
 pub mod starts;
 pub mod teacher;
