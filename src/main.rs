@@ -64,6 +64,14 @@ enum Cmd {
         /// the calibration as attachments.
         #[arg(long)]
         camera: Option<String>,
+        /// Teleoperate with a joystick instead of the behavior set, to record
+        /// demonstrations: `joystick:DEVICE[,turn-only][,v=M_S][,w=DEG_S][,range=MIN:MAX][,dead=FRACTION]`,
+        /// e.g. `joystick:/dev/input/event0`. The robot moves only while the trigger (or the
+        /// gamepad's south button) is held; stick forward drives (up to v, default 0.3 m/s),
+        /// sideways turns (up to w, default 30 °/s); turn-only cruises at v and the sonar
+        /// stop of the safety layer slows it. Add --camera to record the features.
+        #[arg(long)]
+        teleop: Option<String>,
     },
     /// Render the committed bench recording (benches/data/frames.mcap): 10 simulated frames
     /// in each of three worlds at seeded random poses, with sonar and true floor masks.
@@ -407,6 +415,7 @@ fn real_main() -> anyhow::Result<()> {
             quiet,
             no_record,
             camera,
+            teleop,
         } => {
             if print_default_config {
                 print!("{DEFAULT_CONFIG_TOML}");
@@ -427,6 +436,7 @@ fn real_main() -> anyhow::Result<()> {
                 status_line: !quiet,
                 record: !no_record,
                 camera,
+                teleop,
             };
             let s = omnipilot::runtime::run::run(&config, &opts)?;
             println!(
@@ -533,8 +543,7 @@ fn real_main() -> anyhow::Result<()> {
                 },
         } => {
             use omnipilot::learn::behavior::{
-                train_behavior_files, BehaviorReport, BehaviorSpec, CommandVariable,
-                Representation,
+                train_behavior_files, BehaviorReport, BehaviorSpec, CommandVariable, Representation,
             };
             let representation: Representation =
                 representation.parse().map_err(anyhow::Error::msg)?;
@@ -555,20 +564,13 @@ fn real_main() -> anyhow::Result<()> {
             }
             anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
             let mut last_hidden = 0;
-            let (report, law) = train_behavior_files(
-                &csv,
-                &spec,
-                representation,
-                k_max,
-                seed,
-                &out,
-                &mut |p| {
+            let (report, law) =
+                train_behavior_files(&csv, &spec, representation, k_max, seed, &out, &mut |p| {
                     if p.hidden != last_hidden {
                         last_hidden = p.hidden;
                         eprintln!("hidden {}: training", p.hidden);
                     }
-                },
-            )?;
+                })?;
             match report {
                 BehaviorReport::Ds(r) => {
                     println!(
@@ -607,7 +609,11 @@ fn real_main() -> anyhow::Result<()> {
                             p.training_nmse,
                             p.validation_nmse,
                             p.test_nmse,
-                            if p.hidden == r.hidden { "  <- chosen" } else { "" }
+                            if p.hidden == r.hidden {
+                                "  <- chosen"
+                            } else {
+                                ""
+                            }
                         );
                     }
                     println!(

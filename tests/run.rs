@@ -41,6 +41,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
         status_line: false,
         record: true,
         camera: None,
+        teleop: None,
     };
     let s = run(&wander(), &opts).unwrap();
     assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
@@ -132,6 +133,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
         status_line: false,
         record: true,
         camera: None,
+        teleop: None,
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -260,6 +262,7 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
         status_line: false,
         record: true,
         camera: Some("sim".into()),
+        teleop: None,
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().expect("a camera report");
@@ -345,6 +348,7 @@ fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features
         status_line: false,
         record: false,
         camera: Some(format!("replay:{}", replay.display())),
+        teleop: None,
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().unwrap();
@@ -373,6 +377,7 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
         status_line: false,
         record: false,
         camera: Some(camera.into()),
+        teleop: None,
     };
     let e = format!("{:#}", run(&wander(), &opts("webcam0")).unwrap_err());
     assert!(e.contains("webcam0") && e.contains("v4l:DEVICE"), "{e}");
@@ -416,6 +421,7 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
             "sim:{}",
             root().join("worlds/office.toml").display()
         )),
+        teleop: None,
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -432,4 +438,48 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
     };
     let e = format!("{:#}", run(&wander(), &opts).unwrap_err());
     assert!(e.contains("camera sim") && e.contains("sim:WORLD"), "{e}");
+}
+
+/// Joystick teleoperation from a replayed evdev event file (trigger held, turn-only at
+/// 0.15 m/s): the robot drives straight at the cruise speed — about 0.15 m/s × the time
+/// after the link is up, never more than 0.15 m/s × the whole run — and every command
+/// still passes the safety layer. A missing device is refused naming it.
+#[test]
+fn teleop_joystick_drives_from_an_event_stream() {
+    use omnipilot::demo::joystick::{InputEvent, BTN_TRIGGER, EV_KEY};
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let events = out.path().join("events.bin");
+    let press = InputEvent {
+        kind: EV_KEY,
+        code: BTN_TRIGGER,
+        value: 1,
+    };
+    std::fs::write(&events, press.to_bytes()).unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(5.0),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: None,
+        teleop: Some(format!("joystick:{},turn-only,v=0.15", events.display())),
+    };
+    let s = run(&wander(), &opts).unwrap();
+    assert!(
+        s.distance_m > 0.3 && s.distance_m <= 0.15 * 5.0 + 0.02,
+        "distance {}",
+        s.distance_m
+    );
+    assert_eq!(s.collisions, 0);
+    assert!(s.motors_disabled_on_exit);
+
+    let missing = RunOptions {
+        teleop: Some("joystick:/nonexistent/event9".into()),
+        ..opts
+    };
+    let e = format!("{:#}", run(&wander(), &missing).unwrap_err());
+    assert!(e.contains("/nonexistent/event9"), "{e}");
 }

@@ -269,17 +269,28 @@ mod tests {
         let output = [0.7, -0.4, 0.05];
         let (im, is) = (vec![0.1, -0.2], vec![0.5, 2.0]);
         let (om, os) = (vec![0.02], vec![0.3]);
-        let ann = Ann::new(&hidden, &output, im.clone(), is.clone(), om.clone(), os.clone())
-            .unwrap();
+        let ann = Ann::new(
+            &hidden,
+            &output,
+            im.clone(),
+            is.clone(),
+            om.clone(),
+            os.clone(),
+        )
+        .unwrap();
         let dir = tempfile::tempdir().unwrap();
         let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         let path = dir.path().join("net.json");
-        AnnFile::from_ann(&ann, &names(&["alpha_rad", "beta_rad"]), &names(&["omega_rad_s"]))
-            .unwrap()
-            .save(&path)
-            .unwrap();
-        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
-            .unwrap();
+        AnnFile::from_ann(
+            &ann,
+            &names(&["alpha_rad", "beta_rad"]),
+            &names(&["omega_rad_s"]),
+        )
+        .unwrap()
+        .save(&path)
+        .unwrap();
+        let mut b =
+            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let mut f = FeatureVector::default();
         let (a, be) = (0.3, -0.1);
         f.set(Feature::Alpha, a);
@@ -293,12 +304,16 @@ mod tests {
         assert_eq!(p.v_m_s, 0.3);
 
         // The same network read as curvature: ω = κ·v.
-        AnnFile::from_ann(&ann, &names(&["alpha_rad", "beta_rad"]), &names(&["kappa_per_m"]))
-            .unwrap()
-            .save(&path)
-            .unwrap();
-        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
-            .unwrap();
+        AnnFile::from_ann(
+            &ann,
+            &names(&["alpha_rad", "beta_rad"]),
+            &names(&["kappa_per_m"]),
+        )
+        .unwrap()
+        .save(&path)
+        .unwrap();
+        let mut b =
+            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let p = b.propose(&f, Proposal::default(), 0.1);
         assert!((p.w_rad_s - (w * 0.3).clamp(-0.8, 0.8)).abs() < 1e-12);
 
@@ -318,8 +333,8 @@ mod tests {
             max: vec![0.2, 0.3],
         });
         file.save(&path).unwrap();
-        let mut b = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
-            .unwrap();
+        let mut b =
+            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let mut inside = FeatureVector::default();
         inside.set(Feature::Alpha, 0.2);
         inside.set(Feature::Beta, -0.1);
@@ -352,9 +367,12 @@ mod tests {
         .unwrap()
         .save(&path)
         .unwrap();
-        let err = LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8)
-            .unwrap_err();
+        let err =
+            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap_err();
         let text = format!("{err:#}");
-        assert!(text.contains("one output") && text.contains("v_m_s"), "{text}");
+        assert!(
+            text.contains("one output") && text.contains("v_m_s"),
+            "{text}"
+        );
     }
 }

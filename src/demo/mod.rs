@@ -11,10 +11,14 @@
 //!   written as a CSV data set (one row per control tick: demonstration id, task, time, the
 //!   true pose, the command, the truth variables and every catalog feature by name).
 //! - `quality`: the §4.3.2 measures per demonstration (`omnipilot demo-quality`).
+//! - `joystick`: evdev joystick teleoperation on the robot (`omnipilot run --teleop`),
+//!   direct or turn-rate only, with a dead-man trigger.
 //!
-//! Not built: the joystick (evdev) and remote teleoperation inputs, and MCAP demonstration
-//! recordings (the data sets are CSV).
+//! Not built: remote (steering wheel) teleoperation, and the conversion of a teleoperated
+//! run's MCAP into a demonstration CSV (the simulated data sets are written as CSV
+//! directly).
 
+pub mod joystick;
 pub mod quality;
 pub mod record;
 pub mod starts;

@@ -90,13 +90,14 @@ impl CorridorTeacher {
 
 impl Policy for CorridorTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        let target = match corridor_truth(&self.world, &input.true_pose, CORRIDOR_TEACHER_LOOKAHEAD_M) {
-            Some(c) => clamp_abs(
-                -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
-                self.max_w_rad_s,
-            ),
-            None => 0.0,
-        };
+        let target =
+            match corridor_truth(&self.world, &input.true_pose, CORRIDOR_TEACHER_LOOKAHEAD_M) {
+                Some(c) => clamp_abs(
+                    -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
+                    self.max_w_rad_s,
+                ),
+                None => 0.0,
+            };
         Command {
             v_m_s: self.cruise_v_m_s,
             w_rad_s: self.lag.step(target),

@@ -250,8 +250,8 @@ fn run_episode(
         std::fs::create_dir_all(&opts.out)
             .with_context(|| format!("creating {}", opts.out.display()))?;
         let file = opts.out.join(format!("trace_{episode:03}.csv"));
-        let f = std::fs::File::create(&file)
-            .with_context(|| format!("creating {}", file.display()))?;
+        let f =
+            std::fs::File::create(&file).with_context(|| format!("creating {}", file.display()))?;
         let mut w = std::io::BufWriter::new(f);
         crate::demo::record::write_header(&mut w)?;
         Some(w)

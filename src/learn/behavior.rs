@@ -619,16 +619,26 @@ pub fn fit_ramp(points: &[(f64, f64)]) -> Result<Ramp> {
     if points.len() < 10 {
         bail!("{} samples: too few for a speed law", points.len());
     }
-    let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
-        (a.0.min(p.0), a.1.max(p.0))
-    });
+    let (lo, hi) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+            (a.0.min(p.0), a.1.max(p.0))
+        });
     let span = hi - lo;
     if !(span > 0.0) {
         bail!("the input is constant ({lo}) over the samples");
     }
     let mse = |zero: f64, full: f64| {
-        let r = Ramp { zero, full, mse: 0.0 };
-        points.iter().map(|&(s, f)| (r.at(s) - f).powi(2)).sum::<f64>() / points.len() as f64
+        let r = Ramp {
+            zero,
+            full,
+            mse: 0.0,
+        };
+        points
+            .iter()
+            .map(|&(s, f)| (r.at(s) - f).powi(2))
+            .sum::<f64>()
+            / points.len() as f64
     };
     // Every (zero, full) on a steps × steps grid over [zero range] × [full range], full > zero.
     let search = |zeros: (f64, f64), fulls: (f64, f64), steps: usize, best: &mut Ramp| {
@@ -654,7 +664,12 @@ pub fn fit_ramp(points: &[(f64, f64)]) -> Result<Ramp> {
     search(range, range, RAMP_GRID, &mut best);
     let h = (range.1 - range.0) / RAMP_GRID as f64;
     let c = best;
-    search((c.zero - h, c.zero + h), (c.full - h, c.full + h), 20, &mut best);
+    search(
+        (c.zero - h, c.zero + h),
+        (c.full - h, c.full + h),
+        20,
+        &mut best,
+    );
     Ok(best)
 }
 
@@ -672,7 +687,10 @@ fn arrival_input(tables: &[DemoTable], spec: &BehaviorSpec, input: &str) -> Resu
         let mut i = t.rows.len();
         while i > 0 {
             let demo = &t.demo[i - 1];
-            let start = t.demo[..i].iter().rposition(|d| d != demo).map_or(0, |p| p + 1);
+            let start = t.demo[..i]
+                .iter()
+                .rposition(|d| d != demo)
+                .map_or(0, |p| p + 1);
             let rows = &t.rows[start..i];
             let usable = |r: &&Vec<f64>| req.is_none_or(|c| r[c] == 1.0) && r[s_col].is_finite();
             let at_rest: Vec<&Vec<f64>> = rows
@@ -688,7 +706,10 @@ fn arrival_input(tables: &[DemoTable], spec: &BehaviorSpec, input: &str) -> Resu
         }
     }
     arrival.with_context(|| {
-        format!("no {} demonstration ends at rest: no arrival distance for {input}", spec.task)
+        format!(
+            "no {} demonstration ends at rest: no arrival distance for {input}",
+            spec.task
+        )
     })
 }
 
@@ -767,7 +788,9 @@ mod tests {
         // The old fit: least squares through the unsaturated points.
         let inner: Vec<_> = pts.iter().filter(|p| p.1 > 0.02 && p.1 < 0.98).collect();
         let n = inner.len() as f64;
-        let (ms, mf) = inner.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+        let (ms, mf) = inner
+            .iter()
+            .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
         let (sxy, sxx) = inner.iter().fold((0.0, 0.0), |a, p| {
             (a.0 + (p.0 - ms) * (p.1 - mf), a.1 + (p.0 - ms).powi(2))
         });

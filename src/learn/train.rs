@@ -401,8 +401,12 @@ pub fn fit_ann(
     let ni = inputs.len();
     let column = |i: usize| data.states.iter().skip(i).step_by(ni).cloned();
     file.input_range = Some(InputRange {
-        min: (0..ni).map(|i| column(i).fold(f64::INFINITY, f64::min)).collect(),
-        max: (0..ni).map(|i| column(i).fold(f64::NEG_INFINITY, f64::max)).collect(),
+        min: (0..ni)
+            .map(|i| column(i).fold(f64::INFINITY, f64::min))
+            .collect(),
+        max: (0..ni)
+            .map(|i| column(i).fold(f64::NEG_INFINITY, f64::max))
+            .collect(),
     });
     file.validate()?;
     let best = *selection.best_point();

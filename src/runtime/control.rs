@@ -189,13 +189,17 @@ impl PerceptionStage {
     }
 }
 
-/// Runs until `stop`. `camera` is the perception stage when the run has a camera.
+/// Runs until `stop`. `camera` is the perception stage when the run has a camera;
+/// `teleop`, when given, supplies the command instead of the controller (a teacher's
+/// joystick, `demo::joystick`), perception still running for the recording.
+#[allow(clippy::too_many_arguments)]
 pub fn control_loop(
     mut controller: Controller,
     clock: Arc<dyn Clock>,
     period_s: f64,
     mut states: SlotReader<RobotState>,
     mut camera: Option<PerceptionStage>,
+    mut teleop: Option<SlotReader<Command>>,
     mut commands: SlotWriter<Command>,
     stop: Arc<AtomicBool>,
 ) -> ControlStats {
@@ -214,7 +218,10 @@ pub fn control_loop(
             stage.update(&mut percept, &state.value, &last_cmd, &*clock, &mut stats);
         }
         let t0 = clock.now_s();
-        let cmd = controller.step(&percept, &state.value, t0);
+        let cmd = match teleop.as_mut() {
+            Some(joystick) => joystick.latest().value,
+            None => controller.step(&percept, &state.value, t0),
+        };
         let t1 = clock.now_s();
         commands.publish(cmd, t1);
         last_cmd = cmd;

@@ -64,6 +64,11 @@ pub struct RunOptions {
     /// Overrides `camera.source` (text form of [`CameraSpec`]; paths relative to the
     /// working directory).
     pub camera: Option<String>,
+    /// Joystick teleoperation instead of the behavior set (text form of
+    /// [`TeleopSpec`](crate::demo::joystick::TeleopSpec)): the teacher drives, every
+    /// command still passes the safety layer, and the run records what a demonstration
+    /// needs (features, commands, state).
+    pub teleop: Option<String>,
 }
 
 /// What the camera did in a run (`summary.json`).
@@ -379,6 +384,34 @@ fn start_camera(
 }
 
 /// Runs the behavior set until the deadline or a signal, and writes the report.
+/// Parses `--teleop` and opens the device.
+fn open_teleop(text: &str) -> anyhow::Result<(crate::demo::joystick::TeleopSpec, std::fs::File)> {
+    let spec = crate::demo::joystick::TeleopSpec::parse(text).map_err(anyhow::Error::msg)?;
+    let device = std::fs::File::open(&spec.device)
+        .with_context(|| format!("opening joystick {}", spec.device.display()))?;
+    Ok((spec, device))
+}
+
+/// Starts the joystick's reader thread; the slot carries its command. The thread is not
+/// joined: a blocking read on an idle device would hold the shutdown, and the process
+/// ends with the run.
+fn start_teleop(
+    spec: crate::demo::joystick::TeleopSpec,
+    device: std::fs::File,
+    clock: &Arc<dyn Clock>,
+    stop: &Arc<std::sync::atomic::AtomicBool>,
+) -> anyhow::Result<crate::runtime::slot::SlotReader<Command>> {
+    let (mut w, r) = crate::runtime::slot::latest_slot(Command::STOP);
+    let (clock, stop) = (clock.clone(), stop.clone());
+    std::thread::Builder::new()
+        .name("teleop".into())
+        .spawn(move || {
+            let stats = crate::demo::joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
+            tracing::info!(?stats, "joystick reader ended");
+        })?;
+    Ok(r)
+}
+
 pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
@@ -404,6 +437,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
              sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
         );
     }
+    // So is the joystick: opened now, its reader started with the control thread.
+    let joystick = opts.teleop.as_deref().map(open_teleop).transpose()?;
     let (sim, endpoint_text) = match &connection {
         Connection::Sim => {
             let (sim, slave) = start_sim(config, &world_path)?;
@@ -470,9 +505,16 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let (clock, stop) = (clock.clone(), stop.clone());
         let controller = Controller::new(config)?;
         let period = config.control_period_s();
+        let teleop = joystick
+            .map(|(spec, device)| start_teleop(spec, device, &clock, &stop))
+            .transpose()?;
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(controller, clock, period, state_r, stage, cmd_w, stop))?
+            .spawn(move || {
+                control_loop(
+                    controller, clock, period, state_r, stage, teleop, cmd_w, stop,
+                )
+            })?
     };
 
     let recording_path = opts.out_dir.join("run.mcap");
