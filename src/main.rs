@@ -134,6 +134,27 @@ enum Cmd {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
+    /// Turn a recorded run (run.mcap, e.g. of `run --teleop`) into a demonstration CSV.
+    ///
+    /// One row per perceived frame (/perception/features): the pose (/sim/truth if
+    /// recorded, else /odom), the command the safety layer let through next (/command) and
+    /// every feature, in the format of `omnipilot record`, so `train behavior` reads it.
+    /// Frames under a stop command (trigger released) are left out; a stop of 1 s or more
+    /// starts a new demonstration id. With --world the truth columns are filled.
+    DemoExport {
+        /// The recording.
+        #[arg(long)]
+        mcap: PathBuf,
+        /// What was demonstrated: corridor | avoid | homing | wander.
+        #[arg(long)]
+        task: String,
+        /// The world of a simulated run, for the truth columns.
+        #[arg(long)]
+        world: Option<PathBuf>,
+        /// CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The quality of each demonstration of a data set (thesis §4.3.2).
     ///
     /// Per demonstration: duration from the first to the last non-zero command (s), the
@@ -727,6 +748,20 @@ fn real_main() -> anyhow::Result<()> {
             let mut out = std::io::BufWriter::new(stdout.lock());
             omnipilot::learn::rollout(&model, &start, dt, steps, &mut out)?;
             std::io::Write::flush(&mut out)?;
+            Ok(())
+        }
+        Cmd::DemoExport {
+            mcap,
+            task,
+            world,
+            out,
+        } => {
+            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let world = world
+                .map(|w| omnipilot::sim::world::World::load(&w))
+                .transpose()?;
+            let s = omnipilot::demo::export::export(&mcap, task, world.as_ref(), &out)?;
+            println!("{}", serde_json::to_string_pretty(&s)?);
             Ok(())
         }
         Cmd::DemoQuality { csv, json } => {

@@ -483,3 +483,66 @@ fn teleop_joystick_drives_from_an_event_stream() {
     let e = format!("{:#}", run(&wander(), &missing).unwrap_err());
     assert!(e.contains("/nonexistent/event9"), "{e}");
 }
+
+/// A recorded run with the camera becomes a demonstration CSV in the `record` format:
+/// one row per perceived frame with its command (the wander's 0.3 m/s cruise), the pose
+/// from the simulator's truth, every feature; the same file cut short (a killed run) still
+/// exports its complete chunks and says it was truncated.
+#[test]
+fn a_recorded_run_exports_as_a_demonstration_csv() {
+    use omnipilot::demo::{export::export, Task};
+    use omnipilot::learn::behavior::DemoTable;
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        out_dir: out.path().to_path_buf(),
+        duration_s: Some(4.0),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: true,
+        camera: Some("sim".into()),
+        teleop: None,
+    };
+    let s = run(&wander(), &opts).unwrap();
+    let recorded = s.camera.as_ref().unwrap().features_recorded as usize;
+    let world = World::load(root().join("worlds/office.toml")).unwrap();
+    let csv = out.path().join("demo.csv");
+    let e = export(
+        &out.path().join("run.mcap"),
+        Task::Wander,
+        Some(&world),
+        &csv,
+    )
+    .unwrap();
+    assert!(e.rows >= 10, "{e:?}");
+    assert_eq!(e.rows + e.skipped_frames, recorded, "{e:?}");
+    assert_eq!(e.truncated, None);
+    let table = DemoTable::read(&csv).unwrap();
+    assert_eq!(table.rows.len(), e.rows);
+    let (v, dmin) = (
+        table.column("v_m_s").unwrap(),
+        table.column("dmin_front_m").unwrap(),
+    );
+    let moving = table.rows.iter().filter(|r| r[v] > 0.2).count();
+    assert!(
+        moving * 2 > table.rows.len(),
+        "{moving} of {}",
+        table.rows.len()
+    );
+    assert!(table
+        .rows
+        .iter()
+        .all(|r| r[dmin].is_finite() && r[dmin] > 0.0));
+
+    let bytes = std::fs::read(out.path().join("run.mcap")).unwrap();
+    let cut = out.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
+    let partial = export(&cut, Task::Wander, None, &out.path().join("cut.csv")).unwrap();
+    assert!(partial.truncated.is_some(), "{partial:?}");
+    assert!(
+        partial.rows > 0 && partial.rows < e.rows,
+        "{partial:?} vs {e:?}"
+    );
+}

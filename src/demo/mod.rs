@@ -14,10 +14,12 @@
 //! - `joystick`: evdev joystick teleoperation on the robot (`omnipilot run --teleop`),
 //!   direct or turn-rate only, with a dead-man trigger.
 //!
-//! Not built: remote (steering wheel) teleoperation, and the conversion of a teleoperated
-//! run's MCAP into a demonstration CSV (the simulated data sets are written as CSV
-//! directly).
+//! - `export`: a recorded run's MCAP (e.g. a teleoperated one) → a demonstration CSV
+//!   (`omnipilot demo-export`).
+//!
+//! Not built: remote (steering wheel) teleoperation.
 
+pub mod export;
 pub mod joystick;
 pub mod quality;
 pub mod record;

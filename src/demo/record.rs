@@ -196,7 +196,14 @@ pub fn record(
             match ls.percept().features {
                 Some(f) => {
                     write_row(
-                        &mut out, &world, episode, opts.task, t_s, &pose, &tick.sent, &f.0,
+                        &mut out,
+                        Some(&world),
+                        episode,
+                        opts.task,
+                        t_s,
+                        &pose,
+                        &tick.sent,
+                        &f.0,
                     )?;
                     summary.rows += 1;
                 }
@@ -225,7 +232,7 @@ pub(crate) fn write_header(out: &mut impl Write) -> std::io::Result<()> {
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn write_row(
     out: &mut impl Write,
-    world: &World,
+    world: Option<&World>,
     demo: usize,
     task: Task,
     t_s: f64,
@@ -239,11 +246,11 @@ pub(crate) fn write_row(
         "{demo},{task},{t_s:.3},{:.4},{:.4},{:.5},{:.4},{:.5}",
         p.x_m, p.y_m, p.heading_rad, sent.v_m_s, sent.w_rad_s
     )?;
-    match corridor_truth(world, &p, 4.0) {
+    match world.and_then(|w| corridor_truth(w, &p, 4.0)) {
         Some(c) => write!(out, ",{:.4},{:.5}", c.offset_left_m, c.heading_rad)?,
         None => write!(out, ",,")?,
     }
-    let pair = world.markers().iter().min_by(|a, b| {
+    let pair = world.into_iter().flat_map(|w| w.markers()).min_by(|a, b| {
         homing_truth(a, &p)
             .rho_m
             .total_cmp(&homing_truth(b, &p).rho_m)

@@ -270,7 +270,14 @@ fn run_episode(
         let tick = ls.tick();
         if let (Some(w), Some(f)) = (trace.as_mut(), ls.percept().features) {
             crate::demo::record::write_row(
-                w, world, episode, opts.task, t_before_s, &before, &tick.sent, &f.0,
+                w,
+                Some(world),
+                episode,
+                opts.task,
+                t_before_s,
+                &before,
+                &tick.sent,
+                &f.0,
             )?;
         }
         t_end = tick.t_s;

@@ -1,0 +1,194 @@
+//! Demonstration data sets from recorded runs: a `run.mcap` of a teleoperated (or any)
+//! run becomes a CSV in the format of `omnipilot record`, which `train behavior` reads.
+//!
+//! One row per `/perception/features` message (every perceived frame, one key per catalog
+//! name; `null` reads as missing): its time, the pose (the simulator's `/sim/truth` when the
+//! recording has it, else `/odom`, the latest at or before the frame), the command of
+//! `/command` (what the safety layer let through) first logged at or after the frame —
+//! the command the features led to — and, with a world, the truth variables; without one
+//! those columns stay empty.
+//!
+//! Demonstrations: rows whose command is a stop (v = ω = 0, the teacher's trigger
+//! released) are left out, and a stop longer than [`DEMO_GAP_S`] ends a demonstration, so
+//! each trigger press of `run --teleop` becomes one demonstration id. A truncated recording
+//! (a killed run) is read up to its last complete chunk, and the summary says so.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::decide::Command;
+use crate::demo::record::{write_header, write_row};
+use crate::demo::Task;
+use crate::geom::Pose2;
+use crate::perception::features::{catalog, FEATURE_COUNT};
+use crate::sim::world::World;
+
+/// A stop at least this long (s) separates two demonstrations.
+pub const DEMO_GAP_S: f64 = 1.0;
+
+/// What an export produced.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExportSummary {
+    pub rows: usize,
+    pub demonstrations: usize,
+    /// Feature messages without a later command, or with a stop command.
+    pub skipped_frames: usize,
+    /// The reader's error where a truncated recording ended, if it did.
+    pub truncated: Option<String>,
+    pub csv: PathBuf,
+}
+
+#[derive(serde::Deserialize)]
+struct Position {
+    x: f64,
+    y: f64,
+}
+#[derive(serde::Deserialize)]
+struct Orientation {
+    z: f64,
+    w: f64,
+}
+#[derive(serde::Deserialize)]
+struct PoseBody {
+    position: Position,
+    orientation: Orientation,
+}
+#[derive(serde::Deserialize)]
+struct PoseMessage {
+    pose: PoseBody,
+}
+#[derive(serde::Deserialize)]
+struct CommandMessage {
+    v_m_s: f64,
+    w_rad_s: f64,
+}
+
+fn pose_of(data: &[u8]) -> Option<Pose2> {
+    let m: PoseMessage = serde_json::from_slice(data).ok()?;
+    let o = m.pose.orientation;
+    Some(Pose2::new(
+        m.pose.position.x,
+        m.pose.position.y,
+        2.0 * o.z.atan2(o.w),
+    ))
+}
+
+/// Converts the recording at `mcap` into the demonstration CSV `out`, every row labelled
+/// `task`; `world` (the run's) fills the truth columns.
+pub fn export(
+    mcap: &Path,
+    task: Task,
+    world: Option<&World>,
+    out: &Path,
+) -> anyhow::Result<ExportSummary> {
+    let bytes = std::fs::read(mcap).with_context(|| format!("reading {}", mcap.display()))?;
+    let stream = mcap::MessageStream::new(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not an MCAP file ({e})", mcap.display()))?;
+    let mut features: Vec<(u64, Box<[f64; FEATURE_COUNT]>)> = Vec::new();
+    let mut commands: Vec<(u64, Command)> = Vec::new();
+    let (mut odom, mut truth): (Vec<(u64, Pose2)>, Vec<(u64, Pose2)>) = (Vec::new(), Vec::new());
+    let mut truncated = None;
+    let mut first_ns: Option<u64> = None;
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                truncated = Some(e.to_string());
+                break;
+            }
+        };
+        first_ns = Some(first_ns.map_or(m.log_time, |f| f.min(m.log_time)));
+        match m.channel.topic.as_str() {
+            "/perception/features" => {
+                let map: serde_json::Map<String, serde_json::Value> =
+                    serde_json::from_slice(&m.data).with_context(|| {
+                        format!(
+                            "{}: a /perception/features message is not JSON",
+                            mcap.display()
+                        )
+                    })?;
+                let mut f = Box::new([f64::NAN; FEATURE_COUNT]);
+                for info in catalog() {
+                    if let Some(v) = map.get(info.name).and_then(|v| v.as_f64()) {
+                        f[info.index()] = v;
+                    }
+                }
+                features.push((m.log_time, f));
+            }
+            "/command" => {
+                if let Ok(c) = serde_json::from_slice::<CommandMessage>(&m.data) {
+                    commands.push((
+                        m.log_time,
+                        Command {
+                            v_m_s: c.v_m_s,
+                            w_rad_s: c.w_rad_s,
+                        },
+                    ));
+                }
+            }
+            "/odom" => odom.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
+            "/sim/truth" => truth.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
+            _ => {}
+        }
+    }
+    if features.is_empty() {
+        anyhow::bail!(
+            "{}: no /perception/features messages (record the run with a camera: --camera)",
+            mcap.display()
+        );
+    }
+    for v in [&mut odom, &mut truth] {
+        v.sort_by_key(|(t, _)| *t);
+    }
+    commands.sort_by_key(|(t, _)| *t);
+    features.sort_by_key(|(t, _)| *t);
+    let poses = if truth.is_empty() { &odom } else { &truth };
+    let t0 = first_ns.unwrap_or(0);
+
+    let file = std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    write_header(&mut w)?;
+    let mut summary = ExportSummary {
+        rows: 0,
+        demonstrations: 0,
+        skipped_frames: 0,
+        truncated,
+        csv: out.to_path_buf(),
+    };
+    let mut last_motion_ns: Option<u64> = None;
+    for (t_ns, f) in &features {
+        let next_cmd = commands.partition_point(|(t, _)| t < t_ns);
+        let Some(&(_, cmd)) = commands.get(next_cmd) else {
+            summary.skipped_frames += 1;
+            continue;
+        };
+        if cmd == Command::STOP {
+            summary.skipped_frames += 1;
+            continue;
+        }
+        let gap = last_motion_ns.is_none_or(|l| (*t_ns - l) as f64 * 1e-9 >= DEMO_GAP_S);
+        if gap {
+            summary.demonstrations += 1;
+        }
+        last_motion_ns = Some(*t_ns);
+        let at = poses.partition_point(|(t, _)| t <= t_ns);
+        let pose = at
+            .checked_sub(1)
+            .map_or(Pose2::new(0.0, 0.0, 0.0), |i| poses[i].1);
+        let t_s = (*t_ns - t0) as f64 * 1e-9;
+        write_row(
+            &mut w,
+            world,
+            summary.demonstrations - 1,
+            task,
+            t_s,
+            &pose,
+            &cmd,
+            &f[..],
+        )?;
+        summary.rows += 1;
+    }
+    std::io::Write::flush(&mut w)?;
+    Ok(summary)
+}
