@@ -319,7 +319,8 @@ fn learned_set_config_and_a_bad_model_are_reported() {
         text.replace("\"alpha_rad\"", "\"alpha_degrees\""),
     )
     .unwrap();
-    let cfg = format!("name = \"t\"\n[[behaviors]]\nkind = \"corridor\"\nmodel = \"bad.json\"\n");
+    let cfg =
+        "name = \"t\"\n[[behaviors]]\nkind = \"corridor\"\nmodel = \"bad.json\"\n".to_string();
     std::fs::write(dir.path().join("set.toml"), cfg).unwrap();
     let c = Config::load(&dir.path().join("set.toml")).unwrap();
     let err = format!("{:#}", Controller::new(&c).unwrap_err());

@@ -51,7 +51,7 @@ pub struct LearnedController {
 /// What decides: the sonar wander or the learned set.
 #[derive(Debug, Clone)]
 pub enum Behavior {
-    Wander(wander::SonarWander),
+    Wander(Box<wander::SonarWander>),
     Learned(Box<LearnedController>),
 }
 
@@ -76,7 +76,7 @@ impl Controller {
     pub fn new(config: &Config) -> anyhow::Result<Self> {
         let behavior = match &config.behavior {
             BehaviorConfig::SonarWander(p) => {
-                Behavior::Wander(wander::SonarWander::new(*p, config.control.seed))
+                Behavior::Wander(Box::new(wander::SonarWander::new(*p, config.control.seed)))
             }
             BehaviorConfig::Learned(set) => {
                 let mut behaviors: [Option<LearnedBehavior>; 3] = [None, None, None];
@@ -143,22 +143,26 @@ impl LearnedController {
         let mut out = Proposal::default();
         let mut best = (0usize, f64::NEG_INFINITY);
         let mut proposals = [Proposal::default(); 3];
-        for i in 0..3 {
-            if self.weights[i] > 0.0 {
-                if let Some(b) = self.behaviors[i].as_mut() {
-                    proposals[i] = b.propose(f, self.last, self.dt_s);
-                    if self.weights[i] > best.1 {
-                        best = (i, self.weights[i]);
-                    }
+        for (i, (behavior, proposal)) in self
+            .behaviors
+            .iter_mut()
+            .zip(proposals.iter_mut())
+            .enumerate()
+        {
+            let weight = self.weights[i];
+            if let (true, Some(b)) = (weight > 0.0, behavior.as_mut()) {
+                *proposal = b.propose(f, self.last, self.dt_s);
+                if weight > best.1 {
+                    best = (i, weight);
                 }
             }
         }
         match self.coordination.mode {
             Mode::Arbitration => out = proposals[best.0],
             Mode::Fusion => {
-                for i in 0..3 {
-                    out.v_m_s += self.weights[i] * proposals[i].v_m_s;
-                    out.w_rad_s += self.weights[i] * proposals[i].w_rad_s;
+                for (weight, p) in self.weights.iter().zip(&proposals) {
+                    out.v_m_s += weight * p.v_m_s;
+                    out.w_rad_s += weight * p.w_rad_s;
                 }
             }
         }

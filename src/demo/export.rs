@@ -87,7 +87,8 @@ pub fn export(
         .map_err(|e| anyhow::anyhow!("{}: not an MCAP file ({e})", mcap.display()))?;
     let mut features: Vec<(u64, Box<[f64; FEATURE_COUNT]>)> = Vec::new();
     let mut commands: Vec<(u64, Command)> = Vec::new();
-    let (mut odom, mut truth): (Vec<(u64, Pose2)>, Vec<(u64, Pose2)>) = (Vec::new(), Vec::new());
+    let mut odom: Vec<(u64, Pose2)> = Vec::new();
+    let mut truth: Vec<(u64, Pose2)> = Vec::new();
     let mut truncated = None;
     let mut first_ns: Option<u64> = None;
     for m in stream {

@@ -130,7 +130,7 @@ impl TeleopSpec {
                 }
             }
         }
-        if !(spec.axis_min < spec.axis_max) {
+        if spec.axis_min >= spec.axis_max {
             return Err(format!(
                 "--teleop range={}:{}: MIN must be below MAX",
                 spec.axis_min, spec.axis_max

@@ -237,7 +237,7 @@ mod tests {
         // Facing the east end wall 0.8 m away: straight is blocked, the lane must turn.
         let pose = Pose2::new(19.2, 0.0, 0.0);
         let b = safe_heading_truth(&w, &pose, 0.3, 1.0, 1.0);
-        assert!(b.map_or(true, |b| b.abs() > 0.3), "{b:?}");
+        assert!(b.is_none_or(|b| b.abs() > 0.3), "{b:?}");
         // In the middle of the corridor facing along it: straight ahead is free.
         assert_eq!(
             safe_heading_truth(&w, &Pose2::new(5.0, 0.0, 0.0), 0.3, 1.0, 1.0),
