@@ -344,7 +344,8 @@ enum TrainCmd {
     /// system with its attractor at the origin (EM + BIC, then SEDS), or with
     /// --representation ann as a network (f1, f2) → u. Writes OUT and, for
     /// avoid and homing, OUT_speed.json: the speed law v/v_max = clamp(a·s + b, 0, 1) fitted
-    /// on the demonstrated speeds (s = dc_m, rho_g_m).
+    /// on the demonstrated speeds (s = dc_m, rho_g_m), and OUT with .svg: the learned
+    /// command over the plane of the two inputs and reproductions of three demonstrations.
     Behavior {
         /// corridor | avoid | homing
         #[arg(long)]
@@ -644,6 +645,10 @@ fn real_main() -> anyhow::Result<()> {
                 }
             }
             println!("model: {}", out.display());
+            println!(
+                "plot: {} (the learned command over the inputs, reproductions)",
+                out.with_extension("svg").display()
+            );
             if let Some(l) = law {
                 println!(
                     "speed law: v/v_max = clamp({:.3}·{} + {:.3}, 0, 1) (v_max {:.2} m/s, {} points): {}",

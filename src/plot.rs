@@ -352,3 +352,128 @@ mod tests {
         assert!(s.matches("<polyline").count() >= 3, "{s}");
     }
 }
+
+/// A learned behavior: its command u over the plane of its two visual inputs as a colour
+/// field (blue negative, white zero, red positive, scaled to the largest |u| shown) with
+/// the demonstrated ticks dotted over it (left), and reproductions: the demonstrated u of
+/// a few demonstrations against the model's u from the same features, over time (right).
+#[derive(Debug, Clone, Default)]
+pub struct BehaviorPlot {
+    pub title: String,
+    pub x_name: String,
+    pub y_name: String,
+    pub u_name: String,
+    /// (x0, x1, y0, y1) of the field.
+    pub bounds: (f64, f64, f64, f64),
+    /// Row-major `cells × cells` values of u, row 0 at y0.
+    pub field: Vec<f64>,
+    pub cells: usize,
+    /// Demonstrated (f₁, f₂).
+    pub points: Vec<(f64, f64)>,
+    /// Per reproduced demonstration: (t, demonstrated u, model u).
+    pub reproductions: Vec<Vec<(f64, f64, f64)>>,
+}
+
+impl BehaviorPlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let root = SVGBackend::new(path, (1200, 560)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(&self.title, ("sans-serif", 18))?;
+        let (left, right) = root.split_horizontally(560);
+        let (x0, x1, y0, y1) = self.bounds;
+        let mut chart = ChartBuilder::on(&left)
+            .caption(
+                format!(
+                    "{} over the inputs (red > 0, blue < 0); dots: demonstrations",
+                    self.u_name
+                ),
+                ("sans-serif", 13),
+            )
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_name.as_str())
+            .y_desc(self.y_name.as_str())
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let scale = self
+            .field
+            .iter()
+            .fold(
+                0.0f64,
+                |m, v| if v.is_finite() { m.max(v.abs()) } else { m },
+            )
+            .max(1e-12);
+        let n = self.cells.max(1);
+        let (dx, dy) = ((x1 - x0) / n as f64, (y1 - y0) / n as f64);
+        chart.draw_series(self.field.iter().enumerate().map(|(i, &u)| {
+            let (r, c) = (i / n, i % n);
+            let a = (u / scale).clamp(-1.0, 1.0);
+            let fade = |x: f64| (255.0 * (1.0 - x.abs())) as u8;
+            let colour = if a >= 0.0 {
+                RGBColor(255, fade(a), fade(a))
+            } else {
+                RGBColor(fade(a), fade(a), 255)
+            };
+            let (cx, cy) = (x0 + c as f64 * dx, y0 + r as f64 * dy);
+            Rectangle::new([(cx, cy), (cx + dx, cy + dy)], colour.filled())
+        }))?;
+        let dots = RGBColor(40, 40, 40).mix(0.5);
+        chart.draw_series(
+            self.points
+                .iter()
+                .filter(|p| (x0..=x1).contains(&p.0) && (y0..=y1).contains(&p.1))
+                .map(|&p| Circle::new(p, 1, dots.filled())),
+        )?;
+
+        let t_max = self
+            .reproductions
+            .iter()
+            .flatten()
+            .fold(1e-9f64, |m, p| m.max(p.0));
+        let u_abs = self
+            .reproductions
+            .iter()
+            .flatten()
+            .fold(1e-9f64, |m, p| m.max(p.1.abs()).max(p.2.abs()));
+        let mut chart = ChartBuilder::on(&right)
+            .caption(
+                "reproductions: demonstrated (solid) and model (dashed) command",
+                ("sans-serif", 13),
+            )
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..t_max, -1.05 * u_abs..1.05 * u_abs)?;
+        chart
+            .configure_mesh()
+            .x_desc("t (s) from the demonstration's start")
+            .y_desc(self.u_name.as_str())
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let colours = [
+            RGBColor(30, 90, 200),
+            RGBColor(0, 150, 120),
+            RGBColor(200, 100, 0),
+            RGBColor(130, 60, 170),
+        ];
+        for (i, r) in self.reproductions.iter().enumerate() {
+            let c = colours[i % colours.len()];
+            chart.draw_series(LineSeries::new(
+                r.iter().map(|p| (p.0, p.1)),
+                c.stroke_width(2),
+            ))?;
+            chart.draw_series(DashedLineSeries::new(
+                r.iter().map(|p| (p.0, p.2)),
+                4,
+                3,
+                c.stroke_width(1),
+            ))?;
+        }
+        root.present()?;
+        Ok(())
+    }
+}
