@@ -8,9 +8,12 @@
 //! the command the features led to — and, with a world, the truth variables; without one
 //! those columns stay empty.
 //!
-//! Demonstrations: rows whose command is a stop (v = ω = 0, the teacher's trigger
-//! released) are left out, and a stop longer than [`DEMO_GAP_S`] ends a demonstration, so
-//! each trigger press of `run --teleop` becomes one demonstration id. A truncated recording
+//! Demonstrations: a recording of `omnipilot record` marks each demonstration's start on
+//! `/demo/episode`; its rows get that id and times from that marker, stops included (the
+//! export then reproduces the recorded CSV). Without markers (a teleoperated run) rows
+//! whose command is a stop (v = ω = 0, the teacher's trigger released) are left out, and a
+//! stop longer than [`DEMO_GAP_S`] ends a demonstration, so each trigger press of
+//! `run --teleop` becomes one demonstration id. A truncated recording
 //! (a killed run) is read up to its last complete chunk, and the summary says so.
 
 use std::path::{Path, PathBuf};
@@ -89,6 +92,7 @@ pub fn export(
     let mut commands: Vec<(u64, Command)> = Vec::new();
     let mut odom: Vec<(u64, Pose2)> = Vec::new();
     let mut truth: Vec<(u64, Pose2)> = Vec::new();
+    let mut episodes: Vec<(u64, usize)> = Vec::new();
     let mut truncated = None;
     let mut first_ns: Option<u64> = None;
     for m in stream {
@@ -130,6 +134,14 @@ pub fn export(
             }
             "/odom" => odom.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
             "/sim/truth" => truth.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
+            "/demo/episode" => {
+                if let Some(d) = serde_json::from_slice::<serde_json::Value>(&m.data)
+                    .ok()
+                    .and_then(|v| v.get("demo")?.as_u64())
+                {
+                    episodes.push((m.log_time, d as usize));
+                }
+            }
             _ => {}
         }
     }
@@ -144,6 +156,7 @@ pub fn export(
     }
     commands.sort_by_key(|(t, _)| *t);
     features.sort_by_key(|(t, _)| *t);
+    episodes.sort_by_key(|(t, _)| *t);
     let poses = if truth.is_empty() { &odom } else { &truth };
     let t0 = first_ns.unwrap_or(0);
 
@@ -164,30 +177,34 @@ pub fn export(
             summary.skipped_frames += 1;
             continue;
         };
-        if cmd == Command::STOP {
-            summary.skipped_frames += 1;
-            continue;
-        }
-        let gap = last_motion_ns.is_none_or(|l| (*t_ns - l) as f64 * 1e-9 >= DEMO_GAP_S);
-        if gap {
-            summary.demonstrations += 1;
-        }
-        last_motion_ns = Some(*t_ns);
+        let (demo, t_s) = if episodes.is_empty() {
+            if cmd == Command::STOP {
+                summary.skipped_frames += 1;
+                continue;
+            }
+            let gap = last_motion_ns.is_none_or(|l| (*t_ns - l) as f64 * 1e-9 >= DEMO_GAP_S);
+            if gap {
+                summary.demonstrations += 1;
+            }
+            last_motion_ns = Some(*t_ns);
+            (summary.demonstrations - 1, (*t_ns - t0) as f64 * 1e-9)
+        } else {
+            let at = episodes.partition_point(|(t, _)| t <= t_ns);
+            let Some(&(start_ns, demo)) = at.checked_sub(1).map(|i| &episodes[i]) else {
+                summary.skipped_frames += 1;
+                continue;
+            };
+            if last_motion_ns != Some(start_ns) {
+                last_motion_ns = Some(start_ns);
+                summary.demonstrations += 1;
+            }
+            (demo, (*t_ns - start_ns) as f64 * 1e-9)
+        };
         let at = poses.partition_point(|(t, _)| t <= t_ns);
         let pose = at
             .checked_sub(1)
             .map_or(Pose2::new(0.0, 0.0, 0.0), |i| poses[i].1);
-        let t_s = (*t_ns - t0) as f64 * 1e-9;
-        write_row(
-            &mut w,
-            world,
-            summary.demonstrations - 1,
-            task,
-            t_s,
-            &pose,
-            &cmd,
-            &f[..],
-        )?;
+        write_row(&mut w, world, demo, task, t_s, &pose, &cmd, &f[..])?;
         summary.rows += 1;
     }
     std::io::Write::flush(&mut w)?;

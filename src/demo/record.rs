@@ -10,6 +10,12 @@
 //! every finished episode. A corridor demonstration ends early where the corridor ends or
 //! bends out of the teacher's view (no corridor truth any more).
 //!
+//! Beside the CSV (`X.csv` → `X.mcap`) the same ticks go into an MCAP recording:
+//! `/perception/features`, `/command` (the sent command and the safety verdict),
+//! `/sim/truth` (the true pose) and a `/demo/episode` marker at each demonstration's start,
+//! episodes 10 s apart on its clock, the calibration attached. `omnipilot demo-export`
+//! turns it back into exactly this CSV (tested), and Foxglove opens it.
+//!
 //! Each episode renders with its own illumination (gain 0.85–1.15, colour temperature
 //! ±0.3) and sensor noise σ = 2 grey levels, so the data covers some lighting variation.
 
@@ -35,6 +41,7 @@ use crate::omni::OmniRig;
 use crate::perception::features::{catalog, FeatureParams};
 use crate::perception::segment::SegmentParams;
 use crate::runtime::body_limits;
+use crate::runtime::recorder::{calibration_attachments, Recorder};
 use crate::sim::lockstep::{Lockstep, Policy};
 use crate::sim::render::Illumination;
 use crate::sim::truth::{corridor_truth, homing_truth};
@@ -149,6 +156,20 @@ pub fn record(
         .with_context(|| format!("creating {}", opts.out_csv.display()))?;
     let mut out = std::io::BufWriter::new(file);
     write_header(&mut out)?;
+    let mcap_path = opts.out_csv.with_extension("mcap");
+    let mut recording = Recorder::create(
+        &mcap_path,
+        &opts.config.source,
+        &opts.config.text,
+        &[
+            ("task".to_string(), opts.task.to_string()),
+            ("world".to_string(), opts.world.display().to_string()),
+            ("seed".to_string(), opts.seed.to_string()),
+        ]
+        .into_iter()
+        .collect(),
+    )?;
+    recording.add_camera(&calibration_attachments(&opts.rig)?)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut summary = RecordSummary {
         task: opts.task.to_string(),
@@ -180,6 +201,9 @@ pub fn record(
             &FeatureParams::default(),
         )?;
         let ticks = (duration_s / dt_s).round() as usize;
+        // Episodes follow each other on the recording's clock, 10 s apart.
+        let offset_s = episode as f64 * (duration_s + 10.0);
+        recording.record_demo_start(episode, offset_s)?;
         for _ in 0..ticks {
             // The features and the command of a tick belong to the pose before it moves.
             let (pose, t_s) = (ls.robot().pose(), ls.time_s());
@@ -195,6 +219,10 @@ pub fn record(
             let tick = ls.tick();
             match ls.percept().features {
                 Some(f) => {
+                    let t = offset_s + t_s;
+                    recording.record_features(&f, t)?;
+                    recording.record_command(tick.sent, tick.verdict, t)?;
+                    recording.record_truth(&pose, t)?;
                     write_row(
                         &mut out,
                         Some(&world),
@@ -212,8 +240,10 @@ pub fn record(
         }
         summary.collisions += ls.robot().collisions();
         out.flush()?;
+        recording.maybe_flush(f64::INFINITY)?;
     }
     out.flush()?;
+    recording.finish()?;
     Ok(summary)
 }
 

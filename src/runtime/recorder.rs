@@ -53,6 +53,7 @@ pub mod topics {
     pub const CAMERA_IMAGE: &str = "/camera/image";
     pub const FLOOR_MASK: &str = "/perception/floor_mask";
     pub const FEATURES: &str = "/perception/features";
+    pub const DEMO_EPISODE: &str = "/demo/episode";
 }
 
 /// The camera channels and the encoders' reused buffers.
@@ -79,6 +80,8 @@ pub struct Recorder {
     scratch: Vec<u8>,
     messages: u64,
     camera: Option<CameraChannels>,
+    /// The `/demo/episode` channel, registered by the first demonstration marker.
+    demo: Option<u16>,
 }
 
 #[derive(Serialize)]
@@ -169,6 +172,7 @@ impl Recorder {
             scratch: Vec::with_capacity(1024),
             messages: 0,
             camera: None,
+            demo: None,
         })
     }
 
@@ -392,6 +396,32 @@ impl Recorder {
             verdict: verdict.name(),
         };
         self.write(self.command, ns, &msg)
+    }
+
+    /// Marks the start of demonstration `demo` at `t_s` (`/demo/episode`, JSON
+    /// `{"timestamp", "demo"}`): `demo::export` numbers the rows after it with this id
+    /// and times them from here.
+    pub fn record_demo_start(&mut self, demo: usize, t_s: f64) -> anyhow::Result<()> {
+        let channel = match self.demo {
+            Some(c) => c,
+            None => {
+                let s = schema(
+                    &mut self.writer,
+                    "omnipilot.DemoEpisode",
+                    json!({"type": "object", "properties": {
+                        "timestamp": time_schema(),
+                        "demo": {"type": "integer", "minimum": 0},
+                    }}),
+                )?;
+                let c =
+                    self.writer
+                        .add_channel(s, topics::DEMO_EPISODE, "json", &BTreeMap::new())?;
+                self.demo = Some(c);
+                c
+            }
+        };
+        let (ns, timestamp) = self.time(t_s);
+        self.write(channel, ns, &json!({"timestamp": timestamp, "demo": demo}))
     }
 
     /// Records the simulator's true pose (world frame).
