@@ -1,8 +1,9 @@
 //! Perception on recorded frames, one bench per stage and one for the whole frame:
 //! `jpeg_decode` (zune-jpeg into the reused frame buffer), `segmentation`
 //! (`Segmenter::process`), `marker_masks`, `features` (`FeatureExtractor::process` on the
-//! segmenter's floor mask) and `pipeline` (`Pipeline::process`: segmentation, markers and
-//! every feature). Each iteration takes the next recorded frame, cycling through them, so the
+//! segmenter's floor mask) and `whole_frame` (`Pipeline::process`: segmentation, markers,
+//! every feature and the projection onto 20 PCA components fitted on the recording's own
+//! floor masks — the whole perception of the perception issue's speed goal). Each iteration takes the next recorded frame, cycling through them, so the
 //! figures are means over the recording's views, not one lucky frame.
 //!
 //! Frames: `benches/data/frames.mcap` (30 simulated frames from three worlds, made by
@@ -31,7 +32,8 @@ use omnipilot::omni::{LutParams, OmniLut, OmniRig};
 use omnipilot::perception::features::{
     FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
-use omnipilot::perception::pipeline::{floor_seed, marker_masks_into, Pipeline};
+use omnipilot::perception::pca::{MaskGrid, Pca, DEFAULT_GRID_SIDE};
+use omnipilot::perception::pipeline::{floor_seed, MarkerMasks, Pipeline};
 use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
 use omnipilot::robot::state::RobotState;
 
@@ -114,10 +116,11 @@ fn bench(c: &mut Criterion) {
         }
     }
     let (mut red, mut green) = (vec![0u8; w * h], vec![0u8; w * h]);
+    let marker_masks = MarkerMasks::new(&lut);
     let markers: Vec<(Vec<u8>, Vec<u8>)> = frames
         .iter()
         .map(|f| {
-            marker_masks_into(&lut, &f.rgb, &mut red, &mut green);
+            marker_masks.compute(&f.rgb, &mut red, &mut green);
             (red.clone(), green.clone())
         })
         .collect();
@@ -151,7 +154,7 @@ fn bench(c: &mut Criterion) {
     let mut k = 0;
     g.bench_function("marker_masks", |b| {
         b.iter(|| {
-            marker_masks_into(&lut, black_box(&frames[k % n].rgb), &mut red, &mut green);
+            marker_masks.write_floor_pixels(black_box(&frames[k % n].rgb), &mut red, &mut green);
             k += 1;
             black_box((&red, &green));
         })
@@ -176,19 +179,35 @@ fn bench(c: &mut Criterion) {
             black_box(&features);
         })
     });
+    // The PCA of the whole-frame bench: 20 components fitted on the recording's own
+    // segmented floor masks (at least 21 frames are needed for 20 components).
+    let mut grid = MaskGrid::new(&lut, DEFAULT_GRID_SIDE).expect("mask grid");
+    let images: Vec<Vec<f64>> = masks
+        .iter()
+        .map(|m| {
+            let mut img = vec![0.0; grid.dim()];
+            grid.downsample(m, &mut img);
+            img
+        })
+        .collect();
+    let pca = Pca::fit(&images, DEFAULT_GRID_SIDE, 20).expect("PCA of the recorded masks");
+    let k_pca = pca.n_components().min(20);
+    eprintln!("perception bench: whole_frame projects onto {k_pca} PCA components");
     let mut pipeline =
         Pipeline::new(&rig, lut.clone(), SegmentParams::default(), &params).expect("pipeline");
+    pipeline.set_pca(pca, k_pca).expect("PCA fits the LUT");
     for (f, s) in frames.iter().zip(&seeds) {
         pipeline.process(f, s, 0).expect("perceives");
     }
     let mut k = 0;
-    g.bench_function("pipeline_whole_frame", |b| {
+    g.bench_function("whole_frame", |b| {
         b.iter(|| {
             let i = k % n;
             let out = pipeline
                 .process(black_box(&frames[i]), &seeds[i], 0)
                 .expect("perceives");
             black_box(out);
+            black_box(pipeline.projection());
             k += 1;
         })
     });

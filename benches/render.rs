@@ -101,7 +101,7 @@ fn bench(c: &mut Criterion) {
     }
     let mut g = c.benchmark_group("perception");
     g.throughput(Throughput::Elements(1));
-    g.bench_function("whole_frame", |b| {
+    g.bench_function("whole_frame_office", |b| {
         b.iter(|| {
             pipeline.process(black_box(&frame), &seed, 0).unwrap();
             black_box(pipeline.projection());

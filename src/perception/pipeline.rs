@@ -48,6 +48,8 @@ pub struct Pipeline {
     lut: OmniLut,
     segmenter: Segmenter,
     segmentation: Segmentation,
+    markers: MarkerMasks,
+    /// Written only by `markers` (which leaves pixels off the floor set 0 from here on).
     red: Vec<u8>,
     green: Vec<u8>,
     extractor: FeatureExtractor,
@@ -74,6 +76,7 @@ impl Pipeline {
         Ok(Self {
             segmenter: Segmenter::new(&lut, segment)?,
             segmentation: Segmentation::new(w, h),
+            markers: MarkerMasks::new(&lut),
             red: vec![0; w * h],
             green: vec![0; w * h],
             extractor: FeatureExtractor::new(rig, &lut, features)?,
@@ -151,7 +154,8 @@ impl Pipeline {
         }
         self.segmenter
             .process(&frame.rgb, seed, &mut self.segmentation)?;
-        marker_masks_into(&self.lut, &frame.rgb, &mut self.red, &mut self.green);
+        self.markers
+            .write_floor_pixels(&frame.rgb, &mut self.red, &mut self.green);
         self.extractor.process(
             &FeatureInput {
                 floor_mask: &self.segmentation.floor_mask,
@@ -171,6 +175,7 @@ impl Pipeline {
 
 /// Red and green marker masks by chromaticity (thresholds above) into `red` and `green`
 /// (frame size, 255 = marker colour); pixels off the floor plane are left 0.
+/// [`MarkerMasks`] computes the same masks faster; this form needs no state.
 pub fn marker_masks_into(lut: &OmniLut, rgb: &[u8], red: &mut [u8], green: &mut [u8]) {
     red.fill(0);
     green.fill(0);
@@ -191,6 +196,66 @@ pub fn marker_masks_into(lut: &OmniLut, rgb: &[u8], red: &mut [u8], green: &mut 
         } else if 2 * g >= sum && 10 * r <= 3 * sum {
             green[i] = 255;
         }
+    }
+}
+
+/// The marker masks of [`marker_masks_into`] over the LUT's floor pixels kept as runs of
+/// consecutive pixels, so a frame reads neither the LUT's per-pixel table (20 bytes a
+/// pixel) nor branches per pixel: every floor pixel's two mask bytes are computed and
+/// written, which lets the loop vectorise.
+#[derive(Debug, Clone)]
+pub struct MarkerMasks {
+    width_px: usize,
+    height_px: usize,
+    /// (first pixel index, pixel count) of each run.
+    runs: Vec<(u32, u32)>,
+}
+
+impl MarkerMasks {
+    pub fn new(lut: &OmniLut) -> Self {
+        let mut runs: Vec<(u32, u32)> = Vec::new();
+        for p in lut.floor_pixels() {
+            match runs.last_mut() {
+                Some((start, len)) if *start + *len == p.index => *len += 1,
+                _ => runs.push((p.index, 1)),
+            }
+        }
+        Self {
+            width_px: lut.width_px(),
+            height_px: lut.height_px(),
+            runs,
+        }
+    }
+
+    /// Writes both masks at every floor pixel and leaves the other pixels as they are:
+    /// buffers that only this writes (zero-initialised) then equal those of
+    /// [`marker_masks_into`]. Allocates nothing.
+    pub fn write_floor_pixels(&self, rgb: &[u8], red: &mut [u8], green: &mut [u8]) {
+        let n = self.width_px * self.height_px;
+        assert!(
+            rgb.len() == 3 * n && red.len() == n && green.len() == n,
+            "frame size"
+        );
+        for &(start, len) in &self.runs {
+            let (i, len) = (start as usize, len as usize);
+            let px = rgb[3 * i..3 * (i + len)].chunks_exact(3);
+            for ((p, r_out), g_out) in px.zip(&mut red[i..i + len]).zip(&mut green[i..i + len]) {
+                let (r, g, b) = (p[0] as u32, p[1] as u32, p[2] as u32);
+                let sum = r + g + b;
+                let bright = sum >= MARKER_MIN_SUM;
+                let is_red = bright && 20 * r >= 11 * sum && 4 * g <= sum;
+                let is_green = bright && !is_red && 2 * g >= sum && 10 * r <= 3 * sum;
+                *r_out = if is_red { 255 } else { 0 };
+                *g_out = if is_green { 255 } else { 0 };
+            }
+        }
+    }
+
+    /// Both masks in full: zeroes the buffers, then [`Self::write_floor_pixels`].
+    pub fn compute(&self, rgb: &[u8], red: &mut [u8], green: &mut [u8]) {
+        red.fill(0);
+        green.fill(0);
+        self.write_floor_pixels(rgb, red, green);
     }
 }
 

@@ -367,6 +367,76 @@ pub fn texture_bin(gradient: u32) -> u8 {
     }
 }
 
+/// Per channel sum R+G+B (0..=765, padded to a power of two so that a masked index needs
+/// no bounds check): the chromaticity reciprocal `CHROMA_BINS · 2¹⁶ / (sum + 1)` rounded up
+/// and the intensity bin.
+#[derive(Debug, Clone, Copy, Default)]
+struct SumCode {
+    reciprocal: u32,
+    intensity: u8,
+}
+const SUM_TABLE: usize = 1024;
+/// Texture bin per gradient |∂x S| + |∂y S| ≤ 2·765, padded to a power of two.
+const GRADIENT_TABLE: usize = 2048;
+
+/// The lookup tables of [`CodeTables::code`], borrowed for one frame.
+struct CodeTables<'a> {
+    sum: &'a [SumCode; SUM_TABLE],
+    texture: &'a [u8; GRADIENT_TABLE],
+    /// Bytes per image row.
+    stride: usize,
+}
+
+impl CodeTables<'_> {
+    /// Codes of the pixel at row-major index `pixel`, which has all four neighbours
+    /// (the node set holds no border pixel). The three rows are taken as fixed-size
+    /// arrays, so one bounds check each covers every byte read, and the table indices are
+    /// masked to the tables' power-of-two sizes (a no-op on their ranges) so that the
+    /// lookups need none: this loop runs for every node, ≈ 42 000 a frame.
+    #[inline(always)]
+    fn code(&self, rgb: &[u8], pixel: usize) -> Code {
+        let o = 3 * pixel;
+        let up: &[u8; 3] = rgb[o - self.stride..o - self.stride + 3]
+            .try_into()
+            .expect("3 bytes");
+        let mid: &[u8; 9] = rgb[o - 3..o + 6].try_into().expect("9 bytes");
+        let down: &[u8; 3] = rgb[o + self.stride..o + self.stride + 3]
+            .try_into()
+            .expect("3 bytes");
+        let s3 = |p: &[u8]| p[0] as i32 + p[1] as i32 + p[2] as i32;
+        let (r, g, b) = (mid[3] as u32, mid[4] as u32, mid[5] as u32);
+        let sc = self.sum[(r + g + b) as usize & (SUM_TABLE - 1)];
+        let rb = ((r * sc.reciprocal) >> 16).min(CHROMA_BINS as u32 - 1);
+        let gb = ((g * sc.reciprocal) >> 16).min(CHROMA_BINS as u32 - 1);
+        let gx = (s3(&mid[6..9]) - s3(&mid[0..3])).unsigned_abs();
+        let gy = (s3(down) - s3(up)).unsigned_abs();
+        Code {
+            chroma: (rb as usize * CHROMA_BINS + gb as usize) as u16,
+            intensity: sc.intensity,
+            texture: self.texture[(gx + gy) as usize & (GRADIENT_TABLE - 1)],
+        }
+    }
+}
+
+/// A histogram as the fixed-size array its expert sized it to.
+fn histogram<const N: usize>(bins: &mut [u32]) -> &mut [u32; N] {
+    bins.try_into().expect("histogram sized in Expert::new")
+}
+
+/// Adds one code to the three histograms of a kind (horizon, seed or obstacle counts),
+/// indices masked to the histograms' sizes (no-ops on the codes' ranges).
+#[inline(always)]
+fn count(
+    c: Code,
+    chroma: &mut [u32; N_CHROMA],
+    intensity: &mut [u32; INTENSITY_BINS],
+    texture: &mut [u32; TEXTURE_BINS],
+) {
+    chroma[c.chroma as usize & (N_CHROMA - 1)] += 1;
+    intensity[c.intensity as usize & (INTENSITY_BINS - 1)] += 1;
+    texture[c.texture as usize & (TEXTURE_BINS - 1)] += 1;
+}
+
 /// Spacing of the classification grid, px: node (gr, gc) samples pixel (2·gr, 2·gc).
 pub const GRID_STEP_PX: usize = 2;
 
@@ -378,7 +448,14 @@ struct Node {
     pixel: u32,
     /// Row-major index in the node grid.
     node: u32,
-    below_horizon: bool,
+}
+
+/// Columns `lo..=hi` of one node-grid row.
+#[derive(Debug, Clone, Copy)]
+struct NodeRun {
+    row: u32,
+    lo: u32,
+    hi: u32,
 }
 
 /// A run of floor pixels on one image row, `col_lo..=col_hi`.
@@ -399,7 +476,13 @@ pub struct Segmenter {
     /// the last pixel row/column reads a node (of log-odds 0) without a bounds branch.
     grid_w: usize,
     grid_h: usize,
+    /// The nodes whose log-odds are needed: first the `floor_nodes` below the horizon
+    /// (seeds and confident obstacles come from these), then the horizon nodes within the
+    /// smoothing reach of a floor pixel. Raster order within each part.
     nodes: Vec<Node>,
+    floor_nodes: usize,
+    /// Sample pixels of the other horizon nodes: they only feed the non-floor histograms.
+    horizon_pixels: Vec<u32>,
     /// The floor pixels (LUT floor set, off the image border) as row runs.
     floor_spans: Vec<Span>,
     floor_pixel_count: usize,
@@ -412,19 +495,25 @@ pub struct Segmenter {
     chroma: Expert,
     intensity: Expert,
     texture: Expert,
-    /// Chroma bin of (R+G+B): `CHROMA_BINS · 2¹⁶ / (sum + 1)`.
-    reciprocal: Vec<u32>,
-    intensity_of_sum: Vec<u8>,
+    /// Chroma reciprocal and intensity bin per R+G+B, texture bin per gradient.
+    sum_codes: Box<[SumCode; SUM_TABLE]>,
+    texture_of_gradient: Box<[u8; GRADIENT_TABLE]>,
     /// Per-node log-odds (1/32 nat), node grid; 0 outside the node set.
     logit: Vec<i16>,
     /// Horizontal window sums of `logit`, then the full window sums.
     row_sums: Vec<i32>,
     window_sums: Vec<i32>,
+    /// Where the full window sums are read (the four nodes around each floor pixel) and
+    /// where the row sums they add up are needed.
+    window_runs: Vec<NodeRun>,
+    row_sum_runs: Vec<NodeRun>,
     /// Window radius in nodes: ⌈`smoothing_radius_px` / 2⌉, and the node count of a window.
     radius_nodes: usize,
     window_nodes: i32,
-    /// Per image row: the vertical node-pair sums of the window sums (step 7 scratch).
+    /// Per image row: the vertical node-pair sums of the window sums, then the
+    /// interpolated sum of every pixel (step 7 scratch).
     column_sums: Vec<i32>,
+    pixel_sums: Vec<i32>,
     /// Smallest 4 × window sum whose P reaches the floor threshold.
     floor_sum: i32,
     /// P·255 indexed by 4 × the window *sum* of log-odds plus `window_sum_limit` (4 × a
@@ -432,9 +521,6 @@ pub struct Segmenter {
     /// division): the mean, prior and clamp folded in.
     sigmoid_of_sum: Vec<u8>,
     window_sum_limit: i32,
-    /// Node rows and columns spanned by the node set, widened by the window radius.
-    rows: (usize, usize),
-    cols: (usize, usize),
     obstacle_u8: u8,
 }
 
@@ -516,49 +602,6 @@ impl Segmenter {
                 && col + 1 < w
         };
         let (grid_w, grid_h) = (w / GRID_STEP_PX + 1, h / GRID_STEP_PX + 1);
-        let mut nodes = Vec::new();
-        let mut seed_order = Vec::new();
-        let mut sonar_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
-        let (mut r0, mut r1, mut c0, mut c1) = (grid_h, 0, grid_w, 0);
-        for gr in 0..grid_h {
-            for gc in 0..grid_w {
-                let (row, col) = (GRID_STEP_PX * gr, GRID_STEP_PX * gc);
-                if row >= h || col >= w || !codable(row, col) {
-                    continue;
-                }
-                let i = row * w + col;
-                let below_horizon = lut.flags()[i] & flags::FLOOR != 0;
-                if below_horizon {
-                    let [x, y] = lut.floor_xy_m()[i];
-                    if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
-                        seed_order.push((nodes.len() as u32, x));
-                    }
-                    if lut.range_m()[i] >= params.seed_min_x_m {
-                        for (k, m) in SONAR_MOUNTS.iter().enumerate() {
-                            let (dx, dy) = (x - m.x_m as f32, y - m.y_m as f32);
-                            let d = dx.hypot(dy);
-                            let off = crate::geom::wrap_angle(dy.atan2(dx) as f64 - m.heading_rad())
-                                .abs() as f32;
-                            if off <= params.sonar_seed_half_angle_rad
-                                && d <= params.sonar_seed_max_m
-                            {
-                                sonar_order[k].push((nodes.len() as u32, d));
-                            }
-                        }
-                    }
-                }
-                nodes.push(Node {
-                    pixel: i as u32,
-                    node: (gr * grid_w + gc) as u32,
-                    below_horizon,
-                });
-                (r0, r1, c0, c1) = (r0.min(gr), r1.max(gr), c0.min(gc), c1.max(gc));
-            }
-        }
-        seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
-        for list in &mut sonar_order {
-            list.sort_by(|a, b| a.1.total_cmp(&b.1));
-        }
         let mut floor_spans = Vec::new();
         let mut floor_pixel_count = 0;
         for row in 0..h {
@@ -583,13 +626,112 @@ impl Segmenter {
                 col += 1;
             }
         }
-        let reciprocal = (0..=765u32)
-            .map(|s| ((CHROMA_BINS as u64) << 16).div_ceil(s as u64 + 1) as u32)
-            .collect();
-        let intensity_of_sum = (0..=765usize)
-            .map(|s| (s * INTENSITY_BINS / 766) as u8)
-            .collect();
+        // Where the log-odds are needed: the full window sums at the four nodes around
+        // every floor pixel (step 7; the nodes below the horizon are floor pixels, so step
+        // 6 reads a subset), the row sums within the window radius of those rows, and the
+        // log-odds within the radius of those row sums' columns. The other ≈ 45 % of the
+        // nodes, above the horizon and farther than that from any floor pixel, are only
+        // counted into the non-floor histograms; their log-odds would never be read.
         let radius_nodes = params.smoothing_radius_px.div_ceil(GRID_STEP_PX);
+        let mut window_range: Vec<Option<(usize, usize)>> = vec![None; grid_h];
+        let widen = |r: &mut Option<(usize, usize)>, lo: usize, hi: usize| {
+            *r = Some(r.map_or((lo, hi), |(a, b)| (a.min(lo), b.max(hi))));
+        };
+        for span in &floor_spans {
+            let row = span.row as usize;
+            let (lo, hi) = (span.col_lo as usize >> 1, (span.col_hi as usize + 1) >> 1);
+            widen(&mut window_range[row >> 1], lo, hi);
+            widen(&mut window_range[(row + 1) >> 1], lo, hi);
+        }
+        let mut row_sum_range: Vec<Option<(usize, usize)>> = vec![None; grid_h];
+        for (gr, range) in window_range.iter().enumerate() {
+            if let Some((lo, hi)) = *range {
+                let rows = gr.saturating_sub(radius_nodes)..=(gr + radius_nodes).min(grid_h - 1);
+                for rr in rows {
+                    widen(&mut row_sum_range[rr], lo, hi);
+                }
+            }
+        }
+        let runs = |ranges: &[Option<(usize, usize)>]| -> Vec<NodeRun> {
+            ranges
+                .iter()
+                .enumerate()
+                .filter_map(|(row, r)| {
+                    r.map(|(lo, hi)| NodeRun {
+                        row: row as u32,
+                        lo: lo as u32,
+                        hi: hi as u32,
+                    })
+                })
+                .collect()
+        };
+        let window_runs = runs(&window_range);
+        let row_sum_runs = runs(&row_sum_range);
+        let logit_needed = |gr: usize, gc: usize| {
+            row_sum_range[gr]
+                .is_some_and(|(lo, hi)| gc + radius_nodes >= lo && gc <= hi + radius_nodes)
+        };
+
+        let mut floor_nodes = Vec::new();
+        let mut edge_nodes = Vec::new();
+        let mut horizon_pixels = Vec::new();
+        let mut seed_order = Vec::new();
+        let mut sonar_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
+        for gr in 0..grid_h {
+            for gc in 0..grid_w {
+                let (row, col) = (GRID_STEP_PX * gr, GRID_STEP_PX * gc);
+                if row >= h || col >= w || !codable(row, col) {
+                    continue;
+                }
+                let i = row * w + col;
+                let node = Node {
+                    pixel: i as u32,
+                    node: (gr * grid_w + gc) as u32,
+                };
+                if lut.flags()[i] & flags::FLOOR == 0 {
+                    if logit_needed(gr, gc) {
+                        edge_nodes.push(node);
+                    } else {
+                        horizon_pixels.push(i as u32);
+                    }
+                    continue;
+                }
+                let [x, y] = lut.floor_xy_m()[i];
+                if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
+                    seed_order.push((floor_nodes.len() as u32, x));
+                }
+                if lut.range_m()[i] >= params.seed_min_x_m {
+                    for (k, m) in SONAR_MOUNTS.iter().enumerate() {
+                        let (dx, dy) = (x - m.x_m as f32, y - m.y_m as f32);
+                        let d = dx.hypot(dy);
+                        let off = crate::geom::wrap_angle(dy.atan2(dx) as f64 - m.heading_rad())
+                            .abs() as f32;
+                        if off <= params.sonar_seed_half_angle_rad && d <= params.sonar_seed_max_m {
+                            sonar_order[k].push((floor_nodes.len() as u32, d));
+                        }
+                    }
+                }
+                floor_nodes.push(node);
+            }
+        }
+        seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
+        for list in &mut sonar_order {
+            list.sort_by(|a, b| a.1.total_cmp(&b.1));
+        }
+        let n_floor_nodes = floor_nodes.len();
+        let mut nodes = floor_nodes;
+        nodes.extend_from_slice(&edge_nodes);
+        let mut sum_codes = Box::new([SumCode::default(); SUM_TABLE]);
+        for (s, c) in sum_codes.iter_mut().enumerate().take(766) {
+            *c = SumCode {
+                reciprocal: ((CHROMA_BINS as u64) << 16).div_ceil(s as u64 + 1) as u32,
+                intensity: (s * INTENSITY_BINS / 766) as u8,
+            };
+        }
+        let mut texture_of_gradient = Box::new([0u8; GRADIENT_TABLE]);
+        for (g, t) in texture_of_gradient.iter_mut().enumerate() {
+            *t = texture_bin(g as u32);
+        }
         // Beyond ±limit the mean is past the sigmoid table's clamp whatever the prior, so
         // clamping the sum there changes nothing.
         let window_nodes = ((2 * radius_nodes + 1) * (2 * radius_nodes + 1)) as i32;
@@ -610,20 +752,14 @@ impl Segmenter {
             .map_or(window_sum_limit + 1, |(v, _)| v);
         let obstacle_u8 = (params.obstacle_confidence * 255.0).floor() as u8;
         let n_nodes = nodes.len();
-        let rows = (
-            r0.saturating_sub(radius_nodes),
-            (r1 + radius_nodes).min(grid_h - 1),
-        );
-        let cols = (
-            c0.saturating_sub(radius_nodes),
-            (c1 + radius_nodes).min(grid_w - 1),
-        );
         Ok(Self {
             width_px: w,
             height_px: h,
             grid_w,
             grid_h,
             nodes,
+            floor_nodes: n_floor_nodes,
+            horizon_pixels,
             floor_spans,
             floor_pixel_count,
             seed_order,
@@ -632,19 +768,20 @@ impl Segmenter {
             chroma: Expert::new(N_CHROMA),
             intensity: Expert::new(INTENSITY_BINS),
             texture: Expert::new(TEXTURE_BINS),
-            reciprocal,
-            intensity_of_sum,
+            sum_codes,
+            texture_of_gradient,
             logit: vec![0; grid_w * grid_h],
             row_sums: vec![0; grid_w * grid_h],
             window_sums: vec![0; grid_w * grid_h],
+            window_runs,
+            row_sum_runs,
             radius_nodes,
             window_nodes,
             column_sums: vec![0; grid_w],
+            pixel_sums: vec![0; 2 * grid_w],
             floor_sum,
             sigmoid_of_sum,
             window_sum_limit,
-            rows,
-            cols,
             obstacle_u8,
             params,
         })
@@ -657,7 +794,7 @@ impl Segmenter {
     /// Number of grid nodes classified per frame (the mirror annulus without the body,
     /// sampled every [`GRID_STEP_PX`] pixels in each direction).
     pub fn node_count(&self) -> usize {
-        self.nodes.len()
+        self.nodes.len() + self.horizon_pixels.len()
     }
 
     /// Number of floor pixels whose similarity is written per frame.
@@ -707,27 +844,28 @@ impl Segmenter {
         self.chroma.clear_frame();
         self.intensity.clear_frame();
         self.texture.clear_frame();
-        let stride = 3 * w;
-        for (p, code) in self.nodes.iter().zip(self.codes.iter_mut()) {
-            let o = 3 * p.pixel as usize;
-            let (r, g, b) = (rgb[o] as u32, rgb[o + 1] as u32, rgb[o + 2] as u32);
-            let sum = r + g + b;
-            let k = self.reciprocal[sum as usize];
-            let rb = ((r * k) >> 16).min(CHROMA_BINS as u32 - 1);
-            let gb = ((g * k) >> 16).min(CHROMA_BINS as u32 - 1);
-            let s = |j: usize| rgb[j] as i32 + rgb[j + 1] as i32 + rgb[j + 2] as i32;
-            let gx = (s(o + 3) - s(o - 3)).unsigned_abs();
-            let gy = (s(o + stride) - s(o - stride)).unsigned_abs();
-            *code = Code {
-                chroma: (rb as usize * CHROMA_BINS + gb as usize) as u16,
-                intensity: self.intensity_of_sum[sum as usize],
-                texture: texture_bin(gx + gy),
-            };
-            if !p.below_horizon {
-                self.chroma.frame_horizon[code.chroma as usize] += 1;
-                self.intensity.frame_horizon[code.intensity as usize] += 1;
-                self.texture.frame_horizon[code.texture as usize] += 1;
-            }
+        let tables = CodeTables {
+            sum: &self.sum_codes,
+            texture: &self.texture_of_gradient,
+            stride: 3 * w,
+        };
+        let (floor_nodes, edge_nodes) = self.nodes.split_at(self.floor_nodes);
+        let (floor_codes, edge_codes) = self.codes.split_at_mut(self.floor_nodes);
+        for (p, code) in floor_nodes.iter().zip(floor_codes.iter_mut()) {
+            *code = tables.code(rgb, p.pixel as usize);
+        }
+        let (hc, hi, ht) = (
+            histogram(&mut self.chroma.frame_horizon),
+            histogram(&mut self.intensity.frame_horizon),
+            histogram(&mut self.texture.frame_horizon),
+        );
+        for (p, code) in edge_nodes.iter().zip(edge_codes.iter_mut()) {
+            let c = tables.code(rgb, p.pixel as usize);
+            *code = c;
+            count(c, hc, hi, ht);
+        }
+        for &pixel in &self.horizon_pixels {
+            count(tables.code(rgb, pixel as usize), hc, hi, ht);
         }
 
         // 2. The sonar-verified seed strip into the floor frame histograms.
@@ -772,27 +910,33 @@ impl Segmenter {
         // (a mean beyond ±(2·SIGMOID_HALF + |prior|) is past its clamp anyway); with the
         // default weights |l| ≤ 3·4 nats = 384 never reaches it.
         let node_limit = self.window_sum_limit / (4 * self.window_nodes);
+        let (lc, li, lt) = (
+            &self.chroma.logit[..],
+            &self.intensity.logit[..],
+            &self.texture.logit[..],
+        );
+        let logit = &mut self.logit[..];
         for (node, c) in self.nodes.iter().zip(&self.codes) {
-            let l = wc * self.chroma.logit[c.chroma as usize] as i32
-                + wi * self.intensity.logit[c.intensity as usize] as i32
-                + wt * self.texture.logit[c.texture as usize] as i32;
-            self.logit[node.node as usize] = (l >> 4).clamp(-node_limit, node_limit) as i16;
+            let l = wc * lc[c.chroma as usize] as i32
+                + wi * li[c.intensity as usize] as i32
+                + wt * lt[c.texture as usize] as i32;
+            logit[node.node as usize] = (l >> 4).clamp(-node_limit, node_limit) as i16;
         }
 
-        // 5. Window sums over the node grid (separable box sum): rows, then columns.
+        // 5. Window sums (separable box sums, clipped at the grid edge) where step 6 and 7
+        //    read them: row sums, then column sums of those.
         let gw = self.grid_w;
         let r = self.radius_nodes;
-        let (r0, r1) = self.rows;
-        let (c0, c1) = self.cols;
-        for row in r0..=r1 {
+        for run in &self.row_sum_runs {
+            let (row, lo, hi) = (run.row as usize, run.lo as usize, run.hi as usize);
             let line = &self.logit[row * gw..(row + 1) * gw];
             let sums = &mut self.row_sums[row * gw..(row + 1) * gw];
-            let mut acc: i32 = line[c0.saturating_sub(r)..=(c0 + r).min(gw - 1)]
+            let mut acc: i32 = line[lo.saturating_sub(r)..=(lo + r).min(gw - 1)]
                 .iter()
                 .map(|&v| v as i32)
                 .sum();
-            sums[c0] = acc;
-            for col in c0 + 1..=c1 {
+            sums[lo] = acc;
+            for col in lo + 1..=hi {
                 if col + r < gw {
                     acc += line[col + r] as i32;
                 }
@@ -802,23 +946,23 @@ impl Segmenter {
                 sums[col] = acc;
             }
         }
-        for row in r0..=r1 {
-            let dst = &mut self.window_sums[row * gw + c0..=row * gw + c1];
-            dst.fill(0);
-            for rr in row.saturating_sub(r)..=(row + r).min(self.grid_h - 1) {
-                let src = &self.row_sums[rr * gw + c0..=rr * gw + c1];
+        for run in &self.window_runs {
+            let (row, lo, hi) = (run.row as usize, run.lo as usize, run.hi as usize);
+            let dst = &mut self.window_sums[row * gw + lo..=row * gw + hi];
+            let first = row.saturating_sub(r);
+            dst.copy_from_slice(&self.row_sums[first * gw + lo..=first * gw + hi]);
+            for rr in first + 1..=(row + r).min(self.grid_h - 1) {
+                let src = &self.row_sums[rr * gw + lo..=rr * gw + hi];
                 for (d, &s) in dst.iter_mut().zip(src) {
                     *d += s;
                 }
             }
         }
 
-        // 6. Confident obstacles at the nodes feed the next frame's non-floor model.
+        // 6. Confident obstacles at the nodes below the horizon feed the next frame's
+        //    non-floor model.
         let limit = self.window_sum_limit;
-        for (node, c) in self.nodes.iter().zip(&self.codes) {
-            if !node.below_horizon {
-                continue;
-            }
+        for (node, c) in self.nodes[..self.floor_nodes].iter().zip(&self.codes) {
             let v = 4 * self.window_sums[node.node as usize];
             let s = self.sigmoid_of_sum[(v + limit) as usize];
             if s <= self.obstacle_u8 && !self.chroma.floorish[c.chroma as usize] {
@@ -831,28 +975,41 @@ impl Segmenter {
         // 7. Every floor pixel: the window sum interpolated bilinearly from the four
         //    surrounding nodes (pixel (row, col) lies at node (row/2, col/2); at odd rows
         //    or columns halfway between two), squashed into P. The vertical pair sums of a
-        //    row go to `column_sums` first, so a pixel costs two loads and one lookup; the
-        //    mask compares the sum itself against the smallest floor sum (the table is
-        //    monotone, so this equals P ≥ threshold).
+        //    row go to `column_sums` first; an even column is then twice its node's pair
+        //    sum, an odd one the sum of its two neighbours', both written into `pixel_sums`
+        //    so that the mask (a compare of the sum itself against the smallest floor sum:
+        //    the table is monotone, so this equals P ≥ threshold) vectorises and only the
+        //    sigmoid lookup is per pixel.
         out.similarity.fill(0);
         out.floor_mask.fill(0);
         let floor_sum = self.floor_sum;
+        let sigmoid = &self.sigmoid_of_sum[..];
         for span in &self.floor_spans {
             let row = span.row as usize;
             let top = &self.window_sums[(row >> 1) * gw..][..gw];
             let bottom = &self.window_sums[((row + 1) >> 1) * gw..][..gw];
             let (lo, hi) = (span.col_lo as usize, span.col_hi as usize);
             let (a0, a1) = (lo >> 1, (hi + 1) >> 1);
-            let pairs = &mut self.column_sums[a0..=a1];
+            let pairs = &mut self.column_sums[..=a1 - a0];
             for ((d, &t), &b) in pairs.iter_mut().zip(&top[a0..=a1]).zip(&bottom[a0..=a1]) {
                 *d = t + b;
             }
+            // Pixel sums from the even column at or below `lo` (index 0 = column 2·a0).
+            let sums = &mut self.pixel_sums[..2 * (a1 - a0) + 1];
+            for (k, pair) in sums.chunks_mut(2).enumerate() {
+                pair[0] = 2 * self.column_sums[k];
+                if let Some(odd) = pair.get_mut(1) {
+                    *odd = self.column_sums[k] + self.column_sums[k + 1];
+                }
+            }
+            let sums = &sums[lo - 2 * a0..=hi - 2 * a0];
             let sim = &mut out.similarity[row * w + lo..=row * w + hi];
-            let mask = &mut out.floor_mask[row * w + lo..=row * w + hi];
-            for ((col, s_out), m_out) in (lo..=hi).zip(sim.iter_mut()).zip(mask.iter_mut()) {
-                let v = self.column_sums[col >> 1] + self.column_sums[(col + 1) >> 1];
+            for (s_out, &v) in sim.iter_mut().zip(sums) {
                 // In range by the node clamp of step 4: |v| ≤ window_sum_limit.
-                *s_out = self.sigmoid_of_sum[(v + limit) as usize];
+                *s_out = sigmoid[(v + limit) as usize];
+            }
+            let mask = &mut out.floor_mask[row * w + lo..=row * w + hi];
+            for (m_out, &v) in mask.iter_mut().zip(sums) {
                 *m_out = if v >= floor_sum { 255 } else { 0 };
             }
         }
