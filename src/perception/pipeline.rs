@@ -242,9 +242,11 @@ impl MarkerMasks {
             for ((p, r_out), g_out) in px.zip(&mut red[i..i + len]).zip(&mut green[i..i + len]) {
                 let (r, g, b) = (p[0] as u32, p[1] as u32, p[2] as u32);
                 let sum = r + g + b;
+                // `&` rather than `&&`: no branch per pixel (the tests are cheaper than a
+                // mispredicted jump, and the loop can vectorise).
                 let bright = sum >= MARKER_MIN_SUM;
-                let is_red = bright && 20 * r >= 11 * sum && 4 * g <= sum;
-                let is_green = bright && !is_red && 2 * g >= sum && 10 * r <= 3 * sum;
+                let is_red = bright & (20 * r >= 11 * sum) & (4 * g <= sum);
+                let is_green = bright & !is_red & (2 * g >= sum) & (10 * r <= 3 * sum);
                 *r_out = if is_red { 255 } else { 0 };
                 *g_out = if is_green { 255 } else { 0 };
             }

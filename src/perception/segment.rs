@@ -439,6 +439,12 @@ fn count(
 
 /// Spacing of the classification grid, px: node (gr, gc) samples pixel (2·gr, 2·gc).
 pub const GRID_STEP_PX: usize = 2;
+/// Above the horizon and away from the floor, where a node only feeds the non-floor
+/// histograms, every `HORIZON_STEP_NODES`-th node in each direction (a 4-px grid) is
+/// counted: ≈ 5 200 samples still fill the 1 024 + 128 + 8 bins, and on `tests/segment.rs`
+/// the mean IoU stayed 0.9699 / 0.9078 (it was the same to 4 digits with every node and
+/// with every other one), while the stage got ≈ 100 µs faster.
+const HORIZON_STEP_NODES: usize = 2;
 
 /// A node of the classification grid whose sample pixel the segmenter looks at: in the
 /// mirror, outside the body mask, not on the image border.
@@ -629,9 +635,10 @@ impl Segmenter {
         // Where the log-odds are needed: the full window sums at the four nodes around
         // every floor pixel (step 7; the nodes below the horizon are floor pixels, so step
         // 6 reads a subset), the row sums within the window radius of those rows, and the
-        // log-odds within the radius of those row sums' columns. The other ≈ 45 % of the
-        // nodes, above the horizon and farther than that from any floor pixel, are only
-        // counted into the non-floor histograms; their log-odds would never be read.
+        // log-odds within the radius of those row sums' columns. The other ≈ 50 % of the
+        // nodes (20 848 of 42 116 on the shipped rig), above the horizon and farther than
+        // that from any floor pixel, only feed the non-floor histograms (a quarter of them,
+        // see HORIZON_STEP_NODES); their log-odds would never be read.
         let radius_nodes = params.smoothing_radius_px.div_ceil(GRID_STEP_PX);
         let mut window_range: Vec<Option<(usize, usize)>> = vec![None; grid_h];
         let widen = |r: &mut Option<(usize, usize)>, lo: usize, hi: usize| {
@@ -691,7 +698,7 @@ impl Segmenter {
                 if lut.flags()[i] & flags::FLOOR == 0 {
                     if logit_needed(gr, gc) {
                         edge_nodes.push(node);
-                    } else {
+                    } else if gr % HORIZON_STEP_NODES == 0 && gc % HORIZON_STEP_NODES == 0 {
                         horizon_pixels.push(i as u32);
                     }
                     continue;

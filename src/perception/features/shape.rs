@@ -62,6 +62,10 @@ pub struct RegionSummary {
 pub struct ShapeStage {
     n: usize,
     member: Vec<u8>,
+    /// The flood fill's frontier test on a grid padded by one cell on every side: 1 for a
+    /// floor cell not yet reached, 0 for the rest and the border (so a neighbour needs no
+    /// bounds test).
+    open: Vec<u8>,
     queue: Vec<u32>,
     contour: Vec<(u16, u16)>,
     pts: Vec<[f64; 2]>,
@@ -103,6 +107,7 @@ impl ShapeStage {
         Self {
             n,
             member: vec![0; cells],
+            open: vec![0; (n + 2) * (n + 2)],
             queue: Vec::with_capacity(cells),
             contour: Vec::with_capacity(cap),
             pts: Vec::with_capacity(cap),
@@ -328,7 +333,18 @@ impl ShapeStage {
         if grid[start] == 0 {
             return;
         }
+        let p = n + 2;
+        for (row, line) in grid.chunks_exact(n).enumerate() {
+            let open = &mut self.open[(row + 1) * p + 1..][..n];
+            for (o, &g) in open.iter_mut().zip(line) {
+                *o = (g != 0) as u8;
+            }
+        }
+        // Padded-index offsets of the 8 neighbours, in `DIRS` order (the visiting order,
+        // hence the queue's, is that of the plain bounds-tested version).
+        let offsets = DIRS.map(|(dr, dc)| dr as isize * p as isize + dc as isize);
         self.member[start] = 1;
+        self.open[(start / n + 1) * p + start % n + 1] = 0;
         // Queue entries are (row << 16 | col): no division per visited cell (the `i / n`
         // of a plain index was the hottest instruction of the shape stage in a profile).
         let pack = |r: usize, c: usize| ((r as u32) << 16) | c as u32;
@@ -337,16 +353,18 @@ impl ShapeStage {
         while head < self.queue.len() {
             let e = self.queue[head];
             head += 1;
-            let (r, c) = ((e >> 16) as i32, (e & 0xffff) as i32);
-            for (dr, dc) in DIRS {
-                let (rr, cc) = (r + dr, c + dc);
-                if rr < 0 || cc < 0 || rr >= n as i32 || cc >= n as i32 {
-                    continue;
-                }
-                let j = rr as usize * n + cc as usize;
-                if grid[j] != 0 && self.member[j] == 0 {
-                    self.member[j] = 1;
-                    self.queue.push(pack(rr as usize, cc as usize));
+            let (r, c) = ((e >> 16) as usize, (e & 0xffff) as usize);
+            let centre = (r + 1) * p + c + 1;
+            for (&(dr, dc), &off) in DIRS.iter().zip(&offsets) {
+                let j = centre.wrapping_add_signed(off);
+                if self.open[j] != 0 {
+                    self.open[j] = 0;
+                    let (rr, cc) = (
+                        r.wrapping_add_signed(dr as isize),
+                        c.wrapping_add_signed(dc as isize),
+                    );
+                    self.member[rr * n + cc] = 1;
+                    self.queue.push(pack(rr, cc));
                 }
             }
         }
