@@ -986,13 +986,18 @@ impl Segmenter {
         //    sum, an odd one the sum of its two neighbours', both written into `pixel_sums`
         //    so that the mask (a compare of the sum itself against the smallest floor sum:
         //    the table is monotone, so this equals P ≥ threshold) vectorises and only the
-        //    sigmoid lookup is per pixel.
-        out.similarity.fill(0);
-        out.floor_mask.fill(0);
+        //    sigmoid lookup is per pixel. The pixels between spans (the spans are in
+        //    row-major order) are zeroed as the loop passes them, so every output byte is
+        //    written once.
         let floor_sum = self.floor_sum;
         let sigmoid = &self.sigmoid_of_sum[..];
+        let mut written = 0;
         for span in &self.floor_spans {
             let row = span.row as usize;
+            let start = row * w + span.col_lo as usize;
+            out.similarity[written..start].fill(0);
+            out.floor_mask[written..start].fill(0);
+            written = row * w + span.col_hi as usize + 1;
             let top = &self.window_sums[(row >> 1) * gw..][..gw];
             let bottom = &self.window_sums[((row + 1) >> 1) * gw..][..gw];
             let (lo, hi) = (span.col_lo as usize, span.col_hi as usize);
@@ -1020,6 +1025,8 @@ impl Segmenter {
                 *m_out = if v >= floor_sum { 255 } else { 0 };
             }
         }
+        out.similarity[written..].fill(0);
+        out.floor_mask[written..].fill(0);
         Ok(())
     }
 }
