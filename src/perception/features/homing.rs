@@ -134,6 +134,15 @@ impl HomingStage {
         // feature pass in a profile).
         let mut seeds = 0usize;
         while seeds < mask.len() {
+            // First 64 bytes at a time: an OR over a fixed 64-byte block vectorises (a
+            // frame is 4 800 blocks, nearly all zero), then 8 at a time near a marker.
+            if seeds % 64 == 0 && seeds + 64 <= mask.len() {
+                let block = &mask[seeds..seeds + 64];
+                if block.iter().fold(0u8, |a, &b| a | b) == 0 {
+                    seeds += 64;
+                    continue;
+                }
+            }
             if seeds + 8 <= mask.len() {
                 let word = u64::from_ne_bytes(mask[seeds..seeds + 8].try_into().unwrap_or([0; 8]));
                 if word == 0 {
