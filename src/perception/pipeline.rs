@@ -238,17 +238,23 @@ impl MarkerMasks {
         );
         for &(start, len) in &self.runs {
             let (i, len) = (start as usize, len as usize);
-            let px = rgb[3 * i..3 * (i + len)].chunks_exact(3);
-            for ((p, r_out), g_out) in px.zip(&mut red[i..i + len]).zip(&mut green[i..i + len]) {
-                let (r, g, b) = (p[0] as u32, p[1] as u32, p[2] as u32);
+            let (px, red, green) = (
+                &rgb[3 * i..3 * (i + len)],
+                &mut red[i..i + len],
+                &mut green[i..i + len],
+            );
+            // A plain index loop: at the dev profile's opt-level 1 a zip of chunk
+            // iterators is not flattened and ran 1.6× slower than the old per-pixel loop.
+            for j in 0..len {
+                let (r, g, b) = (px[3 * j] as u32, px[3 * j + 1] as u32, px[3 * j + 2] as u32);
                 let sum = r + g + b;
                 // `&` rather than `&&`: no branch per pixel (the tests are cheaper than a
                 // mispredicted jump, and the loop can vectorise).
                 let bright = sum >= MARKER_MIN_SUM;
                 let is_red = bright & (20 * r >= 11 * sum) & (4 * g <= sum);
                 let is_green = bright & !is_red & (2 * g >= sum) & (10 * r <= 3 * sum);
-                *r_out = if is_red { 255 } else { 0 };
-                *g_out = if is_green { 255 } else { 0 };
+                red[j] = if is_red { 255 } else { 0 };
+                green[j] = if is_green { 255 } else { 0 };
             }
         }
     }

@@ -28,10 +28,25 @@
 //! mean IoU of `tests/segment.rs` dropped from 0.9721 to 0.9699 on the default floors and
 //! from 0.9114 to 0.9078 on the held-out floor and lighting.
 //!
+//! Work is spent only where its result is read. Of the 42 116 nodes of the shipped rig,
+//! 20 277 lie below the horizon and 991 above it within the smoothing reach of a floor
+//! pixel: only these get log-odds, window sums and (below the horizon) the obstacle test.
+//! The other 20 848, above the horizon and away from the floor, only feed the non-floor
+//! histograms, and only one in four of them (`HORIZON_STEP_NODES`) does. Per node the work
+//! is a handful of table lookups (u8/u16 codes into fixed-size histograms, a reciprocal
+//! table instead of a division for chromaticity, power-of-two tables indexed without bounds
+//! tests); per floor pixel two integer loads, a sigmoid table lookup and a compare, and
+//! every output byte is written once. Measured with `benches/perception.rs` on the 30
+//! recorded frames, alternating runs of the old and new code at load average 2.2–2.8 on
+//! the shared 2-core machine: median 811–851 µs → 479–573 µs per frame (release profile),
+//! 1 100–1 313 µs → 748–770 µs (dev profile); the IoU of `tests/segment.rs` is 0.9699 on the
+//! default floors and 0.9078 held out, unchanged to 4 digits (everything but the horizon
+//! subsampling leaves the output bit-identical). The stage is now bound as much by reading
+//! the 0.9 MB frame as by the arithmetic: the first loads of each new cache line of the
+//! rows are the hottest instructions in a profile.
+//!
 //! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
-//! nothing. Per node the work is a handful of table lookups (u8/u16 codes into fixed-size
-//! histograms, a reciprocal table instead of a division for chromaticity); per floor pixel
-//! four integer loads, a sigmoid table lookup and a compare.
+//! nothing.
 
 use thiserror::Error;
 
