@@ -2,9 +2,10 @@
 //! panoramic, homing) on a 640 × 480 floor mask of the office world with the homing
 //! markers in view. Masks come from World geometry (`tests/support/synth.rs`) and are built
 //! outside `b.iter`. Goal: well under 1 ms so all of perception fits in 2 ms. Measured
-//! 4.4 ms median (load average 4–6 on the shared 2-core machine): the goal is not met yet;
-//! a profile puts 45 % in the shape stage's grid passes, 23 % in the pixel pass, 10 % in
-//! homing clustering, 6 % in the multiscale statistics.
+//! 0.50 ms median in the release profile and 0.61 ms in the dev profile (load average 2.0–2.2
+//! on the shared 2-core machine; the 4.4 ms written here before, at load 4–6, was not
+//! reproduced). In a profile of the whole-frame bench the pixel pass and the shape stage's
+//! grid passes (flood fill, contour, symmetry) take about equal shares of the features.
 
 use std::hint::black_box;
 use std::path::Path;

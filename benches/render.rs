@@ -1,7 +1,11 @@
 //! Omni camera stages on one core: rendering a 640×480 frame of the office (goal ≤ 5 ms)
 //! and segmenting it into the floor image (goal ≈ 1 ms), and the whole perception of a frame
 //! through the run-time `Pipeline` (segmentation, marker masks, every feature and the
-//! projection onto 20 PCA components; goal ≤ 2 ms). Throughput is in frames.
+//! projection onto 20 PCA components; goal ≤ 2 ms; `benches/perception.rs` has the same on
+//! recorded frames). Throughput is in frames. Measured at load average 2.3–2.4 on the shared
+//! 2-core machine, medians: render 1.55 ms (release profile) and 1.66–1.68 ms (dev profile),
+//! within the 5 ms goal; whole_frame_office 0.95 ms (release; 1.36 ms before the speed work
+//! of the perception issue) and 1.40 ms (dev).
 
 use std::hint::black_box;
 use std::path::Path;
