@@ -63,6 +63,8 @@ pub struct HomingStage {
     cand_area_m2: Vec<f32>,
     /// Per image pixel: its candidate number or `NOT_CANDIDATE`.
     cand_of_pixel: Vec<u32>,
+    /// Runs `start..end` of consecutive candidate pixel indices, increasing.
+    cand_runs: Vec<(u32, u32)>,
     /// Per candidate: frame stamp of its last visit (no clearing per frame).
     visited: Vec<u32>,
     stamp: u32,
@@ -91,6 +93,13 @@ impl HomingStage {
             cand_area_m2.push(p.area_m2);
         }
         let n = cand_index.len();
+        let mut cand_runs: Vec<(u32, u32)> = Vec::new();
+        for &i in &cand_index {
+            match cand_runs.last_mut() {
+                Some((_, end)) if *end == i => *end = i + 1,
+                _ => cand_runs.push((i, i + 1)),
+            }
+        }
         Self {
             width_px: w,
             height_px: h,
@@ -102,6 +111,7 @@ impl HomingStage {
             cand_xy_m,
             cand_area_m2,
             cand_of_pixel,
+            cand_runs,
             visited: vec![0; n],
             stamp: 0,
             stack: Vec::with_capacity(n),
@@ -129,82 +139,82 @@ impl HomingStage {
         let mut kept = 0usize;
         let mut clusters = [Cluster::default(); MAX_CLUSTERS];
         let (w, h) = (self.width_px as i64, self.height_px as i64);
-        // Marker pixels are rare: skip the mask 8 bytes at a time while it is all zero (the
-        // candidate loop this replaced read 200 k candidates twice per frame: 17 % of the
-        // feature pass in a profile).
-        let mut seeds = 0usize;
-        while seeds < mask.len() {
-            // First 64 bytes at a time: an OR over a fixed 64-byte block vectorises (a
-            // frame is 4 800 blocks, nearly all zero), then 8 at a time near a marker.
-            if seeds % 64 == 0 && seeds + 64 <= mask.len() {
-                let block = &mask[seeds..seeds + 64];
-                if block.iter().fold(0u8, |a, &b| a | b) == 0 {
-                    seeds += 64;
-                    continue;
-                }
-            }
-            if seeds + 8 <= mask.len() {
-                let word = u64::from_ne_bytes(mask[seeds..seeds + 8].try_into().unwrap_or([0; 8]));
-                if word == 0 {
-                    seeds += 8;
-                    continue;
-                }
-            }
-            let pixel = seeds;
-            seeds += 1;
-            if mask[pixel] == 0 {
-                continue;
-            }
-            let seed = self.cand_of_pixel[pixel];
-            if seed == NOT_CANDIDATE || self.visited[seed as usize] == stamp {
-                continue;
-            }
-            let seed = seed as usize;
-            self.visited[seed] = stamp;
-            self.stack.clear();
-            self.stack.push(seed as u32);
-            let mut c = Cluster::default();
-            while let Some(k) = self.stack.pop() {
-                let k = k as usize;
-                let a = self.cand_area_m2[k] as f64;
-                let [x, y] = self.cand_xy_m[k];
-                c.pixels += 1;
-                c.area_m2 += a;
-                c.x_m += a * x as f64;
-                c.y_m += a * y as f64;
-                let idx = self.cand_index[k] as i64;
-                let (r, col) = (idx / w, idx % w);
-                for dr in -LINK_PX..=LINK_PX {
-                    for dc in -LINK_PX..=LINK_PX {
-                        let (rr, cc) = (r + dr, col + dc);
-                        if (dr == 0 && dc == 0) || rr < 0 || cc < 0 || rr >= h || cc >= w {
-                            continue;
-                        }
-                        let j = (rr * w + cc) as usize;
-                        let kj = self.cand_of_pixel[j];
-                        if kj == NOT_CANDIDATE || mask[j] == 0 || self.visited[kj as usize] == stamp
-                        {
-                            continue;
-                        }
-                        self.visited[kj as usize] = stamp;
-                        self.stack.push(kj);
+        // Marker pixels are rare, and only candidates can seed a cluster: the scan runs
+        // over the runs of consecutive candidate pixels (about a quarter of the image; the rest of
+        // the mask is never read) and skips 8 zero bytes at a time (the candidate loop this
+        // replaced read 200 k candidates twice per frame: 17 % of the feature pass in a
+        // profile; the whole-mask scan after it 13 %). Seeds are visited in increasing pixel
+        // order either way.
+        for run in 0..self.cand_runs.len() {
+            let (lo, hi) = self.cand_runs[run];
+            let (mut seeds, hi) = (lo as usize, hi as usize);
+            while seeds < hi {
+                if seeds + 8 <= hi {
+                    let word =
+                        u64::from_ne_bytes(mask[seeds..seeds + 8].try_into().unwrap_or([0; 8]));
+                    if word == 0 {
+                        seeds += 8;
+                        continue;
                     }
                 }
-            }
-            if c.pixels < self.min_pixels || c.area_m2 <= 0.0 {
-                continue;
-            }
-            c.x_m /= c.area_m2;
-            c.y_m /= c.area_m2;
-            if kept < MAX_CLUSTERS {
-                clusters[kept] = c;
-                kept += 1;
-            } else if let Some(smallest) = clusters
-                .iter_mut()
-                .min_by_key(|s| s.pixels)
-                .filter(|s| s.pixels < c.pixels)
-            {
-                *smallest = c;
+                let pixel = seeds;
+                seeds += 1;
+                if mask[pixel] == 0 {
+                    continue;
+                }
+                let seed = self.cand_of_pixel[pixel];
+                if seed == NOT_CANDIDATE || self.visited[seed as usize] == stamp {
+                    continue;
+                }
+                let seed = seed as usize;
+                self.visited[seed] = stamp;
+                self.stack.clear();
+                self.stack.push(seed as u32);
+                let mut c = Cluster::default();
+                while let Some(k) = self.stack.pop() {
+                    let k = k as usize;
+                    let a = self.cand_area_m2[k] as f64;
+                    let [x, y] = self.cand_xy_m[k];
+                    c.pixels += 1;
+                    c.area_m2 += a;
+                    c.x_m += a * x as f64;
+                    c.y_m += a * y as f64;
+                    let idx = self.cand_index[k] as i64;
+                    let (r, col) = (idx / w, idx % w);
+                    for dr in -LINK_PX..=LINK_PX {
+                        for dc in -LINK_PX..=LINK_PX {
+                            let (rr, cc) = (r + dr, col + dc);
+                            if (dr == 0 && dc == 0) || rr < 0 || cc < 0 || rr >= h || cc >= w {
+                                continue;
+                            }
+                            let j = (rr * w + cc) as usize;
+                            let kj = self.cand_of_pixel[j];
+                            if kj == NOT_CANDIDATE
+                                || mask[j] == 0
+                                || self.visited[kj as usize] == stamp
+                            {
+                                continue;
+                            }
+                            self.visited[kj as usize] = stamp;
+                            self.stack.push(kj);
+                        }
+                    }
+                }
+                if c.pixels < self.min_pixels || c.area_m2 <= 0.0 {
+                    continue;
+                }
+                c.x_m /= c.area_m2;
+                c.y_m /= c.area_m2;
+                if kept < MAX_CLUSTERS {
+                    clusters[kept] = c;
+                    kept += 1;
+                } else if let Some(smallest) = clusters
+                    .iter_mut()
+                    .min_by_key(|s| s.pixels)
+                    .filter(|s| s.pixels < c.pixels)
+                {
+                    *smallest = c;
+                }
             }
         }
         if red {
