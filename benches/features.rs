@@ -2,9 +2,9 @@
 //! panoramic, homing) on a 640 × 480 floor mask of the office world with the homing
 //! markers in view. Masks come from World geometry (`tests/support/synth.rs`) and are built
 //! outside `b.iter`. Goal: well under 1 ms so all of perception fits in 2 ms. Measured
-//! 0.50 ms median in the release profile and 0.61 ms in the dev profile (load average 2.0–2.2
-//! on the shared 2-core machine; the 4.4 ms written here before, at load 4–6, was not
-//! reproduced). In a profile of the whole-frame bench the pixel pass and the shape stage's
+//! 0.47–0.50 ms median in the release profile and 0.57–0.61 ms in the dev profile (load
+//! average 1.8–2.2 on the shared 2-core machine; the 4.4 ms written here before, at load
+//! 4–6, was not reproduced). In a profile of the whole-frame bench the pixel pass and the shape stage's
 //! grid passes (flood fill, contour, symmetry) take about equal shares of the features.
 
 use std::hint::black_box;

@@ -14,16 +14,18 @@
 //! before each frame) when it has one, else with 0.8 m of free floor ahead; all inputs are
 //! decoded and the segmenter warmed up outside `b.iter`.
 //!
-//! Measured on the shared 2-core development machine at load average 2.2–2.8 (another
+//! Measured on the shared 2-core development machine at load average 2.0–3.1 (another
 //! engineer's builds running), alternating runs of the code before and after the speed work
 //! of the perception issue, `--warm-up-time 1 --measurement-time 3`; medians, release
 //! profile (`cargo bench`) then dev profile (`--profile dev`, omnipilot at opt-level 1):
-//! segmentation 0.81–0.85 → 0.48–0.57 ms and 1.10–1.31 → 0.75–0.77 ms; marker_masks
-//! 0.12–0.21 → 0.10–0.15 ms and 0.17–0.26 → 0.19 ms; features 0.60–0.62 → 0.60–0.85 ms and
-//! 0.73–0.93 → 0.76–0.80 ms; whole_frame 1.67–1.70 → 1.24–1.38 ms and 2.16–2.73 →
-//! 1.68–1.71 ms; jpeg_decode (not part of the goal, not touched) 0.8–1.6 ms. The ≤ 2 ms
-//! whole-frame goal is met on these measurements; ≤ 1 ms is not. The first figures written
-//! here (dev profile at load 5–7: whole frame 23.4 ms) were not reproduced.
+//! segmentation 0.81–1.18 → 0.48–0.57 ms and 1.09–1.31 → 0.75–0.88 ms; marker_masks
+//! 0.12–0.22 → 0.10–0.15 ms and 0.16–0.26 → 0.19 ms; features 0.60–0.67 → 0.60–0.85 ms and
+//! 0.73–0.93 → 0.64–0.80 ms (unchanged within the noise); whole_frame 1.67–1.78 (one run
+//! 2.60) → 1.24–1.51 ms (one run 1.97) and 2.12–2.73 → 1.65–1.72 ms (one run 2.40);
+//! jpeg_decode (not part of the goal, not touched) 0.8–1.6 ms. The ≤ 2 ms whole-frame goal
+//! is met in every release run, with little margin when the machine is busy; ≤ 1 ms is not.
+//! The first figures written here (dev profile at load 5–7: whole frame 23.4 ms) were not
+//! reproduced.
 //! The stages are partly memory-bound: each iteration takes another of the 30 frames, so
 //! the frame and the per-pixel tables come from L3, not L2.
 

@@ -22,11 +22,11 @@
 //! histograms, which a quarter of the samples estimates as well, and the log-odds are
 //! averaged over a window of several pixels anyway. Every floor pixel then gets the window
 //! sum interpolated bilinearly from its four surrounding nodes (integer arithmetic, exact
-//! at the half-node offsets), so the floor boundary is not blocky. On the office bench
-//! frame (`benches/render.rs`, alternating runs at load average ≈ 8 on the shared 2-core
-//! machine) the stage went from 20.7–22.2 ms to 6.9–8.1 ms per frame, 2.7–3× faster; the
-//! mean IoU of `tests/segment.rs` dropped from 0.9721 to 0.9699 on the default floors and
-//! from 0.9114 to 0.9078 on the held-out floor and lighting.
+//! at the half-node offsets), so the floor boundary is not blocky. When the grid was
+//! introduced, on the office bench frame (`benches/render.rs`, alternating runs at load
+//! average ≈ 8) the stage went from 20.7–22.2 ms to 6.9–8.1 ms, 2.7–3× faster (today's
+//! figures are below); the mean IoU of `tests/segment.rs` dropped from 0.9721 to 0.9699 on
+//! the default floors and from 0.9114 to 0.9078 on the held-out floor and lighting.
 //!
 //! Work is spent only where its result is read. Of the 42 116 nodes of the shipped rig,
 //! 20 277 lie below the horizon and 991 above it within the smoothing reach of a floor
@@ -37,13 +37,14 @@
 //! table instead of a division for chromaticity, power-of-two tables indexed without bounds
 //! tests); per floor pixel two integer loads, a sigmoid table lookup and a compare, and
 //! every output byte is written once. Measured with `benches/perception.rs` on the 30
-//! recorded frames, alternating runs of the old and new code at load average 2.2–2.8 on
-//! the shared 2-core machine: median 811–851 µs → 479–573 µs per frame (release profile),
-//! 1 100–1 313 µs → 748–770 µs (dev profile); the IoU of `tests/segment.rs` is 0.9699 on the
-//! default floors and 0.9078 held out, unchanged to 4 digits (everything but the horizon
-//! subsampling leaves the output bit-identical). The stage is now bound as much by reading
+//! recorded frames, alternating runs of the old and new code at load average 2.0–3.1 on
+//! the shared 2-core machine: median 0.81–1.18 ms → 0.48–0.57 ms per frame (release
+//! profile), 1.09–1.31 ms → 0.75–0.88 ms (dev profile); the IoU of `tests/segment.rs`
+//! is 0.9699 on the default floors and 0.9078 held out, unchanged to 4 digits (everything
+//! but the horizon subsampling leaves the output bit-identical). The stage is now bound as much by reading
 //! the 0.9 MB frame as by the arithmetic: the first loads of each new cache line of the
-//! rows are the hottest instructions in a profile.
+//! rows are the hottest instructions in a profile (software prefetching 256–512 bytes
+//! ahead on the new rows was tried: no gain beyond the noise, so it is not used).
 //!
 //! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
 //! nothing.
