@@ -2,10 +2,12 @@
 //! and segmenting it into the floor image (goal ≈ 1 ms), and the whole perception of a frame
 //! through the run-time `Pipeline` (segmentation, marker masks, every feature and the
 //! projection onto 20 PCA components; goal ≤ 2 ms; `benches/perception.rs` has the same on
-//! recorded frames). Throughput is in frames. Measured at load average 2.3–2.4 on the shared
+//! recorded frames). Throughput is in frames. Measured at load average 1.9–2.5 on the shared
 //! 2-core machine, medians: render 1.55 ms (release profile) and 1.66–1.68 ms (dev profile),
-//! within the 5 ms goal; whole_frame_office 0.95 ms (release; 1.36 ms before the speed work
-//! of the perception issue) and 1.40 ms (dev).
+//! within the 5 ms goal; segment_office 0.37–0.38 ms (release; 0.77–0.80 ms before the speed
+//! work of the perception issue); whole_frame_office 0.94–0.95 ms (release; 1.34–1.36 ms
+//! before) and 1.40 ms (dev). These repeat one frame, which stays in cache: the recorded
+//! frames of `benches/perception.rs` are the slower, harder measure.
 
 use std::hint::black_box;
 use std::path::Path;
