@@ -1,8 +1,9 @@
 //! Perception on recorded frames, one bench per stage and one for the whole frame:
 //! `jpeg_decode` (zune-jpeg into the reused frame buffer), `segmentation`
 //! (`Segmenter::process`), `marker_masks`, `features` (`FeatureExtractor::process` on the
-//! segmenter's floor mask) and `pipeline` (`Pipeline::process`: segmentation, markers and
-//! every feature). Each iteration takes the next recorded frame, cycling through them, so the
+//! segmenter's floor mask) and `whole_frame` (`Pipeline::process`: segmentation, markers,
+//! every feature and the projection onto 20 PCA components fitted on the recording's own
+//! floor masks — the whole perception of the perception issue's speed goal). Each iteration takes the next recorded frame, cycling through them, so the
 //! figures are means over the recording's views, not one lucky frame.
 //!
 //! Frames: `benches/data/frames.mcap` (30 simulated frames from three worlds, made by
@@ -13,12 +14,20 @@
 //! before each frame) when it has one, else with 0.8 m of free floor ahead; all inputs are
 //! decoded and the segmenter warmed up outside `b.iter`.
 //!
-//! Measured on the shared 2-core development machine at load average 5–7 (other builds
-//! running), with `cargo bench --profile dev` (omnipilot at opt-level 1, dependencies at 2;
-//! a release build did not fit the time): medians jpeg_decode 7.1 ms, segmentation 22.1 ms,
-//! marker_masks 1.44 ms, features 6.7 ms, pipeline_whole_frame 23.4 ms. These are loaded,
-//! non-release figures; the ≤ 2 ms whole-frame goal of the perception issue is far from met
-//! either way (segmentation dominates). Re-measure with `make bench` on a quiet machine.
+//! Measured on the shared 2-core development machine at load average 2.0–3.1 (another
+//! engineer's builds running), alternating runs of the code before and after the speed work
+//! of the perception issue, `--warm-up-time 1 --measurement-time 3`; medians, release
+//! profile (`cargo bench`) then dev profile (`--profile dev`, omnipilot at opt-level 1):
+//! segmentation 0.81–1.18 → 0.48–0.57 ms and 1.09–1.31 → 0.75–0.88 ms; marker_masks
+//! 0.12–0.22 → 0.10–0.15 ms and 0.16–0.26 → 0.19 ms; features 0.60–0.67 → 0.60–0.85 ms and
+//! 0.73–0.93 → 0.64–0.80 ms (unchanged within the noise); whole_frame 1.67–1.78 (one run
+//! 2.60) → 1.24–1.51 ms (one run 1.97) and 2.12–2.73 → 1.65–1.72 ms (one run 2.40);
+//! jpeg_decode (not part of the goal, not touched) 0.8–1.6 ms. The ≤ 2 ms whole-frame goal
+//! is met in every release run, with little margin when the machine is busy; ≤ 1 ms is not.
+//! The first figures written here (dev profile at load 5–7: whole frame 23.4 ms) were not
+//! reproduced.
+//! The stages are partly memory-bound: each iteration takes another of the 30 frames, so
+//! the frame and the per-pixel tables come from L3, not L2.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
@@ -31,7 +40,8 @@ use omnipilot::omni::{LutParams, OmniLut, OmniRig};
 use omnipilot::perception::features::{
     FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
-use omnipilot::perception::pipeline::{floor_seed, marker_masks_into, Pipeline};
+use omnipilot::perception::pca::{MaskGrid, Pca, DEFAULT_GRID_SIDE};
+use omnipilot::perception::pipeline::{floor_seed, MarkerMasks, Pipeline};
 use omnipilot::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
 use omnipilot::robot::state::RobotState;
 
@@ -114,10 +124,11 @@ fn bench(c: &mut Criterion) {
         }
     }
     let (mut red, mut green) = (vec![0u8; w * h], vec![0u8; w * h]);
+    let marker_masks = MarkerMasks::new(&lut);
     let markers: Vec<(Vec<u8>, Vec<u8>)> = frames
         .iter()
         .map(|f| {
-            marker_masks_into(&lut, &f.rgb, &mut red, &mut green);
+            marker_masks.compute(&f.rgb, &mut red, &mut green);
             (red.clone(), green.clone())
         })
         .collect();
@@ -151,7 +162,7 @@ fn bench(c: &mut Criterion) {
     let mut k = 0;
     g.bench_function("marker_masks", |b| {
         b.iter(|| {
-            marker_masks_into(&lut, black_box(&frames[k % n].rgb), &mut red, &mut green);
+            marker_masks.write_floor_pixels(black_box(&frames[k % n].rgb), &mut red, &mut green);
             k += 1;
             black_box((&red, &green));
         })
@@ -176,19 +187,35 @@ fn bench(c: &mut Criterion) {
             black_box(&features);
         })
     });
+    // The PCA of the whole-frame bench: 20 components fitted on the recording's own
+    // segmented floor masks (at least 21 frames are needed for 20 components).
+    let mut grid = MaskGrid::new(&lut, DEFAULT_GRID_SIDE).expect("mask grid");
+    let images: Vec<Vec<f64>> = masks
+        .iter()
+        .map(|m| {
+            let mut img = vec![0.0; grid.dim()];
+            grid.downsample(m, &mut img);
+            img
+        })
+        .collect();
+    let pca = Pca::fit(&images, DEFAULT_GRID_SIDE, 20).expect("PCA of the recorded masks");
+    let k_pca = pca.n_components().min(20);
+    eprintln!("perception bench: whole_frame projects onto {k_pca} PCA components");
     let mut pipeline =
         Pipeline::new(&rig, lut.clone(), SegmentParams::default(), &params).expect("pipeline");
+    pipeline.set_pca(pca, k_pca).expect("PCA fits the LUT");
     for (f, s) in frames.iter().zip(&seeds) {
         pipeline.process(f, s, 0).expect("perceives");
     }
     let mut k = 0;
-    g.bench_function("pipeline_whole_frame", |b| {
+    g.bench_function("whole_frame", |b| {
         b.iter(|| {
             let i = k % n;
             let out = pipeline
                 .process(black_box(&frames[i]), &seeds[i], 0)
                 .expect("perceives");
             black_box(out);
+            black_box(pipeline.projection());
             k += 1;
         })
     });
