@@ -177,7 +177,8 @@ enum Cmd {
         list: bool,
     },
     /// Perceive one frame: segment the floor and compute the feature catalog, from a
-    /// simulated view of a world at a pose or from a recorded 640×480 PNG.
+    /// simulated view of a world at a pose, from a recorded 640×480 PNG or from a frame of
+    /// an MCAP recording.
     ///
     /// Writes an overlay PNG (floor tinted green, the 16 visual-sonar sector ranges as yellow
     /// rays, homing-marker pixels magenta/cyan with a ring at each cluster). A single frame is
@@ -194,8 +195,14 @@ enum Cmd {
         #[arg(long, allow_hyphen_values = true, requires = "world")]
         pose: Option<String>,
         /// A recorded RGB frame (PNG) of the calibration's size instead of a simulated one.
-        #[arg(long, required_unless_present = "world")]
+        #[arg(long, required_unless_present_any = ["world", "recording"], conflicts_with = "recording")]
         image: Option<PathBuf>,
+        /// An MCAP recording (e.g. run.mcap) whose image frame --frame is perceived.
+        #[arg(long, conflicts_with = "world")]
+        recording: Option<PathBuf>,
+        /// With --recording: the frame index, from 0.
+        #[arg(long, default_value_t = 0, requires = "recording")]
+        frame: usize,
         /// Camera rig (calibration) file.
         #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
         calib: PathBuf,
@@ -797,6 +804,8 @@ fn real_main() -> anyhow::Result<()> {
             world,
             pose,
             image,
+            recording,
+            frame,
             calib,
             out,
             json,
@@ -809,8 +818,14 @@ fn real_main() -> anyhow::Result<()> {
                     world,
                     pose: perceive::parse_pose(&pose).map_err(anyhow::Error::msg)?,
                 },
-                (None, None, Some(image)) => PerceiveSource::Image(image),
-                _ => anyhow::bail!("give either --world W --pose POSE or --image F.png"),
+                (None, None, Some(image)) if recording.is_none() => PerceiveSource::Image(image),
+                (None, None, None) if recording.is_some() => PerceiveSource::Recording {
+                    path: recording.expect("checked"),
+                    frame,
+                },
+                _ => anyhow::bail!(
+                    "give one of --world W --pose POSE, --image F.png, --recording F.mcap [--frame N]"
+                ),
             };
             anyhow::ensure!(
                 free_ahead_m.is_finite() && free_ahead_m >= 0.0,

@@ -91,3 +91,62 @@ fn a_malformed_pose_names_the_expected_form() {
     let err = String::from_utf8_lossy(&output.stderr);
     assert!(err.contains("x_m,y_m,heading_deg"), "stderr: {err}");
 }
+
+/// `perceive --recording` on a frame of the committed bench recording gives exactly the
+/// features of the same frame written out as a PNG and perceived with `--image` (the
+/// frame decoded independently here); a frame beyond the recording names how many it has.
+#[test]
+fn perceive_on_a_recording_frame_matches_the_same_frame_as_an_image() {
+    use omnipilot::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
+    use omnipilot::camera::Frame;
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = root().join("benches/data/frames.mcap");
+    let rec = ImageRecording::open(&mcap, None, Some((640, 480))).unwrap();
+    let n = rec.frames.len();
+    let mut frame = Frame::new(640, 480);
+    ReplayCamera::new(rec, ReplayPacing::Fast)
+        .decode(4, &mut frame)
+        .unwrap();
+    let png = dir.path().join("frame4.png");
+    image::RgbImage::from_raw(640, 480, frame.rgb.clone())
+        .unwrap()
+        .save(&png)
+        .unwrap();
+    let json = |args: &[&std::ffi::OsStr]| -> serde_json::Value {
+        let output = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+            .current_dir(root())
+            .arg("perceive")
+            .args(args)
+            .arg("--json")
+            .arg("--out")
+            .arg(dir.path().join("overlay.png"))
+            .output()
+            .unwrap();
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        serde_json::from_slice(&output.stdout).unwrap()
+    };
+    let from_recording = json(&[
+        "--recording".as_ref(),
+        mcap.as_os_str(),
+        "--frame".as_ref(),
+        "4".as_ref(),
+    ]);
+    let from_image = json(&["--image".as_ref(), png.as_os_str()]);
+    assert_eq!(from_recording["features"], from_image["features"]);
+    assert!(from_recording["features"]["dmin_front_m"].as_f64().unwrap() > 0.0);
+
+    let output = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .current_dir(root())
+        .args(["perceive", "--recording"])
+        .arg(&mcap)
+        .args(["--frame", "999"])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(err.contains(&format!("has {n} frames")), "{err}");
+}

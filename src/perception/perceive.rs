@@ -59,6 +59,9 @@ pub enum PerceiveSource {
     Sim { world: PathBuf, pose: Pose2 },
     /// A recorded RGB PNG of the rig's size.
     Image(PathBuf),
+    /// Frame `frame` (0-based) of the image topic of an MCAP recording (ours, or any with
+    /// `foxglove.CompressedImage` frames of the rig's size).
+    Recording { path: PathBuf, frame: usize },
 }
 
 #[derive(Debug, Clone)]
@@ -174,6 +177,19 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         }
         PerceiveSource::Image(path) => {
             load_png(path, &mut frame)?;
+            (FloorSeed::ahead_only(opts.free_ahead_m), None)
+        }
+        PerceiveSource::Recording { path, frame: k } => {
+            use crate::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
+            let recording = ImageRecording::open(path, None, Some((w, h)))?;
+            let n = recording.frames.len();
+            anyhow::ensure!(
+                *k < n,
+                "--frame {k}: {} has {n} frames on {} (0..{n})",
+                path.display(),
+                recording.topic
+            );
+            ReplayCamera::new(recording, ReplayPacing::Fast).decode(*k, &mut frame)?;
             (FloorSeed::ahead_only(opts.free_ahead_m), None)
         }
     };
