@@ -1,6 +1,7 @@
 //! Plots people would rather look at than read, as SVG (plotters' SVG backend, no fonts
 //! needed): the trajectory of a run over the world's walls and boxes, a learned 2-D
 //! dynamical system (its BIC curve beside stream lines of the field over the demonstrations),
+//! a learned behavior (its command over the inputs' plane, reproductions of demonstrations)
 //! and the scree plot of a PCA (explained variance per component and cumulative).
 
 use std::path::Path;
@@ -8,6 +9,14 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use crate::geom::Vec2;
+
+/// Colours of successive curves (demonstrations, paths).
+const SERIES_COLOURS: [RGBColor; 4] = [
+    RGBColor(30, 90, 200),
+    RGBColor(0, 150, 120),
+    RGBColor(200, 100, 0),
+    RGBColor(130, 60, 170),
+];
 
 /// Everything a trajectory plot shows, in world metres.
 #[derive(Debug, Clone, Default)]
@@ -86,12 +95,7 @@ impl TrajectoryPlot {
                 PathElement::new(vec![(a.x, a.y), (b.x, b.y)], BLACK.stroke_width(2))
             }),
         )?;
-        let colours = [
-            RGBColor(30, 90, 200),
-            RGBColor(0, 150, 120),
-            RGBColor(200, 100, 0),
-            RGBColor(130, 60, 170),
-        ];
+        let colours = SERIES_COLOURS;
         for (i, p) in self.paths.iter().enumerate() {
             let c = colours[i % colours.len()];
             chart.draw_series(LineSeries::new(
@@ -225,12 +229,7 @@ impl DsPlot {
                 chart.draw_series(std::iter::once(Circle::new(p, 2, grey.filled())))?;
             }
         }
-        let colours = [
-            RGBColor(30, 90, 200),
-            RGBColor(0, 150, 120),
-            RGBColor(200, 100, 0),
-            RGBColor(130, 60, 170),
-        ];
+        let colours = SERIES_COLOURS;
         for (i, d) in self.demos.iter().enumerate() {
             let c = colours[i % colours.len()];
             chart.draw_series(LineSeries::new(d.iter().cloned(), c.stroke_width(2)))?;
@@ -454,12 +453,7 @@ impl BehaviorPlot {
             .y_desc(self.u_name.as_str())
             .light_line_style(WHITE.mix(0.0))
             .draw()?;
-        let colours = [
-            RGBColor(30, 90, 200),
-            RGBColor(0, 150, 120),
-            RGBColor(200, 100, 0),
-            RGBColor(130, 60, 170),
-        ];
+        let colours = SERIES_COLOURS;
         for (i, r) in self.reproductions.iter().enumerate() {
             let c = colours[i % colours.len()];
             chart.draw_series(LineSeries::new(
