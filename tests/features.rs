@@ -16,7 +16,7 @@ use omnipilot::perception::features::{
 use omnipilot::sim::world::World;
 
 #[path = "support/synth.rs"]
-mod synth;
+pub(crate) mod synth;
 use synth::{front_nearest_obstacle_m, Synth};
 
 fn root() -> PathBuf {
