@@ -475,6 +475,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
     );
     assert_eq!(s.collisions, 0);
     assert!(s.motors_disabled_on_exit);
+    assert!(s.behavior.starts_with("teleop"), "{}", s.behavior);
 
     let missing = RunOptions {
         teleop: Some("joystick:/nonexistent/event9".into()),

@@ -684,7 +684,10 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let distance_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     let summary = RunSummary {
         config: config.source.clone(),
-        behavior: config.name.clone(),
+        behavior: match &opts.teleop {
+            Some(_) => format!("teleop (limits and safety of {})", config.name),
+            None => config.name.clone(),
+        },
         robot: endpoint_text.clone(),
         robot_identity: identity,
         world: world.as_ref().map(|w| w.name().to_string()),
