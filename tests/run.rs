@@ -24,6 +24,21 @@ fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// A run on the in-process simulator for `duration_s`, no status line, no recording, no
+/// camera, the behavior set deciding; tests override what they exercise.
+fn options(out: &Path, duration_s: f64) -> RunOptions {
+    RunOptions {
+        out_dir: out.to_path_buf(),
+        duration_s: Some(duration_s),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: None,
+        teleop: None,
+    }
+}
+
 fn wander() -> Config {
     Config::load(&root().join("models/wander.toml")).unwrap()
 }
@@ -34,14 +49,8 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(6.0),
-        robot: None,
-        world: None,
-        status_line: false,
         record: true,
-        camera: None,
-        teleop: None,
+        ..options(out.path(), 6.0)
     };
     let s = run(&wander(), &opts).unwrap();
     assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
@@ -126,14 +135,10 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
 
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(4.0),
         robot: Some(format!("tcp:127.0.0.1:{port}")),
         world: Some(root().join("worlds/office.toml")),
-        status_line: false,
         record: true,
-        camera: None,
-        teleop: None,
+        ..options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -255,14 +260,9 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(5.0),
-        robot: None,
-        world: None,
-        status_line: false,
         record: true,
         camera: Some("sim".into()),
-        teleop: None,
+        ..options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().expect("a camera report");
@@ -341,14 +341,8 @@ fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features
     // The bench recording: 30 frames at 15 fps, i.e. 2 s of camera, then the source ends.
     let replay = root().join("benches/data/frames.mcap");
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(4.0),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
         camera: Some(format!("replay:{}", replay.display())),
-        teleop: None,
+        ..options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().unwrap();
@@ -370,14 +364,8 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let opts = |camera: &str| RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(1.0),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
         camera: Some(camera.into()),
-        teleop: None,
+        ..options(out.path(), 1.0)
     };
     let e = format!("{:#}", run(&wander(), &opts("webcam0")).unwrap_err());
     assert!(e.contains("webcam0") && e.contains("v4l:DEVICE"), "{e}");
@@ -411,17 +399,12 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
     let server = std::thread::spawn(move || emulator.serve_tcp(listener));
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(3.0),
         robot: Some(format!("tcp:127.0.0.1:{port}")),
-        world: None,
-        status_line: false,
-        record: false,
         camera: Some(format!(
             "sim:{}",
             root().join("worlds/office.toml").display()
         )),
-        teleop: None,
+        ..options(out.path(), 3.0)
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -458,14 +441,8 @@ fn teleop_joystick_drives_from_an_event_stream() {
     };
     std::fs::write(&events, press.to_bytes()).unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(5.0),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
-        camera: None,
         teleop: Some(format!("joystick:{},turn-only,v=0.15", events.display())),
+        ..options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
     assert!(
@@ -497,14 +474,9 @@ fn a_recorded_run_exports_as_a_demonstration_csv() {
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(4.0),
-        robot: None,
-        world: None,
-        status_line: false,
         record: true,
         camera: Some("sim".into()),
-        teleop: None,
+        ..options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let recorded = s.camera.as_ref().unwrap().features_recorded as usize;
