@@ -781,9 +781,8 @@ fn real_main() -> anyhow::Result<()> {
             let mut all = Vec::new();
             for path in &csv {
                 let table = omnipilot::learn::behavior::DemoTable::read(path)?;
-                all.extend(anyhow::Context::with_context(demo_quality(&table), || {
-                    path.display().to_string()
-                })?);
+                let q = demo_quality(&table).map_err(|e| e.context(path.display().to_string()))?;
+                all.extend(q);
             }
             if json {
                 println!("{}", serde_json::to_string_pretty(&all)?);

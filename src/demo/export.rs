@@ -170,7 +170,10 @@ pub fn export(
         truncated,
         csv: out.to_path_buf(),
     };
+    // Without markers: the last moving frame (a stop this long before starts a new
+    // demonstration). With markers: the start of the episode the last row belonged to.
     let mut last_motion_ns: Option<u64> = None;
+    let mut current_episode_ns: Option<u64> = None;
     for (t_ns, f) in &features {
         let next_cmd = commands.partition_point(|(t, _)| t < t_ns);
         let Some(&(_, cmd)) = commands.get(next_cmd) else {
@@ -194,8 +197,8 @@ pub fn export(
                 summary.skipped_frames += 1;
                 continue;
             };
-            if last_motion_ns != Some(start_ns) {
-                last_motion_ns = Some(start_ns);
+            if current_episode_ns != Some(start_ns) {
+                current_episode_ns = Some(start_ns);
                 summary.demonstrations += 1;
             }
             (demo, (*t_ns - start_ns) as f64 * 1e-9)
