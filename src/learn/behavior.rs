@@ -538,9 +538,10 @@ pub fn ann_dataset(triplets: &Dataset, reaction_rows: usize) -> Dataset {
 
 /// The teacher's reaction time a behavior network is trained across: the features of one
 /// tick are paired with the command demonstrated this much later. Measured on the corridor
-/// demonstrations (joystick lag τ = 0.4 s plus the frame, tick and acceleration delays):
-/// the linear fit of ω on (α, β) has NMSE 0.46 at no delay, 0.18 at 0.4 s, 0.15 at 0.6 s;
-/// the correlation of ω with the teacher's target peaks at 0.6 s.
+/// demonstrations of `make models` (joystick lag τ = 0.4 s plus the frame, tick and
+/// acceleration delays): the linear fit of ω on (α, β) has NMSE 0.49 at no delay, 0.18 at
+/// 0.4 s, 0.14 at 0.6 s; the correlation of ω with the teacher's target peaks at 0.6 s
+/// (0.984).
 pub const REACTION_DELAY_S: f64 = 0.6;
 
 /// The median tick period of the demonstrations (s).
