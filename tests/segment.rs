@@ -258,12 +258,10 @@ const POSES_PER_WORLD: usize = 70;
 const FRAMES_PER_POSE: usize = 4;
 
 /// Also the front-half-plane dmin the features read from the segmented mask on those
-/// frames, against the truth within max(0.1 m, 10 %). The issue asks for ≥ 95 % of the
-/// frames; measured 91.4 % (default floors) and 90.0 % (held out): on the office floor the
-/// segmenter marks floor right next to the robot body as non-floor in some poses (dmin
-/// 0.26–0.33 m where the truth is 0.7–1.3 m). On the true floor masks the feature itself
-/// meets the goal (`features::front_dmin_matches_world_geometry`). The bound here guards
-/// the measured level, not the goal.
+/// frames, against the truth within max(0.1 m, 10 %), in ≥ 95 % of the frames (measured
+/// 98.1 % on the default floors, 96.7 % held out; on four other seeds 95.7–97.1 % and
+/// 96.7–97.6 %). Before the sonar free-space prior it was 91.4 % / 90.0 %: light-grey
+/// office tiles next to the body and along grey walls read as wall.
 #[test]
 fn segmentation_matches_true_floor_on_the_worlds_own_floors() {
     let s = mean_iou(
@@ -280,8 +278,13 @@ fn segmentation_matches_true_floor_on_the_worlds_own_floors() {
         s.worst_iou, s.dmin_within_tolerance
     );
     assert!(mean >= 0.95, "mean IoU {mean:.4} < 0.95 ({per_world:?})");
+    assert_dmin_within_tolerance(&s);
+}
+
+/// The issue's goal: dmin within max(0.1 m, 10 %) of the truth in ≥ 95 % of the frames.
+fn assert_dmin_within_tolerance(s: &Scores) {
     assert!(
-        s.dmin_within_tolerance >= 0.90,
+        s.dmin_within_tolerance >= 0.95,
         "dmin within tolerance in only {:.1} % of the frames",
         100.0 * s.dmin_within_tolerance
     );
@@ -326,6 +329,7 @@ fn segmentation_generalises_to_a_held_out_floor_and_lighting() {
         s.worst_iou, s.dmin_within_tolerance
     );
     assert!(mean >= 0.90, "mean IoU {mean:.4} < 0.90 ({per_world:?})");
+    assert_dmin_within_tolerance(&s);
 }
 
 #[test]

@@ -17,6 +17,19 @@
 //! forgetting (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
 //! a new floor texture is absorbed within a few seconds of driving over it.
 //!
+//! The sonar also enters the fusion directly, as a prior: a floor pixel the sonar ring
+//! says is free (inside a beam cone nearer than its echo, or in a gap between two cones
+//! that are both free that far) gets +2 nats of log-odds ([`SegmentParams::sonar_free_logit`]).
+//! Appearance alone cannot tell a light-grey tile from a light-grey wall (the office
+//! world's tiles and walls overlap in chroma and brightness, and the node log-odds there
+//! sit near 0); where nothing stands, this tips them to floor, while a confidently
+//! non-floor appearance (a box of another colour, a low obstacle the sonar misses: a few
+//! nats per expert) stays non-floor. On `tests/segment.rs` it raised the front dmin read
+//! from the segmented masks from 91.4 % to 98.1 % of the frames within max(0.1 m, 10 %)
+//! (default floors) and from 90.0 % to 96.7 % (held out), the mean IoU from 0.9699 to
+//! 0.9778 and from 0.9078 to 0.9173; the stage's time did not change measurably
+//! (`perception/segmentation` 0.49–0.53 ms against 0.58 ms in alternating runs).
+//!
 //! The experts classify a grid of nodes, one every [`GRID_STEP_PX`] = 2 pixels in each
 //! direction (a quarter of the pixels), not every pixel: the appearance models are
 //! histograms, which a quarter of the samples estimates as well, and the log-odds are
@@ -40,9 +53,9 @@
 //! recorded frames, alternating runs of the old and new code at load average 2.0–3.1 on
 //! the shared 2-core machine: median 0.81–1.18 ms → 0.48–0.57 ms per frame (release
 //! profile), 1.09–1.31 ms → 0.75–0.88 ms (dev profile); the IoU of `tests/segment.rs`
-//! is 0.9699 on the default floors and 0.9078 held out, unchanged to 4 digits (everything
-//! but the horizon subsampling leaves the output bit-identical). The stage is now bound as much by reading
-//! the 0.9 MB frame as by the arithmetic: the first loads of each new cache line of the
+//! (then 0.9699 on the default floors and 0.9078 held out) was unchanged to 4 digits
+//! (everything but the horizon subsampling leaves the output bit-identical). The stage is
+//! bound as much by reading the 0.9 MB frame as by the arithmetic: the first loads of each new cache line of the
 //! rows are the hottest instructions in a profile (software prefetching 256–512 bytes
 //! ahead on the new rows was tried: no gain beyond the noise, so it is not used).
 //!
@@ -89,6 +102,22 @@ pub struct SegmentParams {
     /// whatever part of the cone returned it).
     pub sonar_seed_half_angle_rad: f32,
     pub sonar_seed_max_m: f32,
+    /// The sonar's free space as a prior: a floor pixel within ±`sonar_free_half_angle_rad`
+    /// of a beam axis (the cone is 30° wide and its echo is the nearest surface in it),
+    /// nearer to the transducer than its echo − `sonar_free_margin_m` and than
+    /// `sonar_free_max_m`, gets `sonar_free_logit` nats added to its log-odds of floor.
+    /// Appearance alone cannot tell a light-grey tile from a light-grey wall; where the
+    /// sonar says nothing stands, only a confidently non-floor appearance stays non-floor.
+    /// The cones leave gaps (between the ±50° and ±90° beams, and between the mounts near
+    /// the body): a floor pixel within `sonar_free_max_m` of the robot centre in no cone
+    /// is free when both cones flanking it are free to beyond its distance from their
+    /// mounts (an obstacle hiding in the gap would have to be narrower than the gap).
+    /// The margin only has to cover the range noise (nothing nearer than the echo is in
+    /// the cone), not the seed's safety margin: the prior is evidence, not training data.
+    pub sonar_free_half_angle_rad: f32,
+    pub sonar_free_margin_m: f32,
+    pub sonar_free_max_m: f32,
+    pub sonar_free_logit: f32,
     /// Per-frame forgetting factors: model ← (1 − α)·model + α·frame histogram.
     pub floor_forgetting: f32,
     pub non_floor_forgetting: f32,
@@ -126,6 +155,10 @@ impl Default for SegmentParams {
             seed_margin_m: 0.15,
             sonar_seed_half_angle_rad: 10f32.to_radians(),
             sonar_seed_max_m: 2.0,
+            sonar_free_half_angle_rad: 15f32.to_radians(),
+            sonar_free_margin_m: 0.05,
+            sonar_free_max_m: 3.0,
+            sonar_free_logit: 2.0,
             // 1/0.1 = 10 frames, 0.7 s at 15 fps: a new floor is absorbed within a second.
             floor_forgetting: 0.1,
             non_floor_forgetting: 0.2,
@@ -458,7 +491,7 @@ pub const GRID_STEP_PX: usize = 2;
 /// Above the horizon and away from the floor, where a node only feeds the non-floor
 /// histograms, every `HORIZON_STEP_NODES`-th node in each direction (a 4-px grid) is
 /// counted: ≈ 5 200 samples still fill the 1 024 + 128 + 8 bins, and on `tests/segment.rs`
-/// the mean IoU stayed 0.9699 / 0.9078 (it was the same to 4 digits with every node and
+/// the mean IoU stayed 0.9699 / 0.9078 (before the sonar prior; it was the same to 4 digits with every node and
 /// with every other one), while the stage got ≈ 100 µs faster.
 const HORIZON_STEP_NODES: usize = 2;
 
@@ -470,6 +503,15 @@ struct Node {
     pixel: u32,
     /// Row-major index in the node grid.
     node: u32,
+}
+
+/// A floor node in none of the sonar cones, free when both flanking cones are.
+#[derive(Debug, Clone, Copy)]
+struct GapNode {
+    /// Position in `Segmenter::nodes`.
+    pos: u32,
+    sonars: [u8; 2],
+    mount_distance_m: [f32; 2],
 }
 
 /// Columns `lo..=hi` of one node-grid row.
@@ -513,6 +555,13 @@ pub struct Segmenter {
     /// Per transducer: positions in `nodes` inside its seed wedge, sorted by distance
     /// from the mount.
     sonar_order: Vec<Vec<(u32, f32)>>,
+    /// Per transducer: positions in `nodes` inside its free-space prior wedge, sorted by
+    /// distance from the mount; `sonar_free` marks this frame's free nodes (floor nodes
+    /// only) and `sonar_free_bonus` is the prior in 1/32 nat.
+    free_order: Vec<Vec<(u32, f32)>>,
+    gap_nodes: Vec<GapNode>,
+    sonar_free: Vec<bool>,
+    sonar_free_bonus: i32,
     codes: Vec<Code>,
     chroma: Expert,
     intensity: Expert,
@@ -700,6 +749,8 @@ impl Segmenter {
         let mut horizon_pixels = Vec::new();
         let mut seed_order = Vec::new();
         let mut sonar_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
+        let mut free_order: Vec<Vec<(u32, f32)>> = vec![Vec::new(); SONARS];
+        let mut gap_nodes = Vec::new();
         for gr in 0..grid_h {
             for gc in 0..grid_w {
                 let (row, col) = (GRID_STEP_PX * gr, GRID_STEP_PX * gc);
@@ -723,22 +774,48 @@ impl Segmenter {
                 if x >= params.seed_min_x_m && y.abs() <= params.seed_half_width_m {
                     seed_order.push((floor_nodes.len() as u32, x));
                 }
-                if lut.range_m()[i] >= params.seed_min_x_m {
-                    for (k, m) in SONAR_MOUNTS.iter().enumerate() {
-                        let (dx, dy) = (x - m.x_m as f32, y - m.y_m as f32);
-                        let d = dx.hypot(dy);
-                        let off = crate::geom::wrap_angle(dy.atan2(dx) as f64 - m.heading_rad())
-                            .abs() as f32;
-                        if off <= params.sonar_seed_half_angle_rad && d <= params.sonar_seed_max_m {
-                            sonar_order[k].push((floor_nodes.len() as u32, d));
-                        }
+                let seedable = lut.range_m()[i] >= params.seed_min_x_m;
+                // Per transducer: angle off its axis and distance from its mount.
+                let mut cone = [(0f32, 0f32); SONARS];
+                let mut in_any_cone = false;
+                for (k, m) in SONAR_MOUNTS.iter().enumerate() {
+                    let (dx, dy) = (x - m.x_m as f32, y - m.y_m as f32);
+                    let d = dx.hypot(dy);
+                    let off =
+                        crate::geom::wrap_angle(dy.atan2(dx) as f64 - m.heading_rad()).abs() as f32;
+                    let pos = floor_nodes.len() as u32;
+                    if seedable
+                        && off <= params.sonar_seed_half_angle_rad
+                        && d <= params.sonar_seed_max_m
+                    {
+                        sonar_order[k].push((pos, d));
                     }
+                    let in_cone =
+                        off <= params.sonar_free_half_angle_rad && d <= params.sonar_free_max_m;
+                    if in_cone {
+                        free_order[k].push((pos, d));
+                    }
+                    cone[k] = (off, d);
+                    in_any_cone |= in_cone;
+                }
+                if !in_any_cone && lut.range_m()[i] <= params.sonar_free_max_m {
+                    // The nearest cone and the nearer of its two ring neighbours.
+                    let by_off = |k: &usize| cone[*k].0;
+                    let a = (0..SONARS).min_by(|x, y| by_off(x).total_cmp(&by_off(y)));
+                    let a = a.expect("16 transducers");
+                    let (l, r) = ((a + SONARS - 1) % SONARS, (a + 1) % SONARS);
+                    let b = if cone[l].0 <= cone[r].0 { l } else { r };
+                    gap_nodes.push(GapNode {
+                        pos: floor_nodes.len() as u32,
+                        sonars: [a as u8, b as u8],
+                        mount_distance_m: [cone[a].1, cone[b].1],
+                    });
                 }
                 floor_nodes.push(node);
             }
         }
         seed_order.sort_by(|a, b| a.1.total_cmp(&b.1));
-        for list in &mut sonar_order {
+        for list in sonar_order.iter_mut().chain(&mut free_order) {
             list.sort_by(|a, b| a.1.total_cmp(&b.1));
         }
         let n_floor_nodes = floor_nodes.len();
@@ -787,6 +864,10 @@ impl Segmenter {
             floor_pixel_count,
             seed_order,
             sonar_order,
+            free_order,
+            gap_nodes,
+            sonar_free: vec![false; n_floor_nodes],
+            sonar_free_bonus: (params.sonar_free_logit * LOGIT_ONE).round() as i32,
             codes: vec![Code::default(); n_nodes],
             chroma: Expert::new(N_CHROMA),
             intensity: Expert::new(INTENSITY_BINS),
@@ -938,12 +1019,38 @@ impl Segmenter {
             &self.intensity.logit[..],
             &self.texture.logit[..],
         );
+        self.sonar_free.fill(false);
+        let margin_m = self.params.sonar_free_margin_m;
+        for (list, &range_m) in self.free_order.iter().zip(&seed.sonar_range_m) {
+            let limit_m = range_m - margin_m;
+            for &(pos, d) in list {
+                if d > limit_m {
+                    break;
+                }
+                self.sonar_free[pos as usize] = true;
+            }
+        }
+        for g in &self.gap_nodes {
+            let free = |j: usize| {
+                g.mount_distance_m[j] <= seed.sonar_range_m[g.sonars[j] as usize] - margin_m
+            };
+            if free(0) && free(1) {
+                self.sonar_free[g.pos as usize] = true;
+            }
+        }
         let logit = &mut self.logit[..];
-        for (node, c) in self.nodes.iter().zip(&self.codes) {
+        let free = self
+            .sonar_free
+            .iter()
+            .copied()
+            .chain(std::iter::repeat(false));
+        let bonus = self.sonar_free_bonus;
+        for ((node, c), free) in self.nodes.iter().zip(&self.codes).zip(free) {
             let l = wc * lc[c.chroma as usize] as i32
                 + wi * li[c.intensity as usize] as i32
                 + wt * lt[c.texture as usize] as i32;
-            logit[node.node as usize] = (l >> 4).clamp(-node_limit, node_limit) as i16;
+            let l = (l >> 4) + if free { bonus } else { 0 };
+            logit[node.node as usize] = l.clamp(-node_limit, node_limit) as i16;
         }
 
         // 5. Window sums (separable box sums, clipped at the grid edge) where step 6 and 7
