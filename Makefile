@@ -72,8 +72,14 @@ models/homing_ds.json: $(DEMO)/homing.csv
 	$(BIN) train behavior --task homing --csv $< --seed 1 --out $@
 models/corridor_ann.json: $(DEMO)/corridor.csv
 	$(BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
+# The avoid network has 3 neurons, not the lowest-test-NMSE size: its curve is flat (test
+# NMSE 0.256-0.275 over 1..=9 neurons) and the lowest, 8, learned a fold at close range
+# (cos θmin/dmin > 1.1) that turned the robot towards the box ahead: make eval's course
+# stalled 142 s in one of 20 starts. 3 is the smallest within 5 % of the lowest, and smooth
+# (measured on these demonstrations). The same rule for every network cost homing 8 of
+# 50 episodes (7 neurons instead of 9), so it is not the general one.
 models/avoid_ann.json: $(DEMO)/avoid.csv
-	$(BIN) train behavior --task avoid --representation ann --csv $< --seed 1 --out $@
+	$(BIN) train behavior --task avoid --representation ann --hidden 3 --csv $< --seed 1 --out $@
 # The homing network reads αg and βg themselves: on the thesis's scaled features
 # (αg·ρg/ρmax, βg·ρg/ρmax) the angles vanish with ρg, and the network ended 0/20 episodes
 # within 5° of the goal heading (measured); on the unscaled ones 49/50.

@@ -374,6 +374,9 @@ enum TrainCmd {
         /// Largest number of Gaussians tried by BIC.
         #[arg(long, default_value_t = 6)]
         k_max: usize,
+        /// With --representation ann: fix the hidden size instead of choosing it over 1..=9.
+        #[arg(long)]
+        hidden: Option<usize>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Model file to write (JSON).
@@ -567,12 +570,14 @@ fn real_main() -> anyhow::Result<()> {
                     representation,
                     inputs,
                     k_max,
+                    hidden,
                     seed,
                     out,
                 },
         } => {
             use omnipilot::learn::behavior::{
-                train_behavior_files, BehaviorReport, BehaviorSpec, CommandVariable, Representation,
+                train_behavior_files, BehaviorReport, BehaviorSpec, BehaviorTraining,
+                CommandVariable, Representation,
             };
             let representation: Representation =
                 representation.parse().map_err(anyhow::Error::msg)?;
@@ -592,14 +597,25 @@ fn real_main() -> anyhow::Result<()> {
                 spec.inputs = i;
             }
             anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
+            if let Some(h) = hidden {
+                anyhow::ensure!(
+                    representation == Representation::Ann,
+                    "--hidden {h}: only with --representation ann"
+                );
+            }
+            let training = BehaviorTraining {
+                representation,
+                k_max,
+                hidden: hidden_sizes(hidden)?,
+                seed,
+            };
             let mut last_hidden = 0;
-            let (report, law) =
-                train_behavior_files(&csv, &spec, representation, k_max, seed, &out, &mut |p| {
-                    if p.hidden != last_hidden {
-                        last_hidden = p.hidden;
-                        eprintln!("hidden {}: training", p.hidden);
-                    }
-                })?;
+            let (report, law) = train_behavior_files(&csv, &spec, &training, &out, &mut |p| {
+                if p.hidden != last_hidden {
+                    last_hidden = p.hidden;
+                    eprintln!("hidden {}: training", p.hidden);
+                }
+            })?;
             match report {
                 BehaviorReport::Ds(r) => {
                     println!(
@@ -682,14 +698,7 @@ fn real_main() -> anyhow::Result<()> {
                     out,
                 },
         } => {
-            let max = omnipilot::learn::ann::MAX_HIDDEN;
-            let range = match hidden {
-                Some(h) => {
-                    anyhow::ensure!((1..=max).contains(&h), "--hidden {h}: must be 1..={max}");
-                    h..=h
-                }
-                None => 1..=9,
-            };
+            let range = hidden_sizes(hidden)?;
             anyhow::ensure!(
                 max_epochs >= 1,
                 "--max-epochs {max_epochs}: must be at least 1"
@@ -975,5 +984,17 @@ fn main() -> ExitCode {
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The hidden sizes a network training tries: `--hidden` alone, else the thesis' 1..=9.
+fn hidden_sizes(hidden: Option<usize>) -> anyhow::Result<std::ops::RangeInclusive<usize>> {
+    let max = omnipilot::learn::ann::MAX_HIDDEN;
+    match hidden {
+        Some(h) => {
+            anyhow::ensure!((1..=max).contains(&h), "--hidden {h}: must be 1..={max}");
+            Ok(h..=h)
+        }
+        None => Ok(1..=9),
     }
 }

@@ -70,6 +70,18 @@ pub enum Representation {
     Ann,
 }
 
+/// How `train behavior` fits: the representation and its model-size search.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BehaviorTraining {
+    pub representation: Representation,
+    /// Largest number of Gaussians tried by BIC (`Ds`).
+    pub k_max: usize,
+    /// Hidden sizes tried, the lowest test NMSE kept (`Ann`; the thesis' 1..=9).
+    pub hidden: std::ops::RangeInclusive<usize>,
+    /// Seed of the k-means++ starts and of the network split and weights.
+    pub seed: u64,
+}
+
 impl std::str::FromStr for Representation {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -567,11 +579,12 @@ fn median_tick_s(tables: &[DemoTable]) -> Result<f64> {
 /// rows × weights).
 pub const MAX_ANN_POINTS: usize = 8000;
 
-/// Learns the behavior's network (f₁, f₂) → u (u [`REACTION_DELAY_S`] later), hidden size
-/// 1..=9 by test NMSE.
+/// Learns the behavior's network (f₁, f₂) → u (u [`REACTION_DELAY_S`] later), the hidden
+/// size over `hidden` by test NMSE.
 pub fn train_behavior_ann(
     tables: &[DemoTable],
     spec: &BehaviorSpec,
+    hidden: std::ops::RangeInclusive<usize>,
     seed: u64,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<(AnnFile, AnnTrainReport)> {
@@ -582,7 +595,7 @@ pub fn train_behavior_ann(
         seed,
         ..LmConfig::default()
     };
-    fit_ann(&data, 1..=9, &config, on_epoch)
+    fit_ann(&data, hidden, &config, on_epoch)
 }
 
 /// What training one behavior reported.
@@ -720,24 +733,24 @@ fn arrival_input(tables: &[DemoTable], spec: &BehaviorSpec, input: &str) -> Resu
 pub fn train_behavior_files(
     csvs: &[PathBuf],
     spec: &BehaviorSpec,
-    representation: Representation,
-    k_max: usize,
-    seed: u64,
+    training: &BehaviorTraining,
     out: &Path,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<(BehaviorReport, Option<SpeedLaw>)> {
+    let (representation, seed) = (training.representation, training.seed);
     let tables: Vec<DemoTable> = csvs
         .iter()
         .map(|p| DemoTable::read(p))
         .collect::<Result<_>>()?;
     let report = match representation {
         Representation::Ds => {
-            let (file, report) = train_behavior_ds(&tables, spec, k_max, seed)?;
+            let (file, report) = train_behavior_ds(&tables, spec, training.k_max, seed)?;
             file.save(out)?;
             BehaviorReport::Ds(report)
         }
         Representation::Ann => {
-            let (file, report) = train_behavior_ann(&tables, spec, seed, on_epoch)?;
+            let (file, report) =
+                train_behavior_ann(&tables, spec, training.hidden.clone(), seed, on_epoch)?;
             file.save(out)?;
             BehaviorReport::Ann(report)
         }
@@ -997,9 +1010,14 @@ mod training_tests {
         std::fs::write(&path, csv).unwrap();
         let spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega).unwrap();
         let out = dir.path().join("corridor_ann.json");
+        let training = BehaviorTraining {
+            representation: Representation::Ann,
+            k_max: 6,
+            hidden: 1..=9,
+            seed: 1,
+        };
         let (report, law_file) =
-            train_behavior_files(&[path], &spec, Representation::Ann, 6, 1, &out, &mut |_| {})
-                .unwrap();
+            train_behavior_files(&[path], &spec, &training, &out, &mut |_| {}).unwrap();
         assert!(law_file.is_none());
         assert!(matches!(report, BehaviorReport::Ann(_)));
         assert!(out.with_extension("svg").exists());
