@@ -1,5 +1,5 @@
 //! Visual features of the free floor (SPEC §4, thesis §3.2 and §6.1): one fixed-size
-//! [`FeatureVector`] per frame, indexed by the stable [`catalog`].
+//! [`FeatureVector`] per frame, indexed by the stable [`catalog`](mod@catalog).
 //!
 //! Input: the binary floor mask (one byte per image pixel over the LUT's pixels, non-zero =
 //! floor) and optionally the red and green homing-marker masks of the same size. Stages, in
