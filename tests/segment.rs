@@ -428,3 +428,73 @@ fn segmentation_marks_nothing_outside_the_floor_pixel_set() {
         }
     }
 }
+
+/// The sonar prior on its own: a frame of one uniform grey, where floor and non-floor
+/// models see the same colour (each expert's log ratio ≈ ln(0.99/0.8) ≈ 0.2 nat, short of
+/// the 0.85 nat of P = 0.7), and every transducer echoing at 1 m. Where the prior applies
+/// (within ±12° of a beam axis, ≤ 0.85 m from its mount: inside the 15° cone and 0.1 m
+/// short of echo − margin, clear of the 5-px smoothing) every floor pixel is floor; farther
+/// than 1.1 m from every mount (beyond the echo, where no cone and no gap can be free)
+/// none is; and with the prior switched off the near pixels are not floor either.
+#[test]
+fn the_sonar_prior_marks_floor_exactly_where_the_sonar_is_free() {
+    let rig = rig();
+    let lut = OmniLut::new(&rig, LutParams::default()).unwrap();
+    let (w, h) = (lut.width_px(), lut.height_px());
+    let rgb = vec![150u8; 3 * w * h];
+    let seed = FloorSeed {
+        free_ahead_m: 5.0,
+        sonar_range_m: [1.0; 16],
+    };
+    let mount_polar = |x: f32, y: f32| {
+        SONAR_MOUNTS.map(|m| {
+            let (dx, dy) = (x as f64 - m.x_m, y as f64 - m.y_m);
+            let off = omnipilot::geom::wrap_angle(dy.atan2(dx) - m.heading_rad()).abs();
+            (off, dx.hypot(dy))
+        })
+    };
+    let segment = |logit: f32| {
+        let params = SegmentParams {
+            sonar_free_logit: logit,
+            ..SegmentParams::default()
+        };
+        let mut seg = Segmenter::new(&lut, params).unwrap();
+        let mut out = Segmentation::new(w, h);
+        for _ in 0..5 {
+            seg.process(&rgb, &seed, &mut out).unwrap();
+        }
+        out.floor_mask
+    };
+    let with_prior = segment(2.0);
+    let without = segment(0.0);
+    let (mut near, mut far) = (0, 0);
+    for p in lut.floor_pixels() {
+        let i = p.index as usize;
+        if lut.range_m()[i] < 0.35 {
+            continue;
+        }
+        let [x, y] = lut.floor_xy_m()[i];
+        let polar = mount_polar(x, y);
+        if polar
+            .iter()
+            .any(|&(off, d)| off <= 12f64.to_radians() && d <= 0.85)
+        {
+            near += 1;
+            assert_eq!(with_prior[i], 255, "pixel {i} at ({x:.2}, {y:.2}) m: free");
+            assert_eq!(
+                without[i], 0,
+                "pixel {i} at ({x:.2}, {y:.2}) m without the prior"
+            );
+        } else if polar.iter().all(|&(_, d)| d > 1.1) {
+            far += 1;
+            assert_eq!(
+                with_prior[i], 0,
+                "pixel {i} at ({x:.2}, {y:.2}) m: beyond the echo"
+            );
+        }
+    }
+    assert!(
+        near > 10_000 && far > 10_000,
+        "{near} near, {far} far pixels"
+    );
+}

@@ -653,6 +653,32 @@ impl Segmenter {
             params.seed_half_width_m.is_finite() && params.seed_half_width_m > 0.0,
             "must be a positive number of metres",
         )?;
+        let non_negative = |v: f32| v.is_finite() && v >= 0.0;
+        check(
+            "sonar_free_logit",
+            params.sonar_free_logit,
+            non_negative(params.sonar_free_logit),
+            "must be a non-negative number of nats (0 switches the sonar prior off)",
+        )?;
+        check(
+            "sonar_free_margin_m",
+            params.sonar_free_margin_m,
+            non_negative(params.sonar_free_margin_m),
+            "must be a non-negative number of metres",
+        )?;
+        check(
+            "sonar_free_max_m",
+            params.sonar_free_max_m,
+            non_negative(params.sonar_free_max_m),
+            "must be a non-negative number of metres",
+        )?;
+        check(
+            "sonar_free_half_angle_rad",
+            params.sonar_free_half_angle_rad,
+            non_negative(params.sonar_free_half_angle_rad)
+                && params.sonar_free_half_angle_rad <= std::f32::consts::PI,
+            "must lie in [0, π]",
+        )?;
         check(
             "smoothing_radius_px",
             params.smoothing_radius_px as f32,
