@@ -498,3 +498,37 @@ fn the_sonar_prior_marks_floor_exactly_where_the_sonar_is_free() {
         "{near} near, {far} far pixels"
     );
 }
+
+#[test]
+fn a_bad_sonar_prior_parameter_is_refused_by_name() {
+    use omnipilot::perception::segment::SegmentError;
+    let lut = OmniLut::new(&rig(), LutParams::default()).unwrap();
+    for (params, name) in [
+        (
+            SegmentParams {
+                sonar_free_logit: -1.0,
+                ..SegmentParams::default()
+            },
+            "sonar_free_logit",
+        ),
+        (
+            SegmentParams {
+                sonar_free_margin_m: f32::NAN,
+                ..SegmentParams::default()
+            },
+            "sonar_free_margin_m",
+        ),
+        (
+            SegmentParams {
+                sonar_free_half_angle_rad: 4.0,
+                ..SegmentParams::default()
+            },
+            "sonar_free_half_angle_rad",
+        ),
+    ] {
+        match Segmenter::new(&lut, params) {
+            Err(SegmentError::Param { name: got, .. }) => assert_eq!(got, name),
+            other => panic!("{name}: {:?}", other.map(|_| ())),
+        }
+    }
+}
