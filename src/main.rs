@@ -70,8 +70,52 @@ enum Cmd {
         /// gamepad's south button) is held; stick forward drives (up to v, default 0.3 m/s),
         /// sideways turns (up to w, default 30 °/s); turn-only cruises at v and the sonar
         /// stop of the safety layer slows it. Add --camera to record the features.
+        ///
+        /// Or `remote:ADDR:PORT[,timeout=MS]`, e.g. `remote:0.0.0.0:8200`: listen for a
+        /// steering-wheel station (`omnipilot wheel` on another PC) and drive with the
+        /// commands it sends; no command for timeout (default 300 ms) or a lost connection
+        /// stops the robot until commands arrive again.
         #[arg(long)]
         teleop: Option<String>,
+    },
+    /// The remote teleoperation station: a steering wheel and accelerator pedal (thesis
+    /// §4.2.1) on this PC drive a robot running `omnipilot run --teleop remote:…`.
+    ///
+    /// Reads the wheel set's evdev device, maps a 60° steering angle to the maximum turn
+    /// rate (the first 5° a dead zone; wheel left turns left) and the pedal's travel to v,
+    /// and sends the command over TCP every 50 ms, reconnecting every second while the
+    /// robot is unreachable (the robot stops itself when the commands stop). Prints the
+    /// command and the link once a second. Defaults fit the common Logitech wheels under
+    /// Linux; see `evtest DEVICE` for another set's codes and ranges. Not built: the
+    /// teacher's camera and sonar view (watch the robot, or open its run.mcap afterwards).
+    Wheel {
+        /// The wheel set's evdev device, e.g. /dev/input/by-id/usb-…-event-joystick.
+        #[arg(long)]
+        device: PathBuf,
+        /// The robot's `--teleop remote:` address, HOST:PORT.
+        #[arg(long)]
+        connect: String,
+        /// evdev ABS code of the wheel axis.
+        #[arg(long, default_value_t = 0)]
+        wheel_axis: u16,
+        /// Raw wheel values at full left and full right, LEFT:RIGHT.
+        #[arg(long, default_value = "0:16383")]
+        wheel_range: String,
+        /// Degrees of wheel rotation from full left to full right.
+        #[arg(long, default_value_t = 900.0)]
+        lock_deg: f64,
+        /// evdev ABS code of the accelerator pedal.
+        #[arg(long, default_value_t = 2)]
+        pedal_axis: u16,
+        /// Raw pedal values released and fully pressed, RELEASED:PRESSED.
+        #[arg(long, default_value = "255:0")]
+        pedal_range: String,
+        /// Speed at full pedal, m/s.
+        #[arg(long, default_value_t = 0.3)]
+        v: f64,
+        /// Turn rate at 60° of steering, °/s.
+        #[arg(long, default_value_t = 30.0)]
+        w: f64,
     },
     /// Render the committed bench recording (benches/data/frames.mcap): 10 simulated frames
     /// in each of three worlds at seeded random poses, with sonar and true floor masks.
@@ -784,6 +828,43 @@ fn real_main() -> anyhow::Result<()> {
             let s = omnipilot::demo::export::export(&mcap, task, world.as_ref(), &out)?;
             println!("{}", serde_json::to_string_pretty(&s)?);
             Ok(())
+        }
+        Cmd::Wheel {
+            device,
+            connect,
+            wheel_axis,
+            wheel_range,
+            lock_deg,
+            pedal_axis,
+            pedal_range,
+            v,
+            w,
+        } => {
+            let pair = |name: &str, text: &str| -> anyhow::Result<(i32, i32)> {
+                text.split_once(':')
+                    .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+                    .ok_or_else(|| anyhow::anyhow!("--{name} {text:?}: expected two integers A:B"))
+            };
+            let (pedal_released, pedal_pressed) = pair("pedal-range", &pedal_range)?;
+            let spec = omnipilot::demo::remote::WheelSpec {
+                device,
+                wheel_axis,
+                wheel_range: pair("wheel-range", &wheel_range)?,
+                lock_deg,
+                pedal_axis,
+                pedal_released,
+                pedal_pressed,
+                v_max_m_s: v,
+                w_max_rad_s: w.to_radians(),
+            };
+            spec.validate().map_err(anyhow::Error::msg)?;
+            let file = std::fs::File::open(&spec.device)
+                .map_err(|e| anyhow::anyhow!("opening the wheel {}: {e}", spec.device.display()))?;
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, stop.clone())?;
+            }
+            omnipilot::demo::remote::run_station(&spec, file, &connect, &stop)
         }
         Cmd::DemoQuality { csv, json } => {
             use omnipilot::demo::quality::{demo_quality, format_table};

@@ -462,6 +462,69 @@ fn teleop_joystick_drives_from_an_event_stream() {
     assert!(e.contains("/nonexistent/event9"), "{e}");
 }
 
+/// Remote teleoperation: a station on this machine sends 0.15 m/s straight ahead for 2 s,
+/// then falls silent with its connection open. The robot drives while the commands arrive
+/// and stops on the silence (300 ms timeout): by the simulator's truth it covers about
+/// 0.15 m/s × 2 s less the acceleration, never more than 0.15 m/s × 2.3 s, far short of
+/// the 0.75 m that 5 s of driving would give. A taken port is refused naming it.
+#[test]
+fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
+    use omnipilot::demo::remote::encode_line;
+    use std::io::Write;
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let station = std::thread::spawn(move || {
+        let t0 = Instant::now();
+        let mut link = loop {
+            match std::net::TcpStream::connect(("127.0.0.1", port)) {
+                Ok(s) => break s,
+                Err(_) if t0.elapsed() < Duration::from_secs(5) => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Err(e) => panic!("robot never listened: {e}"),
+            }
+        };
+        let go = omnipilot::decide::Command {
+            v_m_s: 0.15,
+            w_rad_s: 0.0,
+        };
+        let sending = Instant::now();
+        while sending.elapsed() < Duration::from_secs(2) {
+            link.write_all(encode_line(go).as_bytes()).unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // Silent from here, the connection kept open until the run ends.
+        std::thread::sleep(Duration::from_secs(4));
+    });
+    let opts = RunOptions {
+        teleop: Some(format!("remote:127.0.0.1:{port}")),
+        ..options(out.path(), 5.0)
+    };
+    let s = run(&wander(), &opts).unwrap();
+    station.join().unwrap();
+    assert!(
+        s.distance_m > 0.15 && s.distance_m <= 0.15 * 2.3 + 0.02,
+        "distance {}",
+        s.distance_m
+    );
+    assert_eq!(s.collisions, 0);
+    assert!(s.motors_disabled_on_exit);
+
+    let taken = TcpListener::bind("127.0.0.1:0").unwrap();
+    let busy = RunOptions {
+        teleop: Some(format!("remote:{}", taken.local_addr().unwrap())),
+        ..opts
+    };
+    let e = format!("{:#}", run(&wander(), &busy).unwrap_err());
+    assert!(e.contains("listening for the teleop station"), "{e}");
+}
+
 /// A recorded run with the camera becomes a demonstration CSV in the `record` format:
 /// one row per perceived frame with its command (the wander's 0.3 m/s cruise), the pose
 /// from the simulator's truth, every feature; the same file cut short (a killed run) still

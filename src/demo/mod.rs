@@ -14,15 +14,18 @@
 //! - `joystick`: evdev joystick teleoperation on the robot (`omnipilot run --teleop`),
 //!   direct or turn-rate only, with a dead-man trigger.
 //!
+//! - `remote`: remote teleoperation with a steering wheel and pedals (thesis §4.2.1): the
+//!   station end (`omnipilot wheel`) and the robot end (`omnipilot run --teleop remote:`),
+//!   a line per command over TCP, a stop on silence or loss. The teacher's camera view at
+//!   the station is not built.
 //! - `export`: a recorded run's MCAP (e.g. a teleoperated one) → a demonstration CSV
 //!   (`omnipilot demo-export`).
-//!
-//! Not built: remote (steering wheel) teleoperation.
 
 pub mod export;
 pub mod joystick;
 pub mod quality;
 pub mod record;
+pub mod remote;
 pub mod starts;
 pub mod teacher;
 

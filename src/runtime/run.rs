@@ -64,8 +64,9 @@ pub struct RunOptions {
     /// Overrides `camera.source` (text form of [`CameraSpec`]; paths relative to the
     /// working directory).
     pub camera: Option<String>,
-    /// Joystick teleoperation instead of the behavior set (text form of
-    /// [`TeleopSpec`](crate::demo::joystick::TeleopSpec)): the teacher drives, every
+    /// Teleoperation instead of the behavior set (text form of a joystick's
+    /// [`TeleopSpec`](crate::demo::joystick::TeleopSpec) or a steering-wheel station's
+    /// [`RemoteSpec`](crate::demo::remote::RemoteSpec)): the teacher drives, every
     /// command still passes the safety layer, and the run records what a demonstration
     /// needs (features, commands, state).
     pub teleop: Option<String>,
@@ -383,21 +384,33 @@ fn start_camera(
     ))
 }
 
-/// Runs the behavior set until the deadline or a signal, and writes the report.
-/// Parses `--teleop` and opens the device.
-fn open_teleop(text: &str) -> anyhow::Result<(crate::demo::joystick::TeleopSpec, std::fs::File)> {
-    let spec = crate::demo::joystick::TeleopSpec::parse(text).map_err(anyhow::Error::msg)?;
-    let device = std::fs::File::open(&spec.device)
-        .with_context(|| format!("opening joystick {}", spec.device.display()))?;
-    Ok((spec, device))
+/// Where a teleoperated run's commands come from, opened before the robot is.
+enum TeleopInput {
+    Joystick(crate::demo::joystick::TeleopSpec, std::fs::File),
+    Remote(crate::demo::remote::RemoteSpec, std::net::TcpListener),
 }
 
-/// Starts the joystick's reader thread; the slot carries its command. The thread is not
-/// joined: a blocking read on an idle device would hold the shutdown, and the process
-/// ends with the run.
+/// Parses `--teleop` (`joystick:…` or `remote:…`) and opens the device or the listening
+/// socket, so that a wrong path or a taken port fails the run before anything moves.
+fn open_teleop(text: &str) -> anyhow::Result<TeleopInput> {
+    if text.starts_with("remote:") {
+        let spec = crate::demo::remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
+        let listener = std::net::TcpListener::bind(spec.listen)
+            .with_context(|| format!("listening for the teleop station on {}", spec.listen))?;
+        return Ok(TeleopInput::Remote(spec, listener));
+    }
+    let spec = crate::demo::joystick::TeleopSpec::parse(text)
+        .map_err(|e| anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)"))?;
+    let device = std::fs::File::open(&spec.device)
+        .with_context(|| format!("opening joystick {}", spec.device.display()))?;
+    Ok(TeleopInput::Joystick(spec, device))
+}
+
+/// Starts the teleoperation thread (joystick reader or station server); the slot carries
+/// its command. The thread is not joined: a blocking read on an idle device would hold the
+/// shutdown, and the process ends with the run.
 fn start_teleop(
-    spec: crate::demo::joystick::TeleopSpec,
-    device: std::fs::File,
+    input: TeleopInput,
     clock: &Arc<dyn Clock>,
     stop: &Arc<std::sync::atomic::AtomicBool>,
 ) -> anyhow::Result<crate::runtime::slot::SlotReader<Command>> {
@@ -405,9 +418,15 @@ fn start_teleop(
     let (clock, stop) = (clock.clone(), stop.clone());
     std::thread::Builder::new()
         .name("teleop".into())
-        .spawn(move || {
-            let stats = crate::demo::joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
-            tracing::info!(?stats, "joystick reader ended");
+        .spawn(move || match input {
+            TeleopInput::Joystick(spec, device) => {
+                let stats = crate::demo::joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
+                tracing::info!(?stats, "joystick reader ended");
+            }
+            TeleopInput::Remote(spec, listener) => {
+                let stats = crate::demo::remote::serve(listener, &spec, &*clock, &mut w, &stop);
+                tracing::info!(?stats, "teleop station server ended");
+            }
         })?;
     Ok(r)
 }
@@ -437,8 +456,9 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
              sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
         );
     }
-    // So is the joystick: opened now, its reader started with the control thread.
-    let joystick = opts.teleop.as_deref().map(open_teleop).transpose()?;
+    // So is the teleoperation input (joystick device or station socket): opened now, its
+    // thread started with the control thread.
+    let teleop_input = opts.teleop.as_deref().map(open_teleop).transpose()?;
     let (sim, endpoint_text) = match &connection {
         Connection::Sim => {
             let (sim, slave) = start_sim(config, &world_path)?;
@@ -505,8 +525,8 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let (clock, stop) = (clock.clone(), stop.clone());
         let controller = Controller::new(config)?;
         let period = config.control_period_s();
-        let teleop = joystick
-            .map(|(spec, device)| start_teleop(spec, device, &clock, &stop))
+        let teleop = teleop_input
+            .map(|input| start_teleop(input, &clock, &stop))
             .transpose()?;
         std::thread::Builder::new()
             .name("control".into())
