@@ -363,10 +363,7 @@ pub fn run_station(
         };
         if link.is_none() && std::time::Instant::now() >= next_connect {
             next_connect = std::time::Instant::now() + Duration::from_secs(1);
-            link = TcpStream::connect(robot).ok();
-            if let Some(s) = &link {
-                let _ = s.set_nodelay(true);
-            }
+            link = connect(robot);
         }
         if let Some(s) = &mut link {
             if s.write_all(encode_line(command).as_bytes()).is_err() {
@@ -398,6 +395,19 @@ pub fn run_station(
         let _ = s.write_all(encode_line(Command::STOP).as_bytes());
     }
     Ok(())
+}
+
+/// A link to the robot, or `None` if it does not answer within half a second. Writes time
+/// out too, so a robot that stops reading cannot stall the station.
+fn connect(robot: &str) -> Option<TcpStream> {
+    let timeout = Duration::from_millis(500);
+    let link = robot
+        .to_socket_addrs()
+        .ok()?
+        .find_map(|addr| TcpStream::connect_timeout(&addr, timeout).ok())?;
+    let _ = link.set_nodelay(true);
+    link.set_write_timeout(Some(timeout)).ok()?;
+    Some(link)
 }
 
 /// The station's device reader: applies every event to the shared state; a read error is
