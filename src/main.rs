@@ -74,7 +74,9 @@ enum Cmd {
         /// Or `remote:ADDR:PORT[,timeout=MS]`, e.g. `remote:0.0.0.0:8200`: listen for a
         /// steering-wheel station (`omnipilot wheel` on another PC) and drive with the
         /// commands it sends; no command for timeout (default 300 ms) or a lost connection
-        /// stops the robot until commands arrive again.
+        /// stops the robot until commands arrive again. `,view=PORT` also serves the
+        /// teacher's view on that port: the camera image with the sonar echoes drawn, as
+        /// MJPEG over HTTP for a browser (needs --camera and the recording).
         #[arg(long)]
         teleop: Option<String>,
     },
@@ -86,8 +88,8 @@ enum Cmd {
     /// and sends the command over TCP every 50 ms, reconnecting every second while the
     /// robot is unreachable (the robot stops itself when the commands stop). Prints the
     /// command and the link once a second. Defaults fit the common Logitech wheels under
-    /// Linux; see `evtest DEVICE` for another set's codes and ranges. Not built: the
-    /// teacher's camera and sonar view (watch the robot, or open its run.mcap afterwards).
+    /// Linux; see `evtest DEVICE` for another set's codes and ranges. The view: open
+    /// `http://ROBOT:PORT/` in a browser when the robot runs `--teleop remote:…,view=PORT`.
     Wheel {
         /// The wheel set's evdev device, e.g. /dev/input/by-id/usb-…-event-joystick.
         #[arg(long)]

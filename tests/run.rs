@@ -466,19 +466,24 @@ fn teleop_joystick_drives_from_an_event_stream() {
 /// then falls silent with its connection open. The robot drives while the commands arrive
 /// and stops on the silence (300 ms timeout): by the simulator's truth it covers about
 /// 0.15 m/s × 2 s less the acceleration, never more than 0.15 m/s × 2.3 s, far short of
-/// the 0.75 m that 5 s of driving would give. A taken port is refused naming it.
+/// the 0.75 m that 5 s of driving would give. Meanwhile the teacher's view (the simulated
+/// camera, recorded) streams JPEG frames of the camera's size over HTTP. A taken port is
+/// refused naming it.
 #[test]
 fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
     use omnipilot::demo::remote::encode_line;
-    use std::io::Write;
+    use std::io::{BufRead, Read, Write};
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let free_port = || {
+        TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    };
+    let (port, view_port) = (free_port(), free_port());
     let station = std::thread::spawn(move || {
         let t0 = Instant::now();
         let mut link = loop {
@@ -499,15 +504,38 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
             link.write_all(encode_line(go).as_bytes()).unwrap();
             std::thread::sleep(Duration::from_millis(50));
         }
-        // Silent from here, the connection kept open until the run ends.
-        std::thread::sleep(Duration::from_secs(4));
+        // Silent from here, the connection kept open until the run ends; the view's
+        // first frame is fetched as a browser would.
+        let mut view = std::net::TcpStream::connect(("127.0.0.1", view_port)).unwrap();
+        view.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+        view.write_all(b"GET / HTTP/1.1\r\n\r\n").unwrap();
+        let mut reader = std::io::BufReader::new(view);
+        let mut len = None;
+        let mut blank_lines = 0;
+        while blank_lines < 2 {
+            let mut l = String::new();
+            reader.read_line(&mut l).unwrap();
+            if l == "\r\n" {
+                blank_lines += 1;
+            }
+            if let Some(v) = l.strip_prefix("Content-Length: ") {
+                len = Some(v.trim().parse::<usize>().unwrap());
+            }
+        }
+        let mut jpeg = vec![0u8; len.expect("a part with its length")];
+        reader.read_exact(&mut jpeg).unwrap();
+        let frame = image::load_from_memory(&jpeg).unwrap();
+        std::thread::sleep(Duration::from_secs(2));
+        (frame.width(), frame.height())
     });
     let opts = RunOptions {
-        teleop: Some(format!("remote:127.0.0.1:{port}")),
+        teleop: Some(format!("remote:127.0.0.1:{port},view={view_port}")),
+        camera: Some("sim".into()),
+        record: true,
         ..options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
-    station.join().unwrap();
+    assert_eq!(station.join().unwrap(), (640, 480));
     assert!(
         s.distance_m > 0.15 && s.distance_m <= 0.15 * 2.3 + 0.02,
         "distance {}",

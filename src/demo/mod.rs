@@ -16,8 +16,8 @@
 //!
 //! - `remote`: remote teleoperation with a steering wheel and pedals (thesis §4.2.1): the
 //!   station end (`omnipilot wheel`) and the robot end (`omnipilot run --teleop remote:`),
-//!   a line per command over TCP, a stop on silence or loss. The teacher's camera view at
-//!   the station is not built.
+//!   a line per command over TCP, a stop on silence or loss, and the teacher's view (the
+//!   camera image with the sonar, MJPEG over HTTP).
 //! - `export`: a recorded run's MCAP (e.g. a teleoperated one) → a demonstration CSV
 //!   (`omnipilot demo-export`).
 

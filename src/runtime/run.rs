@@ -283,6 +283,8 @@ fn open_v4l(
 /// recorder's ends of the tap.
 struct CameraRun {
     source: String,
+    /// For drawing the sonar into the teleoperation view.
+    rig: OmniRig,
     grabber: Grabber,
     images: Option<triple_buffer::Output<TappedFrame>>,
     features: std::sync::mpsc::Receiver<(f64, FeatureVector)>,
@@ -293,8 +295,15 @@ struct CameraRun {
 }
 
 impl CameraRun {
-    /// Writes the features and the tapped image that arrived since the last call.
-    fn record(&mut self, rec: &mut Recorder, t_start: f64, jpeg_quality: u8) -> anyhow::Result<()> {
+    /// Writes the features and the tapped image that arrived since the last call; a new
+    /// image also goes to `view` (the remote teacher's view), with `sonar_m`'s echoes drawn.
+    fn record(
+        &mut self,
+        rec: &mut Recorder,
+        t_start: f64,
+        jpeg_quality: u8,
+        view: Option<(&crate::demo::remote::ViewFeed, &[Option<f64>])>,
+    ) -> anyhow::Result<()> {
         while let Ok((stamp_s, features)) = self.features.try_recv() {
             rec.record_features(&features, stamp_s - t_start)?;
             self.features_recorded += 1;
@@ -308,6 +317,16 @@ impl CameraRun {
                 rec.record_image(&tapped.rgb, w, h, jpeg_quality, t_s)?;
                 rec.record_floor_mask(&tapped.floor_mask, w, h, t_s)?;
                 self.images_recorded += 1;
+                if let Some((feed, sonar_m)) = view {
+                    let mut img = image::RgbImage::from_raw(w as u32, h as u32, tapped.rgb.clone())
+                        .context("the tapped frame has width × height × 3 bytes")?;
+                    crate::demo::remote::draw_sonar(&mut img, &self.rig, sonar_m, 3.0);
+                    let mut jpeg = Vec::new();
+                    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
+                        .encode_image(&img)
+                        .context("encoding the teleoperation view")?;
+                    feed.publish(jpeg);
+                }
             }
         }
         Ok(())
@@ -372,6 +391,7 @@ fn start_camera(
     Ok((
         CameraRun {
             source: describe,
+            rig,
             grabber,
             images: images_out,
             features: features_rx,
@@ -387,7 +407,11 @@ fn start_camera(
 /// Where a teleoperated run's commands come from, opened before the robot is.
 enum TeleopInput {
     Joystick(crate::demo::joystick::TeleopSpec, std::fs::File),
-    Remote(crate::demo::remote::RemoteSpec, std::net::TcpListener),
+    Remote {
+        spec: crate::demo::remote::RemoteSpec,
+        commands: std::net::TcpListener,
+        view: Option<std::net::TcpListener>,
+    },
 }
 
 /// Parses `--teleop` (`joystick:…` or `remote:…`) and opens the device or the listening
@@ -395,9 +419,20 @@ enum TeleopInput {
 fn open_teleop(text: &str) -> anyhow::Result<TeleopInput> {
     if text.starts_with("remote:") {
         let spec = crate::demo::remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
-        let listener = std::net::TcpListener::bind(spec.listen)
+        let commands = std::net::TcpListener::bind(spec.listen)
             .with_context(|| format!("listening for the teleop station on {}", spec.listen))?;
-        return Ok(TeleopInput::Remote(spec, listener));
+        let view = spec
+            .view
+            .map(|addr| {
+                std::net::TcpListener::bind(addr)
+                    .with_context(|| format!("serving the teleop view on {addr}"))
+            })
+            .transpose()?;
+        return Ok(TeleopInput::Remote {
+            spec,
+            commands,
+            view,
+        });
     }
     let spec = crate::demo::joystick::TeleopSpec::parse(text)
         .map_err(|e| anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)"))?;
@@ -406,15 +441,43 @@ fn open_teleop(text: &str) -> anyhow::Result<TeleopInput> {
     Ok(TeleopInput::Joystick(spec, device))
 }
 
-/// Starts the teleoperation thread (joystick reader or station server); the slot carries
-/// its command. The thread is not joined: a blocking read on an idle device would hold the
-/// shutdown, and the process ends with the run.
+/// What a started teleoperation hands the run: its command slot and, for a station with
+/// a view, the feed the run loop fills.
+type TeleopHandles = (
+    crate::runtime::slot::SlotReader<Command>,
+    Option<Arc<crate::demo::remote::ViewFeed>>,
+);
+
+/// Starts the teleoperation thread (joystick reader or station server, and the view
+/// server); the slot carries its command. The threads are not joined: a blocking read on
+/// an idle device would hold the shutdown, and the process ends with the run.
 fn start_teleop(
     input: TeleopInput,
     clock: &Arc<dyn Clock>,
     stop: &Arc<std::sync::atomic::AtomicBool>,
-) -> anyhow::Result<crate::runtime::slot::SlotReader<Command>> {
+) -> anyhow::Result<TeleopHandles> {
     let (mut w, r) = crate::runtime::slot::latest_slot(Command::STOP);
+    let mut feed = None;
+    let input = match input {
+        TeleopInput::Remote {
+            spec,
+            commands,
+            view: Some(listener),
+        } => {
+            let f = Arc::new(crate::demo::remote::ViewFeed::default());
+            let (f2, stop) = (f.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name("teleop-view".into())
+                .spawn(move || crate::demo::remote::serve_view(listener, f2, stop))?;
+            feed = Some(f);
+            TeleopInput::Remote {
+                spec,
+                commands,
+                view: None,
+            }
+        }
+        other => other,
+    };
     let (clock, stop) = (clock.clone(), stop.clone());
     std::thread::Builder::new()
         .name("teleop".into())
@@ -423,12 +486,12 @@ fn start_teleop(
                 let stats = crate::demo::joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
                 tracing::info!(?stats, "joystick reader ended");
             }
-            TeleopInput::Remote(spec, listener) => {
-                let stats = crate::demo::remote::serve(listener, &spec, &*clock, &mut w, &stop);
+            TeleopInput::Remote { spec, commands, .. } => {
+                let stats = crate::demo::remote::serve(commands, &spec, &*clock, &mut w, &stop);
                 tracing::info!(?stats, "teleop station server ended");
             }
         })?;
-    Ok(r)
+    Ok((r, feed))
 }
 
 pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
@@ -521,20 +584,25 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
                 )
             })?
     };
-    let control_thread = {
+    let (control_thread, view_feed) = {
         let (clock, stop) = (clock.clone(), stop.clone());
         let controller = Controller::new(config)?;
         let period = config.control_period_s();
-        let teleop = teleop_input
-            .map(|input| start_teleop(input, &clock, &stop))
-            .transpose()?;
-        std::thread::Builder::new()
+        let (teleop, feed) = match teleop_input {
+            Some(input) => {
+                let (slot, feed) = start_teleop(input, &clock, &stop)?;
+                (Some(slot), feed)
+            }
+            None => (None, None),
+        };
+        let thread = std::thread::Builder::new()
             .name("control".into())
             .spawn(move || {
                 control_loop(
                     controller, clock, period, state_r, stage, teleop, cmd_w, stop,
                 )
-            })?
+            })?;
+        (thread, feed)
     };
 
     let recording_path = opts.out_dir.join("run.mcap");
@@ -611,7 +679,15 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
                 rec.record_command(verdict.value.0, verdict.value.1, verdict.stamp_s - t_start)?;
             }
             if let Some(c) = camera.as_mut() {
-                c.record(rec, t_start, config.camera.jpeg_quality)?;
+                let sonar_m: Vec<Option<f64>> = (0..state.value.sonar.len())
+                    .map(|i| {
+                        state
+                            .value
+                            .sonar_range_m(i, now, config.safety.max_sonar_age_s)
+                    })
+                    .collect();
+                let view = view_feed.as_deref().map(|f| (f, &sonar_m[..]));
+                c.record(rec, t_start, config.camera.jpeg_quality, view)?;
             }
             rec.maybe_flush(now)?;
         }
@@ -656,7 +732,7 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
         Some(mut c) => {
             // What the control thread perceived before it stopped goes into the file too.
             if let Some(rec) = recorder.as_mut() {
-                c.record(rec, t_start, config.camera.jpeg_quality)?;
+                c.record(rec, t_start, config.camera.jpeg_quality, None)?;
             }
             let grabber = c.grabber.stop();
             Some(CameraReport {
