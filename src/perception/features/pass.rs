@@ -9,6 +9,19 @@
 //! binary grid and a 1° polar scan of the first non-floor grid cell. One pass instead of one
 //! per stage because the pixel loop, not the arithmetic, is the cost.
 //!
+//! In that loop the per-column floor sums were the hottest statement in a profile: the
+//! pixels of a row share their column for long runs, so each `column_floor_m2[c] += a`
+//! waited on the store of the one before. The open column's sum is now kept in a register
+//! (`SlotSum`) and written back when the column changes; every sum gets the same
+//! additions in the same order, so the output is bit-identical (all 132 features and the
+//! grid of the 30 bench frames compared by `to_bits`). The same treatment of the cell and
+//! segment sums, whose slot changes every few pixels, made the loop slower (a mispredicted
+//! branch per change costs more than the store round trip) and is not used. Together with
+//! the symmetry measure's cell lookup without a division ([`GridGeometry::cell_of`]) and
+//! the table-driven grid statistics of `shape.rs`: `perception/features` 520–750 (two of
+//! three runs 520–544) → 487–497 µs, `perception/whole_frame` 1.25–2.00 → 1.23–1.38 ms
+//! (medians, three alternating runs each, load average 1.7–1.9 on the shared 2-core machine).
+//!
 //! Grid layout: cell (row, col), index `row·n + col`; row 0 is the far front (x = +R), col 0
 //! the far left (y = +R), so the grid reads like the bird's-eye view with forward up. The
 //! robot's body disc (inside the LUT's body mask, ≈ 0.26 m) is counted as floor: the robot
@@ -79,6 +92,8 @@ pub struct PassGeometry {
 pub struct GridGeometry {
     pub n: usize,
     pub resolution_m: f64,
+    /// `1 / resolution_m`.
+    pub cells_per_m: f64,
     pub half_extent_m: f64,
     /// 1 if the cell centre lies within max range.
     pub valid: Vec<u8>,
@@ -110,18 +125,39 @@ impl GridGeometry {
     /// Cell of robot-frame point `p`, if inside the grid square.
     pub fn cell_of(&self, p: Vec2) -> Option<usize> {
         let r = self.half_extent_m;
-        let row = (r - p.x) / self.resolution_m;
-        let col = (r - p.y) / self.resolution_m;
-        // Negative (or NaN) values are outside; on the rest truncation is floor, without
-        // the library call `f64::floor` compiles to on baseline x86-64.
-        if !(row >= 0.0 && col >= 0.0) {
-            return None;
-        }
-        let (row, col) = (row as usize, col as usize);
+        let row = self.cells_from_edge(r - p.x)?;
+        let col = self.cells_from_edge(r - p.y)?;
         if row >= self.n || col >= self.n {
             return None;
         }
         Some(row * self.n + col)
+    }
+
+    /// `⌊d / resolution⌋` for a distance `d_m` from the grid's top or left edge, `None` when
+    /// negative (or NaN). The quotient is taken as a product with the reciprocal, which is
+    /// within 1e-13 of the exact quotient on the grid's scale (|d| / res ≤ 2n): away from an
+    /// integer by more than 1e-6 both truncate to the same integer, and only nearer to one
+    /// is the division done (a division per coordinate was the hottest instruction of the
+    /// symmetry measure, which looks up one reflected point per region cell).
+    fn cells_from_edge(&self, d_m: f64) -> Option<usize> {
+        const MARGIN: f64 = 1e-6;
+        let approx = d_m * self.cells_per_m;
+        if approx >= MARGIN {
+            // u32, not usize: one conversion instruction on x86-64 (a saturated huge value
+            // leaves a negative fraction and takes the division).
+            let k = approx as u32;
+            let frac = approx - k as f64;
+            if frac > MARGIN && frac < 1.0 - MARGIN {
+                return Some(k as usize);
+            }
+        }
+        let exact = d_m / self.resolution_m;
+        // Negative (or NaN) values are outside; on the rest truncation is floor, without
+        // the library call `f64::floor` compiles to on baseline x86-64.
+        if !(exact >= 0.0) {
+            return None;
+        }
+        Some(exact as usize)
     }
 }
 
@@ -156,6 +192,7 @@ impl PassGeometry {
         let mut grid = GridGeometry {
             n,
             resolution_m: GRID_RESOLUTION_M,
+            cells_per_m: 1.0 / GRID_RESOLUTION_M,
             half_extent_m,
             valid: vec![0; cells],
             body: vec![0; cells],
@@ -280,6 +317,41 @@ impl PassGeometry {
     }
 }
 
+/// The running sum of one slot of a table of sums, held in a register while consecutive
+/// pixels add to the same slot (the pixels of a row share their panoramic column for long
+/// runs) and written back when the slot changes. Every slot receives the same additions
+/// in the same order as with `sums[slot] += a`, so the sums are bit-identical; what goes is
+/// the store-to-load round trip through memory that chained each addition to the previous one.
+struct SlotSum {
+    slot: usize,
+    sum: f64,
+}
+
+impl SlotSum {
+    /// Starts at slot 0 of `sums` (not empty).
+    fn open(sums: &[f64]) -> Self {
+        Self {
+            slot: 0,
+            sum: sums[0],
+        }
+    }
+
+    #[inline(always)]
+    fn add(&mut self, sums: &mut [f64], slot: usize, value: f64) {
+        if slot != self.slot {
+            sums[self.slot] = self.sum;
+            self.slot = slot;
+            self.sum = sums[slot];
+        }
+        self.sum += value;
+    }
+
+    /// Writes the open slot back.
+    fn close(self, sums: &mut [f64]) {
+        sums[self.slot] = self.sum;
+    }
+}
+
 /// Per-frame sums, all sized in `new`.
 #[derive(Debug, Clone)]
 pub struct FloorPass {
@@ -334,6 +406,7 @@ impl FloorPass {
         self.column_floor_m2 = [0.0; COLUMNS];
         let (mut floor_a, mut obst_a) = (0.0, 0.0);
         let (mut m10, mut m01, mut m20, mut m11, mut m02) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut column_floor = SlotSum::open(&self.column_floor_m2);
         for p in &geom.pixels {
             let a = p.area_m2 as f64;
             if mask[p.index as usize] != 0 {
@@ -345,7 +418,7 @@ impl FloorPass {
                 m20 += ax * x;
                 m11 += ax * y;
                 m02 += ay * y;
-                self.column_floor_m2[p.column as usize] += a;
+                column_floor.add(&mut self.column_floor_m2, p.column as usize, a);
                 if p.cell != NONE16 {
                     self.cell_floor_m2[p.cell as usize] += a;
                 }
@@ -360,6 +433,7 @@ impl FloorPass {
                 }
             }
         }
+        column_floor.close(&mut self.column_floor_m2);
         // The body disc of radius r: area πr², first moments 0, ∫x² = ∫y² = πr⁴/4.
         let rb = geom.body_range_m;
         let body_a = PI * rb * rb;

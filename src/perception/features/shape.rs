@@ -13,6 +13,12 @@
 //!
 //! Grid statistics (entropy, multiscale) use every valid cell, not only the region; the
 //! landmark norms use the 16 visual-sonar sector ranges (so `SectorStage` runs first).
+//! What does not depend on the frame is computed once in `new`: the valid-cell counts and
+//! the mask of valid cells ahead of the robot (the entropy counts are then a branch-free
+//! sum), and the mean and histogram bin of every (floor, valid) count pair of a block
+//! (`BlockMeanTable`, which replaced a division and a libm `round` per block with the same
+//! expressions evaluated in advance, so the same bits). Measured together with the changes
+//! of `pass.rs`; the figures are in its module doc.
 
 use std::f64::consts::PI;
 
@@ -80,6 +86,13 @@ pub struct ShapeStage {
     /// Floor and valid cell counts of the 2 × 2 blocks (multiscale statistics).
     block_floor: Vec<u16>,
     block_valid: Vec<u16>,
+    /// 1 for the valid cells ahead of the robot (centre x > 0), for the front entropy.
+    front_valid: Vec<u8>,
+    /// Valid cells in all and ahead of the robot.
+    valid_cells: usize,
+    front_valid_cells: usize,
+    block_means_2: BlockMeanTable,
+    block_means_4: BlockMeanTable,
     pub summary: RegionSummary,
 }
 
@@ -104,8 +117,20 @@ impl ShapeStage {
         }
         let s: f64 = kernel_perim.iter().sum();
         kernel_perim.iter_mut().for_each(|k| *k /= s);
+        let g = &geom.grid;
+        let front_valid: Vec<u8> = g
+            .valid
+            .iter()
+            .zip(&g.centre_m)
+            .map(|(&v, centre)| (v != 0 && centre[0] > 0.0) as u8)
+            .collect();
         Self {
             n,
+            valid_cells: g.valid.iter().filter(|&&v| v != 0).count(),
+            front_valid_cells: front_valid.iter().filter(|&&v| v != 0).count(),
+            front_valid,
+            block_means_2: BlockMeanTable::new(4),
+            block_means_4: BlockMeanTable::new(16),
             member: vec![0; cells],
             open: vec![0; (n + 2) * (n + 2)],
             queue: Vec::with_capacity(cells),
@@ -488,17 +513,12 @@ impl ShapeStage {
 
     fn grid_statistics(&mut self, geom: &PassGeometry, grid: &[u8], out: &mut FeatureVector) {
         let g = &geom.grid;
-        let (mut valid, mut floor, mut fvalid, mut ffloor) = (0usize, 0usize, 0usize, 0usize);
-        for ((&v, &cell), centre) in g.valid.iter().zip(grid).zip(&g.centre_m) {
-            if v == 0 {
-                continue;
-            }
-            valid += 1;
-            floor += cell as usize;
-            if centre[0] > 0.0 {
-                fvalid += 1;
-                ffloor += cell as usize;
-            }
+        // Branch-free integer counts (the valid ones are the geometry's, counted in `new`).
+        let (valid, fvalid) = (self.valid_cells, self.front_valid_cells);
+        let (mut floor, mut ffloor) = (0usize, 0usize);
+        for ((&v, &front), &cell) in g.valid.iter().zip(&self.front_valid).zip(grid) {
+            floor += v as usize * cell as usize;
+            ffloor += front as usize * cell as usize;
         }
         let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
         out.set(Feature::EntropyImage, entropy2_bits(frac(floor, valid)));
@@ -598,6 +618,36 @@ fn inflections(kappa: &[f64]) -> usize {
     count
 }
 
+/// The mean `floor / valid` of a block of `levels` cells and its histogram bin
+/// `round(mean · levels)` for every pair of counts, computed once: per block they were a
+/// division and a libm `round` call (the same expressions, so the same bits).
+#[derive(Debug, Clone)]
+struct BlockMeanTable {
+    levels: usize,
+    mean: Vec<f64>,
+    bin: Vec<u8>,
+}
+
+impl BlockMeanTable {
+    fn new(levels: usize) -> Self {
+        let side = levels + 1;
+        let (mut mean, mut bin) = (vec![0.0; side * side], vec![0; side * side]);
+        for floor in 0..side {
+            for valid in 1..side {
+                let v = floor as f64 / valid as f64;
+                mean[floor * side + valid] = v;
+                bin[floor * side + valid] = (v * levels as f64).round() as u8;
+            }
+        }
+        Self { levels, mean, bin }
+    }
+
+    /// Table index of `floor` of `valid` cells (both at most `levels`).
+    fn index(&self, floor: u32, valid: u32) -> usize {
+        floor as usize * (self.levels + 1) + valid as usize
+    }
+}
+
 /// Running (count, Σv, Σv², histogram) of block means for one block size.
 #[derive(Default)]
 struct BlockStats {
@@ -610,15 +660,16 @@ struct BlockStats {
 impl BlockStats {
     /// Adds a block with `floor` of its `valid` cells floor; blocks without valid cells
     /// do not count. Block values are rounded to the `levels + 1` values a full block takes.
-    fn add(&mut self, floor: u32, valid: u32, levels: usize) {
+    fn add(&mut self, floor: u32, valid: u32, means: &BlockMeanTable) {
         if valid == 0 {
             return;
         }
-        let v = floor as f64 / valid as f64;
+        let i = means.index(floor, valid);
+        let v = means.mean[i];
         self.count += 1;
         self.sum += v;
         self.sum2 += v * v;
-        self.hist[(v * levels as f64).round() as usize] += 1;
+        self.hist[means.bin[i] as usize] += 1;
     }
 
     /// (std, entropy in bits).
@@ -662,7 +713,7 @@ impl ShapeStage {
                 }
                 self.block_floor[br * n2 + bc] = floor as u16;
                 self.block_valid[br * n2 + bc] = valid as u16;
-                s2.add(floor, valid, 4);
+                s2.add(floor, valid, &self.block_means_2);
             }
         }
         let mut s4 = BlockStats::default();
@@ -675,10 +726,13 @@ impl ShapeStage {
                     floor += self.block_floor[i] as u32;
                     valid += self.block_valid[i] as u32;
                 }
-                s4.add(floor, valid, 16);
+                s4.add(floor, valid, &self.block_means_4);
             }
         }
-        (s2.finish(4), s4.finish(16))
+        (
+            s2.finish(self.block_means_2.levels),
+            s4.finish(self.block_means_4.levels),
+        )
     }
 }
 
