@@ -21,6 +21,10 @@
 //! the table-driven grid statistics of `shape.rs`: `perception/features` 520–750 (two of
 //! three runs 520–544) → 487–497 µs, `perception/whole_frame` 1.25–2.00 → 1.23–1.38 ms
 //! (medians, three alternating runs each, load average 1.7–1.9 on the shared 2-core machine).
+//! With the flood fill of `shape.rs` also keeping its buffers out of `self` in the inner
+//! loop (448–466 → 429–450 µs on its own, five alternating pairs): 514–541 → 442–450 µs
+//! and 1.18–1.22 → 1.15–1.20 ms against the code before all of these (four alternating
+//! pairs at load average 0.9–1.0).
 //!
 //! Grid layout: cell (row, col), index `row·n + col`; row 0 is the far front (x = +R), col 0
 //! the far left (y = +R), so the grid reads like the bird's-eye view with forward up. The

@@ -374,22 +374,25 @@ impl ShapeStage {
         // of a plain index was the hottest instruction of the shape stage in a profile).
         let pack = |r: usize, c: usize| ((r as u32) << 16) | c as u32;
         self.queue.push(pack(start / n, start % n));
+        // Borrowed apart, so the slices' pointers and lengths stay in registers across the
+        // pushes instead of being reloaded from `self` for every neighbour.
+        let (open, member, queue) = (&mut self.open[..], &mut self.member[..], &mut self.queue);
         let mut head = 0;
-        while head < self.queue.len() {
-            let e = self.queue[head];
+        while head < queue.len() {
+            let e = queue[head];
             head += 1;
             let (r, c) = ((e >> 16) as usize, (e & 0xffff) as usize);
             let centre = (r + 1) * p + c + 1;
             for (&(dr, dc), &off) in DIRS.iter().zip(&offsets) {
                 let j = centre.wrapping_add_signed(off);
-                if self.open[j] != 0 {
-                    self.open[j] = 0;
+                if open[j] != 0 {
+                    open[j] = 0;
                     let (rr, cc) = (
                         r.wrapping_add_signed(dr as isize),
                         c.wrapping_add_signed(dc as isize),
                     );
-                    self.member[rr * n + cc] = 1;
-                    self.queue.push(pack(rr, cc));
+                    member[rr * n + cc] = 1;
+                    queue.push(pack(rr, cc));
                 }
             }
         }
