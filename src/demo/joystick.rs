@@ -66,6 +66,43 @@ impl InputEvent {
     }
 }
 
+/// What one read of an event device gave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EventRead {
+    /// An event completed.
+    Event(InputEvent),
+    /// Bytes of an event still to come (or the read was interrupted).
+    Partial,
+    /// End of file: a replayed event file has no more (yet); a device never says this.
+    EndOfFile,
+}
+
+/// Assembles 24-byte events from a device or file that may deliver them in pieces.
+#[derive(Debug, Clone, Default)]
+pub struct EventAssembler {
+    buf: [u8; EVENT_BYTES],
+    filled: usize,
+}
+
+impl EventAssembler {
+    /// Reads once from `source`; an I/O error other than an interruption is returned.
+    pub fn read_from(&mut self, source: &mut impl Read) -> std::io::Result<EventRead> {
+        match source.read(&mut self.buf[self.filled..]) {
+            Ok(0) => Ok(EventRead::EndOfFile),
+            Ok(n) => {
+                self.filled += n;
+                if self.filled < EVENT_BYTES {
+                    return Ok(EventRead::Partial);
+                }
+                self.filled = 0;
+                Ok(EventRead::Event(InputEvent::parse(&self.buf)))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => Ok(EventRead::Partial),
+            Err(e) => Err(e),
+        }
+    }
+}
+
 /// How the stick maps to a command.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TeleopSpec {
@@ -229,27 +266,21 @@ pub fn read_loop(
     use std::sync::atomic::Ordering;
     let mut stats = TeleopStats::default();
     let mut state = StickState::default();
-    let mut buf = [0u8; EVENT_BYTES];
-    let mut filled = 0;
+    let mut events = EventAssembler::default();
     commands.publish(Command::STOP, clock.now_s());
     while !stop.load(Ordering::Relaxed) {
-        match source.read(&mut buf[filled..]) {
-            Ok(0) => std::thread::sleep(std::time::Duration::from_millis(20)),
-            Ok(n) => {
-                filled += n;
-                if filled == EVENT_BYTES {
-                    filled = 0;
-                    let e = InputEvent::parse(&buf);
-                    let was = state.trigger;
-                    state.apply(e);
-                    stats.events += 1;
-                    if state.trigger && !was {
-                        stats.demonstrations += 1;
-                    }
-                    commands.publish(state.command(spec), clock.now_s());
+        match events.read_from(&mut source) {
+            Ok(EventRead::EndOfFile) => std::thread::sleep(std::time::Duration::from_millis(20)),
+            Ok(EventRead::Partial) => {}
+            Ok(EventRead::Event(e)) => {
+                let was = state.trigger;
+                state.apply(e);
+                stats.events += 1;
+                if state.trigger && !was {
+                    stats.demonstrations += 1;
                 }
+                commands.publish(state.command(spec), clock.now_s());
             }
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(e) => {
                 tracing::warn!("joystick read failed: {e}; stopping");
                 commands.publish(Command::STOP, clock.now_s());

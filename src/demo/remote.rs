@@ -33,7 +33,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use super::joystick::{InputEvent, EVENT_BYTES, EV_ABS};
+use super::joystick::{EventAssembler, EventRead, InputEvent, EV_ABS};
 use crate::decide::Command;
 use crate::runtime::clock::Clock;
 use crate::runtime::slot::SlotWriter;
@@ -562,20 +562,12 @@ fn read_wheel(
     spec: &WheelSpec,
     state: &std::sync::Mutex<(WheelState, Option<std::io::ErrorKind>)>,
 ) {
-    let mut buf = [0u8; EVENT_BYTES];
-    let mut filled = 0;
+    let mut events = EventAssembler::default();
     loop {
-        match device.read(&mut buf[filled..]) {
-            Ok(0) => std::thread::sleep(Duration::from_millis(20)),
-            Ok(n) => {
-                filled += n;
-                if filled == EVENT_BYTES {
-                    filled = 0;
-                    let e = InputEvent::parse(&buf);
-                    state.lock().expect("wheel state").0.apply(spec, e);
-                }
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+        match events.read_from(&mut device) {
+            Ok(EventRead::EndOfFile) => std::thread::sleep(Duration::from_millis(20)),
+            Ok(EventRead::Partial) => {}
+            Ok(EventRead::Event(e)) => state.lock().expect("wheel state").0.apply(spec, e),
             Err(e) => {
                 state.lock().expect("wheel state").1 = Some(e.kind());
                 return;
