@@ -679,13 +679,11 @@ pub fn run(config: &Config, opts: &RunOptions) -> anyhow::Result<RunSummary> {
                 rec.record_command(verdict.value.0, verdict.value.1, verdict.stamp_s - t_start)?;
             }
             if let Some(c) = camera.as_mut() {
-                let sonar_m: Vec<Option<f64>> = (0..state.value.sonar.len())
-                    .map(|i| {
-                        state
-                            .value
-                            .sonar_range_m(i, now, config.safety.max_sonar_age_s)
-                    })
-                    .collect();
+                let sonar_m: [Option<f64>; crate::robot::params::SONAR_COUNT] =
+                    std::array::from_fn(|i| {
+                        let max_age_s = config.safety.max_sonar_age_s;
+                        state.value.sonar_range_m(i, now, max_age_s)
+                    });
                 let view = view_feed.as_deref().map(|f| (f, &sonar_m[..]));
                 c.record(rec, t_start, config.camera.jpeg_quality, view)?;
             }
