@@ -11,6 +11,10 @@
 //! blocks of ≈ 7 × 7 pixels still resolve a doorway (≈ 10 px wide at 3 m) and fit in
 //! ≈ 12 ms. The image domain rather than the bird's-eye grid because it holds everything
 //! up to the horizon, as the thesis' images did, not only the 3 m disc.
+//! Each frame's downsample counts the floor bytes of each block's row runs (≈ 7 pixels)
+//! eight bytes at a time as one word (`count_nonzero`), not byte by byte: the short runs
+//! kept the byte loop from vectorising (4.6 % of `perception/whole_frame` in a profile);
+//! bit-identical, part of the gain measured in `pipeline.rs`.
 //!
 //! Fit: the snapshot method. With the N centred images as rows of A (N × D, N ≪ D), the
 //! eigen-decomposition of the N × N Gram matrix A·Aᵀ = U Λ Uᵀ gives the singular values
@@ -185,14 +189,45 @@ impl MaskGrid {
         assert_eq!(out.len(), self.dim(), "output size");
         self.counts.fill(0);
         for &(start, len, block) in &self.runs {
-            let run = &mask[start as usize..start as usize + len as usize];
-            let floor = run.iter().filter(|&&v| v != 0).count() as u32;
+            let floor = count_nonzero(mask, start as usize, len as usize);
             self.counts[block as usize] += floor;
         }
         for ((o, &n), &k) in out.iter_mut().zip(&self.counts).zip(&self.inverse_count) {
             *o = n as f64 * k;
         }
     }
+}
+
+/// Bytes `0x01` in every lane of a `u64`.
+const LANES_01: u64 = 0x0101_0101_0101_0101;
+
+/// Number of non-zero bytes of `mask[start..start + len]`. A block's run within one row
+/// is ≈ 7 pixels (64 blocks across the ≈ 460-pixel annulus), too short for the byte loop
+/// to vectorise: eight bytes at a time are read as one word instead (the bytes past the
+/// run masked off), each byte folded to its "non-zero" bit and the bits summed by one
+/// multiplication.
+#[inline(always)]
+fn count_nonzero(mask: &[u8], start: usize, len: usize) -> u32 {
+    let mut at = start;
+    let end = start + len;
+    let mut floor = 0u32;
+    while at < end {
+        let Some(bytes) = mask.get(at..at + 8) else {
+            return floor + mask[at..end].iter().filter(|&&v| v != 0).count() as u32;
+        };
+        let mut word = u64::from_le_bytes(bytes.try_into().expect("8 bytes"));
+        let taken = (end - at).min(8);
+        if taken < 8 {
+            word &= u64::MAX >> (8 * (8 - taken));
+        }
+        // Bit 7 of each byte: set when the byte is non-zero (the low seven bits plus 0x7f
+        // carry into bit 7 unless they are all zero, and never out of the byte).
+        let nonzero = ((word & (0x7f * LANES_01)) + 0x7f * LANES_01) | word;
+        let ones = (nonzero >> 7) & LANES_01;
+        floor += (ones.wrapping_mul(LANES_01) >> 56) as u32;
+        at += taken;
+    }
+    floor
 }
 
 /// A fitted PCA: mean image and components (orthonormal eigen-images), strongest first.

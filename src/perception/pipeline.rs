@@ -8,6 +8,20 @@
 //! The floor seed comes from the sonar ([`floor_seed`]): each transducer's freshest echo,
 //! and as the strip known to be free ahead the nearest forward projection of the four front
 //! transducers (±30°), capped at `max_free_ahead_m`.
+//!
+//! Speed (all bit-identical: every feature's `to_bits`, both segmentation bytes, both
+//! marker masks and the PCA projection of the 30 bench frames, twice through, compared):
+//! the marker masks are computed in u16 rather than u32 lanes (twice the pixels per vector
+//! register; the largest product is 11·765) and report whether each colour was seen
+//! (an OR of the written bytes, which vectorises; u32 pixel counts made the pass 30 %
+//! slower); when either colour is absent the homing stage gets no masks, which gives the
+//! same all-zero homing features without scanning them (18 of the 30 bench frames). The
+//! marker pass now runs before the segmenter, so its front-to-back read of the frame's
+//! floor rows brings the frame into the cache for the segmenter's node loop. With the
+//! word-wise block counts of [`MaskGrid::downsample`]: `perception/marker_masks` 100–106 →
+//! 80–83 µs (three alternating pairs), `perception/whole_frame` 1.20–1.24 ms (one run at
+//! 1.92) → 1.10–1.24 ms (one at 1.62), faster in 6 of 8 alternating pairs, medians at
+//! load average 1.0 on the shared 2-core machine.
 
 use crate::camera::Frame;
 use crate::omni::{OmniLut, OmniRig};
@@ -152,14 +166,23 @@ impl Pipeline {
                 want_h: h,
             });
         }
+        // The marker masks first: their pass reads the frame's floor rows front to back,
+        // which streams the frame into the cache for the segmenter's node loop.
+        let markers_seen =
+            self.markers
+                .write_floor_pixels(&frame.rgb, &mut self.red, &mut self.green);
         self.segmenter
             .process(&frame.rgb, seed, &mut self.segmentation)?;
-        self.markers
-            .write_floor_pixels(&frame.rgb, &mut self.red, &mut self.green);
+        // Without a pixel of either colour no marker pair can be found, and the homing
+        // stage gives the same features as without marker masks (all 0), without scanning
+        // them.
+        let markers = markers_seen
+            .both_seen()
+            .then_some((&self.red[..], &self.green[..]));
         self.extractor.process(
             &FeatureInput {
                 floor_mask: &self.segmentation.floor_mask,
-                markers: Some((&self.red, &self.green)),
+                markers,
                 turn_flag,
             },
             &mut self.features,
@@ -229,13 +252,15 @@ impl MarkerMasks {
 
     /// Writes both masks at every floor pixel and leaves the other pixels as they are:
     /// buffers that only this writes (zero-initialised) then equal those of
-    /// [`marker_masks_into`]. Allocates nothing.
-    pub fn write_floor_pixels(&self, rgb: &[u8], red: &mut [u8], green: &mut [u8]) {
+    /// [`marker_masks_into`]. Returns which colours have at least one pixel. Allocates
+    /// nothing.
+    pub fn write_floor_pixels(&self, rgb: &[u8], red: &mut [u8], green: &mut [u8]) -> MarkersSeen {
         let n = self.width_px * self.height_px;
         assert!(
             rgb.len() == 3 * n && red.len() == n && green.len() == n,
             "frame size"
         );
+        let (mut any_red, mut any_green) = (0u8, 0u8);
         for &(start, len) in &self.runs {
             let (i, len) = (start as usize, len as usize);
             let (px, red, green) = (
@@ -246,16 +271,27 @@ impl MarkerMasks {
             // A plain index loop: at the dev profile's opt-level 1 a zip of chunk
             // iterators is not flattened and ran 1.6× slower than the old per-pixel loop.
             for j in 0..len {
-                let (r, g, b) = (px[3 * j] as u32, px[3 * j + 1] as u32, px[3 * j + 2] as u32);
+                // u16 arithmetic (11·765 = 8415 is the largest product): twice the lanes
+                // of u32 per vector register.
+                let (r, g, b) = (px[3 * j] as u16, px[3 * j + 1] as u16, px[3 * j + 2] as u16);
                 let sum = r + g + b;
                 // `&` rather than `&&`: no branch per pixel (the tests are cheaper than a
                 // mispredicted jump, and the loop can vectorise).
-                let bright = sum >= MARKER_MIN_SUM;
+                let bright = sum >= MARKER_MIN_SUM as u16;
                 let is_red = bright & (20 * r >= 11 * sum) & (4 * g <= sum);
                 let is_green = bright & !is_red & (2 * g >= sum) & (10 * r <= 3 * sum);
-                red[j] = if is_red { 255 } else { 0 };
-                green[j] = if is_green { 255 } else { 0 };
+                let (red_byte, green_byte) = (255 * is_red as u8, 255 * is_green as u8);
+                red[j] = red_byte;
+                green[j] = green_byte;
+                // OR of the bytes rather than a count: a byte-wide reduction vectorises
+                // with the loop (u32 counts made the pass 30 % slower).
+                any_red |= red_byte;
+                any_green |= green_byte;
             }
+        }
+        MarkersSeen {
+            red: any_red != 0,
+            green: any_green != 0,
         }
     }
 
@@ -264,6 +300,20 @@ impl MarkerMasks {
         red.fill(0);
         green.fill(0);
         self.write_floor_pixels(rgb, red, green);
+    }
+}
+
+/// Which masks [`MarkerMasks::write_floor_pixels`] set at least one pixel of.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MarkersSeen {
+    pub red: bool,
+    pub green: bool,
+}
+
+impl MarkersSeen {
+    /// Both colours have at least one pixel (a marker pair is possible).
+    pub fn both_seen(&self) -> bool {
+        self.red && self.green
     }
 }
 
