@@ -259,8 +259,8 @@ const FRAMES_PER_POSE: usize = 4;
 
 /// Also the front-half-plane dmin the features read from the segmented mask on those
 /// frames, against the truth within max(0.1 m, 10 %), in ≥ 95 % of the frames (measured
-/// 98.1 % on the default floors, 96.7 % held out; on four other seeds 95.7–97.1 % and
-/// 96.7–97.6 %). Before the sonar free-space prior it was 91.4 % / 90.0 %: light-grey
+/// 98.1 % on the default floors, 96.7 % held out; on three other seeds each 95.7–97.1 %
+/// and 96.7–97.6 %). Before the sonar free-space prior it was 91.4 % / 90.0 %: light-grey
 /// office tiles next to the body and along grey walls read as wall.
 #[test]
 fn segmentation_matches_true_floor_on_the_worlds_own_floors() {
