@@ -76,8 +76,9 @@ models/corridor_ann.json: $(DEMO)/corridor.csv
 # NMSE 0.256-0.275 over 1..=9 neurons) and the lowest, 8, learned a fold at close range
 # (cos θmin/dmin > 1.1) that turned the robot towards the box ahead: make eval's course
 # stalled 142 s in one of 20 starts. 3 is the smallest within 5 % of the lowest, and smooth
-# (measured on these demonstrations). The same rule for every network cost homing 8 of
-# 50 episodes (7 neurons instead of 9), so it is not the general one.
+# (measured on these demonstrations). The same rule for every network took homing from
+# 49/50 to 45/50 and its mean |αg| from 1.4° to 2.4° (7 neurons instead of 9), so it is
+# not the general one.
 models/avoid_ann.json: $(DEMO)/avoid.csv
 	$(BIN) train behavior --task avoid --representation ann --hidden 3 --csv $< --seed 1 --out $@
 # The homing network reads αg and βg themselves: on the thesis's scaled features

@@ -843,8 +843,7 @@ fn real_main() -> anyhow::Result<()> {
             w,
         } => {
             let pair = |name: &str, text: &str| -> anyhow::Result<(i32, i32)> {
-                text.split_once(':')
-                    .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+                omnipilot::demo::joystick::parse_raw_pair(text)
                     .ok_or_else(|| anyhow::anyhow!("--{name} {text:?}: expected two integers A:B"))
             };
             let (pedal_released, pedal_pressed) = pair("pedal-range", &pedal_range)?;

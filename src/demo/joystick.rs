@@ -66,6 +66,13 @@ impl InputEvent {
     }
 }
 
+/// Two raw axis values written `A:B` (e.g. `-32768:32767`), as the teleoperation options
+/// give axis ranges.
+pub fn parse_raw_pair(text: &str) -> Option<(i32, i32)> {
+    let (a, b) = text.split_once(':')?;
+    Some((a.parse().ok()?, b.parse().ok()?))
+}
+
 /// What one read of an event device gave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EventRead {
@@ -153,9 +160,7 @@ impl TeleopSpec {
                 Some(("w", v)) => spec.w_rad_s = number("w", v)?.to_radians(),
                 Some(("dead", v)) => spec.dead_zone = number("dead", v)?,
                 Some(("range", v)) => {
-                    let (a, b) = v
-                        .split_once(':')
-                        .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+                    let (a, b) = parse_raw_pair(v)
                         .ok_or_else(|| format!("--teleop range={v:?}: expected MIN:MAX"))?;
                     spec.axis_min = a;
                     spec.axis_max = b;

@@ -320,7 +320,12 @@ impl CameraRun {
                 if let Some((feed, sonar_m)) = view {
                     let mut img = image::RgbImage::from_raw(w as u32, h as u32, tapped.rgb.clone())
                         .context("the tapped frame has width × height × 3 bytes")?;
-                    crate::demo::remote::draw_sonar(&mut img, &self.rig, sonar_m, 3.0);
+                    crate::demo::remote::draw_sonar(
+                        &mut img,
+                        &self.rig,
+                        sonar_m,
+                        LutParams::default().max_range_m,
+                    );
                     let mut jpeg = Vec::new();
                     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
                         .encode_image(&img)
