@@ -14,7 +14,7 @@ use std::path::Path;
 use criterion::{criterion_group, criterion_main, Criterion};
 use omnipilot::act::safety::SafetyLayer;
 use omnipilot::config::Config;
-use omnipilot::decide::{Controller, Percept};
+use omnipilot::decide::Percept;
 use omnipilot::perception::features::{Feature, FeatureVector};
 use omnipilot::robot::command::{twist_to_wire, Command as Wire};
 use omnipilot::robot::odometry::Odometry;
@@ -71,7 +71,7 @@ fn features() -> FeatureVector {
 fn bench(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = Config::load(&root.join("models/learned.toml")).expect("models/learned.toml");
-    let mut controller = Controller::new(&config).expect("the learned set loads");
+    let mut controller = config.controller().expect("the learned set loads");
     let mut layer = SafetyLayer::new(config.safety);
     let mut reader = PacketReader::new();
     let mut odometry = Odometry::new();

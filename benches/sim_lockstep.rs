@@ -8,16 +8,11 @@ use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use omnipilot::config::Config;
-use omnipilot::decide::{Command, Controller};
-use omnipilot::sim::body::BodyLimits;
-use omnipilot::sim::lockstep::Lockstep;
+use omnipilot::motion::Command;
+use omnipilot::runtime::lockstep::Lockstep;
 use omnipilot::sim::world::World;
 
 const SIM_SECONDS: f64 = 60.0;
-
-fn limits(config: &Config) -> BodyLimits {
-    omnipilot::runtime::body_limits(&config.limits)
-}
 
 fn bench(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -30,12 +25,10 @@ fn bench(c: &mut Criterion) {
     g.bench_function("wander_office_60s_with_safety", |b| {
         b.iter(|| {
             let mut ls = Lockstep::new(
+                &config,
                 world.clone(),
                 start,
-                limits(&config),
-                Controller::new(&config).expect("controller"),
-                Some(config.safety),
-                config.control_period_s(),
+                config.controller().expect("controller"),
                 1,
             );
             ls.run_for(SIM_SECONDS, |t| {
@@ -50,15 +43,7 @@ fn bench(c: &mut Criterion) {
                 v_m_s: 0.0,
                 w_rad_s: 0.3,
             };
-            let mut ls = Lockstep::new(
-                world.clone(),
-                start,
-                limits(&config),
-                policy,
-                None,
-                config.control_period_s(),
-                1,
-            );
+            let mut ls = Lockstep::new(&config, world.clone(), start, policy, 1).without_safety();
             ls.run_for(SIM_SECONDS, |t| {
                 black_box(t);
             });

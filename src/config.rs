@@ -17,7 +17,7 @@
 //! max_frame_age_ms = 500     # older frames leave the percept without features
 //! record_image_hz = 5.0      # /camera/image and /perception/floor_mask rate in run.mcap; 0 = none
 //! jpeg_quality = 85          # of the recorded frames, 1..=100
-//! max_free_ahead_m = 1.5     # cap of the sonar-verified free floor that seeds segmentation
+//! max_free_ahead_m = 3.0     # cap of the sonar-verified free floor that seeds segmentation
 //! ```
 //!
 //! `auto` is `sim` when the robot is the in-process simulator and a behavior reads visual
@@ -31,10 +31,12 @@ use serde::Deserialize;
 use crate::act::SafetyParams;
 use crate::camera::spec::{CameraSpec, PixelFormat};
 use crate::decide::coordinate::{CoordinationParams, Mode};
-use crate::decide::learned::BehaviorKind;
 use crate::decide::wander::WanderParams;
+use crate::decide::{BehaviorConfig, LearnedBehaviorConfig, LearnedSet};
 use crate::perception::features::Feature;
+use crate::robot::limits::Limits;
 use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
+use crate::task::Task;
 
 /// A complete, commented behavior set: what `--print-default-config` prints.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../models/wander.toml");
@@ -89,31 +91,6 @@ pub struct SimSection {
     pub seed: u64,
 }
 
-/// Velocity and acceleration limits sent to the robot and enforced by the safety layer.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Limits {
-    pub max_v_m_s: f64,
-    pub max_rot_deg_s: f64,
-    pub accel_m_s2: f64,
-    pub decel_m_s2: f64,
-    pub rot_accel_deg_s2: f64,
-    pub rot_decel_deg_s2: f64,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            max_v_m_s: 0.4,
-            max_rot_deg_s: 45.0,
-            accel_m_s2: 0.3,
-            decel_m_s2: 0.5,
-            rot_accel_deg_s2: 100.0,
-            rot_decel_deg_s2: 100.0,
-        }
-    }
-}
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlSection {
     pub rate_hz: f64,
@@ -139,44 +116,6 @@ pub struct CameraSection {
     pub jpeg_quality: u8,
     /// Cap of the free floor ahead that seeds the floor model (m).
     pub max_free_ahead_m: f64,
-}
-
-/// The behavior set: the sonar wander alone, or learned visual behaviors with their
-/// coordination.
-#[derive(Debug, Clone, PartialEq)]
-pub enum BehaviorConfig {
-    SonarWander(WanderParams),
-    Learned(LearnedSet),
-}
-
-/// One learned behavior of a set (models resolved against the config's folder).
-#[derive(Debug, Clone, PartialEq)]
-pub struct LearnedBehaviorConfig {
-    pub kind: BehaviorKind,
-    /// The behavior's dynamical-system model file (`omnipilot train behavior`).
-    pub model: PathBuf,
-    /// Its speed law (avoid, homing); `None`: drive at `cruise_v_m_s`.
-    pub speed_model: Option<PathBuf>,
-    pub cruise_v_m_s: f64,
-}
-
-/// Learned behaviors (each kind at most once) and how they are coordinated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LearnedSet {
-    pub behaviors: Vec<LearnedBehaviorConfig>,
-    pub coordination: CoordinationParams,
-    /// Features of a frame older than this stop the robot (s).
-    pub max_feature_age_s: f64,
-}
-
-impl BehaviorConfig {
-    /// Whether the behavior reads visual features (so a camera is needed).
-    pub fn needs_vision(&self) -> bool {
-        match self {
-            BehaviorConfig::SonarWander(_) => false,
-            BehaviorConfig::Learned(_) => true,
-        }
-    }
 }
 
 /// A validated behavior set.
@@ -271,7 +210,7 @@ impl Default for RawCamera {
             max_frame_age_ms: 500.0,
             record_image_hz: 5.0,
             jpeg_quality: 85,
-            max_free_ahead_m: 1.5,
+            max_free_ahead_m: 3.0,
         }
     }
 }
@@ -423,6 +362,16 @@ impl Config {
     /// The period of the control loop (s).
     pub fn control_period_s(&self) -> f64 {
         1.0 / self.control.rate_hz
+    }
+
+    /// The controller of this behavior set (its models loaded; a bad file is refused).
+    pub fn controller(&self) -> anyhow::Result<crate::decide::Controller> {
+        crate::decide::Controller::new(
+            &self.behavior,
+            &self.limits,
+            self.control_period_s(),
+            self.control.seed,
+        )
     }
 }
 
@@ -671,9 +620,9 @@ fn resolve_learned(
                     "\"sonar_wander\"".into(),
                     "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing",
                 )),
-                RawBehavior::Corridor(r) => (BehaviorKind::Corridor, r),
-                RawBehavior::Avoid(r) => (BehaviorKind::Avoid, r),
-                RawBehavior::Homing(r) => (BehaviorKind::Homing, r),
+                RawBehavior::Corridor(r) => (Task::Corridor, r),
+                RawBehavior::Avoid(r) => (Task::Avoid, r),
+                RawBehavior::Homing(r) => (Task::Homing, r),
             };
         if behaviors
             .iter()

@@ -2,24 +2,47 @@
 //! Pioneer 3-DX with them.
 //!
 //! The modules follow the path of the data, **sense → perceive → decide → act**, with the
-//! simulator and the run-time loop around that spine. Start reading at `runtime` (the loop),
-//! `decide` (the pure `Controller::step`) and `act` (the safety layer every command passes).
+//! simulator and the run-time loop around that spine. They are listed here by layer, from
+//! the bottom; a module uses only modules of its own layer or below (`tests/layers.rs`
+//! fails on an edge that points up). Start reading at `runtime::tick` (the one control
+//! tick), `decide` (the pure `Controller::step`) and `act` (the safety layer every command
+//! passes).
 
 // `!(x > 0.0)` is how this crate refuses NaN together with out-of-range values; clippy's
 // suggested `partial_cmp` spelling hides that intent.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod act; // safety layer between every command and the motors
-pub mod camera; // Frame, the FrameSource trait, the grabber thread (newest frame wins)
-pub mod config; // behavior-set TOML → validated Config
-pub mod decide; // behaviors and the Controller (pure: percept + state → command)
-pub mod demo; // scripted teachers, start poses, demonstration recording
-pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth
+// Shared types: geometry, time, hand-off between threads, the velocity command, the tasks.
+pub mod clock; // the injected clock (monotonic on the robot, simulated in lockstep)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
-pub mod learn; // GMM/EM/BIC, GMR, SEDS, metrics, demonstration CSV, model files
+pub mod motion; // the velocity command every layer passes along
+pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
+pub mod slot; // latest-value slots between threads (newest wins)
+pub mod task; // corridor, avoid, homing, wander, course
+pub mod threads; // named threads and panic messages
+
+// Sensors and actuators.
 pub mod omni; // OCamCalib camera model and per-pixel lookup tables
-pub mod perception; // floor segmentation, visual features and PCA of the omni frame
-pub mod plot; // SVG plots (trajectories, learned fields, PCA scree)
-pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, odometry
-pub mod runtime; // the real-time loop, its threads, the injected clock, run reports
-pub mod sim; // worlds, Pioneer kinematics, sonar, ARCOS robot emulator, lockstep harness
+pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, limits
+
+pub mod camera; // Frame, the FrameSource trait, the grabber thread, replay, V4L2
+
+pub mod sim; // worlds, kinematics, sonar, renderer, simulated camera, ARCOS emulator
+
+// The pipeline: perceive → learn (models) → decide → act.
+pub mod act;
+pub mod decide; // behaviors and the Controller (pure: percept + state → command)
+pub mod learn; // GMM/EM/BIC, GMR, SEDS, ANN, metrics, demonstration data, model files
+pub mod perception; // floor segmentation, visual features and PCA of the omni frame // safety layer between every command and the motors
+
+// Configuration and inputs.
+pub mod config; // behavior-set TOML → validated Config
+pub mod teleop; // joystick and steering-wheel teleoperation inputs
+
+// The run time: the one tick, its real-time threads, the lockstep driver, the recorder.
+pub mod runtime;
+
+// Demonstrations and the application layer.
+pub mod cli;
+pub mod demo; // scripted teachers, start poses, demonstration recording and export
+pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth // commands beyond a library call: perceive, bench-data

@@ -534,7 +534,7 @@ fn real_main() -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::BenchData { out, calib, seed } => {
-            let n = omnipilot::camera::bench_data::write_bench_recording(
+            let n = omnipilot::cli::bench_data::write_bench_recording(
                 std::path::Path::new("."),
                 &calib,
                 &out,
@@ -627,7 +627,7 @@ fn real_main() -> anyhow::Result<()> {
             };
             let representation: Representation =
                 representation.parse().map_err(anyhow::Error::msg)?;
-            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let task: omnipilot::task::Task = task.parse().map_err(anyhow::Error::msg)?;
             let command = match command.as_str() {
                 "omega" => CommandVariable::Omega,
                 "kappa" => CommandVariable::Curvature,
@@ -823,7 +823,7 @@ fn real_main() -> anyhow::Result<()> {
             world,
             out,
         } => {
-            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let task: omnipilot::task::Task = task.parse().map_err(anyhow::Error::msg)?;
             let world = world
                 .map(|w| omnipilot::sim::world::World::load(&w))
                 .transpose()?;
@@ -843,11 +843,11 @@ fn real_main() -> anyhow::Result<()> {
             w,
         } => {
             let pair = |name: &str, text: &str| -> anyhow::Result<(i32, i32)> {
-                omnipilot::demo::joystick::parse_raw_pair(text)
+                omnipilot::teleop::joystick::parse_raw_pair(text)
                     .ok_or_else(|| anyhow::anyhow!("--{name} {text:?}: expected two integers A:B"))
             };
             let (pedal_released, pedal_pressed) = pair("pedal-range", &pedal_range)?;
-            let spec = omnipilot::demo::remote::WheelSpec {
+            let spec = omnipilot::teleop::remote::WheelSpec {
                 device,
                 wheel_axis,
                 wheel_range: pair("wheel-range", &wheel_range)?,
@@ -865,7 +865,7 @@ fn real_main() -> anyhow::Result<()> {
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
                 signal_hook::flag::register(sig, stop.clone())?;
             }
-            omnipilot::demo::remote::run_station(&spec, file, &connect, &stop)
+            omnipilot::teleop::remote::run_station(&spec, file, &connect, &stop)
         }
         Cmd::DemoQuality { csv, json } => {
             use omnipilot::demo::quality::{demo_quality, format_table};
@@ -902,7 +902,7 @@ fn real_main() -> anyhow::Result<()> {
             passes,
             free_ahead_m,
         } => {
-            use omnipilot::perception::perceive::{self, PerceiveOptions, PerceiveSource};
+            use omnipilot::cli::perceive::{self, PerceiveOptions, PerceiveSource};
             let source = match (world, pose, image) {
                 (Some(world), Some(pose), None) => PerceiveSource::Sim {
                     world,
@@ -962,7 +962,7 @@ fn real_main() -> anyhow::Result<()> {
             out,
         } => {
             use omnipilot::eval::{eval, EvalOptions};
-            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let task: omnipilot::task::Task = task.parse().map_err(anyhow::Error::msg)?;
             let config = Config::load(&config)?;
             let threads = threads
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -1020,7 +1020,7 @@ fn real_main() -> anyhow::Result<()> {
             out,
         } => {
             use omnipilot::demo::record::{record, RecordOptions};
-            let task: omnipilot::demo::Task = task.parse().map_err(anyhow::Error::msg)?;
+            let task: omnipilot::task::Task = task.parse().map_err(anyhow::Error::msg)?;
             let config = Config::load(&config)?;
             let summary = record(
                 &RecordOptions {

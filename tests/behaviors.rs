@@ -6,16 +6,16 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use omnipilot::config::{BehaviorConfig, Config};
-use omnipilot::decide::Controller;
+use omnipilot::config::Config;
+use omnipilot::decide::BehaviorConfig;
+use omnipilot::decide::Policy;
 use omnipilot::demo::starts::sample_start;
 use omnipilot::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
-use omnipilot::demo::Task;
 use omnipilot::eval::{eval, EvalOptions};
 use omnipilot::learn::model::ModelFile;
-use omnipilot::sim::body::BodyLimits;
-use omnipilot::sim::lockstep::{Lockstep, Policy};
+use omnipilot::runtime::lockstep::Lockstep;
 use omnipilot::sim::truth::{corridor_truth, homing_truth};
+use omnipilot::task::Task;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -25,17 +25,13 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn limits() -> BodyLimits {
-    omnipilot::runtime::body_limits(&Config::default_config().limits)
-}
-
 fn run<P: Policy>(
     w: &Arc<omnipilot::sim::world::World>,
     start: omnipilot::geom::Pose2,
     p: P,
     secs: f64,
 ) -> Lockstep<P> {
-    let mut ls = Lockstep::new(w.clone(), start, limits(), p, None, 0.1, 7);
+    let mut ls = Lockstep::new(&Config::default_config(), w.clone(), start, p, 7).without_safety();
     ls.run_for(secs, |_| {});
     ls
 }
@@ -50,14 +46,13 @@ fn corridor_teacher_centres_from_misaligned_starts() {
         let start = sample_start(Task::Corridor, &w, &mut rng).unwrap();
         // The evaluator's criterion: reached within 25 s, no contact before.
         let mut ls = Lockstep::new(
+            &Config::default_config(),
             w.clone(),
             start,
-            limits(),
             CorridorTeacher::new(w.clone(), 0.1),
-            None,
-            0.1,
             7,
-        );
+        )
+        .without_safety();
         let mut reached = None;
         for _ in 0..250 {
             let t = ls.tick();
@@ -85,7 +80,9 @@ fn homing_teacher_reaches_the_goal_pose() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for i in 0..12 {
         let start = sample_start(Task::Homing, &w, &mut rng).unwrap();
-        let pair = HomingTeacher::nearest_pair(&w, &start).unwrap();
+        let pair = omnipilot::sim::truth::nearest_marker_pair(&w, &start)
+            .unwrap()
+            .clone();
         let ls = run(&w, start, HomingTeacher::new(pair.clone(), 0.1), 60.0);
         let h = homing_truth(&pair, &ls.robot().pose());
         let heading_err =
@@ -109,14 +106,13 @@ fn avoid_teacher_wanders_clutter_without_contact() {
     for i in 0..2 {
         let start = sample_start(Task::Avoid, &w, &mut rng).unwrap();
         let mut ls = Lockstep::new(
+            &Config::default_config(),
             w.clone(),
             start,
-            limits(),
             AvoidTeacher::new(w.clone(), 0.1, i == 0),
-            None,
-            0.1,
             9,
-        );
+        )
+        .without_safety();
         let mut distance = 0.0;
         let mut last = start.position();
         ls.run_for(180.0, |t| {
@@ -310,7 +306,7 @@ fn learned_set_config_and_a_bad_model_are_reported() {
         panic!("learned.toml is not a learned set")
     };
     assert_eq!(set.behaviors.len(), 3);
-    Controller::new(&c).unwrap();
+    c.controller().unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(root().join("models/corridor_ds.json")).unwrap();
@@ -323,7 +319,7 @@ fn learned_set_config_and_a_bad_model_are_reported() {
         "name = \"t\"\n[[behaviors]]\nkind = \"corridor\"\nmodel = \"bad.json\"\n".to_string();
     std::fs::write(dir.path().join("set.toml"), cfg).unwrap();
     let c = Config::load(&dir.path().join("set.toml")).unwrap();
-    let err = format!("{:#}", Controller::new(&c).unwrap_err());
+    let err = format!("{:#}", c.controller().unwrap_err());
     assert!(
         err.contains("bad.json") && err.contains("alpha_degrees"),
         "{err}"

@@ -8,12 +8,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 use omnipilot::camera::replay::{ImageRecording, ReplayCamera, ReplayError, ReplayPacing};
-use omnipilot::camera::sim::{fixed_pose, SimCamera};
 use omnipilot::camera::{Frame, FrameSource, Grab};
+use omnipilot::clock::{Clock, SimClock};
 use omnipilot::geom::Pose2;
 use omnipilot::omni::OmniRig;
-use omnipilot::runtime::clock::{Clock, SimClock};
 use omnipilot::runtime::recorder::{calibration_attachments, Recorder};
+use omnipilot::sim::camera::{fixed_pose, SimCamera};
 use omnipilot::sim::world::World;
 
 fn root() -> &'static Path {
@@ -205,8 +205,7 @@ fn the_committed_bench_recording_has_thirty_frames_with_sonar_and_truth_masks() 
     let rec = ImageRecording::open(&path, None, Some((640, 480))).unwrap();
     assert_eq!(
         rec.frames.len(),
-        omnipilot::camera::bench_data::FRAMES_PER_WORLD
-            * omnipilot::camera::bench_data::WORLDS.len()
+        omnipilot::cli::bench_data::FRAMES_PER_WORLD * omnipilot::cli::bench_data::WORLDS.len()
     );
     let masks = ImageRecording::open(&path, Some("/perception/floor_mask"), None).unwrap();
     assert_eq!(masks.frames.len(), rec.frames.len());
@@ -220,8 +219,8 @@ fn the_committed_bench_recording_has_thirty_frames_with_sonar_and_truth_masks() 
     // Regenerating with the documented command gives the same frames (timestamps differ).
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("again.mcap");
-    let n = omnipilot::camera::bench_data::write_bench_recording(root(), &rig_path(), &again, 1)
-        .unwrap();
+    let n =
+        omnipilot::cli::bench_data::write_bench_recording(root(), &rig_path(), &again, 1).unwrap();
     assert_eq!(n, rec.frames.len());
     let fresh = ImageRecording::open(&again, None, None).unwrap();
     for (a, b) in fresh.frames.iter().zip(&rec.frames) {

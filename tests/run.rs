@@ -273,7 +273,7 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     assert_eq!(
         cam.perception_errors, 0,
         "{:?}",
-        s.control.first_perception_error
+        s.control.tick.first_perception_error
     );
     assert!(cam.grabber.frames >= cam.frames_perceived);
     // Every published frame was perceived or skipped, except at most the last few in flight.
@@ -353,7 +353,11 @@ fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features
     assert_eq!(cam.frames_perceived + cam.frames_skipped, 30, "{cam:?}");
     // After the recording ends the frames age past 0.5 s: those ticks have no features
     // (≈ 1.5 s of the 4 s run at 10 Hz), and the robot kept driving safely on sonar.
-    assert!(s.control.ticks_without_features >= 10, "{:?}", s.control);
+    assert!(
+        s.control.tick.ticks_without_features >= 10,
+        "{:?}",
+        s.control
+    );
     assert_eq!(s.collisions, 0);
     assert!(s.motors_disabled_on_exit);
 }
@@ -429,7 +433,7 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
 /// still passes the safety layer. A missing device is refused naming it.
 #[test]
 fn teleop_joystick_drives_from_an_event_stream() {
-    use omnipilot::demo::joystick::{InputEvent, BTN_TRIGGER, EV_KEY};
+    use omnipilot::teleop::joystick::{InputEvent, BTN_TRIGGER, EV_KEY};
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
@@ -471,7 +475,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
 /// refused naming it.
 #[test]
 fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
-    use omnipilot::demo::remote::encode_line;
+    use omnipilot::teleop::remote::encode_line;
     use std::io::{BufRead, Read, Write};
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
@@ -495,7 +499,7 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
                 Err(e) => panic!("robot never listened: {e}"),
             }
         };
-        let go = omnipilot::decide::Command {
+        let go = omnipilot::motion::Command {
             v_m_s: 0.15,
             w_rad_s: 0.0,
         };
@@ -559,8 +563,9 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
 /// exports its complete chunks and says it was truncated.
 #[test]
 fn a_recorded_run_exports_as_a_demonstration_csv() {
-    use omnipilot::demo::{export::export, Task};
+    use omnipilot::demo::export::export;
     use omnipilot::learn::behavior::DemoTable;
+    use omnipilot::task::Task;
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();

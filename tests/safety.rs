@@ -6,10 +6,10 @@ use std::path::Path;
 use std::sync::Arc;
 
 use omnipilot::config::Config;
-use omnipilot::decide::Command;
 use omnipilot::geom::Pose2;
+use omnipilot::motion::Command;
 use omnipilot::robot::state::RobotState;
-use omnipilot::sim::lockstep::Lockstep;
+use omnipilot::runtime::lockstep::Lockstep;
 use omnipilot::sim::world::World;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -62,15 +62,8 @@ fn drive_at(
     seed: u64,
 ) -> Outcome {
     let policy = move |_: &RobotState, _t: f64| cmd;
-    let mut ls = Lockstep::new(
-        world.clone(),
-        start,
-        omnipilot::runtime::body_limits(&config.limits),
-        policy,
-        safety.then_some(config.safety),
-        config.control_period_s(),
-        seed,
-    );
+    let ls = Lockstep::new(config, world.clone(), start, policy, seed);
+    let mut ls = if safety { ls } else { ls.without_safety() };
     let mut min_clearance_m = f64::INFINITY;
     ls.run_for(8.0, |t| {
         min_clearance_m = min_clearance_m.min(t.clearance_m)
@@ -140,16 +133,8 @@ fn the_wander_roams_for_ten_minutes_without_touching_anything() {
     for name in ["office.toml", "cluttered_room.toml"] {
         let world = Arc::new(World::load(root().join("worlds").join(name)).unwrap());
         let start = world.starts()[0].pose;
-        let controller = omnipilot::decide::Controller::new(&config).expect("controller");
-        let mut ls = Lockstep::new(
-            world.clone(),
-            start,
-            omnipilot::runtime::body_limits(&config.limits),
-            controller,
-            Some(config.safety),
-            config.control_period_s(),
-            7,
-        );
+        let controller = config.controller().expect("controller");
+        let mut ls = Lockstep::new(&config, world.clone(), start, controller, 7);
         let (mut distance_m, mut last) = (0.0, start.position());
         let (mut anchor, mut anchor_t) = (start.position(), 0.0);
         let mut longest_stuck_s: f64 = 0.0;

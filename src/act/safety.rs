@@ -15,8 +15,8 @@
 //! each echo stands for three points across its beam cone, because the sonar reports the
 //! nearest reflector anywhere inside it.
 
-use crate::decide::Command;
 use crate::geom::{Pose2, Vec2};
+use crate::motion::Command;
 use crate::robot::params::{
     FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M,
 };
@@ -475,13 +475,6 @@ pub fn arc_pose(kappa: f64, s_m: f64) -> Pose2 {
         return Pose2::new(s_m, 0.0, 0.0);
     }
     Pose2::new(th.sin() / kappa, (1.0 - th.cos()) / kappa, th)
-}
-
-impl Command {
-    pub const STOP: Command = Command {
-        v_m_s: 0.0,
-        w_rad_s: 0.0,
-    };
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use std::time::Duration;
 use triple_buffer::{triple_buffer, Input, Output};
 
 use super::{Frame, FrameSource, Grab};
-use crate::runtime::clock::Clock;
+use crate::clock::Clock;
 
 /// What the grabber thread measured.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -139,8 +139,11 @@ impl Grabber {
         let Some(handle) = self.handle.take() else {
             return GrabberStats::default();
         };
-        handle.join().unwrap_or_else(|_| GrabberStats {
-            last_error: Some("grabber thread panicked".into()),
+        handle.join().unwrap_or_else(|p| GrabberStats {
+            last_error: Some(format!(
+                "the grabber thread panicked: {}",
+                crate::threads::panic_message(&*p)
+            )),
             gave_up: true,
             ..GrabberStats::default()
         })
@@ -151,7 +154,7 @@ impl Grabber {
 mod tests {
     use super::*;
     use crate::camera::{check_size, CameraError};
-    use crate::runtime::clock::MonotonicClock;
+    use crate::clock::MonotonicClock;
 
     /// Fills every byte with the low byte of its frame count; ends after `frames` or fails
     /// every grab from `fail_from` on.

@@ -10,11 +10,9 @@
 //! by default). [`spec::CameraSpec`] is the text a user names one by; [`decode`] holds the
 //! pixel decoders they share.
 
-pub mod bench_data;
 pub mod decode;
 pub mod grabber;
 pub mod replay;
-pub mod sim;
 pub mod spec;
 #[cfg(feature = "v4l")]
 pub mod v4l;

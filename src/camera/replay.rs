@@ -26,7 +26,7 @@ use thiserror::Error;
 
 use super::decode::{png_to_rgb, JpegToRgb};
 use super::{check_size, CameraError, Frame, FrameSource, Grab};
-use crate::runtime::clock::Clock;
+use crate::clock::Clock;
 
 /// The topic our recorder writes frames to, preferred when a file has several image topics.
 pub const DEFAULT_TOPIC: &str = "/camera/image";

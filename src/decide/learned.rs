@@ -27,24 +27,7 @@ use crate::learn::behavior::{CommandVariable, SpeedLaw};
 use crate::learn::model::AnyModel;
 use crate::learn::seds::SedsEvaluator;
 use crate::perception::features::{Feature, FeatureVector};
-
-/// Which of the three behaviors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BehaviorKind {
-    Corridor,
-    Avoid,
-    Homing,
-}
-
-impl BehaviorKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            BehaviorKind::Corridor => "corridor",
-            BehaviorKind::Avoid => "avoid",
-            BehaviorKind::Homing => "homing",
-        }
-    }
-}
+use crate::task::Task;
 
 /// What one behavior proposes this tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -78,7 +61,7 @@ enum Map {
 /// A learned behavior with its model and scratch.
 #[derive(Debug, Clone)]
 pub struct LearnedBehavior {
-    pub kind: BehaviorKind,
+    pub kind: Task,
     command: CommandVariable,
     map: Map,
     speed: Option<SpeedLaw>,
@@ -92,7 +75,7 @@ impl LearnedBehavior {
     /// Loads the model (and speed law) and resolves the feature names; every mismatch is
     /// refused with the file and the reason.
     pub fn load(
-        kind: BehaviorKind,
+        kind: Task,
         model: &Path,
         speed_model: Option<&Path>,
         cruise_v_m_s: f64,
@@ -193,7 +176,7 @@ impl LearnedBehavior {
 
     /// Whether the behavior can act on these features (homing needs the markers).
     pub fn applicable(&self, f: &FeatureVector) -> bool {
-        self.kind != BehaviorKind::Homing || f.get(Feature::MarkersVisible) == 1.0
+        self.kind != Task::Homing || f.get(Feature::MarkersVisible) == 1.0
     }
 
     /// The behavior's command for features `f`, given the command executed last tick and
@@ -289,8 +272,7 @@ mod tests {
         .unwrap()
         .save(&path)
         .unwrap();
-        let mut b =
-            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
+        let mut b = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let mut f = FeatureVector::default();
         let (a, be) = (0.3, -0.1);
         f.set(Feature::Alpha, a);
@@ -312,8 +294,7 @@ mod tests {
         .unwrap()
         .save(&path)
         .unwrap();
-        let mut b =
-            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
+        let mut b = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let p = b.propose(&f, Proposal::default(), 0.1);
         assert!((p.w_rad_s - (w * 0.3).clamp(-0.8, 0.8)).abs() < 1e-12);
 
@@ -333,8 +314,7 @@ mod tests {
             max: vec![0.2, 0.3],
         });
         file.save(&path).unwrap();
-        let mut b =
-            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
+        let mut b = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap();
         let mut inside = FeatureVector::default();
         inside.set(Feature::Alpha, 0.2);
         inside.set(Feature::Beta, -0.1);
@@ -367,8 +347,7 @@ mod tests {
         .unwrap()
         .save(&path)
         .unwrap();
-        let err =
-            LearnedBehavior::load(BehaviorKind::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap_err();
+        let err = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap_err();
         let text = format!("{err:#}");
         assert!(
             text.contains("one output") && text.contains("v_m_s"),

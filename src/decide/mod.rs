@@ -10,21 +10,21 @@
 
 pub mod coordinate;
 pub mod learned;
+pub mod policy;
 pub mod wander;
 
-use crate::config::{BehaviorConfig, Config};
+pub use policy::{Policy, PolicyInput};
+
+use std::path::PathBuf;
+
+use crate::motion::Command;
 use crate::perception::features::FeatureVector;
+use crate::robot::limits::Limits;
 use crate::robot::state::RobotState;
+use crate::task::Task;
 use coordinate::{CoordinationParams, Mode};
 use learned::{LearnedBehavior, Proposal};
-
-/// A motion command: translational velocity (m/s, + forward) and rotational velocity
-/// (rad/s, + counter-clockwise).
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct Command {
-    pub v_m_s: f64,
-    pub w_rad_s: f64,
-}
+use wander::WanderParams;
 
 /// What perception delivers to the controller for one control tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -33,6 +33,44 @@ pub struct Percept {
     pub frame_stamp_s: Option<f64>,
     /// That frame's visual features (`perception::pipeline`), if a frame was perceived.
     pub features: Option<FeatureVector>,
+}
+
+/// The behavior set: the sonar wander alone, or learned visual behaviors with their
+/// coordination.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BehaviorConfig {
+    SonarWander(WanderParams),
+    Learned(LearnedSet),
+}
+
+/// One learned behavior of a set (models resolved against the config's folder).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedBehaviorConfig {
+    pub kind: Task,
+    /// The behavior's dynamical-system model file (`omnipilot train behavior`).
+    pub model: PathBuf,
+    /// Its speed law (avoid, homing); `None`: drive at `cruise_v_m_s`.
+    pub speed_model: Option<PathBuf>,
+    pub cruise_v_m_s: f64,
+}
+
+/// Learned behaviors (each kind at most once) and how they are coordinated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedSet {
+    pub behaviors: Vec<LearnedBehaviorConfig>,
+    pub coordination: CoordinationParams,
+    /// Features of a frame older than this stop the robot (s).
+    pub max_feature_age_s: f64,
+}
+
+impl BehaviorConfig {
+    /// Whether the behavior reads visual features (so a camera is needed).
+    pub fn needs_vision(&self) -> bool {
+        match self {
+            BehaviorConfig::SonarWander(_) => false,
+            BehaviorConfig::Learned(_) => true,
+        }
+    }
 }
 
 /// The learned behaviors of a set and their coordination.
@@ -71,12 +109,18 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// Builds the controller; learned models are loaded here and a bad file is refused with
-    /// its reason.
-    pub fn new(config: &Config) -> anyhow::Result<Self> {
-        let behavior = match &config.behavior {
+    /// Builds the controller of a behavior set run at `control_period_s` within `limits`;
+    /// learned models are loaded here and a bad file is refused with its reason. `seed`
+    /// seeds every random choice a behavior makes.
+    pub fn new(
+        behavior: &BehaviorConfig,
+        limits: &Limits,
+        control_period_s: f64,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let behavior = match behavior {
             BehaviorConfig::SonarWander(p) => {
-                Behavior::Wander(Box::new(wander::SonarWander::new(*p, config.control.seed)))
+                Behavior::Wander(Box::new(wander::SonarWander::new(*p, seed)))
             }
             BehaviorConfig::Learned(set) => {
                 let mut behaviors: [Option<LearnedBehavior>; 3] = [None, None, None];
@@ -87,15 +131,15 @@ impl Controller {
                         &b.model,
                         b.speed_model.as_deref(),
                         b.cruise_v_m_s,
-                        config.limits.max_v_m_s,
-                        config.limits.max_rot_deg_s.to_radians(),
+                        limits.max_v_m_s,
+                        limits.max_rot_deg_s.to_radians(),
                     )?);
                 }
                 Behavior::Learned(Box::new(LearnedController {
                     behaviors,
                     coordination: set.coordination,
                     max_feature_age_s: set.max_feature_age_s,
-                    dt_s: config.control_period_s(),
+                    dt_s: control_period_s,
                     last: Proposal::default(),
                     weights: [0.0; 3],
                 }))

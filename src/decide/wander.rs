@@ -12,8 +12,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Exp};
 use serde::{Deserialize, Serialize};
 
-use crate::decide::Command;
 use crate::geom::wrap_angle;
+use crate::motion::Command;
 use crate::robot::state::RobotState;
 
 /// Parameters of the wander (the `[[behaviors]]` entry with `kind = "sonar_wander"`).

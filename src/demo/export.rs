@@ -20,12 +20,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use crate::decide::Command;
 use crate::demo::record::{write_header, write_row};
-use crate::demo::Task;
 use crate::geom::Pose2;
+use crate::motion::Command;
 use crate::perception::features::{catalog, FEATURE_COUNT};
 use crate::sim::world::World;
+use crate::task::Task;
 
 /// A stop at least this long (s) separates two demonstrations.
 pub const DEMO_GAP_S: f64 = 1.0;

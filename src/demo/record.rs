@@ -27,25 +27,24 @@ use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::camera::sim::SimCameraOptions;
 use crate::config::Config;
 use crate::decide::wander::SonarWander;
-use crate::decide::Command;
+use crate::decide::Policy;
 use crate::demo::starts::sample_start;
 use crate::demo::teacher::{
     AvoidTeacher, CorridorTeacher, HomingTeacher, CORRIDOR_TEACHER_LOOKAHEAD_M,
 };
-use crate::demo::Task;
 use crate::geom::Pose2;
+use crate::motion::Command;
 use crate::omni::OmniRig;
-use crate::perception::features::{catalog, FeatureParams};
-use crate::perception::segment::SegmentParams;
-use crate::runtime::body_limits;
+use crate::perception::features::catalog;
+use crate::runtime::lockstep::Lockstep;
 use crate::runtime::recorder::{calibration_attachments, Recorder};
-use crate::sim::lockstep::{Lockstep, Policy};
+use crate::sim::camera::SimCameraOptions;
 use crate::sim::render::Illumination;
-use crate::sim::truth::{corridor_truth, homing_truth};
+use crate::sim::truth::{corridor_truth, homing_truth, nearest_marker_pair};
 use crate::sim::world::World;
+use crate::task::Task;
 
 /// What to record.
 #[derive(Debug, Clone)]
@@ -95,18 +94,19 @@ pub fn teacher_for(
     dt_s: f64,
     episode: usize,
     config: &Config,
-) -> anyhow::Result<Box<dyn Policy>> {
+) -> anyhow::Result<Box<dyn Policy + Send>> {
     Ok(match task {
         Task::Corridor => Box::new(CorridorTeacher::new(world.clone(), dt_s)),
         Task::Avoid => Box::new(AvoidTeacher::new(world.clone(), dt_s, episode % 2 == 0)),
         Task::Homing => {
-            let pair = HomingTeacher::nearest_pair(world, start)
+            let pair = nearest_marker_pair(world, start)
+                .cloned()
                 .with_context(|| format!("world {} has no homing markers", world.name()))?;
             Box::new(HomingTeacher::new(pair, dt_s))
         }
         Task::Wander => {
             let mut p = match &config.behavior {
-                crate::config::BehaviorConfig::SonarWander(p) => *p,
+                crate::decide::BehaviorConfig::SonarWander(p) => *p,
                 _ => Default::default(),
             };
             if p.perturb_mean_interval_s == 0.0 {
@@ -185,21 +185,8 @@ pub fn record(
         progress(episode, opts.episodes);
         let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
         let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
-        let mut ls = Lockstep::new(
-            world.clone(),
-            start,
-            body_limits(&opts.config.limits),
-            teacher,
-            Some(opts.config.safety),
-            dt_s,
-            rng.random(),
-        )
-        .with_camera(
-            &rig,
-            episode_camera(&mut rng),
-            SegmentParams::default(),
-            &FeatureParams::default(),
-        )?;
+        let mut ls = Lockstep::new(&opts.config, world.clone(), start, teacher, rng.random())
+            .with_camera(&rig, episode_camera(&mut rng))?;
         let ticks = (duration_s / dt_s).round() as usize;
         // Episodes follow each other on the recording's clock, 10 s apart.
         let offset_s = episode as f64 * (duration_s + 10.0);
@@ -280,12 +267,7 @@ pub(crate) fn write_row(
         Some(c) => write!(out, ",{:.4},{:.5}", c.offset_left_m, c.heading_rad)?,
         None => write!(out, ",,")?,
     }
-    let pair = world.into_iter().flat_map(|w| w.markers()).min_by(|a, b| {
-        homing_truth(a, &p)
-            .rho_m
-            .total_cmp(&homing_truth(b, &p).rho_m)
-    });
-    match pair {
+    match world.and_then(|w| nearest_marker_pair(w, &p)) {
         Some(m) => {
             let h = homing_truth(m, &p);
             write!(

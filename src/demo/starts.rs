@@ -17,10 +17,10 @@
 
 use rand::Rng;
 
-use crate::demo::Task;
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::sim::truth::{corridor_truth, marker_goal};
 use crate::sim::world::{MarkerPair, World};
+use crate::task::Task;
 
 /// The P3-DX's swept radius about its centre (m), for the corridor offset range.
 const ROBOT_RADIUS_M: f64 = 0.26;

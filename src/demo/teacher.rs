@@ -19,10 +19,9 @@
 
 use std::sync::Arc;
 
-use crate::decide::Command;
-use crate::geom::Pose2;
+use crate::decide::{Policy, PolicyInput};
+use crate::motion::Command;
 use crate::perception::features::FeatureParams;
-use crate::sim::lockstep::{Policy, PolicyInput};
 use crate::sim::truth::{corridor_truth, homing_truth, min_range_m, safe_heading_truth};
 use crate::sim::world::{MarkerPair, World};
 
@@ -90,14 +89,16 @@ impl CorridorTeacher {
 
 impl Policy for CorridorTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        let target =
-            match corridor_truth(&self.world, &input.true_pose, CORRIDOR_TEACHER_LOOKAHEAD_M) {
-                Some(c) => clamp_abs(
-                    -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
-                    self.max_w_rad_s,
-                ),
-                None => 0.0,
-            };
+        let Some(pose) = input.true_pose else {
+            return Command::STOP;
+        };
+        let target = match corridor_truth(&self.world, &pose, CORRIDOR_TEACHER_LOOKAHEAD_M) {
+            Some(c) => clamp_abs(
+                -self.k_offset * c.offset_left_m - self.k_heading * c.heading_rad.sin(),
+                self.max_w_rad_s,
+            ),
+            None => 0.0,
+        };
         Command {
             v_m_s: self.cruise_v_m_s,
             w_rad_s: self.lag.step(target),
@@ -147,7 +148,9 @@ impl AvoidTeacher {
 
 impl Policy for AvoidTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        let pose = input.true_pose;
+        let Some(pose) = input.true_pose else {
+            return Command::STOP;
+        };
         let safe = safe_heading_truth(
             &self.world,
             &pose,
@@ -206,24 +209,14 @@ impl HomingTeacher {
             lag: Lag::new(0.3, dt_s),
         }
     }
-
-    /// The pair nearest to `pose` in `world`.
-    pub fn nearest_pair(world: &World, pose: &Pose2) -> Option<MarkerPair> {
-        world
-            .markers()
-            .iter()
-            .min_by(|a, b| {
-                let da = homing_truth(a, pose).rho_m;
-                let db = homing_truth(b, pose).rho_m;
-                da.total_cmp(&db)
-            })
-            .cloned()
-    }
 }
 
 impl Policy for HomingTeacher {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        let h = homing_truth(&self.pair, &input.true_pose);
+        let Some(pose) = input.true_pose else {
+            return Command::STOP;
+        };
+        let h = homing_truth(&self.pair, &pose);
         if h.rho_m < self.stop_radius_m {
             return Command {
                 v_m_s: 0.0,

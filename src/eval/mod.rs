@@ -27,19 +27,14 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::config::Config;
-use crate::decide::Controller;
 use crate::demo::record::episode_camera;
 use crate::demo::starts::sample_start;
-use crate::demo::Task;
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::omni::OmniRig;
-use crate::perception::features::FeatureParams;
-use crate::perception::segment::SegmentParams;
-use crate::runtime::body_limits;
-use crate::runtime::run::world_plot;
-use crate::sim::lockstep::Lockstep;
-use crate::sim::truth::{corridor_truth, homing_truth, marker_goal};
+use crate::runtime::lockstep::Lockstep;
+use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
 use crate::sim::world::World;
+use crate::task::Task;
 
 /// Corridor success thresholds.
 pub const CORRIDOR_OFFSET_M: f64 = 0.10;
@@ -140,7 +135,7 @@ pub fn eval(
     let rig =
         OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
     // Fail on a bad model before spawning anything.
-    Controller::new(&opts.config)?;
+    opts.config.controller()?;
     let duration_s = opts
         .duration_s
         .unwrap_or_else(|| opts.task.default_duration_s());
@@ -219,31 +214,18 @@ fn run_episode(
     duration_s: f64,
 ) -> anyhow::Result<EpisodeResult> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let controller = Controller::new(&opts.config)?;
+    let controller = opts.config.controller()?;
     let dt_s = opts.config.control_period_s();
-    let mut ls = Lockstep::new(
-        world.clone(),
-        start,
-        body_limits(&opts.config.limits),
-        controller,
-        opts.safety.then_some(opts.config.safety),
-        dt_s,
-        rng.random(),
-    )
-    .with_camera(
-        rig,
-        episode_camera(&mut rng),
-        SegmentParams::default(),
-        &FeatureParams::default(),
-    )?;
+    let ls = Lockstep::new(&opts.config, world.clone(), start, controller, rng.random());
+    let mut ls = if opts.safety { ls } else { ls.without_safety() }
+        .with_camera(rig, episode_camera(&mut rng))?;
     let goal = match opts.task {
-        Task::Homing => crate::demo::teacher::HomingTeacher::nearest_pair(world, &start)
-            .map(|p| marker_goal(&p)),
+        Task::Homing => nearest_marker_pair(world, &start).map(marker_goal),
         Task::Course => world.goals().first().map(|g| g.pose),
         _ => None,
     };
     let pair = (opts.task == Task::Homing)
-        .then(|| crate::demo::teacher::HomingTeacher::nearest_pair(world, &start))
+        .then(|| nearest_marker_pair(world, &start))
         .flatten();
     let ticks = (duration_s / dt_s).round() as usize;
     let mut trace = if opts.trace {
@@ -370,7 +352,7 @@ fn write_outputs(summary: &EvalSummary, world: &World, out: &Path) -> anyhow::Re
             " (no safety layer)"
         }
     );
-    let mut plot = world_plot(world, title);
+    let mut plot = world.plot(title);
     for r in &summary.results {
         plot.paths.push(r.path.clone());
         plot.marks.push(Vec2::new(r.start[0], r.start[1]));

@@ -31,7 +31,7 @@ use super::ann::{EpochProgress, LmConfig};
 use super::dataset::Dataset;
 use super::model::{AnnFile, ModelFile};
 use super::train::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
-use crate::demo::Task;
+use crate::task::Task;
 
 /// The command variable a behavior's dynamical system integrates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -785,12 +785,12 @@ pub fn write_behavior_plot(
     model: &Path,
     svg: &Path,
 ) -> Result<()> {
-    use crate::decide::learned::{BehaviorKind, LearnedBehavior, Proposal};
+    use crate::decide::learned::{LearnedBehavior, Proposal};
     use crate::perception::features::{Feature, FeatureVector};
     let kind = match spec.task {
-        Task::Corridor => BehaviorKind::Corridor,
-        Task::Homing => BehaviorKind::Homing,
-        _ => BehaviorKind::Avoid,
+        Task::Corridor => Task::Corridor,
+        Task::Homing => Task::Homing,
+        _ => Task::Avoid,
     };
     let (v, w_max) = (0.3, 10.0);
     let mut behavior = LearnedBehavior::load(kind, model, None, v, v, w_max)?;

@@ -9,6 +9,6 @@
 
 pub mod features;
 pub mod pca;
-pub mod perceive;
+
 pub mod pipeline;
 pub mod segment;

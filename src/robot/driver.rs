@@ -216,6 +216,21 @@ impl RobotDriver {
         }
     }
 
+    /// Enables the motors (VEL 0, RVEL 0, ENABLE 1) and re-enables them after every
+    /// reconnect from now on.
+    pub fn enable_motors(&mut self) -> Result<(), DriverError> {
+        self.opts.link.enable_motors = true;
+        let link = self.link.as_mut().ok_or(DriverError::NotConnected)?;
+        match link.enable_motors() {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                let msg = e.to_string();
+                self.lose_link(&msg);
+                Err(e.into())
+            }
+        }
+    }
+
     /// True while a link is up.
     pub fn is_connected(&self) -> bool {
         self.link.is_some()

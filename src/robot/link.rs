@@ -36,8 +36,12 @@ pub struct LinkOptions {
     pub config_timeout: Duration,
     /// Switch the serial line to this baud after OPEN (9600/19200/38400/57600/115200).
     pub host_baud: Option<u32>,
-    /// Turn the sonar on after ENABLE.
+    /// Turn the sonar on at the end of the handshake.
     pub sonar_on: bool,
+    /// Enable the motors at the end of the handshake (after VEL 0 / RVEL 0). A run
+    /// connects with this off, builds everything else, then calls
+    /// [`Link::enable_motors`]; a reconnect re-enables them if they were enabled.
+    pub enable_motors: bool,
 }
 
 impl Default for LinkOptions {
@@ -51,6 +55,7 @@ impl Default for LinkOptions {
             config_timeout: Duration::from_millis(500),
             host_baud: None,
             sonar_on: true,
+            enable_motors: true,
         }
     }
 }
@@ -171,14 +176,21 @@ impl Link {
             self.transport.set_baud(baud)?;
             self.reader.clear();
         }
-        // After any outage ARCOS resumes the last motion on ENABLE: zero it first.
-        self.send(&Command::Vel(0))?;
-        self.send(&Command::RVel(0))?;
-        self.send(&Command::Enable(true))?;
+        if opts.enable_motors {
+            self.enable_motors()?;
+        }
         if opts.sonar_on {
             self.send(&Command::Sonar(true))?;
         }
         Ok(())
+    }
+
+    /// VEL 0, RVEL 0, ENABLE 1: after any outage ARCOS resumes the last motion on ENABLE,
+    /// so it is zeroed first.
+    pub fn enable_motors(&mut self) -> Result<(), LinkError> {
+        self.send(&Command::Vel(0))?;
+        self.send(&Command::RVel(0))?;
+        self.send(&Command::Enable(true))
     }
 
     fn sync_round(&mut self, opts: &LinkOptions) -> Result<Round, LinkError> {

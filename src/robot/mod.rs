@@ -21,4 +21,5 @@ pub mod driver;
 pub mod link;
 pub mod transport;
 
+pub mod limits;
 pub mod state;

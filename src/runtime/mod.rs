@@ -1,31 +1,25 @@
-//! The run-time loop: the injected clock, the latest-value slots between threads, the
-//! control thread (fixed rate: perceive → decide) and the robot I/O thread (SIP rate:
-//! safety layer with the freshest sonar → ARCOS), and the report a run leaves behind.
+//! The run time: the one control tick and the two drivers that call it.
+//!
+//! - `tick`: perceive → decide → safety, one function for every driver.
+//! - `control` (real time): the control thread wakes at the control rate and runs the tick
+//!   on the newest state and frame; `robot_io`: the robot thread owns the ARCOS link, folds
+//!   SIPs into the state and filters every command again at SIP rate with the freshest
+//!   sonar before it is sent; `run` wires them with the camera, the teleop input and the
+//!   recorder, and guarantees the motors are stopped and disabled on every way out.
+//! - `lockstep` (eval, record, benches): the same tick stepped with the simulator on a
+//!   simulated clock.
+//! - `sources`: the in-process simulator and the camera source a run opens; `recorder`:
+//!   the run's MCAP file.
 //!
 //! ```text
 //!   robot-io thread ── RobotState ──▶ control thread ── Command ──▶ robot-io thread
-//!   (SIP → state, safety, VEL/RVEL)    (Controller::step)           (next SIP)
+//!   (SIP → state, safety, VEL/RVEL)    (ControlTick::step)          (next SIP)
 //! ```
 
-pub mod clock;
 pub mod control;
+pub mod lockstep;
 pub mod recorder;
 pub mod robot_io;
 pub mod run;
-pub mod slot;
-
-use crate::config::Limits;
-use crate::sim::body::BodyLimits;
-
-/// The simulated body's limits for a behavior set's limits (what SETV/SETRV/SETA/SETRA would
-/// configure on the robot).
-pub fn body_limits(l: &Limits) -> BodyLimits {
-    BodyLimits {
-        max_v_m_s: l.max_v_m_s,
-        max_w_rad_s: l.max_rot_deg_s.to_radians(),
-        accel_m_s2: l.accel_m_s2,
-        decel_m_s2: l.decel_m_s2,
-        rot_accel_rad_s2: l.rot_accel_deg_s2.to_radians(),
-        rot_decel_rad_s2: l.rot_decel_deg_s2.to_radians(),
-    }
-}
+pub mod sources;
+pub mod tick;

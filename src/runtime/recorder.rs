@@ -26,7 +26,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use anyhow::Context;
@@ -34,8 +34,8 @@ use serde::Serialize;
 use serde_json::json;
 
 use crate::act::Verdict;
-use crate::decide::Command;
 use crate::geom::Pose2;
+use crate::motion::Command;
 use crate::perception::features::{catalog, FeatureVector};
 use crate::robot::params::SONAR_COUNT;
 use crate::robot::state::RobotState;
@@ -65,9 +65,15 @@ struct CameraChannels {
     base64: String,
 }
 
+/// Where a recording's bytes go: a file, or any seekable writer (a test's failing disk).
+pub trait RecordSink: Write + Seek + Send {}
+impl<T: Write + Seek + Send> RecordSink for T {}
+
+type McapWriter = mcap::Writer<BufWriter<Box<dyn RecordSink>>>;
+
 /// Writes one run's MCAP file.
 pub struct Recorder {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: McapWriter,
     /// Wall-clock time of run time 0 (ns since the Unix epoch).
     epoch_ns: u64,
     odom: u16,
@@ -123,12 +129,22 @@ impl Recorder {
         metadata: &BTreeMap<String, String>,
     ) -> anyhow::Result<Self> {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Self::with_sink(Box::new(file), config_name, config_toml, metadata)
+            .with_context(|| format!("starting the MCAP file {}", path.display()))
+    }
+
+    /// [`Recorder::create`] into any sink.
+    pub fn with_sink(
+        sink: Box<dyn RecordSink>,
+        config_name: &str,
+        config_toml: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> anyhow::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
             .library(concat!("omnipilot ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .with_context(|| format!("starting the MCAP file {}", path.display()))?;
+            .create(BufWriter::new(sink))?;
         let epoch_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
@@ -430,6 +446,19 @@ impl Recorder {
         self.write(self.truth, ns, &pose_in_frame(&timestamp, "world", pose))
     }
 
+    /// Adds a metadata record `name` (e.g. the robot's identity, known after the handshake).
+    pub fn add_metadata(
+        &mut self,
+        name: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> anyhow::Result<()> {
+        self.writer.write_metadata(&mcap::records::Metadata {
+            name: name.into(),
+            metadata: metadata.clone(),
+        })?;
+        Ok(())
+    }
+
     /// Closes the current chunk and writes it out when the last flush is older than
     /// [`FLUSH_PERIOD_S`] at run time `t_s`.
     pub fn maybe_flush(&mut self, t_s: f64) -> anyhow::Result<()> {
@@ -470,11 +499,7 @@ pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, S
     ])
 }
 
-fn schema(
-    writer: &mut mcap::Writer<BufWriter<File>>,
-    name: &str,
-    schema: serde_json::Value,
-) -> anyhow::Result<u16> {
+fn schema(writer: &mut McapWriter, name: &str, schema: serde_json::Value) -> anyhow::Result<u16> {
     Ok(writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?)
 }
 
@@ -744,8 +769,8 @@ mod tests {
     #[test]
     fn camera_channels_hold_decodable_frames_masks_features_by_name_and_the_calibration() {
         use crate::camera::decode::{png_to_rgb, JpegToRgb};
-        use crate::camera::sim::{fixed_pose, SimCamera};
         use crate::camera::{Frame, FrameSource};
+        use crate::sim::camera::{fixed_pose, SimCamera};
         use base64::Engine;
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let rig_path = root.join("calib/sim_omni_640x480/rig.toml");

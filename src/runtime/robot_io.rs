@@ -4,23 +4,26 @@
 //! camera or a slow stage never disables it: a command that stops arriving goes stale and
 //! the robot stops.
 //!
-//! On every exit path (normal end, error, panic unwinding) the `MotorGuard` stops the robot
-//! and disables the motors.
+//! The thread enables the motors when it starts, after everything else of the run was
+//! built. On every exit path (the stop flag, an error, a panic unwinding) the `MotorGuard`
+//! stops the robot and disables the motors (VEL 0, RVEL 0, ENABLE 0, CLOSE); the
+//! [`RobotThread`] handle raises the stop flag and joins the thread when it is dropped, so
+//! a caller that returns early cannot leave the motors enabled.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use crate::act::{SafetyLayer, SafetyParams, Verdict};
-use crate::config::Limits;
-use crate::decide::Command;
-use crate::robot::command::{twist_to_wire, Command as ArcosCommand};
+use crate::clock::Clock;
+use crate::motion::Command;
+use crate::robot::command::twist_to_wire;
 use crate::robot::driver::{DriverEvent, RobotDriver};
+use crate::robot::limits::Limits;
 use crate::robot::odometry::Odometry;
 use crate::robot::sip::Sip;
 use crate::robot::state::RobotState;
-use crate::runtime::clock::Clock;
-use crate::runtime::slot::{SlotReader, SlotWriter};
+use crate::slot::{SlotReader, SlotWriter};
 
 /// What the robot thread measured, for the run report.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -58,6 +61,13 @@ impl MotorGuard {
             driver: Some(driver),
         }
     }
+    /// The identity from the robot's SYNC2 echo.
+    pub fn identity(&self) -> &crate::robot::sync::RobotIdentity {
+        self.driver
+            .as_ref()
+            .expect("driver present until shutdown")
+            .identity()
+    }
     pub fn driver(&mut self) -> &mut RobotDriver {
         self.driver.as_mut().expect("driver present until shutdown")
     }
@@ -84,21 +94,6 @@ impl Drop for MotorGuard {
     }
 }
 
-/// The ARCOS limit commands for a behavior set's limits (SETV, SETRV, SETA, SETRA; a
-/// negative SETA/SETRA sets the deceleration).
-pub fn limit_commands(l: &Limits) -> [ArcosCommand; 6] {
-    let mm = |v: f64| (v * 1000.0).round() as i16;
-    let deg = |v: f64| v.round() as i16;
-    [
-        ArcosCommand::SetV(mm(l.max_v_m_s)),
-        ArcosCommand::SetRv(deg(l.max_rot_deg_s)),
-        ArcosCommand::SetA(mm(l.accel_m_s2)),
-        ArcosCommand::SetA(-mm(l.decel_m_s2)),
-        ArcosCommand::SetRa(deg(l.rot_accel_deg_s2)),
-        ArcosCommand::SetRa(-deg(l.rot_decel_deg_s2)),
-    ]
-}
-
 /// Folds one SIP into the state at time `now_s`.
 pub fn apply_sip(state: &mut RobotState, odometry: &mut Odometry, sip: &Sip, now_s: f64) {
     state.stamp_s = now_s;
@@ -121,19 +116,84 @@ pub fn apply_sip(state: &mut RobotState, odometry: &mut Odometry, sip: &Sip, now
     }
 }
 
-/// Runs the robot thread until `stop` is set; every SIP updates all `states` slots (one per
-/// reader). Returns its statistics.
-#[allow(clippy::too_many_arguments)]
+/// The robot thread's inputs and outputs.
+pub struct RobotIo {
+    /// The command to send (from the control thread).
+    pub commands: SlotReader<Command>,
+    /// Every SIP updates each of these slots (one per reader).
+    pub states: Vec<SlotWriter<RobotState>>,
+    /// What was sent, with the safety verdict.
+    pub verdicts: SlotWriter<(Command, Verdict)>,
+}
+
+/// The running robot thread. Dropping it raises the stop flag and waits for the thread,
+/// whose guard has then stopped the robot and disabled the motors.
+pub struct RobotThread {
+    stop: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<RobotIoStats>>,
+}
+
+impl RobotThread {
+    /// Starts the thread: it enables the motors, sends the limits, and runs [`robot_loop`]
+    /// until `stop`. If the thread cannot start, the guard (dropped with the closure)
+    /// disables the motors.
+    pub fn spawn(
+        guard: MotorGuard,
+        clock: Arc<dyn Clock>,
+        limits: Limits,
+        safety: SafetyParams,
+        io: RobotIo,
+        stop: Arc<AtomicBool>,
+    ) -> std::io::Result<Self> {
+        let stop_t = stop.clone();
+        let handle = crate::threads::spawn_named("robot-io", move || {
+            robot_loop(guard, clock, limits, safety, io, stop_t)
+        })?;
+        Ok(Self {
+            stop,
+            handle: Some(handle),
+        })
+    }
+
+    /// True when the thread ended (on its own only after a panic).
+    pub fn is_finished(&self) -> bool {
+        self.handle.as_ref().is_none_or(|h| h.is_finished())
+    }
+
+    /// Raises the stop flag and waits; `Err` holds the panic message.
+    pub fn join(mut self) -> Result<RobotIoStats, String> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.handle.take() {
+            Some(h) => h.join().map_err(|p| crate::threads::panic_message(&*p)),
+            None => Err("the robot thread was already joined".into()),
+        }
+    }
+}
+
+impl Drop for RobotThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Runs the robot thread until `stop` is set: enables the motors, sends the limits, then
+/// per SIP updates the state and sends the filtered command. Returns its statistics.
 pub fn robot_loop(
     mut guard: MotorGuard,
     clock: Arc<dyn Clock>,
     limits: Limits,
     safety: SafetyParams,
-    mut commands: SlotReader<Command>,
-    mut states: Vec<SlotWriter<RobotState>>,
-    mut verdicts: SlotWriter<(Command, Verdict)>,
+    io: RobotIo,
     stop: Arc<AtomicBool>,
 ) -> RobotIoStats {
+    let RobotIo {
+        mut commands,
+        mut states,
+        mut verdicts,
+    } = io;
     let mut layer = SafetyLayer::new(safety);
     let mut odometry = Odometry::new();
     let mut state = RobotState::default();
@@ -144,7 +204,12 @@ pub fn robot_loop(
     let mut last_motion_s: Option<f64> = None;
     let mut was_stalled = false;
     let mut stopped_for_staleness = false;
-    for c in limit_commands(&limits) {
+    // A failure here is a link problem: the driver reports it as LinkLost and re-enables
+    // the motors when it reconnects.
+    if let Err(e) = guard.driver().enable_motors() {
+        tracing::warn!("enabling the motors: {e}");
+    }
+    for c in limits.commands() {
         let _ = guard.driver().send(&c);
     }
     while !stop.load(Ordering::Relaxed) {
@@ -199,7 +264,7 @@ pub fn robot_loop(
                 tracing::info!("robot link re-established");
                 // The robot kept counting while we were away; start unwrapping afresh.
                 odometry.reset();
-                for c in limit_commands(&limits) {
+                for c in limits.commands() {
                     let _ = guard.driver().send(&c);
                 }
             }

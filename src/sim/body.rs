@@ -5,6 +5,7 @@
 //! values below, so a body never sees the protocol.
 
 use crate::geom::Pose2;
+use crate::robot::limits::Limits;
 
 /// A motion request as ARCOS understands it, in SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,6 +40,21 @@ impl Default for BodyLimits {
             decel_m_s2: 0.3,
             rot_accel_rad_s2: 100f64.to_radians(),
             rot_decel_rad_s2: 100f64.to_radians(),
+        }
+    }
+}
+
+impl BodyLimits {
+    /// The limits a behavior set's `[limits]` configure on the robot (SETV, SETRV, SETA,
+    /// SETRA), in the body's units.
+    pub fn from_limits(l: &Limits) -> Self {
+        Self {
+            max_v_m_s: l.max_v_m_s,
+            max_w_rad_s: l.max_rot_deg_s.to_radians(),
+            accel_m_s2: l.accel_m_s2,
+            decel_m_s2: l.decel_m_s2,
+            rot_accel_rad_s2: l.rot_accel_deg_s2.to_radians(),
+            rot_decel_rad_s2: l.rot_decel_deg_s2.to_radians(),
         }
     }
 }

@@ -5,10 +5,10 @@
 //! seed.
 
 pub mod body;
+pub mod camera;
 mod edge_grid;
 pub mod emulator;
 pub mod kinematics;
-pub mod lockstep;
 pub mod render;
 pub mod robot;
 pub mod serve;

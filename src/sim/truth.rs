@@ -84,6 +84,15 @@ pub fn homing_truth(pair: &MarkerPair, pose: &Pose2) -> HomingTruth {
     }
 }
 
+/// The marker pair of `world` nearest to `pose` (by ρg), if the world has any.
+pub fn nearest_marker_pair<'w>(world: &'w World, pose: &Pose2) -> Option<&'w MarkerPair> {
+    world.markers().iter().min_by(|a, b| {
+        homing_truth(a, pose)
+            .rho_m
+            .total_cmp(&homing_truth(b, pose).rho_m)
+    })
+}
+
 /// Nearest obstacle over robot-frame bearings [lo, hi] (rad), rays every 0.5°, capped at
 /// `cap_m`; measured from the robot centre.
 pub fn min_range_m(

@@ -184,6 +184,16 @@ pub const DEFAULT_MARKER_RADIUS_M: f64 = 0.1;
 pub const GOAL_MARKER_SPACING_M: f64 = 1.0;
 
 impl World {
+    /// Walls and boxes, as the background of a trajectory plot.
+    pub fn plot(&self, title: String) -> crate::plot::TrajectoryPlot {
+        crate::plot::TrajectoryPlot {
+            title,
+            walls: self.walls().iter().map(|w| (w.a, w.b)).collect(),
+            boxes: self.boxes().iter().map(|b| b.corners().to_vec()).collect(),
+            ..Default::default()
+        }
+    }
+
     /// Builds a world and precomputes its obstacle edges. `bounds = None` takes the bounding
     /// box of all walls and boxes.
     #[allow(clippy::too_many_arguments)]

@@ -23,9 +23,9 @@
 use std::io::Read;
 use std::path::PathBuf;
 
-use crate::decide::Command;
-use crate::runtime::clock::Clock;
-use crate::runtime::slot::SlotWriter;
+use crate::clock::Clock;
+use crate::motion::Command;
+use crate::slot::SlotWriter;
 
 /// evdev event types and codes used here (linux/input-event-codes.h).
 pub const EV_KEY: u16 = 0x01;
@@ -403,8 +403,8 @@ mod tests {
                 .to_bytes(),
             );
         }
-        let clock = crate::runtime::clock::SimClock::new();
-        let (mut w, mut r) = crate::runtime::slot::latest_slot(Command::STOP);
+        let clock = crate::clock::SimClock::new();
+        let (mut w, mut r) = crate::slot::latest_slot(Command::STOP);
         let stop = std::sync::atomic::AtomicBool::new(false);
         let stats = read_loop(Failing(bytes, 0), &spec, &clock, &mut w, &stop);
         assert_eq!(stats.events, 2);

@@ -34,9 +34,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use super::joystick::{EventAssembler, EventRead, InputEvent, EV_ABS};
-use crate::decide::Command;
-use crate::runtime::clock::Clock;
-use crate::runtime::slot::SlotWriter;
+use crate::clock::Clock;
+use crate::motion::Command;
+use crate::slot::SlotWriter;
 
 /// Steering angle at which the turn rate reaches its maximum (thesis: 60°).
 pub const FULL_TURN_DEG: f64 = 60.0;
@@ -628,7 +628,7 @@ mod tests {
         s.apply(
             &spec,
             InputEvent {
-                kind: super::super::joystick::EV_KEY,
+                kind: crate::teleop::joystick::EV_KEY,
                 code: spec.wheel_axis,
                 value: 1,
             },
@@ -719,7 +719,7 @@ mod tests {
 
     /// Polls `r` until `pred` holds (≤ 2 s of wall time: the server runs on real sockets).
     fn wait_for(
-        r: &mut crate::runtime::slot::SlotReader<Command>,
+        r: &mut crate::slot::SlotReader<Command>,
         pred: impl Fn(&Command) -> bool,
     ) -> Command {
         let t0 = std::time::Instant::now();
@@ -743,7 +743,7 @@ mod tests {
             timeout: Duration::from_millis(100),
             view: None,
         };
-        let (mut w, mut r) = crate::runtime::slot::latest_slot(Command {
+        let (mut w, mut r) = crate::slot::latest_slot(Command {
             v_m_s: 9.0,
             w_rad_s: 9.0,
         });
@@ -751,7 +751,7 @@ mod tests {
         let server = {
             let (spec, stop) = (spec.clone(), stop.clone());
             std::thread::spawn(move || {
-                let clock = crate::runtime::clock::SimClock::new();
+                let clock = crate::clock::SimClock::new();
                 serve(listener, &spec, &clock, &mut w, &stop)
             })
         };

@@ -14,13 +14,13 @@ use std::path::Path;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
 
-use super::sim::{fixed_pose, SimCamera, SimCameraOptions};
-use super::{Frame, FrameSource};
+use crate::camera::{Frame, FrameSource};
 use crate::geom::Pose2;
 use crate::omni::OmniRig;
 use crate::robot::params::SONAR_MOUNTS;
 use crate::robot::state::RobotState;
 use crate::runtime::recorder::{calibration_attachments, Recorder};
+use crate::sim::camera::{fixed_pose, SimCamera, SimCameraOptions};
 use crate::sim::world::World;
 
 /// Frames rendered in each world.

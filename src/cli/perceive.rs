@@ -17,7 +17,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use serde_json::{json, Map, Value};
 
-use crate::camera::sim::{fixed_pose, SimCamera};
 use crate::camera::{Frame, FrameSource};
 use crate::geom::{Pose2, Vec2};
 use crate::omni::lut::sector_centre_rad;
@@ -29,6 +28,7 @@ use crate::perception::features::{
 use crate::perception::pipeline::marker_masks_into;
 use crate::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
 use crate::robot::params::SONAR_MOUNTS;
+use crate::sim::camera::{fixed_pose, SimCamera};
 use crate::sim::sonar::{SonarParams, SonarRing};
 use crate::sim::world::World;
 

@@ -16,10 +16,10 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use super::{check_size, CameraError, Frame, FrameSource, Grab};
+use crate::camera::{check_size, CameraError, Frame, FrameSource, Grab};
+use crate::clock::Clock;
 use crate::geom::Pose2;
 use crate::omni::OmniRig;
-use crate::runtime::clock::Clock;
 use crate::sim::render::{
     Illumination, JpegRoundTrip, OmniRenderer, RenderError, RenderParams, SensorNoise,
 };
@@ -229,7 +229,7 @@ impl FrameSource for SimCamera {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::runtime::clock::SimClock;
+    use crate::clock::SimClock;
     use std::path::PathBuf;
 
     fn rig() -> OmniRig {

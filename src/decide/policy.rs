@@ -1,0 +1,53 @@
+//! What the control tick asks for a command: the [`Policy`] seam. The behavior set's
+//! [`Controller`](super::Controller) is one; so are the scripted teachers of the
+//! demonstrations, a teacher's teleoperation input, and closures in tests and benches.
+
+use crate::geom::Pose2;
+use crate::motion::Command;
+use crate::robot::state::RobotState;
+
+use super::Percept;
+
+/// What a policy is given each tick.
+#[derive(Debug, Clone, Copy)]
+pub struct PolicyInput<'a> {
+    pub percept: &'a Percept,
+    pub state: &'a RobotState,
+    pub t_s: f64,
+    /// The simulator's true pose: for scripted teachers and diagnostics only; `None` on a
+    /// robot. The `Controller` never reads it.
+    pub true_pose: Option<Pose2>,
+}
+
+/// Anything that turns what is perceived into a command.
+pub trait Policy {
+    fn command(&mut self, input: &PolicyInput) -> Command;
+
+    /// When the last command was issued (s, the tick's clock): the safety layer stops a
+    /// command older than its `max_command_age_s`. A policy computed in the tick issues it
+    /// now; a teleoperation input issued it when the teacher's message arrived.
+    fn issued_s(&self, now_s: f64) -> f64 {
+        now_s
+    }
+}
+
+impl Policy for super::Controller {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        self.step(input.percept, input.state, input.t_s)
+    }
+}
+
+impl Policy for Box<dyn Policy + Send> {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        (**self).command(input)
+    }
+    fn issued_s(&self, now_s: f64) -> f64 {
+        (**self).issued_s(now_s)
+    }
+}
+
+impl<F: FnMut(&RobotState, f64) -> Command> Policy for F {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        self(input.state, input.t_s)
+    }
+}

@@ -1,0 +1,242 @@
+//! What a run drives and sees, opened before the robot moves: the in-process simulator
+//! behind a pseudo-terminal pair, and the camera source of `--camera` / `camera.source`
+//! (see [`crate::camera::spec`]). `sim` renders the in-process simulator's world at its
+//! true pose; `sim:WORLD` renders WORLD at the world's start pose (`sim.start`) composed
+//! with the odometry travelled since the first SIP the camera saw, for MobileSim/AMRISim,
+//! whose map the omnipilot world must match.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+
+use crate::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
+use crate::camera::spec::CameraSpec;
+use crate::camera::FrameSource;
+use crate::clock::Clock;
+use crate::config::Config;
+use crate::geom::Pose2;
+use crate::omni::OmniRig;
+use crate::robot::state::RobotState;
+use crate::sim::body::BodyLimits;
+use crate::sim::camera::{Pacing, PoseProvider, SimCamera, SimCameraOptions};
+use crate::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
+use crate::sim::robot::{SimParams, SimRobot};
+use crate::sim::world::World;
+use crate::slot::SlotReader;
+
+/// The in-process simulator behind a pty.
+pub struct InProcessSim {
+    pub world: Arc<World>,
+    pub body: Arc<Mutex<SimRobot>>,
+    pub emulator: PtyEmulator,
+}
+
+/// Starts the in-process simulator of `config` on `world_path`, speaking ARCOS on a pty.
+pub fn start_sim(config: &Config, world_path: &Path) -> anyhow::Result<InProcessSim> {
+    let world = Arc::new(
+        World::load(world_path)
+            .with_context(|| format!("loading world {}", world_path.display()))?,
+    );
+    let start = world
+        .start_or_first(config.sim.start.as_deref())
+        .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
+    let params = SimParams {
+        limits: BodyLimits::from_limits(&config.limits),
+        ..SimParams::default()
+    };
+    let body = Arc::new(Mutex::new(SimRobot::new(
+        world.clone(),
+        start,
+        params,
+        config.sim.seed,
+    )));
+    let emulator = Emulator::new(body.clone(), EmulatorOptions::default())
+        .spawn_pty()
+        .context("starting the simulated robot on a pseudo-terminal")?;
+    Ok(InProcessSim {
+        world,
+        body,
+        emulator,
+    })
+}
+
+/// The camera a run uses: the command line's, the config's, or the automatic choice.
+pub fn resolve_camera(
+    config: &Config,
+    camera: Option<&str>,
+    in_process_sim: bool,
+) -> anyhow::Result<CameraSpec> {
+    Ok(match (camera, &config.camera.source) {
+        (Some(text), _) => CameraSpec::parse(text, Path::new("")).map_err(anyhow::Error::msg)?,
+        (None, Some(spec)) => spec.clone(),
+        (None, None) if in_process_sim && config.behavior.needs_vision() => CameraSpec::Sim,
+        (None, None) => CameraSpec::None,
+    })
+}
+
+/// A pose provider for `sim:WORLD`: `start` composed with the odometry travelled since the
+/// first robot state it reads (the start pose itself until a state arrives).
+pub fn odometry_pose(start: Pose2, mut states: SlotReader<RobotState>) -> PoseProvider {
+    let mut odom0: Option<Pose2> = None;
+    Box::new(move || {
+        let s = states.latest();
+        if s.seq == 0 {
+            return start;
+        }
+        let o = s.value.odom_from_robot;
+        let o0 = *odom0.get_or_insert(o);
+        let p = o0.inverse_transform_point(o.position());
+        start.compose(&Pose2::new(p.x, p.y, o.heading_rad - o0.heading_rad))
+    })
+}
+
+/// Opens the frame source of `spec` (not `None`).
+pub fn open_source(
+    spec: &CameraSpec,
+    config: &Config,
+    rig: &OmniRig,
+    sim: Option<&InProcessSim>,
+    odometry: Option<SlotReader<RobotState>>,
+    clock: &Arc<dyn Clock>,
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    let (w, h) = (rig.model.width_px(), rig.model.height_px());
+    let sim_options = SimCameraOptions {
+        pacing: Pacing::Paced {
+            fps: config.camera.fps,
+            clock: clock.clone(),
+        },
+        ..SimCameraOptions::default()
+    };
+    Ok(match spec {
+        CameraSpec::None => anyhow::bail!("no camera"),
+        CameraSpec::Sim => {
+            let s = sim.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "camera sim renders the in-process simulator; with an external robot use \
+                     sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
+                )
+            })?;
+            let body = s.body.clone();
+            let true_pose: PoseProvider = Box::new(move || match body.lock() {
+                Ok(b) => b.pose(),
+                Err(poisoned) => poisoned.into_inner().pose(),
+            });
+            Box::new(SimCamera::new(rig, &s.world, true_pose, sim_options)?)
+        }
+        CameraSpec::SimWorld(path) => {
+            let world = World::load(path)
+                .with_context(|| format!("loading the camera world {}", path.display()))?;
+            let start = world
+                .start_or_first(config.sim.start.as_deref())
+                .map_err(|e| anyhow::anyhow!("sim.start: {e}"))?;
+            let states = odometry.context("the odometry slot of sim:WORLD")?;
+            Box::new(SimCamera::new(
+                rig,
+                &world,
+                odometry_pose(start, states),
+                sim_options,
+            )?)
+        }
+        CameraSpec::Replay(path) => {
+            let recording = ImageRecording::open(path, None, Some((w, h)))?;
+            if let Some(why) = &recording.truncated {
+                tracing::warn!("{}: read up to a cut ({why})", path.display());
+            }
+            Box::new(ReplayCamera::new(
+                recording,
+                ReplayPacing::Recorded {
+                    clock: clock.clone(),
+                },
+            ))
+        }
+        CameraSpec::V4l(v) => open_v4l(v, config, (w, h))?,
+    })
+}
+
+#[cfg(feature = "v4l")]
+fn open_v4l(
+    v: &crate::camera::spec::V4lSpec,
+    config: &Config,
+    calib_size_px: (usize, usize),
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    let (width_px, height_px) = v.size_px.unwrap_or(calib_size_px);
+    let options = crate::camera::v4l::V4lOptions {
+        width_px,
+        height_px,
+        format: v.format.unwrap_or(config.camera.format),
+        fps: v.fps.unwrap_or(config.camera.fps),
+    };
+    Ok(Box::new(crate::camera::v4l::V4lCamera::open(
+        &v.device, options,
+    )?))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn open_v4l(
+    v: &crate::camera::spec::V4lSpec,
+    _config: &Config,
+    _calib_size_px: (usize, usize),
+) -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "camera v4l:{}: this omnipilot was built without V4L2 support: rebuild with the cargo feature `v4l` (on by default; needs libclang-dev)",
+        v.device.display()
+    )
+}
+
+impl InProcessSim {
+    /// Stops the emulator thread and waits for it (as dropping does).
+    pub fn stop(self) {}
+
+    /// True when the emulator thread ended (it runs until stopped).
+    pub fn is_finished(&self) -> bool {
+        self.emulator.join.is_finished()
+    }
+
+    /// The simulator's true pose and the clearance of the body (m).
+    pub fn truth(&self) -> (Pose2, f64) {
+        let b = self.body.lock().unwrap_or_else(|e| e.into_inner());
+        (b.pose(), b.clearance_m())
+    }
+
+    /// Contacts of the body with an obstacle so far.
+    pub fn collisions(&self) -> u64 {
+        let b = self.body.lock().unwrap_or_else(|e| e.into_inner());
+        b.collisions() as u64
+    }
+}
+
+impl Drop for InProcessSim {
+    /// A run that returns early does not leave the simulated robot running.
+    fn drop(&mut self) {
+        self.emulator.handle.stop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::slot::latest_slot;
+
+    #[test]
+    fn sim_world_pose_is_the_start_composed_with_the_odometry_travelled() {
+        // Start at (1, 2) facing +y; the odometry starts at (5, 5, 0) and then moves 1 m
+        // along its +x and turns 30°: in the world that is 1 m along +y, heading 120°.
+        let start = Pose2::new(1.0, 2.0, 90f64.to_radians());
+        let (mut w, r) = latest_slot(RobotState::default());
+        let mut pose = odometry_pose(start, r);
+        assert_eq!(pose(), start, "no state yet: the start pose");
+        let at = |x: f64, y: f64, h_deg: f64| RobotState {
+            odom_from_robot: Pose2::new(x, y, h_deg.to_radians()),
+            ..RobotState::default()
+        };
+        w.publish(at(5.0, 5.0, 0.0), 0.1);
+        let p = pose();
+        assert!((p.x_m - 1.0).abs() < 1e-12 && (p.y_m - 2.0).abs() < 1e-12);
+        w.publish(at(6.0, 5.0, 30.0), 0.2);
+        let p = pose();
+        assert!((p.x_m - 1.0).abs() < 1e-12, "{p:?}");
+        assert!((p.y_m - 3.0).abs() < 1e-12, "{p:?}");
+        assert!((p.heading_rad - 120f64.to_radians()).abs() < 1e-12, "{p:?}");
+    }
+}

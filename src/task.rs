@@ -1,0 +1,82 @@
+//! The tasks of the system: the three learned behaviors (corridor following, obstacle
+//! avoidance, homing), the sonar wander that teaches them, and the coordinated course. One
+//! enum for the demonstrations, the training, the behavior sets and the evaluation.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// What a demonstration, an evaluation episode or a learned behavior is about. The first
+/// three are the learned behaviors ([`Task::BEHAVIORS`], indexed by `task as usize`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+pub enum Task {
+    /// Follow the corridor's centre line.
+    Corridor,
+    /// Drive through clutter without touching anything (obstacle avoidance).
+    Avoid,
+    /// Reach the goal pose of a homing marker pair.
+    Homing,
+    /// The sonar wander (the thesis's teacher behavior).
+    Wander,
+    /// The coordinated course: corridor with boxes, a marked door, the goal in the room.
+    Course,
+}
+
+impl Task {
+    pub const ALL: [Task; 5] = [
+        Task::Corridor,
+        Task::Avoid,
+        Task::Homing,
+        Task::Wander,
+        Task::Course,
+    ];
+
+    /// The tasks a behavior is learned for, in their index order.
+    pub const BEHAVIORS: [Task; 3] = [Task::Corridor, Task::Avoid, Task::Homing];
+
+    /// Whether a behavior is learned for this task (corridor, avoid, homing).
+    pub fn is_behavior(self) -> bool {
+        (self as usize) < Task::BEHAVIORS.len()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Corridor => "corridor",
+            Task::Avoid => "avoid",
+            Task::Homing => "homing",
+            Task::Wander => "wander",
+            Task::Course => "course",
+        }
+    }
+
+    /// Default episode length (s).
+    pub fn default_duration_s(self) -> f64 {
+        match self {
+            Task::Corridor => 60.0,
+            Task::Avoid => 120.0,
+            Task::Homing => 60.0,
+            Task::Wander => 300.0,
+            Task::Course => 180.0,
+        }
+    }
+}
+
+impl fmt::Display for Task {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Task {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Task::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| {
+                format!(
+                    "unknown task {s:?}: one of {}",
+                    Task::ALL.map(|t| t.name()).join(", ")
+                )
+            })
+    }
+}

@@ -1,0 +1,173 @@
+//! Teleoperation inputs: how a teacher drives the robot to demonstrate (SPEC §5, thesis
+//! ch. 4). Each input runs in its own thread and publishes the teacher's command into a
+//! latest-value slot that the control tick reads instead of the behavior set; every
+//! command still passes the safety layer.
+//!
+//! - `joystick`: an evdev joystick or gamepad on the robot PC, direct or turn-rate only,
+//!   with a dead-man trigger.
+//! - `remote`: a steering wheel and pedals at another PC (thesis §4.2.1): the station
+//!   (`omnipilot wheel`), the robot's command server (`run --teleop remote:`), and the
+//!   teacher's view (the camera image with the sonar, MJPEG over HTTP).
+
+pub mod joystick;
+pub mod remote;
+
+use crate::decide::{Policy, PolicyInput};
+use crate::motion::Command;
+use crate::slot::SlotReader;
+
+/// The teacher's input as the control tick's policy: the newest command a teleop thread
+/// published.
+pub struct TeleopPolicy {
+    commands: SlotReader<Command>,
+    /// The input sends a stream of commands: each is issued when it arrived, so the safety
+    /// layer stops one that is no longer fresh. Otherwise the input holds its last state
+    /// until the next event (a joystick at rest), which is issued anew every tick.
+    streamed: bool,
+    issued_s: f64,
+}
+
+impl TeleopPolicy {
+    /// A joystick: its state stands until the next event.
+    pub fn held(commands: SlotReader<Command>) -> Self {
+        Self {
+            commands,
+            streamed: false,
+            issued_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// A station sending a command every 50 ms: each command ages from its arrival.
+    pub fn streamed(commands: SlotReader<Command>) -> Self {
+        Self {
+            streamed: true,
+            ..Self::held(commands)
+        }
+    }
+}
+
+impl Policy for TeleopPolicy {
+    fn command(&mut self, _input: &PolicyInput) -> Command {
+        let latest = self.commands.latest();
+        self.issued_s = latest.stamp_s;
+        latest.value
+    }
+
+    fn issued_s(&self, now_s: f64) -> f64 {
+        if self.streamed {
+            self.issued_s
+        } else {
+            now_s
+        }
+    }
+}
+
+/// A teleoperation input opened before the robot is: a joystick device or the listening
+/// sockets of a steering-wheel station (and its view).
+pub enum TeleopInput {
+    Joystick(joystick::TeleopSpec, std::fs::File),
+    Remote {
+        spec: remote::RemoteSpec,
+        commands: std::net::TcpListener,
+        view: Option<std::net::TcpListener>,
+    },
+}
+
+impl TeleopInput {
+    /// Parses `--teleop` (`joystick:…` or `remote:…`) and opens the device or the sockets,
+    /// so that a wrong path or a taken port fails the run before anything moves.
+    pub fn open(text: &str) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        if text.starts_with("remote:") {
+            let spec = remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
+            let commands = std::net::TcpListener::bind(spec.listen)
+                .with_context(|| format!("listening for the teleop station on {}", spec.listen))?;
+            let view = spec
+                .view
+                .map(|addr| {
+                    std::net::TcpListener::bind(addr)
+                        .with_context(|| format!("serving the teleop view on {addr}"))
+                })
+                .transpose()?;
+            return Ok(TeleopInput::Remote {
+                spec,
+                commands,
+                view,
+            });
+        }
+        let spec = joystick::TeleopSpec::parse(text).map_err(|e| {
+            anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)")
+        })?;
+        let device = std::fs::File::open(&spec.device)
+            .with_context(|| format!("opening joystick {}", spec.device.display()))?;
+        Ok(TeleopInput::Joystick(spec, device))
+    }
+
+    /// Starts the input's threads (joystick reader or station server, and the view
+    /// server). The returned handles are watched by the run for a panic but never joined:
+    /// a blocking read on an idle device would hold the shutdown, and the process ends
+    /// with the run.
+    pub fn start(
+        self,
+        clock: &std::sync::Arc<dyn crate::clock::Clock>,
+        stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+    ) -> std::io::Result<TeleopRun> {
+        let (mut w, r) = crate::slot::latest_slot(Command::STOP);
+        let mut threads = Vec::new();
+        let mut view = None;
+        let streamed = matches!(self, TeleopInput::Remote { .. });
+        let input = match self {
+            TeleopInput::Remote {
+                spec,
+                commands,
+                view: Some(listener),
+            } => {
+                let feed = std::sync::Arc::new(remote::ViewFeed::default());
+                let (f, stop) = (feed.clone(), stop.clone());
+                threads.push(
+                    std::thread::Builder::new()
+                        .name("teleop-view".into())
+                        .spawn(move || remote::serve_view(listener, f, stop))?,
+                );
+                view = Some(feed);
+                TeleopInput::Remote {
+                    spec,
+                    commands,
+                    view: None,
+                }
+            }
+            other => other,
+        };
+        let (clock, stop) = (clock.clone(), stop.clone());
+        threads.push(std::thread::Builder::new().name("teleop".into()).spawn(
+            move || match input {
+                TeleopInput::Joystick(spec, device) => {
+                    let stats = joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
+                    tracing::info!(?stats, "joystick reader ended");
+                }
+                TeleopInput::Remote { spec, commands, .. } => {
+                    let stats = remote::serve(commands, &spec, &*clock, &mut w, &stop);
+                    tracing::info!(?stats, "teleop station server ended");
+                }
+            },
+        )?);
+        let policy = if streamed {
+            TeleopPolicy::streamed(r)
+        } else {
+            TeleopPolicy::held(r)
+        };
+        Ok(TeleopRun {
+            policy,
+            view,
+            threads,
+        })
+    }
+}
+
+/// A started teleoperation: the policy the control tick reads, the view feed the run
+/// fills (a station with `,view=`), and the input's threads.
+pub struct TeleopRun {
+    pub policy: TeleopPolicy,
+    pub view: Option<std::sync::Arc<remote::ViewFeed>>,
+    pub threads: Vec<std::thread::JoinHandle<()>>,
+}
