@@ -17,7 +17,7 @@
 //! max_frame_age_ms = 500     # older frames leave the percept without features
 //! record_image_hz = 5.0      # /camera/image and /perception/floor_mask rate in run.mcap; 0 = none
 //! jpeg_quality = 85          # of the recorded frames, 1..=100
-//! max_free_ahead_m = 3.0     # cap of the sonar-verified free floor that seeds segmentation
+//! max_free_ahead_m = 1.5     # cap of the sonar-verified free floor that seeds segmentation
 //! ```
 //!
 //! `auto` is `sim` when the robot is the in-process simulator and a behavior reads visual
@@ -210,7 +210,7 @@ impl Default for RawCamera {
             max_frame_age_ms: 500.0,
             record_image_hz: 5.0,
             jpeg_quality: 85,
-            max_free_ahead_m: 3.0,
+            max_free_ahead_m: 1.5,
         }
     }
 }

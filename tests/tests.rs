@@ -22,3 +22,4 @@ mod run;
 mod safety;
 mod segment;
 mod sim;
+mod tick;

@@ -28,6 +28,51 @@ pub struct GrabberStats {
     pub last_error: Option<String>,
 }
 
+/// The writing end of a frame slot: what the grabber thread fills (or a test, or a
+/// replay of recorded frames).
+pub struct FrameWriter {
+    input: Input<Frame>,
+    published: u64,
+}
+
+impl FrameWriter {
+    /// The buffer to fill in place; [`Self::publish_filled`] hands it over.
+    pub fn buffer_mut(&mut self) -> &mut Frame {
+        self.input.input_buffer_mut()
+    }
+
+    /// Publishes the filled buffer with the next sequence number.
+    pub fn publish_filled(&mut self) {
+        self.published += 1;
+        self.input.input_buffer_mut().seq = self.published;
+        self.input.publish();
+    }
+
+    /// Copies `frame` (of the slot's size) in and publishes it.
+    pub fn publish(&mut self, frame: &Frame) {
+        let buf = self.input.input_buffer_mut();
+        buf.rgb.copy_from_slice(&frame.rgb);
+        buf.stamp_s = frame.stamp_s;
+        self.publish_filled();
+    }
+}
+
+/// A latest-frame slot of `width_px × height_px` frames (three buffers, allocated here).
+pub fn frame_slot(width_px: usize, height_px: usize) -> (FrameWriter, FrameReader) {
+    let (input, output) = triple_buffer(&Frame::new(width_px, height_px));
+    (
+        FrameWriter {
+            input,
+            published: 0,
+        },
+        FrameReader {
+            output,
+            last_seq: 0,
+            skipped: 0,
+        },
+    )
+}
+
 /// The control loop's end: the newest frame, once.
 pub struct FrameReader {
     output: Output<Frame>,
@@ -77,7 +122,7 @@ impl Grabber {
         max_consecutive_errors: u32,
     ) -> std::io::Result<(Grabber, FrameReader)> {
         let (w, h) = source.size_px();
-        let (mut input, output): (Input<Frame>, Output<Frame>) = triple_buffer(&Frame::new(w, h));
+        let (mut writer, reader) = frame_slot(w, h);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_t = stop.clone();
         let name = source.describe();
@@ -87,12 +132,11 @@ impl Grabber {
                 let mut stats = GrabberStats::default();
                 let mut consecutive = 0u32;
                 while !stop_t.load(Ordering::Relaxed) {
-                    let buffer = input.input_buffer_mut();
-                    match source.grab(buffer, clock.now_s()) {
+                    let _grab = tracing::trace_span!("grab").entered();
+                    match source.grab(writer.buffer_mut(), clock.now_s()) {
                         Ok(Grab::Frame) => {
                             stats.frames += 1;
-                            buffer.seq = stats.frames;
-                            input.publish();
+                            writer.publish_filled();
                             consecutive = 0;
                         }
                         Ok(Grab::Ended) => {
@@ -114,11 +158,6 @@ impl Grabber {
                 }
                 stats
             })?;
-        let reader = FrameReader {
-            output,
-            last_seq: 0,
-            skipped: 0,
-        };
         Ok((
             Grabber {
                 stop,
