@@ -11,6 +11,7 @@ pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 mod behaviors;
 mod camera;
 mod config;
+mod failsafe;
 mod features;
 mod fixtures;
 mod learn;

@@ -84,6 +84,9 @@ pub struct RunHooks {
     pub camera: Option<Box<dyn FrameSource>>,
     /// Where `run.mcap`'s bytes go, instead of the file.
     pub recording_sink: Option<Box<dyn RecordSink>>,
+    /// What decides, instead of the behavior set (or the teleop input); its commands pass
+    /// the safety layer like any other.
+    pub policy: Option<Box<dyn Policy + Send>>,
 }
 
 /// What the camera did in a run (`summary.json`).
@@ -402,6 +405,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
     let signals = Signals::register(&stop)?;
+    let panics = crate::threads::watch_panics(&stop);
     let connection = match &opts.robot {
         Some(s) if s == "sim" => Connection::Sim,
         Some(s) => Connection::Endpoint(s.clone()),
@@ -427,9 +431,10 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     }
     let with_camera = hooks.camera.is_some() || camera_spec.as_ref().is_some_and(|s| !s.is_none());
     let teleop_input = opts.teleop.as_deref().map(TeleopInput::open).transpose()?;
-    let controller = match teleop_input {
-        None => Some(config.controller()?),
-        Some(_) => None,
+    let controller: Option<Box<dyn Policy + Send>> = match (hooks.policy, &teleop_input) {
+        (Some(p), _) => Some(p),
+        (None, None) => Some(Box::new(config.controller()?)),
+        (None, Some(_)) => None,
     };
     let sim = match &connection {
         Connection::Sim => Some(start_sim(config, &world_path)?),
@@ -537,15 +542,16 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     )
     .context("starting the robot thread")?;
     // From here an early `?` drops `robot`, which stops and disables the motors.
-    let (policy, view_feed, mut teleop_threads): (Box<dyn Policy + Send>, _, _) =
+    let (policy, view_feed, teleop_threads): (Box<dyn Policy + Send>, _, _) =
         match (teleop_input, controller) {
-            (Some(input), _) => {
+            (Some(input), None) => {
                 let t = input
                     .start(&clock, &stop)
                     .context("starting the teleop input")?;
                 (Box::new(t.policy), t.view, t.threads)
             }
-            (None, Some(c)) => (Box::new(c), None, Vec::new()),
+            (None, Some(c)) => (c, None, Vec::new()),
+            (Some(_), Some(c)) => (c, None, Vec::new()),
             (None, None) => unreachable!("a run without teleop has a controller"),
         };
     let control_thread = {
@@ -567,6 +573,13 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         .context("starting the control thread")?
     };
 
+    let mut workers = Workers {
+        control: Some(control_thread),
+        control_stats: None,
+        robot: Some(robot),
+        robot_stats: None,
+        teleop: teleop_threads,
+    };
     let mut recording = Recording::new(recorder);
     let t_start = clock.now_s();
     let mut path: Vec<Vec2> = Vec::new();
@@ -586,13 +599,10 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         if opts.duration_s.is_some_and(|d| now >= d) {
             break;
         }
-        if let Some(f) = find_fault(
-            &control_thread,
-            &robot,
-            camera.as_mut(),
-            &mut teleop_threads,
-            sim.as_ref(),
-        ) {
+        if let Some(f) = panics
+            .first()
+            .or_else(|| workers.find_fault(camera.as_mut(), sim.as_ref()))
+        {
             fault = Some(f);
             break;
         }
@@ -658,20 +668,14 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     stop.store(true, Ordering::Relaxed);
     if let Some(f) = &fault {
         tracing::error!("stopping the robot: {f}");
+    }
+    let (control, robot_io) = workers.join(&mut fault);
+    if let Some(p) = panics.first() {
+        fault.get_or_insert(p);
+    }
+    if let Some(f) = &fault {
         stop_reason = format!("fault: {f}");
     }
-    let control = control_thread.join().unwrap_or_else(|p| {
-        let why = format!(
-            "the control thread panicked: {}",
-            crate::threads::panic_message(&*p)
-        );
-        fault.get_or_insert(why);
-        ControlStats::default()
-    });
-    let robot_io = robot.join().unwrap_or_else(|why| {
-        fault.get_or_insert(format!("the robot thread panicked: {why}"));
-        RobotIoStats::default()
-    });
     let duration_s = clock.now_s() - t_start;
     let camera_report = camera.as_mut().map(|c| {
         // What the control thread perceived before it stopped goes into the file too.
@@ -749,46 +753,101 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     Ok(summary)
 }
 
-/// A fault that ends the run: a thread that died or ended early, or a camera that failed.
-fn find_fault(
-    control: &std::thread::JoinHandle<ControlStats>,
-    robot: &RobotThread,
-    camera: Option<&mut CameraRun>,
-    teleop: &mut Vec<std::thread::JoinHandle<()>>,
-    sim: Option<&InProcessSim>,
-) -> Option<String> {
-    if control.is_finished() {
-        return Some("the control thread ended".into());
-    }
-    if robot.is_finished() {
-        return Some("the robot thread ended".into());
-    }
-    if let Some(c) = camera {
-        let source = c.source.clone();
-        if let Some(stats) = c.poll_grabber() {
-            if stats.gave_up {
+/// The threads the main thread supervises, and what they returned once they ended.
+struct Workers {
+    control: Option<std::thread::JoinHandle<ControlStats>>,
+    control_stats: Option<ControlStats>,
+    robot: Option<RobotThread>,
+    robot_stats: Option<RobotIoStats>,
+    teleop: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Workers {
+    /// A fault that ends the run: a thread that died or ended early, or a camera that
+    /// failed. A thread found ended is joined here, so its panic message is the fault.
+    fn find_fault(
+        &mut self,
+        camera: Option<&mut CameraRun>,
+        sim: Option<&InProcessSim>,
+    ) -> Option<String> {
+        if self.control.as_ref().is_some_and(|h| h.is_finished()) {
+            let h = self.control.take().expect("checked");
+            return Some(match h.join() {
+                Ok(stats) => {
+                    self.control_stats = Some(stats);
+                    "the control thread ended".into()
+                }
+                Err(p) => format!(
+                    "the control thread panicked: {}",
+                    crate::threads::panic_message(&*p)
+                ),
+            });
+        }
+        if self.robot.as_ref().is_some_and(|r| r.is_finished()) {
+            let r = self.robot.take().expect("checked");
+            return Some(match r.join() {
+                Ok(stats) => {
+                    self.robot_stats = Some(stats);
+                    "the robot thread ended".into()
+                }
+                Err(why) => format!("the robot thread panicked: {why}"),
+            });
+        }
+        if let Some(c) = camera {
+            let source = c.source.clone();
+            if let Some(stats) = c.poll_grabber() {
+                if stats.gave_up {
+                    return Some(format!(
+                        "camera {source} failed: {}",
+                        stats.last_error.as_deref().unwrap_or("no frames")
+                    ));
+                }
+                tracing::info!(camera = %source, "the camera source ended; features go stale");
+            }
+        }
+        if let Some(i) = self.teleop.iter().position(|t| t.is_finished()) {
+            let t = self.teleop.swap_remove(i);
+            let name = t.thread().name().unwrap_or("teleop").to_string();
+            if let Err(p) = t.join() {
                 return Some(format!(
-                    "camera {source} failed: {}",
-                    stats.last_error.as_deref().unwrap_or("no frames")
+                    "the {name} thread panicked: {}",
+                    crate::threads::panic_message(&*p)
                 ));
             }
-            tracing::info!(camera = %source, "the camera source ended; features go stale");
         }
-    }
-    if let Some(i) = teleop.iter().position(|t| t.is_finished()) {
-        let t = teleop.swap_remove(i);
-        let name = t.thread().name().unwrap_or("teleop").to_string();
-        if let Err(p) = t.join() {
-            return Some(format!(
-                "the {name} thread panicked: {}",
-                crate::threads::panic_message(&*p)
-            ));
+        if sim.is_some_and(|s| s.is_finished()) {
+            return Some("the in-process simulator stopped".into());
         }
+        None
     }
-    if sim.is_some_and(|s| s.is_finished()) {
-        return Some("the in-process simulator stopped".into());
+
+    /// Joins the control and robot threads (the stop flag is raised); a panic found here
+    /// becomes the fault if there was none.
+    fn join(&mut self, fault: &mut Option<String>) -> (ControlStats, RobotIoStats) {
+        if let Some(h) = self.control.take() {
+            match h.join() {
+                Ok(stats) => self.control_stats = Some(stats),
+                Err(p) => {
+                    fault.get_or_insert(format!(
+                        "the control thread panicked: {}",
+                        crate::threads::panic_message(&*p)
+                    ));
+                }
+            }
+        }
+        if let Some(r) = self.robot.take() {
+            match r.join() {
+                Ok(stats) => self.robot_stats = Some(stats),
+                Err(why) => {
+                    fault.get_or_insert(format!("the robot thread panicked: {why}"));
+                }
+            }
+        }
+        (
+            self.control_stats.take().unwrap_or_default(),
+            self.robot_stats.take().unwrap_or_default(),
+        )
     }
-    None
 }
 
 fn status_line(
