@@ -145,6 +145,18 @@ impl Pipeline {
         &self.features
     }
 
+    /// One flag per pixel: whether [`Self::process`] reads it (the floor pixels for the
+    /// marker masks, the segmenter's sample pixels and their neighbours). A simulated camera
+    /// in lockstep renders only these; the features read the masks, not the frame.
+    pub fn pixels_read(&self) -> Vec<bool> {
+        let mut read = vec![false; self.lut.width_px() * self.lut.height_px()];
+        for p in self.lut.floor_pixels() {
+            read[p.index as usize] = true;
+        }
+        self.segmenter.mark_pixels_read(&mut read);
+        read
+    }
+
     /// Forgets the adapted appearance models (a new episode, another floor).
     pub fn reset(&mut self) {
         self.segmenter.reset();

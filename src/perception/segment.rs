@@ -943,6 +943,22 @@ impl Segmenter {
 
     /// Segments one RGB8 frame (row-major, 3·width·height bytes) into `out`. Allocates
     /// nothing.
+    /// Marks in `read` (one flag per pixel) every pixel [`Self::process`] reads: each
+    /// node's and horizon sample's pixel and its four neighbours (the texture gradient).
+    pub fn mark_pixels_read(&self, read: &mut [bool]) {
+        let w = self.width_px;
+        let samples = self
+            .nodes
+            .iter()
+            .map(|n| n.pixel as usize)
+            .chain(self.horizon_pixels.iter().map(|&p| p as usize));
+        for p in samples {
+            for q in [p - w, p - 1, p, p + 1, p + w] {
+                read[q] = true;
+            }
+        }
+    }
+
     pub fn process(
         &mut self,
         rgb: &[u8],

@@ -161,7 +161,9 @@ impl<P: Policy> Lockstep<P, SimPlant> {
     }
 
     /// Adds the simulated omni camera (rendering at the true pose every control period)
-    /// and the run-time perception; the policy then gets the features in its percept.
+    /// and the run-time perception; the policy then gets the features in its percept. The
+    /// camera renders only the pixels the perception reads ([`SimCamera::render_only`]):
+    /// the rest of [`Self::frame`] is background.
     pub fn with_camera(
         mut self,
         rig: &OmniRig,
@@ -169,9 +171,12 @@ impl<P: Policy> Lockstep<P, SimPlant> {
     ) -> Result<Self, VisionError> {
         let robot = &self.plant.robot;
         let pose = Arc::new(Mutex::new(robot.pose()));
-        let camera = SimCamera::new(rig, robot.world(), shared_pose(pose.clone()), options)?;
+        let mut camera = SimCamera::new(rig, robot.world(), shared_pose(pose.clone()), options)?;
         let (w, h) = camera.size_px();
         let pipeline = camera_pipeline(rig)?;
+        // Only what the perception reads is rendered (a third of the frame): the same
+        // features, a third of the rendering and noise work.
+        camera.render_only(Some(&pipeline.pixels_read()));
         self.plant.vision = Some(Vision {
             pose,
             camera,

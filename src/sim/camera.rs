@@ -162,6 +162,19 @@ impl SimCamera {
         self.last_pose
     }
 
+    /// Renders (and adds noise to) from now on only the pixels flagged in `wanted` (one
+    /// flag per pixel; `None`: all): a lockstep run passes what its perception reads
+    /// ([`crate::perception::pipeline::Pipeline::pixels_read`]), which it then sees exactly
+    /// as in a full frame. With a JPEG round trip every pixel is rendered (its blocks mix
+    /// neighbours).
+    pub fn render_only(&mut self, wanted: Option<&[bool]>) {
+        let wanted = wanted.filter(|_| self.jpeg.is_none());
+        self.renderer.render_only(wanted);
+        if let Some(n) = self.noise.as_mut() {
+            n.apply_only(wanted);
+        }
+    }
+
     /// The renderer, e.g. to change the floor with `set_floor`.
     pub fn renderer_mut(&mut self) -> &mut OmniRenderer {
         &mut self.renderer

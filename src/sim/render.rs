@@ -216,6 +216,8 @@ pub struct OmniRenderer {
     camera_height_m: f32,
     params: RenderParams,
     pixels: Vec<RayPixel>,
+    /// The ray pixels rendered when only some are wanted ([`Self::render_only`]).
+    wanted: Option<Vec<RayPixel>>,
     /// Outside-mirror and body colours, copied into `dst_rgb` before the ray pixels.
     background_rgb: Vec<u8>,
     /// Robot-frame unit direction of each bucket's centre azimuth.
@@ -485,6 +487,7 @@ impl OmniRenderer {
             height_px: h,
             camera_height_m: rig.camera_height_m as f32,
             pixels,
+            wanted: None,
             background_rgb,
             bucket_dir,
             hits: vec![Hit::default(); n_buckets * MAX_HITS_PER_BUCKET],
@@ -532,6 +535,20 @@ impl OmniRenderer {
     /// Renders the view from `pose` (world_from_robot) into `dst_rgb` (RGB8, row-major,
     /// 3·width·height bytes) and the true floor mask into `dst_floor_mask` (width·height
     /// bytes: 255 where the pixel sees floor or a marker, 0 elsewhere). Allocates nothing.
+    /// Renders from now on only the pixels flagged in `wanted` (one flag per pixel; the
+    /// others keep the background colour and the truth mask 0 there), each exactly as a
+    /// full render would; `None` renders all again. A lockstep run renders only what its
+    /// perception reads: about a third of a 640×480 frame.
+    pub fn render_only(&mut self, wanted: Option<&[bool]>) {
+        self.wanted = wanted.map(|w| {
+            self.pixels
+                .iter()
+                .filter(|p| w.get(p.index as usize).copied().unwrap_or(true))
+                .copied()
+                .collect()
+        });
+    }
+
     pub fn render(
         &mut self,
         pose: &Pose2,
@@ -571,7 +588,8 @@ impl OmniRenderer {
         let height = self.camera_height_m;
         let ceiling = rgbf(self.params.ceiling_rgb);
 
-        for p in &self.pixels {
+        let pixels = self.wanted.as_deref().unwrap_or(&self.pixels);
+        for p in pixels {
             let b = p.bucket as usize;
             let hits = &self.hits[b * MAX_HITS_PER_BUCKET..][..self.hit_count[b] as usize];
             // What the ray meets first: Some((surface, distance)) or None (floor/nothing).
@@ -850,13 +868,23 @@ fn bucket_span(fa: f64, fb: f64, n: usize) -> BucketSpan {
 /// Additive Gaussian sensor noise, deterministic by seed (a post step after `render`).
 ///
 /// Samples come from a table of 65 536 draws of N(0, σ) made at construction, indexed by
-/// 16-bit slices of a ChaCha8 stream: Box–Muller per sample measured ~10 ns, i.e. ~9 ms
-/// for the 921 600 channel values of a 640×480 frame; the table lookup is ~1 ns.
+/// 16-bit slices of a ChaCha8 stream (Box–Muller per sample is ~10 ns, ~9 ms a 640×480
+/// frame; the lookup ~1 ns). A channel value becomes `clamp(s + n + 0.5) as u8` in f32;
+/// for almost every table entry n that equals `clamp(s + d)` for one integer d and every
+/// s in 0..=255, which construction checks entry by entry over all 256 values, so the
+/// frame loop adds small integers and takes the float path only for the few entries where
+/// rounding makes it depend on s: the same bytes, without a float conversion per value.
 #[derive(Debug, Clone)]
 pub struct SensorNoise {
     sigma: f32,
     table: Vec<f32>,
+    /// Per table entry the integer offset d, or [`FLOAT_NOISE`] where the float sum must
+    /// be computed.
+    offsets: Vec<i16>,
     rng: ChaCha8Rng,
+    /// Runs `[first, end)` of the 4-byte chunks to write when only some bytes are wanted
+    /// ([`Self::apply_only`]).
+    wanted_chunks: Option<Vec<(usize, usize)>>,
 }
 
 impl SensorNoise {
@@ -867,12 +895,36 @@ impl SensorNoise {
         }
         let mut table_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7ab1e);
         let normal = Normal::new(0.0f32, sigma).map_err(|_| RenderError::NoiseSigma(sigma))?;
-        let table = (0..65536).map(|_| normal.sample(&mut table_rng)).collect();
+        let table: Vec<f32> = (0..65536).map(|_| normal.sample(&mut table_rng)).collect();
+        let offsets = table.iter().map(|&n| integer_offset(n)).collect();
         Ok(Self {
             sigma,
             table,
+            offsets,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            wanted_chunks: None,
         })
+    }
+
+    /// Adds noise from now on only to the pixels flagged in `wanted` (one flag per RGB
+    /// pixel; `None`: all). Each chunk of 4 bytes takes one 64-bit draw, so the stream is
+    /// sought past the chunks left out: the wanted bytes and every later frame get exactly
+    /// the noise of a full pass.
+    pub fn apply_only(&mut self, wanted: Option<&[bool]>) {
+        self.wanted_chunks = wanted.map(|w| {
+            let n_chunks = (3 * w.len()).div_ceil(4);
+            let chunk_wanted = |c: usize| (4 * c..4 * c + 4).any(|b| w.get(b / 3) == Some(&true));
+            let mut runs: Vec<(usize, usize)> = Vec::new();
+            for c in (0..n_chunks).filter(|&c| chunk_wanted(c)) {
+                match runs.last_mut() {
+                    // Seeking refills the stream's buffer (64 words, i.e. 32 chunks):
+                    // a shorter gap is cheaper to fill with unwanted noise.
+                    Some((_, end)) if c - *end <= SEEK_GAP_CHUNKS => *end = c + 1,
+                    _ => runs.push((c, c + 1)),
+                }
+            }
+            runs
+        });
     }
 
     pub fn sigma(&self) -> f32 {
@@ -890,15 +942,73 @@ impl SensorNoise {
                 height: 1,
             });
         }
+        let Some(runs) = self.wanted_chunks.as_ref() else {
+            Self::add(&self.table, &self.offsets, &mut self.rng, src, dst);
+            return Ok(());
+        };
+        // Two 32-bit words per chunk.
+        let start_word = self.rng.get_word_pos();
+        for &(first, end) in runs {
+            let (lo, hi) = (4 * first, (4 * end).min(src.len()));
+            if lo >= hi {
+                continue;
+            }
+            self.rng.set_word_pos(start_word + 2 * first as u128);
+            Self::add(
+                &self.table,
+                &self.offsets,
+                &mut self.rng,
+                &src[lo..hi],
+                &mut dst[lo..hi],
+            );
+        }
+        self.rng
+            .set_word_pos(start_word + 2 * src.len().div_ceil(4) as u128);
+        Ok(())
+    }
+
+    /// `dst = clamp(src + noise)` over whole 4-byte chunks from the stream's position.
+    fn add(table: &[f32], offsets: &[i16], rng: &mut ChaCha8Rng, src: &[u8], dst: &mut [u8]) {
         for (s4, d4) in src.chunks(4).zip(dst.chunks_mut(4)) {
-            let mut r = self.rng.next_u64();
+            let mut r = rng.next_u64();
             for (s, d) in s4.iter().zip(d4.iter_mut()) {
-                let noise = self.table[(r & 0xffff) as usize];
+                let k = (r & 0xffff) as usize;
                 r >>= 16;
-                *d = (*s as f32 + noise + 0.5).clamp(0.0, 255.0) as u8;
+                let offset = offsets[k];
+                *d = if offset != FLOAT_NOISE {
+                    (*s as i16 + offset).clamp(0, 255) as u8
+                } else {
+                    noisy(*s, table[k])
+                };
             }
         }
-        Ok(())
+    }
+}
+
+/// [`SensorNoise::offsets`] entry of a noise value whose result depends on the channel
+/// value beyond an integer offset.
+const FLOAT_NOISE: i16 = i16::MIN;
+/// Gaps of unwanted chunks up to this long are filled rather than sought over.
+const SEEK_GAP_CHUNKS: usize = 32;
+
+/// One noisy channel value: the definition the integer path must reproduce.
+#[inline]
+fn noisy(s: u8, noise: f32) -> u8 {
+    (s as f32 + noise + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// The integer d with `noisy(s, noise) == clamp(s + d, 0, 255)` for every s, or
+/// [`FLOAT_NOISE`] if there is none.
+fn integer_offset(noise: f32) -> i16 {
+    if !noise.is_finite() || noise.abs() > 1000.0 {
+        return FLOAT_NOISE;
+    }
+    let d = noisy(128, noise) as i16 - 128;
+    let exact = (0..=255u8).all(|s| noisy(s, noise) as i16 == (s as i16 + d).clamp(0, 255));
+    if exact {
+        d
+    } else {
+        FLOAT_NOISE
     }
 }
 
@@ -969,5 +1079,74 @@ impl JpegRoundTrip {
             .read_image(dst)
             .map_err(|e| RenderError::Jpeg(e.to_string()))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The noise as first written: a float sum per channel value over the whole frame.
+    fn reference(seed: u64, sigma: f32, src: &[u8]) -> Vec<u8> {
+        let table_noise = SensorNoise::new(sigma, seed).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut dst = vec![0; src.len()];
+        for (s4, d4) in src.chunks(4).zip(dst.chunks_mut(4)) {
+            let mut r = rng.next_u64();
+            for (s, d) in s4.iter().zip(d4.iter_mut()) {
+                *d = noisy(*s, table_noise.table[(r & 0xffff) as usize]);
+                r >>= 16;
+            }
+        }
+        dst
+    }
+
+    fn frame_bytes(n: usize, salt: u32) -> Vec<u8> {
+        (0..n as u32)
+            .map(|i| (hash2(i as i32, 0, salt) >> 24) as u8)
+            .collect()
+    }
+
+    #[test]
+    fn integer_noise_gives_the_bytes_of_the_float_definition() {
+        // Every byte value, including the clamped ends, in a frame of 3 × 10 001 bytes
+        // (not a multiple of 4: the last chunk is partial).
+        let src = frame_bytes(30_003, 1);
+        for (seed, sigma) in [(1, 2.0), (7, 3.0), (9, 40.0)] {
+            let mut noise = SensorNoise::new(sigma, seed).unwrap();
+            let mut dst = vec![0; src.len()];
+            noise.apply(&src, &mut dst).unwrap();
+            assert!(dst == reference(seed, sigma, &src), "seed {seed} σ {sigma}");
+        }
+        // A σ of 2 leaves a handful of table entries on the float path, not most of them.
+        let noise = SensorNoise::new(2.0, 1).unwrap();
+        let float = noise.offsets.iter().filter(|&&d| d == FLOAT_NOISE).count();
+        assert!(float < 100, "{float} of 65536 entries need the float sum");
+    }
+
+    #[test]
+    fn noise_on_wanted_pixels_only_matches_the_full_pass_there_and_after() {
+        let pixels = 20_000;
+        let src = frame_bytes(3 * pixels, 2);
+        // Wanted: scattered runs and single pixels, with gaps shorter and longer than a
+        // stream refill.
+        let wanted: Vec<bool> = (0..pixels)
+            .map(|p| (p % 1000 < 300) || p % 97 == 0)
+            .collect();
+        let mut full = SensorNoise::new(2.0, 5).unwrap();
+        let mut only = SensorNoise::new(2.0, 5).unwrap();
+        only.apply_only(Some(&wanted));
+        for frame in 0..3 {
+            let (mut a, mut b) = (vec![0; src.len()], vec![0; src.len()]);
+            full.apply(&src, &mut a).unwrap();
+            only.apply(&src, &mut b).unwrap();
+            for p in (0..pixels).filter(|&p| wanted[p]) {
+                assert_eq!(
+                    a[3 * p..3 * p + 3],
+                    b[3 * p..3 * p + 3],
+                    "frame {frame} pixel {p}"
+                );
+            }
+        }
     }
 }
