@@ -1,0 +1,383 @@
+//! Our TOML world format (schema in `worlds/README.md`): raw serde structs with
+//! `deny_unknown_fields`, so a misspelt key is an error rather than a silent default, resolved
+//! into a [`World`] with every value checked. Each error names the key path
+//! (`walls[0].points_m`, `boxes[2].size_m[1]`) and what is allowed.
+
+use std::collections::HashSet;
+
+use serde::Deserialize;
+
+use super::{
+    Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb, Wall, World,
+    WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
+    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M,
+};
+use crate::geom::{Pose2, Vec2};
+
+/// Parses a TOML world; `path` is only used in error messages and `default_name` when the
+/// file has no `name`.
+pub(super) fn parse(text: &str, path: &str, default_name: &str) -> Result<World, WorldError> {
+    let raw: RawWorld = ::toml::from_str(text).map_err(|e| WorldError::Toml {
+        path: path.to_string(),
+        message: e.to_string(),
+    })?;
+    raw.resolve(path, default_name)
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWorld {
+    name: Option<String>,
+    bounds: Option<RawBounds>,
+    #[serde(default)]
+    defaults: RawDefaults,
+    floor: Option<RawFloor>,
+    #[serde(default)]
+    walls: Vec<RawWall>,
+    #[serde(default)]
+    boxes: Vec<RawBox>,
+    #[serde(default)]
+    markers: Vec<RawMarker>,
+    #[serde(default)]
+    starts: Vec<RawPose>,
+    #[serde(default)]
+    goals: Vec<RawPose>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBounds {
+    min_m: [f64; 2],
+    max_m: [f64; 2],
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDefaults {
+    wall_height_m: Option<f64>,
+    wall_colour: Option<Rgb>,
+    box_height_m: Option<f64>,
+    box_colour: Option<Rgb>,
+    marker_radius_m: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFloor {
+    texture: FloorTexture,
+    colours: Vec<Rgb>,
+    #[serde(default)]
+    regions: Vec<RawRegion>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRegion {
+    min_m: [f64; 2],
+    max_m: [f64; 2],
+    texture: FloorTexture,
+    colours: Vec<Rgb>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWall {
+    points_m: Vec<[f64; 2]>,
+    #[serde(default)]
+    closed: bool,
+    height_m: Option<f64>,
+    colour: Option<Rgb>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBox {
+    centre_m: [f64; 2],
+    size_m: [f64; 2],
+    #[serde(default)]
+    heading_deg: f64,
+    height_m: Option<f64>,
+    colour: Option<Rgb>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMarker {
+    name: String,
+    red_m: [f64; 2],
+    green_m: [f64; 2],
+    radius_m: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPose {
+    name: String,
+    x_m: f64,
+    y_m: f64,
+    #[serde(default)]
+    heading_deg: f64,
+}
+
+/// Validation context: the file path for error messages.
+struct Check<'a> {
+    path: &'a str,
+}
+
+impl Check<'_> {
+    fn err(&self, key: String, message: impl Into<String>) -> WorldError {
+        WorldError::Invalid {
+            path: self.path.to_string(),
+            key,
+            message: message.into(),
+        }
+    }
+    fn finite(&self, key: impl Fn() -> String, vals: &[f64]) -> Result<(), WorldError> {
+        if vals.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(self.err(key(), "must be finite numbers"))
+        }
+    }
+    fn positive(&self, key: impl Fn() -> String, v: f64) -> Result<f64, WorldError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(key(), format!("is {v}; allowed is a finite number > 0")))
+        }
+    }
+    fn colours(&self, key: impl Fn() -> String, c: &[Rgb]) -> Result<(), WorldError> {
+        if (1..=4).contains(&c.len()) {
+            Ok(())
+        } else {
+            Err(self.err(
+                key(),
+                format!(
+                    "has {} colours; allowed are 1 to 4 [r, g, b] triples",
+                    c.len()
+                ),
+            ))
+        }
+    }
+    fn region(
+        &self,
+        key: impl Fn() -> String,
+        min: [f64; 2],
+        max: [f64; 2],
+    ) -> Result<(), WorldError> {
+        self.finite(&key, &[min[0], min[1], max[0], max[1]])?;
+        if min[0] < max[0] && min[1] < max[1] {
+            Ok(())
+        } else {
+            Err(self.err(key(), "min_m must be below max_m in both x and y"))
+        }
+    }
+}
+
+fn v2(p: [f64; 2]) -> Vec2 {
+    Vec2::new(p[0], p[1])
+}
+
+impl RawWorld {
+    fn resolve(self, path: &str, default_name: &str) -> Result<World, WorldError> {
+        let ck = Check { path };
+        let d = &self.defaults;
+        let wall_height_m = match d.wall_height_m {
+            Some(h) => ck.positive(|| "defaults.wall_height_m".into(), h)?,
+            None => DEFAULT_WALL_HEIGHT_M,
+        };
+        let box_height_m = match d.box_height_m {
+            Some(h) => ck.positive(|| "defaults.box_height_m".into(), h)?,
+            None => DEFAULT_BOX_HEIGHT_M,
+        };
+        let marker_radius_m = match d.marker_radius_m {
+            Some(r) => ck.positive(|| "defaults.marker_radius_m".into(), r)?,
+            None => DEFAULT_MARKER_RADIUS_M,
+        };
+        let wall_colour = d.wall_colour.unwrap_or(DEFAULT_WALL_COLOUR);
+        let box_colour = d.box_colour.unwrap_or(DEFAULT_BOX_COLOUR);
+
+        let bounds = match &self.bounds {
+            Some(b) => {
+                ck.region(|| "bounds".into(), b.min_m, b.max_m)?;
+                Some(Bounds {
+                    min: v2(b.min_m),
+                    max: v2(b.max_m),
+                })
+            }
+            None => None,
+        };
+
+        let floor = match self.floor {
+            None => Floor::default(),
+            Some(f) => {
+                ck.colours(|| "floor.colours".into(), &f.colours)?;
+                let mut regions = Vec::with_capacity(f.regions.len());
+                for (i, r) in f.regions.into_iter().enumerate() {
+                    ck.region(|| format!("floor.regions[{i}]"), r.min_m, r.max_m)?;
+                    ck.colours(|| format!("floor.regions[{i}].colours"), &r.colours)?;
+                    regions.push(FloorRegion {
+                        min: v2(r.min_m),
+                        max: v2(r.max_m),
+                        texture: r.texture,
+                        colours: r.colours,
+                    });
+                }
+                Floor {
+                    texture: f.texture,
+                    colours: f.colours,
+                    regions,
+                }
+            }
+        };
+
+        let mut walls = Vec::new();
+        for (i, w) in self.walls.iter().enumerate() {
+            let key = || format!("walls[{i}].points_m");
+            if w.points_m.len() < 2 {
+                return Err(ck.err(
+                    key(),
+                    format!(
+                        "has {} points; allowed is a polyline of 2 or more",
+                        w.points_m.len()
+                    ),
+                ));
+            }
+            for p in &w.points_m {
+                ck.finite(key, p)?;
+            }
+            let height_m = match w.height_m {
+                Some(h) => ck.positive(|| format!("walls[{i}].height_m"), h)?,
+                None => wall_height_m,
+            };
+            let colour = w.colour.unwrap_or(wall_colour);
+            let n = w.points_m.len();
+            let seg_count = if w.closed { n } else { n - 1 };
+            for k in 0..seg_count {
+                let (a, b) = (v2(w.points_m[k]), v2(w.points_m[(k + 1) % n]));
+                if (b - a).norm() < 1e-9 {
+                    return Err(ck.err(
+                        key(),
+                        format!(
+                            "points {k} and {} coincide; segments need a length",
+                            (k + 1) % n
+                        ),
+                    ));
+                }
+                walls.push(Wall {
+                    a,
+                    b,
+                    height_m,
+                    colour,
+                });
+            }
+        }
+
+        let mut boxes = Vec::with_capacity(self.boxes.len());
+        for (i, b) in self.boxes.iter().enumerate() {
+            ck.finite(|| format!("boxes[{i}].centre_m"), &b.centre_m)?;
+            ck.finite(|| format!("boxes[{i}].heading_deg"), &[b.heading_deg])?;
+            let size_x_m = ck.positive(|| format!("boxes[{i}].size_m[0]"), b.size_m[0])?;
+            let size_y_m = ck.positive(|| format!("boxes[{i}].size_m[1]"), b.size_m[1])?;
+            let height_m = match b.height_m {
+                Some(h) => ck.positive(|| format!("boxes[{i}].height_m"), h)?,
+                None => box_height_m,
+            };
+            boxes.push(BoxObstacle {
+                centre: v2(b.centre_m),
+                size_x_m,
+                size_y_m,
+                heading_rad: b.heading_deg.to_radians(),
+                height_m,
+                colour: b.colour.unwrap_or(box_colour),
+            });
+        }
+
+        let mut names = HashSet::new();
+        let mut markers = Vec::with_capacity(self.markers.len());
+        for (i, m) in self.markers.into_iter().enumerate() {
+            ck.finite(|| format!("markers[{i}].red_m"), &m.red_m)?;
+            ck.finite(|| format!("markers[{i}].green_m"), &m.green_m)?;
+            if !names.insert(m.name.clone()) {
+                return Err(ck.err(
+                    format!("markers[{i}].name"),
+                    format!("`{}` is used twice; names must be unique", m.name),
+                ));
+            }
+            let radius_m = match m.radius_m {
+                Some(r) => ck.positive(|| format!("markers[{i}].radius_m"), r)?,
+                None => marker_radius_m,
+            };
+            if (v2(m.red_m) - v2(m.green_m)).norm() < 2.0 * radius_m {
+                return Err(ck.err(
+                    format!("markers[{i}]"),
+                    "red and green discs overlap; allowed is a spacing ≥ 2·radius_m",
+                ));
+            }
+            markers.push(MarkerPair {
+                name: m.name,
+                red: v2(m.red_m),
+                green: v2(m.green_m),
+                radius_m,
+            });
+        }
+
+        let starts = resolve_poses(&ck, "starts", self.starts)?;
+        let goals = resolve_poses(&ck, "goals", self.goals)?;
+        let name = self.name.unwrap_or_else(|| default_name.to_string());
+        Ok(World::new(
+            name, walls, boxes, floor, markers, starts, goals, bounds,
+        ))
+    }
+}
+
+fn resolve_poses(ck: &Check, table: &str, raw: Vec<RawPose>) -> Result<Vec<NamedPose>, WorldError> {
+    let mut names = HashSet::new();
+    let mut out = Vec::with_capacity(raw.len());
+    for (i, p) in raw.into_iter().enumerate() {
+        ck.finite(|| format!("{table}[{i}]"), &[p.x_m, p.y_m, p.heading_deg])?;
+        if !names.insert(p.name.clone()) {
+            return Err(ck.err(
+                format!("{table}[{i}].name"),
+                format!("`{}` is used twice; names must be unique", p.name),
+            ));
+        }
+        out.push(NamedPose {
+            name: p.name,
+            pose: Pose2::new(p.x_m, p.y_m, p.heading_deg.to_radians()),
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_errors_name_the_key() {
+        let e = World::from_toml_str("[[walls]]\npoints_m = [[0.0, 0.0]]\n", "x.toml", "x")
+            .unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.contains("walls[0].points_m") && s.contains("2 or more"),
+            "{s}"
+        );
+        let e = World::from_toml_str(
+            "[[boxes]]\ncentre_m = [0.0, 0.0]\nsize_m = [0.0, 1.0]\n",
+            "x.toml",
+            "x",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("boxes[0].size_m[0]"), "{e}");
+        let e = World::from_toml_str("wals = 3\n", "x.toml", "x").unwrap_err();
+        assert!(e.to_string().contains("wals"), "{e}");
+        let e = World::from_toml_str(
+            "[floor]\ntexture = \"marble\"\ncolours = [[1, 2, 3]]\n",
+            "x.toml",
+            "x",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("tiles"), "{e}");
+    }
+}
