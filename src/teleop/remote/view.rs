@@ -1,0 +1,233 @@
+//! The teacher's view (`--teleop remote:…,view=PORT`): the robot serves its camera image with
+//! every sonar echo drawn in ([`draw_sonar`]: a ray from the transducer to the echo, red
+//! within 0.5 m) as an MJPEG stream over HTTP, `http://ROBOT:PORT/`, which any browser at the
+//! station shows ([`serve_view`]). The frames are the run's recorded image tap
+//! (`camera.record_image_hz`, 5 Hz by default), so the view needs `--camera` and the
+//! recording (on unless `--no-record`). The thesis's bird's-eye view is not built.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The latest view frame (JPEG) with its sequence number, shared by the run loop that
+/// encodes it and the HTTP clients that stream it.
+#[derive(Debug, Default)]
+pub struct ViewFeed {
+    latest: std::sync::Mutex<(u64, std::sync::Arc<Vec<u8>>)>,
+}
+
+impl ViewFeed {
+    pub fn publish(&self, jpeg: Vec<u8>) {
+        let mut l = self.latest.lock().expect("view feed");
+        *l = (l.0 + 1, std::sync::Arc::new(jpeg));
+    }
+
+    /// The newest frame if it is newer than `seen`.
+    pub fn newer_than(&self, seen: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)> {
+        let l = self.latest.lock().expect("view feed");
+        (l.0 > seen).then(|| (l.0, l.1.clone()))
+    }
+}
+
+/// Draws each sonar echo into an omnidirectional frame: a ray on the floor from the
+/// transducer along its axis to the echo (capped at `max_range_m`, not drawn without an
+/// echo), red within 0.5 m, yellow beyond. `ranges_m[k]` is transducer k's echo or `None`.
+pub fn draw_sonar(
+    img: &mut image::RgbImage,
+    rig: &crate::omni::OmniRig,
+    ranges_m: &[Option<f64>],
+    max_range_m: f64,
+) {
+    use crate::robot::params::SONAR_MOUNTS;
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    for (m, r) in SONAR_MOUNTS.iter().zip(ranges_m) {
+        let Some(r) = r.filter(|r| r.is_finite() && *r >= 0.0) else {
+            continue;
+        };
+        let colour = if r < 0.5 {
+            [255, 40, 40]
+        } else {
+            [255, 230, 0]
+        };
+        let (sin, cos) = m.heading_rad().sin_cos();
+        let end_m = r.min(max_range_m);
+        let steps = (end_m / 0.01).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let d = end_m * k as f64 / steps as f64;
+            let p = crate::geom::Vec2::new(m.x_m + d * cos, m.y_m + d * sin);
+            let (row, col) = rig.pixel_of_floor_point(p);
+            let (row, col) = (row.round(), col.round());
+            if row >= 0.0 && col >= 0.0 && row < h && col < w {
+                img.put_pixel(col as u32, row as u32, image::Rgb(colour));
+            }
+        }
+    }
+}
+
+/// Serves the teacher's view on `listener` until `stop`: every HTTP client (one thread
+/// each) gets the feed as `multipart/x-mixed-replace` JPEG parts, a new part whenever the
+/// feed has a new frame.
+pub fn serve_view(
+    listener: TcpListener,
+    feed: std::sync::Arc<ViewFeed>,
+    stop: std::sync::Arc<AtomicBool>,
+) {
+    if listener.set_nonblocking(true).is_err() {
+        return;
+    }
+    while !stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, _)) => {
+                let (feed, stop) = (feed.clone(), stop.clone());
+                let spawned = std::thread::Builder::new()
+                    .name("teleop-view".into())
+                    .spawn(move || {
+                        let _ = stream_view(stream, &feed, &stop);
+                    });
+                if let Err(e) = spawned {
+                    tracing::warn!("teleop view client: {e}");
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+        }
+    }
+}
+
+/// One view client: reads its request header, then streams parts until it goes away.
+fn stream_view(stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io::Result<()> {
+    stream.set_nonblocking(false)?;
+    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
+    stream.set_write_timeout(Some(Duration::from_secs(2)))?;
+    let mut reader = BufReader::new(stream.try_clone()?);
+    let mut header = String::new();
+    loop {
+        header.clear();
+        if reader.read_line(&mut header)? == 0 || header.trim().is_empty() {
+            break;
+        }
+    }
+    let mut out = stream;
+    out.write_all(
+        b"HTTP/1.0 200 OK\r\nCache-Control: no-cache\r\n\
+          Content-Type: multipart/x-mixed-replace; boundary=omnipilot\r\n\r\n",
+    )?;
+    let mut seen = 0;
+    while !stop.load(Ordering::Relaxed) {
+        match feed.newer_than(seen) {
+            Some((seq, jpeg)) => {
+                seen = seq;
+                write!(
+                    out,
+                    "--omnipilot\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\n\r\n",
+                    jpeg.len()
+                )?;
+                out.write_all(&jpeg)?;
+                out.write_all(b"\r\n")?;
+            }
+            None => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{BufRead, BufReader, Read, Write};
+    use std::net::TcpStream;
+
+    /// The view over loopback as a browser sees it: the HTTP response is a multipart
+    /// stream whose parts are the published JPEGs, byte for byte, newest first after a
+    /// client connects.
+    #[test]
+    fn the_view_streams_the_published_frames_as_mjpeg() {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let feed = std::sync::Arc::new(ViewFeed::default());
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        feed.publish(b"first".to_vec());
+        let server = {
+            let (feed, stop) = (feed.clone(), stop.clone());
+            std::thread::spawn(move || serve_view(listener, feed, stop))
+        };
+        let mut client = TcpStream::connect(addr).unwrap();
+        client
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        client
+            .write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
+            .unwrap();
+        let mut reader = BufReader::new(client);
+        let read_line = |reader: &mut BufReader<TcpStream>| {
+            let mut l = String::new();
+            reader.read_line(&mut l).unwrap();
+            l
+        };
+        assert_eq!(read_line(&mut reader), "HTTP/1.0 200 OK\r\n");
+        let mut content_type = String::new();
+        loop {
+            let l = read_line(&mut reader);
+            if l == "\r\n" {
+                break;
+            }
+            if l.to_ascii_lowercase().starts_with("content-type:") {
+                content_type = l;
+            }
+        }
+        assert!(content_type.contains("multipart/x-mixed-replace; boundary=omnipilot"));
+        let part = |reader: &mut BufReader<TcpStream>| -> Vec<u8> {
+            let mut l = String::new();
+            let mut len = None;
+            loop {
+                l.clear();
+                reader.read_line(&mut l).unwrap();
+                if l == "\r\n" && len.is_some() {
+                    break;
+                }
+                if let Some(v) = l.strip_prefix("Content-Length: ") {
+                    len = Some(v.trim().parse::<usize>().unwrap());
+                }
+            }
+            let mut body = vec![0u8; len.unwrap()];
+            reader.read_exact(&mut body).unwrap();
+            body
+        };
+        assert_eq!(part(&mut reader), b"first");
+        feed.publish(b"second frame".to_vec());
+        assert_eq!(part(&mut reader), b"second frame");
+        stop.store(true, Ordering::Relaxed);
+        server.join().unwrap();
+    }
+
+    /// Sonar rays land where the calibration puts the floor points: on the shipped rig,
+    /// transducer 3's echo at 1 m colours the pixel of the floor point 0.5 m along its axis
+    /// yellow and a red ray marks an echo at 0.3 m; no echo draws nothing.
+    #[test]
+    fn sonar_rays_follow_the_calibration() {
+        use crate::robot::params::SONAR_MOUNTS;
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
+        let rig = crate::omni::OmniRig::load(&dir.join("rig.toml")).unwrap();
+        let blank = image::RgbImage::new(640, 480);
+        let mut img = blank.clone();
+        let mut ranges = [None; 16];
+        draw_sonar(&mut img, &rig, &ranges, 3.0);
+        assert_eq!(img, blank, "no echo, no ray");
+        ranges[3] = Some(1.0);
+        ranges[12] = Some(0.3);
+        draw_sonar(&mut img, &rig, &ranges, 3.0);
+        let at = |k: usize, d: f64| {
+            let m = SONAR_MOUNTS[k];
+            let (s, c) = m.heading_rad().sin_cos();
+            let (row, col) =
+                rig.pixel_of_floor_point(crate::geom::Vec2::new(m.x_m + d * c, m.y_m + d * s));
+            img.get_pixel(col.round() as u32, row.round() as u32).0
+        };
+        assert_eq!(at(3, 0.5), [255, 230, 0]);
+        assert_eq!(at(12, 0.2), [255, 40, 40]);
+        assert_eq!(at(3, 1.5), [0, 0, 0], "nothing beyond the echo");
+    }
+}
