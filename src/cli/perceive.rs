@@ -6,9 +6,10 @@
 //! The segmenter adapts its appearance models frame by frame, so a single frame is fed
 //! [`PerceiveOptions::passes`] times (default 8): the first pass only seeds the floor model
 //! from the strip ahead and the sonar beams, later passes refine it against the non-floor
-//! evidence of the previous pass. The floor seed comes from the world's noise-free sonar
-//! echoes for a simulated pose and from [`PerceiveOptions::free_ahead_m`] (no sonar) for an
-//! image. Homing-marker masks are thresholded here on chromaticity (the markers are the
+//! evidence of the previous pass. For a simulated pose the floor seed is the control tick's
+//! ([`floor_seed`]) of the world's noise-free sonar echoes, the free strip capped at the
+//! default config's `camera.max_free_ahead_m`; for an image it is
+//! [`PerceiveOptions::free_ahead_m`] (no sonar). Homing-marker masks are thresholded here on chromaticity (the markers are the
 //! saturated red and green discs of `sim::render`): red where r = R/(R+G+B) ≥ 0.55 and
 //! g ≤ 0.25, green where g ≥ 0.5 and r ≤ 0.3, both with R+G+B ≥ 90, over floor pixels only.
 
@@ -18,6 +19,7 @@ use anyhow::{bail, Context};
 use serde_json::{json, Map, Value};
 
 use crate::camera::{Frame, FrameSource};
+use crate::config::Config;
 use crate::geom::{Pose2, Vec2};
 use crate::omni::lut::sector_centre_rad;
 use crate::omni::{LutParams, OmniLut, OmniRig};
@@ -25,9 +27,10 @@ use crate::perception::features::catalog::SECTOR_DMIN;
 use crate::perception::features::{
     Feature, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
-use crate::perception::pipeline::marker_masks_into;
+use crate::perception::pipeline::{floor_seed, marker_masks_into};
 use crate::perception::segment::{FloorSeed, SegmentParams, Segmentation, Segmenter, SONARS};
 use crate::robot::params::SONAR_MOUNTS;
+use crate::robot::state::RobotState;
 use crate::sim::camera::{fixed_pose, SimCamera};
 use crate::sim::sonar::{SonarParams, SonarRing};
 use crate::sim::world::World;
@@ -172,7 +175,10 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
             let world = World::load(world)?;
             let mut cam = SimCamera::new(&rig, &world, fixed_pose(*pose), Default::default())?;
             cam.grab(&mut frame, 0.0)?;
-            let seed = sonar_seed(&world, pose);
+            // The seed the control tick computes from the same readings, all fresh.
+            let state = sonar_state(&world, pose);
+            let max_free_ahead_m = Config::default_config().camera.max_free_ahead_m;
+            let seed = floor_seed(&state, 0.0, 0.0, max_free_ahead_m);
             (seed, Some((world, *pose, cam.truth_mask().to_vec())))
         }
         PerceiveSource::Image(path) => {
@@ -245,25 +251,19 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
     })
 }
 
-/// The floor seed a robot at `pose` would get from its (noise-free) sonar ring: every
-/// beam's echo, and the nearest front echo (transducers 2–5, ±30°) projected on +x.
-fn sonar_seed(world: &World, pose: &Pose2) -> FloorSeed {
+/// The robot state a robot at `pose` would report from its (noise-free) sonar ring, every
+/// reading taken at time 0: each beam's echo, or the ring's maximum range when it hears
+/// nothing (as the robot reports no echo).
+fn sonar_state(world: &World, pose: &Pose2) -> RobotState {
     let ring = SonarRing::new(SonarParams::default(), 1);
-    let mut sonar_range_m = [f32::INFINITY; SONARS];
-    let mut free = 5.0f64;
-    for (i, r) in sonar_range_m.iter_mut().enumerate() {
-        if let Some(d) = ring.beam_range_m(world, pose, i) {
-            *r = d as f32;
-            if (2..6).contains(&i) {
-                let m = SONAR_MOUNTS[i];
-                free = free.min(m.x_m + d * m.heading_rad().cos());
-            }
-        }
+    let mut state = RobotState::default();
+    for i in 0..SONAR_MOUNTS.len() {
+        let range_m = ring
+            .beam_range_m(world, pose, i)
+            .unwrap_or(ring.params().max_range_m);
+        state.record_sonar(i, range_m, 0.0);
     }
-    FloorSeed {
-        free_ahead_m: free.max(0.0) as f32,
-        sonar_range_m,
-    }
+    state
 }
 
 /// Nearest obstacle over robot azimuths [lo_deg, hi_deg], rays every 0.5°, capped.
