@@ -4,11 +4,11 @@
 //!
 //! A source fills a frame the caller owns, so steady-state capture reuses the same few
 //! buffers and allocates nothing (beyond a JPEG/PNG codec's internal tables). Sources:
-//! [`sim::SimCamera`], the simulated omnidirectional camera (renders a world at a pose,
-//! optional noise and JPEG, paced or lockstep); [`replay::ReplayCamera`], the frames of an
-//! MCAP recording; `v4l::V4lCamera`, a V4L2 camera (YUYV or MJPEG; cargo feature `v4l`, on
-//! by default). [`spec::CameraSpec`] is the text a user names one by; [`decode`] holds the
-//! pixel decoders they share.
+//! [`SimCamera`](crate::sim::camera::SimCamera), the simulated omnidirectional camera
+//! (renders a world at a pose, optional noise and JPEG, paced or lockstep);
+//! [`replay::ReplayCamera`], the frames of an MCAP recording; `v4l::V4lCamera`, a V4L2 camera
+//! (YUYV or MJPEG; cargo feature `v4l`, on by default). [`spec::CameraSpec`] is the text a
+//! user names one by; [`decode`] holds the pixel decoders they share.
 
 pub mod decode;
 pub mod grabber;

@@ -1,9 +1,11 @@
 //! `omnipilot eval`: lockstep episodes of a behavior set from random starts, scored against
-//! the simulator's ground truth (the must-show figures of the learning issue).
+//! the simulator's ground truth: success rate, contacts, stuck episodes and the final pose
+//! errors per task.
 //!
-//! Every episode renders the omni camera at the true pose each control period and runs the
-//! same perception `Pipeline` and `Controller::step` as the robot (optionally without the
-//! safety layer, to measure a behavior on its own). Episodes run in parallel on the
+//! Every episode runs in `runtime::lockstep`: the omni camera rendered at the true pose each
+//! control period and the same control tick as on the robot (perception pipeline,
+//! controller, safety layer; optionally without the safety layer, to measure a behavior on
+//! its own). Episodes run in parallel on the
 //! available cores, each deterministic by its own seed derived from `--seed`, so the
 //! summary does not depend on the thread count.
 //!

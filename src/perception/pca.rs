@@ -10,11 +10,10 @@
 //! per 135 images (NOTES.md) and 20 dot products of 96 100 values per frame, while 64 × 64
 //! blocks of ≈ 7 × 7 pixels still resolve a doorway (≈ 10 px wide at 3 m) and fit in
 //! ≈ 12 ms. The image domain rather than the bird's-eye grid because it holds everything
-//! up to the horizon, as the thesis' images did, not only the 3 m disc.
-//! Each frame's downsample counts the floor bytes of each block's row runs (≈ 7 pixels)
-//! eight bytes at a time as one word (`count_nonzero`), not byte by byte: the short runs
-//! kept the byte loop from vectorising (4.6 % of `perception/whole_frame` in a profile);
-//! bit-identical, part of the gain measured in `pipeline.rs`.
+//! up to the horizon, as the thesis' images did, not only the 3 m disc. Each frame's
+//! downsample counts the floor bytes of each block's row runs (≈ 7 pixels) eight bytes at a
+//! time as one word (`count_nonzero`): runs that short keep a byte loop from vectorising,
+//! which cost 4.6 % of a whole frame.
 //!
 //! Fit: the snapshot method. With the N centred images as rows of A (N × D, N ≪ D), the
 //! eigen-decomposition of the N × N Gram matrix A·Aᵀ = U Λ Uᵀ gives the singular values

@@ -1,27 +1,22 @@
-//! The run-time perception stage: one camera frame and the robot's sonar in, the feature
-//! vector out — segmentation (SPEC §3), the homing-marker masks, every catalog feature
-//! (SPEC §4) and, when a PCA model is set, the projection of the floor mask onto its first
-//! k components (SPEC §4 "PCA"). The control loop on the robot and the lockstep evaluator both call
-//! [`Pipeline::process`] once per frame; `new` allocates every buffer and `process`
-//! allocates nothing.
+//! The run-time perception stage: one camera frame and the robot's sonar in, the feature vector
+//! out — the homing-marker masks, segmentation (SPEC §3), every catalog feature (SPEC §4) and,
+//! when a PCA model is set, the projection of the floor mask onto its first k components (SPEC
+//! §4 "PCA"). The control tick on the robot and the lockstep evaluator both call
+//! [`Pipeline::process`] once per frame; `new` allocates every buffer and `process` allocates
+//! nothing. A whole frame takes 1.10–1.24 ms (release, `perception/whole_frame` on the 30 bench
+//! frames).
 //!
-//! The floor seed comes from the sonar ([`floor_seed`]): each transducer's freshest echo,
-//! and as the strip known to be free ahead the nearest forward projection of the four front
+//! The floor seed comes from the sonar ([`floor_seed`]): each transducer's freshest echo, and as
+//! the strip known to be free ahead the nearest forward projection of the four front
 //! transducers (±30°), capped at `max_free_ahead_m`.
 //!
-//! Speed (all bit-identical: every feature's `to_bits`, both segmentation bytes, both
-//! marker masks and the PCA projection of the 30 bench frames, twice through, compared):
-//! the marker masks are computed in u16 rather than u32 lanes (twice the pixels per vector
-//! register; the largest product is 11·765) and report whether each colour was seen
-//! (an OR of the written bytes, which vectorises; u32 pixel counts made the pass 30 %
-//! slower); when either colour is absent the homing stage gets no masks, which gives the
-//! same all-zero homing features without scanning them (18 of the 30 bench frames). The
-//! marker pass now runs before the segmenter, so its front-to-back read of the frame's
-//! floor rows brings the frame into the cache for the segmenter's node loop. With the
-//! word-wise block counts of [`MaskGrid::downsample`]: `perception/marker_masks` 100–106 →
-//! 80–83 µs (three alternating pairs), `perception/whole_frame` 1.20–1.24 ms (one run at
-//! 1.92) → 1.10–1.24 ms (one at 1.62), faster in 6 of 8 alternating pairs, medians at
-//! load average 1.0 on the shared 2-core machine.
+//! The marker masks ([`MarkerMasks`], thresholds at [`marker_masks_into`]) are computed in u16
+//! lanes (the largest product is 11·765), twice the pixels per vector register of u32, and
+//! report only whether each colour was seen, an OR of the written bytes that vectorises (pixel
+//! counts made the pass 30 % slower). Without a pixel of either colour the homing stage gets no
+//! masks, which gives the same all-zero homing features without scanning them (18 of the 30
+//! bench frames). The marker pass runs before the segmenter: its front-to-back read of the
+//! floor rows brings the frame into the cache for the segmenter's node loop.
 
 use crate::camera::Frame;
 use crate::omni::{OmniLut, OmniRig};
@@ -269,7 +264,7 @@ impl MarkerMasks {
                 &mut green[i..i + len],
             );
             // A plain index loop: at the dev profile's opt-level 1 a zip of chunk
-            // iterators is not flattened and ran 1.6× slower than the old per-pixel loop.
+            // iterators is not flattened and runs 1.6× slower than a per-pixel loop.
             for j in 0..len {
                 // u16 arithmetic (11·765 = 8415 is the largest product): twice the lanes
                 // of u32 per vector register.

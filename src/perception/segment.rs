@@ -1,63 +1,40 @@
-//! Free-floor segmentation (SPEC §3, thesis §3.1): a floor similarity map P ∈ [0, 1] per
-//! pixel of the mirror annulus and the binary floor image P ≥ 0.7.
+//! Free-floor segmentation (SPEC §3, thesis §3.1): a floor similarity P ∈ [0, 1] per pixel of
+//! the mirror annulus and the binary floor image P ≥ 0.7.
 //!
-//! Three appearance experts, each a pair of fixed-size histograms (floor / non-floor), are
-//! fused by naive Bayes into the log-odds of "floor": a chromaticity expert on
-//! (r, g) = (R, G)/(R+G+B) (invariant to exposure and shading), an intensity expert on
-//! R+G+B, and a texture expert on the local gradient magnitude (carpet speckle, grout and
-//! grain versus flat paint). The log-odds are averaged over a small window (the experts are
-//! per pixel; surfaces are not) and squashed into P.
+//! Three appearance experts, each a pair of fixed-size floor / non-floor histograms, are fused
+//! by naive Bayes into the log-odds of "floor": chromaticity (r, g) = (R, G)/(R+G+B) (invariant
+//! to exposure and shading), intensity R+G+B, and texture, the local gradient magnitude (carpet
+//! speckle, grout and grain against flat paint). The log-odds are averaged over a small window
+//! (the experts are per pixel, surfaces are not) and squashed into P.
 //!
-//! The models are seeded and kept up to date without a depth camera: the floor model from
-//! the pixels whose floor point lies in the strip just in front of the robot that the sonar
-//! reports free (given per frame as [`FloorSeed::free_ahead_m`]) and from the axis of every
-//! sonar beam up to its echo ([`FloorSeed::sonar_range_m`]), the non-floor model from
-//! the pixels above the horizon (walls, ceiling, never floor) and from the pixels the
-//! previous frame classified as confidently not floor. Both adapt with exponential
-//! forgetting (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
+//! There is no depth camera, so the sonar seeds the models: the floor model learns from the
+//! strip ahead that the sonar reports free ([`FloorSeed::free_ahead_m`]) and from every beam's
+//! axis up to its echo ([`FloorSeed::sonar_range_m`]); the non-floor model from the pixels above
+//! the horizon and those the previous frame called confidently not floor. Both forget
+//! exponentially (the thesis' floor model "requires an update on a regular basis", §6.5.3), so
 //! a new floor texture is absorbed within a few seconds of driving over it.
 //!
-//! The sonar also enters the fusion directly, as a prior: a floor pixel the sonar ring
-//! says is free (inside a beam cone nearer than its echo, or in a gap between two cones
-//! that are both free that far) gets +2 nats of log-odds ([`SegmentParams::sonar_free_logit`]).
-//! Appearance alone cannot tell a light-grey tile from a light-grey wall (the office
-//! world's tiles and walls overlap in chroma and brightness, and the node log-odds there
-//! sit near 0); where nothing stands, this tips them to floor, while a confidently
-//! non-floor appearance (a box of another colour, a low obstacle the sonar misses: a few
-//! nats per expert) stays non-floor. On `tests/segment.rs` it raised the front dmin read
-//! from the segmented masks from 91.4 % to 98.1 % of the frames within max(0.1 m, 10 %)
-//! (default floors) and from 90.0 % to 96.7 % (held out), the mean IoU from 0.9699 to
-//! 0.9778 and from 0.9078 to 0.9173; the stage's time did not change measurably
-//! (`perception/segmentation` 0.49–0.53 ms against 0.58 ms in alternating runs).
+//! The sonar is also a prior: a pixel the ring says is free (inside a beam cone nearer than its
+//! echo, or between two cones both free that far) gets +2 nats of log-odds
+//! ([`SegmentParams::sonar_free_logit`]). Appearance alone cannot tell the office's light-grey
+//! tiles from its light-grey walls (their log-odds sit near 0); a confidently non-floor
+//! appearance (a few nats per expert: a box of another colour, a low obstacle the sonar misses)
+//! stays non-floor. On `tests/segment.rs` the prior takes the front dmin read from the segmented
+//! masks within max(0.1 m, 10 %) of the truth from 91.4 % to 98.1 % of the frames (held-out
+//! floors 90.0 → 96.7 %) and the mean IoU from 0.970 to 0.978 (0.908 → 0.917), at no measurable
+//! cost in time.
 //!
-//! The experts classify a grid of nodes, one every [`GRID_STEP_PX`] = 2 pixels in each
-//! direction (a quarter of the pixels), not every pixel: the appearance models are
-//! histograms, which a quarter of the samples estimates as well, and the log-odds are
-//! averaged over a window of several pixels anyway. Every floor pixel then gets the window
-//! sum interpolated bilinearly from its four surrounding nodes (integer arithmetic, exact
-//! at the half-node offsets), so the floor boundary is not blocky. When the grid was
-//! introduced, on the office bench frame (`benches/render.rs`, alternating runs at load
-//! average ≈ 8) the stage went from 20.7–22.2 ms to 6.9–8.1 ms, 2.7–3× faster (today's
-//! figures are below); the mean IoU of `tests/segment.rs` dropped from 0.9721 to 0.9699 on
-//! the default floors and from 0.9114 to 0.9078 on the held-out floor and lighting.
-//!
-//! Work is spent only where its result is read. Of the 42 116 nodes of the shipped rig,
-//! 20 277 lie below the horizon and 991 above it within the smoothing reach of a floor
-//! pixel: only these get log-odds, window sums and (below the horizon) the obstacle test.
-//! The other 20 848, above the horizon and away from the floor, only feed the non-floor
-//! histograms, and only one in four of them (`HORIZON_STEP_NODES`) does. Per node the work
-//! is a handful of table lookups (u8/u16 codes into fixed-size histograms, a reciprocal
-//! table instead of a division for chromaticity, power-of-two tables indexed without bounds
-//! tests); per floor pixel two integer loads, a sigmoid table lookup and a compare, and
-//! every output byte is written once. Measured with `benches/perception.rs` on the 30
-//! recorded frames, alternating runs of the old and new code at load average 2.0–3.1 on
-//! the shared 2-core machine: median 0.81–1.18 ms → 0.48–0.57 ms per frame (release
-//! profile), 1.09–1.31 ms → 0.75–0.88 ms (dev profile); the IoU of `tests/segment.rs`
-//! (then 0.9699 on the default floors and 0.9078 held out) was unchanged to 4 digits
-//! (everything but the horizon subsampling leaves the output bit-identical). The stage is
-//! bound as much by reading the 0.9 MB frame as by the arithmetic: the first loads of each new cache line of the
-//! rows are the hottest instructions in a profile (software prefetching 256–512 bytes
-//! ahead on the new rows was tried: no gain beyond the noise, so it is not used).
+//! The experts classify a grid of nodes every [`GRID_STEP_PX`] = 2 px, a quarter of the pixels:
+//! the histograms are estimated as well from a quarter of the samples and the log-odds are
+//! window-averaged anyway. Each floor pixel interpolates its window sum bilinearly from its four
+//! nodes (integer arithmetic), so the boundary is not blocky. The grid is ≈ 3× faster than
+//! per-pixel experts, for a mean IoU of 0.9699 instead of 0.9721 (held out 0.9078 instead of
+//! 0.9114; both without the prior). Only nodes whose result is read get log-odds: of the
+//! shipped rig's 42 116 nodes, the 20 277 below the horizon and the 991 above it within
+//! smoothing reach of a floor pixel; the other 20 848 only feed the non-floor histograms, one
+//! in four (`HORIZON_STEP_NODES`). A frame takes 0.48–0.57 ms (release, `benches/perception.rs`
+//! on 30 recorded frames), bound as much by reading the 0.9 MB frame as by the table lookups;
+//! software prefetching gains nothing.
 //!
 //! [`Segmenter::new`] allocates every table and buffer; [`Segmenter::process`] allocates
 //! nothing.
@@ -490,9 +467,9 @@ fn count(
 pub const GRID_STEP_PX: usize = 2;
 /// Above the horizon and away from the floor, where a node only feeds the non-floor
 /// histograms, every `HORIZON_STEP_NODES`-th node in each direction (a 4-px grid) is
-/// counted: ≈ 5 200 samples still fill the 1 024 + 128 + 8 bins, and on `tests/segment.rs`
-/// the mean IoU stayed 0.9699 / 0.9078 (before the sonar prior; it was the same to 4 digits with every node and
-/// with every other one), while the stage got ≈ 100 µs faster.
+/// counted: ≈ 5 200 samples still fill the 1 024 + 128 + 8 bins; on `tests/segment.rs` the
+/// mean IoU is the same to 4 digits as with every node counted, and the stage ≈ 100 µs
+/// faster.
 const HORIZON_STEP_NODES: usize = 2;
 
 /// A node of the classification grid whose sample pixel the segmenter looks at: in the

@@ -1,27 +1,24 @@
 //! The omnidirectional camera renderer: what the simulated catadioptric camera sees of a
-//! [`World`] from a robot pose, plus the true floor mask of the same frame.
+//! [`World`] from a robot pose, and the true floor mask of the same frame.
 //!
-//! Every pixel's ray is fixed in the robot frame (the mirror is rigid on the robot), so
-//! [`OmniRenderer::new`] tabulates once, per pixel inside the mirror annulus and outside the
-//! body mask: the azimuth bucket of its ray, its slope tan(elevation), and for rays below
-//! the horizon the floor point (robot frame) and its range H/(−slope). Per frame
-//! [`OmniRenderer::render`] only casts one 2-D ray per azimuth bucket against the world's
-//! walls and boxes (with azimuth culling: each obstacle visits just the buckets it
-//! subtends), keeping the sorted list of vertical surfaces along it, and then walks every
-//! pixel: the ray descends (or rises) with height z(d) = H + slope·d, hits the first
-//! surface whose face spans z(d) at its distance, or the top of a box lower than the camera
-//! that it enters from above, or the floor if the floor range comes first, or nothing
-//! (ceiling colour). The floor mask is written from that same decision, so it is the exact
-//! truth of the rendered image; homing markers are painted on the floor and count as floor.
+//! The mirror is rigid on the robot, so every pixel's ray is fixed in the robot frame:
+//! [`OmniRenderer::new`] tabulates, per pixel of the mirror annulus outside the body mask, its
+//! azimuth bucket, its slope tan(elevation) and, below the horizon, its floor point and range
+//! H/(−slope). Per frame [`OmniRenderer::render`] casts one 2-D ray per bucket against the walls
+//! and boxes (each obstacle visits only the buckets it subtends) and keeps the sorted surfaces
+//! along it; each pixel's ray, at height z(d) = H + slope·d, then meets the first surface whose
+//! face spans z(d), the top of a box lower than the camera that it enters from above, the floor
+//! if the floor range comes first, or nothing (ceiling colour). The floor mask is written from
+//! that same decision, so it is the exact truth of the image; homing markers are painted on the
+//! floor and count as floor.
 //!
-//! Pixels use the ray cast of their bucket: with 1440 buckets (0.25°, one bucket per pixel
-//! on the 235 px mirror rim, 2π·235 ≈ 1477 px) a surface edge is misplaced by at most
-//! 0.125°, i.e. ≤ 1 px in the image. Floor appearance is procedural in world coordinates
-//! (tiles with grout, carpet speckle, wood planks with grain, terrazzo chips, plain), from
-//! integer hashes, so it is deterministic and identical from every pose. Illumination is a global gain, a
-//! colour-temperature tilt and a linear brightness gradient over the world; faces are shaded
-//! by a fixed overhead-and-side light so adjacent box faces differ. Sensor noise and a JPEG
-//! round trip are separate post steps ([`SensorNoise`], [`JpegRoundTrip`]).
+//! 1440 buckets (0.25°, about one per pixel on the 235 px mirror rim, 2π·235 ≈ 1477 px) misplace
+//! a surface edge by at most 0.125°, ≤ 1 px. Floor appearance is procedural in world
+//! coordinates, from integer hashes (tiles with grout, carpet speckle, wood planks with grain,
+//! terrazzo chips, plain), so it is deterministic and the same from every pose. Illumination is
+//! a global gain, a colour-temperature tilt and a linear brightness gradient over the world;
+//! faces are shaded by a fixed overhead-and-side light so adjacent box faces differ. Sensor
+//! noise and a JPEG round trip are separate post steps ([`SensorNoise`], [`JpegRoundTrip`]).
 
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -6,8 +6,9 @@
 //! - `joystick`: an evdev joystick or gamepad on the robot PC, direct or turn-rate only,
 //!   with a dead-man trigger.
 //! - `remote`: a steering wheel and pedals at another PC (thesis §4.2.1): the station
-//!   (`omnipilot wheel`), the robot's command server (`run --teleop remote:`), and the
-//!   teacher's view (the camera image with the sonar, MJPEG over HTTP).
+//!   (`remote::station`, `omnipilot wheel`), the robot's command server and its line protocol
+//!   (`remote::server`, `run --teleop remote:`), and the teacher's view (`remote::view`, the
+//!   camera image with the sonar, MJPEG over HTTP).
 
 pub mod joystick;
 pub mod remote;

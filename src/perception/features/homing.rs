@@ -1,14 +1,14 @@
 //! Homing features from the red and green floor markers (thesis §6.1, Fig. 6.1(d), 6.2).
 //!
-//! Input: the two marker masks of the segmentation stage (its HSV thresholds pick the
-//! colours). Only floor pixels of the LUT nearer than `homing_max_range_m` are read; each
-//! set pixel stands for its floor point in the robot frame. Clustering: connected
-//! components in the image (5 × 5 neighbourhood), each summarised by its area-weighted floor centroid (the metric
-//! centre of the visible disc, independent of how the mirror stretches it); components
-//! under `marker_min_pixels` are dropped as noise (instead of the thesis' erosion, which
-//! would erase a distant 0.2 m disc that covers only a few pixels). Pairing: among red ×
-//! green cluster pairs whose centres are `marker_pair_min_m`…`marker_pair_max_m` apart the
-//! closest pair wins (the thesis' distance constraint).
+//! Input: the two marker masks of `perception::pipeline` (thresholded on chromaticity). Only
+//! floor pixels of the LUT nearer than `homing_max_range_m` are read; each set pixel stands
+//! for its floor point in the robot frame. Clustering: connected components in the image
+//! (5 × 5 neighbourhood), each summarised by its area-weighted floor centroid (the metric
+//! centre of the visible disc, independent of how the mirror stretches it); components under
+//! `marker_min_pixels` are dropped as noise (instead of the thesis' erosion, which would erase
+//! a distant 0.2 m disc that covers only a few pixels). Pairing: among red × green cluster
+//! pairs whose centres are `marker_pair_min_m`…`marker_pair_max_m` apart the closest pair
+//! wins (the thesis' distance constraint).
 //!
 //! Goal G = midpoint of the pair. αg = atan2(G_y, G_x), ρg = |G|. The goal heading u is
 //! the marker line's perpendicular on which, facing along u, red is on the left and green
@@ -141,10 +141,9 @@ impl HomingStage {
         let (w, h) = (self.width_px as i64, self.height_px as i64);
         // Marker pixels are rare, and only candidates can seed a cluster: the scan runs
         // over the runs of consecutive candidate pixels (about a quarter of the image; the rest of
-        // the mask is never read) and skips 8 zero bytes at a time (the candidate loop this
-        // replaced read 200 k candidates twice per frame: 17 % of the feature pass in a
-        // profile; the whole-mask scan after it 13 %). Seeds are visited in increasing pixel
-        // order either way.
+        // the mask is never read) and skips 8 zero bytes at a time (a loop over all 200 k
+        // candidates reads them twice per frame, 17 % of the feature pass in a profile; a
+        // whole-mask scan 13 %). Seeds are visited in increasing pixel order either way.
         for run in 0..self.cand_runs.len() {
             let (lo, hi) = self.cand_runs[run];
             let (mut seeds, hi) = (lo as usize, hi as usize);

@@ -17,10 +17,10 @@
 //!
 //! `new` allocates every buffer; `process` allocates nothing (an integration test counts).
 //!
-//! Outside this catalog, and so not listed in it: PCA projections and
-//! reconstruction (SPEC §4 "PCA", a separate stage); HSV thresholding of the markers (the
-//! segmentation stage delivers the marker masks) and the thesis' marker erosion (replaced by
-//! a minimum cluster size, see `homing`); the thesis' pixel-domain variants of the features
+//! Outside this catalog, and so not listed in it: PCA projections and reconstruction (SPEC §4
+//! "PCA", a separate stage); the thesis' HSV thresholding of the markers (`perception::pipeline`
+//! delivers the marker masks, thresholded on chromaticity) and its marker erosion (a minimum
+//! cluster size instead, see `homing`); the thesis' pixel-domain variants of the features
 //! (everything here is metric, on the floor plane: moments, areas and widths in m, not px).
 
 pub mod catalog;

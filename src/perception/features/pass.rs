@@ -1,30 +1,21 @@
 //! The one pass over the floor image that every feature stage reads from.
 //!
-//! `PassGeometry` is built once from the rig and the LUT: a compact table of the floor
-//! pixels nearer than the LUT's max range (their visual-sonar segment, front wedge,
-//! panoramic column, bird's-eye grid cell, area weight and floor point), and the geometry of
-//! the bird's-eye grid (0.05 m cells over the disc of max range; 120 × 120 for 3 m). Per
-//! frame, `FloorPass::process` walks that table once (≈ 0.2 M pixels on the 640 × 480 rig)
-//! and fills the area sums of every segment, wedge and column, the floor moments, the
-//! binary grid and a 1° polar scan of the first non-floor grid cell. One pass instead of one
-//! per stage because the pixel loop, not the arithmetic, is the cost.
+//! `PassGeometry` is built once from the rig and the LUT: a compact table of the floor pixels
+//! nearer than the LUT's max range (their visual-sonar segment, front wedge, panoramic column,
+//! bird's-eye grid cell, area weight and floor point), and the geometry of the bird's-eye grid
+//! (0.05 m cells over the disc of max range; 120 × 120 for 3 m). Per frame,
+//! `FloorPass::process` walks that table once (≈ 0.2 M pixels on the 640 × 480 rig) and fills
+//! the area sums of every segment, wedge and column, the floor moments, the binary grid and a
+//! 1° polar scan of the first non-floor grid cell. One pass instead of one per stage because
+//! the pixel loop, not the arithmetic, is the cost: all features take 0.44–0.45 ms a frame
+//! (release, `perception/features` on the 30 bench frames' masks).
 //!
-//! In that loop the per-column floor sums were the hottest statement in a profile: the
-//! pixels of a row share their column for long runs, so each `column_floor_m2[c] += a`
-//! waited on the store of the one before. The open column's sum is now kept in a register
-//! (`SlotSum`) and written back when the column changes; every sum gets the same
-//! additions in the same order, so the output is bit-identical (all 132 features and the
-//! grid of the 30 bench frames compared by `to_bits`). The same treatment of the cell and
-//! segment sums, whose slot changes every few pixels, made the loop slower (a mispredicted
-//! branch per change costs more than the store round trip) and is not used. Together with
-//! the symmetry measure's cell lookup without a division ([`GridGeometry::cell_of`]) and
-//! the table-driven grid statistics of `shape.rs`: `perception/features` 520–750 (two of
-//! three runs 520–544) → 487–497 µs, `perception/whole_frame` 1.25–2.00 → 1.23–1.38 ms
-//! (medians, three alternating runs each, load average 1.7–1.9 on the shared 2-core machine).
-//! With the flood fill of `shape.rs` also keeping its buffers out of `self` in the inner
-//! loop (448–466 → 429–450 µs on its own, five alternating pairs): 514–541 → 442–450 µs
-//! and 1.18–1.22 → 1.15–1.20 ms against the code before all of these (four alternating
-//! pairs at load average 0.9–1.0).
+//! The pixels of a row share their panoramic column for long runs, so the open column's floor
+//! sum is kept in a register (`SlotSum`) and written back when the column changes, rather than
+//! each `column_floor_m2[c] += a` waiting on the store before it (the hottest statement in a
+//! profile otherwise); every sum gets the same additions in the same order, so the output is
+//! bit-identical. The cell and segment sums, whose slot changes every few pixels, are summed in
+//! place: there a mispredicted branch per change costs more than the store round trip.
 //!
 //! Grid layout: cell (row, col), index `row·n + col`; row 0 is the far front (x = +R), col 0
 //! the far left (y = +R), so the grid reads like the bird's-eye view with forward up. The

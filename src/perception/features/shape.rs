@@ -13,12 +13,11 @@
 //!
 //! Grid statistics (entropy, multiscale) use every valid cell, not only the region; the
 //! landmark norms use the 16 visual-sonar sector ranges (so `SectorStage` runs first).
-//! What does not depend on the frame is computed once in `new`: the valid-cell counts and
-//! the mask of valid cells ahead of the robot (the entropy counts are then a branch-free
-//! sum), and the mean and histogram bin of every (floor, valid) count pair of a block
-//! (`BlockMeanTable`, which replaced a division and a libm `round` per block with the same
-//! expressions evaluated in advance, so the same bits). Measured together with the changes
-//! of `pass.rs`; the figures are in its module doc.
+//! What does not depend on the frame is computed once in `new`: the valid-cell counts, the
+//! mask of valid cells ahead of the robot (the entropy counts are then a branch-free sum),
+//! and the mean and histogram bin of every (floor, valid) count pair of a block
+//! (`BlockMeanTable`: the same expressions evaluated in advance, so the same bits without a
+//! division and a libm `round` per block).
 
 use std::f64::consts::PI;
 
@@ -622,8 +621,8 @@ fn inflections(kappa: &[f64]) -> usize {
 }
 
 /// The mean `floor / valid` of a block of `levels` cells and its histogram bin
-/// `round(mean · levels)` for every pair of counts, computed once: per block they were a
-/// division and a libm `round` call (the same expressions, so the same bits).
+/// `round(mean · levels)` for every pair of counts, computed once instead of a division and
+/// a libm `round` call per block (the same expressions, so the same bits).
 #[derive(Debug, Clone)]
 struct BlockMeanTable {
     levels: usize,

@@ -1,9 +1,9 @@
 //! Simulation worlds: walls, box obstacles, floor appearance, homing markers, named start
 //! and goal poses, and the geometry queries the simulator runs every tick.
 //!
-//! Worlds come from our TOML format ([`toml`], schema in `worlds/README.md`) or from an
-//! ARIA/MobileSim `.map` file ([`aria_map`]); both are converted to SI units (m, rad) at that
-//! edge, so everything here is in metres and radians. Every obstacle is reduced once, at
+//! Worlds come from our TOML format (`world/toml.rs`, schema in `worlds/README.md`) or from
+//! an ARIA/MobileSim `.map` file (`world/aria_map.rs`); both are converted to SI units (m, rad)
+//! at that edge, so everything here is in metres and radians. Every obstacle is reduced once, at
 //! construction, to line segments filed in a uniform grid (`sim::edge_grid`); the queries
 //! (`raycast`, `distance_to_obstacle_m`, `footprint_intersects`, `footprint_clearance_m`)
 //! visit only nearby cells and allocate nothing.
