@@ -148,6 +148,28 @@ impl Perception {
     }
 }
 
+/// The text report: the features the behaviors read most (nearest obstacle ahead, the
+/// collision distance, the safe heading) and, for a simulated pose, the truth beside them.
+impl std::fmt::Display for Perception {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "dmin_front {:.3} m, dc {:.3} m, theta_safe {:.1} deg",
+            self.features.get(Feature::DminFront),
+            self.features.get(Feature::Dc),
+            self.features.get(Feature::ThetaSafe).to_degrees()
+        )?;
+        if let Some(t) = &self.truth {
+            write!(
+                f,
+                "\ntruth: dmin_front {:.3} m, nearest obstacle {:.3} m, segmentation IoU {:.3}",
+                t.dmin_front_m, t.nearest_obstacle_m, t.iou
+            )?;
+        }
+        Ok(())
+    }
+}
+
 fn json_number(v: f64) -> Value {
     serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
 }

@@ -369,3 +369,36 @@ fn write_outputs(summary: &EvalSummary, world: &World, out: &Path) -> anyhow::Re
         .with_context(|| format!("writing {}", json.display()))?;
     Ok(())
 }
+
+/// The one-line report `omnipilot eval` prints: success, contacts, stuck episodes and the
+/// final errors that the task defines (mean and max of their magnitudes).
+impl std::fmt::Display for EvalSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} in {}: {} episodes, success {:.1} %, {} collisions, {} stuck",
+            self.task,
+            self.world,
+            self.episodes,
+            100.0 * self.success_rate,
+            self.collisions,
+            self.stuck_episodes
+        )?;
+        for (name, m) in [
+            ("final_offset_m", self.final_offset_m),
+            ("final_heading_deg", self.final_heading_deg),
+            ("final_pos_err_m", self.final_pos_err_m),
+            (
+                "final_goal_heading_err_deg",
+                self.final_goal_heading_err_deg,
+            ),
+            ("final_alpha_g_deg", self.final_alpha_g_deg),
+            ("final_beta_g_deg", self.final_beta_g_deg),
+        ] {
+            if let Some(m) = m {
+                write!(f, ", {name} mean {:.3} max {:.3}", m.mean, m.max)?;
+            }
+        }
+        Ok(())
+    }
+}

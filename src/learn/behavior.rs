@@ -1037,3 +1037,80 @@ mod training_tests {
         }
     }
 }
+
+impl BehaviorReport {
+    /// The report for printing, its lines naming the task, the command variable and the
+    /// inputs of `spec`, the behavior it was trained for.
+    pub fn display<'a>(&'a self, spec: &'a BehaviorSpec) -> BehaviorReportDisplay<'a> {
+        BehaviorReportDisplay { report: self, spec }
+    }
+}
+
+/// What `omnipilot train behavior` prints about the fit: the data, the model (K by BIC, or
+/// the test NMSE per hidden size with the chosen one marked) and the fit's error. Made by
+/// [`BehaviorReport::display`]: the report alone does not know the behavior's names.
+pub struct BehaviorReportDisplay<'a> {
+    report: &'a BehaviorReport,
+    spec: &'a BehaviorSpec,
+}
+
+impl std::fmt::Display for BehaviorReportDisplay<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let spec = self.spec;
+        let (task, command, inputs) =
+            (spec.task, spec.command.state_name(), spec.inputs.join(", "));
+        match self.report {
+            BehaviorReport::Ds(r) => {
+                writeln!(
+                    f,
+                    "{task} behavior: {} points in {} stretches, state ({command}, {inputs}), K = {} by BIC",
+                    r.points, r.trajectories, r.components
+                )?;
+                write!(
+                    f,
+                    "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
+                    r.training_mse,
+                    r.training_nmse,
+                    r.lbfgs_iterations,
+                    r.lbfgs_status,
+                    r.total_seconds
+                )
+            }
+            BehaviorReport::Ann(r) => {
+                writeln!(
+                    f,
+                    "{task} behavior: network ({inputs}) -> {command} on {} ticks in {} stretches",
+                    r.points, r.trajectories
+                )?;
+                for p in &r.curve {
+                    let mark = if p.hidden == r.hidden {
+                        "  <- chosen"
+                    } else {
+                        ""
+                    };
+                    writeln!(
+                        f,
+                        "  hidden {}: train NMSE {:.4}, validation {:.4}, test {:.4}{mark}",
+                        p.hidden, p.training_nmse, p.validation_nmse, p.test_nmse
+                    )?;
+                }
+                write!(
+                    f,
+                    "chosen hidden = {} (test NMSE {:.4}), {:.1} s",
+                    r.hidden, r.test_nmse, r.seconds
+                )
+            }
+        }
+    }
+}
+
+/// The law as a formula with its fit: `v/v_max = clamp(a·s + b, 0, 1) (v_max …, N points)`.
+impl std::fmt::Display for SpeedLaw {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "v/v_max = clamp({:.3}·{} + {:.3}, 0, 1) (v_max {:.2} m/s, {} points)",
+            self.slope, self.input, self.intercept, self.v_max_m_s, self.points
+        )
+    }
+}

@@ -426,6 +426,76 @@ pub fn fit_ann(
     Ok((file, report))
 }
 
+/// What `omnipilot train ds` prints: the data, the BIC per K (the chosen one marked), the
+/// chosen K and the fit.
+impl std::fmt::Display for TrainReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let attractor: Vec<String> = self.attractor.iter().map(|v| format!("{v:.4}")).collect();
+        writeln!(
+            f,
+            "{} points in {} trajectories; attractor ({})",
+            self.points,
+            self.trajectories,
+            attractor.join(", ")
+        )?;
+        writeln!(f, "K  BIC")?;
+        for p in &self.bic_curve {
+            let mark = if p.components == self.components {
+                "  <- chosen"
+            } else {
+                ""
+            };
+            writeln!(f, "{:<2} {:.2}{mark}", p.components, p.bic)?;
+        }
+        writeln!(f, "chosen K = {}", self.components)?;
+        write!(
+            f,
+            "training MSE {:.6e} (NMSE {:.3e}; EM start {:.6e}), L-BFGS {} iterations ({}), {:.2} s",
+            self.training_mse,
+            self.training_nmse,
+            self.initial_mse,
+            self.lbfgs_iterations,
+            self.lbfgs_status,
+            self.total_seconds
+        )
+    }
+}
+
+/// What `omnipilot train ann` prints: the data and its split, the NMSE per hidden size (the
+/// chosen one marked) and the choice.
+impl std::fmt::Display for AnnTrainReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [train, validation, test] = self.split_rows;
+        writeln!(
+            f,
+            "{} rows in {} trajectories; train/validation/test rows {train}/{validation}/{test}",
+            self.points, self.trajectories
+        )?;
+        writeln!(
+            f,
+            "{:<6}  {:>10}  {:>10}  {:>10}  {:>6}  stop",
+            "hidden", "train_NMSE", "valid_NMSE", "test_NMSE", "epochs"
+        )?;
+        for p in &self.curve {
+            let mark = if p.hidden == self.hidden {
+                "  <- chosen"
+            } else {
+                ""
+            };
+            writeln!(
+                f,
+                "{:<6}  {:>10.4e}  {:>10.4e}  {:>10.4e}  {:>6}  {:?}{mark}",
+                p.hidden, p.training_nmse, p.validation_nmse, p.test_nmse, p.epochs, p.stop
+            )?;
+        }
+        write!(
+            f,
+            "chosen hidden = {} (test NMSE {:.4e}), {:.2} s",
+            self.hidden, self.test_nmse, self.seconds
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

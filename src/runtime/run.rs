@@ -855,3 +855,22 @@ fn write_report(
         .with_context(|| format!("writing {}", json.display()))?;
     Ok(())
 }
+
+/// The one-line report `omnipilot run` prints: how long and how far, the closest approach,
+/// contacts and the link's health.
+impl std::fmt::Display for RunSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms",
+            self.behavior,
+            self.duration_s,
+            self.distance_m,
+            self.min_clearance_m,
+            self.clearance_source,
+            self.collisions,
+            self.packets_dropped,
+            self.max_command_gap_ms
+        )
+    }
+}
