@@ -17,6 +17,7 @@ pub mod clock; // the injected clock (monotonic on the robot, simulated in locks
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
+pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands
 pub mod slot; // latest-value slots between threads (newest wins)
 pub mod task; // corridor, avoid, homing, wander, course
 pub mod threads; // named threads and panic messages

@@ -37,9 +37,7 @@ pub fn serve_tcp(
     let emulator = Emulator::new(body, EmulatorOptions::default());
     let listener = TcpListener::bind(listen).with_context(|| format!("listening on {listen}"))?;
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
-    }
+    let _signals = crate::signals::StopSignals::install(&stop)?;
     let handle = emulator.handle();
     std::thread::spawn(move || {
         while !stop.load(Ordering::Relaxed) {
