@@ -44,6 +44,6 @@ pub mod teleop; // joystick and steering-wheel teleoperation inputs
 pub mod runtime;
 
 // Demonstrations and the application layer.
-pub mod cli;
+pub mod cli; // the command line: flags, typed options, dispatch (the binary calls cli::main)
 pub mod demo; // scripted teachers, start poses, demonstration recording and export
-pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth // commands beyond a library call: perceive, bench-data
+pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth

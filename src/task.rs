@@ -3,7 +3,6 @@
 //! enum for the demonstrations, the training, the behavior sets and the evaluation.
 
 use std::fmt;
-use std::str::FromStr;
 
 /// What a demonstration, an evaluation episode or a learned behavior is about. The first
 /// three are the learned behaviors ([`Task::BEHAVIORS`], indexed by `task as usize`).
@@ -66,17 +65,20 @@ impl fmt::Display for Task {
     }
 }
 
-impl FromStr for Task {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Task::ALL
-            .into_iter()
-            .find(|t| t.name() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown task {s:?}: one of {}",
-                    Task::ALL.map(|t| t.name()).join(", ")
-                )
-            })
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::ValueEnum;
+
+    /// The command line (clap's `ValueEnum`) and the reports (`name`, `Display`) spell each
+    /// task the same way.
+    #[test]
+    fn command_line_names_are_the_task_names() {
+        for t in Task::ALL {
+            let v = t.to_possible_value().expect("no task is skipped");
+            assert_eq!(v.get_name(), t.name());
+            assert_eq!(Task::from_str(t.name(), false), Ok(t));
+        }
+        assert_eq!(Task::value_variants(), &Task::ALL[..]);
     }
 }

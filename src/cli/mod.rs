@@ -1,6 +1,431 @@
-//! The application layer's commands that are more than a call into the library: perceiving
-//! one frame with its overlay and truth (`omnipilot perceive`) and rendering the bench
-//! recording (`omnipilot bench-data`).
+//! The `omnipilot` command line, which the binary only calls ([`main`]): clap parses the raw
+//! flags ([`args`]), each command turns them into the library's typed options (checking what
+//! clap cannot: positive durations, sizes in range), calls the library and prints its
+//! report (every report is a `Display` beside its type). An error rises to [`main`] with its
+//! context and is printed there once, as `error: …` and one `  caused by: …` line per cause,
+//! with exit code 1; clap's own refusals of bad flags exit with 2. Also here: the commands
+//! that are more than a call into the library, perceiving one frame ([`perceive`]) and
+//! rendering the bench recording ([`bench_data`]).
 
+pub mod args;
 pub mod bench_data;
 pub mod perceive;
+
+use std::io::Write;
+use std::ops::RangeInclusive;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use clap::Parser;
+
+use crate::config::{Config, DEFAULT_CONFIG_TOML};
+use crate::learn::behavior::{
+    speed_law_path, train_behavior_files, BehaviorSpec, BehaviorTraining, Representation,
+};
+use args::{
+    AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
+    DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
+    RunArgs, SimArgs, TrainCmd, WheelArgs,
+};
+
+/// Epochs between two progress lines of `train ann`.
+const ANN_PROGRESS_EPOCHS: usize = 50;
+
+/// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
+/// logging, run the command, print the error chain of a failure.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(&cli.log);
+    match run(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Logs go to stderr, filtered by RUST_LOG if set, else by `--log`.
+fn init_logging(filter: &str) {
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| filter.to_string());
+    let env = tracing_subscriber::EnvFilter::try_new(&filter)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(env)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}
+
+/// Runs one parsed command.
+pub fn run(command: Cmd) -> anyhow::Result<()> {
+    match command {
+        Cmd::Run(a) => drive(a),
+        Cmd::Wheel(a) => wheel(a),
+        Cmd::BenchData(a) => write_bench_data(a),
+        Cmd::Sim(a) => serve_sim(a),
+        Cmd::Train { what } => match what {
+            TrainCmd::Ds(a) => train_ds(a),
+            TrainCmd::Behavior(a) => train_behavior(a),
+            TrainCmd::Ann(a) => train_ann(a),
+        },
+        Cmd::Rollout(a) => rollout(a),
+        Cmd::DemoExport(a) => demo_export(a),
+        Cmd::DemoQuality(a) => demo_quality(a),
+        Cmd::Features(a) => features(a),
+        Cmd::Perceive(a) => perceive_frame(a),
+        Cmd::CheckConfig(a) => check_config(a),
+        Cmd::Eval(a) => eval(a),
+        Cmd::Record(a) => record(a),
+    }
+}
+
+/// `run`: drive the robot with the behavior set (or a teacher), then the report.
+fn drive(a: RunArgs) -> anyhow::Result<()> {
+    if a.print_default_config {
+        print!("{DEFAULT_CONFIG_TOML}");
+        return Ok(());
+    }
+    let config = Config::load(&a.config)?;
+    if let Some(d) = a.duration_s {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration-s {d}: must be a positive number of seconds"
+        );
+    }
+    let opts = crate::runtime::run::RunOptions {
+        out_dir: a.out.clone(),
+        duration_s: a.duration_s,
+        robot: a.robot,
+        world: a.world,
+        status_line: !a.quiet,
+        record: !a.no_record,
+        camera: a.camera,
+        teleop: a.teleop,
+    };
+    let s = crate::runtime::run::run(&config, &opts)?;
+    println!("{s}");
+    let recording = s
+        .recording
+        .as_deref()
+        .map(|r| format!(", {r} ({} messages)", s.recorded_messages))
+        .unwrap_or_default();
+    let out = a.out.display();
+    println!("report: {out}/trajectory.svg, {out}/summary.json{recording}");
+    Ok(())
+}
+
+/// `wheel`: the steering-wheel station, until SIGINT or SIGTERM.
+fn wheel(a: WheelArgs) -> anyhow::Result<()> {
+    let pair = |name: &str, text: &str| -> anyhow::Result<(i32, i32)> {
+        crate::teleop::joystick::parse_raw_pair(text)
+            .ok_or_else(|| anyhow::anyhow!("--{name} {text:?}: expected two integers A:B"))
+    };
+    let (pedal_released, pedal_pressed) = pair("pedal-range", &a.pedal_range)?;
+    let spec = crate::teleop::remote::WheelSpec {
+        device: a.device,
+        wheel_axis: a.wheel_axis,
+        wheel_range: pair("wheel-range", &a.wheel_range)?,
+        lock_deg: a.lock_deg,
+        pedal_axis: a.pedal_axis,
+        pedal_released,
+        pedal_pressed,
+        v_max_m_s: a.v,
+        w_max_rad_s: a.w.to_radians(),
+    };
+    spec.validate().map_err(anyhow::Error::msg)?;
+    let file = std::fs::File::open(&spec.device)
+        .map_err(|e| anyhow::anyhow!("opening the wheel {}: {e}", spec.device.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let _signals = crate::signals::StopSignals::install(&stop)?;
+    crate::teleop::remote::run_station(&spec, file, &a.connect, &stop)
+}
+
+/// `bench-data`: render the bench recording.
+fn write_bench_data(a: BenchDataArgs) -> anyhow::Result<()> {
+    let n = bench_data::write_bench_recording(std::path::Path::new("."), &a.calib, &a.out, a.seed)?;
+    let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
+    println!("{}: {n} frames, {bytes} bytes", a.out.display());
+    Ok(())
+}
+
+/// `sim`: serve a simulated Pioneer over ARCOS/TCP.
+fn serve_sim(a: SimArgs) -> anyhow::Result<()> {
+    crate::sim::serve::serve_tcp(&a.world, &a.listen, a.start.as_deref(), a.seed)
+}
+
+/// `train ds`: a stable dynamical system from a CSV.
+fn train_ds(a: DsArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
+    let r = crate::learn::train_ds_from_csv(
+        &a.csv,
+        &a.state,
+        &a.velocity,
+        a.group.as_deref(),
+        a.k_max,
+        a.seed,
+        &a.out,
+    )?;
+    println!("{r}");
+    println!("model: {}", a.out.display());
+    if let Some(svg) = &r.plot {
+        println!("plot: {svg}");
+    }
+    Ok(())
+}
+
+/// `train behavior`: one visual behavior from demonstration CSVs, and its speed law.
+fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
+    let mut spec = BehaviorSpec::default_for(a.task, a.command)?;
+    if let Some(i) = a.inputs {
+        anyhow::ensure!(
+            i.len() == 2,
+            "--inputs: give exactly two feature names, not {}",
+            i.len()
+        );
+        spec.inputs = i;
+    }
+    anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
+    if let Some(h) = a.hidden {
+        anyhow::ensure!(
+            a.representation == Representation::Ann,
+            "--hidden {h}: only with --representation ann"
+        );
+    }
+    let training = BehaviorTraining {
+        representation: a.representation,
+        k_max: a.k_max,
+        hidden: hidden_sizes(a.hidden)?,
+        seed: a.seed,
+    };
+    let mut last_hidden = 0;
+    let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &mut |p| {
+        if p.hidden != last_hidden {
+            last_hidden = p.hidden;
+            eprintln!("hidden {}: training", p.hidden);
+        }
+    })?;
+    println!("{}", report.display(&spec));
+    println!("model: {}", a.out.display());
+    println!(
+        "plot: {} (the learned command over the inputs, reproductions)",
+        a.out.with_extension("svg").display()
+    );
+    if let Some(law) = law {
+        println!("speed law: {law}: {}", speed_law_path(&a.out).display());
+    }
+    Ok(())
+}
+
+/// `train ann`: a feedforward network from a CSV, progress on stderr.
+fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
+    let hidden = hidden_sizes(a.hidden)?;
+    anyhow::ensure!(
+        a.max_epochs >= 1,
+        "--max-epochs {}: must be at least 1",
+        a.max_epochs
+    );
+    let config = crate::learn::ann::LmConfig {
+        seed: a.seed,
+        max_epochs: a.max_epochs,
+        ..Default::default()
+    };
+    let job = crate::learn::AnnTrainJob {
+        csv: &a.csv,
+        inputs: &a.inputs,
+        outputs: &a.outputs,
+        group: a.group.as_deref(),
+        hidden,
+        out: &a.out,
+    };
+    let mut last_hidden = 0;
+    let r = crate::learn::train_ann_from_csv(&job, &config, &mut |p| {
+        if p.hidden != last_hidden {
+            last_hidden = p.hidden;
+            eprintln!("hidden {}: training", p.hidden);
+        }
+        if p.epoch % ANN_PROGRESS_EPOCHS == 0 {
+            eprintln!(
+                "hidden {}: epoch {}, training MSE {:.3e}, validation MSE {:.3e}, mu {:.1e}",
+                p.hidden, p.epoch, p.training_mse, p.validation_mse, p.mu
+            );
+        }
+    })?;
+    println!("{r}");
+    println!("model: {}", a.out.display());
+    Ok(())
+}
+
+/// The hidden sizes a network training tries: `--hidden` alone, else the thesis' 1..=9.
+fn hidden_sizes(hidden: Option<usize>) -> anyhow::Result<RangeInclusive<usize>> {
+    let max = crate::learn::ann::MAX_HIDDEN;
+    match hidden {
+        Some(h) => {
+            anyhow::ensure!((1..=max).contains(&h), "--hidden {h}: must be 1..={max}");
+            Ok(h..=h)
+        }
+        None => Ok(1..=9),
+    }
+}
+
+/// `rollout`: integrate a learned dynamical system; CSV to stdout.
+fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.dt.is_finite() && a.dt > 0.0,
+        "--dt {}: must be a positive number of seconds",
+        a.dt
+    );
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    crate::learn::rollout(&a.model, &a.start, a.dt, a.steps, &mut out)?;
+    out.flush()?;
+    Ok(())
+}
+
+/// `demo-export`: a recorded run as a demonstration CSV; the summary as JSON.
+fn demo_export(a: DemoExportArgs) -> anyhow::Result<()> {
+    let world = a
+        .world
+        .map(|w| crate::sim::world::World::load(&w))
+        .transpose()?;
+    let s = crate::demo::export::export(&a.mcap, a.task, world.as_ref(), &a.out)?;
+    println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
+}
+
+/// `demo-quality`: the quality of every demonstration, as a table or JSON.
+fn demo_quality(a: DemoQualityArgs) -> anyhow::Result<()> {
+    use crate::demo::quality::{demo_quality, format_table};
+    let mut all = Vec::new();
+    for path in &a.csv {
+        let table = crate::learn::behavior::DemoTable::read(path)?;
+        let q = demo_quality(&table).map_err(|e| e.context(path.display().to_string()))?;
+        all.extend(q);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&all)?);
+    } else {
+        print!("{}", format_table(&all));
+    }
+    Ok(())
+}
+
+/// `features --list`: the feature catalog.
+fn features(a: FeaturesArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.list,
+        "nothing to do: `omnipilot features --list` prints the catalog"
+    );
+    print!("{}", crate::perception::features::catalog_table());
+    Ok(())
+}
+
+/// `perceive`: one frame through segmentation and features, the overlay written.
+fn perceive_frame(a: PerceiveArgs) -> anyhow::Result<()> {
+    use perceive::{PerceiveOptions, PerceiveSource};
+    let source = match (a.world, a.pose, a.image, a.recording) {
+        (Some(world), Some(pose), None, None) => PerceiveSource::Sim {
+            world,
+            pose: perceive::parse_pose(&pose).map_err(anyhow::Error::msg)?,
+        },
+        (None, None, Some(image), None) => PerceiveSource::Image(image),
+        (None, None, None, Some(path)) => PerceiveSource::Recording {
+            path,
+            frame: a.frame,
+        },
+        _ => anyhow::bail!(
+            "give one of --world W --pose POSE, --image F.png, --recording F.mcap [--frame N]"
+        ),
+    };
+    anyhow::ensure!(
+        a.free_ahead_m.is_finite() && a.free_ahead_m >= 0.0,
+        "--free-ahead-m {}: must be a non-negative number of metres",
+        a.free_ahead_m
+    );
+    let p = perceive::perceive(&PerceiveOptions {
+        source,
+        calib: a.calib,
+        out: Some(a.out.clone()),
+        passes: a.passes,
+        free_ahead_m: a.free_ahead_m,
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&p.to_json())?);
+    } else {
+        println!("{p}");
+        println!("overlay: {}", a.out.display());
+    }
+    Ok(())
+}
+
+/// `check-config`: every file's first error, or `ok`; fails if any has one.
+fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
+    let mut bad = 0;
+    for f in &a.files {
+        match Config::load(f) {
+            Ok(c) => println!("{}: ok ({})", f.display(), c.name),
+            Err(e) => {
+                println!("{e}");
+                bad += 1;
+            }
+        }
+    }
+    anyhow::ensure!(bad == 0, "{bad} of {} configs have errors", a.files.len());
+    Ok(())
+}
+
+/// `eval`: lockstep episodes of one task, progress on stderr, the summary line.
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    use crate::eval::{eval, EvalOptions};
+    let config = Config::load(&a.config)?;
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let s = eval(
+        &EvalOptions {
+            config,
+            world: a.world,
+            rig: a.calib,
+            task: a.task,
+            episodes: a.episodes,
+            seed: a.seed,
+            duration_s: a.duration,
+            safety: !a.no_safety,
+            out: a.out.clone(),
+            threads,
+            trace: a.trace,
+        },
+        |i, n| eprint!("\repisode {i}/{n}"),
+    )?;
+    eprintln!();
+    println!("{s}");
+    let out = a.out.display();
+    println!("written: {out}/summary.json, {out}/trajectories.svg");
+    Ok(())
+}
+
+/// `record`: scripted demonstrations as a CSV, progress on stderr, the summary as JSON.
+fn record(a: RecordArgs) -> anyhow::Result<()> {
+    use crate::demo::record::{record, RecordOptions};
+    let config = Config::load(&a.config)?;
+    let summary = record(
+        &RecordOptions {
+            task: a.task,
+            world: a.world,
+            rig: a.calib,
+            episodes: a.episodes,
+            seed: a.seed,
+            duration_s: a.duration,
+            out_csv: a.out,
+            config,
+        },
+        |i, n| eprint!("\rrecording episode {}/{n}", i + 1),
+    )?;
+    eprintln!();
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}

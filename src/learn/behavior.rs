@@ -34,11 +34,12 @@ use super::train::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
 use crate::task::Task;
 
 /// The command variable a behavior's dynamical system integrates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum CommandVariable {
     /// ω (rad/s); model state name `omega_rad_s`.
     Omega,
     /// κ = ω/v (1/m); model state name `kappa_per_m`; rows with v < 0.05 m/s are left out.
+    #[value(name = "kappa")]
     Curvature,
 }
 
@@ -61,7 +62,7 @@ impl CommandVariable {
 }
 
 /// How a behavior maps what it sees to its command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Representation {
     /// The stable dynamical system over (u, f₁, f₂) by EM + BIC and SEDS; the behavior
     /// integrates its u row.
@@ -80,17 +81,6 @@ pub struct BehaviorTraining {
     pub hidden: std::ops::RangeInclusive<usize>,
     /// Seed of the k-means++ starts and of the network split and weights.
     pub seed: u64,
-}
-
-impl std::str::FromStr for Representation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "ds" => Ok(Self::Ds),
-            "ann" => Ok(Self::Ann),
-            _ => Err(format!("representation {s:?}: one of ds, ann")),
-        }
-    }
 }
 
 /// What to learn for one behavior.

@@ -1,0 +1,528 @@
+//! The command line's flags: every subcommand and option of `omnipilot`, with the help
+//! texts users read (`omnipilot CMD --help`), as clap definitions. Values with a fixed set of
+//! spellings are parsed into the library's enums here ([`Task`], [`Representation`],
+//! [`CommandVariable`]), each `--task` restricted to the tasks its command can do, so a
+//! wrong value is refused before anything runs, with the allowed values named. Checks that
+//! need several flags or the library (a positive duration, two input names) happen when
+//! [`super`] turns these into the library's options.
+
+use std::path::PathBuf;
+
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use crate::learn::behavior::{CommandVariable, Representation};
+use crate::task::Task;
+
+/// The tasks a demonstration can show (`record`, `demo-export`): every one but the course,
+/// which is coordinated from the three behaviors and has no teacher of its own.
+pub const DEMONSTRATED: [Task; 4] = [Task::Corridor, Task::Avoid, Task::Homing, Task::Wander];
+
+/// A `--task` parser accepting only `allowed`: the help lists them (with each task's
+/// description) and a refusal names them.
+pub fn task_in(allowed: &'static [Task]) -> impl TypedValueParser<Value = Task> {
+    PossibleValuesParser::new(allowed.iter().filter_map(|t| t.to_possible_value()))
+        .try_map(|name| <Task as ValueEnum>::from_str(&name, false))
+}
+
+#[derive(Parser)]
+#[command(name = "omnipilot", version, about = "Learn vision-based mobile-robot behaviors from demonstration and drive a Pioneer 3-DX with them.", long_about = None)]
+pub struct Cli {
+    /// Log filter (tracing env-filter syntax), e.g. `info`, `omnipilot=debug`. Also RUST_LOG.
+    #[arg(long, global = true, default_value = "warn")]
+    pub log: String,
+    #[command(subcommand)]
+    pub command: Cmd,
+}
+
+#[derive(Subcommand)]
+pub enum Cmd {
+    /// Drive the robot with a behavior set: the real robot over serial, MobileSim/AMRISim over
+    /// TCP, or (default) the built-in simulator over a pseudo-terminal, through the real
+    /// ARCOS path. Writes OUT/trajectory.svg, OUT/summary.json and OUT/run.mcap (robot
+    /// state, odometry, commands with their safety verdicts; open it in Foxglove).
+    Run(RunArgs),
+    /// The remote teleoperation station: a steering wheel and accelerator pedal (thesis
+    /// §4.2.1) on this PC drive a robot running `omnipilot run --teleop remote:…`.
+    ///
+    /// Reads the wheel set's evdev device, maps a 60° steering angle to the maximum turn
+    /// rate (the first 5° a dead zone; wheel left turns left) and the pedal's travel to v,
+    /// and sends the command over TCP every 50 ms, reconnecting every second while the
+    /// robot is unreachable (the robot stops itself when the commands stop). Prints the
+    /// command and the link once a second. Defaults fit the common Logitech wheels under
+    /// Linux; see `evtest DEVICE` for another set's codes and ranges. The view: open
+    /// `http://ROBOT:PORT/` in a browser when the robot runs `--teleop remote:…,view=PORT`.
+    Wheel(WheelArgs),
+    /// Render the committed bench recording (benches/data/frames.mcap): 10 simulated frames
+    /// in each of three worlds at seeded random poses, with sonar and true floor masks.
+    #[command(hide = true)]
+    BenchData(BenchDataArgs),
+    /// Serve a simulated Pioneer over ARCOS/TCP, as MobileSim does on port 8101, so that
+    /// ARIA-style clients (and `omnipilot run --robot tcp:...`) can drive it.
+    Sim(SimArgs),
+    /// Learn from demonstrations (`train ds`: a stable dynamical system from a CSV; `train
+    /// ann`: a feedforward network from a CSV).
+    Train {
+        #[command(subcommand)]
+        what: TrainCmd,
+    },
+    /// Integrate a learned dynamical system from a start state; CSV to stdout.
+    ///
+    /// RK4 steps of --dt seconds. The header is the model's state column names; then the
+    /// start and one row per step (steps + 1 rows). A damaged model file (unparsable,
+    /// unknown version, non-finite values, covariances not positive definite, an A_k with
+    /// A_k + A_kᵀ not negative definite) is refused with its reason.
+    Rollout(RolloutArgs),
+    /// Turn a recorded run (run.mcap, e.g. of `run --teleop`) into a demonstration CSV.
+    ///
+    /// One row per perceived frame (/perception/features): the pose (/sim/truth if
+    /// recorded, else /odom), the command the safety layer let through next (/command) and
+    /// every feature, in the format of `omnipilot record`, so `train behavior` reads it.
+    /// Frames under a stop command (trigger released) are left out; a stop of 1 s or more
+    /// starts a new demonstration id. With --world the truth columns are filled.
+    DemoExport(DemoExportArgs),
+    /// The quality of each demonstration of a data set (thesis §4.3.2).
+    ///
+    /// Per demonstration: duration from the first to the last non-zero command (s), the
+    /// number of commands (changes of the commanded turn rate in whole °/s), the mean
+    /// translational velocity (m/s), the mean and variance of the curvature κ = ω/v over
+    /// the ticks moving faster than 0.05 m/s, and the smoothness SNR = mean(κ)/std(κ).
+    DemoQuality(DemoQualityArgs),
+    /// The visual feature catalog (index, name, unit, definition) that models name their
+    /// inputs from.
+    Features(FeaturesArgs),
+    /// Perceive one frame: segment the floor and compute the feature catalog, from a
+    /// simulated view of a world at a pose, from a recorded 640×480 PNG or from a frame of
+    /// an MCAP recording.
+    ///
+    /// Writes an overlay PNG (floor tinted green, the 16 visual-sonar sector ranges as yellow
+    /// rays, homing-marker pixels magenta/cyan with a ring at each cluster). A single frame is
+    /// segmented --passes times so the adaptive floor model settles on it. With --json,
+    /// prints {"features": {name: value}, "marker_pixels": ..., "truth": ...}; the truth (for
+    /// --world/--pose only) holds the nearest obstacle per front sector and over the front
+    /// half plane from the world's geometry, the nearest obstacle in any direction, the
+    /// markers in the robot frame and the IoU of the floor mask against the rendered truth.
+    Perceive(PerceiveArgs),
+    /// Check behavior-set configs and report the first error in each.
+    CheckConfig(CheckConfigArgs),
+    /// Evaluate a behavior set in lockstep episodes from random starts, scored against the
+    /// simulator's truth. Writes OUT/summary.json (episodes, success_rate, collisions,
+    /// stuck_episodes, the final errors per task as mean and max, and every episode) and
+    /// OUT/trajectories.svg.
+    ///
+    /// Success: corridor — |offset| < 0.10 m and |heading| < 5° reached without contact;
+    /// avoid/wander — no contact and never < 0.05 m progress for > 20 s; homing/course —
+    /// within 0.15 m and 5° of the goal at the end, no contact. Starts: corridor —
+    /// offset within ±80 % of the free half width, heading ±60°; homing — 2–4 m in front of
+    /// a marker pair, markers in line of sight; course — the world's start ± 0.2 m, ± 15°.
+    Eval(EvalArgs),
+    /// Record demonstrations of a scripted teacher in the simulator, with the simulated omni
+    /// camera and the run-time perception, as a CSV data set.
+    ///
+    /// Teachers (they read the simulator's ground truth): corridor centering from misaligned
+    /// starts; obstacle evasion alternating left/right preference with the stop behavior;
+    /// homing to the nearest marker pair from 2–4 m in front of it; the sonar wander with
+    /// random heading perturbations. One row per control tick: demo id, task, time, true
+    /// pose, the command after the safety layer, the truth variables and every catalog
+    /// feature by name. Deterministic by --seed.
+    Record(RecordArgs),
+}
+
+#[derive(Subcommand)]
+pub enum TrainCmd {
+    /// Learn a globally stable dynamical system ẋ = f(x) from a CSV (EM + BIC, then SEDS).
+    ///
+    /// EM on (x, ẋ) with the number of Gaussians K chosen by BIC over 1..=K_MAX, then SEDS
+    /// (every A_k + A_kᵀ negative definite, the attractor is the mean of the trajectories'
+    /// last states). Writes a versioned JSON model naming its state and velocity columns,
+    /// prints the chosen K, the BIC per K and the training MSE, and for a 2-D state writes
+    /// an SVG beside the model (OUT with extension .svg): the BIC curve and stream lines of
+    /// the learned field over the demonstrations.
+    Ds(DsArgs),
+    /// Learn one visual behavior from recorded demonstrations (`omnipilot record` CSVs).
+    ///
+    /// The behavior triplet x = (u, f1, f2) — u the rotational command ω (or curvature κ
+    /// with --command kappa), f1, f2 the behavior's two catalog features (defaults:
+    /// corridor alpha_rad, beta_rad, mirrored; avoid sin_theta_safe,
+    /// cos_theta_min_over_dmin_per_m; homing alpha_g_scaled_rad, beta_g_scaled_rad while the
+    /// markers are seen) — with ẋ by central differences, learned as a stable dynamical
+    /// system with its attractor at the origin (EM + BIC, then SEDS), or with
+    /// --representation ann as a network (f1, f2) → u. Writes OUT and, for
+    /// avoid and homing, OUT_speed.json: the speed law v/v_max = clamp(a·s + b, 0, 1) fitted
+    /// on the demonstrated speeds (s = dc_m, rho_g_m), and OUT with .svg: the learned
+    /// command over the plane of the two inputs and reproductions of three demonstrations.
+    Behavior(BehaviorArgs),
+    /// Learn a feedforward network (one tanh hidden layer, linear outputs) from a CSV.
+    ///
+    /// Levenberg–Marquardt as MATLAB's trainlm (μ from 1e-3, ×10 / ×0.1, early stop after
+    /// 6 validation failures, best-validation weights kept) on standardised inputs and
+    /// outputs. The trajectories are split 60/20/20 into train, validation and test; the
+    /// hidden size is chosen over 1..=9 by test NMSE unless --hidden fixes it. Prints the
+    /// NMSE per hidden size (progress lines on stderr) and writes a versioned JSON model
+    /// naming its input and output columns.
+    Ann(AnnArgs),
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The behavior-set config (TOML).
+    #[arg(long, default_value = "models/wander.toml")]
+    pub config: PathBuf,
+    /// Output folder for the report.
+    #[arg(long, default_value = "out/run")]
+    pub out: PathBuf,
+    /// Robot to drive, overriding robot.connection: `sim`, `serial:/dev/ttyUSB0[@9600]`,
+    /// `tcp:HOST:PORT` (MobileSim/AMRISim: tcp:127.0.0.1:8101).
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// World file (TOML or ARIA .map) overriding sim.world; with a TCP/serial robot it is
+    /// only drawn in the trajectory plot.
+    #[arg(long)]
+    pub world: Option<PathBuf>,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Print a complete, commented example config and exit.
+    #[arg(long)]
+    pub print_default_config: bool,
+    /// No live status line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Do not write OUT/run.mcap.
+    #[arg(long)]
+    pub no_record: bool,
+    /// Camera, overriding camera.source: `none`; `sim` (the in-process simulator's view
+    /// at its true pose); `sim:WORLD` (render WORLD, TOML or ARIA .map, at its start pose
+    /// plus the SIP odometry: for MobileSim/AMRISim over tcp:); a V4L2 camera
+    /// `v4l:DEVICE[,WxH][,yuyv|mjpeg][,FPSfps]`, e.g. `v4l:/dev/video0,640x480,mjpeg,30fps`
+    /// (size defaults to the calibration's, format and rate to camera.format/camera.fps);
+    /// `replay:FILE.mcap` (the /camera/image frames of a recording, at their recorded
+    /// pace). Default (camera.source = "auto"): `sim` with the in-process simulator
+    /// when a behavior reads visual features, else none. Each new frame is perceived
+    /// before the control step; OUT/run.mcap then also holds /camera/image (JPEG,
+    /// camera.record_image_hz), /perception/floor_mask (PNG), /perception/features and
+    /// the calibration as attachments.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Teleoperate with a joystick instead of the behavior set, to record
+    /// demonstrations: `joystick:DEVICE[,turn-only][,v=M_S][,w=DEG_S][,range=MIN:MAX][,dead=FRACTION]`,
+    /// e.g. `joystick:/dev/input/event0`. The robot moves only while the trigger (or the
+    /// gamepad's south button) is held; stick forward drives (up to v, default 0.3 m/s),
+    /// sideways turns (up to w, default 30 °/s); turn-only cruises at v and the sonar
+    /// stop of the safety layer slows it. Add --camera to record the features.
+    ///
+    /// Or `remote:ADDR:PORT[,timeout=MS]`, e.g. `remote:0.0.0.0:8200`: listen for a
+    /// steering-wheel station (`omnipilot wheel` on another PC) and drive with the
+    /// commands it sends; no command for timeout (default 300 ms) or a lost connection
+    /// stops the robot until commands arrive again. `,view=PORT` also serves the
+    /// teacher's view on that port: the camera image with the sonar echoes drawn, as
+    /// MJPEG over HTTP for a browser (needs --camera and the recording).
+    #[arg(long)]
+    pub teleop: Option<String>,
+}
+
+#[derive(Args)]
+pub struct WheelArgs {
+    /// The wheel set's evdev device, e.g. /dev/input/by-id/usb-…-event-joystick.
+    #[arg(long)]
+    pub device: PathBuf,
+    /// The robot's `--teleop remote:` address, HOST:PORT.
+    #[arg(long)]
+    pub connect: String,
+    /// evdev ABS code of the wheel axis.
+    #[arg(long, default_value_t = 0)]
+    pub wheel_axis: u16,
+    /// Raw wheel values at full left and full right, LEFT:RIGHT.
+    #[arg(long, default_value = "0:16383")]
+    pub wheel_range: String,
+    /// Degrees of wheel rotation from full left to full right.
+    #[arg(long, default_value_t = 900.0)]
+    pub lock_deg: f64,
+    /// evdev ABS code of the accelerator pedal.
+    #[arg(long, default_value_t = 2)]
+    pub pedal_axis: u16,
+    /// Raw pedal values released and fully pressed, RELEASED:PRESSED.
+    #[arg(long, default_value = "255:0")]
+    pub pedal_range: String,
+    /// Speed at full pedal, m/s.
+    #[arg(long, default_value_t = 0.3)]
+    pub v: f64,
+    /// Turn rate at 60° of steering, °/s.
+    #[arg(long, default_value_t = 30.0)]
+    pub w: f64,
+}
+
+#[derive(Args)]
+pub struct BenchDataArgs {
+    /// Output MCAP file.
+    #[arg(long, default_value = "benches/data/frames.mcap")]
+    pub out: PathBuf,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub calib: PathBuf,
+    /// Seed of the poses and the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Args)]
+pub struct SimArgs {
+    /// World file (TOML or ARIA .map).
+    #[arg(long, default_value = "worlds/office.toml")]
+    pub world: PathBuf,
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8101")]
+    pub listen: String,
+    /// Named start pose of the world (default: the first).
+    #[arg(long)]
+    pub start: Option<String>,
+    /// Seed of the sonar noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// Model file written by `omnipilot train ds`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Start state, comma-separated in the model's state column order, e.g. `-0.5,1.2`.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        required = true
+    )]
+    pub start: Vec<f64>,
+    /// Integration step (seconds).
+    #[arg(long, default_value_t = 0.05)]
+    pub dt: f64,
+    /// Number of steps.
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+}
+
+#[derive(Args)]
+pub struct DemoExportArgs {
+    /// The recording.
+    #[arg(long)]
+    pub mcap: PathBuf,
+    /// What was demonstrated: corridor | avoid | homing | wander.
+    #[arg(long, value_parser = task_in(&DEMONSTRATED))]
+    pub task: Task,
+    /// The world of a simulated run, for the truth columns.
+    #[arg(long)]
+    pub world: Option<PathBuf>,
+    /// CSV to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct DemoQualityArgs {
+    /// Demonstration CSVs of `omnipilot record` (comma-separated or repeated).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub csv: Vec<PathBuf>,
+    /// Print JSON (an array of objects, one per demonstration) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct FeaturesArgs {
+    /// Print the catalog, one feature a line.
+    #[arg(long)]
+    pub list: bool,
+}
+
+#[derive(Args)]
+pub struct PerceiveArgs {
+    /// World file (TOML or ARIA .map) to render; needs --pose.
+    #[arg(long, requires = "pose", conflicts_with = "image")]
+    pub world: Option<PathBuf>,
+    /// Simulated robot pose in the world: x_m,y_m,heading_deg, e.g. `2.0,0.5,30`.
+    #[arg(long, allow_hyphen_values = true, requires = "world")]
+    pub pose: Option<String>,
+    /// A recorded RGB frame (PNG) of the calibration's size instead of a simulated one.
+    #[arg(long, required_unless_present_any = ["world", "recording"], conflicts_with = "recording")]
+    pub image: Option<PathBuf>,
+    /// An MCAP recording (e.g. run.mcap) whose image frame --frame is perceived.
+    #[arg(long, conflicts_with = "world")]
+    pub recording: Option<PathBuf>,
+    /// With --recording: the frame index, from 0.
+    #[arg(long, default_value_t = 0, requires = "recording")]
+    pub frame: usize,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub calib: PathBuf,
+    /// Overlay PNG to write.
+    #[arg(long, default_value = "overlay.png")]
+    pub out: PathBuf,
+    /// Print the features (and the truth for a simulated pose) as a JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Segmentation passes over the frame (the segmenter adapts between passes).
+    #[arg(long, default_value_t = 8)]
+    pub passes: usize,
+    /// With --image (no sonar): free floor assumed ahead of the robot, seeding the floor
+    /// model (m).
+    #[arg(long, default_value_t = 0.8)]
+    pub free_ahead_m: f32,
+}
+
+#[derive(Args)]
+pub struct CheckConfigArgs {
+    /// Config files.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The behavior set (TOML).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// World (TOML or ARIA .map); use worlds not used for recording or tuning.
+    #[arg(long)]
+    pub world: PathBuf,
+    /// corridor | avoid | wander | homing | course
+    #[arg(long)]
+    pub task: Task,
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Seconds per episode (default: corridor 60, avoid 120, homing 60, wander 300,
+    /// course 180).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Bypass the safety layer (behavior metrics only; never on a robot).
+    #[arg(long)]
+    pub no_safety: bool,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub calib: PathBuf,
+    /// Worker threads (default: the available cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write each episode's ticks to OUT/trace_EEE.csv (the `record` CSV format:
+    /// pose, command, truth, every feature), to see why an episode failed.
+    #[arg(long)]
+    pub trace: bool,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct RecordArgs {
+    /// corridor | avoid | homing | wander
+    #[arg(long, value_parser = task_in(&DEMONSTRATED))]
+    pub task: Task,
+    /// World file (TOML or ARIA .map).
+    #[arg(long)]
+    pub world: PathBuf,
+    /// Number of episodes (demonstrations).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Seed of the starts, lighting, noise and teacher choices.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Seconds per episode (default per task: corridor 30, avoid 90, homing 40, wander 120).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Behavior set whose limits, safety and control rate apply.
+    #[arg(long, default_value = "models/wander.toml")]
+    pub config: PathBuf,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub calib: PathBuf,
+    /// CSV to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct DsArgs {
+    /// Demonstrations: CSV with a header line naming the columns.
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// State columns, comma-separated, e.g. `x,y`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub state: Vec<String>,
+    /// Velocity columns (time derivatives of the states, same order), e.g. `vx,vy`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub velocity: Vec<String>,
+    /// Column holding the trajectory id; without it, blank lines separate trajectories.
+    #[arg(long)]
+    pub group: Option<String>,
+    /// Largest number of Gaussians tried by BIC.
+    #[arg(long, default_value_t = 10)]
+    pub k_max: usize,
+    /// Seed of EM's k-means++ starts (training is deterministic for a seed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct BehaviorArgs {
+    /// corridor | avoid | homing
+    #[arg(long, value_parser = task_in(&Task::BEHAVIORS))]
+    pub task: Task,
+    /// Demonstration CSVs (comma-separated or repeated).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub csv: Vec<PathBuf>,
+    /// omega | kappa
+    #[arg(long, default_value = "omega")]
+    pub command: CommandVariable,
+    /// ds (stable dynamical system over (u, f1, f2), EM + BIC then SEDS) | ann
+    /// (feedforward network (f1, f2) → u, Levenberg–Marquardt, hidden size 1..=9 by
+    /// test NMSE).
+    #[arg(long, default_value = "ds")]
+    pub representation: Representation,
+    /// Override the two input features (catalog names), e.g. `alpha_g_rad,beta_g_rad`.
+    #[arg(long, value_delimiter = ',')]
+    pub inputs: Option<Vec<String>>,
+    /// Largest number of Gaussians tried by BIC.
+    #[arg(long, default_value_t = 6)]
+    pub k_max: usize,
+    /// With --representation ann: fix the hidden size instead of choosing it over 1..=9.
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct AnnArgs {
+    /// Samples: CSV with a header line naming the columns.
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// Input columns, comma-separated, e.g. `alpha,beta`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub inputs: Vec<String>,
+    /// Output columns, comma-separated, e.g. `omega`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub outputs: Vec<String>,
+    /// Column holding the trajectory id; without it, blank lines separate trajectories.
+    #[arg(long)]
+    pub group: Option<String>,
+    /// Hidden neurons (1..=9 tried when absent).
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    /// Seed of the split and of the Nguyen–Widrow starts (deterministic for a seed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Epoch cap per network.
+    #[arg(long, default_value_t = 1000)]
+    pub max_epochs: usize,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
