@@ -10,6 +10,7 @@ pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
 mod behaviors;
 mod camera;
+mod cli;
 mod config;
 mod features;
 mod fixtures;

@@ -1,0 +1,347 @@
+//! The command line as users and the Makefile meet it, through the built binary: every
+//! subcommand's help names its flags, `--task` offers exactly the tasks its command can do
+//! and refuses the others with the allowed values named, the feature catalog prints, and a
+//! failure exits with 1 and the `error:` / `caused by:` chain. Nothing here needs a robot
+//! or trains anything: every run ends at the parser or at the first missing file.
+
+use std::process::{Command, Output};
+
+use omnipilot::perception::features::catalog::catalog;
+
+fn omnipilot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The help of `args`, which must succeed.
+fn help(args: &[&str]) -> String {
+    let mut with_help = args.to_vec();
+    with_help.push("--help");
+    let o = omnipilot(&with_help);
+    assert!(o.status.success(), "{args:?} --help: {}", stderr(&o));
+    stdout(&o)
+}
+
+/// The tasks listed under "Possible values:" in a `--help` (lines `- NAME: description`).
+fn offered_tasks(help: &str) -> Vec<String> {
+    const TASKS: [&str; 5] = ["corridor", "avoid", "homing", "wander", "course"];
+    help.lines()
+        .filter_map(|l| l.trim().strip_prefix("- "))
+        .filter_map(|l| l.split(':').next())
+        .map(str::trim)
+        .filter(|name| TASKS.contains(name))
+        .map(String::from)
+        .collect()
+}
+
+#[test]
+fn every_subcommand_help_lists_its_flags() {
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["run"],
+            &[
+                "--config",
+                "--out",
+                "--robot",
+                "--world",
+                "--duration-s",
+                "--print-default-config",
+                "--quiet",
+                "--no-record",
+                "--camera",
+                "--teleop",
+                "--log",
+            ],
+        ),
+        (
+            &["wheel"],
+            &[
+                "--device",
+                "--connect",
+                "--wheel-axis",
+                "--wheel-range",
+                "--lock-deg",
+                "--pedal-axis",
+                "--pedal-range",
+                "--v <V>",
+                "--w <W>",
+            ],
+        ),
+        (&["bench-data"], &["--out", "--calib", "--seed"]),
+        (&["sim"], &["--world", "--listen", "--start", "--seed"]),
+        (
+            &["train", "ds"],
+            &[
+                "--csv",
+                "--state",
+                "--velocity",
+                "--group",
+                "--k-max",
+                "--seed",
+                "--out",
+            ],
+        ),
+        (
+            &["train", "behavior"],
+            &[
+                "--task",
+                "--csv",
+                "--command",
+                "--representation",
+                "--inputs",
+                "--k-max",
+                "--hidden",
+                "--seed",
+                "--out",
+            ],
+        ),
+        (
+            &["train", "ann"],
+            &[
+                "--csv",
+                "--inputs",
+                "--outputs",
+                "--group",
+                "--hidden",
+                "--seed",
+                "--max-epochs",
+                "--out",
+            ],
+        ),
+        (&["rollout"], &["--model", "--start", "--dt", "--steps"]),
+        (&["demo-export"], &["--mcap", "--task", "--world", "--out"]),
+        (&["demo-quality"], &["--csv", "--json"]),
+        (&["features"], &["--list"]),
+        (
+            &["perceive"],
+            &[
+                "--world",
+                "--pose",
+                "--image",
+                "--recording",
+                "--frame",
+                "--calib",
+                "--out",
+                "--json",
+                "--passes",
+                "--free-ahead-m",
+            ],
+        ),
+        (&["check-config"], &["<FILES>..."]),
+        (
+            &["eval"],
+            &[
+                "--config",
+                "--world",
+                "--task",
+                "--episodes",
+                "--seed",
+                "--duration",
+                "--no-safety",
+                "--calib",
+                "--threads",
+                "--trace",
+                "--out",
+            ],
+        ),
+        (
+            &["record"],
+            &[
+                "--task",
+                "--world",
+                "--episodes",
+                "--seed",
+                "--duration",
+                "--config",
+                "--calib",
+                "--out",
+            ],
+        ),
+    ];
+    for (cmd, flags) in cases {
+        let text = help(cmd);
+        for flag in *flags {
+            assert!(text.contains(flag), "{cmd:?} --help lacks {flag}:\n{text}");
+        }
+    }
+    // The defaults users and the Makefile rely on are shown as before.
+    let run = help(&["run"]);
+    assert!(run.contains("[default: models/wander.toml]"), "{run}");
+    let behavior = help(&["train", "behavior"]);
+    for default in ["[default: omega]", "[default: ds]", "[default: 6]"] {
+        assert!(behavior.contains(default), "lacks {default}:\n{behavior}");
+    }
+    // The top-level help names the commands (bench-data is hidden).
+    let top = help(&[]);
+    for cmd in ["run", "wheel", "sim", "train", "eval", "record", "perceive"] {
+        assert!(
+            top.lines().any(|l| l.trim_start().starts_with(cmd)),
+            "{cmd}:\n{top}"
+        );
+    }
+    assert!(!top.contains("bench-data"), "{top}");
+}
+
+#[test]
+fn task_flags_offer_the_tasks_their_command_can_do() {
+    let all = ["corridor", "avoid", "homing", "wander", "course"];
+    assert_eq!(offered_tasks(&help(&["eval"])), all);
+    assert_eq!(offered_tasks(&help(&["record"])), all[..4]);
+    assert_eq!(offered_tasks(&help(&["demo-export"])), all[..4]);
+    assert_eq!(offered_tasks(&help(&["train", "behavior"])), all[..3]);
+    // Each offered task carries its description.
+    let eval = help(&["eval"]);
+    assert!(
+        eval.contains("corridor: Follow the corridor's centre line"),
+        "{eval}"
+    );
+    // The short help lists them inline.
+    let short = stdout(&omnipilot(&["eval", "-h"]));
+    assert!(
+        short.contains("[possible values: corridor, avoid, homing, wander, course]"),
+        "{short}"
+    );
+    // The other typed flags of `train behavior` offer their values.
+    let behavior = help(&["train", "behavior"]);
+    for value in ["- omega:", "- kappa:", "- ds:", "- ann:"] {
+        assert!(behavior.contains(value), "lacks {value}:\n{behavior}");
+    }
+}
+
+/// A value that no command accepts is refused before anything runs: a usage error (exit 2,
+/// not the 1 of a failed command), naming the bad value and every allowed one.
+#[test]
+fn unknown_values_are_refused_with_the_allowed_ones_named() {
+    let o = omnipilot(&[
+        "eval",
+        "--config",
+        "models/wander.toml",
+        "--world",
+        "worlds/office.toml",
+        "--task",
+        "flying",
+        "--out",
+        "out/never",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("invalid value 'flying' for '--task"), "{err}");
+    assert!(
+        err.contains("[possible values: corridor, avoid, homing, wander, course]"),
+        "{err}"
+    );
+    assert!(stdout(&o).is_empty());
+
+    for (flag, bad, allowed) in [
+        ("--command", "curvature", "[possible values: omega, kappa]"),
+        ("--representation", "gmm", "[possible values: ds, ann]"),
+    ] {
+        let o = omnipilot(&[
+            "train", "behavior", "--task", "corridor", "--csv", "demo.csv", flag, bad, "--out",
+            "m.json",
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{flag}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert!(err.contains(&format!("invalid value '{bad}'")), "{err}");
+        assert!(err.contains(allowed), "{flag}: {err}");
+    }
+}
+
+/// Tasks that make no sense for a command are refused the same way: `train behavior` learns
+/// only the three behaviors, and the course has no teacher to record.
+#[test]
+fn commands_refuse_tasks_they_cannot_do() {
+    for task in ["wander", "course"] {
+        let o = omnipilot(&[
+            "train", "behavior", "--task", task, "--csv", "demo.csv", "--out", "m.json",
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{task}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert!(err.contains(&format!("invalid value '{task}'")), "{err}");
+        assert!(
+            err.contains("[possible values: corridor, avoid, homing]"),
+            "{task}: {err}"
+        );
+    }
+    let o = omnipilot(&[
+        "record",
+        "--task",
+        "course",
+        "--world",
+        "worlds/course.toml",
+        "--out",
+        "out/never.csv",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("[possible values: corridor, avoid, homing, wander]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn features_list_prints_the_catalog() {
+    let o = omnipilot(&["features", "--list"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split_whitespace().collect();
+    assert_eq!(header, ["#", "name", "unit", "definition"]);
+    let names: Vec<&str> = lines
+        .map(|l| l.split_whitespace().nth(1).unwrap())
+        .collect();
+    let expected: Vec<&str> = catalog().iter().map(|f| f.name).collect();
+    assert_eq!(names, expected);
+    assert!(names.contains(&"dmin_front_m"), "{names:?}");
+}
+
+/// A failing command prints `error:` and the chain of causes on stderr, nothing on stdout,
+/// and exits with 1.
+#[test]
+fn errors_exit_with_1_and_print_the_chain() {
+    let o = omnipilot(&["features"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(
+        stderr(&o),
+        "error: nothing to do: `omnipilot features --list` prints the catalog\n"
+    );
+    assert!(stdout(&o).is_empty());
+
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("missing.csv");
+    let model = dir.path().join("m.json");
+    let o = omnipilot(&[
+        "train",
+        "behavior",
+        "--task",
+        "avoid",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let err = stderr(&o);
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(
+        lines[0],
+        format!("error: reading {}", csv.display()),
+        "{err}"
+    );
+    assert!(
+        lines[1].starts_with("  caused by: No such file or directory"),
+        "{err}"
+    );
+    assert!(!model.exists());
+}
