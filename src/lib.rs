@@ -17,6 +17,7 @@ pub mod clock; // the injected clock (monotonic on the robot, simulated in locks
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
+pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands
 pub mod slot; // latest-value slots between threads (newest wins)
 pub mod task; // corridor, avoid, homing, wander, course
 pub mod threads; // named threads and panic messages
@@ -43,6 +44,6 @@ pub mod teleop; // joystick and steering-wheel teleoperation inputs
 pub mod runtime;
 
 // Demonstrations and the application layer.
-pub mod cli;
+pub mod cli; // the command line: flags, typed options, dispatch (the binary calls cli::main)
 pub mod demo; // scripted teachers, start poses, demonstration recording and export
-pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth // commands beyond a library call: perceive, bench-data
+pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth

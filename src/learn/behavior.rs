@@ -34,11 +34,12 @@ use super::train::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
 use crate::task::Task;
 
 /// The command variable a behavior's dynamical system integrates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum CommandVariable {
     /// ω (rad/s); model state name `omega_rad_s`.
     Omega,
     /// κ = ω/v (1/m); model state name `kappa_per_m`; rows with v < 0.05 m/s are left out.
+    #[value(name = "kappa")]
     Curvature,
 }
 
@@ -61,7 +62,7 @@ impl CommandVariable {
 }
 
 /// How a behavior maps what it sees to its command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Representation {
     /// The stable dynamical system over (u, f₁, f₂) by EM + BIC and SEDS; the behavior
     /// integrates its u row.
@@ -80,17 +81,6 @@ pub struct BehaviorTraining {
     pub hidden: std::ops::RangeInclusive<usize>,
     /// Seed of the k-means++ starts and of the network split and weights.
     pub seed: u64,
-}
-
-impl std::str::FromStr for Representation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "ds" => Ok(Self::Ds),
-            "ann" => Ok(Self::Ann),
-            _ => Err(format!("representation {s:?}: one of ds, ann")),
-        }
-    }
 }
 
 /// What to learn for one behavior.
@@ -1035,5 +1025,82 @@ mod training_tests {
                 law(a, b)
             );
         }
+    }
+}
+
+impl BehaviorReport {
+    /// The report for printing, its lines naming the task, the command variable and the
+    /// inputs of `spec`, the behavior it was trained for.
+    pub fn display<'a>(&'a self, spec: &'a BehaviorSpec) -> BehaviorReportDisplay<'a> {
+        BehaviorReportDisplay { report: self, spec }
+    }
+}
+
+/// What `omnipilot train behavior` prints about the fit: the data, the model (K by BIC, or
+/// the test NMSE per hidden size with the chosen one marked) and the fit's error. Made by
+/// [`BehaviorReport::display`]: the report alone does not know the behavior's names.
+pub struct BehaviorReportDisplay<'a> {
+    report: &'a BehaviorReport,
+    spec: &'a BehaviorSpec,
+}
+
+impl std::fmt::Display for BehaviorReportDisplay<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let spec = self.spec;
+        let (task, command, inputs) =
+            (spec.task, spec.command.state_name(), spec.inputs.join(", "));
+        match self.report {
+            BehaviorReport::Ds(r) => {
+                writeln!(
+                    f,
+                    "{task} behavior: {} points in {} stretches, state ({command}, {inputs}), K = {} by BIC",
+                    r.points, r.trajectories, r.components
+                )?;
+                write!(
+                    f,
+                    "training MSE {:.4e} (NMSE {:.3}), L-BFGS {} iterations ({}), {:.1} s",
+                    r.training_mse,
+                    r.training_nmse,
+                    r.lbfgs_iterations,
+                    r.lbfgs_status,
+                    r.total_seconds
+                )
+            }
+            BehaviorReport::Ann(r) => {
+                writeln!(
+                    f,
+                    "{task} behavior: network ({inputs}) -> {command} on {} ticks in {} stretches",
+                    r.points, r.trajectories
+                )?;
+                for p in &r.curve {
+                    let mark = if p.hidden == r.hidden {
+                        "  <- chosen"
+                    } else {
+                        ""
+                    };
+                    writeln!(
+                        f,
+                        "  hidden {}: train NMSE {:.4}, validation {:.4}, test {:.4}{mark}",
+                        p.hidden, p.training_nmse, p.validation_nmse, p.test_nmse
+                    )?;
+                }
+                write!(
+                    f,
+                    "chosen hidden = {} (test NMSE {:.4}), {:.1} s",
+                    r.hidden, r.test_nmse, r.seconds
+                )
+            }
+        }
+    }
+}
+
+/// The law as a formula with its fit: `v/v_max = clamp(a·s + b, 0, 1) (v_max …, N points)`.
+impl std::fmt::Display for SpeedLaw {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "v/v_max = clamp({:.3}·{} + {:.3}, 0, 1) (v_max {:.2} m/s, {} points)",
+            self.slope, self.input, self.intercept, self.v_max_m_s, self.points
+        )
     }
 }
