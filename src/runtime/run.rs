@@ -20,7 +20,7 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -140,48 +140,6 @@ pub struct RunSummary {
     pub control: ControlStats,
     /// `None` without a camera.
     pub camera: Option<CameraReport>,
-}
-
-/// SIGINT and SIGTERM raise the run's stop flag and note which signal it was; the
-/// handlers are removed when this is dropped.
-struct Signals {
-    ids: Vec<signal_hook::SigId>,
-    received: Arc<AtomicUsize>,
-}
-
-impl Signals {
-    fn register(stop: &Arc<AtomicBool>) -> anyhow::Result<Self> {
-        let received = Arc::new(AtomicUsize::new(0));
-        let mut ids = Vec::new();
-        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            ids.push(
-                signal_hook::flag::register_usize(sig, received.clone(), sig as usize)
-                    .context("installing the signal handler")?,
-            );
-            ids.push(
-                signal_hook::flag::register(sig, stop.clone())
-                    .context("installing the signal handler")?,
-            );
-        }
-        Ok(Self { ids, received })
-    }
-
-    fn received(&self) -> Option<&'static str> {
-        match self.received.load(Ordering::Relaxed) as i32 {
-            0 => None,
-            signal_hook::consts::SIGINT => Some("SIGINT"),
-            signal_hook::consts::SIGTERM => Some("SIGTERM"),
-            _ => Some("a signal"),
-        }
-    }
-}
-
-impl Drop for Signals {
-    fn drop(&mut self) {
-        for id in self.ids.drain(..) {
-            signal_hook::low_level::unregister(id);
-        }
-    }
 }
 
 /// The camera end of a run: the grabber and the recorder's ends of the control thread's
@@ -404,7 +362,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
-    let signals = Signals::register(&stop)?;
+    let signals = crate::signals::StopSignals::install(&stop)?;
     let panics = crate::threads::watch_panics(&stop);
     let connection = match &opts.robot {
         Some(s) if s == "sim" => Connection::Sim,
@@ -921,7 +879,7 @@ impl std::fmt::Display for RunSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms",
+            "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms; stopped: {}",
             self.behavior,
             self.duration_s,
             self.distance_m,
@@ -929,7 +887,16 @@ impl std::fmt::Display for RunSummary {
             self.clearance_source,
             self.collisions,
             self.packets_dropped,
-            self.max_command_gap_ms
-        )
+            self.max_command_gap_ms,
+            self.stop_reason
+        )?;
+        if let Some(e) = &self.recording_error {
+            write!(
+                f,
+                "\nthe recording failed ({e}); {} messages were not recorded",
+                self.messages_not_recorded
+            )?;
+        }
+        Ok(())
     }
 }
