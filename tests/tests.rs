@@ -18,6 +18,7 @@ mod fixtures;
 mod learn;
 mod omni;
 mod perceive;
+mod record;
 mod render;
 mod robot;
 mod run;

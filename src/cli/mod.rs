@@ -423,7 +423,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
             out_csv: a.out,
             config,
         },
-        |i, n| eprint!("\rrecording episode {}/{n}", i + 1),
+        |done, n| eprint!("\rrecorded {done}/{n} episodes"),
     )?;
     eprintln!();
     println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -26,6 +26,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::config::Config;
 use crate::decide::wander::SonarWander;
@@ -138,7 +139,7 @@ pub fn episode_camera(rng: &mut impl Rng) -> SimCameraOptions {
 /// Records `opts.episodes` demonstrations into the CSV.
 pub fn record(
     opts: &RecordOptions,
-    mut progress: impl FnMut(usize, usize),
+    mut progress: impl FnMut(usize, usize) + Send,
 ) -> anyhow::Result<RecordSummary> {
     let world = Arc::new(
         World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
@@ -170,8 +171,7 @@ pub fn record(
         .collect(),
     )?;
     recording.add_camera(&calibration_attachments(&opts.rig)?)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-    let mut summary = RecordSummary {
+    let summary = RecordSummary {
         task: opts.task.to_string(),
         world: world.name().to_string(),
         episodes: opts.episodes,
@@ -181,57 +181,155 @@ pub fn record(
         collisions: 0,
         csv: opts.out_csv.display().to_string(),
     };
+    // Every random draw in episode order first, as a serial recording makes them, so the
+    // data does not depend on how many threads record.
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let mut plans = Vec::with_capacity(opts.episodes);
     for episode in 0..opts.episodes {
-        progress(episode, opts.episodes);
         let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
-        let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
-        let mut ls = Lockstep::new(&opts.config, world.clone(), start, teacher, rng.random())
-            .with_camera(&rig, episode_camera(&mut rng))?;
-        let ticks = (duration_s / dt_s).round() as usize;
-        // Episodes follow each other on the recording's clock, 10 s apart.
-        let offset_s = episode as f64 * (duration_s + 10.0);
-        recording.record_demo_start(episode, offset_s)?;
-        for _ in 0..ticks {
-            // The features and the command of a tick belong to the pose before it moves.
-            let (pose, t_s) = (ls.robot().pose(), ls.time_s());
-            if opts.task == Task::Corridor
-                && corridor_truth(&world, &pose, CORRIDOR_TEACHER_LOOKAHEAD_M).is_none()
-            {
-                // The corridor ends (or bends) here: so does the demonstration, as a
-                // teacher stops recording there; what follows would pair the end wall's
-                // features with a command that no longer follows anything.
-                summary.corridor_ends += 1;
-                break;
-            }
-            let tick = ls.tick();
-            match ls.percept().features {
-                Some(f) => {
-                    let t = offset_s + t_s;
-                    recording.record_features(&f, t)?;
-                    recording.record_command(tick.sent, tick.verdict, t)?;
-                    recording.record_truth(&pose, t)?;
-                    write_row(
-                        &mut out,
-                        Some(&world),
-                        episode,
-                        opts.task,
-                        t_s,
-                        &pose,
-                        &tick.sent,
-                        &f.0,
-                    )?;
-                    summary.rows += 1;
-                }
-                None => summary.unperceived_ticks += 1,
-            }
-        }
-        summary.collisions += ls.robot().collisions();
-        out.flush()?;
-        recording.maybe_flush(f64::INFINITY)?;
+        let sim_seed: u64 = rng.random();
+        plans.push((episode, start, sim_seed, episode_camera(&mut rng)));
     }
-    out.flush()?;
-    recording.finish()?;
-    Ok(summary)
+    let ticks = (duration_s / dt_s).round() as usize;
+    let sink = std::sync::Mutex::new(EpisodeSink {
+        csv: out,
+        recording,
+        summary,
+        done: std::collections::BTreeMap::new(),
+        next: 0,
+        duration_s,
+        world: world.clone(),
+        task: opts.task,
+        progress: &mut progress,
+        episodes: opts.episodes,
+    });
+    plans.into_par_iter().try_for_each(
+        |(episode, start, sim_seed, camera)| -> anyhow::Result<()> {
+            let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
+            let ls = Lockstep::new(&opts.config, world.clone(), start, teacher, sim_seed)
+                .with_camera(&rig, camera)?;
+            let recorded = record_episode(ls, opts.task, &world, ticks);
+            sink.lock()
+                .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?
+                .add(episode, recorded)
+        },
+    )?;
+    let mut sink = sink
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?;
+    sink.csv.flush()?;
+    sink.recording.finish()?;
+    Ok(sink.summary)
+}
+
+/// One tick of a demonstration: the pose before it moved, its features and command.
+struct DemoTick {
+    t_s: f64,
+    pose: Pose2,
+    sent: Command,
+    verdict: crate::act::Verdict,
+    features: crate::perception::features::FeatureVector,
+}
+
+/// What one episode recorded.
+struct EpisodeTicks {
+    ticks: Vec<DemoTick>,
+    unperceived: usize,
+    corridor_end: bool,
+    collisions: u32,
+}
+
+/// Runs one episode of up to `ticks` control periods.
+fn record_episode<P: crate::decide::Policy>(
+    mut ls: Lockstep<P>,
+    task: Task,
+    world: &World,
+    ticks: usize,
+) -> EpisodeTicks {
+    let mut out = EpisodeTicks {
+        ticks: Vec::with_capacity(ticks),
+        unperceived: 0,
+        corridor_end: false,
+        collisions: 0,
+    };
+    for _ in 0..ticks {
+        // The features and the command of a tick belong to the pose before it moves.
+        let (pose, t_s) = (ls.robot().pose(), ls.time_s());
+        if task == Task::Corridor
+            && corridor_truth(world, &pose, CORRIDOR_TEACHER_LOOKAHEAD_M).is_none()
+        {
+            // The corridor ends (or bends) here: so does the demonstration, as a teacher
+            // stops recording there; what follows would pair the end wall's features
+            // with a command that no longer follows anything.
+            out.corridor_end = true;
+            break;
+        }
+        let tick = ls.tick();
+        match ls.percept().features {
+            Some(features) => out.ticks.push(DemoTick {
+                t_s,
+                pose,
+                sent: tick.sent,
+                verdict: tick.verdict,
+                features,
+            }),
+            None => out.unperceived += 1,
+        }
+    }
+    out.collisions = ls.robot().collisions();
+    out
+}
+
+/// Writes finished episodes in episode order (CSV and MCAP), flushing after each, so an
+/// interrupted recording keeps every episode before the first unfinished one.
+struct EpisodeSink<'p, F: FnMut(usize, usize)> {
+    csv: std::io::BufWriter<std::fs::File>,
+    recording: Recorder,
+    summary: RecordSummary,
+    done: std::collections::BTreeMap<usize, EpisodeTicks>,
+    next: usize,
+    duration_s: f64,
+    world: Arc<World>,
+    task: Task,
+    progress: &'p mut F,
+    episodes: usize,
+}
+
+impl<F: FnMut(usize, usize)> EpisodeSink<'_, F> {
+    fn add(&mut self, episode: usize, ticks: EpisodeTicks) -> anyhow::Result<()> {
+        self.done.insert(episode, ticks);
+        while let Some(e) = self.done.remove(&self.next) {
+            let episode = self.next;
+            // Episodes follow each other on the recording's clock, 10 s apart.
+            let offset_s = episode as f64 * (self.duration_s + 10.0);
+            self.recording.record_demo_start(episode, offset_s)?;
+            for d in &e.ticks {
+                let t = offset_s + d.t_s;
+                self.recording.record_features(&d.features, t)?;
+                self.recording.record_command(d.sent, d.verdict, t)?;
+                self.recording.record_truth(&d.pose, t)?;
+                write_row(
+                    &mut self.csv,
+                    Some(&self.world),
+                    episode,
+                    self.task,
+                    d.t_s,
+                    &d.pose,
+                    &d.sent,
+                    &d.features.0,
+                )?;
+            }
+            self.summary.rows += e.ticks.len();
+            self.summary.unperceived_ticks += e.unperceived;
+            self.summary.corridor_ends += usize::from(e.corridor_end);
+            self.summary.collisions += e.collisions;
+            self.csv.flush()?;
+            self.recording.maybe_flush(f64::INFINITY)?;
+            self.next += 1;
+            (self.progress)(self.next, self.episodes);
+        }
+        Ok(())
+    }
 }
 
 pub(crate) fn write_header(out: &mut impl Write) -> std::io::Result<()> {

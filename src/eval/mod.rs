@@ -26,6 +26,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::config::Config;
@@ -149,36 +150,22 @@ pub fn eval(
         let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
         plans.push((start, rng.random::<u64>()));
     }
-    let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let mut results: Vec<anyhow::Result<EpisodeResult>> = Vec::new();
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..opts.threads.max(1))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= plans.len() {
-                            break;
-                        }
-                        let (start, seed) = plans[i];
-                        mine.push((
-                            i,
-                            run_episode(opts, &world, &rig, i, start, seed, duration_s),
-                        ));
-                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
-                    }
-                    mine
-                })
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads.max(1))
+        .build()
+        .context("starting the evaluation threads")?;
+    // Collected in episode order; each episode depends only on its own seed.
+    let results: Vec<anyhow::Result<EpisodeResult>> = pool.install(|| {
+        plans
+            .par_iter()
+            .enumerate()
+            .map(|(i, &(start, seed))| {
+                let r = run_episode(opts, &world, &rig, i, start, seed, duration_s);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
+                r
             })
-            .collect();
-        let mut all: Vec<(usize, anyhow::Result<EpisodeResult>)> = workers
-            .into_iter()
-            .flat_map(|w| w.join().expect("eval worker panicked"))
-            .collect();
-        all.sort_by_key(|(i, _)| *i);
-        results = all.into_iter().map(|(_, r)| r).collect();
+            .collect()
     });
     let results: Vec<EpisodeResult> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let n = results.len().max(1) as f64;

@@ -1,0 +1,104 @@
+//! Recording and evaluation run their episodes in parallel and give the same files and
+//! figures for any thread count: every random draw is made in episode order before the
+//! episodes run, and results are written in episode order.
+
+use std::path::{Path, PathBuf};
+
+use omnipilot::config::Config;
+use omnipilot::demo::record::{record, RecordOptions};
+use omnipilot::eval::{eval, EvalOptions};
+use omnipilot::task::Task;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn rig() -> PathBuf {
+    root().join("calib/sim_omni_640x480/rig.toml")
+}
+
+fn record_with(threads: usize, out: &Path) -> (Vec<u8>, Vec<u8>, usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let summary = pool
+        .install(|| {
+            record(
+                &RecordOptions {
+                    task: Task::Avoid,
+                    world: root().join("worlds/cluttered_room.toml"),
+                    rig: rig(),
+                    episodes: 3,
+                    seed: 4,
+                    duration_s: Some(3.0),
+                    out_csv: out.to_path_buf(),
+                    config: Config::load(&root().join("models/wander.toml")).unwrap(),
+                },
+                |_, _| {},
+            )
+        })
+        .unwrap();
+    let csv = std::fs::read(out).unwrap();
+    let mcap = std::fs::read(out.with_extension("mcap")).unwrap();
+    // The MCAP's messages, their times relative to the recording's start (which is the
+    // wall clock's) and their payloads without the absolute stamps.
+    let mut data = Vec::new();
+    let mut t0 = None;
+    for m in mcap::MessageStream::new(&mcap).unwrap() {
+        let m = m.unwrap();
+        let t0 = *t0.get_or_insert(m.log_time);
+        data.extend_from_slice(m.channel.topic.as_bytes());
+        data.extend_from_slice(&(m.log_time - t0).to_le_bytes());
+        let mut v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if let Some(o) = v.as_object_mut() {
+            o.remove("timestamp");
+        }
+        data.extend_from_slice(v.to_string().as_bytes());
+    }
+    (csv, data, summary.rows)
+}
+
+#[test]
+fn a_recording_is_the_same_on_one_thread_and_on_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let (csv1, mcap1, rows) = record_with(1, &dir.path().join("one.csv"));
+    let (csv2, mcap2, _) = record_with(2, &dir.path().join("two.csv"));
+    // 3 episodes × 30 ticks, less the ticks before the first frame was perceived.
+    assert!(rows >= 80, "{rows} rows");
+    assert_eq!(
+        String::from_utf8_lossy(&csv1).lines().count(),
+        rows + 1,
+        "header and one line per row"
+    );
+    assert!(csv1 == csv2, "the CSVs differ");
+    assert!(mcap1 == mcap2, "the recorded messages differ");
+}
+
+#[test]
+fn an_evaluation_is_the_same_on_one_thread_and_on_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = |threads: usize| {
+        let s = eval(
+            &EvalOptions {
+                config: Config::load(&root().join("models/avoid.toml")).unwrap(),
+                world: root().join("worlds/cluttered_eval.toml"),
+                rig: rig(),
+                task: Task::Avoid,
+                episodes: 3,
+                seed: 2,
+                duration_s: Some(4.0),
+                safety: true,
+                out: dir.path().join(format!("t{threads}")),
+                threads,
+                trace: false,
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        serde_json::to_string(&s.results).unwrap()
+    };
+    let one = summary(1);
+    assert!(one.contains("\"distance_m\""), "{one}");
+    assert_eq!(one, summary(2));
+}
