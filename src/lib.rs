@@ -27,14 +27,13 @@ pub mod omni; // OCamCalib camera model and per-pixel lookup tables
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, limits
 
 pub mod camera; // Frame, the FrameSource trait, the grabber thread, replay, V4L2
-
 pub mod sim; // worlds, kinematics, sonar, renderer, simulated camera, ARCOS emulator
 
 // The pipeline: perceive → learn (models) → decide → act.
-pub mod act;
-pub mod decide; // behaviors and the Controller (pure: percept + state → command)
+pub mod perception; // floor segmentation, visual features and PCA of the omni frame
 pub mod learn; // GMM/EM/BIC, GMR, SEDS, ANN, metrics, demonstration data, model files
-pub mod perception; // floor segmentation, visual features and PCA of the omni frame // safety layer between every command and the motors
+pub mod decide; // behaviors and the Controller (pure: percept + state → command)
+pub mod act; // safety layer between every command and the motors
 
 // Configuration and inputs.
 pub mod config; // behavior-set TOML → validated Config
@@ -44,6 +43,6 @@ pub mod teleop; // joystick and steering-wheel teleoperation inputs
 pub mod runtime;
 
 // Demonstrations and the application layer.
-pub mod cli; // the command line: flags, typed options, dispatch (the binary calls cli::main)
 pub mod demo; // scripted teachers, start poses, demonstration recording and export
 pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth
+pub mod cli; // the command line: flags, typed options, dispatch (the binary calls cli::main)

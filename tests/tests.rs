@@ -15,6 +15,7 @@ mod config;
 mod failsafe;
 mod features;
 mod fixtures;
+mod layers;
 mod learn;
 mod omni;
 mod perceive;
