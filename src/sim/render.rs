@@ -277,6 +277,31 @@ fn unit(h: u32) -> f32 {
     (h >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
+/// `f32::floor` without the libm call it compiles to on baseline x86-64 (no SSE4.1
+/// `roundss`): truncation, one less for a negative non-integer, the sign of a zero kept.
+/// The same value for every f32 (`tests::fast_floor_is_floor`); the procedural floor
+/// takes four a pixel.
+trait FloorFast {
+    fn floor_fast(self) -> f32;
+}
+
+impl FloorFast for f32 {
+    #[inline(always)]
+    fn floor_fast(self) -> f32 {
+        // Beyond 2^23 every f32 is an integer (and NaN/∞ fail the test).
+        if self.abs() < 8_388_608.0 {
+            let t = self as i32 as f32;
+            if t > self {
+                t - 1.0
+            } else {
+                t.copysign(self)
+            }
+        } else {
+            self
+        }
+    }
+}
+
 /// The procedural floor colour at world point (x, y) for one style.
 #[inline]
 fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
@@ -285,7 +310,7 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
         FloorTexture::Plain => style.colours[0],
         FloorTexture::Tiles => {
             let (fx, fy) = (x / TILE_M, y / TILE_M);
-            let (ix, iy) = (fx.floor(), fy.floor());
+            let (ix, iy) = (fx.floor_fast(), fy.floor_fast());
             let (u, v) = ((fx - ix) * TILE_M, (fy - iy) * TILE_M);
             if u < GROUT_M || v < GROUT_M {
                 return scale3(style.colours[0], 0.55);
@@ -297,13 +322,13 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
         }
         FloorTexture::Carpet => {
             let hf = hash2(
-                (x / CARPET_FINE_M).floor() as i32,
-                (y / CARPET_FINE_M).floor() as i32,
+                (x / CARPET_FINE_M).floor_fast() as i32,
+                (y / CARPET_FINE_M).floor_fast() as i32,
                 2,
             );
             let hc = hash2(
-                (x / CARPET_COARSE_M).floor() as i32,
-                (y / CARPET_COARSE_M).floor() as i32,
+                (x / CARPET_COARSE_M).floor_fast() as i32,
+                (y / CARPET_COARSE_M).floor_fast() as i32,
                 3,
             );
             let c = style.colours[(hf >> 4) as usize % n];
@@ -311,12 +336,12 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
         }
         FloorTexture::Wood => {
             let fy = y / PLANK_WIDTH_M;
-            let iy = fy.floor();
+            let iy = fy.floor_fast();
             let v = (fy - iy) * PLANK_WIDTH_M;
             let iy = iy as i32;
             // Plank ends are staggered per row.
             let fx = x / PLANK_LENGTH_M + unit(hash2(iy, 0, 4));
-            let ix = fx.floor();
+            let ix = fx.floor_fast();
             let u = (fx - ix) * PLANK_LENGTH_M;
             if u < PLANK_GAP_M || v < PLANK_GAP_M {
                 return scale3(style.colours[0], 0.45);
@@ -324,14 +349,14 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
             let ix = ix as i32;
             let hp = hash2(ix, iy, 5);
             let c = style.colours[(hp >> 4) as usize % n];
-            let grain = unit(hash2((y / GRAIN_M).floor() as i32, ix, 6));
+            let grain = unit(hash2((y / GRAIN_M).floor_fast() as i32, ix, 6));
             scale3(c, (0.92 + 0.16 * unit(hp)) * (0.93 + 0.14 * grain))
         }
         FloorTexture::Terrazzo => {
             // Matrix in colour 0; chips (a disc per cell, jittered) in the other colours,
             // or darker/lighter matrix when there is only one colour.
             let (fx, fy) = (x / CHIP_M, y / CHIP_M);
-            let (ix, iy) = (fx.floor() as i32, fy.floor() as i32);
+            let (ix, iy) = (fx.floor_fast() as i32, fy.floor_fast() as i32);
             let h = hash2(ix, iy, 7);
             let (cx, cy) = (0.3 + 0.4 * unit(h), 0.3 + 0.4 * unit(h.rotate_left(11)));
             let (u, v) = (fx - ix as f32 - cx, fy - iy as f32 - cy);
@@ -879,6 +904,8 @@ pub struct SensorNoise {
     /// be computed.
     offsets: Vec<i16>,
     rng: ChaCha8Rng,
+    /// The stream bytes of one block of values (reused).
+    stream: Box<[u8; 2 * NOISE_BLOCK_BYTES]>,
     /// Runs `[first, end)` of the 4-byte chunks to write when only some bytes are wanted
     /// ([`Self::apply_only`]).
     wanted_chunks: Option<Vec<(usize, usize)>>,
@@ -899,6 +926,7 @@ impl SensorNoise {
             table,
             offsets,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            stream: Box::new([0; 2 * NOISE_BLOCK_BYTES]),
             wanted_chunks: None,
         })
     }
@@ -940,7 +968,14 @@ impl SensorNoise {
             });
         }
         let Some(runs) = self.wanted_chunks.as_ref() else {
-            Self::add(&self.table, &self.offsets, &mut self.rng, src, dst);
+            Self::add(
+                &self.table,
+                &self.offsets,
+                &mut self.rng,
+                &mut self.stream,
+                src,
+                dst,
+            );
             return Ok(());
         };
         // Two 32-bit words per chunk.
@@ -955,6 +990,7 @@ impl SensorNoise {
                 &self.table,
                 &self.offsets,
                 &mut self.rng,
+                &mut self.stream,
                 &src[lo..hi],
                 &mut dst[lo..hi],
             );
@@ -965,12 +1001,25 @@ impl SensorNoise {
     }
 
     /// `dst = clamp(src + noise)` over whole 4-byte chunks from the stream's position.
-    fn add(table: &[f32], offsets: &[i16], rng: &mut ChaCha8Rng, src: &[u8], dst: &mut [u8]) {
-        for (s4, d4) in src.chunks(4).zip(dst.chunks_mut(4)) {
-            let mut r = rng.next_u64();
-            for (s, d) in s4.iter().zip(d4.iter_mut()) {
-                let k = (r & 0xffff) as usize;
-                r >>= 16;
+    /// A chunk takes one 64-bit draw, i.e. the next 8 stream bytes, whose 16-bit
+    /// little-endian slices index the table for its 4 values in turn; the stream is read in
+    /// blocks of [`NOISE_BLOCK_BYTES`] values so the loop over them is tight.
+    fn add(
+        table: &[f32],
+        offsets: &[i16],
+        rng: &mut ChaCha8Rng,
+        stream: &mut [u8; 2 * NOISE_BLOCK_BYTES],
+        src: &[u8],
+        dst: &mut [u8],
+    ) {
+        for (s, d) in src
+            .chunks(NOISE_BLOCK_BYTES)
+            .zip(dst.chunks_mut(NOISE_BLOCK_BYTES))
+        {
+            let draws = &mut stream[..2 * 4 * s.len().div_ceil(4)];
+            rng.fill_bytes(draws);
+            for ((s, d), k) in s.iter().zip(d.iter_mut()).zip(draws.chunks_exact(2)) {
+                let k = u16::from_le_bytes([k[0], k[1]]) as usize;
                 let offset = offsets[k];
                 *d = if offset != FLOAT_NOISE {
                     (*s as i16 + offset).clamp(0, 255) as u8
@@ -985,6 +1034,8 @@ impl SensorNoise {
 /// [`SensorNoise::offsets`] entry of a noise value whose result depends on the channel
 /// value beyond an integer offset.
 const FLOAT_NOISE: i16 = i16::MIN;
+/// Channel values noised per read of the stream (a multiple of 4: whole chunks).
+const NOISE_BLOCK_BYTES: usize = 2048;
 /// Gaps of unwanted chunks up to this long are filled rather than sought over.
 const SEEK_GAP_CHUNKS: usize = 32;
 
@@ -1102,6 +1153,40 @@ mod tests {
         (0..n as u32)
             .map(|i| (hash2(i as i32, 0, salt) >> 24) as u8)
             .collect()
+    }
+
+    #[test]
+    fn fast_floor_is_floor() {
+        let special = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0e-30,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            -8_388_609.0,
+            1e20,
+            -1e20,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MIN_POSITIVE,
+        ];
+        let check = |x: f32| {
+            assert_eq!(x.floor_fast().to_bits(), x.floor().to_bits(), "{x:e}");
+        };
+        special.iter().copied().for_each(check);
+        assert!(f32::NAN.floor_fast().is_nan());
+        // Every 97th bit pattern: all exponents, both signs, fractions of all kinds.
+        (0..u32::MAX / 97)
+            .map(|k| f32::from_bits(k * 97))
+            .filter(|x| !x.is_nan())
+            .for_each(check);
     }
 
     #[test]
