@@ -23,11 +23,21 @@
 //! `auto` is `sim` when the robot is the in-process simulator and a behavior reads visual
 //! features, else `none` (the sonar wander reads none, so `make run` has no camera unless
 //! asked: `--camera sim`).
+//!
+//! `[limits]` may not exceed the P3-DX firmware's (`Limits::FIRMWARE`: 1.5 m/s, 300 °/s,
+//! 0.3 m/s², 100 °/s²) and `[safety]` may not go below the safety layer's floors nor above
+//! its ceilings (`act::safety`, the README's Safety section has the reasons); a value
+//! beyond them is refused with its allowed range rather than clamped, so what a config
+//! says is what runs.
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use crate::act::safety::{
+    MAX_COMMAND_AGE_S, MAX_SONAR_AGE_S, MAX_STATE_AGE_S, MIN_HARD_STOP_DISTANCE_M, MIN_MARGIN_M,
+    MIN_SONAR_CONE_HALF_DEG, MIN_STOP_TIME_S,
+};
 use crate::act::SafetyParams;
 use crate::camera::spec::{CameraSpec, PixelFormat};
 use crate::decide::coordinate::{CoordinationParams, Mode};
@@ -35,7 +45,7 @@ use crate::decide::wander::WanderParams;
 use crate::decide::{BehaviorConfig, LearnedBehaviorConfig, LearnedSet};
 use crate::perception::features::Feature;
 use crate::robot::limits::Limits;
-use crate::robot::params::{MAX_V_M_S, MAX_W_DEG_S};
+use crate::robot::transport::RobotEndpoint;
 use crate::task::Task;
 
 /// A complete, commented behavior set: what `--print-default-config` prints.
@@ -394,6 +404,19 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         }
     };
 
+    // A bound the safety layer sets (floor or ceiling) is part of the allowed range.
+    let closed = |key: &str, v: f64, lo: f64, hi: f64| -> Result<f64, ConfigError> {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(invalid(
+                key,
+                v.to_string(),
+                &format!("a number in [{lo}, {hi}]"),
+            ))
+        }
+    };
+
     let non_negative = |key: &str, v: f64, hi: f64| -> Result<f64, ConfigError> {
         if v.is_finite() && (0.0..=hi).contains(&v) {
             Ok(v)
@@ -408,16 +431,16 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
 
     let connection = match raw.robot.connection.as_str() {
         "sim" => Connection::Sim,
-        s if s.starts_with("serial:") || s.starts_with("tcp:") => {
-            Connection::Endpoint(s.to_string())
-        }
-        s => {
-            return Err(invalid(
-                "robot.connection",
-                format!("{s:?}"),
-                "\"sim\", \"serial:/dev/ttyUSB0[@BAUD]\" or \"tcp:HOST:PORT\"",
-            ))
-        }
+        s => match RobotEndpoint::parse(s) {
+            Ok(_) => Connection::Endpoint(s.to_string()),
+            Err(e) => {
+                return Err(invalid(
+                    "robot.connection",
+                    format!("{s:?}"),
+                    &format!("\"sim\" or a robot endpoint: {e}"),
+                ))
+            }
+        },
     };
     if let Some(b) = raw.robot.host_baud {
         if ![9600, 19200, 38400, 57600, 115200].contains(&b) {
@@ -439,49 +462,91 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         )? / 1e3,
     };
 
+    // The firmware's limits are the ceiling (the robot's own may be lower still: the run
+    // clamps to its CONFIG packet after the handshake).
     let l = raw.limits;
-    range("limits.max_v_m_s", l.max_v_m_s, 0.0, MAX_V_M_S)?;
-    range("limits.max_rot_deg_s", l.max_rot_deg_s, 0.0, MAX_W_DEG_S)?;
-    range("limits.accel_m_s2", l.accel_m_s2, 0.0, 5.0)?;
-    range("limits.decel_m_s2", l.decel_m_s2, 0.0, 5.0)?;
-    range("limits.rot_accel_deg_s2", l.rot_accel_deg_s2, 0.0, 2000.0)?;
-    range("limits.rot_decel_deg_s2", l.rot_decel_deg_s2, 0.0, 2000.0)?;
-
-    let s = raw.safety;
-    let safety = SafetyParams {
-        stop_time_s: range("safety.stop_time_s", s.stop_time_s, 0.0, 10.0)?,
-        hard_stop_distance_m: range(
-            "safety.hard_stop_distance_m",
-            s.hard_stop_distance_m,
-            0.0,
-            2.0,
-        )?,
-        margin_m: non_negative("safety.margin_m", s.margin_m, 0.5)?,
-        sonar_cone_half_rad: range(
-            "safety.sonar_cone_half_deg",
-            s.sonar_cone_half_deg,
-            0.0,
-            45.0,
-        )?
-        .to_radians(),
-        max_command_age_s: range(
-            "safety.max_command_age_ms",
-            s.max_command_age_ms,
-            0.0,
-            5000.0,
-        )? / 1e3,
-        max_state_age_s: range("safety.max_state_age_ms", s.max_state_age_ms, 0.0, 5000.0)? / 1e3,
-        max_sonar_age_s: range("safety.max_sonar_age_ms", s.max_sonar_age_ms, 0.0, 5000.0)? / 1e3,
-        max_v_m_s: l.max_v_m_s,
-        max_w_rad_s: l.max_rot_deg_s.to_radians(),
-        decel_m_s2: l.decel_m_s2,
-        rot_decel_rad_s2: l.rot_decel_deg_s2.to_radians(),
-    };
+    let f = Limits::FIRMWARE;
+    range("limits.max_v_m_s", l.max_v_m_s, 0.0, f.max_v_m_s)?;
+    range(
+        "limits.max_rot_deg_s",
+        l.max_rot_deg_s,
+        0.0,
+        f.max_rot_deg_s,
+    )?;
+    range("limits.accel_m_s2", l.accel_m_s2, 0.0, f.accel_m_s2)?;
+    range("limits.decel_m_s2", l.decel_m_s2, 0.0, f.decel_m_s2)?;
+    range(
+        "limits.rot_accel_deg_s2",
+        l.rot_accel_deg_s2,
+        0.0,
+        f.rot_accel_deg_s2,
+    )?;
+    range(
+        "limits.rot_decel_deg_s2",
+        l.rot_decel_deg_s2,
+        0.0,
+        f.rot_decel_deg_s2,
+    )?;
 
     let control = ControlSection {
         rate_hz: range("control.rate_hz", raw.control.rate_hz, 0.5, 100.0)?,
         seed: raw.control.seed,
     };
+
+    // The safety layer's floors and ceilings bound these ranges (`act::safety`).
+    let s = raw.safety;
+    let ms = |s: f64| s * 1e3;
+    let max_command_age_ms = range(
+        "safety.max_command_age_ms",
+        s.max_command_age_ms,
+        0.0,
+        ms(MAX_COMMAND_AGE_S),
+    )?;
+    // Every command of the behavior set is as old as a control period before the next:
+    // an age limit below that stops the robot between ticks.
+    let period_ms = 1e3 / control.rate_hz;
+    if !(max_command_age_ms > period_ms) {
+        return Err(invalid(
+            "safety.max_command_age_ms",
+            max_command_age_ms.to_string(),
+            &format!(
+                "more than the control period 1000 / control.rate_hz = {period_ms} ms, at most {}",
+                ms(MAX_COMMAND_AGE_S)
+            ),
+        ));
+    }
+    let safety = SafetyParams {
+        stop_time_s: closed("safety.stop_time_s", s.stop_time_s, MIN_STOP_TIME_S, 10.0)?,
+        hard_stop_distance_m: closed(
+            "safety.hard_stop_distance_m",
+            s.hard_stop_distance_m,
+            MIN_HARD_STOP_DISTANCE_M,
+            2.0,
+        )?,
+        margin_m: closed("safety.margin_m", s.margin_m, MIN_MARGIN_M, 0.5)?,
+        sonar_cone_half_rad: closed(
+            "safety.sonar_cone_half_deg",
+            s.sonar_cone_half_deg,
+            MIN_SONAR_CONE_HALF_DEG,
+            45.0,
+        )?
+        .to_radians(),
+        max_command_age_s: max_command_age_ms / 1e3,
+        max_state_age_s: range(
+            "safety.max_state_age_ms",
+            s.max_state_age_ms,
+            0.0,
+            ms(MAX_STATE_AGE_S),
+        )? / 1e3,
+        max_sonar_age_s: range(
+            "safety.max_sonar_age_ms",
+            s.max_sonar_age_ms,
+            0.0,
+            ms(MAX_SONAR_AGE_S),
+        )? / 1e3,
+        ..SafetyParams::default()
+    }
+    .with_limits(&l);
 
     let behavior = match raw.behaviors.as_slice() {
         [RawBehavior::SonarWander(w)] => {
@@ -804,13 +869,70 @@ mod tests {
         assert!(err.contains("sourse") && err.contains("source"), "{err}");
     }
 
+    /// The probe, one key at a time: a config cannot exceed the P3-DX firmware
+    /// nor lower the safety layer's floors (or raise its ceilings); each refusal names the
+    /// key, the value and the allowed range, and the bounds themselves are accepted.
+    #[test]
+    fn limits_and_safety_stay_within_the_firmware_and_the_floors() {
+        for (section, key, bad, good, allowed) in [
+            ("limits", "max_v_m_s", "2.2", "1.5", "(0, 1.5]"),
+            ("limits", "max_rot_deg_s", "500", "300", "(0, 300]"),
+            ("limits", "accel_m_s2", "5", "0.3", "(0, 0.3]"),
+            ("limits", "decel_m_s2", "5", "0.3", "(0, 0.3]"),
+            ("limits", "rot_accel_deg_s2", "500", "100", "(0, 100]"),
+            ("limits", "rot_decel_deg_s2", "500", "100", "(0, 100]"),
+            ("safety", "stop_time_s", "1e-9", "1", "[1, 10]"),
+            (
+                "safety",
+                "hard_stop_distance_m",
+                "1e-9",
+                "0.02",
+                "[0.02, 2]",
+            ),
+            ("safety", "margin_m", "0", "0.03", "[0.03, 0.5]"),
+            ("safety", "sonar_cone_half_deg", "1e-9", "10", "[10, 45]"),
+            ("safety", "max_command_age_ms", "5000", "1000", "(0, 1000]"),
+            ("safety", "max_state_age_ms", "5000", "500", "(0, 500]"),
+            ("safety", "max_sonar_age_ms", "5000", "1000", "(0, 1000]"),
+        ] {
+            let text = |v: &str| format!("{MINIMAL}[{section}]\n{key} = {v}\n");
+            let err = parse(&text(bad)).unwrap_err().to_string();
+            let value = bad.parse::<f64>().unwrap().to_string();
+            assert!(
+                err.contains(&format!(
+                    "test.toml: {section}.{key} = {value} is not allowed"
+                )) && err.contains(allowed),
+                "{section}.{key} = {bad}: {err}"
+            );
+            let c = parse(&text(good)).unwrap_or_else(|e| panic!("{section}.{key} = {good}: {e}"));
+            // What the config accepts, the safety layer applies unchanged.
+            assert_eq!(c.safety.clamped(), c.safety, "{section}.{key} = {good}");
+        }
+        // The age of a command may not undercut the control period.
+        let err = parse(&format!(
+            "{MINIMAL}[control]\nrate_hz = 2\n[safety]\nmax_command_age_ms = 400\n"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("safety.max_command_age_ms = 400") && err.contains("500 ms"),
+            "{err}"
+        );
+        // The safety layer runs with the config's velocity limits and braking.
+        let c = parse(&format!(
+            "{MINIMAL}[limits]\nmax_v_m_s = 1.2\ndecel_m_s2 = 0.2\n"
+        ))
+        .unwrap();
+        assert_eq!((c.safety.max_v_m_s, c.safety.decel_m_s2), (1.2, 0.2));
+    }
+
     #[test]
     fn bad_values_name_key_value_and_range() {
         let err = parse(&format!("{MINIMAL}[limits]\nmax_v_m_s = 3.0\n"))
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("limits.max_v_m_s = 3") && err.contains("(0, 2.2]"),
+            err.contains("limits.max_v_m_s = 3") && err.contains("(0, 1.5]"),
             "{err}"
         );
         let err = parse(&format!("{MINIMAL}[robot]\nconnection = \"usb0\"\n"))
@@ -827,6 +949,13 @@ mod tests {
             .to_string();
         assert!(
             err.contains("robot.host_baud = 1234") && err.contains("115200"),
+            "{err}"
+        );
+        let err = parse(&format!("{MINIMAL}[robot]\nconnection = \"tcp:\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("robot.connection = \"tcp:\"") && err.contains("HOST:PORT"),
             "{err}"
         );
         let err = parse("name = \"t\"\nbehaviors = []\n")

@@ -118,7 +118,7 @@ fn full_speed_toward_obstacles_never_touches_with_safety_on() {
 #[test]
 fn fast_arcs_toward_obstacles_never_touch_with_safety_on() {
     // 1.2 m/s on arcs: the braking bound matters (d/ts alone would ask for 0.6 m/s² at
-    // 1.2 m/s, more than the configured 0.5 m/s² deceleration).
+    // 1.2 m/s, more than the configured 0.3 m/s² deceleration).
     let mut config = Config::load(&root().join("models/wander.toml")).unwrap();
     config.limits.max_v_m_s = 1.2;
     config.safety.max_v_m_s = 1.2;

@@ -14,13 +14,52 @@
 //! taken 300 ms ago is carried along with the robot instead of being trusted in place;
 //! each echo stands for three points across its beam cone, because the sonar reports the
 //! nearest reflector anywhere inside it.
+//!
+//! No parameter can switch this off in all but name: [`SafetyLayer::new`] clamps its
+//! [`SafetyParams`] to floors and ceilings ([`SafetyParams::clamped`]) whoever built them,
+//! and the config refuses values beyond them. The thesis drove at 60–150 mm/s with ts = 2 s
+//! and a sonar cone of about ±15°; the bounds leave room for that and for the firmware's
+//! 1.5 m/s, no more:
+//!
+//! - ts ≥ [`MIN_STOP_TIME_S`] = 1 s: twice the longest tolerated SIP age (0.5 s), so in
+//!   the longest blind spell the layer allows, a robot at v = d/ts closes at most half the
+//!   gap; and per 100 ms SIP at most a tenth of it.
+//! - hard stop ≥ [`MIN_HARD_STOP_DISTANCE_M`] = 2 cm: two steps of the 1 cm free-travel
+//!   search, so its rounding and a sonar range error of 1 % at 1 m cannot use it up.
+//! - margin ≥ [`MIN_MARGIN_M`] = 3 cm: an echo is carried by odometry for up to 1 s; at
+//!   1.5 m/s with 2 % odometry error it is then 3 cm off.
+//! - cone half-angle ≥ [`MIN_SONAR_CONE_HALF_DEG`] = 10°: neighbouring front transducers
+//!   are 20° apart, so at 10° their cone edges meet and an object between two axes lies
+//!   on some cone edge; a zero cone would see only the axes.
+//! - command age ≤ [`MAX_COMMAND_AGE_S`] = 1 s (ten ticks at 10 Hz, half the ARCOS
+//!   watchdog; the sonar stop still acts on a tolerated old command every SIP), SIP age ≤
+//!   [`MAX_STATE_AGE_S`] = 0.5 s (five SIPs, the ARCOS keep-alive period), echo age ≤
+//!   [`MAX_SONAR_AGE_S`] = 1 s (three turns of a ring of eight firing every 40 ms).
+//! - speeds and braking at most the firmware's (`Limits::FIRMWARE`: 1.5 m/s, 300 °/s,
+//!   0.3 m/s², 100 °/s²): the braking bound must not assume brakes the robot lacks.
 
 use crate::geom::{Pose2, Vec2};
 use crate::motion::Command;
+use crate::robot::limits::Limits;
 use crate::robot::params::{
     FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M,
 };
 use crate::robot::state::RobotState;
+
+/// The smallest stop time ts of v = d/ts (s); see the module docs for each bound's reason.
+pub const MIN_STOP_TIME_S: f64 = 1.0;
+/// The smallest free travel below which translation stops (m).
+pub const MIN_HARD_STOP_DISTANCE_M: f64 = 0.02;
+/// The smallest inflation of the footprint (m).
+pub const MIN_MARGIN_M: f64 = 0.03;
+/// The smallest half-angle of a sonar beam cone (deg).
+pub const MIN_SONAR_CONE_HALF_DEG: f64 = 10.0;
+/// The oldest command the layer lets through (s).
+pub const MAX_COMMAND_AGE_S: f64 = 1.0;
+/// The oldest robot state (SIP) the layer drives on (s).
+pub const MAX_STATE_AGE_S: f64 = 0.5;
+/// The oldest echo the layer trusts (s).
+pub const MAX_SONAR_AGE_S: f64 = 1.0;
 
 /// Tunables of the safety layer (from the `[safety]` and `[limits]` config sections).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,8 +98,46 @@ impl Default for SafetyParams {
             max_sonar_age_s: 1.0,
             max_v_m_s: 0.5,
             max_w_rad_s: 60f64.to_radians(),
-            decel_m_s2: 0.5,
+            decel_m_s2: 0.3,
             rot_decel_rad_s2: 100f64.to_radians(),
+        }
+    }
+}
+
+impl SafetyParams {
+    /// These parameters with the velocity limits and braking of `limits`.
+    pub fn with_limits(self, limits: &Limits) -> Self {
+        Self {
+            max_v_m_s: limits.max_v_m_s,
+            max_w_rad_s: limits.max_rot_deg_s.to_radians(),
+            decel_m_s2: limits.decel_m_s2,
+            rot_decel_rad_s2: limits.rot_decel_deg_s2.to_radians(),
+            ..self
+        }
+    }
+
+    /// The parameters the layer applies: each one held to its floor or ceiling (see the
+    /// module docs). A value that is not a number takes the bound; a speed or braking below
+    /// zero becomes zero, which forbids that motion rather than disabling the check.
+    pub fn clamped(self) -> Self {
+        let f = Limits::FIRMWARE;
+        // `max` and `min` return the bound for NaN; negative limits would flip the
+        // velocity scaling or make the braking bound NaN (and so no bound at all).
+        let within = |v: f64, hi: f64| if v > 0.0 { v.min(hi) } else { 0.0 };
+        Self {
+            stop_time_s: self.stop_time_s.max(MIN_STOP_TIME_S),
+            hard_stop_distance_m: self.hard_stop_distance_m.max(MIN_HARD_STOP_DISTANCE_M),
+            margin_m: self.margin_m.max(MIN_MARGIN_M),
+            sonar_cone_half_rad: self
+                .sonar_cone_half_rad
+                .max(MIN_SONAR_CONE_HALF_DEG.to_radians()),
+            max_command_age_s: self.max_command_age_s.min(MAX_COMMAND_AGE_S),
+            max_state_age_s: self.max_state_age_s.min(MAX_STATE_AGE_S),
+            max_sonar_age_s: self.max_sonar_age_s.min(MAX_SONAR_AGE_S),
+            max_v_m_s: within(self.max_v_m_s, f.max_v_m_s),
+            max_w_rad_s: within(self.max_w_rad_s, f.max_rot_deg_s.to_radians()),
+            decel_m_s2: within(self.decel_m_s2, f.decel_m_s2),
+            rot_decel_rad_s2: within(self.rot_decel_rad_s2, f.rot_decel_deg_s2.to_radians()),
         }
     }
 }
@@ -159,15 +236,17 @@ pub struct SafetyLayer {
 }
 
 impl SafetyLayer {
+    /// A layer applying `params` held to the floors and ceilings ([`SafetyParams::clamped`]).
     pub fn new(params: SafetyParams) -> Self {
         Self {
-            params,
+            params: params.clamped(),
             counts: [0; Verdict::ALL.len()],
             points: [Vec2::default(); MAX_POINTS],
             n_points: 0,
         }
     }
 
+    /// The parameters applied (after clamping).
     pub fn params(&self) -> &SafetyParams {
         &self.params
     }
@@ -495,18 +574,20 @@ mod tests {
     #[test]
     fn free_travel_to_a_point_ahead_matches_geometry() {
         let mut layer = SafetyLayer::new(SafetyParams {
-            margin_m: 0.0,
+            margin_m: MIN_MARGIN_M,
             ..Default::default()
         });
         layer.set_points(&[Vec2::new(1.21, 0.0)]);
-        // Front face at 0.21 m: 1.00 m of travel, found at 1 cm resolution.
+        // Front face at 0.21 m plus the 0.03 m margin: 0.97 m of travel, found at 1 cm
+        // resolution.
         let d = layer.free_travel_m(0.0, 1.0, 3.0);
-        assert!((d - 1.0).abs() <= 0.011, "{d}");
-        // A point beside the path (0.3 m left, half width 0.2125 m) never blocks a straight line.
+        assert!((d - 0.97).abs() <= 0.011, "{d}");
+        // A point beside the path (0.3 m left, half width 0.2125 + 0.03 m) never blocks a
+        // straight line.
         layer.set_points(&[Vec2::new(1.0, 0.3)]);
         assert_eq!(layer.free_travel_m(0.0, 1.0, 3.0), f64::INFINITY);
         // …but blocks a left arc through it: radius 1 m, the point at (1, 0.3) sits at
-        // distance 0.7 m from the centre (0, 1), within 1 ± 0.2125 m: it is hit.
+        // distance 0.7 m from the centre (0, 1), within 1 ± 0.2425 m: it is hit.
         let d = layer.free_travel_m(1.0, 1.0, 3.0);
         assert!(d.is_finite() && d < 1.2, "{d}");
         // Reversing away from a point ahead is free.
@@ -574,10 +655,12 @@ mod tests {
 
     #[test]
     fn sonar_stop_obeys_d_over_ts_and_braking() {
+        // The firmware's speed and braking: at 1.5 m/s toward a wall ~0.9 m away the d/ts
+        // rule (0.45 m/s) is tighter than the braking bound (√(2·0.3·0.85) ≈ 0.71 m/s).
         let params = SafetyParams {
-            margin_m: 0.0,
-            max_v_m_s: 2.0,
-            decel_m_s2: 10.0,
+            margin_m: MIN_MARGIN_M,
+            max_v_m_s: 1.5,
+            decel_m_s2: 0.3,
             ..Default::default()
         };
         let mut layer = SafetyLayer::new(params);
@@ -587,7 +670,7 @@ mod tests {
         s.record_sonar(4, 1.0, 0.0);
         let out = layer.filter(
             Command {
-                v_m_s: 2.0,
+                v_m_s: 1.5,
                 w_rad_s: 0.0,
             },
             0.0,
@@ -596,15 +679,16 @@ mod tests {
         );
         assert_eq!(out.verdict, Verdict::SonarSlowed);
         // Independent computation for straight travel: of the six echo points (axis and
-        // cone edges of sonars 3 and 4), those within the half width block at x − 0.21 m.
+        // cone edges of sonars 3 and 4), those within the inflated half width block at
+        // x − 0.21 m − margin.
         let mut expected_free = f64::INFINITY;
         for i in [3usize, 4] {
             let m = SONAR_MOUNTS[i];
             for a in [-15f64, 0.0, 15.0] {
                 let h = (m.heading_deg + a).to_radians();
                 let (x, y) = (m.x_m + h.cos(), m.y_m + h.sin());
-                if y.abs() <= WIDTH_M / 2.0 {
-                    expected_free = expected_free.min(x - FRONT_FROM_AXLE_M);
+                if y.abs() <= WIDTH_M / 2.0 + MIN_MARGIN_M {
+                    expected_free = expected_free.min(x - FRONT_FROM_AXLE_M - MIN_MARGIN_M);
                 }
             }
         }
@@ -621,7 +705,7 @@ mod tests {
         });
         let out = weak.filter(
             Command {
-                v_m_s: 2.0,
+                v_m_s: 1.5,
                 w_rad_s: 0.0,
             },
             0.0,
@@ -719,6 +803,85 @@ mod tests {
             Verdict::StaleCommand
         );
         assert_eq!(layer.stats().counts["stale_command"], 2);
+    }
+
+    /// The probe: parameters that switch the layer off in all but name (a zero
+    /// margin, a needle-thin cone, no stop time, five-second-old inputs, 2.2 m/s and 5 m/s²
+    /// braking) are held to the floors and ceilings by `new`, whoever built them; values
+    /// that are not numbers or below zero take the safe side; params within the bounds
+    /// pass unchanged.
+    #[test]
+    fn new_clamps_params_to_the_floors_and_ceilings() {
+        let off = SafetyParams {
+            stop_time_s: 1e-9,
+            hard_stop_distance_m: 1e-9,
+            margin_m: 0.0,
+            sonar_cone_half_rad: 1e-9,
+            max_command_age_s: 5.0,
+            max_state_age_s: 5.0,
+            max_sonar_age_s: 5.0,
+            max_v_m_s: 2.2,
+            max_w_rad_s: 500f64.to_radians(),
+            decel_m_s2: 5.0,
+            rot_decel_rad_s2: 2000f64.to_radians(),
+        };
+        let bounds = SafetyParams {
+            stop_time_s: MIN_STOP_TIME_S,
+            hard_stop_distance_m: MIN_HARD_STOP_DISTANCE_M,
+            margin_m: MIN_MARGIN_M,
+            sonar_cone_half_rad: MIN_SONAR_CONE_HALF_DEG.to_radians(),
+            max_command_age_s: MAX_COMMAND_AGE_S,
+            max_state_age_s: MAX_STATE_AGE_S,
+            max_sonar_age_s: MAX_SONAR_AGE_S,
+            max_v_m_s: 1.5,
+            max_w_rad_s: 300f64.to_radians(),
+            decel_m_s2: 0.3,
+            rot_decel_rad_s2: 100f64.to_radians(),
+        };
+        let mut layer = SafetyLayer::new(off);
+        assert_eq!(*layer.params(), bounds);
+        let nan = SafetyParams {
+            stop_time_s: f64::NAN,
+            margin_m: -1.0,
+            max_command_age_s: f64::NAN,
+            max_v_m_s: -1.0,
+            decel_m_s2: f64::NAN,
+            ..off
+        };
+        let p = SafetyLayer::new(nan).params;
+        assert_eq!(p.stop_time_s, MIN_STOP_TIME_S);
+        assert_eq!(p.margin_m, MIN_MARGIN_M);
+        assert_eq!(p.max_command_age_s, MAX_COMMAND_AGE_S);
+        assert_eq!((p.max_v_m_s, p.decel_m_s2), (0.0, 0.0));
+        let d = SafetyParams::default();
+        assert_eq!(*SafetyLayer::new(d).params(), d);
+
+        // And what the clamped layer does with the probe's inputs: a 2 s old command
+        // stops, a fresh 2.2 m/s one is held to 1.5 m/s, and a wall 0.6 m ahead of the
+        // sonars slows the robot to d/ts with ts = 1 s, never the 1e-9 s asked for.
+        let s = fresh_state(10.0);
+        let fast = Command {
+            v_m_s: 2.2,
+            w_rad_s: 0.0,
+        };
+        assert_eq!(
+            layer.filter(fast, 8.0, &s, 10.0).verdict,
+            Verdict::StaleCommand
+        );
+        let out = layer.filter(fast, 10.0, &s, 10.0);
+        assert_eq!(out.verdict, Verdict::LimitedVelocity);
+        assert!((out.command.v_m_s - 1.5).abs() < 1e-12);
+        let mut wall = s;
+        wall.record_sonar(3, 0.6, 10.0);
+        wall.record_sonar(4, 0.6, 10.0);
+        let out = layer.filter(fast, 10.0, &wall, 10.0);
+        assert_eq!(out.verdict, Verdict::SonarSlowed);
+        let allowed = (out.free_travel_m / MIN_STOP_TIME_S)
+            .min((2.0 * 0.3 * (out.free_travel_m - MIN_HARD_STOP_DISTANCE_M)).sqrt());
+        assert!(
+            (out.command.v_m_s - allowed).abs() < 1e-9 && out.command.v_m_s < 0.6,
+            "{out:?}"
+        );
     }
 
     #[test]

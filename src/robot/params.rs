@@ -80,9 +80,19 @@ pub const DIST_CONV_FACTOR: f64 = 1.0;
 pub const VEL_CONV_FACTOR: f64 = 1.0;
 pub const RANGE_CONV_FACTOR: f64 = 1.0;
 
-/// Absolute limits of the platform.
+/// Absolute limits of the platform (ARIA's `MaxVelocity`, `MaxRVelocity`): the most a
+/// motion command can encode, not what a P3-DX may be driven at.
 pub const MAX_V_M_S: f64 = 2.2;
 pub const MAX_W_DEG_S: f64 = 500.0;
+
+/// The P3-DX firmware's own motion limits (ARCOS FLASH defaults: TransVelMax 1500 mm/s,
+/// RotVelMax 300 deg/s, TransAccel/TransDecel 300 mm/s², RotAccel/RotDecel 100 deg/s²):
+/// the ceiling of every behavior set's `[limits]` and of the safety layer. A robot whose
+/// CONFIG packet reports lower limits lowers them further (`Limits::clamped_to_robot`).
+pub const FIRMWARE_MAX_V_M_S: f64 = 1.5;
+pub const FIRMWARE_MAX_W_DEG_S: f64 = 300.0;
+pub const FIRMWARE_ACCEL_M_S2: f64 = 0.3;
+pub const FIRMWARE_ROT_ACCEL_DEG_S2: f64 = 100.0;
 
 /// The four corners of the body rectangle in the robot frame (front-left first, counter-clockwise).
 pub fn footprint_corners() -> [Vec2; 4] {

@@ -33,14 +33,7 @@ impl Default for BodyLimits {
     /// The P3-DX firmware defaults (ARCOS: TransVelMax 1500 mm/s, TransAccel/Decel 300 mm/s²,
     /// RotVelMax 300 deg/s, RotAccel/Decel 100 deg/s²).
     fn default() -> Self {
-        Self {
-            max_v_m_s: 1.5,
-            max_w_rad_s: 300f64.to_radians(),
-            accel_m_s2: 0.3,
-            decel_m_s2: 0.3,
-            rot_accel_rad_s2: 100f64.to_radians(),
-            rot_decel_rad_s2: 100f64.to_radians(),
-        }
+        Self::from_limits(&Limits::FIRMWARE)
     }
 }
 
