@@ -24,4 +24,5 @@ mod run;
 mod safety;
 mod segment;
 mod sim;
+mod teleop;
 mod tick;

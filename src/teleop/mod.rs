@@ -17,13 +17,19 @@ use crate::decide::{Policy, PolicyInput};
 use crate::motion::Command;
 use crate::slot::SlotReader;
 
+/// A streamed teleoperation command older than this stops the robot (s), whatever the
+/// station's `timeout=` or the config's `safety.max_command_age_ms` allow: six periods of
+/// a station sending every 50 ms, i.e. five lost lines in a row.
+pub const MAX_STREAMED_COMMAND_AGE_S: f64 = 0.3;
+
 /// The teacher's input as the control tick's policy: the newest command a teleop thread
 /// published.
 pub struct TeleopPolicy {
     commands: SlotReader<Command>,
-    /// The input sends a stream of commands: each is issued when it arrived, so the safety
-    /// layer stops one that is no longer fresh. Otherwise the input holds its last state
-    /// until the next event (a joystick at rest), which is issued anew every tick.
+    /// The input sends a stream of commands: each is issued when it arrived, it becomes a
+    /// stop once older than [`MAX_STREAMED_COMMAND_AGE_S`], and the safety layer stops one
+    /// older than its own age limit. Otherwise the input holds its last state until the
+    /// next event (a joystick at rest), which is issued anew every tick.
     streamed: bool,
     issued_s: f64,
 }
@@ -45,13 +51,22 @@ impl TeleopPolicy {
             ..Self::held(commands)
         }
     }
+
+    /// The command at `now_s`: the newest published, or a stop if it is a streamed one
+    /// older than [`MAX_STREAMED_COMMAND_AGE_S`].
+    pub fn command_at(&mut self, now_s: f64) -> Command {
+        let latest = self.commands.latest();
+        self.issued_s = latest.stamp_s;
+        if self.streamed && !(now_s - latest.stamp_s <= MAX_STREAMED_COMMAND_AGE_S) {
+            return Command::STOP;
+        }
+        latest.value
+    }
 }
 
 impl Policy for TeleopPolicy {
-    fn command(&mut self, _input: &PolicyInput) -> Command {
-        let latest = self.commands.latest();
-        self.issued_s = latest.stamp_s;
-        latest.value
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        self.command_at(input.t_s)
     }
 
     fn issued_s(&self, now_s: f64) -> f64 {
