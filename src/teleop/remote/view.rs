@@ -4,11 +4,24 @@
 //! station shows ([`serve_view`]). The frames are the run's recorded image tap
 //! (`camera.record_image_hz`, 5 Hz by default), so the view needs `--camera` and the
 //! recording (on unless `--no-record`). The thesis's bird's-eye view is not built.
+//!
+//! The port is open to the station's network, so a client's request header is read into a
+//! fixed buffer of [`MAX_REQUEST_HEADER_BYTES`] (8 KiB; a browser sends well under 2 KiB)
+//! and must arrive within [`REQUEST_HEADER_DEADLINE`] (2 s) in all: a longer one is
+//! answered 431, a slower one 408, anything but a GET 400, and the connection is closed.
 
-use std::io::{BufRead, BufReader, Write};
-use std::net::{TcpListener, TcpStream};
+use std::io::{Read, Write};
+use std::net::{Shutdown, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// The longest request header (request line and fields) a view client may send.
+pub const MAX_REQUEST_HEADER_BYTES: usize = 8 * 1024;
+/// How long the whole request header may take to arrive.
+pub const REQUEST_HEADER_DEADLINE: Duration = Duration::from_secs(2);
+/// How long a refused client's further bytes are read and dropped after the answer, so
+/// that closing with unread bytes (a TCP reset) does not destroy the answer in flight.
+const DRAIN_AFTER_REFUSAL: Duration = Duration::from_millis(500);
 
 /// The latest view frame (JPEG) with its sequence number, shared by the run loop that
 /// encodes it and the HTTP clients that stream it.
@@ -97,17 +110,101 @@ pub fn serve_view(
     }
 }
 
-/// One view client: reads its request header, then streams parts until it goes away.
-fn stream_view(stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io::Result<()> {
-    stream.set_nonblocking(false)?;
-    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
-    stream.set_write_timeout(Some(Duration::from_secs(2)))?;
-    let mut reader = BufReader::new(stream.try_clone()?);
-    let mut header = String::new();
+/// What became of a client's request header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Request {
+    /// A complete `GET` header.
+    Get,
+    /// Gone before the header was complete.
+    Gone,
+    /// Refused with this status line.
+    Refused(&'static str),
+}
+
+/// Reads a request header of at most [`MAX_REQUEST_HEADER_BYTES`] within
+/// [`REQUEST_HEADER_DEADLINE`], into a fixed buffer.
+fn read_request(stream: &mut TcpStream) -> std::io::Result<Request> {
+    let mut buf = [0u8; MAX_REQUEST_HEADER_BYTES];
+    let mut len = 0;
+    let deadline = Instant::now() + REQUEST_HEADER_DEADLINE;
+    let too_slow = Request::Refused("408 Request Timeout");
     loop {
-        header.clear();
-        if reader.read_line(&mut header)? == 0 || header.trim().is_empty() {
-            break;
+        if len == buf.len() {
+            return Ok(Request::Refused("431 Request Header Fields Too Large"));
+        }
+        let Some(left) = deadline
+            .checked_duration_since(Instant::now())
+            .filter(|d| !d.is_zero())
+        else {
+            return Ok(too_slow);
+        };
+        stream.set_read_timeout(Some(left))?;
+        let n = match stream.read(&mut buf[len..]) {
+            Ok(0) => return Ok(Request::Gone),
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Ok(too_slow)
+            }
+            Err(e) => return Err(e),
+        };
+        // The header ends at the first empty line; look only where it can newly end.
+        let from = len.saturating_sub(3);
+        len += n;
+        let head = &buf[..len];
+        let ends = |pat: &[u8]| head[from..].windows(pat.len()).any(|w| w == pat);
+        if ends(b"\r\n\r\n") || ends(b"\n\n") {
+            return Ok(if head.starts_with(b"GET ") {
+                Request::Get
+            } else {
+                Request::Refused("400 Bad Request")
+            });
+        }
+    }
+}
+
+/// Answers a refused request and closes the connection: the answer, then the client's
+/// further bytes read and dropped (bounded in time, into a fixed buffer) until it closes.
+fn refuse(mut stream: TcpStream, status: &str) -> std::io::Result<()> {
+    write!(
+        stream,
+        "HTTP/1.0 {status}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+    )?;
+    stream.shutdown(Shutdown::Write)?;
+    let until = Instant::now() + DRAIN_AFTER_REFUSAL;
+    let mut sink = [0u8; 4096];
+    stream.set_read_timeout(Some(Duration::from_millis(50)))?;
+    while Instant::now() < until {
+        match stream.read(&mut sink) {
+            Ok(0) => break,
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(())
+}
+
+/// One view client: reads its request header, then streams parts until it goes away.
+fn stream_view(mut stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io::Result<()> {
+    stream.set_nonblocking(false)?;
+    stream.set_write_timeout(Some(Duration::from_secs(2)))?;
+    match read_request(&mut stream)? {
+        Request::Get => {}
+        Request::Gone => return Ok(()),
+        Request::Refused(status) => {
+            tracing::debug!(status, "teleop view: request refused");
+            return refuse(stream, status);
         }
     }
     let mut out = stream;
@@ -138,7 +235,6 @@ fn stream_view(stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io
 mod tests {
     use super::*;
     use std::io::{BufRead, BufReader, Read, Write};
-    use std::net::TcpStream;
 
     /// The view over loopback as a browser sees it: the HTTP response is a multipart
     /// stream whose parts are the published JPEGs, byte for byte, newest first after a
@@ -201,6 +297,80 @@ mod tests {
         assert_eq!(part(&mut reader), b"second frame");
         stop.store(true, Ordering::Relaxed);
         server.join().unwrap();
+    }
+
+    /// The status line of the view's answer to `request` (sent by a writer thread that
+    /// then stops sending, or keeps dribbling `dribble` every 300 ms), and whether the
+    /// connection was closed after it; with how long the answer took.
+    fn answer(request: Vec<u8>, dribble: bool) -> (String, bool, Duration) {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let feed = std::sync::Arc::new(ViewFeed::default());
+        feed.publish(b"frame".to_vec());
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let server = {
+            let (feed, stop) = (feed.clone(), stop.clone());
+            std::thread::spawn(move || serve_view(listener, feed, stop))
+        };
+        let client = TcpStream::connect(addr).unwrap();
+        client
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let mut writer = client.try_clone().unwrap();
+        let t0 = Instant::now();
+        let sender = std::thread::spawn(move || {
+            // Errors are expected once the server has closed.
+            let _ = writer.write_all(&request);
+            while dribble && t0.elapsed() < Duration::from_secs(4) {
+                if writer.write_all(b"X-Slow: 1\r\n").is_err() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(300));
+            }
+            let _ = writer.shutdown(std::net::Shutdown::Write);
+        });
+        let mut reader = BufReader::new(client);
+        let mut status = String::new();
+        let _ = reader.read_line(&mut status);
+        let took = t0.elapsed();
+        // A served client gets the stream until the server stops: nothing to read to its end.
+        let closed = !status.contains(" 200 ") && {
+            let mut rest = Vec::new();
+            match reader.read_to_end(&mut rest) {
+                Ok(_) => !String::from_utf8_lossy(&rest).contains("image/jpeg"),
+                Err(e) => e.kind() == std::io::ErrorKind::ConnectionReset,
+            }
+        };
+        sender.join().unwrap();
+        stop.store(true, Ordering::Relaxed);
+        server.join().unwrap();
+        (status, closed, took)
+    }
+
+    /// The probe, scaled down: a megabyte without a newline is answered 431 after
+    /// at most 8 KiB were read, a header dribbled in for longer than 2 s is answered 408,
+    /// a request that is not a GET 400; each connection is closed without a frame.
+    #[test]
+    fn oversized_slow_or_foreign_requests_are_refused_and_closed() {
+        let (status, closed, _) = answer(vec![b'A'; 1 << 20], false);
+        assert_eq!(status, "HTTP/1.0 431 Request Header Fields Too Large\r\n");
+        assert!(closed);
+        let (status, closed, took) = answer(b"GET / HTTP/1.1\r\n".to_vec(), true);
+        assert_eq!(status, "HTTP/1.0 408 Request Timeout\r\n");
+        assert!(closed);
+        assert!(
+            took >= Duration::from_millis(1900) && took < Duration::from_millis(3500),
+            "{took:?}"
+        );
+        let (status, closed, _) = answer(b"POST / HTTP/1.1\r\n\r\n".to_vec(), false);
+        assert_eq!(status, "HTTP/1.0 400 Bad Request\r\n");
+        assert!(closed);
+        // A browser's header, 7 KiB of cookies included, still gets the stream.
+        let mut big = b"GET / HTTP/1.1\r\nCookie: ".to_vec();
+        big.extend(vec![b'c'; 7 * 1024]);
+        big.extend(b"\r\n\r\n");
+        let (status, _, _) = answer(big, false);
+        assert_eq!(status, "HTTP/1.0 200 OK\r\n");
     }
 
     /// Sonar rays land where the calibration puts the floor points: on the shipped rig,
