@@ -103,7 +103,10 @@ pub enum Cmd {
     /// half plane from the world's geometry, the nearest obstacle in any direction, the
     /// markers in the robot frame and the IoU of the floor mask against the rendered truth.
     Perceive(PerceiveArgs),
-    /// Check behavior-set configs and report the first error in each.
+    /// Check behavior-set configs and report the first error in each: the file, and every
+    /// check `run` makes before it contacts the robot (the models load, the world loads,
+    /// the robot endpoint parses, the camera's calibration loads and its device or file is
+    /// there).
     CheckConfig(CheckConfigArgs),
     /// Evaluate a behavior set in lockstep episodes from random starts, scored against the
     /// simulator's truth. Writes OUT/summary.json (episodes, success_rate, collisions,

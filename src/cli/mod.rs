@@ -362,11 +362,18 @@ fn perceive_frame(a: PerceiveArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `check-config`: every file's first error, or `ok`; fails if any has one.
+/// `check-config`: every file's first error, or `ok`; fails if any has one. Beyond the
+/// file itself, every check `run` makes before it contacts the robot
+/// (`runtime::preflight`): models, world, robot endpoint, camera and calibration.
 fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
+    use crate::runtime::preflight;
     let mut bad = 0;
     for f in &a.files {
-        match Config::load(f) {
+        let checked = Config::load(f).map_err(anyhow::Error::from).and_then(|c| {
+            preflight::check(&c, &preflight::Overrides::default())?;
+            Ok(c)
+        });
+        match checked {
             Ok(c) => println!("{}: ok ({})", f.display(), c.name),
             Err(e) => {
                 println!("{e}");

@@ -82,8 +82,8 @@ impl LearnedBehavior {
         v_max_m_s: f64,
         w_max_rad_s: f64,
     ) -> Result<Self> {
-        let file =
-            AnyModel::load(model).with_context(|| format!("behavior {} model", kind.name()))?;
+        let file = AnyModel::load(model)
+            .with_context(|| format!("behavior {} model {}", kind.name(), model.display()))?;
         let feature = |name: &str| {
             Feature::from_name(name).with_context(|| {
                 format!(

@@ -9,7 +9,8 @@
 //! - `lockstep` (eval, record, benches): the same tick stepped with the simulator on a
 //!   simulated clock.
 //! - `sources`: the in-process simulator and the camera source a run opens; `recorder`:
-//!   the run's MCAP file.
+//!   the run's MCAP file; `preflight`: every check of a run's build phase that needs no
+//!   hardware (`omnipilot check-config`).
 //!
 //! ```text
 //!   robot-io thread ── RobotState ──▶ control thread ── Command ──▶ robot-io thread
@@ -18,6 +19,7 @@
 
 pub mod control;
 pub mod lockstep;
+pub mod preflight;
 pub mod recorder;
 pub mod robot_io;
 pub mod run;
