@@ -26,4 +26,5 @@ mod run;
 mod safety;
 mod segment;
 mod sim;
+mod teleop;
 mod tick;
