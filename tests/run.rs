@@ -424,7 +424,10 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
         ..opts
     };
     let e = format!("{:#}", run(&wander(), &opts).unwrap_err());
-    assert!(e.contains("camera sim") && e.contains("sim:WORLD"), "{e}");
+    assert!(
+        e.contains("--camera") && e.contains("sim renders") && e.contains("sim:WORLD"),
+        "{e}"
+    );
 }
 
 /// Joystick teleoperation from a replayed evdev event file (trigger held, turn-only at

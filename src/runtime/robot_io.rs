@@ -68,6 +68,10 @@ impl MotorGuard {
             .expect("driver present until shutdown")
             .identity()
     }
+    /// The robot's CONFIG reply (its own limits), if it sent one.
+    pub fn config_packet(&self) -> Option<&crate::robot::config_packet::ConfigPacket> {
+        self.driver.as_ref().and_then(|d| d.config())
+    }
     pub fn driver(&mut self) -> &mut RobotDriver {
         self.driver.as_mut().expect("driver present until shutdown")
     }

@@ -50,7 +50,7 @@ use crate::teleop::TeleopInput;
 use super::control::{control_loop, ControlIo, ControlStats, PerceptionTap, TappedFrame};
 use super::recorder::{calibration_attachments, RecordSink, Recorder};
 use super::robot_io::{MotorGuard, RobotIo, RobotIoStats, RobotThread};
-use super::sources::{open_source, resolve_camera, start_sim, InProcessSim};
+use super::sources::{open_source, start_sim, InProcessSim};
 use super::tick::{camera_pipeline, ControlTick, TickParams};
 
 /// Options of one run, from the command line.
@@ -364,29 +364,21 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     let stop = Arc::new(AtomicBool::new(false));
     let signals = crate::signals::StopSignals::install(&stop)?;
     let panics = crate::threads::watch_panics(&stop);
-    let connection = match &opts.robot {
-        Some(s) if s == "sim" => Connection::Sim,
-        Some(s) => Connection::Endpoint(s.clone()),
-        None => config.robot.connection.clone(),
-    };
-    let world_path = opts
-        .world
-        .clone()
-        .unwrap_or_else(|| config.sim.world.clone());
+    // The checks `check-config` makes, resolving the connection, world and camera.
+    let preflight = super::preflight::check(
+        config,
+        &super::preflight::Overrides {
+            robot: opts.robot.as_deref(),
+            world: opts.world.as_deref(),
+            camera: opts.camera.as_deref(),
+            teleop: opts.teleop.is_some() || hooks.policy.is_some(),
+        },
+    )?;
+    let (connection, world_path) = (preflight.connection.clone(), preflight.world.clone());
     let camera_spec = match &hooks.camera {
         Some(_) => None,
-        None => Some(resolve_camera(
-            config,
-            opts.camera.as_deref(),
-            connection == Connection::Sim,
-        )?),
+        None => Some(preflight.camera.clone()),
     };
-    if let (Some(CameraSpec::Sim), Connection::Endpoint(e)) = (&camera_spec, &connection) {
-        anyhow::bail!(
-            "camera sim renders the in-process simulator; with the robot {e} use \
-             sim:WORLD (the map the simulator loaded), v4l:DEVICE or replay:FILE.mcap"
-        );
-    }
     let with_camera = hooks.camera.is_some() || camera_spec.as_ref().is_some_and(|s| !s.is_none());
     let teleop_input = opts.teleop.as_deref().map(TeleopInput::open).transpose()?;
     let controller: Option<Box<dyn Policy + Send>> = match (hooks.policy, &teleop_input) {
@@ -403,8 +395,11 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         (None, Connection::Endpoint(e)) => e.clone(),
         (None, Connection::Sim) => unreachable!("the in-process simulator was started"),
     };
-    let endpoint = RobotEndpoint::parse(&endpoint_text)
-        .with_context(|| format!("robot endpoint {endpoint_text:?}"))?;
+    let endpoint = match preflight.endpoint {
+        Some(e) => e,
+        None => RobotEndpoint::parse(&endpoint_text)
+            .with_context(|| format!("the in-process simulator's pty {endpoint_text:?}"))?,
+    };
 
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let (state_w, state_r) = latest_slot(RobotState::default());
@@ -452,6 +447,19 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         [i.name.clone(), i.class.clone(), i.subclass.clone()]
     };
     tracing::info!(robot = %endpoint_text, ?identity, "connected");
+    // No more than the robot says it was set up to give (its CONFIG reply), and the safety
+    // layer brakes with what is then configured.
+    let limits = match guard.config_packet() {
+        Some(packet) => config.limits.clamped_to_robot(packet),
+        None => config.limits,
+    };
+    if limits != config.limits {
+        tracing::warn!(?limits, "the robot's own limits lower the behavior set's");
+    }
+    let tick_params = TickParams {
+        safety: Some(config.safety.with_limits(&limits)),
+        ..TickParams::from_config(config)
+    };
 
     let recording_path = opts.out_dir.join("run.mcap");
     let recorder = if opts.record {
@@ -489,8 +497,8 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     let robot = RobotThread::spawn(
         guard,
         clock.clone(),
-        config.limits,
-        config.safety,
+        limits,
+        config.safety.with_limits(&limits),
         RobotIo {
             commands: cmd_r,
             states: state_writers,
@@ -513,7 +521,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             (None, None) => unreachable!("a run without teleop has a controller"),
         };
     let control_thread = {
-        let tick = ControlTick::new(TickParams::from_config(config), pipeline, policy);
+        let tick = ControlTick::new(tick_params, pipeline, policy);
         let (frames, tap) = match camera_inputs {
             Some((f, t)) => (Some(f), t),
             None => (None, None),
