@@ -12,9 +12,11 @@
 // suggested `partial_cmp` spelling hides that intent.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-// Shared types: geometry, time, hand-off between threads, the velocity command, the tasks.
+// Shared types: geometry, time, hand-off between threads, the velocity command, the tasks,
+// the versioned model files.
 pub mod clock; // the injected clock (monotonic on the robot, simulated in lockstep)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
+pub mod model_file; // versioned JSON model files: size limit, key paths, validate (PCA and learn)
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
 pub mod slot; // latest-value slots between threads (newest wins)
@@ -46,3 +48,4 @@ pub mod runtime;
 pub mod cli;
 pub mod demo; // scripted teachers, start poses, demonstration recording and export
 pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth // commands beyond a library call: perceive, bench-data
+pub mod train; // train ds / ann / behavior and rollout: read files, train, write models and plots

@@ -563,7 +563,7 @@ fn real_main() -> anyhow::Result<()> {
                 },
         } => {
             anyhow::ensure!(k_max >= 1, "--k-max {k_max}: must be at least 1");
-            let r = omnipilot::learn::train_ds_from_csv(
+            let r = omnipilot::train::train_ds_from_csv(
                 &csv,
                 &state,
                 &velocity,
@@ -622,9 +622,9 @@ fn real_main() -> anyhow::Result<()> {
                 },
         } => {
             use omnipilot::learn::behavior::{
-                train_behavior_files, BehaviorReport, BehaviorSpec, BehaviorTraining,
-                CommandVariable, Representation,
+                BehaviorReport, BehaviorSpec, BehaviorTraining, CommandVariable, Representation,
             };
+            use omnipilot::train::train_behavior_files;
             let representation: Representation =
                 representation.parse().map_err(anyhow::Error::msg)?;
             let task: omnipilot::task::Task = task.parse().map_err(anyhow::Error::msg)?;
@@ -726,7 +726,7 @@ fn real_main() -> anyhow::Result<()> {
                     l.intercept,
                     l.v_max_m_s,
                     l.points,
-                    omnipilot::learn::behavior::speed_law_path(&out).display()
+                    omnipilot::train::speed_law_path(&out).display()
                 );
             }
             Ok(())
@@ -754,7 +754,7 @@ fn real_main() -> anyhow::Result<()> {
                 max_epochs,
                 ..Default::default()
             };
-            let job = omnipilot::learn::AnnTrainJob {
+            let job = omnipilot::train::AnnTrainJob {
                 csv: &csv,
                 inputs: &inputs,
                 outputs: &outputs,
@@ -763,7 +763,7 @@ fn real_main() -> anyhow::Result<()> {
                 out: &out,
             };
             let mut last_hidden = 0;
-            let r = omnipilot::learn::train_ann_from_csv(&job, &config, &mut |p| {
+            let r = omnipilot::train::train_ann_from_csv(&job, &config, &mut |p| {
                 if p.hidden != last_hidden {
                     last_hidden = p.hidden;
                     eprintln!("hidden {}: training", p.hidden);
@@ -813,7 +813,7 @@ fn real_main() -> anyhow::Result<()> {
             );
             let stdout = std::io::stdout();
             let mut out = std::io::BufWriter::new(stdout.lock());
-            omnipilot::learn::rollout(&model, &start, dt, steps, &mut out)?;
+            omnipilot::train::rollout(&model, &start, dt, steps, &mut out)?;
             std::io::Write::flush(&mut out)?;
             Ok(())
         }

@@ -13,6 +13,7 @@ use omnipilot::demo::starts::sample_start;
 use omnipilot::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
 use omnipilot::eval::{eval, EvalOptions};
 use omnipilot::learn::model::ModelFile;
+use omnipilot::model_file::VersionedModel;
 use omnipilot::runtime::lockstep::Lockstep;
 use omnipilot::sim::truth::{corridor_truth, homing_truth};
 use omnipilot::task::Task;

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use omnipilot::learn::model::{AnnFile, ModelFile};
+use omnipilot::model_file::VersionedModel;
 
 /// The true system. A + Aᵀ = [[−1.2, 0.2], [0.2, −1.4]] is negative definite, so it lies in
 /// SEDS's model class (one component reproduces it exactly); eigenvalues −0.65 ± 1.09i.
@@ -189,13 +190,14 @@ fn damaged_model_files_are_refused_with_their_reason() {
     let cases: Vec<(&str, String, &str)> = vec![
         (
             "corrupt",
+            // Cut inside the component list: the error names the file and where.
             good[..good.len() / 2].to_string(),
-            "not a valid model file",
+            "corrupt.json: components",
         ),
         (
             "version",
             edited(&|j| j["format_version"] = 99.into()),
-            "format_version 99 is not supported",
+            "format_version: 99 is not supported",
         ),
         (
             // NaN is written as null by serde_json; the parser names where it is.

@@ -26,6 +26,7 @@ use crate::learn::ann::Ann;
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
 use crate::learn::model::AnyModel;
 use crate::learn::seds::SedsEvaluator;
+use crate::model_file::VersionedModel;
 use crate::perception::features::{Feature, FeatureVector};
 use crate::task::Task;
 

@@ -1,6 +1,7 @@
-//! Demonstration data sets from CSV: a header line names the columns; the caller selects the
-//! state columns, the velocity columns and optionally a group column (trajectory id) by
-//! name.
+//! Demonstration data sets from CSV (read by `csv`, the crate's one CSV reader): a header
+//! line names the columns; the caller selects the state columns, the velocity columns and
+//! optionally a group column (trajectory id) by name. Every selected state and velocity
+//! field must be a finite number.
 //!
 //! Grouping rule: with a group column, rows with the same value belong to the same
 //! trajectory (wherever they are in the file); without one, blank lines separate
@@ -10,35 +11,14 @@
 
 use std::path::Path;
 
-#[derive(Debug, thiserror::Error, PartialEq)]
+use super::csv::{read_csv_text, CsvError, CsvReader};
+
+#[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    #[error("cannot read {path}: {message}")]
-    Io { path: String, message: String },
-    #[error("the file is empty (no header line)")]
-    NoHeader,
-    #[error("no column named {name:?}; the file has: {}", available.join(", "))]
-    MissingColumn {
-        name: String,
-        available: Vec<String>,
-    },
+    #[error(transparent)]
+    Csv(#[from] CsvError),
     #[error("column {name:?} is selected twice")]
     DuplicateSelection { name: String },
-    #[error("the header names column {name:?} twice")]
-    DuplicateHeader { name: String },
-    #[error("line {line}: {got} fields, the header has {expected}")]
-    FieldCount {
-        line: usize,
-        expected: usize,
-        got: usize,
-    },
-    #[error("line {line}, column {column:?}: {value:?} is not a finite number")]
-    Number {
-        line: usize,
-        column: String,
-        value: String,
-    },
-    #[error("no data rows")]
-    NoRows,
     #[error("select at least one state column and one velocity column")]
     NoColumns,
 }
@@ -77,29 +57,21 @@ impl Dataset {
     }
 }
 
-/// Reads `path` (see the module rules).
+/// Reads `path` (see the module rules; at most `csv::MAX_CSV_BYTES`).
 pub fn read_csv(
     path: &Path,
     state: &[String],
     velocity: &[String],
     group: Option<&str>,
 ) -> Result<Dataset, DatasetError> {
-    let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
-    parse_csv(&text, state, velocity, group)
+    let text = read_csv_text(path)?;
+    parse_csv(&text, &path.display().to_string(), state, velocity, group)
 }
 
-fn split_fields(line: &str) -> Vec<&str> {
-    line.split(',')
-        .map(|f| f.trim().trim_matches('"'))
-        .collect()
-}
-
-/// Parses CSV text (see the module rules).
+/// Parses CSV text (see the module rules); `origin` names the source in errors.
 pub fn parse_csv(
     text: &str,
+    origin: &str,
     state: &[String],
     velocity: &[String],
     group: Option<&str>,
@@ -107,29 +79,7 @@ pub fn parse_csv(
     if state.is_empty() || velocity.is_empty() {
         return Err(DatasetError::NoColumns);
     }
-    let mut lines = text.lines().enumerate();
-    let header = loop {
-        match lines.next() {
-            None => return Err(DatasetError::NoHeader),
-            Some((_, l)) if l.trim().is_empty() => continue,
-            Some((_, l)) => break split_fields(l),
-        }
-    };
-    let available: Vec<String> = header.iter().map(|s| s.to_string()).collect();
-    for (i, name) in available.iter().enumerate() {
-        if available[..i].contains(name) {
-            return Err(DatasetError::DuplicateHeader { name: name.clone() });
-        }
-    }
-    let find = |name: &str| {
-        available
-            .iter()
-            .position(|h| h == name)
-            .ok_or_else(|| DatasetError::MissingColumn {
-                name: name.to_string(),
-                available: available.clone(),
-            })
-    };
+    let mut csv = CsvReader::new(text, origin)?;
     let mut selected: Vec<&str> = Vec::new();
     for name in state
         .iter()
@@ -146,13 +96,13 @@ pub fn parse_csv(
     }
     let state_idx = state
         .iter()
-        .map(|n| find(n))
+        .map(|n| csv.column(n))
         .collect::<Result<Vec<_>, _>>()?;
     let velocity_idx = velocity
         .iter()
-        .map(|n| find(n))
+        .map(|n| csv.column(n))
         .collect::<Result<Vec<_>, _>>()?;
-    let group_idx = group.map(find).transpose()?;
+    let group_idx = group.map(|g| csv.column(g)).transpose()?;
     let mut data = Dataset {
         state_names: state.to_vec(),
         velocity_names: velocity.to_vec(),
@@ -161,45 +111,16 @@ pub fn parse_csv(
         groups: Vec::new(),
         group_labels: Vec::new(),
     };
-    let mut block = 0usize;
-    let mut block_has_rows = false;
-    for (line_no, line) in lines {
-        let line_no = line_no + 1;
-        if line.trim().is_empty() {
-            if block_has_rows {
-                block += 1;
-                block_has_rows = false;
-            }
-            continue;
-        }
-        let fields = split_fields(line);
-        if fields.len() != available.len() {
-            return Err(DatasetError::FieldCount {
-                line: line_no,
-                expected: available.len(),
-                got: fields.len(),
-            });
-        }
-        let number = |i: usize| -> Result<f64, DatasetError> {
-            fields[i]
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| DatasetError::Number {
-                    line: line_no,
-                    column: available[i].clone(),
-                    value: fields[i].to_string(),
-                })
-        };
+    while csv.next_row()? {
         for &i in &state_idx {
-            data.states.push(number(i)?);
+            data.states.push(csv.finite(i)?);
         }
         for &i in &velocity_idx {
-            data.velocities.push(number(i)?);
+            data.velocities.push(csv.finite(i)?);
         }
         let label = match group_idx {
-            Some(i) => fields[i].to_string(),
-            None => format!("block {block}"),
+            Some(i) => csv.text(i).to_string(),
+            None => format!("block {}", csv.block()),
         };
         let id = match data.group_labels.iter().position(|l| *l == label) {
             Some(id) => id,
@@ -209,11 +130,8 @@ pub fn parse_csv(
             }
         };
         data.groups.push(id);
-        block_has_rows = true;
     }
-    if data.groups.is_empty() {
-        return Err(DatasetError::NoRows);
-    }
+    csv.require_rows()?;
     Ok(data)
 }
 
@@ -230,6 +148,7 @@ mod tests {
         let text = "t,x,y,vx,vy,traj\n0,1,2,-1,-2,a\n1,0.5,1,-0.5,-1,a\n0,3,4,-3,-4,b\n2,0.25,0.5,-0.25,-0.5,a\n";
         let d = parse_csv(
             text,
+            "d.csv",
             &names(&["x", "y"]),
             &names(&["vx", "vy"]),
             Some("traj"),
@@ -247,47 +166,65 @@ mod tests {
     #[test]
     fn blank_lines_separate_trajectories_without_group_column() {
         let text = "x,vx\n1,-1\n0.5,-0.5\n\n\n2,-2\n1,-1\n\n3,-3\n";
-        let d = parse_csv(text, &names(&["x"]), &names(&["vx"]), None).unwrap();
+        let d = parse_csv(text, "d.csv", &names(&["x"]), &names(&["vx"]), None).unwrap();
         assert_eq!(d.groups, vec![0, 0, 1, 1, 2]);
-        let one = parse_csv("x,vx\n1,-1\n2,-2\n", &names(&["x"]), &names(&["vx"]), None).unwrap();
+        let one = parse_csv(
+            "x,vx\n1,-1\n2,-2\n",
+            "d.csv",
+            &names(&["x"]),
+            &names(&["vx"]),
+            None,
+        )
+        .unwrap();
         assert_eq!(one.groups, vec![0, 0]);
     }
 
     #[test]
     fn errors_name_the_problem() {
         let text = "x,vx,id\n1,-1,0\n";
-        let e = parse_csv(text, &names(&["x", "z"]), &names(&["vx"]), None).unwrap_err();
+        let e = parse_csv(text, "d.csv", &names(&["x", "z"]), &names(&["vx"]), None).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "no column named \"z\"; the file has: x, vx, id"
+            "d.csv: no column named \"z\"; the file has: x, vx, id"
         );
-        let e = parse_csv("x,vx\n1,oops\n", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
+        let e = parse_csv(
+            "x,vx\n1,oops\n",
+            "d.csv",
+            &names(&["x"]),
+            &names(&["vx"]),
+            None,
+        )
+        .unwrap_err();
         assert_eq!(
-            e,
-            DatasetError::Number {
-                line: 2,
-                column: "vx".into(),
-                value: "oops".into()
-            }
+            e.to_string(),
+            "d.csv:2: column `vx`: \"oops\" is not a number"
         );
-        let e = parse_csv("x,vx\n1,NaN\n", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
-        assert!(matches!(e, DatasetError::Number { line: 2, .. }));
-        let e = parse_csv("x,vx\n1\n", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
-        assert_eq!(
-            e,
-            DatasetError::FieldCount {
-                line: 2,
-                expected: 2,
-                got: 1
-            }
+        let e = parse_csv(
+            "x,vx\n1,NaN\n",
+            "d.csv",
+            &names(&["x"]),
+            &names(&["vx"]),
+            None,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, DatasetError::Csv(CsvError::NotFinite { line: 2, .. })),
+            "{e}"
         );
-        assert_eq!(
-            parse_csv("x,vx\n", &names(&["x"]), &names(&["vx"]), None).unwrap_err(),
-            DatasetError::NoRows
+        let e =
+            parse_csv("x,vx\n1,\n", "d.csv", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
+        assert_eq!(e.to_string(), "d.csv:2: column `vx`: \"\" is not a number");
+        let e = parse_csv("x,vx\n1\n", "d.csv", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
+        assert_eq!(e.to_string(), "d.csv:2: 1 fields, the header has 2");
+        let e = parse_csv("x,vx\n", "d.csv", &names(&["x"]), &names(&["vx"]), None).unwrap_err();
+        assert!(
+            matches!(e, DatasetError::Csv(CsvError::NoRows { .. })),
+            "{e}"
         );
-        assert_eq!(
-            parse_csv(text, &names(&["x"]), &names(&["x"]), None).unwrap_err(),
-            DatasetError::DuplicateSelection { name: "x".into() }
+        let e = parse_csv(text, "d.csv", &names(&["x"]), &names(&["x"]), None).unwrap_err();
+        assert!(
+            matches!(&e, DatasetError::DuplicateSelection { name } if name == "x"),
+            "{e}"
         );
     }
 }

@@ -5,8 +5,9 @@
 //! parameters live in the frame with the attractor at the origin) and, per component, the
 //! prior, state mean, state covariance and A matrix of ẋ = Σ h_k(x) A_k (x − attractor).
 //!
-//! Loading refuses a file with its reason: unknown version or kind, unknown keys, wrong
-//! dimensions, non-finite values (JSON has no NaN, so a NaN arrives as `null` or an
+//! Both kinds load and save through [`VersionedModel`] (`crate::model_file`: size limit,
+//! key paths, the file named in every refusal). Loading refuses a file with its reason:
+//! unknown version or kind, unknown keys, wrong dimensions, non-finite values (JSON has no NaN, so a NaN arrives as `null` or an
 //! unparsable token and is refused by the parser with its path), priors that are not a
 //! distribution, covariances that are not symmetric positive definite, and A_k with
 //! A_k + A_kᵀ not negative definite (the stability certificate of SEDS).
@@ -23,6 +24,9 @@ use serde::{Deserialize, Serialize};
 
 use super::ann::{Ann, AnnError, MAX_HIDDEN};
 use super::seds::{SedsError, SedsModel};
+use crate::model_file::{
+    read_text_limited, Header, ModelFileError, VersionedModel, MAX_FILE_BYTES,
+};
 
 /// The only version written and read so far.
 pub const FORMAT_VERSION: u32 = 1;
@@ -31,26 +35,9 @@ pub const KIND_SEDS: &str = "seds_dynamical_system";
 /// `kind` of a feedforward network.
 pub const KIND_ANN: &str = "ann";
 
-#[derive(Debug, thiserror::Error)]
+/// Why the content of a SEDS or network file is refused (the loader adds the file).
+#[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ModelError {
-    #[error("cannot read or write {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: not a valid model file at {at}: {message}")]
-    Parse {
-        path: String,
-        at: String,
-        message: String,
-    },
-    #[error("format_version {found} is not supported (this build reads {FORMAT_VERSION})")]
-    Version { found: u32 },
-    #[error("kind {found:?} is not supported (expected {expected:?})")]
-    Kind {
-        found: String,
-        expected: &'static str,
-    },
     #[error("{what} must be positive")]
     NotPositive { what: String },
     #[error("feature name {name:?} appears twice")]
@@ -129,19 +116,8 @@ impl ModelFile {
         }
     }
 
-    /// All the load-time checks (see the module doc).
+    /// The content checks (see the module doc); the loader checks the header.
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.format_version != FORMAT_VERSION {
-            return Err(ModelError::Version {
-                found: self.format_version,
-            });
-        }
-        if self.kind != KIND_SEDS {
-            return Err(ModelError::Kind {
-                found: self.kind.clone(),
-                expected: KIND_SEDS,
-            });
-        }
         let d = self.state_features.len();
         let dim = |what: String, got: usize| {
             if got == d {
@@ -233,50 +209,20 @@ impl ModelFile {
         self.validate()?;
         Ok(self.seds_unchecked())
     }
-
-    /// Parses and validates JSON text; `origin` names the source in errors.
-    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
-        let file: ModelFile = parse(text, origin)?;
-        file.validate()?;
-        Ok(file)
-    }
-
-    pub fn load(path: &Path) -> Result<Self, ModelError> {
-        Self::from_json(&read(path)?, &path.display().to_string())
-    }
-
-    /// Validates, then writes pretty JSON (f64 values are written in shortest round-trip
-    /// form, so a load returns identical numbers).
-    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
-        self.validate()?;
-        write(self, path)
-    }
 }
 
-/// Deserialises with the JSON path of the first error.
-fn parse<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T, ModelError> {
-    let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|e| ModelError::Parse {
-        path: origin.to_string(),
-        at: e.path().to_string(),
-        message: e.inner().to_string(),
-    })
-}
+impl VersionedModel for ModelFile {
+    const KIND: &'static str = KIND_SEDS;
+    const FORMAT_VERSION: u32 = FORMAT_VERSION;
+    type Invalid = ModelError;
 
-fn read(path: &Path) -> Result<String, ModelError> {
-    std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-        path: path.display().to_string(),
-        source,
-    })
-}
+    fn header(&self) -> (u32, &str) {
+        (self.format_version, &self.kind)
+    }
 
-fn write<T: Serialize>(file: &T, path: &Path) -> Result<(), ModelError> {
-    let text =
-        serde_json::to_string_pretty(file).expect("a validated model has only finite numbers");
-    std::fs::write(path, text + "\n").map_err(|source| ModelError::Io {
-        path: path.display().to_string(),
-        source,
-    })
+    fn validate(&self) -> Result<(), ModelError> {
+        ModelFile::validate(self)
+    }
 }
 
 /// Mean and standard deviation per feature (population, of the training rows).
@@ -362,17 +308,6 @@ impl AnnFile {
 
     /// All the load-time checks (see the module doc).
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.format_version != FORMAT_VERSION {
-            return Err(ModelError::Version {
-                found: self.format_version,
-            });
-        }
-        if self.kind != KIND_ANN {
-            return Err(ModelError::Kind {
-                found: self.kind.clone(),
-                expected: KIND_ANN,
-            });
-        }
         let (ni, no, nh) = (
             self.input_features.len(),
             self.output_features.len(),
@@ -470,22 +405,19 @@ impl AnnFile {
             message: e.to_string(),
         })
     }
+}
 
-    /// Parses and validates JSON text; `origin` names the source in errors.
-    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
-        let file: AnnFile = parse(text, origin)?;
-        file.validate()?;
-        Ok(file)
+impl VersionedModel for AnnFile {
+    const KIND: &'static str = KIND_ANN;
+    const FORMAT_VERSION: u32 = FORMAT_VERSION;
+    type Invalid = ModelError;
+
+    fn header(&self) -> (u32, &str) {
+        (self.format_version, &self.kind)
     }
 
-    pub fn load(path: &Path) -> Result<Self, ModelError> {
-        Self::from_json(&read(path)?, &path.display().to_string())
-    }
-
-    /// Validates, then writes pretty JSON (exact round trip, as [`ModelFile::save`]).
-    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
-        self.validate()?;
-        write(self, path)
+    fn validate(&self) -> Result<(), ModelError> {
+        AnnFile::validate(self)
     }
 }
 
@@ -499,30 +431,23 @@ pub enum AnyModel {
 impl AnyModel {
     /// Reads `format_version` and `kind` first, then parses and validates the file as that
     /// kind; an unknown kind is refused naming the kinds this build reads.
-    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelError> {
-        #[derive(Deserialize)]
-        struct Header {
-            format_version: u32,
-            kind: String,
-        }
-        let header: Header = parse(text, origin)?;
-        if header.format_version != FORMAT_VERSION {
-            return Err(ModelError::Version {
-                found: header.format_version,
-            });
-        }
+    pub fn from_json(text: &str, origin: &str) -> Result<Self, ModelFileError<ModelError>> {
+        let header = Header::parse(text, origin)?;
         match header.kind.as_str() {
             KIND_SEDS => Ok(Self::Seds(ModelFile::from_json(text, origin)?)),
             KIND_ANN => Ok(Self::Ann(AnnFile::from_json(text, origin)?)),
-            _ => Err(ModelError::Kind {
+            _ => Err(ModelFileError::Kind {
+                path: origin.to_string(),
                 found: header.kind,
                 expected: "seds_dynamical_system or ann",
             }),
         }
     }
 
-    pub fn load(path: &Path) -> Result<Self, ModelError> {
-        Self::from_json(&read(path)?, &path.display().to_string())
+    /// Reads (at most [`MAX_FILE_BYTES`]) and loads `path` as either kind.
+    pub fn load(path: &Path) -> Result<Self, ModelFileError<ModelError>> {
+        let text = read_text_limited(path, MAX_FILE_BYTES)?;
+        Self::from_json(&text, &path.display().to_string())
     }
 }
 
@@ -568,13 +493,21 @@ mod tests {
         assert_eq!(back.to_seds().unwrap(), m.seds_unchecked());
     }
 
-    fn refused(edit: impl FnOnce(&mut ModelFile)) -> ModelError {
+    /// The refusal of `example()` edited, through the JSON loader.
+    fn refused_file(edit: impl FnOnce(&mut ModelFile)) -> ModelFileError<ModelError> {
         let mut m = example();
         edit(&mut m);
-        // Through the JSON path where the value can be written, else through validate.
-        match serde_json::to_string(&m) {
-            Ok(text) => ModelFile::from_json(&text, "test").unwrap_err(),
-            Err(_) => m.validate().unwrap_err(),
+        let text = serde_json::to_string(&m).unwrap();
+        ModelFile::from_json(&text, "m.json").unwrap_err()
+    }
+
+    /// The content refusal of `example()` edited, as the loader reports it (file named).
+    fn refused(edit: impl FnOnce(&mut ModelFile)) -> ModelError {
+        let e = refused_file(edit);
+        assert!(e.to_string().starts_with("m.json: "), "{e}");
+        match e {
+            ModelFileError::Invalid { reason, .. } => reason,
+            other => panic!("not a content refusal: {other}"),
         }
     }
 
@@ -600,7 +533,12 @@ mod tests {
         let text = serde_json::to_string(&m).unwrap();
         let e = ModelFile::from_json(&text, "m.json").unwrap_err();
         assert!(
-            matches!(&e, ModelError::Parse { at, .. } if at == "components[0].a[1][0]"),
+            matches!(&e, ModelFileError::Parse { at, .. } if at == "components[0].a[1][0]"),
+            "{e}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with("m.json: components[0].a[1][0]: invalid type: null"),
             "{e}"
         );
         let bare = serde_json::to_string(&example())
@@ -608,7 +546,7 @@ mod tests {
             .replacen("-0.4", "NaN", 1);
         assert!(matches!(
             ModelFile::from_json(&bare, "m.json"),
-            Err(ModelError::Parse { .. })
+            Err(ModelFileError::Parse { .. })
         ));
     }
 
@@ -634,12 +572,12 @@ mod tests {
     #[test]
     fn refuses_version_kind_priors_and_unknown_keys() {
         assert!(matches!(
-            refused(|m| m.format_version = 2),
-            ModelError::Version { found: 2 }
+            refused_file(|m| m.format_version = 2),
+            ModelFileError::Version { found: 2, .. }
         ));
         assert!(matches!(
-            refused(|m| m.kind = "gmm".into()),
-            ModelError::Kind { .. }
+            refused_file(|m| m.kind = "gmm".into()),
+            ModelFileError::Kind { .. }
         ));
         assert!(matches!(
             refused(|m| m.components[0].prior = 0.5),
@@ -650,8 +588,13 @@ mod tests {
             .replacen("{", "{\"extra\":1,", 1);
         assert!(matches!(
             ModelFile::from_json(&text, "m.json"),
-            Err(ModelError::Parse { .. })
+            Err(ModelFileError::Parse { .. })
         ));
+        // Saving refuses what loading would.
+        let dir = tempfile::tempdir().unwrap();
+        let mut m = example();
+        m.format_version = 2;
+        assert!(m.save(&dir.path().join("m.json")).is_err());
     }
 
     fn ann_example() -> AnnFile {
@@ -710,11 +653,11 @@ mod tests {
         let cases: Vec<(Edit, &str)> = vec![
             (
                 Box::new(|j| j["format_version"] = json!(7)),
-                "format_version 7 is not supported",
+                "ann.json: format_version: 7 is not supported",
             ),
             (
                 Box::new(|j| j["kind"] = json!("svm")),
-                "kind \"svm\" is not supported",
+                "ann.json: kind: \"svm\" is not supported",
             ),
             (
                 Box::new(|j| j["hidden_layer"][1] = json!([1.0, 2.0])),
@@ -742,7 +685,7 @@ mod tests {
             ),
             (
                 Box::new(|j| j["hidden_layer"][2][0] = json!(null)),
-                "at hidden_layer[2][0]",
+                "ann.json: hidden_layer[2][0]: invalid type: null",
             ),
             (
                 Box::new(|j| j["input_features"] = json!(["beta_rad", "omega"])),
@@ -769,12 +712,15 @@ mod tests {
         let seds = serde_json::to_string(&example()).unwrap();
         assert!(matches!(
             AnnFile::from_json(&seds, "m.json"),
-            Err(ModelError::Parse { .. })
+            Err(ModelFileError::Kind {
+                expected: KIND_ANN,
+                ..
+            })
         ));
         let e = AnyModel::from_json(&seds.replace(KIND_SEDS, "gp"), "m.json").unwrap_err();
-        assert!(
-            e.to_string().contains("kind \"gp\" is not supported"),
-            "{e}"
+        assert_eq!(
+            e.to_string(),
+            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system or ann)"
         );
         let text = serde_json::to_string(&ann_example()).unwrap();
         assert!(ModelFile::from_json(&text, "m.json").is_err());

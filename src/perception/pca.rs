@@ -24,8 +24,8 @@
 //! rounding only and are dropped; the kept ones are re-orthonormalised by Gram–Schmidt
 //! (twice), since Aᵀuᵢ/σᵢ loses orthogonality as ε·λ₁/λᵢ for small λᵢ.
 //!
-//! Model files are versioned JSON ([`PcaFile`]): loading refuses a wrong version or kind,
-//! dimensions that do not match the grid, non-finite values, negative or unsorted
+//! Model files are versioned JSON ([`PcaFile`], through `crate::model_file`): loading
+//! refuses a wrong version or kind, dimensions that do not match the grid, non-finite values, negative or unsorted
 //! eigenvalues and components that are not orthonormal within 1e-6, each with its reason.
 //!
 //! [`Pca::project`] and [`Pca::reconstruct`] write into caller buffers and allocate nothing.
@@ -35,6 +35,7 @@ use std::path::Path;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use crate::model_file::{ModelFileError, VersionedModel};
 use crate::omni::OmniLut;
 
 /// The only version written and read so far.
@@ -48,23 +49,8 @@ const RANK_TOLERANCE: f64 = 1e-12;
 /// Orthonormality a loaded file must hold: |vᵢ·vⱼ − δᵢⱼ| ≤ 1e-6.
 const ORTHONORMAL_TOLERANCE: f64 = 1e-6;
 
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum PcaError {
-    #[error("cannot read or write {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: not a valid PCA file at {at}: {message}")]
-    Parse {
-        path: String,
-        at: String,
-        message: String,
-    },
-    #[error("format_version {found} is not supported (this build reads {FORMAT_VERSION})")]
-    Version { found: u32 },
-    #[error("kind {found:?} is not supported (expected {KIND_PCA:?})")]
-    Kind { found: String },
     #[error("{what}: expected {expected} values, got {got}")]
     Dimension {
         what: String,
@@ -438,10 +424,14 @@ impl Pca {
         }
     }
 
-    /// Validates `file` (see the module doc) and builds the model.
-    pub fn from_file(file: &PcaFile) -> Result<Self, PcaError> {
-        file.validate()?;
-        Ok(Self {
+    /// Checks `file` (see the module doc; `origin` names it in errors) and builds the model.
+    pub fn from_file(file: &PcaFile, origin: &str) -> Result<Self, ModelFileError<PcaError>> {
+        file.check(origin)?;
+        Ok(Self::from_checked(file))
+    }
+
+    fn from_checked(file: &PcaFile) -> Self {
+        Self {
             grid_side: file.grid_side,
             dim: file.grid_side * file.grid_side,
             mean: file.mean.clone(),
@@ -449,35 +439,15 @@ impl Pca {
             eigenvalues: file.eigenvalues.clone(),
             total_variance: file.total_variance,
             n_images: file.n_images,
-        })
+        }
     }
 
-    pub fn save(&self, path: &Path) -> Result<(), PcaError> {
-        let text = serde_json::to_string_pretty(&self.to_file())
-            .expect("a fitted model has only finite numbers");
-        std::fs::write(path, text + "\n").map_err(|source| PcaError::Io {
-            path: path.display().to_string(),
-            source,
-        })
+    pub fn save(&self, path: &Path) -> Result<(), ModelFileError<PcaError>> {
+        self.to_file().save(path)
     }
 
-    pub fn load(path: &Path) -> Result<Self, PcaError> {
-        let text = std::fs::read_to_string(path).map_err(|source| PcaError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_json(&text, &path.display().to_string())
-    }
-
-    /// Parses and validates JSON text; `origin` names the source in errors.
-    pub fn from_json(text: &str, origin: &str) -> Result<Self, PcaError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let file: PcaFile = serde_path_to_error::deserialize(de).map_err(|e| PcaError::Parse {
-            path: origin.to_string(),
-            at: e.path().to_string(),
-            message: e.inner().to_string(),
-        })?;
-        Self::from_file(&file)
+    pub fn load(path: &Path) -> Result<Self, ModelFileError<PcaError>> {
+        Ok(Self::from_checked(&PcaFile::load(path)?))
     }
 
     /// Writes the mean image and the first `k` eigen-images as 8-bit grey PNGs
@@ -561,19 +531,17 @@ pub struct PcaFile {
     pub components: Vec<Vec<f64>>,
 }
 
-impl PcaFile {
-    /// All the load-time checks (see the module doc).
-    pub fn validate(&self) -> Result<(), PcaError> {
-        if self.format_version != FORMAT_VERSION {
-            return Err(PcaError::Version {
-                found: self.format_version,
-            });
-        }
-        if self.kind != KIND_PCA {
-            return Err(PcaError::Kind {
-                found: self.kind.clone(),
-            });
-        }
+impl VersionedModel for PcaFile {
+    const KIND: &'static str = KIND_PCA;
+    const FORMAT_VERSION: u32 = FORMAT_VERSION;
+    type Invalid = PcaError;
+
+    fn header(&self) -> (u32, &str) {
+        (self.format_version, &self.kind)
+    }
+
+    /// The content checks (see the module doc); the loader checks the header.
+    fn validate(&self) -> Result<(), PcaError> {
         if !(1..=1024).contains(&self.grid_side) {
             return Err(PcaError::GridSide(self.grid_side));
         }
@@ -790,18 +758,23 @@ mod tests {
         for i in 0..pca.n_components() {
             assert!(close(back.component(i), pca.component(i)), "component {i}");
         }
-        let refused = |edit: &dyn Fn(&mut PcaFile)| {
+        let refused_file = |edit: &dyn Fn(&mut PcaFile)| {
             let mut f = pca.to_file();
             edit(&mut f);
-            Pca::from_file(&f).unwrap_err()
+            Pca::from_file(&f, "pca.json").unwrap_err()
+        };
+        let refused = |edit: &dyn Fn(&mut PcaFile)| {
+            let e = refused_file(edit);
+            assert!(e.to_string().starts_with("pca.json: "), "{e}");
+            e.reason().cloned().unwrap_or_else(|| panic!("{e}"))
         };
         assert!(matches!(
-            refused(&|f| f.format_version = 2),
-            PcaError::Version { found: 2 }
+            refused_file(&|f| f.format_version = 2),
+            ModelFileError::Version { found: 2, .. }
         ));
         assert!(matches!(
-            refused(&|f| f.kind = "seds".into()),
-            PcaError::Kind { .. }
+            refused_file(&|f| f.kind = "seds".into()),
+            ModelFileError::Kind { .. }
         ));
         assert!(matches!(
             refused(&|f| f.grid_side = 7),
@@ -828,8 +801,12 @@ mod tests {
         // JSON has no NaN: a hand-edited null is refused by the parser with its path.
         let text = std::fs::read_to_string(&path).unwrap();
         let bad = text.replacen("\"format_version\": 1", "\"format_version\": null", 1);
-        let e = Pca::from_json(&bad, "bad.json").unwrap_err();
-        assert!(e.to_string().contains("format_version"), "{e}");
+        let e = PcaFile::from_json(&bad, "bad.json").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("bad.json: format_version: invalid type: null"),
+            "{e}"
+        );
     }
 
     #[test]

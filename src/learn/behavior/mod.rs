@@ -1,0 +1,218 @@
+//! Training the three behaviors from recorded demonstrations (SPEC §6, thesis §7.1): the
+//! demonstration CSV of `omnipilot record` → the behavior triplet x = (u, f₁, f₂) per tick,
+//! with u the rotational command (ω, rad/s) or the curvature (κ = ω/v, 1/m) and f₁, f₂ the
+//! behavior's two visual features, and ẋ by central differences within each demonstration
+//! → a stable dynamical system ẋ = Σ h_k(x) A_k x with the attractor at the origin (EM + BIC,
+//! then SEDS). At run time the behavior integrates only the u row: u ← u + dt·u̇(u, f₁, f₂).
+//!
+//! Defaults per task (the thesis' triplets): corridor (ω, alpha_rad, beta_rad); avoid
+//! (ω, sin_theta_safe, cos_theta_min_over_dmin_per_m); homing (ω, alpha_g_scaled_rad,
+//! beta_g_scaled_rad), only rows with both markers seen. Every demonstration also enters
+//! mirrored (§6.2.1, for corridors in the thesis; the other two scenes are as symmetric):
+//! ω and the features odd under reflection negated (α, β, sin θsafe, αg, βg), the even one
+//! kept (cos θmin/dmin). The translational speed of avoid and homing is a [`SpeedLaw`]
+//! v/v_max = clamp(a·s + b, 0, 1) fitted by least squares on the demonstrated speeds
+//! (s = dc_m for avoid, rho_g_m for homing); homing arrives: below the ρg at which its
+//! demonstrations came to rest it stands still.
+//!
+//! Each behavior is learned as one of two representations ([`Representation`]): the
+//! dynamical system above, or a feedforward network (thesis ch. 6) mapping the two features
+//! straight to u, trained by Levenberg–Marquardt on the same demonstration ticks (mirrored
+//! the same way; each tick's features paired with the u demonstrated a reaction time
+//! later) with the hidden size 1..=9 chosen by test NMSE on a split by demonstration.
+//!
+//! Here: what to learn ([`BehaviorSpec`]) and the two pure trainings on read tables
+//! ([`train_behavior_ds`], [`train_behavior_ann`]); the data set in `demos`, the speed law
+//! in `speed`. Reading the files, writing the model and its plot is the app layer's
+//! (`crate::train`), which may use the run-time behaviors of `decide`.
+
+use anyhow::{bail, Result};
+
+use super::ann::{EpochProgress, LmConfig};
+use super::fit::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
+use super::model::{AnnFile, ModelFile};
+use crate::task::Task;
+
+pub mod demos;
+pub mod speed;
+
+pub use demos::{
+    ann_dataset, drop_rest, median_tick_s, thin, triplet_dataset, DemoTable, REST_FRACTION_OF_STD,
+    REST_KEEP_EVERY, TEXT_COLUMNS,
+};
+pub use speed::{fit_ramp, Ramp, SpeedLaw, SpeedLawError, KIND_SPEED, SPEED_FORMAT_VERSION};
+
+/// The command variable a behavior's dynamical system integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandVariable {
+    /// ω (rad/s); model state name `omega_rad_s`.
+    Omega,
+    /// κ = ω/v (1/m); model state name `kappa_per_m`; rows with v < 0.05 m/s are left out.
+    Curvature,
+}
+
+impl CommandVariable {
+    pub fn state_name(self) -> &'static str {
+        match self {
+            CommandVariable::Omega => "omega_rad_s",
+            CommandVariable::Curvature => "kappa_per_m",
+        }
+    }
+
+    /// The variable a model file's first state names.
+    pub fn from_state_name(name: &str) -> Option<Self> {
+        match name {
+            "omega_rad_s" => Some(CommandVariable::Omega),
+            "kappa_per_m" => Some(CommandVariable::Curvature),
+            _ => None,
+        }
+    }
+}
+
+/// How a behavior maps what it sees to its command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Representation {
+    /// The stable dynamical system over (u, f₁, f₂) by EM + BIC and SEDS; the behavior
+    /// integrates its u row.
+    Ds,
+    /// A feedforward network (f₁, f₂) → u.
+    Ann,
+}
+
+/// How `train behavior` fits: the representation and its model-size search.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BehaviorTraining {
+    pub representation: Representation,
+    /// Largest number of Gaussians tried by BIC (`Ds`).
+    pub k_max: usize,
+    /// Hidden sizes tried, the lowest test NMSE kept (`Ann`; the thesis' 1..=9).
+    pub hidden: std::ops::RangeInclusive<usize>,
+    /// Seed of the k-means++ starts and of the network split and weights.
+    pub seed: u64,
+}
+
+impl std::str::FromStr for Representation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ds" => Ok(Self::Ds),
+            "ann" => Ok(Self::Ann),
+            _ => Err(format!("representation {s:?}: one of ds, ann")),
+        }
+    }
+}
+
+/// What to learn for one behavior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BehaviorSpec {
+    pub task: Task,
+    pub command: CommandVariable,
+    /// Catalog names of the two visual inputs.
+    pub inputs: Vec<String>,
+    /// Mirroring (thesis §6.2.1): every demonstration also enters as its mirror image, u
+    /// negated and the two inputs multiplied by these signs (−1 for a feature odd under
+    /// left–right reflection, +1 for an even one). `None`: not mirrored.
+    pub mirror: Option<[f64; 2]>,
+    /// Only rows where this column is 1 (homing: `markers_visible`).
+    pub require: Option<String>,
+    /// The column the speed law reads (`None`: constant speed).
+    pub speed_input: Option<String>,
+    /// The behavior arrives: below the speed input's value at which the demonstrations came
+    /// to rest it commands standing still (homing at the goal).
+    pub arrives: bool,
+}
+
+impl BehaviorSpec {
+    /// The thesis' triplet for `task` (see the module docs).
+    pub fn default_for(task: Task, command: CommandVariable) -> Result<Self> {
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        Ok(match task {
+            Task::Corridor => Self {
+                task,
+                command,
+                inputs: names(&["alpha_rad", "beta_rad"]),
+                mirror: Some([-1.0, -1.0]),
+                require: None,
+                speed_input: None,
+                arrives: false,
+            },
+            Task::Avoid | Task::Wander => Self {
+                task,
+                command,
+                inputs: names(&["sin_theta_safe", "cos_theta_min_over_dmin_per_m"]),
+                mirror: Some([-1.0, 1.0]),
+                require: None,
+                speed_input: Some("dc_m".into()),
+                arrives: false,
+            },
+            Task::Homing => Self {
+                task,
+                command,
+                inputs: names(&["alpha_g_scaled_rad", "beta_g_scaled_rad"]),
+                mirror: Some([-1.0, -1.0]),
+                require: Some("markers_visible".into()),
+                speed_input: Some("rho_g_m".into()),
+                arrives: true,
+            },
+            Task::Course => bail!(
+                "the course is coordinated from the three behaviors; it has no model of its own"
+            ),
+        })
+    }
+}
+
+/// At most this many triplets enter EM and SEDS: ticks 0.1 s apart are strongly
+/// correlated, and a uniform stride over them keeps every demonstration while bounding the
+/// training time.
+pub const MAX_TRAINING_POINTS: usize = 4000;
+
+/// Learns the behavior's dynamical system (attractor at the origin) on at most
+/// [`MAX_TRAINING_POINTS`] triplets, most points at rest dropped.
+pub fn train_behavior_ds(
+    tables: &[DemoTable],
+    spec: &BehaviorSpec,
+    k_max: usize,
+    seed: u64,
+) -> Result<(ModelFile, TrainReport)> {
+    let data = drop_rest(&triplet_dataset(tables, spec)?);
+    let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
+    train_ds_at(&data, vec![0.0; 3], k_max, seed)
+}
+
+/// The teacher's reaction time a behavior network is trained across: the features of one
+/// tick are paired with the command demonstrated this much later. Measured on the corridor
+/// demonstrations of `make models` (joystick lag τ = 0.4 s plus the frame, tick and
+/// acceleration delays): the linear fit of ω on (α, β) has NMSE 0.49 at no delay, 0.18 at
+/// 0.4 s, 0.14 at 0.6 s; the correlation of ω with the teacher's target peaks at 0.6 s
+/// (0.984).
+pub const REACTION_DELAY_S: f64 = 0.6;
+
+/// At most this many ticks train a behavior network (Levenberg–Marquardt's Jacobian is
+/// rows × weights).
+pub const MAX_ANN_POINTS: usize = 8000;
+
+/// Learns the behavior's network (f₁, f₂) → u (u [`REACTION_DELAY_S`] later), the hidden
+/// size over `hidden` by test NMSE.
+pub fn train_behavior_ann(
+    tables: &[DemoTable],
+    spec: &BehaviorSpec,
+    hidden: std::ops::RangeInclusive<usize>,
+    seed: u64,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(AnnFile, AnnTrainReport)> {
+    let reaction_rows = (REACTION_DELAY_S / median_tick_s(tables)?).round() as usize;
+    let data = ann_dataset(&triplet_dataset(tables, spec)?, reaction_rows);
+    let data = thin(&data, data.len().div_ceil(MAX_ANN_POINTS));
+    let config = LmConfig {
+        seed,
+        ..LmConfig::default()
+    };
+    fit_ann(&data, hidden, &config, on_epoch)
+}
+
+/// What training one behavior reported.
+#[derive(Debug, Clone)]
+pub enum BehaviorReport {
+    Ds(TrainReport),
+    Ann(AnnTrainReport),
+}

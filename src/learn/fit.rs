@@ -1,0 +1,228 @@
+//! Fitting a model to a [`Dataset`]: a stable dynamical system (EM with K by BIC on
+//! (x, ẋ), then SEDS; [`train_ds`], [`train_ds_at`]) and a feedforward network
+//! (Levenberg–Marquardt, the hidden size by test NMSE on a 60/20/20 split by trajectory;
+//! [`fit_ann`]), each returning the model file and a report. No files are read or written
+//! here; the commands that do are in `crate::train`. Errors rise as anyhow chains with
+//! context; the modules below return typed errors.
+//!
+//! The attractor of [`train_ds`] is the mean of the trajectories' last states; states are
+//! shifted so it is the origin (SEDS builds b_k = 0 in), and the model file keeps it in data
+//! coordinates.
+
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use super::ann::{select_hidden, EpochProgress, HiddenPoint, LmConfig, Samples};
+use super::dataset::Dataset;
+use super::gmm::{select_by_bic, BicPoint, EmConfig};
+use super::metrics::{mse, variance};
+use super::model::{AnnFile, InputRange, ModelFile};
+use super::seds::{train, SedsConfig};
+
+/// What a training run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// K chosen by BIC.
+    pub components: usize,
+    pub bic_curve: Vec<BicPoint>,
+    pub points: usize,
+    pub trajectories: usize,
+    /// In data coordinates.
+    pub attractor: Vec<f64>,
+    /// MSE of ẋ of the feasible EM-derived start (mean over points and dimensions).
+    pub initial_mse: f64,
+    /// MSE of ẋ of the trained model, evaluated afresh on the data.
+    pub training_mse: f64,
+    /// Σ_d SSE_d / Σ_d SST_d = training_mse / mean_d var(ẋ_d).
+    pub training_nmse: f64,
+    pub lbfgs_iterations: usize,
+    pub lbfgs_status: String,
+    pub em_seconds: f64,
+    pub seds_seconds: f64,
+    pub total_seconds: f64,
+    /// The SVG written beside the model (2-D states only).
+    pub plot: Option<String>,
+}
+
+/// Attractor = mean of every trajectory's last state.
+pub fn attractor_of(data: &Dataset) -> Vec<f64> {
+    let d = data.state_names.len();
+    let mut last = vec![usize::MAX; data.n_groups()];
+    for (row, &g) in data.groups.iter().enumerate() {
+        last[g] = row;
+    }
+    let mut a = vec![0.0; d];
+    for &row in &last {
+        for (ai, v) in a.iter_mut().zip(data.state(row)) {
+            *ai += v / last.len() as f64;
+        }
+    }
+    a
+}
+
+/// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS) with the
+/// attractor at the mean of the trajectories' last states.
+pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
+    train_ds_at(data, attractor_of(data), k_max, seed)
+}
+
+/// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
+/// coordinates).
+pub fn train_ds_at(
+    data: &Dataset,
+    attractor: Vec<f64>,
+    k_max: usize,
+    seed: u64,
+) -> Result<(ModelFile, TrainReport)> {
+    let started = Instant::now();
+    let d = data.state_names.len();
+    if data.velocity_names.len() != d {
+        bail!(
+            "a dynamical system needs one velocity column per state column ({} states: {}; {} velocities: {})",
+            d,
+            data.state_names.join(", "),
+            data.velocity_names.len(),
+            data.velocity_names.join(", ")
+        );
+    }
+    let mut mean_var = 0.0;
+    for i in 0..d {
+        let col: Vec<f64> = data.velocities.iter().skip(i).step_by(d).cloned().collect();
+        mean_var += variance(&col)? / d as f64;
+    }
+    if !(mean_var > 0.0) {
+        bail!("the velocity columns are constant, there is no motion to learn");
+    }
+    anyhow::ensure!(
+        attractor.len() == d,
+        "the attractor has {} coordinates, the state {d}",
+        attractor.len()
+    );
+    let states: Vec<f64> = data
+        .states
+        .chunks_exact(d)
+        .flat_map(|x| x.iter().zip(&attractor).map(|(v, a)| v - a))
+        .collect();
+    let joint: Vec<f64> = states
+        .chunks_exact(d)
+        .zip(data.velocities.chunks_exact(d))
+        .flat_map(|(x, v)| x.iter().chain(v).cloned())
+        .collect();
+    // The k-means++ restart beside the warm start costs EM ≈ 3× its time, still small
+    // against SEDS (seconds); the SEDS fit of the 3-D test behavior (seds tests) was 2%
+    // worse in NMSE from the split start alone.
+    let em_config = EmConfig {
+        seed,
+        warm_start_restarts: 1,
+        ..EmConfig::default()
+    };
+    let selection =
+        select_by_bic(&joint, 2 * d, k_max, &em_config).context("EM on (state, velocity)")?;
+    let em_seconds = started.elapsed().as_secs_f64();
+    let seds_started = Instant::now();
+    let trained = train(
+        &states,
+        &data.velocities,
+        d,
+        &selection.best.gmm,
+        &SedsConfig::default(),
+    )
+    .context("SEDS")?;
+    let seds_seconds = seds_started.elapsed().as_secs_f64();
+    // Training error, recomputed from the final model with the metrics module.
+    let mut eval = trained.model.evaluator()?;
+    let mut predicted = vec![0.0; states.len()];
+    for (x, p) in states.chunks_exact(d).zip(predicted.chunks_exact_mut(d)) {
+        eval.velocity(x, p);
+    }
+    let training_mse = mse(&predicted, &data.velocities)?;
+    let file = ModelFile::from_seds(
+        &trained.model,
+        &data.state_names,
+        &data.velocity_names,
+        &attractor,
+    );
+    let report = TrainReport {
+        components: trained.model.n_components(),
+        bic_curve: selection.curve,
+        points: data.len(),
+        trajectories: data.n_groups(),
+        attractor,
+        initial_mse: trained.initial_mse,
+        training_mse,
+        training_nmse: training_mse / mean_var,
+        lbfgs_iterations: trained.iterations,
+        lbfgs_status: format!("{:?}", trained.status),
+        em_seconds,
+        seds_seconds,
+        total_seconds: started.elapsed().as_secs_f64(),
+        plot: None,
+    };
+    Ok((file, report))
+}
+
+/// What an ANN training run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct AnnTrainReport {
+    pub points: usize,
+    pub trajectories: usize,
+    /// Rows in the train / validation / test parts of the split by trajectory.
+    pub split_rows: [usize; 3],
+    /// NMSE per hidden size tried (mean over outputs, data units).
+    pub curve: Vec<HiddenPoint>,
+    /// The hidden size written (lowest test NMSE).
+    pub hidden: usize,
+    pub test_nmse: f64,
+    pub seconds: f64,
+}
+
+/// One network per hidden size in `hidden` on `data` (its state columns are the inputs,
+/// its velocity columns the outputs, its groups the trajectories of the 60/20/20 split);
+/// the lowest test NMSE wins.
+pub fn fit_ann(
+    data: &Dataset,
+    hidden: std::ops::RangeInclusive<usize>,
+    config: &LmConfig,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(AnnFile, AnnTrainReport)> {
+    let started = Instant::now();
+    let (inputs, outputs) = (&data.state_names, &data.velocity_names);
+    let samples = Samples::new(&data.states, &data.velocities, inputs.len(), outputs.len())?;
+    let selection =
+        select_hidden(&samples, &data.groups, hidden, config, on_epoch).with_context(|| {
+            format!(
+                "{} rows in {} trajectories (the split by trajectory needs at least 3)",
+                data.len(),
+                data.n_groups()
+            )
+        })?;
+    let mut file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
+    let ni = inputs.len();
+    let column = |i: usize| data.states.iter().skip(i).step_by(ni).cloned();
+    file.input_range = Some(InputRange {
+        min: (0..ni)
+            .map(|i| column(i).fold(f64::INFINITY, f64::min))
+            .collect(),
+        max: (0..ni)
+            .map(|i| column(i).fold(f64::NEG_INFINITY, f64::max))
+            .collect(),
+    });
+    file.validate()?;
+    let best = *selection.best_point();
+    let report = AnnTrainReport {
+        points: data.len(),
+        trajectories: data.n_groups(),
+        split_rows: [
+            selection.split.train.len(),
+            selection.split.validation.len(),
+            selection.split.test.len(),
+        ],
+        curve: selection.curve,
+        hidden: best.hidden,
+        test_nmse: best.test_nmse,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok((file, report))
+}

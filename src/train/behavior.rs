@@ -1,0 +1,256 @@
+//! `omnipilot train behavior`: reads the demonstration CSVs, trains the behavior
+//! (`learn::behavior`), writes the model, its speed law (`M.json` → `M_speed.json`) and
+//! the plot (`M.svg`). The plot is computed through the run-time path
+//! (`decide::learned::LearnedBehavior` on the saved file), which is why this lives in the
+//! app layer and not in `learn`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use crate::decide::learned::{LearnedBehavior, Proposal};
+use crate::learn::ann::EpochProgress;
+use crate::learn::behavior::{
+    median_tick_s, train_behavior_ann, train_behavior_ds, triplet_dataset, BehaviorReport,
+    BehaviorSpec, BehaviorTraining, DemoTable, Representation, SpeedLaw, REACTION_DELAY_S,
+};
+use crate::model_file::VersionedModel;
+use crate::perception::features::{Feature, FeatureVector};
+use crate::task::Task;
+
+/// `omnipilot train behavior`: reads the CSVs, trains the behavior as `representation`
+/// (and its speed law), writes `out` (the model) and, when the behavior has one, `out`
+/// with `_speed.json` for the law.
+pub fn train_behavior_files(
+    csvs: &[PathBuf],
+    spec: &BehaviorSpec,
+    training: &BehaviorTraining,
+    out: &Path,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> Result<(BehaviorReport, Option<SpeedLaw>)> {
+    let (representation, seed) = (training.representation, training.seed);
+    let tables: Vec<DemoTable> = csvs
+        .iter()
+        .map(|p| DemoTable::read(p))
+        .collect::<Result<_, _>>()?;
+    let report = match representation {
+        Representation::Ds => {
+            let (file, report) = train_behavior_ds(&tables, spec, training.k_max, seed)?;
+            file.save(out)?;
+            BehaviorReport::Ds(report)
+        }
+        Representation::Ann => {
+            let (file, report) =
+                train_behavior_ann(&tables, spec, training.hidden.clone(), seed, on_epoch)?;
+            file.save(out)?;
+            BehaviorReport::Ann(report)
+        }
+    };
+    let law = SpeedLaw::fit(&tables, spec)?;
+    if let Some(l) = &law {
+        l.save(&speed_law_path(out))?;
+    }
+    write_behavior_plot(
+        &tables,
+        spec,
+        representation,
+        out,
+        &out.with_extension("svg"),
+    )?;
+    Ok((report, law))
+}
+
+/// Demonstrations reproduced in the plot.
+const PLOTTED_DEMOS: usize = 3;
+
+/// The plot of a trained behavior ([`crate::plot::BehaviorPlot`]), computed through the
+/// run-time path (`decide::learned::LearnedBehavior` on the saved model file): the field
+/// is the network's ω for the features (a dynamical system's ω where it settles with the
+/// features held), the reproductions feed each demonstration's recorded features to the
+/// behavior tick by tick (a network's output drawn a reaction time later, as it was
+/// trained).
+pub fn write_behavior_plot(
+    tables: &[DemoTable],
+    spec: &BehaviorSpec,
+    representation: Representation,
+    model: &Path,
+    svg: &Path,
+) -> Result<()> {
+    let kind = match spec.task {
+        Task::Corridor => Task::Corridor,
+        Task::Homing => Task::Homing,
+        _ => Task::Avoid,
+    };
+    let (v, w_max) = (0.3, 10.0);
+    let mut behavior = LearnedBehavior::load(kind, model, None, v, v, w_max)?;
+    let inputs = [
+        Feature::from_name(&spec.inputs[0]).context("input 1 is not a catalog feature")?,
+        Feature::from_name(&spec.inputs[1]).context("input 2 is not a catalog feature")?,
+    ];
+    let mut f = FeatureVector::default();
+    if spec.require.as_deref() == Some("markers_visible") {
+        f.set(Feature::MarkersVisible, 1.0);
+    }
+    let dt = median_tick_s(tables)?;
+    let mut settle = |a: f64, b: f64, f: &mut FeatureVector| {
+        f.set(inputs[0], a);
+        f.set(inputs[1], b);
+        let mut last = Proposal::default();
+        let steps = if representation == Representation::Ds {
+            300
+        } else {
+            1
+        };
+        for _ in 0..steps {
+            last = behavior.propose(f, Proposal { v_m_s: v, ..last }, dt);
+        }
+        last.w_rad_s
+    };
+    let data = triplet_dataset(tables, spec)?;
+    let points: Vec<(f64, f64)> = (0..data.len())
+        .step_by(data.len().div_ceil(1500).max(1))
+        .map(|i| (data.state(i)[1], data.state(i)[2]))
+        .collect();
+    let range = |sel: fn(&(f64, f64)) -> f64| {
+        let mut v: Vec<f64> = points.iter().map(sel).collect();
+        v.sort_by(f64::total_cmp);
+        let (lo, hi) = (v[v.len() / 100], v[v.len() - 1 - v.len() / 100]);
+        let pad = 0.05 * (hi - lo).max(1e-6);
+        (lo - pad, hi + pad)
+    };
+    let ((x0, x1), (y0, y1)) = (range(|p| p.0), range(|p| p.1));
+    let cells = 40;
+    let mut field = Vec::with_capacity(cells * cells);
+    for r in 0..cells {
+        for c in 0..cells {
+            let a = x0 + (c as f64 + 0.5) * (x1 - x0) / cells as f64;
+            let b = y0 + (r as f64 + 0.5) * (y1 - y0) / cells as f64;
+            field.push(settle(a, b, &mut f));
+        }
+    }
+    let shift_s = if representation == Representation::Ann {
+        REACTION_DELAY_S
+    } else {
+        0.0
+    };
+    let mut reproductions = Vec::new();
+    for g in (0..data.n_groups())
+        .filter(|&g| !data.group_labels[g].ends_with("(mirrored)"))
+        .take(PLOTTED_DEMOS)
+    {
+        let rows: Vec<usize> = (0..data.len()).filter(|&i| data.groups[i] == g).collect();
+        let mut last = Proposal {
+            v_m_s: v,
+            w_rad_s: data.state(rows[0])[0],
+        };
+        let mut curve = Vec::with_capacity(rows.len());
+        for (k, &i) in rows.iter().enumerate() {
+            let x = data.state(i);
+            f.set(inputs[0], x[1]);
+            f.set(inputs[1], x[2]);
+            last = behavior.propose(&f, Proposal { v_m_s: v, ..last }, dt);
+            curve.push((k as f64 * dt + shift_s, x[0], last.w_rad_s));
+        }
+        // Pair each model value with the demonstrated value at its own time.
+        let demonstrated: Vec<f64> = curve.iter().map(|p| p.1).collect();
+        let lag = (shift_s / dt).round() as usize;
+        let curve = curve
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| demonstrated.get(k + lag).map(|&d| (p.0, d, p.2)))
+            .collect();
+        reproductions.push(curve);
+    }
+    crate::plot::BehaviorPlot {
+        title: format!(
+            "{} behavior ({}), {} demonstration ticks",
+            spec.task,
+            match representation {
+                Representation::Ds => "dynamical system",
+                Representation::Ann => "network",
+            },
+            data.len()
+        ),
+        x_name: spec.inputs[0].clone(),
+        y_name: spec.inputs[1].clone(),
+        u_name: "omega_rad_s".into(),
+        bounds: (x0, x1, y0, y1),
+        field,
+        cells,
+        points,
+        reproductions,
+    }
+    .write_svg(svg)
+}
+
+/// Where the speed law of the behavior model at `model` is written.
+pub fn speed_law_path(model: &Path) -> PathBuf {
+    let stem = model
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("model");
+    model.with_file_name(format!("{stem}_speed.json"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::behavior::CommandVariable;
+    use crate::learn::model::AnnFile;
+
+    /// Synthetic corridor demonstrations whose command follows the features exactly one
+    /// reaction time later, ω(t + 0.6 s) = −0.8·α(t) − 0.5·β(t), with α, β decaying along
+    /// each demonstration: the trained network reproduces that law within 0.02 rad/s over
+    /// the demonstrated range, and training writes the model, no speed law (corridor) and
+    /// the plot.
+    #[test]
+    fn a_behavior_network_learns_the_demonstrated_law() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut csv = String::from("demo,t_s,v_m_s,w_rad_s,alpha_rad,beta_rad\n");
+        let law = |a: f64, b: f64| -0.8 * a - 0.5 * b;
+        for d in 0..12 {
+            let (a0, b0) = (
+                0.3 * ((d as f64) * 1.3).sin(),
+                0.4 * ((d as f64) * 0.7).cos(),
+            );
+            let feature = |k: i64| {
+                let t = k as f64 * 0.1;
+                (
+                    a0 * (-t / 3.0).exp(),
+                    b0 * (-t / 2.0).exp() * (t * 0.8).cos(),
+                )
+            };
+            for k in 0..150i64 {
+                let (a, b) = feature(k);
+                let (pa, pb) = feature(k - 6);
+                csv += &format!("{d},{:.1},0.3,{},{a},{b}\n", k as f64 * 0.1, law(pa, pb));
+            }
+        }
+        let path = dir.path().join("demo.csv");
+        std::fs::write(&path, csv).unwrap();
+        let spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega).unwrap();
+        let out = dir.path().join("corridor_ann.json");
+        let training = BehaviorTraining {
+            representation: Representation::Ann,
+            k_max: 6,
+            hidden: 1..=9,
+            seed: 1,
+        };
+        let (report, law_file) =
+            train_behavior_files(&[path], &spec, &training, &out, &mut |_| {}).unwrap();
+        assert!(law_file.is_none());
+        assert!(matches!(report, BehaviorReport::Ann(_)));
+        assert!(out.with_extension("svg").exists());
+        let ann = AnnFile::load(&out).unwrap().to_ann().unwrap();
+        for (a, b) in [(0.1, 0.1), (-0.2, 0.15), (0.0, -0.3), (0.05, 0.0)] {
+            let mut y = [0.0];
+            ann.predict(&[a, b], &mut y).unwrap();
+            assert!(
+                (y[0] - law(a, b)).abs() < 0.02,
+                "({a}, {b}): {} vs {}",
+                y[0],
+                law(a, b)
+            );
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! The training commands (app layer): `omnipilot train ds`, `train ann`, `train behavior`
+//! and `rollout` read their files, call the pure training of `learn` and write the model
+//! files and plots. They sit above `decide` because the behavior plot runs the trained
+//! model through the run-time behavior (`decide::learned`), which `learn` may not use.
+
+mod ann;
+mod behavior;
+mod ds;
+
+pub use ann::{train_ann_from_csv, AnnTrainJob};
+pub use behavior::{speed_law_path, train_behavior_files, write_behavior_plot};
+pub use ds::{rollout, train_ds_from_csv, write_ds_svg};
