@@ -6,9 +6,17 @@
 //! factors every covariance once (Cholesky, inverse factor, log-determinant) and then makes
 //! vectorisable passes over the points per component; responsibilities are stored K×N and
 //! reused in place. BIC counts p = K·D(D+1)/2 + K·D + K − 1 parameters, as scikit-learn does.
+//!
+//! Parallel where independent (rayon): the k-means++ starts — every restart of [`fit`],
+//! and in a BIC sweep the k-means++ starts of every K, which do not depend on the K − 1
+//! fit — are seeded, screened (or run to convergence when a K has no other start) side by
+//! side, each from its own ChaCha8 stream (K, restart), never from one generator drawn in
+//! order, so the fits are the same for any number of threads. The split warm starts form
+//! the sequential chain K − 1 → K.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use super::linalg::{cholesky_lower, exp_nonpositive, half_log_det, lower_inverse, sum};
 
@@ -260,27 +268,68 @@ pub struct BicSelection {
     pub curve: Vec<BicPoint>,
 }
 
-/// Fits a K-component mixture to row-major N×D `data`: `restarts` k-means++ starts, each
-/// screened by a short run, the best continued to convergence.
+/// The generator of k-means++ start `restart` for `components` components: stream
+/// (K, restart) of the seed, so a start depends on nothing but its own index.
+fn start_rng(seed: u64, components: usize, restart: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(((components as u64) << 32) | restart as u64);
+    rng
+}
+
+/// A start after its first run: the parameters to continue from, and the run.
+type Screened = (Params, EmFit);
+
+/// k-means++ start `restart` for K = `components`, run `iterations` EM iterations.
+fn kmeans_start(
+    points: &Points,
+    components: usize,
+    restart: usize,
+    iterations: usize,
+    config: &EmConfig,
+) -> Screened {
+    let mut em = Em::new(points);
+    em.init_kmeans_pp(
+        components,
+        config,
+        &mut start_rng(config.seed, components, restart),
+    );
+    em.screen(iterations, config)
+}
+
+/// Iterations of a start's first run: the short screening run when it is one of several
+/// starts, else the whole run.
+fn first_run_iterations(starts: usize, config: &EmConfig) -> usize {
+    let screen = config.screening_iterations.min(config.max_iterations);
+    if starts > 1 && screen > 0 {
+        screen
+    } else {
+        config.max_iterations
+    }
+}
+
+/// Fits a K-component mixture to row-major N×D `data`: `restarts` k-means++ starts (in
+/// parallel), each screened by a short run, the best continued to convergence.
 pub fn fit(
     data: &[f64],
     dim: usize,
     components: usize,
     config: &EmConfig,
 ) -> Result<EmFit, GmmError> {
-    let mut em = Em::new(data, dim, components)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut candidates = Vec::with_capacity(config.restarts.max(1));
-    for _ in 0..config.restarts.max(1) {
-        em.init_kmeans_pp(components, config, &mut rng);
-        candidates.push(em.save());
-    }
-    Ok(em.best_of(candidates, config))
+    let points = Points::new(data, dim, components)?;
+    let starts = config.restarts.max(1);
+    let iterations = first_run_iterations(starts, config);
+    let screened: Vec<Screened> = (0..starts)
+        .into_par_iter()
+        .map(|r| kmeans_start(&points, components, r, iterations, config))
+        .collect();
+    Ok(Em::new(&points).best_of(screened, config))
 }
 
 /// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
 /// number of points. K = 1 starts from k-means++ (`restarts` runs); every further K from the
-/// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs.
+/// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs. The k-means++ starts
+/// of all K are seeded and screened in parallel first; then the chain over K screens each
+/// split start, keeps the best start of its K (the split first on ties) and continues it.
 pub fn select_by_bic(
     data: &[f64],
     dim: usize,
@@ -290,27 +339,46 @@ pub fn select_by_bic(
     if k_max == 0 {
         return Err(GmmError::ZeroComponents);
     }
-    let mut em = Em::new(data, dim, 1)?;
-    let n = em.n;
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut curve = Vec::with_capacity(k_max);
+    let points = Points::new(data, dim, 1)?;
+    let n = points.n;
+    let k_top = k_max.min(n);
+    let warm = |k: usize| config.warm_start && k > 1;
+    let restarts = |k: usize| {
+        if warm(k) {
+            config.warm_start_restarts
+        } else {
+            config.restarts.max(1)
+        }
+    };
+    let starts_of = |k: usize| restarts(k) + usize::from(warm(k));
+    let jobs: Vec<(usize, usize)> = (1..=k_top)
+        .flat_map(|k| (0..restarts(k)).map(move |r| (k, r)))
+        .collect();
+    let mut kmeans: Vec<Screened> = jobs
+        .par_iter()
+        .map(|&(k, r)| {
+            kmeans_start(
+                &points,
+                k,
+                r,
+                first_run_iterations(starts_of(k), config),
+                config,
+            )
+        })
+        .collect();
+    let mut em = Em::new(&points);
+    let mut curve = Vec::with_capacity(k_top);
     let mut best: Option<(f64, EmFit)> = None;
     let mut previous: Option<Gmm> = None;
-    for k in 1..=k_max.min(n) {
-        let mut candidates = Vec::new();
-        if let (true, Some(prev)) = (config.warm_start, &previous) {
+    let mut taken = 0;
+    for k in 1..=k_top {
+        let mut candidates = Vec::with_capacity(starts_of(k));
+        if let (true, Some(prev)) = (warm(k), &previous) {
             em.init_split(prev, config);
-            candidates.push(em.save());
+            candidates.push(em.screen(first_run_iterations(starts_of(k), config), config));
         }
-        let restarts = if candidates.is_empty() {
-            config.restarts.max(1)
-        } else {
-            config.warm_start_restarts
-        };
-        for _ in 0..restarts {
-            em.init_kmeans_pp(k, config, &mut rng);
-            candidates.push(em.save());
-        }
+        candidates.extend(kmeans.drain(..restarts(k)));
+        taken += restarts(k);
         let fit_k = em.best_of(candidates, config);
         let bic = Gmm::bic(fit_k.log_likelihood, n, k, dim);
         curve.push(BicPoint {
@@ -323,6 +391,7 @@ pub fn select_by_bic(
             best = Some((bic, fit_k));
         }
     }
+    debug_assert_eq!(taken, jobs.len());
     Ok(BicSelection {
         best: best.expect("K = 1 always runs").1,
         curve,
@@ -341,14 +410,23 @@ struct Params {
     covs: Vec<f64>,
 }
 
-/// EM state over one data set, reused across runs and K.
-struct Em {
+/// The data of a fit, checked, in the two layouts the passes read; shared by the runs.
+struct Points {
     n: usize,
     d: usize,
     /// N×D row-major copy of the data (the fused pass reads one point at a time).
     rows: Vec<f64>,
     /// D×N columns for the k-means passes, which vectorise over points.
     cols: Vec<f64>,
+    mean_variance: f64,
+}
+
+/// The state of one EM run over shared [`Points`], reused across its starts and K.
+struct Em<'p> {
+    n: usize,
+    d: usize,
+    rows: &'p [f64],
+    cols: &'p [f64],
     mean_variance: f64,
     lambda: f64,
     k: usize,
@@ -371,7 +449,7 @@ fn tri_len(d: usize) -> usize {
     d * (d + 1) / 2
 }
 
-impl Em {
+impl Points {
     fn new(data: &[f64], d: usize, k_min: usize) -> Result<Self, GmmError> {
         if d == 0 {
             return Err(GmmError::ZeroDimension);
@@ -417,6 +495,19 @@ impl Em {
             rows: data.to_vec(),
             cols,
             mean_variance: mean_var,
+        })
+    }
+}
+
+impl<'p> Em<'p> {
+    fn new(points: &'p Points) -> Self {
+        let n = points.n;
+        Self {
+            n,
+            d: points.d,
+            rows: &points.rows,
+            cols: &points.cols,
+            mean_variance: points.mean_variance,
             lambda: 0.0,
             k: 0,
             params: Params {
@@ -432,7 +523,7 @@ impl Em {
             nearest: vec![0.0; n],
             dist: vec![0.0; n],
             labels: vec![0; n],
-        })
+        }
     }
 
     fn lambda_from(&mut self, config: &EmConfig) {
@@ -468,29 +559,31 @@ impl Em {
         self.params = p;
     }
 
-    /// Short runs of every candidate (Biernacki, Celeux & Govaert 2003, "small EM"), then
-    /// the one with the highest log-likelihood continues to convergence. A single candidate
-    /// runs straight to convergence.
-    fn best_of(&mut self, candidates: Vec<Params>, config: &EmConfig) -> EmFit {
+    /// The first run of the current start, `iterations` long: the parameters to continue
+    /// from (`save` after `run` holds those of the next M-step) and the run.
+    fn screen(&mut self, iterations: usize, config: &EmConfig) -> Screened {
+        let run = self.run(iterations, config.tolerance);
+        (self.save(), run)
+    }
+
+    /// Of the screened starts (Biernacki, Celeux & Govaert 2003, "small EM": short runs
+    /// when there are several) the one with the highest log-likelihood, the first on ties,
+    /// continues to convergence. A single start was run to convergence by its screening.
+    fn best_of(&mut self, candidates: Vec<Screened>, config: &EmConfig) -> EmFit {
         let screen = config.screening_iterations.min(config.max_iterations);
-        let mut best: Option<(Params, EmFit)> = None;
         let many = candidates.len() > 1 && screen > 0;
+        let mut best: Option<Screened> = None;
         for c in candidates {
-            self.load(c);
-            let run = self.run(
-                if many { screen } else { config.max_iterations },
-                config.tolerance,
-            );
             if best
                 .as_ref()
-                .is_none_or(|(_, b)| run.log_likelihood > b.log_likelihood)
+                .is_none_or(|(_, b)| c.1.log_likelihood > b.log_likelihood)
             {
-                best = Some((self.save(), run));
+                best = Some(c);
             }
         }
         let (params, mut run) = best.expect("at least one candidate");
         if many && !run.converged {
-            // `save` after `run` holds the parameters of the next M-step; continue from them.
+            self.lambda_from(config);
             self.load(params);
             let more = self.run(config.max_iterations - run.iterations, config.tolerance);
             run.log_likelihood_trace
@@ -1069,6 +1162,56 @@ mod tests {
         )
         .unwrap();
         assert_eq!(sel.best.gmm.n_components(), 5, "curve {:?}", sel.curve);
+    }
+
+    /// The k-means++ starts run in parallel, each from its own stream: a BIC sweep with a
+    /// k-means++ start beside every warm start, and a fit with 4 restarts, give the same
+    /// mixtures bit for bit on a 1-thread and a 2-thread pool.
+    #[test]
+    fn fits_are_bit_identical_for_any_thread_count() {
+        let mut overlapping = three_component_truth();
+        overlapping.means.iter_mut().for_each(|m| *m *= 0.3);
+        let data = sample(&overlapping, 1500, 9);
+        let config = EmConfig {
+            seed: 21,
+            restarts: 3,
+            warm_start_restarts: 1,
+            ..Default::default()
+        };
+        let bits = |g: &Gmm| {
+            [&g.weights, &g.means, &g.covariances]
+                .iter()
+                .flat_map(|v| v.iter().map(|x| x.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let sel = select_by_bic(&data, 3, 6, &config).unwrap();
+                let one = fit(
+                    &data,
+                    3,
+                    4,
+                    &EmConfig {
+                        restarts: 4,
+                        ..config.clone()
+                    },
+                )
+                .unwrap();
+                let curve: Vec<_> = sel
+                    .curve
+                    .iter()
+                    .map(|p| (p.components, p.log_likelihood.to_bits(), p.bic.to_bits()))
+                    .collect();
+                (curve, bits(&sel.best.gmm), bits(&one.gmm), one.iterations)
+            })
+        };
+        let serial = run(1);
+        assert_eq!(serial.0.len(), 6);
+        assert_eq!(serial, run(2));
     }
 
     #[test]

@@ -24,6 +24,7 @@ pub mod gmr;
 pub mod lbfgs;
 pub mod metrics;
 pub mod model;
+mod par;
 pub mod seds;
 
 pub use fit::{AnnTrainReport, TrainReport};
