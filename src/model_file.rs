@@ -5,8 +5,9 @@
 //!
 //! A file is one JSON object holding `format_version` and `kind` beside the keys of its
 //! kind. [`VersionedModel::load`] reads at most [`MAX_FILE_BYTES`] (64 MiB: the largest
-//! file we write, a 64 × 64 PCA with 20 components, is ≈ 1.6 MB, so a wrong path such as a
-//! recording or `/dev/zero` is refused after reading at most that much), parses the two
+//! file we write, a 64 × 64 PCA with 20 components, holds 86,016 numbers at ≈ 28 bytes each
+//! in pretty JSON, ≈ 2.4 MB; so a wrong path such as a recording or `/dev/zero` is refused
+//! after reading at most the limit), parses the two
 //! header keys first (a file of another kind or version is refused as such, not as a
 //! missing key), then the whole file through `serde_path_to_error` (a bad field names its
 //! key path, e.g. `components[0].a[1][0]`), then runs the kind's `validate` (dimensions,

@@ -6,7 +6,8 @@
 //! one CSV reader (`csv`) and the data sets it reads (`dataset`), the SEDS and network
 //! model files (`model`, loaded through `crate::model_file`), fitting either to a data set
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
-//! speed law, training). The commands that read and write files are `crate::train`.
+//! speed law, training); `par` runs independent trainings in parallel, the same for any
+//! thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
 // several parallel arrays with one loop variable, which iterator chains would obscure.

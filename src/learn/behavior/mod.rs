@@ -91,13 +91,18 @@ pub struct BehaviorTraining {
     pub seed: u64,
 }
 
+/// A representation name that is neither `ds` nor `ann`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("representation {0:?}: one of ds, ann")]
+pub struct UnknownRepresentation(pub String);
+
 impl std::str::FromStr for Representation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownRepresentation;
+    fn from_str(s: &str) -> Result<Self, UnknownRepresentation> {
         match s {
             "ds" => Ok(Self::Ds),
             "ann" => Ok(Self::Ann),
-            _ => Err(format!("representation {s:?}: one of ds, ann")),
+            _ => Err(UnknownRepresentation(s.to_string())),
         }
     }
 }
