@@ -13,8 +13,10 @@
 //! key path, e.g. `components[0].a[1][0]`), then runs the kind's `validate` (dimensions,
 //! finite values, positive-definite covariances, …). Every refusal reads
 //! `<file>: <key path>: <reason>`. [`VersionedModel::save`] validates, then writes pretty
-//! JSON and a newline; serde_json writes f64 in shortest round-trip form, so a load returns
-//! the numbers that were saved.
+//! JSON and a newline, f64 in shortest round-trip form. serde_json's parser (built without
+//! its `float_roundtrip` feature) reads most values back exactly and the rest within one
+//! ulp (a re-saved shipped model differs in a few last digits); the exact parser is not
+//! enabled because it would move the loaded parameters of the shipped models by that ulp.
 
 use std::io::Read;
 use std::path::Path;
@@ -275,7 +277,8 @@ mod tests {
     fn save_then_load_returns_the_same_numbers() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("w.json");
-        // 0.1 + 0.2 and 1/3 have no short decimal form: the round trip must be exact.
+        // Values without a short decimal form that the parser reads back exactly (see the
+        // module doc for the ones it does not).
         let w = weights(&[0.1 + 0.2, 1.0 / 3.0, 6.02e23, f64::MIN_POSITIVE]);
         w.save(&path).unwrap();
         let back = Weights::load(&path).unwrap();

@@ -163,7 +163,7 @@ impl ModelFile {
             for i in 0..d {
                 for j in 0..i {
                     let (a, b) = (c.covariance[i][j], c.covariance[j][i]);
-                    // Written values round-trip exactly; 1e-9 relative admits hand edits.
+                    // Written values read back within an ulp; 1e-9 relative admits hand edits.
                     if (a - b).abs() > 1e-9 * a.abs().max(b.abs()).max(f64::MIN_POSITIVE) {
                         return Err(ModelError::Asymmetric { component: k });
                     }
@@ -595,6 +595,60 @@ mod tests {
         let mut m = example();
         m.format_version = 2;
         assert!(m.save(&dir.path().join("m.json")).is_err());
+    }
+
+    /// Format compatibility: every shipped model loads, and saving it again writes the
+    /// same text line for line, except that a number may come back one ulp off (serde_json
+    /// parses without its `float_roundtrip` feature; see `crate::model_file`).
+    #[test]
+    fn shipped_models_load_and_save_back_as_written() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        let dir = tempfile::tempdir().unwrap();
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&root).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_str().unwrap().to_string();
+            if !name.ends_with(".json") || name.ends_with("_speed.json") {
+                continue;
+            }
+            let out = dir.path().join(&name);
+            match AnyModel::load(&path).unwrap_or_else(|e| panic!("{e}")) {
+                AnyModel::Seds(m) => m.save(&out).unwrap(),
+                AnyModel::Ann(m) => m.save(&out).unwrap(),
+            }
+            let (was, now) = (
+                std::fs::read_to_string(&path).unwrap(),
+                std::fs::read_to_string(&out).unwrap(),
+            );
+            assert_eq!(was.lines().count(), now.lines().count(), "{name}");
+            for (a, b) in was.lines().zip(now.lines()) {
+                if a == b {
+                    continue;
+                }
+                // `<indent>[<key>: ]<number>[,]`, the same but for the last digits.
+                let split = |l: &str| {
+                    let at = l.rfind(' ').unwrap() + 1;
+                    let (head, number) = l.split_at(at);
+                    let number = number.trim_end_matches(',');
+                    (
+                        head.to_string(),
+                        l.ends_with(','),
+                        number.parse::<f64>().unwrap(),
+                    )
+                };
+                let ((ha, ca, x), (hb, cb, y)) = (split(a), split(b));
+                let ulps = (x.to_bits() as i64 - y.to_bits() as i64).abs();
+                assert!(
+                    ha == hb && ca == cb && ulps <= 1,
+                    "{name}: {a:?} became {b:?}"
+                );
+            }
+            seen += 1;
+        }
+        assert_eq!(
+            seen, 6,
+            "three behaviors, each as a system and as a network"
+        );
     }
 
     fn ann_example() -> AnnFile {
