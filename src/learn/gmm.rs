@@ -12,11 +12,14 @@
 //! fit — are seeded, screened (or run to convergence when a K has no other start) side by
 //! side, each from its own ChaCha8 stream (K, restart), never from one generator drawn in
 //! order, so the fits are the same for any number of threads. The split warm starts form
-//! the sequential chain K − 1 → K.
+//! the sequential chain K − 1 → K, which runs on the calling thread as the starts of each
+//! K arrive, beside the pool computing the starts of larger K.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+
+use super::par::for_each_ordered;
 
 use super::linalg::{cholesky_lower, exp_nonpositive, half_log_det, lower_inverse, sum};
 
@@ -328,8 +331,9 @@ pub fn fit(
 /// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
 /// number of points. K = 1 starts from k-means++ (`restarts` runs); every further K from the
 /// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs. The k-means++ starts
-/// of all K are seeded and screened in parallel first; then the chain over K screens each
-/// split start, keeps the best start of its K (the split first on ties) and continues it.
+/// of all K are seeded and screened in parallel; the chain over K runs on the calling
+/// thread as they arrive: it screens K's split start, keeps the best start of K (the split
+/// first on ties) and continues it, while the starts of larger K are still running.
 pub fn select_by_bic(
     data: &[f64],
     dim: usize,
@@ -354,9 +358,39 @@ pub fn select_by_bic(
     let jobs: Vec<(usize, usize)> = (1..=k_top)
         .flat_map(|k| (0..restarts(k)).map(move |r| (k, r)))
         .collect();
-    let mut kmeans: Vec<Screened> = jobs
-        .par_iter()
-        .map(|&(k, r)| {
+    let mut em = Em::new(&points);
+    let mut curve = Vec::with_capacity(k_top);
+    let mut best: Option<(f64, EmFit)> = None;
+    let mut previous: Option<Gmm> = None;
+    // The k-means++ starts of the next K of the chain, as they arrive.
+    let mut arrived: Vec<Screened> = Vec::new();
+    let mut next_k = 1;
+    let mut advance = |arrived: &mut Vec<Screened>| {
+        while next_k <= k_top && arrived.len() >= restarts(next_k) {
+            let k = next_k;
+            let mut candidates = Vec::with_capacity(starts_of(k));
+            if let (true, Some(prev)) = (warm(k), &previous) {
+                em.init_split(prev, config);
+                candidates.push(em.screen(first_run_iterations(starts_of(k), config), config));
+            }
+            candidates.extend(arrived.drain(..restarts(k)));
+            let fit_k = em.best_of(candidates, config);
+            let bic = Gmm::bic(fit_k.log_likelihood, n, k, dim);
+            curve.push(BicPoint {
+                components: k,
+                log_likelihood: fit_k.log_likelihood,
+                bic,
+            });
+            previous = Some(fit_k.gmm.clone());
+            if best.as_ref().is_none_or(|(b, _)| bic < *b) {
+                best = Some((bic, fit_k));
+            }
+            next_k += 1;
+        }
+    };
+    for_each_ordered(
+        &jobs,
+        |_, &(k, r)| {
             kmeans_start(
                 &points,
                 k,
@@ -364,34 +398,13 @@ pub fn select_by_bic(
                 first_run_iterations(starts_of(k), config),
                 config,
             )
-        })
-        .collect();
-    let mut em = Em::new(&points);
-    let mut curve = Vec::with_capacity(k_top);
-    let mut best: Option<(f64, EmFit)> = None;
-    let mut previous: Option<Gmm> = None;
-    let mut taken = 0;
-    for k in 1..=k_top {
-        let mut candidates = Vec::with_capacity(starts_of(k));
-        if let (true, Some(prev)) = (warm(k), &previous) {
-            em.init_split(prev, config);
-            candidates.push(em.screen(first_run_iterations(starts_of(k), config), config));
-        }
-        candidates.extend(kmeans.drain(..restarts(k)));
-        taken += restarts(k);
-        let fit_k = em.best_of(candidates, config);
-        let bic = Gmm::bic(fit_k.log_likelihood, n, k, dim);
-        curve.push(BicPoint {
-            components: k,
-            log_likelihood: fit_k.log_likelihood,
-            bic,
-        });
-        previous = Some(fit_k.gmm.clone());
-        if best.as_ref().is_none_or(|(b, _)| bic < *b) {
-            best = Some((bic, fit_k));
-        }
-    }
-    debug_assert_eq!(taken, jobs.len());
+        },
+        &mut |_, screened| {
+            arrived.push(screened);
+            advance(&mut arrived);
+        },
+    );
+    advance(&mut arrived);
     Ok(BicSelection {
         best: best.expect("K = 1 always runs").1,
         curve,

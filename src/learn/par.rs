@@ -6,6 +6,10 @@
 //! as they happen, later items' held until their turn. So `train ann`'s progress lines
 //! read as before while the hidden sizes train side by side.
 //!
+//! [`for_each_ordered`] hands each result to the caller, in index order, as soon as it and
+//! all before it are done: the EM sweep runs its sequential chain over K on them while the
+//! k-means++ starts of larger K are still being computed.
+//!
 //! Runs on the current rayon pool (the global one, or the one a caller `install`s). The
 //! callback is `FnMut` and stays on the calling thread; when that thread is itself a pool
 //! worker it runs pending items while it waits, so a one-thread pool cannot deadlock.
@@ -70,10 +74,40 @@ where
     P: Send,
     F: Fn(usize, &T, &dyn Fn(P)) -> R + Sync,
 {
+    let mut results = Vec::with_capacity(items.len());
+    run_ordered(items, work, on_progress, &mut |_, r| results.push(r));
+    results
+}
+
+/// `work(index, item)` for every item in parallel; `on_result(index, result)` on the
+/// calling thread in index order, each as soon as it and every earlier item are done, so
+/// the caller can go on with them (a sequential chain over the results) while later items
+/// still run.
+pub fn for_each_ordered<T, R, F>(items: &[T], work: F, on_result: &mut dyn FnMut(usize, R))
+where
+    T: Sync,
+    R: Send,
+    F: Fn(usize, &T) -> R + Sync,
+{
+    run_ordered(items, |i, t, _| work(i, t), &mut |_: ()| {}, on_result);
+}
+
+fn run_ordered<T, R, P, F>(
+    items: &[T],
+    work: F,
+    on_progress: &mut dyn FnMut(P),
+    on_result: &mut dyn FnMut(usize, R),
+) where
+    T: Sync,
+    R: Send,
+    P: Send,
+    F: Fn(usize, &T, &dyn Fn(P)) -> R + Sync,
+{
     let n = items.len();
     let mut results: Vec<Option<R>> = (0..n).map(|_| None).collect();
     let mut held: Vec<Vec<P>> = (0..n).map(|_| Vec::new()).collect();
     let (tx, rx) = crossbeam_channel::unbounded::<Message<P, R>>();
+    let mut delivered = 0;
     rayon::in_place_scope(|scope| {
         for (index, item) in items.iter().enumerate() {
             let tx = tx.clone();
@@ -92,18 +126,18 @@ where
             });
         }
         drop(tx);
-        // The lowest item whose progress is not all delivered yet.
-        let mut next = 0;
-        while next < n {
+        // `delivered` is the lowest item whose progress and result are not delivered yet.
+        while delivered < n {
             match next_message(&rx) {
-                Some(Message::Progress(i, p)) if i == next => on_progress(p),
+                Some(Message::Progress(i, p)) if i == delivered => on_progress(p),
                 Some(Message::Progress(i, p)) => held[i].push(p),
                 Some(Message::Done(i, r)) => {
                     results[i] = Some(r);
-                    while next < n && results[next].is_some() {
-                        next += 1;
-                        if next < n {
-                            held[next].drain(..).for_each(&mut *on_progress);
+                    while let Some(r) = results.get_mut(delivered).and_then(Option::take) {
+                        on_result(delivered, r);
+                        delivered += 1;
+                        if delivered < n {
+                            held[delivered].drain(..).for_each(&mut *on_progress);
                         }
                     }
                 }
@@ -111,10 +145,8 @@ where
             }
         }
     });
-    results
-        .into_iter()
-        .map(|r| r.expect("every item finished (a panicking one re-raised above)"))
-        .collect()
+    // Only a panicking item (re-raised by the scope above) leaves items undelivered.
+    assert_eq!(delivered, n, "every item finished");
 }
 
 #[cfg(test)]
@@ -170,6 +202,34 @@ mod tests {
         .join()
         .unwrap();
         assert_eq!(out, (vec![4, 5], vec![3, 4]));
+    }
+
+    /// Results reach `on_result` in index order, each once, for any thread count, even
+    /// when later items finish first.
+    #[test]
+    fn results_are_handed_over_in_index_order() {
+        let items: Vec<u64> = (0..6).collect();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut got = Vec::new();
+            pool.install(|| {
+                for_each_ordered(
+                    &items,
+                    |_, &i| {
+                        std::thread::sleep(Duration::from_millis(2 * (6 - i)));
+                        10 * i
+                    },
+                    &mut |index, r| got.push((index, r)),
+                )
+            });
+            assert_eq!(
+                got,
+                (0..6).map(|i| (i as usize, 10 * i)).collect::<Vec<_>>()
+            );
+        }
     }
 
     #[test]
