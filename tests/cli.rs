@@ -334,14 +334,13 @@ fn errors_exit_with_1_and_print_the_chain() {
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let err = stderr(&o);
     let lines: Vec<&str> = err.lines().collect();
-    assert_eq!(
-        lines[0],
-        format!("error: reading {}", csv.display()),
-        "{err}"
-    );
     assert!(
-        lines[1].starts_with("  caused by: No such file or directory"),
+        lines[0].starts_with("error: ")
+            && lines[0].contains(&csv.display().to_string())
+            && lines[0].contains("No such file or directory"),
         "{err}"
     );
+    // The cause is printed once: in the message, not again as a `caused by` line.
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
     assert!(!model.exists());
 }

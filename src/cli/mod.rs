@@ -20,9 +20,8 @@ use std::sync::Arc;
 use clap::Parser;
 
 use crate::config::{Config, DEFAULT_CONFIG_TOML};
-use crate::learn::behavior::{
-    speed_law_path, train_behavior_files, BehaviorSpec, BehaviorTraining, Representation,
-};
+use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
+use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
@@ -34,16 +33,29 @@ const ANN_PROGRESS_EPOCHS: usize = 50;
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
 /// logging, run the command, print the error chain of a failure.
+/// `error: …` and a `  caused by: …` line per cause, leaving out a cause whose text the
+/// message before it already ends with (an error that prints its source as well as
+/// chaining it).
+pub fn error_report(e: &anyhow::Error) -> String {
+    let mut out = format!("error: {e}\n");
+    let mut previous = e.to_string();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !previous.ends_with(&text) {
+            out.push_str(&format!("  caused by: {text}\n"));
+        }
+        previous = text;
+    }
+    out
+}
+
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(&cli.log);
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
-            for cause in e.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
-            }
+            eprint!("{}", error_report(&e));
             ExitCode::FAILURE
         }
     }
@@ -161,7 +173,7 @@ fn serve_sim(a: SimArgs) -> anyhow::Result<()> {
 /// `train ds`: a stable dynamical system from a CSV.
 fn train_ds(a: DsArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
-    let r = crate::learn::train_ds_from_csv(
+    let r = crate::train::train_ds_from_csv(
         &a.csv,
         &a.state,
         &a.velocity,
@@ -234,7 +246,7 @@ fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
         max_epochs: a.max_epochs,
         ..Default::default()
     };
-    let job = crate::learn::AnnTrainJob {
+    let job = crate::train::AnnTrainJob {
         csv: &a.csv,
         inputs: &a.inputs,
         outputs: &a.outputs,
@@ -243,7 +255,7 @@ fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
         out: &a.out,
     };
     let mut last_hidden = 0;
-    let r = crate::learn::train_ann_from_csv(&job, &config, &mut |p| {
+    let r = crate::train::train_ann_from_csv(&job, &config, &mut |p| {
         if p.hidden != last_hidden {
             last_hidden = p.hidden;
             eprintln!("hidden {}: training", p.hidden);
@@ -281,7 +293,7 @@ fn rollout(a: RolloutArgs) -> anyhow::Result<()> {
     );
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    crate::learn::rollout(&a.model, &a.start, a.dt, a.steps, &mut out)?;
+    crate::train::rollout(&a.model, &a.start, a.dt, a.steps, &mut out)?;
     out.flush()?;
     Ok(())
 }
@@ -435,4 +447,24 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
     eprintln!();
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod report_tests {
+    use super::error_report;
+
+    #[test]
+    fn a_cause_the_message_already_ends_with_is_not_printed_twice() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        // The same text as message and as source: printed once.
+        let e = anyhow::Error::new(io).context("cannot read x.csv: no such file");
+        assert_eq!(error_report(&e), "error: cannot read x.csv: no such file\n");
+        // A context that does not repeat its cause keeps the cause line.
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(io).context("loading the world");
+        assert_eq!(
+            error_report(&e),
+            "error: loading the world\n  caused by: no such file\n"
+        );
+    }
 }
