@@ -320,7 +320,7 @@ impl Config {
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = crate::files::read_to_string(path, crate::files::CONFIG).map_err(|source| ConfigError::Io {
             file: file.clone(),
             source,
         })?;

@@ -14,6 +14,7 @@
 
 // Shared types: geometry, time, hand-off between threads, the velocity command, the tasks.
 pub mod clock; // the injected clock (monotonic on the robot, simulated in lockstep)
+pub mod files; // the one bounded reader of user files (regular files under a size limit)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)

@@ -30,6 +30,11 @@ pub enum OcamError {
     MissingSection { section: &'static str, lines: usize },
     #[error("invalid model: {0}")]
     Invalid(String),
+    #[error("{section}: {reason}")]
+    Implausible {
+        section: &'static str,
+        reason: String,
+    },
 }
 
 /// Reading a calibration file from disk failed.
@@ -47,6 +52,11 @@ pub enum OcamLoadError {
 /// Largest polynomial length accepted. The toolbox uses 5 for `pol` and up to ~25 for
 /// `invpol` (seen in shipped files); 64 leaves room without accepting garbage lines.
 const MAX_POLY_LEN: usize = 64;
+
+/// Largest error of the round trip ρ → elevation (by `pol`) → ρ (by `invpol`) accepted over
+/// the image radius (px). The toolbox fits `invpol` until it is below 0.01 px; our
+/// generator's is 0.002 px; an `invpol` of another calibration is off by tens of pixels.
+pub const MAX_ROUND_TRIP_PX: f64 = 1.0;
 
 /// The calibrated camera: `pol`, `invpol`, centre, affine and image size.
 #[derive(Debug, Clone, PartialEq)]
@@ -231,16 +241,81 @@ impl OcamModel {
         })
     }
 
-    /// Reads and parses a `calib_results.txt` file.
+    /// Reads and parses a `calib_results.txt` file (at most
+    /// [`crate::files::CALIBRATION`]'s size) and checks that it describes a camera
+    /// ([`Self::check_plausible`]).
     pub fn load(path: &Path) -> Result<Self, OcamLoadError> {
-        let text = std::fs::read_to_string(path).map_err(|source| OcamLoadError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text).map_err(|source| OcamLoadError::Parse {
+        let text =
+            crate::files::read_to_string(path, crate::files::CALIBRATION).map_err(|source| {
+                OcamLoadError::Io {
+                    path: path.to_owned(),
+                    source,
+                }
+            })?;
+        let parse = |text: &str| {
+            let m = Self::parse(text)?;
+            m.check_plausible()?;
+            Ok(m)
+        };
+        parse(&text).map_err(|source| OcamLoadError::Parse {
             path: path.to_owned(),
             source,
         })
+    }
+
+    /// The image radius over which the polynomials must hold: half the shorter side (px),
+    /// where an omnidirectional mirror's image lies (the toolbox fits `invpol` at least that
+    /// far).
+    pub fn image_radius_px(&self) -> f64 {
+        self.height_px.min(self.width_px) as f64 / 2.0
+    }
+
+    /// Checks what parsing cannot: the centre lies inside the image, `pol` maps each radius
+    /// to one elevation (strictly increasing over the image radius, so the mapping can be
+    /// inverted), and `invpol` inverts it there within [`MAX_ROUND_TRIP_PX`].
+    pub fn check_plausible(&self) -> Result<(), OcamError> {
+        let (h, w) = (self.height_px as f64, self.width_px as f64);
+        let (row, col) = (self.xc_row_px, self.yc_col_px);
+        if !(row >= 0.0 && row < h && col >= 0.0 && col < w) {
+            return Err(OcamError::Implausible {
+                section: "centre",
+                reason: format!(
+                    "(row {row}, column {col}) lies outside the {}×{} image (height × width); \
+                     allowed is 0 ≤ row < {} and 0 ≤ column < {}",
+                    self.height_px, self.width_px, self.height_px, self.width_px
+                ),
+            });
+        }
+        let radius_px = self.image_radius_px();
+        let steps = radius_px.ceil() as usize;
+        let mut last_rad = f64::NEG_INFINITY;
+        for k in 0..=steps {
+            let rho_px = (k as f64).min(radius_px);
+            let theta_rad = self.elevation_rad(rho_px);
+            if !(theta_rad > last_rad) {
+                return Err(OcamError::Implausible {
+                    section: "pol",
+                    reason: format!(
+                        "the elevation atan(f(ρ)/ρ) is {theta_rad} rad at ρ = {rho_px} px, not \
+                         above {last_rad} rad one pixel nearer the centre; allowed is a pol whose \
+                         elevation rises over ρ = 0..{radius_px} px (the image radius)"
+                    ),
+                });
+            }
+            last_rad = theta_rad;
+            let back_px = self.rho_of_elevation_px(theta_rad);
+            if !((back_px - rho_px).abs() <= MAX_ROUND_TRIP_PX) {
+                return Err(OcamError::Implausible {
+                    section: "invpol",
+                    reason: format!(
+                        "does not invert pol: ρ = {rho_px} px has elevation {theta_rad:.4} rad, \
+                         which invpol maps to ρ = {back_px} px; allowed is within \
+                         {MAX_ROUND_TRIP_PX} px over ρ = 0..{radius_px} px (the image radius)"
+                    ),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Writes the model in the toolbox's layout (same headers and order). Numbers use Rust's

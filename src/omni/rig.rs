@@ -46,7 +46,39 @@ pub enum RigError {
         value: f64,
         reason: &'static str,
     },
+    #[error("{key} = {value}: {reason}")]
+    Implausible {
+        key: &'static str,
+        value: f64,
+        reason: String,
+    },
+    #[error("{path}: {source}")]
+    InFile {
+        path: PathBuf,
+        source: Box<RigError>,
+    },
+    #[error(
+        "{path} is an OCamCalib calibration (calib_results.txt), not a rig file: --calib takes \
+         a rig.toml that names the calibration and says how the camera sits on the robot. \
+         Start from this one (measure the height and the radii on your robot) and save it as \
+         {}:\n\n{template}",
+        rig_path.display()
+    )]
+    CalibrationNotRig {
+        path: PathBuf,
+        rig_path: PathBuf,
+        template: String,
+    },
 }
+
+/// Lowest and highest mirror viewpoint accepted (m): a camera on the P3-DX's deck sits at
+/// 0.25 m at least, the thesis' mast put it at 0.45 m; 3 m is above any indoor mast.
+pub const CAMERA_HEIGHT_RANGE_M: std::ops::RangeInclusive<f64> = 0.2..=3.0;
+
+/// How far the mirror circle may reach past the image edge, as a share of its radius: a
+/// mirror slightly cropped by the sensor is common, a circle a third outside is a wrong
+/// centre, radius or image size (height and width swapped).
+pub const MIRROR_OUTSIDE_SHARE: f64 = 0.1;
 
 /// The raw `rig.toml`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -73,6 +105,71 @@ pub struct OmniRig {
     pub mirror_radius_px: f64,
 }
 
+/// The answer to an OCamCalib file passed as the rig: a `rig.toml` beside it that names it,
+/// with the shipped rig's mounting values and a mirror radius just inside the image.
+fn calibration_not_rig(path: &Path, model: &OcamModel) -> RigError {
+    let file_name = path
+        .file_name()
+        .map_or_else(|| "calib_results.txt".into(), |n| n.to_string_lossy());
+    let mirror_radius_px = (model.image_radius_px() - 5.0).max(2.0).floor();
+    let template = format!(
+        "calib_results = \"{file_name}\"\n\
+         camera_height_m = 0.45\n\
+         forward_azimuth_deg = 180.0\n\
+         body_mask_radius_px = {:.1}\n\
+         mirror_radius_px = {mirror_radius_px:.1}\n",
+        (mirror_radius_px / 6.0).floor()
+    );
+    RigError::CalibrationNotRig {
+        path: path.to_owned(),
+        rig_path: path.with_file_name("rig.toml"),
+        template,
+    }
+}
+
+/// Refuses a mirror circle that reaches past the image by more than
+/// [`MIRROR_OUTSIDE_SHARE`] of its radius (the circle is mapped through the affine).
+fn check_mirror_in_image(model: &OcamModel, mirror_radius_px: f64) -> Result<(), RigError> {
+    let (h, w) = (model.height_px() as f64, model.width_px() as f64);
+    let (c, d, e) = model.affine_cde();
+    let (row0, col0) = model.centre_row_col_px();
+    let mut worst_px: f64 = 0.0;
+    for k in 0..360 {
+        let (s, co) = (k as f64).to_radians().sin_cos();
+        let (x, y) = (mirror_radius_px * co, mirror_radius_px * s);
+        let (row, col) = (c * x + d * y + row0, e * x + y + col0);
+        // Pixel centres run from 0 to size − 1; half a pixel beyond is still in the image.
+        let outside = (-0.5 - row)
+            .max(row - (h - 0.5))
+            .max(-0.5 - col)
+            .max(col - (w - 0.5));
+        worst_px = worst_px.max(outside);
+    }
+    if worst_px > MIRROR_OUTSIDE_SHARE * mirror_radius_px {
+        let swapped = if (row0 < w && col0 < h)
+            && mirror_radius_px <= (row0.min(w - row0)).min(col0.min(h - col0)) * 1.1
+        {
+            "; the circle would fit with height and width swapped: the toolbox writes \
+             \"height width\" on the image size line"
+        } else {
+            ""
+        };
+        return Err(RigError::Implausible {
+            key: "mirror_radius_px",
+            value: mirror_radius_px,
+            reason: format!(
+                "the mirror circle around the centre (row {row0}, column {col0}) reaches \
+                 {worst_px:.0} px past the edge of the {}×{} image (height × width); allowed \
+                 is at most {:.0}% of the radius{swapped}",
+                model.height_px(),
+                model.width_px(),
+                MIRROR_OUTSIDE_SHARE * 100.0
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl OmniRig {
     pub fn new(
         model: OcamModel,
@@ -89,6 +186,17 @@ impl OmniRig {
                 "must be a positive number of metres",
             );
         }
+        if !CAMERA_HEIGHT_RANGE_M.contains(&camera_height_m) {
+            return Err(RigError::Implausible {
+                key: "camera_height_m",
+                value: camera_height_m,
+                reason: format!(
+                    "allowed is {}..={} m above the floor (a camera on a Pioneer 3-DX)",
+                    CAMERA_HEIGHT_RANGE_M.start(),
+                    CAMERA_HEIGHT_RANGE_M.end()
+                ),
+            });
+        }
         if !forward_azimuth_rad.is_finite() {
             return bad("forward_azimuth", forward_azimuth_rad, "must be finite");
         }
@@ -102,6 +210,7 @@ impl OmniRig {
                 "must exceed body_mask_radius_px",
             );
         }
+        check_mirror_in_image(&model, mirror_radius_px)?;
         Ok(Self {
             model,
             camera_height_m,
@@ -111,12 +220,22 @@ impl OmniRig {
         })
     }
 
-    /// Parses a `rig.toml`; `calib_results` is resolved relative to `base_dir`.
+    /// Parses a `rig.toml`; `calib_results` is resolved relative to `base_dir`. An
+    /// OCamCalib file given in its place is recognised and answered with a rig file to
+    /// start from.
     pub fn from_toml_str(text: &str, path: &Path, base_dir: &Path) -> Result<Self, RigError> {
-        let raw: RigFile = toml::from_str(text).map_err(|source| RigError::Toml {
-            path: path.to_owned(),
-            source,
-        })?;
+        let raw: RigFile = match toml::from_str(text) {
+            Ok(raw) => raw,
+            Err(source) => {
+                return Err(match OcamModel::parse(text) {
+                    Ok(model) => calibration_not_rig(path, &model),
+                    Err(_) => RigError::Toml {
+                        path: path.to_owned(),
+                        source,
+                    },
+                })
+            }
+        };
         let model = OcamModel::load(&base_dir.join(&raw.calib_results))?;
         Self::new(
             model,
@@ -125,13 +244,23 @@ impl OmniRig {
             raw.body_mask_radius_px,
             raw.mirror_radius_px,
         )
+        .map_err(|e| match e {
+            e @ (RigError::Invalid { .. } | RigError::Implausible { .. }) => RigError::InFile {
+                path: path.to_owned(),
+                source: Box::new(e),
+            },
+            e => e,
+        })
     }
 
-    /// Loads `rig.toml` and the calibration file it names.
+    /// Loads `rig.toml` (at most [`crate::files::RIG`]'s size) and the calibration file it
+    /// names.
     pub fn load(path: &Path) -> Result<Self, RigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| RigError::Io {
-            path: path.to_owned(),
-            source,
+        let text = crate::files::read_to_string(path, crate::files::RIG).map_err(|source| {
+            RigError::Io {
+                path: path.to_owned(),
+                source,
+            }
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_toml_str(&text, path, base)

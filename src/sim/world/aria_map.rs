@@ -10,7 +10,7 @@
 use std::collections::HashSet;
 
 use super::{
-    Bounds, BoxObstacle, Floor, MarkerPair, NamedPose, Wall, World, WorldError, DEFAULT_BOX_COLOUR,
+    check_count, Bounds, BoxObstacle, Floor, MarkerPair, NamedPose, Wall, World, WorldError, DEFAULT_BOX_COLOUR,
     DEFAULT_BOX_HEIGHT_M, DEFAULT_BOX_SIZE_M, DEFAULT_MARKER_RADIUS_M, DEFAULT_WALL_COLOUR,
     DEFAULT_WALL_HEIGHT_M, GOAL_MARKER_SPACING_M,
 };
@@ -126,6 +126,7 @@ pub(super) fn parse(text: &str, path: &str, default_name: &str) -> Result<World,
                 );
                 // Mapper3 writes zero-length lines for isolated points; they are no obstacle.
                 if (b - a).norm() > 1e-9 {
+                    check_count(path, "walls (LINES entries)", walls.len() + 1)?;
                     walls.push(Wall {
                         a,
                         b,
@@ -167,7 +168,10 @@ pub(super) fn parse(text: &str, path: &str, default_name: &str) -> Result<World,
                             box_types.insert(n);
                         }
                     }
-                    "Cairn" => cairns.push((line_no, t)),
+                    "Cairn" => {
+                        check_count(path, "cairns", cairns.len() + 1)?;
+                        cairns.push((line_no, t));
+                    }
                     _ => {}
                 }
             }
@@ -285,10 +289,11 @@ mod tests {
             Cairn: GoalWithHeading 3000 1000 90.0 \"\" ICON \"g1\"\n\
             Cairn: Sim.BoxObstacle 2000 0 0.0 \"\" ICON \"b1\" 1800 -300 2200 300\n\
             Cairn: Crate 0 2000 0.0 \"\" ICON \"c\"\n\
-            LINES\n0 0 4000 0\n0 0 0 0\nDATA\n10 10\n";
+            LINES\n-1000 -1000 5000 -1000\n5000 -1000 5000 3000\n5000 3000 -1000 3000\n\
+            -1000 3000 -1000 -1000\n0 0 0 0\nDATA\n10 10\n";
         let w = World::from_map_str(text, "t.map", "t").unwrap();
-        assert_eq!(w.walls().len(), 1);
-        assert_eq!(w.walls()[0].b, Vec2::new(4.0, 0.0));
+        assert_eq!(w.walls().len(), 4, "the zero-length line is dropped");
+        assert_eq!(w.walls()[0].b, Vec2::new(5.0, -1.0));
         assert_eq!(w.boxes().len(), 2);
         assert!(
             (w.boxes()[0].size_x_m - 0.4).abs() < 1e-12

@@ -7,6 +7,12 @@
 //! construction, to line segments filed in a uniform grid (`sim::edge_grid`); the queries
 //! (`raycast`, `distance_to_obstacle_m`, `footprint_intersects`, `footprint_clearance_m`)
 //! visit only nearby cells and allocate nothing.
+//!
+//! A loaded world is checked for what would make a run meaningless: at least one wall, at
+//! most [`MAX_ELEMENTS`] of each element (a world of 10⁶ walls took 3.3 GB), coordinates
+//! within ±[`MAX_COORD_M`], and every start pose inside the bounds, with the robot's
+//! footprint clear of walls and boxes, and enclosed (rays every degree from it hit an
+//! obstacle), so the robot cannot drive off the map.
 
 mod aria_map;
 mod toml;
@@ -16,7 +22,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::geom::{Pose2, Vec2};
-use crate::robot::params::footprint_corners;
+use crate::robot::params::{footprint_corners, LENGTH_M, WIDTH_M};
 use crate::sim::edge_grid::{Edge, EdgeGrid};
 
 pub use crate::sim::edge_grid::point_segment_distance;
@@ -151,6 +157,39 @@ pub enum WorldError {
     },
     #[error("world file {path}: unknown extension; allowed are .toml and .map")]
     Extension { path: String },
+    #[error("world file {path}: {count} {what}; allowed are at most {MAX_ELEMENTS}")]
+    TooMany {
+        path: String,
+        what: &'static str,
+        count: usize,
+    },
+    #[error("world file {path}: {what}: {message}")]
+    Implausible {
+        path: String,
+        what: String,
+        message: String,
+    },
+}
+
+/// Most walls (segments), boxes, markers, starts, goals or floor regions a world may have:
+/// the largest shipped world has 40 walls, a building-sized MobileSim map a few thousand
+/// lines; 100 000 keeps the obstacle grid under a few hundred MB.
+pub const MAX_ELEMENTS: usize = 100_000;
+/// Largest coordinate magnitude accepted (m): a 20 km square holds any building.
+pub const MAX_COORD_M: f64 = 10_000.0;
+/// Rays cast from each start to check that it is enclosed, evenly over the full turn.
+const ENCLOSURE_RAYS: usize = 360;
+
+/// Refuses an element count above [`MAX_ELEMENTS`].
+pub(crate) fn check_count(path: &str, what: &'static str, count: usize) -> Result<(), WorldError> {
+    if count > MAX_ELEMENTS {
+        return Err(WorldError::TooMany {
+            path: path.to_string(),
+            what,
+            count,
+        });
+    }
+    Ok(())
 }
 
 /// A complete simulation world. Fields are read through accessors because the obstacle
@@ -246,13 +285,16 @@ impl World {
         }
     }
 
-    /// Loads a world by extension: `.toml` (our format) or `.map` (ARIA/MobileSim).
+    /// Loads a world by extension: `.toml` (our format) or `.map` (ARIA/MobileSim), at
+    /// most [`crate::files::WORLD`]'s size.
     pub fn load(path: impl AsRef<Path>) -> Result<World, WorldError> {
         let path = path.as_ref();
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| WorldError::Io {
-            path: shown.clone(),
-            source,
+        let text = crate::files::read_to_string(path, crate::files::WORLD).map_err(|source| {
+            WorldError::Io {
+                path: shown.clone(),
+                source,
+            }
         })?;
         let stem = path
             .file_stem()
@@ -265,15 +307,110 @@ impl World {
         }
     }
 
-    /// Parses our TOML world format; `path` is only used in error messages and `default_name`
-    /// when the file has no `name`.
+    /// Parses our TOML world format and checks it ([`World::check_plausible`]); `path` is
+    /// only used in error messages and `default_name` when the file has no `name`.
     pub fn from_toml_str(text: &str, path: &str, default_name: &str) -> Result<World, WorldError> {
-        toml::parse(text, path, default_name)
+        let world = toml::parse(text, path, default_name)?;
+        world.check_plausible(path)?;
+        Ok(world)
     }
 
-    /// Parses an ARIA/MobileSim `.map` file (see `worlds/README.md` for what is imported).
+    /// Parses an ARIA/MobileSim `.map` file (see `worlds/README.md` for what is imported) and
+    /// checks it ([`World::check_plausible`]).
     pub fn from_map_str(text: &str, path: &str, default_name: &str) -> Result<World, WorldError> {
-        aria_map::parse(text, path, default_name)
+        let world = aria_map::parse(text, path, default_name)?;
+        world.check_plausible(path)?;
+        Ok(world)
+    }
+
+    /// The checks of the module docs; `path` names the file in the error.
+    pub fn check_plausible(&self, path: &str) -> Result<(), WorldError> {
+        let bad = |what: String, message: String| WorldError::Implausible {
+            path: path.to_string(),
+            what,
+            message,
+        };
+        if self.walls.is_empty() {
+            return Err(bad(
+                "walls".into(),
+                "the world has none; allowed is a world with at least one wall around the robot"
+                    .into(),
+            ));
+        }
+        for (what, count) in [
+            ("walls", self.walls.len()),
+            ("boxes", self.boxes.len()),
+            ("markers", self.markers.len()),
+            ("starts", self.starts.len()),
+            ("goals", self.goals.len()),
+            ("floor regions", self.floor.regions.len()),
+        ] {
+            check_count(path, what, count)?;
+        }
+        let far = |p: Vec2| !(p.x.abs() <= MAX_COORD_M && p.y.abs() <= MAX_COORD_M);
+        let points = self
+            .walls
+            .iter()
+            .flat_map(|w| [w.a, w.b])
+            .chain(self.boxes.iter().flat_map(|b| b.corners()))
+            .chain([self.bounds.min, self.bounds.max]);
+        if let Some(p) = points.into_iter().find(|p| far(*p)) {
+            return Err(bad(
+                "extent".into(),
+                format!(
+                    "a point at ({}, {}) m; allowed are coordinates within ±{MAX_COORD_M} m",
+                    p.x, p.y
+                ),
+            ));
+        }
+        let Bounds { min, max } = self.bounds;
+        // The longest ray inside the bounds, plus a margin for starts on their edge.
+        let reach_m = (max - min).norm() + 1.0;
+        for s in &self.starts {
+            let p = s.pose;
+            let what = || {
+                format!(
+                    "start `{}` at ({}, {}) m, heading {:.1}°",
+                    s.name,
+                    p.x_m,
+                    p.y_m,
+                    p.heading_rad.to_degrees()
+                )
+            };
+            if !(p.x_m >= min.x && p.x_m <= max.x && p.y_m >= min.y && p.y_m <= max.y) {
+                return Err(bad(
+                    what(),
+                    format!(
+                        "lies outside the world bounds ({}, {})..({}, {}) m; allowed is a start \
+                         inside them",
+                        min.x, min.y, max.x, max.y
+                    ),
+                ));
+            }
+            if self.footprint_intersects(&p) {
+                return Err(bad(
+                    what(),
+                    format!(
+                        "the robot's footprint ({LENGTH_M} × {WIDTH_M} m) overlaps a wall or \
+                         box; allowed is a start with the whole robot on free floor"
+                    ),
+                ));
+            }
+            for k in 0..ENCLOSURE_RAYS {
+                let dir_rad = k as f64 * std::f64::consts::TAU / ENCLOSURE_RAYS as f64;
+                if self.raycast(p.position(), dir_rad, reach_m).is_none() {
+                    return Err(bad(
+                        what(),
+                        format!(
+                            "is not enclosed: the ray at {:.0}° meets no wall or box; allowed is \
+                             a start the walls close in, so the robot cannot leave the map",
+                            dir_rad.to_degrees()
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     pub fn name(&self) -> &str {

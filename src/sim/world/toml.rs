@@ -8,7 +8,7 @@ use std::collections::HashSet;
 use serde::Deserialize;
 
 use super::{
-    Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb, Wall, World,
+    check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb, Wall, World,
     WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
     DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M,
 };
@@ -181,6 +181,17 @@ fn v2(p: [f64; 2]) -> Vec2 {
 impl RawWorld {
     fn resolve(self, path: &str, default_name: &str) -> Result<World, WorldError> {
         let ck = Check { path };
+        // Counted before anything is built from them.
+        let segments = self.walls.iter().fold(0usize, |n, w| {
+            n.saturating_add(w.points_m.len().saturating_sub(usize::from(!w.closed)))
+        });
+        check_count(path, "walls (segments)", segments)?;
+        check_count(path, "boxes", self.boxes.len())?;
+        check_count(path, "markers", self.markers.len())?;
+        check_count(path, "starts", self.starts.len())?;
+        check_count(path, "goals", self.goals.len())?;
+        let regions = self.floor.as_ref().map_or(0, |f| f.regions.len());
+        check_count(path, "floor regions", regions)?;
         let d = &self.defaults;
         let wall_height_m = match d.wall_height_m {
             Some(h) => ck.positive(|| "defaults.wall_height_m".into(), h)?,
