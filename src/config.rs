@@ -320,9 +320,11 @@ impl Config {
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = crate::files::read_to_string(path, crate::files::CONFIG).map_err(|source| ConfigError::Io {
-            file: file.clone(),
-            source,
+        let text = crate::files::read_to_string(path, crate::files::CONFIG).map_err(|source| {
+            ConfigError::Io {
+                file: file.clone(),
+                source,
+            }
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_toml_str(&text, &file, base)

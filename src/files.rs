@@ -207,7 +207,10 @@ mod tests {
         );
         let dir = tempfile::tempdir().unwrap();
         let e = read(dir.path(), CONFIG).unwrap_err().to_string();
-        assert!(e.contains("a directory") && e.contains("config file"), "{e}");
+        assert!(
+            e.contains("a directory") && e.contains("config file"),
+            "{e}"
+        );
         let big = dir.path().join("big.toml");
         std::fs::write(&big, vec![b'#'; (MIB + 1) as usize]).unwrap();
         let e = read(&big, CALIBRATION).unwrap_err().to_string();
@@ -221,7 +224,9 @@ mod tests {
         std::fs::write(&ok, [b'a', 0xFF]).unwrap();
         let e = read_text(&ok, CONFIG).unwrap_err().to_string();
         assert!(e.contains("UTF-8") && e.contains("byte 1"), "{e}");
-        let e = read(&dir.path().join("none"), IMAGE).unwrap_err().to_string();
+        let e = read(&dir.path().join("none"), IMAGE)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cannot read image") && e.contains("none"), "{e}");
     }
 
@@ -230,6 +235,9 @@ mod tests {
         let e = read_to_string(Path::new("/dev/zero"), CONFIG).unwrap_err();
         assert_eq!(e.kind(), std::io::ErrorKind::InvalidData);
         let s = e.to_string();
-        assert!(s.contains("character device") && !s.contains("/dev/zero"), "{s}");
+        assert!(
+            s.contains("character device") && !s.contains("/dev/zero"),
+            "{s}"
+        );
     }
 }

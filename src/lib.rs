@@ -16,6 +16,7 @@
 pub mod clock; // the injected clock (monotonic on the robot, simulated in lockstep)
 pub mod files; // the one bounded reader of user files (regular files under a size limit)
 pub mod geom; // poses, points, angle helpers (SI units, REP 103 frames)
+pub mod mcap_read; // the one MCAP reader: CRCs checked, damaged chunks and messages skipped
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
 pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands

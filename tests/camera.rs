@@ -70,7 +70,7 @@ fn recorded_frames_replay_in_order_with_their_times_within_jpeg_tolerance() {
     let (frames, times) = record_drive(&path, 6);
     let rec = ImageRecording::open(&path, None, Some((640, 480))).unwrap();
     assert_eq!(rec.topic, "/camera/image");
-    assert!(rec.truncated.is_none());
+    assert!(!rec.damage.any(), "{:?}", rec.damage);
     let mut cam = ReplayCamera::new(rec, ReplayPacing::Fast);
     assert_eq!(cam.size_px(), (640, 480));
     let mut f = Frame::new(640, 480);
@@ -176,7 +176,7 @@ fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_r
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     match ImageRecording::open(&cut, None, None) {
-        Ok(r) => assert!(r.truncated.is_some()),
+        Ok(r) => assert!(r.damage.truncated.is_some()),
         Err(e) => assert!(
             matches!(
                 e,

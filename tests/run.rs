@@ -587,7 +587,7 @@ fn a_recorded_run_exports_as_a_demonstration_csv() {
     .unwrap();
     assert!(e.rows >= 10, "{e:?}");
     assert_eq!(e.rows + e.skipped_frames, recorded, "{e:?}");
-    assert_eq!(e.truncated, None);
+    assert!(!e.damage.any(), "{e:?}");
     let table = DemoTable::read(&csv).unwrap();
     assert_eq!(table.rows.len(), e.rows);
     let (v, dmin) = (
@@ -609,7 +609,7 @@ fn a_recorded_run_exports_as_a_demonstration_csv() {
     let cut = out.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
     let partial = export(&cut, Task::Wander, None, &out.path().join("cut.csv")).unwrap();
-    assert!(partial.truncated.is_some(), "{partial:?}");
+    assert!(partial.damage.truncated.is_some(), "{partial:?}");
     assert!(
         partial.rows > 0 && partial.rows < e.rows,
         "{partial:?} vs {e:?}"

@@ -177,6 +177,14 @@ pub fn has_huffman_tables(jpeg: &[u8]) -> bool {
     true
 }
 
+/// Whether a JPEG stream ends with its EOI marker (FF D9), after any zero padding (V4L2
+/// drivers pad MJPEG buffers with zeros). A stream cut short ends inside the entropy-coded
+/// data, where FF is always followed by 00 or a restart marker, never by D9.
+pub fn ends_with_eoi(jpeg: &[u8]) -> bool {
+    let end = jpeg.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    end >= 4 && jpeg[end - 2..end] == [0xFF, 0xD9]
+}
+
 /// A JPEG/MJPEG decoder writing RGB8 into the caller's buffer. Keeps one scratch buffer for
 /// frames that need the standard Huffman tables inserted (allocated once, grown to the
 /// largest such frame).
@@ -211,6 +219,13 @@ impl JpegToRgb {
     ) -> Result<(), String> {
         if jpeg.len() < 4 || jpeg[0] != 0xFF || jpeg[1] != 0xD8 {
             return Err("not a JPEG stream (no SOI marker)".into());
+        }
+        if !ends_with_eoi(jpeg) {
+            // zune-jpeg fills the missing rows with grey and reports success.
+            return Err(format!(
+                "JPEG: truncated: the {} bytes do not end with the end-of-image marker FF D9",
+                jpeg.len()
+            ));
         }
         let data: &[u8] = if has_huffman_tables(jpeg) {
             jpeg

@@ -4,10 +4,12 @@
 //!
 //! [`ImageRecording::open`] reads the file once, picks the image topic (`/camera/image`, or
 //! the only image topic, or the one asked for), and keeps each frame's compressed bytes and
-//! time; a corrupt header, a file without image channels, an undecodable message or frames
-//! of different or unexpected sizes are refused there with the reason. A file cut short by a
-//! kill is read up to its last complete chunk (the recorder flushes every second), and the
-//! cut is reported in [`ImageRecording::truncated`].
+//! time (through `mcap_read`, which checks chunk CRCs); a file that is not MCAP, has no
+//! image channel or no readable frame, or frames of another size than expected is refused
+//! there with the reason. A corrupt chunk, an undecodable frame or one of another size than
+//! the first is skipped, and a file cut short by a kill is read up to its last complete
+//! chunk (the recorder flushes every second); both are reported in
+//! [`ImageRecording::damage`].
 //!
 //! [`ReplayCamera`] then decodes one frame per grab into the caller's reused frame buffer
 //! (JPEG by `zune-jpeg` straight into it; PNG through one reused scratch buffer), either
@@ -27,6 +29,7 @@ use thiserror::Error;
 use super::decode::{png_to_rgb, JpegToRgb};
 use super::{check_size, CameraError, Frame, FrameSource, Grab};
 use crate::clock::Clock;
+use crate::mcap_read::{self, Damage, McapReadError};
 
 /// The topic our recorder writes frames to, preferred when a file has several image topics.
 pub const DEFAULT_TOPIC: &str = "/camera/image";
@@ -35,11 +38,8 @@ pub const COMPRESSED_IMAGE: &str = "foxglove.CompressedImage";
 
 #[derive(Debug, Error)]
 pub enum ReplayError {
-    #[error("recording {path}: cannot read: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::files::FileError),
     #[error("recording {path}: not a readable MCAP file: {reason}")]
     NotMcap { path: String, reason: String },
     #[error("recording {path}: no image channel (schema foxglove.CompressedImage{wanted}); its topics: {topics}")]
@@ -52,12 +52,11 @@ pub enum ReplayError {
         "recording {path}: several image topics ({topics}) and none is /camera/image: name one"
     )]
     Ambiguous { path: String, topics: String },
-    #[error("recording {path}: image message {index} (topic {topic}): {reason}")]
-    Message {
+    #[error("recording {path}: no readable frame on {topic}: {damage}")]
+    Unreadable {
         path: String,
         topic: String,
-        index: usize,
-        reason: String,
+        damage: String,
     },
     #[error("recording {path}: frames are {got_w}×{got_h}, expected {want_w}×{want_h} (the calibration's size)")]
     WrongSize {
@@ -95,8 +94,9 @@ pub struct ImageRecording {
     pub width_px: usize,
     pub height_px: usize,
     pub frames: Vec<RecordedImage>,
-    /// Why reading stopped early (a file cut short by a kill), if it did.
-    pub truncated: Option<String>,
+    /// What was skipped (corrupt chunks, undecodable frames) and where a file cut short by
+    /// a kill ends.
+    pub damage: Damage,
 }
 
 #[derive(serde::Deserialize)]
@@ -116,52 +116,39 @@ impl ImageRecording {
         expect_size_px: Option<(usize, usize)>,
     ) -> Result<Self, ReplayError> {
         let p = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| ReplayError::Io {
-            path: p.clone(),
-            source,
+        let bytes = mcap_read::read_file(path).map_err(|e| match e {
+            McapReadError::File(source) => ReplayError::File(source),
+            McapReadError::NotMcap { reason, .. } => ReplayError::NotMcap {
+                path: p.clone(),
+                reason,
+            },
         })?;
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| ReplayError::NotMcap {
+        // (topic, is an image topic, encoding) in order of first message.
+        let mut topics: Vec<(String, bool, String)> = Vec::new();
+        // (index in `topics`, log time, message bytes borrowed from the file).
+        let mut raw: Vec<(usize, u64, &[u8])> = Vec::new();
+        let mut summary = mcap_read::for_each_message(&bytes, path, |m| {
+            let is_image = m.schema_name == Some(COMPRESSED_IMAGE);
+            let k = match topics.iter().position(|(t, ..)| t == m.topic) {
+                Some(k) => k,
+                None => {
+                    topics.push((m.topic.to_string(), is_image, m.encoding.to_string()));
+                    topics.len() - 1
+                }
+            };
+            if is_image && topic.is_none_or(|t| t == m.topic) {
+                raw.push((k, m.log_time_ns, m.data));
+            }
+            Ok(())
+        })
+        .map_err(|e| ReplayError::NotMcap {
             path: p.clone(),
             reason: e.to_string(),
         })?;
-        let mut topics: Vec<(String, bool)> = Vec::new();
-        let mut raw: Vec<(String, String, u64, Vec<u8>)> = Vec::new();
-        let mut truncated = None;
-        for m in stream {
-            let m = match m {
-                Ok(m) => m,
-                Err(e) => {
-                    if raw.is_empty() && topics.is_empty() {
-                        return Err(ReplayError::NotMcap {
-                            path: p,
-                            reason: e.to_string(),
-                        });
-                    }
-                    truncated = Some(e.to_string());
-                    break;
-                }
-            };
-            let is_image = m
-                .channel
-                .schema
-                .as_ref()
-                .is_some_and(|s| s.name == COMPRESSED_IMAGE);
-            if !topics.iter().any(|(t, _)| *t == m.channel.topic) {
-                topics.push((m.channel.topic.clone(), is_image));
-            }
-            if is_image && topic.is_none_or(|t| t == m.channel.topic) {
-                raw.push((
-                    m.channel.topic.clone(),
-                    m.channel.message_encoding.clone(),
-                    m.log_time,
-                    m.data.into_owned(),
-                ));
-            }
-        }
         let image_topics: Vec<&str> = topics
             .iter()
-            .filter(|(_, img)| *img)
-            .map(|(t, _)| t.as_str())
+            .filter(|(_, img, _)| *img)
+            .map(|(t, ..)| t.as_str())
             .collect();
         let chosen = match topic {
             Some(t) if image_topics.contains(&t) => t.to_string(),
@@ -169,14 +156,14 @@ impl ImageRecording {
                 return Err(ReplayError::NoImages {
                     path: p,
                     wanted: topic.map(|t| format!(" on {t}")).unwrap_or_default(),
-                    topics: list_or_none(topics.iter().map(|(t, _)| t.as_str())),
+                    topics: list_or_none(topics.iter().map(|(t, ..)| t.as_str())),
                 })
             }
             Some(t) => {
                 return Err(ReplayError::NoImages {
                     path: p,
                     wanted: format!(" on {t}"),
-                    topics: list_or_none(topics.iter().map(|(t, _)| t.as_str())),
+                    topics: list_or_none(topics.iter().map(|(t, ..)| t.as_str())),
                 })
             }
             None if image_topics.contains(&DEFAULT_TOPIC) => DEFAULT_TOPIC.to_string(),
@@ -188,32 +175,44 @@ impl ImageRecording {
                 })
             }
         };
-        raw.retain(|(t, ..)| *t == chosen);
-        raw.sort_by_key(|(_, _, t, _)| *t);
-        let origin_ns = recording_epoch_ns(&bytes).unwrap_or(raw[0].2);
+        raw.retain(|(k, ..)| topics[*k].0 == chosen);
+        raw.sort_by_key(|(_, t, _)| *t);
         let mut frames = Vec::with_capacity(raw.len());
-        for (index, (_, encoding, log_time_ns, data)) in raw.into_iter().enumerate() {
-            let bad = |reason: String| ReplayError::Message {
-                path: p.clone(),
-                topic: chosen.clone(),
-                index,
-                reason,
-            };
-            let (format, bytes) = compressed_image(&encoding, &data).map_err(bad)?;
-            frames.push(RecordedImage {
-                log_time_ns,
-                time_s: (log_time_ns as i128 - origin_ns as i128) as f64 * 1e-9,
-                format,
-                bytes,
+        let mut size_px: Option<(usize, usize)> = None;
+        for (index, (k, log_time_ns, data)) in raw.into_iter().enumerate() {
+            let frame = compressed_image(&topics[k].2, data).and_then(|(format, bytes)| {
+                let frame = RecordedImage {
+                    log_time_ns,
+                    time_s: 0.0,
+                    format,
+                    bytes,
+                };
+                let size = image_size(&frame)?;
+                match size_px {
+                    Some(first) if first != size => Err(format!(
+                        "a {}×{} frame among {}×{} ones",
+                        size.0, size.1, first.0, first.1
+                    )),
+                    _ => {
+                        size_px = Some(size);
+                        Ok(frame)
+                    }
+                }
             });
+            match frame {
+                Ok(f) => frames.push(f),
+                Err(reason) => summary
+                    .damage
+                    .skip_message(format!("image message {index} on {chosen}: {reason}")),
+            }
         }
-        let (width_px, height_px) =
-            image_size(&frames[0]).map_err(|reason| ReplayError::Message {
-                path: p.clone(),
-                topic: chosen.clone(),
-                index: 0,
-                reason,
-            })?;
+        let Some((width_px, height_px)) = size_px else {
+            return Err(ReplayError::Unreadable {
+                path: p,
+                topic: chosen,
+                damage: summary.damage.to_string(),
+            });
+        };
         if let Some((want_w, want_h)) = expect_size_px {
             if (want_w, want_h) != (width_px, height_px) {
                 return Err(ReplayError::WrongSize {
@@ -225,13 +224,20 @@ impl ImageRecording {
                 });
             }
         }
+        let origin_ns = summary
+            .metadata_value("run", "epoch_ns")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(frames[0].log_time_ns);
+        for f in &mut frames {
+            f.time_s = (f.log_time_ns as i128 - origin_ns as i128) as f64 * 1e-9;
+        }
         Ok(Self {
             path: path.to_path_buf(),
             topic: chosen,
             width_px,
             height_px,
             frames,
-            truncated,
+            damage: summary.damage,
         })
     }
 }
@@ -243,17 +249,6 @@ fn list_or_none<'a>(topics: impl Iterator<Item = &'a str>) -> String {
     } else {
         v.join(", ")
     }
-}
-
-/// The `epoch_ns` entry of the `run` metadata our recorder writes, if the file has a summary.
-fn recording_epoch_ns(bytes: &[u8]) -> Option<u64> {
-    let summary = mcap::read::Summary::read(bytes).ok()??;
-    summary.metadata_indexes.iter().find_map(|idx| {
-        let m = mcap::read::metadata(bytes, idx).ok()?;
-        (m.name == "run")
-            .then(|| m.metadata.get("epoch_ns")?.parse().ok())
-            .flatten()
-    })
 }
 
 /// The format and raw compressed bytes of one `foxglove.CompressedImage` message.

@@ -1,5 +1,5 @@
 //! One-shot perception of a single frame (`omnipilot perceive`): a simulated view of a world
-//! at a given pose, or a recorded 640×480 PNG, through the floor segmenter and the feature
+//! at a given pose, or a recorded 640×480 PNG or JPEG, through the floor segmenter and the feature
 //! extractor, with an overlay image and (for a simulated pose) the truth from the world's
 //! geometry to compare against.
 //!
@@ -204,7 +204,7 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
             (seed, Some((world, *pose, cam.truth_mask().to_vec())))
         }
         PerceiveSource::Image(path) => {
-            load_png(path, &mut frame)?;
+            load_image(path, &mut frame)?;
             (FloorSeed::ahead_only(opts.free_ahead_m), None)
         }
         PerceiveSource::Recording { path, frame: k } => {
@@ -337,20 +337,30 @@ pub fn marker_masks(lut: &OmniLut, rgb: &[u8]) -> (Vec<u8>, Vec<u8>) {
     (red, green)
 }
 
-fn load_png(path: &Path, frame: &mut Frame) -> anyhow::Result<()> {
-    let img = image::open(path)
-        .with_context(|| format!("reading image {}", path.display()))?
-        .to_rgb8();
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    if (w, h) != (frame.width_px, frame.height_px) {
+/// Reads a PNG or JPEG file (at most [`crate::files::IMAGE`]'s size) into `frame`; a
+/// decoder error, a truncated file or another size than the calibration's is an error
+/// naming the file.
+fn load_image(path: &Path, frame: &mut Frame) -> anyhow::Result<()> {
+    use crate::camera::decode::{png_to_rgb, JpegToRgb};
+    let bytes = crate::files::read(path, crate::files::IMAGE)?;
+    let (w, h) = (frame.width_px, frame.height_px);
+    let decoded = if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        png_to_rgb(&bytes, w, h, &mut Vec::new(), &mut frame.rgb)
+    } else if bytes.starts_with(&[0xFF, 0xD8]) {
+        JpegToRgb::new().decode_into(&bytes, w, h, &mut frame.rgb)
+    } else {
         bail!(
-            "image {} is {w}×{h}; the calibration is for {}×{} frames",
+            "image {}: neither PNG nor JPEG (it starts with {:02X?}); allowed are PNG and JPEG files",
             path.display(),
-            frame.width_px,
-            frame.height_px
+            &bytes[..bytes.len().min(4)]
         );
-    }
-    frame.rgb.copy_from_slice(img.as_raw());
+    };
+    decoded.map_err(|e| {
+        anyhow::anyhow!(
+            "image {}: {e} (the calibration is for {w}×{h} frames)",
+            path.display()
+        )
+    })?;
     frame.stamp_s = 0.0;
     frame.seq = 1;
     Ok(())

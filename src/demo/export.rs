@@ -13,8 +13,10 @@
 //! export then reproduces the recorded CSV). Without markers (a teleoperated run) rows
 //! whose command is a stop (v = ω = 0, the teacher's trigger released) are left out, and a
 //! stop longer than [`DEMO_GAP_S`] ends a demonstration, so each trigger press of
-//! `run --teleop` becomes one demonstration id. A truncated recording
-//! (a killed run) is read up to its last complete chunk, and the summary says so.
+//! `run --teleop` becomes one demonstration id. The recording is read by `mcap_read`: a
+//! chunk whose CRC fails or a message that does not parse is left out (its rows are not
+//! written) and a truncated recording (a killed run) is read up to its last complete chunk;
+//! the summary counts and names both.
 
 use std::path::{Path, PathBuf};
 
@@ -37,8 +39,10 @@ pub struct ExportSummary {
     pub demonstrations: usize,
     /// Feature messages without a later command, or with a stop command.
     pub skipped_frames: usize,
-    /// The reader's error where a truncated recording ended, if it did.
-    pub truncated: Option<String>,
+    /// Corrupt chunks and unreadable messages left out, and where a truncated recording
+    /// (a killed run) ends.
+    #[serde(flatten)]
+    pub damage: crate::mcap_read::Damage,
     pub csv: PathBuf,
 }
 
@@ -67,10 +71,11 @@ struct CommandMessage {
     w_rad_s: f64,
 }
 
-fn pose_of(data: &[u8]) -> Option<Pose2> {
-    let m: PoseMessage = serde_json::from_slice(data).ok()?;
+fn pose_of(data: &[u8]) -> Result<Pose2, String> {
+    let m: PoseMessage =
+        serde_json::from_slice(data).map_err(|e| format!("a pose message does not parse: {e}"))?;
     let o = m.pose.orientation;
-    Some(Pose2::new(
+    Ok(Pose2::new(
         m.pose.position.x,
         m.pose.position.y,
         2.0 * o.z.atan2(o.w),
@@ -85,66 +90,53 @@ pub fn export(
     world: Option<&World>,
     out: &Path,
 ) -> anyhow::Result<ExportSummary> {
-    let bytes = std::fs::read(mcap).with_context(|| format!("reading {}", mcap.display()))?;
-    let stream = mcap::MessageStream::new(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not an MCAP file ({e})", mcap.display()))?;
+    let bytes = crate::mcap_read::read_file(mcap)?;
     let mut features: Vec<(u64, Box<[f64; FEATURE_COUNT]>)> = Vec::new();
     let mut commands: Vec<(u64, Command)> = Vec::new();
     let mut odom: Vec<(u64, Pose2)> = Vec::new();
     let mut truth: Vec<(u64, Pose2)> = Vec::new();
     let mut episodes: Vec<(u64, usize)> = Vec::new();
-    let mut truncated = None;
     let mut first_ns: Option<u64> = None;
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                truncated = Some(e.to_string());
-                break;
-            }
-        };
-        first_ns = Some(first_ns.map_or(m.log_time, |f| f.min(m.log_time)));
-        match m.channel.topic.as_str() {
+    let read = crate::mcap_read::for_each_message(&bytes, mcap, |m| {
+        let t = m.log_time_ns;
+        match m.topic {
             "/perception/features" => {
                 let map: serde_json::Map<String, serde_json::Value> =
-                    serde_json::from_slice(&m.data).with_context(|| {
-                        format!(
-                            "{}: a /perception/features message is not JSON",
-                            mcap.display()
-                        )
-                    })?;
+                    serde_json::from_slice(m.data)
+                        .map_err(|e| format!("a features message is not a JSON object: {e}"))?;
                 let mut f = Box::new([f64::NAN; FEATURE_COUNT]);
                 for info in catalog() {
                     if let Some(v) = map.get(info.name).and_then(|v| v.as_f64()) {
                         f[info.index()] = v;
                     }
                 }
-                features.push((m.log_time, f));
+                features.push((t, f));
             }
             "/command" => {
-                if let Ok(c) = serde_json::from_slice::<CommandMessage>(&m.data) {
-                    commands.push((
-                        m.log_time,
-                        Command {
-                            v_m_s: c.v_m_s,
-                            w_rad_s: c.w_rad_s,
-                        },
-                    ));
-                }
+                let c = serde_json::from_slice::<CommandMessage>(m.data)
+                    .map_err(|e| format!("a command message does not parse: {e}"))?;
+                commands.push((
+                    t,
+                    Command {
+                        v_m_s: c.v_m_s,
+                        w_rad_s: c.w_rad_s,
+                    },
+                ));
             }
-            "/odom" => odom.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
-            "/sim/truth" => truth.extend(pose_of(&m.data).map(|p| (m.log_time, p))),
+            "/odom" => odom.push((t, pose_of(m.data)?)),
+            "/sim/truth" => truth.push((t, pose_of(m.data)?)),
             "/demo/episode" => {
-                if let Some(d) = serde_json::from_slice::<serde_json::Value>(&m.data)
+                let d = serde_json::from_slice::<serde_json::Value>(m.data)
                     .ok()
                     .and_then(|v| v.get("demo")?.as_u64())
-                {
-                    episodes.push((m.log_time, d as usize));
-                }
+                    .ok_or("an episode marker without an integer `demo`")?;
+                episodes.push((t, d as usize));
             }
             _ => {}
         }
-    }
+        first_ns = Some(first_ns.map_or(t, |f| f.min(t)));
+        Ok(())
+    })?;
     if features.is_empty() {
         anyhow::bail!(
             "{}: no /perception/features messages (record the run with a camera: --camera)",
@@ -167,7 +159,7 @@ pub fn export(
         rows: 0,
         demonstrations: 0,
         skipped_frames: 0,
-        truncated,
+        damage: read.damage,
         csv: out.to_path_buf(),
     };
     // Without markers: the last moving frame (a stop this long before starts a new

@@ -21,12 +21,18 @@
 //! (and `epoch_ns`, the wall-clock time of run time 0, which replay uses as its origin) as
 //! metadata.
 //! Chunks are closed and written out every [`FLUSH_PERIOD_S`], so a run that is killed or
-//! loses power leaves a file readable up to the last flush (a reader streams it without the
-//! summary); a normal end writes the summary and index.
+//! loses power leaves a file readable up to the last flush; a normal end writes the summary
+//! and index. Between flushes the file on disk is always a complete MCAP file: the MCAP
+//! writer builds each chunk in memory (`disable_seeking`) instead of writing a chunk header
+//! with a placeholder length (2⁶⁴ − 1) and seeking back at the chunk's end, and
+//! [`WholeRecords`] writes each flush in one call followed by a provisional DataEnd and
+//! Footer (no summary), which the next flush overwrites. A `kill -9` therefore leaves a file
+//! the official readers' default paths (Python `make_reader(f).iter_messages()`, which
+//! needs a footer at the end and sorts all messages; Foxglove) read up to the last flush.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{Seek, SeekFrom, Write};
 use std::path::Path;
 
 use anyhow::Context;
@@ -69,7 +75,107 @@ struct CameraChannels {
 pub trait RecordSink: Write + Seek + Send {}
 impl<T: Write + Seek + Send> RecordSink for T {}
 
-type McapWriter = mcap::Writer<BufWriter<Box<dyn RecordSink>>>;
+/// The recorder's sink. What the MCAP writer writes is held in memory until it flushes (a
+/// chunk closed at [`Recorder::maybe_flush`], or the summary at the end) and then written in
+/// one `write_all`, followed, until the writer's own footer comes, by [`PROVISIONAL_END`]:
+/// a DataEnd and a Footer without summary, and the closing magic. The next flush writes over
+/// that provisional end, so between flushes the file on disk is always a complete MCAP file
+/// (no placeholder length, no missing footer). The writer only asks for its position
+/// (`SeekFrom::Current(0)`); with `disable_seeking` it never seeks back itself.
+struct WholeRecords {
+    sink: Box<dyn RecordSink>,
+    pending: Vec<u8>,
+    /// Bytes of the writer's own output on disk (the provisional end lies beyond).
+    written: u64,
+}
+
+/// DataEnd (opcode 0x0F, length 4, data CRC 0 = not computed), Footer (opcode 0x02, length
+/// 20, summary start 0 = no summary, summary offsets 0, CRC 0) and the magic, as the MCAP
+/// spec lays them out.
+const PROVISIONAL_END: [u8; 13 + 29 + 8] = provisional_end();
+
+const fn provisional_end() -> [u8; 50] {
+    let mut out = [0u8; 50];
+    out[0] = 0x0F;
+    out[1] = 4;
+    out[13] = 0x02;
+    out[14] = 20;
+    let mut i = 0;
+    while i < 8 {
+        out[42 + i] = MAGIC[i];
+        i += 1;
+    }
+    out
+}
+
+const MAGIC: [u8; 8] = [0x89, b'M', b'C', b'A', b'P', b'0', b'\r', b'\n'];
+
+/// Whether `bytes` end with a Footer record and the magic: the writer has finished.
+fn ends_with_footer(bytes: &[u8]) -> bool {
+    let n = bytes.len();
+    n >= 37
+        && bytes.ends_with(&MAGIC)
+        && bytes[n - 37] == 0x02
+        && bytes[n - 36..n - 28] == 20u64.to_le_bytes()
+}
+
+impl WholeRecords {
+    fn new(sink: Box<dyn RecordSink>) -> Self {
+        Self {
+            sink,
+            // One second of a run with the camera is about 0.6 MiB (5 Hz JPEG, masks).
+            pending: Vec::with_capacity(1 << 20),
+            written: 0,
+        }
+    }
+}
+
+impl Write for WholeRecords {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.pending.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.pending.is_empty() {
+            return self.sink.flush();
+        }
+        let own = self.pending.len() as u64;
+        let finished = ends_with_footer(&self.pending);
+        if !finished {
+            self.pending.extend_from_slice(&PROVISIONAL_END);
+        }
+        self.sink.write_all(&self.pending)?;
+        self.pending.clear();
+        self.written += own;
+        if !finished {
+            self.sink.seek(SeekFrom::Start(self.written))?;
+        }
+        self.sink.flush()
+    }
+}
+
+impl Seek for WholeRecords {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        match pos {
+            SeekFrom::Current(0) => Ok(self.written + self.pending.len() as u64),
+            other => Err(std::io::Error::new(
+                std::io::ErrorKind::Unsupported,
+                format!("the recording is written front to back; cannot seek to {other:?}"),
+            )),
+        }
+    }
+}
+
+impl Drop for WholeRecords {
+    /// A recorder dropped without `finish` (an error ended the run) still writes what it
+    /// holds, as a `BufWriter` would.
+    fn drop(&mut self) {
+        let _ = self.flush();
+    }
+}
+
+type McapWriter = mcap::Writer<WholeRecords>;
 
 /// Writes one run's MCAP file.
 pub struct Recorder {
@@ -142,9 +248,10 @@ impl Recorder {
     ) -> anyhow::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
+            .disable_seeking(true)
             .profile("")
             .library(concat!("omnipilot ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(sink))?;
+            .create(WholeRecords::new(sink))?;
         let epoch_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
@@ -175,6 +282,8 @@ impl Recorder {
             name: "run".into(),
             metadata,
         })?;
+        // The header, schemas, config and metadata reach the disk before the first message.
+        writer.flush()?;
         Ok(Self {
             writer,
             epoch_ns,
@@ -472,6 +581,7 @@ impl Recorder {
     /// Writes the summary and index and closes the file.
     pub fn finish(mut self) -> anyhow::Result<u64> {
         self.writer.finish()?;
+        self.writer.into_inner().flush()?;
         Ok(self.messages)
     }
 }
@@ -479,14 +589,14 @@ impl Recorder {
 /// The calibration of a rig as recording attachments (name, media type, bytes): the
 /// `rig.toml` itself and the OCamCalib `calib_results.txt` it names.
 pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, String, Vec<u8>)>> {
-    let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let read = |p: &Path, kind| crate::files::read(p, kind).map_err(anyhow::Error::from);
     let name = |p: &Path| {
         p.file_name().map_or_else(
             || p.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         )
     };
-    let rig_bytes = read(rig_path)?;
+    let rig_bytes = read(rig_path, crate::files::RIG)?;
     let rig: crate::omni::rig::RigFile = toml::from_str(std::str::from_utf8(&rig_bytes)?)
         .with_context(|| format!("parsing {}", rig_path.display()))?;
     let results = rig_path
@@ -495,7 +605,11 @@ pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, S
         .join(&rig.calib_results);
     Ok(vec![
         (name(rig_path), "application/toml".into(), rig_bytes),
-        (name(&results), "text/plain".into(), read(&results)?),
+        (
+            name(&results),
+            "text/plain".into(),
+            read(&results, crate::files::CALIBRATION)?,
+        ),
     ])
 }
 

@@ -140,8 +140,8 @@ pub fn open_source(
         }
         CameraSpec::Replay(path) => {
             let recording = ImageRecording::open(path, None, Some((w, h)))?;
-            if let Some(why) = &recording.truncated {
-                tracing::warn!("{}: read up to a cut ({why})", path.display());
+            if recording.damage.any() {
+                tracing::warn!("{}: {}", path.display(), recording.damage);
             }
             Box::new(ReplayCamera::new(
                 recording,

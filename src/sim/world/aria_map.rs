@@ -10,9 +10,9 @@
 use std::collections::HashSet;
 
 use super::{
-    check_count, Bounds, BoxObstacle, Floor, MarkerPair, NamedPose, Wall, World, WorldError, DEFAULT_BOX_COLOUR,
-    DEFAULT_BOX_HEIGHT_M, DEFAULT_BOX_SIZE_M, DEFAULT_MARKER_RADIUS_M, DEFAULT_WALL_COLOUR,
-    DEFAULT_WALL_HEIGHT_M, GOAL_MARKER_SPACING_M,
+    check_count, Bounds, BoxObstacle, Floor, MarkerPair, NamedPose, Wall, World, WorldError,
+    DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_BOX_SIZE_M, DEFAULT_MARKER_RADIUS_M,
+    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, GOAL_MARKER_SPACING_M,
 };
 use crate::geom::{Pose2, Vec2};
 

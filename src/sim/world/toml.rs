@@ -8,8 +8,8 @@ use std::collections::HashSet;
 use serde::Deserialize;
 
 use super::{
-    check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb, Wall, World,
-    WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
+    check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
+    Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
     DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M,
 };
 use crate::geom::{Pose2, Vec2};
