@@ -198,9 +198,11 @@ where
     Ok(w.summary)
 }
 
-/// The record at `pos`: (opcode, body, offset of the next record); `None` at the end of the
-/// bytes; `Err` when the record is cut short.
-fn next_record(bytes: &[u8], pos: usize) -> Result<Option<(u8, &[u8], usize)>, String> {
+/// One framed record: (opcode, body, offset of the next record).
+type Framed<'b> = (u8, &'b [u8], usize);
+
+/// The record at `pos`; `None` at the end of the bytes; `Err` when the record is cut short.
+fn next_record(bytes: &[u8], pos: usize) -> Result<Option<Framed<'_>>, String> {
     if pos == bytes.len() {
         return Ok(None);
     }

@@ -3,7 +3,8 @@
 //! separate `[[test]]`) counts the allocations made on the test's own thread while
 //! `FeatureExtractor::process` runs on floor and marker masks of real scenes, and while
 //! `Pipeline::process` (segmentation, marker masks, features, PCA projection) runs on
-//! rendered frames.
+//! rendered frames. The same allocator records the largest single request on the thread,
+//! which bounds what loading mutated user files may ask for.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -31,6 +32,11 @@ struct Counting;
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note_size(bytes: usize) {
+    LARGEST.with(|l| l.set(l.get().max(bytes)));
 }
 
 fn count_one() {
@@ -52,6 +58,7 @@ fn reset_allocations() {
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         count_one();
+        note_size(layout.size());
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -61,6 +68,7 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         count_one();
+        note_size(new_size);
         // SAFETY: `ptr` came from `System.alloc` with this layout.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -197,4 +205,147 @@ fn steady_state_pipeline_frame_allocates_nothing() {
         "{n} allocations in {} steady-state pipeline frames",
         2 * frames.len()
     );
+}
+
+/// One random change to a file's bytes: a flipped bit, a random byte, a cut, a repeated
+/// slice, or a huge number written in.
+fn mutate(original: &[u8], rng: &mut impl rand::Rng) -> Vec<u8> {
+    let mut b = original.to_vec();
+    let at = rng.random_range(0..b.len());
+    match rng.random_range(0..5) {
+        0 => b[at] ^= 1 << rng.random_range(0..8),
+        1 => b[at] = rng.random(),
+        2 => b.truncate(at),
+        3 => {
+            let n = rng.random_range(1..=64.min(b.len() - at));
+            let slice = b[at..at + n].to_vec();
+            let times = rng.random_range(1..=50);
+            for _ in 0..times {
+                b.splice(at..at, slice.iter().copied());
+            }
+        }
+        _ => {
+            let huge = [
+                "1e308",
+                "99999999999999999999",
+                "-1e300",
+                "4294967296",
+                "nan",
+            ];
+            let h = huge[rng.random_range(0..huge.len())];
+            b.splice(at..at, h.bytes());
+        }
+    }
+    b
+}
+
+/// Mutants of every shipped world, of the rig and its calibration, and of every shipped
+/// config (seeded, 40 each, about 700 in all): each loads or is refused with its file
+/// named, nothing panics, and no single allocation exceeds 1 GiB (the size and count limits
+/// of `files` and `sim::world` bound them; a flipped digit in a wall count or a string
+/// length must not become a huge reservation).
+#[test]
+fn mutated_worlds_calibrations_and_configs_load_or_are_refused_naming_the_file() {
+    use rand::SeedableRng;
+    use std::panic::{catch_unwind, AssertUnwindSafe};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let (worlds, rigs, configs) = (
+        dir.path().join("worlds"),
+        dir.path().join("rig"),
+        dir.path().join("models"),
+    );
+    for d in [&worlds, &rigs, &configs] {
+        std::fs::create_dir(d).unwrap();
+    }
+    let calib = root.join("calib/sim_omni_640x480");
+    let mut sources: Vec<(&str, PathBuf)> = Vec::new();
+    for e in std::fs::read_dir(root.join("worlds")).unwrap() {
+        let p = e.unwrap().path();
+        if matches!(p.extension().and_then(|e| e.to_str()), Some("toml" | "map")) {
+            sources.push(("world", p));
+        }
+    }
+    sources.push(("rig", calib.join("rig.toml")));
+    sources.push(("rig", calib.join("calib_results.txt")));
+    for e in std::fs::read_dir(root.join("models")).unwrap() {
+        let p = e.unwrap().path();
+        match p.extension().and_then(|e| e.to_str()) {
+            Some("toml") => sources.push(("config", p)),
+            // The configs name their model files beside them.
+            Some("json") => {
+                std::fs::copy(&p, configs.join(p.file_name().unwrap())).unwrap();
+            }
+            _ => {}
+        }
+    }
+    assert!(sources.len() >= 15, "{sources:?}");
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+    let t0 = std::time::Instant::now();
+    LARGEST.with(|l| l.set(0));
+    let (mut loaded, mut refused) = (0, 0);
+    for (kind, source) in &sources {
+        let original = std::fs::read(source).unwrap();
+        let name = source.file_name().unwrap();
+        for k in 0..40 {
+            let bytes = mutate(&original, &mut rng);
+            let (path, result) = match *kind {
+                "world" => {
+                    let path = worlds.join(name);
+                    std::fs::write(&path, &bytes).unwrap();
+                    let r = catch_unwind(AssertUnwindSafe(|| {
+                        World::load(&path).map(drop).map_err(|e| e.to_string())
+                    }));
+                    (path, r)
+                }
+                "rig" => {
+                    for f in ["rig.toml", "calib_results.txt"] {
+                        std::fs::copy(calib.join(f), rigs.join(f)).unwrap();
+                    }
+                    let path = rigs.join(name);
+                    std::fs::write(&path, &bytes).unwrap();
+                    let r = catch_unwind(AssertUnwindSafe(|| {
+                        OmniRig::load(&rigs.join("rig.toml"))
+                            .map(drop)
+                            .map_err(|e| e.to_string())
+                    }));
+                    (path, r)
+                }
+                _ => {
+                    let path = configs.join(name);
+                    std::fs::write(&path, &bytes).unwrap();
+                    let r = catch_unwind(AssertUnwindSafe(|| {
+                        omnipilot::config::Config::load(&path)
+                            .map(drop)
+                            .map_err(|e| e.to_string())
+                    }));
+                    (path, r)
+                }
+            };
+            match result {
+                Err(_) => panic!(
+                    "{} mutant {k} panicked; its text:\n{}",
+                    path.display(),
+                    String::from_utf8_lossy(&bytes)
+                ),
+                Ok(Ok(())) => loaded += 1,
+                Ok(Err(e)) => {
+                    refused += 1;
+                    assert!(
+                        e.contains(&*path.to_string_lossy()),
+                        "{} mutant {k}: `{e}` does not name the file",
+                        path.display()
+                    );
+                }
+            }
+        }
+    }
+    let largest = LARGEST.with(|l| l.get());
+    eprintln!(
+        "{loaded} mutants loaded, {refused} refused, largest allocation {largest} bytes, {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(refused > loaded / 4, "{loaded} loaded, {refused} refused");
+    assert!(largest <= 1 << 30, "an allocation of {largest} bytes");
 }

@@ -8,6 +8,7 @@ use std::sync::Mutex;
 /// 250 ms bound), so the two kinds never overlap. Take it before `robot::PTY_LOCK`.
 pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
+mod bad_input;
 mod behaviors;
 mod camera;
 mod cli;
@@ -18,6 +19,7 @@ mod fixtures;
 mod learn;
 mod omni;
 mod perceive;
+mod recordings;
 mod render;
 mod robot;
 mod run;

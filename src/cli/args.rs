@@ -343,7 +343,7 @@ pub struct PerceiveArgs {
     /// Simulated robot pose in the world: x_m,y_m,heading_deg, e.g. `2.0,0.5,30`.
     #[arg(long, allow_hyphen_values = true, requires = "world")]
     pub pose: Option<String>,
-    /// A recorded RGB frame (PNG) of the calibration's size instead of a simulated one.
+    /// A recorded RGB frame (PNG or JPEG) of the calibration's size instead of a simulated one.
     #[arg(long, required_unless_present_any = ["world", "recording"], conflicts_with = "recording")]
     pub image: Option<PathBuf>,
     /// An MCAP recording (e.g. run.mcap) whose image frame --frame is perceived.

@@ -236,7 +236,12 @@ impl OmniRig {
                 })
             }
         };
-        let model = OcamModel::load(&base_dir.join(&raw.calib_results))?;
+        let in_file = |e: RigError| RigError::InFile {
+            path: path.to_owned(),
+            source: Box::new(e),
+        };
+        let model =
+            OcamModel::load(&base_dir.join(&raw.calib_results)).map_err(|e| in_file(e.into()))?;
         Self::new(
             model,
             raw.camera_height_m,
@@ -244,13 +249,7 @@ impl OmniRig {
             raw.body_mask_radius_px,
             raw.mirror_radius_px,
         )
-        .map_err(|e| match e {
-            e @ (RigError::Invalid { .. } | RigError::Implausible { .. }) => RigError::InFile {
-                path: path.to_owned(),
-                source: Box::new(e),
-            },
-            e => e,
-        })
+        .map_err(in_file)
     }
 
     /// Loads `rig.toml` (at most [`crate::files::RIG`]'s size) and the calibration file it

@@ -12,7 +12,7 @@ use std::collections::HashSet;
 use super::{
     check_count, Bounds, BoxObstacle, Floor, MarkerPair, NamedPose, Wall, World, WorldError,
     DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_BOX_SIZE_M, DEFAULT_MARKER_RADIUS_M,
-    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, GOAL_MARKER_SPACING_M,
+    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, GOAL_MARKER_SPACING_M, MAX_COORD_M,
 };
 use crate::geom::{Pose2, Vec2};
 
@@ -56,13 +56,17 @@ pub(super) fn parse(text: &str, path: &str, default_name: &str) -> Result<World,
     };
     let num = |line: usize, what: &str, tok: Option<&String>| -> Result<f64, WorldError> {
         let tok = tok.ok_or_else(|| err(line, format!("missing {what}")))?;
+        // Millimetres (headings in degrees share the bound), within ±MAX_COORD_M.
         tok.parse::<f64>()
             .ok()
-            .filter(|v| v.is_finite())
+            .filter(|v| v.abs() <= MAX_COORD_M / MM)
             .ok_or_else(|| {
                 err(
                     line,
-                    format!("{what} is `{tok}`; allowed is a finite number"),
+                    format!(
+                        "{what} is `{tok}`; allowed is a finite number within ±{}",
+                        MAX_COORD_M / MM
+                    ),
                 )
             })
     };

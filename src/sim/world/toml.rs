@@ -10,7 +10,7 @@ use serde::Deserialize;
 use super::{
     check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
     Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
-    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M,
+    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, MAX_COORD_M,
 };
 use crate::geom::{Pose2, Vec2};
 
@@ -132,18 +132,25 @@ impl Check<'_> {
             message: message.into(),
         }
     }
+    /// Coordinates and angles: finite and within ±[`MAX_COORD_M`] (checked before the
+    /// obstacle grid is built, which needs a finite extent).
     fn finite(&self, key: impl Fn() -> String, vals: &[f64]) -> Result<(), WorldError> {
-        if vals.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(self.err(key(), "must be finite numbers"))
+        match vals.iter().find(|v| !(v.abs() <= MAX_COORD_M)) {
+            None => Ok(()),
+            Some(v) => Err(self.err(
+                key(),
+                format!("holds {v}; allowed are finite numbers within ±{MAX_COORD_M}"),
+            )),
         }
     }
     fn positive(&self, key: impl Fn() -> String, v: f64) -> Result<f64, WorldError> {
-        if v.is_finite() && v > 0.0 {
+        if v > 0.0 && v <= MAX_COORD_M {
             Ok(v)
         } else {
-            Err(self.err(key(), format!("is {v}; allowed is a finite number > 0")))
+            Err(self.err(
+                key(),
+                format!("is {v}; allowed is a number > 0 and ≤ {MAX_COORD_M}"),
+            ))
         }
     }
     fn colours(&self, key: impl Fn() -> String, c: &[Rgb]) -> Result<(), WorldError> {
