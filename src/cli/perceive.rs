@@ -210,6 +210,9 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         PerceiveSource::Recording { path, frame: k } => {
             use crate::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
             let recording = ImageRecording::open(path, None, Some((w, h)))?;
+            if recording.damage.any() {
+                tracing::warn!("{}: {}", path.display(), recording.damage);
+            }
             let n = recording.frames.len();
             anyhow::ensure!(
                 *k < n,

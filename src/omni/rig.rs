@@ -17,6 +17,13 @@
 //! body_mask_radius_px = 40.0           # ρ below this sees the robot/camera itself
 //! mirror_radius_px = 235.0             # ρ above this is outside the mirror
 //! ```
+//!
+//! Loading refuses a rig that cannot be a camera on the P3-DX, naming the file and the
+//! value: a height outside [`CAMERA_HEIGHT_RANGE_M`], a mirror circle reaching more than
+//! [`MIRROR_OUTSIDE_SHARE`] of its radius past the image (a wrong centre or radius, or the
+//! image size written width first), and the calibration's own checks
+//! (`OcamModel::check_plausible`). An OCamCalib file given as the rig is recognised and
+//! answered with a `rig.toml` to start from.
 
 use std::path::{Path, PathBuf};
 
