@@ -9,6 +9,7 @@ const LAYERS: &[&[&str]] = &[
     &[
         "clock",
         "files",
+        "mcap_read",
         "geom",
         "model_file",
         "motion",

@@ -8,6 +8,7 @@ use std::sync::Mutex;
 /// 250 ms bound), so the two kinds never overlap. Take it before `robot::PTY_LOCK`.
 pub static TIMING_LOCK: Mutex<()> = Mutex::new(());
 
+mod bad_input;
 mod behaviors;
 mod camera;
 mod cli;
@@ -20,6 +21,7 @@ mod learn;
 mod omni;
 mod perceive;
 mod record;
+mod recordings;
 mod render;
 mod robot;
 mod run;

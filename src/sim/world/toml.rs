@@ -8,9 +8,9 @@ use std::collections::HashSet;
 use serde::Deserialize;
 
 use super::{
-    Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb, Wall, World,
-    WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
-    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M,
+    check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
+    Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
+    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, MAX_COORD_M,
 };
 use crate::geom::{Pose2, Vec2};
 
@@ -132,18 +132,25 @@ impl Check<'_> {
             message: message.into(),
         }
     }
+    /// Coordinates and angles: finite and within ±[`MAX_COORD_M`] (checked before the
+    /// obstacle grid is built, which needs a finite extent).
     fn finite(&self, key: impl Fn() -> String, vals: &[f64]) -> Result<(), WorldError> {
-        if vals.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(self.err(key(), "must be finite numbers"))
+        match vals.iter().find(|v| !(v.abs() <= MAX_COORD_M)) {
+            None => Ok(()),
+            Some(v) => Err(self.err(
+                key(),
+                format!("holds {v}; allowed are finite numbers within ±{MAX_COORD_M}"),
+            )),
         }
     }
     fn positive(&self, key: impl Fn() -> String, v: f64) -> Result<f64, WorldError> {
-        if v.is_finite() && v > 0.0 {
+        if v > 0.0 && v <= MAX_COORD_M {
             Ok(v)
         } else {
-            Err(self.err(key(), format!("is {v}; allowed is a finite number > 0")))
+            Err(self.err(
+                key(),
+                format!("is {v}; allowed is a number > 0 and ≤ {MAX_COORD_M}"),
+            ))
         }
     }
     fn colours(&self, key: impl Fn() -> String, c: &[Rgb]) -> Result<(), WorldError> {
@@ -181,6 +188,17 @@ fn v2(p: [f64; 2]) -> Vec2 {
 impl RawWorld {
     fn resolve(self, path: &str, default_name: &str) -> Result<World, WorldError> {
         let ck = Check { path };
+        // Counted before anything is built from them.
+        let segments = self.walls.iter().fold(0usize, |n, w| {
+            n.saturating_add(w.points_m.len().saturating_sub(usize::from(!w.closed)))
+        });
+        check_count(path, "walls (segments)", segments)?;
+        check_count(path, "boxes", self.boxes.len())?;
+        check_count(path, "markers", self.markers.len())?;
+        check_count(path, "starts", self.starts.len())?;
+        check_count(path, "goals", self.goals.len())?;
+        let regions = self.floor.as_ref().map_or(0, |f| f.regions.len());
+        check_count(path, "floor regions", regions)?;
         let d = &self.defaults;
         let wall_height_m = match d.wall_height_m {
             Some(h) => ck.positive(|| "defaults.wall_height_m".into(), h)?,
