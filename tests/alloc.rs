@@ -207,6 +207,81 @@ fn steady_state_pipeline_frame_allocates_nothing() {
     );
 }
 
+#[test]
+fn steady_state_control_tick_allocates_nothing() {
+    use omnipilot::config::Config;
+    use omnipilot::robot::state::RobotState;
+    use omnipilot::runtime::tick::{camera_pipeline, ControlTick, TickInput, TickParams};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    // The shipped learned set: perception, the three networks, coordination, safety.
+    let config = Config::load(&root.join("models/learned.toml")).unwrap();
+    let rig = OmniRig::load(&config.camera.calib).unwrap();
+    let world = World::load(root.join("worlds/course.toml")).unwrap();
+    let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let (w, h) = (rig.model.width_px(), rig.model.height_px());
+    let start = world.starts()[0].pose;
+    let mut truth = vec![0u8; w * h];
+    let frames: Vec<Frame> = (0..6)
+        .map(|k| {
+            let pose = Pose2::new(start.x_m + 0.2 * k as f64, start.y_m, start.heading_rad);
+            let mut f = Frame::new(w, h);
+            renderer
+                .render(&pose, &Illumination::default(), &mut f.rgb, &mut truth)
+                .unwrap();
+            f
+        })
+        .collect();
+    let mut tick = ControlTick::new(
+        TickParams::from_config(&config),
+        Some(camera_pipeline(&rig).unwrap()),
+        config.controller().unwrap(),
+    );
+    // Each tick's frame and state made ahead, so the counted loop only ticks: a new frame
+    // and sonar echoes all round, fresh every tick (the safety layer reads them).
+    let mut state = RobotState::default();
+    let inputs: Vec<(Frame, RobotState)> = (0..40)
+        .map(|k| {
+            let t_s = 0.1 * k as f64;
+            state.stamp_s = t_s;
+            for i in 0..16 {
+                state.record_sonar(i, 1.0 + 0.1 * i as f64, t_s);
+            }
+            let mut f = frames[k % frames.len()].clone();
+            f.stamp_s = t_s;
+            f.seq = k as u64 + 1;
+            (f, state)
+        })
+        .collect();
+    for (f, s) in inputs.iter().take(5) {
+        tick.step(&TickInput {
+            now_s: f.stamp_s,
+            state: s,
+            frame: Some(f),
+            true_pose: None,
+        });
+    }
+    reset_allocations();
+    COUNTING.with(|c| c.set(true));
+    let mut moving = 0;
+    for (f, s) in inputs.iter().skip(5) {
+        let out = tick.step(&TickInput {
+            now_s: f.stamp_s,
+            state: s,
+            frame: Some(f),
+            true_pose: None,
+        });
+        moving += usize::from(out.safe.command.v_m_s > 0.0);
+    }
+    COUNTING.with(|c| c.set(false));
+    let n = allocations();
+    assert_eq!(tick.stats().perception_errors, 0);
+    assert!(
+        moving > 0,
+        "the learned set never drove: the tick did not decide"
+    );
+    assert_eq!(n, 0, "{n} allocations in 35 steady-state control ticks");
+}
+
 /// One random change to a file's bytes: a flipped bit, a random byte, a cut, a repeated
 /// slice, or a huge number written in.
 fn mutate(original: &[u8], rng: &mut impl rand::Rng) -> Vec<u8> {

@@ -51,8 +51,7 @@ pub fn error_report(e: &anyhow::Error) -> String {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_logging(&cli.log);
-    match run(cli.command) {
+    match init_logging(&cli.log).and_then(|()| run(cli.command)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprint!("{}", error_report(&e));
@@ -62,15 +61,23 @@ pub fn main() -> ExitCode {
 }
 
 /// Logs go to stderr, filtered by RUST_LOG if set, else by `--log`.
-fn init_logging(filter: &str) {
+/// Logs to stderr at `filter` (or `RUST_LOG`). At `trace` every stage span of the control
+/// tick (tick, perceive, decide, safety, tap; grab and write in their threads) prints its
+/// time when it closes; at `debug` the control thread prints its stage times every 10 s.
+fn init_logging(filter: &str) -> anyhow::Result<()> {
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| filter.to_string());
-    let env = tracing_subscriber::EnvFilter::try_new(&filter)
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let env = tracing_subscriber::EnvFilter::try_new(&filter).map_err(|e| {
+        anyhow::anyhow!(
+            "--log {filter:?} (or RUST_LOG): {e}; e.g. warn, info, debug, trace or omnipilot=debug"
+        )
+    })?;
     tracing_subscriber::fmt()
         .with_env_filter(env)
+        .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
         .with_writer(std::io::stderr)
         .with_target(false)
         .init();
+    Ok(())
 }
 
 /// Runs one parsed command.

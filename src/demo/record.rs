@@ -39,7 +39,7 @@ use crate::geom::Pose2;
 use crate::motion::Command;
 use crate::omni::OmniRig;
 use crate::perception::features::catalog;
-use crate::runtime::lockstep::Lockstep;
+use crate::runtime::lockstep::{CameraKit, Lockstep};
 use crate::runtime::recorder::{calibration_attachments, Recorder};
 use crate::sim::camera::SimCameraOptions;
 use crate::sim::render::Illumination;
@@ -146,6 +146,9 @@ pub fn record(
     );
     let rig =
         OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+    // The renderer's and the perception's tables, built once for every episode.
+    let kit = CameraKit::new(&rig, &world, &SimCameraOptions::default().render)
+        .with_context(|| format!("the camera of {}", opts.rig.display()))?;
     let dt_s = opts.config.control_period_s();
     let duration_s = opts
         .duration_s
@@ -207,7 +210,7 @@ pub fn record(
         |(episode, start, sim_seed, camera)| -> anyhow::Result<()> {
             let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
             let ls = Lockstep::new(&opts.config, world.clone(), start, teacher, sim_seed)
-                .with_camera(&rig, camera)?;
+                .with_camera_kit(&kit, camera)?;
             let recorded = record_episode(ls, opts.task, &world, ticks);
             sink.lock()
                 .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?

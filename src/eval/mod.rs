@@ -34,7 +34,8 @@ use crate::demo::record::episode_camera;
 use crate::demo::starts::sample_start;
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::omni::OmniRig;
-use crate::runtime::lockstep::Lockstep;
+use crate::runtime::lockstep::{CameraKit, Lockstep};
+use crate::sim::camera::SimCameraOptions;
 use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
 use crate::sim::world::World;
 use crate::task::Task;
@@ -137,6 +138,9 @@ pub fn eval(
     );
     let rig =
         OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
+    // The renderer's and the perception's tables, built once for every episode.
+    let kit = CameraKit::new(&rig, &world, &SimCameraOptions::default().render)
+        .with_context(|| format!("the camera of {}", opts.rig.display()))?;
     // Fail on a bad model before spawning anything.
     opts.config.controller()?;
     let duration_s = opts
@@ -161,7 +165,7 @@ pub fn eval(
             .par_iter()
             .enumerate()
             .map(|(i, &(start, seed))| {
-                let r = run_episode(opts, &world, &rig, i, start, seed, duration_s);
+                let r = run_episode(opts, &world, &kit, i, start, seed, duration_s);
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
                 r
             })
@@ -196,7 +200,7 @@ pub fn eval(
 fn run_episode(
     opts: &EvalOptions,
     world: &Arc<World>,
-    rig: &OmniRig,
+    kit: &CameraKit,
     episode: usize,
     start: Pose2,
     seed: u64,
@@ -207,7 +211,7 @@ fn run_episode(
     let dt_s = opts.config.control_period_s();
     let ls = Lockstep::new(&opts.config, world.clone(), start, controller, rng.random());
     let mut ls = if opts.safety { ls } else { ls.without_safety() }
-        .with_camera(rig, episode_camera(&mut rng))?;
+        .with_camera_kit(kit, episode_camera(&mut rng))?;
     let goal = match opts.task {
         Task::Homing => nearest_marker_pair(world, &start).map(marker_goal),
         Task::Course => world.goals().first().map(|g| g.pose),

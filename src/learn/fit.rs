@@ -87,6 +87,17 @@ pub fn train_ds_at(
             data.velocity_names.join(", ")
         );
     }
+    // A mixture over (x, ẋ) has 2d means and d(2d+1) covariance entries per Gaussian: with
+    // fewer than ten points per parameter of even one Gaussian, EM fits noise (two rows
+    // gave a model with training NMSE 662).
+    let min_points = 10 * (2 * d + d * (2 * d + 1));
+    if data.len() < min_points {
+        bail!(
+            "{} demonstration points are too few to learn a {d}-D dynamical system: at least \
+             {min_points} (ten per parameter of one Gaussian over state and velocity)",
+            data.len()
+        );
+    }
     let mut mean_var = 0.0;
     for i in 0..d {
         let col: Vec<f64> = data.velocities.iter().skip(i).step_by(d).cloned().collect();
@@ -138,6 +149,14 @@ pub fn train_ds_at(
         eval.velocity(x, p);
     }
     let training_mse = mse(&predicted, &data.velocities)?;
+    // NMSE above 1: the model predicts the velocities worse than their mean does.
+    if !(training_mse / mean_var <= 1.0) {
+        bail!(
+            "the learned system fits its own demonstrations worse than their mean velocity \
+             (training NMSE {:.3} > 1): not saved; more or cleaner demonstrations are needed",
+            training_mse / mean_var
+        );
+    }
     let file = ModelFile::from_seds(
         &trained.model,
         &data.state_names,

@@ -44,6 +44,11 @@ pub enum SedsError {
     StartDimension { expected: usize, got: usize },
     #[error("the time step must be positive and finite (got {0})")]
     TimeStep(f64),
+    #[error(
+        "the state left the finite numbers at step {step} (a time step of {dt_s} s is too \
+         large for this system)"
+    )]
+    Diverged { step: usize, dt_s: f64 },
 }
 
 /// A learned stable dynamical system ẋ = Σ h_k(x) A_k x (attractor at 0). Flat storage:
@@ -117,19 +122,37 @@ impl SedsModel {
     /// classical 4th-order Runge–Kutta steps of `dt_s`; returns (steps + 1)×D row-major
     /// states, the start first.
     pub fn rollout(&self, start: &[f64], dt_s: f64, steps: usize) -> Result<Vec<f64>, SedsError> {
+        let mut out = Vec::with_capacity((steps.min(1 << 20) + 1) * self.dim);
+        self.rollout_each(start, dt_s, steps, |x| {
+            out.extend_from_slice(x);
+            Ok::<(), SedsError>(())
+        })?;
+        Ok(out)
+    }
+
+    /// [`Self::rollout`] handing each state to `on_state` as it is computed (the start
+    /// first), so a long rollout needs no memory for its path. A state that is no longer
+    /// finite ends it with [`SedsError::Diverged`].
+    pub fn rollout_each<E: From<SedsError>>(
+        &self,
+        start: &[f64],
+        dt_s: f64,
+        steps: usize,
+        mut on_state: impl FnMut(&[f64]) -> Result<(), E>,
+    ) -> Result<(), E> {
         let d = self.dim;
         if start.len() != d {
             return Err(SedsError::StartDimension {
                 expected: d,
                 got: start.len(),
-            });
+            }
+            .into());
         }
         if !(dt_s > 0.0 && dt_s.is_finite()) {
-            return Err(SedsError::TimeStep(dt_s));
+            return Err(SedsError::TimeStep(dt_s).into());
         }
         let mut eval = self.evaluator()?;
-        let mut out = Vec::with_capacity((steps + 1) * d);
-        out.extend_from_slice(start);
+        on_state(start)?;
         let mut x = start.to_vec();
         let (mut k1, mut k2, mut k3, mut k4, mut tmp) = (
             vec![0.0; d],
@@ -138,7 +161,7 @@ impl SedsModel {
             vec![0.0; d],
             vec![0.0; d],
         );
-        for _ in 0..steps {
+        for step in 1..=steps {
             eval.velocity(&x, &mut k1);
             for i in 0..d {
                 tmp[i] = x[i] + 0.5 * dt_s * k1[i];
@@ -155,9 +178,12 @@ impl SedsModel {
             for i in 0..d {
                 x[i] += dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
-            out.extend_from_slice(&x);
+            if !x.iter().all(|v| v.is_finite()) {
+                return Err(SedsError::Diverged { step, dt_s }.into());
+            }
+            on_state(&x)?;
         }
-        Ok(out)
+        Ok(())
     }
 }
 

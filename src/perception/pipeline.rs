@@ -52,7 +52,9 @@ pub enum PipelineError {
     },
 }
 
-/// Segmenter, marker masks and feature extractor with their buffers.
+/// Segmenter, marker masks and feature extractor with their buffers. A clone of a
+/// pipeline that has not perceived yet is a new one, without rebuilding its tables.
+#[derive(Clone)]
 pub struct Pipeline {
     lut: OmniLut,
     segmenter: Segmenter,
@@ -67,6 +69,7 @@ pub struct Pipeline {
 }
 
 /// The optional PCA projection with its buffers.
+#[derive(Clone)]
 struct PcaStage {
     pca: Pca,
     grid: MaskGrid,

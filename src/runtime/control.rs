@@ -23,7 +23,7 @@ use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 use crate::slot::{QueueSender, SlotReader, SlotWriter};
 
-use super::tick::{ControlTick, TickInput, TickStats};
+use super::tick::{ControlTick, StageTimes, TickInput, TickStats};
 
 /// What the control thread measured.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -95,6 +95,48 @@ impl PerceptionTap {
     }
 }
 
+/// Stage times over a window of ticks, logged at DEBUG every [`TIMING_PERIOD_S`]: with
+/// `--log debug` a run shows where its time goes without a line per tick.
+#[derive(Debug, Default)]
+struct StageWindow {
+    ticks: u32,
+    sum: StageTimes,
+    max: StageTimes,
+    started_s: f64,
+}
+
+/// Period of the DEBUG stage-time line (s).
+pub const TIMING_PERIOD_S: f64 = 10.0;
+
+impl StageWindow {
+    fn add(&mut self, t: &StageTimes, now_s: f64) {
+        if self.ticks == 0 {
+            self.started_s = now_s;
+        }
+        self.ticks += 1;
+        self.sum.perceive_us += t.perceive_us;
+        self.sum.decide_us += t.decide_us;
+        self.sum.safety_us += t.safety_us;
+        self.max.perceive_us = self.max.perceive_us.max(t.perceive_us);
+        self.max.decide_us = self.max.decide_us.max(t.decide_us);
+        self.max.safety_us = self.max.safety_us.max(t.safety_us);
+        if now_s - self.started_s >= TIMING_PERIOD_S {
+            let n = f64::from(self.ticks);
+            tracing::debug!(
+                ticks = self.ticks,
+                perceive_mean_us = self.sum.perceive_us / n,
+                perceive_max_us = self.max.perceive_us,
+                decide_mean_us = self.sum.decide_us / n,
+                decide_max_us = self.max.decide_us,
+                safety_mean_us = self.sum.safety_us / n,
+                safety_max_us = self.max.safety_us,
+                "control stage times"
+            );
+            *self = Self::default();
+        }
+    }
+}
+
 /// The control thread's inputs and outputs.
 pub struct ControlIo {
     pub states: SlotReader<RobotState>,
@@ -116,6 +158,7 @@ pub fn control_loop<P: Policy>(
     let t0_s = clock.now_s();
     // Periods since t0: the due times are t0 + n·period, without accumulated rounding.
     let mut n: u64 = 0;
+    let mut window = StageWindow::default();
     while !stop.load(Ordering::Relaxed) {
         let due_s = t0_s + n as f64 * period_s;
         if clock.now_s() < due_s {
@@ -132,6 +175,7 @@ pub fn control_loop<P: Policy>(
             true_pose: None,
         });
         io.commands.publish(out.safe.command, now_s);
+        window.add(&out.times, now_s);
         if let (true, Some(tap), Some(frame), Some(pipeline)) =
             (out.perceived, io.tap.as_mut(), frame, tick.pipeline())
         {

@@ -119,6 +119,34 @@ impl Plant for SimPlant {
     }
 }
 
+/// What a lockstep camera needs that depends only on the rig and the world: the renderer's
+/// tables, the perception pipeline and the pixels it reads. Built once per world (about
+/// 0.1 s) and cloned by each episode.
+#[derive(Clone)]
+pub struct CameraKit {
+    renderer: crate::sim::render::OmniRenderer,
+    pipeline: crate::perception::pipeline::Pipeline,
+    pixels_read: Vec<bool>,
+}
+
+impl CameraKit {
+    pub fn new(
+        rig: &OmniRig,
+        world: &World,
+        render: &crate::sim::render::RenderParams,
+    ) -> Result<Self, VisionError> {
+        let renderer = crate::sim::render::OmniRenderer::new(rig, world, render.clone())
+            .map_err(SimCameraError::from)?;
+        let pipeline = camera_pipeline(rig)?;
+        let pixels_read = pipeline.pixels_read();
+        Ok(Self {
+            renderer,
+            pipeline,
+            pixels_read,
+        })
+    }
+}
+
 /// Why the camera of a lockstep run could not be set up.
 #[derive(Debug, thiserror::Error)]
 pub enum VisionError {
@@ -165,24 +193,39 @@ impl<P: Policy> Lockstep<P, SimPlant> {
     /// camera renders only the pixels the perception reads ([`SimCamera::render_only`]):
     /// the rest of [`Self::frame`] is background.
     pub fn with_camera(
-        mut self,
+        self,
         rig: &OmniRig,
+        options: SimCameraOptions,
+    ) -> Result<Self, VisionError> {
+        let kit = CameraKit::new(rig, self.plant.robot.world(), &options.render)?;
+        self.with_camera_kit(&kit, options)
+    }
+
+    /// [`Self::with_camera`] from a kit built once for the world (episodes clone it);
+    /// `options.render` must be what the kit was built with.
+    pub fn with_camera_kit(
+        mut self,
+        kit: &CameraKit,
         options: SimCameraOptions,
     ) -> Result<Self, VisionError> {
         let robot = &self.plant.robot;
         let pose = Arc::new(Mutex::new(robot.pose()));
-        let mut camera = SimCamera::new(rig, robot.world(), shared_pose(pose.clone()), options)?;
+        let mut camera = SimCamera::from_renderer(
+            kit.renderer.clone(),
+            robot.world().name(),
+            shared_pose(pose.clone()),
+            options,
+        )?;
         let (w, h) = camera.size_px();
-        let pipeline = camera_pipeline(rig)?;
         // Only what the perception reads is rendered (a third of the frame): the same
         // features, a third of the rendering and noise work.
-        camera.render_only(Some(&pipeline.pixels_read()));
+        camera.render_only(Some(&kit.pixels_read));
         self.plant.vision = Some(Vision {
             pose,
             camera,
             frame: Frame::new(w, h),
         });
-        self.tick = self.tick.with_pipeline(pipeline);
+        self.tick = self.tick.with_pipeline(kit.pipeline.clone());
         Ok(self)
     }
 

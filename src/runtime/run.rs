@@ -53,6 +53,10 @@ use super::robot_io::{MotorGuard, RobotIo, RobotIoStats, RobotThread};
 use super::sources::{open_source, start_sim, InProcessSim};
 use super::tick::{camera_pipeline, ControlTick, TickParams};
 
+/// A robot that sends no SIP this long after the handshake is a fault (s): ARCOS sends one
+/// every 100 ms.
+pub const NO_SIP_FAULT_S: f64 = 3.0;
+
 /// Options of one run, from the command line.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -140,6 +144,9 @@ pub struct RunSummary {
     pub control: ControlStats,
     /// `None` without a camera.
     pub camera: Option<CameraReport>,
+    /// The teleoperation input's counters (events, demonstrations; station lines, dropped
+    /// and stale lines, timeouts), `None` when the behavior set drove.
+    pub teleop: Option<crate::teleop::TeleopReport>,
 }
 
 /// The camera end of a run: the grabber and the recorder's ends of the control thread's
@@ -508,16 +515,16 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     )
     .context("starting the robot thread")?;
     // From here an early `?` drops `robot`, which stops and disables the motors.
-    let (policy, view_feed, teleop_threads): (Box<dyn Policy + Send>, _, _) =
+    let (policy, view_feed, teleop_threads, teleop_report): (Box<dyn Policy + Send>, _, _, _) =
         match (teleop_input, controller) {
             (Some(input), None) => {
                 let t = input
                     .start(&clock, &stop)
                     .context("starting the teleop input")?;
-                (Box::new(t.policy), t.view, t.threads)
+                (Box::new(t.policy), t.view, t.threads, Some(t.report))
             }
-            (None, Some(c)) => (c, None, Vec::new()),
-            (Some(_), Some(c)) => (c, None, Vec::new()),
+            (None, Some(c)) => (c, None, Vec::new(), None),
+            (Some(_), Some(c)) => (c, None, Vec::new(), None),
             (None, None) => unreachable!("a run without teleop has a controller"),
         };
     let control_thread = {
@@ -577,6 +584,13 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             break;
         }
         let state = report_state_r.latest();
+        if state.seq == 0 && now > NO_SIP_FAULT_S {
+            fault = Some(format!(
+                "the robot sent no SIP in the {NO_SIP_FAULT_S} s after the handshake (a link \
+                 that only carries commands, or not an ARCOS robot)"
+            ));
+            break;
+        }
         let pose = match &sim {
             Some(s) => {
                 let (pose, clearance_m) = s.truth();
@@ -586,7 +600,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             None => state.value.odom_from_robot,
         };
         path.push(pose.position());
-        let _write = tracing::debug_span!("write").entered();
+        let _write = tracing::trace_span!("write").entered();
         if state.seq != recorded_state_seq {
             recorded_state_seq = state.seq;
             let t = state.stamp_s - t_start;
@@ -636,6 +650,13 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         tracing::error!("stopping the robot: {f}");
     }
     let (control, robot_io) = workers.join(&mut fault);
+    // A polling teleop server ends within 50 ms of the stop, leaving its counters.
+    let waited = std::time::Instant::now();
+    while workers.teleop.iter().any(|t| !t.is_finished())
+        && waited.elapsed() < Duration::from_millis(300)
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     if let Some(p) = panics.first() {
         fault.get_or_insert(p);
     }
@@ -704,6 +725,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         robot_io,
         control,
         camera: camera_report,
+        teleop: teleop_report.map(|r| *r.lock().unwrap_or_else(|e| e.into_inner())),
     };
     write_report(&summary, world.as_deref(), &path, &opts.out_dir)?;
     if let Some(f) = fault {

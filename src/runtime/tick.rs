@@ -83,6 +83,16 @@ pub struct TickOutput {
     pub safe: SafeCommand,
     /// This tick perceived a new frame successfully.
     pub perceived: bool,
+    /// How long each stage took (wall time; for reports only, never for decisions).
+    pub times: StageTimes,
+}
+
+/// Wall time of each stage of one tick (µs); 0 for a stage that did not run.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StageTimes {
+    pub perceive_us: f64,
+    pub decide_us: f64,
+    pub safety_us: f64,
 }
 
 /// What the ticks measured.
@@ -166,7 +176,13 @@ impl<P: Policy> ControlTick<P> {
     pub fn step(&mut self, input: &TickInput) -> TickOutput {
         let _tick = tracing::trace_span!("tick", t_s = input.now_s).entered();
         self.stats.ticks += 1;
+        let t_perceive = Instant::now();
         let perceived = self.perceive(input);
+        let perceive_us = if input.frame.is_some() && self.pipeline.is_some() {
+            t_perceive.elapsed().as_secs_f64() * 1e6
+        } else {
+            0.0
+        };
         let t0 = Instant::now();
         let requested = {
             let _decide = tracing::trace_span!("decide").entered();
@@ -179,6 +195,7 @@ impl<P: Policy> ControlTick<P> {
         };
         let step_us = t0.elapsed().as_secs_f64() * 1e6;
         self.stats.max_step_us = self.stats.max_step_us.max(step_us);
+        let t_safety = Instant::now();
         let safe = match self.safety.as_mut() {
             Some(layer) => {
                 let _safety = tracing::trace_span!("safety").entered();
@@ -201,6 +218,11 @@ impl<P: Policy> ControlTick<P> {
             requested,
             safe,
             perceived,
+            times: StageTimes {
+                perceive_us,
+                decide_us: step_us,
+                safety_us: t_safety.elapsed().as_secs_f64() * 1e6,
+            },
         }
     }
 

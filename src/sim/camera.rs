@@ -122,6 +122,18 @@ impl SimCamera {
         options: SimCameraOptions,
     ) -> Result<Self, SimCameraError> {
         let renderer = OmniRenderer::new(rig, world, options.render.clone())?;
+        Self::from_renderer(renderer, world.name(), pose, options)
+    }
+
+    /// The camera around a renderer already built for `world_name` (with
+    /// `options.render`): lockstep episodes in one world clone one renderer instead of
+    /// building its tables each time.
+    pub fn from_renderer(
+        renderer: OmniRenderer,
+        world_name: &str,
+        pose: PoseProvider,
+        options: SimCameraOptions,
+    ) -> Result<Self, SimCameraError> {
         let (w, h) = (renderer.width_px(), renderer.height_px());
         if let Pacing::Paced { fps, .. } = &options.pacing {
             if !(fps.is_finite() && *fps > 0.0) {
@@ -138,7 +150,7 @@ impl SimCamera {
             .transpose()?;
         Ok(Self {
             renderer,
-            world_name: world.name().to_string(),
+            world_name: world_name.to_string(),
             pose,
             illumination: options.illumination,
             noise,

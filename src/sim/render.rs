@@ -1047,9 +1047,19 @@ fn noisy(s: u8, noise: f32) -> u8 {
 
 /// The integer d with `noisy(s, noise) == clamp(s + d, 0, 255)` for every s, or
 /// [`FLOAT_NOISE`] if there is none.
+///
+/// In f32, s + n rounds with an error of at most half an ulp below 512 (2⁻¹⁵) and adding
+/// 0.5 once more, so `floor(s + n + 0.5)` is `s + floor(n + 0.5)` unless n + 0.5 lies
+/// within 2⁻¹⁴ of an integer; the clamp and the truncation to u8 then agree with clamping
+/// s + d. Those few entries near a rounding boundary are checked over all 256 values.
 fn integer_offset(noise: f32) -> i16 {
-    if !noise.is_finite() || noise.abs() > 1000.0 {
+    if !noise.is_finite() || noise.abs() > 250.0 {
         return FLOAT_NOISE;
+    }
+    let shifted = noise as f64 + 0.5;
+    let d = shifted.floor();
+    if shifted - d > 1e-4 && d + 1.0 - shifted > 1e-4 {
+        return d as i16;
     }
     let d = noisy(128, noise) as i16 - 128;
     let exact = (0..=255u8).all(|s| noisy(s, noise) as i16 == (s as i16 + d).clamp(0, 255));

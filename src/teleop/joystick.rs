@@ -260,13 +260,15 @@ pub struct TeleopStats {
 
 /// Reads events from `source` until `stop` (or a read error), publishing the command after
 /// every event; on an error it publishes a stop. EOF (a replayed file) keeps the last
-/// command and polls for more every 20 ms.
+/// command and polls for more every 20 ms. `on_counts` gets the counters after each event
+/// (a read blocked on an idle device never returns them otherwise).
 pub fn read_loop(
     mut source: impl Read,
     spec: &TeleopSpec,
     clock: &dyn Clock,
     commands: &mut SlotWriter<Command>,
     stop: &std::sync::atomic::AtomicBool,
+    on_counts: &mut dyn FnMut(&TeleopStats),
 ) -> TeleopStats {
     use std::sync::atomic::Ordering;
     let mut stats = TeleopStats::default();
@@ -293,7 +295,9 @@ pub fn read_loop(
                 break;
             }
         }
+        on_counts(&stats);
     }
+    on_counts(&stats);
     stats
 }
 
@@ -406,7 +410,11 @@ mod tests {
         let clock = crate::clock::SimClock::new();
         let (mut w, mut r) = crate::slot::latest_slot(Command::STOP);
         let stop = std::sync::atomic::AtomicBool::new(false);
-        let stats = read_loop(Failing(bytes, 0), &spec, &clock, &mut w, &stop);
+        let mut last = TeleopStats::default();
+        let stats = read_loop(Failing(bytes, 0), &spec, &clock, &mut w, &stop, &mut |s| {
+            last = *s
+        });
+        assert_eq!(last, stats, "the counters handed out end as returned");
         assert_eq!(stats.events, 2);
         assert_eq!(stats.demonstrations, 1);
         assert!(stats.lost);

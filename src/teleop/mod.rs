@@ -114,6 +114,7 @@ impl TeleopInput {
         let spec = joystick::TeleopSpec::parse(text).map_err(|e| {
             anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)")
         })?;
+        check_input_device(&spec.device)?;
         let device = std::fs::File::open(&spec.device)
             .with_context(|| format!("opening joystick {}", spec.device.display()))?;
         Ok(TeleopInput::Joystick(spec, device))
@@ -129,6 +130,10 @@ impl TeleopInput {
         stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
     ) -> std::io::Result<TeleopRun> {
         let (mut w, r) = crate::slot::latest_slot(Command::STOP);
+        let report = std::sync::Arc::new(std::sync::Mutex::new(match &self {
+            TeleopInput::Joystick(..) => TeleopReport::Joystick(Default::default()),
+            TeleopInput::Remote { .. } => TeleopReport::Remote(Default::default()),
+        }));
         let mut threads = Vec::new();
         let mut view = None;
         let streamed = matches!(self, TeleopInput::Remote { .. });
@@ -154,16 +159,21 @@ impl TeleopInput {
             }
             other => other,
         };
-        let (clock, stop) = (clock.clone(), stop.clone());
+        let (clock, stop, out) = (clock.clone(), stop.clone(), report.clone());
+        let set = move |r: TeleopReport| *out.lock().unwrap_or_else(|e| e.into_inner()) = r;
         threads.push(std::thread::Builder::new().name("teleop".into()).spawn(
             move || match input {
                 TeleopInput::Joystick(spec, device) => {
-                    let stats = joystick::read_loop(device, &spec, &*clock, &mut w, &stop);
+                    let mut on_counts = |s: &joystick::TeleopStats| set(TeleopReport::Joystick(*s));
+                    let stats =
+                        joystick::read_loop(device, &spec, &*clock, &mut w, &stop, &mut on_counts);
                     tracing::info!(?stats, "joystick reader ended");
                 }
                 TeleopInput::Remote { spec, commands, .. } => {
+                    // The server polls: it ends within 50 ms of the stop, with its counters.
                     let stats = remote::serve(commands, &spec, &*clock, &mut w, &stop);
                     tracing::info!(?stats, "teleop station server ended");
+                    set(TeleopReport::Remote(stats));
                 }
             },
         )?);
@@ -176,14 +186,48 @@ impl TeleopInput {
             policy,
             view,
             threads,
+            report,
         })
     }
 }
 
 /// A started teleoperation: the policy the control tick reads, the view feed the run
-/// fills (a station with `,view=`), and the input's threads.
+/// fills (a station with `,view=`), the input's threads and its counters.
 pub struct TeleopRun {
     pub policy: TeleopPolicy,
     pub view: Option<std::sync::Arc<remote::ViewFeed>>,
     pub threads: Vec<std::thread::JoinHandle<()>>,
+    /// The input's counters, kept current while it runs (`summary.json`'s `teleop`).
+    pub report: std::sync::Arc<std::sync::Mutex<TeleopReport>>,
+}
+
+/// What a teleoperation input counted.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TeleopReport {
+    Joystick(joystick::TeleopStats),
+    Remote(remote::RemoteStats),
+}
+
+/// The major device number of Linux input devices (`/dev/input/event*`).
+pub const INPUT_MAJOR: u64 = 13;
+
+/// A joystick is an evdev input device (a character device of major number 13), or a
+/// regular file of recorded events to replay; anything else (`/dev/null`, a directory, a
+/// terminal) is refused rather than read as a stick that never moves.
+fn check_input_device(path: &std::path::Path) -> anyhow::Result<()> {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt};
+    let m =
+        std::fs::metadata(path).map_err(|e| anyhow::anyhow!("joystick {}: {e}", path.display()))?;
+    let major = (m.rdev() >> 8) & 0xfff;
+    let input_device = m.file_type().is_char_device() && major == INPUT_MAJOR;
+    if !(input_device || m.is_file()) {
+        anyhow::bail!(
+            "joystick {}: not an input event device (a character device of major number \
+             {INPUT_MAJOR}, /dev/input/eventN) nor a file of recorded events; list the \
+             devices with `ls -l /dev/input/by-id`",
+            path.display()
+        );
+    }
+    Ok(())
 }

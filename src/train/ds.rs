@@ -152,10 +152,10 @@ pub fn rollout(
         .zip(&file.attractor)
         .map(|(s, a)| s - a)
         .collect();
-    let path = seds.rollout(&shifted, dt_s, steps)?;
     writeln!(out, "{}", file.state_features.join(",")).context("writing rollout")?;
+    // Streamed: a rollout of 10⁹ steps writes 10⁹ lines, it does not hold them.
     let mut line = String::new();
-    for x in path.chunks_exact(d) {
+    seds.rollout_each(&shifted, dt_s, steps, |x| -> Result<()> {
         line.clear();
         for (i, (v, a)) in x.iter().zip(&file.attractor).enumerate() {
             if i > 0 {
@@ -164,8 +164,9 @@ pub fn rollout(
             line.push_str(&format!("{}", v + a));
         }
         writeln!(out, "{line}").context("writing rollout")?;
-    }
-    Ok(())
+        Ok(())
+    })
+    .with_context(|| format!("rolling out {}", model.display()))
 }
 
 #[cfg(test)]

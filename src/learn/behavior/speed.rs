@@ -331,8 +331,21 @@ mod tests {
         let law = SpeedLaw::load(&root.join("avoid_ds_speed.json")).unwrap();
         assert_eq!(law.input, "dc_m");
         assert_eq!(law.arrived_below, None);
-        // Independent: the shipped coefficients, clamp(0.7625·s − 0.0708, 0, 1).
-        assert_eq!(law.fraction(1.0), 0.7625438462711607 - 0.07076406893396368);
+        // Independent of the loader: the file's own coefficients read as plain JSON,
+        // clamp(slope·s + intercept, 0, 1).
+        let raw: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(root.join("avoid_ds_speed.json")).unwrap(),
+        )
+        .unwrap();
+        let (slope, intercept) = (
+            raw["slope"].as_f64().unwrap(),
+            raw["intercept"].as_f64().unwrap(),
+        );
+        assert!(
+            slope > 0.0 && intercept < 0.0,
+            "a ramp up from dc > 0: {raw}"
+        );
+        assert_eq!(law.fraction(1.0), (slope + intercept).clamp(0.0, 1.0));
         assert_eq!(law.fraction(0.05), 0.0);
         assert!(SpeedLaw::load(&root.join("homing_ds_speed.json"))
             .unwrap()
