@@ -320,7 +320,7 @@ fn mutate(original: &[u8], rng: &mut impl rand::Rng) -> Vec<u8> {
 /// of `files` and `sim::world` bound them; a flipped digit in a wall count or a string
 /// length must not become a huge reservation).
 #[test]
-fn mutated_worlds_calibrations_and_configs_load_or_are_refused_naming_the_file() {
+fn mutated_worlds_calibrations_configs_and_models_load_or_are_refused_naming_the_file() {
     use rand::SeedableRng;
     use std::panic::{catch_unwind, AssertUnwindSafe};
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -347,9 +347,10 @@ fn mutated_worlds_calibrations_and_configs_load_or_are_refused_naming_the_file()
         let p = e.unwrap().path();
         match p.extension().and_then(|e| e.to_str()) {
             Some("toml") => sources.push(("config", p)),
-            // The configs name their model files beside them.
+            // The configs name their model files beside them; the files are mutated too.
             Some("json") => {
                 std::fs::copy(&p, configs.join(p.file_name().unwrap())).unwrap();
+                sources.push(("model", p));
             }
             _ => {}
         }
@@ -384,6 +385,25 @@ fn mutated_worlds_calibrations_and_configs_load_or_are_refused_naming_the_file()
                         OmniRig::load(&rigs.join("rig.toml"))
                             .map(drop)
                             .map_err(|e| e.to_string())
+                    }));
+                    (path, r)
+                }
+                "model" => {
+                    // A model file of every kind through the one versioned-model loader:
+                    // networks and dynamical systems (AnyModel), speed laws.
+                    use omnipilot::model_file::VersionedModel;
+                    let path = dir.path().join(name);
+                    std::fs::write(&path, &bytes).unwrap();
+                    let r = catch_unwind(AssertUnwindSafe(|| {
+                        if name.to_string_lossy().ends_with("_speed.json") {
+                            omnipilot::learn::behavior::SpeedLaw::load(&path)
+                                .map(drop)
+                                .map_err(|e| e.to_string())
+                        } else {
+                            omnipilot::learn::model::AnyModel::load(&path)
+                                .map(drop)
+                                .map_err(|e| e.to_string())
+                        }
                     }));
                     (path, r)
                 }

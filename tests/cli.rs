@@ -8,6 +8,10 @@ use std::process::{Command, Output};
 
 use omnipilot::perception::features::catalog::catalog;
 
+fn root() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
 fn omnipilot(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .args(args)
@@ -343,4 +347,49 @@ fn errors_exit_with_1_and_print_the_chain() {
     // The cause is printed once: in the message, not again as a `caused by` line.
     assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
     assert!(!model.exists());
+}
+
+/// `rollout` streams its rows (a billion steps hold no memory) and refuses a time step that
+/// makes the state leave the finite numbers, instead of printing NaN rows with exit 0.
+#[test]
+fn rollout_streams_and_refuses_a_diverging_time_step() {
+    let model = root().join("models/corridor_ds.json");
+    let o = omnipilot(&[
+        "rollout",
+        "--model",
+        model.to_str().unwrap(),
+        "--start",
+        "0.1,0.1,0.1",
+        "--dt",
+        "1e300",
+        "--steps",
+        "5",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("left the finite numbers"),
+        "{}",
+        stderr(&o)
+    );
+
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .args(["rollout", "--model", model.to_str().unwrap()])
+        .args(["--start", "0.1,0.1,0.1", "--steps", "1000000000"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = child.stdout.take().unwrap();
+    let mut first = vec![0u8; 1 << 20];
+    std::io::Read::read_exact(&mut stdout, &mut first).unwrap();
+    let status = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
+    let rss_kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    child.kill().unwrap();
+    let _ = child.wait();
+    // A path held in memory would be 24 GB; the streamed rollout stays a few MB.
+    assert!(rss_kb < 100_000, "resident {rss_kb} kB after 1 MB of rows");
 }

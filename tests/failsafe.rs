@@ -93,6 +93,20 @@ fn options(out: &Path, robot: &TcpRobot, duration_s: f64) -> RunOptions {
     }
 }
 
+/// The options of a run against whatever `robot` the caller sets.
+fn options_for(out: &Path, duration_s: f64) -> RunOptions {
+    RunOptions {
+        out_dir: out.to_path_buf(),
+        duration_s: Some(duration_s),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: None,
+        teleop: None,
+    }
+}
+
 fn config(name: &str) -> Config {
     Config::load(&root().join("models").join(name)).unwrap()
 }
@@ -433,6 +447,101 @@ fn the_binary_exits_non_zero_naming_the_cause_without_enabling_the_motors() {
     assert!(
         stderr.contains("error:") && stderr.contains("run.mcap"),
         "{stderr}"
+    );
+    assert!(!enabled(&robot.log()), "the motors were never enabled");
+}
+
+/// A robot that answers the handshake and then sends nothing: the run fails, naming it,
+/// instead of ending "clean" with an infinite clearance.
+#[test]
+fn a_robot_that_syncs_and_goes_silent_is_a_fault() {
+    use omnipilot::robot::packet::{Packet, PacketReader};
+    use std::io::Read;
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let robot = std::thread::spawn(move || {
+        let (mut stream, _) = listener.accept().unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let identity = omnipilot::robot::sync::RobotIdentity::new("mute", "Pioneer", "p3dx-sh");
+        let (mut reader, mut buf) = (PacketReader::new(), [0u8; 256]);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            let n = match stream.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => n,
+                Err(_) => continue,
+            };
+            let mut replies = Vec::new();
+            reader.feed(&buf[..n], |p| match p.id() {
+                0 | 1 => replies.push(Packet::empty(p.id()).to_frame()),
+                2 => replies.push(identity.to_packet().unwrap().to_frame()),
+                _ => {}
+            });
+            for r in replies {
+                let _ = stream.write_all(&r);
+            }
+        }
+    });
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        robot: Some(format!("tcp:127.0.0.1:{port}")),
+        world: None,
+        ..options_for(out.path(), 20.0)
+    };
+    let t0 = Instant::now();
+    let err = run(&config("wander.toml"), &opts).unwrap_err();
+    let text = format!("{err:#}");
+    assert!(text.contains("no SIP"), "{text}");
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "found within seconds"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert!(
+        json["stop_reason"].as_str().unwrap().contains("no SIP"),
+        "{json}"
+    );
+    robot.join().unwrap();
+}
+
+/// A link that drops mid-run is counted in the report, and the run goes on after it.
+#[test]
+fn a_lost_link_is_counted_in_the_report() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let robot = TcpRobot::start();
+    let out = tempfile::tempdir().unwrap();
+    let handle = robot.handle.clone();
+    let cutter = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500));
+        handle.cut_link();
+        std::thread::sleep(Duration::from_millis(1500));
+        handle.restore_link();
+    });
+    let s = run(&config("wander.toml"), &options(out.path(), &robot, 7.0)).unwrap();
+    cutter.join().unwrap();
+    assert!(s.link_losses >= 1, "{s:?}");
+    assert!(s.reconnects >= 1, "{s:?}");
+    assert!(s.motors_disabled_on_exit);
+}
+
+#[test]
+fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let robot = TcpRobot::start();
+    let out = tempfile::tempdir().unwrap();
+    let opts = RunOptions {
+        teleop: Some("joystick:/dev/null".into()),
+        ..options(out.path(), &robot, 3.0)
+    };
+    let err = format!("{:#}", run(&config("wander.toml"), &opts).unwrap_err());
+    assert!(
+        err.contains("/dev/null") && err.contains("not an input event device"),
+        "{err}"
     );
     assert!(!enabled(&robot.log()), "the motors were never enabled");
 }

@@ -550,6 +550,14 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
     );
     assert_eq!(s.collisions, 0);
     assert!(s.motors_disabled_on_exit);
+    // The station's counters are in the report: it sent a line every 50 ms for most of 5 s.
+    match s.teleop {
+        Some(omnipilot::teleop::TeleopReport::Remote(r)) => {
+            assert_eq!(r.connections, 1, "{r:?}");
+            assert!(r.lines >= 20, "{r:?}");
+        }
+        other => panic!("no station counters in the report: {other:?}"),
+    }
 
     let taken = TcpListener::bind("127.0.0.1:0").unwrap();
     let busy = RunOptions {

@@ -315,3 +315,40 @@ impl std::fmt::Display for AnnTrainReport {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2-D data set of `n` points on a spiral into the origin.
+    fn spiral(n: usize) -> Dataset {
+        let (mut states, mut velocities) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let t = i as f64 * 0.05;
+            let (x, y) = ((-0.3 * t).exp() * t.cos(), (-0.3 * t).exp() * t.sin());
+            states.extend([x, y]);
+            velocities.extend([-0.3 * x - y, x - 0.3 * y]);
+        }
+        Dataset {
+            state_names: vec!["x".into(), "y".into()],
+            velocity_names: vec!["vx".into(), "vy".into()],
+            states,
+            velocities,
+            groups: vec![0; n],
+            group_labels: vec!["block 0".into()],
+        }
+    }
+
+    #[test]
+    fn too_few_points_are_refused_before_em_fits_noise() {
+        // Two rows once gave a saved model with training NMSE 662.
+        let err = format!("{:#}", train_ds(&spiral(2), 10, 1).unwrap_err());
+        assert!(
+            err.contains("too few") && err.contains("2 demonstration points"),
+            "{err}"
+        );
+        // The bound for 2-D: ten per parameter of one Gaussian over (x, ẋ) = 10·(4 + 10).
+        let err = format!("{:#}", train_ds(&spiral(139), 2, 1).unwrap_err());
+        assert!(err.contains("at least 140"), "{err}");
+    }
+}
