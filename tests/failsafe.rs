@@ -545,3 +545,88 @@ fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
     );
     assert!(!enabled(&robot.log()), "the motors were never enabled");
 }
+
+/// SIGTERM while a run is still starting (here: a robot slow to answer the handshake) ends
+/// it cleanly before the motors are ever enabled.
+#[test]
+fn sigterm_while_starting_ends_the_run_before_the_motors_are_enabled() {
+    use omnipilot::robot::packet::{Packet, PacketReader};
+    use std::io::Read;
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    // Answers the handshake only after 1.5 s, and records every packet id it is sent.
+    let robot = std::thread::spawn(move || {
+        let (mut stream, _) = listener.accept().unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let identity = omnipilot::robot::sync::RobotIdentity::new("slow", "Pioneer", "p3dx-sh");
+        let (mut reader, mut buf) = (PacketReader::new(), [0u8; 256]);
+        let (t0, mut ids) = (Instant::now(), Vec::new());
+        while t0.elapsed() < Duration::from_secs(8) {
+            let n = match stream.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => n,
+                Err(_) => continue,
+            };
+            let mut replies = Vec::new();
+            reader.feed(&buf[..n], |p| {
+                ids.push((p.id(), p.args().to_vec()));
+                if t0.elapsed() > Duration::from_millis(1500) {
+                    match p.id() {
+                        0 | 1 => replies.push(Packet::empty(p.id()).to_frame()),
+                        2 => replies.push(identity.to_packet().unwrap().to_frame()),
+                        _ => {}
+                    }
+                }
+            });
+            for r in replies {
+                let _ = stream.write_all(&r);
+            }
+        }
+        ids
+    });
+    let out = tempfile::tempdir().unwrap();
+    let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))
+        .current_dir(root())
+        .args(["run", "--quiet", "--duration-s", "30", "--robot"])
+        .arg(format!("tcp:127.0.0.1:{port}"))
+        .arg("--out")
+        .arg(out.path())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    let kill = Process::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let t0 = Instant::now();
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(
+        status.success(),
+        "a signal is a clean stop: {status:?} {err}"
+    );
+    assert!(err.contains("stopped by SIGTERM while starting"), "{err}");
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "stopped within the handshake"
+    );
+    let ids = robot.join().unwrap();
+    // ENABLE 1 is packet 4 with the integer argument 1 (0x3B, then 1 as u16 LE): never sent.
+    assert!(
+        !ids.contains(&(4, vec![0x3B, 1, 0])),
+        "the motors were enabled: {ids:?}"
+    );
+    // The last packet is CLOSE (2, after OPEN; SYNC2 shares the number but comes first).
+    let open = ids
+        .iter()
+        .position(|(id, _)| *id == 1 && ids.len() > 3)
+        .unwrap_or(0);
+    assert_eq!(ids.last().map(|(id, _)| *id), Some(2), "closed: {ids:?}");
+    assert!(ids.len() > open + 1, "something after OPEN: {ids:?}");
+}

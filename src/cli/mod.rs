@@ -126,7 +126,16 @@ fn drive(a: RunArgs) -> anyhow::Result<()> {
         camera: a.camera,
         teleop: a.teleop,
     };
-    let s = crate::runtime::run::run(&config, &opts)?;
+    let s = match crate::runtime::run::run(&config, &opts) {
+        Ok(s) => s,
+        Err(e) => match e.downcast_ref::<crate::runtime::run::Interrupted>() {
+            Some(stopped) => {
+                eprintln!("{stopped}");
+                return Ok(());
+            }
+            None => return Err(e),
+        },
+    };
     println!("{s}");
     let recording = s
         .recording

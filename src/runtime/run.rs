@@ -57,6 +57,14 @@ use super::tick::{camera_pipeline, ControlTick, TickParams};
 /// every 100 ms.
 pub const NO_SIP_FAULT_S: f64 = 3.0;
 
+/// A run stopped by SIGINT or SIGTERM while it was starting, before the motors were
+/// enabled: nothing moved, and the command line treats it as the clean stop it is.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped by {signal} while starting; the motors were never enabled")]
+pub struct Interrupted {
+    pub signal: &'static str,
+}
+
 /// Options of one run, from the command line.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -446,8 +454,19 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     };
     driver_opts.link.host_baud = config.robot.host_baud;
     driver_opts.link.enable_motors = false;
-    let driver = RobotDriver::connect(endpoint, driver_opts)
-        .with_context(|| format!("connecting to the robot at {endpoint_text}"))?;
+    // A signal while building (models, camera, simulator) ends the run here, before the
+    // robot is contacted.
+    if let Some(signal) = signals.received() {
+        return Err(Interrupted { signal }.into());
+    }
+    let connected = RobotDriver::connect(endpoint, driver_opts);
+    if let Some(signal) = signals.received() {
+        // The guard of a connected driver closes the link as it drops.
+        drop(connected.map(MotorGuard::new));
+        return Err(Interrupted { signal }.into());
+    }
+    let driver =
+        connected.with_context(|| format!("connecting to the robot at {endpoint_text}"))?;
     let guard = MotorGuard::new(driver);
     let identity = {
         let i = guard.identity();
@@ -500,6 +519,9 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         None
     };
 
+    if let Some(signal) = signals.received() {
+        return Err(Interrupted { signal }.into());
+    }
     // ---- 2. Drive: the robot thread enables the motors; nothing below returns early ----
     let robot = RobotThread::spawn(
         guard,
