@@ -455,36 +455,8 @@ fn the_binary_exits_non_zero_naming_the_cause_without_enabling_the_motors() {
 /// instead of ending "clean" with an infinite clearance.
 #[test]
 fn a_robot_that_syncs_and_goes_silent_is_a_fault() {
-    use omnipilot::robot::packet::{Packet, PacketReader};
-    use std::io::Read;
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let port = listener.local_addr().unwrap().port();
-    let robot = std::thread::spawn(move || {
-        let (mut stream, _) = listener.accept().unwrap();
-        stream
-            .set_read_timeout(Some(Duration::from_millis(100)))
-            .unwrap();
-        let identity = omnipilot::robot::sync::RobotIdentity::new("mute", "Pioneer", "p3dx-sh");
-        let (mut reader, mut buf) = (PacketReader::new(), [0u8; 256]);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            let n = match stream.read(&mut buf) {
-                Ok(0) => break,
-                Ok(n) => n,
-                Err(_) => continue,
-            };
-            let mut replies = Vec::new();
-            reader.feed(&buf[..n], |p| match p.id() {
-                0 | 1 => replies.push(Packet::empty(p.id()).to_frame()),
-                2 => replies.push(identity.to_packet().unwrap().to_frame()),
-                _ => {}
-            });
-            for r in replies {
-                let _ = stream.write_all(&r);
-            }
-        }
-    });
+    let (port, robot) = scripted_robot(Duration::ZERO);
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         robot: Some(format!("tcp:127.0.0.1:{port}")),
@@ -550,43 +522,8 @@ fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
 /// it cleanly before the motors are ever enabled.
 #[test]
 fn sigterm_while_starting_ends_the_run_before_the_motors_are_enabled() {
-    use omnipilot::robot::packet::{Packet, PacketReader};
-    use std::io::Read;
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let port = listener.local_addr().unwrap().port();
-    // Answers the handshake only after 1.5 s, and records every packet id it is sent.
-    let robot = std::thread::spawn(move || {
-        let (mut stream, _) = listener.accept().unwrap();
-        stream
-            .set_read_timeout(Some(Duration::from_millis(50)))
-            .unwrap();
-        let identity = omnipilot::robot::sync::RobotIdentity::new("slow", "Pioneer", "p3dx-sh");
-        let (mut reader, mut buf) = (PacketReader::new(), [0u8; 256]);
-        let (t0, mut ids) = (Instant::now(), Vec::new());
-        while t0.elapsed() < Duration::from_secs(8) {
-            let n = match stream.read(&mut buf) {
-                Ok(0) => break,
-                Ok(n) => n,
-                Err(_) => continue,
-            };
-            let mut replies = Vec::new();
-            reader.feed(&buf[..n], |p| {
-                ids.push((p.id(), p.args().to_vec()));
-                if t0.elapsed() > Duration::from_millis(1500) {
-                    match p.id() {
-                        0 | 1 => replies.push(Packet::empty(p.id()).to_frame()),
-                        2 => replies.push(identity.to_packet().unwrap().to_frame()),
-                        _ => {}
-                    }
-                }
-            });
-            for r in replies {
-                let _ = stream.write_all(&r);
-            }
-        }
-        ids
-    });
+    let (port, robot) = scripted_robot(Duration::from_millis(1500));
     let out = tempfile::tempdir().unwrap();
     let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))
         .current_dir(root())
@@ -629,4 +566,45 @@ fn sigterm_while_starting_ends_the_run_before_the_motors_are_enabled() {
         .unwrap_or(0);
     assert_eq!(ids.last().map(|(id, _)| *id), Some(2), "closed: {ids:?}");
     assert!(ids.len() > open + 1, "something after OPEN: {ids:?}");
+}
+
+/// A robot on a loopback port that answers the handshake (SYNC0/1/2) only once `answer_after`
+/// has passed and never sends a SIP; it returns every packet it was sent (id, args).
+fn scripted_robot(answer_after: Duration) -> (u16, JoinHandle<Vec<(u8, Vec<u8>)>>) {
+    use omnipilot::robot::packet::{Packet, PacketReader};
+    use std::io::Read;
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let robot = std::thread::spawn(move || {
+        let (mut stream, _) = listener.accept().unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let identity = omnipilot::robot::sync::RobotIdentity::new("mute", "Pioneer", "p3dx-sh");
+        let (mut reader, mut buf) = (PacketReader::new(), [0u8; 256]);
+        let (t0, mut seen) = (Instant::now(), Vec::new());
+        while t0.elapsed() < Duration::from_secs(10) {
+            let n = match stream.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => n,
+                Err(_) => continue,
+            };
+            let mut replies = Vec::new();
+            reader.feed(&buf[..n], |p| {
+                seen.push((p.id(), p.args().to_vec()));
+                if t0.elapsed() >= answer_after {
+                    match p.id() {
+                        0 | 1 => replies.push(Packet::empty(p.id()).to_frame()),
+                        2 => replies.push(identity.to_packet().unwrap().to_frame()),
+                        _ => {}
+                    }
+                }
+            });
+            for r in replies {
+                let _ = stream.write_all(&r);
+            }
+        }
+        seen
+    });
+    (port, robot)
 }
