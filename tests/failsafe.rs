@@ -568,9 +568,12 @@ fn sigterm_while_starting_ends_the_run_before_the_motors_are_enabled() {
     assert!(ids.len() > open + 1, "something after OPEN: {ids:?}");
 }
 
+/// Every packet a scripted robot was sent: (id, args).
+type PacketLog = Vec<(u8, Vec<u8>)>;
+
 /// A robot on a loopback port that answers the handshake (SYNC0/1/2) only once `answer_after`
-/// has passed and never sends a SIP; it returns every packet it was sent (id, args).
-fn scripted_robot(answer_after: Duration) -> (u16, JoinHandle<Vec<(u8, Vec<u8>)>>) {
+/// has passed and never sends a SIP; it returns every packet it was sent.
+fn scripted_robot(answer_after: Duration) -> (u16, JoinHandle<PacketLog>) {
     use omnipilot::robot::packet::{Packet, PacketReader};
     use std::io::Read;
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
