@@ -713,9 +713,8 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             (robot_io.stall_events, "sonar", w)
         }
     };
-    if let Some(s) = sim {
-        s.stop();
-    }
+    // The simulated robot ends with the run.
+    drop(sim);
     let distance_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     let summary = RunSummary {
         config: config.source.clone(),

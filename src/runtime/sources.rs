@@ -185,9 +185,6 @@ fn open_v4l(
 }
 
 impl InProcessSim {
-    /// Stops the emulator thread and waits for it (as dropping does).
-    pub fn stop(self) {}
-
     /// True when the emulator thread ended (it runs until stopped).
     pub fn is_finished(&self) -> bool {
         self.emulator.join.is_finished()
@@ -207,7 +204,8 @@ impl InProcessSim {
 }
 
 impl Drop for InProcessSim {
-    /// A run that returns early does not leave the simulated robot running.
+    /// Dropping the simulator tells its emulator thread to end (it does within one step),
+    /// so a run that returns early does not leave the simulated robot running.
     fn drop(&mut self) {
         self.emulator.handle.stop();
     }
