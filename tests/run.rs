@@ -270,6 +270,15 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     // 15 fps rendered, 10 Hz control: most ticks perceive a new frame (a loaded machine
     // renders slower; 25 of ~50 ticks is the floor).
     assert!(cam.frames_perceived >= 25, "{cam:?}");
+    // Frame-to-command latency of every perceived frame: capture at 15 fps, a tick every
+    // 100 ms, so the wait for the tick is under one period plus the tick itself.
+    let latency = s.control.frame_to_command_ms.expect("a latency summary");
+    assert_eq!(latency.samples, cam.frames_perceived, "{latency:?}");
+    assert!(latency.p50_ms <= latency.p99_ms && latency.p99_ms <= latency.max_ms);
+    assert!(
+        latency.p50_ms > 0.0 && latency.p50_ms < 150.0,
+        "{latency:?}"
+    );
     assert_eq!(
         cam.perception_errors, 0,
         "{:?}",

@@ -36,6 +36,71 @@ pub struct ControlStats {
     pub frames_skipped: u64,
     /// Feature vectors dropped (the oldest first) because the recorder fell behind.
     pub features_dropped: u64,
+    /// Time from a frame's capture to the command computed from it reaching the robot
+    /// thread's slot (ms), over the perceived frames: it includes the wait for the next
+    /// control period (up to one period at the fixed rate).
+    pub frame_to_command_ms: Option<LatencySummary>,
+}
+
+/// Percentiles of a latency (ms).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LatencySummary {
+    pub samples: u64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+}
+
+/// A latency histogram in 0.1 ms bins up to 1 s (one more bin for anything longer),
+/// allocated once; recording allocates nothing.
+struct LatencyHistogram {
+    bins: Vec<u32>,
+    samples: u64,
+    max_ms: f64,
+}
+
+impl LatencyHistogram {
+    const BIN_MS: f64 = 0.1;
+    const BINS: usize = 10_000;
+
+    fn new() -> Self {
+        Self {
+            bins: vec![0; Self::BINS + 1],
+            samples: 0,
+            max_ms: 0.0,
+        }
+    }
+
+    fn record(&mut self, ms: f64) {
+        let ms = ms.max(0.0);
+        let bin = ((ms / Self::BIN_MS) as usize).min(Self::BINS);
+        self.bins[bin] += 1;
+        self.samples += 1;
+        self.max_ms = self.max_ms.max(ms);
+    }
+
+    /// The upper edge of the bin holding quantile `q`.
+    fn quantile_ms(&self, q: f64) -> f64 {
+        let rank = ((q * self.samples as f64).ceil() as u64).max(1);
+        let mut seen = 0u64;
+        for (i, &n) in self.bins.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= rank {
+                // Bin edges as tenths: (i + 1) / 10 prints as the decimal it is.
+                return ((i + 1) as f64 / (1.0 / Self::BIN_MS)).min(self.max_ms);
+            }
+        }
+        self.max_ms
+    }
+
+    fn summary(&self) -> Option<LatencySummary> {
+        (self.samples > 0).then(|| LatencySummary {
+            samples: self.samples,
+            p50_ms: self.quantile_ms(0.5),
+            p99_ms: self.quantile_ms(0.99),
+            max_ms: self.max_ms,
+        })
+    }
 }
 
 /// A frame and its floor mask, copied for the recorder.
@@ -159,6 +224,7 @@ pub fn control_loop<P: Policy>(
     // Periods since t0: the due times are t0 + n·period, without accumulated rounding.
     let mut n: u64 = 0;
     let mut window = StageWindow::default();
+    let mut latency = LatencyHistogram::new();
     while !stop.load(Ordering::Relaxed) {
         let due_s = t0_s + n as f64 * period_s;
         if clock.now_s() < due_s {
@@ -176,6 +242,9 @@ pub fn control_loop<P: Policy>(
         });
         io.commands.publish(out.safe.command, now_s);
         window.add(&out.times, now_s);
+        if let (true, Some(f)) = (out.perceived, frame) {
+            latency.record((clock.now_s() - f.stamp_s) * 1e3);
+        }
         if let (true, Some(tap), Some(frame), Some(pipeline)) =
             (out.perceived, io.tap.as_mut(), frame, tick.pipeline())
         {
@@ -198,6 +267,30 @@ pub fn control_loop<P: Policy>(
         }
     }
     stats.tick = tick.stats().clone();
+    stats.frame_to_command_ms = latency.summary();
     stats.features_dropped = io.tap.as_ref().map_or(0, |t| t.features.dropped());
     stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LatencyHistogram;
+
+    #[test]
+    fn latency_percentiles_are_the_bins_of_the_ranks() {
+        let mut h = LatencyHistogram::new();
+        assert!(h.summary().is_none());
+        // 1.05, 2.05, …, 100.05 ms: the median is the 50th value, p99 the 99th.
+        for k in 1..=100 {
+            h.record(k as f64 + 0.05);
+        }
+        let s = h.summary().unwrap();
+        assert_eq!(s.samples, 100);
+        assert!((s.p50_ms - 50.1).abs() < 1e-9, "{s:?}");
+        assert!((s.p99_ms - 99.1).abs() < 1e-9, "{s:?}");
+        assert_eq!(s.max_ms, 100.05);
+        // Beyond the last bin: counted, and the maximum is exact.
+        h.record(5000.0);
+        assert_eq!(h.summary().unwrap().max_ms, 5000.0);
+    }
 }
