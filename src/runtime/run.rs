@@ -19,16 +19,14 @@
 //!    report was written.
 
 use std::io::{IsTerminal, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use serde::Serialize;
 
 use crate::act::Verdict;
-use crate::camera::grabber::{Grabber, GrabberStats};
 use crate::camera::spec::CameraSpec;
 use crate::camera::FrameSource;
 use crate::clock::{Clock, MonotonicClock};
@@ -36,22 +34,20 @@ use crate::config::{Config, Connection};
 use crate::decide::Policy;
 use crate::geom::Vec2;
 use crate::motion::Command;
-use crate::omni::{LutParams, OmniRig};
-use crate::perception::features::FeatureVector;
-use crate::plot::TrajectoryPlot;
 use crate::robot::driver::{DriverOptions, RobotDriver};
 use crate::robot::state::RobotState;
 use crate::robot::transport::RobotEndpoint;
 use crate::sim::world::World;
-use crate::slot::{latest_slot, newest_wins_queue, SlotReader};
-use crate::teleop::remote::ViewFeed;
+use crate::slot::latest_slot;
 use crate::teleop::TeleopInput;
 
-use super::control::{control_loop, ControlIo, ControlStats, PerceptionTap, TappedFrame};
+use super::control::{control_loop, ControlIo};
 use super::recorder::{calibration_attachments, RecordSink, Recorder};
-use super::robot_io::{MotorGuard, RobotIo, RobotIoStats, RobotThread};
-use super::sources::{open_source, start_sim, InProcessSim};
-use super::tick::{camera_pipeline, ControlTick, TickParams};
+use super::report::{write_report, CameraReport, RunSummary};
+use super::robot_io::{MotorGuard, RobotIo, RobotThread};
+use super::sources::{start_camera, start_sim};
+use super::supervise::{Recording, Workers};
+use super::tick::{ControlTick, TickParams};
 
 /// A robot that sends no SIP this long after the handshake is a fault (s): ARCOS sends one
 /// every 100 ms.
@@ -99,271 +95,6 @@ pub struct RunHooks {
     /// What decides, instead of the behavior set (or the teleop input); its commands pass
     /// the safety layer like any other.
     pub policy: Option<Box<dyn Policy + Send>>,
-}
-
-/// What the camera did in a run (`summary.json`).
-#[derive(Debug, Clone, Serialize)]
-pub struct CameraReport {
-    pub source: String,
-    pub grabber: GrabberStats,
-    pub frames_perceived: u64,
-    pub frames_skipped: u64,
-    pub perception_errors: u64,
-    pub images_recorded: u64,
-    pub features_recorded: u64,
-}
-
-/// The report of a run (`summary.json`).
-#[derive(Debug, Clone, Serialize)]
-pub struct RunSummary {
-    pub config: String,
-    pub behavior: String,
-    pub robot: String,
-    /// Name, class and subclass from the SYNC2 echo.
-    pub robot_identity: [String; 3],
-    pub world: Option<String>,
-    /// Why the run ended: `deadline`, `signal SIGTERM`, or `fault: …`.
-    pub stop_reason: String,
-    pub duration_s: f64,
-    pub distance_m: f64,
-    /// Smallest distance between the robot body and any obstacle (m).
-    pub min_clearance_m: f64,
-    /// `sim_truth` (the in-process simulator's geometry) or `sonar` (the smallest echo).
-    pub clearance_source: &'static str,
-    /// Contacts of the body with an obstacle (sim truth), or stall events (sonar robots).
-    pub collisions: u64,
-    pub packets_dropped: u64,
-    pub packets_ok: u64,
-    pub max_command_gap_ms: f64,
-    pub reconnects: u64,
-    pub link_losses: u64,
-    /// The robot was stopped and its motors disabled before the program ended.
-    pub motors_disabled_on_exit: bool,
-    pub safety: std::collections::BTreeMap<&'static str, u64>,
-    /// The MCAP recording of the run, if one was written, and its message count.
-    pub recording: Option<String>,
-    pub recorded_messages: u64,
-    /// Writes to the recording that failed (the recording stops at the first; the run
-    /// drives on), the first failure, and the messages that could not be recorded after it.
-    pub recording_failures: u64,
-    pub recording_error: Option<String>,
-    pub messages_not_recorded: u64,
-    pub robot_io: RobotIoStats,
-    pub control: ControlStats,
-    /// `None` without a camera.
-    pub camera: Option<CameraReport>,
-    /// The teleoperation input's counters (events, demonstrations; station lines, dropped
-    /// and stale lines, timeouts), `None` when the behavior set drove.
-    pub teleop: Option<crate::teleop::TeleopReport>,
-}
-
-/// The camera end of a run: the grabber and the recorder's ends of the control thread's
-/// tap.
-struct CameraRun {
-    source: String,
-    /// For drawing the sonar into the teleoperation view.
-    rig: OmniRig,
-    /// `None` once it ended and was joined.
-    grabber: Option<Grabber>,
-    grabber_stats: Option<GrabberStats>,
-    images: Option<triple_buffer::Output<TappedFrame>>,
-    features: crossbeam_channel::Receiver<(f64, FeatureVector)>,
-    size_px: (usize, usize),
-    images_recorded: u64,
-    features_recorded: u64,
-    last_image_seq: u64,
-}
-
-impl CameraRun {
-    /// Writes the features and the tapped image that arrived since the last call; a new
-    /// image also goes to `view` (the remote teacher's view), with `sonar_m`'s echoes drawn.
-    fn record(
-        &mut self,
-        rec: &mut Recorder,
-        t_start: f64,
-        jpeg_quality: u8,
-        view: Option<(&ViewFeed, &[Option<f64>])>,
-    ) -> anyhow::Result<()> {
-        while let Ok((stamp_s, features)) = self.features.try_recv() {
-            rec.record_features(&features, stamp_s - t_start)?;
-            self.features_recorded += 1;
-        }
-        let Some(images) = self.images.as_mut() else {
-            return Ok(());
-        };
-        let tapped = images.read();
-        if tapped.seq == 0 || tapped.seq == self.last_image_seq {
-            return Ok(());
-        }
-        self.last_image_seq = tapped.seq;
-        let (w, h) = self.size_px;
-        let t_s = tapped.stamp_s - t_start;
-        rec.record_image(&tapped.rgb, w, h, jpeg_quality, t_s)?;
-        rec.record_floor_mask(&tapped.floor_mask, w, h, t_s)?;
-        self.images_recorded += 1;
-        if let Some((feed, sonar_m)) = view {
-            let mut img = image::RgbImage::from_raw(w as u32, h as u32, tapped.rgb.clone())
-                .context("the tapped frame has width × height × 3 bytes")?;
-            crate::teleop::remote::draw_sonar(
-                &mut img,
-                &self.rig,
-                sonar_m,
-                LutParams::default().max_range_m,
-            );
-            let mut jpeg = Vec::new();
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
-                .encode_image(&img)
-                .context("encoding the teleoperation view")?;
-            feed.publish(jpeg);
-        }
-        Ok(())
-    }
-
-    /// The grabber's statistics once its thread ended on its own (source ended, gave up,
-    /// panicked); `None` while it runs.
-    fn poll_grabber(&mut self) -> Option<&GrabberStats> {
-        if self.grabber.as_ref().is_some_and(|g| g.is_finished()) {
-            self.grabber_stats = self.grabber.take().map(Grabber::stop);
-            return self.grabber_stats.as_ref();
-        }
-        None
-    }
-
-    fn stop_grabber(&mut self) -> GrabberStats {
-        if let Some(g) = self.grabber.take() {
-            self.grabber_stats = Some(g.stop());
-        }
-        self.grabber_stats.clone().unwrap_or_default()
-    }
-}
-
-/// The control thread's camera inputs: the frames and the recording tap.
-type CameraInputs = (crate::camera::grabber::FrameReader, Option<PerceptionTap>);
-
-/// Opens the camera (or takes the hook's), checks it against the calibration, builds the
-/// pipeline and starts the grabber.
-fn start_camera(
-    spec: &CameraSpec,
-    source: Option<Box<dyn FrameSource>>,
-    config: &Config,
-    sim: Option<&InProcessSim>,
-    odometry: Option<SlotReader<RobotState>>,
-    clock: &Arc<dyn Clock>,
-    record: bool,
-) -> anyhow::Result<(
-    CameraRun,
-    CameraInputs,
-    crate::perception::pipeline::Pipeline,
-)> {
-    let calib = &config.camera.calib;
-    let rig = OmniRig::load(calib)
-        .with_context(|| format!("loading the camera calibration {}", calib.display()))?;
-    let source = match source {
-        Some(s) => s,
-        None => open_source(spec, config, &rig, sim, odometry, clock)
-            .with_context(|| format!("opening the camera {spec}"))?,
-    };
-    let (w, h) = source.size_px();
-    let (cw, ch) = (rig.model.width_px(), rig.model.height_px());
-    anyhow::ensure!(
-        (w, h) == (cw, ch),
-        "camera {} delivers {w}×{h} frames but the calibration {} is for {cw}×{ch}",
-        source.describe(),
-        calib.display()
-    );
-    let pipeline = camera_pipeline(&rig)?;
-    let describe = source.describe();
-    // 64 feature vectors ≈ 6 s at 10 Hz: the recorder drains them every 50 ms.
-    let (features_tx, features_rx) = newest_wins_queue(64);
-    let (images_in, images_out) = if record && config.camera.record_image_hz > 0.0 {
-        let (i, o) = triple_buffer::triple_buffer(&TappedFrame::new(w, h));
-        (Some(i), Some(o))
-    } else {
-        (None, None)
-    };
-    let (grabber, frames) = Grabber::spawn(source, clock.clone(), 50)?;
-    let tap = record.then(|| PerceptionTap {
-        images: images_in,
-        image_period_s: if config.camera.record_image_hz > 0.0 {
-            1.0 / config.camera.record_image_hz
-        } else {
-            f64::INFINITY
-        },
-        features: features_tx,
-        last_image_stamp_s: f64::NEG_INFINITY,
-    });
-    Ok((
-        CameraRun {
-            source: describe,
-            rig,
-            grabber: Some(grabber),
-            grabber_stats: None,
-            images: images_out,
-            features: features_rx,
-            size_px: (w, h),
-            images_recorded: 0,
-            features_recorded: 0,
-            last_image_seq: 0,
-        },
-        (frames, tap),
-        pipeline,
-    ))
-}
-
-/// The recording and its health: after the first failed write it is closed (best effort)
-/// and every later message is counted as not recorded.
-struct Recording {
-    recorder: Option<Recorder>,
-    failures: u64,
-    first_error: Option<String>,
-    not_recorded: u64,
-    messages: u64,
-}
-
-impl Recording {
-    fn new(recorder: Option<Recorder>) -> Self {
-        Self {
-            recorder,
-            failures: 0,
-            first_error: None,
-            not_recorded: 0,
-            messages: 0,
-        }
-    }
-
-    /// Runs `write` on the recorder; a failure is counted and ends the recording.
-    fn write(&mut self, what: &str, write: impl FnOnce(&mut Recorder) -> anyhow::Result<()>) {
-        let Some(rec) = self.recorder.as_mut() else {
-            if self.failures > 0 {
-                self.not_recorded += 1;
-            }
-            return;
-        };
-        if let Err(e) = write(rec) {
-            self.failures += 1;
-            let text = format!("recording {what}: {e:#}");
-            tracing::error!("{text}; the run drives on without a recording");
-            self.first_error.get_or_insert(text);
-            self.messages = self.recorder.take().map_or(0, |r| r.messages());
-        }
-    }
-
-    fn failed(&self) -> bool {
-        self.failures > 0
-    }
-
-    fn finish(&mut self) {
-        if let Some(rec) = self.recorder.take() {
-            match rec.finish() {
-                Ok(n) => self.messages = n,
-                Err(e) => {
-                    self.failures += 1;
-                    self.first_error
-                        .get_or_insert(format!("finishing the recording: {e:#}"));
-                }
-            }
-        }
-    }
 }
 
 /// Runs with what the options name. See the module docs for the phases.
@@ -762,103 +493,6 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     Ok(summary)
 }
 
-/// The threads the main thread supervises, and what they returned once they ended.
-struct Workers {
-    control: Option<std::thread::JoinHandle<ControlStats>>,
-    control_stats: Option<ControlStats>,
-    robot: Option<RobotThread>,
-    robot_stats: Option<RobotIoStats>,
-    teleop: Vec<std::thread::JoinHandle<()>>,
-}
-
-impl Workers {
-    /// A fault that ends the run: a thread that died or ended early, or a camera that
-    /// failed. A thread found ended is joined here, so its panic message is the fault.
-    fn find_fault(
-        &mut self,
-        camera: Option<&mut CameraRun>,
-        sim: Option<&InProcessSim>,
-    ) -> Option<String> {
-        if self.control.as_ref().is_some_and(|h| h.is_finished()) {
-            let h = self.control.take().expect("checked");
-            return Some(match h.join() {
-                Ok(stats) => {
-                    self.control_stats = Some(stats);
-                    "the control thread ended".into()
-                }
-                Err(p) => format!(
-                    "the control thread panicked: {}",
-                    crate::threads::panic_message(&*p)
-                ),
-            });
-        }
-        if self.robot.as_ref().is_some_and(|r| r.is_finished()) {
-            let r = self.robot.take().expect("checked");
-            return Some(match r.join() {
-                Ok(stats) => {
-                    self.robot_stats = Some(stats);
-                    "the robot thread ended".into()
-                }
-                Err(why) => format!("the robot thread panicked: {why}"),
-            });
-        }
-        if let Some(c) = camera {
-            let source = c.source.clone();
-            if let Some(stats) = c.poll_grabber() {
-                if stats.gave_up {
-                    return Some(format!(
-                        "camera {source} failed: {}",
-                        stats.last_error.as_deref().unwrap_or("no frames")
-                    ));
-                }
-                tracing::info!(camera = %source, "the camera source ended; features go stale");
-            }
-        }
-        if let Some(i) = self.teleop.iter().position(|t| t.is_finished()) {
-            let t = self.teleop.swap_remove(i);
-            let name = t.thread().name().unwrap_or("teleop").to_string();
-            if let Err(p) = t.join() {
-                return Some(format!(
-                    "the {name} thread panicked: {}",
-                    crate::threads::panic_message(&*p)
-                ));
-            }
-        }
-        if sim.is_some_and(|s| s.is_finished()) {
-            return Some("the in-process simulator stopped".into());
-        }
-        None
-    }
-
-    /// Joins the control and robot threads (the stop flag is raised); a panic found here
-    /// becomes the fault if there was none.
-    fn join(&mut self, fault: &mut Option<String>) -> (ControlStats, RobotIoStats) {
-        if let Some(h) = self.control.take() {
-            match h.join() {
-                Ok(stats) => self.control_stats = Some(stats),
-                Err(p) => {
-                    fault.get_or_insert(format!(
-                        "the control thread panicked: {}",
-                        crate::threads::panic_message(&*p)
-                    ));
-                }
-            }
-        }
-        if let Some(r) = self.robot.take() {
-            match r.join() {
-                Ok(stats) => self.robot_stats = Some(stats),
-                Err(why) => {
-                    fault.get_or_insert(format!("the robot thread panicked: {why}"));
-                }
-            }
-        }
-        (
-            self.control_stats.take().unwrap_or_default(),
-            self.robot_stats.take().unwrap_or_default(),
-        )
-    }
-}
-
 fn status_line(
     now: f64,
     sent: &(Command, Verdict),
@@ -891,63 +525,4 @@ fn status_line(
         let _ = writeln!(err, "{line}");
     }
     let _ = err.flush();
-}
-
-fn write_report(
-    summary: &RunSummary,
-    world: Option<&World>,
-    path: &[Vec2],
-    out_dir: &Path,
-) -> anyhow::Result<()> {
-    let title = format!(
-        "{} — {:.0} s, {:.1} m, min clearance {:.2} m, {} collisions",
-        summary.behavior,
-        summary.duration_s,
-        summary.distance_m,
-        summary.min_clearance_m,
-        summary.collisions
-    );
-    let mut plot = match world {
-        Some(w) => w.plot(title),
-        None => TrajectoryPlot {
-            title,
-            ..Default::default()
-        },
-    };
-    plot.paths.push(path.to_vec());
-    let svg = out_dir.join("trajectory.svg");
-    plot.write_svg(&svg)
-        .with_context(|| format!("writing {}", svg.display()))?;
-    let json = out_dir.join("summary.json");
-    std::fs::write(&json, serde_json::to_string_pretty(summary)? + "\n")
-        .with_context(|| format!("writing {}", json.display()))?;
-    Ok(())
-}
-
-/// The one-line report `omnipilot run` prints: how long and how far, the closest approach,
-/// contacts and the link's health.
-impl std::fmt::Display for RunSummary {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{}: {:.1} s, {:.2} m driven, min clearance {:.3} m ({}), {} collisions, {} packets dropped, max command gap {:.0} ms; stopped: {}",
-            self.behavior,
-            self.duration_s,
-            self.distance_m,
-            self.min_clearance_m,
-            self.clearance_source,
-            self.collisions,
-            self.packets_dropped,
-            self.max_command_gap_ms,
-            self.stop_reason
-        )?;
-        if let Some(e) = &self.recording_error {
-            write!(
-                f,
-                "\nthe recording failed ({e}); {} messages were not recorded",
-                self.messages_not_recorded
-            )?;
-        }
-        Ok(())
-    }
 }

@@ -3,27 +3,37 @@
 //! (see [`crate::camera::spec`]). `sim` renders the in-process simulator's world at its
 //! true pose; `sim:WORLD` renders WORLD at the world's start pose (`sim.start`) composed
 //! with the odometry travelled since the first SIP the camera saw, for MobileSim/AMRISim,
-//! whose map the omnipilot world must match.
+//! whose map the omnipilot world must match. [`start_camera`] opens the source (or takes
+//! the caller's), checks it against the calibration, builds the pipeline and starts the
+//! grabber; [`CameraRun`] is the run's end of it: the grabber and what the control thread
+//! taps for the recording and the teacher's view.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 
+use crate::camera::grabber::{FrameReader, Grabber, GrabberStats};
 use crate::camera::replay::{ImageRecording, ReplayCamera, ReplayPacing};
 use crate::camera::spec::CameraSpec;
 use crate::camera::FrameSource;
 use crate::clock::Clock;
 use crate::config::Config;
 use crate::geom::Pose2;
-use crate::omni::OmniRig;
+use crate::omni::{LutParams, OmniRig};
+use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 use crate::sim::body::BodyLimits;
 use crate::sim::camera::{Pacing, PoseProvider, SimCamera, SimCameraOptions};
 use crate::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 use crate::sim::robot::{SimParams, SimRobot};
 use crate::sim::world::World;
-use crate::slot::SlotReader;
+use crate::slot::{newest_wins_queue, SlotReader};
+use crate::teleop::remote::ViewFeed;
+
+use super::control::{PerceptionTap, TappedFrame};
+use super::recorder::Recorder;
+use super::tick::camera_pipeline;
 
 /// The in-process simulator behind a pty.
 pub struct InProcessSim {
@@ -201,6 +211,159 @@ impl InProcessSim {
         let b = self.body.lock().unwrap_or_else(|e| e.into_inner());
         b.collisions() as u64
     }
+}
+
+/// The camera end of a run: the grabber and the recorder's ends of the control thread's
+/// tap.
+pub struct CameraRun {
+    pub source: String,
+    /// For drawing the sonar into the teleoperation view.
+    rig: OmniRig,
+    /// `None` once it ended and was joined.
+    grabber: Option<Grabber>,
+    grabber_stats: Option<GrabberStats>,
+    images: Option<triple_buffer::Output<TappedFrame>>,
+    features: crossbeam_channel::Receiver<(f64, FeatureVector)>,
+    size_px: (usize, usize),
+    pub images_recorded: u64,
+    pub features_recorded: u64,
+    last_image_seq: u64,
+}
+
+impl CameraRun {
+    /// Writes the features and the tapped image that arrived since the last call; a new
+    /// image also goes to `view` (the remote teacher's view), with `sonar_m`'s echoes drawn.
+    pub fn record(
+        &mut self,
+        rec: &mut Recorder,
+        t_start: f64,
+        jpeg_quality: u8,
+        view: Option<(&ViewFeed, &[Option<f64>])>,
+    ) -> anyhow::Result<()> {
+        while let Ok((stamp_s, features)) = self.features.try_recv() {
+            rec.record_features(&features, stamp_s - t_start)?;
+            self.features_recorded += 1;
+        }
+        let Some(images) = self.images.as_mut() else {
+            return Ok(());
+        };
+        let tapped = images.read();
+        if tapped.seq == 0 || tapped.seq == self.last_image_seq {
+            return Ok(());
+        }
+        self.last_image_seq = tapped.seq;
+        let (w, h) = self.size_px;
+        let t_s = tapped.stamp_s - t_start;
+        rec.record_image(&tapped.rgb, w, h, jpeg_quality, t_s)?;
+        rec.record_floor_mask(&tapped.floor_mask, w, h, t_s)?;
+        self.images_recorded += 1;
+        if let Some((feed, sonar_m)) = view {
+            let mut img = image::RgbImage::from_raw(w as u32, h as u32, tapped.rgb.clone())
+                .context("the tapped frame has width × height × 3 bytes")?;
+            crate::teleop::remote::draw_sonar(
+                &mut img,
+                &self.rig,
+                sonar_m,
+                LutParams::default().max_range_m,
+            );
+            let mut jpeg = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
+                .encode_image(&img)
+                .context("encoding the teleoperation view")?;
+            feed.publish(jpeg);
+        }
+        Ok(())
+    }
+
+    /// The grabber's statistics once its thread ended on its own (source ended, gave up,
+    /// panicked); `None` while it runs.
+    pub fn poll_grabber(&mut self) -> Option<&GrabberStats> {
+        if self.grabber.as_ref().is_some_and(|g| g.is_finished()) {
+            self.grabber_stats = self.grabber.take().map(Grabber::stop);
+            return self.grabber_stats.as_ref();
+        }
+        None
+    }
+
+    pub fn stop_grabber(&mut self) -> GrabberStats {
+        if let Some(g) = self.grabber.take() {
+            self.grabber_stats = Some(g.stop());
+        }
+        self.grabber_stats.clone().unwrap_or_default()
+    }
+}
+
+/// The control thread's camera inputs: the frames and the recording tap.
+pub type CameraInputs = (FrameReader, Option<PerceptionTap>);
+
+/// Opens the camera (or takes the hook's), checks it against the calibration, builds the
+/// pipeline and starts the grabber.
+pub fn start_camera(
+    spec: &CameraSpec,
+    source: Option<Box<dyn FrameSource>>,
+    config: &Config,
+    sim: Option<&InProcessSim>,
+    odometry: Option<SlotReader<RobotState>>,
+    clock: &Arc<dyn Clock>,
+    record: bool,
+) -> anyhow::Result<(
+    CameraRun,
+    CameraInputs,
+    crate::perception::pipeline::Pipeline,
+)> {
+    let calib = &config.camera.calib;
+    let rig = OmniRig::load(calib)
+        .with_context(|| format!("loading the camera calibration {}", calib.display()))?;
+    let source = match source {
+        Some(s) => s,
+        None => open_source(spec, config, &rig, sim, odometry, clock)
+            .with_context(|| format!("opening the camera {spec}"))?,
+    };
+    let (w, h) = source.size_px();
+    let (cw, ch) = (rig.model.width_px(), rig.model.height_px());
+    anyhow::ensure!(
+        (w, h) == (cw, ch),
+        "camera {} delivers {w}×{h} frames but the calibration {} is for {cw}×{ch}",
+        source.describe(),
+        calib.display()
+    );
+    let pipeline = camera_pipeline(&rig)?;
+    let describe = source.describe();
+    // 64 feature vectors ≈ 6 s at 10 Hz: the recorder drains them every 50 ms.
+    let (features_tx, features_rx) = newest_wins_queue(64);
+    let (images_in, images_out) = if record && config.camera.record_image_hz > 0.0 {
+        let (i, o) = triple_buffer::triple_buffer(&TappedFrame::new(w, h));
+        (Some(i), Some(o))
+    } else {
+        (None, None)
+    };
+    let (grabber, frames) = Grabber::spawn(source, clock.clone(), 50)?;
+    let tap = record.then(|| PerceptionTap {
+        images: images_in,
+        image_period_s: if config.camera.record_image_hz > 0.0 {
+            1.0 / config.camera.record_image_hz
+        } else {
+            f64::INFINITY
+        },
+        features: features_tx,
+        last_image_stamp_s: f64::NEG_INFINITY,
+    });
+    Ok((
+        CameraRun {
+            source: describe,
+            rig,
+            grabber: Some(grabber),
+            grabber_stats: None,
+            images: images_out,
+            features: features_rx,
+            size_px: (w, h),
+            images_recorded: 0,
+            features_recorded: 0,
+            last_image_seq: 0,
+        },
+        (frames, tap),
+        pipeline,
+    ))
 }
 
 impl Drop for InProcessSim {
