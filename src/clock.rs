@@ -1,5 +1,6 @@
 //! The injected clock. Real-time runs read a monotonic clock; lockstep runs and tests
-//! advance a simulated one by hand, so the same loop code runs in both.
+//! advance a simulated one by hand, so the same loop code runs in both. Also the process's
+//! CPU time, for the simulated-seconds-per-CPU-second figure of evaluations.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -85,6 +86,20 @@ impl Clock for SimClock {
     }
 }
 
+/// CPU time this process has used so far, all threads, user and system (s), from
+/// `/proc/self/stat` (fields 14 and 15, in the kernel's user-visible tick of 1/100 s, an ABI
+/// constant on Linux); `None` where that file is not there or does not parse.
+pub fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces: split after it.
+    let after_name = &stat[stat.rfind(')')? + 1..];
+    let mut fields = after_name.split_whitespace();
+    // After the name: state is field 3, so utime (14) and stime (15) are the 12th and 13th.
+    let utime: u64 = fields.nth(11)?.parse().ok()?;
+    let stime: u64 = fields.next()?.parse().ok()?;
+    Some((utime + stime) as f64 / 100.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,5 +131,23 @@ mod tests {
             "woke by the set, not the cap"
         );
         t.join().unwrap();
+    }
+
+    #[test]
+    fn process_cpu_time_grows_by_the_work_done() {
+        let before = super::process_cpu_s().expect("/proc/self/stat on Linux");
+        // About 0.3 s of arithmetic on this thread (the sum keeps it from being optimised out).
+        let start = std::time::Instant::now();
+        let mut x = 0u64;
+        while start.elapsed().as_secs_f64() < 0.3 {
+            for k in 0..10_000u64 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(k);
+            }
+        }
+        std::hint::black_box(x);
+        let used = super::process_cpu_s().unwrap() - before;
+        // Busy for 0.3 s of wall time: at least 0.2 s of CPU even if descheduled a third of it
+        // (ticks of 10 ms), and other test threads can only add.
+        assert!(used >= 0.2, "{used} s of CPU for 0.3 s of busy work");
     }
 }

@@ -119,6 +119,11 @@ pub struct EvalSummary {
     pub collisions: u32,
     pub stuck_episodes: usize,
     pub simulated_s: f64,
+    /// CPU time of the evaluation, all threads (s; absent where the OS does not say).
+    pub cpu_s: Option<f64>,
+    /// Simulated seconds per CPU second: how many times faster than real time one core
+    /// simulates, camera rendering and perception included.
+    pub simulated_s_per_cpu_s: Option<f64>,
     pub final_offset_m: Option<MeanMax>,
     pub final_heading_deg: Option<MeanMax>,
     pub final_pos_err_m: Option<MeanMax>,
@@ -155,6 +160,7 @@ pub fn eval(
         plans.push((start, rng.random::<u64>()));
     }
     let done = AtomicUsize::new(0);
+    let cpu_start_s = crate::clock::process_cpu_s();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.max(1))
         .build()
@@ -173,6 +179,10 @@ pub fn eval(
     });
     let results: Vec<EpisodeResult> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let n = results.len().max(1) as f64;
+    let simulated_s: f64 = results.iter().map(|r| r.duration_s).sum();
+    let cpu_s = cpu_start_s
+        .zip(crate::clock::process_cpu_s())
+        .map(|(a, b)| b - a);
     let summary = EvalSummary {
         task: opts.task.to_string(),
         world: world.name().to_string(),
@@ -182,7 +192,9 @@ pub fn eval(
         success_rate: results.iter().filter(|r| r.success).count() as f64 / n,
         collisions: results.iter().map(|r| r.collisions).sum(),
         stuck_episodes: results.iter().filter(|r| r.stuck).count(),
-        simulated_s: results.iter().map(|r| r.duration_s).sum(),
+        simulated_s,
+        cpu_s,
+        simulated_s_per_cpu_s: cpu_s.filter(|&c| c > 0.0).map(|c| simulated_s / c),
         final_offset_m: mean_max(results.iter().filter_map(|r| r.final_offset_m)),
         final_heading_deg: mean_max(results.iter().filter_map(|r| r.final_heading_deg)),
         final_pos_err_m: mean_max(results.iter().filter_map(|r| r.final_pos_err_m)),
@@ -391,6 +403,13 @@ impl std::fmt::Display for EvalSummary {
             if let Some(m) = m {
                 write!(f, ", {name} mean {:.3} max {:.3}", m.mean, m.max)?;
             }
+        }
+        if let (Some(speed), Some(cpu_s)) = (self.simulated_s_per_cpu_s, self.cpu_s) {
+            write!(
+                f,
+                "; {:.0} s simulated in {cpu_s:.1} s of CPU ({speed:.1}× real time a core)",
+                self.simulated_s
+            )?;
         }
         Ok(())
     }

@@ -120,7 +120,7 @@ pub enum RenderError {
         width: usize,
         height: usize,
     },
-    #[error("sensor noise sigma = {0}: must be a finite number ≥ 0 (grey levels)")]
+    #[error("sensor noise sigma = {0}: must be a number of grey levels in 0..=40")]
     NoiseSigma(f32),
     #[error("JPEG quality = {0}: must be 1..=100")]
     JpegQuality(u8),
@@ -169,7 +169,7 @@ struct BoxGeom {
 }
 
 /// A floor appearance: texture and up to 4 colours (linear 0–255 floats).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct FloorStyle {
     texture: FloorTexture,
     colours: [[f32; 3]; 4],
@@ -191,11 +191,136 @@ impl FloorStyle {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
+/// Texels of a [`FloorRaster`] per metre: 250 (4 mm, about a floor pixel of the simulated
+/// rig beside the robot).
+const FLOOR_TEXELS_PER_M: f32 = 250.0;
+
+/// The period of a texture's raster in texels (x, y): a whole number of its cells, so the
+/// pattern continues across the seams — tiles 3 × 3 (1.2 m), carpet 10 mottling cells
+/// (0.8 m), wood one plank length by 8 planks (1.0 × 0.96 m; a row's plank is cut where the
+/// period wraps), terrazzo 20 chip cells (0.6 m). At most 180 KB a style, so a frame's
+/// lookups mostly stay in the core's cache (a 6 m period of RGB texels, 9.4 MB, made the
+/// render slower than the hashes: the lookups missed to memory).
+fn raster_period_texels(texture: FloorTexture) -> (usize, usize) {
+    match texture {
+        FloorTexture::Tiles => (300, 300),
+        FloorTexture::Carpet => (200, 200),
+        FloorTexture::Wood => (250, 240),
+        FloorTexture::Terrazzo => (150, 150),
+        FloorTexture::Plain => (1, 1),
+    }
+}
+
+/// Brightness factors a texel can hold: every texture's lie in 0.4–1.3 (grout and plank
+/// gaps darkest, light terrazzo chips brightest).
+const TEXEL_FACTOR_MIN: f32 = 0.4;
+const TEXEL_FACTOR_MAX: f32 = 1.3;
+/// Factor step of the 14-bit code: 5.5e-5, far below a grey level on a 255 colour.
+const TEXEL_FACTOR_STEP: f32 = (TEXEL_FACTOR_MAX - TEXEL_FACTOR_MIN) / 16383.0;
+
+/// A procedural floor texture sampled once at texel centres over one period of it, two
+/// bytes a texel (colour index in the top 2 bits, the brightness factor in 14): the frame
+/// loop reads a texel where evaluating the hashes took ~20 ns a pixel, a third of a
+/// lockstep tick. Nearest-texel sampling at 4 mm is a point sampling of the same pattern;
+/// what is new is its repetition (see [`raster_period_texels`]). Built once per style and
+/// process ([`floor_raster`]) and shared.
+#[derive(Debug)]
+struct FloorRaster {
+    colours: [[f32; 3]; 4],
+    period_x: usize,
+    period_y: usize,
+    /// Texels per metre over the period (the period in 1/m): x·this wraps with a floor.
+    wrap_x_per_m: f32,
+    wrap_y_per_m: f32,
+    texels: Vec<u16>,
+}
+
+impl FloorRaster {
+    fn new(style: &FloorStyle) -> Self {
+        let (nx, ny) = raster_period_texels(style.texture);
+        let mut texels = vec![0u16; nx * ny];
+        for (j, row) in texels.chunks_exact_mut(nx).enumerate() {
+            let y = (j as f32 + 0.5) / FLOOR_TEXELS_PER_M;
+            for (i, t) in row.iter_mut().enumerate() {
+                let x = (i as f32 + 0.5) / FLOOR_TEXELS_PER_M;
+                let (colour, factor) = floor_texel(style, x, y);
+                let code = ((factor.clamp(TEXEL_FACTOR_MIN, TEXEL_FACTOR_MAX) - TEXEL_FACTOR_MIN)
+                    / TEXEL_FACTOR_STEP
+                    + 0.5) as u16;
+                *t = ((colour as u16) << 14) | code.min(0x3fff);
+            }
+        }
+        Self {
+            colours: style.colours,
+            period_x: nx,
+            period_y: ny,
+            wrap_x_per_m: FLOOR_TEXELS_PER_M / nx as f32,
+            wrap_y_per_m: FLOOR_TEXELS_PER_M / ny as f32,
+            texels,
+        }
+    }
+
+    /// The colour of the texel holding world point (x, y).
+    #[inline(always)]
+    fn rgb(&self, x: f32, y: f32) -> [f32; 3] {
+        // The position within the period as a fraction, then the texel; no integer division.
+        let (fx, fy) = (x * self.wrap_x_per_m, y * self.wrap_y_per_m);
+        let (ux, uy) = (fx - fx.floor_fast(), fy - fy.floor_fast());
+        let i = ((ux * self.period_x as f32) as usize).min(self.period_x - 1);
+        let j = ((uy * self.period_y as f32) as usize).min(self.period_y - 1);
+        let t = self.texels[j * self.period_x + i];
+        let factor = TEXEL_FACTOR_MIN + f32::from(t & 0x3fff) * TEXEL_FACTOR_STEP;
+        scale3(self.colours[usize::from(t >> 14)], factor)
+    }
+}
+
+/// The raster of `style`, built on first use and kept for the process: an eval's episodes,
+/// a test suite's renderers and a run's camera share one per floor style.
+fn floor_raster(style: &FloorStyle) -> std::sync::Arc<FloorRaster> {
+    use std::sync::{Arc, Mutex, OnceLock};
+    type Cache = Mutex<Vec<(FloorStyle, Arc<FloorRaster>)>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
+    let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
+    // A panic elsewhere while holding the lock leaves the list intact: keep using it.
+    let mut list = cache.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, r)) = list.iter().find(|(s, _)| s == style) {
+        return r.clone();
+    }
+    let raster = Arc::new(FloorRaster::new(style));
+    list.push((*style, raster.clone()));
+    raster
+}
+
+/// How the frame loop colours one floor style: a plain colour, or its raster.
+#[derive(Debug, Clone)]
+enum FloorLook {
+    Plain([f32; 3]),
+    Raster(std::sync::Arc<FloorRaster>),
+}
+
+impl FloorLook {
+    fn new(texture: FloorTexture, colours: &[Rgb]) -> Self {
+        let style = FloorStyle::new(texture, colours);
+        match texture {
+            FloorTexture::Plain => Self::Plain(style.colours[0]),
+            _ => Self::Raster(floor_raster(&style)),
+        }
+    }
+
+    #[inline(always)]
+    fn rgb(&self, x: f32, y: f32) -> [f32; 3] {
+        match self {
+            Self::Plain(c) => *c,
+            Self::Raster(r) => r.rgb(x, y),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
 struct RegionStyle {
     min: [f32; 2],
     max: [f32; 2],
-    style: FloorStyle,
+    look: FloorLook,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -230,7 +355,7 @@ pub struct OmniRenderer {
     surface_rgb: Vec<[f32; 3]>,
     walls: Vec<(Vec2, Vec2, f32, u16)>,
     boxes: Vec<BoxGeom>,
-    base_floor: FloorStyle,
+    base_floor: FloorLook,
     regions: Vec<RegionStyle>,
     markers: Vec<MarkerDisc>,
     /// Largest ray slope in the image: a surface at distance d taller than H + max·d hides
@@ -302,23 +427,26 @@ impl FloorFast for f32 {
     }
 }
 
-/// The procedural floor colour at world point (x, y) for one style.
+/// The procedural floor at world point (x, y) for one style: which of its colours, and the
+/// brightness factor on it (every texture is a colour of its list times a factor).
 #[inline]
-fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
+fn floor_texel(style: &FloorStyle, x: f32, y: f32) -> (usize, f32) {
     let n = style.count;
     match style.texture {
-        FloorTexture::Plain => style.colours[0],
+        FloorTexture::Plain => (0, 1.0),
         FloorTexture::Tiles => {
             let (fx, fy) = (x / TILE_M, y / TILE_M);
             let (ix, iy) = (fx.floor_fast(), fy.floor_fast());
             let (u, v) = ((fx - ix) * TILE_M, (fy - iy) * TILE_M);
             if u < GROUT_M || v < GROUT_M {
-                return scale3(style.colours[0], 0.55);
+                return (0, 0.55);
             }
             let (ix, iy) = (ix as i32, iy as i32);
-            let c = style.colours[((ix + iy) & 1) as usize % n];
             // ±4 % per tile: real tiles are never exactly equal.
-            scale3(c, 0.96 + 0.08 * unit(hash2(ix, iy, 1)))
+            (
+                ((ix + iy) & 1) as usize % n,
+                0.96 + 0.08 * unit(hash2(ix, iy, 1)),
+            )
         }
         FloorTexture::Carpet => {
             let hf = hash2(
@@ -331,8 +459,10 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
                 (y / CARPET_COARSE_M).floor_fast() as i32,
                 3,
             );
-            let c = style.colours[(hf >> 4) as usize % n];
-            scale3(c, (0.85 + 0.30 * unit(hf)) * (0.95 + 0.10 * unit(hc)))
+            (
+                (hf >> 4) as usize % n,
+                (0.85 + 0.30 * unit(hf)) * (0.95 + 0.10 * unit(hc)),
+            )
         }
         FloorTexture::Wood => {
             let fy = y / PLANK_WIDTH_M;
@@ -344,13 +474,15 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
             let ix = fx.floor_fast();
             let u = (fx - ix) * PLANK_LENGTH_M;
             if u < PLANK_GAP_M || v < PLANK_GAP_M {
-                return scale3(style.colours[0], 0.45);
+                return (0, 0.45);
             }
             let ix = ix as i32;
             let hp = hash2(ix, iy, 5);
-            let c = style.colours[(hp >> 4) as usize % n];
             let grain = unit(hash2((y / GRAIN_M).floor_fast() as i32, ix, 6));
-            scale3(c, (0.92 + 0.16 * unit(hp)) * (0.93 + 0.14 * grain))
+            (
+                (hp >> 4) as usize % n,
+                (0.92 + 0.16 * unit(hp)) * (0.93 + 0.14 * grain),
+            )
         }
         FloorTexture::Terrazzo => {
             // Matrix in colour 0; chips (a disc per cell, jittered) in the other colours,
@@ -361,18 +493,32 @@ fn floor_texture_rgb(style: &FloorStyle, x: f32, y: f32) -> [f32; 3] {
             let (cx, cy) = (0.3 + 0.4 * unit(h), 0.3 + 0.4 * unit(h.rotate_left(11)));
             let (u, v) = (fx - ix as f32 - cx, fy - iy as f32 - cy);
             let radius = 0.2 + 0.2 * unit(h.rotate_left(22));
-            let matrix = scale3(style.colours[0], 0.97 + 0.06 * unit(hash2(ix, iy, 8)));
             if unit(h.rotate_left(5)) < 0.6 && u * u + v * v < radius * radius {
                 if n > 1 {
-                    style.colours[1 + (h >> 3) as usize % (n - 1)]
+                    (1 + (h >> 3) as usize % (n - 1), 1.0)
                 } else {
-                    scale3(style.colours[0], if h & 1 == 0 { 0.6 } else { 1.25 })
+                    (0, if h & 1 == 0 { 0.6 } else { 1.25 })
                 }
             } else {
-                matrix
+                (0, 0.97 + 0.06 * unit(hash2(ix, iy, 8)))
             }
         }
     }
+}
+
+/// The base floor and the regions of `floor`, the later regions first (they win).
+fn floor_looks(floor: &Floor) -> (FloorLook, Vec<RegionStyle>) {
+    let regions = floor
+        .regions
+        .iter()
+        .rev()
+        .map(|r| RegionStyle {
+            min: [r.min.x as f32, r.min.y as f32],
+            max: [r.max.x as f32, r.max.y as f32],
+            look: FloorLook::new(r.texture, &r.colours),
+        })
+        .collect();
+    (FloorLook::new(floor.texture, &floor.colours), regions)
 }
 
 impl OmniRenderer {
@@ -481,18 +627,7 @@ impl OmniRenderer {
                 first_surface: first,
             });
         }
-        let floor: &Floor = world.floor();
-        let base_floor = FloorStyle::new(floor.texture, &floor.colours);
-        let regions = floor
-            .regions
-            .iter()
-            .rev() // later regions win: test them first
-            .map(|r| RegionStyle {
-                min: [r.min.x as f32, r.min.y as f32],
-                max: [r.max.x as f32, r.max.y as f32],
-                style: FloorStyle::new(r.texture, &r.colours),
-            })
-            .collect();
+        let (base_floor, regions) = floor_looks(world.floor());
         let mut markers = Vec::new();
         for m in world.markers() {
             for (p, rgb) in [(m.red, MARKER_RED_RGB), (m.green, MARKER_GREEN_RGB)] {
@@ -531,17 +666,7 @@ impl OmniRenderer {
     /// Replaces the floor appearance (base texture and regions), e.g. to test how
     /// perception copes with a floor it has not seen. Markers are kept.
     pub fn set_floor(&mut self, floor: &Floor) {
-        self.base_floor = FloorStyle::new(floor.texture, &floor.colours);
-        self.regions = floor
-            .regions
-            .iter()
-            .rev()
-            .map(|r| RegionStyle {
-                min: [r.min.x as f32, r.min.y as f32],
-                max: [r.max.x as f32, r.max.y as f32],
-                style: FloorStyle::new(r.texture, &r.colours),
-            })
-            .collect();
+        (self.base_floor, self.regions) = floor_looks(floor);
     }
 
     pub fn width_px(&self) -> usize {
@@ -674,10 +799,10 @@ impl OmniRenderer {
         }
         for r in &self.regions {
             if x >= r.min[0] && x <= r.max[0] && y >= r.min[1] && y <= r.max[1] {
-                return floor_texture_rgb(&r.style, x, y);
+                return r.look.rgb(x, y);
             }
         }
-        floor_texture_rgb(&self.base_floor, x, y)
+        self.base_floor.rgb(x, y)
     }
 
     /// The per-frame 2-D ray casts: for every bucket, the surfaces along its ray sorted by
@@ -889,63 +1014,70 @@ fn bucket_span(fa: f64, fb: f64, n: usize) -> BucketSpan {
 
 /// Additive Gaussian sensor noise, deterministic by seed (a post step after `render`).
 ///
-/// Samples come from a table of 65 536 draws of N(0, σ) made at construction, indexed by
-/// 16-bit slices of a ChaCha8 stream (Box–Muller per sample is ~10 ns, ~9 ms a 640×480
-/// frame; the lookup ~1 ns). A channel value becomes `clamp(s + n + 0.5) as u8` in f32;
-/// for almost every table entry n that equals `clamp(s + d)` for one integer d and every
-/// s in 0..=255, which construction checks entry by entry over all 256 values, so the
-/// frame loop adds small integers and takes the float path only for the few entries where
-/// rounding makes it depend on s: the same bytes, without a float conversion per value.
+/// A channel value becomes `clamp(s + d, 0, 255)` with d = round(n) for n ~ N(0, σ): the
+/// integer the float definition `clamp(s + n + 0.5) as u8` adds. The d come from a buffer
+/// of 2¹⁶ draws made at construction: each block of [`NOISE_BLOCK_BYTES`] bytes of a frame
+/// reads a run of it from a random start, drawn per block and frame from a ChaCha8 stream
+/// (about 900 draws a 640×480 frame instead of one per byte). Within a block the values
+/// are consecutive independent draws; from frame to frame a pixel's value comes from an
+/// independent start. The loop over a run is a saturating add the compiler vectorises,
+/// about 20× cheaper than a stream draw and a table lookup per byte.
 #[derive(Debug, Clone)]
 pub struct SensorNoise {
     sigma: f32,
-    table: Vec<f32>,
-    /// Per table entry the integer offset d, or [`FLOAT_NOISE`] where the float sum must
-    /// be computed.
-    offsets: Vec<i16>,
+    /// d = round(n) of 2¹⁶ draws, then the first block again, so a run never wraps.
+    offsets: Vec<i8>,
     rng: ChaCha8Rng,
-    /// The stream bytes of one block of values (reused).
-    stream: Box<[u8; 2 * NOISE_BLOCK_BYTES]>,
-    /// Runs `[first, end)` of the 4-byte chunks to write when only some bytes are wanted
+    /// This frame's start in `offsets` of every block (reused).
+    starts: Vec<u32>,
+    /// Byte ranges `[lo, hi)` to write when only some pixels are wanted
     /// ([`Self::apply_only`]).
-    wanted_chunks: Option<Vec<(usize, usize)>>,
+    wanted_runs: Option<Vec<(usize, usize)>>,
 }
 
+/// Bytes of a frame that read one run of the noise buffer.
+pub const NOISE_BLOCK_BYTES: usize = 1024;
+/// Draws in the noise buffer (a power of two: a start is a masked random word); 64 KB, so
+/// the runs a frame reads stay in the core's cache.
+const NOISE_BUFFER_LEN: usize = 1 << 16;
+/// Largest σ the i8 offsets hold without clipping more than the 3.2σ tails.
+pub const MAX_NOISE_SIGMA: f32 = 40.0;
+
 impl SensorNoise {
-    /// `sigma` in grey levels (0–255 scale).
+    /// `sigma` in grey levels (0–255 scale), at most [`MAX_NOISE_SIGMA`].
     pub fn new(sigma: f32, seed: u64) -> Result<Self, RenderError> {
-        if !(sigma.is_finite() && sigma >= 0.0) {
+        if !(sigma.is_finite() && (0.0..=MAX_NOISE_SIGMA).contains(&sigma)) {
             return Err(RenderError::NoiseSigma(sigma));
         }
         let mut table_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_7ab1e);
         let normal = Normal::new(0.0f32, sigma).map_err(|_| RenderError::NoiseSigma(sigma))?;
-        let table: Vec<f32> = (0..65536).map(|_| normal.sample(&mut table_rng)).collect();
-        let offsets = table.iter().map(|&n| integer_offset(n)).collect();
+        let mut offsets: Vec<i8> = (0..NOISE_BUFFER_LEN)
+            .map(|_| {
+                (normal.sample(&mut table_rng) + 0.5)
+                    .floor()
+                    .clamp(-127.0, 127.0) as i8
+            })
+            .collect();
+        offsets.extend_from_within(..NOISE_BLOCK_BYTES);
         Ok(Self {
             sigma,
-            table,
             offsets,
             rng: ChaCha8Rng::seed_from_u64(seed),
-            stream: Box::new([0; 2 * NOISE_BLOCK_BYTES]),
-            wanted_chunks: None,
+            starts: Vec::new(),
+            wanted_runs: None,
         })
     }
 
     /// Adds noise from now on only to the pixels flagged in `wanted` (one flag per RGB
-    /// pixel; `None`: all). Each chunk of 4 bytes takes one 64-bit draw, so the stream is
-    /// sought past the chunks left out: the wanted bytes and every later frame get exactly
-    /// the noise of a full pass.
+    /// pixel; `None`: all). A byte's noise does not depend on which others are written, so
+    /// the wanted bytes get exactly the noise of a full pass, this frame and every later one.
     pub fn apply_only(&mut self, wanted: Option<&[bool]>) {
-        self.wanted_chunks = wanted.map(|w| {
-            let n_chunks = (3 * w.len()).div_ceil(4);
-            let chunk_wanted = |c: usize| (4 * c..4 * c + 4).any(|b| w.get(b / 3) == Some(&true));
+        self.wanted_runs = wanted.map(|w| {
             let mut runs: Vec<(usize, usize)> = Vec::new();
-            for c in (0..n_chunks).filter(|&c| chunk_wanted(c)) {
+            for p in (0..w.len()).filter(|&p| w[p]) {
                 match runs.last_mut() {
-                    // Seeking refills the stream's buffer (64 words, i.e. 32 chunks):
-                    // a shorter gap is cheaper to fill with unwanted noise.
-                    Some((_, end)) if c - *end <= SEEK_GAP_CHUNKS => *end = c + 1,
-                    _ => runs.push((c, c + 1)),
+                    Some((_, end)) if *end == 3 * p => *end = 3 * p + 3,
+                    _ => runs.push((3 * p, 3 * p + 3)),
                 }
             }
             runs
@@ -956,7 +1088,7 @@ impl SensorNoise {
         self.sigma
     }
 
-    /// `dst = clamp(src + noise)`, rounded; `src` and `dst` have the same length.
+    /// `dst = clamp(src + noise)`; `src` and `dst` have the same length.
     pub fn apply(&mut self, src: &[u8], dst: &mut [u8]) -> Result<(), RenderError> {
         if src.len() != dst.len() {
             return Err(RenderError::BufferSize {
@@ -967,106 +1099,49 @@ impl SensorNoise {
                 height: 1,
             });
         }
-        let Some(runs) = self.wanted_chunks.as_ref() else {
-            Self::add(
-                &self.table,
-                &self.offsets,
-                &mut self.rng,
-                &mut self.stream,
-                src,
-                dst,
-            );
-            return Ok(());
-        };
-        // Two 32-bit words per chunk.
-        let start_word = self.rng.get_word_pos();
-        for &(first, end) in runs {
-            let (lo, hi) = (4 * first, (4 * end).min(src.len()));
-            if lo >= hi {
-                continue;
-            }
-            self.rng.set_word_pos(start_word + 2 * first as u128);
-            Self::add(
-                &self.table,
-                &self.offsets,
-                &mut self.rng,
-                &mut self.stream,
-                &src[lo..hi],
-                &mut dst[lo..hi],
-            );
+        // Every block's start, whether or not its bytes are written: the stream, and so
+        // every later frame, is the same for any wanted set.
+        let blocks = src.len().div_ceil(NOISE_BLOCK_BYTES);
+        self.starts.clear();
+        let mask = (NOISE_BUFFER_LEN - 1) as u32;
+        for _ in 0..blocks {
+            self.starts.push(self.rng.next_u32() & mask);
         }
-        self.rng
-            .set_word_pos(start_word + 2 * src.len().div_ceil(4) as u128);
+        match self.wanted_runs.as_ref() {
+            None => Self::add(&self.offsets, &self.starts, 0, src, dst),
+            Some(runs) => {
+                for &(lo, hi) in runs {
+                    let hi = hi.min(src.len());
+                    if lo < hi {
+                        Self::add(
+                            &self.offsets,
+                            &self.starts,
+                            lo,
+                            &src[lo..hi],
+                            &mut dst[lo..hi],
+                        );
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
-    /// `dst = clamp(src + noise)` over whole 4-byte chunks from the stream's position.
-    /// A chunk takes one 64-bit draw, i.e. the next 8 stream bytes, whose 16-bit
-    /// little-endian slices index the table for its 4 values in turn; the stream is read in
-    /// blocks of [`NOISE_BLOCK_BYTES`] values so the loop over them is tight.
-    fn add(
-        table: &[f32],
-        offsets: &[i16],
-        rng: &mut ChaCha8Rng,
-        stream: &mut [u8; 2 * NOISE_BLOCK_BYTES],
-        src: &[u8],
-        dst: &mut [u8],
-    ) {
-        for (s, d) in src
-            .chunks(NOISE_BLOCK_BYTES)
-            .zip(dst.chunks_mut(NOISE_BLOCK_BYTES))
-        {
-            let draws = &mut stream[..2 * 4 * s.len().div_ceil(4)];
-            rng.fill_bytes(draws);
-            for ((s, d), k) in s.iter().zip(d.iter_mut()).zip(draws.chunks_exact(2)) {
-                let k = u16::from_le_bytes([k[0], k[1]]) as usize;
-                let offset = offsets[k];
-                *d = if offset != FLOAT_NOISE {
-                    (*s as i16 + offset).clamp(0, 255) as u8
-                } else {
-                    noisy(*s, table[k])
-                };
+    /// `dst = clamp(src + noise)` for the frame bytes from `first` on.
+    fn add(offsets: &[i8], starts: &[u32], first: usize, src: &[u8], dst: &mut [u8]) {
+        let mut at = first;
+        let (mut src, mut dst) = (src, dst);
+        while !src.is_empty() {
+            let (block, within) = (at / NOISE_BLOCK_BYTES, at % NOISE_BLOCK_BYTES);
+            let len = (NOISE_BLOCK_BYTES - within).min(src.len());
+            let o = starts[block] as usize + within;
+            let (s, src_rest) = src.split_at(len);
+            let (d, dst_rest) = dst.split_at_mut(len);
+            for ((s, d), &n) in s.iter().zip(d.iter_mut()).zip(&offsets[o..o + len]) {
+                *d = (i16::from(*s) + i16::from(n)).clamp(0, 255) as u8;
             }
+            (src, dst, at) = (src_rest, dst_rest, at + len);
         }
-    }
-}
-
-/// [`SensorNoise::offsets`] entry of a noise value whose result depends on the channel
-/// value beyond an integer offset.
-const FLOAT_NOISE: i16 = i16::MIN;
-/// Channel values noised per read of the stream (a multiple of 4: whole chunks).
-const NOISE_BLOCK_BYTES: usize = 2048;
-/// Gaps of unwanted chunks up to this long are filled rather than sought over.
-const SEEK_GAP_CHUNKS: usize = 32;
-
-/// One noisy channel value: the definition the integer path must reproduce.
-#[inline]
-fn noisy(s: u8, noise: f32) -> u8 {
-    (s as f32 + noise + 0.5).clamp(0.0, 255.0) as u8
-}
-
-/// The integer d with `noisy(s, noise) == clamp(s + d, 0, 255)` for every s, or
-/// [`FLOAT_NOISE`] if there is none.
-///
-/// In f32, s + n rounds with an error of at most half an ulp below 512 (2⁻¹⁵) and adding
-/// 0.5 once more, so `floor(s + n + 0.5)` is `s + floor(n + 0.5)` unless n + 0.5 lies
-/// within 2⁻¹⁴ of an integer; the clamp and the truncation to u8 then agree with clamping
-/// s + d. Those few entries near a rounding boundary are checked over all 256 values.
-fn integer_offset(noise: f32) -> i16 {
-    if !noise.is_finite() || noise.abs() > 250.0 {
-        return FLOAT_NOISE;
-    }
-    let shifted = noise as f64 + 0.5;
-    let d = shifted.floor();
-    if shifted - d > 1e-4 && d + 1.0 - shifted > 1e-4 {
-        return d as i16;
-    }
-    let d = noisy(128, noise) as i16 - 128;
-    let exact = (0..=255u8).all(|s| noisy(s, noise) as i16 == (s as i16 + d).clamp(0, 255));
-    if exact {
-        d
-    } else {
-        FLOAT_NOISE
     }
 }
 
@@ -1144,21 +1219,6 @@ impl JpegRoundTrip {
 mod tests {
     use super::*;
 
-    /// The noise as first written: a float sum per channel value over the whole frame.
-    fn reference(seed: u64, sigma: f32, src: &[u8]) -> Vec<u8> {
-        let table_noise = SensorNoise::new(sigma, seed).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut dst = vec![0; src.len()];
-        for (s4, d4) in src.chunks(4).zip(dst.chunks_mut(4)) {
-            let mut r = rng.next_u64();
-            for (s, d) in s4.iter().zip(d4.iter_mut()) {
-                *d = noisy(*s, table_noise.table[(r & 0xffff) as usize]);
-                r >>= 16;
-            }
-        }
-        dst
-    }
-
     fn frame_bytes(n: usize, salt: u32) -> Vec<u8> {
         (0..n as u32)
             .map(|i| (hash2(i as i32, 0, salt) >> 24) as u8)
@@ -1200,28 +1260,73 @@ mod tests {
     }
 
     #[test]
-    fn integer_noise_gives_the_bytes_of_the_float_definition() {
-        // Every byte value, including the clamped ends, in a frame of 3 × 10 001 bytes
-        // (not a multiple of 4: the last chunk is partial).
-        let src = frame_bytes(30_003, 1);
-        for (seed, sigma) in [(1, 2.0), (7, 3.0), (9, 40.0)] {
-            let mut noise = SensorNoise::new(sigma, seed).unwrap();
-            let mut dst = vec![0; src.len()];
-            noise.apply(&src, &mut dst).unwrap();
-            assert!(dst == reference(seed, sigma, &src), "seed {seed} σ {sigma}");
+    fn noise_is_gaussian_with_sigma_and_independent_between_pixels_and_frames() {
+        // A mid-grey frame (no clamping): the added values are the noise itself.
+        let n = 3 * 640 * 480;
+        let src = vec![128u8; n];
+        for sigma in [2.0f32, 3.0, 10.0] {
+            let mut noise = SensorNoise::new(sigma, 3).unwrap();
+            let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
+            noise.apply(&src, &mut a).unwrap();
+            noise.apply(&src, &mut b).unwrap();
+            let d = |v: &[u8], i: usize| f64::from(v[i]) - 128.0;
+            let mean = (0..n).map(|i| d(&a, i)).sum::<f64>() / n as f64;
+            let var = (0..n).map(|i| (d(&a, i) - mean).powi(2)).sum::<f64>() / n as f64;
+            // Rounding to integers adds 1/12 to the variance (Sheppard).
+            let want = f64::from(sigma).powi(2) + 1.0 / 12.0;
+            // The frame's mean errs by the buffer's (2¹⁶ draws) and the frame's own sampling:
+            // σ·√(2⁻¹⁶ + 1/n) ≈ 0.0042σ; four of those. The variance's standard error over
+            // 9.2e5 values is var·√(2/n) ≈ 0.15 %.
+            let mean_tol =
+                4.0 * f64::from(sigma) * (1.0 / (1u64 << 16) as f64 + 1.0 / n as f64).sqrt();
+            assert!(
+                mean.abs() < mean_tol,
+                "σ {sigma}: mean {mean} (±{mean_tol})"
+            );
+            assert!(
+                (var / want - 1.0).abs() < 0.01,
+                "σ {sigma}: var {var} vs {want}"
+            );
+            // Correlations: neighbours in a block, the same byte in the next frame.
+            let corr = |x: &dyn Fn(usize) -> f64, y: &dyn Fn(usize) -> f64, m: usize| {
+                (0..m).map(|i| (x(i) - mean) * (y(i) - mean)).sum::<f64>() / m as f64 / var
+            };
+            let next = corr(&|i| d(&a, i), &|i| d(&a, i + 1), n - 1);
+            let frames = corr(&|i| d(&a, i), &|i| d(&b, i), n);
+            // 4/√n ≈ 0.004: four standard errors of a zero correlation.
+            assert!(
+                next.abs() < 0.004,
+                "σ {sigma}: neighbour correlation {next}"
+            );
+            assert!(
+                frames.abs() < 0.004,
+                "σ {sigma}: frame-to-frame correlation {frames}"
+            );
         }
-        // A σ of 2 leaves a handful of table entries on the float path, not most of them.
-        let noise = SensorNoise::new(2.0, 1).unwrap();
-        let float = noise.offsets.iter().filter(|&&d| d == FLOAT_NOISE).count();
-        assert!(float < 100, "{float} of 65536 entries need the float sum");
+    }
+
+    #[test]
+    fn noise_saturates_at_the_ends_and_is_refused_beyond_the_range() {
+        let mut noise = SensorNoise::new(10.0, 1).unwrap();
+        let (black, white) = (vec![0u8; 4096], vec![255u8; 4096]);
+        let mut out = vec![0u8; 4096];
+        noise.apply(&black, &mut out).unwrap();
+        // About half the draws are negative and clamp to 0; the rest add their value.
+        let zeros = out.iter().filter(|&&v| v == 0).count();
+        assert!((1700..2400).contains(&zeros), "{zeros} of 4096 at 0");
+        noise.apply(&white, &mut out).unwrap();
+        let full = out.iter().filter(|&&v| v == 255).count();
+        assert!((1700..2400).contains(&full), "{full} of 4096 at 255");
+        for bad in [-1.0, f32::NAN, MAX_NOISE_SIGMA + 1.0] {
+            assert!(SensorNoise::new(bad, 1).is_err(), "σ {bad}");
+        }
     }
 
     #[test]
     fn noise_on_wanted_pixels_only_matches_the_full_pass_there_and_after() {
         let pixels = 20_000;
         let src = frame_bytes(3 * pixels, 2);
-        // Wanted: scattered runs and single pixels, with gaps shorter and longer than a
-        // stream refill.
+        // Wanted: scattered runs and single pixels, across block boundaries.
         let wanted: Vec<bool> = (0..pixels)
             .map(|p| (p % 1000 < 300) || p % 97 == 0)
             .collect();
