@@ -13,6 +13,7 @@ use omnipilot::learn::ann::Ann;
 use omnipilot::learn::gmm::{sample, select_by_bic, EmConfig, Gmm};
 use omnipilot::learn::gmr::Gmr;
 use omnipilot::learn::seds::{train, SedsConfig};
+use omnipilot::progress::Progress;
 
 /// K components in 3-D with means on a helix and deterministic SPD covariances.
 fn mixture(k: usize) -> Gmm {
@@ -96,7 +97,7 @@ fn em_bic(c: &mut Criterion) {
     g.measurement_time(Duration::from_secs(5));
     g.bench_function("bic_k1_to_10_10000x3d", |b| {
         b.iter(|| {
-            let sel = select_by_bic(black_box(&data), 3, 10, &config).unwrap();
+            let sel = select_by_bic(black_box(&data), 3, 10, &config, &Progress::quiet()).unwrap();
             black_box(sel.best.gmm.n_components())
         })
     });
@@ -107,7 +108,8 @@ fn em_bic(c: &mut Criterion) {
     };
     g.bench_function("bic_k1_to_10_10000x3d_kmeans_restart", |b| {
         b.iter(|| {
-            let sel = select_by_bic(black_box(&data), 3, 10, &with_restart).unwrap();
+            let sel =
+                select_by_bic(black_box(&data), 3, 10, &with_restart, &Progress::quiet()).unwrap();
             black_box(sel.best.gmm.n_components())
         })
     });
@@ -126,14 +128,17 @@ fn seds_train(c: &mut Criterion) {
         warm_start_restarts: 1,
         ..EmConfig::default()
     };
-    let init = select_by_bic(&joint, 4, 10, &em).unwrap().best.gmm;
+    let init = select_by_bic(&joint, 4, 10, &em, &Progress::quiet())
+        .unwrap()
+        .best
+        .gmm;
     let config = SedsConfig::default();
     let mut g = c.benchmark_group("seds");
     g.sample_size(10);
     g.measurement_time(Duration::from_secs(10));
     g.bench_function("train_2d_5x200", |b| {
         b.iter(|| {
-            let t = train(black_box(&xs), &vs, 2, &init, &config).unwrap();
+            let t = train(black_box(&xs), &vs, 2, &init, &config, &Progress::quiet()).unwrap();
             black_box(t.final_mse)
         })
     });

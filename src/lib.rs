@@ -21,6 +21,7 @@ pub mod mcap_read; // the one MCAP reader: CRCs checked, damaged chunks and mess
 pub mod model_file; // versioned JSON model files: size limit, key paths, validate (PCA and learn)
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
+pub mod progress; // progress of long work: bars on a terminal, plain lines in logs, or nothing
 pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands
 pub mod slot; // latest-value slots between threads (newest wins)
 pub mod task; // corridor, avoid, homing, wander, course

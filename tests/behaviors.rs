@@ -195,7 +195,7 @@ fn eval_shipped(
             threads: 2,
             trace: false,
         },
-        |_, _| {},
+        &omnipilot::progress::Progress::quiet(),
     )
     .unwrap()
 }

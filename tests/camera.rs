@@ -219,8 +219,14 @@ fn the_committed_bench_recording_has_thirty_frames_with_sonar_and_truth_masks() 
     // Regenerating with the documented command gives the same frames (timestamps differ).
     let dir = tempfile::tempdir().unwrap();
     let again = dir.path().join("again.mcap");
-    let n =
-        omnipilot::cli::bench_data::write_bench_recording(root(), &rig_path(), &again, 1).unwrap();
+    let n = omnipilot::cli::bench_data::write_bench_recording(
+        root(),
+        &rig_path(),
+        &again,
+        1,
+        &omnipilot::progress::Progress::quiet(),
+    )
+    .unwrap();
     assert_eq!(n, rec.frames.len());
     let fresh = ImageRecording::open(&again, None, None).unwrap();
     for (a, b) in fresh.frames.iter().zip(&rec.frames) {

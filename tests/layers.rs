@@ -14,6 +14,7 @@ const LAYERS: &[&[&str]] = &[
         "model_file",
         "motion",
         "plot",
+        "progress",
         "signals",
         "slot",
         "task",

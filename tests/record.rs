@@ -35,7 +35,7 @@ fn record_with(threads: usize, out: &Path) -> (Vec<u8>, Vec<u8>, usize) {
                     out_csv: out.to_path_buf(),
                     config: Config::load(&root().join("models/wander.toml")).unwrap(),
                 },
-                |_, _| {},
+                &omnipilot::progress::Progress::quiet(),
             )
         })
         .unwrap();
@@ -93,7 +93,7 @@ fn an_evaluation_is_the_same_on_one_thread_and_on_two() {
                 threads,
                 trace: false,
             },
-            |_, _| {},
+            &omnipilot::progress::Progress::quiet(),
         )
         .unwrap();
         serde_json::to_string(&s.results).unwrap()

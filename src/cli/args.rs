@@ -31,6 +31,11 @@ pub struct Cli {
     /// Log filter (tracing env-filter syntax), e.g. `info`, `omnipilot=debug`. Also RUST_LOG.
     #[arg(long, global = true, default_value = "warn")]
     pub log: String,
+    /// No progress on stderr (`record`, `train`, `eval`, `bench-data`: a bar on a terminal,
+    /// else a plain line at every 10 % of the work or 10 s) and no live status line
+    /// (`run`). Errors and warnings still print; the results are the same.
+    #[arg(long, global = true)]
+    pub quiet: bool,
     #[command(subcommand)]
     pub command: Cmd,
 }
@@ -188,9 +193,6 @@ pub struct RunArgs {
     /// Print a complete, commented example config and exit.
     #[arg(long)]
     pub print_default_config: bool,
-    /// No live status line.
-    #[arg(long)]
-    pub quiet: bool,
     /// Do not write OUT/run.mcap.
     #[arg(long)]
     pub no_record: bool,

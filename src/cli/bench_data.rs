@@ -17,6 +17,7 @@ use rand::{Rng, SeedableRng};
 use crate::camera::{Frame, FrameSource};
 use crate::geom::Pose2;
 use crate::omni::OmniRig;
+use crate::progress::Progress;
 use crate::robot::params::SONAR_MOUNTS;
 use crate::robot::state::RobotState;
 use crate::runtime::recorder::{calibration_attachments, Recorder};
@@ -39,12 +40,13 @@ pub const JPEG_QUALITY: u8 = 80;
 const FRAME_PERIOD_S: f64 = 1.0 / 15.0;
 
 /// Renders the bench frames of the worlds under `root` through the rig `rig_path` into
-/// `out`; returns the number of frames.
+/// `out`; returns the number of frames. `progress` sees one unit per frame.
 pub fn write_bench_recording(
     root: &Path,
     rig_path: &Path,
     out: &Path,
     seed: u64,
+    progress: &Progress,
 ) -> anyhow::Result<usize> {
     let rig = OmniRig::load(rig_path)
         .with_context(|| format!("loading the calibration {}", rig_path.display()))?;
@@ -61,6 +63,7 @@ pub fn write_bench_recording(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut t_s = 0.0;
     let mut frames = 0;
+    let stage = progress.stage("frames", (WORLDS.len() * FRAMES_PER_WORLD) as u64);
     for world_file in WORLDS {
         let world =
             World::load(root.join(world_file)).with_context(|| format!("loading {world_file}"))?;
@@ -82,6 +85,8 @@ pub fn write_bench_recording(
             rec.record_floor_mask(cam.truth_mask(), w, h, t_s)?;
             frames += 1;
             t_s += FRAME_PERIOD_S;
+            stage.set_message(world_file);
+            stage.inc(1);
         }
     }
     rec.finish()?;

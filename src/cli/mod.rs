@@ -21,15 +21,13 @@ use clap::Parser;
 
 use crate::config::{Config, DEFAULT_CONFIG_TOML};
 use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
+use crate::progress::Progress;
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
     RunArgs, SimArgs, TrainCmd, WheelArgs,
 };
-
-/// Epochs between two progress lines of `train ann`.
-const ANN_PROGRESS_EPOCHS: usize = 50;
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
 /// logging, run the command, print the error chain of a failure.
@@ -51,7 +49,7 @@ pub fn error_report(e: &anyhow::Error) -> String {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match init_logging(&cli.log).and_then(|()| run(cli.command)) {
+    match init_logging(&cli.log).and_then(|()| run(cli.command, cli.quiet)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprint!("{}", error_report(&e));
@@ -80,17 +78,17 @@ fn init_logging(filter: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs one parsed command.
-pub fn run(command: Cmd) -> anyhow::Result<()> {
+/// Runs one parsed command; `quiet`: no progress and no status line on stderr.
+pub fn run(command: Cmd, quiet: bool) -> anyhow::Result<()> {
     match command {
-        Cmd::Run(a) => drive(a),
+        Cmd::Run(a) => drive(a, quiet),
         Cmd::Wheel(a) => wheel(a),
-        Cmd::BenchData(a) => write_bench_data(a),
+        Cmd::BenchData(a) => write_bench_data(a, quiet),
         Cmd::Sim(a) => serve_sim(a),
         Cmd::Train { what } => match what {
-            TrainCmd::Ds(a) => train_ds(a),
-            TrainCmd::Behavior(a) => train_behavior(a),
-            TrainCmd::Ann(a) => train_ann(a),
+            TrainCmd::Ds(a) => train_ds(a, quiet),
+            TrainCmd::Behavior(a) => train_behavior(a, quiet),
+            TrainCmd::Ann(a) => train_ann(a, quiet),
         },
         Cmd::Rollout(a) => rollout(a),
         Cmd::DemoExport(a) => demo_export(a),
@@ -98,13 +96,13 @@ pub fn run(command: Cmd) -> anyhow::Result<()> {
         Cmd::Features(a) => features(a),
         Cmd::Perceive(a) => perceive_frame(a),
         Cmd::CheckConfig(a) => check_config(a),
-        Cmd::Eval(a) => eval(a),
-        Cmd::Record(a) => record(a),
+        Cmd::Eval(a) => eval(a, quiet),
+        Cmd::Record(a) => record(a, quiet),
     }
 }
 
 /// `run`: drive the robot with the behavior set (or a teacher), then the report.
-fn drive(a: RunArgs) -> anyhow::Result<()> {
+fn drive(a: RunArgs, quiet: bool) -> anyhow::Result<()> {
     if a.print_default_config {
         print!("{DEFAULT_CONFIG_TOML}");
         return Ok(());
@@ -121,7 +119,7 @@ fn drive(a: RunArgs) -> anyhow::Result<()> {
         duration_s: a.duration_s,
         robot: a.robot,
         world: a.world,
-        status_line: !a.quiet,
+        status_line: !quiet,
         record: !a.no_record,
         camera: a.camera,
         teleop: a.teleop,
@@ -174,8 +172,15 @@ fn wheel(a: WheelArgs) -> anyhow::Result<()> {
 }
 
 /// `bench-data`: render the bench recording.
-fn write_bench_data(a: BenchDataArgs) -> anyhow::Result<()> {
-    let n = bench_data::write_bench_recording(std::path::Path::new("."), &a.calib, &a.out, a.seed)?;
+fn write_bench_data(a: BenchDataArgs, quiet: bool) -> anyhow::Result<()> {
+    let progress = Progress::for_stderr("bench-data", quiet);
+    let n = bench_data::write_bench_recording(
+        std::path::Path::new("."),
+        &a.calib,
+        &a.out,
+        a.seed,
+        &progress,
+    )?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     println!("{}: {n} frames, {bytes} bytes", a.out.display());
     Ok(())
@@ -186,18 +191,19 @@ fn serve_sim(a: SimArgs) -> anyhow::Result<()> {
     crate::sim::serve::serve_tcp(&a.world, &a.listen, a.start.as_deref(), a.seed)
 }
 
-/// `train ds`: a stable dynamical system from a CSV.
-fn train_ds(a: DsArgs) -> anyhow::Result<()> {
+/// `train ds`: a stable dynamical system from a CSV, progress on stderr.
+fn train_ds(a: DsArgs, quiet: bool) -> anyhow::Result<()> {
     anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
-    let r = crate::train::train_ds_from_csv(
-        &a.csv,
-        &a.state,
-        &a.velocity,
-        a.group.as_deref(),
-        a.k_max,
-        a.seed,
-        &a.out,
-    )?;
+    let job = crate::train::DsTrainJob {
+        csv: &a.csv,
+        state: &a.state,
+        velocity: &a.velocity,
+        group: a.group.as_deref(),
+        k_max: a.k_max,
+        seed: a.seed,
+        out: &a.out,
+    };
+    let r = crate::train::train_ds_from_csv(&job, &Progress::for_stderr("train ds", quiet))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     if let Some(svg) = &r.plot {
@@ -206,8 +212,9 @@ fn train_ds(a: DsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `train behavior`: one visual behavior from demonstration CSVs, and its speed law.
-fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
+/// `train behavior`: one visual behavior from demonstration CSVs, and its speed law,
+/// progress on stderr.
+fn train_behavior(a: BehaviorArgs, quiet: bool) -> anyhow::Result<()> {
     let mut spec = BehaviorSpec::default_for(a.task, a.command)?;
     if let Some(i) = a.inputs {
         anyhow::ensure!(
@@ -230,13 +237,13 @@ fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
         hidden: hidden_sizes(a.hidden)?,
         seed: a.seed,
     };
-    let mut last_hidden = 0;
-    let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &mut |p| {
-        if p.hidden != last_hidden {
-            last_hidden = p.hidden;
-            eprintln!("hidden {}: training", p.hidden);
-        }
-    })?;
+    let kind = match a.representation {
+        Representation::Ds => "ds",
+        Representation::Ann => "ann",
+    };
+    let label = format!("train {} {kind}", a.task);
+    let progress = Progress::for_stderr(&label, quiet);
+    let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &progress)?;
     println!("{}", report.display(&spec));
     println!("model: {}", a.out.display());
     println!(
@@ -250,7 +257,7 @@ fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
 }
 
 /// `train ann`: a feedforward network from a CSV, progress on stderr.
-fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
+fn train_ann(a: AnnArgs, quiet: bool) -> anyhow::Result<()> {
     let hidden = hidden_sizes(a.hidden)?;
     anyhow::ensure!(
         a.max_epochs >= 1,
@@ -270,19 +277,8 @@ fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
         hidden,
         out: &a.out,
     };
-    let mut last_hidden = 0;
-    let r = crate::train::train_ann_from_csv(&job, &config, &mut |p| {
-        if p.hidden != last_hidden {
-            last_hidden = p.hidden;
-            eprintln!("hidden {}: training", p.hidden);
-        }
-        if p.epoch % ANN_PROGRESS_EPOCHS == 0 {
-            eprintln!(
-                "hidden {}: epoch {}, training MSE {:.3e}, validation MSE {:.3e}, mu {:.1e}",
-                p.hidden, p.epoch, p.training_mse, p.validation_mse, p.mu
-            );
-        }
-    })?;
+    let r =
+        crate::train::train_ann_from_csv(&job, &config, &Progress::for_stderr("train ann", quiet))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     Ok(())
@@ -414,7 +410,7 @@ fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
 }
 
 /// `eval`: lockstep episodes of one task, progress on stderr, the summary line.
-fn eval(a: EvalArgs) -> anyhow::Result<()> {
+fn eval(a: EvalArgs, quiet: bool) -> anyhow::Result<()> {
     use crate::eval::{eval, EvalOptions};
     let config = Config::load(&a.config)?;
     let threads = a
@@ -434,9 +430,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             threads,
             trace: a.trace,
         },
-        |i, n| eprint!("\repisode {i}/{n}"),
+        &Progress::for_stderr(&format!("eval {}", a.task), quiet),
     )?;
-    eprintln!();
     println!("{s}");
     let out = a.out.display();
     println!("written: {out}/summary.json, {out}/trajectories.svg");
@@ -444,7 +439,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
 }
 
 /// `record`: scripted demonstrations as a CSV, progress on stderr, the summary as JSON.
-fn record(a: RecordArgs) -> anyhow::Result<()> {
+fn record(a: RecordArgs, quiet: bool) -> anyhow::Result<()> {
     use crate::demo::record::{record, RecordOptions};
     let config = Config::load(&a.config)?;
     let summary = record(
@@ -458,9 +453,8 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
             out_csv: a.out,
             config,
         },
-        |done, n| eprint!("\rrecorded {done}/{n} episodes"),
+        &Progress::for_stderr(&format!("record {}", a.task), quiet),
     )?;
-    eprintln!();
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
 }

@@ -39,6 +39,7 @@ use crate::geom::Pose2;
 use crate::motion::Command;
 use crate::omni::OmniRig;
 use crate::perception::features::catalog;
+use crate::progress::Progress;
 use crate::runtime::lockstep::{CameraKit, Lockstep};
 use crate::runtime::recorder::{calibration_attachments, Recorder};
 use crate::sim::camera::SimCameraOptions;
@@ -136,11 +137,9 @@ pub fn episode_camera(rng: &mut impl Rng) -> SimCameraOptions {
     }
 }
 
-/// Records `opts.episodes` demonstrations into the CSV.
-pub fn record(
-    opts: &RecordOptions,
-    mut progress: impl FnMut(usize, usize) + Send,
-) -> anyhow::Result<RecordSummary> {
+/// Records `opts.episodes` demonstrations into the CSV; `progress` sees one unit per
+/// episode recorded.
+pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<RecordSummary> {
     let world = Arc::new(
         World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
     );
@@ -203,20 +202,24 @@ pub fn record(
         duration_s,
         world: world.clone(),
         task: opts.task,
-        progress: &mut progress,
-        episodes: opts.episodes,
     });
+    let stage = progress.stage("episodes", opts.episodes as u64);
     plans.into_par_iter().try_for_each(
         |(episode, start, sim_seed, camera)| -> anyhow::Result<()> {
             let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
             let ls = Lockstep::new(&opts.config, world.clone(), start, teacher, sim_seed)
                 .with_camera_kit(&kit, camera)?;
             let recorded = record_episode(ls, opts.task, &world, ticks);
+            let rows = recorded.ticks.len();
             sink.lock()
                 .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?
-                .add(episode, recorded)
+                .add(episode, recorded)?;
+            stage.set_message(format_args!("episode {episode}: {rows} rows"));
+            stage.inc(1);
+            Ok(())
         },
     )?;
+    stage.finish();
     let mut sink = sink
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?;
@@ -285,7 +288,7 @@ fn record_episode<P: crate::decide::Policy>(
 
 /// Writes finished episodes in episode order (CSV and MCAP), flushing after each, so an
 /// interrupted recording keeps every episode before the first unfinished one.
-struct EpisodeSink<'p, F: FnMut(usize, usize)> {
+struct EpisodeSink {
     csv: std::io::BufWriter<std::fs::File>,
     recording: Recorder,
     summary: RecordSummary,
@@ -294,11 +297,9 @@ struct EpisodeSink<'p, F: FnMut(usize, usize)> {
     duration_s: f64,
     world: Arc<World>,
     task: Task,
-    progress: &'p mut F,
-    episodes: usize,
 }
 
-impl<F: FnMut(usize, usize)> EpisodeSink<'_, F> {
+impl EpisodeSink {
     fn add(&mut self, episode: usize, ticks: EpisodeTicks) -> anyhow::Result<()> {
         self.done.insert(episode, ticks);
         while let Some(e) = self.done.remove(&self.next) {
@@ -329,7 +330,6 @@ impl<F: FnMut(usize, usize)> EpisodeSink<'_, F> {
             self.csv.flush()?;
             self.recording.maybe_flush(f64::INFINITY)?;
             self.next += 1;
-            (self.progress)(self.next, self.episodes);
         }
         Ok(())
     }

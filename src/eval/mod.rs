@@ -20,7 +20,6 @@
 //! worlds). Outputs: `OUT/summary.json` (see [`EvalSummary`]) and `OUT/trajectories.svg`.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -34,6 +33,7 @@ use crate::demo::record::episode_camera;
 use crate::demo::starts::sample_start;
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::omni::OmniRig;
+use crate::progress::Progress;
 use crate::runtime::lockstep::{CameraKit, Lockstep};
 use crate::sim::camera::SimCameraOptions;
 use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
@@ -128,11 +128,8 @@ pub struct EvalSummary {
     pub results: Vec<EpisodeResult>,
 }
 
-/// Runs the evaluation and writes the outputs.
-pub fn eval(
-    opts: &EvalOptions,
-    progress: impl Fn(usize, usize) + Sync,
-) -> anyhow::Result<EvalSummary> {
+/// Runs the evaluation and writes the outputs; `progress` sees one unit per episode run.
+pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSummary> {
     let world = Arc::new(
         World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
     );
@@ -154,7 +151,7 @@ pub fn eval(
         let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
         plans.push((start, rng.random::<u64>()));
     }
-    let done = AtomicUsize::new(0);
+    let stage = progress.stage("episodes", plans.len() as u64);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.max(1))
         .build()
@@ -166,7 +163,11 @@ pub fn eval(
             .enumerate()
             .map(|(i, &(start, seed))| {
                 let r = run_episode(opts, &world, &kit, i, start, seed, duration_s);
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, plans.len());
+                if let Ok(e) = &r {
+                    let verdict = if e.success { "success" } else { "failure" };
+                    stage.set_message(format_args!("episode {i}: {verdict}"));
+                }
+                stage.inc(1);
                 r
             })
             .collect()

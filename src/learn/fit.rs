@@ -14,12 +14,13 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use super::ann::{select_hidden, EpochProgress, HiddenPoint, LmConfig, Samples};
+use super::ann::{select_hidden, HiddenPoint, LmConfig, Samples};
 use super::dataset::Dataset;
 use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
 use super::model::{AnnFile, InputRange, ModelFile};
 use super::seds::{train, SedsConfig};
+use crate::progress::Progress;
 
 /// What a training run did.
 #[derive(Debug, Clone, Serialize)]
@@ -63,9 +64,15 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
 }
 
 /// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS) with the
-/// attractor at the mean of the trajectories' last states.
-pub fn train_ds(data: &Dataset, k_max: usize, seed: u64) -> Result<(ModelFile, TrainReport)> {
-    train_ds_at(data, attractor_of(data), k_max, seed)
+/// attractor at the mean of the trajectories' last states. `progress` sees EM's K values,
+/// then SEDS's iterations.
+pub fn train_ds(
+    data: &Dataset,
+    k_max: usize,
+    seed: u64,
+    progress: &Progress,
+) -> Result<(ModelFile, TrainReport)> {
+    train_ds_at(data, attractor_of(data), k_max, seed, progress)
 }
 
 /// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
@@ -75,6 +82,7 @@ pub fn train_ds_at(
     attractor: Vec<f64>,
     k_max: usize,
     seed: u64,
+    progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
     let started = Instant::now();
     let d = data.state_names.len();
@@ -129,8 +137,8 @@ pub fn train_ds_at(
         warm_start_restarts: 1,
         ..EmConfig::default()
     };
-    let selection =
-        select_by_bic(&joint, 2 * d, k_max, &em_config).context("EM on (state, velocity)")?;
+    let selection = select_by_bic(&joint, 2 * d, k_max, &em_config, progress)
+        .context("EM on (state, velocity)")?;
     let em_seconds = started.elapsed().as_secs_f64();
     let seds_started = Instant::now();
     let trained = train(
@@ -139,6 +147,7 @@ pub fn train_ds_at(
         d,
         &selection.best.gmm,
         &SedsConfig::default(),
+        progress,
     )
     .context("SEDS")?;
     let seds_seconds = seds_started.elapsed().as_secs_f64();
@@ -199,24 +208,31 @@ pub struct AnnTrainReport {
 
 /// One network per hidden size in `hidden` on `data` (its state columns are the inputs,
 /// its velocity columns the outputs, its groups the trajectories of the 60/20/20 split);
-/// the lowest test NMSE wins.
+/// the lowest test NMSE wins. `progress` sees one unit per hidden size trained.
 pub fn fit_ann(
     data: &Dataset,
     hidden: std::ops::RangeInclusive<usize>,
     config: &LmConfig,
-    on_epoch: &mut dyn FnMut(&EpochProgress),
+    progress: &Progress,
 ) -> Result<(AnnFile, AnnTrainReport)> {
     let started = Instant::now();
     let (inputs, outputs) = (&data.state_names, &data.velocity_names);
     let samples = Samples::new(&data.states, &data.velocities, inputs.len(), outputs.len())?;
-    let selection =
-        select_hidden(&samples, &data.groups, hidden, config, on_epoch).with_context(|| {
-            format!(
-                "{} rows in {} trajectories (the split by trajectory needs at least 3)",
-                data.len(),
-                data.n_groups()
-            )
-        })?;
+    let selection = select_hidden(
+        &samples,
+        &data.groups,
+        hidden,
+        config,
+        progress,
+        &mut |_| {},
+    )
+    .with_context(|| {
+        format!(
+            "{} rows in {} trajectories (the split by trajectory needs at least 3)",
+            data.len(),
+            data.n_groups()
+        )
+    })?;
     let mut file = AnnFile::from_ann(&selection.best.ann, inputs, outputs)?;
     let ni = inputs.len();
     let column = |i: usize| data.states.iter().skip(i).step_by(ni).cloned();
@@ -342,13 +358,19 @@ mod tests {
     #[test]
     fn too_few_points_are_refused_before_em_fits_noise() {
         // Two rows once gave a saved model with training NMSE 662.
-        let err = format!("{:#}", train_ds(&spiral(2), 10, 1).unwrap_err());
+        let err = format!(
+            "{:#}",
+            train_ds(&spiral(2), 10, 1, &Progress::quiet()).unwrap_err()
+        );
         assert!(
             err.contains("too few") && err.contains("2 demonstration points"),
             "{err}"
         );
         // The bound for 2-D: ten per parameter of one Gaussian over (x, ẋ) = 10·(4 + 10).
-        let err = format!("{:#}", train_ds(&spiral(139), 2, 1).unwrap_err());
+        let err = format!(
+            "{:#}",
+            train_ds(&spiral(139), 2, 1, &Progress::quiet()).unwrap_err()
+        );
         assert!(err.contains("at least 140"), "{err}");
     }
 }

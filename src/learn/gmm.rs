@@ -20,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::par::for_each_ordered;
+use crate::progress::Progress;
 
 use super::linalg::{cholesky_lower, exp_nonpositive, half_log_det, lower_inverse, sum};
 
@@ -334,11 +335,13 @@ pub fn fit(
 /// of all K are seeded and screened in parallel; the chain over K runs on the calling
 /// thread as they arrive: it screens K's split start, keeps the best start of K (the split
 /// first on ties) and continues it, while the starts of larger K are still running.
+/// `progress` sees one unit per K fitted.
 pub fn select_by_bic(
     data: &[f64],
     dim: usize,
     k_max: usize,
     config: &EmConfig,
+    progress: &Progress,
 ) -> Result<BicSelection, GmmError> {
     if k_max == 0 {
         return Err(GmmError::ZeroComponents);
@@ -365,6 +368,7 @@ pub fn select_by_bic(
     // The k-means++ starts of the next K of the chain, as they arrive.
     let mut arrived: Vec<Screened> = Vec::new();
     let mut next_k = 1;
+    let stage = progress.stage("EM + BIC, K", k_top as u64);
     let mut advance = |arrived: &mut Vec<Screened>| {
         while next_k <= k_top && arrived.len() >= restarts(next_k) {
             let k = next_k;
@@ -385,6 +389,8 @@ pub fn select_by_bic(
             if best.as_ref().is_none_or(|(b, _)| bic < *b) {
                 best = Some((bic, fit_k));
             }
+            stage.set_message(format_args!("K = {k}: BIC {bic:.1}"));
+            stage.inc(1);
             next_k += 1;
         }
     };
@@ -1145,6 +1151,7 @@ mod tests {
                 seed: 5,
                 ..Default::default()
             },
+            &Progress::quiet(),
         )
         .unwrap();
         assert_eq!(sel.best.gmm.n_components(), 3, "curve {:?}", sel.curve);
@@ -1172,6 +1179,7 @@ mod tests {
                 seed: 8,
                 ..Default::default()
             },
+            &Progress::quiet(),
         )
         .unwrap();
         assert_eq!(sel.best.gmm.n_components(), 5, "curve {:?}", sel.curve);
@@ -1203,7 +1211,7 @@ mod tests {
                 .build()
                 .unwrap();
             pool.install(|| {
-                let sel = select_by_bic(&data, 3, 6, &config).unwrap();
+                let sel = select_by_bic(&data, 3, 6, &config, &Progress::quiet()).unwrap();
                 let one = fit(
                     &data,
                     3,

@@ -67,7 +67,21 @@ pub struct LbfgsResult {
 }
 
 /// Minimises `objective(x, grad) -> f` from `x0`.
-pub fn minimize<F>(mut objective: F, x0: &[f64], config: &LbfgsConfig) -> LbfgsResult
+pub fn minimize<F>(objective: F, x0: &[f64], config: &LbfgsConfig) -> LbfgsResult
+where
+    F: FnMut(&[f64], &mut [f64]) -> f64,
+{
+    minimize_observed(objective, x0, config, &mut |_, _| {})
+}
+
+/// [`minimize`], calling `on_iteration(iterations, f)` after every accepted step (for
+/// progress; it sees the run, it cannot change it).
+pub fn minimize_observed<F>(
+    mut objective: F,
+    x0: &[f64],
+    config: &LbfgsConfig,
+    on_iteration: &mut dyn FnMut(usize, f64),
+) -> LbfgsResult
 where
     F: FnMut(&[f64], &mut [f64]) -> f64,
 {
@@ -176,6 +190,7 @@ where
         let decrease = f - f_new;
         let scale = f.abs().max(f_new.abs()).max(f_floor).max(f64::MIN_POSITIVE);
         f = f_new;
+        on_iteration(iterations, f);
         if decrease <= config.relative_function_tolerance * scale {
             status = LbfgsStatus::FunctionTolerance;
             break;

@@ -16,8 +16,9 @@
 //! A_k + A_kᵀ ≺ 0, and the model is mapped back at the end.
 
 use super::gmm::Gmm;
-use super::lbfgs::{minimize, LbfgsConfig, LbfgsStatus};
+use super::lbfgs::{minimize_observed, LbfgsConfig, LbfgsStatus};
 use super::linalg::{cholesky_lower, lower_inverse};
+use crate::progress::Progress;
 
 /// Errors of SEDS training and of model checks.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -283,19 +284,34 @@ pub struct SedsTraining {
 
 /// Trains SEDS on row-major N×D `states` (attractor at 0) and `velocities`, starting from
 /// `init`, a mixture over (state, velocity) of dimension 2D (e.g. EM with K by BIC).
+/// `progress` sees one unit per L-BFGS iteration, out of the iteration cap.
 pub fn train(
     states: &[f64],
     velocities: &[f64],
     dim: usize,
     init: &Gmm,
     config: &SedsConfig,
+    progress: &Progress,
 ) -> Result<SedsTraining, SedsError> {
     let mut problem = Problem::new(states, velocities, dim, init, config)?;
     let theta0 = problem.initial_theta(init, config)?;
     let mut grad = vec![0.0; theta0.len()];
     let initial_objective = problem.objective(&theta0, &mut grad);
-    let result = minimize(|t, g| problem.objective(t, g), &theta0, &config.lbfgs);
+    let stage = progress.stage(
+        "SEDS, L-BFGS iterations",
+        config.lbfgs.max_iterations as u64,
+    );
     let mse_scale = 2.0 * problem.scale_v * problem.scale_v / dim as f64;
+    let result = minimize_observed(
+        |t, g| problem.objective(t, g),
+        &theta0,
+        &config.lbfgs,
+        &mut |_, f| {
+            stage.set_message(format_args!("MSE {:.3e}", f * mse_scale));
+            stage.inc(1);
+        },
+    );
+    stage.finish();
     let model = problem.model(&result.x);
     model.check()?;
     Ok(SedsTraining {
@@ -813,9 +829,18 @@ mod tests {
                 warm_start_restarts: 1,
                 ..Default::default()
             },
+            &Progress::quiet(),
         )
         .unwrap();
-        let trained = train(xs, vs, d, &sel.best.gmm, &SedsConfig::default()).unwrap();
+        let trained = train(
+            xs,
+            vs,
+            d,
+            &sel.best.gmm,
+            &SedsConfig::default(),
+            &Progress::quiet(),
+        )
+        .unwrap();
         let model = &trained.model;
         for k in 0..model.n_components() {
             let e = max_eigen_of_symmetric_part(model.a_matrix(k), d);

@@ -6,10 +6,11 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use crate::learn::ann::{EpochProgress, LmConfig};
+use crate::learn::ann::LmConfig;
 use crate::learn::dataset::read_csv;
 use crate::learn::fit::{fit_ann, AnnTrainReport};
 use crate::model_file::VersionedModel;
+use crate::progress::Progress;
 
 /// What `omnipilot train ann` reads and writes.
 #[derive(Debug, Clone)]
@@ -26,11 +27,11 @@ pub struct AnnTrainJob<'a> {
 
 /// `omnipilot train ann`: reads the job's input and output columns, trains one network per
 /// hidden size (Levenberg–Marquardt, `config`), writes the lowest-test-NMSE one to
-/// `job.out`. `on_epoch` sees every epoch (for progress lines).
+/// `job.out`. `progress` sees one unit per hidden size trained.
 pub fn train_ann_from_csv(
     job: &AnnTrainJob,
     config: &LmConfig,
-    on_epoch: &mut dyn FnMut(&EpochProgress),
+    progress: &Progress,
 ) -> Result<AnnTrainReport> {
     let AnnTrainJob {
         csv,
@@ -42,7 +43,7 @@ pub fn train_ann_from_csv(
     } = *job;
     // The dataset reader's "state" columns are the inputs, its "velocity" columns the outputs.
     let data = read_csv(csv, inputs, outputs, group).context("reading the data set")?;
-    let (file, report) = fit_ann(&data, hidden.clone(), config, on_epoch)
+    let (file, report) = fit_ann(&data, hidden.clone(), config, progress)
         .with_context(|| format!("training on {}", csv.display()))?;
     file.save(out).context("writing the model")?;
     Ok(report)

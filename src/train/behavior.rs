@@ -9,13 +9,13 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 
 use crate::decide::learned::{LearnedBehavior, Proposal};
-use crate::learn::ann::EpochProgress;
 use crate::learn::behavior::{
     median_tick_s, train_behavior_ann, train_behavior_ds, triplet_dataset, BehaviorReport,
     BehaviorSpec, BehaviorTraining, DemoTable, Representation, SpeedLaw, REACTION_DELAY_S,
 };
 use crate::model_file::VersionedModel;
 use crate::perception::features::{Feature, FeatureVector};
+use crate::progress::Progress;
 use crate::task::Task;
 
 /// `omnipilot train behavior`: reads the CSVs, trains the behavior as `representation`
@@ -26,7 +26,7 @@ pub fn train_behavior_files(
     spec: &BehaviorSpec,
     training: &BehaviorTraining,
     out: &Path,
-    on_epoch: &mut dyn FnMut(&EpochProgress),
+    progress: &Progress,
 ) -> Result<(BehaviorReport, Option<SpeedLaw>)> {
     let (representation, seed) = (training.representation, training.seed);
     let tables: Vec<DemoTable> = csvs
@@ -35,13 +35,13 @@ pub fn train_behavior_files(
         .collect::<Result<_, _>>()?;
     let report = match representation {
         Representation::Ds => {
-            let (file, report) = train_behavior_ds(&tables, spec, training.k_max, seed)?;
+            let (file, report) = train_behavior_ds(&tables, spec, training.k_max, seed, progress)?;
             file.save(out)?;
             BehaviorReport::Ds(report)
         }
         Representation::Ann => {
             let (file, report) =
-                train_behavior_ann(&tables, spec, training.hidden.clone(), seed, on_epoch)?;
+                train_behavior_ann(&tables, spec, training.hidden.clone(), seed, progress)?;
             file.save(out)?;
             BehaviorReport::Ann(report)
         }
@@ -237,7 +237,7 @@ mod tests {
             seed: 1,
         };
         let (report, law_file) =
-            train_behavior_files(&[path], &spec, &training, &out, &mut |_| {}).unwrap();
+            train_behavior_files(&[path], &spec, &training, &out, &Progress::quiet()).unwrap();
         assert!(law_file.is_none());
         assert!(matches!(report, BehaviorReport::Ann(_)));
         assert!(out.with_extension("svg").exists());

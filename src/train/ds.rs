@@ -14,21 +14,39 @@ use crate::learn::fit::{train_ds, TrainReport};
 use crate::learn::model::ModelFile;
 use crate::model_file::VersionedModel;
 use crate::plot::DsPlot;
+use crate::progress::Progress;
 
-/// `omnipilot train ds`: reads the CSV, learns the system, writes the model file to `out`
-/// and, for a 2-D state, the plot beside it (`out` with extension `svg`).
-pub fn train_ds_from_csv(
-    csv: &Path,
-    state: &[String],
-    velocity: &[String],
-    group: Option<&str>,
-    k_max: usize,
-    seed: u64,
-    out: &Path,
-) -> Result<TrainReport> {
+/// What `omnipilot train ds` reads and writes.
+#[derive(Debug, Clone)]
+pub struct DsTrainJob<'a> {
+    pub csv: &'a Path,
+    pub state: &'a [String],
+    /// The time derivatives of `state`, in the same order.
+    pub velocity: &'a [String],
+    /// Trajectory-id column; without it, blank lines separate trajectories.
+    pub group: Option<&'a str>,
+    /// Largest number of Gaussians tried by BIC.
+    pub k_max: usize,
+    pub seed: u64,
+    pub out: &'a Path,
+}
+
+/// `omnipilot train ds`: reads the CSV, learns the system, writes the model file to
+/// `job.out` and, for a 2-D state, the plot beside it (`out` with extension `svg`).
+/// `progress` sees EM's K values, then SEDS's iterations.
+pub fn train_ds_from_csv(job: &DsTrainJob, progress: &Progress) -> Result<TrainReport> {
+    let DsTrainJob {
+        csv,
+        state,
+        velocity,
+        group,
+        k_max,
+        seed,
+        out,
+    } = *job;
     let data = read_csv(csv, state, velocity, group).context("reading the demonstrations")?;
-    let (file, report) =
-        train_ds(&data, k_max, seed).with_context(|| format!("training on {}", csv.display()))?;
+    let (file, report) = train_ds(&data, k_max, seed, progress)
+        .with_context(|| format!("training on {}", csv.display()))?;
     file.save(out).context("writing the model")?;
     let mut report = report;
     if data.state_names.len() == 2 {
@@ -202,13 +220,16 @@ mod tests {
         let model = dir.path().join("model.json");
         write_demos(&csv);
         let report = train_ds_from_csv(
-            &csv,
-            &names(&["px", "py"]),
-            &names(&["vx", "vy"]),
-            Some("traj"),
-            4,
-            7,
-            &model,
+            &DsTrainJob {
+                csv: &csv,
+                state: &names(&["px", "py"]),
+                velocity: &names(&["vx", "vy"]),
+                group: Some("traj"),
+                k_max: 4,
+                seed: 7,
+                out: &model,
+            },
+            &Progress::quiet(),
         )
         .unwrap();
         assert_eq!(
@@ -254,13 +275,16 @@ mod tests {
         write_demos(&csv);
         let model = dir.path().join("m.json");
         let e = train_ds_from_csv(
-            &csv,
-            &names(&["px", "pz"]),
-            &names(&["vx", "vy"]),
-            None,
-            3,
-            0,
-            &model,
+            &DsTrainJob {
+                csv: &csv,
+                state: &names(&["px", "pz"]),
+                velocity: &names(&["vx", "vy"]),
+                group: None,
+                k_max: 3,
+                seed: 0,
+                out: &model,
+            },
+            &Progress::quiet(),
         )
         .unwrap_err();
         let chain = format!("{e:#}");
@@ -269,13 +293,16 @@ mod tests {
             "{chain}"
         );
         let e = train_ds_from_csv(
-            &csv,
-            &names(&["px", "py"]),
-            &names(&["vx"]),
-            None,
-            3,
-            0,
-            &model,
+            &DsTrainJob {
+                csv: &csv,
+                state: &names(&["px", "py"]),
+                velocity: &names(&["vx"]),
+                group: None,
+                k_max: 3,
+                seed: 0,
+                out: &model,
+            },
+            &Progress::quiet(),
         )
         .unwrap_err();
         assert!(format!("{e:#}").contains("one velocity column per state column"));

@@ -21,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use super::{Ann, AnnError, Shape, MAX_HIDDEN};
 use crate::learn::metrics::{nmse, train_validation_test_by_group, ThreeWaySplit};
 use crate::learn::par::map_ordered;
+use crate::progress::Progress;
 
 impl Shape {
     /// Rows ∂ỹ_o/∂w (o = 0..O) of one sample into `j` (O × n_weights, row-major), given its
@@ -603,12 +604,14 @@ impl HiddenSelection {
 
 /// Trains one network per hidden size in `hidden` on a 60/20/20 split by trajectory
 /// (`groups`, one id per row, shuffled with `config.seed`) and keeps the lowest test NMSE
-/// (ties: the smaller network).
+/// (ties: the smaller network). `progress` sees one unit per hidden size trained, as it
+/// finishes; `on_epoch` every epoch, in the order of a sequential loop (`learn::par`).
 pub fn select_hidden(
     samples: &Samples,
     groups: &[usize],
     hidden: RangeInclusive<usize>,
     config: &LmConfig,
+    progress: &Progress,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<HiddenSelection, AnnError> {
     if groups.len() != samples.len() {
@@ -622,6 +625,7 @@ pub fn select_hidden(
     }
     let split = train_validation_test_by_group(groups, 0.6, 0.2, config.seed)?;
     let sizes: Vec<usize> = hidden.collect();
+    let stage = progress.stage("LM, hidden sizes", sizes.len() as u64);
     let fits = map_ordered(
         &sizes,
         |_, &h, report| -> Result<(HiddenPoint, LmFit), AnnError> {
@@ -642,6 +646,11 @@ pub fn select_hidden(
                 best_epoch: fit.best_epoch,
                 stop: fit.stop,
             };
+            stage.set_message(format_args!(
+                "hidden {h} done: test NMSE {:.4}",
+                point.test_nmse
+            ));
+            stage.inc(1);
             Ok((point, fit))
         },
         &mut |e: EpochProgress| on_epoch(&e),
@@ -780,7 +789,15 @@ mod tests {
             seed: 5,
             ..Default::default()
         };
-        let sel = select_hidden(&s, &g, 1..=9, &config, &mut no_progress()).unwrap();
+        let sel = select_hidden(
+            &s,
+            &g,
+            1..=9,
+            &config,
+            &Progress::quiet(),
+            &mut no_progress(),
+        )
+        .unwrap();
         assert_eq!(sel.curve.len(), 9);
         for p in &sel.curve {
             if p.hidden >= 6 {
@@ -809,7 +826,15 @@ mod tests {
             seed: 7,
             ..Default::default()
         };
-        let sel = select_hidden(&s, &g, 1..=1, &config, &mut no_progress()).unwrap();
+        let sel = select_hidden(
+            &s,
+            &g,
+            1..=1,
+            &config,
+            &Progress::quiet(),
+            &mut no_progress(),
+        )
+        .unwrap();
         let ann_nmse = sel.curve[0].test_nmse;
         // Independent least squares (nalgebra SVD) on the training rows, scored on the test
         // rows by the same metric.
@@ -897,8 +922,24 @@ mod tests {
             max_epochs: 30,
             ..Default::default()
         };
-        let a = select_hidden(&s, &g, 2..=3, &config, &mut no_progress()).unwrap();
-        let b = select_hidden(&s, &g, 2..=3, &config, &mut no_progress()).unwrap();
+        let a = select_hidden(
+            &s,
+            &g,
+            2..=3,
+            &config,
+            &Progress::quiet(),
+            &mut no_progress(),
+        )
+        .unwrap();
+        let b = select_hidden(
+            &s,
+            &g,
+            2..=3,
+            &config,
+            &Progress::quiet(),
+            &mut no_progress(),
+        )
+        .unwrap();
         assert_eq!(a.best.ann, b.best.ann);
         assert_eq!(a.curve, b.curve);
         let c = select_hidden(
@@ -906,6 +947,7 @@ mod tests {
             &g,
             2..=3,
             &LmConfig { seed: 12, ..config },
+            &Progress::quiet(),
             &mut no_progress(),
         )
         .unwrap();
@@ -932,7 +974,7 @@ mod tests {
             let mut progress = Vec::new();
             let sel = pool
                 .install(|| {
-                    select_hidden(&s, &g, 1..=5, &config, &mut |p| {
+                    select_hidden(&s, &g, 1..=5, &config, &Progress::quiet(), &mut |p| {
                         progress.push((p.hidden, p.epoch, p.training_mse.to_bits()))
                     })
                 })
@@ -1018,7 +1060,14 @@ mod tests {
             AnnError::RowIndex { row: 3, rows: 3 }
         );
         assert!(matches!(
-            select_hidden(&s, &[0, 0, 1], 1..=2, &cfg, &mut no_progress()),
+            select_hidden(
+                &s,
+                &[0, 0, 1],
+                1..=2,
+                &cfg,
+                &Progress::quiet(),
+                &mut no_progress()
+            ),
             Err(AnnError::Metrics(MetricsError::TooFewGroups {
                 groups: 2,
                 into: 3

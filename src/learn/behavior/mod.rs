@@ -28,9 +28,10 @@
 
 use anyhow::{bail, Result};
 
-use super::ann::{EpochProgress, LmConfig};
+use super::ann::LmConfig;
 use super::fit::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
 use super::model::{AnnFile, ModelFile};
+use crate::progress::Progress;
 use crate::task::Task;
 
 pub mod demos;
@@ -168,10 +169,11 @@ pub fn train_behavior_ds(
     spec: &BehaviorSpec,
     k_max: usize,
     seed: u64,
+    progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
     let data = drop_rest(&triplet_dataset(tables, spec)?);
     let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
-    train_ds_at(&data, vec![0.0; 3], k_max, seed)
+    train_ds_at(&data, vec![0.0; 3], k_max, seed, progress)
 }
 
 /// The teacher's reaction time a behavior network is trained across: the features of one
@@ -193,7 +195,7 @@ pub fn train_behavior_ann(
     spec: &BehaviorSpec,
     hidden: std::ops::RangeInclusive<usize>,
     seed: u64,
-    on_epoch: &mut dyn FnMut(&EpochProgress),
+    progress: &Progress,
 ) -> Result<(AnnFile, AnnTrainReport)> {
     let reaction_rows = (REACTION_DELAY_S / median_tick_s(tables)?).round() as usize;
     let data = ann_dataset(&triplet_dataset(tables, spec)?, reaction_rows);
@@ -202,7 +204,7 @@ pub fn train_behavior_ann(
         seed,
         ..LmConfig::default()
     };
-    fit_ann(&data, hidden, &config, on_epoch)
+    fit_ann(&data, hidden, &config, progress)
 }
 
 /// What training one behavior reported.
