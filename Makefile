@@ -51,27 +51,30 @@ DEMO := out/demo
 # Regenerates every shipped model from scratch: scripted demonstrations in the training
 # worlds (omnipilot record), then the behavior dynamical systems and speed laws (omnipilot
 # train behavior), each behavior both as a dynamical system (_ds) and as a network (_ann).
-# Deterministic by seed; the two recordings that take longest run in parallel.
+# Deterministic by seed; the two recordings that take longest run in parallel. Their
+# progress is plain lines (`--plain-progress`), one per 10 % of each stage: two bars on one
+# terminal would overwrite each other.
+MODEL_BIN := $(BIN) --plain-progress
 models: build
 	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json
 
 $(DEMO)/corridor.csv:
-	$(BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
+	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
 $(DEMO)/avoid.csv:
-	$(BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
+	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
 $(DEMO)/homing.csv:
-	$(BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
+	$(MODEL_BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
 
 models/corridor_ds.json: $(DEMO)/corridor.csv
-	$(BIN) train behavior --task corridor --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
 models/avoid_ds.json: $(DEMO)/avoid.csv
-	$(BIN) train behavior --task avoid --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task avoid --csv $< --seed 1 --out $@
 models/homing_ds.json: $(DEMO)/homing.csv
-	$(BIN) train behavior --task homing --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task homing --csv $< --seed 1 --out $@
 models/corridor_ann.json: $(DEMO)/corridor.csv
-	$(BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
 # The avoid network has 3 neurons, not the lowest-test-NMSE size: its curve is flat (test
 # NMSE 0.256-0.275 over 1..=9 neurons) and the lowest, 8, learned a fold at close range
 # (cos θmin/dmin > 1.1) that turned the robot towards the box ahead: make eval's course
@@ -80,12 +83,12 @@ models/corridor_ann.json: $(DEMO)/corridor.csv
 # 49/50 to 45/50 and its mean |αg| from 1.4° to 2.4° (7 neurons instead of 9), so it is
 # not the general one.
 models/avoid_ann.json: $(DEMO)/avoid.csv
-	$(BIN) train behavior --task avoid --representation ann --hidden 3 --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task avoid --representation ann --hidden 3 --csv $< --seed 1 --out $@
 # The homing network reads αg and βg themselves: on the thesis's scaled features
 # (αg·ρg/ρmax, βg·ρg/ρmax) the angles vanish with ρg, and the network ended 0/20 episodes
 # within 5° of the goal heading (measured); on the unscaled ones 49/50.
 models/homing_ann.json: $(DEMO)/homing.csv
-	$(BIN) train behavior --task homing --representation ann --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task homing --representation ann --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
 # (behavior metrics without the safety layer; the coordinated course with it). Each writes

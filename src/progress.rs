@@ -4,16 +4,19 @@
 //! unit done with [`Stage::inc`], from any thread (rayon workers included). Library
 //! signatures name only these two types, never indicatif's.
 //!
-//! Three ways to show it, chosen once by the command ([`Progress::for_stderr`]):
+//! Three ways to show it, chosen once by the command ([`Progress::for_stderr`], from
+//! `--quiet` and `--plain-progress`):
 //! - **quiet** (`--quiet`, and every library caller that wants none): nothing; every call
 //!   returns at once and formats nothing.
 //! - **bar** (stderr is a terminal): an indicatif bar per stage with position/total,
 //!   percentage, elapsed time, ETA and the stage's message, redrawn at most 20 times a
 //!   second.
 //! - **lines** (stderr is not a terminal: CI, `make models` logs): one plain line each time
-//!   the stage passes a further 10 % of its units, or after 10 s without a line if a unit was
-//!   done since, and a last line when a stage ends short of its total (an L-BFGS run that
-//!   converged early). A stage of 20 units prints 10 lines, never a carriage return.
+//!   the stage passes a further 10 % of its units (at most one a second), or after 10 s
+//!   without a line if a unit was done since, and a last line when a stage ends short of its
+//!   total (an L-BFGS run that converged early); never a carriage return. Also on a
+//!   terminal with `--plain-progress`, for jobs that share one (`make -j2 models`), whose
+//!   bars would overwrite each other.
 //!
 //! Progress only observes: nothing here draws a random number or orders work, so results are
 //! the same bytes with and without it (tested in `tests/progress.rs`).
@@ -24,24 +27,39 @@ use std::sync::{Arc, Mutex};
 
 use crate::clock::{Clock, MonotonicClock};
 
-/// When the lines mode prints: at every `step_percent` of a stage's units, and after
-/// `every_s` seconds without a line when a unit was done since.
+/// When the lines mode prints: at every `step_percent` of a stage's units but not within
+/// `min_gap_s` of the previous line (the last unit always prints), and after `every_s`
+/// seconds without a line when a unit was done since.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LineRate {
     pub step_percent: u64,
+    pub min_gap_s: f64,
     pub every_s: f64,
 }
 
 impl Default for LineRate {
-    /// 10 % steps: at most ten lines a stage from the steps; 10 s: a line at least every
-    /// 10 s while units finish, so the ETA of a slow stage (6 evaluation episodes of 300
-    /// simulated s, ≈ 20 s each on the 2-core machine) stays current in a log.
+    /// 10 % steps: at most ten lines a stage from the steps; 1 s apart at least, so a SEDS
+    /// fit of 1.2 s prints two lines, not ten; 10 s: a line at least every 10 s while units
+    /// finish, so the ETA of a slow stage (6 evaluation episodes of 300 simulated s, ≈ 20 s
+    /// each on the 2-core machine) stays current in a log.
     fn default() -> Self {
         Self {
             step_percent: 10,
+            min_gap_s: 1.0,
             every_s: 10.0,
         }
     }
+}
+
+/// What a command shows of its progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Show {
+    /// Nothing (`--quiet`).
+    Nothing,
+    /// A bar if stderr is a terminal, else lines.
+    Auto,
+    /// Lines, terminal or not (`--plain-progress`).
+    Lines,
 }
 
 /// Where a command's progress goes; cheap to clone, shared by every stage it opens.
@@ -87,13 +105,12 @@ impl Progress {
         }
     }
 
-    /// A command's progress on stderr: nothing if `quiet`, a bar if stderr is a terminal,
-    /// else plain lines at [`LineRate::default`].
-    pub fn for_stderr(label: &str, quiet: bool) -> Self {
+    /// A command's progress on stderr as `show` says, the lines at [`LineRate::default`].
+    pub fn for_stderr(label: &str, show: Show) -> Self {
         use std::io::IsTerminal;
-        if quiet {
+        if show == Show::Nothing {
             Self::quiet()
-        } else if std::io::stderr().is_terminal() {
+        } else if show == Show::Auto && std::io::stderr().is_terminal() {
             Self {
                 label: Arc::from(label),
                 mode: Mode::Bar,
@@ -165,7 +182,9 @@ impl Progress {
 /// The bar of one stage, drawn on stderr.
 fn bar(name: String, total: u64) -> indicatif::ProgressBar {
     let style = indicatif::ProgressStyle::with_template(
-        "{prefix} [{bar:30}] {pos}/{len} ({percent} %), {elapsed} elapsed, ETA {eta} {msg}",
+        // `wide_msg` takes what the terminal's width leaves and is cut to it, so the bar
+        // stays one line (a wrapped bar redraws as two at every update).
+        "{prefix} [{bar:20}] {pos}/{len} {percent}% {elapsed}, ETA {eta} {wide_msg}",
     )
     .expect("the template is valid")
     .progress_chars("=> ");
@@ -270,8 +289,11 @@ impl Stage {
                 s.position += units;
                 let now_s = sink.clock.now_s();
                 let percent = s.percent();
-                let step_due = percent >= s.next_percent;
-                let time_due = now_s - s.last_line_s >= sink.rate.every_s;
+                let since_s = now_s - s.last_line_s;
+                let last_unit = s.position >= s.total;
+                let step_due =
+                    percent >= s.next_percent && (since_s >= sink.rate.min_gap_s || last_unit);
+                let time_due = since_s >= sink.rate.every_s;
                 if step_due || time_due {
                     let step = sink.rate.step_percent.max(1);
                     s.next_percent = (percent / step + 1) * step;
@@ -299,7 +321,8 @@ impl Stage {
     }
 
     /// Ends the stage (dropping it does the same): the bar stays at its last position; the
-    /// lines mode prints a last line if the last one printed was not at this position.
+    /// lines mode prints a last line if the last one printed was not at this position
+    /// (`… 412/2000, done in 3 s` for a stage that ended short of its total).
     pub fn finish(self) {}
 
     fn end(&mut self) {
@@ -314,7 +337,8 @@ impl Stage {
                 s.finished = true;
                 if s.printed_position != Some(s.position) {
                     let now_s = sink.clock.now_s();
-                    write_line(sink, &s.line(now_s, true));
+                    let short = s.position < s.total;
+                    write_line(sink, &s.line(now_s, short));
                 }
             }
         }
@@ -372,6 +396,13 @@ mod tests {
         (p, out)
     }
 
+    /// A line at every 10 % step however fast the units come.
+    const EVERY_STEP: LineRate = LineRate {
+        step_percent: 10,
+        min_gap_s: 0.0,
+        every_s: 10.0,
+    };
+
     /// The percentage in a line `… N/T (P %) …`.
     fn percent_of(line: &str) -> u64 {
         let open = line.find(" (").expect("a percentage") + 2;
@@ -387,6 +418,7 @@ mod tests {
         let clock = SimClock::new();
         let rate = LineRate {
             step_percent: 10,
+            min_gap_s: 1.0,
             every_s: 1e9,
         };
         let (p, out) = lines_progress(&clock, rate);
@@ -419,7 +451,7 @@ mod tests {
     #[test]
     fn percentages_are_monotone_for_uneven_steps() {
         let clock = SimClock::new();
-        let (p, out) = lines_progress(&clock, LineRate::default());
+        let (p, out) = lines_progress(&clock, EVERY_STEP);
         let stage = p.stage("iterations", 7);
         for units in [3, 1, 1, 2] {
             stage.inc(units);
@@ -430,12 +462,30 @@ mod tests {
         assert_eq!(percents, [42, 57, 71, 100]);
     }
 
+    /// Fast units: the default rate keeps lines 1 s apart, and the last unit still prints.
+    /// 20 units 0.25 s apart: a step is due every 0.5 s, a line every 1 s (4 units), so 5
+    /// lines at 20, 40, 60, 80 and 100 %.
+    #[test]
+    fn fast_steps_are_at_least_the_minimum_gap_apart() {
+        let clock = SimClock::new();
+        let (p, out) = lines_progress(&clock, LineRate::default());
+        let stage = p.stage("frames", 20);
+        for _ in 0..20 {
+            clock.advance(0.25);
+            stage.inc(1);
+        }
+        drop(stage);
+        let percents: Vec<u64> = out.text().lines().map(percent_of).collect();
+        assert_eq!(percents, [20, 40, 60, 80, 100]);
+    }
+
     /// Without a step crossed, a line still comes once `every_s` passed since the last.
     #[test]
     fn a_slow_stage_prints_at_the_time_interval() {
         let clock = SimClock::new();
         let rate = LineRate {
             step_percent: 50,
+            min_gap_s: 1.0,
             every_s: 10.0,
         };
         let (p, out) = lines_progress(&clock, rate);
@@ -466,7 +516,7 @@ mod tests {
     #[test]
     fn an_early_end_prints_one_done_line() {
         let clock = SimClock::new();
-        let (p, out) = lines_progress(&clock, LineRate::default());
+        let (p, out) = lines_progress(&clock, EVERY_STEP);
         let stage = p.stage("L-BFGS iterations", 2000);
         for _ in 0..412 {
             stage.inc(1);
@@ -489,7 +539,7 @@ mod tests {
     fn parallel_units_are_counted_once_each() {
         use rayon::prelude::*;
         let clock = SimClock::new();
-        let (p, out) = lines_progress(&clock, LineRate::default());
+        let (p, out) = lines_progress(&clock, EVERY_STEP);
         let stage = p.stage("units", 1000);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(3)

@@ -1,13 +1,53 @@
 //! Recording and evaluation run their episodes in parallel and give the same files and
 //! figures for any thread count: every random draw is made in episode order before the
-//! episodes run, and results are written in episode order.
+//! episodes run, and results are written in episode order. The same with progress shown
+//! or not: the two-thread runs report progress, and count every episode once.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use omnipilot::config::Config;
 use omnipilot::demo::record::{record, RecordOptions};
 use omnipilot::eval::{eval, EvalOptions};
+use omnipilot::progress::{LineRate, Progress};
 use omnipilot::task::Task;
+
+/// Progress lines into a buffer the test reads back: a line at every 10 % step.
+#[derive(Clone, Default)]
+struct Lines(Arc<Mutex<Vec<u8>>>);
+
+impl std::io::Write for Lines {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Lines {
+    fn progress(&self, label: &str) -> Progress {
+        let rate = LineRate {
+            step_percent: 10,
+            min_gap_s: 0.0,
+            every_s: 1e9,
+        };
+        let clock = Arc::new(omnipilot::clock::MonotonicClock::new());
+        Progress::lines(label, Box::new(self.clone()), clock, rate)
+    }
+
+    /// The `N/T (P %)` of every line.
+    fn positions(&self) -> Vec<String> {
+        let text = String::from_utf8(self.0.lock().unwrap().clone()).unwrap();
+        text.lines()
+            .map(|l| {
+                let (_, rest) = l.split_once(": episodes ").expect("an episodes line");
+                rest.split(',').next().unwrap().to_string()
+            })
+            .collect()
+    }
+}
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -17,7 +57,7 @@ fn rig() -> PathBuf {
     root().join("calib/sim_omni_640x480/rig.toml")
 }
 
-fn record_with(threads: usize, out: &Path) -> (Vec<u8>, Vec<u8>, usize) {
+fn record_with(threads: usize, out: &Path, progress: &Progress) -> (Vec<u8>, Vec<u8>, usize) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -35,7 +75,7 @@ fn record_with(threads: usize, out: &Path) -> (Vec<u8>, Vec<u8>, usize) {
                     out_csv: out.to_path_buf(),
                     config: Config::load(&root().join("models/wander.toml")).unwrap(),
                 },
-                &omnipilot::progress::Progress::quiet(),
+                progress,
             )
         })
         .unwrap();
@@ -62,8 +102,15 @@ fn record_with(threads: usize, out: &Path) -> (Vec<u8>, Vec<u8>, usize) {
 #[test]
 fn a_recording_is_the_same_on_one_thread_and_on_two() {
     let dir = tempfile::tempdir().unwrap();
-    let (csv1, mcap1, rows) = record_with(1, &dir.path().join("one.csv"));
-    let (csv2, mcap2, _) = record_with(2, &dir.path().join("two.csv"));
+    let (csv1, mcap1, rows) = record_with(1, &dir.path().join("one.csv"), &Progress::quiet());
+    let lines = Lines::default();
+    let progress = lines.progress("record avoid");
+    let (csv2, mcap2, _) = record_with(2, &dir.path().join("two.csv"), &progress);
+    // 3 episodes: each one a third, so a line per episode, the last at 3/3.
+    assert_eq!(
+        lines.positions(),
+        ["1/3 (33 %)", "2/3 (66 %)", "3/3 (100 %)"]
+    );
     // 3 episodes × 30 ticks, less the ticks before the first frame was perceived.
     assert!(rows >= 80, "{rows} rows");
     assert_eq!(
@@ -78,7 +125,8 @@ fn a_recording_is_the_same_on_one_thread_and_on_two() {
 #[test]
 fn an_evaluation_is_the_same_on_one_thread_and_on_two() {
     let dir = tempfile::tempdir().unwrap();
-    let summary = |threads: usize| {
+    let lines = Lines::default();
+    let summary = |threads: usize, progress: &Progress| {
         let s = eval(
             &EvalOptions {
                 config: Config::load(&root().join("models/avoid.toml")).unwrap(),
@@ -93,12 +141,16 @@ fn an_evaluation_is_the_same_on_one_thread_and_on_two() {
                 threads,
                 trace: false,
             },
-            &omnipilot::progress::Progress::quiet(),
+            progress,
         )
         .unwrap();
         serde_json::to_string(&s.results).unwrap()
     };
-    let one = summary(1);
+    let one = summary(1, &Progress::quiet());
     assert!(one.contains("\"distance_m\""), "{one}");
-    assert_eq!(one, summary(2));
+    assert_eq!(one, summary(2, &lines.progress("eval avoid")));
+    assert_eq!(
+        lines.positions(),
+        ["1/3 (33 %)", "2/3 (66 %)", "3/3 (100 %)"]
+    );
 }

@@ -20,6 +20,7 @@ mod layers;
 mod learn;
 mod omni;
 mod perceive;
+mod progress;
 mod record;
 mod recordings;
 mod render;

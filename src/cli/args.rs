@@ -36,6 +36,10 @@ pub struct Cli {
     /// (`run`). Errors and warnings still print; the results are the same.
     #[arg(long, global = true)]
     pub quiet: bool,
+    /// Progress as plain lines even on a terminal, e.g. for parallel jobs sharing one
+    /// (`make -j2 models`), whose bars would overwrite each other.
+    #[arg(long, global = true)]
+    pub plain_progress: bool,
     #[command(subcommand)]
     pub command: Cmd,
 }

@@ -21,7 +21,7 @@ use clap::Parser;
 
 use crate::config::{Config, DEFAULT_CONFIG_TOML};
 use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
-use crate::progress::Progress;
+use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
@@ -49,7 +49,9 @@ pub fn error_report(e: &anyhow::Error) -> String {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match init_logging(&cli.log).and_then(|()| run(cli.command, cli.quiet)) {
+    match init_logging(&cli.log)
+        .and_then(|()| run(cli.command, show(cli.quiet, cli.plain_progress)))
+    {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprint!("{}", error_report(&e));
@@ -78,17 +80,27 @@ fn init_logging(filter: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs one parsed command; `quiet`: no progress and no status line on stderr.
-pub fn run(command: Cmd, quiet: bool) -> anyhow::Result<()> {
+/// What `--quiet` and `--plain-progress` ask for; quiet wins.
+fn show(quiet: bool, plain_progress: bool) -> Show {
+    match (quiet, plain_progress) {
+        (true, _) => Show::Nothing,
+        (false, true) => Show::Lines,
+        (false, false) => Show::Auto,
+    }
+}
+
+/// Runs one parsed command, its progress on stderr as `show` says (`Show::Nothing`: no
+/// progress and no status line).
+pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
     match command {
-        Cmd::Run(a) => drive(a, quiet),
+        Cmd::Run(a) => drive(a, show),
         Cmd::Wheel(a) => wheel(a),
-        Cmd::BenchData(a) => write_bench_data(a, quiet),
+        Cmd::BenchData(a) => write_bench_data(a, show),
         Cmd::Sim(a) => serve_sim(a),
         Cmd::Train { what } => match what {
-            TrainCmd::Ds(a) => train_ds(a, quiet),
-            TrainCmd::Behavior(a) => train_behavior(a, quiet),
-            TrainCmd::Ann(a) => train_ann(a, quiet),
+            TrainCmd::Ds(a) => train_ds(a, show),
+            TrainCmd::Behavior(a) => train_behavior(a, show),
+            TrainCmd::Ann(a) => train_ann(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
         Cmd::DemoExport(a) => demo_export(a),
@@ -96,13 +108,13 @@ pub fn run(command: Cmd, quiet: bool) -> anyhow::Result<()> {
         Cmd::Features(a) => features(a),
         Cmd::Perceive(a) => perceive_frame(a),
         Cmd::CheckConfig(a) => check_config(a),
-        Cmd::Eval(a) => eval(a, quiet),
-        Cmd::Record(a) => record(a, quiet),
+        Cmd::Eval(a) => eval(a, show),
+        Cmd::Record(a) => record(a, show),
     }
 }
 
 /// `run`: drive the robot with the behavior set (or a teacher), then the report.
-fn drive(a: RunArgs, quiet: bool) -> anyhow::Result<()> {
+fn drive(a: RunArgs, show: Show) -> anyhow::Result<()> {
     if a.print_default_config {
         print!("{DEFAULT_CONFIG_TOML}");
         return Ok(());
@@ -119,7 +131,7 @@ fn drive(a: RunArgs, quiet: bool) -> anyhow::Result<()> {
         duration_s: a.duration_s,
         robot: a.robot,
         world: a.world,
-        status_line: !quiet,
+        status_line: show != Show::Nothing,
         record: !a.no_record,
         camera: a.camera,
         teleop: a.teleop,
@@ -172,8 +184,8 @@ fn wheel(a: WheelArgs) -> anyhow::Result<()> {
 }
 
 /// `bench-data`: render the bench recording.
-fn write_bench_data(a: BenchDataArgs, quiet: bool) -> anyhow::Result<()> {
-    let progress = Progress::for_stderr("bench-data", quiet);
+fn write_bench_data(a: BenchDataArgs, show: Show) -> anyhow::Result<()> {
+    let progress = Progress::for_stderr("bench-data", show);
     let n = bench_data::write_bench_recording(
         std::path::Path::new("."),
         &a.calib,
@@ -192,7 +204,7 @@ fn serve_sim(a: SimArgs) -> anyhow::Result<()> {
 }
 
 /// `train ds`: a stable dynamical system from a CSV, progress on stderr.
-fn train_ds(a: DsArgs, quiet: bool) -> anyhow::Result<()> {
+fn train_ds(a: DsArgs, show: Show) -> anyhow::Result<()> {
     anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
     let job = crate::train::DsTrainJob {
         csv: &a.csv,
@@ -203,7 +215,7 @@ fn train_ds(a: DsArgs, quiet: bool) -> anyhow::Result<()> {
         seed: a.seed,
         out: &a.out,
     };
-    let r = crate::train::train_ds_from_csv(&job, &Progress::for_stderr("train ds", quiet))?;
+    let r = crate::train::train_ds_from_csv(&job, &Progress::for_stderr("train ds", show))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     if let Some(svg) = &r.plot {
@@ -214,7 +226,7 @@ fn train_ds(a: DsArgs, quiet: bool) -> anyhow::Result<()> {
 
 /// `train behavior`: one visual behavior from demonstration CSVs, and its speed law,
 /// progress on stderr.
-fn train_behavior(a: BehaviorArgs, quiet: bool) -> anyhow::Result<()> {
+fn train_behavior(a: BehaviorArgs, show: Show) -> anyhow::Result<()> {
     let mut spec = BehaviorSpec::default_for(a.task, a.command)?;
     if let Some(i) = a.inputs {
         anyhow::ensure!(
@@ -242,7 +254,7 @@ fn train_behavior(a: BehaviorArgs, quiet: bool) -> anyhow::Result<()> {
         Representation::Ann => "ann",
     };
     let label = format!("train {} {kind}", a.task);
-    let progress = Progress::for_stderr(&label, quiet);
+    let progress = Progress::for_stderr(&label, show);
     let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &progress)?;
     println!("{}", report.display(&spec));
     println!("model: {}", a.out.display());
@@ -257,7 +269,7 @@ fn train_behavior(a: BehaviorArgs, quiet: bool) -> anyhow::Result<()> {
 }
 
 /// `train ann`: a feedforward network from a CSV, progress on stderr.
-fn train_ann(a: AnnArgs, quiet: bool) -> anyhow::Result<()> {
+fn train_ann(a: AnnArgs, show: Show) -> anyhow::Result<()> {
     let hidden = hidden_sizes(a.hidden)?;
     anyhow::ensure!(
         a.max_epochs >= 1,
@@ -278,7 +290,7 @@ fn train_ann(a: AnnArgs, quiet: bool) -> anyhow::Result<()> {
         out: &a.out,
     };
     let r =
-        crate::train::train_ann_from_csv(&job, &config, &Progress::for_stderr("train ann", quiet))?;
+        crate::train::train_ann_from_csv(&job, &config, &Progress::for_stderr("train ann", show))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     Ok(())
@@ -410,7 +422,7 @@ fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
 }
 
 /// `eval`: lockstep episodes of one task, progress on stderr, the summary line.
-fn eval(a: EvalArgs, quiet: bool) -> anyhow::Result<()> {
+fn eval(a: EvalArgs, show: Show) -> anyhow::Result<()> {
     use crate::eval::{eval, EvalOptions};
     let config = Config::load(&a.config)?;
     let threads = a
@@ -430,7 +442,7 @@ fn eval(a: EvalArgs, quiet: bool) -> anyhow::Result<()> {
             threads,
             trace: a.trace,
         },
-        &Progress::for_stderr(&format!("eval {}", a.task), quiet),
+        &Progress::for_stderr(&format!("eval {}", a.task), show),
     )?;
     println!("{s}");
     let out = a.out.display();
@@ -439,7 +451,7 @@ fn eval(a: EvalArgs, quiet: bool) -> anyhow::Result<()> {
 }
 
 /// `record`: scripted demonstrations as a CSV, progress on stderr, the summary as JSON.
-fn record(a: RecordArgs, quiet: bool) -> anyhow::Result<()> {
+fn record(a: RecordArgs, show: Show) -> anyhow::Result<()> {
     use crate::demo::record::{record, RecordOptions};
     let config = Config::load(&a.config)?;
     let summary = record(
@@ -453,7 +465,7 @@ fn record(a: RecordArgs, quiet: bool) -> anyhow::Result<()> {
             out_csv: a.out,
             config,
         },
-        &Progress::for_stderr(&format!("record {}", a.task), quiet),
+        &Progress::for_stderr(&format!("record {}", a.task), show),
     )?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())

@@ -3,8 +3,10 @@
 //! alone (its own seed; never a shared RNG drawn in order), results are collected in index
 //! order, and progress reaches the caller's callback in the order a sequential loop
 //! produces it — every event of item 0, then of item 1, … — the lowest unfinished item's
-//! as they happen, later items' held until their turn. So `train ann`'s progress lines
-//! read as before while the hidden sizes train side by side.
+//! as they happen, later items' held until their turn. So an epoch callback of the
+//! hidden-size search sees one sequence for any thread count while the sizes train side by
+//! side. (The command line's progress counts finished items instead, as they finish:
+//! `crate::progress`.)
 //!
 //! [`for_each_ordered`] hands each result to the caller, in index order, as soon as it and
 //! all before it are done: the EM sweep runs its sequential chain over K on them while the
