@@ -226,21 +226,20 @@ struct LineState {
 }
 
 impl LineState {
+    /// Whole percent done; a stage of no units is done.
     fn percent(&self) -> u64 {
-        if self.total == 0 {
-            100
-        } else {
-            (self.position.min(self.total) * 100) / self.total
-        }
+        (self.position.min(self.total) * 100)
+            .checked_div(self.total)
+            .unwrap_or(100)
     }
 
-    /// The line for the current state; `done` for the last line of a stage that ended
+    /// The line for the current state; `short` for the last line of a stage that ended
     /// short of its total.
-    fn line(&self, now_s: f64, done: bool) -> String {
+    fn line(&self, now_s: f64, short: bool) -> String {
         let elapsed_s = now_s - self.started_s;
         let mut line = format!("{} {}/{}", self.name, self.position, self.total);
-        if done {
-            line.push_str(&format!(", done in {}", seconds(elapsed_s)));
+        if short {
+            line.push_str(&format!(", ended after {}", seconds(elapsed_s)));
         } else {
             line.push_str(&format!(
                 " ({} %), {} elapsed",
@@ -322,7 +321,7 @@ impl Stage {
 
     /// Ends the stage (dropping it does the same): the bar stays at its last position; the
     /// lines mode prints a last line if the last one printed was not at this position
-    /// (`… 412/2000, done in 3 s` for a stage that ended short of its total).
+    /// (`… 412/2000, ended after 3 s` for a stage that ended short of its total).
     pub fn finish(self) {}
 
     fn end(&mut self) {
@@ -514,7 +513,7 @@ mod tests {
 
     /// A stage ending short of its total (converged) says so, once, with its position.
     #[test]
-    fn an_early_end_prints_one_done_line() {
+    fn an_early_end_prints_one_ended_line() {
         let clock = SimClock::new();
         let (p, out) = lines_progress(&clock, EVERY_STEP);
         let stage = p.stage("L-BFGS iterations", 2000);
@@ -528,9 +527,9 @@ mod tests {
         let last = text.lines().last().unwrap();
         assert_eq!(
             last,
-            "test: L-BFGS iterations 412/2000, done in 1 min 15 s, objective 1.5e-3"
+            "test: L-BFGS iterations 412/2000, ended after 1 min 15 s, objective 1.5e-3"
         );
-        assert_eq!(text.lines().count(), 3, "10 %, 20 %, done: {text}");
+        assert_eq!(text.lines().count(), 3, "10 %, 20 %, ended: {text}");
     }
 
     /// 1000 units reported from a rayon pool of 3 threads: every unit counted once (the

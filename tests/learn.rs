@@ -295,7 +295,11 @@ fn train_ann_learns_a_smooth_function_through_the_binary() {
         );
     }
     assert!(stdout.contains("chosen hidden = "), "{stdout}");
-    assert!(stderr.contains("hidden 9: training"), "{stderr}");
+    // Not a terminal: plain progress lines, the last when all nine sizes are trained.
+    assert!(
+        stderr.contains("train ann: LM, hidden sizes 9/9 (100 %)"),
+        "{stderr}"
+    );
     assert!(
         stdout.contains("train/validation/test rows 420/150/150"),
         "{stdout}"

@@ -32,8 +32,8 @@ fn write_spiral_demos(path: &Path) {
 }
 
 /// Every stderr line is a progress line of `label` (`label: STAGE N/T (P %) …` or
-/// `label: STAGE N/T, done in …`); within a stage the positions rise strictly and end at
-/// the stage's total or a `done` line. Returns the stages in order with their line count.
+/// `label: STAGE N/T, ended after …`); within a stage the positions rise strictly and end at
+/// the stage's total or an `ended after` line. Returns the stages in order with their line count.
 fn check_progress_lines(stderr: &str, label: &str) -> Vec<(String, usize)> {
     assert!(!stderr.contains('\r'), "a carriage return: {stderr:?}");
     let mut stages: Vec<(String, usize)> = Vec::new();
@@ -66,7 +66,7 @@ fn check_progress_lines(stderr: &str, label: &str) -> Vec<(String, usize)> {
             }
             None => {}
         }
-        if line.contains(", done in ") {
+        if line.contains(", ended after ") {
             // A stage that ended short of its total: closed, the next line opens another.
             last = Some((stage.clone(), n, n));
         } else {

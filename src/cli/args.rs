@@ -31,9 +31,9 @@ pub struct Cli {
     /// Log filter (tracing env-filter syntax), e.g. `info`, `omnipilot=debug`. Also RUST_LOG.
     #[arg(long, global = true, default_value = "warn")]
     pub log: String,
-    /// No progress on stderr (`record`, `train`, `eval`, `bench-data`: a bar on a terminal,
-    /// else a plain line at every 10 % of the work or 10 s) and no live status line
-    /// (`run`). Errors and warnings still print; the results are the same.
+    /// No progress on stderr (`record`, `train`, `eval`: a bar on a terminal, else a plain
+    /// line at every 10 % of the work or 10 s) and no live status line (`run`). Errors and
+    /// warnings still print; the results are the same.
     #[arg(long, global = true)]
     pub quiet: bool,
     /// Progress as plain lines even on a terminal, e.g. for parallel jobs sharing one
