@@ -21,15 +21,13 @@ use clap::Parser;
 
 use crate::config::{Config, DEFAULT_CONFIG_TOML};
 use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
+use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
     RunArgs, SimArgs, TrainCmd, WheelArgs,
 };
-
-/// Epochs between two progress lines of `train ann`.
-const ANN_PROGRESS_EPOCHS: usize = 50;
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
 /// logging, run the command, print the error chain of a failure.
@@ -51,7 +49,9 @@ pub fn error_report(e: &anyhow::Error) -> String {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match init_logging(&cli.log).and_then(|()| run(cli.command)) {
+    match init_logging(&cli.log)
+        .and_then(|()| run(cli.command, show(cli.quiet, cli.plain_progress)))
+    {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprint!("{}", error_report(&e));
@@ -80,17 +80,27 @@ fn init_logging(filter: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs one parsed command.
-pub fn run(command: Cmd) -> anyhow::Result<()> {
+/// What `--quiet` and `--plain-progress` ask for; quiet wins.
+fn show(quiet: bool, plain_progress: bool) -> Show {
+    match (quiet, plain_progress) {
+        (true, _) => Show::Nothing,
+        (false, true) => Show::Lines,
+        (false, false) => Show::Auto,
+    }
+}
+
+/// Runs one parsed command, its progress on stderr as `show` says (`Show::Nothing`: no
+/// progress and no status line).
+pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
     match command {
-        Cmd::Run(a) => drive(a),
+        Cmd::Run(a) => drive(a, show),
         Cmd::Wheel(a) => wheel(a),
-        Cmd::BenchData(a) => write_bench_data(a),
+        Cmd::BenchData(a) => write_bench_data(a, show),
         Cmd::Sim(a) => serve_sim(a),
         Cmd::Train { what } => match what {
-            TrainCmd::Ds(a) => train_ds(a),
-            TrainCmd::Behavior(a) => train_behavior(a),
-            TrainCmd::Ann(a) => train_ann(a),
+            TrainCmd::Ds(a) => train_ds(a, show),
+            TrainCmd::Behavior(a) => train_behavior(a, show),
+            TrainCmd::Ann(a) => train_ann(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
         Cmd::DemoExport(a) => demo_export(a),
@@ -98,13 +108,13 @@ pub fn run(command: Cmd) -> anyhow::Result<()> {
         Cmd::Features(a) => features(a),
         Cmd::Perceive(a) => perceive_frame(a),
         Cmd::CheckConfig(a) => check_config(a),
-        Cmd::Eval(a) => eval(a),
-        Cmd::Record(a) => record(a),
+        Cmd::Eval(a) => eval(a, show),
+        Cmd::Record(a) => record(a, show),
     }
 }
 
 /// `run`: drive the robot with the behavior set (or a teacher), then the report.
-fn drive(a: RunArgs) -> anyhow::Result<()> {
+fn drive(a: RunArgs, show: Show) -> anyhow::Result<()> {
     if a.print_default_config {
         print!("{DEFAULT_CONFIG_TOML}");
         return Ok(());
@@ -121,7 +131,7 @@ fn drive(a: RunArgs) -> anyhow::Result<()> {
         duration_s: a.duration_s,
         robot: a.robot,
         world: a.world,
-        status_line: !a.quiet,
+        status_line: show != Show::Nothing,
         record: !a.no_record,
         camera: a.camera,
         teleop: a.teleop,
@@ -174,8 +184,15 @@ fn wheel(a: WheelArgs) -> anyhow::Result<()> {
 }
 
 /// `bench-data`: render the bench recording.
-fn write_bench_data(a: BenchDataArgs) -> anyhow::Result<()> {
-    let n = bench_data::write_bench_recording(std::path::Path::new("."), &a.calib, &a.out, a.seed)?;
+fn write_bench_data(a: BenchDataArgs, show: Show) -> anyhow::Result<()> {
+    let progress = Progress::for_stderr("bench-data", show);
+    let n = bench_data::write_bench_recording(
+        std::path::Path::new("."),
+        &a.calib,
+        &a.out,
+        a.seed,
+        &progress,
+    )?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     println!("{}: {n} frames, {bytes} bytes", a.out.display());
     Ok(())
@@ -186,18 +203,19 @@ fn serve_sim(a: SimArgs) -> anyhow::Result<()> {
     crate::sim::serve::serve_tcp(&a.world, &a.listen, a.start.as_deref(), a.seed)
 }
 
-/// `train ds`: a stable dynamical system from a CSV.
-fn train_ds(a: DsArgs) -> anyhow::Result<()> {
+/// `train ds`: a stable dynamical system from a CSV, progress on stderr.
+fn train_ds(a: DsArgs, show: Show) -> anyhow::Result<()> {
     anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
-    let r = crate::train::train_ds_from_csv(
-        &a.csv,
-        &a.state,
-        &a.velocity,
-        a.group.as_deref(),
-        a.k_max,
-        a.seed,
-        &a.out,
-    )?;
+    let job = crate::train::DsTrainJob {
+        csv: &a.csv,
+        state: &a.state,
+        velocity: &a.velocity,
+        group: a.group.as_deref(),
+        k_max: a.k_max,
+        seed: a.seed,
+        out: &a.out,
+    };
+    let r = crate::train::train_ds_from_csv(&job, &Progress::for_stderr("train ds", show))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     if let Some(svg) = &r.plot {
@@ -206,8 +224,9 @@ fn train_ds(a: DsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `train behavior`: one visual behavior from demonstration CSVs, and its speed law.
-fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
+/// `train behavior`: one visual behavior from demonstration CSVs, and its speed law,
+/// progress on stderr.
+fn train_behavior(a: BehaviorArgs, show: Show) -> anyhow::Result<()> {
     let mut spec = BehaviorSpec::default_for(a.task, a.command)?;
     if let Some(i) = a.inputs {
         anyhow::ensure!(
@@ -230,13 +249,13 @@ fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
         hidden: hidden_sizes(a.hidden)?,
         seed: a.seed,
     };
-    let mut last_hidden = 0;
-    let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &mut |p| {
-        if p.hidden != last_hidden {
-            last_hidden = p.hidden;
-            eprintln!("hidden {}: training", p.hidden);
-        }
-    })?;
+    let kind = match a.representation {
+        Representation::Ds => "ds",
+        Representation::Ann => "ann",
+    };
+    let label = format!("train {} {kind}", a.task);
+    let progress = Progress::for_stderr(&label, show);
+    let (report, law) = train_behavior_files(&a.csv, &spec, &training, &a.out, &progress)?;
     println!("{}", report.display(&spec));
     println!("model: {}", a.out.display());
     println!(
@@ -250,7 +269,7 @@ fn train_behavior(a: BehaviorArgs) -> anyhow::Result<()> {
 }
 
 /// `train ann`: a feedforward network from a CSV, progress on stderr.
-fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
+fn train_ann(a: AnnArgs, show: Show) -> anyhow::Result<()> {
     let hidden = hidden_sizes(a.hidden)?;
     anyhow::ensure!(
         a.max_epochs >= 1,
@@ -270,19 +289,8 @@ fn train_ann(a: AnnArgs) -> anyhow::Result<()> {
         hidden,
         out: &a.out,
     };
-    let mut last_hidden = 0;
-    let r = crate::train::train_ann_from_csv(&job, &config, &mut |p| {
-        if p.hidden != last_hidden {
-            last_hidden = p.hidden;
-            eprintln!("hidden {}: training", p.hidden);
-        }
-        if p.epoch % ANN_PROGRESS_EPOCHS == 0 {
-            eprintln!(
-                "hidden {}: epoch {}, training MSE {:.3e}, validation MSE {:.3e}, mu {:.1e}",
-                p.hidden, p.epoch, p.training_mse, p.validation_mse, p.mu
-            );
-        }
-    })?;
+    let r =
+        crate::train::train_ann_from_csv(&job, &config, &Progress::for_stderr("train ann", show))?;
     println!("{r}");
     println!("model: {}", a.out.display());
     Ok(())
@@ -414,7 +422,7 @@ fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
 }
 
 /// `eval`: lockstep episodes of one task, progress on stderr, the summary line.
-fn eval(a: EvalArgs) -> anyhow::Result<()> {
+fn eval(a: EvalArgs, show: Show) -> anyhow::Result<()> {
     use crate::eval::{eval, EvalOptions};
     let config = Config::load(&a.config)?;
     let threads = a
@@ -434,9 +442,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             threads,
             trace: a.trace,
         },
-        |i, n| eprint!("\repisode {i}/{n}"),
+        &Progress::for_stderr(&format!("eval {}", a.task), show),
     )?;
-    eprintln!();
     println!("{s}");
     let out = a.out.display();
     println!("written: {out}/summary.json, {out}/trajectories.svg");
@@ -444,7 +451,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
 }
 
 /// `record`: scripted demonstrations as a CSV, progress on stderr, the summary as JSON.
-fn record(a: RecordArgs) -> anyhow::Result<()> {
+fn record(a: RecordArgs, show: Show) -> anyhow::Result<()> {
     use crate::demo::record::{record, RecordOptions};
     let config = Config::load(&a.config)?;
     let summary = record(
@@ -458,9 +465,8 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
             out_csv: a.out,
             config,
         },
-        |done, n| eprint!("\rrecorded {done}/{n} episodes"),
+        &Progress::for_stderr(&format!("record {}", a.task), show),
     )?;
-    eprintln!();
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
 }
