@@ -7,10 +7,13 @@ OUT      ?= out/run
 DURATION ?= 90
 # System packages the build needs (Debian names). serialport is built without libudev;
 # the v4l crate (V4L2 capture, cargo feature `v4l`, on by default) runs bindgen, which needs
-# libclang.
-APT_PACKAGES ?= libclang-dev
+# libclang. The package test (tests/package.rs) checks the unit with systemd-analyze
+# (systemd) and the rules with udevadm (udev).
+APT_PACKAGES ?= libclang-dev systemd udev
+# cargo-deb, which `make deb` and the package test use; installed by `make deb-tools`.
+CARGO_DEB_VERSION ?= 3.8.0
 
-.PHONY: all deps build run test bench bench-data eval models clean
+.PHONY: all deps deb-tools build run test bench bench-data eval models deb clean
 
 all: build
 
@@ -22,6 +25,9 @@ deps:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq $$missing; \
 	fi
+
+deb-tools:
+	@$(CARGO) deb --version >/dev/null 2>&1 || $(CARGO) install cargo-deb --version $(CARGO_DEB_VERSION) --locked
 
 build: deps
 	$(CARGO) build --release
@@ -36,7 +42,7 @@ run: build
 
 # Unit and integration tests on two threads, then every criterion bench once in test mode
 # (criterion's own harness takes no libtest flags, so benches run in a second invocation).
-test: deps
+test: deps deb-tools
 	$(CARGO) test --lib --bins --tests -- --test-threads=2
 	$(CARGO) test --bench '*'
 
@@ -99,6 +105,11 @@ eval: build
 # Re-renders the committed perception bench recording (30 simulated frames, seed 1).
 bench-data: deps
 	$(CARGO) run -- bench-data --out benches/data/frames.mcap --seed 1
+
+# The robot PC's package: target/debian/omnipilot_VERSION-1_ARCH.deb (README "On the
+# robot PC"; the contents are [package.metadata.deb] in Cargo.toml and debian/).
+deb: deps deb-tools
+	$(CARGO) deb
 
 clean:
 	$(CARGO) clean

@@ -48,6 +48,7 @@ pub mod runtime;
 
 // Demonstrations and the application layer.
 pub mod demo; // scripted teachers, start poses, demonstration recording and export
+pub mod doctor; // checks a robot PC: serial port, ARCOS handshake, camera, calibration, models, disk
 pub mod eval; // lockstep evaluation episodes per task, scored against the simulator's truth
 pub mod train; // train ds / ann / behavior and rollout: read files, train, write models and plots
 pub mod cli; // the command line: flags, typed options, dispatch (the binary calls cli::main)

@@ -30,7 +30,7 @@ const LAYERS: &[&[&str]] = &[
     &["teleop"],
     &["runtime"],
     &["demo"],
-    &["eval", "train", "cli"],
+    &["doctor", "eval", "train", "cli"],
 ];
 
 fn layer_of(module: &str) -> Option<usize> {

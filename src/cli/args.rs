@@ -108,6 +108,15 @@ pub enum Cmd {
     /// the robot endpoint parses, the camera's calibration loads and its device or file is
     /// there).
     CheckConfig(CheckConfigArgs),
+    /// Check this PC for a run, and say how to fix each thing that fails: the serial port
+    /// (exists, read-write for you), the robot (ARCOS handshake and a SIP; the motors stay
+    /// disabled), the camera (opens, offers a format omnipilot decodes at the
+    /// calibration's size, delivers a frame), the calibration (loads, matches the camera's
+    /// resolution), every model of the behavior set, the output folder (writable, room).
+    ///
+    /// Exits with 0 only when no check failed. `--robot sim` checks against the in-process
+    /// simulator (its pseudo-terminal and handshake).
+    Doctor(DoctorArgs),
     /// Evaluate a behavior set in lockstep episodes from random starts, scored against the
     /// simulator's truth. Writes OUT/summary.json (episodes, success_rate, collisions,
     /// stuck_episodes, the final errors per task as mean and max, and every episode) and
@@ -378,6 +387,23 @@ pub struct CheckConfigArgs {
     /// Config files.
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct DoctorArgs {
+    /// The behavior-set config (TOML) the run would use.
+    #[arg(long, default_value = "/etc/omnipilot/behavior.toml")]
+    pub config: PathBuf,
+    /// Robot, overriding robot.connection, as `run --robot` takes it (`sim`,
+    /// `serial:/dev/pioneer[@9600]`, `tcp:HOST:PORT`).
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Camera, overriding camera.source, as `run --camera` takes it.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// The run's output folder.
+    #[arg(long, default_value = "out/run")]
+    pub out: PathBuf,
 }
 
 #[derive(Args)]

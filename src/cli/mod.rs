@@ -24,8 +24,8 @@ use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
-    DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
-    RunArgs, SimArgs, TrainCmd, WheelArgs,
+    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs,
+    RolloutArgs, RunArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// Epochs between two progress lines of `train ann`.
@@ -98,6 +98,7 @@ pub fn run(command: Cmd) -> anyhow::Result<()> {
         Cmd::Features(a) => features(a),
         Cmd::Perceive(a) => perceive_frame(a),
         Cmd::CheckConfig(a) => check_config(a),
+        Cmd::Doctor(a) => doctor(a),
         Cmd::Eval(a) => eval(a),
         Cmd::Record(a) => record(a),
     }
@@ -410,6 +411,24 @@ fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
         }
     }
     anyhow::ensure!(bad == 0, "{bad} of {} configs have errors", a.files.len());
+    Ok(())
+}
+
+/// `doctor`: every check of a robot PC, printed with its fix; fails if any check failed.
+fn doctor(a: DoctorArgs) -> anyhow::Result<()> {
+    let report = crate::doctor::diagnose(&crate::doctor::DoctorOptions {
+        config: a.config,
+        robot: a.robot,
+        camera: a.camera,
+        out_dir: a.out,
+    });
+    println!("{report}");
+    let failed = report.failed();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} checks failed (each with its fix above)",
+        report.checks.len()
+    );
     Ok(())
 }
 
