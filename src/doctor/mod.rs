@@ -42,12 +42,14 @@ use crate::runtime::tick::camera_pipeline;
 
 use device::DeviceKind;
 
-/// Least free space in the output folder (MiB): a run records `run.mcap`, which with the
-/// camera at 5 frames/s grows by about 40 MiB a minute (a 90 s run wrote 60 MiB), so 1 GiB
-/// is about 25 minutes.
+/// Least free space in the output folder (MiB): about 25 minutes of `run.mcap` at
+/// [`RECORDING_MIB_PER_MIN`].
 pub const MIN_FREE_MIB: u64 = 1024;
 
-/// Recording growth with the camera (MiB per minute), for the room estimate.
+/// Recording growth with the camera (MiB per minute), for the room estimate: the bound
+/// `files` sizes recordings by (60 MiB for 90 s). Measured with the release binary: 8.1 MiB
+/// for 30 s of the course with the simulated camera at 5 images/s, 16 MiB/min; a real
+/// camera's JPEGs (noise, texture) are larger, so the bound is kept.
 pub const RECORDING_MIB_PER_MIN: u64 = 40;
 
 /// How long to wait for the first SIP after OPEN: ARCOS sends one every 100 ms.
@@ -132,11 +134,6 @@ impl Report {
             .iter()
             .filter(|c| c.status == Status::Fail)
             .count()
-    }
-
-    /// The first check named `name`.
-    pub fn check(&self, name: &str) -> Option<&Check> {
-        self.checks.iter().find(|c| c.name == name)
     }
 }
 
@@ -474,7 +471,7 @@ fn camera_checks(
         .as_ref()
         .ok()
         .map(|r| (r.model.width_px(), r.model.height_px()));
-    let (camera, delivered_px, size_problem) = camera_source_check(&spec, config, sim, calib_px);
+    let found = camera_source_check(&spec, config, sim, calib_px);
     let calibration = match rig {
         Err(e) => Check::fail(
             "calibration",
@@ -486,44 +483,64 @@ fn camera_checks(
                 config.source
             ),
         ),
-        Ok(rig) => calibration_check(calib, &rig, &spec, delivered_px, size_problem),
+        Ok(rig) => calibration_check(calib, &rig, &spec, found.delivered_px, found.size_problem),
     };
-    vec![camera, calibration]
+    vec![found.check, calibration]
 }
 
-/// The camera check, the frame size the source delivers (when it is known apart from the
-/// calibration), and a size problem found on the way (for the calibration check).
+/// What checking a camera source found.
+struct SourceFindings {
+    check: Check,
+    /// The frame size the source delivers, when it is known apart from the calibration.
+    delivered_px: Option<(usize, usize)>,
+    /// A size problem found on the way, (detail, fix), for the calibration check.
+    size_problem: Option<(String, String)>,
+}
+
+impl SourceFindings {
+    fn of(check: Check) -> Self {
+        Self {
+            check,
+            delivered_px: None,
+            size_problem: None,
+        }
+    }
+    fn delivering(check: Check, delivered_px: Option<(usize, usize)>) -> Self {
+        Self {
+            check,
+            delivered_px,
+            size_problem: None,
+        }
+    }
+}
+
+/// The camera check of `spec`.
 fn camera_source_check(
     spec: &CameraSpec,
     config: &Config,
     sim: Option<&InProcessSim>,
     calib_px: Option<(usize, usize)>,
-) -> (Check, Option<(usize, usize)>, Option<(String, String)>) {
+) -> SourceFindings {
+    let fail = |detail: String, fix: &str| SourceFindings::of(Check::fail("camera", detail, fix));
     match spec {
-        CameraSpec::None => (Check::pass("camera", "none"), None, None),
+        CameraSpec::None => SourceFindings::of(Check::pass("camera", "none")),
         CameraSpec::Sim => match sim {
-            Some(_) => (
+            Some(_) => SourceFindings::delivering(
                 Check::pass(
                     "camera",
                     "sim: the in-process simulator's camera, rendered at the calibration's size",
                 ),
                 calib_px,
-                None,
             ),
-            None => (
-                Check::fail(
-                    "camera",
-                    "sim renders the in-process simulator, and the robot is not it",
-                    "use v4l:/dev/omnicam for a real camera, sim:WORLD (the map MobileSim \
-                     loaded) or replay:FILE.mcap",
-                ),
-                None,
-                None,
+            None => fail(
+                "sim renders the in-process simulator, and the robot is not it".into(),
+                "use v4l:/dev/omnicam for a real camera, sim:WORLD (the map MobileSim loaded) \
+                 or replay:FILE.mcap",
             ),
         },
         CameraSpec::SimWorld(path) => match crate::sim::world::World::load(path) {
             Ok(w) => match w.start_or_first(config.sim.start.as_deref()) {
-                Ok(_) => (
+                Ok(_) => SourceFindings::delivering(
                     Check::pass(
                         "camera",
                         format!(
@@ -532,31 +549,20 @@ fn camera_source_check(
                         ),
                     ),
                     calib_px,
-                    None,
                 ),
-                Err(e) => (
-                    Check::fail(
-                        "camera",
-                        format!("sim:{}: {e}", path.display()),
-                        "sim.start must name one of the world's start poses",
-                    ),
-                    None,
-                    None,
+                Err(e) => fail(
+                    format!("sim:{}: {e}", path.display()),
+                    "sim.start must name one of the world's start poses",
                 ),
             },
-            Err(e) => (
-                Check::fail(
-                    "camera",
-                    format!("sim:{}: {e}", path.display()),
-                    "give a world file (TOML or ARIA .map) that loads",
-                ),
-                None,
-                None,
+            Err(e) => fail(
+                format!("sim:{}: {e}", path.display()),
+                "give a world file (TOML or ARIA .map) that loads",
             ),
         },
         CameraSpec::Replay(path) => {
             match crate::camera::replay::ImageRecording::open(path, None, None) {
-                Ok(r) if !r.frames.is_empty() => (
+                Ok(r) if !r.frames.is_empty() => SourceFindings::delivering(
                     Check::pass(
                         "camera",
                         format!(
@@ -568,25 +574,14 @@ fn camera_source_check(
                         ),
                     ),
                     Some((r.width_px, r.height_px)),
-                    None,
                 ),
-                Ok(_) => (
-                    Check::fail(
-                        "camera",
-                        format!("replay:{}: no image frames", path.display()),
-                        "replay a run.mcap recorded with a camera",
-                    ),
-                    None,
-                    None,
+                Ok(_) => fail(
+                    format!("replay:{}: no image frames", path.display()),
+                    "replay a run.mcap recorded with a camera",
                 ),
-                Err(e) => (
-                    Check::fail(
-                        "camera",
-                        format!("replay:{}: {e}", path.display()),
-                        "replay a run.mcap recorded with a camera",
-                    ),
-                    None,
-                    None,
+                Err(e) => fail(
+                    format!("replay:{}: {e}", path.display()),
+                    "replay a run.mcap recorded with a camera",
                 ),
             }
         }
@@ -600,69 +595,58 @@ fn v4l_check(
     v: &crate::camera::spec::V4lSpec,
     config: &Config,
     calib_px: Option<(usize, usize)>,
-) -> (Check, Option<(usize, usize)>, Option<(String, String)>) {
+) -> SourceFindings {
     let shown = format!("v4l:{}", v.device.display());
     let node = match device::probe(&v.device, DeviceKind::Camera) {
         Ok(ok) => ok,
-        Err(p) => return (Check::fail("camera", p.detail, p.fix), None, None),
+        Err(p) => return SourceFindings::of(Check::fail("camera", p.detail, p.fix)),
     };
     let (card, offered) = match camera::query(&v.device) {
         Ok(q) => q,
         Err(e) => {
-            return (
-                Check::fail(
-                    "camera",
-                    format!("{shown}: {e}"),
-                    "name the camera's capture node: `v4l2-ctl --list-devices`",
-                ),
-                None,
-                None,
-            )
+            return SourceFindings::of(Check::fail(
+                "camera",
+                format!("{shown}: {e}"),
+                "name the camera's capture node: `v4l2-ctl --list-devices`",
+            ))
         }
     };
-    let Some(want_px) = v.size_px.or(calib_px) else {
-        return (
-            Check::pass(
-                "camera",
-                format!(
-                    "{shown} ({card}) opens; offers {}",
-                    camera::describe_offer(&offered)
-                ),
+    let opens = || {
+        Check::pass(
+            "camera",
+            format!(
+                "{shown} ({card}) opens; offers {}",
+                camera::describe_offer(&offered)
             ),
-            None,
-            None,
-        );
+        )
+    };
+    let Some(want_px) = v.size_px.or(calib_px) else {
+        return SourceFindings::of(opens());
     };
     let format = v.format.unwrap_or(config.camera.format);
     let want = (want_px.0 as u32, want_px.1 as u32);
     let format = match camera::judge(&offered, want, format) {
         Ok(f) => f,
         Err(camera::OfferProblem::SizeNotOffered { detail, fix }) => {
-            return (
-                Check::pass(
-                    "camera",
-                    format!(
-                        "{shown} ({card}) opens; offers {}",
-                        camera::describe_offer(&offered)
-                    ),
-                ),
-                None,
-                Some((detail, fix)),
-            )
+            return SourceFindings {
+                check: opens(),
+                delivered_px: None,
+                size_problem: Some((detail, fix)),
+            }
         }
         Err(
             camera::OfferProblem::NoDecodableFormat { detail, fix }
             | camera::OfferProblem::WrongFormat { detail, fix },
         ) => {
-            return (
-                Check::fail("camera", format!("{shown} ({card}): {detail}"), fix),
-                None,
-                None,
-            )
+            return SourceFindings::of(Check::fail(
+                "camera",
+                format!("{shown} ({card}): {detail}"),
+                fix,
+            ))
         }
     };
     match grab_one(v, want_px, format, config) {
-        Ok(()) => (
+        Ok(()) => SourceFindings::delivering(
             Check::pass(
                 "camera",
                 format!(
@@ -674,18 +658,13 @@ fn v4l_check(
                 ),
             ),
             Some(want_px),
-            None,
         ),
-        Err(e) => (
-            Check::fail(
-                "camera",
-                format!("{shown} ({card}): {e}"),
-                "another program may be streaming from it (`sudo fuser -v DEVICE`); unplug \
-                 and plug in the camera, `dmesg | tail`",
-            ),
-            None,
-            None,
-        ),
+        Err(e) => SourceFindings::of(Check::fail(
+            "camera",
+            format!("{shown} ({card}): {e}"),
+            "another program may be streaming from it (`sudo fuser -v DEVICE`); unplug and \
+             plug in the camera, `dmesg | tail`",
+        )),
     }
 }
 
@@ -906,7 +885,10 @@ fn free_bytes(path: &Path) -> std::io::Result<u64> {
     if r != 0 {
         return Err(std::io::Error::last_os_error());
     }
-    Ok(u64::from(st.f_bavail) * u64::from(st.f_frsize))
+    // Both are u64 on 64-bit Linux, narrower on 32-bit targets.
+    #[allow(clippy::useless_conversion)]
+    let (blocks, block_size) = (u64::from(st.f_bavail), u64::from(st.f_frsize));
+    Ok(blocks * block_size)
 }
 
 #[cfg(test)]
