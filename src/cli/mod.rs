@@ -25,8 +25,8 @@ use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
-    DemoQualityArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RolloutArgs,
-    RunArgs, SimArgs, TrainCmd, WheelArgs,
+    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs,
+    RolloutArgs, RunArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -108,6 +108,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
         Cmd::Features(a) => features(a),
         Cmd::Perceive(a) => perceive_frame(a),
         Cmd::CheckConfig(a) => check_config(a),
+        Cmd::Doctor(a) => doctor(a),
         Cmd::Eval(a) => eval(a, show),
         Cmd::Record(a) => record(a, show),
     }
@@ -418,6 +419,24 @@ fn check_config(a: CheckConfigArgs) -> anyhow::Result<()> {
         }
     }
     anyhow::ensure!(bad == 0, "{bad} of {} configs have errors", a.files.len());
+    Ok(())
+}
+
+/// `doctor`: every check of a robot PC, printed with its fix; fails if any check failed.
+fn doctor(a: DoctorArgs) -> anyhow::Result<()> {
+    let report = crate::doctor::diagnose(&crate::doctor::DoctorOptions {
+        config: a.config,
+        robot: a.robot,
+        camera: a.camera,
+        out_dir: a.out,
+    });
+    println!("{report}");
+    let failed = report.failed();
+    anyhow::ensure!(
+        failed == 0,
+        "{failed} of {} checks failed (each with its fix above)",
+        report.checks.len()
+    );
     Ok(())
 }
 
