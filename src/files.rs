@@ -43,6 +43,10 @@ pub const IMAGE: FileKind = FileKind {
     name: "image",
     limit_bytes: 64 * MIB,
 };
+pub const LIVE_TOKEN: FileKind = FileKind {
+    name: "live-view token file",
+    limit_bytes: 4096,
+};
 pub const RECORDING: FileKind = FileKind {
     name: "recording",
     limit_bytes: 4096 * MIB,

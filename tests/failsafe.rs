@@ -90,6 +90,7 @@ fn options(out: &Path, robot: &TcpRobot, duration_s: f64) -> RunOptions {
         record: true,
         camera: None,
         teleop: None,
+        live: None,
     }
 }
 
@@ -104,6 +105,7 @@ fn options_for(out: &Path, duration_s: f64) -> RunOptions {
         record: false,
         camera: None,
         teleop: None,
+        live: None,
     }
 }
 
@@ -508,6 +510,7 @@ fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         teleop: Some("joystick:/dev/null".into()),
+        live: None,
         ..options(out.path(), &robot, 3.0)
     };
     let err = format!("{:#}", run(&config("wander.toml"), &opts).unwrap_err());

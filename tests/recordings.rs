@@ -258,18 +258,18 @@ fn one_undecodable_message_is_skipped_alone_by_replay_and_export() {
     let path = dir.path().join("r.mcap");
     feature_recording(&path, 6);
     let mut bytes = std::fs::read(&path).unwrap();
-    // Second 2's image: its base64 data gets a character outside the alphabet; second 4's
-    // features stop being JSON. Both chunks lose their CRC, so the chunks are read and the
-    // messages themselves are refused.
-    let jpeg_starts: Vec<usize> = bytes
-        .windows(8)
+    // Second 2's image (protobuf: field 3, 4 bytes, "jpeg") gets the format "jpex"; second
+    // 4's features stop being JSON. Both chunks lose their CRC, so the chunks are read and
+    // the messages themselves are refused.
+    let formats: Vec<usize> = bytes
+        .windows(6)
         .enumerate()
-        .filter(|(_, w)| *w == b"\"data\":\"")
-        .map(|(i, _)| i + 8)
+        .filter(|(_, w)| *w == b"\x1a\x04jpeg")
+        .map(|(i, _)| i + 2)
         .collect();
-    assert_eq!(jpeg_starts.len(), 6);
-    let img = jpeg_starts[2] + 10;
-    bytes[img] = b'@';
+    assert_eq!(formats.len(), 6);
+    let img = formats[2] + 3;
+    bytes[img] = b'x';
     clear_chunk_crc(&mut bytes, img);
     let feat = find(&bytes, b":5.5,");
     bytes[feat] = b'}';
@@ -280,7 +280,7 @@ fn one_undecodable_message_is_skipped_alone_by_replay_and_export() {
     let r = ImageRecording::open(&bad, None, None).unwrap();
     assert_eq!(r.frames.len(), 5);
     assert_eq!((r.damage.skipped_chunks, r.damage.skipped_messages), (0, 1));
-    assert!(r.damage.reasons[0].contains("base64"), "{}", r.damage);
+    assert!(r.damage.reasons[0].contains("\"jpex\""), "{}", r.damage);
     let e = export(&bad, Task::Wander, None, &dir.path().join("bad.csv")).unwrap();
     assert_eq!((e.rows, e.damage.skipped_messages), (5, 1), "{e:?}");
     assert!(e.damage.reasons[0].contains("features"), "{e:?}");

@@ -36,6 +36,7 @@ fn options(out: &Path, duration_s: f64) -> RunOptions {
         record: false,
         camera: None,
         teleop: None,
+        live: None,
     }
 }
 
@@ -458,6 +459,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
     std::fs::write(&events, press.to_bytes()).unwrap();
     let opts = RunOptions {
         teleop: Some(format!("joystick:{},turn-only,v=0.15", events.display())),
+        live: None,
         ..options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
@@ -472,6 +474,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
 
     let missing = RunOptions {
         teleop: Some("joystick:/nonexistent/event9".into()),
+        live: None,
         ..opts
     };
     let e = format!("{:#}", run(&wander(), &missing).unwrap_err());
@@ -546,6 +549,7 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
     });
     let opts = RunOptions {
         teleop: Some(format!("remote:127.0.0.1:{port},view={view_port}")),
+        live: None,
         camera: Some("sim".into()),
         record: true,
         ..options(out.path(), 5.0)
@@ -571,6 +575,7 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
     let taken = TcpListener::bind("127.0.0.1:0").unwrap();
     let busy = RunOptions {
         teleop: Some(format!("remote:{}", taken.local_addr().unwrap())),
+        live: None,
         ..opts
     };
     let e = format!("{:#}", run(&wander(), &busy).unwrap_err());

@@ -140,6 +140,7 @@ fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
         record: true,
         camera: None,
         teleop: Some(format!("remote:127.0.0.1:{port},timeout=1000")),
+        live: None,
     };
     let s = run(&config, &opts).unwrap();
     let switches = station.join().unwrap();

@@ -18,6 +18,8 @@ mod features;
 mod fixtures;
 mod layers;
 mod learn;
+#[cfg(feature = "live")]
+mod live;
 mod omni;
 mod perceive;
 mod record;

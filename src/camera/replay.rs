@@ -1,6 +1,7 @@
 //! Replay of recorded frames: a [`FrameSource`] reading the `foxglove.CompressedImage`
-//! frames (JPEG or PNG) of an MCAP file — ours (`/camera/image` in `run.mcap`) or any other
-//! recording with that schema in JSON (base64 `data`) or protobuf encoding.
+//! frames (JPEG or PNG) of an MCAP file — ours (`/camera/image` in `run.mcap`, protobuf;
+//! recordings made before it, such as the committed `benches/data/frames.mcap`, JSON) or any
+//! other recording with that schema in JSON (base64 `data`) or protobuf encoding.
 //!
 //! [`ImageRecording::open`] reads the file once, picks the image topic (`/camera/image`, or
 //! the only image topic, or the one asked for), and keeps each frame's compressed bytes and

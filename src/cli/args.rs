@@ -222,6 +222,24 @@ pub struct RunArgs {
     /// MJPEG over HTTP for a browser (needs --camera and the recording).
     #[arg(long)]
     pub teleop: Option<String>,
+    /// Serve a live view for Foxglove while the robot drives: the channels of run.mcap
+    /// (camera, floor mask, sonar ring, pose, commands, …) as they are recorded, over the
+    /// Foxglove WebSocket protocol on ADDR:PORT (or PORT alone: 127.0.0.1:PORT). In
+    /// Foxglove: Open connection → Foxglove WebSocket → ws://127.0.0.1:PORT/?token=TOKEN.
+    /// The token is the first line of --live-token-file, else the environment variable
+    /// OMNIPILOT_LIVE_TOKEN, else made up at start and printed; a client without it gets
+    /// no data. Needs the recording (not with --no-record). A viewer that falls behind
+    /// loses messages (summary.json live.messages_dropped); the robot never waits for it.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub live: Option<String>,
+    /// File whose first line is the live view's token (at least 16 letters, digits or
+    /// - . _ ~).
+    #[arg(long, value_name = "FILE")]
+    pub live_token_file: Option<PathBuf>,
+    /// Let --live listen on an address other than loopback (other machines connect, with
+    /// the token).
+    #[arg(long)]
+    pub live_allow_remote: bool,
 }
 
 #[derive(Args)]

@@ -125,6 +125,14 @@ fn drive(a: RunArgs) -> anyhow::Result<()> {
         record: !a.no_record,
         camera: a.camera,
         teleop: a.teleop,
+        live: match &a.live {
+            Some(text) => Some(crate::runtime::run::LiveSpec {
+                addr: crate::runtime::run::LiveSpec::parse_addr(text)?,
+                allow_remote: a.live_allow_remote,
+                token_file: a.live_token_file.clone(),
+            }),
+            None => None,
+        },
     };
     let s = match crate::runtime::run::run(&config, &opts) {
         Ok(s) => s,

@@ -9,8 +9,10 @@
 //! - `lockstep` (eval, record, benches): the same tick stepped with the simulator on a
 //!   simulated clock.
 //! - `sources`: the in-process simulator and the camera source a run opens; `recorder`:
-//!   the run's MCAP file; `preflight`: every check of a run's build phase that needs no
-//!   hardware (`omnipilot check-config`).
+//!   the run's MCAP file (`foxglove_pb`: the protobuf images and sonar points in it);
+//!   `live` (feature `live`): the same channels served to Foxglove while the robot drives;
+//!   `preflight`: every check of a run's build phase that needs no hardware
+//!   (`omnipilot check-config`).
 //!
 //! ```text
 //!   robot-io thread ── RobotState ──▶ control thread ── Command ──▶ robot-io thread
@@ -18,6 +20,9 @@
 //! ```
 
 pub mod control;
+pub mod foxglove_pb;
+#[cfg(feature = "live")]
+pub mod live;
 pub mod lockstep;
 pub mod preflight;
 pub mod recorder;

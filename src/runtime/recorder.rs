@@ -1,23 +1,30 @@
-//! The run recorder: an MCAP file that Foxglove opens as it is. Every channel is JSON with a
-//! JSON Schema; the robot pose uses Foxglove's own `foxglove.PoseInFrame` and
+//! The run recorder: an MCAP file that Foxglove opens as it is. The small messages are
+//! JSON with a JSON Schema; the robot pose uses Foxglove's own `foxglove.PoseInFrame` and
 //! `foxglove.FrameTransform` schemas (so the 3D and Map panels draw it), the rest are
-//! omnipilot schemas any Plot or Raw Messages panel reads:
+//! omnipilot schemas any Plot or Raw Messages panel reads. What carries bytes (images, the
+//! sonar points) is protobuf with Foxglove's schemas ([`foxglove_pb`]):
 //!
 //! | topic | schema | what |
 //! |---|---|---|
 //! | `/odom` | `foxglove.PoseInFrame` | the odometry pose, frame `odom` |
 //! | `/tf` | `foxglove.FrameTransform` | `odom` → `base_link` |
 //! | `/robot/state` | `omnipilot.RobotState` | velocities, sonar ranges, stall, bumpers, battery |
+//! | `/sonar` | `foxglove.PointCloud` (protobuf) | the sonar ring's echoes as points (x, y, z, range_m) in frame `odom`, each placed with the pose it was taken at; no echo, no point |
 //! | `/command` | `omnipilot.SafeCommand` | the command the safety layer let through, its verdict |
 //! | `/sim/truth` | `foxglove.PoseInFrame` | the simulator's true pose, frame `world` (sim only) |
-//! | `/camera/image` | `foxglove.CompressedImage` | camera frames as JPEG, at the image record rate (default 5 Hz) |
-//! | `/perception/floor_mask` | `foxglove.CompressedImage` | the binary floor image (PNG, grey 0/255), same frames |
+//! | `/camera/image` | `foxglove.CompressedImage` (protobuf) | camera frames as JPEG, at the image record rate (default 5 Hz) |
+//! | `/perception/floor_mask` | `foxglove.CompressedImage` (protobuf) | the binary floor image (PNG, grey 0/255), same frames |
 //! | `/perception/features` | `omnipilot.Features` | the feature vector of every perceived frame, one key per catalog name (non-finite values as `null`) |
 //!
 //! The camera channels exist once [`Recorder::add_camera`] was called (a run with a camera);
 //! it also attaches the calibration (`rig.toml` and `calib_results.txt`). Image messages
-//! carry the compressed bytes base64-encoded in `data`, as Foxglove's JSON encoding of the
-//! schema wants. The behavior-set config is stored as an attachment and the robot identity
+//! carry the JPEG or PNG bytes as they are (protobuf `bytes`), ≈ 30 bytes over the image;
+//! as JSON they were base64 text, 4/3 of it (a 60 s `omnipilot run` of
+//! `models/learned.toml`: 49.9 → 37.4 kB a camera message, 16.6 → 13.5 MB the file). The
+//! sonar is a point cloud and not a `foxglove.LaserScan` because a scan has one origin and
+//! evenly spaced angles, and the ring has neither (two transducers point at ±90° from
+//! different mounts). A [`MessageTee`] (the live view) can be handed every message as it
+//! is written. The behavior-set config is stored as an attachment and the robot identity
 //! (and `epoch_ns`, the wall-clock time of run time 0, which replay uses as its origin) as
 //! metadata.
 //! Chunks are closed and written out every [`FLUSH_PERIOD_S`], so a run that is killed or
@@ -34,6 +41,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::Context;
 use serde::Serialize;
@@ -46,6 +54,8 @@ use crate::perception::features::{catalog, FeatureVector};
 use crate::robot::params::SONAR_COUNT;
 use crate::robot::state::RobotState;
 
+use super::foxglove_pb;
+
 /// Longest time between two flushes of the recording (s).
 pub const FLUSH_PERIOD_S: f64 = 1.0;
 
@@ -54,6 +64,7 @@ pub mod topics {
     pub const ODOM: &str = "/odom";
     pub const TF: &str = "/tf";
     pub const ROBOT_STATE: &str = "/robot/state";
+    pub const SONAR: &str = "/sonar";
     pub const COMMAND: &str = "/command";
     pub const SIM_TRUTH: &str = "/sim/truth";
     pub const CAMERA_IMAGE: &str = "/camera/image";
@@ -62,13 +73,36 @@ pub mod topics {
     pub const DEMO_EPISODE: &str = "/demo/episode";
 }
 
-/// The camera channels and the encoders' reused buffers.
+/// The camera channels and the encoder's reused buffer.
 struct CameraChannels {
     image: u16,
     mask: u16,
     features: u16,
     encoded: Vec<u8>,
-    base64: String,
+}
+
+/// What a channel of the recording is, as a [`MessageTee`] is told it (and as the Foxglove
+/// WebSocket protocol advertises it).
+#[derive(Debug, Clone)]
+pub struct ChannelInfo {
+    pub id: u16,
+    pub topic: String,
+    /// `json` or `protobuf`.
+    pub message_encoding: &'static str,
+    pub schema_name: String,
+    /// `jsonschema` or `protobuf`.
+    pub schema_encoding: &'static str,
+    /// The JSON Schema text, or a serialized `google.protobuf.FileDescriptorSet`.
+    pub schema_data: Arc<[u8]>,
+}
+
+/// A second consumer of every message the recorder writes (the live view): told each
+/// channel once, before its first message, then handed each message as it is written.
+/// It runs on the recording thread, so it must never block: a consumer that cannot keep
+/// up drops and counts.
+pub trait MessageTee: Send {
+    fn channel(&mut self, channel: &ChannelInfo);
+    fn message(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]);
 }
 
 /// Where a recording's bytes go: a file, or any seekable writer (a test's failing disk).
@@ -187,6 +221,7 @@ pub struct Recorder {
     state: u16,
     command: u16,
     truth: u16,
+    sonar: u16,
     sequence: u32,
     last_flush_s: f64,
     scratch: Vec<u8>,
@@ -194,6 +229,9 @@ pub struct Recorder {
     camera: Option<CameraChannels>,
     /// The `/demo/episode` channel, registered by the first demonstration marker.
     demo: Option<u16>,
+    /// Every channel so far, for a tee attached later.
+    channels: Vec<ChannelInfo>,
+    tee: Option<Box<dyn MessageTee>>,
 }
 
 #[derive(Serialize)]
@@ -263,12 +301,17 @@ impl Recorder {
         )?;
         let state_schema = schema(&mut writer, "omnipilot.RobotState", robot_state_schema())?;
         let command_schema = schema(&mut writer, "omnipilot.SafeCommand", command_schema())?;
-        let none = BTreeMap::new();
-        let odom = writer.add_channel(pose_schema, topics::ODOM, "json", &none)?;
-        let tf = writer.add_channel(tf_schema, topics::TF, "json", &none)?;
-        let state = writer.add_channel(state_schema, topics::ROBOT_STATE, "json", &none)?;
-        let command = writer.add_channel(command_schema, topics::COMMAND, "json", &none)?;
-        let truth = writer.add_channel(pose_schema, topics::SIM_TRUTH, "json", &none)?;
+        let cloud_schema = protobuf_schema(&mut writer, foxglove_pb::point_cloud_schema())?;
+        let mut channels = Vec::new();
+        let mut add = |schema: &SchemaDef, topic: &str| {
+            add_channel(&mut writer, &mut channels, schema, topic)
+        };
+        let odom = add(&pose_schema, topics::ODOM)?;
+        let tf = add(&tf_schema, topics::TF)?;
+        let state = add(&state_schema, topics::ROBOT_STATE)?;
+        let sonar = add(&cloud_schema, topics::SONAR)?;
+        let command = add(&command_schema, topics::COMMAND)?;
+        let truth = add(&pose_schema, topics::SIM_TRUTH)?;
         writer.attach(&mcap::Attachment {
             log_time: epoch_ns,
             create_time: epoch_ns,
@@ -292,35 +335,50 @@ impl Recorder {
             state,
             command,
             truth,
+            sonar,
             sequence: 0,
             last_flush_s: 0.0,
             scratch: Vec::with_capacity(1024),
             messages: 0,
             camera: None,
             demo: None,
+            channels,
+            tee: None,
         })
+    }
+
+    /// Hands every message from now on to `tee` too, after telling it the channels so far.
+    pub fn set_tee(&mut self, mut tee: Box<dyn MessageTee>) {
+        for c in &self.channels {
+            tee.channel(c);
+        }
+        self.tee = Some(tee);
+    }
+
+    /// The channels so far.
+    pub fn channels(&self) -> &[ChannelInfo] {
+        &self.channels
+    }
+
+    /// Adds a channel to the file and tells the tee.
+    fn add_channel(&mut self, schema: &SchemaDef, topic: &str) -> anyhow::Result<u16> {
+        let id = add_channel(&mut self.writer, &mut self.channels, schema, topic)?;
+        if let (Some(tee), Some(c)) = (self.tee.as_mut(), self.channels.last()) {
+            tee.channel(c);
+        }
+        Ok(id)
     }
 
     /// Registers the camera channels and stores `attachments` (name, media type, bytes: the
     /// calibration files) in the file. Call once, before the first camera message.
     pub fn add_camera(&mut self, attachments: &[(String, String, Vec<u8>)]) -> anyhow::Result<()> {
         anyhow::ensure!(self.camera.is_none(), "the camera channels exist already");
-        let image_schema = schema(
-            &mut self.writer,
-            "foxglove.CompressedImage",
-            compressed_image_schema(),
-        )?;
+        let image_schema =
+            protobuf_schema(&mut self.writer, foxglove_pb::compressed_image_schema())?;
         let features_schema = schema(&mut self.writer, "omnipilot.Features", features_schema())?;
-        let none = BTreeMap::new();
-        let image = self
-            .writer
-            .add_channel(image_schema, topics::CAMERA_IMAGE, "json", &none)?;
-        let mask = self
-            .writer
-            .add_channel(image_schema, topics::FLOOR_MASK, "json", &none)?;
-        let features = self
-            .writer
-            .add_channel(features_schema, topics::FEATURES, "json", &none)?;
+        let image = self.add_channel(&image_schema, topics::CAMERA_IMAGE)?;
+        let mask = self.add_channel(&image_schema, topics::FLOOR_MASK)?;
+        let features = self.add_channel(&features_schema, topics::FEATURES)?;
         for (name, media_type, data) in attachments {
             self.writer.attach(&mcap::Attachment {
                 log_time: self.epoch_ns,
@@ -335,7 +393,6 @@ impl Recorder {
             mask,
             features,
             encoded: Vec::with_capacity(256 * 1024),
-            base64: String::with_capacity(512 * 1024),
         });
         Ok(())
     }
@@ -416,20 +473,12 @@ impl Recorder {
             .context("the recording has no camera channels (add_camera was not called)")
     }
 
-    /// Writes the camera scratch's encoded image as a CompressedImage message.
+    /// Writes the camera scratch's encoded image as a protobuf CompressedImage message.
     fn write_compressed(&mut self, channel: u16, format: &str, t_s: f64) -> anyhow::Result<()> {
-        use base64::Engine;
-        use std::io::Write;
-        let (ns, timestamp) = self.time(t_s);
-        let cam = self.camera.as_mut().context("no camera channels")?;
-        cam.base64.clear();
-        base64::engine::general_purpose::STANDARD.encode_string(&cam.encoded, &mut cam.base64);
+        let (ns, _) = self.time(t_s);
+        let cam = self.camera.as_ref().context("no camera channels")?;
         self.scratch.clear();
-        write!(
-            self.scratch,
-            "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}},\"frame_id\":\"camera\",\"format\":\"{format}\",\"data\":\"{}\"}}",
-            timestamp.sec, timestamp.nsec, cam.base64
-        )?;
+        foxglove_pb::compressed_image(&mut self.scratch, ns, "camera", format, &cam.encoded);
         self.write_scratch(channel, ns)
     }
 
@@ -473,6 +522,9 @@ impl Recorder {
             &self.scratch,
         )?;
         self.messages += 1;
+        if let Some(tee) = self.tee.as_mut() {
+            tee.message(channel_id, log_time_ns, &self.scratch);
+        }
         Ok(())
     }
 
@@ -503,7 +555,16 @@ impl Recorder {
             motors_enabled: state.motors_enabled,
             battery_v: state.battery_v,
         };
-        self.write(self.state, ns, &msg)
+        self.write(self.state, ns, &msg)?;
+        self.scratch.clear();
+        let (points, n) = sonar_echo_points(state);
+        foxglove_pb::point_cloud_xyz_range(
+            &mut self.scratch,
+            ns,
+            "odom",
+            points[..n].iter().copied(),
+        );
+        self.write_scratch(self.sonar, ns)
     }
 
     /// Records the command the safety layer let through and its verdict.
@@ -538,9 +599,7 @@ impl Recorder {
                         "demo": {"type": "integer", "minimum": 0},
                     }}),
                 )?;
-                let c =
-                    self.writer
-                        .add_channel(s, topics::DEMO_EPISODE, "json", &BTreeMap::new())?;
+                let c = self.add_channel(&s, topics::DEMO_EPISODE)?;
                 self.demo = Some(c);
                 c
             }
@@ -613,8 +672,81 @@ pub fn calibration_attachments(rig_path: &Path) -> anyhow::Result<Vec<(String, S
     ])
 }
 
-fn schema(writer: &mut McapWriter, name: &str, schema: serde_json::Value) -> anyhow::Result<u16> {
-    Ok(writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?)
+/// A schema in the file: its id and what a channel on it tells a [`MessageTee`].
+#[derive(Clone)]
+struct SchemaDef {
+    id: u16,
+    name: String,
+    encoding: &'static str,
+    message_encoding: &'static str,
+    data: Arc<[u8]>,
+}
+
+/// A JSON Schema for `json` messages.
+fn schema(
+    writer: &mut McapWriter,
+    name: &str,
+    schema: serde_json::Value,
+) -> anyhow::Result<SchemaDef> {
+    let data: Arc<[u8]> = schema.to_string().into_bytes().into();
+    Ok(SchemaDef {
+        id: writer.add_schema(name, "jsonschema", &data)?,
+        name: name.to_string(),
+        encoding: "jsonschema",
+        message_encoding: "json",
+        data,
+    })
+}
+
+/// A protobuf schema (`(name, FileDescriptorSet)`) for `protobuf` messages.
+fn protobuf_schema(
+    writer: &mut McapWriter,
+    (name, descriptor_set): (&str, Vec<u8>),
+) -> anyhow::Result<SchemaDef> {
+    let data: Arc<[u8]> = descriptor_set.into();
+    Ok(SchemaDef {
+        id: writer.add_schema(name, "protobuf", &data)?,
+        name: name.to_string(),
+        encoding: "protobuf",
+        message_encoding: "protobuf",
+        data,
+    })
+}
+
+/// Adds channel `topic` on `schema` to the file and to `channels`.
+fn add_channel(
+    writer: &mut McapWriter,
+    channels: &mut Vec<ChannelInfo>,
+    schema: &SchemaDef,
+    topic: &str,
+) -> anyhow::Result<u16> {
+    let id = writer.add_channel(schema.id, topic, schema.message_encoding, &BTreeMap::new())?;
+    channels.push(ChannelInfo {
+        id,
+        topic: topic.to_string(),
+        message_encoding: schema.message_encoding,
+        schema_name: schema.name.clone(),
+        schema_encoding: schema.encoding,
+        schema_data: schema.data.clone(),
+    });
+    Ok(id)
+}
+
+/// The echoes of `state`'s sonars as points (x, y, z, range) in the odometry frame: each at
+/// its transducer's mount plus the range along the beam, placed with the pose the robot had
+/// when that echo was taken (the 16 readings have different ages). Transducers without an
+/// echo are left out; the first `n` points are filled.
+pub fn sonar_echo_points(state: &RobotState) -> ([[f32; 4]; SONAR_COUNT], usize) {
+    let mut points = [[0f32; 4]; SONAR_COUNT];
+    let mut n = 0;
+    for (i, r) in state.sonar.iter().enumerate() {
+        if let Some(p) = state.sonar_point(i, state.stamp_s, f64::INFINITY) {
+            let p = state.odom_from_robot.transform_point(p);
+            points[n] = [p.x as f32, p.y as f32, 0.0, r.range_m as f32];
+            n += 1;
+        }
+    }
+    (points, n)
 }
 
 /// (z, w) of the quaternion of a rotation by `yaw_rad` about +z.
@@ -707,20 +839,6 @@ fn robot_state_schema() -> serde_json::Value {
     })
 }
 
-fn compressed_image_schema() -> serde_json::Value {
-    json!({
-        "title": "foxglove.CompressedImage",
-        "description": "A compressed image",
-        "type": "object",
-        "properties": {
-            "timestamp": time_schema(),
-            "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
-            "format": {"type": "string", "description": "Image format: jpeg or png"},
-        },
-    })
-}
-
 fn features_schema() -> serde_json::Value {
     let mut properties = serde_json::Map::new();
     properties.insert("timestamp".into(), time_schema());
@@ -783,6 +901,53 @@ mod tests {
         (out, None)
     }
 
+    /// Fields (number → last length-delimited or fixed32 value) of a protobuf message, read
+    /// by the wire format.
+    fn pb_fields(mut b: &[u8]) -> BTreeMap<u32, Vec<u8>> {
+        fn varint(b: &mut &[u8]) -> u64 {
+            let mut v = 0;
+            for shift in (0..64).step_by(7) {
+                let byte = b[0];
+                *b = &b[1..];
+                v |= u64::from(byte & 0x7F) << shift;
+                if byte & 0x80 == 0 {
+                    break;
+                }
+            }
+            v
+        }
+        let mut out = BTreeMap::new();
+        while !b.is_empty() {
+            let k = varint(&mut b);
+            let n = match k & 7 {
+                0 => {
+                    out.insert((k >> 3) as u32, varint(&mut b).to_le_bytes().to_vec());
+                    continue;
+                }
+                1 => 8,
+                5 => 4,
+                2 => varint(&mut b) as usize,
+                w => panic!("wire type {w}"),
+            };
+            out.insert((k >> 3) as u32, b[..n].to_vec());
+            b = &b[n..];
+        }
+        out
+    }
+
+    /// The (x, y, z, range) float32 points of a PointCloud laid out as the recorder lays
+    /// them (stride 16, field 4 = stride, field 6 = data).
+    fn point_cloud_points(msg: &[u8]) -> Vec<[f32; 4]> {
+        let f = pb_fields(msg);
+        assert_eq!(f[&4], 16u32.to_le_bytes());
+        f[&6]
+            .chunks_exact(16)
+            .map(|p| {
+                std::array::from_fn(|k| f32::from_le_bytes(p[4 * k..4 * k + 4].try_into().unwrap()))
+            })
+            .collect()
+    }
+
     #[test]
     fn a_finished_recording_has_every_message_the_schemas_and_the_config() {
         let dir = tempfile::tempdir().unwrap();
@@ -803,20 +968,21 @@ mod tests {
             .unwrap();
             rec.maybe_flush(t).unwrap();
         }
-        assert_eq!(rec.finish().unwrap(), 200);
+        assert_eq!(rec.finish().unwrap(), 250);
         let bytes = std::fs::read(&path).unwrap();
         let (msgs, err) = messages(&bytes);
         assert!(err.is_none(), "{err:?}");
-        assert_eq!(msgs.len(), 200);
+        assert_eq!(msgs.len(), 250);
         let on = |topic: &str| msgs.iter().filter(|m| m.channel.topic == topic).count();
         assert_eq!(
             [
                 on(topics::ODOM),
                 on(topics::TF),
                 on(topics::ROBOT_STATE),
+                on(topics::SONAR),
                 on(topics::COMMAND)
             ],
-            [50; 4]
+            [50; 5]
         );
         // Poses decode to what was recorded: heading from the quaternion, position as given.
         let last = msgs
@@ -857,6 +1023,44 @@ mod tests {
             .unwrap();
         let s: serde_json::Value = serde_json::from_slice(&st.data).unwrap();
         assert!((s["sonar_range_m"][15].as_f64().unwrap() - 2.5).abs() < 1e-12);
+        // The sonar ring: a protobuf foxglove.PointCloud whose points are the echoes in the
+        // odometry frame, computed here from the mounts by rotation and translation.
+        let sonar = msgs
+            .iter()
+            .rev()
+            .find(|m| m.channel.topic == topics::SONAR)
+            .unwrap();
+        let schema = sonar.channel.schema.as_ref().unwrap();
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("foxglove.PointCloud", "protobuf")
+        );
+        assert_eq!(sonar.channel.message_encoding, "protobuf");
+        let points = point_cloud_points(&sonar.data);
+        assert_eq!(points.len(), SONAR_COUNT);
+        let (t, heading) = (4.9, 0.49f64);
+        for (i, (m, p)) in crate::robot::params::SONAR_MOUNTS
+            .iter()
+            .zip(&points)
+            .enumerate()
+        {
+            let r = 1.0 + i as f64 * 0.1;
+            let (hx, hy) = (
+                m.x_m + r * m.heading_rad().cos(),
+                m.y_m + r * m.heading_rad().sin(),
+            );
+            let (c, s) = (heading.cos(), heading.sin());
+            let want = [0.3 * t + c * hx - s * hy, s * hx + c * hy];
+            assert!(
+                (f64::from(p[0]) - want[0]).abs() < 1e-5,
+                "sonar {i}: {p:?} vs {want:?}"
+            );
+            assert!(
+                (f64::from(p[1]) - want[1]).abs() < 1e-5,
+                "sonar {i}: {p:?} vs {want:?}"
+            );
+            assert!((f64::from(p[3]) - r).abs() < 1e-6);
+        }
         // The config travels with the recording, and the metadata names the robot.
         let summary = mcap::read::Summary::read(&bytes).unwrap().expect("summary");
         assert_eq!(summary.attachment_indexes.len(), 1);
@@ -885,7 +1089,6 @@ mod tests {
         use crate::camera::decode::{png_to_rgb, JpegToRgb};
         use crate::camera::{Frame, FrameSource};
         use crate::sim::camera::{fixed_pose, SimCamera};
-        use base64::Engine;
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let rig_path = root.join("calib/sim_omni_640x480/rig.toml");
         let rig = crate::omni::OmniRig::load(&rig_path).unwrap();
@@ -915,21 +1118,37 @@ mod tests {
         let (msgs, err) = messages(&bytes);
         assert!(err.is_none(), "{err:?}");
         let on = |topic: &str| msgs.iter().find(|m| m.channel.topic == topic).unwrap();
-        // The frame: a foxglove.CompressedImage whose base64 JPEG decodes to the rendered
-        // frame within JPEG loss (q85: PSNR > 30 dB).
+        // The frame: a protobuf foxglove.CompressedImage whose data is, bit for bit, the JPEG
+        // of the frame at q85, which decodes to the rendered frame within JPEG loss
+        // (PSNR > 30 dB).
         let img = on(topics::CAMERA_IMAGE);
+        let schema = img.channel.schema.as_ref().unwrap();
         assert_eq!(
-            img.channel.schema.as_ref().unwrap().name,
-            "foxglove.CompressedImage"
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("foxglove.CompressedImage", "protobuf")
         );
-        let v: serde_json::Value = serde_json::from_slice(&img.data).unwrap();
-        assert_eq!(v["format"], "jpeg");
-        let t_ns = v["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
-            + v["timestamp"]["nsec"].as_u64().unwrap();
+        assert_eq!(
+            schema.data.as_ref(),
+            foxglove_pb::compressed_image_schema().1
+        );
+        let v = pb_fields(&img.data);
+        assert_eq!(v[&3], b"jpeg");
+        assert_eq!(v[&4], b"camera");
+        let ts = pb_fields(&v[&1]);
+        let t_ns = u64::from_le_bytes(ts[&1][..8].try_into().unwrap()) * 1_000_000_000
+            + u64::from_le_bytes(ts[&2][..8].try_into().unwrap());
         assert_eq!(t_ns, img.log_time);
-        let jpeg = base64::engine::general_purpose::STANDARD
-            .decode(v["data"].as_str().unwrap())
+        let jpeg = v[&2].clone();
+        let mut want_jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut want_jpeg, 85)
+            .encode(
+                &frame.rgb,
+                w as u32,
+                h as u32,
+                image::ExtendedColorType::Rgb8,
+            )
             .unwrap();
+        assert!(jpeg == want_jpeg, "the JPEG bytes travel unchanged");
         let mut decoded = vec![0u8; w * h * 3];
         JpegToRgb::new()
             .decode_into(&jpeg, w, h, &mut decoded)
@@ -937,11 +1156,9 @@ mod tests {
         let p = psnr_db(&decoded, &frame.rgb);
         assert!(p > 30.0, "PSNR {p:.1} dB");
         // The mask: a lossless PNG, equal to the truth mask.
-        let m: serde_json::Value = serde_json::from_slice(&on(topics::FLOOR_MASK).data).unwrap();
-        assert_eq!(m["format"], "png");
-        let png = base64::engine::general_purpose::STANDARD
-            .decode(m["data"].as_str().unwrap())
-            .unwrap();
+        let m = pb_fields(&on(topics::FLOOR_MASK).data);
+        assert_eq!(m[&3], b"png");
+        let png = m[&2].clone();
         let (mut scratch, mut mask_rgb) = (Vec::new(), vec![0u8; w * h * 3]);
         png_to_rgb(&png, w, h, &mut scratch, &mut mask_rgb).unwrap();
         assert!(mask_rgb
@@ -1010,8 +1227,8 @@ mod tests {
             at_flush,
             "everything up to the flush at 3.0 s, nothing torn"
         );
-        // 31 states (3 messages each) and 31 feature vectors up to 3.0 s, 16 image pairs.
-        assert_eq!(at_flush, 31 * 3 + 31 + 16 * 2);
+        // 31 states (4 messages each) and 31 feature vectors up to 3.0 s, 16 image pairs.
+        assert_eq!(at_flush, 31 * 4 + 31 + 16 * 2);
         let images = msgs
             .iter()
             .filter(|m| m.channel.topic == topics::CAMERA_IMAGE)

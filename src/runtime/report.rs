@@ -27,6 +27,19 @@ pub struct CameraReport {
     pub features_recorded: u64,
 }
 
+/// What the live view did (`summary.json`'s `live`; see `runtime::live`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LiveStats {
+    pub address: String,
+    pub clients_connected: u64,
+    /// Handshakes refused: no or wrong token, not the Foxglove subprotocol, too many clients.
+    pub clients_refused: u64,
+    pub messages_sent: u64,
+    /// Messages a subscribed client's full queue did not take (a viewer that fell behind);
+    /// the robot never waits for a viewer.
+    pub messages_dropped: u64,
+}
+
 /// The report of a run (`summary.json`).
 #[derive(Debug, Clone, Serialize)]
 pub struct RunSummary {
@@ -69,6 +82,8 @@ pub struct RunSummary {
     /// The teleoperation input's counters (events, demonstrations; station lines, dropped
     /// and stale lines, timeouts), `None` when the behavior set drove.
     pub teleop: Option<crate::teleop::TeleopReport>,
+    /// The live view's counters, `None` without `--live`.
+    pub live: Option<LiveStats>,
 }
 
 pub fn write_report(

@@ -83,6 +83,32 @@ pub struct RunOptions {
     /// command still passes the safety layer, and the run records what a demonstration
     /// needs (features, commands, state).
     pub teleop: Option<String>,
+    /// Serve the live view (Foxglove WebSocket) while the robot drives.
+    pub live: Option<LiveSpec>,
+}
+
+/// The live view a run serves (`--live`): the channels of `run.mcap` over the Foxglove
+/// WebSocket protocol (`runtime::live`, cargo feature `live`).
+#[derive(Debug, Clone)]
+pub struct LiveSpec {
+    pub addr: std::net::SocketAddr,
+    /// Whether `addr` may be other than loopback (`--live-allow-remote`).
+    pub allow_remote: bool,
+    /// The file holding the token; without it the token comes from `OMNIPILOT_LIVE_TOKEN`,
+    /// else one is made up and printed.
+    pub token_file: Option<PathBuf>,
+}
+
+impl LiveSpec {
+    /// `ADDR:PORT`, or `PORT` alone for loopback (127.0.0.1).
+    pub fn parse_addr(text: &str) -> anyhow::Result<std::net::SocketAddr> {
+        if let Ok(port) = text.parse::<u16>() {
+            return Ok(std::net::SocketAddr::from(([127, 0, 0, 1], port)));
+        }
+        text.parse().map_err(|_| {
+            anyhow::anyhow!("--live {text:?}: expected ADDR:PORT (e.g. 127.0.0.1:8765) or a port")
+        })
+    }
 }
 
 /// What a library user (or a test) puts in place of what the options would open.
@@ -95,6 +121,8 @@ pub struct RunHooks {
     /// What decides, instead of the behavior set (or the teleop input); its commands pass
     /// the safety layer like any other.
     pub policy: Option<Box<dyn Policy + Send>>,
+    /// Told the live view's address once it listens (a test asks for port 0).
+    pub live_address: Option<std::sync::mpsc::Sender<std::net::SocketAddr>>,
 }
 
 /// Runs with what the options name. See the module docs for the phases.
@@ -107,6 +135,10 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     // ---- 1. Build, before the robot is contacted ----
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    anyhow::ensure!(
+        opts.live.is_none() || opts.record,
+        "--live publishes what run.mcap records: it needs the recording (drop --no-record)"
+    );
     let stop = Arc::new(AtomicBool::new(false));
     let signals = crate::signals::StopSignals::install(&stop)?;
     let panics = crate::threads::watch_panics(&stop);
@@ -132,6 +164,12 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         (None, None) => Some(Box::new(config.controller()?)),
         (None, Some(_)) => None,
     };
+    // Listening before the robot is contacted: an address in use or a bad token is found
+    // while nothing moves.
+    let live = opts.live.as_ref().map(start_live).transpose()?;
+    if let (Some(tx), Some(server)) = (&hooks.live_address, &live) {
+        let _ = tx.send(server.local_addr());
+    }
     let sim = match &connection {
         Connection::Sim => Some(start_sim(config, &world_path)?),
         Connection::Endpoint(_) => None,
@@ -244,6 +282,9 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         };
         if camera.is_some() {
             rec.add_camera(&calibration_attachments(&config.camera.calib)?)?;
+        }
+        if let Some(server) = &live {
+            rec.set_tee(Box::new(server.tee()));
         }
         Some(rec)
     } else {
@@ -432,6 +473,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         }
     });
     recording.finish();
+    let live = live.map(|server| server.stop());
     let (collisions, clearance_source, world) = match &sim {
         Some(s) => (s.collisions(), "sim_truth", Some(s.world.clone())),
         None => {
@@ -478,6 +520,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         control,
         camera: camera_report,
         teleop: teleop_report.map(|r| *r.lock().unwrap_or_else(|e| e.into_inner())),
+        live,
     };
     write_report(&summary, world.as_deref(), &path, &opts.out_dir)?;
     if let Some(f) = fault {
@@ -491,6 +534,72 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         );
     }
     Ok(summary)
+}
+
+/// Starts the live view of `spec`, with the token from its file, else `OMNIPILOT_LIVE_TOKEN`,
+/// else a random one; says where to connect.
+#[cfg(feature = "live")]
+fn start_live(spec: &LiveSpec) -> anyhow::Result<super::live::LiveServer> {
+    use super::live::{check_token, random_token, LiveOptions, LiveServer, TOKEN_ENV};
+    let (token, shown) = match (&spec.token_file, std::env::var(TOKEN_ENV).ok()) {
+        (Some(file), _) => {
+            let text = crate::files::read_text(file, crate::files::LIVE_TOKEN)?;
+            let token = text.lines().next().unwrap_or("").trim().to_string();
+            check_token(&token, &file.display().to_string())?;
+            (token, format!("<the token in {}>", file.display()))
+        }
+        (None, Some(token)) => {
+            check_token(&token, TOKEN_ENV)?;
+            (token, format!("${TOKEN_ENV}"))
+        }
+        (None, None) => {
+            let token = random_token();
+            (token.clone(), token)
+        }
+    };
+    let server = LiveServer::start(&LiveOptions {
+        addr: spec.addr,
+        allow_remote: spec.allow_remote,
+        token,
+        queue_messages: super::live::QUEUE_MESSAGES,
+    })?;
+    eprintln!(
+        "live view: in Foxglove, Open connection → Foxglove WebSocket → ws://{}/?token={shown}",
+        server.local_addr()
+    );
+    Ok(server)
+}
+
+/// Without the `live` feature there is no live view to start.
+#[cfg(not(feature = "live"))]
+fn start_live(_: &LiveSpec) -> anyhow::Result<NoLiveView> {
+    anyhow::bail!("this omnipilot was built without the live view: build with --features live")
+}
+
+/// Stands in for the live server in a build without it (never constructed).
+#[cfg(not(feature = "live"))]
+enum NoLiveView {}
+
+#[cfg(not(feature = "live"))]
+struct NoTee;
+
+#[cfg(not(feature = "live"))]
+impl super::recorder::MessageTee for NoTee {
+    fn channel(&mut self, _: &super::recorder::ChannelInfo) {}
+    fn message(&mut self, _: u16, _: u64, _: &[u8]) {}
+}
+
+#[cfg(not(feature = "live"))]
+impl NoLiveView {
+    fn local_addr(&self) -> std::net::SocketAddr {
+        match *self {}
+    }
+    fn tee(&self) -> NoTee {
+        match *self {}
+    }
+    fn stop(self) -> super::report::LiveStats {
+        match self {}
+    }
 }
 
 fn status_line(
