@@ -141,6 +141,13 @@ impl std::fmt::Display for RunSummary {
                 self.messages_not_recorded
             )?;
         }
+        if let Some(l) = &self.live {
+            write!(
+                f,
+                "\nlive view on {}: {} viewers ({} refused), {} messages sent, {} dropped for viewers that fell behind",
+                l.address, l.clients_connected, l.clients_refused, l.messages_sent, l.messages_dropped
+            )?;
+        }
         Ok(())
     }
 }
