@@ -589,6 +589,128 @@ mod tests {
         assert!(e.contains("escape"), "{e}");
     }
 
+    fn channel(id: u16, topic: &str) -> ChannelInfo {
+        ChannelInfo {
+            id,
+            topic: topic.into(),
+            message_encoding: "json",
+            schema_name: "T".into(),
+            schema_encoding: "jsonschema",
+            schema_data: b"{}".to_vec().into(),
+        }
+    }
+
+    /// The next binary message within the socket's read timeout: (subscription id, time,
+    /// payload); `None` when nothing came.
+    fn next_data(ws: &mut WebSocket<TcpStream>) -> Option<(u32, u64, Vec<u8>)> {
+        loop {
+            match ws.read() {
+                Ok(Message::Binary(b)) => {
+                    assert_eq!(b[0], 1);
+                    return Some((
+                        u32::from_le_bytes(b[1..5].try_into().unwrap()),
+                        u64::from_le_bytes(b[5..13].try_into().unwrap()),
+                        b[13..].to_vec(),
+                    ));
+                }
+                Ok(_) => {}
+                Err(e) if is_timeout(&e) => return None,
+                Err(e) => panic!("{e}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_client_gets_what_it_subscribed_to_until_it_unsubscribes() {
+        use tungstenite::client::IntoClientRequest;
+        let token = random_token();
+        let server = LiveServer::start(&LiveOptions {
+            addr: "127.0.0.1:0".parse().unwrap(),
+            allow_remote: false,
+            token: token.clone(),
+            queue_messages: QUEUE_MESSAGES,
+        })
+        .unwrap();
+        let mut tee = server.tee();
+        tee.channel(&channel(1, "/a"));
+        tee.channel(&channel(2, "/b"));
+        let addr = server.local_addr();
+        let mut req = format!("ws://{addr}/?token={token}")
+            .into_client_request()
+            .unwrap();
+        req.headers_mut()
+            .insert("sec-websocket-protocol", SUBPROTOCOL.parse().unwrap());
+        let stream = TcpStream::connect(addr).unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let (mut ws, resp) = tungstenite::client(req, stream).unwrap();
+        assert_eq!(resp.headers()["sec-websocket-protocol"], SUBPROTOCOL);
+        let text = |ws: &mut WebSocket<TcpStream>| -> serde_json::Value {
+            match ws.read().unwrap() {
+                Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+                other => panic!("{other:?}"),
+            }
+        };
+        assert_eq!(text(&mut ws)["op"], "serverInfo");
+        let adv = text(&mut ws);
+        assert_eq!(adv["op"], "advertise");
+        assert_eq!(adv["channels"][1]["topic"], "/b");
+        assert_eq!(adv["channels"][1]["schemaEncoding"], "jsonschema");
+        let send = |ws: &mut WebSocket<TcpStream>, v: serde_json::Value| {
+            ws.send(Message::text(v.to_string())).unwrap()
+        };
+        send(
+            &mut ws,
+            serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 2}]}),
+        );
+        // The subscription reaches the server's client thread within its poll period.
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let mut k = 0u64;
+        let (sub, t, data) = loop {
+            k += 1;
+            tee.message(1, k, b"on a");
+            tee.message(2, k, b"on b");
+            std::thread::sleep(Duration::from_millis(20));
+            assert!(std::time::Instant::now() < deadline);
+            if let Some(m) = next_data(&mut ws) {
+                break m;
+            }
+        };
+        assert_eq!((sub, &data[..]), (7, &b"on b"[..]));
+        assert!(t >= 1);
+        send(
+            &mut ws,
+            serde_json::json!({"op": "unsubscribe", "subscriptionIds": [7]}),
+        );
+        send(
+            &mut ws,
+            serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 8, "channelId": 1}]}),
+        );
+        // Once /a arrives, nothing more of /b does (in-order delivery on one socket).
+        let seen = loop {
+            assert!(std::time::Instant::now() < deadline + Duration::from_secs(5));
+            tee.message(1, 1000, b"on a");
+            tee.message(2, 1000, b"on b");
+            match next_data(&mut ws) {
+                Some((8, _, data)) => break data,
+                Some((sub, ..)) => assert_eq!(sub, 7, "the old subscription until the switch"),
+                None => {}
+            }
+        };
+        assert_eq!(seen, b"on a");
+        for _ in 0..5 {
+            tee.message(2, 2000, b"on b");
+            tee.message(1, 2000, b"still a");
+        }
+        for _ in 0..5 {
+            assert_eq!(next_data(&mut ws).map(|m| m.0), Some(8));
+        }
+        drop(ws);
+        let stats = server.stop();
+        assert_eq!((stats.clients_connected, stats.messages_dropped), (1, 0));
+    }
+
     #[test]
     fn a_non_loopback_address_needs_allow_remote() {
         let opts = LiveOptions {
