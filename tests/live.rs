@@ -283,6 +283,7 @@ fn a_viewer_sees_camera_sonar_and_pose_live_and_a_stalled_viewer_slows_nothing()
     // The stalled viewer lost messages, counted; the control loop never overran and the
     // robot drove.
     let live = summary.live.as_ref().expect("live stats");
+    eprintln!("live view: {live:?}; overruns {}", summary.control.overruns);
     assert!(live.messages_dropped > 0, "{live:?}");
     assert_eq!(
         (live.clients_connected, live.clients_refused),
