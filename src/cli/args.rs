@@ -234,11 +234,11 @@ pub struct RunArgs {
     pub live: Option<String>,
     /// File whose first line is the live view's token (at least 16 letters, digits or
     /// - . _ ~).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", requires = "live")]
     pub live_token_file: Option<PathBuf>,
     /// Let --live listen on an address other than loopback (other machines connect, with
     /// the token).
-    #[arg(long)]
+    #[arg(long, requires = "live")]
     pub live_allow_remote: bool,
 }
 

@@ -5,9 +5,9 @@
 //!
 //! Fail-safe by construction, in three phases:
 //! 1. **Build** everything that can fail — the camera and its pipeline, the teleop input,
-//!    the controller and its models, the in-process simulator — before the robot is
-//!    contacted; then connect (the handshake leaves the motors disabled) and create the
-//!    recording.
+//!    the controller and its models, the in-process simulator, the live view's listener —
+//!    before the robot is contacted; then connect (the handshake leaves the motors
+//!    disabled) and create the recording (which feeds the live view).
 //! 2. **Drive**: the robot thread enables the motors when it starts. From then on nothing
 //!    returns early: the main thread supervises every thread (a panic or an early end is a
 //!    fault), records, and shows the status. A recording failure (disk full, file removed)
