@@ -19,6 +19,8 @@ mod features;
 mod fixtures;
 mod layers;
 mod learn;
+#[cfg(feature = "live")]
+mod live;
 mod omni;
 mod package;
 mod perceive;

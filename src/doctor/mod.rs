@@ -30,6 +30,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use crate::camera::spec::CameraSpec;
+#[cfg(feature = "v4l")]
 use crate::camera::{Frame, FrameSource};
 use crate::config::{Config, Connection};
 use crate::decide::learned::LearnedBehavior;
