@@ -367,8 +367,9 @@ mod tests {
                 "v_max_m_s: 0 must be positive",
             ),
             (
-                "\"slope\": 0.76",
-                "\"slope\": \"x\", \"s\": 0.76",
+                // The key whatever the value: the models are regenerated.
+                "\"slope\": ",
+                "\"slope\": \"x\", \"s\": ",
                 "slope: invalid type: string",
             ),
             (
