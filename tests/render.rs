@@ -342,3 +342,44 @@ fn textures_and_illumination_change_the_floor() {
     // The corridor's centre is x = 7.5: at x = 5 the floor around the robot is darker.
     assert!(graded[1] < base[1] - 3.0, "{graded:?} vs {base:?}");
 }
+
+#[test]
+fn rendering_only_wanted_pixels_gives_the_full_render_there_and_the_background_elsewhere() {
+    let rig = rig();
+    let world = world("office.toml");
+    let n = 640 * 480;
+    let ill = Illumination::default();
+    let mut full = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let mut part = full.clone();
+    // The background: nothing wanted.
+    let (mut bg_rgb, mut bg_mask) = (vec![7u8; 3 * n], vec![7u8; n]);
+    part.render_only(Some(&vec![false; n]));
+    part.render(&Pose2::new(4.5, 0.2, 1.3), &ill, &mut bg_rgb, &mut bg_mask)
+        .unwrap();
+    // Wanted: bands of rows and a scatter of single pixels.
+    let wanted: Vec<bool> = (0..n).map(|i| (i / 640) % 7 < 3 || i % 101 == 0).collect();
+    part.render_only(Some(&wanted));
+    // The same buffers over several poses: what one frame wrote must not leak into the next.
+    let (mut rgb, mut mask) = (vec![0u8; 3 * n], vec![0u8; n]);
+    let (mut want_rgb, mut want_mask) = (vec![0u8; 3 * n], vec![0u8; n]);
+    for pose in [
+        Pose2::new(4.5, 0.2, 1.3),
+        Pose2::new(6.0, 0.4, -0.4),
+        Pose2::new(2.0, -0.1, 3.0),
+    ] {
+        part.render(&pose, &ill, &mut rgb, &mut mask).unwrap();
+        full.render(&pose, &ill, &mut want_rgb, &mut want_mask).unwrap();
+        let mut floor_changes = 0;
+        for i in 0..n {
+            let (r, m) = if wanted[i] {
+                (&want_rgb[3 * i..3 * i + 3], want_mask[i])
+            } else {
+                (&bg_rgb[3 * i..3 * i + 3], bg_mask[i])
+            };
+            assert_eq!(&rgb[3 * i..3 * i + 3], r, "{pose:?} pixel {i}");
+            assert_eq!(mask[i], m, "{pose:?} mask {i}");
+            floor_changes += usize::from(wanted[i] && want_mask[i] == 255);
+        }
+        assert!(floor_changes > 10_000, "{floor_changes} wanted floor pixels");
+    }
+}
