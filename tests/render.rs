@@ -368,7 +368,8 @@ fn rendering_only_wanted_pixels_gives_the_full_render_there_and_the_background_e
         Pose2::new(2.0, -0.1, 3.0),
     ] {
         part.render(&pose, &ill, &mut rgb, &mut mask).unwrap();
-        full.render(&pose, &ill, &mut want_rgb, &mut want_mask).unwrap();
+        full.render(&pose, &ill, &mut want_rgb, &mut want_mask)
+            .unwrap();
         let mut floor_changes = 0;
         for i in 0..n {
             let (r, m) = if wanted[i] {
@@ -380,6 +381,9 @@ fn rendering_only_wanted_pixels_gives_the_full_render_there_and_the_background_e
             assert_eq!(mask[i], m, "{pose:?} mask {i}");
             floor_changes += usize::from(wanted[i] && want_mask[i] == 255);
         }
-        assert!(floor_changes > 10_000, "{floor_changes} wanted floor pixels");
+        assert!(
+            floor_changes > 10_000,
+            "{floor_changes} wanted floor pixels"
+        );
     }
 }
