@@ -7,12 +7,9 @@
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::{Arc, Mutex};
 
 use omnipilot::omni::simrig::{sim_calib_results_string, SimMirrorParams};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
-use omnipilot::sim::robot::{SimParams, SimRobot};
-use omnipilot::sim::world::World;
 
 use crate::robot::PTY_LOCK;
 
@@ -22,14 +19,7 @@ fn root() -> &'static Path {
 
 /// The simulated Pioneer in the office world, served on a pty.
 fn emulator() -> PtyEmulator {
-    let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
-    let start = world.starts()[0].pose;
-    let body = Arc::new(Mutex::new(SimRobot::new(
-        world,
-        start,
-        SimParams::default(),
-        1,
-    )));
+    let body = crate::fixtures::sim_body("office.toml", 1);
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     Emulator::new(body, EmulatorOptions::default())
         .spawn_pty()

@@ -20,8 +20,6 @@ use omnipilot::motion::Command;
 use omnipilot::robot::command::Command as Arcos;
 use omnipilot::runtime::run::{run, run_with, RunHooks, RunOptions};
 use omnipilot::sim::emulator::{Emulator, EmulatorHandle, EmulatorOptions};
-use omnipilot::sim::robot::{SimParams, SimRobot};
-use omnipilot::sim::world::World;
 
 /// Longest time from a fault to ENABLE 0 at the robot.
 const STOP_WITHIN: Duration = Duration::from_millis(200);
@@ -39,14 +37,7 @@ struct TcpRobot {
 
 impl TcpRobot {
     fn start() -> Self {
-        let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
-        let start = world.starts()[0].pose;
-        let body = Arc::new(Mutex::new(SimRobot::new(
-            world,
-            start,
-            SimParams::default(),
-            3,
-        )));
+        let body = crate::fixtures::sim_body("office.toml", 3);
         let emulator = Emulator::new(body, EmulatorOptions::default());
         let handle = emulator.handle();
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();

@@ -18,3 +18,19 @@ pub fn world(name: &str) -> World {
         .join(name);
     World::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
+
+/// A simulated Pioneer at the first start of a shipped world, shared the way an emulator
+/// serves it (`seed`: its sonar noise).
+pub fn sim_body(
+    world_file: &str,
+    seed: u64,
+) -> std::sync::Arc<std::sync::Mutex<omnipilot::sim::robot::SimRobot>> {
+    let world = std::sync::Arc::new(world(world_file));
+    let start = world.starts()[0].pose;
+    std::sync::Arc::new(std::sync::Mutex::new(omnipilot::sim::robot::SimRobot::new(
+        world,
+        start,
+        omnipilot::sim::robot::SimParams::default(),
+        seed,
+    )))
+}

@@ -5,7 +5,6 @@
 use std::net::TcpListener;
 use std::path::Path;
 use std::process::Command as Process;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use omnipilot::config::Config;
@@ -15,7 +14,6 @@ use omnipilot::robot::transport::RobotEndpoint;
 use omnipilot::runtime::robot_io::MotorGuard;
 use omnipilot::runtime::run::{run, RunOptions};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions};
-use omnipilot::sim::robot::{SimParams, SimRobot};
 use omnipilot::sim::world::World;
 
 use crate::robot::PTY_LOCK;
@@ -120,14 +118,8 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
 #[test]
 fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
-    let start = world.starts()[0].pose;
-    let body = Arc::new(Mutex::new(SimRobot::new(
-        world,
-        start,
-        SimParams::default(),
-        3,
-    )));
+    let body = crate::fixtures::sim_body("office.toml", 3);
+    let start = body.lock().unwrap().pose();
     let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
     let handle = emulator.handle();
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
@@ -164,14 +156,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
 fn a_panicking_robot_thread_still_disables_the_motors() {
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let world = Arc::new(World::load(root().join("worlds/corridor_straight.toml")).unwrap());
-    let start = world.starts()[0].pose;
-    let body = Arc::new(Mutex::new(SimRobot::new(
-        world,
-        start,
-        SimParams::default(),
-        1,
-    )));
+    let body = crate::fixtures::sim_body("corridor_straight.toml", 1);
     let pty = Emulator::new(body, EmulatorOptions::default())
         .spawn_pty()
         .unwrap();
@@ -398,14 +383,7 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
 #[test]
 fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let world = Arc::new(World::load(root().join("worlds/office.toml")).unwrap());
-    let start = world.starts()[0].pose;
-    let body = Arc::new(Mutex::new(SimRobot::new(
-        world,
-        start,
-        SimParams::default(),
-        5,
-    )));
+    let body = crate::fixtures::sim_body("office.toml", 5);
     let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
     let handle = emulator.handle();
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
