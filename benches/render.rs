@@ -3,7 +3,8 @@
 //! through the run-time `Pipeline` (segmentation, marker masks, every feature and the
 //! projection onto 20 PCA components; goal ≤ 2 ms; `benches/perception.rs` has the same on
 //! recorded frames). Throughput is in frames. Measured at load average 1.9–2.5 on the shared
-//! 2-core machine, medians: render 1.55 ms (release profile) and 1.66–1.68 ms (dev profile),
+//! 2-core machine, medians: render 1.55 ms (release profile; 2.12 ms with the floor rasters, alternated
+//! with 2.16 ms before them, at load 0.4–1.5 in a later session) and 1.66–1.68 ms (dev profile),
 //! within the 5 ms goal; segment_office 0.37–0.38 ms (release; 0.77–0.80 ms before the speed
 //! work of the perception issue); whole_frame_office 0.94–0.95 ms (release; 1.34–1.36 ms
 //! before) and 1.40 ms (dev). These repeat one frame, which stays in cache: the recorded
