@@ -73,30 +73,10 @@ impl Drop for TcpRobot {
 
 fn options(out: &Path, robot: &TcpRobot, duration_s: f64) -> RunOptions {
     RunOptions {
-        out_dir: out.to_path_buf(),
-        duration_s: Some(duration_s),
         robot: Some(robot.endpoint()),
         world: Some(root().join("worlds/office.toml")),
-        status_line: false,
         record: true,
-        camera: None,
-        teleop: None,
-        live: None,
-    }
-}
-
-/// The options of a run against whatever `robot` the caller sets.
-fn options_for(out: &Path, duration_s: f64) -> RunOptions {
-    RunOptions {
-        out_dir: out.to_path_buf(),
-        duration_s: Some(duration_s),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
-        camera: None,
-        teleop: None,
-        live: None,
+        ..crate::fixtures::run_options(out, duration_s)
     }
 }
 
@@ -454,7 +434,7 @@ fn a_robot_that_syncs_and_goes_silent_is_a_fault() {
     let opts = RunOptions {
         robot: Some(format!("tcp:127.0.0.1:{port}")),
         world: None,
-        ..options_for(out.path(), 20.0)
+        ..crate::fixtures::run_options(out.path(), 20.0)
     };
     let t0 = Instant::now();
     let err = run(&config("wander.toml"), &opts).unwrap_err();

@@ -34,3 +34,20 @@ pub fn sim_body(
         seed,
     )))
 }
+
+/// A run on the in-process simulator for `duration_s`: no status line, no recording, no
+/// camera, no teleop, no live view, the behavior set deciding. Tests override what they
+/// exercise (`RunOptions { record: true, ..run_options(dir, 5.0) }`).
+pub fn run_options(out: &std::path::Path, duration_s: f64) -> omnipilot::runtime::run::RunOptions {
+    omnipilot::runtime::run::RunOptions {
+        out_dir: out.to_path_buf(),
+        duration_s: Some(duration_s),
+        robot: None,
+        world: None,
+        status_line: false,
+        record: false,
+        camera: None,
+        teleop: None,
+        live: None,
+    }
+}

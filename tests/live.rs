@@ -151,19 +151,14 @@ fn a_viewer_sees_camera_sonar_and_pose_live_and_a_stalled_viewer_slows_nothing()
     let token_file = out.path().join("token");
     std::fs::write(&token_file, format!("{TOKEN}\n")).unwrap();
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(8.0),
-        robot: None,
-        world: None,
-        status_line: false,
         record: true,
         camera: Some("sim".into()),
-        teleop: None,
         live: Some(LiveSpec {
             addr: "127.0.0.1:0".parse().unwrap(),
             allow_remote: false,
             token_file: Some(token_file),
         }),
+        ..crate::fixtures::run_options(out.path(), 8.0)
     };
     let config = Config::load(&root().join("models/wander.toml")).unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
@@ -308,19 +303,12 @@ fn live_needs_the_recording_and_a_proper_token() {
     let out = tempfile::tempdir().unwrap();
     let config = Config::load(&root().join("models/wander.toml")).unwrap();
     let mut opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(1.0),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
-        camera: None,
-        teleop: None,
         live: Some(LiveSpec {
             addr: "127.0.0.1:0".parse().unwrap(),
             allow_remote: false,
             token_file: None,
         }),
+        ..crate::fixtures::run_options(out.path(), 1.0)
     };
     let e = run_with(&config, &opts, RunHooks::default())
         .unwrap_err()

@@ -22,22 +22,6 @@ fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A run on the in-process simulator for `duration_s`, no status line, no recording, no
-/// camera, the behavior set deciding; tests override what they exercise.
-fn options(out: &Path, duration_s: f64) -> RunOptions {
-    RunOptions {
-        out_dir: out.to_path_buf(),
-        duration_s: Some(duration_s),
-        robot: None,
-        world: None,
-        status_line: false,
-        record: false,
-        camera: None,
-        teleop: None,
-        live: None,
-    }
-}
-
 fn wander() -> Config {
     Config::load(&root().join("models/wander.toml")).unwrap()
 }
@@ -49,7 +33,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         record: true,
-        ..options(out.path(), 6.0)
+        ..crate::fixtures::run_options(out.path(), 6.0)
     };
     let s = run(&wander(), &opts).unwrap();
     assert!((s.duration_s - 6.0).abs() < 0.5, "{}", s.duration_s);
@@ -131,7 +115,7 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
         robot: Some(format!("tcp:127.0.0.1:{port}")),
         world: Some(root().join("worlds/office.toml")),
         record: true,
-        ..options(out.path(), 4.0)
+        ..crate::fixtures::run_options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -248,7 +232,7 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     let opts = RunOptions {
         record: true,
         camera: Some("sim".into()),
-        ..options(out.path(), 5.0)
+        ..crate::fixtures::run_options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().expect("a camera report");
@@ -337,7 +321,7 @@ fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features
     let replay = root().join("benches/data/frames.mcap");
     let opts = RunOptions {
         camera: Some(format!("replay:{}", replay.display())),
-        ..options(out.path(), 4.0)
+        ..crate::fixtures::run_options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let cam = s.camera.as_ref().unwrap();
@@ -364,7 +348,7 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
     let out = tempfile::tempdir().unwrap();
     let opts = |camera: &str| RunOptions {
         camera: Some(camera.into()),
-        ..options(out.path(), 1.0)
+        ..crate::fixtures::run_options(out.path(), 1.0)
     };
     let e = format!("{:#}", run(&wander(), &opts("webcam0")).unwrap_err());
     assert!(e.contains("webcam0") && e.contains("v4l:DEVICE"), "{e}");
@@ -396,7 +380,7 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
             "sim:{}",
             root().join("worlds/office.toml").display()
         )),
-        ..options(out.path(), 3.0)
+        ..crate::fixtures::run_options(out.path(), 3.0)
     };
     let s = run(&wander(), &opts).unwrap();
     handle.stop();
@@ -438,7 +422,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
     let opts = RunOptions {
         teleop: Some(format!("joystick:{},turn-only,v=0.15", events.display())),
         live: None,
-        ..options(out.path(), 5.0)
+        ..crate::fixtures::run_options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
     assert!(
@@ -530,7 +514,7 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
         live: None,
         camera: Some("sim".into()),
         record: true,
-        ..options(out.path(), 5.0)
+        ..crate::fixtures::run_options(out.path(), 5.0)
     };
     let s = run(&wander(), &opts).unwrap();
     assert_eq!(station.join().unwrap(), (640, 480));
@@ -575,7 +559,7 @@ fn a_recorded_run_exports_as_a_demonstration_csv() {
     let opts = RunOptions {
         record: true,
         camera: Some("sim".into()),
-        ..options(out.path(), 4.0)
+        ..crate::fixtures::run_options(out.path(), 4.0)
     };
     let s = run(&wander(), &opts).unwrap();
     let recorded = s.camera.as_ref().unwrap().features_recorded as usize;

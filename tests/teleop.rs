@@ -132,15 +132,9 @@ fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
         switches
     });
     let opts = RunOptions {
-        out_dir: out.path().to_path_buf(),
-        duration_s: Some(0.8 + 3.0 * (DRIVE_S + PROBE_S) + 0.4),
-        robot: None,
-        world: None,
-        status_line: false,
         record: true,
-        camera: None,
         teleop: Some(format!("remote:127.0.0.1:{port},timeout=1000")),
-        live: None,
+        ..crate::fixtures::run_options(out.path(), 0.8 + 3.0 * (DRIVE_S + PROBE_S) + 0.4)
     };
     let s = run(&config, &opts).unwrap();
     let switches = station.join().unwrap();
