@@ -240,14 +240,34 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     // 15 fps rendered, 10 Hz control: most ticks perceive a new frame (a loaded machine
     // renders slower; 25 of ~50 ticks is the floor).
     assert!(cam.frames_perceived >= 25, "{cam:?}");
-    // Frame-to-command latency of every perceived frame: capture at 15 fps, a tick every
-    // 100 ms, so the wait for the tick is under one period plus the tick itself.
+    // Frame-to-command latency of every perceived frame. The tick runs when its period's
+    // frame arrives and the robot thread writes a new command at once, so neither waits for
+    // the next 10 Hz period (that wait alone averaged ≈ 35 ms at 15 fps): what remains is
+    // the perception, short of a loaded machine's preemption.
     let latency = s.control.frame_to_command_ms.expect("a latency summary");
     assert_eq!(latency.samples, cam.frames_perceived, "{latency:?}");
     assert!(latency.p50_ms <= latency.p99_ms && latency.p99_ms <= latency.max_ms);
+    let perceive_max_ms = s.control.tick.max_perceive_us / 1e3;
     assert!(
-        latency.p50_ms > 0.0 && latency.p50_ms < 150.0,
-        "{latency:?}"
+        latency.p50_ms > 0.0 && latency.p50_ms < perceive_max_ms + 5.0,
+        "{latency:?}, perception at most {perceive_max_ms} ms"
+    );
+    let written = s
+        .robot_io
+        .frame_to_written_ms
+        .expect("a frame-to-wire summary");
+    // The last command or two may still be in the slot when the run stops.
+    assert!(
+        written.samples <= latency.samples && written.samples + 2 >= latency.samples,
+        "{written:?} vs {latency:?}"
+    );
+    assert!(
+        written.p50_ms >= latency.p50_ms - 0.1,
+        "{written:?} vs {latency:?}"
+    );
+    assert!(
+        written.p50_ms < latency.p50_ms + 5.0,
+        "the robot thread waited for a SIP: {written:?} vs {latency:?}"
     );
     assert_eq!(
         cam.perception_errors, 0,

@@ -20,6 +20,7 @@ use omnipilot::robot::state::RobotState;
 use omnipilot::runtime::control::{control_loop, ControlIo};
 use omnipilot::runtime::lockstep::{Lockstep, Plant, Sensed};
 use omnipilot::runtime::robot_io::apply_sip;
+use omnipilot::runtime::robot_io::ControlCommand;
 use omnipilot::runtime::tick::{camera_pipeline, ControlTick, TickParams};
 use omnipilot::sim::body::{BodyMotion, RobotBody, SonarEcho};
 use omnipilot::sim::camera::{shared_pose, SimCamera, SimCameraOptions};
@@ -154,12 +155,12 @@ fn the_real_time_and_the_lockstep_driver_give_bit_identical_commands() {
     // The real-time control thread, stepped by moving its clock.
     let clock = SimClock::new();
     let (mut state_w, state_r) = latest_slot(RobotState::default());
-    let (cmd_w, mut cmd_r) = latest_slot(Command::STOP);
+    let (cmd_w, mut cmd_r) = latest_slot(ControlCommand::STOP);
     let (w, h) = (inputs.frames[0].width_px, inputs.frames[0].height_px);
     let (mut frame_w, frame_r) = frame_slot(w, h);
     let period_s = config.control_period_s();
     state_w.publish(inputs.states[0], 0.0);
-    frame_w.publish(&inputs.frames[0]);
+    frame_w.publish(&inputs.frames[0], 0.0);
     let stop = Arc::new(AtomicBool::new(false));
     let tick = ControlTick::new(
         TickParams::from_config(&config),
@@ -180,7 +181,7 @@ fn the_real_time_and_the_lockstep_driver_give_bit_identical_commands() {
     for k in 0..TICKS {
         if k > 0 {
             state_w.publish(inputs.states[k], k as f64 * period_s);
-            frame_w.publish(&inputs.frames[k]);
+            frame_w.publish(&inputs.frames[k], k as f64 * period_s);
             clock.set(k as f64 * period_s);
         }
         let deadline = Instant::now() + Duration::from_secs(20);
@@ -193,7 +194,7 @@ fn the_real_time_and_the_lockstep_driver_give_bit_identical_commands() {
             std::thread::sleep(Duration::from_micros(200));
         };
         assert_eq!(c.stamp_s.to_bits(), (k as f64 * period_s).to_bits());
-        real_time.push(c.value);
+        real_time.push(c.value.command);
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let stats = thread.join().unwrap();

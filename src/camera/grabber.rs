@@ -2,13 +2,16 @@
 //! publishes each into a wait-free triple buffer, so the control loop always takes the
 //! newest complete frame and never waits for the camera. Frames the reader did not take in
 //! time are overwritten (newest wins) and counted as skipped by the reader. The three frame
-//! buffers are allocated once; the source writes into them in place.
+//! buffers are allocated once; the source writes into them in place. Each publication also
+//! rings a doorbell (a one-place channel), so a reader that wants to act on a frame the
+//! moment it arrives ([`FrameReader::wait_new`]) sleeps instead of polling.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use crossbeam_channel::{Receiver, Sender};
 use triple_buffer::{triple_buffer, Input, Output};
 
 use super::{Frame, FrameSource, Grab};
@@ -33,6 +36,7 @@ pub struct GrabberStats {
 pub struct FrameWriter {
     input: Input<Frame>,
     published: u64,
+    doorbell: Sender<()>,
 }
 
 impl FrameWriter {
@@ -41,34 +45,42 @@ impl FrameWriter {
         self.input.input_buffer_mut()
     }
 
-    /// Publishes the filled buffer with the next sequence number.
-    pub fn publish_filled(&mut self) {
+    /// Publishes the filled buffer with the next sequence number, handed over at
+    /// `grabbed_s` (the run's clock), and wakes a reader waiting in [`FrameReader::wait_new`].
+    pub fn publish_filled(&mut self, grabbed_s: f64) {
         self.published += 1;
-        self.input.input_buffer_mut().seq = self.published;
+        let buf = self.input.input_buffer_mut();
+        buf.seq = self.published;
+        buf.grabbed_s = grabbed_s;
         self.input.publish();
+        // Full means a ring is already pending: the reader wakes either way.
+        let _ = self.doorbell.try_send(());
     }
 
-    /// Copies `frame` (of the slot's size) in and publishes it.
-    pub fn publish(&mut self, frame: &Frame) {
+    /// Copies `frame` (of the slot's size) in and publishes it as handed over at `grabbed_s`.
+    pub fn publish(&mut self, frame: &Frame, grabbed_s: f64) {
         let buf = self.input.input_buffer_mut();
         buf.rgb.copy_from_slice(&frame.rgb);
         buf.stamp_s = frame.stamp_s;
-        self.publish_filled();
+        self.publish_filled(grabbed_s);
     }
 }
 
 /// A latest-frame slot of `width_px × height_px` frames (three buffers, allocated here).
 pub fn frame_slot(width_px: usize, height_px: usize) -> (FrameWriter, FrameReader) {
     let (input, output) = triple_buffer(&Frame::new(width_px, height_px));
+    let (doorbell, rings) = crossbeam_channel::bounded(1);
     (
         FrameWriter {
             input,
             published: 0,
+            doorbell,
         },
         FrameReader {
             output,
             last_seq: 0,
             skipped: 0,
+            rings,
         },
     )
 }
@@ -78,6 +90,7 @@ pub struct FrameReader {
     output: Output<Frame>,
     last_seq: u64,
     skipped: u64,
+    rings: Receiver<()>,
 }
 
 impl FrameReader {
@@ -90,6 +103,19 @@ impl FrameReader {
         self.skipped += frame.seq - self.last_seq - 1;
         self.last_seq = frame.seq;
         Some(frame)
+    }
+
+    /// When the newest frame not yet taken was handed over (s), or `None` if there is none.
+    /// Does not take it.
+    pub fn new_frame_grabbed_s(&mut self) -> Option<f64> {
+        let frame = self.output.read();
+        (frame.seq != 0 && frame.seq != self.last_seq).then_some(frame.grabbed_s)
+    }
+
+    /// Sleeps until a frame is published or `max_wait` passes (wall time); true if one was
+    /// published meanwhile (it may be taken already, or be followed by more).
+    pub fn wait_new(&mut self, max_wait: Duration) -> bool {
+        self.rings.recv_timeout(max_wait).is_ok()
     }
 
     /// Frames published but overwritten before this reader took them.
@@ -136,7 +162,7 @@ impl Grabber {
                     match source.grab(writer.buffer_mut(), clock.now_s()) {
                         Ok(Grab::Frame) => {
                             stats.frames += 1;
-                            writer.publish_filled();
+                            writer.publish_filled(clock.now_s());
                             consecutive = 0;
                         }
                         Ok(Grab::Ended) => {

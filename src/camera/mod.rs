@@ -28,6 +28,10 @@ pub struct Frame {
     pub rgb: Vec<u8>,
     /// Capture time (s, the run's clock).
     pub stamp_s: f64,
+    /// When the grabber handed the frame over (s, the run's clock; −∞ before): the start of
+    /// the frame-to-command latency. After `stamp_s` by the source's own delay (a camera's
+    /// transfer and decoding, the simulator's rendering).
+    pub grabbed_s: f64,
     /// Sequence number assigned by the grabber (1 = first frame; 0 = never filled).
     pub seq: u64,
 }
@@ -40,6 +44,7 @@ impl Frame {
             height_px,
             rgb: vec![0; width_px * height_px * 3],
             stamp_s: f64::NEG_INFINITY,
+            grabbed_s: f64::NEG_INFINITY,
             seq: 0,
         }
     }

@@ -1,8 +1,10 @@
-//! The real-time control thread: wakes at the fixed control rate, takes the newest robot
-//! state and, with a camera, the newest frame, runs the one [`ControlTick`] on them and
-//! hands the command to the robot thread through a latest-value slot. Missed periods are
-//! skipped, not caught up: a late command is worth less than a fresh one. Safety does not
-//! depend on this thread: the robot thread filters every command again at SIP rate.
+//! The real-time control thread: once a control period it takes the newest robot state
+//! and, with a camera, the period's frame the moment it arrives ([`control_loop`]), runs the
+//! one [`ControlTick`] on them and hands the command to the robot thread through a
+//! latest-value slot, with the grab time of the frame it came from; the robot thread sends
+//! it at once. Missed periods are skipped, not caught up: a late command is worth less than
+//! a fresh one. Safety does not depend on this thread: the robot thread filters every
+//! command again, and at SIP rate, with the freshest sonar.
 //!
 //! For the recording the thread hands out, without blocking and without allocating, every
 //! perceived frame's features (a newest-wins queue: a full one drops its oldest and counts
@@ -11,6 +13,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 use triple_buffer::Input;
 
@@ -18,11 +21,12 @@ use crate::camera::grabber::FrameReader;
 use crate::camera::Frame;
 use crate::clock::Clock;
 use crate::decide::Policy;
-use crate::motion::Command;
 use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 use crate::slot::{QueueSender, SlotReader, SlotWriter};
 
+use super::latency::{LatencyHistogram, LatencySummary};
+use super::robot_io::ControlCommand;
 use super::tick::{ControlTick, StageTimes, TickInput, TickStats};
 
 /// What the control thread measured.
@@ -36,71 +40,10 @@ pub struct ControlStats {
     pub frames_skipped: u64,
     /// Feature vectors dropped (the oldest first) because the recorder fell behind.
     pub features_dropped: u64,
-    /// Time from a frame's capture to the command computed from it reaching the robot
-    /// thread's slot (ms), over the perceived frames: it includes the wait for the next
-    /// control period (up to one period at the fixed rate).
+    /// Time from a frame's grab (the grabber handing it over) to the command computed from
+    /// it reaching the robot thread's slot (ms), over the perceived frames. The robot
+    /// thread's `frame_to_written_ms` adds the filter and the write to the link.
     pub frame_to_command_ms: Option<LatencySummary>,
-}
-
-/// Percentiles of a latency (ms).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct LatencySummary {
-    pub samples: u64,
-    pub p50_ms: f64,
-    pub p99_ms: f64,
-    pub max_ms: f64,
-}
-
-/// A latency histogram in 0.1 ms bins up to 1 s (one more bin for anything longer),
-/// allocated once; recording allocates nothing.
-struct LatencyHistogram {
-    bins: Vec<u32>,
-    samples: u64,
-    max_ms: f64,
-}
-
-impl LatencyHistogram {
-    const BIN_MS: f64 = 0.1;
-    const BINS: usize = 10_000;
-
-    fn new() -> Self {
-        Self {
-            bins: vec![0; Self::BINS + 1],
-            samples: 0,
-            max_ms: 0.0,
-        }
-    }
-
-    fn record(&mut self, ms: f64) {
-        let ms = ms.max(0.0);
-        let bin = ((ms / Self::BIN_MS) as usize).min(Self::BINS);
-        self.bins[bin] += 1;
-        self.samples += 1;
-        self.max_ms = self.max_ms.max(ms);
-    }
-
-    /// The upper edge of the bin holding quantile `q`.
-    fn quantile_ms(&self, q: f64) -> f64 {
-        let rank = ((q * self.samples as f64).ceil() as u64).max(1);
-        let mut seen = 0u64;
-        for (i, &n) in self.bins.iter().enumerate() {
-            seen += u64::from(n);
-            if seen >= rank {
-                // Bin edges as tenths: (i + 1) / 10 prints as the decimal it is.
-                return ((i + 1) as f64 / (1.0 / Self::BIN_MS)).min(self.max_ms);
-            }
-        }
-        self.max_ms
-    }
-
-    fn summary(&self) -> Option<LatencySummary> {
-        (self.samples > 0).then(|| LatencySummary {
-            samples: self.samples,
-            p50_ms: self.quantile_ms(0.5),
-            p99_ms: self.quantile_ms(0.99),
-            max_ms: self.max_ms,
-        })
-    }
 }
 
 /// A frame and its floor mask, copied for the recorder.
@@ -208,10 +151,22 @@ pub struct ControlIo {
     /// The newest camera frame, when the run has a camera.
     pub frames: Option<FrameReader>,
     pub tap: Option<PerceptionTap>,
-    pub commands: SlotWriter<Command>,
+    pub commands: SlotWriter<ControlCommand>,
 }
 
-/// Runs `tick` every `period_s` on `clock` until `stop`.
+/// How long before a period's due time a frame may arrive and still be that period's
+/// (in periods): a frame grabbed earlier is left for a newer one.
+pub const FRAME_LEAD_PERIODS: f64 = 0.25;
+
+/// Runs `tick` once a control period on `clock` until `stop`. Without a camera the tick
+/// runs at the period's due time `t0 + n·period_s`. With one it runs when the period's
+/// frame arrives: the first frame grabbed at or after `due − FRAME_LEAD_PERIODS·period`, so
+/// the command follows the frame by the tick's own time rather than by a wait for the next
+/// due time; a frame grabbed before that is left (a newer one is on its way) and counted as
+/// skipped when it is overwritten. If no such frame arrives within one period the tick runs
+/// without one (the percept's staleness rule applies). A tick that ends after a whole
+/// period's window has passed skips that period (`overruns`): missed periods are not caught
+/// up.
 pub fn control_loop<P: Policy>(
     mut tick: ControlTick<P>,
     clock: Arc<dyn Clock>,
@@ -221,29 +176,55 @@ pub fn control_loop<P: Policy>(
 ) -> ControlStats {
     let mut stats = ControlStats::default();
     let t0_s = clock.now_s();
+    let lead_s = if io.frames.is_some() {
+        FRAME_LEAD_PERIODS * period_s
+    } else {
+        0.0
+    };
     // Periods since t0: the due times are t0 + n·period, without accumulated rounding.
     let mut n: u64 = 0;
     let mut window = StageWindow::default();
     let mut latency = LatencyHistogram::new();
     while !stop.load(Ordering::Relaxed) {
-        let due_s = t0_s + n as f64 * period_s;
-        if clock.now_s() < due_s {
-            clock.sleep_until(due_s, period_s);
+        let opens_s = t0_s + n as f64 * period_s - lead_s;
+        let now_s = clock.now_s();
+        if now_s < opens_s {
+            clock.sleep_until(opens_s, period_s);
             continue;
         }
-        let now_s = clock.now_s();
-        let state = io.states.latest();
-        let frame = io.frames.as_mut().and_then(|f| f.take_new());
+        let frame_is_due = io.frames.as_mut().map(|f| {
+            f.new_frame_grabbed_s()
+                .is_some_and(|grabbed_s| grabbed_s >= opens_s)
+        });
+        if let (Some(frames), Some(false)) = (io.frames.as_mut(), frame_is_due) {
+            let closes_s = opens_s + period_s;
+            if now_s < closes_s {
+                // Woken by the grabber's next frame; at most 50 ms so `stop` is seen.
+                frames.wait_new(Duration::from_secs_f64((closes_s - now_s).min(0.05)));
+                continue;
+            }
+        }
+        let frame = match frame_is_due {
+            Some(true) => io.frames.as_mut().and_then(|f| f.take_new()),
+            _ => None,
+        };
         let out = tick.step(&TickInput {
             now_s,
-            state: &state.value,
+            state: &io.states.latest().value,
             frame,
             true_pose: None,
         });
-        io.commands.publish(out.safe.command, now_s);
+        let frame_grabbed_s = frame.filter(|_| out.perceived).map(|f| f.grabbed_s);
+        io.commands.publish(
+            ControlCommand {
+                command: out.safe.command,
+                frame_grabbed_s,
+            },
+            now_s,
+        );
         window.add(&out.times, now_s);
-        if let (true, Some(f)) = (out.perceived, frame) {
-            latency.record((clock.now_s() - f.stamp_s) * 1e3);
+        if let Some(grabbed_s) = frame_grabbed_s {
+            latency.record((clock.now_s() - grabbed_s) * 1e3);
         }
         if let (true, Some(tap), Some(frame), Some(pipeline)) =
             (out.perceived, io.tap.as_mut(), frame, tick.pipeline())
@@ -259,9 +240,9 @@ pub fn control_loop<P: Policy>(
             stats.frames_skipped = f.skipped();
         }
         n += 1;
-        let late_s = clock.now_s() - (t0_s + n as f64 * period_s);
-        if late_s > 0.0 {
-            let missed = (late_s / period_s).ceil() as u64;
+        let behind_s = clock.now_s() - (t0_s + n as f64 * period_s - lead_s);
+        if behind_s >= period_s {
+            let missed = (behind_s / period_s).floor() as u64;
             stats.overruns += missed;
             n += missed;
         }
@@ -274,23 +255,91 @@ pub fn control_loop<P: Policy>(
 
 #[cfg(test)]
 mod tests {
-    use super::LatencyHistogram;
+    use super::*;
+    use crate::camera::grabber::frame_slot;
+    use crate::clock::SimClock;
+    use crate::motion::Command;
+    use crate::runtime::tick::TickParams;
+    use crate::slot::latest_slot;
+    use std::time::Instant;
+
+    /// Waits (wall time) for the command with sequence `seq` and returns its stamp.
+    fn stamp_of(r: &mut SlotReader<ControlCommand>, seq: u64) -> f64 {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let c = r.latest();
+            if c.seq >= seq {
+                assert_eq!(c.seq, seq, "a tick too many");
+                return c.stamp_s;
+            }
+            assert!(Instant::now() < deadline, "tick {seq} never came");
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// Gives the loop time to act on the clock as it is now (it must not tick).
+    fn no_tick_yet(r: &mut SlotReader<ControlCommand>, seq: u64) {
+        std::thread::sleep(Duration::from_millis(120));
+        assert_eq!(r.latest().seq, seq, "ticked early");
+    }
 
     #[test]
-    fn latency_percentiles_are_the_bins_of_the_ranks() {
-        let mut h = LatencyHistogram::new();
-        assert!(h.summary().is_none());
-        // 1.05, 2.05, …, 100.05 ms: the median is the 50th value, p99 the 99th.
-        for k in 1..=100 {
-            h.record(k as f64 + 0.05);
-        }
-        let s = h.summary().unwrap();
-        assert_eq!(s.samples, 100);
-        assert!((s.p50_ms - 50.1).abs() < 1e-9, "{s:?}");
-        assert!((s.p99_ms - 99.1).abs() < 1e-9, "{s:?}");
-        assert_eq!(s.max_ms, 100.05);
-        // Beyond the last bin: counted, and the maximum is exact.
-        h.record(5000.0);
-        assert_eq!(h.summary().unwrap().max_ms, 5000.0);
+    fn with_a_camera_the_tick_runs_on_its_period_s_frame_and_without_one_after_a_period() {
+        const PERIOD_S: f64 = 0.1;
+        let clock = SimClock::new();
+        let (_state_w, states) = latest_slot(RobotState::default());
+        let (commands, mut r) = latest_slot(ControlCommand::STOP);
+        let (mut frame_w, frames) = frame_slot(4, 2);
+        let frame = Frame::new(4, 2);
+        let tick = ControlTick::new(
+            TickParams {
+                max_frame_age_s: 1.0,
+                seed_max_sonar_age_s: 1.0,
+                max_free_ahead_m: 1.0,
+                safety: None,
+            },
+            None,
+            |_: &RobotState, _: f64| Command::STOP,
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        let io = ControlIo {
+            states,
+            frames: Some(frames),
+            tap: None,
+            commands,
+        };
+        let thread = {
+            let (clock, stop) = (Arc::new(clock.clone()) as Arc<dyn Clock>, stop.clone());
+            std::thread::spawn(move || control_loop(tick, clock, PERIOD_S, io, stop))
+        };
+        // Period 0 (due 0 s): no frame yet, so the loop waits for one.
+        no_tick_yet(&mut r, 0);
+        clock.set(0.01);
+        frame_w.publish(&frame, 0.01);
+        assert_eq!(stamp_of(&mut r, 1), 0.01, "ticks on the frame's arrival");
+        // Period 1 opens at 0.1 − 0.025 s: a frame grabbed before is left for a newer one.
+        clock.set(0.06);
+        frame_w.publish(&frame, 0.06);
+        no_tick_yet(&mut r, 1);
+        clock.set(0.08);
+        no_tick_yet(&mut r, 1);
+        clock.set(0.13);
+        frame_w.publish(&frame, 0.13);
+        assert_eq!(stamp_of(&mut r, 2), 0.13);
+        // Period 2 (window 0.175–0.275 s) without a frame: a tick without one at its end.
+        clock.set(0.2);
+        no_tick_yet(&mut r, 2);
+        clock.set(0.275);
+        assert_eq!(stamp_of(&mut r, 3), 0.275);
+        // Period 3 opened at 0.275 s, when the frameless tick ended: nothing was skipped.
+        clock.set(0.3);
+        frame_w.publish(&frame, 0.3);
+        assert_eq!(stamp_of(&mut r, 4), 0.3);
+        stop.store(true, Ordering::Relaxed);
+        let stats = thread.join().unwrap();
+        assert_eq!(stats.tick.ticks, 4);
+        assert_eq!(stats.overruns, 0);
+        // The 0.06 s frame was overwritten before the loop took it.
+        assert_eq!(stats.frames_skipped, 1);
     }
 }

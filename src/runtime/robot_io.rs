@@ -1,8 +1,9 @@
 //! The robot I/O thread: it owns the ARCOS link, folds every SIP into the `RobotState`,
-//! and at SIP rate passes the newest command through the safety layer with the freshest
-//! sonar and sends it. Because safety runs here and not in the control thread, a stalled
-//! camera or a slow stage never disables it: a command that stops arriving goes stale and
-//! the robot stops.
+//! and passes each new command through the safety layer and sends it the moment it arrives
+//! (the link is polled in [`COMMAND_POLL`] slices), and again at SIP rate with the freshest
+//! sonar. Because safety runs here and not in the control thread, a stalled camera or a
+//! slow stage never disables it: a command that stops arriving goes stale and the robot
+//! stops.
 //!
 //! The thread enables the motors when it starts, after everything else of the run was
 //! built. On every exit path (the stop flag, an error, a panic unwinding) the `MotorGuard`
@@ -14,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::act::{SafetyLayer, SafetyParams, Verdict};
+use crate::act::{SafeCommand, SafetyLayer, SafetyParams, Verdict};
 use crate::clock::Clock;
 use crate::motion::Command;
 use crate::robot::command::twist_to_wire;
@@ -23,7 +24,33 @@ use crate::robot::limits::Limits;
 use crate::robot::odometry::Odometry;
 use crate::robot::sip::Sip;
 use crate::robot::state::RobotState;
-use crate::slot::{SlotReader, SlotWriter};
+use crate::slot::{SlotReader, SlotWriter, Stamped};
+
+use super::latency::{LatencyHistogram, LatencySummary};
+
+/// How long the thread waits on the link before it looks for a new command: the most a
+/// new command waits before it is filtered and written.
+pub const COMMAND_POLL: Duration = Duration::from_millis(1);
+
+/// At a SIP the filtered command is sent again unless the same one went out this recently
+/// (s): the repetition at SIP rate covers a command packet the link dropped, without
+/// doubling the traffic when commands arrive at the control rate.
+const RESEND_AFTER_S: f64 = 0.05;
+
+/// What the control thread hands the robot thread: the command and, when it was computed
+/// from a camera frame, when that frame was grabbed (for the frame-to-wire latency).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlCommand {
+    pub command: Command,
+    pub frame_grabbed_s: Option<f64>,
+}
+
+impl ControlCommand {
+    pub const STOP: Self = Self {
+        command: Command::STOP,
+        frame_grabbed_s: None,
+    };
+}
 
 /// What the robot thread measured, for the run report.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -42,6 +69,9 @@ pub struct RobotIoStats {
     /// Rising edges of the stall flags.
     pub stall_events: u64,
     pub last_verdict: Option<Verdict>,
+    /// Time from a frame's grab to the command computed from it written to the link (ms):
+    /// the latency from the camera to the wheels' orders, short of the link's transfer.
+    pub frame_to_written_ms: Option<LatencySummary>,
     /// VEL 0 / RVEL 0, ENABLE 0 and CLOSE reached the robot when the thread ended.
     pub motors_disabled_on_exit: bool,
     /// How many commands ended with each safety verdict (reported at the top of the summary).
@@ -123,7 +153,7 @@ pub fn apply_sip(state: &mut RobotState, odometry: &mut Odometry, sip: &Sip, now
 /// The robot thread's inputs and outputs.
 pub struct RobotIo {
     /// The command to send (from the control thread).
-    pub commands: SlotReader<Command>,
+    pub commands: SlotReader<ControlCommand>,
     /// Every SIP updates each of these slots (one per reader).
     pub states: Vec<SlotWriter<RobotState>>,
     /// What was sent, with the safety verdict.
@@ -183,8 +213,50 @@ impl Drop for RobotThread {
     }
 }
 
+/// The last motion command the thread wrote, and the frame-to-wire latencies.
+#[derive(Default)]
+struct Outbox {
+    /// Sequence number of the control command it came from (0 = none yet).
+    seq: u64,
+    /// What went out after the safety layer.
+    wire: Option<Command>,
+    at_s: f64,
+    latency: LatencyHistogram,
+}
+
+impl Outbox {
+    /// Writes the filtered `out` of `cmd` and accounts for it: the command gap, the verdict
+    /// and, the first time a command computed from a frame goes out, its frame-to-wire
+    /// latency (to the clock after the write).
+    fn send(
+        &mut self,
+        guard: &mut MotorGuard,
+        stats: &mut RobotIoStats,
+        cmd: &Stamped<ControlCommand>,
+        out: &SafeCommand,
+        clock: &dyn Clock,
+        now_s: f64,
+    ) {
+        let (v_mm_s, w_deg_s) = twist_to_wire(out.command.v_m_s, out.command.w_rad_s);
+        // A failed send is a link problem the driver reports as LinkLost.
+        let _ = guard.driver().send_motion(v_mm_s, w_deg_s);
+        stats.motion_commands += 1;
+        if self.wire.is_some() {
+            stats.max_command_gap_ms = stats.max_command_gap_ms.max((now_s - self.at_s) * 1e3);
+        }
+        if let (true, Some(grabbed_s)) = (cmd.seq != self.seq, cmd.value.frame_grabbed_s) {
+            self.latency.record((clock.now_s() - grabbed_s) * 1e3);
+        }
+        stats.last_verdict = Some(out.verdict);
+        self.seq = cmd.seq;
+        self.wire = Some(out.command);
+        self.at_s = now_s;
+    }
+}
+
 /// Runs the robot thread until `stop` is set: enables the motors, sends the limits, then
-/// per SIP updates the state and sends the filtered command. Returns its statistics.
+/// sends each new command at once and the newest one again per SIP, filtered by the safety
+/// layer with the state as it is. Returns its statistics.
 pub fn robot_loop(
     mut guard: MotorGuard,
     clock: Arc<dyn Clock>,
@@ -205,7 +277,7 @@ pub fn robot_loop(
         min_sonar_range_m: f64::INFINITY,
         ..Default::default()
     };
-    let mut last_motion_s: Option<f64> = None;
+    let mut sent = Outbox::default();
     let mut was_stalled = false;
     let mut stopped_for_staleness = false;
     // A failure here is a link problem: the driver reports it as LinkLost and re-enables
@@ -217,7 +289,7 @@ pub fn robot_loop(
         let _ = guard.driver().send(&c);
     }
     while !stop.load(Ordering::Relaxed) {
-        let event = guard.driver().poll(Duration::from_millis(20));
+        let event = guard.driver().poll(COMMAND_POLL);
         let now_s = clock.now_s();
         match event {
             DriverEvent::Sip(sip) => {
@@ -237,17 +309,12 @@ pub fn robot_loop(
                     w.publish(state, now_s);
                 }
                 let cmd = commands.latest();
-                let out = layer.filter(cmd.value, cmd.stamp_s, &state, now_s);
-                let (v_mm_s, w_deg_s) = twist_to_wire(out.command.v_m_s, out.command.w_rad_s);
-                // A failed send is a link problem the driver reports as LinkLost.
-                let _ = guard.driver().send_motion(v_mm_s, w_deg_s);
-                stats.motion_commands += 1;
-                if let Some(t) = last_motion_s {
-                    stats.max_command_gap_ms = stats.max_command_gap_ms.max((now_s - t) * 1e3);
+                let out = layer.filter(cmd.value.command, cmd.stamp_s, &state, now_s);
+                let repeat = sent.wire == Some(out.command) && now_s - sent.at_s < RESEND_AFTER_S;
+                if !repeat || cmd.seq != sent.seq {
+                    sent.send(&mut guard, &mut stats, &cmd, &out, &*clock, now_s);
+                    verdicts.publish((out.command, out.verdict), now_s);
                 }
-                last_motion_s = Some(now_s);
-                stats.last_verdict = Some(out.verdict);
-                verdicts.publish((out.command, out.verdict), now_s);
                 stopped_for_staleness = false;
             }
             DriverEvent::Idle => {
@@ -273,7 +340,17 @@ pub fn robot_loop(
                 }
             }
         }
+        // A command the control thread published since the last send goes out now, filtered
+        // with the state as it is; before the first SIP the state is stale and it is a stop.
+        let cmd = commands.latest();
+        if cmd.seq != sent.seq && !stopped_for_staleness {
+            let now_s = clock.now_s();
+            let out = layer.filter(cmd.value.command, cmd.stamp_s, &state, now_s);
+            sent.send(&mut guard, &mut stats, &cmd, &out, &*clock, now_s);
+            verdicts.publish((out.command, out.verdict), now_s);
+        }
     }
+    stats.frame_to_written_ms = sent.latency.summary();
     let ls = guard.driver().stats();
     stats.packets_ok = ls.packets_ok;
     stats.packets_dropped = ls.packets_dropped;

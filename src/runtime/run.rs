@@ -44,7 +44,7 @@ use crate::teleop::TeleopInput;
 use super::control::{control_loop, ControlIo};
 use super::recorder::{calibration_attachments, RecordSink, Recorder};
 use super::report::{write_report, CameraReport, RunSummary};
-use super::robot_io::{MotorGuard, RobotIo, RobotThread};
+use super::robot_io::{ControlCommand, MotorGuard, RobotIo, RobotThread};
 use super::sources::{start_camera, start_sim};
 use super::supervise::{Recording, Workers};
 use super::tick::{ControlTick, TickParams};
@@ -187,7 +187,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
 
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let (state_w, state_r) = latest_slot(RobotState::default());
-    let (cmd_w, cmd_r) = latest_slot(Command::STOP);
+    let (cmd_w, cmd_r) = latest_slot(ControlCommand::STOP);
     let (verdict_w, mut verdict_r) = latest_slot((Command::STOP, Verdict::StaleState));
     let (report_state_w, mut report_state_r) = latest_slot(RobotState::default());
     let mut state_writers = vec![state_w, report_state_w];
