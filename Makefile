@@ -42,9 +42,13 @@ run: build
 
 # Unit and integration tests on two threads, then every criterion bench once in test mode
 # (criterion's own harness takes no libtest flags, so benches run in a second invocation).
+# Both in the release profile, the one `make run` builds: the dependencies compile once on
+# a fresh machine (a separate test profile compiled all of them a second time: 12 of the
+# 24 minutes of `make run` + `make test`). `cargo test` alone (the dev profile) stays the
+# quicker edit-compile loop while developing.
 test: deps deb-tools
-	$(CARGO) test --lib --bins --tests -- --test-threads=2
-	$(CARGO) test --bench '*'
+	$(CARGO) test --release --lib --bins --tests -- --test-threads=2
+	$(CARGO) test --release --bench '*'
 
 # Every criterion bench. `OMNIPILOT_FRAMES=file.mcap make bench` runs the perception bench
 # on that recording's /camera/image frames instead of benches/data/frames.mcap.
