@@ -16,6 +16,9 @@
 //! - homing and course: at the end, within 0.15 m and 5° of the goal pose of the nearest
 //!   marker pair (course: the world's goal pose), no contact.
 //!
+//! avoid / wander episodes also report their coverage of the free floor and their loop count
+//! ([`coverage`]).
+//!
 //! Starts come from `demo::starts` (the same samplers as the demonstrations, on other
 //! worlds). Outputs: `OUT/summary.json` (see [`EvalSummary`]) and `OUT/trajectories.svg`.
 
@@ -39,6 +42,10 @@ use crate::sim::camera::SimCameraOptions;
 use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
 use crate::sim::world::World;
 use crate::task::Task;
+
+pub mod coverage;
+
+use coverage::CoverageTracker;
 
 /// Corridor success thresholds.
 pub const CORRIDOR_OFFSET_M: f64 = 0.10;
@@ -89,6 +96,10 @@ pub struct EpisodeResult {
     pub final_goal_heading_err_deg: Option<f64>,
     pub final_alpha_g_deg: Option<f64>,
     pub final_beta_g_deg: Option<f64>,
+    /// avoid / wander: fraction of the free floor passed within 0.5 m ([`coverage`]).
+    pub coverage: Option<f64>,
+    /// avoid / wander: returns to a place and heading within 60 s ([`coverage`]).
+    pub loops: Option<u32>,
     #[serde(skip)]
     pub path: Vec<Vec2>,
 }
@@ -118,6 +129,13 @@ pub struct EvalSummary {
     pub success_rate: f64,
     pub collisions: u32,
     pub stuck_episodes: usize,
+    /// The longest time any episode made < 0.05 m of progress (s).
+    pub longest_stall_s: f64,
+    /// avoid / wander: mean and smallest coverage of the free floor over the episodes.
+    pub coverage_mean: Option<f64>,
+    pub coverage_min: Option<f64>,
+    /// avoid / wander: loops over all episodes.
+    pub loops: Option<u32>,
     pub simulated_s: f64,
     /// CPU time of the evaluation, all threads (s; absent where the OS does not say).
     pub cpu_s: Option<f64>,
@@ -193,6 +211,21 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
         success_rate: results.iter().filter(|r| r.success).count() as f64 / n,
         collisions: results.iter().map(|r| r.collisions).sum(),
         stuck_episodes: results.iter().filter(|r| r.stuck).count(),
+        longest_stall_s: results
+            .iter()
+            .map(|r| r.longest_stall_s)
+            .fold(0.0, f64::max),
+        coverage_mean: results
+            .iter()
+            .map(|r| r.coverage)
+            .sum::<Option<f64>>()
+            .map(|c| c / n),
+        coverage_min: results
+            .iter()
+            .map(|r| r.coverage)
+            .collect::<Option<Vec<f64>>>()
+            .and_then(|c| c.into_iter().reduce(f64::min)),
+        loops: results.iter().map(|r| r.loops).sum(),
         simulated_s,
         cpu_s,
         simulated_s_per_cpu_s: cpu_s.filter(|&c| c > 0.0).map(|c| simulated_s / c),
@@ -247,6 +280,11 @@ fn run_episode(
         None
     };
     let mut path = vec![start.position()];
+    let mut coverage = matches!(opts.task, Task::Avoid | Task::Wander)
+        .then(|| CoverageTracker::new(world, &start));
+    if let Some(c) = coverage.as_mut() {
+        c.add(&start, 0.0);
+    }
     let mut distance_m = 0.0;
     let (mut anchor, mut anchor_t) = (start.position(), 0.0);
     let mut longest_stall_s: f64 = 0.0;
@@ -271,6 +309,9 @@ fn run_episode(
         t_end = tick.t_s;
         let p = tick.pose.position();
         distance_m += (p - before.position()).norm();
+        if let Some(c) = coverage.as_mut() {
+            c.add(&tick.pose, tick.t_s);
+        }
         if k % 5 == 4 {
             path.push(p);
         }
@@ -312,6 +353,8 @@ fn run_episode(
         final_goal_heading_err_deg: None,
         final_alpha_g_deg: None,
         final_beta_g_deg: None,
+        coverage: coverage.as_ref().map(CoverageTracker::coverage),
+        loops: coverage.as_ref().map(CoverageTracker::loops),
         path,
     };
     match opts.task {
@@ -404,6 +447,17 @@ impl std::fmt::Display for EvalSummary {
             if let Some(m) = m {
                 write!(f, ", {name} mean {:.3} max {:.3}", m.mean, m.max)?;
             }
+        }
+        if let (Some(mean), Some(min), Some(loops)) =
+            (self.coverage_mean, self.coverage_min, self.loops)
+        {
+            write!(
+                f,
+                ", longest stall {:.0} s, coverage mean {:.0} % (least {:.0} %), {loops} loops",
+                self.longest_stall_s,
+                100.0 * mean,
+                100.0 * min
+            )?;
         }
         if let (Some(speed), Some(cpu_s)) = (self.simulated_s_per_cpu_s, self.cpu_s) {
             write!(
