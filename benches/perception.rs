@@ -113,7 +113,7 @@ fn bench(c: &mut Criterion) {
 
     // Floor masks for the marker and feature benches: the segmenter's, after warming up.
     let mut segmenter = Segmenter::new(&lut, SegmentParams::default()).expect("segmenter");
-    let mut seg = Segmentation::new(w, h);
+    let mut seg = Segmentation::mask_only(w, h);
     let mut masks = Vec::with_capacity(n);
     for pass in 0..3 {
         for (f, s) in frames.iter().zip(&seeds) {

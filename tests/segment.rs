@@ -532,3 +532,38 @@ fn a_bad_sonar_prior_parameter_is_refused_by_name() {
         }
     }
 }
+
+#[test]
+fn the_mask_alone_is_the_mask_of_the_full_output_and_a_wrong_similarity_size_is_refused() {
+    let rig = rig();
+    let mut sim = Rig::new(&rig, 5);
+    let world = world("corridor_straight.toml");
+    let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
+    let mut full = Segmenter::new(&sim.lut, SegmentParams::default()).unwrap();
+    let mut alone = Segmenter::new(&sim.lut, SegmentParams::default()).unwrap();
+    let (w, h) = (sim.lut.width_px(), sim.lut.height_px());
+    let mut mask_only = Segmentation::mask_only(w, h);
+    assert!(mask_only.similarity.is_empty());
+    let ill = Illumination::default();
+    let mut pose = Pose2::new(1.0, 0.0, 0.0);
+    for _ in 0..8 {
+        sim.frame(&world, &mut renderer, &mut full, &pose, &ill);
+        let seed = floor_seed(&sim.sonar, &world, &pose);
+        alone.process(&sim.noisy, &seed, &mut mask_only).unwrap();
+        assert_eq!(mask_only.floor_mask, sim.out.floor_mask);
+        // The full output's similarity agrees with its mask: P ≥ 0.7 where floor, below
+        // elsewhere, to the rounding of P·255 (0.7·255 = 178.5).
+        let floor = sim.out.floor_mask.iter().filter(|&&m| m == 255).count();
+        assert!(floor > 10_000, "{floor} floor pixels");
+        for (&m, &s) in sim.out.floor_mask.iter().zip(&sim.out.similarity) {
+            let agrees = if m == 255 { s >= 178 } else { s <= 179 };
+            assert!(agrees, "mask {m}, P·255 {s}");
+        }
+        pose = step(&world, &pose, 1.0);
+    }
+    let mut bad = Segmentation::mask_only(w, h);
+    bad.similarity = vec![0; 10];
+    let seed = floor_seed(&sim.sonar, &world, &pose);
+    let err = alone.process(&sim.noisy, &seed, &mut bad).unwrap_err();
+    assert!(err.to_string().contains("out.similarity"), "{err}");
+}

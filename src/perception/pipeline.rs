@@ -87,7 +87,7 @@ impl Pipeline {
         let (w, h) = (lut.width_px(), lut.height_px());
         Ok(Self {
             segmenter: Segmenter::new(&lut, segment)?,
-            segmentation: Segmentation::new(w, h),
+            segmentation: Segmentation::mask_only(w, h),
             markers: MarkerMasks::new(&lut),
             red: vec![0; w * h],
             green: vec![0; w * h],

@@ -192,8 +192,8 @@ impl FloorSeed {
     }
 }
 
-/// The output: similarity P·255 and the binary floor image (255 floor, 0 not), full frame
-/// size, row-major; pixels outside the LUT's floor set are 0.
+/// The output: the binary floor image (255 floor, 0 not) and, when asked for, the
+/// similarity P·255; full frame size, row-major; pixels outside the LUT's floor set are 0.
 #[derive(Debug, Clone)]
 pub struct Segmentation {
     pub width_px: usize,
@@ -203,11 +203,21 @@ pub struct Segmentation {
 }
 
 impl Segmentation {
+    /// Both images.
     pub fn new(width_px: usize, height_px: usize) -> Self {
+        Self {
+            similarity: vec![0; width_px * height_px],
+            ..Self::mask_only(width_px, height_px)
+        }
+    }
+
+    /// The floor mask alone (`similarity` empty): what the run-time pipeline needs, one
+    /// table lookup and one store a floor pixel less.
+    pub fn mask_only(width_px: usize, height_px: usize) -> Self {
         Self {
             width_px,
             height_px,
-            similarity: vec![0; width_px * height_px],
+            similarity: Vec::new(),
             floor_mask: vec![0; width_px * height_px],
         }
     }
@@ -954,12 +964,12 @@ impl Segmenter {
         if rgb.len() != 3 * n {
             return Err(size_error("rgb", 3 * n, rgb.len()));
         }
-        if out.similarity.len() != n || out.floor_mask.len() != n {
-            return Err(size_error(
-                "out",
-                n,
-                out.similarity.len().min(out.floor_mask.len()),
-            ));
+        if out.floor_mask.len() != n {
+            return Err(size_error("out.floor_mask", n, out.floor_mask.len()));
+        }
+        let with_similarity = !out.similarity.is_empty();
+        if with_similarity && out.similarity.len() != n {
+            return Err(size_error("out.similarity", n, out.similarity.len()));
         }
 
         // 1. Feature codes of the nodes, and the horizon nodes into the non-floor frame
@@ -1137,7 +1147,9 @@ impl Segmenter {
         for span in &self.floor_spans {
             let row = span.row as usize;
             let start = row * w + span.col_lo as usize;
-            out.similarity[written..start].fill(0);
+            if with_similarity {
+                out.similarity[written..start].fill(0);
+            }
             out.floor_mask[written..start].fill(0);
             written = row * w + span.col_hi as usize + 1;
             let top = &self.window_sums[(row >> 1) * gw..][..gw];
@@ -1157,17 +1169,21 @@ impl Segmenter {
                 }
             }
             let sums = &sums[lo - 2 * a0..=hi - 2 * a0];
-            let sim = &mut out.similarity[row * w + lo..=row * w + hi];
-            for (s_out, &v) in sim.iter_mut().zip(sums) {
-                // In range by the node clamp of step 4: |v| ≤ window_sum_limit.
-                *s_out = sigmoid[(v + limit) as usize];
+            if with_similarity {
+                let sim = &mut out.similarity[row * w + lo..=row * w + hi];
+                for (s_out, &v) in sim.iter_mut().zip(sums) {
+                    // In range by the node clamp of step 4: |v| ≤ window_sum_limit.
+                    *s_out = sigmoid[(v + limit) as usize];
+                }
             }
             let mask = &mut out.floor_mask[row * w + lo..=row * w + hi];
             for (m_out, &v) in mask.iter_mut().zip(sums) {
                 *m_out = if v >= floor_sum { 255 } else { 0 };
             }
         }
-        out.similarity[written..].fill(0);
+        if with_similarity {
+            out.similarity[written..].fill(0);
+        }
         out.floor_mask[written..].fill(0);
         Ok(())
     }
