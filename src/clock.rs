@@ -135,19 +135,36 @@ mod tests {
 
     #[test]
     fn process_cpu_time_grows_by_the_work_done() {
+        // This thread's own CPU clock, independent of how loaded the machine is.
+        let thread_cpu_s = || {
+            let mut t = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: a valid clock id and a pointer to a live timespec.
+            assert_eq!(
+                unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) },
+                0
+            );
+            t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+        };
         let before = super::process_cpu_s().expect("/proc/self/stat on Linux");
-        // About 0.3 s of arithmetic on this thread (the sum keeps it from being optimised out).
-        let start = std::time::Instant::now();
+        // 0.3 s of arithmetic on this thread's CPU clock (the sum keeps it from being
+        // optimised out), however long that takes in wall time.
+        let start_s = thread_cpu_s();
         let mut x = 0u64;
-        while start.elapsed().as_secs_f64() < 0.3 {
+        while thread_cpu_s() - start_s < 0.3 {
             for k in 0..10_000u64 {
                 x = x.wrapping_mul(6364136223846793005).wrapping_add(k);
             }
         }
         std::hint::black_box(x);
         let used = super::process_cpu_s().unwrap() - before;
-        // Busy for 0.3 s of wall time: at least 0.2 s of CPU even if descheduled a third of it
-        // (ticks of 10 ms), and other test threads can only add.
-        assert!(used >= 0.2, "{used} s of CPU for 0.3 s of busy work");
+        // The process clock counts in 10 ms ticks: at least 0.3 s less two ticks, and other
+        // test threads can only add.
+        assert!(
+            used >= 0.28,
+            "{used} s of process CPU for 0.3 s of this thread's"
+        );
     }
 }
