@@ -52,6 +52,25 @@ impl Dataset {
         &self.states[row * d..(row + 1) * d]
     }
 
+    /// The rows `keep` (in that order) as a new data set with the same columns and groups.
+    pub fn select_rows(&self, keep: &[usize]) -> Dataset {
+        let (d, dv) = (self.state_names.len(), self.velocity_names.len());
+        Dataset {
+            state_names: self.state_names.clone(),
+            velocity_names: self.velocity_names.clone(),
+            states: keep
+                .iter()
+                .flat_map(|&i| self.states[i * d..(i + 1) * d].iter().cloned())
+                .collect(),
+            velocities: keep
+                .iter()
+                .flat_map(|&i| self.velocities[i * dv..(i + 1) * dv].iter().cloned())
+                .collect(),
+            groups: keep.iter().map(|&i| self.groups[i]).collect(),
+            group_labels: self.group_labels.clone(),
+        }
+    }
+
     pub fn n_groups(&self) -> usize {
         self.group_labels.len()
     }

@@ -4,7 +4,8 @@
 //! regression (`gmr`), stable dynamical systems ẋ = Σ h_k(x) A_k x by SEDS (`seds`, with its
 //! L-BFGS in `lbfgs`), error metrics and trajectory-wise cross-validation (`metrics`), the
 //! one CSV reader (`csv`) and the data sets it reads (`dataset`), the SEDS and network
-//! model files (`model`, loaded through `crate::model_file`), fitting either to a data set
+//! model files (`model`, loaded through `crate::model_file`), the Cauchy–Schwarz divergence
+//! between mixtures (`divergence`), fitting either to a data set
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
 //! speed law, training); `par` runs independent trainings in parallel, the same for any
 //! thread count. The commands that read and write files are `crate::train`.
@@ -19,6 +20,7 @@ pub mod ann;
 pub mod behavior;
 pub mod csv;
 pub mod dataset;
+pub mod divergence;
 pub mod fit;
 pub mod gmm;
 pub mod gmr;

@@ -188,7 +188,7 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
 /// Every `stride`-th row of `data` (groups and labels kept).
 pub fn thin(data: &Dataset, stride: usize) -> Dataset {
     let keep: Vec<usize> = (0..data.len()).step_by(stride.max(1)).collect();
-    select_rows(data, &keep)
+    data.select_rows(&keep)
 }
 
 /// A triplet is "at rest" when every coordinate is within this fraction of its standard
@@ -234,26 +234,9 @@ pub fn drop_rest(data: &Dataset) -> Dataset {
             }
         })
         .collect();
-    select_rows(data, &keep)
+    data.select_rows(&keep)
 }
 
-fn select_rows(data: &Dataset, keep: &[usize]) -> Dataset {
-    let (d, dv) = (data.state_names.len(), data.velocity_names.len());
-    Dataset {
-        state_names: data.state_names.clone(),
-        velocity_names: data.velocity_names.clone(),
-        states: keep
-            .iter()
-            .flat_map(|&i| data.states[i * d..(i + 1) * d].iter().cloned())
-            .collect(),
-        velocities: keep
-            .iter()
-            .flat_map(|&i| data.velocities[i * dv..(i + 1) * dv].iter().cloned())
-            .collect(),
-        groups: keep.iter().map(|&i| data.groups[i]).collect(),
-        group_labels: data.group_labels.clone(),
-    }
-}
 
 /// The network's data set from the triplets: inputs (f₁, f₂) of one tick, output the u
 /// demonstrated `reaction_rows` ticks later in the same stretch (rows without a later tick
