@@ -30,7 +30,10 @@ pub fn log_overlap(p: &Gmm, q: &Gmm) -> Result<f64, GmmError> {
     let mut terms = Vec::with_capacity(p.n_components() * q.n_components());
     for m in 0..p.n_components() {
         for k in 0..q.n_components() {
-            for (s, (a, b)) in sum.iter_mut().zip(p.covariance(m).iter().zip(q.covariance(k))) {
+            for (s, (a, b)) in sum
+                .iter_mut()
+                .zip(p.covariance(m).iter().zip(q.covariance(k)))
+            {
                 *s = a + b;
             }
             if !cholesky_lower(&sum, d, &mut l) {
@@ -92,7 +95,11 @@ mod tests {
         two_d(
             &[0.5, 0.2, 0.3],
             &[[0.5, -0.5], [3.0, 2.0], [-1.0, 1.5]],
-            &[[0.7, 0.0, 0.0, 0.7], [1.2, 0.5, 0.5, 0.9], [0.3, 0.1, 0.1, 0.6]],
+            &[
+                [0.7, 0.0, 0.0, 0.7],
+                [1.2, 0.5, 0.5, 0.9],
+                [0.3, 0.1, 0.1, 0.6],
+            ],
         )
     }
 
@@ -139,7 +146,11 @@ mod tests {
                 .determinant();
             let g = Gmm::new(d, vec![1.0], vec![0.7; d], cov).unwrap();
             let got = log_overlap(&g, &g).unwrap();
-            assert!((got - (-0.5 * det.ln())).abs() < 1e-12, "D = {d}: {got} vs {}", -0.5 * det.ln());
+            assert!(
+                (got - (-0.5 * det.ln())).abs() < 1e-12,
+                "D = {d}: {got} vs {}",
+                -0.5 * det.ln()
+            );
         }
     }
 
@@ -171,10 +182,14 @@ mod tests {
         let n = 200_000;
         let xp = sample(&p, n, 1);
         let xq = sample(&q, n, 2);
-        let mean = |g: &Gmm, xs: &[f64]| xs.chunks_exact(2).map(|x| density(g, x)).sum::<f64>() / n as f64;
+        let mean =
+            |g: &Gmm, xs: &[f64]| xs.chunks_exact(2).map(|x| density(g, x)).sum::<f64>() / n as f64;
         let mc = -mean(&q, &xp).ln() + 0.5 * mean(&p, &xp).ln() + 0.5 * mean(&q, &xq).ln();
         let closed = cauchy_schwarz(&p, &q).unwrap();
-        assert!((mc - closed).abs() <= 0.02 * closed, "Monte Carlo {mc} vs closed form {closed}");
+        assert!(
+            (mc - closed).abs() <= 0.02 * closed,
+            "Monte Carlo {mc} vs closed form {closed}"
+        );
     }
 
     #[test]
@@ -195,7 +210,10 @@ mod tests {
         }
         let quad = -pq.ln() + 0.5 * pp.ln() + 0.5 * qq.ln();
         let closed = cauchy_schwarz(&p, &q).unwrap();
-        assert!((quad - closed).abs() < 1e-8, "quadrature {quad} vs closed form {closed}");
+        assert!(
+            (quad - closed).abs() < 1e-8,
+            "quadrature {quad} vs closed form {closed}"
+        );
         assert!((log_overlap(&p, &q).unwrap() - pq.ln()).abs() < 1e-8);
     }
 

@@ -19,7 +19,7 @@ use super::dataset::Dataset;
 use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
 use super::model::{AnnFile, InputRange, ModelFile};
-use super::seds::{fit_lyapunov_metric, train, SedsConfig, SedsModel};
+use super::seds::{train, SedsConfig};
 use crate::progress::Progress;
 
 /// What a training run did.
@@ -28,12 +28,13 @@ pub struct TrainReport {
     /// K chosen by BIC.
     pub components: usize,
     pub bic_curve: Vec<BicPoint>,
+    /// Points trained on (at most [`MAX_DS_POINTS`] in [`train_ds`]) of `rows_read`.
     pub points: usize,
+    pub rows_read: usize,
     pub trajectories: usize,
     /// In data coordinates.
     pub attractor: Vec<f64>,
-    /// MSE of ẋ of the feasible EM-derived start (mean over points and dimensions), in the
-    /// frame SEDS trained in (z = Lᵀx when a Lyapunov metric was fitted).
+    /// MSE of ẋ of the feasible EM-derived start (mean over points and dimensions).
     pub initial_mse: f64,
     /// MSE of ẋ of the trained model, evaluated afresh on the data.
     pub training_mse: f64,
@@ -41,10 +42,6 @@ pub struct TrainReport {
     pub training_nmse: f64,
     pub lbfgs_iterations: usize,
     pub lbfgs_status: String,
-    /// Share of the points moving away from the attractor under V = ‖x‖² and under the
-    /// fitted V = xᵀPx (equal when P = I was kept); absent when no metric was fitted.
-    pub ascending_identity: Option<f64>,
-    pub ascending_fitted: Option<f64>,
     pub em_seconds: f64,
     pub seds_seconds: f64,
     pub total_seconds: f64,
@@ -70,11 +67,10 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
 
 /// At most this many points of a data set enter EM, BIC and SEDS in [`train_ds`], by a
 /// uniform stride over the rows (every trajectory keeps its share). Densely sampled
-/// demonstrations are strongly correlated: on LASA (7 × 1000 points a shape) BIC on all
-/// 7000 points chose the largest K for every shape, because ln N·p undercounts what N
-/// correlated points are worth, and SEDS took 18–26 s; on every 7th point K varies by shape
-/// and SEDS needs a seventh of the time per iteration (the SEDS reference tools subsample
-/// the same way).
+/// demonstrations are strongly correlated, and SEDS's cost is linear in the points: on
+/// LASA (7 × 1000 points a shape, `make lasa`) every 7th point trains a shape in 4–9 s
+/// (dev profile, loaded machine) instead of ≈ 35 s, and the mean swept error area of the 3
+/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the largest K on the thinned data.
 pub const MAX_DS_POINTS: usize = 1000;
 
 /// Learns a stable dynamical system from `data` (at most [`MAX_DS_POINTS`] of its points,
@@ -89,38 +85,22 @@ pub fn train_ds(
     let attractor = attractor_of(data);
     let stride = data.len().div_ceil(MAX_DS_POINTS).max(1);
     if stride == 1 {
-        return train_ds_at(data, attractor, k_max, seed, Lyapunov::Fitted, progress);
+        return train_ds_at(data, attractor, k_max, seed, progress);
     }
     let keep: Vec<usize> = (0..data.len()).step_by(stride).collect();
-    train_ds_at(
-        &data.select_rows(&keep),
-        attractor,
-        k_max,
-        seed,
-        Lyapunov::Fitted,
-        progress,
-    )
-}
-
-/// The Lyapunov function V = xᵀPx a trained system is certified to descend.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Lyapunov {
-    /// P = I (plain SEDS, A_k + A_kᵀ ≺ 0).
-    Identity,
-    /// P fitted to the demonstrations first (`seds::fit_lyapunov_metric`), SEDS trained in
-    /// the frame where V is the Euclidean norm. On LASA it lets SEDS follow the shapes that
-    /// first move away from the attractor.
-    Fitted,
+    let (file, mut report) =
+        train_ds_at(&data.select_rows(&keep), attractor, k_max, seed, progress)?;
+    report.rows_read = data.len();
+    Ok((file, report))
 }
 
 /// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
-/// coordinates), certified for the Lyapunov function `lyapunov`.
+/// coordinates).
 pub fn train_ds_at(
     data: &Dataset,
     attractor: Vec<f64>,
     k_max: usize,
     seed: u64,
-    lyapunov: Lyapunov,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
     let started = Instant::now();
@@ -163,26 +143,9 @@ pub fn train_ds_at(
         .chunks_exact(d)
         .flat_map(|x| x.iter().zip(&attractor).map(|(v, a)| v - a))
         .collect();
-    let metric = match lyapunov {
-        Lyapunov::Identity => None,
-        Lyapunov::Fitted => Some(fit_lyapunov_metric(&states, &data.velocities, d)),
-    };
-    // SEDS trains on z = Lᵀx (x itself for P = I) and the model is mapped back.
-    let whiten = |v: &[f64]| -> Vec<f64> {
-        match &metric {
-            None => v.to_vec(),
-            Some(m) => v
-                .chunks_exact(d)
-                .flat_map(|x| {
-                    (0..d).map(move |i| (i..d).map(|q| m.chol[q * d + i] * x[q]).sum::<f64>())
-                })
-                .collect(),
-        }
-    };
-    let (z_states, z_velocities) = (whiten(&states), whiten(&data.velocities));
-    let joint: Vec<f64> = z_states
+    let joint: Vec<f64> = states
         .chunks_exact(d)
-        .zip(z_velocities.chunks_exact(d))
+        .zip(data.velocities.chunks_exact(d))
         .flat_map(|(x, v)| x.iter().chain(v).cloned())
         .collect();
     // The k-means++ restart beside the warm start costs EM ≈ 3× its time, still small
@@ -197,22 +160,15 @@ pub fn train_ds_at(
         .context("EM on (state, velocity)")?;
     let em_seconds = started.elapsed().as_secs_f64();
     let seds_started = Instant::now();
-    let mut trained = train(
-        &z_states,
-        &z_velocities,
+    let trained = train(
+        &states,
+        &data.velocities,
         d,
         &selection.best.gmm,
         &SedsConfig::default(),
         progress,
     )
     .context("SEDS")?;
-    if let Some(m) = &metric {
-        trained.model = SedsModel::from_whitened(&trained.model, &m.chol);
-        trained
-            .model
-            .check()
-            .context("SEDS mapped back from the Lyapunov frame")?;
-    }
     let seds_seconds = seds_started.elapsed().as_secs_f64();
     // Training error, recomputed from the final model with the metrics module.
     let mut eval = trained.model.evaluator()?;
@@ -239,6 +195,7 @@ pub fn train_ds_at(
         components: trained.model.n_components(),
         bic_curve: selection.curve,
         points: data.len(),
+        rows_read: data.len(),
         trajectories: data.n_groups(),
         attractor,
         initial_mse: trained.initial_mse,
@@ -246,8 +203,6 @@ pub fn train_ds_at(
         training_nmse: training_mse / mean_var,
         lbfgs_iterations: trained.iterations,
         lbfgs_status: format!("{:?}", trained.status),
-        ascending_identity: metric.as_ref().map(|m| m.ascending_identity),
-        ascending_fitted: metric.as_ref().map(|m| m.ascending_fitted),
         em_seconds,
         seds_seconds,
         total_seconds: started.elapsed().as_secs_f64(),
@@ -332,10 +287,18 @@ pub fn fit_ann(
 impl std::fmt::Display for TrainReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let attractor: Vec<String> = self.attractor.iter().map(|v| format!("{v:.4}")).collect();
+        if self.rows_read > self.points {
+            write!(
+                f,
+                "{} of {} rows (a uniform stride), ",
+                self.points, self.rows_read
+            )?;
+        } else {
+            write!(f, "{} points, ", self.points)?;
+        }
         writeln!(
             f,
-            "{} points in {} trajectories; attractor ({})",
-            self.points,
+            "{} trajectories; attractor ({})",
             self.trajectories,
             attractor.join(", ")
         )?;
@@ -349,14 +312,6 @@ impl std::fmt::Display for TrainReport {
             writeln!(f, "{:<2} {:.2}{mark}", p.components, p.bic)?;
         }
         writeln!(f, "chosen K = {}", self.components)?;
-        if let (Some(a), Some(b)) = (self.ascending_identity, self.ascending_fitted) {
-            writeln!(
-                f,
-                "points moving away from the attractor: {:.1} % under V = |x|², {:.1} % under the fitted V = xᵀPx",
-                100.0 * a,
-                100.0 * b
-            )?;
-        }
         write!(
             f,
             "training MSE {:.6e} (NMSE {:.3e}; EM start {:.6e}), L-BFGS {} iterations ({}), {:.2} s",
@@ -426,6 +381,34 @@ mod tests {
             groups: vec![0; n],
             group_labels: vec!["block 0".into()],
         }
+    }
+
+    #[test]
+    fn large_sets_are_thinned_by_a_uniform_stride_keeping_every_trajectory() {
+        // 5 spirals of 500 rows: stride ⌈2500 / 1000⌉ = 3 keeps rows 0, 3, …, 2499: 834.
+        let one = spiral(500);
+        let mut data = one.clone();
+        data.groups.clear();
+        data.states.clear();
+        data.velocities.clear();
+        for g in 0..5 {
+            data.states.extend(&one.states);
+            data.velocities.extend(&one.velocities);
+            data.groups.extend(std::iter::repeat_n(g, 500));
+        }
+        data.group_labels = (0..5).map(|g| format!("block {g}")).collect();
+        let (_, report) = train_ds(&data, 2, 1, &Progress::quiet()).unwrap();
+        assert_eq!(
+            (report.points, report.rows_read, report.trajectories),
+            (834, 2500, 5)
+        );
+        // The attractor is the mean of the last rows of all data (row 499 of each spiral,
+        // which the stride skips: 499 is not a multiple of 3 within a group of 500).
+        let last = one.state(499);
+        for (a, l) in report.attractor.iter().zip(last) {
+            assert!((a - l).abs() < 1e-12, "{a} vs {l}");
+        }
+        assert!(report.to_string().contains("834 of 2500 rows"));
     }
 
     #[test]

@@ -10,10 +10,7 @@
 //! unknown version or kind, unknown keys, wrong dimensions, non-finite values (JSON has no NaN, so a NaN arrives as `null` or an
 //! unparsable token and is refused by the parser with its path), priors that are not a
 //! distribution, covariances that are not symmetric positive definite, and A_k with
-//! A_k + A_kᵀ not negative definite (the stability certificate of SEDS) or, when the file
-//! has a `lyapunov` matrix P (V = xᵀPx, written by `train ds` when a weighted norm fits
-//! the demonstrations better), P not symmetric positive definite or A_kᵀP + PA_k not
-//! negative definite.
+//! A_k + A_kᵀ not negative definite (the stability certificate of SEDS).
 //!
 //! An ANN file names its input and output features, stores the standardisation (mean and
 //! standard deviation per input and per output) and the two layers row by row (each row's
@@ -59,10 +56,8 @@ pub enum ModelError {
     Asymmetric { component: usize },
     #[error("component {component}: covariance is not positive definite")]
     NotPositiveDefinite { component: usize },
-    #[error("component {component}: AᵀP + PA (P = I without `lyapunov`) is not negative definite, the system is not certified stable")]
+    #[error("component {component}: A + Aᵀ is not negative definite, the system is not certified stable")]
     Unstable { component: usize },
-    #[error("lyapunov: P is not a symmetric positive definite D×D matrix")]
-    Lyapunov,
     #[error("no components")]
     Empty,
     #[error("{message}")]
@@ -91,9 +86,6 @@ pub struct ModelFile {
     pub velocity_features: Vec<String>,
     pub attractor: Vec<f64>,
     pub components: Vec<ComponentFile>,
-    /// P of V = (x − attractor)ᵀ P (x − attractor), row by row; absent: P = I.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lyapunov: Option<Vec<Vec<f64>>>,
 }
 
 impl ModelFile {
@@ -121,7 +113,6 @@ impl ModelFile {
                     a: rows(model.a_matrix(k)),
                 })
                 .collect(),
-            lyapunov: model.lyapunov.as_deref().map(rows),
         }
     }
 
@@ -179,21 +170,6 @@ impl ModelFile {
                 }
             }
         }
-        if let Some(p) = &self.lyapunov {
-            dim("lyapunov rows".into(), p.len())?;
-            for (i, row) in p.iter().enumerate() {
-                dim(format!("lyapunov[{i}]"), row.len())?;
-                finite(&format!("lyapunov[{i}]"), row)?;
-            }
-            for i in 0..d {
-                for j in 0..i {
-                    let (a, b) = (p[i][j], p[j][i]);
-                    if (a - b).abs() > 1e-9 * a.abs().max(b.abs()).max(f64::MIN_POSITIVE) {
-                        return Err(ModelError::Lyapunov);
-                    }
-                }
-            }
-        }
         let sum: f64 = self.components.iter().map(|c| c.prior).sum();
         if self.components.iter().any(|c| !(c.prior > 0.0)) || (sum - 1.0).abs() > 1e-9 {
             return Err(ModelError::Priors { sum });
@@ -203,7 +179,6 @@ impl ModelFile {
                 ModelError::NotPositiveDefinite { component }
             }
             SedsError::Unstable { component } => ModelError::Unstable { component },
-            SedsError::LyapunovNotPositiveDefinite => ModelError::Lyapunov,
             other => ModelError::Invalid {
                 message: other.to_string(),
             },
@@ -226,7 +201,6 @@ impl ModelFile {
                 .flat_map(|c| flat(&c.covariance))
                 .collect(),
             a_matrices: self.components.iter().flat_map(|c| flat(&c.a)).collect(),
-            lyapunov: self.lyapunov.as_ref().map(flat),
         }
     }
 
@@ -498,7 +472,6 @@ mod tests {
             means: vec![1.0, -0.5, 0.1, 0.2],
             covariances: vec![1.0, 0.2, 0.2, 0.5, 0.3, 0.0, 0.0, 0.3],
             a_matrices: vec![-1.0, 0.4, -0.4, -2.0, -0.5, 0.1, 0.0, -0.5],
-            lyapunov: None,
         };
         let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         ModelFile::from_seds(

@@ -38,11 +38,9 @@ pub enum SedsError {
     #[error("component {component}: state covariance is not positive definite")]
     NotPositiveDefinite { component: usize },
     #[error(
-        "component {component}: AᵀP + PA is not negative definite (the system would not be stable)"
+        "component {component}: A + Aᵀ is not negative definite (the system would not be stable)"
     )]
     Unstable { component: usize },
-    #[error("the Lyapunov matrix P is not D×D symmetric positive definite")]
-    LyapunovNotPositiveDefinite,
     #[error("start state has {got} values, the model has {expected} dimensions")]
     StartDimension { expected: usize, got: usize },
     #[error("the time step must be positive and finite (got {0})")]
@@ -63,10 +61,6 @@ pub struct SedsModel {
     pub means: Vec<f64>,
     pub covariances: Vec<f64>,
     pub a_matrices: Vec<f64>,
-    /// P (D×D row-major, symmetric positive definite) of the Lyapunov function V = xᵀPx
-    /// the system descends: A_kᵀP + PA_k ≺ 0 for every k. `None` is P = I (A_k + A_kᵀ ≺ 0,
-    /// plain SEDS).
-    pub lyapunov: Option<Vec<f64>>,
 }
 
 impl SedsModel {
@@ -79,18 +73,11 @@ impl SedsModel {
         &self.a_matrices[k * dd..(k + 1) * dd]
     }
 
-    /// Positive-definite state covariances, a positive-definite P and A_kᵀP + PA_k ≺ 0
-    /// (A_k + A_kᵀ ≺ 0 without P) for every component.
+    /// Positive-definite state covariances and A_k + A_kᵀ ≺ 0 for every component.
     pub fn check(&self) -> Result<(), SedsError> {
         let d = self.dim;
         let mut l = vec![0.0; d * d];
         let mut sym = vec![0.0; d * d];
-        let mut identity = vec![0.0; d * d];
-        (0..d).for_each(|i| identity[i * d + i] = 1.0);
-        let p = self.lyapunov.as_deref().unwrap_or(&identity);
-        if p.len() != d * d || !cholesky_lower(p, d, &mut l) {
-            return Err(SedsError::LyapunovNotPositiveDefinite);
-        }
         for k in 0..self.n_components() {
             if !cholesky_lower(&self.covariances[k * d * d..(k + 1) * d * d], d, &mut l) {
                 return Err(SedsError::NotPositiveDefinite { component: k });
@@ -98,10 +85,7 @@ impl SedsModel {
             let a = self.a_matrix(k);
             for i in 0..d {
                 for j in 0..d {
-                    // −(AᵀP + PA)_ij = −Σ_q (a_qi p_qj + p_iq a_qj).
-                    sym[i * d + j] = -(0..d)
-                        .map(|q| a[q * d + i] * p[q * d + j] + p[i * d + q] * a[q * d + j])
-                        .sum::<f64>();
+                    sym[i * d + j] = -(a[i * d + j] + a[j * d + i]);
                 }
             }
             if !cholesky_lower(&sym, d, &mut l) {
@@ -201,175 +185,6 @@ impl SedsModel {
             on_state(&x)?;
         }
         Ok(())
-    }
-}
-
-/// Margin of the metric fit: a point counts as descending V when cos∠(z, ż) ≤ −0.05 in
-/// the whitened frame z = Lᵀx, so the fit does not stop at points that merely graze the
-/// level sets.
-const METRIC_MARGIN: f64 = 0.05;
-/// Ridge on the metric's parameters (log-diagonal and off-diagonal of L): keeps P = I
-/// where it already fits and bounds P's condition number (cos∠ is scale-free, so without
-/// it L may collapse onto one direction).
-const METRIC_RIDGE: f64 = 1e-3;
-
-/// The Lyapunov metric fitted to a demonstration set.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LyapunovFit {
-    /// Lower Cholesky factor L of P = LLᵀ (D×D row-major); SEDS trains on z = Lᵀx.
-    pub chol: Vec<f64>,
-    /// Share of the demonstration points moving away from the attractor (ẋᵀPx > 0): under
-    /// P = I, then under the fitted P. Such points no SEDS model can follow.
-    pub ascending_identity: f64,
-    pub ascending_fitted: f64,
-}
-
-/// A quadratic Lyapunov function V = xᵀPx that the demonstrations descend as much as they
-/// can (states N×D row-major with the attractor at 0, and their velocities). Plain SEDS
-/// certifies V = ‖x‖², so a demonstration that first moves away from the attractor in the
-/// Euclidean norm (LASA's DoubleBendedLine, 41 % of its points) cannot be followed; a
-/// weighted norm often makes it monotone. Minimises mean max(0, cos∠(Lᵀx, Lᵀẋ) + margin)²
-/// + ridge·‖θ‖² over L (θ: ln L_ii and L_ij, i > j) by L-BFGS with central-difference
-/// gradients (D(D+1)/2 ≤ 21 parameters), from L = I; returns P = I when the fit does not
-/// lower the share of ascending points.
-pub fn fit_lyapunov_metric(states: &[f64], velocities: &[f64], d: usize) -> LyapunovFit {
-    let n_params = d * (d + 1) / 2;
-    let max_r = states
-        .chunks_exact(d)
-        .map(|x| x.iter().map(|v| v * v).sum::<f64>().sqrt())
-        .fold(0.0, f64::max);
-    let max_v = velocities
-        .chunks_exact(d)
-        .map(|x| x.iter().map(|v| v * v).sum::<f64>().sqrt())
-        .fold(0.0, f64::max);
-    // Points at the attractor or at rest have no direction.
-    let rows: Vec<usize> = (0..states.len() / d)
-        .filter(|&n| {
-            let r: f64 = states[n * d..(n + 1) * d].iter().map(|v| v * v).sum::<f64>().sqrt();
-            let v: f64 = velocities[n * d..(n + 1) * d].iter().map(|v| v * v).sum::<f64>().sqrt();
-            r > 1e-3 * max_r && v > 1e-3 * max_v
-        })
-        .collect();
-    let chol_of = |theta: &[f64]| {
-        let mut l = vec![0.0; d * d];
-        for i in 0..d {
-            for j in 0..i {
-                l[i * d + j] = theta[tri(i, j)];
-            }
-            l[i * d + i] = theta[tri(i, i)].exp();
-        }
-        l
-    };
-    // cos∠(Lᵀx, Lᵀẋ) of every kept point.
-    let cosines = |l: &[f64], out: &mut Vec<f64>| {
-        out.clear();
-        let (mut z, mut zd) = (vec![0.0; d], vec![0.0; d]);
-        for &n in &rows {
-            let (x, v) = (&states[n * d..(n + 1) * d], &velocities[n * d..(n + 1) * d]);
-            for i in 0..d {
-                z[i] = (i..d).map(|q| l[q * d + i] * x[q]).sum();
-                zd[i] = (i..d).map(|q| l[q * d + i] * v[q]).sum();
-            }
-            let (zz, dd, zdz): (f64, f64, f64) = (0..d).fold((0.0, 0.0, 0.0), |a, i| {
-                (a.0 + z[i] * z[i], a.1 + zd[i] * zd[i], a.2 + z[i] * zd[i])
-            });
-            out.push(zdz / (zz * dd).sqrt());
-        }
-    };
-    let ascending = |l: &[f64]| {
-        let mut c = Vec::new();
-        cosines(l, &mut c);
-        c.iter().filter(|&&v| v > 0.0).count() as f64 / c.len().max(1) as f64
-    };
-    let mut scratch = Vec::with_capacity(rows.len());
-    let mut cost = |theta: &[f64]| {
-        cosines(&chol_of(theta), &mut scratch);
-        let hinge: f64 = scratch
-            .iter()
-            .map(|c| (c + METRIC_MARGIN).max(0.0).powi(2))
-            .sum::<f64>()
-            / scratch.len().max(1) as f64;
-        hinge + METRIC_RIDGE * theta.iter().map(|t| t * t).sum::<f64>()
-    };
-    let config = LbfgsConfig {
-        max_iterations: 200,
-        relative_function_tolerance: 1e-9,
-        gradient_tolerance: 1e-9,
-        ..LbfgsConfig::default()
-    };
-    let result = super::lbfgs::minimize(
-        |theta, grad| {
-            let mut t = theta.to_vec();
-            for i in 0..n_params {
-                let h = 1e-6;
-                t[i] = theta[i] + h;
-                let fp = cost(&t);
-                t[i] = theta[i] - h;
-                let fm = cost(&t);
-                t[i] = theta[i];
-                grad[i] = (fp - fm) / (2.0 * h);
-            }
-            cost(theta)
-        },
-        &vec![0.0; n_params],
-        &config,
-    );
-    let identity = chol_of(&vec![0.0; n_params]);
-    let fitted = chol_of(&result.x);
-    let (before, after) = (ascending(&identity), ascending(&fitted));
-    if after < before {
-        LyapunovFit {
-            chol: fitted,
-            ascending_identity: before,
-            ascending_fitted: after,
-        }
-    } else {
-        LyapunovFit {
-            chol: identity,
-            ascending_identity: before,
-            ascending_fitted: before,
-        }
-    }
-}
-
-impl SedsModel {
-    /// The model in x of a model trained on z = Lᵀx (`l` lower triangular, D×D row-major):
-    /// with T = Lᵀ, A_x = T⁻¹A_zT, μ_x = T⁻¹μ_z, Σ_x = T⁻¹Σ_zT⁻ᵀ and P = LLᵀ, so
-    /// A_xᵀP + PA_x = Tᵀ(A_z + A_zᵀ)T ≺ 0 and the responsibilities are unchanged (an affine
-    /// map scales every component's density by the same |det T|).
-    pub fn from_whitened(whitened: &SedsModel, l: &[f64]) -> SedsModel {
-        use nalgebra::DMatrix;
-        let d = whitened.dim;
-        let t = DMatrix::from_row_slice(d, d, l).transpose();
-        let t_inv = t
-            .clone()
-            .try_inverse()
-            .expect("a Cholesky factor with a positive diagonal is invertible");
-        let row_major = |m: &DMatrix<f64>| -> Vec<f64> {
-            (0..d).flat_map(|i| (0..d).map(move |j| m[(i, j)])).collect()
-        };
-        let (mut means, mut covariances, mut a_matrices) = (Vec::new(), Vec::new(), Vec::new());
-        for k in 0..whitened.n_components() {
-            let mu = nalgebra::DVector::from_column_slice(&whitened.means[k * d..(k + 1) * d]);
-            means.extend((&t_inv * mu).iter());
-            let s = DMatrix::from_row_slice(d, d, &whitened.covariances[k * d * d..(k + 1) * d * d]);
-            let sx = &t_inv * s * t_inv.transpose();
-            // Symmetric to the last bit (the loader compares Σ_ij with Σ_ji).
-            let sx = (&sx + sx.transpose()) * 0.5;
-            covariances.extend(row_major(&sx));
-            let a = DMatrix::from_row_slice(d, d, whitened.a_matrix(k));
-            a_matrices.extend(row_major(&(&t_inv * a * &t)));
-        }
-        let p = t.transpose() * &t;
-        let p = (&p + p.transpose()) * 0.5;
-        SedsModel {
-            dim: d,
-            priors: whitened.priors.clone(),
-            means,
-            covariances,
-            a_matrices,
-            lyapunov: Some(row_major(&p)),
-        }
     }
 }
 
@@ -872,7 +687,6 @@ impl Problem {
             means: self.means.iter().map(|m| m * self.scale_x).collect(),
             covariances,
             a_matrices: self.a.iter().map(|a| a * rate).collect(),
-            lyapunov: None,
         }
     }
 }
@@ -1111,7 +925,6 @@ mod tests {
             covariances: vec![1.0, 0.0, 0.0, 1.0],
             // A + Aᵀ = diag(−2, −2) with a rotation part: stable.
             a_matrices: vec![-1.0, 3.0, -3.0, -1.0],
-            lyapunov: None,
         };
         assert_eq!(good.check(), Ok(()));
         // Stable eigenvalues (−0.1 ± ...) but A + Aᵀ indefinite: refused, V = xᵀx would grow.

@@ -237,7 +237,6 @@ pub fn drop_rest(data: &Dataset) -> Dataset {
     data.select_rows(&keep)
 }
 
-
 /// The network's data set from the triplets: inputs (f₁, f₂) of one tick, output the u
 /// demonstrated `reaction_rows` ticks later in the same stretch (rows without a later tick
 /// are left out), the same groups.

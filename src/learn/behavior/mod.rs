@@ -29,7 +29,7 @@
 use anyhow::{bail, Result};
 
 use super::ann::LmConfig;
-use super::fit::{fit_ann, train_ds_at, AnnTrainReport, Lyapunov, TrainReport};
+use super::fit::{fit_ann, train_ds_at, AnnTrainReport, TrainReport};
 use super::model::{AnnFile, ModelFile};
 use crate::progress::Progress;
 use crate::task::Task;
@@ -173,8 +173,7 @@ pub fn train_behavior_ds(
 ) -> Result<(ModelFile, TrainReport)> {
     let data = drop_rest(&triplet_dataset(tables, spec)?);
     let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
-    // P = I: the shipped behaviors were evaluated with plain SEDS (README "Learning").
-    train_ds_at(&data, vec![0.0; 3], k_max, seed, Lyapunov::Identity, progress)
+    train_ds_at(&data, vec![0.0; 3], k_max, seed, progress)
 }
 
 /// The teacher's reaction time a behavior network is trained across: the features of one
