@@ -177,7 +177,8 @@ mod tests {
     #[test]
     fn matches_a_monte_carlo_estimate_within_two_percent() {
         // ∫pq = E_p[q], ∫p² = E_p[p], ∫q² = E_q[q], each from 200 000 draws: the relative
-        // standard error of each mean is < 0.5 %, so of D (≈ 1.1 nats here) < 1 %.
+        // standard error of each mean is < 0.5 %, so of D (0.811 nats here, by an independent
+        // numpy computation of the same formula) ≈ 1 %.
         let (p, q) = (p(), q());
         let n = 200_000;
         let xp = sample(&p, n, 1);
@@ -186,6 +187,7 @@ mod tests {
             |g: &Gmm, xs: &[f64]| xs.chunks_exact(2).map(|x| density(g, x)).sum::<f64>() / n as f64;
         let mc = -mean(&q, &xp).ln() + 0.5 * mean(&p, &xp).ln() + 0.5 * mean(&q, &xq).ln();
         let closed = cauchy_schwarz(&p, &q).unwrap();
+        assert!((closed - 0.811_090_229_964_947).abs() < 1e-9, "{closed}");
         assert!(
             (mc - closed).abs() <= 0.02 * closed,
             "Monte Carlo {mc} vs closed form {closed}"

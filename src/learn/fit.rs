@@ -70,7 +70,8 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
 /// demonstrations are strongly correlated, and SEDS's cost is linear in the points: on
 /// LASA (7 × 1000 points a shape, `make lasa`) every 7th point trains a shape in 4–9 s
 /// (dev profile, loaded machine) instead of ≈ 35 s, and the mean swept error area of the 3
-/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the largest K on the thinned data.
+/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the
+/// largest K on the thinned data.
 pub const MAX_DS_POINTS: usize = 1000;
 
 /// Learns a stable dynamical system from `data` (at most [`MAX_DS_POINTS`] of its points,
