@@ -28,7 +28,9 @@ pub struct TrainReport {
     /// K chosen by BIC.
     pub components: usize,
     pub bic_curve: Vec<BicPoint>,
+    /// Points trained on (at most [`MAX_DS_POINTS`] in [`train_ds`]) of `rows_read`.
     pub points: usize,
+    pub rows_read: usize,
     pub trajectories: usize,
     /// In data coordinates.
     pub attractor: Vec<f64>,
@@ -63,16 +65,34 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
     a
 }
 
-/// Learns a stable dynamical system from `data` (K = 1..=k_max by BIC, then SEDS) with the
-/// attractor at the mean of the trajectories' last states. `progress` sees EM's K values,
-/// then SEDS's iterations.
+/// At most this many points of a data set enter EM, BIC and SEDS in [`train_ds`], by a
+/// uniform stride over the rows (every trajectory keeps its share). Densely sampled
+/// demonstrations are strongly correlated, and SEDS's cost is linear in the points: on
+/// LASA (7 × 1000 points a shape, `make lasa`) every 7th point trains a shape in 4–9 s
+/// (dev profile, loaded machine) instead of ≈ 35 s, and the mean swept error area of the 3
+/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the
+/// largest K on the thinned data.
+pub const MAX_DS_POINTS: usize = 1000;
+
+/// Learns a stable dynamical system from `data` (at most [`MAX_DS_POINTS`] of its points,
+/// K = 1..=k_max by BIC, then SEDS) with the attractor at the mean of the trajectories'
+/// last states (of all points). `progress` sees EM's K values, then SEDS's iterations.
 pub fn train_ds(
     data: &Dataset,
     k_max: usize,
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
-    train_ds_at(data, attractor_of(data), k_max, seed, progress)
+    let attractor = attractor_of(data);
+    let stride = data.len().div_ceil(MAX_DS_POINTS).max(1);
+    if stride == 1 {
+        return train_ds_at(data, attractor, k_max, seed, progress);
+    }
+    let keep: Vec<usize> = (0..data.len()).step_by(stride).collect();
+    let (file, mut report) =
+        train_ds_at(&data.select_rows(&keep), attractor, k_max, seed, progress)?;
+    report.rows_read = data.len();
+    Ok((file, report))
 }
 
 /// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
@@ -176,6 +196,7 @@ pub fn train_ds_at(
         components: trained.model.n_components(),
         bic_curve: selection.curve,
         points: data.len(),
+        rows_read: data.len(),
         trajectories: data.n_groups(),
         attractor,
         initial_mse: trained.initial_mse,
@@ -267,10 +288,18 @@ pub fn fit_ann(
 impl std::fmt::Display for TrainReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let attractor: Vec<String> = self.attractor.iter().map(|v| format!("{v:.4}")).collect();
+        if self.rows_read > self.points {
+            write!(
+                f,
+                "{} of {} rows (a uniform stride), ",
+                self.points, self.rows_read
+            )?;
+        } else {
+            write!(f, "{} points, ", self.points)?;
+        }
         writeln!(
             f,
-            "{} points in {} trajectories; attractor ({})",
-            self.points,
+            "{} trajectories; attractor ({})",
             self.trajectories,
             attractor.join(", ")
         )?;
@@ -353,6 +382,34 @@ mod tests {
             groups: vec![0; n],
             group_labels: vec!["block 0".into()],
         }
+    }
+
+    #[test]
+    fn large_sets_are_thinned_by_a_uniform_stride_keeping_every_trajectory() {
+        // 5 spirals of 500 rows: stride ⌈2500 / 1000⌉ = 3 keeps rows 0, 3, …, 2499: 834.
+        let one = spiral(500);
+        let mut data = one.clone();
+        data.groups.clear();
+        data.states.clear();
+        data.velocities.clear();
+        for g in 0..5 {
+            data.states.extend(&one.states);
+            data.velocities.extend(&one.velocities);
+            data.groups.extend(std::iter::repeat_n(g, 500));
+        }
+        data.group_labels = (0..5).map(|g| format!("block {g}")).collect();
+        let (_, report) = train_ds(&data, 2, 1, &Progress::quiet()).unwrap();
+        assert_eq!(
+            (report.points, report.rows_read, report.trajectories),
+            (834, 2500, 5)
+        );
+        // The attractor is the mean of the last rows of all data (row 499 of each spiral,
+        // which the stride skips: 499 is not a multiple of 3 within a group of 500).
+        let last = one.state(499);
+        for (a, l) in report.attractor.iter().zip(last) {
+            assert!((a - l).abs() < 1e-12, "{a} vs {l}");
+        }
+        assert!(report.to_string().contains("834 of 2500 rows"));
     }
 
     #[test]
