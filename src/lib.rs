@@ -22,6 +22,7 @@ pub mod model_file; // versioned JSON model files: size limit, key paths, valida
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
 pub mod progress; // progress of long work: bars on a terminal, plain lines in logs, or nothing
+pub mod secret; // the one token of every listening port: made, read, created 0600, compared in constant time
 pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands
 pub mod slot; // latest-value slots between threads (newest wins)
 pub mod task; // corridor, avoid, homing, wander, course

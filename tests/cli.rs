@@ -72,6 +72,7 @@ fn every_subcommand_help_lists_its_flags() {
             &[
                 "--device",
                 "--connect",
+                "--token-file",
                 "--wheel-axis",
                 "--wheel-range",
                 "--lock-deg",

@@ -15,6 +15,7 @@ const LAYERS: &[&[&str]] = &[
         "motion",
         "plot",
         "progress",
+        "secret",
         "signals",
         "slot",
         "task",

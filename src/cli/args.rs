@@ -60,7 +60,8 @@ pub enum Cmd {
     /// robot is unreachable (the robot stops itself when the commands stop). Prints the
     /// command and the link once a second. Defaults fit the common Logitech wheels under
     /// Linux; see `evtest DEVICE` for another set's codes and ranges. The view: open
-    /// `http://ROBOT:PORT/` in a browser when the robot runs `--teleop remote:…,view=PORT`.
+    /// `http://ROBOT:PORT/?token=SECRET` in a browser when the robot runs `--teleop
+    /// remote:…,view=PORT`; or use the browser station, `run --teleop web`.
     Wheel(WheelArgs),
     /// Render the committed bench recording (benches/data/frames.mcap): 10 simulated frames
     /// in each of three worlds at seeded random poses, with sonar and true floor masks.
@@ -265,6 +266,10 @@ pub struct WheelArgs {
     /// The robot's `--teleop remote:` address, HOST:PORT.
     #[arg(long)]
     pub connect: String,
+    /// The file whose first line is the robot's secret (the robot's `token-file=`, copied
+    /// here; or write the token it printed at start into it). Sent as `AUTH <token>`.
+    #[arg(long)]
+    pub token_file: PathBuf,
     /// evdev ABS code of the wheel axis.
     #[arg(long, default_value_t = 0)]
     pub wheel_axis: u16,

@@ -187,9 +187,10 @@ fn wheel(a: WheelArgs) -> anyhow::Result<()> {
     spec.validate().map_err(anyhow::Error::msg)?;
     let file = std::fs::File::open(&spec.device)
         .map_err(|e| anyhow::anyhow!("opening the wheel {}: {e}", spec.device.display()))?;
+    let token = crate::secret::read_token_file(&a.token_file)?;
     let stop = Arc::new(AtomicBool::new(false));
     let _signals = crate::signals::StopSignals::install(&stop)?;
-    crate::teleop::remote::run_station(&spec, file, &a.connect, &stop)
+    crate::teleop::remote::run_station(&spec, file, &a.connect, &token, &stop)
 }
 
 /// `bench-data`: render the bench recording.

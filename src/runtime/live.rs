@@ -36,6 +36,7 @@ use tungstenite::handshake::server::{ErrorResponse, Request, Response};
 use tungstenite::{Message, WebSocket};
 
 use super::recorder::{ChannelInfo, MessageTee};
+use crate::secret::{check_token, query_value, same_secret};
 pub use super::report::LiveStats;
 
 /// The WebSocket subprotocol of the Foxglove WebSocket protocol v1.
@@ -43,8 +44,6 @@ pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
 /// The environment variable that may hold the token (else `--live-token-file`, else a
 /// random one printed at start).
 pub const TOKEN_ENV: &str = "OMNIPILOT_LIVE_TOKEN";
-/// Shortest token accepted (characters).
-pub const MIN_TOKEN_CHARS: usize = 16;
 /// Clients served at once; more are refused at the handshake (HTTP 503).
 pub const MAX_CLIENTS: usize = 4;
 /// Messages queued for one client: ≈ 1 s of a run with the camera (≈ 80 messages a second).
@@ -141,47 +140,6 @@ impl MessageTee for LiveTee {
             }
         }
     }
-}
-
-/// Whether `a` and `b` are equal, in a time that does not depend on where they differ.
-fn same_secret(a: &str, b: &str) -> bool {
-    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
-}
-
-/// The value of `key` in a URL query (`a=1&token=…`), percent-decoding not needed for the
-/// hex and URL-safe tokens this server hands out.
-fn query_value<'q>(query: &'q str, key: &str) -> Option<&'q str> {
-    query
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .find_map(|(k, v)| (k == key).then_some(v))
-}
-
-/// A fresh random token: 32 hex digits (128 bits from the OS-seeded generator).
-pub fn random_token() -> String {
-    use rand::Rng;
-    let mut rng = rand::rng();
-    (0..16)
-        .map(|_| format!("{:02x}", rng.random::<u8>()))
-        .collect()
-}
-
-/// Checks a token given by the user: long enough, and only URL-safe characters (it travels
-/// in the query string unescaped).
-pub fn check_token(token: &str, from: &str) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        token.chars().count() >= MIN_TOKEN_CHARS,
-        "the live-view token from {from} has {} characters; use at least {MIN_TOKEN_CHARS}",
-        token.chars().count()
-    );
-    anyhow::ensure!(
-        token
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-._~".contains(c)),
-        "the live-view token from {from} has characters a URL query would escape; use \
-         letters, digits and - . _ ~"
-    );
-    Ok(())
 }
 
 impl LiveServer {
@@ -569,25 +527,7 @@ fn client_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tokens_are_compared_whole_and_read_from_the_query() {
-        assert!(same_secret("abcdef0123456789", "abcdef0123456789"));
-        assert!(!same_secret("abcdef0123456789", "abcdef012345678"));
-        assert!(!same_secret("abcdef0123456789", "abcdef012345678X"));
-        assert_eq!(query_value("a=1&token=xyz", "token"), Some("xyz"));
-        assert_eq!(query_value("tokens=xyz", "token"), None);
-        let t = random_token();
-        assert_eq!(t.len(), 32);
-        check_token(&t, "test").unwrap();
-        assert_ne!(t, random_token());
-        let e = check_token("short", "FILE").unwrap_err().to_string();
-        assert!(e.contains("FILE") && e.contains("16"), "{e}");
-        let e = check_token("spaces are not ok here", "FILE")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("escape"), "{e}");
-    }
+    use crate::secret::random_token;
 
     fn channel(id: u16, topic: &str) -> ChannelInfo {
         ChannelInfo {

@@ -540,23 +540,9 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
 /// else a random one; says where to connect.
 #[cfg(feature = "live")]
 fn start_live(spec: &LiveSpec) -> anyhow::Result<super::live::LiveServer> {
-    use super::live::{check_token, random_token, LiveOptions, LiveServer, TOKEN_ENV};
-    let (token, shown) = match (&spec.token_file, std::env::var(TOKEN_ENV).ok()) {
-        (Some(file), _) => {
-            let text = crate::files::read_text(file, crate::files::LIVE_TOKEN)?;
-            let token = text.lines().next().unwrap_or("").trim().to_string();
-            check_token(&token, &file.display().to_string())?;
-            (token, format!("<the token in {}>", file.display()))
-        }
-        (None, Some(token)) => {
-            check_token(&token, TOKEN_ENV)?;
-            (token, format!("${TOKEN_ENV}"))
-        }
-        (None, None) => {
-            let token = random_token();
-            (token.clone(), token)
-        }
-    };
+    use super::live::{LiveOptions, LiveServer, TOKEN_ENV};
+    let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), false, Some(TOKEN_ENV))?;
+    let shown = source.shown(&token);
     let server = LiveServer::start(&LiveOptions {
         addr: spec.addr,
         allow_remote: spec.allow_remote,

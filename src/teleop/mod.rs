@@ -84,6 +84,8 @@ pub enum TeleopInput {
     Joystick(joystick::TeleopSpec, std::fs::File),
     Remote {
         spec: remote::RemoteSpec,
+        /// The secret the station's first line and the view's URL must carry.
+        token: String,
         commands: std::net::TcpListener,
         view: Option<std::net::TcpListener>,
     },
@@ -105,8 +107,19 @@ impl TeleopInput {
                         .with_context(|| format!("serving the teleop view on {addr}"))
                 })
                 .transpose()?;
+            let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+            let shown = source.shown(&token);
+            eprintln!(
+                "teleop station: omnipilot wheel --connect {} --token-file FILE (the first \
+                 line AUTH {shown})",
+                spec.listen
+            );
+            if let Some(addr) = spec.view {
+                eprintln!("teleop view: http://{addr}/?token={shown}");
+            }
             return Ok(TeleopInput::Remote {
                 spec,
+                token,
                 commands,
                 view,
             });
@@ -140,19 +153,21 @@ impl TeleopInput {
         let input = match self {
             TeleopInput::Remote {
                 spec,
+                token,
                 commands,
                 view: Some(listener),
             } => {
                 let feed = std::sync::Arc::new(remote::ViewFeed::default());
-                let (f, stop) = (feed.clone(), stop.clone());
+                let (f, stop, t) = (feed.clone(), stop.clone(), token.clone());
                 threads.push(
                     std::thread::Builder::new()
                         .name("teleop-view".into())
-                        .spawn(move || remote::serve_view(listener, f, stop))?,
+                        .spawn(move || remote::serve_view(listener, f, t, stop))?,
                 );
                 view = Some(feed);
                 TeleopInput::Remote {
                     spec,
+                    token,
                     commands,
                     view: None,
                 }
@@ -169,9 +184,14 @@ impl TeleopInput {
                         joystick::read_loop(device, &spec, &*clock, &mut w, &stop, &mut on_counts);
                     tracing::info!(?stats, "joystick reader ended");
                 }
-                TeleopInput::Remote { spec, commands, .. } => {
+                TeleopInput::Remote {
+                    spec,
+                    token,
+                    commands,
+                    ..
+                } => {
                     // The server polls: it ends within 50 ms of the stop, with its counters.
-                    let stats = remote::serve(commands, &spec, &*clock, &mut w, &stop);
+                    let stats = remote::serve(commands, &spec, &token, &*clock, &mut w, &stop);
                     tracing::info!(?stats, "teleop station server ended");
                     set(TeleopReport::Remote(stats));
                 }

@@ -1,8 +1,14 @@
 //! The robot's end of remote teleoperation (`omnipilot run --teleop
-//! remote:0.0.0.0:8200[,timeout=MS][,view=PORT]`): it listens, serves one station at a time
-//! and publishes each valid line as the teleoperation command ([`serve`]).
+//! remote:127.0.0.1:8200[,timeout=MS][,view=PORT][,token-file=PATH]`): it listens, serves one
+//! station at a time and publishes each valid line as the teleoperation command ([`serve`]).
 //!
-//! Wire format, one command per line (UTF-8, `\n`-terminated): `V_M_S W_RAD_S`, two decimal
+//! **Secret.** The first line of a connection must be `AUTH <token>` (the token of
+//! [`crate::secret`]: printed at start, or the first line of `token-file=`, created 0600
+//! with a fresh token if missing); a first line that is anything else or holds another
+//! token is counted (`auth_refused`) and the connection closed before any command is read.
+//! This holds on loopback too: any local user could otherwise drive.
+//!
+//! Wire format after it, one command per line (UTF-8, `\n`-terminated): `V_M_S W_RAD_S`, two decimal
 //! numbers separated by a space, e.g. `0.250 -0.1745`; ω is positive to the left. A line that
 //! does not parse, holds a non-finite or negative speed, or is longer than
 //! [`MAX_LINE_BYTES`] is dropped and counted.
@@ -68,11 +74,14 @@ pub struct RemoteSpec {
     pub idle: Duration,
     /// Where the teacher's view is served (the listen address with this port).
     pub view: Option<SocketAddr>,
+    /// The file holding the secret (`token-file=`); without it one is made up and printed.
+    pub token_file: Option<std::path::PathBuf>,
 }
 
 impl RemoteSpec {
     pub fn parse(text: &str) -> Result<Self, String> {
-        let usage = "expected remote:ADDR:PORT[,timeout=MS][,view=PORT], e.g. remote:0.0.0.0:8200";
+        let usage = "expected remote:ADDR:PORT[,timeout=MS][,view=PORT][,token-file=PATH], e.g. \
+                     remote:127.0.0.1:8200";
         let rest = text
             .strip_prefix("remote:")
             .ok_or_else(|| format!("--teleop {text:?}: {usage}"))?;
@@ -85,6 +94,7 @@ impl RemoteSpec {
             .ok_or_else(|| format!("--teleop remote:{addr:?}: not an address ({usage})"))?;
         let mut timeout = Duration::from_millis(DEFAULT_TIMEOUT_MS);
         let mut view = None;
+        let mut token_file = None;
         for p in parts {
             match p.split_once('=') {
                 Some(("timeout", v)) => {
@@ -110,9 +120,12 @@ impl RemoteSpec {
                             })?;
                     view = Some(SocketAddr::new(listen.ip(), port));
                 }
+                Some(("token-file", v)) if !v.is_empty() => {
+                    token_file = Some(std::path::PathBuf::from(v));
+                }
                 _ => {
                     return Err(format!(
-                        "--teleop: unknown option {p:?} (allowed: timeout=, view=)"
+                        "--teleop: unknown option {p:?} (allowed: timeout=, view=, token-file=)"
                     ))
                 }
             }
@@ -122,6 +135,7 @@ impl RemoteSpec {
             timeout,
             idle: IDLE_DROP,
             view,
+            token_file,
         })
     }
 }
@@ -130,6 +144,10 @@ impl RemoteSpec {
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct RemoteStats {
     pub connections: u64,
+    /// Connections whose first line was `AUTH` with the right token.
+    pub authenticated: u64,
+    /// Connections closed because their first line was not `AUTH` with the right token.
+    pub auth_refused: u64,
     /// Valid command lines.
     pub lines: u64,
     /// Lines dropped: not two numbers, non-finite, negative speed, not UTF-8, too long.
@@ -160,12 +178,21 @@ pub struct LineSession {
     live: bool,
     timeout_s: f64,
     idle_s: f64,
+    /// The secret the first line must carry.
+    token: String,
+    /// The first line was `AUTH` with the right token.
+    authenticated: bool,
+    /// The first line was not: the connection is to close, nothing more is read.
+    refused: bool,
 }
 
 impl LineSession {
-    /// A connection opened at `now_s`.
-    pub fn new(spec: &RemoteSpec, now_s: f64) -> Self {
+    /// A connection opened at `now_s` that must authenticate with `token`.
+    pub fn new(spec: &RemoteSpec, token: &str, now_s: f64) -> Self {
         Self {
+            token: token.to_string(),
+            authenticated: false,
+            refused: false,
             line: [0; MAX_LINE_BYTES],
             len: 0,
             discarding: false,
@@ -187,6 +214,9 @@ impl LineSession {
         stats: &mut RemoteStats,
     ) {
         for &b in bytes {
+            if self.refused {
+                return;
+            }
             if b == b'\n' {
                 if !std::mem::take(&mut self.discarding) {
                     self.finish_line(now_s, commands, stats);
@@ -215,6 +245,20 @@ impl LineSession {
         commands: &mut SlotWriter<Command>,
         stats: &mut RemoteStats,
     ) {
+        if !self.authenticated {
+            let line = std::str::from_utf8(&self.line[..self.len]).unwrap_or("");
+            let token = line.trim_end_matches('\r').strip_prefix("AUTH ");
+            if token.is_some_and(|t| crate::secret::same_secret(t, &self.token)) {
+                self.authenticated = true;
+                stats.authenticated += 1;
+                // The idle clock starts with the login.
+                self.last_valid_s = now_s;
+            } else {
+                self.refused = true;
+                stats.auth_refused += 1;
+            }
+            return;
+        }
         let Some(c) = std::str::from_utf8(&self.line[..self.len])
             .ok()
             .and_then(parse_line)
@@ -240,6 +284,9 @@ impl LineSession {
         commands: &mut SlotWriter<Command>,
         stats: &mut RemoteStats,
     ) -> bool {
+        if self.refused {
+            return false;
+        }
         let quiet_s = now_s - self.last_valid_s;
         if self.live && quiet_s >= self.timeout_s {
             stats.timeouts += 1;
@@ -250,11 +297,13 @@ impl LineSession {
     }
 }
 
-/// Serves stations on `listener` until `stop`, one at a time, publishing their commands
-/// (and a stop at start, on every timeout and on every lost or dropped connection).
+/// Serves stations on `listener` until `stop`, one at a time, publishing the commands of
+/// those that authenticate with `token` (and a stop at start, on every timeout and on every
+/// lost or dropped connection).
 pub fn serve(
     listener: TcpListener,
     spec: &RemoteSpec,
+    token: &str,
     clock: &dyn Clock,
     commands: &mut SlotWriter<Command>,
     stop: &AtomicBool,
@@ -270,7 +319,7 @@ pub fn serve(
             Ok((stream, peer)) => {
                 stats.connections += 1;
                 tracing::info!(%peer, "remote teleop station connected");
-                serve_station(stream, spec, clock, commands, stop, &mut stats);
+                serve_station(stream, spec, token, clock, commands, stop, &mut stats);
                 commands.publish(Command::STOP, clock.now_s());
                 tracing::info!(%peer, "remote teleop station gone; stopped");
             }
@@ -290,6 +339,7 @@ pub fn serve(
 fn serve_station(
     stream: TcpStream,
     spec: &RemoteSpec,
+    token: &str,
     clock: &dyn Clock,
     commands: &mut SlotWriter<Command>,
     stop: &AtomicBool,
@@ -300,7 +350,7 @@ fn serve_station(
         return;
     }
     let _ = stream.set_nodelay(true);
-    let mut session = LineSession::new(spec, clock.now_s());
+    let mut session = LineSession::new(spec, token, clock.now_s());
     let mut buf = [0u8; 512];
     while !stop.load(Ordering::Relaxed) {
         match (&stream).read(&mut buf) {
@@ -316,6 +366,10 @@ fn serve_station(
             Err(_) => return,
         }
         if !session.poll(clock.now_s(), commands, stats) {
+            if session.refused {
+                tracing::warn!("remote teleop: a station without the token; closed");
+                return;
+            }
             stats.idle_drops += 1;
             tracing::info!(
                 "remote teleop station sent no valid line for {:?}; closing",
@@ -360,6 +414,37 @@ mod tests {
         }
     }
 
+    /// Commands before `AUTH`, after a wrong token, or after a first line that is not
+    /// `AUTH` are never published, and the session asks to close; the right token lets
+    /// the next line drive.
+    #[test]
+    fn no_command_is_obeyed_before_auth_with_the_token() {
+        let spec = spec(300, 5000);
+        let go = b"0.300 0.0\n";
+        for first in [&go[..], b"AUTH 0123456789abcdef0124\n", b"AUTH\n", b"auth 0123456789abcdef0123\n"] {
+            let (mut w, r) = latest_slot(Command::STOP);
+            let mut policy = TeleopPolicy::streamed(r);
+            let mut stats = RemoteStats::default();
+            let mut s = LineSession::new(&spec, TOKEN, 0.0);
+            s.feed(first, 0.1, &mut w, &mut stats);
+            s.feed(go, 0.15, &mut w, &mut stats);
+            s.feed(format!("AUTH {TOKEN}\n").as_bytes(), 0.2, &mut w, &mut stats);
+            s.feed(go, 0.25, &mut w, &mut stats);
+            assert_eq!(policy.command_at(0.25), Command::STOP, "{first:?}");
+            assert!(!s.poll(0.25, &mut w, &mut stats));
+            assert_eq!((stats.auth_refused, stats.authenticated, stats.lines), (1, 0, 0));
+        }
+        let (mut w, r) = latest_slot(Command::STOP);
+        let mut policy = TeleopPolicy::streamed(r);
+        let mut stats = RemoteStats::default();
+        let mut s = LineSession::new(&spec, TOKEN, 0.0);
+        s.feed(format!("AUTH {TOKEN}\r\n").as_bytes(), 0.1, &mut w, &mut stats);
+        s.feed(go, 0.15, &mut w, &mut stats);
+        assert_eq!(policy.command_at(0.2).v_m_s, 0.3);
+        assert!(s.poll(0.2, &mut w, &mut stats));
+        assert_eq!((stats.auth_refused, stats.authenticated, stats.lines), (0, 1, 1));
+    }
+
     #[test]
     fn remote_spec_parses_and_names_bad_options() {
         let s = RemoteSpec::parse("remote:127.0.0.1:8200,timeout=150").unwrap();
@@ -391,12 +476,33 @@ mod tests {
         }
     }
 
+    /// The secret of the test servers and sessions.
+    const TOKEN: &str = "0123456789abcdef0123";
+
+    /// A session on `spec` opened at `now_s` and logged in at once.
+    fn session(spec: &RemoteSpec, now_s: f64) -> LineSession {
+        let (mut w, _r) = latest_slot(Command::STOP);
+        let mut stats = RemoteStats::default();
+        let mut s = LineSession::new(spec, TOKEN, now_s);
+        s.feed(format!("AUTH {TOKEN}\n").as_bytes(), now_s, &mut w, &mut stats);
+        assert_eq!(stats.authenticated, 1);
+        s
+    }
+
+    /// A station connected to `addr` and logged in.
+    fn logged_in(addr: SocketAddr) -> TcpStream {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.write_all(format!("AUTH {TOKEN}\n").as_bytes()).unwrap();
+        s
+    }
+
     fn spec(timeout_ms: u64, idle_ms: u64) -> RemoteSpec {
         RemoteSpec {
             listen: "127.0.0.1:0".parse().unwrap(),
             timeout: Duration::from_millis(timeout_ms),
             idle: Duration::from_millis(idle_ms),
             view: None,
+            token_file: None,
         }
     }
 
@@ -409,7 +515,7 @@ mod tests {
         let (mut w, r) = latest_slot(Command::STOP);
         let mut policy = TeleopPolicy::streamed(r);
         let mut stats = RemoteStats::default();
-        let mut session = LineSession::new(&spec(1000, 5000), 0.0);
+        let mut session = session(&spec(1000, 5000), 0.0);
         let go = Command {
             v_m_s: 0.3,
             w_rad_s: 0.0,
@@ -558,7 +664,7 @@ mod tests {
                 let (mut w, r) = latest_slot(Command::STOP);
                 let mut policy = TeleopPolicy::streamed(r);
                 let mut stats = RemoteStats::default();
-                let mut session = LineSession::new(&spec, 0.0);
+                let mut session = session(&spec, 0.0);
                 let mut sent = Sent::default();
                 let (mut pos, mut now_s) = (0, 0.0);
                 for (len, dt_ms) in cuts {
@@ -631,7 +737,7 @@ mod tests {
         let stop = Arc::new(AtomicBool::new(false));
         let server = {
             let stop = stop.clone();
-            std::thread::spawn(move || serve(listener, &spec, &*clock, &mut w, &stop))
+            std::thread::spawn(move || serve(listener, &spec, TOKEN, &*clock, &mut w, &stop))
         };
         (addr, r, stop, server)
     }
@@ -647,7 +753,7 @@ mod tests {
             v_m_s: 0.2,
             w_rad_s: 0.1,
         };
-        let mut station = TcpStream::connect(addr).unwrap();
+        let mut station = logged_in(addr);
         station.write_all(encode_line(go).as_bytes()).unwrap();
         assert_eq!(wait_for(&mut r, |c| *c == go), go);
         // A bad line and an overlong one change nothing (each counted once); then silence
@@ -664,7 +770,7 @@ mod tests {
         assert_eq!(wait_for(&mut r, |c| *c == turn), turn);
         drop(station);
         assert_eq!(wait_for(&mut r, |c| *c == Command::STOP), Command::STOP);
-        let mut second = TcpStream::connect(addr).unwrap();
+        let mut second = logged_in(addr);
         second.write_all(encode_line(go).as_bytes()).unwrap();
         assert_eq!(wait_for(&mut r, |c| *c == go), go);
         drop(second);
@@ -683,7 +789,7 @@ mod tests {
     #[test]
     fn an_idle_or_babbling_station_loses_the_slot() {
         let (addr, mut r, stop, server) = start(spec(100, 300), Arc::new(MonotonicClock::new()));
-        let mut babbler = TcpStream::connect(addr).unwrap();
+        let mut babbler = logged_in(addr);
         babbler.write_all(b"0.100 0.0\n").unwrap();
         let go = Command {
             v_m_s: 0.1,
@@ -691,7 +797,7 @@ mod tests {
         };
         assert_eq!(wait_for(&mut r, |c| *c == go), go);
         let t0 = std::time::Instant::now();
-        let mut waiting = TcpStream::connect(addr).unwrap();
+        let mut waiting = logged_in(addr);
         let turn = Command {
             v_m_s: 0.0,
             w_rad_s: 0.2,
@@ -743,7 +849,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
         let mut runner = proptest::test_runner::TestRunner::deterministic();
         let piece = piece();
-        let mut station = TcpStream::connect(addr).unwrap();
+        let mut station = logged_in(addr);
         let mut sent = Sent::default();
         let (mut moving, mut steps) = (0u64, 0u64);
         let t0 = std::time::Instant::now();

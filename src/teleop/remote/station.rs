@@ -4,7 +4,8 @@
 //! ([`WheelSpec::command`]: a 60° steering angle is the maximum turn rate, the first 5° are a
 //! dead zone, the pedal sets v from 0 to `v_max`) and sends it as one wire line
 //! ([`encode_line`]) every [`SEND_PERIOD`] (50 ms), reconnecting every second while the
-//! robot is unreachable. A failing device sends a stop. The brake pedal is not read:
+//! robot is unreachable; each connection starts with `AUTH <token>` (the robot's secret,
+//! `--token-file`). A failing device sends a stop. The brake pedal is not read:
 //! releasing the accelerator and the robot's safety layer stop the robot.
 
 use std::io::{Read, Write};
@@ -149,6 +150,7 @@ pub fn run_station(
     spec: &WheelSpec,
     device: impl Read + Send + 'static,
     robot: &str,
+    token: &str,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
     let state = std::sync::Arc::new(std::sync::Mutex::new((WheelState::default(), None)));
@@ -170,7 +172,7 @@ pub fn run_station(
         };
         if link.is_none() && std::time::Instant::now() >= next_connect {
             next_connect = std::time::Instant::now() + Duration::from_secs(1);
-            link = connect(robot);
+            link = connect(robot, token);
         }
         if let Some(s) = &mut link {
             if s.write_all(encode_line(command).as_bytes()).is_err() {
@@ -204,9 +206,10 @@ pub fn run_station(
     Ok(())
 }
 
-/// A link to the robot, or `None` if it does not answer within half a second. Writes time
-/// out too, so a robot that stops reading cannot stall the station.
-fn connect(robot: &str) -> Option<TcpStream> {
+/// A link to the robot, logged in with `token` (the first line, `AUTH <token>`), or `None`
+/// if it does not answer within half a second. Writes time out too, so a robot that stops
+/// reading cannot stall the station.
+fn connect(robot: &str, token: &str) -> Option<TcpStream> {
     let timeout = Duration::from_millis(500);
     let link = robot
         .to_socket_addrs()
@@ -214,6 +217,7 @@ fn connect(robot: &str) -> Option<TcpStream> {
         .find_map(|addr| TcpStream::connect_timeout(&addr, timeout).ok())?;
     let _ = link.set_nodelay(true);
     link.set_write_timeout(Some(timeout)).ok()?;
+    (&link).write_all(format!("AUTH {token}\n").as_bytes()).ok()?;
     Some(link)
 }
 
@@ -371,9 +375,10 @@ mod tests {
         let device = Replay(bytes, 0, std::time::Instant::now());
         let stop = AtomicBool::new(false);
         let station = std::thread::scope(|s| {
-            let h = s.spawn(|| run_station(&spec, device, &addr, &stop));
+            let h = s.spawn(|| run_station(&spec, device, &addr, "0123456789abcdef", &stop));
             let (conn, _) = listener.accept().unwrap();
             let mut lines = BufReader::new(conn).lines();
+            assert_eq!(lines.next().unwrap().unwrap(), "AUTH 0123456789abcdef");
             let full = Command {
                 v_m_s: 0.3,
                 w_rad_s: 30f64.to_radians(),

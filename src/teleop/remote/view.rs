@@ -3,7 +3,10 @@
 //! within 0.5 m) as an MJPEG stream over HTTP, `http://ROBOT:PORT/`, which any browser at the
 //! station shows ([`serve_view`]). The frames are the run's recorded image tap
 //! (`camera.record_image_hz`, 5 Hz by default), so the view needs `--camera` and the
-//! recording (on unless `--no-record`). The thesis's bird's-eye view is not built.
+//! recording (on unless `--no-record`). The URL must carry the station's secret,
+//! `http://ROBOT:PORT/?token=SECRET` (the token of the command port); any other request is
+//! answered 401. The browser teaching station (`--teleop web`, [`crate::teleop::web`]) also
+//! shows the bird's-eye view.
 //!
 //! The port is open to the station's network, so a client's request header is read into a
 //! fixed buffer of [`MAX_REQUEST_HEADER_BYTES`] (8 KiB; a browser sends well under 2 KiB)
@@ -84,19 +87,21 @@ pub fn draw_sonar(
 pub fn serve_view(
     listener: TcpListener,
     feed: std::sync::Arc<ViewFeed>,
+    token: String,
     stop: std::sync::Arc<AtomicBool>,
 ) {
+    let token: std::sync::Arc<str> = token.into();
     if listener.set_nonblocking(true).is_err() {
         return;
     }
     while !stop.load(Ordering::Relaxed) {
         match listener.accept() {
             Ok((stream, _)) => {
-                let (feed, stop) = (feed.clone(), stop.clone());
+                let (feed, stop, token) = (feed.clone(), stop.clone(), token.clone());
                 let spawned = std::thread::Builder::new()
                     .name("teleop-view".into())
                     .spawn(move || {
-                        let _ = stream_view(stream, &feed, &stop);
+                        let _ = stream_view(stream, &feed, &token, &stop);
                     });
                 if let Err(e) = spawned {
                     tracing::warn!("teleop view client: {e}");
@@ -122,8 +127,9 @@ enum Request {
 }
 
 /// Reads a request header of at most [`MAX_REQUEST_HEADER_BYTES`] within
-/// [`REQUEST_HEADER_DEADLINE`], into a fixed buffer.
-fn read_request(stream: &mut TcpStream) -> std::io::Result<Request> {
+/// [`REQUEST_HEADER_DEADLINE`], into a fixed buffer; a GET whose URL does not carry
+/// `token=` with `token` is refused 401.
+fn read_request(stream: &mut TcpStream, token: &str) -> std::io::Result<Request> {
     let mut buf = [0u8; MAX_REQUEST_HEADER_BYTES];
     let mut len = 0;
     let deadline = Instant::now() + REQUEST_HEADER_DEADLINE;
@@ -160,7 +166,19 @@ fn read_request(stream: &mut TcpStream) -> std::io::Result<Request> {
         let ends = |pat: &[u8]| head[from..].windows(pat.len()).any(|w| w == pat);
         if ends(b"\r\n\r\n") || ends(b"\n\n") {
             return Ok(if head.starts_with(b"GET ") {
-                Request::Get
+                let target = head[4..]
+                    .split(|&b| b == b' ')
+                    .next()
+                    .and_then(|t| std::str::from_utf8(t).ok())
+                    .unwrap_or("");
+                let given = target
+                    .split_once('?')
+                    .and_then(|(_, q)| crate::secret::query_value(q, "token"));
+                if given.is_some_and(|t| crate::secret::same_secret(t, token)) {
+                    Request::Get
+                } else {
+                    Request::Refused("401 Unauthorized")
+                }
             } else {
                 Request::Refused("400 Bad Request")
             });
@@ -196,10 +214,15 @@ fn refuse(mut stream: TcpStream, status: &str) -> std::io::Result<()> {
 }
 
 /// One view client: reads its request header, then streams parts until it goes away.
-fn stream_view(mut stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io::Result<()> {
+fn stream_view(
+    mut stream: TcpStream,
+    feed: &ViewFeed,
+    token: &str,
+    stop: &AtomicBool,
+) -> std::io::Result<()> {
     stream.set_nonblocking(false)?;
     stream.set_write_timeout(Some(Duration::from_secs(2)))?;
-    match read_request(&mut stream)? {
+    match read_request(&mut stream, token)? {
         Request::Get => {}
         Request::Gone => return Ok(()),
         Request::Refused(status) => {
@@ -234,6 +257,8 @@ fn stream_view(mut stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const TOKEN: &str = "0123456789abcdef0123";
     use std::io::{BufRead, BufReader, Read, Write};
 
     /// The view over loopback as a browser sees it: the HTTP response is a multipart
@@ -248,14 +273,14 @@ mod tests {
         feed.publish(b"first".to_vec());
         let server = {
             let (feed, stop) = (feed.clone(), stop.clone());
-            std::thread::spawn(move || serve_view(listener, feed, stop))
+            std::thread::spawn(move || serve_view(listener, feed, TOKEN.into(), stop))
         };
         let mut client = TcpStream::connect(addr).unwrap();
         client
             .set_read_timeout(Some(Duration::from_secs(2)))
             .unwrap();
         client
-            .write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
+            .write_all(format!("GET /?token={TOKEN} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes())
             .unwrap();
         let mut reader = BufReader::new(client);
         let read_line = |reader: &mut BufReader<TcpStream>| {
@@ -310,7 +335,7 @@ mod tests {
         let stop = std::sync::Arc::new(AtomicBool::new(false));
         let server = {
             let (feed, stop) = (feed.clone(), stop.clone());
-            std::thread::spawn(move || serve_view(listener, feed, stop))
+            std::thread::spawn(move || serve_view(listener, feed, TOKEN.into(), stop))
         };
         let client = TcpStream::connect(addr).unwrap();
         client
@@ -365,8 +390,15 @@ mod tests {
         let (status, closed, _) = answer(b"POST / HTTP/1.1\r\n\r\n".to_vec(), false);
         assert_eq!(status, "HTTP/1.0 400 Bad Request\r\n");
         assert!(closed);
+        // Without the token, or with another, nothing but a 401.
+        for target in ["/", "/?token=0123456789abcdef0124", "/?tok=0123456789abcdef0123"] {
+            let req = format!("GET {target} HTTP/1.1\r\n\r\n").into_bytes();
+            let (status, closed, _) = answer(req, false);
+            assert_eq!(status, "HTTP/1.0 401 Unauthorized\r\n", "{target}");
+            assert!(closed);
+        }
         // A browser's header, 7 KiB of cookies included, still gets the stream.
-        let mut big = b"GET / HTTP/1.1\r\nCookie: ".to_vec();
+        let mut big = format!("GET /?token={TOKEN} HTTP/1.1\r\nCookie: ").into_bytes();
         big.extend(vec![b'c'; 7 * 1024]);
         big.extend(b"\r\n\r\n");
         let (status, _, _) = answer(big, false);
