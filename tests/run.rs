@@ -465,6 +465,9 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
             .port()
     };
     let (port, view_port) = (free_port(), free_port());
+    const TOKEN: &str = "0123456789abcdef0123456789abcdef";
+    let token_file = out.path().join("station.token");
+    std::fs::write(&token_file, TOKEN).unwrap();
     let station = std::thread::spawn(move || {
         let t0 = Instant::now();
         let mut link = loop {
@@ -476,6 +479,7 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
                 Err(e) => panic!("robot never listened: {e}"),
             }
         };
+        link.write_all(format!("AUTH {TOKEN}\n").as_bytes()).unwrap();
         let go = omnipilot::motion::Command {
             v_m_s: 0.15,
             w_rad_s: 0.0,
@@ -489,7 +493,8 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
         // first frame is fetched as a browser would.
         let mut view = std::net::TcpStream::connect(("127.0.0.1", view_port)).unwrap();
         view.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-        view.write_all(b"GET / HTTP/1.1\r\n\r\n").unwrap();
+        view.write_all(format!("GET /?token={TOKEN} HTTP/1.1\r\n\r\n").as_bytes())
+            .unwrap();
         let mut reader = std::io::BufReader::new(view);
         let mut len = None;
         let mut blank_lines = 0;
@@ -510,7 +515,10 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
         (frame.width(), frame.height())
     });
     let opts = RunOptions {
-        teleop: Some(format!("remote:127.0.0.1:{port},view={view_port}")),
+        teleop: Some(format!(
+            "remote:127.0.0.1:{port},view={view_port},token-file={}",
+            token_file.display()
+        )),
         live: None,
         camera: Some("sim".into()),
         record: true,

@@ -26,8 +26,25 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// Connects to the robot's command port, retrying while the run starts.
+/// The secret of the test runs' command port (`token-file=`).
+const TOKEN: &str = "0123456789abcdef0123456789abcdef";
+
+/// A token file holding [`TOKEN`] in `dir`.
+fn token_file(dir: &Path) -> std::path::PathBuf {
+    let path = dir.join("station.token");
+    std::fs::write(&path, format!("{TOKEN}\n")).unwrap();
+    path
+}
+
+/// Connects to the robot's command port and logs in, retrying while the run starts.
 fn connect(port: u16) -> TcpStream {
+    let mut s = connect_raw(port);
+    s.write_all(format!("AUTH {TOKEN}\n").as_bytes()).unwrap();
+    s
+}
+
+/// Connects to the robot's command port without logging in, retrying while the run starts.
+fn connect_raw(port: u16) -> TcpStream {
     let t0 = Instant::now();
     loop {
         match TcpStream::connect(("127.0.0.1", port)) {
@@ -131,9 +148,13 @@ fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
         std::thread::sleep(Duration::from_secs(1));
         switches
     });
+    let tokens = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         record: true,
-        teleop: Some(format!("remote:127.0.0.1:{port},timeout=1000")),
+        teleop: Some(format!(
+            "remote:127.0.0.1:{port},timeout=1000,token-file={}",
+            token_file(tokens.path()).display()
+        )),
         ..crate::fixtures::run_options(out.path(), 0.8 + 3.0 * (DRIVE_S + PROBE_S) + 0.4)
     };
     let s = run(&config, &opts).unwrap();
@@ -160,4 +181,72 @@ fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
         );
         assert!(standing <= 0.05, "{what}: {standing:.3} m once stopped");
     }
+}
+
+/// The station protocol's secret on loopback: `token-file=` names a missing file, which the
+/// run creates (mode 0600) with a fresh token. A station that sends commands without
+/// logging in, then one with a wrong token, leave the simulated robot standing (≤ 0.02 m
+/// of true travel while each sends 0.3 m/s for 1.2 s); one that logs in with the file's
+/// token drives it (> 0.15 m in its 1.2 s). The run's counters say so.
+#[test]
+fn the_station_is_obeyed_only_after_auth_with_the_token() {
+    use std::os::unix::fs::PermissionsExt;
+    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let config = Config::load(&root().join("models/wander.toml")).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let path = out.path().join("made.token");
+    let port = free_port();
+    let file = path.clone();
+    let station = std::thread::spawn(move || {
+        let mut windows = Vec::new();
+        let mut link = connect_raw(port);
+        let token = loop {
+            match std::fs::read_to_string(&file) {
+                Ok(t) if t.ends_with('\n') => break t.trim().to_string(),
+                _ => std::thread::sleep(Duration::from_millis(20)),
+            }
+        };
+        std::thread::sleep(Duration::from_millis(800));
+        let wrong = format!("AUTH {}\n", "f".repeat(32));
+        for first in [None, Some(wrong), Some(format!("AUTH {token}\n"))] {
+            if let Some(line) = &first {
+                link = connect_raw(port);
+                link.write_all(line.as_bytes()).unwrap();
+            }
+            let t0 = wall_s();
+            while wall_s() - t0 < DRIVE_S {
+                // A refused station's connection is closed: its writes may fail.
+                let _ = link.write_all(GO);
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            windows.push((t0, wall_s()));
+        }
+        drop(link);
+        windows
+    });
+    let opts = RunOptions {
+        record: true,
+        teleop: Some(format!(
+            "remote:127.0.0.1:{port},token-file={}",
+            path.display()
+        )),
+        ..crate::fixtures::run_options(out.path(), 0.8 + 3.0 * DRIVE_S + 1.5)
+    };
+    let s = run(&config, &opts).unwrap();
+    let windows = station.join().unwrap();
+    let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600, "the created token file is private");
+    let poses = truth(out.path());
+    let moved: Vec<f64> = windows
+        .iter()
+        .map(|&(a, b)| distance(&poses, a, b + 0.3))
+        .collect();
+    assert!(moved[0] <= 0.02, "no login: moved {:.3} m", moved[0]);
+    assert!(moved[1] <= 0.02, "wrong token: moved {:.3} m", moved[1]);
+    assert!(moved[2] > 0.15, "with the token: moved only {:.3} m", moved[2]);
+    let report = serde_json::to_value(s.teleop.unwrap()).unwrap();
+    let r = &report["remote"];
+    assert_eq!(r["auth_refused"], 2, "{report}");
+    assert_eq!(r["authenticated"], 1, "{report}");
 }

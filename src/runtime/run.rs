@@ -404,6 +404,21 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             }
         }
         let verdict = verdict_r.latest();
+        if let Some(feed) = view_feed.as_deref() {
+            let (safe, v) = verdict.value;
+            feed.set_telemetry(crate::teleop::remote::Telemetry {
+                t_s: now,
+                sonar_m: (0..crate::robot::params::SONAR_COUNT)
+                    .map(|i| {
+                        state
+                            .value
+                            .sonar_range_m(i, now, config.safety.max_sonar_age_s)
+                    })
+                    .collect(),
+                safe,
+                verdict: v.name(),
+            });
+        }
         if verdict.seq != recorded_verdict_seq {
             recorded_verdict_seq = verdict.seq;
             let (cmd, v) = verdict.value;

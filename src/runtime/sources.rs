@@ -228,7 +228,16 @@ pub struct CameraRun {
     pub images_recorded: u64,
     pub features_recorded: u64,
     last_image_seq: u64,
+    /// The bird's-eye remap of the teacher's view and its RGB buffer, built with the first
+    /// view frame (≈ 90 000 table entries, once).
+    birds_eye: Option<(crate::omni::Remap, Vec<u8>)>,
 }
+
+/// The teacher's bird's-eye view: 2 cm a pixel over ±3 m around the robot (300 × 300).
+pub const BIRDS_EYE: crate::omni::BirdsEyeParams = crate::omni::BirdsEyeParams {
+    resolution_m_per_px: 0.02,
+    half_extent_m: 3.0,
+};
 
 impl CameraRun {
     /// Writes the features and the tapped image that arrived since the last call; a new
@@ -271,6 +280,24 @@ impl CameraRun {
                 .encode_image(&img)
                 .context("encoding the teleoperation view")?;
             feed.publish(jpeg);
+            if self.birds_eye.is_none() {
+                let remap = crate::omni::Remap::birds_eye(&self.rig, &BIRDS_EYE)
+                    .context("the bird's-eye remap of the teacher's view")?;
+                let len = remap.dst_width_px() * remap.dst_height_px() * 3;
+                self.birds_eye = Some((remap, vec![0; len]));
+            }
+            if let Some((remap, rgb)) = self.birds_eye.as_mut() {
+                remap.remap_into(&tapped.rgb, rgb)?;
+                let side = remap.dst_width_px() as u32;
+                let mut top = image::RgbImage::from_raw(side, side, rgb.clone())
+                    .context("the bird's-eye buffer is side × side × 3 bytes")?;
+                crate::teleop::remote::draw_sonar_birds_eye(&mut top, &BIRDS_EYE, sonar_m);
+                let mut jpeg = Vec::new();
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
+                    .encode_image(&top)
+                    .context("encoding the bird's-eye view")?;
+                feed.publish_birds_eye(jpeg);
+            }
         }
         Ok(())
     }
@@ -360,6 +387,7 @@ pub fn start_camera(
             images_recorded: 0,
             features_recorded: 0,
             last_image_seq: 0,
+            birds_eye: None,
         },
         (frames, tap),
         pipeline,

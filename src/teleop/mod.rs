@@ -9,9 +9,15 @@
 //!   (`remote::station`, `omnipilot wheel`), the robot's command server and its line protocol
 //!   (`remote::server`, `run --teleop remote:`), and the teacher's view (`remote::view`, the
 //!   camera image with the sonar, MJPEG over HTTP).
+//! - `web`: the browser teaching station (`run --teleop web`): the page with the omni and
+//!   bird's-eye views, the sonar and the safety verdict, the wheel through the Gamepad
+//!   API, one driver at a time, behind the token and a session cookie (cargo feature
+//!   `live`).
 
 pub mod joystick;
 pub mod remote;
+#[cfg(feature = "live")]
+pub mod web;
 
 use crate::decide::{Policy, PolicyInput};
 use crate::motion::Command;
@@ -89,6 +95,12 @@ pub enum TeleopInput {
         commands: std::net::TcpListener,
         view: Option<std::net::TcpListener>,
     },
+    #[cfg(feature = "live")]
+    Web {
+        spec: web::WebSpec,
+        token: String,
+        listener: std::net::TcpListener,
+    },
 }
 
 impl TeleopInput {
@@ -96,6 +108,32 @@ impl TeleopInput {
     /// so that a wrong path or a taken port fails the run before anything moves.
     pub fn open(text: &str) -> anyhow::Result<Self> {
         use anyhow::Context;
+        if text == "web" || text.starts_with("web:") || text.starts_with("web,") {
+            #[cfg(not(feature = "live"))]
+            anyhow::bail!(
+                "--teleop web: this omnipilot was built without the browser station: build \
+                 with --features live"
+            );
+            #[cfg(feature = "live")]
+            {
+                let spec = web::WebSpec::parse(text).map_err(anyhow::Error::msg)?;
+                let listener = std::net::TcpListener::bind(spec.listen).with_context(|| {
+                    format!("listening for the browser teaching station on {}", spec.listen)
+                })?;
+                let (token, source) =
+                    crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+                eprintln!(
+                    "teaching station: open http://{}/?token={} in a browser",
+                    listener.local_addr()?,
+                    source.shown(&token)
+                );
+                return Ok(TeleopInput::Web {
+                    spec,
+                    token,
+                    listener,
+                });
+            }
+        }
         if text.starts_with("remote:") {
             let spec = remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
             let commands = std::net::TcpListener::bind(spec.listen)
@@ -146,10 +184,17 @@ impl TeleopInput {
         let report = std::sync::Arc::new(std::sync::Mutex::new(match &self {
             TeleopInput::Joystick(..) => TeleopReport::Joystick(Default::default()),
             TeleopInput::Remote { .. } => TeleopReport::Remote(Default::default()),
+            #[cfg(feature = "live")]
+            TeleopInput::Web { .. } => TeleopReport::Web(Default::default()),
         }));
         let mut threads = Vec::new();
         let mut view = None;
-        let streamed = matches!(self, TeleopInput::Remote { .. });
+        let streamed = !matches!(self, TeleopInput::Joystick(..));
+        #[cfg(feature = "live")]
+        if matches!(self, TeleopInput::Web { .. }) {
+            view = Some(std::sync::Arc::new(remote::ViewFeed::default()));
+        }
+        let web_feed = view.clone();
         let input = match self {
             TeleopInput::Remote {
                 spec,
@@ -195,6 +240,18 @@ impl TeleopInput {
                     tracing::info!(?stats, "teleop station server ended");
                     set(TeleopReport::Remote(stats));
                 }
+                #[cfg(feature = "live")]
+                TeleopInput::Web {
+                    spec,
+                    token,
+                    listener,
+                } => {
+                    let feed = web_feed.expect("the web station's feed");
+                    let mut on_counts = |s: web::WebStats| set(TeleopReport::Web(s));
+                    let stats =
+                        web::serve(listener, &spec, &token, clock, w, feed, stop, &mut on_counts);
+                    tracing::info!(?stats, "web teaching station ended");
+                }
             },
         )?);
         let policy = if streamed {
@@ -227,6 +284,8 @@ pub struct TeleopRun {
 pub enum TeleopReport {
     Joystick(joystick::TeleopStats),
     Remote(remote::RemoteStats),
+    #[cfg(feature = "live")]
+    Web(web::WebStats),
 }
 
 /// The major device number of Linux input devices (`/dev/input/event*`).

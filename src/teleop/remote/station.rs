@@ -111,13 +111,35 @@ impl WheelSpec {
     /// The command of a wheel and pedal state: ω grows linearly from 0 at the 5° dead zone
     /// to the maximum at 60°, turning left for a wheel turned left; v follows the pedal.
     pub fn command(&self, state: &WheelState) -> Command {
-        let angle_deg = state.wheel_raw.map_or(0.0, |r| self.steering_deg(r));
-        let turn =
-            ((angle_deg.abs() - DEAD_ZONE_DEG) / (FULL_TURN_DEG - DEAD_ZONE_DEG)).clamp(0.0, 1.0);
-        Command {
-            v_m_s: state.pedal_raw.map_or(0.0, |r| self.pedal(r)) * self.v_max_m_s,
-            w_rad_s: -angle_deg.signum() * turn * self.w_max_rad_s,
-        }
+        wheel_command(
+            state.wheel_raw.map_or(0.0, |r| self.steering_deg(r)),
+            state.pedal_raw.map_or(0.0, |r| self.pedal(r)),
+            0.0,
+            self.v_max_m_s,
+            self.w_max_rad_s,
+        )
+    }
+}
+
+/// The command of a steering angle (degrees, positive to the right) and the accelerator's
+/// and brake's travel (0..1), for every wheel station (this one and the browser's): ω grows
+/// linearly from 0 at the 5° dead zone to `w_max_rad_s` at 60°, turning left for a wheel
+/// turned left; v is the accelerator's share of `v_max_m_s`, scaled down by the brake to 0
+/// at full travel. Non-finite inputs read as rest.
+pub fn wheel_command(
+    angle_deg: f64,
+    accel: f64,
+    brake: f64,
+    v_max_m_s: f64,
+    w_max_rad_s: f64,
+) -> Command {
+    let rest = |x: f64| if x.is_finite() { x.clamp(0.0, 1.0) } else { 0.0 };
+    let angle_deg = if angle_deg.is_finite() { angle_deg } else { 0.0 };
+    let turn =
+        ((angle_deg.abs() - DEAD_ZONE_DEG) / (FULL_TURN_DEG - DEAD_ZONE_DEG)).clamp(0.0, 1.0);
+    Command {
+        v_m_s: rest(accel) * (1.0 - rest(brake)) * v_max_m_s,
+        w_rad_s: -angle_deg.signum() * turn * w_max_rad_s,
     }
 }
 

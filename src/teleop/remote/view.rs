@@ -26,23 +26,65 @@ pub const REQUEST_HEADER_DEADLINE: Duration = Duration::from_secs(2);
 /// that closing with unread bytes (a TCP reset) does not destroy the answer in flight.
 const DRAIN_AFTER_REFUSAL: Duration = Duration::from_millis(500);
 
-/// The latest view frame (JPEG) with its sequence number, shared by the run loop that
-/// encodes it and the HTTP clients that stream it.
+/// What the teacher sees, shared by the run loop that fills it and the servers that show
+/// it (the MJPEG view, the browser station): the latest omnidirectional frame with the
+/// sonar drawn in and the latest bird's-eye view (JPEGs, each with a sequence number), and
+/// the robot's latest sonar ranges, safety-limited command and verdict.
 #[derive(Debug, Default)]
 pub struct ViewFeed {
     latest: std::sync::Mutex<(u64, std::sync::Arc<Vec<u8>>)>,
+    birds_eye: std::sync::Mutex<(u64, std::sync::Arc<Vec<u8>>)>,
+    telemetry: std::sync::Mutex<Telemetry>,
+}
+
+/// The robot as the teacher's station shows it.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Telemetry {
+    /// Seconds since the run started.
+    pub t_s: f64,
+    /// Each transducer's echo (m), `None` without one.
+    pub sonar_m: Vec<Option<f64>>,
+    /// The command the safety layer let through.
+    pub safe: crate::motion::Command,
+    /// The safety layer's verdict on it.
+    pub verdict: &'static str,
+}
+
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl ViewFeed {
+    /// A new omnidirectional frame.
     pub fn publish(&self, jpeg: Vec<u8>) {
-        let mut l = self.latest.lock().expect("view feed");
+        let mut l = lock(&self.latest);
         *l = (l.0 + 1, std::sync::Arc::new(jpeg));
     }
 
-    /// The newest frame if it is newer than `seen`.
+    /// The newest omnidirectional frame if it is newer than `seen`.
     pub fn newer_than(&self, seen: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)> {
-        let l = self.latest.lock().expect("view feed");
+        let l = lock(&self.latest);
         (l.0 > seen).then(|| (l.0, l.1.clone()))
+    }
+
+    /// A new bird's-eye view.
+    pub fn publish_birds_eye(&self, jpeg: Vec<u8>) {
+        let mut l = lock(&self.birds_eye);
+        *l = (l.0 + 1, std::sync::Arc::new(jpeg));
+    }
+
+    /// The newest bird's-eye view if it is newer than `seen`.
+    pub fn birds_eye_newer_than(&self, seen: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)> {
+        let l = lock(&self.birds_eye);
+        (l.0 > seen).then(|| (l.0, l.1.clone()))
+    }
+
+    pub fn set_telemetry(&self, t: Telemetry) {
+        *lock(&self.telemetry) = t;
+    }
+
+    pub fn telemetry(&self) -> Telemetry {
+        lock(&self.telemetry).clone()
     }
 }
 
@@ -74,6 +116,40 @@ pub fn draw_sonar(
             let p = crate::geom::Vec2::new(m.x_m + d * cos, m.y_m + d * sin);
             let (row, col) = rig.pixel_of_floor_point(p);
             let (row, col) = (row.round(), col.round());
+            if row >= 0.0 && col >= 0.0 && row < h && col < w {
+                img.put_pixel(col as u32, row as u32, image::Rgb(colour));
+            }
+        }
+    }
+}
+
+/// Draws each sonar echo into a bird's-eye view made with `p` (robot at the centre,
+/// forward up, its left on the left; [`crate::omni::Remap::birds_eye`]): a ray from the
+/// transducer along its axis to the echo, red within 0.5 m, yellow beyond.
+pub fn draw_sonar_birds_eye(
+    img: &mut image::RgbImage,
+    p: &crate::omni::BirdsEyeParams,
+    ranges_m: &[Option<f64>],
+) {
+    use crate::robot::params::SONAR_MOUNTS;
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    for (m, r) in SONAR_MOUNTS.iter().zip(ranges_m) {
+        let Some(r) = r.filter(|r| r.is_finite() && *r >= 0.0) else {
+            continue;
+        };
+        let colour = if r < 0.5 {
+            [255, 40, 40]
+        } else {
+            [255, 230, 0]
+        };
+        let (sin, cos) = m.heading_rad().sin_cos();
+        let end_m = r.min(p.half_extent_m * std::f64::consts::SQRT_2);
+        let steps = (end_m / (0.5 * p.resolution_m_per_px)).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let d = end_m * k as f64 / steps as f64;
+            let (x, y) = (m.x_m + d * cos, m.y_m + d * sin);
+            let row = ((p.half_extent_m - x) / p.resolution_m_per_px - 0.5).round();
+            let col = ((p.half_extent_m - y) / p.resolution_m_per_px - 0.5).round();
             if row >= 0.0 && col >= 0.0 && row < h && col < w {
                 img.put_pixel(col as u32, row as u32, image::Rgb(colour));
             }
