@@ -35,3 +35,5 @@ mod segment;
 mod sim;
 mod teleop;
 mod tick;
+#[cfg(feature = "live")]
+mod web;
