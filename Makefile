@@ -8,8 +8,9 @@ DURATION ?= 90
 # System packages the build needs (Debian names). serialport is built without libudev;
 # the v4l crate (V4L2 capture, cargo feature `v4l`, on by default) runs bindgen, which needs
 # libclang. The package test (tests/package.rs) checks the unit with systemd-analyze
-# (systemd) and the rules with udevadm (udev).
-APT_PACKAGES ?= libclang-dev systemd udev
+# (systemd) and the rules with udevadm (udev). The browser teaching station's test
+# (tests/web.rs) drives headless Chromium through chromedriver.
+APT_PACKAGES ?= libclang-dev systemd udev chromium chromium-driver
 # cargo-deb, which `make deb` and the package test use; installed by `make deb-tools`.
 CARGO_DEB_VERSION ?= 3.8.0
 

@@ -479,7 +479,8 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
                 Err(e) => panic!("robot never listened: {e}"),
             }
         };
-        link.write_all(format!("AUTH {TOKEN}\n").as_bytes()).unwrap();
+        link.write_all(format!("AUTH {TOKEN}\n").as_bytes())
+            .unwrap();
         let go = omnipilot::motion::Command {
             v_m_s: 0.15,
             w_rad_s: 0.0,

@@ -244,7 +244,11 @@ fn the_station_is_obeyed_only_after_auth_with_the_token() {
         .collect();
     assert!(moved[0] <= 0.02, "no login: moved {:.3} m", moved[0]);
     assert!(moved[1] <= 0.02, "wrong token: moved {:.3} m", moved[1]);
-    assert!(moved[2] > 0.15, "with the token: moved only {:.3} m", moved[2]);
+    assert!(
+        moved[2] > 0.15,
+        "with the token: moved only {:.3} m",
+        moved[2]
+    );
     let report = serde_json::to_value(s.teleop.unwrap()).unwrap();
     let r = &report["remote"];
     assert_eq!(r["auth_refused"], 2, "{report}");

@@ -69,13 +69,21 @@ fn get(port: u16, target: &str, headers: &str) -> (u16, String) {
 fn recorded(out: &Path) -> (Vec<(f64, f64, f64, f64)>, Vec<(f64, f64)>) {
     let bytes = std::fs::read(out.join("run.mcap")).unwrap();
     let (mut poses, mut commands) = (Vec::new(), Vec::new());
-    for m in mcap::MessageStream::new(&bytes).unwrap().filter_map(Result::ok) {
+    for m in mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .filter_map(Result::ok)
+    {
         let t = m.log_time as f64 * 1e-9;
         if m.channel.topic == topics::SIM_TRUTH {
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
             let (p, q) = (&v["pose"]["position"], &v["pose"]["orientation"]);
             let heading = 2.0 * q["z"].as_f64().unwrap().atan2(q["w"].as_f64().unwrap());
-            poses.push((t, p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap(), heading));
+            poses.push((
+                t,
+                p["x"].as_f64().unwrap(),
+                p["y"].as_f64().unwrap(),
+                heading,
+            ));
         } else if m.channel.topic == topics::COMMAND {
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
             commands.push((t, v["v_m_s"].as_f64().unwrap()));
@@ -147,7 +155,10 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
     let browser = std::thread::spawn(move || {
         let t0 = Instant::now();
         while TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(t0.elapsed() < Duration::from_secs(10), "the station never listened");
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the station never listened"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
         // Refused: no token, a wrong one, the socket without the cookie.
@@ -173,12 +184,17 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
             .to_string();
         let with_cookie = format!("Cookie: {cookie}\r\n");
         let evil = "Origin: http://evil.example\r\n";
-        assert_eq!(get(port, "/ws", &format!("{upgrade}{with_cookie}{evil}")).0, 403);
+        assert_eq!(
+            get(port, "/ws", &format!("{upgrade}{with_cookie}{evil}")).0,
+            403
+        );
         assert_eq!(get(port, "/", &with_cookie).0, 200);
 
         let session = driver.session();
         session.add_script_before_load(FAKE_WHEEL);
-        session.navigate(&format!("http://127.0.0.1:{port}/?token=wrong-token-0123456789"));
+        session.navigate(&format!(
+            "http://127.0.0.1:{port}/?token=wrong-token-0123456789"
+        ));
         let body = session.execute("return document.body.innerText;");
         assert!(body.as_str().unwrap_or("").contains("401"), "{body}");
         session.navigate(&format!("http://127.0.0.1:{port}/?token={TOKEN}"));
@@ -203,7 +219,10 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
                 .header("Connection", "Upgrade")
                 .header("Upgrade", "websocket")
                 .header("Sec-WebSocket-Version", "13")
-                .header("Sec-WebSocket-Key", tungstenite::handshake::client::generate_key())
+                .header(
+                    "Sec-WebSocket-Key",
+                    tungstenite::handshake::client::generate_key(),
+                )
                 .body(())
                 .unwrap();
             let (mut ws, _) = tungstenite::client(req, stream).expect("the watcher connects");
@@ -235,6 +254,13 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
         std::thread::sleep(Duration::from_secs(2));
         session.execute("window.__pad.axes[1] = 1; window.__pad.axes[0] = -1; return true;");
         let turn_s = wall_s();
+        std::thread::sleep(Duration::from_millis(1000));
+        std::fs::create_dir_all(shot_path.parent().unwrap()).unwrap();
+        std::fs::write(&shot_path, session.screenshot()).unwrap();
+        while wall_s() < turn_s + 2.3 {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        session.execute("window.__pad.axes[0] = 0; window.__pad.axes[1] = -1; return true;");
         // The bird's-eye view on the button, then back.
         session.execute("document.getElementById('btn-bird').click(); return true;");
         assert!(
@@ -242,14 +268,13 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
             "no bird's-eye frame"
         );
         std::fs::create_dir_all(shot_path.parent().unwrap()).unwrap();
-        std::fs::write(shot_path.with_file_name("web_station_birds_eye.png"), session.screenshot())
-            .unwrap();
+        std::fs::write(
+            shot_path.with_file_name("web_station_birds_eye.png"),
+            session.screenshot(),
+        )
+        .unwrap();
         session.execute("document.getElementById('btn-omni').click(); return true;");
-        std::fs::create_dir_all(shot_path.parent().unwrap()).unwrap();
-        std::fs::write(&shot_path, session.screenshot()).unwrap();
         std::thread::sleep(Duration::from_millis(500));
-        session.execute("window.__pad.axes[0] = 0; window.__pad.axes[1] = -1; return true;");
-        std::thread::sleep(Duration::from_millis(1500));
         let close_s = wall_s();
         session.navigate("about:blank");
         let hello_driver = watcher.join().unwrap();
@@ -267,11 +292,19 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
     let s = run(&config, &opts).unwrap();
     let (straight_s, turn_s, close_s, hello_driver) = browser.join().unwrap();
     println!("screenshot of the station: {}", shot.display());
-    assert_eq!(hello_driver, Some(false), "the second client was offered the wheel");
+    assert_eq!(
+        hello_driver,
+        Some(false),
+        "the second client was offered the wheel"
+    );
     let (poses, commands) = recorded(out.path());
     let (dist, turn) = travel(&poses, straight_s, turn_s);
     assert!(dist >= 0.3, "straight: {dist:.3} m");
-    assert!(turn.abs() < 5f64.to_radians(), "straight: turned {:.1}°", turn.to_degrees());
+    assert!(
+        turn.abs() < 5f64.to_radians(),
+        "straight: turned {:.1}°",
+        turn.to_degrees()
+    );
     let (dist, turn) = travel(&poses, turn_s + 1.0, turn_s + 2.0);
     // The first second still brakes from 0.3 m/s; the next turns in place.
     assert!(dist < 0.05, "turning in place: {dist:.3} m");
@@ -291,9 +324,15 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
         .find(|&&(t, v)| t >= close_s && v == 0.0)
         .map(|&(t, _)| t - close_s)
         .expect("a stop after the page closed");
-    assert!(stopped <= 0.5, "stopped {stopped:.3} s after the page closed");
+    assert!(
+        stopped <= 0.5,
+        "stopped {stopped:.3} s after the page closed"
+    );
     let (standing, _) = travel(&poses, close_s + 2.0, close_s + 5.0);
-    assert!(standing < 0.02, "moved {standing:.3} m after the page closed");
+    assert!(
+        standing < 0.02,
+        "moved {standing:.3} m after the page closed"
+    );
     let report = serde_json::to_value(s.teleop.unwrap()).unwrap();
     let w = &report["web"];
     assert!(w["wrong_tokens"].as_u64().unwrap() >= 2, "{report}");

@@ -36,8 +36,8 @@ use tungstenite::handshake::server::{ErrorResponse, Request, Response};
 use tungstenite::{Message, WebSocket};
 
 use super::recorder::{ChannelInfo, MessageTee};
-use crate::secret::{check_token, query_value, same_secret};
 pub use super::report::LiveStats;
+use crate::secret::{check_token, query_value, same_secret};
 
 /// The WebSocket subprotocol of the Foxglove WebSocket protocol v1.
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";

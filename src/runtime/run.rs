@@ -556,7 +556,8 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
 #[cfg(feature = "live")]
 fn start_live(spec: &LiveSpec) -> anyhow::Result<super::live::LiveServer> {
     use super::live::{LiveOptions, LiveServer, TOKEN_ENV};
-    let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), false, Some(TOKEN_ENV))?;
+    let (token, source) =
+        crate::secret::resolve(spec.token_file.as_deref(), false, Some(TOKEN_ENV))?;
     let shown = source.shown(&token);
     let server = LiveServer::start(&LiveOptions {
         addr: spec.addr,

@@ -118,7 +118,10 @@ impl TeleopInput {
             {
                 let spec = web::WebSpec::parse(text).map_err(anyhow::Error::msg)?;
                 let listener = std::net::TcpListener::bind(spec.listen).with_context(|| {
-                    format!("listening for the browser teaching station on {}", spec.listen)
+                    format!(
+                        "listening for the browser teaching station on {}",
+                        spec.listen
+                    )
                 })?;
                 let (token, source) =
                     crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
@@ -248,8 +251,16 @@ impl TeleopInput {
                 } => {
                     let feed = web_feed.expect("the web station's feed");
                     let mut on_counts = |s: web::WebStats| set(TeleopReport::Web(s));
-                    let stats =
-                        web::serve(listener, &spec, &token, clock, w, feed, stop, &mut on_counts);
+                    let stats = web::serve(
+                        listener,
+                        &spec,
+                        &token,
+                        clock,
+                        w,
+                        feed,
+                        stop,
+                        &mut on_counts,
+                    );
                     tracing::info!(?stats, "web teaching station ended");
                 }
             },

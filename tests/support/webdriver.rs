@@ -32,7 +32,12 @@ fn free_port() -> u16 {
 }
 
 /// One HTTP request to `127.0.0.1:port`; the status and the JSON body.
-fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> std::io::Result<(u16, Value)> {
+fn http(
+    port: u16,
+    method: &str,
+    path: &str,
+    body: Option<&Value>,
+) -> std::io::Result<(u16, Value)> {
     let mut s = TcpStream::connect(("127.0.0.1", port))?;
     s.set_read_timeout(Some(Duration::from_secs(60)))?;
     let body = body.map(|b| b.to_string()).unwrap_or_default();
@@ -75,13 +80,19 @@ fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> std::io::R
         .ok_or_else(|| std::io::Error::other("no HTTP header end"))?;
     let head = String::from_utf8_lossy(&raw[..split]).to_string();
     let mut payload = raw[split + 4..].to_vec();
-    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
         let mut out = Vec::new();
         let mut rest = &payload[..];
         loop {
-            let nl = rest.windows(2).position(|w| w == b"\r\n").unwrap_or(rest.len());
-            let size = usize::from_str_radix(String::from_utf8_lossy(&rest[..nl]).trim(), 16)
-                .unwrap_or(0);
+            let nl = rest
+                .windows(2)
+                .position(|w| w == b"\r\n")
+                .unwrap_or(rest.len());
+            let size =
+                usize::from_str_radix(String::from_utf8_lossy(&rest[..nl]).trim(), 16).unwrap_or(0);
             if size == 0 {
                 break;
             }
@@ -129,7 +140,10 @@ impl Driver {
                     return driver;
                 }
             }
-            assert!(t0.elapsed() < Duration::from_secs(10), "chromedriver never got ready");
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "chromedriver never got ready"
+            );
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -146,7 +160,10 @@ impl Driver {
         }}});
         let (status, v) = http(self.port, "POST", "/session", Some(&caps)).expect("new session");
         assert_eq!(status, 200, "new session: {v}");
-        let id = v["value"]["sessionId"].as_str().expect("session id").to_string();
+        let id = v["value"]["sessionId"]
+            .as_str()
+            .expect("session id")
+            .to_string();
         Session { driver: self, id }
     }
 }

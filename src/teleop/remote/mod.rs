@@ -15,5 +15,7 @@ pub mod station;
 pub mod view;
 
 pub use server::{encode_line, parse_line, serve, RemoteSpec, RemoteStats, MAX_LINE_BYTES};
-pub use station::{run_station, wheel_command, WheelSpec, WheelState, DEAD_ZONE_DEG, FULL_TURN_DEG, SEND_PERIOD};
+pub use station::{
+    run_station, wheel_command, WheelSpec, WheelState, DEAD_ZONE_DEG, FULL_TURN_DEG, SEND_PERIOD,
+};
 pub use view::{draw_sonar, draw_sonar_birds_eye, serve_view, Telemetry, ViewFeed};

@@ -421,28 +421,49 @@ mod tests {
     fn no_command_is_obeyed_before_auth_with_the_token() {
         let spec = spec(300, 5000);
         let go = b"0.300 0.0\n";
-        for first in [&go[..], b"AUTH 0123456789abcdef0124\n", b"AUTH\n", b"auth 0123456789abcdef0123\n"] {
+        for first in [
+            &go[..],
+            b"AUTH 0123456789abcdef0124\n",
+            b"AUTH\n",
+            b"auth 0123456789abcdef0123\n",
+        ] {
             let (mut w, r) = latest_slot(Command::STOP);
             let mut policy = TeleopPolicy::streamed(r);
             let mut stats = RemoteStats::default();
             let mut s = LineSession::new(&spec, TOKEN, 0.0);
             s.feed(first, 0.1, &mut w, &mut stats);
             s.feed(go, 0.15, &mut w, &mut stats);
-            s.feed(format!("AUTH {TOKEN}\n").as_bytes(), 0.2, &mut w, &mut stats);
+            s.feed(
+                format!("AUTH {TOKEN}\n").as_bytes(),
+                0.2,
+                &mut w,
+                &mut stats,
+            );
             s.feed(go, 0.25, &mut w, &mut stats);
             assert_eq!(policy.command_at(0.25), Command::STOP, "{first:?}");
             assert!(!s.poll(0.25, &mut w, &mut stats));
-            assert_eq!((stats.auth_refused, stats.authenticated, stats.lines), (1, 0, 0));
+            assert_eq!(
+                (stats.auth_refused, stats.authenticated, stats.lines),
+                (1, 0, 0)
+            );
         }
         let (mut w, r) = latest_slot(Command::STOP);
         let mut policy = TeleopPolicy::streamed(r);
         let mut stats = RemoteStats::default();
         let mut s = LineSession::new(&spec, TOKEN, 0.0);
-        s.feed(format!("AUTH {TOKEN}\r\n").as_bytes(), 0.1, &mut w, &mut stats);
+        s.feed(
+            format!("AUTH {TOKEN}\r\n").as_bytes(),
+            0.1,
+            &mut w,
+            &mut stats,
+        );
         s.feed(go, 0.15, &mut w, &mut stats);
         assert_eq!(policy.command_at(0.2).v_m_s, 0.3);
         assert!(s.poll(0.2, &mut w, &mut stats));
-        assert_eq!((stats.auth_refused, stats.authenticated, stats.lines), (0, 1, 1));
+        assert_eq!(
+            (stats.auth_refused, stats.authenticated, stats.lines),
+            (0, 1, 1)
+        );
     }
 
     #[test]
@@ -484,7 +505,12 @@ mod tests {
         let (mut w, _r) = latest_slot(Command::STOP);
         let mut stats = RemoteStats::default();
         let mut s = LineSession::new(spec, TOKEN, now_s);
-        s.feed(format!("AUTH {TOKEN}\n").as_bytes(), now_s, &mut w, &mut stats);
+        s.feed(
+            format!("AUTH {TOKEN}\n").as_bytes(),
+            now_s,
+            &mut w,
+            &mut stats,
+        );
         assert_eq!(stats.authenticated, 1);
         s
     }

@@ -133,8 +133,18 @@ pub fn wheel_command(
     v_max_m_s: f64,
     w_max_rad_s: f64,
 ) -> Command {
-    let rest = |x: f64| if x.is_finite() { x.clamp(0.0, 1.0) } else { 0.0 };
-    let angle_deg = if angle_deg.is_finite() { angle_deg } else { 0.0 };
+    let rest = |x: f64| {
+        if x.is_finite() {
+            x.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    };
+    let angle_deg = if angle_deg.is_finite() {
+        angle_deg
+    } else {
+        0.0
+    };
     let turn =
         ((angle_deg.abs() - DEAD_ZONE_DEG) / (FULL_TURN_DEG - DEAD_ZONE_DEG)).clamp(0.0, 1.0);
     Command {
@@ -239,7 +249,9 @@ fn connect(robot: &str, token: &str) -> Option<TcpStream> {
         .find_map(|addr| TcpStream::connect_timeout(&addr, timeout).ok())?;
     let _ = link.set_nodelay(true);
     link.set_write_timeout(Some(timeout)).ok()?;
-    (&link).write_all(format!("AUTH {token}\n").as_bytes()).ok()?;
+    (&link)
+        .write_all(format!("AUTH {token}\n").as_bytes())
+        .ok()?;
     Some(link)
 }
 

@@ -467,7 +467,11 @@ mod tests {
         assert_eq!(status, "HTTP/1.0 400 Bad Request\r\n");
         assert!(closed);
         // Without the token, or with another, nothing but a 401.
-        for target in ["/", "/?token=0123456789abcdef0124", "/?tok=0123456789abcdef0123"] {
+        for target in [
+            "/",
+            "/?token=0123456789abcdef0124",
+            "/?tok=0123456789abcdef0123",
+        ] {
             let req = format!("GET {target} HTTP/1.1\r\n\r\n").into_bytes();
             let (status, closed, _) = answer(req, false);
             assert_eq!(status, "HTTP/1.0 401 Unauthorized\r\n", "{target}");

@@ -429,7 +429,12 @@ fn handle(mut stream: TcpStream, id: u64, st: &Station) -> std::io::Result<()> {
                 return answer(&mut stream, "403 Forbidden", text, b"403: foreign origin\n");
             }
             let Some(key) = head.ws_key else {
-                return answer(&mut stream, "400 Bad Request", text, b"400: not a WebSocket\n");
+                return answer(
+                    &mut stream,
+                    "400 Bad Request",
+                    text,
+                    b"400: not a WebSocket\n",
+                );
             };
             let accept = tungstenite::handshake::derive_accept_key(key.trim().as_bytes());
             write!(
@@ -583,7 +588,11 @@ fn socket(stream: TcpStream, id: u64, st: &Station) -> std::io::Result<()> {
             if let Some((seq, jpeg)) = newer {
                 if in_flight.is_some() {
                     // The page has not shown the last one: this one is skipped, not queued.
-                    *(if birds_eye { &mut seen_bird } else { &mut seen_omni }) = seq;
+                    *(if birds_eye {
+                        &mut seen_bird
+                    } else {
+                        &mut seen_omni
+                    }) = seq;
                     bump(&st.counters.frames_skipped);
                 } else {
                     if birds_eye {
