@@ -9,11 +9,15 @@
 //!   (`remote::station`, `omnipilot wheel`), the robot's command server and its line protocol
 //!   (`remote::server`, `run --teleop remote:`), and the teacher's view (`remote::view`, the
 //!   camera image with the sonar, MJPEG over HTTP).
+//! - `gesture`: gesture steering from a body tracker's skeleton stream (UDP JSON, thesis
+//!   §4.2.3): psi-pose calibration, the hands' line as the steering wheel, v by the
+//!   teacher's distance.
 //! - `web`: the browser teaching station (`run --teleop web`): the page with the omni and
 //!   bird's-eye views, the sonar and the safety verdict, the wheel through the Gamepad
 //!   API, one driver at a time, behind the token and a session cookie (cargo feature
 //!   `live`).
 
+pub mod gesture;
 pub mod joystick;
 pub mod remote;
 #[cfg(feature = "live")]
@@ -95,6 +99,11 @@ pub enum TeleopInput {
         commands: std::net::TcpListener,
         view: Option<std::net::TcpListener>,
     },
+    Gesture {
+        spec: gesture::GestureSpec,
+        token: String,
+        socket: std::net::UdpSocket,
+    },
     #[cfg(feature = "live")]
     Web {
         spec: web::WebSpec,
@@ -137,6 +146,22 @@ impl TeleopInput {
                 });
             }
         }
+        if text == "gesture" || text.starts_with("gesture:") || text.starts_with("gesture,") {
+            let spec = gesture::GestureSpec::parse(text).map_err(anyhow::Error::msg)?;
+            let socket = std::net::UdpSocket::bind(spec.listen)
+                .with_context(|| format!("listening for the gesture stream on {}", spec.listen))?;
+            let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+            eprintln!(
+                "gesture steering: send the skeleton as UDP JSON to {} with \"token\": \"{}\"",
+                socket.local_addr()?,
+                source.shown(&token)
+            );
+            return Ok(TeleopInput::Gesture {
+                spec,
+                token,
+                socket,
+            });
+        }
         if text.starts_with("remote:") {
             let spec = remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
             let commands = std::net::TcpListener::bind(spec.listen)
@@ -166,7 +191,10 @@ impl TeleopInput {
             });
         }
         let spec = joystick::TeleopSpec::parse(text).map_err(|e| {
-            anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)")
+            anyhow::anyhow!(
+                "{e} (or remote:ADDR:PORT for a steering-wheel station, web for the browser \
+                 station, gesture for a body tracker's stream)"
+            )
         })?;
         check_input_device(&spec.device)?;
         let device = std::fs::File::open(&spec.device)
@@ -187,6 +215,7 @@ impl TeleopInput {
         let report = std::sync::Arc::new(std::sync::Mutex::new(match &self {
             TeleopInput::Joystick(..) => TeleopReport::Joystick(Default::default()),
             TeleopInput::Remote { .. } => TeleopReport::Remote(Default::default()),
+            TeleopInput::Gesture { .. } => TeleopReport::Gesture(Default::default()),
             #[cfg(feature = "live")]
             TeleopInput::Web { .. } => TeleopReport::Web(Default::default()),
         }));
@@ -243,6 +272,15 @@ impl TeleopInput {
                     tracing::info!(?stats, "teleop station server ended");
                     set(TeleopReport::Remote(stats));
                 }
+                TeleopInput::Gesture {
+                    spec,
+                    token,
+                    socket,
+                } => {
+                    let stats = gesture::serve(socket, &spec, &token, &*clock, &mut w, &stop);
+                    tracing::info!(?stats, "gesture stream ended");
+                    set(TeleopReport::Gesture(stats));
+                }
                 #[cfg(feature = "live")]
                 TeleopInput::Web {
                     spec,
@@ -295,6 +333,7 @@ pub struct TeleopRun {
 pub enum TeleopReport {
     Joystick(joystick::TeleopStats),
     Remote(remote::RemoteStats),
+    Gesture(gesture::GestureStats),
     #[cfg(feature = "live")]
     Web(web::WebStats),
 }
