@@ -133,7 +133,8 @@ fn wait_for(session: &webdriver::Session, script: &str, secs: f64) -> bool {
 ///   client, watching, sends full-right turns that are ignored; wheel full left, no
 ///   accelerator, 2 s → turns left 35–65° (30 °/s), moving < 0.05 m;
 /// - closing the page (navigating away) while it drives: the recorded safe command is 0
-///   within 500 ms, and the robot stands once braked although the watcher keeps sending.
+///   within 500 ms, and the robot stands once braked although the watcher keeps sending;
+/// - the recording exports as a demonstration (`demo-export`).
 #[test]
 fn the_browser_station_drives_with_the_token_and_only_its_driver() {
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
@@ -341,4 +342,19 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
     assert!(w["commands_ignored"].as_u64().unwrap() > 50, "{report}");
     assert!(w["close_stops"].as_u64().unwrap() >= 1, "{report}");
     assert!(w["frames_sent"].as_u64().unwrap() >= 3, "{report}");
+    // The session is a demonstration: its recording exports (split at the stops) with a
+    // row per perceived frame while the teacher drove (≈ 6 s at 15 frames a second).
+    let e = omnipilot::demo::export::export(
+        &out.path().join("run.mcap"),
+        omnipilot::task::Task::Corridor,
+        None,
+        &out.path().join("demo.csv"),
+    )
+    .unwrap();
+    assert!(
+        e.demonstrations >= 1 && e.rows > 30,
+        "{} demonstrations, {} rows",
+        e.demonstrations,
+        e.rows
+    );
 }

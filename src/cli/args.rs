@@ -230,12 +230,22 @@ pub struct RunArgs {
     /// sideways turns (up to w, default 30 °/s); turn-only cruises at v and the sonar
     /// stop of the safety layer slows it. Add --camera to record the features.
     ///
-    /// Or `remote:ADDR:PORT[,timeout=MS]`, e.g. `remote:0.0.0.0:8200`: listen for a
-    /// steering-wheel station (`omnipilot wheel` on another PC) and drive with the
-    /// commands it sends; no command for timeout (default 300 ms) or a lost connection
-    /// stops the robot until commands arrive again. `,view=PORT` also serves the
-    /// teacher's view on that port: the camera image with the sonar echoes drawn, as
-    /// MJPEG over HTTP for a browser (needs --camera and the recording).
+    /// Or `remote:ADDR:PORT[,timeout=MS][,view=PORT][,token-file=PATH]`, e.g.
+    /// `remote:127.0.0.1:8200`: listen for a steering-wheel station (`omnipilot wheel`)
+    /// and drive with the commands it sends after its first line `AUTH <token>` (the token
+    /// printed at start, or the first line of token-file, created 0600 if missing); no
+    /// command for timeout (default 300 ms) or a lost connection stops the robot.
+    /// `,view=PORT` also serves the camera image with the sonar echoes as MJPEG
+    /// (`http://HOST:PORT/?token=TOKEN`; needs --camera and the recording).
+    ///
+    /// Or `web[:ADDR:PORT][,allow-remote][,token-file=PATH][,v=M_S][,w=DEG_S]` (default
+    /// 127.0.0.1:8200): the browser teaching station; open the URL printed at start. Omni
+    /// and bird's-eye views, sonar, the safety verdict; a wheel through the Gamepad API or
+    /// the arrow keys; one driver at a time.
+    ///
+    /// Or `gesture[:ADDR:PORT][,token-file=PATH][,v=][,w=][,full=DEG][,kp=1_S]` (default
+    /// 127.0.0.1:8300, UDP): a body tracker's skeleton as JSON datagrams (README "Gesture
+    /// steering"); psi pose to calibrate, hands as the steering wheel, distance for v.
     #[arg(long)]
     pub teleop: Option<String>,
     /// Serve a live view for Foxglove while the robot drives: the channels of run.mcap
