@@ -226,6 +226,7 @@ impl TeleopInput {
         if matches!(self, TeleopInput::Web { .. }) {
             view = Some(std::sync::Arc::new(remote::ViewFeed::default()));
         }
+        #[cfg(feature = "live")]
         let web_feed = view.clone();
         let input = match self {
             TeleopInput::Remote {
