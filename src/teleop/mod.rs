@@ -9,9 +9,19 @@
 //!   (`remote::station`, `omnipilot wheel`), the robot's command server and its line protocol
 //!   (`remote::server`, `run --teleop remote:`), and the teacher's view (`remote::view`, the
 //!   camera image with the sonar, MJPEG over HTTP).
+//! - `gesture`: gesture steering from a body tracker's skeleton stream (UDP JSON, thesis
+//!   §4.2.3): psi-pose calibration, the hands' line as the steering wheel, v by the
+//!   teacher's distance.
+//! - `web`: the browser teaching station (`run --teleop web`): the page with the omni and
+//!   bird's-eye views, the sonar and the safety verdict, the wheel through the Gamepad
+//!   API, one driver at a time, behind the token and a session cookie (cargo feature
+//!   `live`).
 
+pub mod gesture;
 pub mod joystick;
 pub mod remote;
+#[cfg(feature = "live")]
+pub mod web;
 
 use crate::decide::{Policy, PolicyInput};
 use crate::motion::Command;
@@ -84,8 +94,21 @@ pub enum TeleopInput {
     Joystick(joystick::TeleopSpec, std::fs::File),
     Remote {
         spec: remote::RemoteSpec,
+        /// The secret the station's first line and the view's URL must carry.
+        token: String,
         commands: std::net::TcpListener,
         view: Option<std::net::TcpListener>,
+    },
+    Gesture {
+        spec: gesture::GestureSpec,
+        token: String,
+        socket: std::net::UdpSocket,
+    },
+    #[cfg(feature = "live")]
+    Web {
+        spec: web::WebSpec,
+        token: String,
+        listener: std::net::TcpListener,
     },
 }
 
@@ -94,6 +117,51 @@ impl TeleopInput {
     /// so that a wrong path or a taken port fails the run before anything moves.
     pub fn open(text: &str) -> anyhow::Result<Self> {
         use anyhow::Context;
+        if text == "web" || text.starts_with("web:") || text.starts_with("web,") {
+            #[cfg(not(feature = "live"))]
+            anyhow::bail!(
+                "--teleop web: this omnipilot was built without the browser station: build \
+                 with --features live"
+            );
+            #[cfg(feature = "live")]
+            {
+                let spec = web::WebSpec::parse(text).map_err(anyhow::Error::msg)?;
+                let listener = std::net::TcpListener::bind(spec.listen).with_context(|| {
+                    format!(
+                        "listening for the browser teaching station on {}",
+                        spec.listen
+                    )
+                })?;
+                let (token, source) =
+                    crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+                eprintln!(
+                    "teaching station: open http://{}/?token={} in a browser",
+                    listener.local_addr()?,
+                    source.shown(&token)
+                );
+                return Ok(TeleopInput::Web {
+                    spec,
+                    token,
+                    listener,
+                });
+            }
+        }
+        if text == "gesture" || text.starts_with("gesture:") || text.starts_with("gesture,") {
+            let spec = gesture::GestureSpec::parse(text).map_err(anyhow::Error::msg)?;
+            let socket = std::net::UdpSocket::bind(spec.listen)
+                .with_context(|| format!("listening for the gesture stream on {}", spec.listen))?;
+            let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+            eprintln!(
+                "gesture steering: send the skeleton as UDP JSON to {} with \"token\": \"{}\"",
+                socket.local_addr()?,
+                source.shown(&token)
+            );
+            return Ok(TeleopInput::Gesture {
+                spec,
+                token,
+                socket,
+            });
+        }
         if text.starts_with("remote:") {
             let spec = remote::RemoteSpec::parse(text).map_err(anyhow::Error::msg)?;
             let commands = std::net::TcpListener::bind(spec.listen)
@@ -105,14 +173,28 @@ impl TeleopInput {
                         .with_context(|| format!("serving the teleop view on {addr}"))
                 })
                 .transpose()?;
+            let (token, source) = crate::secret::resolve(spec.token_file.as_deref(), true, None)?;
+            let shown = source.shown(&token);
+            eprintln!(
+                "teleop station: omnipilot wheel --connect {} --token-file FILE (the first \
+                 line AUTH {shown})",
+                spec.listen
+            );
+            if let Some(addr) = spec.view {
+                eprintln!("teleop view: http://{addr}/?token={shown}");
+            }
             return Ok(TeleopInput::Remote {
                 spec,
+                token,
                 commands,
                 view,
             });
         }
         let spec = joystick::TeleopSpec::parse(text).map_err(|e| {
-            anyhow::anyhow!("{e} (or remote:ADDR:PORT for a steering-wheel station)")
+            anyhow::anyhow!(
+                "{e} (or remote:ADDR:PORT for a steering-wheel station, web for the browser \
+                 station, gesture for a body tracker's stream)"
+            )
         })?;
         check_input_device(&spec.device)?;
         let device = std::fs::File::open(&spec.device)
@@ -133,26 +215,37 @@ impl TeleopInput {
         let report = std::sync::Arc::new(std::sync::Mutex::new(match &self {
             TeleopInput::Joystick(..) => TeleopReport::Joystick(Default::default()),
             TeleopInput::Remote { .. } => TeleopReport::Remote(Default::default()),
+            TeleopInput::Gesture { .. } => TeleopReport::Gesture(Default::default()),
+            #[cfg(feature = "live")]
+            TeleopInput::Web { .. } => TeleopReport::Web(Default::default()),
         }));
         let mut threads = Vec::new();
         let mut view = None;
-        let streamed = matches!(self, TeleopInput::Remote { .. });
+        let streamed = !matches!(self, TeleopInput::Joystick(..));
+        #[cfg(feature = "live")]
+        if matches!(self, TeleopInput::Web { .. }) {
+            view = Some(std::sync::Arc::new(remote::ViewFeed::default()));
+        }
+        #[cfg(feature = "live")]
+        let web_feed = view.clone();
         let input = match self {
             TeleopInput::Remote {
                 spec,
+                token,
                 commands,
                 view: Some(listener),
             } => {
                 let feed = std::sync::Arc::new(remote::ViewFeed::default());
-                let (f, stop) = (feed.clone(), stop.clone());
+                let (f, stop, t) = (feed.clone(), stop.clone(), token.clone());
                 threads.push(
                     std::thread::Builder::new()
                         .name("teleop-view".into())
-                        .spawn(move || remote::serve_view(listener, f, stop))?,
+                        .spawn(move || remote::serve_view(listener, f, t, stop))?,
                 );
                 view = Some(feed);
                 TeleopInput::Remote {
                     spec,
+                    token,
                     commands,
                     view: None,
                 }
@@ -169,11 +262,45 @@ impl TeleopInput {
                         joystick::read_loop(device, &spec, &*clock, &mut w, &stop, &mut on_counts);
                     tracing::info!(?stats, "joystick reader ended");
                 }
-                TeleopInput::Remote { spec, commands, .. } => {
+                TeleopInput::Remote {
+                    spec,
+                    token,
+                    commands,
+                    ..
+                } => {
                     // The server polls: it ends within 50 ms of the stop, with its counters.
-                    let stats = remote::serve(commands, &spec, &*clock, &mut w, &stop);
+                    let stats = remote::serve(commands, &spec, &token, &*clock, &mut w, &stop);
                     tracing::info!(?stats, "teleop station server ended");
                     set(TeleopReport::Remote(stats));
+                }
+                TeleopInput::Gesture {
+                    spec,
+                    token,
+                    socket,
+                } => {
+                    let stats = gesture::serve(socket, &spec, &token, &*clock, &mut w, &stop);
+                    tracing::info!(?stats, "gesture stream ended");
+                    set(TeleopReport::Gesture(stats));
+                }
+                #[cfg(feature = "live")]
+                TeleopInput::Web {
+                    spec,
+                    token,
+                    listener,
+                } => {
+                    let feed = web_feed.expect("the web station's feed");
+                    let mut on_counts = |s: web::WebStats| set(TeleopReport::Web(s));
+                    let stats = web::serve(
+                        listener,
+                        &spec,
+                        &token,
+                        clock,
+                        w,
+                        feed,
+                        stop,
+                        &mut on_counts,
+                    );
+                    tracing::info!(?stats, "web teaching station ended");
                 }
             },
         )?);
@@ -207,6 +334,9 @@ pub struct TeleopRun {
 pub enum TeleopReport {
     Joystick(joystick::TeleopStats),
     Remote(remote::RemoteStats),
+    Gesture(gesture::GestureStats),
+    #[cfg(feature = "live")]
+    Web(web::WebStats),
 }
 
 /// The major device number of Linux input devices (`/dev/input/event*`).

@@ -4,7 +4,8 @@
 //! ([`WheelSpec::command`]: a 60° steering angle is the maximum turn rate, the first 5° are a
 //! dead zone, the pedal sets v from 0 to `v_max`) and sends it as one wire line
 //! ([`encode_line`]) every [`SEND_PERIOD`] (50 ms), reconnecting every second while the
-//! robot is unreachable. A failing device sends a stop. The brake pedal is not read:
+//! robot is unreachable; each connection starts with `AUTH <token>` (the robot's secret,
+//! `--token-file`). A failing device sends a stop. The brake pedal is not read:
 //! releasing the accelerator and the robot's safety layer stop the robot.
 
 use std::io::{Read, Write};
@@ -110,13 +111,45 @@ impl WheelSpec {
     /// The command of a wheel and pedal state: ω grows linearly from 0 at the 5° dead zone
     /// to the maximum at 60°, turning left for a wheel turned left; v follows the pedal.
     pub fn command(&self, state: &WheelState) -> Command {
-        let angle_deg = state.wheel_raw.map_or(0.0, |r| self.steering_deg(r));
-        let turn =
-            ((angle_deg.abs() - DEAD_ZONE_DEG) / (FULL_TURN_DEG - DEAD_ZONE_DEG)).clamp(0.0, 1.0);
-        Command {
-            v_m_s: state.pedal_raw.map_or(0.0, |r| self.pedal(r)) * self.v_max_m_s,
-            w_rad_s: -angle_deg.signum() * turn * self.w_max_rad_s,
+        wheel_command(
+            state.wheel_raw.map_or(0.0, |r| self.steering_deg(r)),
+            state.pedal_raw.map_or(0.0, |r| self.pedal(r)),
+            0.0,
+            self.v_max_m_s,
+            self.w_max_rad_s,
+        )
+    }
+}
+
+/// The command of a steering angle (degrees, positive to the right) and the accelerator's
+/// and brake's travel (0..1), for every wheel station (this one and the browser's): ω grows
+/// linearly from 0 at the 5° dead zone to `w_max_rad_s` at 60°, turning left for a wheel
+/// turned left; v is the accelerator's share of `v_max_m_s`, scaled down by the brake to 0
+/// at full travel. Non-finite inputs read as rest.
+pub fn wheel_command(
+    angle_deg: f64,
+    accel: f64,
+    brake: f64,
+    v_max_m_s: f64,
+    w_max_rad_s: f64,
+) -> Command {
+    let rest = |x: f64| {
+        if x.is_finite() {
+            x.clamp(0.0, 1.0)
+        } else {
+            0.0
         }
+    };
+    let angle_deg = if angle_deg.is_finite() {
+        angle_deg
+    } else {
+        0.0
+    };
+    let turn =
+        ((angle_deg.abs() - DEAD_ZONE_DEG) / (FULL_TURN_DEG - DEAD_ZONE_DEG)).clamp(0.0, 1.0);
+    Command {
+        v_m_s: rest(accel) * (1.0 - rest(brake)) * v_max_m_s,
+        w_rad_s: -angle_deg.signum() * turn * w_max_rad_s,
     }
 }
 
@@ -149,6 +182,7 @@ pub fn run_station(
     spec: &WheelSpec,
     device: impl Read + Send + 'static,
     robot: &str,
+    token: &str,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
     let state = std::sync::Arc::new(std::sync::Mutex::new((WheelState::default(), None)));
@@ -170,7 +204,7 @@ pub fn run_station(
         };
         if link.is_none() && std::time::Instant::now() >= next_connect {
             next_connect = std::time::Instant::now() + Duration::from_secs(1);
-            link = connect(robot);
+            link = connect(robot, token);
         }
         if let Some(s) = &mut link {
             if s.write_all(encode_line(command).as_bytes()).is_err() {
@@ -204,9 +238,10 @@ pub fn run_station(
     Ok(())
 }
 
-/// A link to the robot, or `None` if it does not answer within half a second. Writes time
-/// out too, so a robot that stops reading cannot stall the station.
-fn connect(robot: &str) -> Option<TcpStream> {
+/// A link to the robot, logged in with `token` (the first line, `AUTH <token>`), or `None`
+/// if it does not answer within half a second. Writes time out too, so a robot that stops
+/// reading cannot stall the station.
+fn connect(robot: &str, token: &str) -> Option<TcpStream> {
     let timeout = Duration::from_millis(500);
     let link = robot
         .to_socket_addrs()
@@ -214,6 +249,9 @@ fn connect(robot: &str) -> Option<TcpStream> {
         .find_map(|addr| TcpStream::connect_timeout(&addr, timeout).ok())?;
     let _ = link.set_nodelay(true);
     link.set_write_timeout(Some(timeout)).ok()?;
+    (&link)
+        .write_all(format!("AUTH {token}\n").as_bytes())
+        .ok()?;
     Some(link)
 }
 
@@ -371,9 +409,10 @@ mod tests {
         let device = Replay(bytes, 0, std::time::Instant::now());
         let stop = AtomicBool::new(false);
         let station = std::thread::scope(|s| {
-            let h = s.spawn(|| run_station(&spec, device, &addr, &stop));
+            let h = s.spawn(|| run_station(&spec, device, &addr, "0123456789abcdef", &stop));
             let (conn, _) = listener.accept().unwrap();
             let mut lines = BufReader::new(conn).lines();
+            assert_eq!(lines.next().unwrap().unwrap(), "AUTH 0123456789abcdef");
             let full = Command {
                 v_m_s: 0.3,
                 w_rad_s: 30f64.to_radians(),

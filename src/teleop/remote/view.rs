@@ -3,7 +3,10 @@
 //! within 0.5 m) as an MJPEG stream over HTTP, `http://ROBOT:PORT/`, which any browser at the
 //! station shows ([`serve_view`]). The frames are the run's recorded image tap
 //! (`camera.record_image_hz`, 5 Hz by default), so the view needs `--camera` and the
-//! recording (on unless `--no-record`). The thesis's bird's-eye view is not built.
+//! recording (on unless `--no-record`). The URL must carry the station's secret,
+//! `http://ROBOT:PORT/?token=SECRET` (the token of the command port); any other request is
+//! answered 401. The browser teaching station (`--teleop web`, [`crate::teleop::web`]) also
+//! shows the bird's-eye view.
 //!
 //! The port is open to the station's network, so a client's request header is read into a
 //! fixed buffer of [`MAX_REQUEST_HEADER_BYTES`] (8 KiB; a browser sends well under 2 KiB)
@@ -23,23 +26,65 @@ pub const REQUEST_HEADER_DEADLINE: Duration = Duration::from_secs(2);
 /// that closing with unread bytes (a TCP reset) does not destroy the answer in flight.
 const DRAIN_AFTER_REFUSAL: Duration = Duration::from_millis(500);
 
-/// The latest view frame (JPEG) with its sequence number, shared by the run loop that
-/// encodes it and the HTTP clients that stream it.
+/// What the teacher sees, shared by the run loop that fills it and the servers that show
+/// it (the MJPEG view, the browser station): the latest omnidirectional frame with the
+/// sonar drawn in and the latest bird's-eye view (JPEGs, each with a sequence number), and
+/// the robot's latest sonar ranges, safety-limited command and verdict.
 #[derive(Debug, Default)]
 pub struct ViewFeed {
     latest: std::sync::Mutex<(u64, std::sync::Arc<Vec<u8>>)>,
+    birds_eye: std::sync::Mutex<(u64, std::sync::Arc<Vec<u8>>)>,
+    telemetry: std::sync::Mutex<Telemetry>,
+}
+
+/// The robot as the teacher's station shows it.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Telemetry {
+    /// Seconds since the run started.
+    pub t_s: f64,
+    /// Each transducer's echo (m), `None` without one.
+    pub sonar_m: Vec<Option<f64>>,
+    /// The command the safety layer let through.
+    pub safe: crate::motion::Command,
+    /// The safety layer's verdict on it.
+    pub verdict: &'static str,
+}
+
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl ViewFeed {
+    /// A new omnidirectional frame.
     pub fn publish(&self, jpeg: Vec<u8>) {
-        let mut l = self.latest.lock().expect("view feed");
+        let mut l = lock(&self.latest);
         *l = (l.0 + 1, std::sync::Arc::new(jpeg));
     }
 
-    /// The newest frame if it is newer than `seen`.
+    /// The newest omnidirectional frame if it is newer than `seen`.
     pub fn newer_than(&self, seen: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)> {
-        let l = self.latest.lock().expect("view feed");
+        let l = lock(&self.latest);
         (l.0 > seen).then(|| (l.0, l.1.clone()))
+    }
+
+    /// A new bird's-eye view.
+    pub fn publish_birds_eye(&self, jpeg: Vec<u8>) {
+        let mut l = lock(&self.birds_eye);
+        *l = (l.0 + 1, std::sync::Arc::new(jpeg));
+    }
+
+    /// The newest bird's-eye view if it is newer than `seen`.
+    pub fn birds_eye_newer_than(&self, seen: u64) -> Option<(u64, std::sync::Arc<Vec<u8>>)> {
+        let l = lock(&self.birds_eye);
+        (l.0 > seen).then(|| (l.0, l.1.clone()))
+    }
+
+    pub fn set_telemetry(&self, t: Telemetry) {
+        *lock(&self.telemetry) = t;
+    }
+
+    pub fn telemetry(&self) -> Telemetry {
+        lock(&self.telemetry).clone()
     }
 }
 
@@ -78,25 +123,61 @@ pub fn draw_sonar(
     }
 }
 
+/// Draws each sonar echo into a bird's-eye view made with `p` (robot at the centre,
+/// forward up, its left on the left; [`crate::omni::Remap::birds_eye`]): a ray from the
+/// transducer along its axis to the echo, red within 0.5 m, yellow beyond.
+pub fn draw_sonar_birds_eye(
+    img: &mut image::RgbImage,
+    p: &crate::omni::BirdsEyeParams,
+    ranges_m: &[Option<f64>],
+) {
+    use crate::robot::params::SONAR_MOUNTS;
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    for (m, r) in SONAR_MOUNTS.iter().zip(ranges_m) {
+        let Some(r) = r.filter(|r| r.is_finite() && *r >= 0.0) else {
+            continue;
+        };
+        let colour = if r < 0.5 {
+            [255, 40, 40]
+        } else {
+            [255, 230, 0]
+        };
+        let (sin, cos) = m.heading_rad().sin_cos();
+        let end_m = r.min(p.half_extent_m * std::f64::consts::SQRT_2);
+        let steps = (end_m / (0.5 * p.resolution_m_per_px)).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let d = end_m * k as f64 / steps as f64;
+            let (x, y) = (m.x_m + d * cos, m.y_m + d * sin);
+            let row = ((p.half_extent_m - x) / p.resolution_m_per_px - 0.5).round();
+            let col = ((p.half_extent_m - y) / p.resolution_m_per_px - 0.5).round();
+            if row >= 0.0 && col >= 0.0 && row < h && col < w {
+                img.put_pixel(col as u32, row as u32, image::Rgb(colour));
+            }
+        }
+    }
+}
+
 /// Serves the teacher's view on `listener` until `stop`: every HTTP client (one thread
 /// each) gets the feed as `multipart/x-mixed-replace` JPEG parts, a new part whenever the
 /// feed has a new frame.
 pub fn serve_view(
     listener: TcpListener,
     feed: std::sync::Arc<ViewFeed>,
+    token: String,
     stop: std::sync::Arc<AtomicBool>,
 ) {
+    let token: std::sync::Arc<str> = token.into();
     if listener.set_nonblocking(true).is_err() {
         return;
     }
     while !stop.load(Ordering::Relaxed) {
         match listener.accept() {
             Ok((stream, _)) => {
-                let (feed, stop) = (feed.clone(), stop.clone());
+                let (feed, stop, token) = (feed.clone(), stop.clone(), token.clone());
                 let spawned = std::thread::Builder::new()
                     .name("teleop-view".into())
                     .spawn(move || {
-                        let _ = stream_view(stream, &feed, &stop);
+                        let _ = stream_view(stream, &feed, &token, &stop);
                     });
                 if let Err(e) = spawned {
                     tracing::warn!("teleop view client: {e}");
@@ -122,8 +203,9 @@ enum Request {
 }
 
 /// Reads a request header of at most [`MAX_REQUEST_HEADER_BYTES`] within
-/// [`REQUEST_HEADER_DEADLINE`], into a fixed buffer.
-fn read_request(stream: &mut TcpStream) -> std::io::Result<Request> {
+/// [`REQUEST_HEADER_DEADLINE`], into a fixed buffer; a GET whose URL does not carry
+/// `token=` with `token` is refused 401.
+fn read_request(stream: &mut TcpStream, token: &str) -> std::io::Result<Request> {
     let mut buf = [0u8; MAX_REQUEST_HEADER_BYTES];
     let mut len = 0;
     let deadline = Instant::now() + REQUEST_HEADER_DEADLINE;
@@ -160,7 +242,19 @@ fn read_request(stream: &mut TcpStream) -> std::io::Result<Request> {
         let ends = |pat: &[u8]| head[from..].windows(pat.len()).any(|w| w == pat);
         if ends(b"\r\n\r\n") || ends(b"\n\n") {
             return Ok(if head.starts_with(b"GET ") {
-                Request::Get
+                let target = head[4..]
+                    .split(|&b| b == b' ')
+                    .next()
+                    .and_then(|t| std::str::from_utf8(t).ok())
+                    .unwrap_or("");
+                let given = target
+                    .split_once('?')
+                    .and_then(|(_, q)| crate::secret::query_value(q, "token"));
+                if given.is_some_and(|t| crate::secret::same_secret(t, token)) {
+                    Request::Get
+                } else {
+                    Request::Refused("401 Unauthorized")
+                }
             } else {
                 Request::Refused("400 Bad Request")
             });
@@ -196,10 +290,15 @@ fn refuse(mut stream: TcpStream, status: &str) -> std::io::Result<()> {
 }
 
 /// One view client: reads its request header, then streams parts until it goes away.
-fn stream_view(mut stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std::io::Result<()> {
+fn stream_view(
+    mut stream: TcpStream,
+    feed: &ViewFeed,
+    token: &str,
+    stop: &AtomicBool,
+) -> std::io::Result<()> {
     stream.set_nonblocking(false)?;
     stream.set_write_timeout(Some(Duration::from_secs(2)))?;
-    match read_request(&mut stream)? {
+    match read_request(&mut stream, token)? {
         Request::Get => {}
         Request::Gone => return Ok(()),
         Request::Refused(status) => {
@@ -234,6 +333,8 @@ fn stream_view(mut stream: TcpStream, feed: &ViewFeed, stop: &AtomicBool) -> std
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const TOKEN: &str = "0123456789abcdef0123";
     use std::io::{BufRead, BufReader, Read, Write};
 
     /// The view over loopback as a browser sees it: the HTTP response is a multipart
@@ -248,14 +349,14 @@ mod tests {
         feed.publish(b"first".to_vec());
         let server = {
             let (feed, stop) = (feed.clone(), stop.clone());
-            std::thread::spawn(move || serve_view(listener, feed, stop))
+            std::thread::spawn(move || serve_view(listener, feed, TOKEN.into(), stop))
         };
         let mut client = TcpStream::connect(addr).unwrap();
         client
             .set_read_timeout(Some(Duration::from_secs(2)))
             .unwrap();
         client
-            .write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
+            .write_all(format!("GET /?token={TOKEN} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes())
             .unwrap();
         let mut reader = BufReader::new(client);
         let read_line = |reader: &mut BufReader<TcpStream>| {
@@ -310,7 +411,7 @@ mod tests {
         let stop = std::sync::Arc::new(AtomicBool::new(false));
         let server = {
             let (feed, stop) = (feed.clone(), stop.clone());
-            std::thread::spawn(move || serve_view(listener, feed, stop))
+            std::thread::spawn(move || serve_view(listener, feed, TOKEN.into(), stop))
         };
         let client = TcpStream::connect(addr).unwrap();
         client
@@ -365,8 +466,19 @@ mod tests {
         let (status, closed, _) = answer(b"POST / HTTP/1.1\r\n\r\n".to_vec(), false);
         assert_eq!(status, "HTTP/1.0 400 Bad Request\r\n");
         assert!(closed);
+        // Without the token, or with another, nothing but a 401.
+        for target in [
+            "/",
+            "/?token=0123456789abcdef0124",
+            "/?tok=0123456789abcdef0123",
+        ] {
+            let req = format!("GET {target} HTTP/1.1\r\n\r\n").into_bytes();
+            let (status, closed, _) = answer(req, false);
+            assert_eq!(status, "HTTP/1.0 401 Unauthorized\r\n", "{target}");
+            assert!(closed);
+        }
         // A browser's header, 7 KiB of cookies included, still gets the stream.
-        let mut big = b"GET / HTTP/1.1\r\nCookie: ".to_vec();
+        let mut big = format!("GET /?token={TOKEN} HTTP/1.1\r\nCookie: ").into_bytes();
         big.extend(vec![b'c'; 7 * 1024]);
         big.extend(b"\r\n\r\n");
         let (status, _, _) = answer(big, false);
