@@ -24,6 +24,16 @@
 //! features, else `none` (the sonar wander reads none, so `make run` has no camera unless
 //! asked: `--camera sim`).
 //!
+//! The optional `[scenario]` section puts the scenario classifier into every perceived
+//! frame (thesis §5.1; the label and the class probabilities go into the percept, the
+//! recording and `perceive --json`):
+//!
+//! ```toml
+//! [scenario]
+//! model = "scenario_rf.json"   # a scenario_classifier file (omnipilot train scenario)
+//! hysteresis_frames = 3        # a new label must win this many frames in a row (1..=100)
+//! ```
+//!
 //! `[limits]` may not exceed the P3-DX firmware's (`Limits::FIRMWARE`: 1.5 m/s, 300 °/s,
 //! 0.3 m/s², 100 °/s²) and `[safety]` may not go below the safety layer's floors nor above
 //! its ceilings (`act::safety`, the README's Safety section has the reasons); a value
@@ -128,6 +138,15 @@ pub struct CameraSection {
     pub max_free_ahead_m: f64,
 }
 
+/// The run-time scenario classifier.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioSection {
+    /// The classifier file, resolved against the config's folder.
+    pub model: PathBuf,
+    /// Frames a new label must win in a row before the percept's label changes.
+    pub hysteresis_frames: u32,
+}
+
 /// A validated behavior set.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
@@ -143,6 +162,8 @@ pub struct Config {
     pub control: ControlSection,
     pub camera: CameraSection,
     pub behavior: BehaviorConfig,
+    /// The scenario classifier, if the set has one.
+    pub scenario: Option<ScenarioSection>,
 }
 
 // ---- raw file structs ----
@@ -165,7 +186,20 @@ struct RawConfig {
     coordination: RawCoordination,
     #[serde(default)]
     camera: RawCamera,
+    scenario: Option<RawScenario>,
     behaviors: Vec<RawBehavior>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    model: String,
+    #[serde(default = "default_hysteresis_frames")]
+    hysteresis_frames: i64,
+}
+
+fn default_hysteresis_frames() -> i64 {
+    3
 }
 
 #[derive(Debug, Deserialize)]
@@ -648,6 +682,25 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         max_free_ahead_m: range("camera.max_free_ahead_m", c.max_free_ahead_m, 0.0, 5.0)?,
     };
 
+    let scenario = match raw.scenario {
+        None => None,
+        Some(s) => {
+            if !(1..=100).contains(&s.hysteresis_frames) {
+                return Err(invalid(
+                    "scenario.hysteresis_frames",
+                    s.hysteresis_frames.to_string(),
+                    "an integer in 1..=100",
+                ));
+            }
+            if s.model.trim().is_empty() {
+                return Err(invalid("scenario.model", "\"\"".into(), "a scenario_classifier file"));
+            }
+            Some(ScenarioSection {
+                model: base_dir.join(&s.model),
+                hysteresis_frames: s.hysteresis_frames as u32,
+            })
+        }
+    };
     let sim = SimSection {
         world: base_dir.join(&raw.sim.world),
         start: raw.sim.start,
@@ -667,6 +720,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         control,
         camera,
         behavior,
+        scenario,
     })
 }
 

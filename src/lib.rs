@@ -22,6 +22,7 @@ pub mod model_file; // versioned JSON model files: size limit, key paths, valida
 pub mod motion; // the velocity command every layer passes along
 pub mod plot; // SVG rendering of plain plot data (trajectories, fields, curves)
 pub mod progress; // progress of long work: bars on a terminal, plain lines in logs, or nothing
+pub mod scenario; // the scenario classes: corridor, open room, cluttered (thesis §5.1)
 pub mod signals; // SIGINT and SIGTERM as a stop flag for long-running commands
 pub mod slot; // latest-value slots between threads (newest wins)
 pub mod task; // corridor, avoid, homing, wander, course

@@ -2,7 +2,9 @@
 //! needed): the trajectory of a run over the world's walls and boxes, a learned 2-D
 //! dynamical system (its BIC curve beside stream lines of the field over the demonstrations),
 //! a learned behavior (its command over the inputs' plane, reproductions of demonstrations)
-//! and the scree plot of a PCA (explained variance per component and cumulative).
+//! and the scree plot of a PCA (explained variance per component and cumulative); for
+//! classifiers a curve plot (OOB error, CV error over chained inputs), bars (importance), a
+//! class-coloured scatter (the first two principal components) and a confusion matrix.
 
 use std::path::Path;
 
@@ -292,6 +294,189 @@ impl ScreePlot {
             orange.stroke_width(2),
         ))?;
         chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, orange.filled())))?;
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// Curves over a common x axis (OOB error over trees, CV error over inputs).
+#[derive(Debug, Clone, Default)]
+pub struct CurvePlot {
+    pub title: String,
+    pub x_desc: String,
+    pub y_desc: String,
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
+}
+
+impl CurvePlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let pts = self.series.iter().flat_map(|s| s.1.iter());
+        let (mut x0, mut x1, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+        for &(x, y) in pts {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        }
+        if !x0.is_finite() || x1 <= x0 {
+            (x0, x1) = (0.0, 1.0);
+        }
+        let y1 = if y1 > 0.0 { y1 * 1.1 } else { 1.0 };
+        let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, 0.0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_desc.as_str())
+            .y_desc(self.y_desc.as_str())
+            .draw()?;
+        for (i, (name, pts)) in self.series.iter().enumerate() {
+            let c = SERIES_COLOURS[i % SERIES_COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(pts.iter().cloned(), c.stroke_width(2)))?
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+        }
+        if self.series.len() > 1 || self.series.first().is_some_and(|s| !s.0.is_empty()) {
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        }
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// Labelled horizontal bars (importance of each input), largest first.
+#[derive(Debug, Clone, Default)]
+pub struct BarPlot {
+    pub title: String,
+    pub x_desc: String,
+    pub bars: Vec<(String, f64)>,
+}
+
+impl BarPlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let mut bars = self.bars.clone();
+        bars.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let n = bars.len().max(1);
+        let hi = bars.iter().map(|b| b.1).fold(0.0f64, f64::max).max(1e-9) * 1.1;
+        let lo = bars.iter().map(|b| b.1).fold(0.0f64, f64::min);
+        let root = SVGBackend::new(path, (900, (60 + 18 * n) as u32)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (left, right) = root.split_horizontally(300);
+        let mut chart = ChartBuilder::on(&right)
+            .caption(&self.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .build_cartesian_2d(lo..hi, 0.0..n as f64)?;
+        chart.configure_mesh().x_desc(self.x_desc.as_str()).disable_y_mesh().draw()?;
+        let blue = RGBColor(30, 90, 200);
+        chart.draw_series(bars.iter().enumerate().map(|(i, b)| {
+            let y = (n - 1 - i) as f64;
+            Rectangle::new([(0.0, y + 0.15), (b.1, y + 0.85)], blue.mix(0.7).filled())
+        }))?;
+        // The names at the left, one a bar (the chart's plot area starts 10 + 26 px down).
+        let plot_h = (60 + 18 * n) as f64 - 10.0 - 26.0 - 30.0 - 10.0;
+        for (i, b) in bars.iter().enumerate() {
+            let y = 36.0 + plot_h * (i as f64 + 0.5) / n as f64;
+            left.draw(&Text::new(b.0.clone(), (8, y as i32 - 6), ("sans-serif", 12)))?;
+        }
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// Points coloured by class (the first two principal components of the scenario data).
+#[derive(Debug, Clone, Default)]
+pub struct ScatterPlot {
+    pub title: String,
+    pub x_desc: String,
+    pub y_desc: String,
+    pub class_names: Vec<String>,
+    /// (x, y, class index).
+    pub points: Vec<(f64, f64, usize)>,
+}
+
+impl ScatterPlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for &(x, y, _) in &self.points {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if !(x1 > x0 && y1 > y0) {
+            (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
+        }
+        let root = SVGBackend::new(path, (800, 640)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_desc.as_str())
+            .y_desc(self.y_desc.as_str())
+            .draw()?;
+        for (c, name) in self.class_names.iter().enumerate() {
+            let colour = SERIES_COLOURS[c % SERIES_COLOURS.len()];
+            chart
+                .draw_series(
+                    self.points
+                        .iter()
+                        .filter(|p| p.2 == c)
+                        .map(|p| Circle::new((p.0, p.1), 2, colour.mix(0.6).filled())),
+                )?
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// A confusion matrix (rows: true class, columns: predicted) with counts in the cells,
+/// shaded by the fraction of the row.
+#[derive(Debug, Clone, Default)]
+pub struct ConfusionPlot {
+    pub title: String,
+    pub class_names: Vec<String>,
+    pub counts: Vec<Vec<usize>>,
+}
+
+impl ConfusionPlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let k = self.class_names.len().max(1);
+        let cell = 110i32;
+        let (ox, oy) = (130i32, 70i32);
+        let size = (ox + cell * k as i32 + 20, oy + cell * k as i32 + 40);
+        let root = SVGBackend::new(path, (size.0 as u32, size.1 as u32)).into_drawing_area();
+        root.fill(&WHITE)?;
+        root.draw(&Text::new(self.title.clone(), (10, 10), ("sans-serif", 16)))?;
+        root.draw(&Text::new("predicted →", (ox, oy - 40), ("sans-serif", 13)))?;
+        root.draw(&Text::new("true ↓", (10, oy - 20), ("sans-serif", 13)))?;
+        for (j, name) in self.class_names.iter().enumerate() {
+            root.draw(&Text::new(name.clone(), (ox + cell * j as i32 + 10, oy - 18), ("sans-serif", 13)))?;
+            root.draw(&Text::new(name.clone(), (10, oy + cell * j as i32 + cell / 2), ("sans-serif", 13)))?;
+        }
+        for (i, row) in self.counts.iter().enumerate() {
+            let total: usize = row.iter().sum();
+            for (j, &c) in row.iter().enumerate() {
+                let f = if total > 0 { c as f64 / total as f64 } else { 0.0 };
+                let shade = RGBColor((255.0 - 200.0 * f) as u8, (255.0 - 140.0 * f) as u8, 255);
+                let (x, y) = (ox + cell * j as i32, oy + cell * i as i32);
+                root.draw(&Rectangle::new([(x, y), (x + cell - 2, y + cell - 2)], shade.filled()))?;
+                root.draw(&Text::new(format!("{c}"), (x + 30, y + cell / 2 - 8), ("sans-serif", 18)))?;
+            }
+        }
         root.present()?;
         Ok(())
     }

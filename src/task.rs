@@ -18,15 +18,19 @@ pub enum Task {
     Wander,
     /// The coordinated course: corridor with boxes, a marked door, the goal in the room.
     Course,
+    /// The sonar wander with frequent heading perturbations through a world's labelled
+    /// scenarios: records scenario-labelled frames, evaluates the scenario classifier.
+    Scenario,
 }
 
 impl Task {
-    pub const ALL: [Task; 5] = [
+    pub const ALL: [Task; 6] = [
         Task::Corridor,
         Task::Avoid,
         Task::Homing,
         Task::Wander,
         Task::Course,
+        Task::Scenario,
     ];
 
     /// The tasks a behavior is learned for, in their index order.
@@ -44,6 +48,7 @@ impl Task {
             Task::Homing => "homing",
             Task::Wander => "wander",
             Task::Course => "course",
+            Task::Scenario => "scenario",
         }
     }
 
@@ -55,6 +60,7 @@ impl Task {
             Task::Homing => 60.0,
             Task::Wander => 300.0,
             Task::Course => 180.0,
+            Task::Scenario => 60.0,
         }
     }
 }

@@ -194,6 +194,7 @@ fn eval_shipped(
             out: out.to_path_buf(),
             threads: 2,
             trace: false,
+            label: None,
         },
         &omnipilot::progress::Progress::quiet(),
     )

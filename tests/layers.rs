@@ -15,6 +15,7 @@ const LAYERS: &[&[&str]] = &[
         "motion",
         "plot",
         "progress",
+        "scenario",
         "signals",
         "slot",
         "task",

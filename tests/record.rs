@@ -74,6 +74,7 @@ fn record_with(threads: usize, out: &Path, progress: &Progress) -> (Vec<u8>, Vec
                     duration_s: Some(3.0),
                     out_csv: out.to_path_buf(),
                     config: Config::load(&root().join("models/wander.toml")).unwrap(),
+                    label: None,
                 },
                 progress,
             )
@@ -140,6 +141,7 @@ fn an_evaluation_is_the_same_on_one_thread_and_on_two() {
                 out: dir.path().join(format!("t{threads}")),
                 threads,
                 trace: false,
+                label: None,
             },
             progress,
         )

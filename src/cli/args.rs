@@ -16,7 +16,13 @@ use crate::task::Task;
 
 /// The tasks a demonstration can show (`record`, `demo-export`): every one but the course,
 /// which is coordinated from the three behaviors and has no teacher of its own.
-pub const DEMONSTRATED: [Task; 4] = [Task::Corridor, Task::Avoid, Task::Homing, Task::Wander];
+pub const DEMONSTRATED: [Task; 5] = [
+    Task::Corridor,
+    Task::Avoid,
+    Task::Homing,
+    Task::Wander,
+    Task::Scenario,
+];
 
 /// A `--task` parser accepting only `allowed`: the help lists them (with each task's
 /// description) and a refusal names them.
@@ -182,6 +188,19 @@ pub enum TrainCmd {
     /// NMSE per hidden size (progress lines on stderr) and writes a versioned JSON model
     /// naming its input and output columns.
     Ann(AnnArgs),
+    /// Learn a scenario classifier (corridor / open / cluttered, thesis §5.1) from a
+    /// scenario recording (`omnipilot record --task scenario`).
+    ///
+    /// Rows are the CSV's labelled ticks (every --stride-th), trajectories its `demo`
+    /// column. Inputs are the visual features or the principal components of the 20×20
+    /// floor masks (X.masks.csv beside the CSV; the PCA written as OUT_pca.json); --select
+    /// picks them by mRMR or by forward chaining over the mRMR top 20 with k-fold CV by
+    /// trajectory. Prints and stores the k-fold CV error by trajectory, the confusion
+    /// matrix, precision and recall; writes OUT (the model), OUT_confusion.svg,
+    /// OUT_selection.svg, OUT_oob.svg and OUT_importance.svg (forest),
+    /// OUT_pca_scatter.svg; --classifier som writes the map's class counts and
+    /// OUT_som_N.png (each neuron's weights as an image).
+    Scenario(ScenarioArgs),
 }
 
 #[derive(Args)]
@@ -404,6 +423,10 @@ pub struct PerceiveArgs {
     /// model (m).
     #[arg(long, default_value_t = 0.8)]
     pub free_ahead_m: f32,
+    /// A behavior set with a [scenario] classifier: the frame's scenario (label and class
+    /// probabilities) is printed, and in --json as "scenario": {"label", "p"}.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -438,7 +461,8 @@ pub struct EvalArgs {
     /// World (TOML or ARIA .map); use worlds not used for recording or tuning.
     #[arg(long)]
     pub world: PathBuf,
-    /// corridor | avoid | wander | homing | course
+    /// corridor | avoid | wander | homing | course | scenario (the wander through labelled
+    /// scenarios, scoring the config's [scenario] classifier: scenario_error_rate)
     #[arg(long)]
     pub task: Task,
     #[arg(long, default_value_t = 20)]
@@ -462,6 +486,10 @@ pub struct EvalArgs {
     /// pose, command, truth, every feature), to see why an episode failed.
     #[arg(long)]
     pub trace: bool,
+    /// Label the whole world with this scenario (a world that is one scenario throughout,
+    /// e.g. an ARIA .map), replacing its [[scenarios]] regions (--task scenario).
+    #[arg(long)]
+    pub label: Option<crate::scenario::Scenario>,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -469,7 +497,7 @@ pub struct EvalArgs {
 
 #[derive(Args)]
 pub struct RecordArgs {
-    /// corridor | avoid | homing | wander
+    /// corridor | avoid | homing | wander | scenario
     #[arg(long, value_parser = task_in(&DEMONSTRATED))]
     pub task: Task,
     /// World file (TOML or ARIA .map).
@@ -490,6 +518,10 @@ pub struct RecordArgs {
     /// Camera rig (calibration) file.
     #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
     pub calib: PathBuf,
+    /// Label the whole world with this scenario (a world that is one scenario throughout,
+    /// e.g. an ARIA .map), replacing its [[scenarios]] regions.
+    #[arg(long)]
+    pub label: Option<crate::scenario::Scenario>,
     /// CSV to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -545,6 +577,46 @@ pub struct BehaviorArgs {
     /// With --representation ann: fix the hidden size instead of choosing it over 1..=9.
     #[arg(long)]
     pub hidden: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct ScenarioArgs {
+    /// Scenario recording (CSV of `omnipilot record --task scenario`).
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// nb (Gaussian naive Bayes) | cart (classification tree) | pnn (probabilistic neural
+    /// network, spread by CV) | rf (random forest, --trees) | lda | qda | som
+    /// (unsupervised 1-D map of the floor masks, --neurons)
+    #[arg(long, value_enum)]
+    pub classifier: crate::train::scenario::ClassifierKind,
+    /// features (the visual features) | pca (principal components of the floor masks)
+    #[arg(long, value_enum, default_value = "features")]
+    pub inputs: crate::train::scenario::InputKind,
+    /// mrmr (the first --max-inputs by mRMR) | forward (forward chaining with k-fold CV by
+    /// trajectory over the mRMR top 20). Without it, every input.
+    #[arg(long, value_enum)]
+    pub select: Option<crate::train::scenario::Selection>,
+    /// Most inputs selected.
+    #[arg(long, default_value_t = 15)]
+    pub max_inputs: usize,
+    /// Folds of the cross-validation by trajectory.
+    #[arg(long, default_value_t = 10)]
+    pub folds: usize,
+    /// Keep every N-th labelled row (10 Hz ticks are strongly correlated).
+    #[arg(long, default_value_t = 2)]
+    pub stride: usize,
+    /// Trees of the random forest.
+    #[arg(long, default_value_t = 100)]
+    pub trees: usize,
+    /// Neurons of the SOM (3 to 5).
+    #[arg(long, default_value_t = 3)]
+    pub neurons: usize,
+    /// Seed of the folds, the forest and the SOM.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).

@@ -24,7 +24,7 @@ use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
 use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
-    AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
+    AnnArgs, ScenarioArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs,
     RolloutArgs, RunArgs, SimArgs, TrainCmd, WheelArgs,
 };
@@ -101,6 +101,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Ds(a) => train_ds(a, show),
             TrainCmd::Behavior(a) => train_behavior(a, show),
             TrainCmd::Ann(a) => train_ann(a, show),
+            TrainCmd::Scenario(a) => train_scenario(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
         Cmd::DemoExport(a) => demo_export(a),
@@ -305,6 +306,29 @@ fn train_ann(a: AnnArgs, show: Show) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `train scenario`: a scenario classifier and its reports.
+fn train_scenario(a: ScenarioArgs, show: Show) -> anyhow::Result<()> {
+    use crate::train::scenario::{train_scenario, ScenarioTrainJob};
+    let s = train_scenario(
+        &ScenarioTrainJob {
+            csv: a.csv,
+            classifier: a.classifier,
+            inputs: a.inputs,
+            select: a.select,
+            max_inputs: a.max_inputs,
+            folds: a.folds,
+            stride: a.stride,
+            trees: a.trees,
+            neurons: a.neurons,
+            seed: a.seed,
+            out: a.out,
+        },
+        &Progress::for_stderr("train scenario", show),
+    )?;
+    println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
+}
+
 /// The hidden sizes a network training tries: `--hidden` alone, else the thesis' 1..=9.
 fn hidden_sizes(hidden: Option<usize>) -> anyhow::Result<RangeInclusive<usize>> {
     let max = crate::learn::ann::MAX_HIDDEN;
@@ -397,6 +421,7 @@ fn perceive_frame(a: PerceiveArgs) -> anyhow::Result<()> {
         out: Some(a.out.clone()),
         passes: a.passes,
         free_ahead_m: a.free_ahead_m,
+        config: a.config,
     })?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&p.to_json())?);
@@ -468,6 +493,7 @@ fn eval(a: EvalArgs, show: Show) -> anyhow::Result<()> {
             out: a.out.clone(),
             threads,
             trace: a.trace,
+            label: a.label,
         },
         &Progress::for_stderr(&format!("eval {}", a.task), show),
     )?;
@@ -491,6 +517,7 @@ fn record(a: RecordArgs, show: Show) -> anyhow::Result<()> {
             duration_s: a.duration,
             out_csv: a.out,
             config,
+            label: a.label,
         },
         &Progress::for_stderr(&format!("record {}", a.task), show),
     )?;

@@ -78,6 +78,8 @@ pub struct PerceiveOptions {
     pub passes: usize,
     /// Image mode: free floor assumed ahead of the robot for the floor seed (m).
     pub free_ahead_m: f32,
+    /// A behavior set whose `[scenario]` classifier labels the frame.
+    pub config: Option<PathBuf>,
 }
 
 /// Truth from the world's geometry for a simulated pose.
@@ -94,6 +96,8 @@ pub struct Truth {
     pub markers: Vec<(String, Vec2, Vec2)>,
     /// IoU of the segmentation against the rendered true floor mask over the floor pixels.
     pub iou: f64,
+    /// The world's scenario label at the pose, if it has one there.
+    pub scenario: Option<crate::scenario::Scenario>,
 }
 
 /// The outcome of [`perceive`].
@@ -103,6 +107,8 @@ pub struct Perception {
     pub truth: Option<Truth>,
     /// Marker pixel counts (red, green).
     pub marker_pixels: (usize, usize),
+    /// The config's scenario classifier on this frame (with `--config`).
+    pub scenario: Option<crate::decide::scenario::ScenarioEstimate>,
 }
 
 impl Perception {
@@ -118,6 +124,13 @@ impl Perception {
             "marker_pixels".into(),
             json!({"red": self.marker_pixels.0, "green": self.marker_pixels.1}),
         );
+        if let Some(e) = &self.scenario {
+            let p: Map<String, Value> = crate::scenario::Scenario::ALL
+                .iter()
+                .map(|s| (s.name().to_string(), json_number(e.p[*s as usize])))
+                .collect();
+            out.insert("scenario".into(), json!({"label": e.label.name(), "p": p}));
+        }
         if let Some(t) = &self.truth {
             let sectors: Vec<Value> = t
                 .front_sectors
@@ -144,6 +157,7 @@ impl Perception {
                     "nearest_obstacle_m": t.nearest_obstacle_m,
                     "markers_robot_frame": markers,
                     "segmentation_iou": t.iou,
+                    "scenario": t.scenario.map(|s| s.name()),
                 }),
             );
         }
@@ -162,6 +176,13 @@ impl std::fmt::Display for Perception {
             self.features.get(Feature::Dc),
             self.features.get(Feature::ThetaSafe).to_degrees()
         )?;
+        if let Some(e) = &self.scenario {
+            write!(
+                f,
+                "\nscenario: {} (p corridor {:.3}, open {:.3}, cluttered {:.3})",
+                e.label, e.p[0], e.p[1], e.p[2]
+            )?;
+        }
         if let Some(t) = &self.truth {
             write!(
                 f,
@@ -262,7 +283,27 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
             })
             .collect(),
         iou: iou(&lut, &out.floor_mask, &mask),
+        scenario: world.scenario_at(pose.position()),
     });
+    let scenario = match &opts.config {
+        None => None,
+        Some(path) => {
+            let config = Config::load(path)?;
+            let mut stage = crate::runtime::tick::scenario_stage(&config)?.with_context(|| {
+                format!("{}: has no [scenario] classifier", path.display())
+            })?;
+            let mut projection = Vec::new();
+            if let Some((pca, k)) = stage.pca() {
+                let mut grid = crate::perception::pca::MaskGrid::new(&lut, pca.grid_side())?;
+                let mut image = vec![0.0; grid.dim()];
+                grid.downsample(&out.floor_mask, &mut image);
+                let mut all = vec![0.0; pca.n_components()];
+                pca.project(&image, &mut all)?;
+                projection = all[..k].to_vec();
+            }
+            Some(stage.classify(&features, &projection))
+        }
+    };
 
     if let Some(path) = &opts.out {
         let img = overlay(&rig, &frame, &out.floor_mask, &red, &green, &features);
@@ -273,6 +314,7 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         features,
         truth,
         marker_pixels,
+        scenario,
     })
 }
 

@@ -11,6 +11,7 @@
 pub mod coordinate;
 pub mod learned;
 pub mod policy;
+pub mod scenario;
 pub mod wander;
 
 pub use policy::{Policy, PolicyInput};
@@ -33,6 +34,9 @@ pub struct Percept {
     pub frame_stamp_s: Option<f64>,
     /// That frame's visual features (`perception::pipeline`), if a frame was perceived.
     pub features: Option<FeatureVector>,
+    /// That frame's scenario (label after hysteresis and probabilities), when the behavior
+    /// set has a scenario classifier and the features are fresh.
+    pub scenario: Option<scenario::ScenarioEstimate>,
 }
 
 /// The behavior set: the sonar wander alone, or learned visual behaviors with their

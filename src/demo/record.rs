@@ -16,6 +16,13 @@
 //! episodes 10 s apart on its clock, the calibration attached. `omnipilot demo-export`
 //! turns it back into exactly this CSV (tested), and Foxglove opens it.
 //!
+//! A `scenario` column holds the world's scenario label at the pose (`[[scenarios]]`
+//! regions or `--label`; empty outside every region). `--task scenario` drives the sonar
+//! wander with a heading perturbation every [`SCENARIO_PERTURB_INTERVAL_S`] on average,
+//! starting each episode in a region of the next label in turn, and also writes the
+//! frames' floor masks downsampled to 20 × 20 into `X.masks.csv` (not in the MCAP file, so
+//! `demo-export` does not reproduce them).
+//!
 //! Each episode renders with its own illumination (gain 0.85–1.15, colour temperature
 //! ±0.3) and sensor noise σ = 2 grey levels, so the data covers some lighting variation.
 
@@ -46,6 +53,8 @@ use crate::sim::camera::SimCameraOptions;
 use crate::sim::render::Illumination;
 use crate::sim::truth::{corridor_truth, homing_truth, nearest_marker_pair};
 use crate::sim::world::World;
+use crate::perception::pca::MaskGrid;
+use crate::scenario::Scenario;
 use crate::task::Task;
 
 /// What to record.
@@ -62,7 +71,15 @@ pub struct RecordOptions {
     pub out_csv: PathBuf,
     /// Limits, safety and control rate come from this behavior set.
     pub config: Config,
+    /// Label the whole world with this scenario (`--label`), replacing its regions.
+    pub label: Option<Scenario>,
 }
+
+/// Mean time between the wander's heading perturbations when recording scenarios (s).
+pub const SCENARIO_PERTURB_INTERVAL_S: f64 = 4.0;
+/// Side of the downsampled floor masks of a scenario recording (`X.masks.csv`): the thesis's
+/// 20 × 20 SOM images (§5.1.2), also the PCA images of the scenario classifier.
+pub const SCENARIO_MASK_SIDE: usize = 20;
 
 /// What a recording produced.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -85,6 +102,7 @@ fn record_duration_s(task: Task) -> f64 {
         Task::Homing => 40.0,
         Task::Wander => 120.0,
         Task::Course => 180.0,
+        Task::Scenario => 40.0,
     }
 }
 
@@ -106,12 +124,16 @@ pub fn teacher_for(
                 .with_context(|| format!("world {} has no homing markers", world.name()))?;
             Box::new(HomingTeacher::new(pair, dt_s))
         }
-        Task::Wander => {
+        Task::Wander | Task::Scenario => {
             let mut p = match &config.behavior {
                 crate::decide::BehaviorConfig::SonarWander(p) => *p,
                 _ => Default::default(),
             };
-            if p.perturb_mean_interval_s == 0.0 {
+            if task == Task::Scenario {
+                // Frequent turns so the frames are not dominated by aligned headings
+                // (thesis §7.2): a new heading every 4 s on average.
+                p.perturb_mean_interval_s = SCENARIO_PERTURB_INTERVAL_S;
+            } else if p.perturb_mean_interval_s == 0.0 {
                 p.perturb_mean_interval_s = 15.0;
             }
             let mut w = SonarWander::new(p, config.control.seed.wrapping_add(episode as u64));
@@ -140,14 +162,25 @@ pub fn episode_camera(rng: &mut impl Rng) -> SimCameraOptions {
 /// Records `opts.episodes` demonstrations into the CSV; `progress` sees one unit per
 /// episode recorded.
 pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<RecordSummary> {
-    let world = Arc::new(
-        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
-    );
+    let mut world =
+        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?;
+    if let Some(l) = opts.label {
+        world = world.with_label(l);
+    }
+    let world = Arc::new(world);
     let rig =
         OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
     // The renderer's and the perception's tables, built once for every episode.
     let kit = CameraKit::new(&rig, &world, &SimCameraOptions::default().render)
         .with_context(|| format!("the camera of {}", opts.rig.display()))?;
+    // Scenario recordings also keep each frame's floor mask, downsampled, for the PCA and
+    // SOM classifiers.
+    let mask_grid = if opts.task == Task::Scenario {
+        let lut = crate::omni::OmniLut::new(&rig, crate::omni::LutParams::default())?;
+        Some(MaskGrid::new(&lut, SCENARIO_MASK_SIDE)?)
+    } else {
+        None
+    };
     let dt_s = opts.config.control_period_s();
     let duration_s = opts
         .duration_s
@@ -187,13 +220,39 @@ pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<Recor
     // data does not depend on how many threads record.
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut plans = Vec::with_capacity(opts.episodes);
+    // Scenario episodes take the world's labels in turn, so every class gets as many.
+    let mut labels: Vec<Scenario> = world.scenarios().iter().map(|r| r.label).collect();
+    labels.sort();
+    labels.dedup();
     for episode in 0..opts.episodes {
-        let start = sample_start(opts.task, &world, &mut rng).map_err(anyhow::Error::msg)?;
+        let start = if opts.task == Task::Scenario {
+            let label = labels.get(episode % labels.len().max(1)).copied();
+            crate::demo::starts::scenario_start(&world, label, &mut rng)
+        } else {
+            sample_start(opts.task, &world, &mut rng)
+        }
+        .map_err(anyhow::Error::msg)?;
         let sim_seed: u64 = rng.random();
         plans.push((episode, start, sim_seed, episode_camera(&mut rng)));
     }
     let ticks = (duration_s / dt_s).round() as usize;
+    let masks = match &mask_grid {
+        Some(g) => {
+            let path = masks_path(&opts.out_csv);
+            let f = std::fs::File::create(&path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            write!(w, "demo,t_s")?;
+            for i in 0..g.dim() {
+                write!(w, ",m{i:03}")?;
+            }
+            writeln!(w)?;
+            Some(w)
+        }
+        None => None,
+    };
     let sink = std::sync::Mutex::new(EpisodeSink {
+        masks,
         csv: out,
         recording,
         summary,
@@ -209,7 +268,7 @@ pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<Recor
             let teacher = teacher_for(opts.task, &world, &start, dt_s, episode, &opts.config)?;
             let ls = Lockstep::new(&opts.config, world.clone(), start, teacher, sim_seed)
                 .with_camera_kit(&kit, camera)?;
-            let recorded = record_episode(ls, opts.task, &world, ticks);
+            let recorded = record_episode(ls, opts.task, &world, ticks, mask_grid.clone());
             let rows = recorded.ticks.len();
             sink.lock()
                 .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?
@@ -224,6 +283,9 @@ pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<Recor
         .into_inner()
         .map_err(|_| anyhow::anyhow!("a recording thread panicked"))?;
     sink.csv.flush()?;
+    if let Some(m) = sink.masks.as_mut() {
+        m.flush()?;
+    }
     sink.recording.finish()?;
     Ok(sink.summary)
 }
@@ -235,6 +297,8 @@ struct DemoTick {
     sent: Command,
     verdict: crate::act::Verdict,
     features: crate::perception::features::FeatureVector,
+    /// The floor mask downsampled (scenario recordings only; else empty).
+    mask: Vec<f32>,
 }
 
 /// What one episode recorded.
@@ -251,7 +315,9 @@ fn record_episode<P: crate::decide::Policy>(
     task: Task,
     world: &World,
     ticks: usize,
+    mut mask_grid: Option<MaskGrid>,
 ) -> EpisodeTicks {
+    let mut image = vec![0.0; mask_grid.as_ref().map_or(0, |g| g.dim())];
     let mut out = EpisodeTicks {
         ticks: Vec::with_capacity(ticks),
         unperceived: 0,
@@ -272,13 +338,21 @@ fn record_episode<P: crate::decide::Policy>(
         }
         let tick = ls.tick();
         match ls.percept().features {
-            Some(features) => out.ticks.push(DemoTick {
-                t_s,
-                pose,
-                sent: tick.sent,
-                verdict: tick.verdict,
-                features,
-            }),
+            Some(features) => {
+                let mut mask = Vec::new();
+                if let (Some(g), Some(p)) = (mask_grid.as_mut(), ls.control_tick().pipeline()) {
+                    g.downsample(&p.segmentation().floor_mask, &mut image);
+                    mask = image.iter().map(|&v| v as f32).collect();
+                }
+                out.ticks.push(DemoTick {
+                    t_s,
+                    pose,
+                    sent: tick.sent,
+                    verdict: tick.verdict,
+                    features,
+                    mask,
+                })
+            }
             None => out.unperceived += 1,
         }
     }
@@ -289,6 +363,7 @@ fn record_episode<P: crate::decide::Policy>(
 /// Writes finished episodes in episode order (CSV and MCAP), flushing after each, so an
 /// interrupted recording keeps every episode before the first unfinished one.
 struct EpisodeSink {
+    masks: Option<std::io::BufWriter<std::fs::File>>,
     csv: std::io::BufWriter<std::fs::File>,
     recording: Recorder,
     summary: RecordSummary,
@@ -322,12 +397,22 @@ impl EpisodeSink {
                     &d.sent,
                     &d.features.0,
                 )?;
+                if let Some(m) = self.masks.as_mut() {
+                    write!(m, "{episode},{:.3}", d.t_s)?;
+                    for v in &d.mask {
+                        write!(m, ",{v:.3}")?;
+                    }
+                    writeln!(m)?;
+                }
             }
             self.summary.rows += e.ticks.len();
             self.summary.unperceived_ticks += e.unperceived;
             self.summary.corridor_ends += usize::from(e.corridor_end);
             self.summary.collisions += e.collisions;
             self.csv.flush()?;
+            if let Some(m) = self.masks.as_mut() {
+                m.flush()?;
+            }
             self.recording.maybe_flush(f64::INFINITY)?;
             self.next += 1;
         }
@@ -338,7 +423,7 @@ impl EpisodeSink {
 pub(crate) fn write_header(out: &mut impl Write) -> std::io::Result<()> {
     write!(
         out,
-        "demo,task,t_s,x_m,y_m,heading_rad,v_m_s,w_rad_s,truth_offset_m,truth_heading_rad,truth_rho_g_m,truth_alpha_g_rad,truth_beta_g_rad"
+        "demo,task,t_s,x_m,y_m,heading_rad,v_m_s,w_rad_s,truth_offset_m,truth_heading_rad,truth_rho_g_m,truth_alpha_g_rad,truth_beta_g_rad,scenario"
     )?;
     for f in catalog() {
         write!(out, ",{}", f.name)?;
@@ -379,10 +464,20 @@ pub(crate) fn write_row(
         }
         None => write!(out, ",,,")?,
     }
+    match world.and_then(|w| w.scenario_at(p.position())) {
+        Some(s) => write!(out, ",{s}")?,
+        None => write!(out, ",")?,
+    }
     for v in features {
         write!(out, ",{v:.6}")?;
     }
     writeln!(out)
+}
+
+/// The side file of a scenario recording's downsampled floor masks: `X.csv` → `X.masks.csv`
+/// (columns `demo`, `t_s`, then `m000`… row-major, one row per row of `X.csv`).
+pub fn masks_path(csv: &Path) -> PathBuf {
+    csv.with_extension("masks.csv")
 }
 
 /// The default calibration of the simulated rig, relative to the crate root.

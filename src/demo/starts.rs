@@ -30,6 +30,7 @@ const TRIES: usize = 20_000;
 pub fn sample_start(task: Task, world: &World, rng: &mut impl Rng) -> Result<Pose2, String> {
     let found = match task {
         Task::Corridor => (0..TRIES).find_map(|_| corridor_start(world, rng)),
+        Task::Scenario => return scenario_start(world, None, rng),
         Task::Avoid | Task::Wander => (0..TRIES).find_map(|_| {
             let p = uniform_point(world, rng);
             let pose = Pose2::new(
@@ -66,6 +67,52 @@ pub fn sample_start(task: Task, world: &World, rng: &mut impl Rng) -> Result<Pos
             world.name()
         )
     })
+}
+
+/// A scenario start: a point of a `[[scenarios]]` region (of one with `label`, when given;
+/// else of any region, each region equally likely) with ≥ 0.3 m footprint clearance, any
+/// heading, enclosed (rays in 16 directions all hit an obstacle within 100 m).
+pub fn scenario_start(
+    world: &World,
+    label: Option<crate::scenario::Scenario>,
+    rng: &mut impl Rng,
+) -> Result<Pose2, String> {
+    let regions: Vec<_> = world
+        .scenarios()
+        .iter()
+        .filter(|r| label.is_none_or(|l| r.label == l))
+        .collect();
+    if regions.is_empty() {
+        return Err(match label {
+            Some(l) => format!("world {} has no scenario region labelled {l}", world.name()),
+            None => format!(
+                "world {} has no [[scenarios]] regions (label a one-scenario world with --label)",
+                world.name()
+            ),
+        });
+    }
+    (0..TRIES)
+        .find_map(|_| {
+            let r = regions[rng.random_range(0..regions.len())];
+            let pose = Pose2::new(
+                rng.random_range(r.min.x..=r.max.x),
+                rng.random_range(r.min.y..=r.max.y),
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            );
+            // The point's own label: a later region may cover it with another one.
+            let labelled = world.scenario_at(pose.position()) == Some(r.label);
+            let enclosed = (0..16).all(|k| {
+                let dir = k as f64 * std::f64::consts::TAU / 16.0;
+                world.raycast(pose.position(), dir, 100.0).is_some()
+            });
+            (labelled && enclosed && world.footprint_clearance_m(&pose) >= 0.3).then_some(pose)
+        })
+        .ok_or_else(|| {
+            format!(
+                "no scenario start found in world {} after {TRIES} tries",
+                world.name()
+            )
+        })
 }
 
 fn uniform_point(world: &World, rng: &mut impl Rng) -> Vec2 {

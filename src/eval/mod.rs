@@ -16,6 +16,13 @@
 //! - homing and course: at the end, within 0.15 m and 5° of the goal pose of the nearest
 //!   marker pair (course: the world's goal pose), no contact.
 //!
+//! - scenario: the sonar wander (with the recording's heading perturbations) drives while
+//!   the config's scenario classifier labels every perceived frame; each labelled frame is
+//!   scored against the world's label at the true pose (`[[scenarios]]` or `--label`):
+//!   `scenario_error_rate` (the label after hysteresis, what behaviors are chosen by),
+//!   `scenario_frame_error_rate` (each frame's most probable class), the confusion matrix
+//!   and the frames per class. Frames outside every labelled region are not scored.
+//!
 //! Starts come from `demo::starts` (the same samplers as the demonstrations, on other
 //! worlds). Outputs: `OUT/summary.json` (see [`EvalSummary`]) and `OUT/trajectories.svg`.
 
@@ -38,6 +45,8 @@ use crate::runtime::lockstep::{CameraKit, Lockstep};
 use crate::sim::camera::SimCameraOptions;
 use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
 use crate::sim::world::World;
+use crate::learn::classify::Confusion;
+use crate::scenario::Scenario;
 use crate::task::Task;
 
 /// Corridor success thresholds.
@@ -67,6 +76,8 @@ pub struct EvalOptions {
     /// Also write every episode's ticks as `OUT/trace_EEE.csv`, in the demonstration
     /// format of `omnipilot record` (pose, command, truth, every feature).
     pub trace: bool,
+    /// Label the whole world with this scenario (`--label`), replacing its regions.
+    pub label: Option<crate::scenario::Scenario>,
 }
 
 /// One episode's outcome.
@@ -89,8 +100,29 @@ pub struct EpisodeResult {
     pub final_goal_heading_err_deg: Option<f64>,
     pub final_alpha_g_deg: Option<f64>,
     pub final_beta_g_deg: Option<f64>,
+    /// Scenario task: the classifier's labels against the world's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<ScenarioScore>,
     #[serde(skip)]
     pub path: Vec<Vec2>,
+}
+
+/// The scenario classifier's frames scored against the world's labels.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ScenarioScore {
+    /// The label after hysteresis.
+    pub confusion: Confusion,
+    /// Each frame's most probable class.
+    pub frame_confusion: Confusion,
+}
+
+impl ScenarioScore {
+    fn new() -> Self {
+        Self {
+            confusion: Confusion::new(),
+            frame_confusion: Confusion::new(),
+        }
+    }
 }
 
 /// Mean and max of |x| over the episodes that have it.
@@ -130,14 +162,32 @@ pub struct EvalSummary {
     pub final_goal_heading_err_deg: Option<MeanMax>,
     pub final_alpha_g_deg: Option<MeanMax>,
     pub final_beta_g_deg: Option<MeanMax>,
+    /// Scenario task: misclassified fraction of the scored frames (label after hysteresis).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_error_rate: Option<f64>,
+    /// Scenario task: the same for each frame's most probable class.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_frame_error_rate: Option<f64>,
+    /// Scenario task: `counts[true][predicted]` over every episode, classes in
+    /// `scenario_classes` order.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_confusion: Option<Confusion>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_classes: Option<Vec<String>>,
+    /// Scenario task: scored frames per true class.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario_frames_per_class: Option<std::collections::BTreeMap<String, usize>>,
     pub results: Vec<EpisodeResult>,
 }
 
 /// Runs the evaluation and writes the outputs; `progress` sees one unit per episode run.
 pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSummary> {
-    let world = Arc::new(
-        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?,
-    );
+    let mut world =
+        World::load(&opts.world).with_context(|| format!("world {}", opts.world.display()))?;
+    if let Some(l) = opts.label {
+        world = world.with_label(l);
+    }
+    let world = Arc::new(world);
     let rig =
         OmniRig::load(&opts.rig).with_context(|| format!("calibration {}", opts.rig.display()))?;
     // The renderer's and the perception's tables, built once for every episode.
@@ -145,6 +195,19 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
         .with_context(|| format!("the camera of {}", opts.rig.display()))?;
     // Fail on a bad model before spawning anything.
     opts.config.controller()?;
+    let scenario_stage = crate::runtime::tick::scenario_stage(&opts.config)
+        .context("loading the scenario classifier")?;
+    if opts.task == Task::Scenario {
+        anyhow::ensure!(
+            scenario_stage.is_some(),
+            "--task scenario needs a behavior set with a [scenario] classifier ({} has none)",
+            opts.config.source
+        );
+        anyhow::ensure!(
+            !world.scenarios().is_empty(),
+            "--task scenario needs a labelled world: [[scenarios]] regions or --label"
+        );
+    }
     let duration_s = opts
         .duration_s
         .unwrap_or_else(|| opts.task.default_duration_s());
@@ -168,7 +231,7 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
             .par_iter()
             .enumerate()
             .map(|(i, &(start, seed))| {
-                let r = run_episode(opts, &world, &kit, i, start, seed, duration_s);
+                let r = run_episode(opts, &world, &kit, &scenario_stage, i, start, seed, duration_s);
                 if let Ok(e) = &r {
                     let verdict = if e.success { "success" } else { "failure" };
                     stage.set_message(format_args!("episode {i}: {verdict}"));
@@ -184,7 +247,28 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
     let cpu_s = cpu_start_s
         .zip(crate::clock::process_cpu_s())
         .map(|(a, b)| b - a);
+    let (mut confusion, mut frame_confusion) = (Confusion::new(), Confusion::new());
+    for s in results.iter().filter_map(|r| r.scenario.as_ref()) {
+        for t in 0..Scenario::COUNT {
+            for p in 0..Scenario::COUNT {
+                confusion.counts[t][p] += s.confusion.counts[t][p];
+                frame_confusion.counts[t][p] += s.frame_confusion.counts[t][p];
+            }
+        }
+    }
+    let scored = opts.task == Task::Scenario;
     let summary = EvalSummary {
+        scenario_error_rate: scored.then(|| confusion.error_rate()),
+        scenario_frame_error_rate: scored.then(|| frame_confusion.error_rate()),
+        scenario_classes: scored
+            .then(|| Scenario::ALL.iter().map(|s| s.name().to_string()).collect()),
+        scenario_frames_per_class: scored.then(|| {
+            Scenario::ALL
+                .iter()
+                .map(|s| (s.name().to_string(), confusion.counts[*s as usize].iter().sum()))
+                .collect()
+        }),
+        scenario_confusion: scored.then_some(confusion),
         task: opts.task.to_string(),
         world: world.name().to_string(),
         config: opts.config.source.clone(),
@@ -210,21 +294,30 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
     Ok(summary)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_episode(
     opts: &EvalOptions,
     world: &Arc<World>,
     kit: &CameraKit,
+    scenario_stage: &Option<crate::decide::scenario::ScenarioStage>,
     episode: usize,
     start: Pose2,
     seed: u64,
     duration_s: f64,
 ) -> anyhow::Result<EpisodeResult> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let controller = opts.config.controller()?;
     let dt_s = opts.config.control_period_s();
-    let ls = Lockstep::new(&opts.config, world.clone(), start, controller, rng.random());
+    // The scenario task drives the recording's wander; every other the behavior set.
+    let policy: Box<dyn crate::decide::Policy + Send> = if opts.task == Task::Scenario {
+        crate::demo::record::teacher_for(Task::Scenario, world, &start, dt_s, episode, &opts.config)?
+    } else {
+        Box::new(opts.config.controller()?)
+    };
+    let ls = Lockstep::new(&opts.config, world.clone(), start, policy, rng.random());
     let mut ls = if opts.safety { ls } else { ls.without_safety() }
-        .with_camera_kit(kit, episode_camera(&mut rng))?;
+        .with_camera_kit(kit, episode_camera(&mut rng))?
+        .with_scenario(scenario_stage.clone());
+    let mut score = (opts.task == Task::Scenario).then(ScenarioScore::new);
     let goal = match opts.task {
         Task::Homing => nearest_marker_pair(world, &start).map(marker_goal),
         Task::Course => world.goals().first().map(|g| g.pose),
@@ -256,6 +349,15 @@ fn run_episode(
         let before = ls.robot().pose();
         let t_before_s = ls.time_s();
         let tick = ls.tick();
+        if let (Some(s), Some(e)) = (score.as_mut(), ls.percept().scenario) {
+            // Scored only on the frame perceived this tick, at the pose it was taken from.
+            if ls.percept().frame_stamp_s == Some(t_before_s) {
+                if let Some(truth) = world.scenario_at(before.position()) {
+                    s.confusion.add(truth as usize, e.label as usize);
+                    s.frame_confusion.add(truth as usize, e.frame_label as usize);
+                }
+            }
+        }
         if let (Some(w), Some(f)) = (trace.as_mut(), ls.percept().features) {
             crate::demo::record::write_row(
                 w,
@@ -312,6 +414,7 @@ fn run_episode(
         final_goal_heading_err_deg: None,
         final_alpha_g_deg: None,
         final_beta_g_deg: None,
+        scenario: score,
         path,
     };
     match opts.task {
@@ -322,7 +425,7 @@ fn run_episode(
             }
             r.success = success && collisions == 0;
         }
-        Task::Avoid | Task::Wander => r.success = collisions == 0 && !stuck,
+        Task::Avoid | Task::Wander | Task::Scenario => r.success = collisions == 0 && !stuck,
         Task::Homing | Task::Course => {
             if let Some(g) = goal {
                 let err = (end.position() - g.position()).norm();
@@ -403,6 +506,12 @@ impl std::fmt::Display for EvalSummary {
         ] {
             if let Some(m) = m {
                 write!(f, ", {name} mean {:.3} max {:.3}", m.mean, m.max)?;
+            }
+        }
+        if let (Some(e), Some(fe)) = (self.scenario_error_rate, self.scenario_frame_error_rate) {
+            write!(f, ", scenario_error_rate {e:.4} (frames {fe:.4})")?;
+            if let Some(c) = &self.scenario_confusion {
+                write!(f, ", confusion {:?}", c.counts)?;
             }
         }
         if let (Some(speed), Some(cpu_s)) = (self.simulated_s_per_cpu_s, self.cpu_s) {

@@ -6,7 +6,9 @@
 //! one CSV reader (`csv`) and the data sets it reads (`dataset`), the SEDS and network
 //! model files (`model`, loaded through `crate::model_file`), fitting either to a data set
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
-//! speed law, training); `par` runs independent trainings in parallel, the same for any
+//! speed law, training); `classify` the scenario classifiers (naive Bayes, CART, random
+//! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
+//! `sequence` DTW and LCSS for context matching; `par` runs independent trainings in parallel, the same for any
 //! thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
@@ -17,6 +19,7 @@ mod linalg;
 
 pub mod ann;
 pub mod behavior;
+pub mod classify;
 pub mod csv;
 pub mod dataset;
 pub mod fit;
@@ -27,5 +30,6 @@ pub mod metrics;
 pub mod model;
 mod par;
 pub mod seds;
+pub mod sequence;
 
 pub use fit::{AnnTrainReport, TrainReport};

@@ -17,6 +17,7 @@ use triple_buffer::Input;
 use crate::camera::grabber::FrameReader;
 use crate::camera::Frame;
 use crate::clock::Clock;
+use crate::decide::scenario::ScenarioEstimate;
 use crate::decide::Policy;
 use crate::motion::Command;
 use crate::perception::features::FeatureVector;
@@ -133,15 +134,21 @@ pub struct PerceptionTap {
     /// Frames and masks at `image_period_s` (by frame stamp).
     pub images: Option<Input<TappedFrame>>,
     pub image_period_s: f64,
-    /// (frame stamp, features) of every perceived frame.
-    pub features: QueueSender<(f64, FeatureVector)>,
+    /// (frame stamp, features, scenario) of every perceived frame.
+    pub features: QueueSender<(f64, FeatureVector, Option<ScenarioEstimate>)>,
     /// Stamp of the last frame handed to the image tap.
     pub last_image_stamp_s: f64,
 }
 
 impl PerceptionTap {
-    fn hand_out(&mut self, frame: &Frame, features: &FeatureVector, floor_mask: &[u8]) {
-        self.features.send((frame.stamp_s, *features));
+    fn hand_out(
+        &mut self,
+        frame: &Frame,
+        features: &FeatureVector,
+        scenario: Option<ScenarioEstimate>,
+        floor_mask: &[u8],
+    ) {
+        self.features.send((frame.stamp_s, *features, scenario));
         let Some(images) = self.images.as_mut() else {
             return;
         };
@@ -252,6 +259,7 @@ pub fn control_loop<P: Policy>(
             tap.hand_out(
                 frame,
                 pipeline.features(),
+                tick.percept().scenario,
                 &pipeline.segmentation().floor_mask,
             );
         }

@@ -282,6 +282,13 @@ impl<P: Policy, W: Plant> Lockstep<P, W> {
         self
     }
 
+    /// Classifies each perceived frame's scenario with `stage` (from
+    /// [`crate::runtime::tick::scenario_stage`] of the config).
+    pub fn with_scenario(mut self, stage: Option<crate::decide::scenario::ScenarioStage>) -> Self {
+        self.tick = self.tick.with_scenario(stage);
+        self
+    }
+
     /// Perceives the plant's frames with `pipeline`.
     pub fn with_pipeline(mut self, pipeline: crate::perception::pipeline::Pipeline) -> Self {
         self.tick = self.tick.with_pipeline(pipeline);

@@ -70,6 +70,7 @@ pub mod topics {
     pub const CAMERA_IMAGE: &str = "/camera/image";
     pub const FLOOR_MASK: &str = "/perception/floor_mask";
     pub const FEATURES: &str = "/perception/features";
+    pub const SCENARIO: &str = "/perception/scenario";
     pub const DEMO_EPISODE: &str = "/demo/episode";
 }
 
@@ -78,6 +79,7 @@ struct CameraChannels {
     image: u16,
     mask: u16,
     features: u16,
+    scenario: u16,
     encoded: Vec<u8>,
 }
 
@@ -379,6 +381,8 @@ impl Recorder {
         let image = self.add_channel(&image_schema, topics::CAMERA_IMAGE)?;
         let mask = self.add_channel(&image_schema, topics::FLOOR_MASK)?;
         let features = self.add_channel(&features_schema, topics::FEATURES)?;
+        let scenario_schema = schema(&mut self.writer, "omnipilot.Scenario", scenario_schema())?;
+        let scenario = self.add_channel(&scenario_schema, topics::SCENARIO)?;
         for (name, media_type, data) in attachments {
             self.writer.attach(&mcap::Attachment {
                 log_time: self.epoch_ns,
@@ -392,6 +396,7 @@ impl Recorder {
             image,
             mask,
             features,
+            scenario,
             encoded: Vec::with_capacity(256 * 1024),
         });
         Ok(())
@@ -464,6 +469,33 @@ impl Recorder {
             serde_json::to_writer(&mut self.scratch, &features.as_slice()[info.index()])?;
         }
         self.scratch.push(b'}');
+        self.write_scratch(channel, ns)
+    }
+
+    /// Records a frame's scenario on `/perception/scenario`: the label (after hysteresis),
+    /// the frame's own most probable class and the class probabilities.
+    pub fn record_scenario(
+        &mut self,
+        e: &crate::decide::scenario::ScenarioEstimate,
+        t_s: f64,
+    ) -> anyhow::Result<()> {
+        use std::io::Write;
+        let channel = self.camera_mut()?.scenario;
+        let (ns, timestamp) = self.time(t_s);
+        self.scratch.clear();
+        write!(
+            self.scratch,
+            "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}},\"label\":\"{}\",\"frame_label\":\"{}\",\"p\":{{",
+            timestamp.sec, timestamp.nsec, e.label, e.frame_label
+        )?;
+        for (i, s) in crate::scenario::Scenario::ALL.iter().enumerate() {
+            if i > 0 {
+                self.scratch.push(b',');
+            }
+            write!(self.scratch, "\"{s}\":")?;
+            serde_json::to_writer(&mut self.scratch, &e.p[i])?;
+        }
+        self.scratch.extend_from_slice(b"}}");
         self.write_scratch(channel, ns)
     }
 
@@ -853,6 +885,22 @@ fn features_schema() -> serde_json::Value {
         "description": "The visual feature vector of one frame, by catalog name (`omnipilot features --list`)",
         "type": "object",
         "properties": properties,
+    })
+}
+
+fn scenario_schema() -> serde_json::Value {
+    json!({
+        "title": "omnipilot.Scenario",
+        "description": "The scenario classifier on one frame (thesis §5.1)",
+        "type": "object",
+        "properties": {
+            "timestamp": time_schema(),
+            "label": {"type": "string", "enum": ["corridor", "open", "cluttered"], "description": "label after hysteresis"},
+            "frame_label": {"type": "string", "enum": ["corridor", "open", "cluttered"], "description": "this frame's most probable class"},
+            "p": {"type": "object", "description": "class probabilities", "properties": {
+                "corridor": {"type": "number"}, "open": {"type": "number"}, "cluttered": {"type": "number"}
+            }},
+        },
     })
 }
 

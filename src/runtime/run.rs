@@ -214,6 +214,9 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
     } else {
         (None, None, None)
     };
+    // The scenario classifier, checked before the motors can move.
+    let scenario = crate::runtime::tick::scenario_stage(config)
+        .context("loading the scenario classifier")?;
 
     // Connect: the handshake leaves the motors disabled; from here the guard closes the
     // link on any early return.
@@ -322,7 +325,7 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
             (None, None) => unreachable!("a run without teleop has a controller"),
         };
     let control_thread = {
-        let tick = ControlTick::new(tick_params, pipeline, policy);
+        let tick = ControlTick::new(tick_params, pipeline, policy).with_scenario(scenario);
         let (frames, tap) = match camera_inputs {
             Some((f, t)) => (Some(f), t),
             None => (None, None),

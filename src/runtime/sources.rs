@@ -223,7 +223,11 @@ pub struct CameraRun {
     grabber: Option<Grabber>,
     grabber_stats: Option<GrabberStats>,
     images: Option<triple_buffer::Output<TappedFrame>>,
-    features: crossbeam_channel::Receiver<(f64, FeatureVector)>,
+    features: crossbeam_channel::Receiver<(
+        f64,
+        FeatureVector,
+        Option<crate::decide::scenario::ScenarioEstimate>,
+    )>,
     size_px: (usize, usize),
     pub images_recorded: u64,
     pub features_recorded: u64,
@@ -240,8 +244,11 @@ impl CameraRun {
         jpeg_quality: u8,
         view: Option<(&ViewFeed, &[Option<f64>])>,
     ) -> anyhow::Result<()> {
-        while let Ok((stamp_s, features)) = self.features.try_recv() {
+        while let Ok((stamp_s, features, scenario)) = self.features.try_recv() {
             rec.record_features(&features, stamp_s - t_start)?;
+            if let Some(e) = &scenario {
+                rec.record_scenario(e, stamp_s - t_start)?;
+            }
             self.features_recorded += 1;
         }
         let Some(images) = self.images.as_mut() else {

@@ -18,6 +18,10 @@
 //! - Safety here uses the tick's state; on the robot the robot thread filters the result
 //!   again at SIP rate with the freshest sonar, which stays the last word.
 //!
+//! - With a scenario classifier (`[scenario]` in the config) every perceived frame is
+//!   classified after its features (and PCA projection): `percept.scenario` holds the
+//!   label after hysteresis and the probabilities; it is cleared with the features.
+//!
 //! `step` allocates nothing (`tests/alloc.rs`); each stage has a trace span.
 
 use std::time::Instant;
@@ -25,6 +29,7 @@ use std::time::Instant;
 use crate::act::{SafeCommand, SafetyLayer, SafetyParams, Verdict};
 use crate::camera::Frame;
 use crate::config::Config;
+use crate::decide::scenario::{ScenarioStage, ScenarioStageError};
 use crate::decide::{Percept, Policy, PolicyInput};
 use crate::geom::Pose2;
 use crate::motion::Command;
@@ -119,6 +124,16 @@ pub enum TickError {
     Lut(#[from] crate::omni::LutError),
     #[error("perception: {0}")]
     Pipeline(#[from] PipelineError),
+    #[error("{0}")]
+    Scenario(#[from] ScenarioStageError),
+}
+
+/// The config's scenario classifier, loaded and checked (`None` without `[scenario]`).
+pub fn scenario_stage(config: &Config) -> Result<Option<ScenarioStage>, TickError> {
+    match &config.scenario {
+        None => Ok(None),
+        Some(s) => Ok(Some(ScenarioStage::load(&s.model, s.hysteresis_frames)?)),
+    }
 }
 
 /// The perception pipeline of a run's camera, from its calibration.
@@ -136,6 +151,7 @@ pub fn camera_pipeline(rig: &OmniRig) -> Result<Pipeline, TickError> {
 pub struct ControlTick<P: Policy> {
     params: TickParams,
     pipeline: Option<Pipeline>,
+    scenario: Option<ScenarioStage>,
     policy: P,
     safety: Option<SafetyLayer>,
     percept: Percept,
@@ -151,6 +167,7 @@ impl<P: Policy> ControlTick<P> {
             safety: params.safety.map(SafetyLayer::new),
             params,
             pipeline,
+            scenario: None,
             policy,
             percept: Percept::default(),
             turn_flag: 0,
@@ -158,10 +175,37 @@ impl<P: Policy> ControlTick<P> {
         }
     }
 
-    /// The same tick perceiving with `pipeline`.
+    /// The same tick perceiving with `pipeline` (projecting onto the scenario
+    /// classifier's PCA when it reads components).
     pub fn with_pipeline(mut self, pipeline: Pipeline) -> Self {
         self.pipeline = Some(pipeline);
+        self.attach_scenario_pca();
         self
+    }
+
+    /// The same tick classifying every perceived frame's scenario with `stage`.
+    pub fn with_scenario(mut self, stage: Option<ScenarioStage>) -> Self {
+        self.scenario = stage;
+        self.attach_scenario_pca();
+        self
+    }
+
+    fn attach_scenario_pca(&mut self) {
+        if let (Some(p), Some((pca, k))) = (
+            self.pipeline.as_mut(),
+            self.scenario.as_ref().and_then(|s| s.pca()),
+        ) {
+            // The stage checked k against the model; a grid mismatch leaves the projection
+            // empty (components read as 0), which the stage's load cannot see.
+            if let Err(e) = p.set_pca(pca.clone(), k) {
+                tracing::warn!("scenario PCA not projected: {e}");
+            }
+        }
+    }
+
+    /// The scenario stage, when the set has one.
+    pub fn scenario(&self) -> Option<&ScenarioStage> {
+        self.scenario.as_ref()
     }
 
     /// The same tick without the safety layer: behavior evaluation in lockstep only, never
@@ -246,13 +290,18 @@ impl<P: Policy> ControlTick<P> {
             let us = t0.elapsed().as_secs_f64() * 1e6;
             self.stats.max_perceive_us = self.stats.max_perceive_us.max(us);
             self.percept.frame_stamp_s = Some(frame.stamp_s);
-            match result {
+            match result.map(|f| *f) {
                 Ok(features) => {
                     self.stats.frames_perceived += 1;
-                    self.percept.features = Some(*features);
+                    self.percept.features = Some(features);
+                    self.percept.scenario = self
+                        .scenario
+                        .as_mut()
+                        .map(|s| s.classify(&features, pipeline.projection()));
                     perceived = true;
                 }
                 Err(e) => {
+                    self.percept.scenario = None;
                     self.stats.perception_errors += 1;
                     if self.stats.first_perception_error.is_none() {
                         self.stats.first_perception_error = Some(e.to_string());
@@ -267,6 +316,7 @@ impl<P: Policy> ControlTick<P> {
             .is_none_or(|s| input.now_s - s > self.params.max_frame_age_s)
         {
             self.percept.features = None;
+            self.percept.scenario = None;
         }
         if self.percept.features.is_none() {
             self.stats.ticks_without_features += 1;

@@ -1,4 +1,5 @@
-//! The training commands (app layer): `omnipilot train ds`, `train ann`, `train behavior`
+//! The training commands (app layer): `omnipilot train ds`, `train ann`, `train behavior`,
+//! `train scenario`
 //! and `rollout` read their files, call the pure training of `learn` and write the model
 //! files and plots. They sit above `decide` because the behavior plot runs the trained
 //! model through the run-time behavior (`decide::learned`), which `learn` may not use.
@@ -6,6 +7,7 @@
 mod ann;
 mod behavior;
 mod ds;
+pub mod scenario;
 
 pub use ann::{train_ann_from_csv, AnnTrainJob};
 pub use behavior::{speed_law_path, train_behavior_files, write_behavior_plot};

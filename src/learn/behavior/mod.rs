@@ -153,6 +153,9 @@ impl BehaviorSpec {
             Task::Course => bail!(
                 "the course is coordinated from the three behaviors; it has no model of its own"
             ),
+            Task::Scenario => bail!(
+                "scenario data trains a classifier (`omnipilot train scenario`), not a behavior"
+            ),
         })
     }
 }

@@ -119,6 +119,22 @@ pub struct MarkerPair {
     pub radius_m: f64,
 }
 
+/// An axis-aligned rectangle of the world labelled with its scenario (`[[scenarios]]`;
+/// the labelling rule is in `worlds/README.md`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioRegion {
+    pub min: Vec2,
+    pub max: Vec2,
+    pub label: crate::scenario::Scenario,
+}
+
+impl ScenarioRegion {
+    /// Whether `p` lies inside (boundary included).
+    pub fn contains(&self, p: Vec2) -> bool {
+        p.x >= self.min.x && p.x <= self.max.x && p.y >= self.min.y && p.y <= self.max.y
+    }
+}
+
 /// A named pose (start or goal).
 #[derive(Debug, Clone, PartialEq)]
 pub struct NamedPose {
@@ -205,6 +221,8 @@ pub struct World {
     goals: Vec<NamedPose>,
     bounds: Bounds,
     grid: EdgeGrid,
+    /// Scenario labels; later regions win where they overlap.
+    scenarios: Vec<ScenarioRegion>,
     /// Bounding boxes of `boxes`, same order, for the containment tests.
     box_aabbs: Vec<(Vec2, Vec2)>,
 }
@@ -281,8 +299,40 @@ impl World {
             goals,
             bounds,
             grid: EdgeGrid::new(edges),
+            scenarios: Vec::new(),
             box_aabbs,
         }
+    }
+
+    /// The same world with these scenario regions (later ones win where they overlap).
+    pub fn with_scenarios(mut self, scenarios: Vec<ScenarioRegion>) -> Self {
+        self.scenarios = scenarios;
+        self
+    }
+
+    /// The same world labelled `label` throughout (`--label`: an ARIA `.map` or any world
+    /// that is one scenario), replacing its regions by one over its bounds.
+    pub fn with_label(self, label: crate::scenario::Scenario) -> Self {
+        let b = self.bounds;
+        self.with_scenarios(vec![ScenarioRegion {
+            min: b.min,
+            max: b.max,
+            label,
+        }])
+    }
+
+    /// The scenario regions, in file order.
+    pub fn scenarios(&self) -> &[ScenarioRegion] {
+        &self.scenarios
+    }
+
+    /// The scenario label at `p`: the last region holding it, `None` outside every region.
+    pub fn scenario_at(&self, p: Vec2) -> Option<crate::scenario::Scenario> {
+        self.scenarios
+            .iter()
+            .rev()
+            .find(|r| r.contains(p))
+            .map(|r| r.label)
     }
 
     /// Loads a world by extension: `.toml` (our format) or `.map` (ARIA/MobileSim), at

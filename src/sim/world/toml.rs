@@ -9,7 +9,7 @@ use serde::Deserialize;
 
 use super::{
     check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
-    Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
+    ScenarioRegion, Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
     DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, MAX_COORD_M,
 };
 use crate::geom::{Pose2, Vec2};
@@ -42,6 +42,16 @@ struct RawWorld {
     starts: Vec<RawPose>,
     #[serde(default)]
     goals: Vec<RawPose>,
+    #[serde(default)]
+    scenarios: Vec<RawScenario>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    min_m: [f64; 2],
+    max_m: [f64; 2],
+    label: String,
 }
 
 #[derive(Debug, Deserialize)]
@@ -340,12 +350,30 @@ impl RawWorld {
             });
         }
 
+        check_count(path, "scenarios", self.scenarios.len())?;
+        let mut scenarios = Vec::with_capacity(self.scenarios.len());
+        for (i, r) in self.scenarios.iter().enumerate() {
+            ck.region(|| format!("scenarios[{i}]"), r.min_m, r.max_m)?;
+            let label = crate::scenario::Scenario::from_name(&r.label).ok_or_else(|| {
+                ck.err(
+                    format!("scenarios[{i}].label"),
+                    format!(
+                        "is {:?}; allowed are \"corridor\", \"open\", \"cluttered\"",
+                        r.label
+                    ),
+                )
+            })?;
+            scenarios.push(ScenarioRegion {
+                min: v2(r.min_m),
+                max: v2(r.max_m),
+                label,
+            });
+        }
         let starts = resolve_poses(&ck, "starts", self.starts)?;
         let goals = resolve_poses(&ck, "goals", self.goals)?;
         let name = self.name.unwrap_or_else(|| default_name.to_string());
-        Ok(World::new(
-            name, walls, boxes, floor, markers, starts, goals, bounds,
-        ))
+        Ok(World::new(name, walls, boxes, floor, markers, starts, goals, bounds)
+            .with_scenarios(scenarios))
     }
 }
 
@@ -397,5 +425,36 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("tiles"), "{e}");
+        let e = World::from_toml_str(
+            "[[scenarios]]\nmin_m = [0.0, 0.0]\nmax_m = [1.0, 1.0]\nlabel = \"hall\"\n",
+            "x.toml",
+            "x",
+        )
+        .unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.contains("scenarios[0].label") && s.contains("\"cluttered\""),
+            "{s}"
+        );
+    }
+
+    /// The label of a point is the last region holding it; outside every region none.
+    #[test]
+    fn scenario_regions_label_points_later_regions_winning() {
+        let w = World::from_toml_str(
+            "[[walls]]\npoints_m = [[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [0.0, 4.0]]\nclosed = true\n\
+             [[scenarios]]\nmin_m = [0.0, 0.0]\nmax_m = [6.0, 4.0]\nlabel = \"corridor\"\n\
+             [[scenarios]]\nmin_m = [5.0, 0.0]\nmax_m = [10.0, 4.0]\nlabel = \"open\"\n",
+            "x.toml",
+            "x",
+        )
+        .unwrap();
+        use crate::scenario::Scenario;
+        assert_eq!(w.scenario_at(Vec2::new(1.0, 1.0)), Some(Scenario::Corridor));
+        assert_eq!(w.scenario_at(Vec2::new(5.5, 1.0)), Some(Scenario::Open));
+        assert_eq!(w.scenario_at(Vec2::new(9.0, 3.0)), Some(Scenario::Open));
+        assert_eq!(w.scenario_at(Vec2::new(11.0, 3.0)), None);
+        let all = w.with_label(Scenario::Cluttered);
+        assert_eq!(all.scenario_at(Vec2::new(1.0, 1.0)), Some(Scenario::Cluttered));
     }
 }

@@ -1,0 +1,178 @@
+//! Trajectory matching for context classification (thesis §5.2): dynamic time warping and
+//! the longest common subsequence of two multivariate series (the perceptual trace of
+//! 1/rc, θc, β and the path curvature κ, at most 20 elements), and the nearest labelled
+//! context of a query trace.
+//!
+//! - DTW (Sakoe & Chiba 1978, Berndt & Clifford 1994): D(i, j) = d(a_i, b_j) +
+//!   min(D(i−1, j), D(i, j−1), D(i−1, j−1)), d Euclidean, D(0, 0) = 0, borders ∞; the
+//!   distance is D(n, m). Two rows of m + 1 values, kept by the caller ([`Dtw`]), so a
+//!   match allocates nothing (NOTES.md: `dtw_rs` allocates the full matrix).
+//! - LCSS (Vlachos, Kollios & Gunopulos 2002): two elements match when every coordinate
+//!   differs by at most ε_k and their indices by at most δ; L(i, j) = L(i−1, j−1) + 1 on a
+//!   match, else max(L(i−1, j), L(i, j−1)). The similarity is L(n, m) / min(n, m) ∈ [0, 1],
+//!   so a trace that is a part of a longer reference matches it fully (the thesis: LCSS
+//!   "does not require a complete match"), and outliers stay unmatched.
+//!
+//! Series are row-major: `len × dim` values.
+
+/// DTW with reusable rows.
+#[derive(Debug, Clone, Default)]
+pub struct Dtw {
+    prev: Vec<f64>,
+    cur: Vec<f64>,
+}
+
+impl Dtw {
+    /// DTW distance of `a` and `b` (`dim` values per element); ∞ if either is empty.
+    pub fn distance(&mut self, a: &[f64], b: &[f64], dim: usize) -> f64 {
+        let (n, m) = (a.len() / dim, b.len() / dim);
+        if n == 0 || m == 0 {
+            return f64::INFINITY;
+        }
+        self.prev.clear();
+        self.prev.resize(m + 1, f64::INFINITY);
+        self.cur.clear();
+        self.cur.resize(m + 1, f64::INFINITY);
+        self.prev[0] = 0.0;
+        for i in 1..=n {
+            self.cur[0] = f64::INFINITY;
+            let ai = &a[(i - 1) * dim..i * dim];
+            for j in 1..=m {
+                let bj = &b[(j - 1) * dim..j * dim];
+                let d = ai.iter().zip(bj).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+                let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
+                self.cur[j] = d + best;
+            }
+            std::mem::swap(&mut self.prev, &mut self.cur);
+        }
+        self.prev[m]
+    }
+}
+
+/// LCSS with reusable rows.
+#[derive(Debug, Clone, Default)]
+pub struct Lcss {
+    prev: Vec<usize>,
+    cur: Vec<usize>,
+}
+
+impl Lcss {
+    /// LCSS length of `a` and `b`: elements match within `epsilon` (one per coordinate)
+    /// and `delta` indices.
+    pub fn length(&mut self, a: &[f64], b: &[f64], epsilon: &[f64], delta: usize) -> usize {
+        let dim = epsilon.len();
+        let (n, m) = (a.len() / dim, b.len() / dim);
+        self.prev.clear();
+        self.prev.resize(m + 1, 0);
+        self.cur.clear();
+        self.cur.resize(m + 1, 0);
+        for i in 1..=n {
+            let ai = &a[(i - 1) * dim..i * dim];
+            self.cur[0] = 0;
+            for j in 1..=m {
+                let bj = &b[(j - 1) * dim..j * dim];
+                let close = i.abs_diff(j) <= delta
+                    && ai.iter().zip(bj).zip(epsilon).all(|((x, y), e)| (x - y).abs() <= *e);
+                self.cur[j] = if close {
+                    self.prev[j - 1] + 1
+                } else {
+                    self.prev[j].max(self.cur[j - 1])
+                };
+            }
+            std::mem::swap(&mut self.prev, &mut self.cur);
+        }
+        self.prev[m]
+    }
+
+    /// LCSS length / min(n, m) (0 for an empty series).
+    pub fn similarity(&mut self, a: &[f64], b: &[f64], epsilon: &[f64], delta: usize) -> f64 {
+        let dim = epsilon.len();
+        let shorter = (a.len() / dim).min(b.len() / dim);
+        if shorter == 0 {
+            return 0.0;
+        }
+        self.length(a, b, epsilon, delta) as f64 / shorter as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The textbook recursions over the full matrix, memoised (an independent computation).
+    fn dtw_full(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+        let (n, m) = (a.len(), b.len());
+        let mut d = vec![vec![f64::INFINITY; m + 1]; n + 1];
+        d[0][0] = 0.0;
+        for i in 1..=n {
+            for j in 1..=m {
+                let c = ((a[i - 1][0] - b[j - 1][0]).powi(2) + (a[i - 1][1] - b[j - 1][1]).powi(2)).sqrt();
+                d[i][j] = c + d[i - 1][j].min(d[i][j - 1]).min(d[i - 1][j - 1]);
+            }
+        }
+        d[n][m]
+    }
+
+    fn lcss_rec(a: &[[f64; 2]], b: &[[f64; 2]], i: usize, j: usize, eps: [f64; 2], delta: usize, memo: &mut Vec<Vec<Option<usize>>>) -> usize {
+        if i == 0 || j == 0 {
+            return 0;
+        }
+        if let Some(v) = memo[i][j] {
+            return v;
+        }
+        let close = i.abs_diff(j) <= delta && (a[i - 1][0] - b[j - 1][0]).abs() <= eps[0] && (a[i - 1][1] - b[j - 1][1]).abs() <= eps[1];
+        let v = if close {
+            1 + lcss_rec(a, b, i - 1, j - 1, eps, delta, memo)
+        } else {
+            lcss_rec(a, b, i - 1, j, eps, delta, memo).max(lcss_rec(a, b, i, j - 1, eps, delta, memo))
+        };
+        memo[i][j] = Some(v);
+        v
+    }
+
+    fn series(len: usize, phase: f64) -> Vec<[f64; 2]> {
+        (0..len).map(|k| [(k as f64 * 0.4 + phase).sin(), 0.1 * k as f64 - phase]).collect()
+    }
+
+    /// DTW equals the full-matrix recursion within 1e-9 on fixed series of different
+    /// lengths, is 0 for a series with itself, symmetric, and 0 for a time-stretched copy
+    /// (each element repeated).
+    #[test]
+    fn dtw_equals_the_full_matrix_recursion() {
+        let mut dtw = Dtw::default();
+        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+            let (a, b) = (series(la, 0.0), series(lb, ph));
+            let fa: Vec<f64> = a.iter().flatten().copied().collect();
+            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let got = dtw.distance(&fa, &fb, 2);
+            assert!((got - dtw_full(&a, &b)).abs() < 1e-9, "{la}×{lb}: {got}");
+            assert!((got - dtw.distance(&fb, &fa, 2)).abs() < 1e-9);
+            assert!(dtw.distance(&fa, &fa, 2).abs() < 1e-12);
+        }
+        let a = series(10, 0.2);
+        let stretched: Vec<f64> = a.iter().flat_map(|p| [p[0], p[1], p[0], p[1]]).collect();
+        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        assert!(dtw.distance(&fa, &stretched, 2).abs() < 1e-12);
+    }
+
+    /// LCSS equals the memoised recursion on fixed series for several ε and δ, and a
+    /// sub-trace of a reference has similarity 1.
+    #[test]
+    fn lcss_equals_the_recursion_and_matches_subtraces() {
+        let mut lcss = Lcss::default();
+        for (la, lb, ph, eps, delta) in [(20, 20, 0.1, [0.2, 0.2], 3), (15, 20, 0.4, [0.3, 0.5], 20), (20, 8, 0.0, [0.05, 0.05], 2), (9, 9, 2.0, [0.1, 0.1], 0)] {
+            let (a, b) = (series(la, 0.0), series(lb, ph));
+            let fa: Vec<f64> = a.iter().flatten().copied().collect();
+            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let mut memo = vec![vec![None; lb + 1]; la + 1];
+            let want = lcss_rec(&a, &b, la, lb, eps, delta, &mut memo);
+            assert_eq!(lcss.length(&fa, &fb, &eps, delta), want, "{la}×{lb}");
+            let s = lcss.similarity(&fa, &fb, &eps, delta);
+            assert!((s - want as f64 / la.min(lb) as f64).abs() < 1e-9);
+        }
+        let a = series(20, 0.0);
+        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        let part = &fa[2 * 5..2 * 15];
+        assert!((lcss.similarity(part, &fa, &[1e-9, 1e-9], 20) - 1.0).abs() < 1e-12);
+    }
+}
