@@ -6,6 +6,13 @@
 //! frames encoded for the wire. The feature vector is the perception's output and is held
 //! fixed: perception is benched in `benches/perception.rs`.
 //!
+//! `control/tick_learned_set_with_scenario_no_perception` adds the scenario stage (a
+//! 100-tree random forest on 15 features, as `train scenario --classifier rf` fits it) to
+//! the same tick (the issue's ≤ 50 µs goal); `classify/forest_100_trees` is the stage alone
+//! (≤ 20 µs). The forest is fitted here on synthetic data: 3000 rows of 15 inputs whose
+//! class is a noisy function of three of them, so its trees grow as deep as on recorded
+//! frames.
+//!
 //! `cargo bench --bench control`.
 
 use std::hint::black_box;
@@ -90,6 +97,7 @@ fn bench(c: &mut Criterion) {
             let percept = Percept {
                 frame_stamp_s: Some(t_s - 0.03),
                 features: Some(black_box(features)),
+                scenario: None,
             };
             let cmd = controller.step(&percept, &state, t_s);
             let safe = layer.filter(cmd, t_s, &state, t_s);
@@ -102,5 +110,81 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+/// A 100-tree forest on 15 catalog features, saved and loaded as the run time does.
+fn scenario_stage(dir: &Path) -> omnipilot::decide::scenario::ScenarioStage {
+    use omnipilot::learn::classify::{forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize};
+    use omnipilot::model_file::VersionedModel;
+    use rand::{Rng, SeedableRng};
+    let names: Vec<String> = omnipilot::perception::features::catalog()[20..35]
+        .iter()
+        .map(|f| f.name.to_string())
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let mut data = Data { d: 15, x: Vec::new(), y: Vec::new(), group: Vec::new() };
+    for i in 0..3000 {
+        let row: Vec<f64> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let s = row[0] + 0.5 * row[3] - 0.3 * row[7] + rng.random_range(-0.3..0.3);
+        data.y.push(if s < -0.4 { 0 } else if s < 0.4 { 1 } else { 2 });
+        data.x.extend(row);
+        data.group.push(i / 100);
+    }
+    let st = Standardize::fit(&data);
+    let (forest, _) = Forest::fit(&st.transform(&data), 100, 1);
+    let path = dir.join("rf.json");
+    ClassifierFile::new(Inputs::Features { names }, st, Model::Rf(forest), None)
+        .save(&path)
+        .expect("save");
+    omnipilot::decide::scenario::ScenarioStage::load(&path, 3).expect("load")
+}
+
+fn bench_scenario(c: &mut Criterion) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut stage = scenario_stage(dir.path());
+    let config = Config::load(&root.join("models/learned.toml")).expect("models/learned.toml");
+    let mut controller = config.controller().expect("the learned set loads");
+    let mut layer = SafetyLayer::new(config.safety);
+    let mut reader = PacketReader::new();
+    let mut odometry = Odometry::new();
+    let mut state = RobotState::default();
+    let frame = sip_frame();
+    let mut features = features();
+    let mut wire = Vec::with_capacity(64);
+    let mut k = 0u32;
+    c.bench_function("classify/forest_100_trees", |b| {
+        b.iter(|| {
+            // A different input every call, so the walk is not one cached path.
+            k = k.wrapping_add(1);
+            features.0[20 + (k % 15) as usize] = f64::from(k % 17) / 8.0 - 1.0;
+            black_box(stage.classify(black_box(&features), &[]))
+        })
+    });
+    let mut t_s = 0.0;
+    c.bench_function("control/tick_learned_set_with_scenario_no_perception", |b| {
+        b.iter(|| {
+            t_s += 0.1;
+            k = k.wrapping_add(1);
+            features.0[20 + (k % 15) as usize] = f64::from(k % 17) / 8.0 - 1.0;
+            reader.push(black_box(&frame));
+            let packet = reader.pop().expect("a whole SIP frame");
+            let sip = Sip::from_packet(&packet).expect("a valid SIP");
+            apply_sip(&mut state, &mut odometry, &sip, t_s);
+            let scenario = Some(stage.classify(black_box(&features), &[]));
+            let percept = Percept {
+                frame_stamp_s: Some(t_s - 0.03),
+                features: Some(black_box(features)),
+                scenario,
+            };
+            let cmd = controller.step(&percept, &state, t_s);
+            let safe = layer.filter(cmd, t_s, &state, t_s);
+            let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
+            wire.clear();
+            Wire::Vel(v_mm_s).encode_into(&mut wire).expect("VEL");
+            Wire::RVel(w_deg_s).encode_into(&mut wire).expect("RVEL");
+            black_box(&wire);
+        })
+    });
+}
+
+criterion_group!(benches, bench, bench_scenario);
 criterion_main!(benches);

@@ -231,11 +231,16 @@ fn steady_state_control_tick_allocates_nothing() {
             f
         })
         .collect();
+    // With the scenario stage: a 100-tree forest on 15 features and a naive Bayes on the
+    // PCA components would both be classifying; the forest is the run-time goal's model.
+    let dir = tempfile::tempdir().unwrap();
+    let stage = scenario_forest(dir.path());
     let mut tick = ControlTick::new(
         TickParams::from_config(&config),
         Some(camera_pipeline(&rig).unwrap()),
         config.controller().unwrap(),
-    );
+    )
+    .with_scenario(Some(stage));
     // Each tick's frame and state made ahead, so the counted loop only ticks: a new frame
     // and sonar echoes all round, fresh every tick (the safety layer reads them).
     let mut state = RobotState::default();
@@ -279,7 +284,32 @@ fn steady_state_control_tick_allocates_nothing() {
         moving > 0,
         "the learned set never drove: the tick did not decide"
     );
+    assert!(tick.percept().scenario.is_some(), "the scenario stage did not classify");
     assert_eq!(n, 0, "{n} allocations in 35 steady-state control ticks");
+}
+
+/// A 100-tree forest on 15 catalog features (synthetic rows), saved and loaded as a run does.
+fn scenario_forest(dir: &std::path::Path) -> omnipilot::decide::scenario::ScenarioStage {
+    use omnipilot::learn::classify::{forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize};
+    use omnipilot::model_file::VersionedModel;
+    use rand::{Rng, SeedableRng};
+    let names: Vec<String> = omnipilot::perception::features::catalog()[20..35]
+        .iter()
+        .map(|f| f.name.to_string())
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let mut data = Data { d: 15, x: Vec::new(), y: Vec::new(), group: Vec::new() };
+    for i in 0..600 {
+        let row: Vec<f64> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
+        data.y.push(i % 3);
+        data.x.extend(row);
+        data.group.push(i / 50);
+    }
+    let st = Standardize::fit(&data);
+    let (forest, _) = Forest::fit(&st.transform(&data), 100, 1);
+    let path = dir.join("rf.json");
+    ClassifierFile::new(Inputs::Features { names }, st, Model::Rf(forest), None).save(&path).unwrap();
+    omnipilot::decide::scenario::ScenarioStage::load(&path, 3).unwrap()
 }
 
 /// One random change to a file's bytes: a flipped bit, a random byte, a cut, a repeated

@@ -31,6 +31,7 @@ mod render;
 mod robot;
 mod run;
 mod safety;
+mod scenario;
 mod segment;
 mod sim;
 mod teleop;

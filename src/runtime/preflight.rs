@@ -70,6 +70,8 @@ pub fn check(config: &Config, overrides: &Overrides) -> Result<Preflight, Prefli
             .controller()
             .map_err(|e| fail("behaviors", format!("{e:#}")))?;
     }
+    crate::runtime::tick::scenario_stage(config)
+        .map_err(|e| fail("scenario.model", e.to_string()))?;
     let (connection, robot_key) = match overrides.robot {
         Some("sim") => (Connection::Sim, "--robot"),
         Some(s) => (Connection::Endpoint(s.to_string()), "--robot"),
