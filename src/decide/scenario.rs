@@ -206,7 +206,7 @@ mod tests {
         let model = Model::Nb(NaiveBayes::fit(&s.transform(&data)));
         let file = ClassifierFile::new(
             Inputs::Features {
-                names: vec!["dmin_m".into()],
+                names: vec!["sector_00_dmin_m".into()],
             },
             s,
             model,
@@ -219,7 +219,7 @@ mod tests {
 
     fn frame(v: f64) -> FeatureVector {
         let mut f = FeatureVector::default();
-        f.set(Feature::from_name("dmin_m").unwrap(), v);
+        f.set(Feature::from_name("sector_00_dmin_m").unwrap(), v);
         f
     }
 

@@ -612,7 +612,7 @@ mod tests {
             assert!(c.error_rate() < 0.08, "{m:?}: CV error {}", c.error_rate());
             let s = Standardize::fit(&data);
             let model = Model::fit(m, &s.transform(&data), &p).unwrap();
-            let names = ["alpha_rad", "beta_rad", "dmin_m", "dc_m"].iter().map(|s| s.to_string()).collect();
+            let names = ["sector_00_dmin_m", "sector_01_dmin_m", "sector_02_dmin_m", "sector_03_dmin_m"].iter().map(|s| s.to_string()).collect();
             let file = ClassifierFile::new(Inputs::Features { names }, s, model, None);
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("m.json");

@@ -69,8 +69,12 @@ pub fn mrmr(data: &Data, k: usize) -> Vec<usize> {
     let mut redundancy = vec![0.0; data.d];
     while chosen.len() < k.min(data.d) {
         let m = chosen.len() as f64;
+        // An input without information on the class (a constant one) is never chosen
+        // while an informative one is left: its MID score 0 − 0 would beat every
+        // informative input more redundant than relevant.
+        let informative = (0..data.d).any(|j| !chosen.contains(&j) && relevance[j] > 1e-9);
         let next = (0..data.d)
-            .filter(|j| !chosen.contains(j))
+            .filter(|j| !chosen.contains(j) && (!informative || relevance[*j] > 1e-9))
             .max_by(|&a, &b| {
                 let sa = relevance[a] - if m > 0.0 { redundancy[a] / m } else { 0.0 };
                 let sb = relevance[b] - if m > 0.0 { redundancy[b] / m } else { 0.0 };
@@ -181,11 +185,12 @@ mod tests {
         }
         let rank = mrmr(&data, 5);
         let pos = |j: usize| rank.iter().position(|&r| r == j).unwrap();
-        assert!(pos(4) == 4, "noise last: {rank:?}");
-        let first = rank[0];
-        let twin = if first == 0 { 1 } else if first == 1 { 0 } else { usize::MAX };
-        if twin != usize::MAX {
-            assert!(pos(twin) > pos(2) && pos(twin) > pos(3), "{rank:?}");
+        // The informative inputs (one of the twins, x1, x2) before the noise; the second
+        // twin, fully redundant with the first, after every informative one.
+        let (first_twin, second_twin) = if pos(0) < pos(1) { (0, 1) } else { (1, 0) };
+        for informative in [first_twin, 2, 3] {
+            assert!(pos(informative) < pos(4), "{rank:?}");
+            assert!(pos(informative) < pos(second_twin), "{rank:?}");
         }
         let chained = forward_chain(Method::Nb, &data, &[0, 2, 3, 4], 4, 0.005, 5, &FitParams::default(), &mut |_, _| {}).unwrap();
         assert!(!chained.inputs.contains(&4) || chained.inputs.len() == 4, "{chained:?}");

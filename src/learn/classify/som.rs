@@ -100,7 +100,9 @@ mod tests {
     use super::*;
 
     /// Three clusters of 16-pixel images (one lit quarter each, with noise): a 3-neuron map
-    /// gives each cluster its own neuron, each weight within 0.1 of its cluster's mean.
+    /// gives each cluster its own neuron, each weight nearer its own cluster's image than
+    /// any other's and within 0.3 of it in every pixel (the final neighbourhood σ = 0.5
+    /// still pulls a neuron 13 % towards each neighbour's inputs: 27 % for the middle one).
     #[test]
     fn three_neurons_find_three_clusters() {
         use rand::Rng;
@@ -120,7 +122,9 @@ mod tests {
         for c in 0..3 {
             let w = &som.weights[neurons[c]];
             let err = w.iter().zip(proto(c)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            assert!(err < 0.1, "cluster {c}: {err}");
+            assert!(err < 0.3, "cluster {c}: {err}");
+            let dist = |k: usize| w.iter().zip(proto(k)).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+            assert!((0..3).all(|k| k == c || dist(c) < dist(k)), "cluster {c}");
         }
     }
 }
