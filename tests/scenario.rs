@@ -179,7 +179,7 @@ fn bad_scenario_configs_and_models_are_refused_with_the_reason() {
         .arg(&bad)
         .output()
         .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(!out.status.success() && err.contains("scenario.hysteresis_frames") && err.contains("1..=100"), "{err}");
     std::fs::write(d.join("m.json"), r#"{"format_version": 1, "kind": "scenario_classifier", "classes": ["corridor", "open"], "inputs": {"kind": "features", "names": ["dmin_m"]}, "standardize": {"mean": [0.0], "std": [1.0]}, "model": {"method": "nb", "params": {"log_prior": [0.0, 0.0, 0.0], "mean": [[0.0], [0.0], [0.0]], "var": [[1.0], [1.0], [1.0]]}}, "report": null}"#).unwrap();
     let cfg = d.join("c.toml");
