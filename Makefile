@@ -62,9 +62,9 @@ DEMO := out/demo
 # terminal would overwrite each other.
 MODEL_BIN := $(BIN) --plain-progress
 models: build
-	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv
+	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv $(DEMO)/scenario.csv
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
-	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json
+	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json
 
 $(DEMO)/corridor.csv:
 	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
@@ -72,6 +72,16 @@ $(DEMO)/avoid.csv:
 	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
 $(DEMO)/homing.csv:
 	$(MODEL_BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
+
+# Scenario data (thesis §5.1): the sonar wander with a heading perturbation every 4 s,
+# 30 episodes of 40 s taking the training world's three scenarios in turn (4000 labelled
+# frames each, dead ends unlabelled), and the floor masks beside (scenario.masks.csv).
+$(DEMO)/scenario.csv:
+	$(MODEL_BIN) record --task scenario --world worlds/scenario_train.toml --episodes 30 --seed 21 --duration 40 --out $@
+# The run-time scenario classifier of models/wander_scenario.toml: a 100-tree random forest
+# on the 15 features mRMR ranks first (10-fold CV by trajectory and the reports beside it).
+models/scenario_rf.json: $(DEMO)/scenario.csv
+	$(MODEL_BIN) train scenario --csv $< --classifier rf --select mrmr --max-inputs 15 --seed 1 --out $@
 
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
@@ -97,13 +107,17 @@ models/homing_ann.json: $(DEMO)/homing.csv
 	$(MODEL_BIN) train behavior --task homing --representation ann --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
-# (behavior metrics without the safety layer; the coordinated course with it). Each writes
+# (behavior metrics without the safety layer; the coordinated course with it), and the
+# scenario classifier in the three held-out scenario worlds (scenario_error_rate). Each writes
 # out/eval/TASK/summary.json and trajectories.svg and prints its figures.
 eval: build
 	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
 	$(BIN) eval --config models/avoid.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid
 	$(BIN) eval --config models/homing.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing
 	$(BIN) eval --config models/learned.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course
+	for w in corridor open cluttered; do \
+	  $(BIN) eval --config models/wander_scenario.toml --world worlds/scenario_eval_$$w.toml --task scenario --episodes 6 --duration 60 --seed 1 --out out/eval/scenario_$$w || exit 1; \
+	done
 
 # Re-renders the committed perception bench recording (30 simulated frames, seed 1).
 bench-data: deps

@@ -112,7 +112,9 @@ fn bench(c: &mut Criterion) {
 
 /// A 100-tree forest on 15 catalog features, saved and loaded as the run time does.
 fn scenario_stage(dir: &Path) -> omnipilot::decide::scenario::ScenarioStage {
-    use omnipilot::learn::classify::{forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize};
+    use omnipilot::learn::classify::{
+        forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize,
+    };
     use omnipilot::model_file::VersionedModel;
     use rand::{Rng, SeedableRng};
     let names: Vec<String> = omnipilot::perception::features::catalog()[20..35]
@@ -120,11 +122,22 @@ fn scenario_stage(dir: &Path) -> omnipilot::decide::scenario::ScenarioStage {
         .map(|f| f.name.to_string())
         .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-    let mut data = Data { d: 15, x: Vec::new(), y: Vec::new(), group: Vec::new() };
+    let mut data = Data {
+        d: 15,
+        x: Vec::new(),
+        y: Vec::new(),
+        group: Vec::new(),
+    };
     for i in 0..3000 {
         let row: Vec<f64> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
         let s = row[0] + 0.5 * row[3] - 0.3 * row[7] + rng.random_range(-0.3..0.3);
-        data.y.push(if s < -0.4 { 0 } else if s < 0.4 { 1 } else { 2 });
+        data.y.push(if s < -0.4 {
+            0
+        } else if s < 0.4 {
+            1
+        } else {
+            2
+        });
         data.x.extend(row);
         data.group.push(i / 100);
     }
@@ -160,30 +173,33 @@ fn bench_scenario(c: &mut Criterion) {
         })
     });
     let mut t_s = 0.0;
-    c.bench_function("control/tick_learned_set_with_scenario_no_perception", |b| {
-        b.iter(|| {
-            t_s += 0.1;
-            k = k.wrapping_add(1);
-            features.0[20 + (k % 15) as usize] = f64::from(k % 17) / 8.0 - 1.0;
-            reader.push(black_box(&frame));
-            let packet = reader.pop().expect("a whole SIP frame");
-            let sip = Sip::from_packet(&packet).expect("a valid SIP");
-            apply_sip(&mut state, &mut odometry, &sip, t_s);
-            let scenario = Some(stage.classify(black_box(&features), &[]));
-            let percept = Percept {
-                frame_stamp_s: Some(t_s - 0.03),
-                features: Some(black_box(features)),
-                scenario,
-            };
-            let cmd = controller.step(&percept, &state, t_s);
-            let safe = layer.filter(cmd, t_s, &state, t_s);
-            let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
-            wire.clear();
-            Wire::Vel(v_mm_s).encode_into(&mut wire).expect("VEL");
-            Wire::RVel(w_deg_s).encode_into(&mut wire).expect("RVEL");
-            black_box(&wire);
-        })
-    });
+    c.bench_function(
+        "control/tick_learned_set_with_scenario_no_perception",
+        |b| {
+            b.iter(|| {
+                t_s += 0.1;
+                k = k.wrapping_add(1);
+                features.0[20 + (k % 15) as usize] = f64::from(k % 17) / 8.0 - 1.0;
+                reader.push(black_box(&frame));
+                let packet = reader.pop().expect("a whole SIP frame");
+                let sip = Sip::from_packet(&packet).expect("a valid SIP");
+                apply_sip(&mut state, &mut odometry, &sip, t_s);
+                let scenario = Some(stage.classify(black_box(&features), &[]));
+                let percept = Percept {
+                    frame_stamp_s: Some(t_s - 0.03),
+                    features: Some(black_box(features)),
+                    scenario,
+                };
+                let cmd = controller.step(&percept, &state, t_s);
+                let safe = layer.filter(cmd, t_s, &state, t_s);
+                let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
+                wire.clear();
+                Wire::Vel(v_mm_s).encode_into(&mut wire).expect("VEL");
+                Wire::RVel(w_deg_s).encode_into(&mut wire).expect("RVEL");
+                black_box(&wire);
+            })
+        },
+    );
 }
 
 criterion_group!(benches, bench, bench_scenario);

@@ -693,7 +693,11 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
                 ));
             }
             if s.model.trim().is_empty() {
-                return Err(invalid("scenario.model", "\"\"".into(), "a scenario_classifier file"));
+                return Err(invalid(
+                    "scenario.model",
+                    "\"\"".into(),
+                    "a scenario_classifier file",
+                ));
             }
             Some(ScenarioSection {
                 model: base_dir.join(&s.model),

@@ -339,10 +339,16 @@ impl CurvePlot {
             chart
                 .draw_series(LineSeries::new(pts.iter().cloned(), c.stroke_width(2)))?
                 .label(name.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
+                });
         }
         if self.series.len() > 1 || self.series.first().is_some_and(|s| !s.0.is_empty()) {
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
         }
         root.present()?;
         Ok(())
@@ -372,7 +378,11 @@ impl BarPlot {
             .margin(10)
             .x_label_area_size(30)
             .build_cartesian_2d(lo..hi, 0.0..n as f64)?;
-        chart.configure_mesh().x_desc(self.x_desc.as_str()).disable_y_mesh().draw()?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_desc.as_str())
+            .disable_y_mesh()
+            .draw()?;
         let blue = RGBColor(30, 90, 200);
         chart.draw_series(bars.iter().enumerate().map(|(i, b)| {
             let y = (n - 1 - i) as f64;
@@ -382,7 +392,11 @@ impl BarPlot {
         let plot_h = (60 + 18 * n) as f64 - 10.0 - 26.0 - 30.0 - 10.0;
         for (i, b) in bars.iter().enumerate() {
             let y = 36.0 + plot_h * (i as f64 + 0.5) / n as f64;
-            left.draw(&Text::new(b.0.clone(), (8, y as i32 - 6), ("sans-serif", 12)))?;
+            left.draw(&Text::new(
+                b.0.clone(),
+                (8, y as i32 - 6),
+                ("sans-serif", 12),
+            ))?;
         }
         root.present()?;
         Ok(())
@@ -402,7 +416,12 @@ pub struct ScatterPlot {
 
 impl ScatterPlot {
     pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut x0, mut x1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         for &(x, y, _) in &self.points {
             x0 = x0.min(x);
             x1 = x1.max(x);
@@ -437,7 +456,11 @@ impl ScatterPlot {
                 .label(name.as_str())
                 .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
         root.present()?;
         Ok(())
     }
@@ -464,17 +487,36 @@ impl ConfusionPlot {
         root.draw(&Text::new("predicted →", (ox, oy - 40), ("sans-serif", 13)))?;
         root.draw(&Text::new("true ↓", (10, oy - 20), ("sans-serif", 13)))?;
         for (j, name) in self.class_names.iter().enumerate() {
-            root.draw(&Text::new(name.clone(), (ox + cell * j as i32 + 10, oy - 18), ("sans-serif", 13)))?;
-            root.draw(&Text::new(name.clone(), (10, oy + cell * j as i32 + cell / 2), ("sans-serif", 13)))?;
+            root.draw(&Text::new(
+                name.clone(),
+                (ox + cell * j as i32 + 10, oy - 18),
+                ("sans-serif", 13),
+            ))?;
+            root.draw(&Text::new(
+                name.clone(),
+                (10, oy + cell * j as i32 + cell / 2),
+                ("sans-serif", 13),
+            ))?;
         }
         for (i, row) in self.counts.iter().enumerate() {
             let total: usize = row.iter().sum();
             for (j, &c) in row.iter().enumerate() {
-                let f = if total > 0 { c as f64 / total as f64 } else { 0.0 };
+                let f = if total > 0 {
+                    c as f64 / total as f64
+                } else {
+                    0.0
+                };
                 let shade = RGBColor((255.0 - 200.0 * f) as u8, (255.0 - 140.0 * f) as u8, 255);
                 let (x, y) = (ox + cell * j as i32, oy + cell * i as i32);
-                root.draw(&Rectangle::new([(x, y), (x + cell - 2, y + cell - 2)], shade.filled()))?;
-                root.draw(&Text::new(format!("{c}"), (x + 30, y + cell / 2 - 8), ("sans-serif", 18)))?;
+                root.draw(&Rectangle::new(
+                    [(x, y), (x + cell - 2, y + cell - 2)],
+                    shade.filled(),
+                ))?;
+                root.draw(&Text::new(
+                    format!("{c}"),
+                    (x + 30, y + cell / 2 - 8),
+                    ("sans-serif", 18),
+                ))?;
             }
         }
         root.present()?;

@@ -284,13 +284,18 @@ fn steady_state_control_tick_allocates_nothing() {
         moving > 0,
         "the learned set never drove: the tick did not decide"
     );
-    assert!(tick.percept().scenario.is_some(), "the scenario stage did not classify");
+    assert!(
+        tick.percept().scenario.is_some(),
+        "the scenario stage did not classify"
+    );
     assert_eq!(n, 0, "{n} allocations in 35 steady-state control ticks");
 }
 
 /// A 100-tree forest on 15 catalog features (synthetic rows), saved and loaded as a run does.
 fn scenario_forest(dir: &std::path::Path) -> omnipilot::decide::scenario::ScenarioStage {
-    use omnipilot::learn::classify::{forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize};
+    use omnipilot::learn::classify::{
+        forest::Forest, ClassifierFile, Data, Inputs, Model, Standardize,
+    };
     use omnipilot::model_file::VersionedModel;
     use rand::{Rng, SeedableRng};
     let names: Vec<String> = omnipilot::perception::features::catalog()[20..35]
@@ -298,7 +303,12 @@ fn scenario_forest(dir: &std::path::Path) -> omnipilot::decide::scenario::Scenar
         .map(|f| f.name.to_string())
         .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-    let mut data = Data { d: 15, x: Vec::new(), y: Vec::new(), group: Vec::new() };
+    let mut data = Data {
+        d: 15,
+        x: Vec::new(),
+        y: Vec::new(),
+        group: Vec::new(),
+    };
     for i in 0..600 {
         let row: Vec<f64> = (0..15).map(|_| rng.random_range(-1.0..1.0)).collect();
         data.y.push(i % 3);
@@ -308,7 +318,9 @@ fn scenario_forest(dir: &std::path::Path) -> omnipilot::decide::scenario::Scenar
     let st = Standardize::fit(&data);
     let (forest, _) = Forest::fit(&st.transform(&data), 100, 1);
     let path = dir.join("rf.json");
-    ClassifierFile::new(Inputs::Features { names }, st, Model::Rf(forest), None).save(&path).unwrap();
+    ClassifierFile::new(Inputs::Features { names }, st, Model::Rf(forest), None)
+        .save(&path)
+        .unwrap();
     omnipilot::decide::scenario::ScenarioStage::load(&path, 3).unwrap()
 }
 

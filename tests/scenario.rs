@@ -42,7 +42,11 @@ fn labelled_rows(csv: &Path) -> Vec<(f64, f64, String)> {
     );
     let mut out = Vec::new();
     while r.next_row().unwrap() {
-        out.push((r.finite(x).unwrap(), r.finite(y).unwrap(), r.text(s).to_string()));
+        out.push((
+            r.finite(x).unwrap(),
+            r.finite(y).unwrap(),
+            r.text(s).to_string(),
+        ));
     }
     out
 }
@@ -65,8 +69,19 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     let world_path = root().join("worlds/scenario_train.toml");
     omnipilot(
         &[
-            "record", "--task", "scenario", "--world", world_path.to_str().unwrap(),
-            "--episodes", "6", "--seed", "3", "--duration", "5", "--out", csv.to_str().unwrap(),
+            "record",
+            "--task",
+            "scenario",
+            "--world",
+            world_path.to_str().unwrap(),
+            "--episodes",
+            "6",
+            "--seed",
+            "3",
+            "--duration",
+            "5",
+            "--out",
+            csv.to_str().unwrap(),
         ],
         d,
     );
@@ -92,15 +107,32 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     let model = d.join("nb.json");
     omnipilot(
         &[
-            "train", "scenario", "--csv", csv.to_str().unwrap(), "--classifier", "nb", "--select",
-            "mrmr", "--max-inputs", "8", "--folds", "3", "--stride", "1", "--out",
+            "train",
+            "scenario",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--classifier",
+            "nb",
+            "--select",
+            "mrmr",
+            "--max-inputs",
+            "8",
+            "--folds",
+            "3",
+            "--stride",
+            "1",
+            "--out",
             model.to_str().unwrap(),
         ],
         d,
     );
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
     let counts = &m["report"]["cv_confusion"]["counts"];
-    let total: u64 = (0..3).flat_map(|t| (0..3).map(move |p| (t, p))).map(|(t, p)| counts[t][p].as_u64().unwrap()).sum();
+    let total: u64 = (0..3)
+        .flat_map(|t| (0..3).map(move |p| (t, p)))
+        .map(|(t, p)| counts[t][p].as_u64().unwrap())
+        .sum();
     assert_eq!(total as usize, per_class.iter().sum::<usize>());
     assert_eq!(m["inputs"]["names"].as_array().unwrap().len(), 8);
     for report in ["nb_confusion.svg", "nb_pca_scatter.svg"] {
@@ -116,8 +148,16 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     .unwrap();
     let out = omnipilot(
         &[
-            "perceive", "--world", world_path.to_str().unwrap(), "--pose", "5,0,0", "--json",
-            "--config", config.to_str().unwrap(), "--out", d.join("o.png").to_str().unwrap(),
+            "perceive",
+            "--world",
+            world_path.to_str().unwrap(),
+            "--pose",
+            "5,0,0",
+            "--json",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            d.join("o.png").to_str().unwrap(),
         ],
         d,
     );
@@ -125,21 +165,39 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     let p = v["scenario"]["p"].as_object().unwrap();
     let sum: f64 = p.values().map(|x| x.as_f64().unwrap()).sum();
     assert!((sum - 1.0).abs() < 1e-9, "{p:?}");
-    let best = p.iter().max_by(|a, b| a.1.as_f64().unwrap().total_cmp(&b.1.as_f64().unwrap())).unwrap().0;
+    let best = p
+        .iter()
+        .max_by(|a, b| a.1.as_f64().unwrap().total_cmp(&b.1.as_f64().unwrap()))
+        .unwrap()
+        .0;
     assert_eq!(v["scenario"]["label"].as_str().unwrap(), best);
     assert_eq!(v["truth"]["scenario"].as_str(), Some("corridor"));
 
     let eval_out = d.join("eval");
     omnipilot(
         &[
-            "eval", "--config", config.to_str().unwrap(), "--world", world_path.to_str().unwrap(),
-            "--task", "scenario", "--episodes", "3", "--duration", "4", "--seed", "5", "--trace",
-            "--out", eval_out.to_str().unwrap(),
+            "eval",
+            "--config",
+            config.to_str().unwrap(),
+            "--world",
+            world_path.to_str().unwrap(),
+            "--task",
+            "scenario",
+            "--episodes",
+            "3",
+            "--duration",
+            "4",
+            "--seed",
+            "5",
+            "--trace",
+            "--out",
+            eval_out.to_str().unwrap(),
         ],
         d,
     );
     let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(eval_out.join("summary.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(eval_out.join("summary.json")).unwrap())
+            .unwrap();
     let mut traced = [0usize; 3];
     for e in 0..3 {
         for (_, _, label) in labelled_rows(&eval_out.join(format!("trace_{e:03}.csv"))) {
@@ -151,7 +209,11 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     let c = &s["scenario_confusion"]["counts"];
     let (mut sum, mut right) = (0u64, 0u64);
     for (t, sc) in Scenario::ALL.iter().enumerate() {
-        assert_eq!(s["scenario_frames_per_class"][sc.name()].as_u64().unwrap() as usize, traced[t], "{sc}");
+        assert_eq!(
+            s["scenario_frames_per_class"][sc.name()].as_u64().unwrap() as usize,
+            traced[t],
+            "{sc}"
+        );
         for pcol in 0..3 {
             let n = c[t][pcol].as_u64().unwrap();
             sum += n;
@@ -162,7 +224,10 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     }
     assert_eq!(sum as usize, traced.iter().sum::<usize>());
     let rate = s["scenario_error_rate"].as_f64().unwrap();
-    assert!((rate - (1.0 - right as f64 / sum as f64)).abs() < 1e-12, "{rate}");
+    assert!(
+        (rate - (1.0 - right as f64 / sum as f64)).abs() < 1e-12,
+        "{rate}"
+    );
 }
 
 /// A bad `[scenario]` section and a bad classifier file are refused naming the key or the
@@ -173,25 +238,48 @@ fn bad_scenario_configs_and_models_are_refused_with_the_reason() {
     let d = dir.path();
     let wander = std::fs::read_to_string(root().join("models/wander.toml")).unwrap();
     let bad = d.join("bad.toml");
-    std::fs::write(&bad, format!("{wander}\n[scenario]\nmodel = \"m.json\"\nhysteresis_frames = 0\n")).unwrap();
+    std::fs::write(
+        &bad,
+        format!("{wander}\n[scenario]\nmodel = \"m.json\"\nhysteresis_frames = 0\n"),
+    )
+    .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .args(["check-config"])
         .arg(&bad)
         .output()
         .unwrap();
-    let err = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(!out.status.success() && err.contains("scenario.hysteresis_frames") && err.contains("1..=100"), "{err}");
+    let err = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        !out.status.success()
+            && err.contains("scenario.hysteresis_frames")
+            && err.contains("1..=100"),
+        "{err}"
+    );
     std::fs::write(d.join("m.json"), r#"{"format_version": 1, "kind": "scenario_classifier", "classes": ["corridor", "open"], "inputs": {"kind": "features", "names": ["dmin_m"]}, "standardize": {"mean": [0.0], "std": [1.0]}, "model": {"method": "nb", "params": {"log_prior": [0.0, 0.0, 0.0], "mean": [[0.0], [0.0], [0.0]], "var": [[1.0], [1.0], [1.0]]}}, "report": null}"#).unwrap();
     let cfg = d.join("c.toml");
     std::fs::write(&cfg, format!("{wander}\n[scenario]\nmodel = \"m.json\"\n")).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .current_dir(root())
-        .args(["perceive", "--world", "worlds/scenario_train.toml", "--pose", "5,0,0", "--config"])
+        .args([
+            "perceive",
+            "--world",
+            "worlds/scenario_train.toml",
+            "--pose",
+            "5,0,0",
+            "--config",
+        ])
         .arg(&cfg)
         .arg("--out")
         .arg(d.join("o.png"))
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("m.json") && err.contains("classes"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("m.json") && err.contains("classes"),
+        "{err}"
+    );
 }

@@ -24,9 +24,9 @@ use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
 use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
-    AnnArgs, ScenarioArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
+    AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs,
-    RolloutArgs, RunArgs, SimArgs, TrainCmd, WheelArgs,
+    RolloutArgs, RunArgs, ScenarioArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up

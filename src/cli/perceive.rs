@@ -289,9 +289,8 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         None => None,
         Some(path) => {
             let config = Config::load(path)?;
-            let mut stage = crate::runtime::tick::scenario_stage(&config)?.with_context(|| {
-                format!("{}: has no [scenario] classifier", path.display())
-            })?;
+            let mut stage = crate::runtime::tick::scenario_stage(&config)?
+                .with_context(|| format!("{}: has no [scenario] classifier", path.display()))?;
             let mut projection = Vec::new();
             if let Some((pca, k)) = stage.pca() {
                 let mut grid = crate::perception::pca::MaskGrid::new(&lut, pca.grid_side())?;

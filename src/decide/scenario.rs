@@ -77,7 +77,10 @@ impl ScenarioStage {
                 ),
                 None,
             ),
-            Inputs::Pca { file: f, components } => {
+            Inputs::Pca {
+                file: f,
+                components,
+            } => {
                 let pca_path = path.parent().unwrap_or(Path::new(".")).join(f);
                 let pca = Pca::load(&pca_path).map_err(|source| ScenarioStageError::Pca {
                     path: pca_path.clone(),
@@ -136,7 +139,11 @@ impl ScenarioStage {
     }
 
     /// Class probabilities of one frame, without hysteresis; allocates nothing.
-    pub fn probabilities(&mut self, features: &FeatureVector, projection: &[f64]) -> [f64; CLASSES] {
+    pub fn probabilities(
+        &mut self,
+        features: &FeatureVector,
+        projection: &[f64],
+    ) -> [f64; CLASSES] {
         match &self.source {
             Source::Features(idx) => {
                 for (x, &i) in self.x.iter_mut().zip(idx) {
@@ -230,9 +237,15 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut s = stage(dir.path(), 3);
         let seq = [0.1, 0.1, 5.1, 0.1, 5.1, 5.1, 5.1, 10.1];
-        let labels: Vec<Scenario> = seq.iter().map(|&v| s.classify(&frame(v), &[]).label).collect();
+        let labels: Vec<Scenario> = seq
+            .iter()
+            .map(|&v| s.classify(&frame(v), &[]).label)
+            .collect();
         use Scenario::*;
-        assert_eq!(labels, vec![Corridor, Corridor, Corridor, Corridor, Corridor, Corridor, Open, Open]);
+        assert_eq!(
+            labels,
+            vec![Corridor, Corridor, Corridor, Corridor, Corridor, Corridor, Open, Open]
+        );
         let e = s.classify(&frame(10.1), &[]);
         assert_eq!(e.frame_label, Cluttered);
         assert!((e.p.iter().sum::<f64>() - 1.0).abs() < 1e-12);

@@ -46,15 +46,15 @@ use crate::geom::Pose2;
 use crate::motion::Command;
 use crate::omni::OmniRig;
 use crate::perception::features::catalog;
+use crate::perception::pca::MaskGrid;
 use crate::progress::Progress;
 use crate::runtime::lockstep::{CameraKit, Lockstep};
 use crate::runtime::recorder::{calibration_attachments, Recorder};
+use crate::scenario::Scenario;
 use crate::sim::camera::SimCameraOptions;
 use crate::sim::render::Illumination;
 use crate::sim::truth::{corridor_truth, homing_truth, nearest_marker_pair};
 use crate::sim::world::World;
-use crate::perception::pca::MaskGrid;
-use crate::scenario::Scenario;
 use crate::task::Task;
 
 /// What to record.

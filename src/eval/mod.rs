@@ -39,14 +39,14 @@ use crate::config::Config;
 use crate::demo::record::episode_camera;
 use crate::demo::starts::sample_start;
 use crate::geom::{wrap_angle, Pose2, Vec2};
+use crate::learn::classify::Confusion;
 use crate::omni::OmniRig;
 use crate::progress::Progress;
 use crate::runtime::lockstep::{CameraKit, Lockstep};
+use crate::scenario::Scenario;
 use crate::sim::camera::SimCameraOptions;
 use crate::sim::truth::{corridor_truth, homing_truth, marker_goal, nearest_marker_pair};
 use crate::sim::world::World;
-use crate::learn::classify::Confusion;
-use crate::scenario::Scenario;
 use crate::task::Task;
 
 /// Corridor success thresholds.
@@ -231,7 +231,16 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
             .par_iter()
             .enumerate()
             .map(|(i, &(start, seed))| {
-                let r = run_episode(opts, &world, &kit, &scenario_stage, i, start, seed, duration_s);
+                let r = run_episode(
+                    opts,
+                    &world,
+                    &kit,
+                    &scenario_stage,
+                    i,
+                    start,
+                    seed,
+                    duration_s,
+                );
                 if let Ok(e) = &r {
                     let verdict = if e.success { "success" } else { "failure" };
                     stage.set_message(format_args!("episode {i}: {verdict}"));
@@ -265,7 +274,12 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
         scenario_frames_per_class: scored.then(|| {
             Scenario::ALL
                 .iter()
-                .map(|s| (s.name().to_string(), confusion.counts[*s as usize].iter().sum()))
+                .map(|s| {
+                    (
+                        s.name().to_string(),
+                        confusion.counts[*s as usize].iter().sum(),
+                    )
+                })
                 .collect()
         }),
         scenario_confusion: scored.then_some(confusion),
@@ -309,7 +323,14 @@ fn run_episode(
     let dt_s = opts.config.control_period_s();
     // The scenario task drives the recording's wander; every other the behavior set.
     let policy: Box<dyn crate::decide::Policy + Send> = if opts.task == Task::Scenario {
-        crate::demo::record::teacher_for(Task::Scenario, world, &start, dt_s, episode, &opts.config)?
+        crate::demo::record::teacher_for(
+            Task::Scenario,
+            world,
+            &start,
+            dt_s,
+            episode,
+            &opts.config,
+        )?
     } else {
         Box::new(opts.config.controller()?)
     };
@@ -354,7 +375,8 @@ fn run_episode(
             if ls.percept().frame_stamp_s == Some(t_before_s) {
                 if let Some(truth) = world.scenario_at(before.position()) {
                     s.confusion.add(truth as usize, e.label as usize);
-                    s.frame_confusion.add(truth as usize, e.frame_label as usize);
+                    s.frame_confusion
+                        .add(truth as usize, e.frame_label as usize);
                 }
             }
         }

@@ -39,7 +39,12 @@ impl Dtw {
             let ai = &a[(i - 1) * dim..i * dim];
             for j in 1..=m {
                 let bj = &b[(j - 1) * dim..j * dim];
-                let d = ai.iter().zip(bj).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+                let d = ai
+                    .iter()
+                    .zip(bj)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt();
                 let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
                 self.cur[j] = d + best;
             }
@@ -72,7 +77,11 @@ impl Lcss {
             for j in 1..=m {
                 let bj = &b[(j - 1) * dim..j * dim];
                 let close = i.abs_diff(j) <= delta
-                    && ai.iter().zip(bj).zip(epsilon).all(|((x, y), e)| (x - y).abs() <= *e);
+                    && ai
+                        .iter()
+                        .zip(bj)
+                        .zip(epsilon)
+                        .all(|((x, y), e)| (x - y).abs() <= *e);
                 self.cur[j] = if close {
                     self.prev[j - 1] + 1
                 } else {
@@ -106,32 +115,53 @@ mod tests {
         d[0][0] = 0.0;
         for i in 1..=n {
             for j in 1..=m {
-                let c = ((a[i - 1][0] - b[j - 1][0]).powi(2) + (a[i - 1][1] - b[j - 1][1]).powi(2)).sqrt();
+                let c = ((a[i - 1][0] - b[j - 1][0]).powi(2) + (a[i - 1][1] - b[j - 1][1]).powi(2))
+                    .sqrt();
                 d[i][j] = c + d[i - 1][j].min(d[i][j - 1]).min(d[i - 1][j - 1]);
             }
         }
         d[n][m]
     }
 
-    fn lcss_rec(a: &[[f64; 2]], b: &[[f64; 2]], i: usize, j: usize, eps: [f64; 2], delta: usize, memo: &mut Vec<Vec<Option<usize>>>) -> usize {
+    fn lcss_rec(
+        a: &[[f64; 2]],
+        b: &[[f64; 2]],
+        i: usize,
+        j: usize,
+        eps: [f64; 2],
+        delta: usize,
+        memo: &mut Vec<Vec<Option<usize>>>,
+    ) -> usize {
         if i == 0 || j == 0 {
             return 0;
         }
         if let Some(v) = memo[i][j] {
             return v;
         }
-        let close = i.abs_diff(j) <= delta && (a[i - 1][0] - b[j - 1][0]).abs() <= eps[0] && (a[i - 1][1] - b[j - 1][1]).abs() <= eps[1];
+        let close = i.abs_diff(j) <= delta
+            && (a[i - 1][0] - b[j - 1][0]).abs() <= eps[0]
+            && (a[i - 1][1] - b[j - 1][1]).abs() <= eps[1];
         let v = if close {
             1 + lcss_rec(a, b, i - 1, j - 1, eps, delta, memo)
         } else {
-            lcss_rec(a, b, i - 1, j, eps, delta, memo).max(lcss_rec(a, b, i, j - 1, eps, delta, memo))
+            lcss_rec(a, b, i - 1, j, eps, delta, memo).max(lcss_rec(
+                a,
+                b,
+                i,
+                j - 1,
+                eps,
+                delta,
+                memo,
+            ))
         };
         memo[i][j] = Some(v);
         v
     }
 
     fn series(len: usize, phase: f64) -> Vec<[f64; 2]> {
-        (0..len).map(|k| [(k as f64 * 0.4 + phase).sin(), 0.1 * k as f64 - phase]).collect()
+        (0..len)
+            .map(|k| [(k as f64 * 0.4 + phase).sin(), 0.1 * k as f64 - phase])
+            .collect()
     }
 
     /// DTW equals the full-matrix recursion within 1e-9 on fixed series of different
@@ -160,7 +190,12 @@ mod tests {
     #[test]
     fn lcss_equals_the_recursion_and_matches_subtraces() {
         let mut lcss = Lcss::default();
-        for (la, lb, ph, eps, delta) in [(20, 20, 0.1, [0.2, 0.2], 3), (15, 20, 0.4, [0.3, 0.5], 20), (20, 8, 0.0, [0.05, 0.05], 2), (9, 9, 2.0, [0.1, 0.1], 0)] {
+        for (la, lb, ph, eps, delta) in [
+            (20, 20, 0.1, [0.2, 0.2], 3),
+            (15, 20, 0.4, [0.3, 0.5], 20),
+            (20, 8, 0.0, [0.05, 0.05], 2),
+            (9, 9, 2.0, [0.1, 0.1], 0),
+        ] {
             let (a, b) = (series(la, 0.0), series(lb, ph));
             let fa: Vec<f64> = a.iter().flatten().copied().collect();
             let fb: Vec<f64> = b.iter().flatten().copied().collect();

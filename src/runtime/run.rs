@@ -215,8 +215,8 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         (None, None, None)
     };
     // The scenario classifier, checked before the motors can move.
-    let scenario = crate::runtime::tick::scenario_stage(config)
-        .context("loading the scenario classifier")?;
+    let scenario =
+        crate::runtime::tick::scenario_stage(config).context("loading the scenario classifier")?;
 
     // Connect: the handshake leaves the motors disabled; from here the guard closes the
     // link on any early return.

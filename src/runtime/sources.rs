@@ -80,7 +80,11 @@ pub fn resolve_camera(
     Ok(match (camera, &config.camera.source) {
         (Some(text), _) => CameraSpec::parse(text, Path::new("")).map_err(anyhow::Error::msg)?,
         (None, Some(spec)) => spec.clone(),
-        (None, None) if in_process_sim && (config.behavior.needs_vision() || config.scenario.is_some()) => CameraSpec::Sim,
+        (None, None)
+            if in_process_sim && (config.behavior.needs_vision() || config.scenario.is_some()) =>
+        {
+            CameraSpec::Sim
+        }
         (None, None) => CameraSpec::None,
     })
 }

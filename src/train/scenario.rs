@@ -163,7 +163,11 @@ fn read_table(csv: &Path, stride: usize) -> anyhow::Result<Table> {
             continue;
         }
         let g = r.finite(demo)?;
-        anyhow::ensure!(g >= 0.0 && g.fract() == 0.0, "{origin}:{}: column `demo`: {g} is not a trajectory number", r.line());
+        anyhow::ensure!(
+            g >= 0.0 && g.fract() == 0.0,
+            "{origin}:{}: column `demo`: {g} is not a trajectory number",
+            r.line()
+        );
         for &c in &cols {
             let v = r.optional(c)?;
             data.x.push(if v.is_finite() { v } else { 0.0 });
@@ -185,17 +189,28 @@ fn read_masks(csv: &Path, csv_rows: &[usize]) -> anyhow::Result<Vec<Vec<f64>>> {
     })?;
     let origin = path.display().to_string();
     let mut r = CsvReader::new(&text, &origin)?;
-    let cols: Vec<usize> = (0..r.columns().len()).filter(|&c| r.columns()[c].starts_with('m')).collect();
+    let cols: Vec<usize> = (0..r.columns().len())
+        .filter(|&c| r.columns()[c].starts_with('m'))
+        .collect();
     let mut out = Vec::with_capacity(csv_rows.len());
     let (mut row, mut want) = (0usize, 0usize);
     while want < csv_rows.len() && r.next_row()? {
         if row == csv_rows[want] {
-            out.push(cols.iter().map(|&c| r.finite(c)).collect::<Result<Vec<f64>, _>>()?);
+            out.push(
+                cols.iter()
+                    .map(|&c| r.finite(c))
+                    .collect::<Result<Vec<f64>, _>>()?,
+            );
             want += 1;
         }
         row += 1;
     }
-    anyhow::ensure!(out.len() == csv_rows.len(), "{origin}: {} mask rows for {} CSV rows; the files do not belong together", row, csv_rows.len());
+    anyhow::ensure!(
+        out.len() == csv_rows.len(),
+        "{origin}: {} mask rows for {} CSV rows; the files do not belong together",
+        row,
+        csv_rows.len()
+    );
     Ok(out)
 }
 
@@ -214,7 +229,10 @@ fn fit_pca(masks: &[Vec<f64>], y: &[usize]) -> anyhow::Result<Pca> {
 }
 
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
-    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     out.with_file_name(format!("{stem}{suffix}"))
 }
 
@@ -223,15 +241,30 @@ fn class_names() -> Vec<String> {
 }
 
 /// Trains and writes the model and its reports.
-pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Result<ScenarioTrainSummary> {
-    anyhow::ensure!(job.stride >= 1, "--stride {}: must be at least 1", job.stride);
+pub fn train_scenario(
+    job: &ScenarioTrainJob,
+    progress: &Progress,
+) -> anyhow::Result<ScenarioTrainSummary> {
+    anyhow::ensure!(
+        job.stride >= 1,
+        "--stride {}: must be at least 1",
+        job.stride
+    );
     anyhow::ensure!(job.folds >= 2, "--folds {}: must be at least 2", job.folds);
-    anyhow::ensure!(job.max_inputs >= 1, "--max-inputs {}: must be at least 1", job.max_inputs);
+    anyhow::ensure!(
+        job.max_inputs >= 1,
+        "--max-inputs {}: must be at least 1",
+        job.max_inputs
+    );
     let table = read_table(&job.csv, job.stride)?;
     let mut data = table.data;
     let counts = data.class_counts();
     if let Some(c) = counts.iter().position(|&c| c == 0) {
-        anyhow::bail!("{}: no row labelled {}; every scenario needs rows", job.csv.display(), Scenario::ALL[c]);
+        anyhow::bail!(
+            "{}: no row labelled {}; every scenario needs rows",
+            job.csv.display(),
+            Scenario::ALL[c]
+        );
     }
     let mut trajectories = data.group.clone();
     trajectories.sort_unstable();
@@ -263,16 +296,28 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
     };
     if let Some(proj) = &projections {
         ScatterPlot {
-            title: format!("{}: first two principal components of the floor masks", job.csv.display()),
+            title: format!(
+                "{}: first two principal components of the floor masks",
+                job.csv.display()
+            ),
             x_desc: "component 1".into(),
             y_desc: "component 2".into(),
             class_names: class_names(),
-            points: proj.iter().zip(&data.y).map(|(p, &c)| (p[0], p.get(1).copied().unwrap_or(0.0), c)).collect(),
+            points: proj
+                .iter()
+                .zip(&data.y)
+                .map(|(p, &c)| (p[0], p.get(1).copied().unwrap_or(0.0), c))
+                .collect(),
         }
         .write_svg(&sibling(&job.out, "_pca_scatter.svg"))?;
     }
     let Some(method) = job.classifier.method() else {
-        return train_som(job, &data, masks.as_deref().unwrap_or_default(), trajectories.len());
+        return train_som(
+            job,
+            &data,
+            masks.as_deref().unwrap_or_default(),
+            trajectories.len(),
+        );
     };
     // The candidate columns and their names.
     let names: Vec<String> = match job.inputs {
@@ -300,13 +345,29 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
         Some(Selection::Mrmr) => mrmr(&data, job.max_inputs),
         Some(Selection::Forward) => {
             let candidates = mrmr(&data, CHAIN_CANDIDATES);
-            let stage = progress.stage("forward chaining", job.max_inputs.min(candidates.len()) as u64);
-            let chained = forward_chain(method, &data, &candidates, job.max_inputs, CHAIN_TOLERANCE, job.folds, &params, &mut |c, e| {
-                stage.set_message(format_args!("{} → CV error {e:.4}", names[c]));
-                stage.inc(1);
-            })?;
+            let stage = progress.stage(
+                "forward chaining",
+                job.max_inputs.min(candidates.len()) as u64,
+            );
+            let chained = forward_chain(
+                method,
+                &data,
+                &candidates,
+                job.max_inputs,
+                CHAIN_TOLERANCE,
+                job.folds,
+                &params,
+                &mut |c, e| {
+                    stage.set_message(format_args!("{} → CV error {e:.4}", names[c]));
+                    stage.inc(1);
+                },
+            )?;
             stage.finish();
-            selection_cv = chained.curve.iter().map(|&(c, e)| (names[c].clone(), e)).collect();
+            selection_cv = chained
+                .curve
+                .iter()
+                .map(|&(c, e)| (names[c].clone(), e))
+                .collect();
             chained.inputs
         }
     };
@@ -316,10 +377,19 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
     let mut spread_cv = Vec::new();
     if method == Method::Pnn {
         for s in PNN_SPREADS {
-            let p = FitParams { pnn_spread: s, ..params };
-            spread_cv.push((s, cross_validate(method, &data, job.folds, &p)?.error_rate()));
+            let p = FitParams {
+                pnn_spread: s,
+                ..params
+            };
+            spread_cv.push((
+                s,
+                cross_validate(method, &data, job.folds, &p)?.error_rate(),
+            ));
         }
-        let best = spread_cv.iter().fold((0.5, f64::INFINITY), |b, &(s, e)| if e < b.1 { (s, e) } else { b });
+        let best = spread_cv.iter().fold(
+            (0.5, f64::INFINITY),
+            |b, &(s, e)| if e < b.1 { (s, e) } else { b },
+        );
         params.pnn_spread = best.0;
     }
     let cv = cross_validate(method, &data, job.folds, &params)?;
@@ -347,18 +417,29 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
         cv_confusion: cv.clone(),
         training_error: training.error_rate(),
         training_confusion: training.clone(),
-        oob_error: oob.as_ref().map(|o| o.error_by_trees.clone()).unwrap_or_default(),
-        importance: oob.as_ref().map(|o| o.importance.clone()).unwrap_or_default(),
+        oob_error: oob
+            .as_ref()
+            .map(|o| o.error_by_trees.clone())
+            .unwrap_or_default(),
+        importance: oob
+            .as_ref()
+            .map(|o| o.importance.clone())
+            .unwrap_or_default(),
         spread_cv: spread_cv.clone(),
         selection_cv: selection_cv.clone(),
     };
     let inputs = match job.inputs {
-        InputKind::Features => Inputs::Features { names: input_names.clone() },
+        InputKind::Features => Inputs::Features {
+            names: input_names.clone(),
+        },
         InputKind::Pca => {
             let pca_path = sibling(&job.out, "_pca.json");
             pca.as_ref().expect("fitted above").save(&pca_path)?;
             Inputs::Pca {
-                file: pca_path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default(),
+                file: pca_path
+                    .file_name()
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
                 components: chosen.clone(),
             }
         }
@@ -366,9 +447,18 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
     let file = ClassifierFile::new(inputs, standardize, model, Some(report));
     file.save(&job.out)?;
     // Reports.
-    let title = format!("{} on {} ({} inputs)", method.name(), job.csv.display(), input_names.len());
+    let title = format!(
+        "{} on {} ({} inputs)",
+        method.name(),
+        job.csv.display(),
+        input_names.len()
+    );
     ConfusionPlot {
-        title: format!("{title}: {}-fold CV by trajectory, error {:.3}", job.folds, cv.error_rate()),
+        title: format!(
+            "{title}: {}-fold CV by trajectory, error {:.3}",
+            job.folds,
+            cv.error_rate()
+        ),
         class_names: class_names(),
         counts: cv.counts.iter().map(|r| r.to_vec()).collect(),
     }
@@ -378,7 +468,14 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
             title: format!("{title}: forward chaining"),
             x_desc: "inputs".into(),
             y_desc: format!("{}-fold CV error by trajectory", job.folds),
-            series: vec![(String::new(), selection_cv.iter().enumerate().map(|(i, s)| ((i + 1) as f64, s.1)).collect())],
+            series: vec![(
+                String::new(),
+                selection_cv
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| ((i + 1) as f64, s.1))
+                    .collect(),
+            )],
         }
         .write_svg(&sibling(&job.out, "_selection.svg"))?;
     }
@@ -387,13 +484,24 @@ pub fn train_scenario(job: &ScenarioTrainJob, progress: &Progress) -> anyhow::Re
             title: format!("{title}: out-of-bag error"),
             x_desc: "trees".into(),
             y_desc: "OOB error".into(),
-            series: vec![(String::new(), o.error_by_trees.iter().enumerate().map(|(i, &e)| ((i + 1) as f64, e)).collect())],
+            series: vec![(
+                String::new(),
+                o.error_by_trees
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &e)| ((i + 1) as f64, e))
+                    .collect(),
+            )],
         }
         .write_svg(&sibling(&job.out, "_oob.svg"))?;
         BarPlot {
             title: format!("{title}: permutation importance"),
             x_desc: "OOB error increase".into(),
-            bars: input_names.iter().cloned().zip(o.importance.iter().copied()).collect(),
+            bars: input_names
+                .iter()
+                .cloned()
+                .zip(o.importance.iter().copied())
+                .collect(),
         }
         .write_svg(&sibling(&job.out, "_importance.svg"))?;
     }
@@ -423,22 +531,44 @@ struct SomReport {
     weights: Vec<Vec<f64>>,
 }
 
-fn train_som(job: &ScenarioTrainJob, data: &Data, masks: &[Vec<f64>], trajectories: usize) -> anyhow::Result<ScenarioTrainSummary> {
-    anyhow::ensure!((3..=5).contains(&job.neurons), "--neurons {}: the thesis's map has 3 to 5", job.neurons);
+fn train_som(
+    job: &ScenarioTrainJob,
+    data: &Data,
+    masks: &[Vec<f64>],
+    trajectories: usize,
+) -> anyhow::Result<ScenarioTrainSummary> {
+    anyhow::ensure!(
+        (3..=5).contains(&job.neurons),
+        "--neurons {}: the thesis's map has 3 to 5",
+        job.neurons
+    );
     let som = Som::train(masks, job.neurons, 10, job.seed);
     let mut class_counts = vec![[0usize; CLASSES]; job.neurons];
     for (m, &y) in masks.iter().zip(&data.y) {
         class_counts[som.classify(m)][y] += 1;
     }
-    let pure: usize = class_counts.iter().map(|c| *c.iter().max().unwrap_or(&0)).sum();
+    let pure: usize = class_counts
+        .iter()
+        .map(|c| *c.iter().max().unwrap_or(&0))
+        .sum();
     let side = (masks[0].len() as f64).sqrt().round() as u32;
     for (i, w) in som.weights.iter().enumerate() {
-        let pixels: Vec<u8> = w.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-        let img = image::GrayImage::from_raw(side, side, pixels).context("SOM weights are not a square image")?;
+        let pixels: Vec<u8> = w
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
+        let img = image::GrayImage::from_raw(side, side, pixels)
+            .context("SOM weights are not a square image")?;
         // 10× nearest-neighbour so the 20 × 20 images can be seen.
-        let big = image::imageops::resize(&img, side * 10, side * 10, image::imageops::FilterType::Nearest);
+        let big = image::imageops::resize(
+            &img,
+            side * 10,
+            side * 10,
+            image::imageops::FilterType::Nearest,
+        );
         let path = sibling(&job.out, &format!("_som_{i}.png"));
-        big.save(&path).with_context(|| format!("writing {}", path.display()))?;
+        big.save(&path)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let report = SomReport {
         kind: "scenario_som",
@@ -447,7 +577,8 @@ fn train_som(job: &ScenarioTrainJob, data: &Data, masks: &[Vec<f64>], trajectori
         purity: pure as f64 / masks.len().max(1) as f64,
         weights: som.weights,
     };
-    std::fs::write(&job.out, serde_json::to_string_pretty(&report)? + "\n").with_context(|| format!("writing {}", job.out.display()))?;
+    std::fs::write(&job.out, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", job.out.display()))?;
     Ok(ScenarioTrainSummary {
         classifier: "som".into(),
         rows: data.n(),

@@ -54,7 +54,9 @@ impl Forest {
         let fitted: Vec<(Tree, Vec<bool>)> = (0..trees)
             .into_par_iter()
             .map(|t| {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let mut rng = ChaCha8Rng::seed_from_u64(
+                    seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                );
                 let mut in_bag = vec![false; n];
                 let mut rows: Vec<usize> = (0..n)
                     .map(|_| {

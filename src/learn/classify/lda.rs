@@ -38,7 +38,9 @@ impl Discriminant {
             }
         }
         for c in 0..CLASSES {
-            mean[c].iter_mut().for_each(|m| *m /= counts[c].max(1) as f64);
+            mean[c]
+                .iter_mut()
+                .for_each(|m| *m /= counts[c].max(1) as f64);
         }
         let mut cov = vec![DMatrix::<f64>::zeros(d, d); CLASSES];
         for i in 0..data.n() {
@@ -94,7 +96,9 @@ impl Discriminant {
             check_vec(&format!("mean[{c}]"), &self.mean[c], d)?;
             check_vec(&format!("precision[{c}]"), &self.precision[c], d * d)?;
             let m = DMatrix::from_row_slice(d, d, &self.precision[c]);
-            let symmetric = (0..d).all(|a| (0..d).all(|b| (m[(a, b)] - m[(b, a)]).abs() <= 1e-9 * (1.0 + m[(a, b)].abs())));
+            let symmetric = (0..d).all(|a| {
+                (0..d).all(|b| (m[(a, b)] - m[(b, a)]).abs() <= 1e-9 * (1.0 + m[(a, b)].abs()))
+            });
             if !symmetric || m.cholesky().is_none() {
                 return Err(ClassifyError::Invalid(format!(
                     "precision[{c}]: must be symmetric positive definite"
@@ -145,12 +149,15 @@ mod tests {
         for c in 0..CLASSES {
             let rows: Vec<usize> = (0..data.n()).filter(|&i| data.y[i] == c).collect();
             let nc = rows.len() as f64;
-            let mu: Vec<f64> = (0..3).map(|j| rows.iter().map(|&i| data.row(i)[j]).sum::<f64>() / nc).collect();
+            let mu: Vec<f64> = (0..3)
+                .map(|j| rows.iter().map(|&i| data.row(i)[j]).sum::<f64>() / nc)
+                .collect();
             let mut s = DMatrix::<f64>::zeros(3, 3);
             for &i in &rows {
                 for a in 0..3 {
                     for b in 0..3 {
-                        s[(a, b)] += (data.row(i)[a] - mu[a]) * (data.row(i)[b] - mu[b]) / (nc - 1.0);
+                        s[(a, b)] +=
+                            (data.row(i)[a] - mu[a]) * (data.row(i)[b] - mu[b]) / (nc - 1.0);
                     }
                 }
             }
@@ -158,7 +165,9 @@ mod tests {
             let s = s + DMatrix::identity(3, 3) * ridge;
             let dx = nalgebra::DVector::from_iterator(3, (0..3).map(|j| x[j] - mu[j]));
             let inv = s.clone().try_inverse().unwrap();
-            logs[c] = (nc / data.n() as f64).ln() - 0.5 * s.determinant().ln() - 0.5 * (dx.transpose() * inv * &dx)[(0, 0)];
+            logs[c] = (nc / data.n() as f64).ln()
+                - 0.5 * s.determinant().ln()
+                - 0.5 * (dx.transpose() * inv * &dx)[(0, 0)];
         }
         let mut expect = logs;
         softmax_in_place(&mut expect);

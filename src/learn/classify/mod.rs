@@ -398,7 +398,10 @@ pub enum Inputs {
     Features { names: Vec<String> },
     /// The first `components` projections of the PCA model `file` (relative to the
     /// classifier file), in this order of component indices (0-based).
-    Pca { file: String, components: Vec<usize> },
+    Pca {
+        file: String,
+        components: Vec<usize>,
+    },
 }
 
 impl Inputs {
@@ -489,7 +492,10 @@ impl VersionedModel for ClassifierFile {
                 }
             }
         }
-        for (what, v) in [("standardize.mean", &self.standardize.mean), ("standardize.std", &self.standardize.std)] {
+        for (what, v) in [
+            ("standardize.mean", &self.standardize.mean),
+            ("standardize.std", &self.standardize.std),
+        ] {
             if v.len() != d {
                 return Err(ClassifyError::Dimension {
                     what: what.into(),
@@ -511,7 +517,12 @@ impl VersionedModel for ClassifierFile {
 }
 
 impl ClassifierFile {
-    pub fn new(inputs: Inputs, standardize: Standardize, model: Model, report: Option<Report>) -> Self {
+    pub fn new(
+        inputs: Inputs,
+        standardize: Standardize,
+        model: Model,
+        report: Option<Report>,
+    ) -> Self {
         Self {
             format_version: FORMAT_VERSION,
             kind: KIND.into(),
@@ -559,7 +570,8 @@ pub(crate) mod test_data {
             for i in 0..per_class {
                 for j in 0..d {
                     let centre = if j == c % d { sep } else { 0.0 };
-                    let g: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    let g: f64 =
+                        rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
                     data.x.push(centre + g);
                 }
                 data.y.push(c);
@@ -596,9 +608,15 @@ mod tests {
         assert_eq!(c.total(), 20);
         assert!((c.error_rate() - 3.0 / 20.0).abs() < 1e-12);
         let p = c.precision();
-        assert!((p[0] - 8.0 / 9.0).abs() < 1e-12 && (p[1] - 5.0 / 7.0).abs() < 1e-12 && (p[2] - 1.0).abs() < 1e-12);
+        assert!(
+            (p[0] - 8.0 / 9.0).abs() < 1e-12
+                && (p[1] - 5.0 / 7.0).abs() < 1e-12
+                && (p[2] - 1.0).abs() < 1e-12
+        );
         let r = c.recall();
-        assert!((r[0] - 0.8).abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12 && (r[2] - 0.8).abs() < 1e-12);
+        assert!(
+            (r[0] - 0.8).abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12 && (r[2] - 0.8).abs() < 1e-12
+        );
     }
 
     /// Every method separates well-separated blobs in CV by trajectory (Bayes error of
@@ -606,13 +624,31 @@ mod tests {
     #[test]
     fn every_method_classifies_separated_blobs_and_round_trips() {
         let data = test_data::blobs(4, 150, 4.0, 3);
-        for m in [Method::Nb, Method::Cart, Method::Pnn, Method::Rf, Method::Lda, Method::Qda] {
-            let p = FitParams { forest_trees: 30, ..FitParams::default() };
+        for m in [
+            Method::Nb,
+            Method::Cart,
+            Method::Pnn,
+            Method::Rf,
+            Method::Lda,
+            Method::Qda,
+        ] {
+            let p = FitParams {
+                forest_trees: 30,
+                ..FitParams::default()
+            };
             let c = cross_validate(m, &data, 5, &p).unwrap();
             assert!(c.error_rate() < 0.08, "{m:?}: CV error {}", c.error_rate());
             let s = Standardize::fit(&data);
             let model = Model::fit(m, &s.transform(&data), &p).unwrap();
-            let names = ["sector_00_dmin_m", "sector_01_dmin_m", "sector_02_dmin_m", "sector_03_dmin_m"].iter().map(|s| s.to_string()).collect();
+            let names = [
+                "sector_00_dmin_m",
+                "sector_01_dmin_m",
+                "sector_02_dmin_m",
+                "sector_03_dmin_m",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
             let file = ClassifierFile::new(Inputs::Features { names }, s, model, None);
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("m.json");

@@ -31,7 +31,9 @@ impl NaiveBayes {
             }
         }
         for c in 0..CLASSES {
-            mean[c].iter_mut().for_each(|m| *m /= counts[c].max(1) as f64);
+            mean[c]
+                .iter_mut()
+                .for_each(|m| *m /= counts[c].max(1) as f64);
         }
         for i in 0..data.n() {
             let c = data.y[i];
@@ -103,7 +105,9 @@ mod tests {
         let nb = NaiveBayes::fit(&data);
         // Class means 1, 5, 12; variances 1, 1, 4.
         let x = 3.0;
-        let pdf = |m: f64, v: f64| (-(x - m) * (x - m) / (2.0 * v)).exp() / (2.0 * std::f64::consts::PI * v).sqrt();
+        let pdf = |m: f64, v: f64| {
+            (-(x - m) * (x - m) / (2.0 * v)).exp() / (2.0 * std::f64::consts::PI * v).sqrt()
+        };
         let l = [pdf(1.0, 1.0), pdf(5.0, 1.0), pdf(12.0, 4.0)];
         let s: f64 = l.iter().sum();
         let mut p = [0.0; CLASSES];

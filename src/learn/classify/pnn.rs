@@ -59,7 +59,10 @@ impl Classifier for Pnn {
         let mut max = [f64::NEG_INFINITY; CLASSES];
         let dist = |i: usize| -> f64 {
             let row = &self.x[i * self.d..(i + 1) * self.d];
-            row.iter().zip(x).map(|(a, b)| (a - b) * (a - b)).sum::<f64>()
+            row.iter()
+                .zip(x)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
         };
         for (i, &c) in self.y.iter().enumerate() {
             max[c] = max[c].max(k * dist(i));

@@ -28,7 +28,8 @@ fn bins_of(data: &Data, j: usize) -> Vec<usize> {
     for (rank, &i) in order.iter().enumerate() {
         let want = rank * BINS / n.max(1);
         // Equal values stay in one bin.
-        if want > bin && rank > 0 && data.x[order[rank - 1] * data.d + j] != data.x[i * data.d + j] {
+        if want > bin && rank > 0 && data.x[order[rank - 1] * data.d + j] != data.x[i * data.d + j]
+        {
             bin = want;
         }
         bins[i] = bin;
@@ -60,7 +61,10 @@ pub fn mutual_information(a: &[usize], ka: usize, b: &[usize], kb: usize) -> f64
 
 /// The first `k` inputs by mRMR (MID), best first.
 pub fn mrmr(data: &Data, k: usize) -> Vec<usize> {
-    let bins: Vec<Vec<usize>> = (0..data.d).into_par_iter().map(|j| bins_of(data, j)).collect();
+    let bins: Vec<Vec<usize>> = (0..data.d)
+        .into_par_iter()
+        .map(|j| bins_of(data, j))
+        .collect();
     let relevance: Vec<f64> = bins
         .iter()
         .map(|b| mutual_information(b, BINS, &data.y, CLASSES))
@@ -124,7 +128,11 @@ pub fn forward_chain(
     let mut chosen: Vec<usize> = Vec::new();
     let mut curve = Vec::new();
     while chosen.len() < max_inputs.min(candidates.len()) {
-        let tries: Vec<usize> = candidates.iter().copied().filter(|c| !chosen.contains(c)).collect();
+        let tries: Vec<usize> = candidates
+            .iter()
+            .copied()
+            .filter(|c| !chosen.contains(c))
+            .collect();
         let errors: Vec<Result<f64, ClassifyError>> = tries
             .par_iter()
             .map(|&c| {
@@ -177,8 +185,13 @@ mod tests {
     #[test]
     fn mrmr_penalises_copies_and_chaining_keeps_the_informative() {
         let base = blobs(4, 120, 3.0, 11); // class c shifted on axis c (0..2), axis 3 noise
-        // Columns: x0, copy of x0, x1, x2, noise.
-        let mut data = Data { d: 5, x: Vec::new(), y: base.y.clone(), group: base.group.clone() };
+                                           // Columns: x0, copy of x0, x1, x2, noise.
+        let mut data = Data {
+            d: 5,
+            x: Vec::new(),
+            y: base.y.clone(),
+            group: base.group.clone(),
+        };
         for i in 0..base.n() {
             let r = base.row(i);
             data.x.extend([r[0], r[0], r[1], r[2], r[3]]);
@@ -192,8 +205,24 @@ mod tests {
             assert!(pos(informative) < pos(4), "{rank:?}");
             assert!(pos(informative) < pos(second_twin), "{rank:?}");
         }
-        let chained = forward_chain(Method::Nb, &data, &[0, 2, 3, 4], 4, 0.005, 5, &FitParams::default(), &mut |_, _| {}).unwrap();
-        assert!(!chained.inputs.contains(&4) || chained.inputs.len() == 4, "{chained:?}");
-        assert!(chained.inputs.contains(&2) && chained.inputs.contains(&3), "{chained:?}");
+        let chained = forward_chain(
+            Method::Nb,
+            &data,
+            &[0, 2, 3, 4],
+            4,
+            0.005,
+            5,
+            &FitParams::default(),
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert!(
+            !chained.inputs.contains(&4) || chained.inputs.len() == 4,
+            "{chained:?}"
+        );
+        assert!(
+            chained.inputs.contains(&2) && chained.inputs.contains(&3),
+            "{chained:?}"
+        );
     }
 }

@@ -36,7 +36,12 @@ impl Som {
         for _ in 0..50 {
             let mut next = vec![0.0; d];
             for r in rows {
-                let proj: f64 = r.iter().zip(&mean).zip(&axis).map(|((v, m), a)| (v - m) * a).sum();
+                let proj: f64 = r
+                    .iter()
+                    .zip(&mean)
+                    .zip(&axis)
+                    .map(|((v, m), a)| (v - m) * a)
+                    .sum();
                 for ((o, v), m) in next.iter_mut().zip(r).zip(&mean) {
                     *o += proj * (v - m);
                 }
@@ -50,8 +55,15 @@ impl Som {
         }
         let mut weights: Vec<Vec<f64>> = (0..k)
             .map(|i| {
-                let t = if k > 1 { -2.0 + 4.0 * i as f64 / (k - 1) as f64 } else { 0.0 };
-                mean.iter().zip(&axis).map(|(m, a)| m + t * sd * a).collect()
+                let t = if k > 1 {
+                    -2.0 + 4.0 * i as f64 / (k - 1) as f64
+                } else {
+                    0.0
+                };
+                mean.iter()
+                    .zip(&axis)
+                    .map(|(m, a)| m + t * sd * a)
+                    .collect()
             })
             .collect();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -111,7 +123,12 @@ mod tests {
         let mut rows = Vec::new();
         for i in 0..150 {
             let c = i % 3;
-            rows.push(proto(c).iter().map(|v| v + rng.random_range(-0.05..0.05)).collect());
+            rows.push(
+                proto(c)
+                    .iter()
+                    .map(|v| v + rng.random_range(-0.05..0.05))
+                    .collect(),
+            );
         }
         let som = Som::train(&rows, 3, 20, 1);
         let neurons: Vec<usize> = (0..3).map(|c| som.classify(&proto(c))).collect();
@@ -121,9 +138,18 @@ mod tests {
         assert_eq!(distinct.len(), 3, "{neurons:?}");
         for c in 0..3 {
             let w = &som.weights[neurons[c]];
-            let err = w.iter().zip(proto(c)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let err = w
+                .iter()
+                .zip(proto(c))
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             assert!(err < 0.3, "cluster {c}: {err}");
-            let dist = |k: usize| w.iter().zip(proto(k)).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+            let dist = |k: usize| {
+                w.iter()
+                    .zip(proto(k))
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f64>()
+            };
             assert!((0..3).all(|k| k == c || dist(c) < dist(k)), "cluster {c}");
         }
     }

@@ -190,8 +190,10 @@ impl Grower<'_> {
         for k in 0..tried {
             let f = self.features[k];
             self.pairs.clear();
-            self.pairs
-                .extend(rows.iter().map(|&r| (self.data.x[r * self.data.d + f], self.data.y[r])));
+            self.pairs.extend(
+                rows.iter()
+                    .map(|&r| (self.data.x[r * self.data.d + f], self.data.y[r])),
+            );
             self.pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
             let mut left = [0usize; CLASSES];
             for i in 0..n - 1 {
@@ -259,10 +261,23 @@ mod tests {
             data.y.push(i / 10);
             data.group.push(0);
         }
-        let t = Tree::fit(&data, &TreeParams { max_depth: 10, min_leaf: 1, mtry: None }, 1);
+        let t = Tree::fit(
+            &data,
+            &TreeParams {
+                max_depth: 10,
+                min_leaf: 1,
+                mtry: None,
+            },
+            1,
+        );
         assert_eq!(t.nodes.len(), 5, "{t:?}");
         assert_eq!(t.nodes[0].feature, 1);
-        let mut thresholds: Vec<f64> = t.nodes.iter().filter(|n| n.feature != LEAF).map(|n| n.threshold).collect();
+        let mut thresholds: Vec<f64> = t
+            .nodes
+            .iter()
+            .filter(|n| n.feature != LEAF)
+            .map(|n| n.threshold)
+            .collect();
         thresholds.sort_by(f64::total_cmp);
         assert_eq!(thresholds, vec![9.5, 19.5]);
         for i in 0..30 {

@@ -9,8 +9,8 @@ use serde::Deserialize;
 
 use super::{
     check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
-    ScenarioRegion, Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M, DEFAULT_MARKER_RADIUS_M,
-    DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, MAX_COORD_M,
+    ScenarioRegion, Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M,
+    DEFAULT_MARKER_RADIUS_M, DEFAULT_WALL_COLOUR, DEFAULT_WALL_HEIGHT_M, MAX_COORD_M,
 };
 use crate::geom::{Pose2, Vec2};
 
@@ -372,8 +372,10 @@ impl RawWorld {
         let starts = resolve_poses(&ck, "starts", self.starts)?;
         let goals = resolve_poses(&ck, "goals", self.goals)?;
         let name = self.name.unwrap_or_else(|| default_name.to_string());
-        Ok(World::new(name, walls, boxes, floor, markers, starts, goals, bounds)
-            .with_scenarios(scenarios))
+        Ok(
+            World::new(name, walls, boxes, floor, markers, starts, goals, bounds)
+                .with_scenarios(scenarios),
+        )
     }
 }
 
@@ -455,6 +457,9 @@ mod tests {
         assert_eq!(w.scenario_at(Vec2::new(9.0, 3.0)), Some(Scenario::Open));
         assert_eq!(w.scenario_at(Vec2::new(11.0, 3.0)), None);
         let all = w.with_label(Scenario::Cluttered);
-        assert_eq!(all.scenario_at(Vec2::new(1.0, 1.0)), Some(Scenario::Cluttered));
+        assert_eq!(
+            all.scenario_at(Vec2::new(1.0, 1.0)),
+            Some(Scenario::Cluttered)
+        );
     }
 }
