@@ -608,7 +608,8 @@ mod tests {
         for entry in std::fs::read_dir(&root).unwrap() {
             let path = entry.unwrap().path();
             let name = path.file_name().unwrap().to_str().unwrap().to_string();
-            if !name.ends_with(".json") || name.ends_with("_speed.json") {
+            // Speed laws and scenario classifiers are other kinds, with their own tests.
+            if !name.ends_with(".json") || name.ends_with("_speed.json") || name.starts_with("scenario_") {
                 continue;
             }
             let out = dir.path().join(&name);

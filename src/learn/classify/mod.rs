@@ -587,6 +587,21 @@ pub(crate) mod test_data {
 mod tests {
     use super::*;
 
+    /// The shipped classifier loads (every check of `validate`) and classifies the zero
+    /// feature vector into probabilities that sum to 1.
+    #[test]
+    fn the_shipped_scenario_classifier_loads() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/scenario_rf.json");
+        let file = ClassifierFile::load(&path).unwrap();
+        assert_eq!(file.model.method(), Method::Rf);
+        let d = file.inputs.len();
+        let mut z = vec![0.0; d];
+        file.standardize.apply(&vec![0.0; d], &mut z);
+        let mut p = [0.0; CLASSES];
+        file.model.predict_proba(&z, &mut p);
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{p:?}");
+    }
+
     /// Confusion rates against hand counts.
     #[test]
     fn confusion_rates_match_hand_counts() {
