@@ -38,8 +38,14 @@ fn help(args: &[&str]) -> String {
 
 /// The tasks listed under "Possible values:" in a `--help` (lines `- NAME: description`).
 fn offered_tasks(help: &str) -> Vec<String> {
-    const TASKS: [&str; 5] = ["corridor", "avoid", "homing", "wander", "course"];
+    const TASKS: [&str; 6] = [
+        "corridor", "avoid", "homing", "wander", "course", "scenario",
+    ];
+    // Only the values listed under --task (--label offers "corridor" too).
     help.lines()
+        .skip_while(|l| !l.trim_start().starts_with("--task"))
+        .skip(1)
+        .take_while(|l| !l.trim_start().starts_with("--"))
         .filter_map(|l| l.trim().strip_prefix("- "))
         .filter_map(|l| l.split(':').next())
         .map(str::trim)
@@ -198,10 +204,13 @@ fn every_subcommand_help_lists_its_flags() {
 
 #[test]
 fn task_flags_offer_the_tasks_their_command_can_do() {
-    let all = ["corridor", "avoid", "homing", "wander", "course"];
+    let all = [
+        "corridor", "avoid", "homing", "wander", "course", "scenario",
+    ];
+    let demonstrated = ["corridor", "avoid", "homing", "wander", "scenario"];
     assert_eq!(offered_tasks(&help(&["eval"])), all);
-    assert_eq!(offered_tasks(&help(&["record"])), all[..4]);
-    assert_eq!(offered_tasks(&help(&["demo-export"])), all[..4]);
+    assert_eq!(offered_tasks(&help(&["record"])), demonstrated);
+    assert_eq!(offered_tasks(&help(&["demo-export"])), demonstrated);
     assert_eq!(offered_tasks(&help(&["train", "behavior"])), all[..3]);
     // Each offered task carries its description.
     let eval = help(&["eval"]);
@@ -212,7 +221,7 @@ fn task_flags_offer_the_tasks_their_command_can_do() {
     // The short help lists them inline.
     let short = stdout(&omnipilot(&["eval", "-h"]));
     assert!(
-        short.contains("[possible values: corridor, avoid, homing, wander, course]"),
+        short.contains("[possible values: corridor, avoid, homing, wander, course, scenario]"),
         "{short}"
     );
     // The other typed flags of `train behavior` offer their values.
@@ -241,7 +250,7 @@ fn unknown_values_are_refused_with_the_allowed_ones_named() {
     let err = stderr(&o);
     assert!(err.contains("invalid value 'flying' for '--task"), "{err}");
     assert!(
-        err.contains("[possible values: corridor, avoid, homing, wander, course]"),
+        err.contains("[possible values: corridor, avoid, homing, wander, course, scenario]"),
         "{err}"
     );
     assert!(stdout(&o).is_empty());
@@ -289,7 +298,7 @@ fn commands_refuse_tasks_they_cannot_do() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     let err = stderr(&o);
     assert!(
-        err.contains("[possible values: corridor, avoid, homing, wander]"),
+        err.contains("[possible values: corridor, avoid, homing, wander, scenario]"),
         "{err}"
     );
 }

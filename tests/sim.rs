@@ -69,7 +69,11 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
             "homing_eval.toml",
             "homing_train.toml",
             "office.map",
-            "office.toml"
+            "office.toml",
+            "scenario_eval_cluttered.toml",
+            "scenario_eval_corridor.toml",
+            "scenario_eval_open.toml",
+            "scenario_train.toml"
         ]
     );
 }

@@ -609,7 +609,10 @@ mod tests {
             let path = entry.unwrap().path();
             let name = path.file_name().unwrap().to_str().unwrap().to_string();
             // Speed laws and scenario classifiers are other kinds, with their own tests.
-            if !name.ends_with(".json") || name.ends_with("_speed.json") || name.starts_with("scenario_") {
+            if !name.ends_with(".json")
+                || name.ends_with("_speed.json")
+                || name.starts_with("scenario_")
+            {
                 continue;
             }
             let out = dir.path().join(&name);

@@ -553,7 +553,7 @@ pub(crate) fn check_vec(what: &str, v: &[f64], d: usize) -> Result<(), ClassifyE
 #[cfg(test)]
 pub(crate) mod test_data {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     /// Three Gaussian blobs in `d` dimensions, class c centred at `sep·e_c` (unit σ),
@@ -578,7 +578,6 @@ pub(crate) mod test_data {
                 data.group.push(c * 1000 + i / 10);
             }
         }
-        let _ = rng.random::<u8>();
         data
     }
 }

@@ -114,6 +114,7 @@ pub struct Chained {
 }
 
 /// Forward chaining over `candidates` (see the module doc).
+#[allow(clippy::too_many_arguments)]
 pub fn forward_chain(
     method: Method,
     data: &Data,

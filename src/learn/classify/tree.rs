@@ -211,10 +211,9 @@ impl Grower<'_> {
                 }
             }
         }
-        let Some((imp, f, t)) = best.filter(|b| b.0 < parent - 1e-12) else {
+        let Some((_, f, t)) = best.filter(|b| b.0 < parent - 1e-12) else {
             return self.leaf(&counts, n);
         };
-        let _ = imp;
         // Partition: rows with x_f ≤ t first.
         let d = self.data.d;
         let mut split = 0;
