@@ -290,7 +290,7 @@ impl<P: Policy> ControlTick<P> {
             let us = t0.elapsed().as_secs_f64() * 1e6;
             self.stats.max_perceive_us = self.stats.max_perceive_us.max(us);
             self.percept.frame_stamp_s = Some(frame.stamp_s);
-            match result.map(|f| *f) {
+            match result.copied() {
                 Ok(features) => {
                     self.stats.frames_perceived += 1;
                     self.percept.features = Some(features);
