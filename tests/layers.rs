@@ -16,6 +16,7 @@ const LAYERS: &[&[&str]] = &[
         "plot",
         "progress",
         "secret",
+        "scenario",
         "signals",
         "slot",
         "task",

@@ -7,7 +7,9 @@
 //! model files (`model`, loaded through `crate::model_file`), the Cauchy–Schwarz divergence
 //! between mixtures (`divergence`), fitting either to a data set
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
-//! speed law, training); `par` runs independent trainings in parallel, the same for any
+//! speed law, training); `classify` the scenario classifiers (naive Bayes, CART, random
+//! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
+//! `sequence` DTW and LCSS for context matching; `par` runs independent trainings in parallel, the same for any
 //! thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
@@ -18,6 +20,7 @@ mod linalg;
 
 pub mod ann;
 pub mod behavior;
+pub mod classify;
 pub mod csv;
 pub mod dataset;
 pub mod divergence;
@@ -29,5 +32,6 @@ pub mod metrics;
 pub mod model;
 mod par;
 pub mod seds;
+pub mod sequence;
 
 pub use fit::{AnnTrainReport, TrainReport};
