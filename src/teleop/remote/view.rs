@@ -97,30 +97,9 @@ pub fn draw_sonar(
     ranges_m: &[Option<f64>],
     max_range_m: f64,
 ) {
-    use crate::robot::params::SONAR_MOUNTS;
-    let (w, h) = (img.width() as f64, img.height() as f64);
-    for (m, r) in SONAR_MOUNTS.iter().zip(ranges_m) {
-        let Some(r) = r.filter(|r| r.is_finite() && *r >= 0.0) else {
-            continue;
-        };
-        let colour = if r < 0.5 {
-            [255, 40, 40]
-        } else {
-            [255, 230, 0]
-        };
-        let (sin, cos) = m.heading_rad().sin_cos();
-        let end_m = r.min(max_range_m);
-        let steps = (end_m / 0.01).ceil().max(1.0) as usize;
-        for k in 0..=steps {
-            let d = end_m * k as f64 / steps as f64;
-            let p = crate::geom::Vec2::new(m.x_m + d * cos, m.y_m + d * sin);
-            let (row, col) = rig.pixel_of_floor_point(p);
-            let (row, col) = (row.round(), col.round());
-            if row >= 0.0 && col >= 0.0 && row < h && col < w {
-                img.put_pixel(col as u32, row as u32, image::Rgb(colour));
-            }
-        }
-    }
+    draw_sonar_rays(img, ranges_m, max_range_m, 0.01, |p| {
+        rig.pixel_of_floor_point(p)
+    });
 }
 
 /// Draws each sonar echo into a bird's-eye view made with `p` (robot at the centre,
@@ -130,6 +109,31 @@ pub fn draw_sonar_birds_eye(
     img: &mut image::RgbImage,
     p: &crate::omni::BirdsEyeParams,
     ranges_m: &[Option<f64>],
+) {
+    let max_range_m = p.half_extent_m * std::f64::consts::SQRT_2;
+    draw_sonar_rays(
+        img,
+        ranges_m,
+        max_range_m,
+        0.5 * p.resolution_m_per_px,
+        |q| {
+            (
+                (p.half_extent_m - q.x) / p.resolution_m_per_px - 0.5,
+                (p.half_extent_m - q.y) / p.resolution_m_per_px - 0.5,
+            )
+        },
+    );
+}
+
+/// The rays of both views: from each transducer along its axis to its echo (at most
+/// `max_range_m`), a dot every `step_m`, placed by `pixel_of` (robot-frame floor point →
+/// (row, col), fractional); red within 0.5 m, yellow beyond.
+fn draw_sonar_rays(
+    img: &mut image::RgbImage,
+    ranges_m: &[Option<f64>],
+    max_range_m: f64,
+    step_m: f64,
+    pixel_of: impl Fn(crate::geom::Vec2) -> (f64, f64),
 ) {
     use crate::robot::params::SONAR_MOUNTS;
     let (w, h) = (img.width() as f64, img.height() as f64);
@@ -143,13 +147,13 @@ pub fn draw_sonar_birds_eye(
             [255, 230, 0]
         };
         let (sin, cos) = m.heading_rad().sin_cos();
-        let end_m = r.min(p.half_extent_m * std::f64::consts::SQRT_2);
-        let steps = (end_m / (0.5 * p.resolution_m_per_px)).ceil().max(1.0) as usize;
+        let end_m = r.min(max_range_m);
+        let steps = (end_m / step_m).ceil().max(1.0) as usize;
         for k in 0..=steps {
             let d = end_m * k as f64 / steps as f64;
-            let (x, y) = (m.x_m + d * cos, m.y_m + d * sin);
-            let row = ((p.half_extent_m - x) / p.resolution_m_per_px - 0.5).round();
-            let col = ((p.half_extent_m - y) / p.resolution_m_per_px - 0.5).round();
+            let p = crate::geom::Vec2::new(m.x_m + d * cos, m.y_m + d * sin);
+            let (row, col) = pixel_of(p);
+            let (row, col) = (row.round(), col.round());
             if row >= 0.0 && col >= 0.0 && row < h && col < w {
                 img.put_pixel(col as u32, row as u32, image::Rgb(colour));
             }
