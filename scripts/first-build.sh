@@ -11,9 +11,12 @@ repo=$(git -C "$(dirname "$0")/.." rev-parse --show-toplevel)
 work=${1:-$(mktemp -d /tmp/first-build.XXXXXX)}
 mkdir -p "$work"
 git clone -q "$repo" "$work/omnipilot"
-# rustup's proxies (cargo, rustc) stay where they are; only the registry and the installed
-# tools start empty.
+# Only the toolchain itself (cargo, rustc, rustfmt from its sysroot) is on PATH: tools
+# installed into the old cargo home (cargo-deb) must not be found, and the registry and the
+# installed tools start empty.
+toolchain_bin="$(rustc --print sysroot)/bin"
 export CARGO_HOME="$work/cargo-home"
+export PATH="$CARGO_HOME/bin:$toolchain_bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
 mkdir -p "$CARGO_HOME"
 cd "$work/omnipilot"
 echo "first build of $(git rev-parse --short HEAD) in $work (load $(cut -d' ' -f1-3 /proc/loadavg))"
