@@ -4,7 +4,8 @@
 //! a learned behavior (its command over the inputs' plane, reproductions of demonstrations)
 //! and the scree plot of a PCA (explained variance per component and cumulative); for
 //! classifiers a curve plot (OOB error, CV error over chained inputs), bars (importance), a
-//! class-coloured scatter (the first two principal components) and a confusion matrix.
+//! class-coloured scatter (the first two principal components) and a confusion matrix; box
+//! plots of several measures per group (demonstration quality per teaching mode).
 
 use std::path::Path;
 
@@ -696,5 +697,144 @@ impl BehaviorPlot {
         }
         root.present()?;
         Ok(())
+    }
+}
+
+/// The five numbers of a box plot: quartiles by linear interpolation between order
+/// statistics (the default of R and numpy), whiskers at the most extreme values within
+/// 1.5 IQR of the box, and the values beyond them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxStats {
+    pub q1: f64,
+    pub median: f64,
+    pub q3: f64,
+    pub whisker_lo: f64,
+    pub whisker_hi: f64,
+    pub outliers: Vec<f64>,
+}
+
+impl BoxStats {
+    /// `None` for no finite value.
+    pub fn of(values: &[f64]) -> Option<Self> {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let quantile = |q: f64| {
+            let h = q * (v.len() - 1) as f64;
+            let (i, f) = (h.floor() as usize, h - h.floor());
+            v[i] + f * (v[(i + 1).min(v.len() - 1)] - v[i])
+        };
+        let (q1, median, q3) = (quantile(0.25), quantile(0.5), quantile(0.75));
+        let reach = 1.5 * (q3 - q1);
+        let inside = |x: &&f64| **x >= q1 - reach && **x <= q3 + reach;
+        Some(Self {
+            q1,
+            median,
+            q3,
+            whisker_lo: *v.iter().find(inside).unwrap_or(&q1),
+            whisker_hi: *v.iter().rev().find(inside).unwrap_or(&q3),
+            outliers: v.iter().copied().filter(|x| !inside(&x)).collect(),
+        })
+    }
+}
+
+/// Box plots of several measures side by side, one box per group in each (the thesis's
+/// Figs. 4.9–4.11: demonstration quality per teaching mode).
+#[derive(Debug, Clone, Default)]
+pub struct BoxPlot {
+    pub title: String,
+    pub groups: Vec<String>,
+    /// (measure name, per group its values).
+    pub measures: Vec<(String, Vec<Vec<f64>>)>,
+}
+
+impl BoxPlot {
+    pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
+        let cols = 3usize;
+        let rows = self.measures.len().div_ceil(cols).max(1);
+        let root = SVGBackend::new(path, (1050, 40 + 300 * rows as u32)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(&self.title, ("sans-serif", 18))?;
+        let panels = root.split_evenly((rows, cols));
+        let n = self.groups.len().max(1);
+        for ((name, per_group), panel) in self.measures.iter().zip(panels.iter()) {
+            let stats: Vec<Option<BoxStats>> = per_group.iter().map(|v| BoxStats::of(v)).collect();
+            let all = per_group
+                .iter()
+                .flatten()
+                .copied()
+                .filter(|x| x.is_finite());
+            let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            });
+            let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+            let pad = ((hi - lo) * 0.08).max(1e-9);
+            let groups = self.groups.clone();
+            let mut chart = ChartBuilder::on(panel)
+                .caption(name, ("sans-serif", 14))
+                .margin(12)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(-0.5..n as f64 - 0.5, lo - pad..hi + pad)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_labels(n)
+                .x_label_formatter(&|x| {
+                    let i = x.round();
+                    if (x - i).abs() < 1e-6 && i >= 0.0 {
+                        groups.get(i as usize).cloned().unwrap_or_default()
+                    } else {
+                        String::new()
+                    }
+                })
+                .draw()?;
+            for (i, s) in stats.iter().enumerate() {
+                let Some(s) = s else { continue };
+                let x = i as f64;
+                let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.25, s.q1), (x + 0.25, s.q3)],
+                    colour.mix(0.35).filled(),
+                )))?;
+                let line = |a: (f64, f64), b: (f64, f64)| PathElement::new(vec![a, b], colour);
+                chart.draw_series([
+                    line((x - 0.25, s.median), (x + 0.25, s.median)),
+                    line((x, s.q3), (x, s.whisker_hi)),
+                    line((x, s.q1), (x, s.whisker_lo)),
+                    line((x - 0.12, s.whisker_hi), (x + 0.12, s.whisker_hi)),
+                    line((x - 0.12, s.whisker_lo), (x + 0.12, s.whisker_lo)),
+                ])?;
+                chart.draw_series(
+                    s.outliers
+                        .iter()
+                        .map(|&y| Circle::new((x, y), 3, colour.stroke_width(1))),
+                )?;
+            }
+        }
+        root.present()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod box_tests {
+    use super::BoxStats;
+
+    #[test]
+    fn box_numbers_are_the_interpolated_quartiles_and_the_whiskers_stop_at_1_5_iqr() {
+        // 1..=8 and 30: h = q·8 → q1 at 2 → 3, median at 4 → 5, q3 at 6 → 7; IQR 4, so
+        // the whiskers reach 1 and 8 and 30 (> 7 + 6) is an outlier.
+        let s = BoxStats::of(&[30.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]).unwrap();
+        assert_eq!((s.q1, s.median, s.q3), (3.0, 5.0, 7.0));
+        assert_eq!((s.whisker_lo, s.whisker_hi), (1.0, 8.0));
+        assert_eq!(s.outliers, vec![30.0]);
+        // Between order statistics: [1, 2, 3, 4] has q1 at h = 0.75 → 1.75.
+        let s = BoxStats::of(&[4.0, 3.0, 2.0, 1.0]).unwrap();
+        assert!((s.q1 - 1.75).abs() < 1e-12 && (s.median - 2.5).abs() < 1e-12);
+        assert!((s.q3 - 3.25).abs() < 1e-12 && s.outliers.is_empty());
+        assert_eq!(BoxStats::of(&[f64::NAN]), None);
     }
 }

@@ -131,7 +131,7 @@ fn every_subcommand_help_lists_its_flags() {
         ),
         (&["rollout"], &["--model", "--start", "--dt", "--steps"]),
         (&["demo-export"], &["--mcap", "--task", "--world", "--out"]),
-        (&["demo-quality"], &["--csv", "--json"]),
+        (&["demo-quality"], &["--csv", "--json", "--plot"]),
         (&["features"], &["--list"]),
         (
             &["perceive"],
@@ -402,4 +402,53 @@ fn rollout_streams_and_refuses_a_diverging_time_step() {
     let _ = child.wait();
     // A path held in memory would be 24 GB; the streamed rollout stays a few MB.
     assert!(rss_kb < 100_000, "resident {rss_kb} kB after 1 MB of rows");
+}
+
+#[test]
+fn demo_quality_groups_by_mode_and_draws_a_box_per_mode_and_measure() {
+    let dir = tempfile::tempdir().unwrap();
+    // Mode "joystick": two demonstrations at constant arcs; "wheel": one. Curvatures
+    // κ = ω/v by hand: 0.5 and 1.0 1/m, and 2.0 1/m.
+    let joystick =
+        "demo,t_s,v_m_s,w_rad_s\n0,0.0,0.2,0.1\n0,0.1,0.2,0.1\n1,0.0,0.2,0.2\n1,0.1,0.2,0.2\n";
+    let wheel = "demo,t_s,v_m_s,w_rad_s\n0,0.0,0.1,0.2\n0,0.1,0.1,0.2\n0,0.2,0.1,0.2\n";
+    let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
+    std::fs::write(&a, joystick).unwrap();
+    std::fs::write(&b, wheel).unwrap();
+    let svg = dir.path().join("quality.svg");
+    let spec = format!("joystick={},wheel={}", a.display(), b.display());
+    let o = omnipilot(&[
+        "demo-quality",
+        "--csv",
+        &spec,
+        "--json",
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = rows.as_array().unwrap();
+    let modes: Vec<&str> = rows.iter().map(|r| r["mode"].as_str().unwrap()).collect();
+    assert_eq!(modes, ["joystick", "joystick", "wheel"]);
+    let kappa: Vec<f64> = rows
+        .iter()
+        .map(|r| r["mean_kappa_per_m"].as_f64().unwrap())
+        .collect();
+    for (k, want) in kappa.iter().zip([0.5, 1.0, 2.0]) {
+        assert!((k - want).abs() < 1e-12, "{kappa:?}");
+    }
+    let plot = std::fs::read_to_string(&svg).unwrap();
+    for label in [
+        "joystick",
+        "wheel",
+        "duration (s)",
+        "smoothness SNR",
+        "mean κ (1/m)",
+    ] {
+        assert!(plot.contains(label), "{label} missing from the plot");
+    }
+    // A spec with an empty mode or file is refused by name.
+    let o = omnipilot(&["demo-quality", "--csv", "=a.csv"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("MODE=FILE"), "{}", stderr(&o));
 }

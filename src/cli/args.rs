@@ -390,12 +390,19 @@ pub struct DemoExportArgs {
 
 #[derive(Args)]
 pub struct DemoQualityArgs {
-    /// Demonstration CSVs of `omnipilot record` (comma-separated or repeated).
+    /// Demonstration CSVs of `omnipilot record` or `demo-export` (comma-separated or
+    /// repeated), each as `FILE` or `MODE=FILE` to group the demonstrations by teaching mode
+    /// (e.g. `joystick=a.csv,wheel=b.csv,web=c.csv`; without `MODE=` the file's stem is its
+    /// group).
     #[arg(long, value_delimiter = ',', required = true)]
-    pub csv: Vec<PathBuf>,
-    /// Print JSON (an array of objects, one per demonstration) instead of the table.
+    pub csv: Vec<String>,
+    /// Print JSON (an array of objects, one per demonstration, with its `mode`) instead of
+    /// the table.
     #[arg(long)]
     pub json: bool,
+    /// Also draw box plots of every measure per mode into this SVG (thesis Figs. 4.9–4.11).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
 }
 
 #[derive(Args)]

@@ -367,19 +367,73 @@ fn demo_export(a: DemoExportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `demo-quality`: the quality of every demonstration, as a table or JSON.
+/// `demo-quality`: the quality of every demonstration, as a table or JSON, grouped by
+/// teaching mode, and box plots per mode.
 fn demo_quality(a: DemoQualityArgs) -> anyhow::Result<()> {
-    use crate::demo::quality::{demo_quality, format_table};
-    let mut all = Vec::new();
-    for path in &a.csv {
-        let table = crate::learn::behavior::DemoTable::read(path)?;
+    use crate::demo::quality::{demo_quality, format_table, DemoQuality};
+    #[derive(serde::Serialize)]
+    struct Row<'a> {
+        mode: &'a str,
+        #[serde(flatten)]
+        quality: &'a DemoQuality,
+    }
+    let mut groups: Vec<(String, Vec<DemoQuality>)> = Vec::new();
+    for spec in &a.csv {
+        let (mode, path) = match spec.split_once('=') {
+            Some((m, p)) if !m.is_empty() && !p.is_empty() => {
+                (m.to_string(), std::path::PathBuf::from(p))
+            }
+            Some(_) => anyhow::bail!("--csv {spec:?}: expected FILE or MODE=FILE"),
+            None => {
+                let p = std::path::PathBuf::from(spec);
+                let stem = p
+                    .file_stem()
+                    .map_or(spec.clone(), |s| s.to_string_lossy().into());
+                (stem, p)
+            }
+        };
+        let table = crate::learn::behavior::DemoTable::read(&path)?;
         let q = demo_quality(&table).map_err(|e| e.context(path.display().to_string()))?;
-        all.extend(q);
+        match groups.iter_mut().find(|(m, _)| *m == mode) {
+            Some((_, all)) => all.extend(q),
+            None => groups.push((mode, q)),
+        }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&all)?);
+        let rows: Vec<Row> = groups
+            .iter()
+            .flat_map(|(mode, qs)| qs.iter().map(move |quality| Row { mode, quality }))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        print!("{}", format_table(&all));
+        for (mode, qs) in &groups {
+            println!("mode {mode}: {} demonstrations", qs.len());
+            print!("{}", format_table(qs));
+        }
+    }
+    if let Some(path) = &a.plot {
+        let measure = |f: fn(&DemoQuality) -> Option<f64>| {
+            groups
+                .iter()
+                .map(|(_, qs)| qs.iter().filter_map(f).collect())
+                .collect()
+        };
+        let plot = crate::plot::BoxPlot {
+            title: "demonstration quality per teaching mode (thesis §4.3.2)".into(),
+            groups: groups.iter().map(|(m, _)| m.clone()).collect(),
+            measures: vec![
+                ("duration (s)".into(), measure(|q| Some(q.duration_s))),
+                ("commands".into(), measure(|q| Some(q.commands as f64))),
+                ("mean v (m/s)".into(), measure(|q| Some(q.mean_v_m_s))),
+                ("mean κ (1/m)".into(), measure(|q| q.mean_kappa_per_m)),
+                ("var κ (1/m²)".into(), measure(|q| q.var_kappa_per_m2)),
+                ("smoothness SNR".into(), measure(|q| q.smoothness_snr)),
+            ],
+        };
+        anyhow::Context::with_context(plot.write_svg(path), || {
+            format!("writing {}", path.display())
+        })?;
+        eprintln!("written: {}", path.display());
     }
     Ok(())
 }
