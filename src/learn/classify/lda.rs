@@ -31,17 +31,7 @@ impl Discriminant {
         let d = data.d;
         let counts = data.class_counts();
         let n = data.n() as f64;
-        let mut mean = vec![vec![0.0; d]; CLASSES];
-        for i in 0..data.n() {
-            for (m, v) in mean[data.y[i]].iter_mut().zip(data.row(i)) {
-                *m += v;
-            }
-        }
-        for c in 0..CLASSES {
-            mean[c]
-                .iter_mut()
-                .for_each(|m| *m /= counts[c].max(1) as f64);
-        }
+        let mean = data.class_means();
         let mut cov = vec![DMatrix::<f64>::zeros(d, d); CLASSES];
         for i in 0..data.n() {
             let c = data.y[i];

@@ -97,6 +97,20 @@ impl Data {
         }
         c
     }
+    /// Mean row per class (zeros for a class without rows).
+    pub fn class_means(&self) -> Vec<Vec<f64>> {
+        let counts = self.class_counts();
+        let mut mean = vec![vec![0.0; self.d]; CLASSES];
+        for i in 0..self.n() {
+            for (m, v) in mean[self.y[i]].iter_mut().zip(self.row(i)) {
+                *m += v;
+            }
+        }
+        for (m, &n) in mean.iter_mut().zip(&counts) {
+            m.iter_mut().for_each(|m| *m /= n.max(1) as f64);
+        }
+        mean
+    }
 }
 
 /// A fitted classifier: class probabilities of one standardised row.

@@ -23,18 +23,8 @@ impl NaiveBayes {
     pub fn fit(data: &Data) -> Self {
         let d = data.d;
         let counts = data.class_counts();
-        let mut mean = vec![vec![0.0; d]; CLASSES];
+        let mean = data.class_means();
         let mut var = vec![vec![0.0; d]; CLASSES];
-        for i in 0..data.n() {
-            for (m, v) in mean[data.y[i]].iter_mut().zip(data.row(i)) {
-                *m += v;
-            }
-        }
-        for c in 0..CLASSES {
-            mean[c]
-                .iter_mut()
-                .for_each(|m| *m /= counts[c].max(1) as f64);
-        }
         for i in 0..data.n() {
             let c = data.y[i];
             for ((s, v), m) in var[c].iter_mut().zip(data.row(i)).zip(&mean[c]) {
