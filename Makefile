@@ -67,9 +67,11 @@ DEMO := out/demo
 # terminal would overwrite each other.
 MODEL_BIN := $(BIN) --plain-progress
 models: build
-	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv $(DEMO)/scenario.csv
+	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv $(DEMO)/scenario.csv \
+	  $(DEMO)/escape.csv
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
-	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json
+	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
+	  models/escape_ann.json
 
 $(DEMO)/corridor.csv:
 	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
@@ -77,6 +79,14 @@ $(DEMO)/avoid.csv:
 	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
 $(DEMO)/homing.csv:
 	$(MODEL_BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
+# The escape teacher (drive straight, when blocked turn in place to the freer side until
+# the lane ahead is free) in the avoid teacher's training room: ≈ 95 escapes in 900 s.
+$(DEMO)/escape.csv:
+	$(MODEL_BIN) record --task escape --world worlds/cluttered_room.toml --episodes 10 --seed 14 --out $@
+# The escape network (sin θsafe, dmin_front) → ω and its speed law on dc, which says when
+# the way ahead is free again (decide::escape hands back then).
+models/escape_ann.json: $(DEMO)/escape.csv
+	$(MODEL_BIN) train behavior --task escape --representation ann --csv $< --seed 1 --out $@
 
 # Scenario data (thesis §5.1): the sonar wander with a heading perturbation every 4 s,
 # 30 episodes of 40 s taking the training world's three scenarios in turn (4000 labelled

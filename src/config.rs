@@ -213,6 +213,7 @@ struct RawCoordination {
     homing_close_m: f64,
     homing_near_m: f64,
     max_feature_age_ms: f64,
+    blocked_after_ms: f64,
 }
 
 impl Default for RawCoordination {
@@ -227,6 +228,7 @@ impl Default for RawCoordination {
             homing_close_m: d.homing_close_m,
             homing_near_m: d.homing_near_m,
             max_feature_age_ms: 500.0,
+            blocked_after_ms: d.blocked_after_s * 1e3,
         }
     }
 }
@@ -358,6 +360,7 @@ enum RawBehavior {
     Corridor(RawLearned),
     Avoid(RawLearned),
     Homing(RawLearned),
+    Escape(RawLearned),
 }
 
 impl Config {
@@ -631,7 +634,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
             return Err(invalid(
                 "behaviors",
                 "[]".into(),
-                "one sonar_wander, or one to three of corridor, avoid, homing",
+                "one sonar_wander, or one to three of corridor, avoid, homing (and an escape)",
             ))
         }
         many => BehaviorConfig::Learned(resolve_learned(
@@ -737,26 +740,29 @@ fn resolve_learned(
     base_dir: &Path,
 ) -> Result<LearnedSet, ConfigError> {
     let mut behaviors = Vec::new();
+    let mut escape: Option<LearnedBehaviorConfig> = None;
     for (i, b) in raw.iter().enumerate() {
         let (kind, r) =
             match b {
                 RawBehavior::SonarWander(_) => return Err(invalid(
                     &format!("behaviors[{i}].kind"),
                     "\"sonar_wander\"".into(),
-                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing",
+                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing, escape",
                 )),
                 RawBehavior::Corridor(r) => (Task::Corridor, r),
                 RawBehavior::Avoid(r) => (Task::Avoid, r),
                 RawBehavior::Homing(r) => (Task::Homing, r),
+                RawBehavior::Escape(r) => (Task::Escape, r),
             };
         if behaviors
             .iter()
+            .chain(&escape)
             .any(|b: &LearnedBehaviorConfig| b.kind == kind)
         {
             return Err(invalid(
                 &format!("behaviors[{i}].kind"),
                 format!("{:?}", kind.name()),
-                "each of corridor, avoid, homing at most once",
+                "each of corridor, avoid, homing, escape at most once",
             ));
         }
         if !(r.cruise_v_m_s > 0.0 && r.cruise_v_m_s <= l.max_v_m_s) {
@@ -766,12 +772,31 @@ fn resolve_learned(
                 &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
             ));
         }
-        behaviors.push(LearnedBehaviorConfig {
+        let b = LearnedBehaviorConfig {
             kind,
             model: base_dir.join(&r.model),
             speed_model: r.speed_model.as_ref().map(|m| base_dir.join(m)),
             cruise_v_m_s: r.cruise_v_m_s,
-        });
+        };
+        if kind == Task::Escape {
+            if b.speed_model.is_none() {
+                return Err(invalid(
+                    &format!("behaviors[{i}].speed_model"),
+                    "none".into(),
+                    "the escape's speed law file (`train behavior --task escape` writes it beside the model): it says when the way is free again",
+                ));
+            }
+            escape = Some(b);
+        } else {
+            behaviors.push(b);
+        }
+    }
+    if escape.is_some() && behaviors.is_empty() {
+        return Err(invalid(
+            "behaviors",
+            "escape only".into(),
+            "at least one of corridor, avoid, homing beside escape (escape only takes over when they are blocked)",
+        ));
     }
     let mode = match c.mode.as_str() {
         "arbitration" => Mode::Arbitration,
@@ -808,7 +833,15 @@ fn resolve_learned(
         homing_far_m: positive("coordination.homing_far_m", c.homing_far_m)?,
         homing_close_m: positive("coordination.homing_close_m", c.homing_close_m)?,
         homing_near_m: positive("coordination.homing_near_m", c.homing_near_m)?,
+        blocked_after_s: c.blocked_after_ms / 1e3,
     };
+    if !(c.blocked_after_ms.is_finite() && (100.0..=10_000.0).contains(&c.blocked_after_ms)) {
+        return Err(invalid(
+            "coordination.blocked_after_ms",
+            c.blocked_after_ms.to_string(),
+            "a time in [100, 10000] ms",
+        ));
+    }
     if !(p.critical_m < p.safe_m) {
         return Err(invalid(
             "coordination.safe_m",
@@ -833,6 +866,7 @@ fn resolve_learned(
     }
     Ok(LearnedSet {
         behaviors,
+        escape,
         coordination: p,
         max_feature_age_s: age / 1e3,
     })
@@ -984,6 +1018,50 @@ mod tests {
         ))
         .unwrap();
         assert_eq!((c.safety.max_v_m_s, c.safety.decel_m_s2), (1.2, 0.2));
+    }
+
+    #[test]
+    fn an_escape_needs_its_speed_law_and_a_behavior_to_take_over_from() {
+        let corridor = "[[behaviors]]\nkind = \"corridor\"\nmodel = \"c.json\"\n";
+        let escape = "[[behaviors]]\nkind = \"escape\"\nmodel = \"e.json\"\n";
+        let law = "speed_model = \"e_speed.json\"\n";
+        let c = parse(&format!("name = \"t\"\n{corridor}{escape}{law}")).unwrap();
+        match &c.behavior {
+            BehaviorConfig::Learned(set) => {
+                assert_eq!(set.behaviors.len(), 1);
+                let e = set.escape.as_ref().expect("escape kept apart");
+                assert_eq!(e.kind, Task::Escape);
+                assert!(e.speed_model.as_ref().unwrap().ends_with("e_speed.json"));
+                assert_eq!(set.coordination.blocked_after_s, 1.0);
+            }
+            other => panic!("{other:?}"),
+        }
+        let err = parse(&format!("name = \"t\"\n{corridor}{escape}"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("behaviors[1].speed_model"), "{err}");
+        let err = parse(&format!("name = \"t\"\n{escape}{law}"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("escape only"), "{err}");
+        let err = parse(&format!(
+            "name = \"t\"\n{corridor}{escape}{law}{escape}{law}"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("behaviors[2].kind") && err.contains("at most once"),
+            "{err}"
+        );
+        let err = parse(&format!(
+            "name = \"t\"\n[coordination]\nblocked_after_ms = 50\n{corridor}{escape}{law}"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("coordination.blocked_after_ms") && err.contains("[100, 10000]"),
+            "{err}"
+        );
     }
 
     #[test]

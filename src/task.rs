@@ -1,11 +1,13 @@
-//! The tasks of the system: the three learned behaviors (corridor following, obstacle
-//! avoidance, homing), the sonar wander that teaches them, and the coordinated course. One
-//! enum for the demonstrations, the training, the behavior sets and the evaluation.
+//! The tasks of the system: the three coordinated learned behaviors (corridor following,
+//! obstacle avoidance, homing), the escape a blocked robot hands over to, the sonar wander
+//! that teaches them, and the coordinated course. One enum for the demonstrations, the
+//! training, the behavior sets and the evaluation.
 
 use std::fmt;
 
 /// What a demonstration, an evaluation episode or a learned behavior is about. The first
-/// three are the learned behaviors ([`Task::BEHAVIORS`], indexed by `task as usize`).
+/// three are the coordinated learned behaviors ([`Task::BEHAVIORS`], indexed by
+/// `task as usize`); escape is learned too but not coordinated by weight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
 pub enum Task {
     /// Follow the corridor's centre line.
@@ -21,25 +23,28 @@ pub enum Task {
     /// The sonar wander with frequent heading perturbations through a world's labelled
     /// scenarios: records scenario-labelled frames, evaluates the scenario classifier.
     Scenario,
+    /// When blocked, stop and turn in place towards the freer side until the way ahead is
+    /// free, then go on (the thesis's stop behavior and turning in place); the behavior a
+    /// learned set hands over to while the safety layer holds the robot.
+    Escape,
 }
 
 impl Task {
-    pub const ALL: [Task; 6] = [
+    pub const ALL: [Task; 7] = [
         Task::Corridor,
         Task::Avoid,
         Task::Homing,
         Task::Wander,
         Task::Course,
         Task::Scenario,
+        Task::Escape,
     ];
 
-    /// The tasks a behavior is learned for, in their index order.
+    /// The coordinated behaviors, in their index order.
     pub const BEHAVIORS: [Task; 3] = [Task::Corridor, Task::Avoid, Task::Homing];
 
-    /// Whether a behavior is learned for this task (corridor, avoid, homing).
-    pub fn is_behavior(self) -> bool {
-        (self as usize) < Task::BEHAVIORS.len()
-    }
+    /// The tasks `train behavior` learns a behavior for: the coordinated three and escape.
+    pub const LEARNED: [Task; 4] = [Task::Corridor, Task::Avoid, Task::Homing, Task::Escape];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -49,6 +54,7 @@ impl Task {
             Task::Wander => "wander",
             Task::Course => "course",
             Task::Scenario => "scenario",
+            Task::Escape => "escape",
         }
     }
 
@@ -61,6 +67,7 @@ impl Task {
             Task::Wander => 300.0,
             Task::Course => 180.0,
             Task::Scenario => 60.0,
+            Task::Escape => 120.0,
         }
     }
 }

@@ -10,7 +10,7 @@ use omnipilot::config::Config;
 use omnipilot::decide::BehaviorConfig;
 use omnipilot::decide::Policy;
 use omnipilot::demo::starts::sample_start;
-use omnipilot::demo::teacher::{AvoidTeacher, CorridorTeacher, HomingTeacher};
+use omnipilot::demo::teacher::{AvoidTeacher, CorridorTeacher, EscapeTeacher, HomingTeacher};
 use omnipilot::eval::{eval, EvalOptions};
 use omnipilot::learn::model::ModelFile;
 use omnipilot::model_file::VersionedModel;
@@ -338,4 +338,97 @@ fn learned_set_config_and_a_bad_model_are_reported() {
         err.contains("coordination.mode") && err.contains("arbitration"),
         "{err}"
     );
+}
+
+/// The shipped learned set never lets the safety layer hold it: in the tuning room of
+/// 0.5 m boxes 1.1–1.3 m apart (worlds/clutter_dev_dense.toml) it wanders 2 × 120 s with
+/// the safety layer, without contact and without standing still (< 0.05 m progress) for
+/// more than 20 s; the same set without its escape behavior freezes for over 60 s in front
+/// of an obstacle (the failure of issue 13), so the handover is what makes the difference.
+#[test]
+fn learned_set_escapes_where_it_froze_without_its_escape() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = |config: Config, out: &str| {
+        eval(
+            &EvalOptions {
+                config,
+                world: root().join("worlds/clutter_dev_dense.toml"),
+                rig: root().join("calib/sim_omni_640x480/rig.toml"),
+                task: Task::Wander,
+                episodes: 2,
+                seed: 1,
+                duration_s: Some(120.0),
+                safety: true,
+                out: dir.path().join(out),
+                threads: 2,
+                trace: false,
+                label: None,
+            },
+            &omnipilot::progress::Progress::quiet(),
+        )
+        .unwrap()
+    };
+    let shipped = Config::load(&root().join("models/learned.toml")).unwrap();
+    let mut without = shipped.clone();
+    match &mut without.behavior {
+        BehaviorConfig::Learned(set) => {
+            assert!(set.escape.is_some(), "the shipped set has an escape");
+            set.escape = None;
+        }
+        other => panic!("learned.toml is not a learned set: {other:?}"),
+    }
+    let with_escape = run(shipped, "with");
+    assert_eq!(with_escape.collisions, 0, "{:#?}", with_escape.results);
+    assert!(
+        with_escape.longest_stall_s <= 20.0,
+        "stalled {:.0} s: {:#?}",
+        with_escape.longest_stall_s,
+        with_escape.results
+    );
+    let frozen = run(without, "without");
+    assert!(
+        frozen.longest_stall_s > 60.0,
+        "without the escape the set did not freeze (longest stall {:.0} s): the test no longer shows the handover's effect",
+        frozen.longest_stall_s
+    );
+}
+
+/// The escape teacher drives 2 × 120 s through the evaluation clutter without contact,
+/// with the safety layer as `record` runs it, keeps moving, and demonstrates what it is
+/// for: turns in place (v = 0, |ω| ≥ 0.3 rad/s) that end in driving on, at least two an
+/// episode. (Without the safety layer its corners can touch a box beside it while it
+/// turns: it checks only the lane ahead.)
+#[test]
+fn escape_teacher_turns_in_place_when_blocked_and_drives_on() {
+    let w = Arc::new(world("cluttered_eval.toml"));
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for i in 0..2 {
+        let start = sample_start(Task::Escape, &w, &mut rng).unwrap();
+        let mut ls = Lockstep::new(
+            &Config::default_config(),
+            w.clone(),
+            start,
+            EscapeTeacher::new(w.clone(), 0.1),
+            9,
+        );
+        let (mut distance, mut last, mut turning, mut escapes) = (0.0, start.position(), false, 0);
+        ls.run_for(120.0, |t| {
+            distance += (t.pose.position() - last).norm();
+            last = t.pose.position();
+            let now_turning = t.sent.v_m_s == 0.0 && t.sent.w_rad_s.abs() >= 0.3;
+            if turning && t.sent.v_m_s > 0.0 {
+                escapes += 1;
+            }
+            if now_turning || t.sent.v_m_s > 0.0 {
+                turning = now_turning;
+            }
+        });
+        assert_eq!(ls.robot().collisions(), 0, "episode {i}");
+        assert!(
+            distance > 10.0,
+            "episode {i}: only {distance:.1} m in 120 s"
+        );
+        assert!(escapes >= 2, "episode {i}: {escapes} escapes in 120 s");
+    }
 }

@@ -16,12 +16,13 @@ use crate::task::Task;
 
 /// The tasks a demonstration can show (`record`, `demo-export`): every one but the course,
 /// which is coordinated from the three behaviors and has no teacher of its own.
-pub const DEMONSTRATED: [Task; 5] = [
+pub const DEMONSTRATED: [Task; 6] = [
     Task::Corridor,
     Task::Avoid,
     Task::Homing,
     Task::Wander,
     Task::Scenario,
+    Task::Escape,
 ];
 
 /// A `--task` parser accepting only `allowed`: the help lists them (with each task's
@@ -576,8 +577,8 @@ pub struct DsArgs {
 
 #[derive(Args)]
 pub struct BehaviorArgs {
-    /// corridor | avoid | homing
-    #[arg(long, value_parser = task_in(&Task::BEHAVIORS))]
+    /// corridor | avoid | homing | escape (the turn in place a blocked robot hands over to)
+    #[arg(long, value_parser = task_in(&Task::LEARNED))]
     pub task: Task,
     /// Demonstration CSVs (comma-separated or repeated).
     #[arg(long, value_delimiter = ',', required = true)]

@@ -31,6 +31,9 @@ pub struct CoordinationParams {
     pub homing_far_m: f64,
     pub homing_close_m: f64,
     pub homing_near_m: f64,
+    /// Held by the safety layer (or standing still, not homing) this long, the set hands
+    /// over to its escape behavior (s; `decide::escape`).
+    pub blocked_after_s: f64,
 }
 
 impl Default for CoordinationParams {
@@ -43,6 +46,7 @@ impl Default for CoordinationParams {
             homing_far_m: 4.5,
             homing_close_m: 3.5,
             homing_near_m: 1.0,
+            blocked_after_s: 1.0,
         }
     }
 }

@@ -5,10 +5,11 @@
 //!
 //! Behaviors: the sonar wander (the thesis's teacher behavior, §5.1.3, §7.2), or the learned
 //! visual behaviors (`learned`: corridor following, obstacle avoidance, homing) coordinated
-//! by arbitration or command fusion (`coordinate`). Without fresh visual features the learned
-//! set stops the robot.
+//! by arbitration or command fusion (`coordinate`), and the learned escape a blocked set
+//! hands over to (`escape`). Without fresh visual features the learned set stops the robot.
 
 pub mod coordinate;
+pub mod escape;
 pub mod learned;
 pub mod policy;
 pub mod scenario;
@@ -61,7 +62,11 @@ pub struct LearnedBehaviorConfig {
 /// Learned behaviors (each kind at most once) and how they are coordinated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnedSet {
+    /// The coordinated ones (corridor, avoid, homing).
     pub behaviors: Vec<LearnedBehaviorConfig>,
+    /// The escape a blocked set hands over to (`None`: the set has none, and a blocked robot
+    /// stays where the safety layer holds it).
+    pub escape: Option<LearnedBehaviorConfig>,
     pub coordination: CoordinationParams,
     /// Features of a frame older than this stop the robot (s).
     pub max_feature_age_s: f64,
@@ -88,6 +93,10 @@ pub struct LearnedController {
     /// The command executed last tick (the state the dynamical systems integrate from).
     last: Proposal,
     weights: [f64; 3],
+    escape: Option<LearnedBehavior>,
+    handover: escape::Handover,
+    v_max_m_s: f64,
+    w_max_rad_s: f64,
 }
 
 /// What decides: the sonar wander or the learned set.
@@ -127,17 +136,20 @@ impl Controller {
                 Behavior::Wander(Box::new(wander::SonarWander::new(*p, seed)))
             }
             BehaviorConfig::Learned(set) => {
-                let mut behaviors: [Option<LearnedBehavior>; 3] = [None, None, None];
-                for b in &set.behaviors {
-                    let i = b.kind as usize;
-                    behaviors[i] = Some(LearnedBehavior::load(
+                let w_max_rad_s = limits.max_rot_deg_s.to_radians();
+                let load = |b: &LearnedBehaviorConfig| {
+                    LearnedBehavior::load(
                         b.kind,
                         &b.model,
                         b.speed_model.as_deref(),
                         b.cruise_v_m_s,
                         limits.max_v_m_s,
-                        limits.max_rot_deg_s.to_radians(),
-                    )?);
+                        w_max_rad_s,
+                    )
+                };
+                let mut behaviors: [Option<LearnedBehavior>; 3] = [None, None, None];
+                for b in &set.behaviors {
+                    behaviors[b.kind as usize] = Some(load(b)?);
                 }
                 Behavior::Learned(Box::new(LearnedController {
                     behaviors,
@@ -146,6 +158,10 @@ impl Controller {
                     dt_s: control_period_s,
                     last: Proposal::default(),
                     weights: [0.0; 3],
+                    escape: set.escape.as_ref().map(load).transpose()?,
+                    handover: escape::Handover::new(set.coordination.blocked_after_s),
+                    v_max_m_s: limits.max_v_m_s,
+                    w_max_rad_s,
                 }))
             }
         };
@@ -157,7 +173,7 @@ impl Controller {
     }
 
     /// The coordination weights of the last tick [corridor, avoid, homing] (0 for the
-    /// wander).
+    /// wander, and while the escape drives).
     pub fn weights(&self) -> [f64; 3] {
         match &self.behavior {
             Behavior::Learned(c) => c.weights,
@@ -165,26 +181,62 @@ impl Controller {
         }
     }
 
-    /// Decides the command for time `t_s` from the percept and the robot state.
-    pub fn step(&mut self, percept: &Percept, state: &RobotState, t_s: f64) -> Command {
+    /// Whether the escape behavior drove the last tick.
+    pub fn escaping(&self) -> bool {
+        matches!(&self.behavior, Behavior::Learned(c) if c.handover.active())
+    }
+
+    /// Escapes started so far.
+    pub fn escapes(&self) -> u64 {
+        match &self.behavior {
+            Behavior::Learned(c) => c.handover.escapes,
+            Behavior::Wander(_) => 0,
+        }
+    }
+
+    /// Decides the command for time `t_s` from the percept and the robot state; `held_s`
+    /// is how long the safety layer has been holding the forward motion asked for
+    /// ([`PolicyInput::held_s`]).
+    pub fn step(
+        &mut self,
+        percept: &Percept,
+        state: &RobotState,
+        t_s: f64,
+        held_s: f64,
+    ) -> Command {
         match &mut self.behavior {
             Behavior::Wander(w) => w.step(state, t_s),
-            Behavior::Learned(c) => c.step(percept, t_s),
+            Behavior::Learned(c) => c.step(percept, t_s, held_s),
         }
     }
 }
 
 impl LearnedController {
     /// Without fresh features the robot stops (and the integrated state restarts from rest).
-    fn step(&mut self, percept: &Percept, t_s: f64) -> Command {
+    fn step(&mut self, percept: &Percept, t_s: f64, held_s: f64) -> Command {
         let fresh = percept
             .frame_stamp_s
             .is_some_and(|s| t_s - s <= self.max_feature_age_s);
         let Some(f) = percept.features.as_ref().filter(|_| fresh) else {
             self.last = Proposal::default();
             self.weights = [0.0; 3];
+            self.handover.reset();
             return Command::default();
         };
+        if let Some(escape) = self.escape.as_mut() {
+            let proposal = escape.propose(f, self.last, self.dt_s);
+            if let Some(c) =
+                self.handover
+                    .step(t_s, held_s, proposal, self.v_max_m_s, self.w_max_rad_s)
+            {
+                self.weights = [0.0; 3];
+                self.last = Proposal {
+                    v_m_s: c.v_m_s,
+                    w_rad_s: c.w_rad_s,
+                };
+                return c;
+            }
+        }
         let present =
             [0, 1, 2].map(|i| self.behaviors[i].as_ref().is_some_and(|b| b.applicable(f)));
         self.weights = coordinate::weights(&self.coordination, f, present);
@@ -215,6 +267,7 @@ impl LearnedController {
             }
         }
         self.last = out;
+        self.handover.observe(out, self.weights[2] >= 0.5, t_s);
         Command {
             v_m_s: out.v_m_s,
             w_rad_s: out.w_rad_s,

@@ -17,6 +17,10 @@ pub struct PolicyInput<'a> {
     /// The simulator's true pose: for scripted teachers and diagnostics only; `None` on a
     /// robot. The `Controller` never reads it.
     pub true_pose: Option<Pose2>,
+    /// How long the safety layer has been holding the robot (s): the time since the first of
+    /// the consecutive ticks, up to the last, whose motion it cut to a fraction of what was
+    /// asked ([`crate::runtime::tick::held_motion`]); 0 when the last tick's motion passed.
+    pub held_s: f64,
 }
 
 /// Anything that turns what is perceived into a command.
@@ -33,7 +37,7 @@ pub trait Policy {
 
 impl Policy for super::Controller {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        self.step(input.percept, input.state, input.t_s)
+        self.step(input.percept, input.state, input.t_s, input.held_s)
     }
 }
 

@@ -40,7 +40,7 @@ use crate::decide::wander::SonarWander;
 use crate::decide::Policy;
 use crate::demo::starts::sample_start;
 use crate::demo::teacher::{
-    AvoidTeacher, CorridorTeacher, HomingTeacher, CORRIDOR_TEACHER_LOOKAHEAD_M,
+    AvoidTeacher, CorridorTeacher, EscapeTeacher, HomingTeacher, CORRIDOR_TEACHER_LOOKAHEAD_M,
 };
 use crate::geom::Pose2;
 use crate::motion::Command;
@@ -103,6 +103,7 @@ fn record_duration_s(task: Task) -> f64 {
         Task::Wander => 120.0,
         Task::Course => 180.0,
         Task::Scenario => 40.0,
+        Task::Escape => 90.0,
     }
 }
 
@@ -118,6 +119,7 @@ pub fn teacher_for(
     Ok(match task {
         Task::Corridor => Box::new(CorridorTeacher::new(world.clone(), dt_s)),
         Task::Avoid => Box::new(AvoidTeacher::new(world.clone(), dt_s, episode % 2 == 0)),
+        Task::Escape => Box::new(EscapeTeacher::new(world.clone(), dt_s)),
         Task::Homing => {
             let pair = nearest_marker_pair(world, start)
                 .cloned()

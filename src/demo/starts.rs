@@ -31,7 +31,7 @@ pub fn sample_start(task: Task, world: &World, rng: &mut impl Rng) -> Result<Pos
     let found = match task {
         Task::Corridor => (0..TRIES).find_map(|_| corridor_start(world, rng)),
         Task::Scenario => return scenario_start(world, None, rng),
-        Task::Avoid | Task::Wander => (0..TRIES).find_map(|_| {
+        Task::Avoid | Task::Wander | Task::Escape => (0..TRIES).find_map(|_| {
             let p = uniform_point(world, rng);
             let pose = Pose2::new(
                 p.x,

@@ -22,7 +22,9 @@ use std::sync::Arc;
 use crate::decide::{Policy, PolicyInput};
 use crate::motion::Command;
 use crate::perception::features::FeatureParams;
-use crate::sim::truth::{corridor_truth, homing_truth, min_range_m, safe_heading_truth};
+use crate::sim::truth::{
+    corridor_truth, homing_truth, lane_free_length_m, min_range_m, safe_heading_truth,
+};
 use crate::sim::world::{MarkerPair, World};
 
 /// The joystick lag shared by every teacher.
@@ -177,6 +179,96 @@ impl Policy for AvoidTeacher {
         Command {
             v_m_s: v,
             w_rad_s: self.lag.step(target),
+        }
+    }
+}
+
+/// What the escape teacher is doing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum EscapePhase {
+    Driving,
+    /// Turning in place; +1 left, −1 right.
+    Turning(f64),
+}
+
+/// The stop behavior and turning in place (see the module docs).
+#[derive(Debug, Clone)]
+pub struct EscapeTeacher {
+    pub world: Arc<World>,
+    pub cruise_v_m_s: f64,
+    pub max_w_rad_s: f64,
+    /// Half-width of the lane that must be free ahead (the robot's half-width, 0.21 m,
+    /// plus a margin).
+    pub lane_half_width_m: f64,
+    /// Lane free for less than this (m, from the robot centre): blocked.
+    pub block_m: f64,
+    /// Lane free for at least this (m): go on.
+    pub free_m: f64,
+    phase: EscapePhase,
+    pub lag: Lag,
+}
+
+/// Bearings whose free range says how free a side is (rad, the left side; mirrored right).
+const ESCAPE_SIDE_DEG: (f64, f64) = (20.0, 160.0);
+/// Ray step and range cap of that measure.
+const ESCAPE_SIDE_STEP_DEG: f64 = 5.0;
+const ESCAPE_SIDE_CAP_M: f64 = 3.0;
+
+impl EscapeTeacher {
+    pub fn new(world: Arc<World>, dt_s: f64) -> Self {
+        Self {
+            world,
+            cruise_v_m_s: 0.25,
+            max_w_rad_s: 40f64.to_radians(),
+            lane_half_width_m: 0.3,
+            block_m: 0.65,
+            free_m: 1.2,
+            phase: EscapePhase::Driving,
+            lag: Lag::new(0.3, dt_s),
+        }
+    }
+
+    /// Mean true free range (capped) over the side's bearings; `sign` +1 left, −1 right.
+    fn side_free_m(&self, pose: &crate::geom::Pose2, sign: f64) -> f64 {
+        let (lo, hi) = ESCAPE_SIDE_DEG;
+        let n = ((hi - lo) / ESCAPE_SIDE_STEP_DEG).round() as usize;
+        let total: f64 = (0..=n)
+            .map(|i| {
+                let b = sign * (lo + ESCAPE_SIDE_STEP_DEG * i as f64).to_radians();
+                self.world
+                    .raycast(pose.position(), pose.heading_rad + b, ESCAPE_SIDE_CAP_M)
+                    .unwrap_or(ESCAPE_SIDE_CAP_M)
+            })
+            .sum();
+        total / (n + 1) as f64
+    }
+}
+
+impl Policy for EscapeTeacher {
+    fn command(&mut self, input: &PolicyInput) -> Command {
+        let Some(pose) = input.true_pose else {
+            return Command::STOP;
+        };
+        let ahead_m =
+            lane_free_length_m(&self.world, &pose, 0.0, self.lane_half_width_m, self.free_m);
+        self.phase = match self.phase {
+            EscapePhase::Driving if ahead_m < self.block_m => {
+                let left = self.side_free_m(&pose, 1.0);
+                let right = self.side_free_m(&pose, -1.0);
+                EscapePhase::Turning(if left >= right { 1.0 } else { -1.0 })
+            }
+            EscapePhase::Turning(_) if ahead_m >= self.free_m => EscapePhase::Driving,
+            phase => phase,
+        };
+        match self.phase {
+            EscapePhase::Driving => Command {
+                v_m_s: self.cruise_v_m_s,
+                w_rad_s: self.lag.step(0.0),
+            },
+            EscapePhase::Turning(sign) => Command {
+                v_m_s: 0.0,
+                w_rad_s: self.lag.step(sign * self.max_w_rad_s),
+            },
         }
     }
 }

@@ -394,7 +394,7 @@ fn run_episode(
         None
     };
     let mut path = vec![start.position()];
-    let mut coverage = matches!(opts.task, Task::Avoid | Task::Wander)
+    let mut coverage = matches!(opts.task, Task::Avoid | Task::Wander | Task::Escape)
         .then(|| CoverageTracker::new(world, &start));
     if let Some(c) = coverage.as_mut() {
         c.add(&start, 0.0);
@@ -490,7 +490,9 @@ fn run_episode(
             }
             r.success = success && collisions == 0;
         }
-        Task::Avoid | Task::Wander | Task::Scenario => r.success = collisions == 0 && !stuck,
+        Task::Avoid | Task::Wander | Task::Scenario | Task::Escape => {
+            r.success = collisions == 0 && !stuck
+        }
         Task::Homing | Task::Course => {
             if let Some(g) = goal {
                 let err = (end.position() - g.position()).norm();

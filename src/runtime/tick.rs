@@ -15,6 +15,9 @@
 //!   safety layer let through last tick, i.e. what the robot executed: −1 left when
 //!   ω > 0.05 rad/s, +1 right when ω < −0.05 rad/s; a straighter command keeps the last
 //!   flag, so the tie-break keeps to the side the robot last turned to (0 before any turn).
+//! - The policy is told how long the safety layer has been holding the robot
+//!   ([`PolicyInput::held_s`], from [`held_motion`] on this tick's own safety verdicts), so
+//!   a learned set can hand over to its escape instead of asking to go on forever.
 //! - Safety here uses the tick's state; on the robot the robot thread filters the result
 //!   again at SIP rate with the freshest sonar, which stays the last word.
 //!
@@ -41,6 +44,18 @@ use crate::robot::state::RobotState;
 
 /// |ω| above this sets the turn flag (rad/s).
 pub const TURN_FLAG_MIN_W_RAD_S: f64 = 0.05;
+
+/// Whether the safety layer held the motion asked for: the policy asked to move
+/// (|v| ≥ 0.02 m/s) and got under a quarter of it or a crawl under 0.05 m/s, or asked to
+/// turn in place (|ω| ≥ 0.05 rad/s) and got under a quarter of the turn.
+pub fn held_motion(requested: Command, safe: Command) -> bool {
+    let (v, w) = (requested.v_m_s.abs(), requested.w_rad_s.abs());
+    if v >= 0.02 {
+        safe.v_m_s.abs() < (0.25 * v).max(0.05)
+    } else {
+        w >= 0.05 && safe.w_rad_s.abs() < 0.25 * w
+    }
+}
 
 /// The tick's parameters, all from the behavior-set config.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -156,6 +171,8 @@ pub struct ControlTick<P: Policy> {
     safety: Option<SafetyLayer>,
     percept: Percept,
     turn_flag: i8,
+    /// Since when the safety layer has held the motion asked for (s).
+    held_since_s: Option<f64>,
     stats: TickStats,
 }
 
@@ -171,6 +188,7 @@ impl<P: Policy> ControlTick<P> {
             policy,
             percept: Percept::default(),
             turn_flag: 0,
+            held_since_s: None,
             stats: TickStats::default(),
         }
     }
@@ -235,6 +253,7 @@ impl<P: Policy> ControlTick<P> {
                 state: input.state,
                 t_s: input.now_s,
                 true_pose: input.true_pose,
+                held_s: self.held_since_s.map_or(0.0, |s| input.now_s - s),
             })
         };
         let step_us = t0.elapsed().as_secs_f64() * 1e6;
@@ -251,6 +270,11 @@ impl<P: Policy> ControlTick<P> {
                 verdict: Verdict::Clear,
                 free_travel_m: f64::INFINITY,
             },
+        };
+        self.held_since_s = if held_motion(requested, safe.command) {
+            self.held_since_s.or(Some(input.now_s))
+        } else {
+            None
         };
         let w = safe.command.w_rad_s;
         if w > TURN_FLAG_MIN_W_RAD_S {

@@ -77,8 +77,7 @@ pub fn write_behavior_plot(
     svg: &Path,
 ) -> Result<()> {
     let kind = match spec.task {
-        Task::Corridor => Task::Corridor,
-        Task::Homing => Task::Homing,
+        Task::Corridor | Task::Homing | Task::Escape => spec.task,
         _ => Task::Avoid,
     };
     let (v, w_max) = (0.3, 10.0);

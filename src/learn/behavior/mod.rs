@@ -7,7 +7,8 @@
 //!
 //! Defaults per task (the thesis' triplets): corridor (ω, alpha_rad, beta_rad); avoid
 //! (ω, sin_theta_safe, cos_theta_min_over_dmin_per_m); homing (ω, alpha_g_scaled_rad,
-//! beta_g_scaled_rad), only rows with both markers seen. Every demonstration also enters
+//! beta_g_scaled_rad), only rows with both markers seen; escape (ω, sin_theta_safe,
+//! dmin_front_m), the turn in place of a blocked robot. Every demonstration also enters
 //! mirrored (§6.2.1, for corridors in the thesis; the other two scenes are as symmetric):
 //! ω and the features odd under reflection negated (α, β, sin θsafe, αg, βg), the even one
 //! kept (cos θmin/dmin). The translational speed of avoid and homing is a [`SpeedLaw`]
@@ -149,6 +150,19 @@ impl BehaviorSpec {
                 require: Some("markers_visible".into()),
                 speed_input: Some("rho_g_m".into()),
                 arrives: true,
+            },
+            // The freer side (θsafe points to the nearest free lane, odd under reflection)
+            // and how close the front half plane is blocked (even); the speed law on the
+            // critical zone's dc says when the way ahead is free again (the front half
+            // plane's dmin stays short in a lane beside a box).
+            Task::Escape => Self {
+                task,
+                command,
+                inputs: names(&["sin_theta_safe", "dmin_front_m"]),
+                mirror: Some([-1.0, 1.0]),
+                require: None,
+                speed_input: Some("dc_m".into()),
+                arrives: false,
             },
             Task::Course => bail!(
                 "the course is coordinated from the three behaviors; it has no model of its own"
