@@ -422,29 +422,39 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
     );
 }
 
-/// Joystick teleoperation from a replayed evdev event file (trigger held, turn-only at
+/// Joystick teleoperation from a scripted stick (`RunHooks::joystick`, the seam a device is
+/// read through: its axis ranges, then the trigger pressed and held, turn-only at
 /// 0.15 m/s): the robot drives straight at the cruise speed — about 0.15 m/s × the time
 /// after the link is up, never more than 0.15 m/s × the whole run — and every command
-/// still passes the safety layer. A missing device is refused naming it.
+/// still passes the safety layer. A missing device is refused naming it, and so is a
+/// device without a sideways axis.
 #[test]
 fn teleop_joystick_drives_from_an_event_stream() {
-    use omnipilot::teleop::joystick::{InputEvent, BTN_TRIGGER, EV_KEY};
+    use omnipilot::runtime::run::{run_with, RunHooks};
+    use omnipilot::teleop::input::{AxisRange, EventType, InputEvent, KeyCode, Scripted};
     let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
-    let events = out.path().join("events.bin");
-    let press = InputEvent {
-        kind: EV_KEY,
-        code: BTN_TRIGGER,
-        value: 1,
+    let stick = |axes: Vec<(u16, AxisRange)>| Scripted {
+        axes,
+        frames: [vec![
+            InputEvent::new(EventType::KEY.0, KeyCode::BTN_TRIGGER.code(), 1),
+            InputEvent::new(EventType::SYNCHRONIZATION.0, 0, 0),
+        ]]
+        .into(),
+        fail_at_end: false,
     };
-    std::fs::write(&events, press.to_bytes()).unwrap();
+    let hooks = |device: Scripted| RunHooks {
+        joystick: Some(Box::new(device)),
+        ..RunHooks::default()
+    };
+    let gamepad = AxisRange::new(-32768, 32767);
     let opts = RunOptions {
-        teleop: Some(format!("joystick:{},turn-only,v=0.15", events.display())),
+        teleop: Some("joystick:/dev/input/scripted,turn-only,v=0.15".into()),
         live: None,
         ..crate::fixtures::run_options(out.path(), 5.0)
     };
-    let s = run(&wander(), &opts).unwrap();
+    let s = run_with(&wander(), &opts, hooks(stick(vec![(0x00, gamepad)]))).unwrap();
     assert!(
         s.distance_m > 0.3 && s.distance_m <= 0.15 * 5.0 + 0.02,
         "distance {}",
@@ -457,10 +467,19 @@ fn teleop_joystick_drives_from_an_event_stream() {
     let missing = RunOptions {
         teleop: Some("joystick:/nonexistent/event9".into()),
         live: None,
-        ..opts
+        ..opts.clone()
     };
     let e = format!("{:#}", run(&wander(), &missing).unwrap_err());
-    assert!(e.contains("/nonexistent/event9"), "{e}");
+    assert!(
+        e.contains("/nonexistent/event9: No such file"),
+        "{e}"
+    );
+    let no_x = run_with(&wander(), &opts, hooks(stick(vec![(0x01, gamepad)])));
+    let e = format!("{:#}", no_x.unwrap_err());
+    assert!(
+        e.contains("joystick /dev/input/scripted: the device has no ABS_X axis"),
+        "{e}"
+    );
 }
 
 /// Remote teleoperation: a station on this machine sends 0.15 m/s straight ahead for 2 s,

@@ -64,8 +64,9 @@ pub enum Cmd {
     /// rate (the first 5° a dead zone; wheel left turns left) and the pedal's travel to v,
     /// and sends the command over TCP every 50 ms, reconnecting every second while the
     /// robot is unreachable (the robot stops itself when the commands stop). Prints the
-    /// command and the link once a second. Defaults fit the common Logitech wheels under
-    /// Linux; see `evtest DEVICE` for another set's codes and ranges. The view: open
+    /// command and the link once a second. The axes' ranges are read from the device
+    /// (EVIOCGABS); the axis codes and the lock default to the common Logitech wheels under
+    /// Linux; see `evtest DEVICE` for another set's codes. The view: open
     /// `http://ROBOT:PORT/?token=SECRET` in a browser when the robot runs `--teleop
     /// remote:…,view=PORT`; or use the browser station, `run --teleop web`.
     Wheel(WheelArgs),
@@ -247,7 +248,9 @@ pub struct RunArgs {
     /// e.g. `joystick:/dev/input/event0`. The robot moves only while the trigger (or the
     /// gamepad's south button) is held; stick forward drives (up to v, default 0.3 m/s),
     /// sideways turns (up to w, default 30 °/s); turn-only cruises at v and the sonar
-    /// stop of the safety layer slows it. Add --camera to record the features.
+    /// stop of the safety layer slows it. The axes' ranges are read from the device
+    /// (EVIOCGABS) and the dead zone is the larger of 8 % and its flat; `range=` and `dead=`
+    /// override them when the device reports nonsense. Add --camera to record the features.
     ///
     /// Or `remote:ADDR:PORT[,timeout=MS][,view=PORT][,token-file=PATH]`, e.g.
     /// `remote:127.0.0.1:8200`: listen for a steering-wheel station (`omnipilot wheel`)
@@ -302,18 +305,23 @@ pub struct WheelArgs {
     /// evdev ABS code of the wheel axis.
     #[arg(long, default_value_t = 0)]
     pub wheel_axis: u16,
-    /// Raw wheel values at full left and full right, LEFT:RIGHT.
-    #[arg(long, default_value = "0:16383")]
-    pub wheel_range: String,
+    /// Raw wheel values at full left and full right, LEFT:RIGHT [default: the axis's
+    /// minimum and maximum as the device reports them (EVIOCGABS)]. Give it when the device
+    /// reports nonsense (e.g. 0..0) or a range the wheel does not reach.
+    #[arg(long)]
+    pub wheel_range: Option<String>,
     /// Degrees of wheel rotation from full left to full right.
     #[arg(long, default_value_t = 900.0)]
     pub lock_deg: f64,
     /// evdev ABS code of the accelerator pedal.
     #[arg(long, default_value_t = 2)]
     pub pedal_axis: u16,
-    /// Raw pedal values released and fully pressed, RELEASED:PRESSED.
-    #[arg(long, default_value = "255:0")]
-    pub pedal_range: String,
+    /// Raw pedal values released and fully pressed, RELEASED:PRESSED [default: the axis's
+    /// maximum and minimum as the device reports them (EVIOCGABS): released at the maximum,
+    /// as Logitech pedals read 255 released, 0 pressed]. Give it when the device reports
+    /// nonsense or the pedal reads its minimum released.
+    #[arg(long)]
+    pub pedal_range: Option<String>,
     /// Speed at full pedal, m/s.
     #[arg(long, default_value_t = 0.3)]
     pub v: f64,

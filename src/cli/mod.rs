@@ -169,29 +169,27 @@ fn drive(a: RunArgs, show: Show) -> anyhow::Result<()> {
 
 /// `wheel`: the steering-wheel station, until SIGINT or SIGTERM.
 fn wheel(a: WheelArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
     let pair = |name: &str, text: &str| -> anyhow::Result<(i32, i32)> {
         crate::teleop::joystick::parse_raw_pair(text)
             .ok_or_else(|| anyhow::anyhow!("--{name} {text:?}: expected two integers A:B"))
     };
-    let (pedal_released, pedal_pressed) = pair("pedal-range", &a.pedal_range)?;
     let spec = crate::teleop::remote::WheelSpec {
         device: a.device,
         wheel_axis: a.wheel_axis,
-        wheel_range: pair("wheel-range", &a.wheel_range)?,
+        wheel_range: a.wheel_range.map(|t| pair("wheel-range", &t)).transpose()?,
         lock_deg: a.lock_deg,
         pedal_axis: a.pedal_axis,
-        pedal_released,
-        pedal_pressed,
+        pedal_range: a.pedal_range.map(|t| pair("pedal-range", &t)).transpose()?,
         v_max_m_s: a.v,
         w_max_rad_s: a.w.to_radians(),
     };
     spec.validate().map_err(anyhow::Error::msg)?;
-    let file = std::fs::File::open(&spec.device)
-        .map_err(|e| anyhow::anyhow!("opening the wheel {}: {e}", spec.device.display()))?;
+    let device = crate::teleop::input::open(&spec.device).context("opening the wheel")?;
     let token = crate::secret::read_token_file(&a.token_file)?;
     let stop = Arc::new(AtomicBool::new(false));
     let _signals = crate::signals::StopSignals::install(&stop)?;
-    crate::teleop::remote::run_station(&spec, file, &a.connect, &token, &stop)
+    crate::teleop::remote::run_station(&spec, Box::new(device), &a.connect, &token, &stop)
 }
 
 /// `bench-data`: render the bench recording.

@@ -123,6 +123,9 @@ pub struct RunHooks {
     pub policy: Option<Box<dyn Policy + Send>>,
     /// Told the live view's address once it listens (a test asks for port 0).
     pub live_address: Option<std::sync::mpsc::Sender<std::net::SocketAddr>>,
+    /// The joystick's events and axis ranges, instead of opening the device that
+    /// `--teleop joystick:` names (a test's scripted stick).
+    pub joystick: Option<Box<dyn crate::teleop::input::InputDevice>>,
 }
 
 /// Runs with what the options name. See the module docs for the phases.
@@ -158,7 +161,11 @@ pub fn run_with(config: &Config, opts: &RunOptions, hooks: RunHooks) -> anyhow::
         None => Some(preflight.camera.clone()),
     };
     let with_camera = hooks.camera.is_some() || camera_spec.as_ref().is_some_and(|s| !s.is_none());
-    let teleop_input = opts.teleop.as_deref().map(TeleopInput::open).transpose()?;
+    let teleop_input = opts
+        .teleop
+        .as_deref()
+        .map(|text| TeleopInput::open(text, hooks.joystick))
+        .transpose()?;
     let controller: Option<Box<dyn Policy + Send>> = match (hooks.policy, &teleop_input) {
         (Some(p), _) => Some(p),
         (None, None) => Some(Box::new(config.controller()?)),

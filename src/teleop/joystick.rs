@@ -1,70 +1,33 @@
 //! Joystick teleoperation for demonstrations on the robot (SPEC §5, thesis §4.2): a Linux
-//! evdev joystick or gamepad (`/dev/input/eventN`) read by a thread, mapped to a motion
-//! command, in two modes:
-//! - direct: the stick's forward axis gives v (up to `v_max`), its sideways axis ω;
+//! evdev joystick or gamepad (`/dev/input/eventN`, opened with [`crate::teleop::input`]) read
+//! by a thread, mapped to a motion command, in two modes:
+//! - direct: the stick's forward axis (ABS_Y) gives v (up to `v_max`), its sideways axis
+//!   (ABS_X) ω;
 //! - turn-only: the stick gives ω only and v is a cruise speed; the safety layer's sonar
 //!   stop v = min(v, d/t_s) along the commanded arc then plays the thesis's sonar "cruise
 //!   control" (§4.2.2), as it does for every command.
 //!
-//! The trigger is a dead-man switch: the robot moves only while it is held (its press and
-//! release bound a demonstration, as in the thesis). A dead zone of `dead_zone` (fraction
-//! of the half range) around the centre reads as zero. A read error (device unplugged)
-//! publishes a stop and ends the reader; end of file (a replayed event file) leaves the
-//! last state standing.
-//!
-//! The event stream is parsed by hand: `struct input_event` on 64-bit Linux is 24 bytes
-//! (a 16-byte timeval, u16 type, u16 code, i32 value, little-endian). Axis ranges are not
-//! queried from the device (that needs the EVIOCGABS ioctl); they are options with the
-//! common gamepad defaults (−32768..32767).
+//! The trigger (BTN_TRIGGER or BTN_SOUTH) is a dead-man switch: the robot moves only while
+//! it is held (its press and release bound a demonstration, as in the thesis). Each axis's
+//! range is the one the device reports (EVIOCGABS); `range=` overrides both for a device
+//! that reports nonsense. Around the centre a dead zone reads as zero: `dead=` (a fraction
+//! of the half range), by default the larger of 0.08 and the device's flat. A read error
+//! (device unplugged) publishes a stop and ends the reader.
 //!
 //! Text form (`omnipilot run --teleop`):
 //! `joystick:DEVICE[,turn-only][,v=M_S][,w=DEG_S][,range=MIN:MAX][,dead=FRACTION]`.
 
-use std::io::Read;
 use std::path::PathBuf;
 
 use crate::clock::Clock;
 use crate::motion::Command;
 use crate::slot::SlotWriter;
+use crate::teleop::input::{axis_name, AbsoluteAxisCode, AxisRange, InputDevice, InputEvent};
+use evdev::{EventSummary, KeyCode};
 
-/// evdev event types and codes used here (linux/input-event-codes.h).
-pub const EV_KEY: u16 = 0x01;
-pub const EV_ABS: u16 = 0x03;
-pub const ABS_X: u16 = 0x00;
-pub const ABS_Y: u16 = 0x01;
-/// Joystick trigger and gamepad south button (either is the dead-man switch).
-pub const BTN_TRIGGER: u16 = 0x120;
-pub const BTN_SOUTH: u16 = 0x130;
-/// Bytes of one `struct input_event` on 64-bit Linux.
-pub const EVENT_BYTES: usize = 24;
-
-/// One evdev event.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct InputEvent {
-    pub kind: u16,
-    pub code: u16,
-    pub value: i32,
-}
-
-impl InputEvent {
-    /// Parses one 24-byte `struct input_event`.
-    pub fn parse(bytes: &[u8; EVENT_BYTES]) -> Self {
-        Self {
-            kind: u16::from_le_bytes([bytes[16], bytes[17]]),
-            code: u16::from_le_bytes([bytes[18], bytes[19]]),
-            value: i32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]),
-        }
-    }
-
-    /// The 24 bytes of this event (timestamp zero), for tests and replay files.
-    pub fn to_bytes(self) -> [u8; EVENT_BYTES] {
-        let mut b = [0u8; EVENT_BYTES];
-        b[16..18].copy_from_slice(&self.kind.to_le_bytes());
-        b[18..20].copy_from_slice(&self.code.to_le_bytes());
-        b[20..24].copy_from_slice(&self.value.to_le_bytes());
-        b
-    }
-}
+/// The dead zone where neither `dead=` nor a larger flat of the device says otherwise: 8 %
+/// of the half range, past the rest-position scatter of common gamepad sticks.
+pub const DEFAULT_DEAD_ZONE: f64 = 0.08;
 
 /// Two raw axis values written `A:B` (e.g. `-32768:32767`), as the teleoperation options
 /// give axis ranges.
@@ -73,44 +36,8 @@ pub fn parse_raw_pair(text: &str) -> Option<(i32, i32)> {
     Some((a.parse().ok()?, b.parse().ok()?))
 }
 
-/// What one read of an event device gave.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EventRead {
-    /// An event completed.
-    Event(InputEvent),
-    /// Bytes of an event still to come (or the read was interrupted).
-    Partial,
-    /// End of file: a replayed event file has no more (yet); a device never says this.
-    EndOfFile,
-}
-
-/// Assembles 24-byte events from a device or file that may deliver them in pieces.
-#[derive(Debug, Clone, Default)]
-pub struct EventAssembler {
-    buf: [u8; EVENT_BYTES],
-    filled: usize,
-}
-
-impl EventAssembler {
-    /// Reads once from `source`; an I/O error other than an interruption is returned.
-    pub fn read_from(&mut self, source: &mut impl Read) -> std::io::Result<EventRead> {
-        match source.read(&mut self.buf[self.filled..]) {
-            Ok(0) => Ok(EventRead::EndOfFile),
-            Ok(n) => {
-                self.filled += n;
-                if self.filled < EVENT_BYTES {
-                    return Ok(EventRead::Partial);
-                }
-                self.filled = 0;
-                Ok(EventRead::Event(InputEvent::parse(&self.buf)))
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => Ok(EventRead::Partial),
-            Err(e) => Err(e),
-        }
-    }
-}
-
-/// How the stick maps to a command.
+/// How the stick maps to a command, as `--teleop` gives it; [`TeleopSpec::resolve`] adds
+/// the device's axis ranges.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TeleopSpec {
     pub device: PathBuf,
@@ -120,16 +47,16 @@ pub struct TeleopSpec {
     pub v_m_s: f64,
     /// Full sideways stick, rad/s.
     pub w_rad_s: f64,
-    /// Raw axis range.
-    pub axis_min: i32,
-    pub axis_max: i32,
-    /// Fraction of the half range around the centre that reads as zero.
-    pub dead_zone: f64,
+    /// Raw range of both axes instead of the device's (`range=`).
+    pub range: Option<(i32, i32)>,
+    /// Fraction of the half range around the centre that reads as zero, instead of the
+    /// default (`dead=`).
+    pub dead_zone: Option<f64>,
 }
 
 impl TeleopSpec {
-    /// Parses the text form (see the module docs); defaults: direct, v 0.3 m/s,
-    /// ω 30 °/s, range −32768..32767, dead zone 0.08.
+    /// Parses the text form (see the module docs); defaults: direct, v 0.3 m/s, ω 30 °/s,
+    /// the device's ranges and the default dead zone.
     pub fn parse(text: &str) -> Result<Self, String> {
         let rest = text.strip_prefix("joystick:").ok_or_else(|| {
             format!("--teleop {text:?}: expected joystick:DEVICE[,turn-only][,v=M_S][,w=DEG_S][,range=MIN:MAX][,dead=FRACTION]")
@@ -143,9 +70,8 @@ impl TeleopSpec {
             turn_only: false,
             v_m_s: 0.3,
             w_rad_s: 30f64.to_radians(),
-            axis_min: -32768,
-            axis_max: 32767,
-            dead_zone: 0.08,
+            range: None,
+            dead_zone: None,
         };
         let number = |key: &str, v: &str| {
             v.parse::<f64>()
@@ -158,12 +84,14 @@ impl TeleopSpec {
                 None if p == "turn-only" => spec.turn_only = true,
                 Some(("v", v)) => spec.v_m_s = number("v", v)?,
                 Some(("w", v)) => spec.w_rad_s = number("w", v)?.to_radians(),
-                Some(("dead", v)) => spec.dead_zone = number("dead", v)?,
+                Some(("dead", v)) => spec.dead_zone = Some(number("dead", v)?),
                 Some(("range", v)) => {
                     let (a, b) = parse_raw_pair(v)
                         .ok_or_else(|| format!("--teleop range={v:?}: expected MIN:MAX"))?;
-                    spec.axis_min = a;
-                    spec.axis_max = b;
+                    if a >= b {
+                        return Err(format!("--teleop range={a}:{b}: MIN must be below MAX"));
+                    }
+                    spec.range = Some((a, b));
                 }
                 _ => {
                     return Err(format!(
@@ -172,17 +100,8 @@ impl TeleopSpec {
                 }
             }
         }
-        if spec.axis_min >= spec.axis_max {
-            return Err(format!(
-                "--teleop range={}:{}: MIN must be below MAX",
-                spec.axis_min, spec.axis_max
-            ));
-        }
-        if !(0.0..1.0).contains(&spec.dead_zone) {
-            return Err(format!(
-                "--teleop dead={}: must be in [0, 1)",
-                spec.dead_zone
-            ));
+        if let Some(dead) = spec.dead_zone.filter(|d| !(0.0..1.0).contains(d)) {
+            return Err(format!("--teleop dead={dead}: must be in [0, 1)"));
         }
         if !(spec.v_m_s >= 0.0 && spec.w_rad_s >= 0.0) {
             return Err("--teleop v= and w= must not be negative".into());
@@ -190,18 +109,96 @@ impl TeleopSpec {
         Ok(spec)
     }
 
-    /// A raw axis value as −1..1 with the dead zone removed (and the rest rescaled, so the
+    /// The mapping for a device whose ABS_X and ABS_Y report `x` and `y` (`None`: no such
+    /// axis): `range=` replaces them, `dead=` the dead zone. Direct mode needs both axes,
+    /// turn-only ABS_X. A range with MIN ≥ MAX, or a flat that leaves no travel, is refused
+    /// naming the axis and the option that overrides it.
+    pub fn resolve(&self, x: Option<AxisRange>, y: Option<AxisRange>) -> Result<StickMapping, String> {
+        let device = self.device.display();
+        let axis = |code: AbsoluteAxisCode, reported: Option<AxisRange>| -> Result<StickAxis, String> {
+            let name = axis_name(code.0);
+            let range = match (self.range, reported) {
+                (Some((min, max)), _) => AxisRange::new(min, max),
+                (None, Some(r)) => r,
+                (None, None) => {
+                    return Err(format!(
+                        "joystick {device}: the device has no {name} axis (is it a joystick? \
+                         `evtest {device}` lists its axes)"
+                    ))
+                }
+            };
+            if range.min >= range.max {
+                return Err(format!(
+                    "joystick {device}: {name} reports the range {}..{}; give range=MIN:MAX",
+                    range.min, range.max
+                ));
+            }
+            let half = 0.5 * (range.max as f64 - range.min as f64);
+            let dead_zone = self
+                .dead_zone
+                .unwrap_or_else(|| DEFAULT_DEAD_ZONE.max(range.flat as f64 / half));
+            if dead_zone >= 1.0 {
+                return Err(format!(
+                    "joystick {device}: {name} reports a flat of {} over a half range of \
+                     {half}: no travel left; give dead=FRACTION",
+                    range.flat
+                ));
+            }
+            Ok(StickAxis { range, dead_zone })
+        };
+        Ok(StickMapping {
+            turn_only: self.turn_only,
+            v_m_s: self.v_m_s,
+            w_rad_s: self.w_rad_s,
+            x: axis(AbsoluteAxisCode::ABS_X, x)?,
+            y: match self.turn_only {
+                true => None,
+                false => Some(axis(AbsoluteAxisCode::ABS_Y, y)?),
+            },
+        })
+    }
+
+    /// [`Self::resolve`] with the axes `device` reports.
+    pub fn resolve_for(&self, device: &dyn InputDevice) -> Result<StickMapping, String> {
+        self.resolve(
+            device.axis(AbsoluteAxisCode::ABS_X.0),
+            device.axis(AbsoluteAxisCode::ABS_Y.0),
+        )
+    }
+}
+
+/// One stick axis as the mapping reads it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StickAxis {
+    pub range: AxisRange,
+    /// Fraction of the half range around the centre that reads as zero.
+    pub dead_zone: f64,
+}
+
+impl StickAxis {
+    /// A raw value as −1..1 with the dead zone removed (and the rest rescaled, so the
     /// output is continuous at the zone's edge).
     pub fn normalised(&self, raw: i32) -> f64 {
-        let centre = 0.5 * (self.axis_min as f64 + self.axis_max as f64);
-        let half = 0.5 * (self.axis_max as f64 - self.axis_min as f64);
-        let x = ((raw as f64 - centre) / half).clamp(-1.0, 1.0);
+        let (min, max) = (self.range.min as f64, self.range.max as f64);
+        let x = ((raw as f64 - 0.5 * (min + max)) / (0.5 * (max - min))).clamp(-1.0, 1.0);
         if x.abs() <= self.dead_zone {
             0.0
         } else {
             x.signum() * (x.abs() - self.dead_zone) / (1.0 - self.dead_zone)
         }
     }
+}
+
+/// The stick mapping with the device's axes resolved ([`TeleopSpec::resolve`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StickMapping {
+    pub turn_only: bool,
+    pub v_m_s: f64,
+    pub w_rad_s: f64,
+    /// ABS_X, sideways.
+    pub x: StickAxis,
+    /// ABS_Y, forward; not read in turn-only mode.
+    pub y: Option<StickAxis>,
 }
 
 /// The stick and trigger as the events left them.
@@ -217,32 +214,36 @@ pub struct StickState {
 
 impl StickState {
     pub fn apply(&mut self, e: InputEvent) {
-        match (e.kind, e.code) {
-            (EV_ABS, ABS_X) => {
-                self.x_raw = e.value;
+        match e.destructure() {
+            EventSummary::AbsoluteAxis(_, AbsoluteAxisCode::ABS_X, value) => {
+                self.x_raw = value;
                 self.seen_x = true;
             }
-            (EV_ABS, ABS_Y) => {
-                self.y_raw = e.value;
+            EventSummary::AbsoluteAxis(_, AbsoluteAxisCode::ABS_Y, value) => {
+                self.y_raw = value;
                 self.seen_y = true;
             }
-            (EV_KEY, BTN_TRIGGER | BTN_SOUTH) => self.trigger = e.value != 0,
+            EventSummary::Key(_, KeyCode::BTN_TRIGGER | KeyCode::BTN_SOUTH, value) => {
+                self.trigger = value != 0
+            }
             _ => {}
         }
     }
 
     /// The command: stick forward (negative y, as evdev reports it) drives forward,
     /// stick left (negative x) turns left (positive ω). Nothing moves without the trigger.
-    pub fn command(&self, spec: &TeleopSpec) -> Command {
+    pub fn command(&self, map: &StickMapping) -> Command {
         if !self.trigger {
             return Command::STOP;
         }
-        let axis = |seen: bool, raw: i32| if seen { spec.normalised(raw) } else { 0.0 };
-        let w_rad_s = -axis(self.seen_x, self.x_raw) * spec.w_rad_s;
-        let v_m_s = if spec.turn_only {
-            spec.v_m_s
-        } else {
-            (-axis(self.seen_y, self.y_raw) * spec.v_m_s).max(0.0)
+        let w_rad_s = match self.seen_x {
+            true => -map.x.normalised(self.x_raw) * map.w_rad_s,
+            false => 0.0,
+        };
+        let v_m_s = match (map.turn_only, map.y) {
+            (true, _) => map.v_m_s,
+            (false, Some(y)) if self.seen_y => (-y.normalised(self.y_raw) * map.v_m_s).max(0.0),
+            (false, _) => 0.0,
         };
         Command { v_m_s, w_rad_s }
     }
@@ -258,13 +259,13 @@ pub struct TeleopStats {
     pub lost: bool,
 }
 
-/// Reads events from `source` until `stop` (or a read error), publishing the command after
-/// every event; on an error it publishes a stop. EOF (a replayed file) keeps the last
-/// command and polls for more every 20 ms. `on_counts` gets the counters after each event
-/// (a read blocked on an idle device never returns them otherwise).
+/// Reads `device` until `stop` (or a read error), publishing the command after every batch
+/// of events the device delivers (whole SYN_REPORT frames, so an X and a Y moved together
+/// act together); on an error it publishes a stop and ends. `on_counts` gets the counters
+/// after each batch (a fetch blocked on an idle device never returns them otherwise).
 pub fn read_loop(
-    mut source: impl Read,
-    spec: &TeleopSpec,
+    device: &mut dyn InputDevice,
+    map: &StickMapping,
     clock: &dyn Clock,
     commands: &mut SlotWriter<Command>,
     stop: &std::sync::atomic::AtomicBool,
@@ -273,28 +274,23 @@ pub fn read_loop(
     use std::sync::atomic::Ordering;
     let mut stats = TeleopStats::default();
     let mut state = StickState::default();
-    let mut events = EventAssembler::default();
     commands.publish(Command::STOP, clock.now_s());
     while !stop.load(Ordering::Relaxed) {
-        match events.read_from(&mut source) {
-            Ok(EventRead::EndOfFile) => std::thread::sleep(std::time::Duration::from_millis(20)),
-            Ok(EventRead::Partial) => {}
-            Ok(EventRead::Event(e)) => {
-                let was = state.trigger;
-                state.apply(e);
-                stats.events += 1;
-                if state.trigger && !was {
-                    stats.demonstrations += 1;
-                }
-                commands.publish(state.command(spec), clock.now_s());
+        let fetched = device.fetch(&mut |e| {
+            let was = state.trigger;
+            state.apply(e);
+            stats.events += 1;
+            if state.trigger && !was {
+                stats.demonstrations += 1;
             }
-            Err(e) => {
-                tracing::warn!("joystick read failed: {e}; stopping");
-                commands.publish(Command::STOP, clock.now_s());
-                stats.lost = true;
-                break;
-            }
+        });
+        if let Err(e) = fetched {
+            tracing::warn!("joystick read failed: {e}; stopping");
+            commands.publish(Command::STOP, clock.now_s());
+            stats.lost = true;
+            break;
         }
+        commands.publish(state.command(map), clock.now_s());
         on_counts(&stats);
     }
     on_counts(&stats);
@@ -304,6 +300,21 @@ pub fn read_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::teleop::input::{EventType, Scripted};
+
+    fn abs(code: AbsoluteAxisCode, value: i32) -> InputEvent {
+        InputEvent::new(EventType::ABSOLUTE.0, code.0, value)
+    }
+
+    fn key(code: KeyCode, value: i32) -> InputEvent {
+        InputEvent::new(EventType::KEY.0, code.code(), value)
+    }
+
+    const GAMEPAD: AxisRange = AxisRange {
+        min: -32768,
+        max: 32767,
+        flat: 0,
+    };
 
     #[test]
     fn parses_the_text_form_and_names_bad_options() {
@@ -313,9 +324,10 @@ mod tests {
         assert!(s.turn_only);
         assert_eq!(s.v_m_s, 0.2);
         assert!((s.w_rad_s - 20f64.to_radians()).abs() < 1e-12);
-        assert_eq!(s.dead_zone, 0.1);
+        assert_eq!(s.dead_zone, Some(0.1));
+        assert_eq!(s.range, None, "the device's ranges unless range= is given");
         let s = TeleopSpec::parse("joystick:/dev/js,range=0:255").unwrap();
-        assert_eq!((s.axis_min, s.axis_max), (0, 255));
+        assert_eq!(s.range, Some((0, 255)));
         for (bad, says) in [
             ("gamepad:/dev/x", "expected joystick:"),
             ("joystick:", "no device"),
@@ -329,95 +341,126 @@ mod tests {
         }
     }
 
+    /// The device's ranges and flat are the defaults; `range=` and `dead=` override them;
+    /// a missing axis or a nonsense range names the axis and the option.
     #[test]
-    fn events_round_trip_through_their_bytes() {
-        let e = InputEvent {
-            kind: EV_ABS,
-            code: ABS_Y,
-            value: -12345,
+    fn axis_ranges_come_from_the_device_unless_overridden() {
+        let spec = TeleopSpec::parse("joystick:/d").unwrap();
+        // A stick of 0..255 with a flat of 15: centre 127.5, half range 127.5, so the dead
+        // zone is 15/127.5 = 0.1176 (above the 0.08 default).
+        let stick = AxisRange {
+            min: 0,
+            max: 255,
+            flat: 15,
         };
-        assert_eq!(InputEvent::parse(&e.to_bytes()), e);
+        let m = spec.resolve(Some(stick), Some(GAMEPAD)).unwrap();
+        assert_eq!(m.x.range, stick);
+        assert!((m.x.dead_zone - 15.0 / 127.5).abs() < 1e-12);
+        let y = m.y.unwrap();
+        assert_eq!((y.range, y.dead_zone), (GAMEPAD, DEFAULT_DEAD_ZONE));
+        // 255 is full right on that stick; on the gamepad default range it would be 0.8 %.
+        assert_eq!(m.x.normalised(255), 1.0);
+        let over = TeleopSpec::parse("joystick:/d,range=-100:100,dead=0.2").unwrap();
+        let m = over.resolve(Some(stick), Some(stick)).unwrap();
+        assert_eq!(m.x.range, AxisRange::new(-100, 100));
+        assert_eq!(m.y.unwrap().dead_zone, 0.2);
+        // Turn-only needs no ABS_Y.
+        let turn = TeleopSpec::parse("joystick:/d,turn-only").unwrap();
+        assert_eq!(turn.resolve(Some(stick), None).unwrap().y, None);
+        for (x, y, says) in [
+            (None, Some(GAMEPAD), "no ABS_X axis"),
+            (Some(GAMEPAD), None, "no ABS_Y axis"),
+            (Some(AxisRange::new(0, 0)), Some(GAMEPAD), "ABS_X reports the range 0..0; give range="),
+            (
+                Some(AxisRange { min: 0, max: 10, flat: 5 }),
+                Some(GAMEPAD),
+                "give dead=",
+            ),
+        ] {
+            let err = spec.resolve(x, y).unwrap_err();
+            assert!(err.contains("joystick /d: ") && err.contains(says), "{err}");
+        }
     }
 
     /// Dead zone, rescaling, signs and the dead-man trigger against hand values.
     #[test]
     fn stick_maps_to_commands() {
-        let spec = TeleopSpec::parse("joystick:/d,v=0.4,w=30,dead=0.2,range=-100:100").unwrap();
+        let spec = TeleopSpec::parse("joystick:/d,v=0.4,w=30,dead=0.2").unwrap();
+        let range = AxisRange::new(-100, 100);
+        let map = spec.resolve(Some(range), Some(range)).unwrap();
         // Range −100..100: +10 raw reads 0.1, inside the dead zone; 60 reads
         // (0.6 − 0.2)/0.8 = 0.5 after the rescaling.
-        assert_eq!(spec.normalised(10), 0.0);
-        assert!((spec.normalised(60) - 0.5).abs() < 1e-12);
-        assert!((spec.normalised(100) - 1.0).abs() < 1e-12);
-        assert!((spec.normalised(-100) + 1.0).abs() < 1e-12);
+        assert_eq!(map.x.normalised(10), 0.0);
+        assert!((map.x.normalised(60) - 0.5).abs() < 1e-12);
+        assert!((map.x.normalised(100) - 1.0).abs() < 1e-12);
+        assert!((map.x.normalised(-100) + 1.0).abs() < 1e-12);
         let mut s = StickState::default();
-        for e in [
-            (EV_ABS, ABS_Y, -100), // full forward
-            (EV_ABS, ABS_X, -100), // full left
-        ] {
-            s.apply(InputEvent {
-                kind: e.0,
-                code: e.1,
-                value: e.2,
-            });
-        }
-        assert_eq!(s.command(&spec), Command::STOP, "no trigger, no motion");
-        s.apply(InputEvent {
-            kind: EV_KEY,
-            code: BTN_SOUTH,
-            value: 1,
-        });
-        let c = s.command(&spec);
+        s.apply(abs(AbsoluteAxisCode::ABS_Y, -100)); // full forward
+        s.apply(abs(AbsoluteAxisCode::ABS_X, -100)); // full left
+        assert_eq!(s.command(&map), Command::STOP, "no trigger, no motion");
+        s.apply(key(KeyCode::BTN_SOUTH, 1));
+        let c = s.command(&map);
         assert!((c.v_m_s - 0.4).abs() < 1e-12);
         assert!((c.w_rad_s - 30f64.to_radians()).abs() < 1e-12);
+        // Half right: ω = −0.5 of the maximum.
+        s.apply(abs(AbsoluteAxisCode::ABS_X, 60));
+        assert!((s.command(&map).w_rad_s + 0.5 * 30f64.to_radians()).abs() < 1e-12);
         // Backward stick does not reverse (v ≥ 0); turn-only cruises at v.
-        s.y_raw = 100;
-        assert_eq!(s.command(&spec).v_m_s, 0.0);
-        let turn_only = TeleopSpec {
+        s.apply(abs(AbsoluteAxisCode::ABS_Y, 100));
+        assert_eq!(s.command(&map).v_m_s, 0.0);
+        let turn_only = StickMapping {
             turn_only: true,
-            ..spec
+            ..map
         };
         assert_eq!(s.command(&turn_only).v_m_s, 0.4);
+        // Other axes and keys change nothing; releasing the trigger stops.
+        let before = s;
+        s.apply(abs(AbsoluteAxisCode::ABS_RZ, 7));
+        s.apply(key(KeyCode::BTN_EAST, 1));
+        s.apply(InputEvent::new(EventType::SYNCHRONIZATION.0, 0, 0));
+        assert_eq!(s, before);
+        s.apply(key(KeyCode::BTN_SOUTH, 0));
+        assert_eq!(s.command(&map), Command::STOP);
     }
 
-    /// The reader publishes the command after each event and a stop when the device fails.
+    /// The reader publishes the command after each frame the device delivers, with the
+    /// device's ranges, and a stop when the device fails.
     #[test]
     fn reader_publishes_and_stops_on_a_read_error() {
-        struct Failing(Vec<u8>, usize);
-        impl Read for Failing {
-            fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
-                if self.1 >= self.0.len() {
-                    return Err(std::io::Error::other("unplugged"));
-                }
-                // Two bytes at a time: events arrive split across reads.
-                let n = out.len().min(2).min(self.0.len() - self.1);
-                out[..n].copy_from_slice(&self.0[self.1..self.1 + n]);
-                self.1 += n;
-                Ok(n)
-            }
-        }
         let spec = TeleopSpec::parse("joystick:/d").unwrap();
-        let mut bytes = Vec::new();
-        for e in [(EV_KEY, BTN_TRIGGER, 1), (EV_ABS, ABS_Y, -32768)] {
-            bytes.extend(
-                InputEvent {
-                    kind: e.0,
-                    code: e.1,
-                    value: e.2,
-                }
-                .to_bytes(),
-            );
-        }
+        let stick = AxisRange::new(0, 1023);
+        let sync = InputEvent::new(EventType::SYNCHRONIZATION.0, 0, 0);
+        let mut device = Scripted {
+            axes: vec![(0x00, stick), (0x01, stick)],
+            frames: [
+                vec![key(KeyCode::BTN_TRIGGER, 1), sync],
+                // Full forward and full left on the device's 0..1023.
+                vec![abs(AbsoluteAxisCode::ABS_Y, 0), abs(AbsoluteAxisCode::ABS_X, 0), sync],
+            ]
+            .into(),
+            fail_at_end: true,
+        };
+        let map = spec.resolve_for(&device).unwrap();
         let clock = crate::clock::SimClock::new();
         let (mut w, mut r) = crate::slot::latest_slot(Command::STOP);
         let stop = std::sync::atomic::AtomicBool::new(false);
+        let mut published = Vec::new();
         let mut last = TeleopStats::default();
-        let stats = read_loop(Failing(bytes, 0), &spec, &clock, &mut w, &stop, &mut |s| {
-            last = *s
+        let stats = read_loop(&mut device, &map, &clock, &mut w, &stop, &mut |s| {
+            last = *s;
+            published.push(r.latest().value);
         });
         assert_eq!(last, stats, "the counters handed out end as returned");
-        assert_eq!(stats.events, 2);
+        assert_eq!(stats.events, 5);
         assert_eq!(stats.demonstrations, 1);
         assert!(stats.lost);
-        assert_eq!(r.latest().value, Command::STOP);
+        let full = Command {
+            v_m_s: 0.3,
+            w_rad_s: 30f64.to_radians(),
+        };
+        assert_eq!(published[0], Command::STOP, "trigger alone: the axes unseen");
+        assert!((published[1].v_m_s - full.v_m_s).abs() < 1e-12, "{published:?}");
+        assert!((published[1].w_rad_s - full.w_rad_s).abs() < 1e-12, "{published:?}");
+        assert_eq!(published.last(), Some(&Command::STOP), "{published:?}");
     }
 }

@@ -5,6 +5,8 @@
 //!
 //! - `joystick`: an evdev joystick or gamepad on the robot PC, direct or turn-rate only,
 //!   with a dead-man trigger.
+//! - `input`: opening an evdev device (the `evdev` crate) with its axis ranges, and the
+//!   seam through which the joystick and the wheel station read it.
 //! - `remote`: a steering wheel and pedals at another PC (thesis §4.2.1): the station
 //!   (`remote::station`, `omnipilot wheel`), the robot's command server and its line protocol
 //!   (`remote::server`, `run --teleop remote:`), and the teacher's view (`remote::view`, the
@@ -18,6 +20,7 @@
 //!   `live`).
 
 pub mod gesture;
+pub mod input;
 pub mod joystick;
 pub mod remote;
 #[cfg(feature = "live")]
@@ -91,7 +94,7 @@ impl Policy for TeleopPolicy {
 /// A teleoperation input opened before the robot is: a joystick device or the listening
 /// sockets of a steering-wheel station (and its view).
 pub enum TeleopInput {
-    Joystick(joystick::TeleopSpec, std::fs::File),
+    Joystick(joystick::StickMapping, Box<dyn input::InputDevice>),
     Remote {
         spec: remote::RemoteSpec,
         /// The secret the station's first line and the view's URL must carry.
@@ -114,8 +117,9 @@ pub enum TeleopInput {
 
 impl TeleopInput {
     /// Parses `--teleop` (`joystick:…` or `remote:…`) and opens the device or the sockets,
-    /// so that a wrong path or a taken port fails the run before anything moves.
-    pub fn open(text: &str) -> anyhow::Result<Self> {
+    /// so that a wrong path or a taken port fails the run before anything moves. A
+    /// `joystick` device given here is read instead of opening the one the text names.
+    pub fn open(text: &str, joystick: Option<Box<dyn input::InputDevice>>) -> anyhow::Result<Self> {
         use anyhow::Context;
         if text == "web" || text.starts_with("web:") || text.starts_with("web,") {
             #[cfg(not(feature = "live"))]
@@ -196,10 +200,16 @@ impl TeleopInput {
                  station, gesture for a body tracker's stream)"
             )
         })?;
-        check_input_device(&spec.device)?;
-        let device = std::fs::File::open(&spec.device)
-            .with_context(|| format!("opening joystick {}", spec.device.display()))?;
-        Ok(TeleopInput::Joystick(spec, device))
+        let device = match joystick {
+            Some(device) => device,
+            None => {
+                let device = input::open(&spec.device).context("opening the joystick")?;
+                tracing::info!(device = %spec.device.display(), name = device.name(), "joystick opened");
+                Box::new(device)
+            }
+        };
+        let mapping = spec.resolve_for(&*device).map_err(anyhow::Error::msg)?;
+        Ok(TeleopInput::Joystick(mapping, device))
     }
 
     /// Starts the input's threads (joystick reader or station server, and the view
@@ -256,10 +266,16 @@ impl TeleopInput {
         let set = move |r: TeleopReport| *out.lock().unwrap_or_else(|e| e.into_inner()) = r;
         threads.push(std::thread::Builder::new().name("teleop".into()).spawn(
             move || match input {
-                TeleopInput::Joystick(spec, device) => {
+                TeleopInput::Joystick(mapping, mut device) => {
                     let mut on_counts = |s: &joystick::TeleopStats| set(TeleopReport::Joystick(*s));
-                    let stats =
-                        joystick::read_loop(device, &spec, &*clock, &mut w, &stop, &mut on_counts);
+                    let stats = joystick::read_loop(
+                        &mut *device,
+                        &mapping,
+                        &*clock,
+                        &mut w,
+                        &stop,
+                        &mut on_counts,
+                    );
                     tracing::info!(?stats, "joystick reader ended");
                 }
                 TeleopInput::Remote {
@@ -337,27 +353,4 @@ pub enum TeleopReport {
     Gesture(gesture::GestureStats),
     #[cfg(feature = "live")]
     Web(web::WebStats),
-}
-
-/// The major device number of Linux input devices (`/dev/input/event*`).
-pub const INPUT_MAJOR: u64 = 13;
-
-/// A joystick is an evdev input device (a character device of major number 13), or a
-/// regular file of recorded events to replay; anything else (`/dev/null`, a directory, a
-/// terminal) is refused rather than read as a stick that never moves.
-fn check_input_device(path: &std::path::Path) -> anyhow::Result<()> {
-    use std::os::unix::fs::{FileTypeExt, MetadataExt};
-    let m =
-        std::fs::metadata(path).map_err(|e| anyhow::anyhow!("joystick {}: {e}", path.display()))?;
-    let major = (m.rdev() >> 8) & 0xfff;
-    let input_device = m.file_type().is_char_device() && major == INPUT_MAJOR;
-    if !(input_device || m.is_file()) {
-        anyhow::bail!(
-            "joystick {}: not an input event device (a character device of major number \
-             {INPUT_MAJOR}, /dev/input/eventN) nor a file of recorded events; list the \
-             devices with `ls -l /dev/input/by-id`",
-            path.display()
-        );
-    }
-    Ok(())
 }
