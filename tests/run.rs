@@ -470,10 +470,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
         ..opts.clone()
     };
     let e = format!("{:#}", run(&wander(), &missing).unwrap_err());
-    assert!(
-        e.contains("/nonexistent/event9: No such file"),
-        "{e}"
-    );
+    assert!(e.contains("/nonexistent/event9: No such file"), "{e}");
     let no_x = run_with(&wander(), &opts, hooks(stick(vec![(0x01, gamepad)])));
     let e = format!("{:#}", no_x.unwrap_err());
     assert!(

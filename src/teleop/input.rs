@@ -172,11 +172,21 @@ mod tests {
     /// devices (the ioctl fails).
     #[test]
     fn open_errors_name_the_path_and_the_reason() {
-        let err = open(Path::new("/nonexistent/event9")).err().unwrap().to_string();
-        assert!(err.contains("/nonexistent/event9") && err.contains("No such file"), "{err}");
+        let err = open(Path::new("/nonexistent/event9"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("/nonexistent/event9") && err.contains("No such file"),
+            "{err}"
+        );
         let err = open(Path::new("/dev/null")).err().unwrap();
         assert!(matches!(err, OpenError::NotAnInputDevice { .. }), "{err}");
-        assert!(err.to_string().contains("/dev/null: not an input event device"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("/dev/null: not an input event device"),
+            "{err}"
+        );
         let file = tempfile::NamedTempFile::new().unwrap();
         let err = open(file.path()).err().unwrap();
         assert!(matches!(err, OpenError::NotAnInputDevice { .. }), "{err}");

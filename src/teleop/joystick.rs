@@ -113,39 +113,44 @@ impl TeleopSpec {
     /// axis): `range=` replaces them, `dead=` the dead zone. Direct mode needs both axes,
     /// turn-only ABS_X. A range with MIN ≥ MAX, or a flat that leaves no travel, is refused
     /// naming the axis and the option that overrides it.
-    pub fn resolve(&self, x: Option<AxisRange>, y: Option<AxisRange>) -> Result<StickMapping, String> {
+    pub fn resolve(
+        &self,
+        x: Option<AxisRange>,
+        y: Option<AxisRange>,
+    ) -> Result<StickMapping, String> {
         let device = self.device.display();
-        let axis = |code: AbsoluteAxisCode, reported: Option<AxisRange>| -> Result<StickAxis, String> {
-            let name = axis_name(code.0);
-            let range = match (self.range, reported) {
-                (Some((min, max)), _) => AxisRange::new(min, max),
-                (None, Some(r)) => r,
-                (None, None) => {
-                    return Err(format!(
-                        "joystick {device}: the device has no {name} axis (is it a joystick? \
+        let axis =
+            |code: AbsoluteAxisCode, reported: Option<AxisRange>| -> Result<StickAxis, String> {
+                let name = axis_name(code.0);
+                let range = match (self.range, reported) {
+                    (Some((min, max)), _) => AxisRange::new(min, max),
+                    (None, Some(r)) => r,
+                    (None, None) => {
+                        return Err(format!(
+                            "joystick {device}: the device has no {name} axis (is it a joystick? \
                          `evtest {device}` lists its axes)"
-                    ))
+                        ))
+                    }
+                };
+                if range.min >= range.max {
+                    return Err(format!(
+                        "joystick {device}: {name} reports the range {}..{}; give range=MIN:MAX",
+                        range.min, range.max
+                    ));
                 }
-            };
-            if range.min >= range.max {
-                return Err(format!(
-                    "joystick {device}: {name} reports the range {}..{}; give range=MIN:MAX",
-                    range.min, range.max
-                ));
-            }
-            let half = 0.5 * (range.max as f64 - range.min as f64);
-            let dead_zone = self
-                .dead_zone
-                .unwrap_or_else(|| DEFAULT_DEAD_ZONE.max(range.flat as f64 / half));
-            if dead_zone >= 1.0 {
-                return Err(format!(
-                    "joystick {device}: {name} reports a flat of {} over a half range of \
+                let half = 0.5 * (range.max as f64 - range.min as f64);
+                let dead_zone = self
+                    .dead_zone
+                    .unwrap_or_else(|| DEFAULT_DEAD_ZONE.max(range.flat as f64 / half));
+                if dead_zone >= 1.0 {
+                    return Err(format!(
+                        "joystick {device}: {name} reports a flat of {} over a half range of \
                      {half}: no travel left; give dead=FRACTION",
-                    range.flat
-                ));
-            }
-            Ok(StickAxis { range, dead_zone })
-        };
+                        range.flat
+                    ));
+                }
+                Ok(StickAxis { range, dead_zone })
+            };
         Ok(StickMapping {
             turn_only: self.turn_only,
             v_m_s: self.v_m_s,
@@ -370,9 +375,17 @@ mod tests {
         for (x, y, says) in [
             (None, Some(GAMEPAD), "no ABS_X axis"),
             (Some(GAMEPAD), None, "no ABS_Y axis"),
-            (Some(AxisRange::new(0, 0)), Some(GAMEPAD), "ABS_X reports the range 0..0; give range="),
             (
-                Some(AxisRange { min: 0, max: 10, flat: 5 }),
+                Some(AxisRange::new(0, 0)),
+                Some(GAMEPAD),
+                "ABS_X reports the range 0..0; give range=",
+            ),
+            (
+                Some(AxisRange {
+                    min: 0,
+                    max: 10,
+                    flat: 5,
+                }),
                 Some(GAMEPAD),
                 "give dead=",
             ),
@@ -435,7 +448,11 @@ mod tests {
             frames: [
                 vec![key(KeyCode::BTN_TRIGGER, 1), sync],
                 // Full forward and full left on the device's 0..1023.
-                vec![abs(AbsoluteAxisCode::ABS_Y, 0), abs(AbsoluteAxisCode::ABS_X, 0), sync],
+                vec![
+                    abs(AbsoluteAxisCode::ABS_Y, 0),
+                    abs(AbsoluteAxisCode::ABS_X, 0),
+                    sync,
+                ],
             ]
             .into(),
             fail_at_end: true,
@@ -458,9 +475,19 @@ mod tests {
             v_m_s: 0.3,
             w_rad_s: 30f64.to_radians(),
         };
-        assert_eq!(published[0], Command::STOP, "trigger alone: the axes unseen");
-        assert!((published[1].v_m_s - full.v_m_s).abs() < 1e-12, "{published:?}");
-        assert!((published[1].w_rad_s - full.w_rad_s).abs() < 1e-12, "{published:?}");
+        assert_eq!(
+            published[0],
+            Command::STOP,
+            "trigger alone: the axes unseen"
+        );
+        assert!(
+            (published[1].v_m_s - full.v_m_s).abs() < 1e-12,
+            "{published:?}"
+        );
+        assert!(
+            (published[1].w_rad_s - full.w_rad_s).abs() < 1e-12,
+            "{published:?}"
+        );
         assert_eq!(published.last(), Some(&Command::STOP), "{published:?}");
     }
 }

@@ -430,10 +430,7 @@ mod tests {
         // Other axes and keys change nothing.
         let before = s;
         s.apply(&map, abs(0x05, 17));
-        s.apply(
-            &map,
-            InputEvent::new(EventType::KEY.0, map.wheel_axis, 1),
-        );
+        s.apply(&map, InputEvent::new(EventType::KEY.0, map.wheel_axis, 1));
         assert_eq!(s, before);
     }
 
@@ -444,9 +441,14 @@ mod tests {
         let spec = WheelSpec::new("/dev/input/event7".into());
         // A wheel of −32768..32767 (a different set): its right end is 450° right.
         let wide = AxisRange::new(-32768, 32767);
-        let map = spec.resolve(Some(wide), Some(AxisRange::new(0, 1023))).unwrap();
+        let map = spec
+            .resolve(Some(wide), Some(AxisRange::new(0, 1023)))
+            .unwrap();
         assert!((map.steering_deg(32767) - 450.0).abs() < 1e-9);
-        assert!((map.steering_deg(0) - 450.0 / 65535.0).abs() < 1e-9, "centre −0.5");
+        assert!(
+            (map.steering_deg(0) - 450.0 / 65535.0).abs() < 1e-9,
+            "centre −0.5"
+        );
         assert_eq!((map.pedal_released, map.pedal_pressed), (1023, 0));
         let flags = WheelSpec {
             wheel_range: Some((100, 200)),
@@ -456,7 +458,11 @@ mod tests {
         let map = flags.resolve(Some(wide), None).unwrap();
         assert_eq!(map.wheel_range, (100, 200));
         assert_eq!((map.pedal_released, map.pedal_pressed), (0, 255));
-        assert_eq!(map.pedal(255), 1.0, "a pedal reading 0 released, by the flag");
+        assert_eq!(
+            map.pedal(255),
+            1.0,
+            "a pedal reading 0 released, by the flag"
+        );
         for (wheel, pedal, says) in [
             (None, Some(PEDAL), "no ABS_X axis; give --wheel-axis"),
             (Some(WHEEL), None, "no ABS_Z axis; give --pedal-axis"),
@@ -472,7 +478,10 @@ mod tests {
             ),
         ] {
             let err = spec.resolve(wheel, pedal).unwrap_err();
-            assert!(err.contains("wheel /dev/input/event7: ") && err.contains(says), "{err}");
+            assert!(
+                err.contains("wheel /dev/input/event7: ") && err.contains(says),
+                "{err}"
+            );
         }
     }
 
@@ -547,9 +556,8 @@ mod tests {
         };
         let stop = AtomicBool::new(false);
         let station = std::thread::scope(|s| {
-            let h = s.spawn(|| {
-                run_station(&spec, Box::new(device), &addr, "0123456789abcdef", &stop)
-            });
+            let h =
+                s.spawn(|| run_station(&spec, Box::new(device), &addr, "0123456789abcdef", &stop));
             let (conn, _) = listener.accept().unwrap();
             let mut lines = BufReader::new(conn).lines();
             assert_eq!(lines.next().unwrap().unwrap(), "AUTH 0123456789abcdef");
@@ -566,9 +574,14 @@ mod tests {
                 }
             }
             // The wire carries 4 decimals: a rounding error ≤ 5e-5.
-            let first = got.iter().position(|c| (c.v_m_s - mapped.v_m_s).abs() < 1e-4);
+            let first = got
+                .iter()
+                .position(|c| (c.v_m_s - mapped.v_m_s).abs() < 1e-4);
             assert!(first.is_some(), "{got:?}");
-            assert!((got[first.unwrap()].w_rad_s - mapped.w_rad_s).abs() < 1e-4, "{got:?}");
+            assert!(
+                (got[first.unwrap()].w_rad_s - mapped.w_rad_s).abs() < 1e-4,
+                "{got:?}"
+            );
             assert_eq!(got.last(), Some(&Command::STOP), "{got:?}");
             h.join().unwrap()
         });
