@@ -23,10 +23,14 @@ const TOKEN: &str = "0123456789abcdef0123456789abcdef";
 /// The fake wheel: a non-standard gamepad (axis 0 the wheel, -1 full left; axis 1 the
 /// accelerator and axis 2 the brake, 1 released and -1 pressed) whose calibration is put
 /// in the page's storage as the calibration step would, before the page's own script runs.
+/// It also notes when the tab was last hidden (`__hiddenAt`, wall ms), as the page saw it.
 const FAKE_WHEEL: &str = r#"(() => {
   const pad = { id: "Fake Wheel (Vendor: 046d Product: c24f)", index: 0, connected: true,
                 mapping: "", timestamp: 0, axes: [0, 1, 1, 0], buttons: [] };
   window.__pad = pad;
+  document.addEventListener("visibilitychange", () => {
+    if (document.visibilityState === "hidden") window.__hiddenAt = Date.now();
+  });
   Object.defineProperty(Navigator.prototype, "getGamepads",
                         { value: () => [pad], configurable: true });
   try {
@@ -123,7 +127,7 @@ fn wait_for(session: &webdriver::Session, script: &str, secs: f64) -> bool {
     false
 }
 
-/// What the issue asks the station to show, in one run (≈ 15 s):
+/// What the issue asks the station to show, in one run (≈ 20 s):
 /// - no token, a wrong token, a socket without the cookie: 401; a foreign origin: 403;
 ///   the token gives an HttpOnly, SameSite=Strict cookie;
 /// - the page (in Chromium, with the token) shows camera frames, and bird's-eye frames
@@ -132,6 +136,8 @@ fn wait_for(session: &webdriver::Session, script: &str, secs: f64) -> bool {
 ///   ≥ 0.3 m straight ahead (0.3 m/s less the 0.3 m/s² ramp) turning < 5°, while a second
 ///   client, watching, sends full-right turns that are ignored; wheel full left, no
 ///   accelerator, 2 s → turns left 35–65° (30 °/s), moving < 0.05 m;
+/// - hiding the tab (another tab in front) while it drives at 0.06 m/s: by the truth the
+///   robot stands (< 5 mm/s) within 500 ms, until the tab is shown again;
 /// - closing the page (navigating away) while it drives: the recorded safe command is 0
 ///   within 500 ms, and the robot stands once braked although the watcher keeps sending;
 /// - the recording exports as a demonstration (`demo-export`).
@@ -261,7 +267,9 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
         while wall_s() < turn_s + 2.3 {
             std::thread::sleep(Duration::from_millis(20));
         }
-        session.execute("window.__pad.axes[0] = 0; window.__pad.axes[1] = -1; return true;");
+        // A fifth of the accelerator: 0.06 m/s, which the 0.3 m/s² deceleration stops in
+        // 0.2 s (at full speed it would take 1 s, past the 500 ms a hidden tab is allowed).
+        session.execute("window.__pad.axes[0] = 0; window.__pad.axes[1] = 0.6; return true;");
         // The bird's-eye view on the button, then back.
         session.execute("document.getElementById('btn-bird').click(); return true;");
         assert!(
@@ -276,10 +284,34 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
         .unwrap();
         session.execute("document.getElementById('btn-omni').click(); return true;");
         std::thread::sleep(Duration::from_millis(500));
+        // The tab hidden for 1 s while it drives, as a browser hides it: a second tab brought
+        // to the front (headless Chromium then reports this one hidden and fires its
+        // visibilitychange), then this one again. The moment is the page's own
+        // (`__hiddenAt`), the end the time just before this tab returns to the front.
+        let page = session.window();
+        let other = session.new_tab();
+        session.switch_to(&other);
+        std::thread::sleep(Duration::from_millis(1000));
+        let shown_s = wall_s();
+        session.switch_to(&page);
+        let hidden_ms = session.execute("return window.__hiddenAt || 0;");
+        let hidden_s = hidden_ms.as_f64().unwrap_or(0.0) * 1e-3;
+        assert!(
+            hidden_s > 0.0 && hidden_s < shown_s,
+            "the tab never reported itself hidden: {hidden_ms}"
+        );
+        session.execute("window.__pad.axes[1] = -1; return true;");
+        std::thread::sleep(Duration::from_millis(1000));
         let close_s = wall_s();
         session.navigate("about:blank");
         let hello_driver = watcher.join().unwrap();
-        (straight_s, turn_s, close_s, hello_driver)
+        (
+            straight_s,
+            turn_s,
+            (hidden_s, shown_s),
+            close_s,
+            hello_driver,
+        )
     });
     let opts = RunOptions {
         record: true,
@@ -288,10 +320,10 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
             "web:127.0.0.1:{port},token-file={}",
             token_file.display()
         )),
-        ..crate::fixtures::run_options(out.path(), 18.0)
+        ..crate::fixtures::run_options(out.path(), 20.0)
     };
     let s = run(&config, &opts).unwrap();
-    let (straight_s, turn_s, close_s, hello_driver) = browser.join().unwrap();
+    let (straight_s, turn_s, (hidden_s, shown_s), close_s, hello_driver) = browser.join().unwrap();
     println!("screenshot of the station: {}", shot.display());
     assert_eq!(
         hello_driver,
@@ -316,6 +348,54 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
         whole_turn.to_degrees()
     );
     assert!(turn > 0.0);
+    // Hidden: moving at ≈ 0.06 m/s in the 0.5 s before; standing from at most 0.5 s after
+    // until shown again, standing meaning < 5 mm/s between consecutive truth poses (10 Hz;
+    // the truth has no noise, and 0.06 m/s is 12 times that). At this speed the 300 ms
+    // staleness stop alone would also stand the robot within 500 ms (≈ 440 ms, measured
+    // with the page's visibilitychange handler commented out), so the server's
+    // `hidden_stops` below is what tells the hidden-tab stop from that fallback.
+    let speed = |from_s: f64, to_s: f64| {
+        let w: Vec<_> = poses
+            .iter()
+            .filter(|p| p.0 >= from_s && p.0 <= to_s)
+            .collect();
+        let (dist, _) = travel(&poses, from_s, to_s);
+        dist / (w[w.len() - 1].0 - w[0].0)
+    };
+    let before = speed(hidden_s - 0.5, hidden_s);
+    assert!(
+        before > 0.04,
+        "not moving before the tab was hidden: {before:.3} m/s"
+    );
+    let hidden: Vec<_> = poses
+        .windows(2)
+        .filter(|p| p[0].0 >= hidden_s && p[1].0 <= shown_s)
+        .map(|p| {
+            (
+                p[1].0,
+                (p[1].1 - p[0].1).hypot(p[1].2 - p[0].2) / (p[1].0 - p[0].0),
+            )
+        })
+        .collect();
+    assert!(
+        hidden.len() >= 5,
+        "{} truth poses while hidden",
+        hidden.len()
+    );
+    let stopped_s = hidden
+        .iter()
+        .rev()
+        .find(|&&(_, v)| v >= 0.005)
+        .map_or(hidden_s, |&(t, _)| t);
+    println!(
+        "hidden tab: {before:.3} m/s before, standing {:.0} ms after it was hidden",
+        (stopped_s - hidden_s) * 1e3
+    );
+    assert!(
+        stopped_s - hidden_s <= 0.5 && stopped_s < shown_s - 0.2,
+        "still moving {:.0} ms after the tab was hidden: {hidden:?}",
+        (stopped_s - hidden_s) * 1e3
+    );
     let driving = commands
         .iter()
         .any(|&(t, v)| t > close_s - 0.5 && t < close_s && v > 0.2);
@@ -341,6 +421,7 @@ fn the_browser_station_drives_with_the_token_and_only_its_driver() {
     assert_eq!(w["foreign_origin"], 1, "{report}");
     assert!(w["commands_ignored"].as_u64().unwrap() > 50, "{report}");
     assert!(w["close_stops"].as_u64().unwrap() >= 1, "{report}");
+    assert!(w["hidden_stops"].as_u64().unwrap() >= 1, "{report}");
     assert!(w["frames_sent"].as_u64().unwrap() >= 3, "{report}");
     // The session is a demonstration: its recording exports (split at the stops) with a
     // row per perceived frame while the teacher drove (≈ 6 s at 15 frames a second).

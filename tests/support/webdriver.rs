@@ -1,6 +1,7 @@
 //! A small blocking W3C WebDriver client for the browser tests: chromedriver started on a
 //! free port, one headless Chromium session, navigate, execute a script, a CDP command
-//! (to inject a script before the page loads), a screenshot, delete. JSON over HTTP/1.1
+//! (to inject a script before the page loads), a screenshot, tabs (open one, switch),
+//! delete. JSON over HTTP/1.1
 //! with `Connection: close`, one request per connection, so no async client (and no
 //! tokio) is needed. A missing chromium or chromedriver fails with the fix (`make deps`).
 
@@ -205,6 +206,24 @@ impl Session<'_> {
             Some(json!({ "cmd": "Page.addScriptToEvaluateOnNewDocument",
                          "params": { "source": source } })),
         );
+    }
+
+    /// The current tab's handle.
+    pub fn window(&self) -> String {
+        let v = self.call("GET", "/window", None);
+        v.as_str().expect("a window handle").to_string()
+    }
+
+    /// Opens a new tab (not yet switched to); its handle.
+    pub fn new_tab(&self) -> String {
+        let v = self.call("POST", "/window/new", Some(json!({ "type": "tab" })));
+        v["handle"].as_str().expect("a window handle").to_string()
+    }
+
+    /// Makes the tab `handle` the current one; headless Chromium then brings it to the
+    /// front, and the tab that was in front reports itself hidden.
+    pub fn switch_to(&self, handle: &str) {
+        self.call("POST", "/window", Some(json!({ "handle": handle })));
     }
 
     /// A PNG of the viewport.
