@@ -13,8 +13,9 @@
 //! - a turn the safety layer holds for `blocked_after_s` (the body would sweep into
 //!   something that side) turns the other way; held both ways (the rectangular body wedged
 //!   in a gap), it backs straight up at [`REVERSE_V_M_S`] for [`REVERSE_S`] (the rear
-//!   sonars and the safety layer guard that too), then turns again. Backing up is not
-//!   demonstrated by the teacher: it is this handover's fallback;
+//!   sonars and the safety layer guard that too), or, when that is held as well, creeps
+//!   straight ahead as long, then turns again. Moving straight is not demonstrated by the
+//!   teacher: it is this handover's fallback;
 //! - blocked again within [`MEMORY_S`] of the last escape: the same side again, and the
 //!   minimum time grows by [`MIN_TURN_S`] per repeat (up to [`MAX_MIN_TURN_S`]), so a
 //!   robot that the behaviors steer back into the same corner turns further each time
@@ -37,7 +38,8 @@ pub const MEMORY_S: f64 = 10.0;
 pub const MIN_TURN_S: f64 = 1.0;
 /// Cap of the growing minimum turn time (s): 4 s at 22.5 °/s is 90°.
 pub const MAX_MIN_TURN_S: f64 = 4.0;
-/// Backing up when the turn is held both ways: speed (m/s) and time (s).
+/// Moving straight when the turn is held both ways (back, else ahead): speed (m/s) and
+/// time (s).
 pub const REVERSE_V_M_S: f64 = 0.1;
 pub const REVERSE_S: f64 = 1.5;
 /// A command slower than these is standing still (m/s, rad/s).
@@ -54,8 +56,9 @@ struct Active {
     repeat: u32,
     /// Turns held so far in this escape (each flips the side).
     held_turns: u32,
-    /// Backing up until then (s).
-    reverse_until_s: Option<f64>,
+    /// Moving straight (backing up, or creeping ahead when the back is held too) until
+    /// then (s) at that speed (m/s).
+    straight: Option<(f64, f64)>,
 }
 
 /// How the last escape ended.
@@ -125,25 +128,30 @@ impl Handover {
         w_max_rad_s: f64,
     ) -> Option<Command> {
         if let Some(a) = self.active.as_mut() {
-            if let Some(until) = a.reverse_until_s {
-                if t_s < until && held_s < self.blocked_after_s {
-                    return Some(Command {
-                        v_m_s: -REVERSE_V_M_S,
-                        w_rad_s: 0.0,
-                    });
+            // Held only counts from the start of the present phase (turn or back-up).
+            let held_here_s = held_s.min(t_s - a.since_s);
+            let straight = |v_m_s: f64| Command {
+                v_m_s,
+                w_rad_s: 0.0,
+            };
+            if let Some((until_s, v_m_s)) = a.straight {
+                let held = held_here_s >= self.blocked_after_s;
+                if t_s < until_s && !held {
+                    return Some(straight(v_m_s));
                 }
-                a.reverse_until_s = None;
+                a.straight = None;
                 a.since_s = t_s;
-            } else if held_s >= self.blocked_after_s && t_s - a.since_s >= self.blocked_after_s {
+                if held && v_m_s < 0.0 {
+                    a.straight = Some((t_s + REVERSE_S, REVERSE_V_M_S));
+                    return Some(straight(REVERSE_V_M_S));
+                }
+            } else if held_here_s >= self.blocked_after_s {
                 a.held_turns += 1;
                 a.sign = -a.sign;
                 a.since_s = t_s;
                 if a.held_turns % 2 == 0 {
-                    a.reverse_until_s = Some(t_s + REVERSE_S);
-                    return Some(Command {
-                        v_m_s: -REVERSE_V_M_S,
-                        w_rad_s: 0.0,
-                    });
+                    a.straight = Some((t_s + REVERSE_S, -REVERSE_V_M_S));
+                    return Some(straight(-REVERSE_V_M_S));
                 }
             }
             let a = *a;
@@ -174,7 +182,7 @@ impl Handover {
                 min_turn_s: (MIN_TURN_S * f64::from(repeat + 1)).min(MAX_MIN_TURN_S),
                 repeat,
                 held_turns: 0,
-                reverse_until_s: None,
+                straight: None,
             });
         }
         let a = self.active.expect("set above");
@@ -292,5 +300,45 @@ mod tests {
         assert!(c.w_rad_s < 0.0, "{c:?}");
         assert!((end_after(&mut h, 6.0 + MEMORY_S + 0.1) - 1.0).abs() < 1e-6);
         assert_eq!(h.escapes, 3);
+    }
+
+    #[test]
+    fn a_turn_held_both_ways_backs_up_then_creeps_ahead_then_turns_again() {
+        let mut h = Handover::new(1.0);
+        let held = |h: &mut Handover, t: f64, held_s: f64| {
+            h.step(t, held_s, blocked_proposal(0.3), V_MAX, W_MAX)
+                .unwrap()
+        };
+        // Starts turning left at t = 1 (held 1 s asking forward).
+        assert!(held(&mut h, 1.0, 1.0).w_rad_s > 0.0);
+        // The left turn is held from t = 1.1: at 2.1 it turns right.
+        let mut t = 1.1;
+        while t < 2.05 {
+            assert!(held(&mut h, t, t - 1.1).w_rad_s > 0.0, "{t}");
+            t += 0.1;
+        }
+        assert!(held(&mut h, 2.1, 1.0).w_rad_s < 0.0);
+        // Held the other way too (held time keeps counting, but only this turn's second
+        // counts): at 3.1 it backs up.
+        assert!(held(&mut h, 2.6, 1.5).w_rad_s < 0.0);
+        let c = held(&mut h, 3.1, 2.0);
+        assert_eq!((c.v_m_s, c.w_rad_s), (-REVERSE_V_M_S, 0.0));
+        // The back-up is held too: after a second of it (and a little: 4.1 − 3.1 < 1 in
+        // floating point), ahead.
+        assert_eq!(held(&mut h, 3.6, 2.5).v_m_s, -REVERSE_V_M_S);
+        let c = held(&mut h, 4.15, 3.05);
+        assert_eq!((c.v_m_s, c.w_rad_s), (REVERSE_V_M_S, 0.0));
+        // Ahead passes for its whole time, then it turns again, to the side it chose first.
+        assert_eq!(
+            h.step(5.0, 0.0, blocked_proposal(0.3), V_MAX, W_MAX)
+                .unwrap()
+                .v_m_s,
+            REVERSE_V_M_S
+        );
+        let c = h
+            .step(5.7, 0.0, blocked_proposal(0.3), V_MAX, W_MAX)
+            .unwrap();
+        assert_eq!(c.v_m_s, 0.0);
+        assert!(c.w_rad_s > 0.0, "{c:?}");
     }
 }

@@ -181,19 +181,6 @@ impl Controller {
         }
     }
 
-    /// Whether the escape behavior drove the last tick.
-    pub fn escaping(&self) -> bool {
-        matches!(&self.behavior, Behavior::Learned(c) if c.handover.active())
-    }
-
-    /// Escapes started so far.
-    pub fn escapes(&self) -> u64 {
-        match &self.behavior {
-            Behavior::Learned(c) => c.handover.escapes,
-            Behavior::Wander(_) => 0,
-        }
-    }
-
     /// Decides the command for time `t_s` from the percept and the robot state; `held_s`
     /// is how long the safety layer has been holding the forward motion asked for
     /// ([`PolicyInput::held_s`]).
