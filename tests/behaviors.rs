@@ -181,6 +181,21 @@ fn eval_shipped(
     out: &Path,
 ) -> omnipilot::eval::EvalSummary {
     let config = Config::load(&root().join("models").join(config)).unwrap();
+    eval_config(config, world, task, episodes, 21, duration, safety, out)
+}
+
+/// `eval_shipped` of a config in hand, from starts drawn with `seed`.
+#[allow(clippy::too_many_arguments)]
+fn eval_config(
+    config: Config,
+    world: &str,
+    task: Task,
+    episodes: usize,
+    seed: u64,
+    duration: Option<f64>,
+    safety: bool,
+    out: &Path,
+) -> omnipilot::eval::EvalSummary {
     eval(
         &EvalOptions {
             config,
@@ -188,7 +203,7 @@ fn eval_shipped(
             rig: root().join("calib/sim_omni_640x480/rig.toml"),
             task,
             episodes,
-            seed: 21,
+            seed,
             duration_s: duration,
             safety,
             out: out.to_path_buf(),
@@ -350,24 +365,17 @@ fn learned_set_escapes_where_it_froze_without_its_escape() {
     let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = |config: Config, out: &str| {
-        eval(
-            &EvalOptions {
-                config,
-                world: root().join("worlds/clutter_dev_dense.toml"),
-                rig: root().join("calib/sim_omni_640x480/rig.toml"),
-                task: Task::Wander,
-                episodes: 2,
-                seed: 1,
-                duration_s: Some(120.0),
-                safety: true,
-                out: dir.path().join(out),
-                threads: 2,
-                trace: false,
-                label: None,
-            },
-            &omnipilot::progress::Progress::quiet(),
+        let out = dir.path().join(out);
+        eval_config(
+            config,
+            "clutter_dev_dense.toml",
+            Task::Wander,
+            2,
+            1,
+            Some(120.0),
+            true,
+            &out,
         )
-        .unwrap()
     };
     let shipped = Config::load(&root().join("models/learned.toml")).unwrap();
     let mut without = shipped.clone();

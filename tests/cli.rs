@@ -38,8 +38,8 @@ fn help(args: &[&str]) -> String {
 
 /// The tasks listed under "Possible values:" in a `--help` (lines `- NAME: description`).
 fn offered_tasks(help: &str) -> Vec<String> {
-    const TASKS: [&str; 6] = [
-        "corridor", "avoid", "homing", "wander", "course", "scenario",
+    const TASKS: [&str; 7] = [
+        "corridor", "avoid", "homing", "wander", "course", "scenario", "escape",
     ];
     // Only the values listed under --task (--label offers "corridor" too).
     help.lines()
@@ -206,13 +206,18 @@ fn every_subcommand_help_lists_its_flags() {
 #[test]
 fn task_flags_offer_the_tasks_their_command_can_do() {
     let all = [
-        "corridor", "avoid", "homing", "wander", "course", "scenario",
+        "corridor", "avoid", "homing", "wander", "course", "scenario", "escape",
     ];
-    let demonstrated = ["corridor", "avoid", "homing", "wander", "scenario"];
+    let demonstrated = [
+        "corridor", "avoid", "homing", "wander", "scenario", "escape",
+    ];
     assert_eq!(offered_tasks(&help(&["eval"])), all);
     assert_eq!(offered_tasks(&help(&["record"])), demonstrated);
     assert_eq!(offered_tasks(&help(&["demo-export"])), demonstrated);
-    assert_eq!(offered_tasks(&help(&["train", "behavior"])), all[..3]);
+    assert_eq!(
+        offered_tasks(&help(&["train", "behavior"])),
+        ["corridor", "avoid", "homing", "escape"]
+    );
     // Each offered task carries its description.
     let eval = help(&["eval"]);
     assert!(
@@ -222,7 +227,9 @@ fn task_flags_offer_the_tasks_their_command_can_do() {
     // The short help lists them inline.
     let short = stdout(&omnipilot(&["eval", "-h"]));
     assert!(
-        short.contains("[possible values: corridor, avoid, homing, wander, course, scenario]"),
+        short.contains(
+            "[possible values: corridor, avoid, homing, wander, course, scenario, escape]"
+        ),
         "{short}"
     );
     // The other typed flags of `train behavior` offer their values.
@@ -251,7 +258,9 @@ fn unknown_values_are_refused_with_the_allowed_ones_named() {
     let err = stderr(&o);
     assert!(err.contains("invalid value 'flying' for '--task"), "{err}");
     assert!(
-        err.contains("[possible values: corridor, avoid, homing, wander, course, scenario]"),
+        err.contains(
+            "[possible values: corridor, avoid, homing, wander, course, scenario, escape]"
+        ),
         "{err}"
     );
     assert!(stdout(&o).is_empty());
@@ -272,7 +281,8 @@ fn unknown_values_are_refused_with_the_allowed_ones_named() {
 }
 
 /// Tasks that make no sense for a command are refused the same way: `train behavior` learns
-/// only the three behaviors, and the course has no teacher to record.
+/// only the behaviors (the three coordinated ones and the escape), and the course has no
+/// teacher to record.
 #[test]
 fn commands_refuse_tasks_they_cannot_do() {
     for task in ["wander", "course"] {
@@ -283,7 +293,7 @@ fn commands_refuse_tasks_they_cannot_do() {
         let err = stderr(&o);
         assert!(err.contains(&format!("invalid value '{task}'")), "{err}");
         assert!(
-            err.contains("[possible values: corridor, avoid, homing]"),
+            err.contains("[possible values: corridor, avoid, homing, escape]"),
             "{task}: {err}"
         );
     }
@@ -299,7 +309,7 @@ fn commands_refuse_tasks_they_cannot_do() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     let err = stderr(&o);
     assert!(
-        err.contains("[possible values: corridor, avoid, homing, wander, scenario]"),
+        err.contains("[possible values: corridor, avoid, homing, wander, scenario, escape]"),
         "{err}"
     );
 }

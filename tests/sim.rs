@@ -60,6 +60,11 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
     assert_eq!(
         names,
         [
+            "clutter_dev_dense.toml",
+            "clutter_dev_partitions.toml",
+            "clutter_eval_dense.toml",
+            "clutter_eval_mixed.toml",
+            "clutter_eval_partitions.toml",
             "cluttered_eval.toml",
             "cluttered_room.toml",
             "corridor_eval.toml",

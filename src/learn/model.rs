@@ -650,8 +650,8 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 6,
-            "three behaviors, each as a system and as a network"
+            seen, 7,
+            "three behaviors, each as a system and as a network, and the escape network"
         );
     }
 

@@ -46,12 +46,14 @@ use crate::robot::state::RobotState;
 pub const TURN_FLAG_MIN_W_RAD_S: f64 = 0.05;
 
 /// Whether the safety layer held the motion asked for: the policy asked to move
-/// (|v| ≥ 0.02 m/s) and got under a quarter of it or a crawl under 0.05 m/s, or asked to
-/// turn in place (|ω| ≥ 0.05 rad/s) and got under a quarter of the turn.
+/// (|v| ≥ 0.02 m/s) and the layer cut it to under a quarter or to a crawl under 0.05 m/s
+/// (a crawl asked for and let through is not held), or asked to turn in place
+/// (|ω| ≥ 0.05 rad/s) and got under a quarter of the turn.
 pub fn held_motion(requested: Command, safe: Command) -> bool {
     let (v, w) = (requested.v_m_s.abs(), requested.w_rad_s.abs());
     if v >= 0.02 {
-        safe.v_m_s.abs() < (0.25 * v).max(0.05)
+        let got = safe.v_m_s.abs();
+        got < v - 1e-9 && got < (0.25 * v).max(0.05)
     } else {
         w >= 0.05 && safe.w_rad_s.abs() < 0.25 * w
     }
