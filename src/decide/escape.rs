@@ -8,8 +8,9 @@
 //! - it turns in place (v = 0) at its learned rate, at least [`MIN_TURN_FRACTION`] of the
 //!   limit (a turn that creeps is no escape), always to the side it chose when it started:
 //!   the sign of its learned ω then (left when 0), so noisy features cannot make it dither;
-//! - it hands back once it has turned for its minimum time and its learned speed law says
-//!   the teacher would drive on (v ≥ [`GO_FRACTION`] of v_max);
+//! - once it has turned for its minimum time and its learned speed law says the teacher
+//!   would drive on (v ≥ [`GO_FRACTION`] of v_max), it goes on with its own learned
+//!   command for [`GO_S`] (held meanwhile: it turns again) and then hands back;
 //! - a turn the safety layer holds for `blocked_after_s` (the body would sweep into
 //!   something that side) turns the other way; held both ways (the rectangular body wedged
 //!   in a gap), it backs straight up at [`REVERSE_V_M_S`] for [`REVERSE_S`] (the rear
@@ -31,6 +32,9 @@ use crate::motion::Command;
 pub const MIN_TURN_FRACTION: f64 = 0.5;
 /// The escape hands back when its learned speed is at least this fraction of v_max.
 pub const GO_FRACTION: f64 = 0.5;
+/// Once free, the escape goes on with its own learned command this long before it hands
+/// back (s), as its teacher drove on: the behaviors take over clear of the obstacle.
+pub const GO_S: f64 = 1.5;
 /// A blocked state this soon after the last escape repeats it (s).
 pub const MEMORY_S: f64 = 10.0;
 /// The first escape turns at least this long; each repeat within [`MEMORY_S`] this much
@@ -59,6 +63,8 @@ struct Active {
     /// Moving straight (backing up, or creeping ahead when the back is held too) until
     /// then (s) at that speed (m/s).
     straight: Option<(f64, f64)>,
+    /// Free again: going on with the escape's own command until then (s).
+    go_until_s: Option<f64>,
 }
 
 /// How the last escape ended.
@@ -128,6 +134,18 @@ impl Handover {
         w_max_rad_s: f64,
     ) -> Option<Command> {
         if let Some(a) = self.active.as_mut() {
+            if let Some(until_s) = a.go_until_s {
+                if held_s > 0.0 {
+                    // Held while going on: turn again, to the same side.
+                    a.go_until_s = None;
+                    a.since_s = t_s;
+                } else if t_s >= until_s {
+                    self.hand_back(t_s);
+                    return None;
+                } else {
+                    return Some(learned(escape));
+                }
+            }
             // Held only counts from the start of the present phase (turn or back-up).
             let held_here_s = held_s.min(t_s - a.since_s);
             let straight = |v_m_s: f64| Command {
@@ -157,14 +175,10 @@ impl Handover {
             let a = *a;
             let turned_enough = t_s - a.since_s >= a.min_turn_s;
             if turned_enough && escape.v_m_s >= GO_FRACTION * v_max_m_s {
-                self.active = None;
-                self.standing_since_s = None;
-                self.last = Some(Ended {
-                    at_s: t_s,
-                    sign: a.sign,
-                    repeat: a.repeat,
-                });
-                return None;
+                if let Some(x) = self.active.as_mut() {
+                    x.go_until_s = Some(t_s + GO_S);
+                }
+                return Some(learned(escape));
             }
         } else {
             let standing_s = self.standing_since_s.map_or(0.0, |s| t_s - s);
@@ -183,6 +197,7 @@ impl Handover {
                 repeat,
                 held_turns: 0,
                 straight: None,
+                go_until_s: None,
             });
         }
         let a = self.active.expect("set above");
@@ -194,6 +209,27 @@ impl Handover {
             v_m_s: 0.0,
             w_rad_s: a.sign * rate,
         })
+    }
+
+    /// Ends the escape in progress (it has gone on for its time): the coordinated behaviors
+    /// drive again.
+    fn hand_back(&mut self, t_s: f64) {
+        if let Some(a) = self.active.take() {
+            self.standing_since_s = None;
+            self.last = Some(Ended {
+                at_s: t_s,
+                sign: a.sign,
+                repeat: a.repeat,
+            });
+        }
+    }
+}
+
+/// The escape behavior's own command (going on, as the teacher did once free).
+fn learned(p: Proposal) -> Command {
+    Command {
+        v_m_s: p.v_m_s,
+        w_rad_s: p.w_rad_s,
     }
 }
 
@@ -239,10 +275,31 @@ mod tests {
         assert!((c.w_rad_s + 0.7).abs() < 1e-12, "{c:?}");
         // Free before the minimum turn time: keeps turning.
         assert!(h.step(1.5, 0.0, free_proposal(), V_MAX, W_MAX).is_some());
-        // Free after it: hands back.
-        assert_eq!(h.step(2.0, 0.0, free_proposal(), V_MAX, W_MAX), None);
+        // Free after it: goes on with its own command for GO_S, then hands back.
+        let go = Some(learned(free_proposal()));
+        assert_eq!(h.step(2.0, 0.0, free_proposal(), V_MAX, W_MAX), go);
+        assert_eq!(
+            h.step(2.0 + GO_S - 0.1, 0.0, free_proposal(), V_MAX, W_MAX),
+            go
+        );
+        assert_eq!(
+            h.step(2.0 + GO_S + 0.1, 0.0, free_proposal(), V_MAX, W_MAX),
+            None
+        );
         assert!(!h.active());
         assert_eq!(h.escapes, 1);
+        // Held while going on: it turns again, to the same side.
+        let mut h = Handover::new(1.0);
+        assert!(
+            h.step(1.0, 1.0, blocked_proposal(0.3), V_MAX, W_MAX)
+                .unwrap()
+                .w_rad_s
+                > 0.0
+        );
+        assert_eq!(h.step(2.1, 0.0, free_proposal(), V_MAX, W_MAX), go);
+        let c = h.step(2.2, 0.1, free_proposal(), V_MAX, W_MAX).unwrap();
+        assert_eq!(c.v_m_s, 0.0);
+        assert!(c.w_rad_s > 0.0, "{c:?}");
     }
 
     #[test]
@@ -281,24 +338,30 @@ mod tests {
         let mut h = Handover::new(1.0);
         let start =
             |h: &mut Handover, t: f64, w: f64| h.step(t, 1.0, blocked_proposal(w), V_MAX, W_MAX);
-        let end_after = |h: &mut Handover, t0: f64| -> f64 {
+        // Turned for its minimum time, then going on for GO_S: within a tick of that.
+        let ends_after = |h: &mut Handover, t0: f64, turn_s: f64| {
             // First tick at which a free view hands back.
-            (1..100)
+            let end = (1..100)
                 .map(|i| t0 + 0.1 * i as f64)
                 .find(|&t| h.step(t, 0.0, free_proposal(), V_MAX, W_MAX).is_none())
                 .unwrap()
-                - t0
+                - t0;
+            assert!(
+                (end - (turn_s + GO_S)).abs() <= 0.1 + 1e-9,
+                "{end} after {t0}"
+            );
         };
         assert!(start(&mut h, 0.0, 0.3).unwrap().w_rad_s > 0.0);
-        assert!((end_after(&mut h, 0.0) - 1.0).abs() < 1e-6);
+        ends_after(&mut h, 0.0, 1.0);
         // Blocked again 3 s later with the network now saying right: left again, 2 s.
-        let c = start(&mut h, 4.0, -0.3).unwrap();
+        let c = start(&mut h, 5.5, -0.3).unwrap();
         assert!(c.w_rad_s > 0.0, "{c:?}");
-        assert!((end_after(&mut h, 4.0) - 2.0).abs() < 1e-6);
-        // After the memory lapsed: the network's side, 1 s again.
-        let c = start(&mut h, 6.0 + MEMORY_S + 0.1, -0.3).unwrap();
+        ends_after(&mut h, 5.5, 2.0);
+        // After the memory lapsed (it ended at 9.0): the network's side, 1 s again.
+        let t = 9.0 + MEMORY_S + 0.5;
+        let c = start(&mut h, t, -0.3).unwrap();
         assert!(c.w_rad_s < 0.0, "{c:?}");
-        assert!((end_after(&mut h, 6.0 + MEMORY_S + 0.1) - 1.0).abs() < 1e-6);
+        ends_after(&mut h, t, 1.0);
         assert_eq!(h.escapes, 3);
     }
 
