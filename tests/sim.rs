@@ -62,6 +62,7 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
         [
             "clutter_dev_dense.toml",
             "clutter_dev_partitions.toml",
+            "clutter_dev_partitions2.toml",
             "clutter_eval_dense.toml",
             "clutter_eval_mixed.toml",
             "clutter_eval_partitions.toml",
