@@ -158,3 +158,64 @@ fn the_wander_roams_for_ten_minutes_without_touching_anything() {
         );
     }
 }
+
+/// The end of a thin partition passing a front corner (the contact found in a held-out
+/// partition room, 2026-12): an end 3 cm ahead of a corner lies outside every beam cone,
+/// and the transducers that saw it a moment earlier then report the wall behind it. The
+/// layer must keep the end in the way until it is past. Starts put the end 0.45–0.9 m
+/// ahead of the axle, level with a front corner (0.12–0.26 m to the side), and the robot
+/// drives arcs of |κ| ≤ 1.5 /m at 0.1–0.4 m/s, turning toward the partition's side or not:
+/// with the layer no start touches; without it most do.
+#[test]
+fn partition_ends_passing_a_front_corner_are_never_touched() {
+    let text = r#"
+name = "partition_end"
+[bounds]
+min_m = [-0.5, -0.5]
+max_m = [10.5, 8.5]
+[[walls]]
+points_m = [[0.0, 0.0], [10.0, 0.0], [10.0, 8.0], [0.0, 8.0]]
+closed = true
+[[walls]]
+points_m = [[5.0, 0.0], [5.0, 4.0]]
+"#;
+    let world = Arc::new(World::from_toml_str(text, "partition_end.toml", "end").unwrap());
+    let end = omnipilot::geom::Vec2::new(5.0, 4.0);
+    let config = Config::load(&root().join("models/wander.toml")).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let (mut n, mut touched_off) = (0, 0);
+    while n < 60 {
+        let ahead_m = rng.random_range(0.45..0.9);
+        let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let lateral_m = side * rng.random_range(0.12..0.26);
+        let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        // The robot's pose that puts the end at (ahead, lateral) in its frame.
+        let (s, c) = heading.sin_cos();
+        let start = Pose2::new(
+            end.x - c * ahead_m + s * lateral_m,
+            end.y - s * ahead_m - c * lateral_m,
+            heading,
+        );
+        if world.footprint_clearance_m(&start) < 0.2 {
+            continue;
+        }
+        let v_m_s = rng.random_range(0.1..0.4);
+        let kappa = rng.random_range(-1.5..1.5);
+        let cmd = Command {
+            v_m_s,
+            w_rad_s: v_m_s * kappa,
+        };
+        let on = drive_at(&world, start, &config, cmd, true, n as u64);
+        assert_eq!(
+            on.collisions, 0,
+            "start {start:?} cmd {cmd:?}: touched the end with safety on"
+        );
+        let off = drive_at(&world, start, &config, cmd, false, n as u64);
+        touched_off += (off.collisions > 0) as usize;
+        n += 1;
+    }
+    assert!(
+        touched_off >= n / 2,
+        "only {touched_off}/{n} touched with safety off: the starts do not test the corner"
+    );
+}

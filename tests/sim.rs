@@ -245,24 +245,36 @@ fn driving_into_a_wall_stalls_counts_one_collision_and_backs_away() {
     assert!((odo.x_m - (r.pose().x_m - 13.0)).abs() < 1e-9 && odo.y_m.abs() < 1e-12);
 }
 
-/// Independent expected echo: nearest of five rays over the 30° default cone, or 5 m.
+/// Independent expected echo: the nearest obstacle anywhere in the 30° default cone, or
+/// 5 m — the minimum over 3001 ray casts across the cone (0.01° apart: under 1 mm short at
+/// 5 m) and over every wall end and box corner inside the cone, which rays can only approach.
 fn expected_echo(world: &World, pose: &Pose2, index: usize) -> f64 {
     let m = SONAR_MOUNTS[index];
     let origin = pose.transform_point(Vec2::new(m.x_m, m.y_m));
-    (0..5)
+    let axis = pose.heading_rad + m.heading_deg.to_radians();
+    let half = 15f64.to_radians();
+    let rays = (0..=3000)
         .filter_map(|k| {
-            let off = (k as f64 / 4.0 - 0.5) * 30f64.to_radians();
-            world.raycast(
-                origin,
-                pose.heading_rad + m.heading_deg.to_radians() + off,
-                SONAR_MAX_RANGE_M,
-            )
+            let off = (k as f64 / 3000.0 * 2.0 - 1.0) * half;
+            world.raycast(origin, axis + off, SONAR_MAX_RANGE_M)
         })
-        .fold(SONAR_MAX_RANGE_M, f64::min)
+        .fold(SONAR_MAX_RANGE_M, f64::min);
+    let corners = world
+        .walls()
+        .iter()
+        .flat_map(|w| [w.a, w.b])
+        .chain(world.boxes().iter().flat_map(|b| b.corners()))
+        .filter(|p| {
+            let d = *p - origin;
+            omnipilot::geom::wrap_angle(d.y.atan2(d.x) - axis).abs() <= half
+        })
+        .map(|p| (p - origin).norm())
+        .fold(SONAR_MAX_RANGE_M, f64::min);
+    rays.min(corners)
 }
 
 #[test]
-fn sonar_in_the_office_matches_ray_casts_within_the_noise() {
+fn sonar_in_the_office_hears_the_nearest_obstacle_in_each_cone_within_the_noise() {
     let world = load("office.toml");
     let mut poses: Vec<Pose2> = world.starts().iter().map(|s| s.pose).collect();
     poses.extend([

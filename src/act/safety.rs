@@ -10,10 +10,14 @@
 //! driven. When the arc is blocked the robot may still turn in place, if the swept
 //! footprint is free for that rotation.
 //!
-//! Echoes are points in the odometry frame (see `RobotState::sonar_point`), so a reading
-//! taken 300 ms ago is carried along with the robot instead of being trusted in place;
-//! each echo stands for three points across its beam cone, because the sonar reports the
-//! nearest reflector anywhere inside it.
+//! Echoes are points in the odometry frame, so a reading taken 300 ms ago is carried along
+//! with the robot instead of being trusted in place; each echo stands for points every 5°
+//! along the arc of its beam cone, because the sonar reports the nearest reflector anywhere
+//! inside it. The points are remembered ([`super::echo_memory`]) until a later beam sees
+//! through them, the robot has moved 1 m or turned 90° since, or 10 s have passed: an
+//! obstacle that slips into a blind spot between the cones beside a front corner stays in
+//! the way. Freshness is still required: the transducers facing the motion must have
+//! echoes no older than `max_sonar_age_s`, or the robot stops.
 //!
 //! No parameter can switch this off in all but name: [`SafetyLayer::new`] clamps its
 //! [`SafetyParams`] to floors and ceilings ([`SafetyParams::clamped`]) whoever built them,
@@ -26,11 +30,11 @@
 //!   gap; and per 100 ms SIP at most a tenth of it.
 //! - hard stop ≥ [`MIN_HARD_STOP_DISTANCE_M`] = 2 cm: two steps of the 1 cm free-travel
 //!   search, so its rounding and a sonar range error of 1 % at 1 m cannot use it up.
-//! - margin ≥ [`MIN_MARGIN_M`] = 3 cm: an echo is carried by odometry for up to 1 s; at
-//!   1.5 m/s with 2 % odometry error it is then 3 cm off.
+//! - margin ≥ [`MIN_MARGIN_M`] = 3 cm: a remembered echo is carried by odometry for up
+//!   to 1 m of travel; with 2 % odometry error it is then 2 cm off.
 //! - cone half-angle ≥ [`MIN_SONAR_CONE_HALF_DEG`] = 10°: neighbouring front transducers
 //!   are 20° apart, so at 10° their cone edges meet and an object between two axes lies
-//!   on some cone edge; a zero cone would see only the axes.
+//!   in some cone; a zero cone would see only the axes.
 //! - command age ≤ [`MAX_COMMAND_AGE_S`] = 1 s (ten ticks at 10 Hz, half the ARCOS
 //!   watchdog; the sonar stop still acts on a tolerated old command every SIP), SIP age ≤
 //!   [`MAX_STATE_AGE_S`] = 0.5 s (five SIPs, the ARCOS keep-alive period), echo age ≤
@@ -38,12 +42,11 @@
 //! - speeds and braking at most the firmware's (`Limits::FIRMWARE`: 1.5 m/s, 300 °/s,
 //!   0.3 m/s², 100 °/s²): the braking bound must not assume brakes the robot lacks.
 
+use super::echo_memory::{self, EchoMemory};
 use crate::geom::{Pose2, Vec2};
 use crate::motion::Command;
 use crate::robot::limits::Limits;
-use crate::robot::params::{
-    FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, SONAR_COUNT, SONAR_MOUNTS, WIDTH_M,
-};
+use crate::robot::params::{FRONT_FROM_AXLE_M, REAR_FROM_AXLE_M, WIDTH_M};
 use crate::robot::state::RobotState;
 
 /// The smallest stop time ts of v = d/ts (s); see the module docs for each bound's reason.
@@ -214,8 +217,8 @@ pub struct SafetyStats {
     pub counts: std::collections::BTreeMap<&'static str, u64>,
 }
 
-/// Most echo points the layer considers at once: 16 transducers × 3 points per cone.
-const MAX_POINTS: usize = SONAR_COUNT * 3;
+/// Most echo points the layer considers at once: all the memory holds.
+const MAX_POINTS: usize = echo_memory::CAPACITY;
 /// Resolution of the swept-footprint search: 1 cm of travel, 1° of rotation.
 const TRAVEL_STEP_M: f64 = 0.01;
 const ROTATION_STEP_RAD: f64 = std::f64::consts::PI / 180.0;
@@ -231,6 +234,8 @@ const MIN_FREE_ROTATION_RAD: f64 = 3.0 * std::f64::consts::PI / 180.0;
 pub struct SafetyLayer {
     params: SafetyParams,
     counts: [u64; Verdict::ALL.len()],
+    memory: EchoMemory,
+    /// The remembered echoes in the robot's frame of this tick.
     points: [Vec2; MAX_POINTS],
     n_points: usize,
 }
@@ -241,6 +246,7 @@ impl SafetyLayer {
         Self {
             params: params.clamped(),
             counts: [0; Verdict::ALL.len()],
+            memory: EchoMemory::default(),
             points: [Vec2::default(); MAX_POINTS],
             n_points: 0,
         }
@@ -283,6 +289,8 @@ impl SafetyLayer {
         now_s: f64,
     ) -> SafeCommand {
         let p = self.params;
+        // Every reading is taken in, whatever this tick's verdict.
+        self.memory.update(state, now_s, p.sonar_cone_half_rad);
         let stop = |verdict| SafeCommand {
             command: Command::STOP,
             verdict,
@@ -427,21 +435,22 @@ impl SafetyLayer {
 
     fn collect_points(&mut self, state: &RobotState, now_s: f64) {
         self.n_points = 0;
-        let half = self.params.sonar_cone_half_rad;
-        for (i, mount) in SONAR_MOUNTS.iter().enumerate() {
-            let Some(axis) = state.sonar_point(i, now_s, self.params.max_sonar_age_s) else {
-                continue;
-            };
-            // The beam origin, carried along the same way as the echo.
-            let r = &state.sonar[i];
-            let origin_odom = r.odom_from_robot.transform_point(mount.position());
-            let origin = state.odom_from_robot.inverse_transform_point(origin_odom);
-            let ray = axis - origin;
-            for a in [-half, 0.0, half] {
-                self.points[self.n_points] = origin + ray.rotated(a);
-                self.n_points += 1;
-            }
+        let p = &self.params;
+        let points = self.memory.points_in_robot_frame(
+            state,
+            now_s,
+            p.max_sonar_age_s,
+            p.sonar_cone_half_rad,
+        );
+        for p in points {
+            self.points[self.n_points] = p;
+            self.n_points += 1;
         }
+    }
+
+    /// Echo points remembered now (for diagnostics).
+    pub fn remembered_points(&self) -> usize {
+        self.memory.len()
     }
 
     fn inside_footprint(&self, p: Vec2) -> bool {
@@ -559,6 +568,7 @@ pub fn arc_pose(kappa: f64, s_m: f64) -> Pose2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::params::{SONAR_COUNT, SONAR_MOUNTS};
 
     fn fresh_state(now_s: f64) -> RobotState {
         let mut s = RobotState {
@@ -684,7 +694,7 @@ mod tests {
         let mut expected_free = f64::INFINITY;
         for i in [3usize, 4] {
             let m = SONAR_MOUNTS[i];
-            for a in [-15f64, 0.0, 15.0] {
+            for a in [-15f64, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0] {
                 let h = (m.heading_deg + a).to_radians();
                 let (x, y) = (m.x_m + h.cos(), m.y_m + h.sin());
                 if y.abs() <= WIDTH_M / 2.0 + MIN_MARGIN_M {

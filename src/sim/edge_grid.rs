@@ -180,6 +180,19 @@ impl EdgeGrid {
     /// Minimum of `dist(edge)` over all edges, for a query whose bounding box is `lo`–`hi`;
     /// `dist` must be at least the distance from that box to the edge. Infinity without edges.
     pub fn nearest(&self, lo: Vec2, hi: Vec2, dist: impl Fn(&Edge) -> f64) -> f64 {
+        self.nearest_within(lo, hi, f64::INFINITY, dist)
+    }
+
+    /// [`Self::nearest`] for a query that only cares about distances up to `max_m`: the
+    /// search stops once every edge within `max_m` of the box has been seen, and answers
+    /// infinity when the minimum lies beyond.
+    pub fn nearest_within(
+        &self,
+        lo: Vec2,
+        hi: Vec2,
+        max_m: f64,
+        dist: impl Fn(&Edge) -> f64,
+    ) -> f64 {
         let mut best = f64::INFINITY;
         if self.nx == 0 {
             return best;
@@ -204,7 +217,10 @@ impl EdgeGrid {
             };
             // Every edge within r of the query box is registered in a searched cell.
             if best <= r || whole {
-                return best;
+                return if best <= max_m { best } else { f64::INFINITY };
+            }
+            if r >= max_m {
+                return f64::INFINITY;
             }
             r *= 2.0;
         }
@@ -309,6 +325,52 @@ pub(crate) fn ray_segment(origin: Vec2, dir: Vec2, e: &Edge) -> Option<f64> {
     let t = ao.cross(seg) / denom;
     let u = ao.cross(dir) / denom;
     (t >= 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
+}
+
+/// Distance from `origin` to the nearest point of the segment `a`–`b` that lies inside
+/// the cone of half-angle `half_rad` (< 90°) about the unit direction `axis`; infinity when
+/// no part of the segment is inside. The segment's part inside a convex cone is one
+/// interval, and the distance along a line is convex, so the minimum is at an end of that
+/// interval (a segment end inside, or where the segment crosses a cone edge) or at the
+/// foot of the perpendicular from `origin`, if that is inside.
+pub fn cone_segment_distance(origin: Vec2, axis: Vec2, half_rad: f64, a: Vec2, b: Vec2) -> f64 {
+    let local = |p: Vec2| {
+        let d = p - origin;
+        Vec2::new(d.dot(axis), axis.cross(d))
+    };
+    let (a, b) = (local(a), local(b));
+    let (sin_h, cos_h) = half_rad.sin_cos();
+    let inside = |p: Vec2| p.x >= 0.0 && p.y.abs() * cos_h <= p.x * sin_h;
+    let mut best = f64::INFINITY;
+    for p in [a, b] {
+        if inside(p) {
+            best = best.min(p.norm());
+        }
+    }
+    let ab = b - a;
+    let len2 = ab.dot(ab);
+    if len2 > 0.0 {
+        let t = -a.dot(ab) / len2;
+        if (0.0..=1.0).contains(&t) {
+            let foot = a + ab * t;
+            if inside(foot) {
+                best = best.min(foot.norm());
+            }
+        }
+        for edge in [Vec2::new(cos_h, sin_h), Vec2::new(cos_h, -sin_h)] {
+            let denom = edge.cross(ab);
+            if denom.abs() < 1e-15 {
+                continue;
+            }
+            // r·edge = a + t·ab: r = (a × ab)/(edge × ab), t = (a × edge)/(edge × ab).
+            let r = a.cross(ab) / denom;
+            let t = a.cross(edge) / denom;
+            if r >= 0.0 && (0.0..=1.0).contains(&t) {
+                best = best.min(r);
+            }
+        }
+    }
+    best
 }
 
 /// Distance from point `p` to the segment `a`–`b`.

@@ -25,7 +25,7 @@ use crate::geom::{Pose2, Vec2};
 use crate::robot::params::{footprint_corners, LENGTH_M, WIDTH_M};
 use crate::sim::edge_grid::{Edge, EdgeGrid};
 
-pub use crate::sim::edge_grid::point_segment_distance;
+pub use crate::sim::edge_grid::{cone_segment_distance, point_segment_distance};
 
 /// An sRGB colour, 0–255 per channel.
 pub type Rgb = [u8; 3];
@@ -530,6 +530,24 @@ impl World {
     pub fn raycast(&self, origin: Vec2, dir_rad: f64, max_range_m: f64) -> Option<f64> {
         let (s, c) = dir_rad.sin_cos();
         self.grid.raycast(origin, Vec2::new(c, s), max_range_m)
+    }
+
+    /// Distance from `origin` to the nearest wall or box edge inside the cone of half-angle
+    /// `half_rad` (< 90°) about the direction `axis_rad`, if one lies within `max_range_m`
+    /// (what a sonar beam reports: the nearest reflector anywhere in its cone).
+    pub fn cone_range_m(
+        &self,
+        origin: Vec2,
+        axis_rad: f64,
+        half_rad: f64,
+        max_range_m: f64,
+    ) -> Option<f64> {
+        let (s, c) = axis_rad.sin_cos();
+        let axis = Vec2::new(c, s);
+        let d = self.grid.nearest_within(origin, origin, max_range_m, |e| {
+            cone_segment_distance(origin, axis, half_rad, e.a, e.b)
+        });
+        d.is_finite().then_some(d)
     }
 
     /// Distance from `p` to the nearest obstacle edge; 0 inside a box.
