@@ -1,11 +1,12 @@
 //! Versioned JSON model files (DESIGN "Formats"): learned dynamical systems
-//! ([`ModelFile`], kind `seds_dynamical_system`) and feedforward networks ([`AnnFile`], kind
-//! `ann`); [`AnyModel`] loads either by its `kind`. A SEDS file names the state and velocity
+//! ([`ModelFile`], kind `seds_dynamical_system`), feedforward networks ([`AnnFile`], kind
+//! `ann`) and Elman recurrent networks ([`ElmanFile`], kind `elman`); [`AnyModel`] loads any
+//! of them by its `kind`. A SEDS file names the state and velocity
 //! features it reads, the attractor (in data coordinates; the
 //! parameters live in the frame with the attractor at the origin) and, per component, the
 //! prior, state mean, state covariance and A matrix of ẋ = Σ h_k(x) A_k (x − attractor).
 //!
-//! Both kinds load and save through [`VersionedModel`] (`crate::model_file`: size limit,
+//! Every kind loads and saves through [`VersionedModel`] (`crate::model_file`: size limit,
 //! key paths, the file named in every refusal). Loading refuses a file with its reason:
 //! unknown version or kind, unknown keys, wrong dimensions, non-finite values (JSON has no NaN, so a NaN arrives as `null` or an
 //! unparsable token and is refused by the parser with its path), priors that are not a
@@ -16,13 +17,17 @@
 //! standard deviation per input and per output) and the two layers row by row (each row's
 //! weights, then its bias). Loading refuses the same kinds of damage: version, kind, unknown
 //! keys, sizes that do not match the feature lists, non-finite values, standard deviations
-//! that are not positive, duplicate feature names.
+//! that are not positive, duplicate feature names. An Elman file is an ANN file whose hidden
+//! rows also carry the H context weights (I + H + 1 values) plus its `sequence_length`
+//! (1..=32, refused outside) and the cross-validation record that chose it.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::ann::{Ann, AnnError, MAX_HIDDEN};
+use super::ann::{
+    Ann, AnnError, Elman, SequenceLengthPoint, MAX_ELMAN_INPUTS, MAX_HIDDEN, MAX_SEQUENCE,
+};
 use super::seds::{SedsError, SedsModel};
 use crate::model_file::{
     read_text_limited, Header, ModelFileError, VersionedModel, MAX_FILE_BYTES,
@@ -34,6 +39,8 @@ pub const FORMAT_VERSION: u32 = 1;
 pub const KIND_SEDS: &str = "seds_dynamical_system";
 /// `kind` of a feedforward network.
 pub const KIND_ANN: &str = "ann";
+/// `kind` of an Elman recurrent network.
+pub const KIND_ELMAN: &str = "elman";
 
 /// Why the content of a SEDS or network file is refused (the loader adds the file).
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -313,80 +320,19 @@ impl AnnFile {
             self.output_features.len(),
             self.hidden_layer.len(),
         );
-        let dim = |what: String, expected: usize, got: usize| {
-            if expected == got {
-                Ok(())
-            } else {
-                Err(ModelError::Dimension {
-                    what,
-                    expected,
-                    got,
-                })
-            }
-        };
-        for (what, n) in [("input_features", ni), ("output_features", no)] {
-            if n == 0 {
-                return Err(ModelError::Dimension {
-                    what: what.into(),
-                    expected: 1,
-                    got: 0,
-                });
-            }
-        }
-        for (i, name) in self
-            .input_features
-            .iter()
-            .chain(&self.output_features)
-            .enumerate()
-        {
-            let earlier = self.input_features.iter().chain(&self.output_features);
-            if earlier.take(i).any(|n| n == name) {
-                return Err(ModelError::DuplicateFeature { name: name.clone() });
-            }
-        }
-        for (what, st, n) in [
-            ("input_standardisation", &self.input_standardisation, ni),
-            ("output_standardisation", &self.output_standardisation, no),
-        ] {
-            dim(format!("{what}.mean"), n, st.mean.len())?;
-            dim(format!("{what}.std"), n, st.std.len())?;
-            finite(&format!("{what}.mean"), &st.mean)?;
-            finite(&format!("{what}.std"), &st.std)?;
-            if let Some(i) = st.std.iter().position(|v| !(*v > 0.0)) {
-                return Err(ModelError::NotPositive {
-                    what: format!("{what}.std[{i}]"),
-                });
-            }
-        }
+        check_features_and_standardisation(
+            &self.input_features,
+            &self.output_features,
+            &self.input_standardisation,
+            &self.output_standardisation,
+        )?;
         if nh == 0 || nh > MAX_HIDDEN {
             return Err(ModelError::Invalid {
                 message: format!("hidden_layer has {nh} rows, must be 1..={MAX_HIDDEN}"),
             });
         }
-        for (h, row) in self.hidden_layer.iter().enumerate() {
-            dim(format!("hidden_layer[{h}]"), ni + 1, row.len())?;
-            finite(&format!("hidden_layer[{h}]"), row)?;
-        }
-        dim("output_layer rows".into(), no, self.output_layer.len())?;
-        for (o, row) in self.output_layer.iter().enumerate() {
-            dim(format!("output_layer[{o}]"), nh + 1, row.len())?;
-            finite(&format!("output_layer[{o}]"), row)?;
-        }
-        if let Some(r) = &self.input_range {
-            dim("input_range.min".into(), ni, r.min.len())?;
-            dim("input_range.max".into(), ni, r.max.len())?;
-            finite("input_range.min", &r.min)?;
-            finite("input_range.max", &r.max)?;
-            if let Some(i) = (0..ni).find(|&i| !(r.min[i] <= r.max[i])) {
-                return Err(ModelError::Invalid {
-                    message: format!(
-                        "input_range: min[{i}] = {} exceeds max[{i}] = {}",
-                        r.min[i], r.max[i]
-                    ),
-                });
-            }
-        }
-        Ok(())
+        check_layers(&self.hidden_layer, ni + 1, &self.output_layer, no, nh)?;
+        check_input_range(self.input_range.as_ref(), ni)
     }
 
     /// The network, after validation.
@@ -421,11 +367,260 @@ impl VersionedModel for AnnFile {
     }
 }
 
+fn dim(what: String, expected: usize, got: usize) -> Result<(), ModelError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(ModelError::Dimension {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+/// A network file's feature lists (non-empty, no name twice) and their standardisations
+/// (one finite mean and positive deviation per feature).
+fn check_features_and_standardisation(
+    input_features: &[String],
+    output_features: &[String],
+    input_standardisation: &Standardisation,
+    output_standardisation: &Standardisation,
+) -> Result<(), ModelError> {
+    let (ni, no) = (input_features.len(), output_features.len());
+    for (what, n) in [("input_features", ni), ("output_features", no)] {
+        if n == 0 {
+            return Err(ModelError::Dimension {
+                what: what.into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+    }
+    for (i, name) in input_features.iter().chain(output_features).enumerate() {
+        let earlier = input_features.iter().chain(output_features);
+        if earlier.take(i).any(|n| n == name) {
+            return Err(ModelError::DuplicateFeature { name: name.clone() });
+        }
+    }
+    for (what, st, n) in [
+        ("input_standardisation", input_standardisation, ni),
+        ("output_standardisation", output_standardisation, no),
+    ] {
+        dim(format!("{what}.mean"), n, st.mean.len())?;
+        dim(format!("{what}.std"), n, st.std.len())?;
+        finite(&format!("{what}.mean"), &st.mean)?;
+        finite(&format!("{what}.std"), &st.std)?;
+        if let Some(i) = st.std.iter().position(|v| !(*v > 0.0)) {
+            return Err(ModelError::NotPositive {
+                what: format!("{what}.std[{i}]"),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// `hidden_layer` rows of `hidden_width` finite values, `no` output rows of `nh + 1`.
+fn check_layers(
+    hidden_layer: &[Vec<f64>],
+    hidden_width: usize,
+    output_layer: &[Vec<f64>],
+    no: usize,
+    nh: usize,
+) -> Result<(), ModelError> {
+    for (h, row) in hidden_layer.iter().enumerate() {
+        dim(format!("hidden_layer[{h}]"), hidden_width, row.len())?;
+        finite(&format!("hidden_layer[{h}]"), row)?;
+    }
+    dim("output_layer rows".into(), no, output_layer.len())?;
+    for (o, row) in output_layer.iter().enumerate() {
+        dim(format!("output_layer[{o}]"), nh + 1, row.len())?;
+        finite(&format!("output_layer[{o}]"), row)?;
+    }
+    Ok(())
+}
+
+/// An optional training range: `ni` finite minima, each at most its maximum.
+fn check_input_range(range: Option<&InputRange>, ni: usize) -> Result<(), ModelError> {
+    if let Some(r) = range {
+        dim("input_range.min".into(), ni, r.min.len())?;
+        dim("input_range.max".into(), ni, r.max.len())?;
+        finite("input_range.min", &r.min)?;
+        finite("input_range.max", &r.max)?;
+        if let Some(i) = (0..ni).find(|&i| !(r.min[i] <= r.max[i])) {
+            return Err(ModelError::Invalid {
+                message: format!(
+                    "input_range: min[{i}] = {} exceeds max[{i}] = {}",
+                    r.min[i], r.max[i]
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// An Elman recurrent network file (kind `elman`, thesis §6.3; `learn::ann::Elman`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ElmanFile {
+    pub format_version: u32,
+    pub kind: String,
+    pub input_features: Vec<String>,
+    pub output_features: Vec<String>,
+    pub input_standardisation: Standardisation,
+    pub output_standardisation: Standardisation,
+    /// The window L: the network reads the last L input rows, its context reset to zero
+    /// before the first (1..=`MAX_SEQUENCE`).
+    pub sequence_length: usize,
+    /// One row per hidden (tanh) neuron: the weights of the standardised inputs, of the
+    /// context (the previous step's hidden activations, H of them), then the bias.
+    pub hidden_layer: Vec<Vec<f64>>,
+    /// One row per (linear, standardised) output: the weights of the hidden activations,
+    /// then the bias.
+    pub output_layer: Vec<Vec<f64>>,
+    /// The range of each input over the training rows (the behaviors clamp to it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_range: Option<InputRange>,
+    /// How the sequence length was chosen: the cross-validation NMSE of every candidate
+    /// (a record of the training, not read at run time).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sequence_length_cv: Vec<SequenceLengthPoint>,
+}
+
+impl ElmanFile {
+    /// A file for `net` reading `input_features` and predicting `output_features`.
+    pub fn from_elman(
+        net: &Elman,
+        input_features: &[String],
+        output_features: &[String],
+    ) -> Result<Self, ModelError> {
+        dim(
+            "input_features".into(),
+            net.n_inputs(),
+            input_features.len(),
+        )?;
+        dim(
+            "output_features".into(),
+            net.n_outputs(),
+            output_features.len(),
+        )?;
+        let rows = |m: &[f64], w: usize| m.chunks_exact(w).map(|r| r.to_vec()).collect();
+        let (ni, nh) = (net.n_inputs(), net.n_hidden());
+        let file = Self {
+            format_version: FORMAT_VERSION,
+            kind: KIND_ELMAN.to_string(),
+            input_features: input_features.to_vec(),
+            output_features: output_features.to_vec(),
+            input_standardisation: Standardisation {
+                mean: net.input_mean().to_vec(),
+                std: net.input_std().to_vec(),
+            },
+            output_standardisation: Standardisation {
+                mean: net.output_mean().to_vec(),
+                std: net.output_std().to_vec(),
+            },
+            sequence_length: net.sequence_length(),
+            hidden_layer: rows(net.hidden_layer(), ni + nh + 1),
+            output_layer: rows(net.output_layer(), nh + 1),
+            input_range: None,
+            sequence_length_cv: Vec::new(),
+        };
+        file.validate()?;
+        Ok(file)
+    }
+
+    /// All the load-time checks: those of an ANN file, the hidden rows I + H + 1 wide (H =
+    /// their number), the sequence length in range, and the cross-validation record's
+    /// lengths in range and its values finite.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let (ni, no, nh) = (
+            self.input_features.len(),
+            self.output_features.len(),
+            self.hidden_layer.len(),
+        );
+        check_features_and_standardisation(
+            &self.input_features,
+            &self.output_features,
+            &self.input_standardisation,
+            &self.output_standardisation,
+        )?;
+        if ni > MAX_ELMAN_INPUTS {
+            return Err(ModelError::Invalid {
+                message: format!(
+                    "{ni} input features; an Elman network reads at most {MAX_ELMAN_INPUTS}"
+                ),
+            });
+        }
+        let length_ok = |l: usize| (1..=MAX_SEQUENCE).contains(&l);
+        if !length_ok(self.sequence_length) {
+            return Err(ModelError::Invalid {
+                message: format!(
+                    "sequence_length {} must be 1..={MAX_SEQUENCE}",
+                    self.sequence_length
+                ),
+            });
+        }
+        if nh == 0 || nh > MAX_HIDDEN {
+            return Err(ModelError::Invalid {
+                message: format!("hidden_layer has {nh} rows, must be 1..={MAX_HIDDEN}"),
+            });
+        }
+        check_layers(&self.hidden_layer, ni + nh + 1, &self.output_layer, no, nh)?;
+        check_input_range(self.input_range.as_ref(), ni)?;
+        for (k, p) in self.sequence_length_cv.iter().enumerate() {
+            if !length_ok(p.sequence_length) {
+                return Err(ModelError::Invalid {
+                    message: format!(
+                        "sequence_length_cv[{k}].sequence_length {} must be 1..={MAX_SEQUENCE}",
+                        p.sequence_length
+                    ),
+                });
+            }
+            finite(&format!("sequence_length_cv[{k}].cv_nmse"), &[p.cv_nmse])?;
+            finite(&format!("sequence_length_cv[{k}].fold_nmse"), &p.fold_nmse)?;
+        }
+        Ok(())
+    }
+
+    /// The network, after validation.
+    pub fn to_elman(&self) -> Result<Elman, ModelError> {
+        self.validate()?;
+        let flat = |m: &Vec<Vec<f64>>| m.iter().flatten().cloned().collect::<Vec<f64>>();
+        Elman::new(
+            &flat(&self.hidden_layer),
+            &flat(&self.output_layer),
+            self.input_standardisation.mean.clone(),
+            self.input_standardisation.std.clone(),
+            self.output_standardisation.mean.clone(),
+            self.output_standardisation.std.clone(),
+            self.sequence_length,
+        )
+        .map_err(|e: AnnError| ModelError::Invalid {
+            message: e.to_string(),
+        })
+    }
+}
+
+impl VersionedModel for ElmanFile {
+    const KIND: &'static str = KIND_ELMAN;
+    const FORMAT_VERSION: u32 = FORMAT_VERSION;
+    type Invalid = ModelError;
+
+    fn header(&self) -> (u32, &str) {
+        (self.format_version, &self.kind)
+    }
+
+    fn validate(&self) -> Result<(), ModelError> {
+        ElmanFile::validate(self)
+    }
+}
+
 /// Any model file, told apart by its `kind`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum AnyModel {
     Seds(ModelFile),
     Ann(AnnFile),
+    Elman(ElmanFile),
 }
 
 impl AnyModel {
@@ -436,10 +631,11 @@ impl AnyModel {
         match header.kind.as_str() {
             KIND_SEDS => Ok(Self::Seds(ModelFile::from_json(text, origin)?)),
             KIND_ANN => Ok(Self::Ann(AnnFile::from_json(text, origin)?)),
+            KIND_ELMAN => Ok(Self::Elman(ElmanFile::from_json(text, origin)?)),
             _ => Err(ModelFileError::Kind {
                 path: origin.to_string(),
                 found: header.kind,
-                expected: "seds_dynamical_system or ann",
+                expected: "seds_dynamical_system, ann or elman",
             }),
         }
     }
@@ -619,6 +815,7 @@ mod tests {
             match AnyModel::load(&path).unwrap_or_else(|e| panic!("{e}")) {
                 AnyModel::Seds(m) => m.save(&out).unwrap(),
                 AnyModel::Ann(m) => m.save(&out).unwrap(),
+                AnyModel::Elman(m) => m.save(&out).unwrap(),
             }
             let (was, now) = (
                 std::fs::read_to_string(&path).unwrap(),
@@ -778,9 +975,169 @@ mod tests {
         let e = AnyModel::from_json(&seds.replace(KIND_SEDS, "gp"), "m.json").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system or ann)"
+            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system, ann or elman)"
         );
         let text = serde_json::to_string(&ann_example()).unwrap();
         assert!(ModelFile::from_json(&text, "m.json").is_err());
+    }
+
+    fn elman_example() -> ElmanFile {
+        // I = 2, H = 2, O = 1, L = 5: hidden rows of 2 + 2 + 1.
+        let net = Elman::new(
+            &[0.5, -1.0, 0.3, -0.2, 0.25, 2.0, 0.1, 0.05, 0.4, -0.3],
+            &[1.5, -0.5, 0.2],
+            vec![1.0, -2.0],
+            vec![2.0, 0.5],
+            vec![10.0],
+            vec![3.0],
+            5,
+        )
+        .unwrap();
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let mut f = ElmanFile::from_elman(
+            &net,
+            &names(&["sin_theta_safe", "cos_theta_min_over_dmin_per_m"]),
+            &names(&["omega_rad_s"]),
+        )
+        .unwrap();
+        f.input_range = Some(InputRange {
+            min: vec![-1.0, 0.0],
+            max: vec![1.0, 3.0],
+        });
+        f.sequence_length_cv = vec![SequenceLengthPoint {
+            sequence_length: 5,
+            hidden: 2,
+            cv_nmse: 0.5,
+            fold_nmse: vec![0.4, 0.6],
+        }];
+        f
+    }
+
+    #[test]
+    fn elman_round_trip_is_exact_and_dispatches_by_kind() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rnn.json");
+        let m = elman_example();
+        m.save(&path).unwrap();
+        let back = ElmanFile::load(&path).unwrap();
+        assert_eq!(back, m);
+        let net = back.to_elman().unwrap();
+        assert_eq!(
+            (
+                net.n_inputs(),
+                net.n_hidden(),
+                net.n_outputs(),
+                net.sequence_length()
+            ),
+            (2, 2, 1, 5)
+        );
+        assert_eq!(net.hidden_layer()[5..10], [2.0, 0.1, 0.05, 0.4, -0.3]);
+        assert_eq!(AnyModel::load(&path).unwrap(), AnyModel::Elman(m));
+    }
+
+    #[test]
+    fn elman_files_are_refused_with_their_reason() {
+        use serde_json::json;
+        let refused = |edit: Box<dyn FnOnce(&mut serde_json::Value)>| {
+            let mut j = serde_json::to_value(elman_example()).unwrap();
+            edit(&mut j);
+            let text = serde_json::to_string(&j).unwrap();
+            let e = ElmanFile::from_json(&text, "rnn.json")
+                .unwrap_err()
+                .to_string();
+            let any = AnyModel::from_json(&text, "rnn.json")
+                .unwrap_err()
+                .to_string();
+            (e, any)
+        };
+        let cases: Vec<(Edit, &str)> = vec![
+            (
+                Box::new(|j| j["format_version"] = json!(2)),
+                "rnn.json: format_version: 2 is not supported",
+            ),
+            (
+                Box::new(|j| j["kind"] = json!("lstm")),
+                "rnn.json: kind: \"lstm\" is not supported",
+            ),
+            // An ANN-width hidden row (no context weights).
+            (
+                Box::new(|j| j["hidden_layer"][1] = json!([1.0, 2.0, 3.0])),
+                "hidden_layer[1]: expected 5 values, got 3",
+            ),
+            (
+                Box::new(|j| j["output_layer"][0] = json!([1.0, 2.0])),
+                "output_layer[0]: expected 3 values, got 2",
+            ),
+            (
+                Box::new(|j| j["input_features"] = json!(["sin_theta_safe"])),
+                "input_standardisation.mean: expected 1 values, got 2",
+            ),
+            (
+                Box::new(|j| j["sequence_length"] = json!(0)),
+                "sequence_length 0 must be 1..=32",
+            ),
+            (
+                Box::new(|j| j["sequence_length"] = json!(40)),
+                "sequence_length 40 must be 1..=32",
+            ),
+            (
+                Box::new(|j| j["sequence_length"] = json!(-3)),
+                "rnn.json: sequence_length: invalid value",
+            ),
+            (
+                Box::new(|j| j["hidden_layer"][0][3] = json!(null)),
+                "rnn.json: hidden_layer[0][3]: invalid type: null",
+            ),
+            (
+                Box::new(|j| j["output_standardisation"]["std"] = json!([-1.0])),
+                "output_standardisation.std[0] must be positive",
+            ),
+            (
+                Box::new(|j| j["input_range"]["min"] = json!([2.0, 0.0])),
+                "input_range: min[0] = 2 exceeds max[0] = 1",
+            ),
+            (
+                Box::new(|j| j["sequence_length_cv"][0]["sequence_length"] = json!(99)),
+                "sequence_length_cv[0].sequence_length 99 must be 1..=32",
+            ),
+            (
+                Box::new(|j| j["hidden_layer"] = json!([])),
+                "hidden_layer has 0 rows",
+            ),
+            (
+                Box::new(|j| j["context"] = json!(1)),
+                "unknown field `context`",
+            ),
+            (
+                Box::new(|j| j["sequence_length_cv"][0]["folds"] = json!(2)),
+                "unknown field `folds`",
+            ),
+        ];
+        for (edit, reason) in cases {
+            let (e, any) = refused(edit);
+            assert!(e.contains(reason), "{e:?} lacks {reason:?}");
+            assert!(any.contains(reason), "dispatcher: {any:?} lacks {reason:?}");
+        }
+        // A NaN in memory is named by validate; an ANN file is refused by the Elman loader
+        // and an Elman file by the ANN loader.
+        let mut m = elman_example();
+        m.hidden_layer[1][2] = f64::NAN;
+        assert_eq!(
+            m.validate().unwrap_err().to_string(),
+            "hidden_layer[1] is not finite"
+        );
+        let ann = serde_json::to_string(&ann_example()).unwrap();
+        assert!(matches!(
+            ElmanFile::from_json(&ann, "m.json"),
+            Err(ModelFileError::Kind {
+                expected: KIND_ELMAN,
+                ..
+            })
+        ));
+        let rnn = serde_json::to_string(&elman_example()).unwrap();
+        assert!(matches!(
+            AnnFile::from_json(&rnn, "m.json"),
+            Err(ModelFileError::Kind { .. })
+        ));
     }
 }

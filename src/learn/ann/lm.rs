@@ -412,12 +412,25 @@ pub fn train_lm(
     let mut best: Option<(f64, Vec<f64>, LmRun)> = None;
     for init in 0..config.initialisations.max(1) {
         let w0 = nguyen_widrow(&shape, &mut rng);
-        let (w, run) = lm_run(&shape, w0, &train, &validation, config, &mut |e| {
-            on_epoch(&EpochProgress {
-                initialisation: init,
-                ..*e
-            })
-        });
+        let (w, run) = lm_run(
+            hidden,
+            w0,
+            &AnnRows {
+                shape: &shape,
+                block: &train,
+            },
+            &AnnRows {
+                shape: &shape,
+                block: &validation,
+            },
+            config,
+            &mut |e| {
+                on_epoch(&EpochProgress {
+                    initialisation: init,
+                    ..*e
+                })
+            },
+        );
         // The run's own selection criterion: best validation SSE, else the final training SSE.
         let score = if validation.rows > 0 {
             run.validation_sse[run.best_epoch]
@@ -448,31 +461,67 @@ pub fn train_lm(
     })
 }
 
-struct LmRun {
-    epochs: usize,
-    best_epoch: usize,
-    stop: LmStop,
-    training_sse: Vec<f64>,
-    validation_sse: Vec<f64>,
-    rejected_steps: usize,
+/// What Levenberg–Marquardt minimises: a sum of squared residuals over some rows of a data
+/// set with weights `w`, and its Jacobian. The feedforward networks (`Block`) and the
+/// Elman networks (`elman`, by backpropagation through time) share the one loop of
+/// [`lm_run`].
+pub(super) trait LmProblem {
+    /// Residuals (rows × outputs).
+    fn residuals(&self) -> usize;
+    /// Σ e² at `w`.
+    fn sse(&self, w: &[f64]) -> f64;
+    /// J (residuals × n_weights, J = ∂ỹ/∂w) and e = t̃ − ỹ at `w`.
+    fn jacobian(&self, w: &[f64], j: &mut DMatrix<f64>, e: &mut DVector<f64>);
 }
 
-/// One LM run from `w`; returns the kept weights (best validation, else last).
-fn lm_run(
-    shape: &Shape,
+/// A feedforward network's rows as an LM problem.
+struct AnnRows<'a> {
+    shape: &'a Shape,
+    block: &'a Block,
+}
+
+impl LmProblem for AnnRows<'_> {
+    fn residuals(&self) -> usize {
+        self.block.rows * self.shape.outputs
+    }
+
+    fn sse(&self, w: &[f64]) -> f64 {
+        self.block.sse(self.shape, w)
+    }
+
+    fn jacobian(&self, w: &[f64], j: &mut DMatrix<f64>, e: &mut DVector<f64>) {
+        self.block.jacobian(self.shape, w, j, e)
+    }
+}
+
+/// How one LM run went (the weights kept are returned beside it).
+pub(super) struct LmRun {
+    pub epochs: usize,
+    pub best_epoch: usize,
+    pub stop: LmStop,
+    pub training_sse: Vec<f64>,
+    pub validation_sse: Vec<f64>,
+    pub rejected_steps: usize,
+}
+
+/// One LM run from `w` on `train`, early-stopped on `validation` (no residuals: no early
+/// stop); returns the kept weights (best validation, else last). `hidden` only labels the
+/// progress.
+pub(super) fn lm_run(
+    hidden: usize,
     mut w: Vec<f64>,
-    train: &Block,
-    validation: &Block,
+    train: &impl LmProblem,
+    validation: &impl LmProblem,
     config: &LmConfig,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> (Vec<f64>, LmRun) {
-    let p = shape.n_weights();
-    let m = train.rows * shape.outputs;
+    let p = w.len();
+    let m = train.residuals();
     let mut j = DMatrix::<f64>::zeros(m, p);
     let mut e = DVector::<f64>::zeros(m);
     let mut mu = config.mu_initial;
-    let mut sse = train.sse(shape, &w);
-    let has_validation = validation.rows > 0;
+    let mut sse = train.sse(&w);
+    let has_validation = validation.residuals() > 0;
     let mut run = LmRun {
         epochs: 0,
         best_epoch: 0,
@@ -484,14 +533,14 @@ fn lm_run(
     let mut best_w = w.clone();
     let mut best_val = f64::INFINITY;
     if has_validation {
-        best_val = validation.sse(shape, &w);
+        best_val = validation.sse(&w);
         run.validation_sse.push(best_val);
     }
     let mut failures = 0;
     let mut trial = vec![0.0; p];
-    let val_rows = (validation.rows * shape.outputs).max(1) as f64;
+    let val_rows = validation.residuals().max(1) as f64;
     'epochs: while run.epochs < config.max_epochs {
-        train.jacobian(shape, &w, &mut j, &mut e);
+        train.jacobian(&w, &mut j, &mut e);
         let g = j.transpose() * &e;
         if g.norm() < config.min_gradient {
             run.stop = LmStop::MinGradient;
@@ -512,7 +561,7 @@ fn lm_run(
                     for k in 0..p {
                         trial[k] = w[k] + delta[k];
                     }
-                    let s = train.sse(shape, &trial);
+                    let s = train.sse(&trial);
                     // Strictly lower, as MATLAB's `perf2 < perf`: an equal SSE is refused.
                     if s < sse {
                         sse = s;
@@ -539,7 +588,7 @@ fn lm_run(
         run.training_sse.push(sse);
         let mut val = f64::NAN;
         if has_validation {
-            val = validation.sse(shape, &w);
+            val = validation.sse(&w);
             run.validation_sse.push(val);
             if val < best_val {
                 best_val = val;
@@ -551,7 +600,7 @@ fn lm_run(
             }
         }
         on_epoch(&EpochProgress {
-            hidden: shape.hidden,
+            hidden,
             initialisation: 0,
             epoch: run.epochs,
             training_mse: sse / m as f64,

@@ -7,12 +7,20 @@
 //! training mean and divided by its training standard deviation (population, divide by N),
 //! both stored in the model, so ỹ = W₂ tanh(W₁ x̃ + b₁) + b₂ and y = mean_y + std_y · ỹ.
 //! [`Ann::predict`] is the control-loop query: it allocates nothing (the hidden
-//! activations live on the stack, at most [`MAX_HIDDEN`]).
+//! activations live on the stack, at most [`MAX_HIDDEN`]). The Elman recurrent networks
+//! (thesis §6.3: the same layers with the previous hidden activations fed back, run over a
+//! window of the last L inputs) are `elman`, trained by the same LM loop.
 
 use super::metrics::MetricsError;
 
+mod elman;
 mod lm;
 
+pub use elman::{
+    best_sequence_length, select_hidden_elman, select_sequence_length, train_elman, Elman,
+    ElmanFit, ElmanHiddenSelection, ElmanWindow, SequenceLengthPoint, Sequences, MAX_ELMAN_INPUTS,
+    MAX_SEQUENCE, SEQUENCE_CANDIDATES,
+};
 pub use lm::{
     select_hidden, train_lm, EpochProgress, HiddenPoint, HiddenSelection, LmConfig, LmFit, LmStop,
     Samples,
@@ -43,6 +51,8 @@ pub enum AnnError {
     },
     #[error("{hidden} hidden neurons: must be 1..={MAX_HIDDEN}")]
     Hidden { hidden: usize },
+    #[error("sequence length {length}: must be 1..={}", elman::MAX_SEQUENCE)]
+    SequenceLength { length: usize },
     #[error("no hidden sizes to try")]
     EmptyRange,
     #[error("row {row} is out of range ({rows} rows)")]
