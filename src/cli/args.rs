@@ -176,8 +176,12 @@ pub enum TrainCmd {
     /// corridor alpha_rad, beta_rad, mirrored; avoid sin_theta_safe,
     /// cos_theta_min_over_dmin_per_m; homing alpha_g_scaled_rad, beta_g_scaled_rad while the
     /// markers are seen) — with ẋ by central differences, learned as a stable dynamical
-    /// system with its attractor at the origin (EM + BIC, then SEDS), or with
-    /// --representation ann as a network (f1, f2) → u. Writes OUT and, for
+    /// system with its attractor at the origin (EM + BIC, then SEDS), with
+    /// --representation ann as a network (f1, f2) → u, or with --representation rnn as an
+    /// Elman recurrent network reading the last L ticks of (f1, f2) (thesis §6.3; L chosen
+    /// over --sequence-lengths by 5-fold cross-validation with whole episodes held out,
+    /// printed as a table and kept in the model file, then the hidden size at that L by
+    /// test NMSE; at run time the behavior keeps the last L ticks in a ring). Writes OUT and, for
     /// avoid and homing, OUT_speed.json: the speed law v/v_max = clamp(a·s + b, 0, 1) fitted
     /// on the demonstrated speeds (s = dc_m, rho_g_m), and OUT with .svg: the learned
     /// command over the plane of the two inputs and reproductions of three demonstrations.
@@ -596,16 +600,23 @@ pub struct BehaviorArgs {
     pub command: CommandVariable,
     /// ds (stable dynamical system over (u, f1, f2), EM + BIC then SEDS) | ann
     /// (feedforward network (f1, f2) → u, Levenberg–Marquardt, hidden size 1..=9 by
-    /// test NMSE).
+    /// test NMSE) | rnn (Elman network over the last L ticks of (f1, f2) → u,
+    /// Levenberg–Marquardt with the Jacobian by backpropagation through time; L by
+    /// cross-validation by episode, then the hidden size 1..=9 by test NMSE).
     #[arg(long, default_value = "ds")]
     pub representation: Representation,
+    /// With --representation rnn: the sequence lengths the cross-validation tries (each
+    /// 1..=32).
+    #[arg(long, value_delimiter = ',', default_value = "1,3,5,8,12,16,20")]
+    pub sequence_lengths: Vec<usize>,
     /// Override the two input features (catalog names), e.g. `alpha_g_rad,beta_g_rad`.
     #[arg(long, value_delimiter = ',')]
     pub inputs: Option<Vec<String>>,
     /// Largest number of Gaussians tried by BIC.
     #[arg(long, default_value_t = 6)]
     pub k_max: usize,
-    /// With --representation ann: fix the hidden size instead of choosing it over 1..=9.
+    /// With --representation ann or rnn: fix the hidden size instead of choosing it over
+    /// 1..=9 (rnn: the cross-validation of L uses it too, else 5).
     #[arg(long)]
     pub hidden: Option<usize>,
     #[arg(long, default_value_t = 1)]

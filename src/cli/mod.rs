@@ -248,19 +248,29 @@ fn train_behavior(a: BehaviorArgs, show: Show) -> anyhow::Result<()> {
     anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
     if let Some(h) = a.hidden {
         anyhow::ensure!(
-            a.representation == Representation::Ann,
-            "--hidden {h}: only with --representation ann"
+            a.representation != Representation::Ds,
+            "--hidden {h}: only with --representation ann or rnn"
         );
+    }
+    let max_l = crate::learn::ann::MAX_SEQUENCE;
+    if let Some(l) = a
+        .sequence_lengths
+        .iter()
+        .find(|l| !(1..=max_l).contains(*l))
+    {
+        anyhow::bail!("--sequence-lengths: {l} must be 1..={max_l}");
     }
     let training = BehaviorTraining {
         representation: a.representation,
         k_max: a.k_max,
         hidden: hidden_sizes(a.hidden)?,
+        sequence_lengths: a.sequence_lengths,
         seed: a.seed,
     };
     let kind = match a.representation {
         Representation::Ds => "ds",
         Representation::Ann => "ann",
+        Representation::Rnn => "rnn",
     };
     let label = format!("train {} {kind}", a.task);
     let progress = Progress::for_stderr(&label, show);

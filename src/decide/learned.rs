@@ -9,7 +9,13 @@
 //!   u ← u + dt·u̇(u, f₁, f₂), so the closed loop follows the learned dynamics toward the
 //!   attractor (0, 0, 0);
 //! - the feedforward network: u = net(f₁, …, f_n), a static map of this tick's features,
-//!   each clamped to the range it had in training (a network extrapolates arbitrarily).
+//!   each clamped to the range it had in training (a network extrapolates arbitrarily);
+//! - the Elman network: u = net(the last L ticks' features), the features clamped as for
+//!   the feedforward one and kept in a fixed ring ([`ElmanWindow`]) that every fresh tick
+//!   feeds, whether the behavior drives or not ([`LearnedBehavior::observe`]), so the
+//!   window is the perceptual trace of the last L ticks as in training. It is emptied when
+//!   the features go missing or stale ([`LearnedBehavior::reset`]); until it fills, the
+//!   window is shorter, as at the start of a demonstration stretch.
 //!
 //! κ is turned into ω = κ·v with the behavior's speed.
 //!
@@ -22,7 +28,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 
-use crate::learn::ann::Ann;
+use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
 use crate::learn::model::AnyModel;
 use crate::learn::seds::SedsEvaluator;
@@ -54,6 +60,13 @@ enum Map {
         inputs: Vec<Feature>,
         /// Per input the training range the features are clamped to (±∞ when the file
         /// has none).
+        lo: Vec<f64>,
+        hi: Vec<f64>,
+    },
+    Recurrent {
+        net: Elman,
+        window: ElmanWindow,
+        inputs: Vec<Feature>,
         lo: Vec<f64>,
         hi: Vec<f64>,
     },
@@ -160,6 +173,40 @@ impl LearnedBehavior {
                 };
                 (command_of(&file.output_features[0])?, map)
             }
+            AnyModel::Elman(file) => {
+                if file.output_features.len() != 1 {
+                    bail!(
+                        "{}: a behavior network has one output (omega_rad_s or kappa_per_m); this one has {:?}",
+                        model.display(),
+                        file.output_features
+                    );
+                }
+                if file.input_features.len() > MAX_NETWORK_INPUTS {
+                    bail!(
+                        "{}: {} inputs; a behavior network reads at most {MAX_NETWORK_INPUTS}",
+                        model.display(),
+                        file.input_features.len()
+                    );
+                }
+                let n = file.input_features.len();
+                let (lo, hi) = match &file.input_range {
+                    Some(r) => (r.min.clone(), r.max.clone()),
+                    None => (vec![f64::NEG_INFINITY; n], vec![f64::INFINITY; n]),
+                };
+                let net = file.to_elman()?;
+                let map = Map::Recurrent {
+                    lo,
+                    hi,
+                    inputs: file
+                        .input_features
+                        .iter()
+                        .map(|n| feature(n))
+                        .collect::<Result<_>>()?,
+                    window: ElmanWindow::new(&net),
+                    net,
+                };
+                (command_of(&file.output_features[0])?, map)
+            }
         };
         let speed = speed_model.map(SpeedLaw::load).transpose()?;
         let speed_input = speed.as_ref().map(|s| feature(&s.input)).transpose()?;
@@ -180,9 +227,53 @@ impl LearnedBehavior {
         self.kind != Task::Homing || f.get(Feature::MarkersVisible) == 1.0
     }
 
+    /// Records this tick's features without proposing (a recurrent network's window; the
+    /// other maps keep no history): the controller calls it for every behavior it does not
+    /// consult on a tick with fresh features. Allocates nothing.
+    pub fn observe(&mut self, f: &FeatureVector) {
+        if let Map::Recurrent {
+            window,
+            inputs,
+            lo,
+            hi,
+            ..
+        } = &mut self.map
+        {
+            push_features(window, inputs, lo, hi, f);
+        }
+    }
+
+    /// Forgets the history (a recurrent network's window), for a gap in the features.
+    pub fn reset(&mut self) {
+        if let Map::Recurrent { window, .. } = &mut self.map {
+            window.reset();
+        }
+    }
+
+    /// The window length of a recurrent behavior (`None` for the others).
+    pub fn sequence_length(&self) -> Option<usize> {
+        match &self.map {
+            Map::Recurrent { net, .. } => Some(net.sequence_length()),
+            _ => None,
+        }
+    }
+
     /// The behavior's command for features `f`, given the command executed last tick and
-    /// the control period. Allocates nothing.
+    /// the control period; a recurrent behavior also records `f` (as [`Self::observe`]).
+    /// Allocates nothing.
     pub fn propose(&mut self, f: &FeatureVector, last: Proposal, dt_s: f64) -> Proposal {
+        let recorded = if let Map::Recurrent {
+            window,
+            inputs,
+            lo,
+            hi,
+            ..
+        } = &mut self.map
+        {
+            push_features(window, inputs, lo, hi, f)
+        } else {
+            true
+        };
         let v = match (&self.speed, self.speed_input) {
             (Some(law), Some(input)) if law.arrived(f.get(input)) => return Proposal::default(),
             (Some(law), Some(input)) => self.v_max_m_s * law.fraction(f.get(input)),
@@ -223,6 +314,16 @@ impl LearnedBehavior {
                     Err(_) => u_last,
                 }
             }
+            // A missing feature emptied the window: stand still (below).
+            Map::Recurrent { .. } if !recorded => f64::NAN,
+            Map::Recurrent { net, window, .. } => {
+                let mut out = [0.0];
+                match window.predict(net, &mut out) {
+                    Ok(()) => out[0],
+                    // As for the feedforward network: checked at load, a bug if it fails.
+                    Err(_) => u_last,
+                }
+            }
         };
         let w = match self.command {
             CommandVariable::Omega => u,
@@ -236,6 +337,29 @@ impl LearnedBehavior {
             v_m_s: v,
             w_rad_s: w.clamp(-self.w_max_rad_s, self.w_max_rad_s),
         }
+    }
+}
+
+/// Pushes the clamped features into a recurrent behavior's window; a missing one (NaN)
+/// empties it instead, as a missing feature ends a demonstration stretch in training, and
+/// returns false.
+fn push_features(
+    window: &mut ElmanWindow,
+    inputs: &[Feature],
+    lo: &[f64],
+    hi: &[f64],
+    f: &FeatureVector,
+) -> bool {
+    let mut x = [0.0; MAX_NETWORK_INPUTS];
+    for (i, &feature) in inputs.iter().enumerate() {
+        x[i] = f.get(feature).clamp(lo[i], hi[i]);
+    }
+    let x = &x[..inputs.len()];
+    if x.iter().all(|v| v.is_finite()) && window.push(x).is_ok() {
+        true
+    } else {
+        window.reset();
+        false
     }
 }
 
@@ -354,5 +478,74 @@ mod tests {
             text.contains("one output") && text.contains("v_m_s"),
             "{text}"
         );
+    }
+
+    /// A recurrent behavior run tick by tick — proposing on some ticks, only observing on
+    /// others, a missing feature on one — proposes on each tick exactly (bit for bit) what
+    /// the network computes on the training-time window of the ticks since the gap, the
+    /// last L of them; at the gap it stands still.
+    #[test]
+    fn recurrent_behavior_runs_the_training_window_bit_for_bit() {
+        use crate::learn::model::ElmanFile;
+        let (ni, nh, l) = (2, 3, 4);
+        let hidden: Vec<f64> = (0..nh * (ni + nh + 1))
+            .map(|k| ((k * 7 % 11) as f64 - 5.0) * 0.13)
+            .collect();
+        let output = [0.6, -0.9, 0.4, 0.02];
+        let net = Elman::new(
+            &hidden,
+            &output,
+            vec![0.1, -0.2],
+            vec![0.5, 2.0],
+            vec![0.02],
+            vec![0.3],
+            l,
+        )
+        .unwrap();
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rnn.json");
+        ElmanFile::from_elman(
+            &net,
+            &names(&["alpha_rad", "beta_rad"]),
+            &names(&["omega_rad_s"]),
+        )
+        .unwrap()
+        .save(&path)
+        .unwrap();
+        // ω_max 100 rad/s: nothing is clamped.
+        let mut b = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 100.0).unwrap();
+        assert_eq!(b.sequence_length(), Some(l));
+        let mut since_gap: Vec<f64> = Vec::new();
+        for k in 0..30 {
+            let (a, be) = ((k as f64 * 0.37).sin(), (k as f64 * 0.21).cos() - 0.3);
+            let mut f = FeatureVector::default();
+            f.set(Feature::Alpha, a);
+            f.set(Feature::Beta, if k == 13 { f64::NAN } else { be });
+            if k == 13 {
+                since_gap.clear();
+                assert_eq!(b.propose(&f, Proposal::default(), 0.1), Proposal::default());
+                continue;
+            }
+            since_gap.extend([a, be]);
+            if k % 3 == 1 {
+                b.observe(&f);
+                continue;
+            }
+            let p = b.propose(&f, Proposal::default(), 0.1);
+            let rows = since_gap.len() / 2;
+            let window = &since_gap[2 * rows.saturating_sub(l)..];
+            let mut y = [0.0];
+            net.predict_window(window, &mut y).unwrap();
+            assert_eq!(p.w_rad_s.to_bits(), y[0].to_bits(), "tick {k}");
+        }
+        // After a reset the first tick is a window of one.
+        b.reset();
+        let mut f = FeatureVector::default();
+        f.set(Feature::Alpha, 0.2);
+        f.set(Feature::Beta, -0.1);
+        let mut y = [0.0];
+        net.predict_window(&[0.2, -0.1], &mut y).unwrap();
+        assert_eq!(b.propose(&f, Proposal::default(), 0.1).w_rad_s, y[0]);
     }
 }

@@ -208,6 +208,13 @@ impl LearnedController {
             self.last = Proposal::default();
             self.weights = [0.0; 3];
             self.handover.reset();
+            // A gap in the features: the recurrent behaviors' windows start again.
+            for b in self.behaviors.iter_mut().flatten() {
+                b.reset();
+            }
+            if let Some(e) = self.escape.as_mut() {
+                e.reset();
+            }
             return Command::default();
         };
         if let Some(escape) = self.escape.as_mut() {
@@ -216,6 +223,10 @@ impl LearnedController {
                 self.handover
                     .step(t_s, held_s, proposal, self.v_max_m_s, self.w_max_rad_s)
             {
+                // Every fresh tick enters the recurrent behaviors' windows, driving or not.
+                for b in self.behaviors.iter_mut().flatten() {
+                    b.observe(f);
+                }
                 self.weights = [0.0; 3];
                 self.last = Proposal {
                     v_m_s: c.v_m_s,
@@ -237,11 +248,15 @@ impl LearnedController {
             .enumerate()
         {
             let weight = self.weights[i];
-            if let (true, Some(b)) = (weight > 0.0, behavior.as_mut()) {
-                *proposal = b.propose(f, self.last, self.dt_s);
-                if weight > best.1 {
-                    best = (i, weight);
+            match (weight > 0.0, behavior.as_mut()) {
+                (true, Some(b)) => {
+                    *proposal = b.propose(f, self.last, self.dt_s);
+                    if weight > best.1 {
+                        best = (i, weight);
+                    }
                 }
+                (false, Some(b)) => b.observe(f),
+                (_, None) => {}
             }
         }
         match self.coordination.mode {

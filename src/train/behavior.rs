@@ -10,8 +10,9 @@ use anyhow::{Context, Result};
 
 use crate::decide::learned::{LearnedBehavior, Proposal};
 use crate::learn::behavior::{
-    median_tick_s, train_behavior_ann, train_behavior_ds, triplet_dataset, BehaviorReport,
-    BehaviorSpec, BehaviorTraining, DemoTable, Representation, SpeedLaw, REACTION_DELAY_S,
+    median_tick_s, train_behavior_ann, train_behavior_ds, train_behavior_rnn, triplet_dataset,
+    BehaviorReport, BehaviorSpec, BehaviorTraining, DemoTable, Representation, SpeedLaw,
+    REACTION_DELAY_S,
 };
 use crate::model_file::VersionedModel;
 use crate::perception::features::{Feature, FeatureVector};
@@ -44,6 +45,18 @@ pub fn train_behavior_files(
                 train_behavior_ann(&tables, spec, training.hidden.clone(), seed, progress)?;
             file.save(out)?;
             BehaviorReport::Ann(report)
+        }
+        Representation::Rnn => {
+            let (file, report) = train_behavior_rnn(
+                &tables,
+                spec,
+                training.hidden.clone(),
+                &training.sequence_lengths,
+                seed,
+                progress,
+            )?;
+            file.save(out)?;
+            BehaviorReport::Rnn(report)
         }
     };
     let law = SpeedLaw::fit(&tables, spec)?;
@@ -95,10 +108,15 @@ pub fn write_behavior_plot(
         f.set(inputs[0], a);
         f.set(inputs[1], b);
         let mut last = Proposal::default();
-        let steps = if representation == Representation::Ds {
-            300
-        } else {
-            1
+        // A dynamical system settles; a recurrent network sees the features held over its
+        // whole window (it starts from an empty one).
+        let steps = match representation {
+            Representation::Ds => 300,
+            Representation::Rnn => {
+                behavior.reset();
+                crate::learn::ann::MAX_SEQUENCE
+            }
+            Representation::Ann => 1,
         };
         for _ in 0..steps {
             last = behavior.propose(f, Proposal { v_m_s: v, ..last }, dt);
@@ -127,16 +145,18 @@ pub fn write_behavior_plot(
             field.push(settle(a, b, &mut f));
         }
     }
-    let shift_s = if representation == Representation::Ann {
-        REACTION_DELAY_S
-    } else {
+    let shift_s = if representation == Representation::Ds {
         0.0
+    } else {
+        REACTION_DELAY_S
     };
     let mut reproductions = Vec::new();
     for g in (0..data.n_groups())
         .filter(|&g| !data.group_labels[g].ends_with("(mirrored)"))
         .take(PLOTTED_DEMOS)
     {
+        // Each reproduction starts from an empty window, as a stretch does in training.
+        behavior.reset();
         let rows: Vec<usize> = (0..data.len()).filter(|&i| data.groups[i] == g).collect();
         let mut last = Proposal {
             v_m_s: v,
@@ -167,6 +187,7 @@ pub fn write_behavior_plot(
             match representation {
                 Representation::Ds => "dynamical system",
                 Representation::Ann => "network",
+                Representation::Rnn => "Elman network",
             },
             data.len()
         ),
@@ -233,6 +254,7 @@ mod tests {
             representation: Representation::Ann,
             k_max: 6,
             hidden: 1..=9,
+            sequence_lengths: vec![1],
             seed: 1,
         };
         let (report, law_file) =

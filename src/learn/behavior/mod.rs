@@ -16,11 +16,13 @@
 //! (s = dc_m for avoid, rho_g_m for homing); homing arrives: below the ρg at which its
 //! demonstrations came to rest it stands still.
 //!
-//! Each behavior is learned as one of two representations ([`Representation`]): the
-//! dynamical system above, or a feedforward network (thesis ch. 6) mapping the two features
+//! Each behavior is learned as one of three representations ([`Representation`]): the
+//! dynamical system above, a feedforward network (thesis ch. 6) mapping the two features
 //! straight to u, trained by Levenberg–Marquardt on the same demonstration ticks (mirrored
 //! the same way; each tick's features paired with the u demonstrated a reaction time
-//! later) with the hidden size 1..=9 chosen by test NMSE on a split by demonstration.
+//! later) with the hidden size 1..=9 chosen by test NMSE on a split by demonstration, or an
+//! Elman recurrent network (thesis §6.3, `rnn`) reading the last L ticks' features, L by
+//! cross-validation by episode.
 //!
 //! Here: what to learn ([`BehaviorSpec`]) and the two pure trainings on read tables
 //! ([`train_behavior_ds`], [`train_behavior_ann`]); the data set in `demos`, the speed law
@@ -36,11 +38,16 @@ use crate::progress::Progress;
 use crate::task::Task;
 
 pub mod demos;
+pub mod rnn;
 pub mod speed;
 
 pub use demos::{
     ann_dataset, drop_rest, median_tick_s, thin, triplet_dataset, DemoTable, REST_FRACTION_OF_STD,
     REST_KEEP_EVERY, TEXT_COLUMNS,
+};
+pub use rnn::{
+    default_sequence_lengths, rnn_dataset, train_behavior_rnn, RnnData, RnnTrainReport,
+    MAX_RNN_WINDOWS,
 };
 pub use speed::{fit_ramp, Ramp, SpeedLaw, SpeedLawError, KIND_SPEED, SPEED_FORMAT_VERSION};
 
@@ -80,6 +87,8 @@ pub enum Representation {
     Ds,
     /// A feedforward network (f₁, f₂) → u.
     Ann,
+    /// An Elman recurrent network: the last L ticks of (f₁, f₂) → u, L by cross-validation.
+    Rnn,
 }
 
 /// How `train behavior` fits: the representation and its model-size search.
@@ -88,15 +97,17 @@ pub struct BehaviorTraining {
     pub representation: Representation,
     /// Largest number of Gaussians tried by BIC (`Ds`).
     pub k_max: usize,
-    /// Hidden sizes tried, the lowest test NMSE kept (`Ann`; the thesis' 1..=9).
+    /// Hidden sizes tried, the lowest test NMSE kept (`Ann`, `Rnn`; the thesis' 1..=9).
     pub hidden: std::ops::RangeInclusive<usize>,
+    /// Sequence lengths the cross-validation tries (`Rnn`).
+    pub sequence_lengths: Vec<usize>,
     /// Seed of the k-means++ starts and of the network split and weights.
     pub seed: u64,
 }
 
 /// A representation name that is neither `ds` nor `ann`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("representation {0:?}: one of ds, ann")]
+#[error("representation {0:?}: one of ds, ann, rnn")]
 pub struct UnknownRepresentation(pub String);
 
 /// What to learn for one behavior.
@@ -229,6 +240,7 @@ pub fn train_behavior_ann(
 pub enum BehaviorReport {
     Ds(TrainReport),
     Ann(AnnTrainReport),
+    Rnn(RnnTrainReport),
 }
 
 impl BehaviorReport {
@@ -292,6 +304,13 @@ impl std::fmt::Display for BehaviorReportDisplay<'_> {
                     "chosen hidden = {} (test NMSE {:.4}), {:.1} s",
                     r.hidden, r.test_nmse, r.seconds
                 )
+            }
+            BehaviorReport::Rnn(r) => {
+                writeln!(
+                    f,
+                    "{task} behavior: Elman network (the last L ticks of {inputs}) -> {command}"
+                )?;
+                write!(f, "{r}")
             }
         }
     }
