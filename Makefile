@@ -61,7 +61,8 @@ DEMO := out/demo
 
 # Regenerates every shipped model from scratch: scripted demonstrations in the training
 # worlds (omnipilot record), then the behavior dynamical systems and speed laws (omnipilot
-# train behavior), each behavior both as a dynamical system (_ds) and as a network (_ann).
+# train behavior), each behavior both as a dynamical system (_ds) and as a network (_ann),
+# corridor following and avoidance also as Elman networks (_rnn).
 # Deterministic by seed; the two recordings that take longest run in parallel. Their
 # progress is plain lines (`--plain-progress`), one per 10 % of each stage: two bars on one
 # terminal would overwrite each other.
@@ -71,7 +72,7 @@ models: build
 	  $(DEMO)/escape.csv
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
-	  models/escape_ann.json
+	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json
 
 $(DEMO)/corridor.csv:
 	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
@@ -115,6 +116,16 @@ models/corridor_ann.json: $(DEMO)/corridor.csv
 # not the general one.
 models/avoid_ann.json: $(DEMO)/avoid.csv
 	$(MODEL_BIN) train behavior --task avoid --representation ann --hidden 3 --csv $< --seed 1 --out $@
+# The Elman networks of models/learned_rnn.toml (README "Memory"): the sequence length over
+# 1, 3, 5, 8, 12, 16, 20 by 5-fold CV with whole episodes held out (the table is printed and
+# kept in the file), then the hidden size 1..=9 by test NMSE; avoid_rnn_speed.json is the
+# same law as avoid_ann_speed.json (the same demonstrations). Measured on the 2-core machine
+# beside another build: 105 s for corridor, 85 s for avoid (most of it the CV: 7 lengths ×
+# 5 folds × 3 starts).
+models/corridor_rnn.json: $(DEMO)/corridor.csv
+	$(MODEL_BIN) train behavior --task corridor --representation rnn --csv $< --seed 1 --out $@
+models/avoid_rnn.json: $(DEMO)/avoid.csv
+	$(MODEL_BIN) train behavior --task avoid --representation rnn --csv $< --seed 1 --out $@
 # The homing network reads αg and βg themselves: on the thesis's scaled features
 # (αg·ρg/ρmax, βg·ρg/ρmax) the angles vanish with ρg, and the network ended 0/20 episodes
 # within 5° of the goal heading (measured); on the unscaled ones 49/50.

@@ -209,12 +209,19 @@ fn steady_state_pipeline_frame_allocates_nothing() {
 
 #[test]
 fn steady_state_control_tick_allocates_nothing() {
+    // The shipped learned set: perception, the three networks, coordination, safety; and
+    // the same with the two Elman networks and their rings.
+    for set in ["models/learned.toml", "models/learned_rnn.toml"] {
+        control_tick_allocates_nothing(set);
+    }
+}
+
+fn control_tick_allocates_nothing(set: &str) {
     use omnipilot::config::Config;
     use omnipilot::robot::state::RobotState;
     use omnipilot::runtime::tick::{camera_pipeline, ControlTick, TickInput, TickParams};
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    // The shipped learned set: perception, the three networks, coordination, safety.
-    let config = Config::load(&root.join("models/learned.toml")).unwrap();
+    let config = Config::load(&root.join(set)).unwrap();
     let rig = OmniRig::load(&config.camera.calib).unwrap();
     let world = World::load(root.join("worlds/course.toml")).unwrap();
     let mut renderer = OmniRenderer::new(&rig, &world, RenderParams::default()).unwrap();
@@ -288,7 +295,7 @@ fn steady_state_control_tick_allocates_nothing() {
         tick.percept().scenario.is_some(),
         "the scenario stage did not classify"
     );
-    assert_eq!(n, 0, "{n} allocations in 35 steady-state control ticks");
+    assert_eq!(n, 0, "{set}: {n} allocations in 35 steady-state control ticks");
 }
 
 /// A 100-tree forest on 15 catalog features (synthetic rows), saved and loaded as a run does.

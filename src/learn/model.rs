@@ -847,8 +847,9 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 7,
-            "three behaviors, each as a system and as a network, and the escape network"
+            seen, 9,
+            "three behaviors, each as a system and as a network, the escape network, and \
+             corridor following and avoidance as Elman networks"
         );
     }
 

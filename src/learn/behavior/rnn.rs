@@ -26,7 +26,12 @@ use crate::progress::Progress;
 /// At most this many windows train a behavior network: LM's Jacobian is windows × weights,
 /// and each of its rows costs a backward pass through up to 20 steps. The windows ending at
 /// a uniform stride of the ticks are kept; they still read every tick before them.
-pub const MAX_RNN_WINDOWS: usize = 3000;
+pub const MAX_RNN_WINDOWS: usize = 8000;
+
+/// Starts per Elman fit, the lowest early-stopping error kept. With one start the CV table
+/// of the `make models` corridor demonstrations was noisier than the differences between
+/// the lengths (one fold's NMSE 0.02–0.21 from start to start); three tame it.
+pub const RNN_INITIALISATIONS: usize = 3;
 
 /// Folds of the sequence-length cross-validation.
 pub const RNN_FOLDS: usize = 5;
@@ -164,6 +169,7 @@ pub fn train_behavior_rnn(
     let config = LmConfig {
         seed,
         max_epochs: RNN_MAX_EPOCHS,
+        initialisations: RNN_INITIALISATIONS,
         ..LmConfig::default()
     };
     let cv_hidden = if hidden.start() == hidden.end() {
