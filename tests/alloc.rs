@@ -295,7 +295,10 @@ fn control_tick_allocates_nothing(set: &str) {
         tick.percept().scenario.is_some(),
         "the scenario stage did not classify"
     );
-    assert_eq!(n, 0, "{set}: {n} allocations in 35 steady-state control ticks");
+    assert_eq!(
+        n, 0,
+        "{set}: {n} allocations in 35 steady-state control ticks"
+    );
 }
 
 /// A 100-tree forest on 15 catalog features (synthetic rows), saved and loaded as a run does.

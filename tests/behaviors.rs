@@ -402,6 +402,64 @@ fn learned_set_escapes_where_it_froze_without_its_escape() {
     );
 }
 
+/// The Elman set (`models/learned_rnn.toml`: corridor following and avoidance as recurrent
+/// networks over their last L ticks, homing and the escape as in `learned.toml`) loads with
+/// its windows as the files say, centres the robot from 6 random starts in the evaluation
+/// corridors (README "Memory" runs 100: 100 %), and wanders the dense tuning room 2 × 120 s
+/// with the safety layer without contact or a stall over 20 s.
+#[test]
+fn learned_rnn_set_follows_corridors_and_wanders_clutter() {
+    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let config = Config::load(&root().join("models/learned_rnn.toml")).unwrap();
+    let BehaviorConfig::Learned(set) = &config.behavior else {
+        panic!("learned_rnn.toml is not a learned set")
+    };
+    for b in &set.behaviors {
+        let file = omnipilot::learn::model::AnyModel::load(&b.model).unwrap();
+        let recurrent = matches!(file, omnipilot::learn::model::AnyModel::Elman(_));
+        assert_eq!(
+            recurrent,
+            matches!(b.kind, Task::Corridor | Task::Avoid),
+            "{}",
+            b.model.display()
+        );
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let corridor = eval_config(
+        config.clone(),
+        "corridor_eval.toml",
+        Task::Corridor,
+        6,
+        21,
+        None,
+        false,
+        &dir.path().join("corridor"),
+    );
+    assert_eq!(corridor.collisions, 0, "{:#?}", corridor.results);
+    assert!(
+        corridor.success_rate >= 5.0 / 6.0,
+        "{:#?}",
+        corridor.results
+    );
+    let wander = eval_config(
+        config,
+        "clutter_dev_dense.toml",
+        Task::Wander,
+        2,
+        1,
+        Some(120.0),
+        true,
+        &dir.path().join("wander"),
+    );
+    assert_eq!(wander.collisions, 0, "{:#?}", wander.results);
+    assert!(
+        wander.longest_stall_s <= 20.0,
+        "stalled {:.0} s: {:#?}",
+        wander.longest_stall_s,
+        wander.results
+    );
+}
+
 /// The escape teacher drives 2 × 120 s through the evaluation clutter without contact,
 /// with the safety layer as `record` runs it, keeps moving, and demonstrates what it is
 /// for: turns in place (v = 0, |ω| ≥ 0.3 rad/s) that end in driving on, at least two an

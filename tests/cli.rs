@@ -109,6 +109,7 @@ fn every_subcommand_help_lists_its_flags() {
                 "--csv",
                 "--command",
                 "--representation",
+                "--sequence-lengths",
                 "--inputs",
                 "--k-max",
                 "--hidden",
@@ -267,7 +268,7 @@ fn unknown_values_are_refused_with_the_allowed_ones_named() {
 
     for (flag, bad, allowed) in [
         ("--command", "curvature", "[possible values: omega, kappa]"),
-        ("--representation", "gmm", "[possible values: ds, ann]"),
+        ("--representation", "gmm", "[possible values: ds, ann, rnn]"),
     ] {
         let o = omnipilot(&[
             "train", "behavior", "--task", "corridor", "--csv", "demo.csv", flag, bad, "--out",
@@ -461,4 +462,48 @@ fn demo_quality_groups_by_mode_and_draws_a_box_per_mode_and_measure() {
     let o = omnipilot(&["demo-quality", "--csv", "=a.csv"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("MODE=FILE"), "{}", stderr(&o));
+}
+
+/// `train behavior --representation rnn` refuses sequence lengths outside 1..=32, and
+/// `--hidden` without a network representation, before reading any file.
+#[test]
+fn rnn_training_flags_are_checked_before_any_file_is_read() {
+    let o = omnipilot(&[
+        "train",
+        "behavior",
+        "--task",
+        "corridor",
+        "--csv",
+        "no/such.csv",
+        "--representation",
+        "rnn",
+        "--sequence-lengths",
+        "3,40",
+        "--out",
+        "m.json",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--sequence-lengths: 40 must be 1..=32"),
+        "{}",
+        stderr(&o)
+    );
+    let o = omnipilot(&[
+        "train",
+        "behavior",
+        "--task",
+        "corridor",
+        "--csv",
+        "no/such.csv",
+        "--hidden",
+        "3",
+        "--out",
+        "m.json",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--hidden 3: only with --representation ann or rnn"),
+        "{}",
+        stderr(&o)
+    );
 }
