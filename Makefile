@@ -120,8 +120,9 @@ models/avoid_ann.json: $(DEMO)/avoid.csv
 # 1, 3, 5, 8, 12, 16, 20 by 5-fold CV with whole episodes held out (the table is printed and
 # kept in the file), then the hidden size 1..=9 by test NMSE; avoid_rnn_speed.json is the
 # same law as avoid_ann_speed.json (the same demonstrations). Measured on the 2-core machine
-# beside another build: 105 s for corridor, 85 s for avoid (most of it the CV: 7 lengths ×
-# 5 folds × 3 starts).
+# beside another build: 105 s for corridor, 85 s for avoid alone (most of it the CV: 7
+# lengths × 5 folds × 3 starts); 252 s and 234 s inside a whole `make models` (11 min 2 s)
+# beside another test suite, the last jobs to finish.
 models/corridor_rnn.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --representation rnn --csv $< --seed 1 --out $@
 models/avoid_rnn.json: $(DEMO)/avoid.csv

@@ -6,8 +6,8 @@
 //! with the context reset to zero at the window's first step, and predicts the output at
 //! its last. Training and run time therefore compute the same function of the same
 //! inputs: the run-time [`ElmanWindow`] is a fixed ring of L rows, and each tick runs the
-//! window from its oldest row — at most L small steps (L = 20, H = 9: ≈ 2 000 multiply-adds,
-//! about a microsecond), no allocation. A window is shorter than L at the start of a
+//! window from its oldest row — at most L small steps (L = 20, H = 9: ≈ 2 200 multiply-adds
+//! and 180 tanh), no allocation. A window is shorter than L at the start of a
 //! demonstration stretch in training, and at run time at the start of a run or after the
 //! features were missing (the ring is emptied then): those windows are trained on too, so
 //! the first ticks of a run see the function trained for them.
