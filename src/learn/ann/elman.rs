@@ -28,10 +28,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::lm::{lm_run, LmProblem};
-use super::{AnnError, EpochProgress, HiddenPoint, LmConfig, LmStop, MAX_HIDDEN};
+use super::lm::{lm_run, mean_output_nmse, LmProblem};
+use super::{check_parameters, AnnError, EpochProgress, HiddenPoint, LmConfig, LmStop, MAX_HIDDEN};
 use crate::learn::metrics::{
-    holdout_by_group, k_fold_by_group, nmse, train_validation_test_by_group, ThreeWaySplit,
+    holdout_by_group, k_fold_by_group, train_validation_test_by_group, ThreeWaySplit,
 };
 use crate::learn::par::map_ordered;
 use crate::progress::Progress;
@@ -243,22 +243,12 @@ impl Elman {
             return Err(AnnError::Hidden { hidden: nh });
         }
         len("hidden_layer", nh * (ni + nh + 1), hidden_layer.len())?;
-        let finite = |what, v: &[f64]| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(AnnError::NonFiniteParameter { what })
-            }
-        };
-        finite("hidden_layer", hidden_layer)?;
-        finite("output_layer", output_layer)?;
-        finite("input_mean", &input_mean)?;
-        finite("output_mean", &output_mean)?;
-        for (what, s) in [("input_std", &input_std), ("output_std", &output_std)] {
-            if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(AnnError::NotPositive { what });
-            }
-        }
+        check_parameters(
+            hidden_layer,
+            output_layer,
+            [&input_mean[..], &output_mean[..]],
+            [&input_std[..], &output_std[..]],
+        )?;
         let mut weights = hidden_layer.to_vec();
         weights.extend_from_slice(output_layer);
         Ok(Self {
@@ -603,13 +593,7 @@ impl<'a> Sequences<'a> {
                 &mut predicted[k * no..(k + 1) * no],
             )?;
         }
-        let mut total = 0.0;
-        for o in 0..no {
-            let p: Vec<f64> = (0..samples.len()).map(|k| predicted[k * no + o]).collect();
-            let t: Vec<f64> = samples.iter().map(|&s| self.target(s)[o]).collect();
-            total += nmse(&p, &t)?;
-        }
-        Ok(total / no as f64)
+        mean_output_nmse(&predicted, no, samples.iter().map(|&s| self.target(s)))
     }
 }
 

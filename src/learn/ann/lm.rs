@@ -147,22 +147,31 @@ impl<'a> Samples<'a> {
         for (k, &r) in rows.iter().enumerate() {
             ann.predict(self.input(r), &mut predicted[k * no..(k + 1) * no])?;
         }
-        let mut total = 0.0;
-        let (mut p, mut t) = (
-            Vec::with_capacity(rows.len()),
-            Vec::with_capacity(rows.len()),
-        );
-        for o in 0..no {
-            p.clear();
-            t.clear();
-            for (k, &r) in rows.iter().enumerate() {
-                p.push(predicted[k * no + o]);
-                t.push(self.target(r)[o]);
-            }
-            total += nmse(&p, &t)?;
-        }
-        Ok(total / no as f64)
+        mean_output_nmse(&predicted, no, rows.iter().map(|&r| self.target(r)))
     }
+}
+
+/// Mean NMSE over `n_outputs` outputs of `predicted` (row-major, one row per sample)
+/// against the samples' `targets`, each output normalised by its own variance so outputs in
+/// different units weigh the same.
+pub(crate) fn mean_output_nmse<'t>(
+    predicted: &[f64],
+    n_outputs: usize,
+    targets: impl Iterator<Item = &'t [f64]> + Clone,
+) -> Result<f64, AnnError> {
+    let rows = predicted.len() / n_outputs.max(1);
+    let (mut p, mut t) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
+    let mut total = 0.0;
+    for o in 0..n_outputs {
+        p.clear();
+        t.clear();
+        for (k, target) in targets.clone().enumerate() {
+            p.push(predicted[k * n_outputs + o]);
+            t.push(target[o]);
+        }
+        total += nmse(&p, &t)?;
+    }
+    Ok(total / n_outputs as f64)
 }
 
 /// Levenberg–Marquardt settings; the defaults are MATLAB `trainlm`'s.

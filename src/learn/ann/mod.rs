@@ -26,6 +26,34 @@ pub use lm::{
     Samples,
 };
 
+/// The checks every network's parameters pass at construction: the weights and the means
+/// finite (`[input_mean, output_mean]`), the standard deviations (`[input_std,
+/// output_std]`) finite and positive.
+pub(crate) fn check_parameters(
+    hidden_layer: &[f64],
+    output_layer: &[f64],
+    means: [&[f64]; 2],
+    stds: [&[f64]; 2],
+) -> Result<(), AnnError> {
+    let finite = |what, v: &[f64]| {
+        if v.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(AnnError::NonFiniteParameter { what })
+        }
+    };
+    finite("hidden_layer", hidden_layer)?;
+    finite("output_layer", output_layer)?;
+    finite("input_mean", means[0])?;
+    finite("output_mean", means[1])?;
+    for (what, s) in [("input_std", stds[0]), ("output_std", stds[1])] {
+        if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(AnnError::NotPositive { what });
+        }
+    }
+    Ok(())
+}
+
 /// Largest hidden layer: the thesis uses 1–9; the stack buffer of [`Ann::predict`] is this
 /// long.
 pub const MAX_HIDDEN: usize = 32;
@@ -172,22 +200,12 @@ impl Ann {
             return Err(AnnError::Hidden { hidden: nh });
         }
         len("output_layer", no * (nh + 1), output_layer.len())?;
-        let finite = |what, v: &[f64]| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(AnnError::NonFiniteParameter { what })
-            }
-        };
-        finite("hidden_layer", hidden_layer)?;
-        finite("output_layer", output_layer)?;
-        finite("input_mean", &input_mean)?;
-        finite("output_mean", &output_mean)?;
-        for (what, s) in [("input_std", &input_std), ("output_std", &output_std)] {
-            if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(AnnError::NotPositive { what });
-            }
-        }
+        check_parameters(
+            hidden_layer,
+            output_layer,
+            [&input_mean[..], &output_mean[..]],
+            [&input_std[..], &output_std[..]],
+        )?;
         let mut weights = hidden_layer.to_vec();
         weights.extend_from_slice(output_layer);
         Ok(Self {
