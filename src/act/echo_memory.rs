@@ -27,7 +27,10 @@
 //!   since the echo: odometry drifts about 2 % of the travel, so after 1 m a point is 2 cm
 //!   off, within the layer's 3 cm smallest margin;
 //! - it is older than [`MAX_AGE_S`], which bounds how long a blind spot holds the robot
-//!   for an obstacle that went away unseen.
+//!   for an obstacle that went away unseen;
+//! - it is not of a latest echo and lies more than [`MAX_RANGE_M`] from the robot, beyond
+//!   the blind spots (this keeps the memory small: the layer runs every 100 ms, and the
+//!   simulator runs it for every simulated tick).
 //!
 //! A new point within [`MERGE_M`] of a remembered one of the same transducer refreshes it
 //! instead, so a robot standing still does not fill the memory. The memory holds
@@ -50,6 +53,10 @@ pub const ERASE_FRACTION: f64 = 0.03;
 /// Travel (m) and turn (deg) since an echo after which its points are dropped.
 pub const MAX_TRAVEL_M: f64 = 1.0;
 pub const MAX_TURN_DEG: f64 = 90.0;
+/// Distance from the robot beyond which a point that is not of a latest echo is dropped
+/// (m): the blind spots the memory is for lie within half a metre of the body, and a point
+/// farther away comes back into some cone before the robot can reach it.
+pub const MAX_RANGE_M: f64 = 1.0;
 /// Age after which a point is dropped whatever else happened (s).
 pub const MAX_AGE_S: f64 = 10.0;
 /// A new point this close to a remembered one refreshes it (m).
@@ -176,6 +183,8 @@ impl EchoMemory {
         if clear_to_m <= 0.0 {
             return;
         }
+        let axis = Vec2::new(axis_rad.cos(), axis_rad.sin());
+        let (sin_h, cos_h) = (half_rad + EDGE_TOLERANCE_RAD).sin_cos();
         let mut i = 0;
         while i < self.len {
             let m = &self.points[i];
@@ -184,9 +193,11 @@ impl EchoMemory {
             // checked it: a reading that misses a reflector (a real sonar does, at grazing
             // incidence) must not take away what its neighbour heard.
             let latest = m.seen_s == self.last[m.transducer].stamp_s;
+            let along = d.dot(axis);
             let inside = !latest
-                && d.norm() < clear_to_m
-                && wrap_angle(d.y.atan2(d.x) - axis_rad).abs() <= half_rad + EDGE_TOLERANCE_RAD;
+                && along >= 0.0
+                && axis.cross(d).abs() * cos_h <= along * sin_h
+                && d.norm() < clear_to_m;
             if inside {
                 self.len -= 1;
                 self.points[i] = self.points[self.len];
@@ -228,7 +239,10 @@ impl EchoMemory {
             let travel_m = (robot_now.position() - m.seen_from.position()).norm();
             let turn_rad = wrap_angle(robot_now.heading_rad - m.seen_from.heading_rad).abs();
             let age_s = now_s - m.seen_s;
-            if travel_m > MAX_TRAVEL_M || turn_rad > max_turn_rad || !(age_s <= MAX_AGE_S) {
+            let latest = m.seen_s == self.last[m.transducer].stamp_s;
+            let far = !latest && (m.point - robot_now.position()).norm() > MAX_RANGE_M;
+            if far || travel_m > MAX_TRAVEL_M || turn_rad > max_turn_rad || !(age_s <= MAX_AGE_S)
+            {
                 self.len -= 1;
                 self.points[i] = self.points[self.len];
             } else {
@@ -329,10 +343,10 @@ mod tests {
         s.odom_from_robot = Pose2::new(0.0, 0.0, 0.0);
         s.record_sonar(3, 0.5, 2.0);
         mem.update(&s, 2.0, HALF);
-        s.odom_from_robot = Pose2::new(0.0, 0.99, 0.0);
+        s.odom_from_robot = Pose2::new(0.99, 0.0, 0.0);
         mem.update(&s, 2.1, HALF);
         assert_eq!(mem.len(), n);
-        s.odom_from_robot = Pose2::new(0.0, 1.01, 0.0);
+        s.odom_from_robot = Pose2::new(1.01, 0.0, 0.0);
         mem.update(&s, 2.2, HALF);
         assert!(mem.is_empty());
         // …and waiting more than 10 s.
@@ -400,6 +414,25 @@ mod tests {
         assert!(want.len() < 7, "the cone must erase some of the old arc");
         want.extend(expected_arc(&s, 4, 2.0));
         same_points(&held(&mem), &want);
+    }
+
+    #[test]
+    fn far_points_stay_only_while_they_are_a_latest_echo() {
+        let mut mem = EchoMemory::default();
+        let mut s = at(0.0, 0.0, 0.0);
+        s.record_sonar(3, 1.5, 0.0);
+        mem.update(&s, 0.0, HALF);
+        assert_eq!(mem.len(), 7, "a latest echo is kept at any range");
+        // Turned 60° left, transducer 3 hears nothing in a cone away from the old arc: the
+        // arc is no longer the latest and lies 1.5 m off: dropped. A nearer one stays.
+        s.record_sonar(5, 0.6, 0.0);
+        mem.update(&s, 0.0, HALF);
+        s.odom_from_robot = Pose2::new(0.0, 0.0, 60f64.to_radians());
+        s.record_sonar(3, 5.0, 0.1);
+        s.record_sonar(5, 5.0, 0.1);
+        mem.update(&s, 0.1, HALF);
+        let arc5 = expected_arc(&at(0.0, 0.0, 0.0), 5, 0.6);
+        same_points(&held(&mem), &arc5);
     }
 
     #[test]
