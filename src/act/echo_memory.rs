@@ -32,11 +32,11 @@
 //!   the blind spots (this keeps the memory small: the layer runs every 100 ms, and the
 //!   simulator runs it for every simulated tick).
 //!
-//! A new point within [`MERGE_M`] of a remembered one of the same transducer refreshes it
-//! instead, so a robot standing still does not fill the memory. The memory holds
-//! [`CAPACITY`] points in a fixed array (nothing is allocated per tick); when it is full
-//! the point farthest from the robot gives way, since the near ones are those the blind
-//! spots hide.
+//! A transducer's new reading supersedes its own points heard from (nearly) the same pose
+//! ([`SUPERSEDE_M`], [`SUPERSEDE_TURN_DEG`]), so a robot standing still does not fill the
+//! memory. The memory holds [`CAPACITY`] points in a fixed array (nothing is allocated per
+//! tick); when it is full the point farthest from the robot gives way, since the near ones
+//! are those the blind spots hide. Every step is linear in the points held.
 
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::robot::params::{SONAR_COUNT, SONAR_MOUNTS};
@@ -59,8 +59,10 @@ pub const MAX_TURN_DEG: f64 = 90.0;
 pub const MAX_RANGE_M: f64 = 1.0;
 /// Age after which a point is dropped whatever else happened (s).
 pub const MAX_AGE_S: f64 = 10.0;
-/// A new point this close to a remembered one refreshes it (m).
-pub const MERGE_M: f64 = 0.02;
+/// A transducer's new reading supersedes its points heard from within this distance (m)
+/// and turn (deg) of where it is heard from.
+pub const SUPERSEDE_M: f64 = 0.02;
+pub const SUPERSEDE_TURN_DEG: f64 = 1.0;
 /// The ends of an arc lie on its cone's edges; a later reading from the same pose must
 /// count them inside despite rounding.
 const EDGE_TOLERANCE_RAD: f64 = 1e-9;
@@ -117,6 +119,7 @@ impl EchoMemory {
                 continue;
             }
             self.last[i] = *r;
+            self.drop_superseded(i, &r.odom_from_robot);
             let origin = r.odom_from_robot.transform_point(mount.position());
             let axis_rad = r.odom_from_robot.heading_rad + mount.heading_rad();
             self.erase_inside(origin, axis_rad, cone_half_rad, r.range_m);
@@ -207,14 +210,26 @@ impl EchoMemory {
         }
     }
 
-    fn remember(&mut self, new: Remembered, robot_now: &Pose2) {
-        if let Some(m) = self.points[..self.len]
-            .iter_mut()
-            .find(|m| m.transducer == new.transducer && (m.point - new.point).norm() <= MERGE_M)
-        {
-            *m = new;
-            return;
+    /// Drops the points transducer `i` heard from (nearly) the pose `from`: its new reading
+    /// from there supersedes them.
+    fn drop_superseded(&mut self, i: usize, from: &Pose2) {
+        let max_turn_rad = SUPERSEDE_TURN_DEG.to_radians();
+        let mut k = 0;
+        while k < self.len {
+            let m = &self.points[k];
+            let same_place = m.transducer == i
+                && (m.seen_from.position() - from.position()).norm() <= SUPERSEDE_M
+                && wrap_angle(m.seen_from.heading_rad - from.heading_rad).abs() <= max_turn_rad;
+            if same_place {
+                self.len -= 1;
+                self.points[k] = self.points[self.len];
+            } else {
+                k += 1;
+            }
         }
+    }
+
+    fn remember(&mut self, new: Remembered, robot_now: &Pose2) {
         if self.len < CAPACITY {
             self.points[self.len] = new;
             self.len += 1;
@@ -241,8 +256,7 @@ impl EchoMemory {
             let age_s = now_s - m.seen_s;
             let latest = m.seen_s == self.last[m.transducer].stamp_s;
             let far = !latest && (m.point - robot_now.position()).norm() > MAX_RANGE_M;
-            if far || travel_m > MAX_TRAVEL_M || turn_rad > max_turn_rad || !(age_s <= MAX_AGE_S)
-            {
+            if far || travel_m > MAX_TRAVEL_M || turn_rad > max_turn_rad || !(age_s <= MAX_AGE_S) {
                 self.len -= 1;
                 self.points[i] = self.points[self.len];
             } else {
