@@ -30,7 +30,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
-use crate::learn::model::AnyModel;
+use crate::learn::model::{AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
 use crate::model_file::VersionedModel;
 use crate::perception::features::{Feature, FeatureVector};
@@ -142,25 +142,12 @@ impl LearnedBehavior {
                 (command_of(&file.state_features[0])?, map)
             }
             AnyModel::Ann(file) => {
-                if file.output_features.len() != 1 {
-                    bail!(
-                        "{}: a behavior network has one output (omega_rad_s or kappa_per_m); this one has {:?}",
-                        model.display(),
-                        file.output_features
-                    );
-                }
-                if file.input_features.len() > MAX_NETWORK_INPUTS {
-                    bail!(
-                        "{}: {} inputs; a behavior network reads at most {MAX_NETWORK_INPUTS}",
-                        model.display(),
-                        file.input_features.len()
-                    );
-                }
-                let n = file.input_features.len();
-                let (lo, hi) = match &file.input_range {
-                    Some(r) => (r.min.clone(), r.max.clone()),
-                    None => (vec![f64::NEG_INFINITY; n], vec![f64::INFINITY; n]),
-                };
+                let (lo, hi) = network_io(
+                    model,
+                    &file.input_features,
+                    &file.output_features,
+                    file.input_range.as_ref(),
+                )?;
                 let map = Map::Network {
                     lo,
                     hi,
@@ -174,25 +161,12 @@ impl LearnedBehavior {
                 (command_of(&file.output_features[0])?, map)
             }
             AnyModel::Elman(file) => {
-                if file.output_features.len() != 1 {
-                    bail!(
-                        "{}: a behavior network has one output (omega_rad_s or kappa_per_m); this one has {:?}",
-                        model.display(),
-                        file.output_features
-                    );
-                }
-                if file.input_features.len() > MAX_NETWORK_INPUTS {
-                    bail!(
-                        "{}: {} inputs; a behavior network reads at most {MAX_NETWORK_INPUTS}",
-                        model.display(),
-                        file.input_features.len()
-                    );
-                }
-                let n = file.input_features.len();
-                let (lo, hi) = match &file.input_range {
-                    Some(r) => (r.min.clone(), r.max.clone()),
-                    None => (vec![f64::NEG_INFINITY; n], vec![f64::INFINITY; n]),
-                };
+                let (lo, hi) = network_io(
+                    model,
+                    &file.input_features,
+                    &file.output_features,
+                    file.input_range.as_ref(),
+                )?;
                 let net = file.to_elman()?;
                 let map = Map::Recurrent {
                     lo,
@@ -338,6 +312,35 @@ impl LearnedBehavior {
             w_rad_s: w.clamp(-self.w_max_rad_s, self.w_max_rad_s),
         }
     }
+}
+
+/// Checks a behavior network file's inputs and outputs (one output, at most
+/// [`MAX_NETWORK_INPUTS`] inputs) and returns the input range it was trained on (unbounded
+/// where the file has none), as (lo, hi).
+fn network_io(
+    model: &Path,
+    input_features: &[String],
+    output_features: &[String],
+    input_range: Option<&InputRange>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    if output_features.len() != 1 {
+        bail!(
+            "{}: a behavior network has one output (omega_rad_s or kappa_per_m); this one has {:?}",
+            model.display(),
+            output_features
+        );
+    }
+    let n = input_features.len();
+    if n > MAX_NETWORK_INPUTS {
+        bail!(
+            "{}: {n} inputs; a behavior network reads at most {MAX_NETWORK_INPUTS}",
+            model.display()
+        );
+    }
+    Ok(match input_range {
+        Some(r) => (r.min.clone(), r.max.clone()),
+        None => (vec![f64::NEG_INFINITY; n], vec![f64::INFINITY; n]),
+    })
 }
 
 /// Pushes the clamped features into a recurrent behavior's window; a missing one (NaN)
