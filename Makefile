@@ -9,12 +9,11 @@ DURATION ?= 90
 # the v4l crate (V4L2 capture, cargo feature `v4l`, on by default) runs bindgen, which needs
 # libclang. The package test (tests/package.rs) checks the unit with systemd-analyze
 # (systemd) and the rules with udevadm (udev). The browser teaching station's test
-# (tests/web.rs) drives headless Chromium through chromedriver.
-APT_PACKAGES ?= libclang-dev systemd udev chromium chromium-driver
-# cargo-deb, which `make deb` and the package test use; installed by `make deb-tools`.
-CARGO_DEB_VERSION ?= 3.8.0
+# (tests/web.rs) drives headless Chromium through chromedriver. `make deb` and the package
+# test pack with dpkg-deb and compute Depends with dpkg-shlibdeps (dpkg-dev).
+APT_PACKAGES ?= libclang-dev systemd udev chromium chromium-driver dpkg-dev
 
-.PHONY: all deps deb-tools build run test bench bench-data eval models lasa deb clean
+.PHONY: all deps build run test bench bench-data eval models lasa deb clean
 
 all: build
 
@@ -26,9 +25,6 @@ deps:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq $$missing; \
 	fi
-
-deb-tools:
-	@$(CARGO) deb --version >/dev/null 2>&1 || $(CARGO) install cargo-deb --version $(CARGO_DEB_VERSION) --locked
 
 build: deps
 	$(CARGO) build --release
@@ -47,7 +43,7 @@ run: build
 # a fresh machine (a separate test profile compiled all of them a second time: 12 of the
 # 24 minutes of `make run` + `make test`). `cargo test` alone (the dev profile) stays the
 # quicker edit-compile loop while developing.
-test: deps deb-tools
+test: deps
 	$(CARGO) test --release --lib --bins --tests -- --test-threads=2
 	$(CARGO) test --release --bench '*'
 
@@ -162,13 +158,14 @@ lasa: build
 	$(LASA_CACHE)/venv/bin/python scripts/lasa.py $(BIN)
 
 # Re-renders the committed perception bench recording (30 simulated frames, seed 1).
-bench-data: deps
-	$(CARGO) run -- bench-data --out benches/data/frames.mcap --seed 1
+bench-data: build
+	$(BIN) bench-data --out benches/data/frames.mcap --seed 1
 
 # The robot PC's package: target/debian/omnipilot_VERSION-1_ARCH.deb (README "On the
-# robot PC"; the contents are [package.metadata.deb] in Cargo.toml and debian/).
-deb: deps deb-tools
-	$(CARGO) deb
+# robot PC"; what goes where is listed in scripts/deb.sh, the files are in debian/).
+VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' Cargo.toml | head -1)
+deb: build
+	scripts/deb.sh $(BIN) target/debian/omnipilot_$(VERSION)-1_$$(dpkg --print-architecture).deb
 
 clean:
 	$(CARGO) clean

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The first-build figure (issue 16): `make run` then `make test` as a fresh machine runs
 # them — a clean clone of HEAD with an empty target/ and an empty cargo home, so every crate
-# is downloaded and compiled from nothing (cargo-deb too). System packages are whatever this
+# is downloaded and compiled from nothing. System packages are whatever this
 # machine has: apt-get time is not in the figure. Prints both times and the load average,
 # and keeps the logs in the work folder.
 #
@@ -12,7 +12,7 @@ work=${1:-$(mktemp -d /tmp/first-build.XXXXXX)}
 mkdir -p "$work"
 git clone -q "$repo" "$work/omnipilot"
 # Only the toolchain itself (cargo, rustc, rustfmt from its sysroot) is on PATH: tools
-# installed into the old cargo home (cargo-deb) must not be found, and the registry and the
+# installed into the old cargo home must not be found, and the registry and the
 # installed tools start empty.
 toolchain_bin="$(rustc --print sysroot)/bin"
 export CARGO_HOME="$work/cargo-home"

@@ -34,6 +34,7 @@ pub mod omni; // OCamCalib camera model and per-pixel lookup tables
 pub mod robot; // ARCOS protocol: packets, SIP, transports, connection driver, limits
 
 pub mod camera; // Frame, the FrameSource trait, the grabber thread, replay, V4L2
+pub mod codec; // JPEG and PNG encoders (jpeg-encoder, png) and the RGB canvas the views draw on
 pub mod sim; // worlds, kinematics, sonar, renderer, simulated camera, ARCOS emulator
 
 // The pipeline: perceive → learn (models) → decide → act.

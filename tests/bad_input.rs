@@ -142,7 +142,7 @@ fn an_ocamcalib_file_given_as_the_rig_is_answered_with_a_rig_file_that_loads() {
 #[test]
 fn a_jpeg_cut_in_half_is_an_error_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
-    let (w, h) = (640u32, 480u32);
+    let (w, h) = (640usize, 480usize);
     let rgb: Vec<u8> = (0..w * h)
         .flat_map(|i| {
             let (x, y) = (i % w, i / w);
@@ -150,9 +150,7 @@ fn a_jpeg_cut_in_half_is_an_error_naming_the_file() {
         })
         .collect();
     let mut jpeg = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
-        .encode(&rgb, w, h, image::ExtendedColorType::Rgb8)
-        .unwrap();
+    omnipilot::codec::encode_jpeg_rgb(&rgb, w, h, 90, &mut jpeg).unwrap();
     let (full, cut) = (dir.path().join("full.jpg"), dir.path().join("cut.jpg"));
     std::fs::write(&full, &jpeg).unwrap();
     std::fs::write(&cut, &jpeg[..jpeg.len() / 2]).unwrap();

@@ -23,7 +23,7 @@ const LAYERS: &[&[&str]] = &[
         "threads",
     ],
     &["omni", "robot"],
-    &["camera"],
+    &["camera", "codec"],
     &["sim"],
     &["perception"],
     &["learn"],

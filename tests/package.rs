@@ -1,13 +1,12 @@
-//! The Debian package (`make deb`): cargo-deb packs this build's binary with the package's
-//! files; the package is checked as dpkg sees it (`dpkg-deb --info`, `--contents`),
+//! The Debian package (`make deb`): `scripts/deb.sh` packs this build's binary with the
+//! package's files; the package is checked as dpkg sees it (`dpkg-deb --info`, `--contents`),
 //! unpacked into a scratch root (`dpkg -x`), its unit verified (`systemd-analyze verify`),
 //! its udev rules parsed (here, and by `udevadm test` in a private mount namespace), and
 //! the unpacked binary run from the unpacked paths: `doctor` and a 5 s `run` against the
 //! in-process simulator, with the installed behavior set.
 //!
-//! The package is made from the test build's binary (`cargo deb --profile dev --no-build`)
-//! so the test needs no second, release build; `make deb` makes the release package from
-//! the same metadata.
+//! The package is made from the test build's binary, so the test needs no second build;
+//! `make deb` runs the same script on the release binary.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -36,27 +35,12 @@ fn text(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-/// Packs the test build's binary. cargo-deb reads `target/release/omnipilot` in the asset
-/// list as "the release binary in the target folder", so a target folder of our own holding
-/// this binary as its release build makes it pack this one, without building.
+/// Packs the test build's binary with the script `make deb` runs.
 fn build_deb(out: &Path) -> PathBuf {
     let deb = out.join("omnipilot.deb");
-    let target = out.join("target");
-    std::fs::create_dir_all(target.join("release")).unwrap();
-    std::fs::copy(
-        env!("CARGO_BIN_EXE_omnipilot"),
-        target.join("release/omnipilot"),
-    )
-    .unwrap();
-    run(
-        Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-            .current_dir(root())
-            .env("CARGO_TARGET_DIR", &target)
-            .args(["deb", "--no-build", "--strip", "--fast"])
-            .args(["--no-dbgsym", "--no-separate-debug-symbols"])
-            .arg("--output")
-            .arg(&deb),
-    );
+    run(Command::new(root().join("scripts/deb.sh"))
+        .arg(env!("CARGO_BIN_EXE_omnipilot"))
+        .arg(&deb));
     deb
 }
 
@@ -123,11 +107,7 @@ fn the_package_installs_into_a_scratch_root_and_runs_from_there() {
         Some("-rwxr-xr-x"),
         "{contents}"
     );
-    let unit = if paths.contains("/usr/lib/systemd/system/omnipilot.service") {
-        "/usr/lib/systemd/system/omnipilot.service"
-    } else {
-        "/lib/systemd/system/omnipilot.service"
-    };
+    let unit = "/usr/lib/systemd/system/omnipilot.service";
     for p in [
         "/etc/omnipilot/behavior.toml",
         unit,
@@ -163,15 +143,33 @@ fn the_package_installs_into_a_scratch_root_and_runs_from_there() {
     );
     assert!(!postinst.contains("#DEBHELPER#"), "{postinst}");
     for script in ["postinst", "prerm", "postrm"] {
-        let p = control.join(script);
-        if p.exists() {
-            run(Command::new("sh").arg("-n").arg(&p));
-        }
+        run(Command::new("sh").arg("-n").arg(control.join(script)));
     }
+    let prerm = std::fs::read_to_string(control.join("prerm")).unwrap();
+    assert!(
+        prerm.contains("deb-systemd-invoke stop omnipilot.service"),
+        "{prerm}"
+    );
 
     // Unpacked into a scratch root.
     let scratch = tmp.path().join("root");
     run(Command::new("dpkg").arg("-x").arg(&deb).arg(&scratch));
+    // Every file's checksum as dpkg --verify will check it, and no file left out.
+    let md5sums = std::fs::read_to_string(control.join("md5sums")).unwrap();
+    let summed: BTreeSet<String> = md5sums
+        .lines()
+        .filter_map(|l| l.split_once("  ").map(|(_, p)| format!("/{p}")))
+        .collect();
+    let files: BTreeSet<String> = entries
+        .iter()
+        .filter(|(m, _)| m.starts_with('-'))
+        .map(|(_, p)| p.to_string())
+        .collect();
+    assert_eq!(summed, files, "md5sums against the contents");
+    run(Command::new("md5sum")
+        .args(["--check", "--quiet", "--strict"])
+        .arg(control.join("md5sums"))
+        .current_dir(&scratch));
     let unit_text = std::fs::read_to_string(scratch.join(&unit[1..])).unwrap();
     assert!(
         unit_text

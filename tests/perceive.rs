@@ -69,8 +69,10 @@ fn perceive_json_matches_catalog_and_world_truth() {
     let printed = v["truth"]["dmin_front_m"].as_f64().unwrap();
     assert!((printed - truth).abs() < 0.01, "printed truth {printed}");
 
-    let png = image::open(&out).expect("overlay PNG readable");
-    assert_eq!((png.width(), png.height()), (640, 480));
+    let bytes = std::fs::read(&out).expect("overlay written");
+    let (mut scratch, mut rgb) = (Vec::new(), vec![0u8; 640 * 480 * 3]);
+    omnipilot::camera::decode::png_to_rgb(&bytes, 640, 480, &mut scratch, &mut rgb)
+        .expect("overlay PNG readable, 640 × 480");
     let _ = std::fs::remove_file(&out);
 }
 
@@ -108,9 +110,7 @@ fn perceive_on_a_recording_frame_matches_the_same_frame_as_an_image() {
         .decode(4, &mut frame)
         .unwrap();
     let png = dir.path().join("frame4.png");
-    image::RgbImage::from_raw(640, 480, frame.rgb.clone())
-        .unwrap()
-        .save(&png)
+    omnipilot::codec::save_png(&png, &frame.rgb, 640, 480, omnipilot::codec::PngPixels::Rgb)
         .unwrap();
     let json = |args: &[&std::ffi::OsStr]| -> serde_json::Value {
         let output = Command::new(env!("CARGO_BIN_EXE_omnipilot"))

@@ -547,9 +547,13 @@ fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
         }
         let mut jpeg = vec![0u8; len.expect("a part with its length")];
         reader.read_exact(&mut jpeg).unwrap();
-        let frame = image::load_from_memory(&jpeg).unwrap();
+        let size = omnipilot::camera::decode::JpegToRgb::dimensions(&jpeg).unwrap();
+        let mut rgb = vec![0u8; 3 * size.0 * size.1];
+        omnipilot::camera::decode::JpegToRgb::new()
+            .decode_into(&jpeg, size.0, size.1, &mut rgb)
+            .unwrap();
         std::thread::sleep(Duration::from_secs(2));
-        (frame.width(), frame.height())
+        size
     });
     let opts = RunOptions {
         teleop: Some(format!(

@@ -188,7 +188,7 @@ pub fn ends_with_eoi(jpeg: &[u8]) -> bool {
 /// A JPEG/MJPEG decoder writing RGB8 into the caller's buffer. Keeps one scratch buffer for
 /// frames that need the standard Huffman tables inserted (allocated once, grown to the
 /// largest such frame).
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct JpegToRgb {
     with_tables: Vec<u8>,
     /// Frames that lacked a DHT segment and had the standard tables inserted.
@@ -403,7 +403,7 @@ mod tests {
 
     /// A 64×48 test picture with colour gradients, encoded by the `image` crate.
     fn encoded_test_jpeg() -> (Vec<u8>, Vec<u8>) {
-        let (w, h) = (64u32, 48u32);
+        let (w, h) = (64usize, 48usize);
         let mut rgb = Vec::new();
         for r in 0..h {
             for c in 0..w {
@@ -411,9 +411,7 @@ mod tests {
             }
         }
         let mut jpeg = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
-            .encode(&rgb, w, h, image::ExtendedColorType::Rgb8)
-            .unwrap();
+        crate::codec::encode_jpeg_rgb(&rgb, w, h, 90, &mut jpeg).unwrap();
         (jpeg, rgb)
     }
 
@@ -482,9 +480,15 @@ mod tests {
     fn png_grey_and_rgb_decode_to_rgb() {
         let grey: Vec<u8> = (0..12u8).map(|i| i * 20).collect();
         let mut bytes = Vec::new();
-        image::codecs::png::PngEncoder::new(&mut bytes)
-            .write_image(&grey, 4, 3, image::ExtendedColorType::L8)
-            .unwrap();
+        crate::codec::encode_png(
+            &grey,
+            4,
+            3,
+            crate::codec::PngPixels::Grey,
+            crate::codec::PngEffort::Small,
+            &mut bytes,
+        )
+        .unwrap();
         let (mut scratch, mut dst) = (Vec::new(), vec![0u8; 36]);
         png_to_rgb(&bytes, 4, 3, &mut scratch, &mut dst).unwrap();
         for (i, px) in dst.chunks_exact(3).enumerate() {
@@ -494,6 +498,4 @@ mod tests {
             .unwrap_err()
             .contains("4×3"));
     }
-
-    use image::ImageEncoder;
 }

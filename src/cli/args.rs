@@ -35,7 +35,8 @@ pub fn task_in(allowed: &'static [Task]) -> impl TypedValueParser<Value = Task> 
 #[derive(Parser)]
 #[command(name = "omnipilot", version, about = "Learn vision-based mobile-robot behaviors from demonstration and drive a Pioneer 3-DX with them.", long_about = None)]
 pub struct Cli {
-    /// Log filter (tracing env-filter syntax), e.g. `info`, `omnipilot=debug`. Also RUST_LOG.
+    /// Log filter: a level, or a level and per-target levels, e.g. `info`, `warn,omnipilot=debug`.
+    /// RUST_LOG, when set, wins.
     #[arg(long, global = true, default_value = "warn")]
     pub log: String,
     /// No progress on stderr (`record`, `train`, `eval`: a bar on a terminal, else a plain

@@ -60,23 +60,28 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Logs go to stderr, filtered by RUST_LOG if set, else by `--log`.
-/// Logs to stderr at `filter` (or `RUST_LOG`). At `trace` every stage span of the control
-/// tick (tick, perceive, decide, safety, tap; grab and write in their threads) prints its
-/// time when it closes; at `debug` the control thread prints its stage times every 10 s.
+/// Logs to stderr at `filter` (or `RUST_LOG` when set): a default level and per-target
+/// levels, `info` or `warn,omnipilot=debug` (tracing-subscriber's `Targets`: the env-filter
+/// syntax without span and field filters, and without the regex engine it compiles). At
+/// `trace` every stage span of the control tick (tick, perceive, decide, safety, tap; grab
+/// and write in their threads) prints its time when it closes; at `debug` the control
+/// thread prints its stage times every 10 s.
 fn init_logging(filter: &str) -> anyhow::Result<()> {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| filter.to_string());
-    let env = tracing_subscriber::EnvFilter::try_new(&filter).map_err(|e| {
+    let targets: tracing_subscriber::filter::Targets = filter.parse().map_err(|e| {
         anyhow::anyhow!(
-            "--log {filter:?} (or RUST_LOG): {e}; e.g. warn, info, debug, trace or omnipilot=debug"
+            "--log {filter:?} (or RUST_LOG): {e}; e.g. warn, info, debug, trace or warn,omnipilot=debug"
         )
     })?;
-    tracing_subscriber::fmt()
-        .with_env_filter(env)
+    let layer = tracing_subscriber::fmt::layer()
         .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
         .with_writer(std::io::stderr)
         .with_target(false)
-        .init();
+        .with_filter(targets);
+    tracing_subscriber::registry().with(layer).init();
     Ok(())
 }
 

@@ -419,25 +419,25 @@ fn overlay(
     red: &[u8],
     green: &[u8],
     features: &FeatureVector,
-) -> image::RgbImage {
-    let (w, h) = (frame.width_px, frame.height_px);
-    let mut img = image::RgbImage::from_raw(w as u32, h as u32, frame.rgb.clone())
-        .expect("frame buffer has width × height × 3 bytes");
-    for (i, px) in img.pixels_mut().enumerate() {
-        if floor[i] != 0 {
-            let [r, g, b] = px.0;
-            px.0 = [
-                (r as u16 * 3 / 5) as u8,
-                ((g as u16 * 3 + 255 * 2) / 5) as u8,
-                (b as u16 * 3 / 5) as u8,
-            ];
+) -> crate::codec::RgbImage {
+    let w = frame.width_px;
+    let mut img = crate::codec::RgbImage {
+        width_px: w,
+        height_px: frame.height_px,
+        rgb: frame.rgb.clone(),
+    };
+    for (px, &f) in img.rgb.chunks_exact_mut(3).zip(floor) {
+        if f != 0 {
+            let [r, g, b] = [px[0] as u16, px[1] as u16, px[2] as u16];
+            px.copy_from_slice(&[
+                (r * 3 / 5) as u8,
+                ((g * 3 + 255 * 2) / 5) as u8,
+                (b * 3 / 5) as u8,
+            ]);
         }
     }
-    let put = |img: &mut image::RgbImage, row: f64, col: f64, c: [u8; 3]| {
-        let (r, c0) = (row.round(), col.round());
-        if r >= 0.0 && c0 >= 0.0 && (r as usize) < h && (c0 as usize) < w {
-            img.put_pixel(c0 as u32, r as u32, image::Rgb(c));
-        }
+    let put = |img: &mut crate::codec::RgbImage, row: f64, col: f64, c: [u8; 3]| {
+        img.put_nearest(row, col, c)
     };
     const YELLOW: [u8; 3] = [255, 230, 0];
     for (s, f) in SECTOR_DMIN.iter().enumerate() {

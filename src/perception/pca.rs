@@ -462,14 +462,19 @@ impl Pca {
         let s = self.grid_side;
         let scale = scale.max(1);
         let write = |name: String, value: &dyn Fn(usize) -> f64| -> Result<_, PcaError> {
-            let side = (s * scale) as u32;
-            let img = image::GrayImage::from_fn(side, side, |x, y| {
-                let (r, c) = (y as usize / scale, x as usize / scale);
-                image::Luma([(value(r * s + c).clamp(0.0, 1.0) * 255.0).round() as u8])
-            });
+            let grey: Vec<u8> = (0..s * s)
+                .map(|i| (value(i).clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect();
+            let big = crate::codec::enlarge_grey(&grey, s, s, scale);
             let path = dir.join(name);
-            img.save(&path)
-                .map_err(|e| PcaError::Image(e.to_string()))?;
+            crate::codec::save_png(
+                &path,
+                &big,
+                s * scale,
+                s * scale,
+                crate::codec::PngPixels::Grey,
+            )
+            .map_err(|e| PcaError::Image(e.to_string()))?;
             Ok(path)
         };
         let mut paths = vec![write("mean.png".into(), &|i| self.mean[i])?];
@@ -815,10 +820,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let paths = pca.write_images(dir.path(), 3, 4).unwrap();
         assert_eq!(paths.len(), 4);
-        let img = image::open(&paths[1]).unwrap().to_luma8();
-        assert_eq!(img.dimensions(), (24, 24));
+        let bytes = std::fs::read(&paths[1]).unwrap();
+        let (mut scratch, mut rgb) = (Vec::new(), vec![0u8; 3 * 24 * 24]);
+        crate::camera::decode::png_to_rgb(&bytes, 24, 24, &mut scratch, &mut rgb).unwrap();
         // An eigen-image maps its extreme value to black or white.
-        assert!(img.pixels().any(|p| p.0[0] == 0 || p.0[0] == 255));
+        assert!(rgb.iter().any(|&p| p == 0 || p == 255));
         let svg = dir.path().join("scree.svg");
         pca.write_scree_svg(&svg, "scree").unwrap();
         let s = std::fs::read_to_string(&svg).unwrap();

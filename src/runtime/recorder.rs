@@ -413,13 +413,7 @@ impl Recorder {
     ) -> anyhow::Result<()> {
         let cam = self.camera_mut()?;
         cam.encoded.clear();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut cam.encoded, quality.clamp(1, 100))
-            .encode(
-                rgb,
-                width_px as u32,
-                height_px as u32,
-                image::ExtendedColorType::Rgb8,
-            )
+        crate::codec::encode_jpeg_rgb(rgb, width_px, height_px, quality, &mut cam.encoded)
             .context("encoding a camera frame as JPEG")?;
         let channel = cam.image;
         self.write_compressed(channel, "jpeg", t_s)
@@ -434,19 +428,16 @@ impl Recorder {
         height_px: usize,
         t_s: f64,
     ) -> anyhow::Result<()> {
-        use image::ImageEncoder;
+        use crate::codec::{encode_png, PngEffort, PngPixels};
         let cam = self.camera_mut()?;
         cam.encoded.clear();
-        image::codecs::png::PngEncoder::new_with_quality(
-            &mut cam.encoded,
-            image::codecs::png::CompressionType::Fast,
-            image::codecs::png::FilterType::Sub,
-        )
-        .write_image(
+        encode_png(
             mask,
-            width_px as u32,
-            height_px as u32,
-            image::ExtendedColorType::L8,
+            width_px,
+            height_px,
+            PngPixels::Grey,
+            PngEffort::Fast,
+            &mut cam.encoded,
         )
         .context("encoding the floor mask as PNG")?;
         let channel = cam.mask;
@@ -1188,14 +1179,7 @@ mod tests {
         assert_eq!(t_ns, img.log_time);
         let jpeg = v[&2].clone();
         let mut want_jpeg = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut want_jpeg, 85)
-            .encode(
-                &frame.rgb,
-                w as u32,
-                h as u32,
-                image::ExtendedColorType::Rgb8,
-            )
-            .unwrap();
+        crate::codec::encode_jpeg_rgb(&frame.rgb, w, h, 85, &mut want_jpeg).unwrap();
         assert!(jpeg == want_jpeg, "the JPEG bytes travel unchanged");
         let mut decoded = vec![0u8; w * h * 3];
         JpegToRgb::new()

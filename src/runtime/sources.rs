@@ -278,8 +278,8 @@ impl CameraRun {
         rec.record_floor_mask(&tapped.floor_mask, w, h, t_s)?;
         self.images_recorded += 1;
         if let Some((feed, sonar_m)) = view {
-            let mut img = image::RgbImage::from_raw(w as u32, h as u32, tapped.rgb.clone())
-                .context("the tapped frame has width × height × 3 bytes")?;
+            let mut img = crate::codec::RgbImage::from_raw(w, h, tapped.rgb.clone())
+                .context("the tapped frame")?;
             crate::teleop::remote::draw_sonar(
                 &mut img,
                 &self.rig,
@@ -287,8 +287,7 @@ impl CameraRun {
                 LutParams::default().max_range_m,
             );
             let mut jpeg = Vec::new();
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
-                .encode_image(&img)
+            img.encode_jpeg(jpeg_quality, &mut jpeg)
                 .context("encoding the teleoperation view")?;
             feed.publish(jpeg);
             if self.birds_eye.is_none() {
@@ -299,13 +298,12 @@ impl CameraRun {
             }
             if let Some((remap, rgb)) = self.birds_eye.as_mut() {
                 remap.remap_into(&tapped.rgb, rgb)?;
-                let side = remap.dst_width_px() as u32;
-                let mut top = image::RgbImage::from_raw(side, side, rgb.clone())
-                    .context("the bird's-eye buffer is side × side × 3 bytes")?;
+                let side = remap.dst_width_px();
+                let mut top = crate::codec::RgbImage::from_raw(side, side, rgb.clone())
+                    .context("the bird's-eye buffer")?;
                 crate::teleop::remote::draw_sonar_birds_eye(&mut top, &BIRDS_EYE, sonar_m);
                 let mut jpeg = Vec::new();
-                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
-                    .encode_image(&top)
+                top.encode_jpeg(jpeg_quality, &mut jpeg)
                     .context("encoding the bird's-eye view")?;
                 feed.publish_birds_eye(jpeg);
             }

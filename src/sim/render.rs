@@ -1147,13 +1147,15 @@ impl SensorNoise {
 
 /// Encodes a frame as baseline JPEG at quality `q` and decodes it again, to give simulated
 /// frames the block and chroma artefacts of an MJPEG camera (a post step after `render`).
-/// The encoder's output buffer is reused; the `image` codecs allocate internally.
+/// The encoder's output buffer is reused (jpeg-encoder, then zune-jpeg as the camera
+/// sources decode); the codecs allocate their own tables internally.
 #[derive(Debug, Clone)]
 pub struct JpegRoundTrip {
     width_px: usize,
     height_px: usize,
     quality: u8,
     encoded: Vec<u8>,
+    decoder: crate::camera::decode::JpegToRgb,
 }
 
 impl JpegRoundTrip {
@@ -1167,6 +1169,7 @@ impl JpegRoundTrip {
             quality,
             // 640×480 at q 85 encodes to ~60–120 kB; 3 bits per pixel covers q ≤ 95.
             encoded: Vec::with_capacity(width_px * height_px * 3 / 8 + 4096),
+            decoder: crate::camera::decode::JpegToRgb::new(),
         })
     }
 
@@ -1181,7 +1184,6 @@ impl JpegRoundTrip {
 
     /// `dst` = decode(encode(`src`)); both RGB8 of the configured size.
     pub fn apply(&mut self, src: &[u8], dst: &mut [u8]) -> Result<(), RenderError> {
-        use image::ImageDecoder;
         let n = 3 * self.width_px * self.height_px;
         for (name, len) in [("src", src.len()), ("dst", dst.len())] {
             if len != n {
@@ -1195,23 +1197,17 @@ impl JpegRoundTrip {
             }
         }
         self.encoded.clear();
-        let mut encoder =
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut self.encoded, self.quality);
-        encoder
-            .encode(
-                src,
-                self.width_px as u32,
-                self.height_px as u32,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| RenderError::Jpeg(e.to_string()))?;
-        let decoder =
-            image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(&self.encoded[..]))
-                .map_err(|e| RenderError::Jpeg(e.to_string()))?;
-        decoder
-            .read_image(dst)
-            .map_err(|e| RenderError::Jpeg(e.to_string()))?;
-        Ok(())
+        crate::codec::encode_jpeg_rgb(
+            src,
+            self.width_px,
+            self.height_px,
+            self.quality,
+            &mut self.encoded,
+        )
+        .map_err(|e| RenderError::Jpeg(e.to_string()))?;
+        self.decoder
+            .decode_into(&self.encoded, self.width_px, self.height_px, dst)
+            .map_err(RenderError::Jpeg)
     }
 }
 

@@ -551,24 +551,27 @@ fn train_som(
         .iter()
         .map(|c| *c.iter().max().unwrap_or(&0))
         .sum();
-    let side = (masks[0].len() as f64).sqrt().round() as u32;
+    let side = (masks[0].len() as f64).sqrt().round() as usize;
     for (i, w) in som.weights.iter().enumerate() {
         let pixels: Vec<u8> = w
             .iter()
             .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
-        let img = image::GrayImage::from_raw(side, side, pixels)
-            .context("SOM weights are not a square image")?;
-        // 10× nearest-neighbour so the 20 × 20 images can be seen.
-        let big = image::imageops::resize(
-            &img,
-            side * 10,
-            side * 10,
-            image::imageops::FilterType::Nearest,
+        anyhow::ensure!(
+            pixels.len() == side * side,
+            "SOM weights ({}) are not a square image",
+            pixels.len()
         );
+        // 10× nearest-neighbour so the 20 × 20 images can be seen.
+        let big = crate::codec::enlarge_grey(&pixels, side, side, 10);
         let path = sibling(&job.out, &format!("_som_{i}.png"));
-        big.save(&path)
-            .with_context(|| format!("writing {}", path.display()))?;
+        crate::codec::save_png(
+            &path,
+            &big,
+            side * 10,
+            side * 10,
+            crate::codec::PngPixels::Grey,
+        )?;
     }
     let report = SomReport {
         kind: "scenario_som",

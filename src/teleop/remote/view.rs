@@ -92,7 +92,7 @@ impl ViewFeed {
 /// transducer along its axis to the echo (capped at `max_range_m`, not drawn without an
 /// echo), red within 0.5 m, yellow beyond. `ranges_m[k]` is transducer k's echo or `None`.
 pub fn draw_sonar(
-    img: &mut image::RgbImage,
+    img: &mut crate::codec::RgbImage,
     rig: &crate::omni::OmniRig,
     ranges_m: &[Option<f64>],
     max_range_m: f64,
@@ -106,7 +106,7 @@ pub fn draw_sonar(
 /// forward up, its left on the left; [`crate::omni::Remap::birds_eye`]): a ray from the
 /// transducer along its axis to the echo, red within 0.5 m, yellow beyond.
 pub fn draw_sonar_birds_eye(
-    img: &mut image::RgbImage,
+    img: &mut crate::codec::RgbImage,
     p: &crate::omni::BirdsEyeParams,
     ranges_m: &[Option<f64>],
 ) {
@@ -129,14 +129,13 @@ pub fn draw_sonar_birds_eye(
 /// `max_range_m`), a dot every `step_m`, placed by `pixel_of` (robot-frame floor point →
 /// (row, col), fractional); red within 0.5 m, yellow beyond.
 fn draw_sonar_rays(
-    img: &mut image::RgbImage,
+    img: &mut crate::codec::RgbImage,
     ranges_m: &[Option<f64>],
     max_range_m: f64,
     step_m: f64,
     pixel_of: impl Fn(crate::geom::Vec2) -> (f64, f64),
 ) {
     use crate::robot::params::SONAR_MOUNTS;
-    let (w, h) = (img.width() as f64, img.height() as f64);
     for (m, r) in SONAR_MOUNTS.iter().zip(ranges_m) {
         let Some(r) = r.filter(|r| r.is_finite() && *r >= 0.0) else {
             continue;
@@ -153,10 +152,7 @@ fn draw_sonar_rays(
             let d = end_m * k as f64 / steps as f64;
             let p = crate::geom::Vec2::new(m.x_m + d * cos, m.y_m + d * sin);
             let (row, col) = pixel_of(p);
-            let (row, col) = (row.round(), col.round());
-            if row >= 0.0 && col >= 0.0 && row < h && col < w {
-                img.put_pixel(col as u32, row as u32, image::Rgb(colour));
-            }
+            img.put_nearest(row, col, colour);
         }
     }
 }
@@ -497,7 +493,7 @@ mod tests {
         use crate::robot::params::SONAR_MOUNTS;
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
         let rig = crate::omni::OmniRig::load(&dir.join("rig.toml")).unwrap();
-        let blank = image::RgbImage::new(640, 480);
+        let blank = crate::codec::RgbImage::new(640, 480);
         let mut img = blank.clone();
         let mut ranges = [None; 16];
         draw_sonar(&mut img, &rig, &ranges, 3.0);
@@ -510,7 +506,7 @@ mod tests {
             let (s, c) = m.heading_rad().sin_cos();
             let (row, col) =
                 rig.pixel_of_floor_point(crate::geom::Vec2::new(m.x_m + d * c, m.y_m + d * s));
-            img.get_pixel(col.round() as u32, row.round() as u32).0
+            img.get(row.round() as usize, col.round() as usize).unwrap()
         };
         assert_eq!(at(3, 0.5), [255, 230, 0]);
         assert_eq!(at(12, 0.2), [255, 40, 40]);
