@@ -99,7 +99,7 @@ fn bench(c: &mut Criterion) {
                 features: Some(black_box(features)),
                 scenario: None,
             };
-            let cmd = controller.step(&percept, &state, t_s, 0.0);
+            let cmd = controller.step(&percept, &state, t_s, 0.0, f64::INFINITY);
             let safe = layer.filter(cmd, t_s, &state, t_s);
             let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
             wire.clear();
@@ -190,7 +190,7 @@ fn bench_scenario(c: &mut Criterion) {
                     features: Some(black_box(features)),
                     scenario,
                 };
-                let cmd = controller.step(&percept, &state, t_s, 0.0);
+                let cmd = controller.step(&percept, &state, t_s, 0.0, f64::INFINITY);
                 let safe = layer.filter(cmd, t_s, &state, t_s);
                 let (v_mm_s, w_deg_s) = twist_to_wire(safe.command.v_m_s, safe.command.w_rad_s);
                 wire.clear();

@@ -8,9 +8,12 @@
 //! - it turns in place (v = 0) at its learned rate, at least [`MIN_TURN_FRACTION`] of the
 //!   limit (a turn that creeps is no escape), always to the side it chose when it started:
 //!   the sign of its learned ω then (left when 0), so noisy features cannot make it dither;
-//! - once it has turned for its minimum time and its learned speed law says the teacher
-//!   would drive on (v ≥ [`GO_FRACTION`] of v_max), it goes on with its own learned
-//!   command for [`GO_S`] (held meanwhile: it turns again) and then hands back;
+//! - once it has turned for its minimum time, its learned speed law says the teacher
+//!   would drive on (v ≥ [`GO_FRACTION`] of v_max) and the safety layer would let it drive
+//!   [`GO_CLEAR_M`] straight ahead (the speed law reads the camera's features, and a box
+//!   the colour of the floor is free floor to them: it goes on only when the sonar agrees),
+//!   it goes on with its own learned command for [`GO_S`] (held meanwhile: it turns again)
+//!   and then hands back;
 //! - a turn the safety layer holds for `blocked_after_s` (the body would sweep into
 //!   something that side) turns the other way; held both ways (the rectangular body wedged
 //!   in a gap), it backs straight up at [`REVERSE_V_M_S`] for [`REVERSE_S`] (the rear
@@ -32,6 +35,10 @@ use crate::motion::Command;
 pub const MIN_TURN_FRACTION: f64 = 0.5;
 /// The escape hands back when its learned speed is at least this fraction of v_max.
 pub const GO_FRACTION: f64 = 0.5;
+/// … and the safety layer would let the robot drive this far straight ahead (m): the
+/// escape teacher's own threshold, which stops and turns when the lane ahead is free for
+/// less than 0.65 m.
+pub const GO_CLEAR_M: f64 = 0.65;
 /// Once free, the escape goes on with its own learned command this long before it hands
 /// back (s), as its teacher drove on: the behaviors take over clear of the obstacle.
 pub const GO_S: f64 = 1.5;
@@ -122,16 +129,17 @@ impl Handover {
     }
 
     /// The escape's command this tick, or `None` when the coordinated behaviors drive.
-    /// `held_s`: how long the safety layer has held the set's forward motion; `escape`: the
-    /// escape behavior's proposal for this tick's features; `v_max_m_s`, `w_max_rad_s`: the
+    /// `held_s`: how long the safety layer has held the set's forward motion;
+    /// `clear_ahead_m`: how far it would let the robot drive straight ahead; `escape`: the
+    /// escape behavior's proposal for this tick's features; `(v_max_m_s, w_max_rad_s)`: the
     /// limits its speed and turn are measured against.
     pub fn step(
         &mut self,
         t_s: f64,
         held_s: f64,
+        clear_ahead_m: f64,
         escape: Proposal,
-        v_max_m_s: f64,
-        w_max_rad_s: f64,
+        (v_max_m_s, w_max_rad_s): (f64, f64),
     ) -> Option<Command> {
         if let Some(a) = self.active.as_mut() {
             if let Some(until_s) = a.go_until_s {
@@ -174,7 +182,8 @@ impl Handover {
             }
             let a = *a;
             let turned_enough = t_s - a.since_s >= a.min_turn_s;
-            if turned_enough && escape.v_m_s >= GO_FRACTION * v_max_m_s {
+            let free = escape.v_m_s >= GO_FRACTION * v_max_m_s && clear_ahead_m >= GO_CLEAR_M;
+            if turned_enough && free {
                 if let Some(x) = self.active.as_mut() {
                     x.go_until_s = Some(t_s + GO_S);
                 }
@@ -239,6 +248,9 @@ mod tests {
 
     const V_MAX: f64 = 0.4;
     const W_MAX: f64 = 0.8;
+    const LIMITS: (f64, f64) = (V_MAX, W_MAX);
+    /// Nothing within the safety layer's view ahead.
+    const FAR: f64 = f64::INFINITY;
 
     fn blocked_proposal(w: f64) -> Proposal {
         Proposal {
@@ -258,10 +270,10 @@ mod tests {
     fn a_held_robot_escapes_after_the_delay_to_the_side_it_chose_and_hands_back_when_free() {
         let mut h = Handover::new(1.0);
         // Held 0.9 s: not yet.
-        assert_eq!(h.step(0.9, 0.9, blocked_proposal(-0.2), V_MAX, W_MAX), None);
+        assert_eq!(h.step(0.9, 0.9, FAR, blocked_proposal(-0.2), LIMITS), None);
         // Held 1.0 s: the escape starts to the right (its ω < 0), at least half the limit.
         let c = h
-            .step(1.0, 1.0, blocked_proposal(-0.2), V_MAX, W_MAX)
+            .step(1.0, 1.0, FAR, blocked_proposal(-0.2), LIMITS)
             .unwrap();
         assert_eq!(c.v_m_s, 0.0);
         assert!(
@@ -270,20 +282,20 @@ mod tests {
         );
         // The network's ω flips sign: the escape keeps turning right, at the learned rate.
         let c = h
-            .step(1.1, 0.0, blocked_proposal(0.7), V_MAX, W_MAX)
+            .step(1.1, 0.0, FAR, blocked_proposal(0.7), LIMITS)
             .unwrap();
         assert!((c.w_rad_s + 0.7).abs() < 1e-12, "{c:?}");
         // Free before the minimum turn time: keeps turning.
-        assert!(h.step(1.5, 0.0, free_proposal(), V_MAX, W_MAX).is_some());
+        assert!(h.step(1.5, 0.0, FAR, free_proposal(), LIMITS).is_some());
         // Free after it: goes on with its own command for GO_S, then hands back.
         let go = Some(learned(free_proposal()));
-        assert_eq!(h.step(2.0, 0.0, free_proposal(), V_MAX, W_MAX), go);
+        assert_eq!(h.step(2.0, 0.0, FAR, free_proposal(), LIMITS), go);
         assert_eq!(
-            h.step(2.0 + GO_S - 0.1, 0.0, free_proposal(), V_MAX, W_MAX),
+            h.step(2.0 + GO_S - 0.1, 0.0, FAR, free_proposal(), LIMITS),
             go
         );
         assert_eq!(
-            h.step(2.0 + GO_S + 0.1, 0.0, free_proposal(), V_MAX, W_MAX),
+            h.step(2.0 + GO_S + 0.1, 0.0, FAR, free_proposal(), LIMITS),
             None
         );
         assert!(!h.active());
@@ -291,15 +303,37 @@ mod tests {
         // Held while going on: it turns again, to the same side.
         let mut h = Handover::new(1.0);
         assert!(
-            h.step(1.0, 1.0, blocked_proposal(0.3), V_MAX, W_MAX)
+            h.step(1.0, 1.0, FAR, blocked_proposal(0.3), LIMITS)
                 .unwrap()
                 .w_rad_s
                 > 0.0
         );
-        assert_eq!(h.step(2.1, 0.0, free_proposal(), V_MAX, W_MAX), go);
-        let c = h.step(2.2, 0.1, free_proposal(), V_MAX, W_MAX).unwrap();
+        assert_eq!(h.step(2.1, 0.0, FAR, free_proposal(), LIMITS), go);
+        let c = h.step(2.2, 0.1, FAR, free_proposal(), LIMITS).unwrap();
         assert_eq!(c.v_m_s, 0.0);
         assert!(c.w_rad_s > 0.0, "{c:?}");
+    }
+
+    #[test]
+    fn the_escape_goes_on_only_when_the_safety_layer_sees_the_way_ahead_free() {
+        // The camera's features say free (a box the colour of the floor), the sonar says a
+        // box 0.3 m ahead: the escape keeps turning, past its minimum time, until the
+        // safety layer would let it drive GO_CLEAR_M straight ahead.
+        let mut h = Handover::new(1.0);
+        let start = h
+            .step(1.0, 1.0, 0.3, blocked_proposal(0.3), LIMITS)
+            .unwrap();
+        assert!(start.w_rad_s > 0.0 && start.v_m_s == 0.0, "{start:?}");
+        for k in 1..=40 {
+            let t = 1.0 + 0.1 * f64::from(k);
+            let c = h.step(t, 0.0, 0.3, free_proposal(), LIMITS).unwrap();
+            assert_eq!(c, start, "t = {t}: still turning the same way");
+        }
+        let just_short = GO_CLEAR_M - 0.01;
+        let c = h.step(5.1, 0.0, just_short, free_proposal(), LIMITS);
+        assert_eq!(c, Some(start), "{just_short} m is not free enough");
+        let go = Some(learned(free_proposal()));
+        assert_eq!(h.step(5.2, 0.0, GO_CLEAR_M, free_proposal(), LIMITS), go);
     }
 
     #[test]
@@ -309,15 +343,13 @@ mod tests {
         for i in 0..=10 {
             let t = 0.1 * i as f64;
             h.observe(stop, true, t);
-            assert_eq!(h.step(t, 0.0, blocked_proposal(0.1), V_MAX, W_MAX), None);
+            assert_eq!(h.step(t, 0.0, FAR, blocked_proposal(0.1), LIMITS), None);
         }
         let mut h = Handover::new(1.0);
         let mut started = None;
         for i in 0..=12 {
             let t = 0.1 * i as f64;
-            if h.step(t, 0.0, blocked_proposal(0.1), V_MAX, W_MAX)
-                .is_some()
-            {
+            if h.step(t, 0.0, FAR, blocked_proposal(0.1), LIMITS).is_some() {
                 started.get_or_insert(t);
             }
             h.observe(stop, false, t);
@@ -326,7 +358,7 @@ mod tests {
         let t = started.expect("escaped");
         assert!((1.0..=1.1 + 1e-9).contains(&t), "{t}");
         assert_eq!(
-            h.step(1.3, 0.0, blocked_proposal(0.1), V_MAX, W_MAX)
+            h.step(1.3, 0.0, FAR, blocked_proposal(0.1), LIMITS)
                 .unwrap()
                 .w_rad_s,
             0.4
@@ -337,13 +369,13 @@ mod tests {
     fn repeats_turn_the_same_way_and_longer_until_the_memory_lapses() {
         let mut h = Handover::new(1.0);
         let start =
-            |h: &mut Handover, t: f64, w: f64| h.step(t, 1.0, blocked_proposal(w), V_MAX, W_MAX);
+            |h: &mut Handover, t: f64, w: f64| h.step(t, 1.0, FAR, blocked_proposal(w), LIMITS);
         // Turned for its minimum time, then going on for GO_S: within a tick of that.
         let ends_after = |h: &mut Handover, t0: f64, turn_s: f64| {
             // First tick at which a free view hands back.
             let end = (1..100)
                 .map(|i| t0 + 0.1 * i as f64)
-                .find(|&t| h.step(t, 0.0, free_proposal(), V_MAX, W_MAX).is_none())
+                .find(|&t| h.step(t, 0.0, FAR, free_proposal(), LIMITS).is_none())
                 .unwrap()
                 - t0;
             assert!(
@@ -369,7 +401,7 @@ mod tests {
     fn a_turn_held_both_ways_backs_up_then_creeps_ahead_then_turns_again() {
         let mut h = Handover::new(1.0);
         let held = |h: &mut Handover, t: f64, held_s: f64| {
-            h.step(t, held_s, blocked_proposal(0.3), V_MAX, W_MAX)
+            h.step(t, held_s, FAR, blocked_proposal(0.3), LIMITS)
                 .unwrap()
         };
         // Starts turning left at t = 1 (held 1 s asking forward).
@@ -393,13 +425,13 @@ mod tests {
         assert_eq!((c.v_m_s, c.w_rad_s), (REVERSE_V_M_S, 0.0));
         // Ahead passes for its whole time, then it turns again, to the side it chose first.
         assert_eq!(
-            h.step(5.0, 0.0, blocked_proposal(0.3), V_MAX, W_MAX)
+            h.step(5.0, 0.0, FAR, blocked_proposal(0.3), LIMITS)
                 .unwrap()
                 .v_m_s,
             REVERSE_V_M_S
         );
         let c = h
-            .step(5.7, 0.0, blocked_proposal(0.3), V_MAX, W_MAX)
+            .step(5.7, 0.0, FAR, blocked_proposal(0.3), LIMITS)
             .unwrap();
         assert_eq!(c.v_m_s, 0.0);
         assert!(c.w_rad_s > 0.0, "{c:?}");

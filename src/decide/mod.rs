@@ -183,24 +183,26 @@ impl Controller {
 
     /// Decides the command for time `t_s` from the percept and the robot state; `held_s`
     /// is how long the safety layer has been holding the forward motion asked for
-    /// ([`PolicyInput::held_s`]).
+    /// ([`PolicyInput::held_s`]), `clear_ahead_m` how far it would let the robot drive
+    /// straight ahead ([`PolicyInput::clear_ahead_m`]).
     pub fn step(
         &mut self,
         percept: &Percept,
         state: &RobotState,
         t_s: f64,
         held_s: f64,
+        clear_ahead_m: f64,
     ) -> Command {
         match &mut self.behavior {
             Behavior::Wander(w) => w.step(state, t_s),
-            Behavior::Learned(c) => c.step(percept, t_s, held_s),
+            Behavior::Learned(c) => c.step(percept, t_s, held_s, clear_ahead_m),
         }
     }
 }
 
 impl LearnedController {
     /// Without fresh features the robot stops (and the integrated state restarts from rest).
-    fn step(&mut self, percept: &Percept, t_s: f64, held_s: f64) -> Command {
+    fn step(&mut self, percept: &Percept, t_s: f64, held_s: f64, clear_ahead_m: f64) -> Command {
         let fresh = percept
             .frame_stamp_s
             .is_some_and(|s| t_s - s <= self.max_feature_age_s);
@@ -219,9 +221,10 @@ impl LearnedController {
         };
         if let Some(escape) = self.escape.as_mut() {
             let proposal = escape.propose(f, self.last, self.dt_s);
-            if let Some(c) =
-                self.handover
-                    .step(t_s, held_s, proposal, self.v_max_m_s, self.w_max_rad_s)
+            let limits = (self.v_max_m_s, self.w_max_rad_s);
+            if let Some(c) = self
+                .handover
+                .step(t_s, held_s, clear_ahead_m, proposal, limits)
             {
                 // Every fresh tick enters the recurrent behaviors' windows, driving or not.
                 for b in self.behaviors.iter_mut().flatten() {

@@ -21,6 +21,12 @@ pub struct PolicyInput<'a> {
     /// the consecutive ticks, up to the last, whose motion it cut to a fraction of what was
     /// asked ([`crate::runtime::tick::held_motion`]); 0 when the last tick's motion passed.
     pub held_s: f64,
+    /// How far the robot could drive straight ahead before the safety layer's inflated
+    /// footprint touches an echo it knows (m, up to [`crate::decide::escape::GO_CLEAR_M`]
+    /// and beyond; +∞ without a safety layer), as of the last tick's verdict. The escape
+    /// goes on only when this says the way is free, not on the camera's word alone: a box
+    /// the colour of the floor is free floor to the features and a wall to the sonar.
+    pub clear_ahead_m: f64,
 }
 
 /// Anything that turns what is perceived into a command.
@@ -37,7 +43,13 @@ pub trait Policy {
 
 impl Policy for super::Controller {
     fn command(&mut self, input: &PolicyInput) -> Command {
-        self.step(input.percept, input.state, input.t_s, input.held_s)
+        self.step(
+            input.percept,
+            input.state,
+            input.t_s,
+            input.held_s,
+            input.clear_ahead_m,
+        )
     }
 }
 

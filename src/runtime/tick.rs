@@ -17,7 +17,9 @@
 //!   flag, so the tie-break keeps to the side the robot last turned to (0 before any turn).
 //! - The policy is told how long the safety layer has been holding the robot
 //!   ([`PolicyInput::held_s`], from [`held_motion`] on this tick's own safety verdicts), so
-//!   a learned set can hand over to its escape instead of asking to go on forever.
+//!   a learned set can hand over to its escape instead of asking to go on forever, and how
+//!   far the layer would let it drive straight ahead after its last verdict
+//!   ([`PolicyInput::clear_ahead_m`]), so the escape goes on only where the sonar agrees.
 //! - Safety here uses the tick's state; on the robot the robot thread filters the result
 //!   again at SIP rate with the freshest sonar, which stays the last word.
 //!
@@ -175,8 +177,16 @@ pub struct ControlTick<P: Policy> {
     turn_flag: i8,
     /// Since when the safety layer has held the motion asked for (s).
     held_since_s: Option<f64>,
+    /// How far the safety layer would let the robot drive straight ahead after the last
+    /// verdict (m; +∞ beyond [`CLEAR_AHEAD_HORIZON_M`] or without a layer).
+    clear_ahead_m: f64,
     stats: TickStats,
 }
+
+/// The straight-ahead clearance the policy is told ([`PolicyInput::clear_ahead_m`]) is
+/// searched this far (m): a little beyond the escape's go threshold, which is all it is
+/// compared against, so the search stays short.
+pub const CLEAR_AHEAD_HORIZON_M: f64 = crate::decide::escape::GO_CLEAR_M + 0.05;
 
 impl<P: Policy> ControlTick<P> {
     /// A tick deciding with `policy`; `pipeline` perceives the frames of a run with a
@@ -191,6 +201,7 @@ impl<P: Policy> ControlTick<P> {
             percept: Percept::default(),
             turn_flag: 0,
             held_since_s: None,
+            clear_ahead_m: f64::INFINITY,
             stats: TickStats::default(),
         }
     }
@@ -256,6 +267,7 @@ impl<P: Policy> ControlTick<P> {
                 t_s: input.now_s,
                 true_pose: input.true_pose,
                 held_s: self.held_since_s.map_or(0.0, |s| input.now_s - s),
+                clear_ahead_m: self.clear_ahead_m,
             })
         };
         let step_us = t0.elapsed().as_secs_f64() * 1e6;
@@ -265,7 +277,9 @@ impl<P: Policy> ControlTick<P> {
             Some(layer) => {
                 let _safety = tracing::trace_span!("safety").entered();
                 let issued_s = self.policy.issued_s(input.now_s);
-                layer.filter(requested, issued_s, input.state, input.now_s)
+                let safe = layer.filter(requested, issued_s, input.state, input.now_s);
+                self.clear_ahead_m = layer.free_travel_m(0.0, 1.0, CLEAR_AHEAD_HORIZON_M);
+                safe
             }
             None => SafeCommand {
                 command: requested,
