@@ -312,16 +312,27 @@ pub struct CurvePlot {
 impl CurvePlot {
     pub fn write_svg(&self, path: &Path) -> anyhow::Result<()> {
         let pts = self.series.iter().flat_map(|s| s.1.iter());
-        let (mut x0, mut x1, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+        // The y axis starts at 0 unless a curve goes below it (the Q-values of a sparse
+        // reward are negative).
+        let (mut x0, mut x1, mut y0, mut y1) =
+            (f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64);
         for &(x, y) in pts {
             x0 = x0.min(x);
             x1 = x1.max(x);
+            y0 = y0.min(y);
             y1 = y1.max(y);
         }
         if !x0.is_finite() || x1 <= x0 {
             (x0, x1) = (0.0, 1.0);
         }
-        let y1 = if y1 > 0.0 { y1 * 1.1 } else { 1.0 };
+        let y0 = if y0 < 0.0 { y0 * 1.1 } else { 0.0 };
+        let y1 = if y1 > 0.0 {
+            y1 * 1.1
+        } else if y0 < 0.0 {
+            0.0
+        } else {
+            1.0
+        };
         let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
         root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(&root)
@@ -329,7 +340,7 @@ impl CurvePlot {
             .margin(10)
             .x_label_area_size(30)
             .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, 0.0..y1)?;
+            .build_cartesian_2d(x0..x1, y0..y1)?;
         chart
             .configure_mesh()
             .x_desc(self.x_desc.as_str())

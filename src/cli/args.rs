@@ -208,6 +208,20 @@ pub enum TrainCmd {
     /// OUT_pca_scatter.svg; --classifier som writes the map's class counts and
     /// OUT_som_N.png (each neuron's weights as an image).
     Scenario(ScenarioArgs),
+    /// Improve the corridor-following model by reinforcement learning (thesis ch. 8).
+    ///
+    /// Value iteration with the model (a SEDS file over omega_rad_s, alpha_rad, beta_rad)
+    /// as the world model: from 14 start configurations (plus 10 near the centre when not
+    /// all succeed), 60 steps of 0.3 s, each step the best of the actions ω + {−3..+3} °/s
+    /// by Q(s, a) over 10 samples of GMR's transition Gaussian and a 25-step (dense) or
+    /// 40-step (sparse) look-ahead, γ = 0.99, executed in a reference corridor. Rollouts
+    /// whose final dense reward exceeds 0.55 train the next model; it stops when the
+    /// Cauchy–Schwarz divergence between successive models is below 1 and all 14 starts
+    /// succeed. Writes OUT (a model file a behavior set loads), OUT.report.json (per
+    /// iteration: iteration, d_cs, successes, starts, extra_successes, extra_starts, kept,
+    /// components, seconds), OUT.iterN.rl.svg and OUT.iterN.model.svg (trajectories per
+    /// iteration) and OUT.q.svg (Q-value curves). Deterministic by --seed.
+    Rl(RlArgs),
 }
 
 #[derive(Args)]
@@ -583,6 +597,48 @@ pub struct DsArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+#[command(group(clap::ArgGroup::new("initial").args(["from_scratch", "one_shot"])))]
+pub struct RlArgs {
+    /// The corridor-following model to start from (SEDS JSON over omega_rad_s, alpha_rad,
+    /// beta_rad, e.g. models/corridor_ds.json). With --from-scratch or --one-shot it only
+    /// names the feature layout; the initial model is learned as those options say.
+    #[arg(long)]
+    pub init: PathBuf,
+    /// dense: R = 0.1/(|ω̂|+1) + 0.2/(|α̂|+1) + 0.7/(|β̂|+1) (α/90°, β/10°, ω/(15 °/s)),
+    /// 25-step look-ahead; sparse: 0 inside |α| ≤ 5°, |β| ≤ 0.5°, |ω| ≤ 1 °/s, else −1,
+    /// 40-step look-ahead.
+    #[arg(long, value_enum)]
+    pub reward: crate::learn::rl::Reward,
+    /// new: each iteration fits a new model (EM with K by BIC, then SEDS); optimized: EM
+    /// starts from the previous model's mixture, then SEDS.
+    #[arg(long, value_enum, default_value = "new")]
+    pub update: crate::learn::rl::Update,
+    /// Learn from scratch: the initial model is fitted to a blind demonstration (the
+    /// robot driving almost straight, its ω ignoring what it sees).
+    #[arg(long)]
+    pub from_scratch: bool,
+    /// One-shot learning: the initial model is fitted to the first demonstration of this
+    /// `omnipilot record --task corridor` CSV (not mirrored).
+    #[arg(long, value_name = "DEMO")]
+    pub one_shot: Option<PathBuf>,
+    /// Stop after this many iterations even if not converged.
+    #[arg(long, default_value_t = 15)]
+    pub max_iterations: usize,
+    /// Largest number of Gaussians BIC tries in a new model.
+    #[arg(long, default_value_t = 6)]
+    pub k_max: usize,
+    /// L-BFGS iterations of SEDS per refit (the cap; it stops earlier on convergence).
+    #[arg(long, default_value_t = 300)]
+    pub seds_iterations: usize,
+    /// Seed of the transition samples and of EM (the output is deterministic for a seed).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The improved model to write (JSON); the report and plots go beside it.
     #[arg(long)]
     pub out: PathBuf,
 }

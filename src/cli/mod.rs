@@ -26,7 +26,7 @@ use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs,
-    RolloutArgs, RunArgs, ScenarioArgs, SimArgs, TrainCmd, WheelArgs,
+    RlArgs, RolloutArgs, RunArgs, ScenarioArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -102,6 +102,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Behavior(a) => train_behavior(a, show),
             TrainCmd::Ann(a) => train_ann(a, show),
             TrainCmd::Scenario(a) => train_scenario(a, show),
+            TrainCmd::Rl(a) => train_rl(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
         Cmd::DemoExport(a) => demo_export(a),
@@ -230,6 +231,48 @@ fn train_ds(a: DsArgs, show: Show) -> anyhow::Result<()> {
     if let Some(svg) = &r.plot {
         println!("plot: {svg}");
     }
+    Ok(())
+}
+
+/// `train rl`: reinforcement learning of the corridor-following model, one progress bar
+/// per iteration on stderr, the table of iterations on stdout.
+fn train_rl(a: RlArgs, show: Show) -> anyhow::Result<()> {
+    use crate::train::rl::{train_rl as run_rl, RlJob, RlStart};
+    anyhow::ensure!(a.k_max >= 1, "--k-max {}: must be at least 1", a.k_max);
+    anyhow::ensure!(
+        a.max_iterations >= 1,
+        "--max-iterations {}: must be at least 1",
+        a.max_iterations
+    );
+    anyhow::ensure!(
+        a.seds_iterations >= 1,
+        "--seds-iterations {}: must be at least 1",
+        a.seds_iterations
+    );
+    let start = match (a.from_scratch, a.one_shot) {
+        (true, _) => RlStart::FromScratch,
+        (false, Some(csv)) => RlStart::OneShot(csv),
+        (false, None) => RlStart::Model,
+    };
+    let job = RlJob {
+        init: a.init,
+        start,
+        config: crate::learn::rl::RlConfig {
+            reward: a.reward,
+            update: a.update,
+            max_iterations: a.max_iterations,
+            k_max: a.k_max,
+            seds_iterations: a.seds_iterations,
+            seed: a.seed,
+            ..Default::default()
+        },
+        out: a.out,
+    };
+    let r = run_rl(&job, &Progress::for_stderr("train rl", show))?;
+    println!("{r}");
+    println!("model: {}", job.out.display());
+    println!("report: {}", r.report.display());
+    println!("plots: {} SVGs beside the model", r.plots.len());
     Ok(())
 }
 

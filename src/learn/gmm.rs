@@ -329,6 +329,21 @@ pub fn fit(
     Ok(Em::new(&points).best_of(screened, config))
 }
 
+/// EM started from `init` (same dimension as the data) instead of a k-means++ seeding: the
+/// "optimised model" update of thesis §8.1.2, which keeps the previous mixture's components
+/// and moves them to the new data. λ of `config` is added to every covariance each M-step.
+pub fn fit_from(data: &[f64], init: &Gmm, config: &EmConfig) -> Result<EmFit, GmmError> {
+    let points = Points::new(data, init.dim, init.n_components())?;
+    let mut em = Em::new(&points);
+    em.lambda_from(config);
+    em.load(Params {
+        weights: init.weights.clone(),
+        means: init.means.clone(),
+        covs: init.covariances.clone(),
+    });
+    Ok(em.run(config.max_iterations, config.tolerance))
+}
+
 /// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
 /// number of points. K = 1 starts from k-means++ (`restarts` runs); every further K from the
 /// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs. The k-means++ starts

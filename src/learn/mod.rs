@@ -5,7 +5,8 @@
 //! L-BFGS in `lbfgs`), error metrics and trajectory-wise cross-validation (`metrics`), the
 //! one CSV reader (`csv`) and the data sets it reads (`dataset`), the SEDS and network
 //! model files (`model`, loaded through `crate::model_file`), the Cauchy–Schwarz divergence
-//! between mixtures (`divergence`), fitting either to a data set
+//! between mixtures (`divergence`), reinforcement learning on the corridor-following model
+//! (`rl`, thesis ch. 8), fitting either to a data set
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
 //! speed law, training); `classify` the scenario classifiers (naive Bayes, CART, random
 //! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
@@ -31,6 +32,7 @@ pub mod lbfgs;
 pub mod metrics;
 pub mod model;
 mod par;
+pub mod rl;
 pub mod seds;
 pub mod sequence;
 
