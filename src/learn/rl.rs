@@ -625,15 +625,32 @@ pub fn rl_rollout(world: &mut WorldModel, corridor: &Corridor, start_deg: &[f64;
     for _ in 0..ROLLOUT_STEPS {
         let z = draws(rng);
         let mut best = (f64::NEG_INFINITY, s[0]);
+        let mut worst = f64::INFINITY;
         for off in ACTION_OFFSETS_DEG_S {
             let a = (s[0] + off.to_radians()).clamp(-max, max);
             let q = world.q_value(&[a, s[1], s[2]], reward, &z, value);
-            // An action must beat the best so far by more than the rounding of a flat
-            // value landscape (sparse reward far from the goal: every Q ≈ −33.1), else the
-            // earlier one (keep ω) stays.
+            worst = worst.min(q);
+            // An action must beat the best so far by more than the rounding, else the
+            // earlier one stays.
             if q > best.0 + Q_TIE_TOLERANCE {
                 best = (q, a);
             }
+        }
+        if best.0 - worst <= Q_TIE_TOLERANCE {
+            // A flat Q (a sparse reward far from the goal and from every state valued so
+            // far: every Q ≈ −33.1) tells the actions nothing apart: act as the current
+            // model does, its ω + ω̇ dt on the 1 °/s grid within ±3 °/s of ω.
+            let v = world.velocity(&s);
+            let step = (v[0] * DT_S).to_degrees().round().clamp(-3.0, 3.0);
+            best.1 = (s[0] + step.to_radians()).clamp(-max, max);
+        }
+        if std::env::var_os("OMNIPILOT_RL_TRACE").is_some() {
+            let qs: Vec<String> = ACTION_OFFSETS_DEG_S.iter().map(|off| {
+                let a = (s[0] + off.to_radians()).clamp(-max, max);
+                format!("{:.2}", world.q_value(&[a, s[1], s[2]], reward, &z, value))
+            }).collect();
+            let (m, _) = world.velocity_gaussian(&[best.1, s[1], s[2]]);
+            eprintln!("  ω {:.1} α {:.2} β {:.2} | Q {} | pick {:.1} | model ẋ {:.2} {:.3} {:.3} true β̇ {:.3}", s[0].to_degrees(), s[1].to_degrees(), s[2].to_degrees(), qs.join(" "), best.1.to_degrees(), m[0].to_degrees(), m[1].to_degrees(), m[2].to_degrees(), best.1.to_degrees());
         }
         s[0] = best.1;
         states.push(s);
@@ -766,8 +783,12 @@ pub fn fit_model(states: &[f64], velocities: &[f64], previous: Option<&Gmm>, con
         .zip(velocities.chunks_exact(3))
         .flat_map(|(x, v)| x.iter().chain(v).cloned())
         .collect();
+    // λ = 1e-3 of the mean variance (not EM's 1e-6): value-iteration rollouts hold ω, α
+    // or β constant for long stretches, and near-singular components made SEDS's A_k
+    // blow up (an ω row of −1.8e13 measured with 1e-6).
     let em_config = EmConfig {
         seed: config.seed,
+        regularization_relative: 1e-3,
         ..EmConfig::default()
     };
     let em = match previous {
@@ -840,6 +861,23 @@ pub fn mirror(states: &mut Vec<f64>, velocities: &mut Vec<f64>) {
     }
 }
 
+/// At most this many pairs (after mirroring) train a refit: SEDS's cost is linear in them,
+/// and 24 starts × 60 steps × 2 (mirrored) is 2880 in one iteration alone.
+pub const MAX_TRAINING_PAIRS: usize = 2000;
+
+/// Keeps at most `max` pairs by a uniform stride (the newest last).
+fn thin_to(states: &mut Vec<f64>, velocities: &mut Vec<f64>, max: usize) {
+    let n = states.len() / 3;
+    if n <= max {
+        return;
+    }
+    let stride = n.div_ceil(max);
+    let keep: Vec<usize> = (0..n).rev().step_by(stride).collect::<Vec<_>>().into_iter().rev().collect();
+    let pick = |a: &Vec<f64>| keep.iter().flat_map(|&i| a[3 * i..3 * i + 3].to_vec()).collect::<Vec<_>>();
+    *states = pick(states);
+    *velocities = pick(velocities);
+}
+
 /// Runs RL from `init` until D_CS < 1 with every standard start successful, or
 /// `max_iterations`. `progress` sees one bar per iteration, one unit per start.
 pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun> {
@@ -874,6 +912,7 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
     let mut rl_rollouts = Vec::new();
     let mut model_rollouts = Vec::new();
     let mut converged = false;
+    let mut archive: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for it in 1..=config.max_iterations {
         let t0 = std::time::Instant::now();
         let stage = progress.stage(&format!("RL iteration {it}, starts"), (standard.len() + extra.len()) as u64);
@@ -910,13 +949,22 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
             }
         }
         values = ValueTable::from_rollouts(&rollouts);
-        let any = rollouts.iter().any(|r| r.success);
-        let (mut x, mut v) = (Vec::new(), Vec::new());
-        let mut kept = 0;
-        for r in rollouts.iter().filter(|r| r.success || !any) {
-            r.pairs(&mut x, &mut v);
-            kept += 1;
+        let kept = rollouts.iter().filter(|r| r.success).count();
+        // Successful rollouts are added for all future training (Algorithm 1); with none
+        // so far, the failed ones of this iteration stand in for them, once (§8.2).
+        for r in rollouts.iter().filter(|r| r.success) {
+            r.pairs(&mut archive.0, &mut archive.1);
         }
+        let (mut x, mut v) = archive.clone();
+        let kept = if x.is_empty() {
+            for r in &rollouts {
+                r.pairs(&mut x, &mut v);
+            }
+            rollouts.len()
+        } else {
+            kept
+        };
+        thin_to(&mut x, &mut v, MAX_TRAINING_PAIRS / 2);
         mirror(&mut x, &mut v);
         let previous = match config.update {
             Update::New => None,
