@@ -1010,3 +1010,252 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
         seconds: started.elapsed().as_secs_f64(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A two-component corridor model: stable A_k (A + Aᵀ ≺ 0), distinct means.
+    fn model() -> ModelFile {
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let seds = SedsModel {
+            dim: 3,
+            priors: vec![0.4, 0.6],
+            means: vec![0.0, 0.1, -0.05, 0.02, -0.2, 0.1],
+            covariances: vec![
+                0.01, 0.0, 0.001, 0.0, 0.04, 0.0, 0.001, 0.0, 0.02, //
+                0.02, 0.002, 0.0, 0.002, 0.05, 0.0, 0.0, 0.0, 0.01,
+            ],
+            a_matrices: vec![
+                -1.0, -0.3, -0.6, 0.0, -0.2, 0.12, 1.0, 0.0, -0.1, //
+                -2.0, -0.5, -1.0, 0.0, -0.3, 0.1, 1.0, 0.0, -0.2,
+            ],
+        };
+        seds.check().unwrap();
+        ModelFile::from_seds(&seds, &names(&STATE_FEATURES), &names(&VELOCITY_FEATURES), &[0.0; 3])
+    }
+
+    /// Data with a known residual spread around the model's field.
+    fn world() -> WorldModel {
+        let file = model();
+        let seds = file.to_seds().unwrap();
+        let mut eval = seds.evaluator().unwrap();
+        let mut rng = rollout_rng(7, 0, 0);
+        let (mut x, mut v) = (Vec::new(), Vec::new());
+        for _ in 0..2000 {
+            let mut g = || -> f64 { StandardNormal.sample(&mut rng) };
+            let s: [f64; 3] = [0.1 * g(), 0.3 * g(), 0.1 * g()];
+            let mut f = [0.0; 3];
+            eval.velocity(&s, &mut f);
+            x.extend_from_slice(&s);
+            for fi in f {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                v.push(fi + 0.05 * e);
+            }
+        }
+        WorldModel::new(file, &x, &v).unwrap()
+    }
+
+    #[test]
+    fn rewards_match_hand_values() {
+        // Eq. 8.1.1: 0.1/(|ω/15|+1) + 0.2/(|α/90|+1) + 0.7/(|β/10|+1).
+        assert!((dense_reward(0.0, 0.0, 0.0) - 1.0).abs() < 1e-12);
+        assert!((dense_reward(15.0, 90.0, 10.0) - 0.5).abs() < 1e-12);
+        assert!((dense_reward(-7.5, -45.0, 5.0) - 2.0 / 3.0).abs() < 1e-12);
+        // ω 0, α 45°, β −0.5° (the Q-curve start): 0.1 + 0.2/1.5 + 0.7/1.05.
+        let hand = 0.1 + 0.2 / 1.5 + 0.7 / 1.05;
+        assert!((dense_reward(0.0, 45.0, -0.5) - hand).abs() < 1e-12);
+        // Sparse: the goal box is closed.
+        assert_eq!(sparse_reward(1.0, -5.0, 0.5), 0.0);
+        assert_eq!(sparse_reward(0.0, 0.0, 0.0), 0.0);
+        assert_eq!(sparse_reward(1.01, 0.0, 0.0), -1.0);
+        assert_eq!(sparse_reward(0.0, 5.01, 0.0), -1.0);
+        assert_eq!(sparse_reward(0.0, 0.0, -0.51), -1.0);
+        // In model units: 1 °/s, 5°, 0.5° in radians.
+        let s = [1f64.to_radians(), 5f64.to_radians(), 0.5f64.to_radians()];
+        assert_eq!(Reward::Sparse.of_state(&s), 0.0);
+        assert_eq!(Reward::Dense.horizon_steps(), 25);
+        assert_eq!(Reward::Sparse.horizon_steps(), 40);
+    }
+
+    #[test]
+    fn start_configurations_are_the_thesis_equations() {
+        // The matrices after Fig. 8.5 (rows ω, α, β) and in §8.1.3.
+        let omega = [0.0; 14];
+        let alpha = [45, -45, 0, 45, -45, 0, 45, -45, 45, -45, 0, 45, -45, 0];
+        let beta = [-8, -8, -6, -4, -4, -4, 0, 0, 4, 4, 4, 8, 8, 8];
+        let s = standard_starts();
+        assert_eq!(s.len(), 14);
+        for i in 0..14 {
+            assert_eq!(s[i], [omega[i], alpha[i] as f64, beta[i] as f64]);
+        }
+        let alpha = [10, -10, 20, -20, 30, -30, 20, -20, 10, -10];
+        let beta = [-4, -4, -1, -1, 0, 0, 1, 1, 4, 4];
+        let e = extra_starts();
+        assert_eq!(e.len(), 10);
+        for i in 0..10 {
+            assert_eq!(e[i], [0.0, alpha[i] as f64, beta[i] as f64]);
+        }
+    }
+
+    #[test]
+    fn gmr_mean_is_the_seds_field() {
+        // The joint mixture's GMR reproduces Σ h_k A_k x exactly (regression matrix
+        // A_k Σ_k Σ_k⁻¹ = A_k); tolerance 1e-9 of rounding.
+        let mut w = world();
+        for s in [[0.0, 0.0, 0.0], [0.05, 0.3, -0.1], [-0.1, -0.6, 0.2], [0.2, 1.0, 0.5]] {
+            let g = w.velocity(&s);
+            let f = w.behavior_velocity(&s);
+            for i in 0..3 {
+                assert!((g[i] - f[i]).abs() < 1e-9, "{s:?}: GMR {g:?} vs SEDS {f:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn transition_samples_have_gmr_mean_and_covariance() {
+        // 20 000 draws of s' = s + (ξ̂ + L z) dt: the sample mean of (s' − s)/dt within 4
+        // standard errors of ξ̂, the sample covariance within 5 % of Σ̂ = Σ h_k² Σ̂_k
+        // (relative to its largest diagonal entry; the standard error of a variance from
+        // 20 000 draws is √(2/N) ≈ 1 %).
+        let mut w = world();
+        let s = [0.03, 0.2, -0.05];
+        let (mean, cov) = w.velocity_gaussian(&s);
+        let mut rng = rollout_rng(3, 1, 2);
+        let n = 20_000;
+        let z: Vec<[f64; 3]> = (0..n)
+            .map(|_| {
+                [
+                    StandardNormal.sample(&mut rng),
+                    StandardNormal.sample(&mut rng),
+                    StandardNormal.sample(&mut rng),
+                ]
+            })
+            .collect();
+        let next = w.next_states(&s, &z);
+        let xd: Vec<[f64; 3]> = next.iter().map(|p| [0, 1, 2].map(|i| (p[i] - s[i]) / DT_S)).collect();
+        let mut m = [0.0; 3];
+        for x in &xd {
+            for i in 0..3 {
+                m[i] += x[i] / n as f64;
+            }
+        }
+        let mut c = [0.0; 9];
+        for x in &xd {
+            for i in 0..3 {
+                for j in 0..3 {
+                    c[i * 3 + j] += (x[i] - m[i]) * (x[j] - m[j]) / (n - 1) as f64;
+                }
+            }
+        }
+        let scale = (0..3).map(|i| cov[i * 4]).fold(0.0, f64::max);
+        assert!(scale > 0.0);
+        for i in 0..3 {
+            let se = (cov[i * 4] / n as f64).sqrt();
+            assert!((m[i] - mean[i]).abs() < 4.0 * se, "mean {i}: {} vs {}", m[i], mean[i]);
+            for j in 0..3 {
+                assert!(
+                    (c[i * 3 + j] - cov[i * 3 + j]).abs() < 0.05 * scale,
+                    "cov {i}{j}: {} vs {}",
+                    c[i * 3 + j],
+                    cov[i * 3 + j]
+                );
+            }
+        }
+        // Σ̂ is the weighted-squared form: with h from the query, Σ h_k² R_k.
+        let (mut m2, mut c2) = ([0.0; 3], [0.0; 9]);
+        w.gmr
+            .query_with_covariance(&s, &mut m2, &mut c2, CovarianceForm::WeightedSquared)
+            .unwrap();
+        assert_eq!(c2, cov);
+    }
+
+    #[test]
+    fn flat_sparse_q_is_the_discounted_penalty() {
+        // Far from the goal every reward of the 40-step look-ahead is −1:
+        // Q = −Σ_{k<40} 0.99^k = −(1 − 0.99^40)/0.01 = −33.1028 (the thesis's first
+        // iteration of learning from scratch with a sparse reward, §8.2).
+        let mut w = world();
+        let z = vec![[0.0; 3]; SAMPLES_PER_TRANSITION];
+        let far = [0.0, 80f64.to_radians(), 60f64.to_radians()];
+        let q = w.q_value(&far, Reward::Sparse, &z, &ValueTable::default());
+        let expected = -(1.0 - GAMMA.powi(40)) / (1.0 - GAMMA);
+        assert!((q - expected).abs() < 1e-9, "{q} vs {expected}");
+        assert!((expected + 33.1028).abs() < 1e-4);
+    }
+
+    #[test]
+    fn corridor_kinematics_and_features() {
+        let c = Corridor::default();
+        let p = c.pose_of(45f64.to_radians(), 0.1);
+        assert!((p.y_m - c.lookahead_m).abs() < 1e-12);
+        let (a, b) = c.features(&p);
+        assert!((a - 45f64.to_radians()).abs() < 1e-12 && b == 0.1);
+        // Turning left (ω > 0) raises β by ω dt; heading left moves the robot left.
+        let q = c.step(&p, 0.2, DT_S);
+        assert!((q.heading_rad - (0.1 + 0.2 * DT_S)).abs() < 1e-12);
+        assert!(q.y_m > p.y_m && q.x_m > p.x_m);
+    }
+
+    #[test]
+    fn report_rows_have_the_table_shape() {
+        let row = IterationReport {
+            iteration: 1,
+            d_cs: 8.74,
+            successes: 7,
+            starts: 14,
+            extra_successes: 7,
+            extra_starts: 10,
+            kept: 14,
+            components: 5,
+            seconds: 0.5,
+        };
+        let v = serde_json::to_value(vec![row]).unwrap();
+        let obj = v.as_array().unwrap()[0].as_object().unwrap();
+        for key in ["iteration", "d_cs", "successes", "starts", "seconds"] {
+            assert!(obj.contains_key(key), "{key}");
+        }
+        assert_eq!(obj["starts"], 14);
+        assert_eq!(obj["iteration"], 1);
+    }
+
+    #[test]
+    fn runs_are_deterministic_and_report_every_iteration() {
+        let config = RlConfig {
+            reward: Reward::Dense,
+            max_iterations: 2,
+            k_max: 2,
+            seds_iterations: 30,
+            ..RlConfig::default()
+        };
+        let go = || {
+            run(
+                RlInit {
+                    file: model(),
+                    data: None,
+                    joint: None,
+                },
+                &config,
+                &Progress::quiet(),
+            )
+            .unwrap()
+        };
+        let (a, b) = (go(), go());
+        assert_eq!(a.model, b.model);
+        assert!(!a.iterations.is_empty() && a.iterations.len() <= 2);
+        for (i, r) in a.iterations.iter().enumerate() {
+            assert_eq!(r.iteration, i + 1);
+            assert_eq!(r.starts, 14);
+            assert!(r.d_cs >= 0.0 && r.d_cs.is_finite());
+            assert_eq!(r.d_cs, b.iterations[i].d_cs);
+        }
+    }
+
+    #[test]
+    fn refuses_a_model_of_other_features() {
+        let mut f = model();
+        f.state_features = vec!["x".into(), "y".into(), "z".into()];
+        let e = check_layout(&f).unwrap_err().to_string();
+        assert!(e.contains("omega_rad_s, alpha_rad, beta_rad") && e.contains("(x, y, z)"), "{e}");
+    }
+}
