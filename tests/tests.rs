@@ -28,6 +28,7 @@ mod progress;
 mod record;
 mod recordings;
 mod render;
+mod rl;
 mod robot;
 mod run;
 mod safety;
