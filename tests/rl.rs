@@ -33,7 +33,16 @@ fn train(init: &Path, out: &Path, extra: &[&str]) -> Output {
     bin()
         .args(["--quiet", "train", "rl", "--init"])
         .arg(init)
-        .args(["--reward", "dense", "--max-iterations", "2", "--seds-iterations", "40", "--k-max", "3"])
+        .args([
+            "--reward",
+            "dense",
+            "--max-iterations",
+            "2",
+            "--seds-iterations",
+            "40",
+            "--k-max",
+            "3",
+        ])
         .args(extra)
         .arg("--out")
         .arg(out)
@@ -49,8 +58,10 @@ fn train_rl_writes_report_plots_and_a_loadable_model() {
     let stdout = ok(train(&repo("models/corridor_ds.json"), &out, &[]));
     assert!(stdout.contains("D_CS(old,new)"), "{stdout}");
 
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("corridor_rl.report.json")).unwrap()).unwrap();
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("corridor_rl.report.json")).unwrap(),
+    )
+    .unwrap();
     let rows = report.as_array().expect("a JSON array");
     assert!(!rows.is_empty() && rows.len() <= 2);
     for (i, r) in rows.iter().enumerate() {
@@ -62,23 +73,37 @@ fn train_rl_writes_report_plots_and_a_loadable_model() {
         assert!(r["seconds"].as_f64().unwrap() >= 0.0);
     }
     for i in 1..=rows.len() {
-        assert!(dir.path().join(format!("corridor_rl.iter{i}.rl.svg")).exists());
-        assert!(dir.path().join(format!("corridor_rl.iter{i}.model.svg")).exists());
+        assert!(dir
+            .path()
+            .join(format!("corridor_rl.iter{i}.rl.svg"))
+            .exists());
+        assert!(dir
+            .path()
+            .join(format!("corridor_rl.iter{i}.model.svg"))
+            .exists());
     }
     assert!(dir.path().join("corridor_rl.q.svg").exists());
 
     let model = ModelFile::load(&out).unwrap();
-    assert_eq!(model.state_features, ["omega_rad_s", "alpha_rad", "beta_rad"]);
+    assert_eq!(
+        model.state_features,
+        ["omega_rad_s", "alpha_rad", "beta_rad"]
+    );
 
     // A behavior set drives corridor following with it.
     let config = std::fs::read_to_string(repo("models/corridor.toml"))
         .unwrap()
-        .replace("\"corridor_ann.json\"", &format!("{:?}", out.display().to_string()))
+        .replace(
+            "\"corridor_ann.json\"",
+            &format!("{:?}", out.display().to_string()),
+        )
         .replace("\"../worlds/", &format!("\"{}/", repo("worlds").display()));
     // The camera section is left to its default, a path relative to the config's folder.
     let config = format!(
         "{config}\n[camera]\ncalib = {:?}\n",
-        repo("calib/sim_omni_640x480/rig.toml").display().to_string()
+        repo("calib/sim_omni_640x480/rig.toml")
+            .display()
+            .to_string()
     );
     let cfg = dir.path().join("corridor_rl.toml");
     std::fs::write(&cfg, config).unwrap();
@@ -103,14 +128,24 @@ fn train_rl_refuses_bad_input_naming_it() {
     let o = train(&repo("models/avoid_ds.json"), &out, &[]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && e.contains("avoid_ds.json") && e.contains("omega_rad_s, alpha_rad, beta_rad"),
+        !o.status.success()
+            && e.contains("avoid_ds.json")
+            && e.contains("omega_rad_s, alpha_rad, beta_rad"),
         "{e}"
     );
     // --from-scratch and --one-shot exclude each other.
-    let o = train(&repo("models/corridor_ds.json"), &out, &["--from-scratch", "--one-shot", "x.csv"]);
+    let o = train(
+        &repo("models/corridor_ds.json"),
+        &out,
+        &["--from-scratch", "--one-shot", "x.csv"],
+    );
     assert_eq!(o.status.code(), Some(2));
     // A missing one-shot demonstration.
-    let o = train(&repo("models/corridor_ds.json"), &out, &["--one-shot", "/nonexistent/demo.csv"]);
+    let o = train(
+        &repo("models/corridor_ds.json"),
+        &out,
+        &["--one-shot", "/nonexistent/demo.csv"],
+    );
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("demo.csv"), "{e}");
 }

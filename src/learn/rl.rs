@@ -16,7 +16,15 @@
 //! a rollout is kept if it stays in the corridor and the dense reward of its final state is
 //! above 0.55 (the thesis's threshold; the sparse reward is 0 or −1, so the filter reads the
 //! dense scale for both). Too few successes among the 14 starts (fewer than 14) add the 10
-//! starts near the centre; no success at all keeps every rollout (§8.2).
+//! starts near the centre. Successful rollouts are kept for all later refits (Algorithm 1:
+//! "add trajectory … for future training"), mirrored, thinned to 2000 pairs; with none yet,
+//! the iteration's failed ones stand in (§8.2).
+//!
+//! Beyond the thesis's description, two choices it leaves open: the look-ahead's last state
+//! is valued by the previous iteration's V_k (the visited states' max_a Q on a grid, see
+//! [`ValueTable`]), so the effective horizon grows by one look-ahead per iteration; and a
+//! flat Q (every action within 1e-3, the sparse reward far from anything valued) acts as
+//! the model does instead of picking by rounding noise.
 //!
 //! The model of a SEDS file is the joint Gaussian per component over (x, ẋ):
 //! mean (μ_k, A_k μ_k), covariance [[Σ_k, Σ_k A_kᵀ], [A_k Σ_k, A_k Σ_k A_kᵀ + R_k]], whose
@@ -127,16 +135,26 @@ pub enum Update {
 
 /// The 14 start configurations (ω °/s, α °, β °) of the equation after Fig. 8.5.
 pub fn standard_starts() -> Vec<[f64; 3]> {
-    let alpha = [45., -45., 0., 45., -45., 0., 45., -45., 45., -45., 0., 45., -45., 0.];
+    let alpha = [
+        45., -45., 0., 45., -45., 0., 45., -45., 45., -45., 0., 45., -45., 0.,
+    ];
     let beta = [-8., -8., -6., -4., -4., -4., 0., 0., 4., 4., 4., 8., 8., 8.];
-    alpha.iter().zip(&beta).map(|(&a, &b)| [0.0, a, b]).collect()
+    alpha
+        .iter()
+        .zip(&beta)
+        .map(|(&a, &b)| [0.0, a, b])
+        .collect()
 }
 
 /// The 10 starts near the centre (§8.1.3), tried when not every standard start succeeds.
 pub fn extra_starts() -> Vec<[f64; 3]> {
     let alpha = [10., -10., 20., -20., 30., -30., 20., -20., 10., -10.];
     let beta = [-4., -4., -1., -1., 0., 0., 1., 1., 4., 4.];
-    alpha.iter().zip(&beta).map(|(&a, &b)| [0.0, a, b]).collect()
+    alpha
+        .iter()
+        .zip(&beta)
+        .map(|(&a, &b)| [0.0, a, b])
+        .collect()
 }
 
 /// The reference corridor the rollouts drive in: a straight corridor, the robot at constant
@@ -267,10 +285,17 @@ pub fn joint_mixture(seds: &SedsModel, residual: &[f64]) -> Result<Gmm> {
 /// point's weight (a component with no data gets the pooled one) and floored on the
 /// diagonal at 1e-3 of each velocity's variance (imitation data has a residual of exactly
 /// 0 in the ω row, which would make the joint covariance singular).
-pub fn residual_covariances(seds: &SedsModel, states: &[f64], velocities: &[f64]) -> Result<Vec<f64>> {
+pub fn residual_covariances(
+    seds: &SedsModel,
+    states: &[f64],
+    velocities: &[f64],
+) -> Result<Vec<f64>> {
     let (d, k) = (seds.dim, seds.n_components());
     let n = states.len() / d;
-    anyhow::ensure!(n > 0 && velocities.len() == n * d, "no data for the residual covariances");
+    anyhow::ensure!(
+        n > 0 && velocities.len() == n * d,
+        "no data for the residual covariances"
+    );
     let identity: Vec<f64> = (0..k)
         .flat_map(|_| (0..d * d).map(move |i| if i % (d + 1) == 0 { 1.0 } else { 0.0 }))
         .collect();
@@ -374,7 +399,9 @@ impl WorldModel {
             s[2] - self.attractor[2],
         ];
         let mut v = [0.0; 3];
-        self.gmr.query(&x, &mut v).expect("3 inputs and 3 outputs by construction");
+        self.gmr
+            .query(&x, &mut v)
+            .expect("3 inputs and 3 outputs by construction");
         v
     }
 
@@ -430,7 +457,13 @@ impl WorldModel {
     /// of their reward plus the discounted reward of following the model's mean dynamics
     /// for the rest of `reward`'s horizon, plus γ^H V_k of the last state when `value`
     /// holds the previous iteration's values.
-    pub fn q_value(&mut self, sa: &[f64; 3], reward: Reward, z: &[[f64; 3]], value: &ValueTable) -> f64 {
+    pub fn q_value(
+        &mut self,
+        sa: &[f64; 3],
+        reward: Reward,
+        z: &[[f64; 3]],
+        value: &ValueTable,
+    ) -> f64 {
         let next = self.next_states(sa, z);
         let horizon = reward.horizon_steps();
         let mut total = 0.0;
@@ -513,7 +546,12 @@ impl ValueTable {
         if self.cells.is_empty() {
             return 0.0;
         }
-        const W: [f64; 4] = [1.0, 0.606_530_659_712_633, 0.367_879_441_171_442_3, 0.223_130_160_148_429_8];
+        const W: [f64; 4] = [
+            1.0,
+            0.606_530_659_712_633,
+            0.367_879_441_171_442_3,
+            0.223_130_160_148_429_8,
+        ];
         let c = cell_of(s);
         let (mut num, mut den) = (VALUE_PRIOR_WEIGHT * self.floor, VALUE_PRIOR_WEIGHT);
         for i in -1..=1 {
@@ -578,7 +616,14 @@ fn start_state(corridor: &Corridor, start_deg: &[f64; 3]) -> ([f64; 3], Corridor
     (s, corridor.pose_of(s[1], s[2]))
 }
 
-fn finish(corridor: &Corridor, start: [f64; 3], states: Vec<[f64; 3]>, path_m: Vec<[f64; 2]>, q: Vec<f64>, left: bool) -> Rollout {
+fn finish(
+    corridor: &Corridor,
+    start: [f64; 3],
+    states: Vec<[f64; 3]>,
+    path_m: Vec<[f64; 2]>,
+    q: Vec<f64>,
+    left: bool,
+) -> Rollout {
     let last = states.last().copied().unwrap_or([0.0; 3]);
     let final_dense_reward = Reward::Dense.of_state(&last);
     let _ = corridor;
@@ -615,7 +660,14 @@ pub fn rollout_rng(seed: u64, iteration: usize, start: usize) -> ChaCha8Rng {
 
 /// Value iteration from `start_deg`: at every step the action of highest Q, executed in the
 /// corridor. The commanded ω stays within ±[`OMEGA_MAX_DEG_S`].
-pub fn rl_rollout(world: &mut WorldModel, corridor: &Corridor, start_deg: &[f64; 3], reward: Reward, value: &ValueTable, rng: &mut ChaCha8Rng) -> Rollout {
+pub fn rl_rollout(
+    world: &mut WorldModel,
+    corridor: &Corridor,
+    start_deg: &[f64; 3],
+    reward: Reward,
+    value: &ValueTable,
+    rng: &mut ChaCha8Rng,
+) -> Rollout {
     let (mut s, mut pose) = start_state(corridor, start_deg);
     let max = OMEGA_MAX_DEG_S.to_radians();
     let mut states = Vec::with_capacity(ROLLOUT_STEPS + 1);
@@ -644,14 +696,6 @@ pub fn rl_rollout(world: &mut WorldModel, corridor: &Corridor, start_deg: &[f64;
             let step = (v[0] * DT_S).to_degrees().round().clamp(-3.0, 3.0);
             best.1 = (s[0] + step.to_radians()).clamp(-max, max);
         }
-        if std::env::var_os("OMNIPILOT_RL_TRACE").is_some() {
-            let qs: Vec<String> = ACTION_OFFSETS_DEG_S.iter().map(|off| {
-                let a = (s[0] + off.to_radians()).clamp(-max, max);
-                format!("{:.2}", world.q_value(&[a, s[1], s[2]], reward, &z, value))
-            }).collect();
-            let (m, _) = world.velocity_gaussian(&[best.1, s[1], s[2]]);
-            eprintln!("  ω {:.1} α {:.2} β {:.2} | Q {} | pick {:.1} | model ẋ {:.2} {:.3} {:.3} true β̇ {:.3}", s[0].to_degrees(), s[1].to_degrees(), s[2].to_degrees(), qs.join(" "), best.1.to_degrees(), m[0].to_degrees(), m[1].to_degrees(), m[2].to_degrees(), best.1.to_degrees());
-        }
         s[0] = best.1;
         states.push(s);
         path.push([pose.x_m, pose.y_m]);
@@ -672,7 +716,12 @@ pub fn rl_rollout(world: &mut WorldModel, corridor: &Corridor, start_deg: &[f64;
 /// The model's own behavior from `start_deg`: ω integrated by its ω row (as the run-time
 /// behavior does), the corridor's kinematics for α and β; Q of the model's action at every
 /// step when `q_reward` is given.
-pub fn imitation_rollout(world: &mut WorldModel, corridor: &Corridor, start_deg: &[f64; 3], q_reward: Option<(Reward, &ValueTable, &mut ChaCha8Rng)>) -> Rollout {
+pub fn imitation_rollout(
+    world: &mut WorldModel,
+    corridor: &Corridor,
+    start_deg: &[f64; 3],
+    q_reward: Option<(Reward, &ValueTable, &mut ChaCha8Rng)>,
+) -> Rollout {
     let (mut s, mut pose) = start_state(corridor, start_deg);
     let mut states = Vec::with_capacity(ROLLOUT_STEPS + 1);
     let mut path = Vec::with_capacity(ROLLOUT_STEPS + 1);
@@ -777,7 +826,12 @@ pub struct RlInit {
 
 /// Fits a model (attractor at the corridor centre, 0) to pairs (x, ẋ): EM — by BIC, or
 /// started from `previous` — then SEDS.
-pub fn fit_model(states: &[f64], velocities: &[f64], previous: Option<&Gmm>, config: &RlConfig) -> Result<(ModelFile, Gmm)> {
+pub fn fit_model(
+    states: &[f64],
+    velocities: &[f64],
+    previous: Option<&Gmm>,
+    config: &RlConfig,
+) -> Result<(ModelFile, Gmm)> {
     let joint: Vec<f64> = states
         .chunks_exact(3)
         .zip(velocities.chunks_exact(3))
@@ -792,7 +846,11 @@ pub fn fit_model(states: &[f64], velocities: &[f64], previous: Option<&Gmm>, con
         ..EmConfig::default()
     };
     let em = match previous {
-        Some(g) => fit_from(&joint, g, &em_config).context("EM from the previous model")?.gmm,
+        Some(g) => {
+            fit_from(&joint, g, &em_config)
+                .context("EM from the previous model")?
+                .gmm
+        }
         None => {
             select_by_bic(&joint, 6, config.k_max, &em_config, &Progress::quiet())
                 .context("EM on (state, velocity)")?
@@ -807,7 +865,8 @@ pub fn fit_model(states: &[f64], velocities: &[f64], previous: Option<&Gmm>, con
         },
         ..SedsConfig::default()
     };
-    let trained = seds_train(states, velocities, 3, &em, &seds_config, &Progress::quiet()).context("SEDS")?;
+    let trained =
+        seds_train(states, velocities, 3, &em, &seds_config, &Progress::quiet()).context("SEDS")?;
     let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
     Ok((
         ModelFile::from_seds(
@@ -872,8 +931,18 @@ fn thin_to(states: &mut Vec<f64>, velocities: &mut Vec<f64>, max: usize) {
         return;
     }
     let stride = n.div_ceil(max);
-    let keep: Vec<usize> = (0..n).rev().step_by(stride).collect::<Vec<_>>().into_iter().rev().collect();
-    let pick = |a: &Vec<f64>| keep.iter().flat_map(|&i| a[3 * i..3 * i + 3].to_vec()).collect::<Vec<_>>();
+    let keep: Vec<usize> = (0..n)
+        .rev()
+        .step_by(stride)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    let pick = |a: &Vec<f64>| {
+        keep.iter()
+            .flat_map(|&i| a[3 * i..3 * i + 3].to_vec())
+            .collect::<Vec<_>>()
+    };
     *states = pick(states);
     *velocities = pick(velocities);
 }
@@ -905,7 +974,12 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
     };
     let mut q_rng = rollout_rng(config.seed, 0, usize::MAX >> 32);
     let no_values = ValueTable::default();
-    let q_initial = imitation_rollout(&mut world, &corridor, &Q_CURVE_START, Some((config.reward, &no_values, &mut q_rng)));
+    let q_initial = imitation_rollout(
+        &mut world,
+        &corridor,
+        &Q_CURVE_START,
+        Some((config.reward, &no_values, &mut q_rng)),
+    );
     let mut values = ValueTable::default();
     let mut q_rl_initial = None;
     let mut iterations = Vec::new();
@@ -915,10 +989,20 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
     let mut archive: (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
     for it in 1..=config.max_iterations {
         let t0 = std::time::Instant::now();
-        let stage = progress.stage(&format!("RL iteration {it}, starts"), (standard.len() + extra.len()) as u64);
+        let stage = progress.stage(
+            &format!("RL iteration {it}, starts"),
+            (standard.len() + extra.len()) as u64,
+        );
         let mut rollouts = Vec::new();
         for (i, s) in standard.iter().enumerate() {
-            rollouts.push(rl_rollout(&mut world, &corridor, s, config.reward, &values, &mut rollout_rng(config.seed, it, i)));
+            rollouts.push(rl_rollout(
+                &mut world,
+                &corridor,
+                s,
+                config.reward,
+                &values,
+                &mut rollout_rng(config.seed, it, i),
+            ));
             stage.inc(1);
         }
         let successes = rollouts.iter().filter(|r| r.success).count();
@@ -926,7 +1010,14 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
         let mut extra_starts = 0;
         if successes < standard.len() {
             for (i, s) in extra.iter().enumerate() {
-                let r = rl_rollout(&mut world, &corridor, s, config.reward, &values, &mut rollout_rng(config.seed, it, standard.len() + i));
+                let r = rl_rollout(
+                    &mut world,
+                    &corridor,
+                    s,
+                    config.reward,
+                    &values,
+                    &mut rollout_rng(config.seed, it, standard.len() + i),
+                );
                 extra_successes += r.success as usize;
                 rollouts.push(r);
                 stage.inc(1);
@@ -935,18 +1026,19 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
         } else {
             stage.inc(extra.len() as u64);
         }
-        stage.set_message(format_args!("{successes}/{} succeed, refitting", standard.len()));
+        stage.set_message(format_args!(
+            "{successes}/{} succeed, refitting",
+            standard.len()
+        ));
         if it == 1 {
-            q_rl_initial = Some(rl_rollout(&mut world, &corridor, &Q_CURVE_START, config.reward, &values, &mut rollout_rng(config.seed, 0, usize::MAX >> 33)));
-        }
-        if std::env::var_os("OMNIPILOT_RL_DEBUG").is_some() {
-            for r in &rollouts {
-                let f = r.states.last().expect("final state");
-                eprintln!(
-                    "it {it} start {:?}: success {} left {} final ω {:.2} α {:.2} β {:.2} R {:.3} q0 {:.2}",
-                    r.start, r.success, r.left_corridor, f[0].to_degrees(), f[1].to_degrees(), f[2].to_degrees(), r.final_dense_reward, r.q.first().copied().unwrap_or(f64::NAN)
-                );
-            }
+            q_rl_initial = Some(rl_rollout(
+                &mut world,
+                &corridor,
+                &Q_CURVE_START,
+                config.reward,
+                &values,
+                &mut rollout_rng(config.seed, 0, usize::MAX >> 33),
+            ));
         }
         values = ValueTable::from_rollouts(&rollouts);
         let kept = rollouts.iter().filter(|r| r.success).count();
@@ -970,13 +1062,21 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
             Update::New => None,
             Update::Optimized => Some(&world.joint),
         };
-        let (file, em) = fit_model(&x, &v, previous, config).with_context(|| format!("refitting the model in iteration {it}"))?;
+        let (file, em) = fit_model(&x, &v, previous, config)
+            .with_context(|| format!("refitting the model in iteration {it}"))?;
         let new_world = WorldModel::from_joint(file, em)?;
-        let d_cs = cauchy_schwarz(&world.joint, &new_world.joint).context("D_CS between successive models")?;
+        let d_cs = cauchy_schwarz(&world.joint, &new_world.joint)
+            .context("D_CS between successive models")?;
         world = new_world;
         let components = world.seds.n_components();
-        let imitation: Vec<Rollout> = standard.iter().map(|s| imitation_rollout(&mut world, &corridor, s, None)).collect();
-        stage.set_message(format_args!("{successes}/{} succeed, D_CS {d_cs:.3}", standard.len()));
+        let imitation: Vec<Rollout> = standard
+            .iter()
+            .map(|s| imitation_rollout(&mut world, &corridor, s, None))
+            .collect();
+        stage.set_message(format_args!(
+            "{successes}/{} succeed, D_CS {d_cs:.3}",
+            standard.len()
+        ));
         stage.finish();
         iterations.push(IterationReport {
             iteration: it,
@@ -997,7 +1097,12 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
         }
     }
     let mut q_rng = rollout_rng(config.seed, 0, usize::MAX >> 34);
-    let q_final = imitation_rollout(&mut world, &corridor, &Q_CURVE_START, Some((config.reward, &values, &mut q_rng)));
+    let q_final = imitation_rollout(
+        &mut world,
+        &corridor,
+        &Q_CURVE_START,
+        Some((config.reward, &values, &mut q_rng)),
+    );
     Ok(RlRun {
         model: world.file.clone(),
         iterations,
@@ -1032,7 +1137,12 @@ mod tests {
             ],
         };
         seds.check().unwrap();
-        ModelFile::from_seds(&seds, &names(&STATE_FEATURES), &names(&VELOCITY_FEATURES), &[0.0; 3])
+        ModelFile::from_seds(
+            &seds,
+            &names(&STATE_FEATURES),
+            &names(&VELOCITY_FEATURES),
+            &[0.0; 3],
+        )
     }
 
     /// Data with a known residual spread around the model's field.
@@ -1103,7 +1213,12 @@ mod tests {
         // The joint mixture's GMR reproduces Σ h_k A_k x exactly (regression matrix
         // A_k Σ_k Σ_k⁻¹ = A_k); tolerance 1e-9 of rounding.
         let mut w = world();
-        for s in [[0.0, 0.0, 0.0], [0.05, 0.3, -0.1], [-0.1, -0.6, 0.2], [0.2, 1.0, 0.5]] {
+        for s in [
+            [0.0, 0.0, 0.0],
+            [0.05, 0.3, -0.1],
+            [-0.1, -0.6, 0.2],
+            [0.2, 1.0, 0.5],
+        ] {
             let g = w.velocity(&s);
             let f = w.behavior_velocity(&s);
             for i in 0..3 {
@@ -1133,7 +1248,10 @@ mod tests {
             })
             .collect();
         let next = w.next_states(&s, &z);
-        let xd: Vec<[f64; 3]> = next.iter().map(|p| [0, 1, 2].map(|i| (p[i] - s[i]) / DT_S)).collect();
+        let xd: Vec<[f64; 3]> = next
+            .iter()
+            .map(|p| [0, 1, 2].map(|i| (p[i] - s[i]) / DT_S))
+            .collect();
         let mut m = [0.0; 3];
         for x in &xd {
             for i in 0..3 {
@@ -1152,7 +1270,12 @@ mod tests {
         assert!(scale > 0.0);
         for i in 0..3 {
             let se = (cov[i * 4] / n as f64).sqrt();
-            assert!((m[i] - mean[i]).abs() < 4.0 * se, "mean {i}: {} vs {}", m[i], mean[i]);
+            assert!(
+                (m[i] - mean[i]).abs() < 4.0 * se,
+                "mean {i}: {} vs {}",
+                m[i],
+                mean[i]
+            );
             for j in 0..3 {
                 assert!(
                     (c[i * 3 + j] - cov[i * 3 + j]).abs() < 0.05 * scale,
@@ -1256,6 +1379,9 @@ mod tests {
         let mut f = model();
         f.state_features = vec!["x".into(), "y".into(), "z".into()];
         let e = check_layout(&f).unwrap_err().to_string();
-        assert!(e.contains("omega_rad_s, alpha_rad, beta_rad") && e.contains("(x, y, z)"), "{e}");
+        assert!(
+            e.contains("omega_rad_s, alpha_rad, beta_rad") && e.contains("(x, y, z)"),
+            "{e}"
+        );
     }
 }

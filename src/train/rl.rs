@@ -54,7 +54,10 @@ pub struct RlOutput {
 
 impl std::fmt::Display for RlOutput {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "iteration  D_CS(old,new)  successes/14  extra/10  kept  K  seconds")?;
+        writeln!(
+            f,
+            "iteration  D_CS(old,new)  successes/14  extra/10  kept  K  seconds"
+        )?;
         for r in &self.iterations {
             writeln!(
                 f,
@@ -87,7 +90,10 @@ impl std::fmt::Display for RlOutput {
 
 /// `OUT` with its extension replaced by `suffix` (`m.json` → `m.report.json`).
 pub fn beside(out: &Path, suffix: &str) -> PathBuf {
-    let stem = out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
     out.with_file_name(format!("{stem}.{suffix}"))
 }
 
@@ -109,14 +115,20 @@ fn initial(job: &RlJob) -> Result<RlInit> {
                 .cloned()
                 .with_context(|| format!("{}: no demonstration rows", csv.display()))?;
             let mut one = table.clone();
-            let keep: Vec<usize> = (0..table.rows.len()).filter(|&i| table.demo[i] == first).collect();
+            let keep: Vec<usize> = (0..table.rows.len())
+                .filter(|&i| table.demo[i] == first)
+                .collect();
             one.rows = keep.iter().map(|&i| table.rows[i].clone()).collect();
             one.demo = keep.iter().map(|&i| table.demo[i].clone()).collect();
             let mut spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega)?;
             // One demonstration, not mirrored: one shot.
             spec.mirror = None;
-            let data = triplet_dataset(&[one], &spec)
-                .with_context(|| format!("{}: the corridor triplets of demonstration {first}", csv.display()))?;
+            let data = triplet_dataset(&[one], &spec).with_context(|| {
+                format!(
+                    "{}: the corridor triplets of demonstration {first}",
+                    csv.display()
+                )
+            })?;
             anyhow::ensure!(
                 data.len() >= 30,
                 "{}: demonstration {first} has {} usable ticks, at least 30 are needed",
@@ -147,13 +159,19 @@ fn initial(job: &RlJob) -> Result<RlInit> {
 
 /// `omnipilot train rl`.
 pub fn train_rl(job: &RlJob, progress: &Progress) -> Result<RlOutput> {
-    anyhow::ensure!(job.config.max_iterations >= 1, "--max-iterations must be at least 1");
+    anyhow::ensure!(
+        job.config.max_iterations >= 1,
+        "--max-iterations must be at least 1"
+    );
     let init = initial(job)?;
     let result = run(init, &job.config, progress)?;
     result.model.save(&job.out).context("writing the model")?;
     let report = beside(&job.out, "report.json");
-    std::fs::write(&report, serde_json::to_string_pretty(&result.iterations)? + "\n")
-        .with_context(|| format!("writing {}", report.display()))?;
+    std::fs::write(
+        &report,
+        serde_json::to_string_pretty(&result.iterations)? + "\n",
+    )
+    .with_context(|| format!("writing {}", report.display()))?;
     let plots = write_plots(&result, &job.config.corridor, &job.out)?;
     Ok(RlOutput {
         iterations: result.iterations,
@@ -183,7 +201,11 @@ fn trajectory_plot(title: String, rollouts: &[Rollout], corridor: &Corridor) -> 
         events: rollouts
             .iter()
             .filter(|r| !r.success)
-            .filter_map(|r| r.path_m.last().map(|p| (Vec2::new(p[0], p[1]), "fail".to_string())))
+            .filter_map(|r| {
+                r.path_m
+                    .last()
+                    .map(|p| (Vec2::new(p[0], p[1]), "fail".to_string()))
+            })
             .collect(),
         marks: rollouts
             .iter()
@@ -195,7 +217,12 @@ fn trajectory_plot(title: String, rollouts: &[Rollout], corridor: &Corridor) -> 
 
 fn write_plots(result: &RlRun, corridor: &Corridor, out: &Path) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
-    for (i, (rl, model)) in result.rl_rollouts.iter().zip(&result.model_rollouts).enumerate() {
+    for (i, (rl, model)) in result
+        .rl_rollouts
+        .iter()
+        .zip(&result.model_rollouts)
+        .enumerate()
+    {
         let it = i + 1;
         let ok = rl.iter().filter(|r| r.success).count();
         let p = beside(out, &format!("iter{it}.rl.svg"));
@@ -208,12 +235,21 @@ fn write_plots(result: &RlRun, corridor: &Corridor, out: &Path) -> Result<Vec<Pa
         .with_context(|| format!("writing {}", p.display()))?;
         written.push(p);
         let p = beside(out, &format!("iter{it}.model.svg"));
-        trajectory_plot(format!("iteration {it}: the updated model's own trajectories"), model, corridor)
-            .write_svg(&p)
-            .with_context(|| format!("writing {}", p.display()))?;
+        trajectory_plot(
+            format!("iteration {it}: the updated model's own trajectories"),
+            model,
+            corridor,
+        )
+        .write_svg(&p)
+        .with_context(|| format!("writing {}", p.display()))?;
         written.push(p);
     }
-    let curve = |r: &Rollout| r.q.iter().enumerate().map(|(t, q)| (t as f64 * DT_S, *q)).collect::<Vec<_>>();
+    let curve = |r: &Rollout| {
+        r.q.iter()
+            .enumerate()
+            .map(|(t, q)| (t as f64 * DT_S, *q))
+            .collect::<Vec<_>>()
+    };
     let p = beside(out, "q.svg");
     CurvePlot {
         title: format!(
