@@ -149,3 +149,38 @@ fn train_rl_refuses_bad_input_naming_it() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("demo.csv"), "{e}");
 }
+
+/// Must-show of issue 12: from scratch with the sparse reward, every one of the 14 starts
+/// succeeds within 10 iterations (the optimised update; the new-model update does not, see
+/// README "Reinforcement learning"). Times are measured and reported there, not here.
+#[test]
+fn from_scratch_sparse_optimized_converges_within_ten_iterations() {
+    let _cpu = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("scratch.json");
+    ok(bin()
+        .args(["--quiet", "train", "rl", "--init"])
+        .arg(repo("models/corridor_ds.json"))
+        .args([
+            "--reward",
+            "sparse",
+            "--update",
+            "optimized",
+            "--from-scratch",
+            "--max-iterations",
+            "10",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap());
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("scratch.report.json")).unwrap(),
+    )
+    .unwrap();
+    let rows = report.as_array().unwrap();
+    assert!(rows.len() <= 10, "{} iterations", rows.len());
+    let last = rows.last().unwrap();
+    assert_eq!(last["successes"], 14, "{last}");
+    assert!(last["d_cs"].as_f64().unwrap() < 1.0, "{last}");
+}

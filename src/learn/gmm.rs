@@ -1117,6 +1117,41 @@ mod tests {
     }
 
     #[test]
+    fn fit_from_keeps_the_components_in_order_and_converges() {
+        // Started from the truth shifted by 0.5 in every mean, EM moves each component back
+        // to its own truth (same index: no relabelling), within the tolerances of
+        // `em_recovers_well_separated_mixture` (≈ 4 standard errors), and never lowers the
+        // log-likelihood.
+        let truth = three_component_truth();
+        let data = sample(&truth, 6000, 5);
+        let mut init = truth.clone();
+        init.means.iter_mut().for_each(|m| *m += 0.5);
+        let run = fit_from(&data, &init, &EmConfig::default()).unwrap();
+        assert!(run.converged);
+        assert!(run
+            .log_likelihood_trace
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-9));
+        for c in 0..3 {
+            assert!((run.gmm.weights[c] - truth.weights[c]).abs() < 0.03);
+            for i in 0..3 {
+                assert!(
+                    (run.gmm.mean(c)[i] - truth.mean(c)[i]).abs() < 0.15,
+                    "mean {c},{i}"
+                );
+            }
+        }
+        // Data that are not rows of the start's dimension are refused.
+        let flat: Vec<f64> = data.iter().take(601).cloned().collect();
+        assert!(fit_from(
+            &flat,
+            &Gmm::new(2, vec![1.0], vec![0.0; 2], vec![1.0, 0.0, 0.0, 1.0]).unwrap(),
+            &EmConfig::default()
+        )
+        .is_err());
+    }
+
+    #[test]
     fn em_recovers_well_separated_mixture() {
         let truth = three_component_truth();
         let n = 6000;
