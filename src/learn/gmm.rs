@@ -329,6 +329,21 @@ pub fn fit(
     Ok(Em::new(&points).best_of(screened, config))
 }
 
+/// EM started from `init` (same dimension as the data) instead of a k-means++ seeding: the
+/// "optimised model" update of thesis §8.1.2, which keeps the previous mixture's components
+/// and moves them to the new data. λ of `config` is added to every covariance each M-step.
+pub fn fit_from(data: &[f64], init: &Gmm, config: &EmConfig) -> Result<EmFit, GmmError> {
+    let points = Points::new(data, init.dim, init.n_components())?;
+    let mut em = Em::new(&points);
+    em.lambda_from(config);
+    em.load(Params {
+        weights: init.weights.clone(),
+        means: init.means.clone(),
+        covs: init.covariances.clone(),
+    });
+    Ok(em.run(config.max_iterations, config.tolerance))
+}
+
 /// Fits K = 1..=k_max and returns the lowest-BIC fit with the curve. K is capped at the
 /// number of points. K = 1 starts from k-means++ (`restarts` runs); every further K from the
 /// split of the K − 1 fit plus `warm_start_restarts` k-means++ runs. The k-means++ starts
@@ -1099,6 +1114,41 @@ mod tests {
             let method = run.gmm.log_likelihood(&data).unwrap();
             assert!((method - direct).abs() / direct.abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn fit_from_keeps_the_components_in_order_and_converges() {
+        // Started from the truth shifted by 0.5 in every mean, EM moves each component back
+        // to its own truth (same index: no relabelling), within the tolerances of
+        // `em_recovers_well_separated_mixture` (≈ 4 standard errors), and never lowers the
+        // log-likelihood.
+        let truth = three_component_truth();
+        let data = sample(&truth, 6000, 5);
+        let mut init = truth.clone();
+        init.means.iter_mut().for_each(|m| *m += 0.5);
+        let run = fit_from(&data, &init, &EmConfig::default()).unwrap();
+        assert!(run.converged);
+        assert!(run
+            .log_likelihood_trace
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-9));
+        for c in 0..3 {
+            assert!((run.gmm.weights[c] - truth.weights[c]).abs() < 0.03);
+            for i in 0..3 {
+                assert!(
+                    (run.gmm.mean(c)[i] - truth.mean(c)[i]).abs() < 0.15,
+                    "mean {c},{i}"
+                );
+            }
+        }
+        // Data that are not rows of the start's dimension are refused.
+        let flat: Vec<f64> = data.iter().take(601).cloned().collect();
+        assert!(fit_from(
+            &flat,
+            &Gmm::new(2, vec![1.0], vec![0.0; 2], vec![1.0, 0.0, 0.0, 1.0]).unwrap(),
+            &EmConfig::default()
+        )
+        .is_err());
     }
 
     #[test]
