@@ -35,9 +35,10 @@ use crate::motion::Command;
 pub const MIN_TURN_FRACTION: f64 = 0.5;
 /// The escape hands back when its learned speed is at least this fraction of v_max.
 pub const GO_FRACTION: f64 = 0.5;
-/// … and the safety layer would let the robot drive this far straight ahead (m): the
-/// escape teacher's own threshold, which stops and turns when the lane ahead is free for
-/// less than 0.65 m.
+/// … and the safety layer would let the robot drive this far straight ahead (m): travel
+/// of its inflated footprint, whose front is 0.26 m ahead of the axle with the default
+/// margin, so a lane ≈ 0.9 m long from the robot centre — between the escape teacher's
+/// stop (lane free for less than 0.65 m) and go (1.2 m) thresholds. Not tuned.
 pub const GO_CLEAR_M: f64 = 0.65;
 /// Once free, the escape goes on with its own learned command this long before it hands
 /// back (s), as its teacher drove on: the behaviors take over clear of the obstacle.
