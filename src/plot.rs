@@ -314,8 +314,7 @@ impl CurvePlot {
         let pts = self.series.iter().flat_map(|s| s.1.iter());
         // The y axis starts at 0 unless a curve goes below it (the Q-values of a sparse
         // reward are negative).
-        let (mut x0, mut x1, mut y0, mut y1) =
-            (f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64);
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64);
         for &(x, y) in pts {
             x0 = x0.min(x);
             x1 = x1.max(x);

@@ -361,16 +361,7 @@ impl WorldModel {
             .collect();
         let residual = residual_covariances(&seds, &frame, velocities)?;
         let joint = joint_mixture(&seds, &residual)?;
-        let gmr = Gmr::new(&joint, &[0, 1, 2], &[3, 4, 5])?;
-        let eval = seds.evaluator()?;
-        Ok(Self {
-            file,
-            seds,
-            joint,
-            attractor,
-            eval,
-            gmr,
-        })
+        Self::from_joint(file, joint)
     }
 
     /// The world model of a refit: the EM mixture `joint` over (x, ẋ) of the data (GMR on
