@@ -4,8 +4,9 @@
 //! eigen-images), and [`RgbImage`], a width × height × 3 buffer with bounds-checked pixel
 //! access. The decoders the frame sources share are in `camera::decode` (zune-jpeg, png).
 //!
-//! These two small crates replace the `image` crate, whose colour-management dependency
-//! (moxcms) was 140 s of CPU in the first build and served none of these formats.
+//! These two small crates replace the `image` crate: it and its colour-management
+//! dependencies (moxcms, pxfm), which none of these formats need, were 139 s of CPU in the
+//! first build (`cargo build --release --timings`: image 39 s, moxcms 70 s, pxfm 30 s).
 
 use std::path::Path;
 

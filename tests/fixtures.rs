@@ -51,3 +51,21 @@ pub fn run_options(out: &std::path::Path, duration_s: f64) -> omnipilot::runtime
         live: None,
     }
 }
+
+/// The built binary, for CLI tests.
+pub fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+}
+
+/// The stdout of a command that must have succeeded; its exit status and both streams
+/// in the panic message otherwise.
+pub fn ok(out: std::process::Output) -> String {
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}

@@ -5,10 +5,12 @@
 //! function of two inputs, and the written network must reproduce it on fresh points.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use omnipilot::learn::model::{AnnFile, ModelFile};
 use omnipilot::model_file::VersionedModel;
+
+use crate::fixtures::{bin, ok};
 
 /// The true system. A + Aᵀ = [[−1.2, 0.2], [0.2, −1.4]] is negative definite, so it lies in
 /// SEDS's model class (one component reproduces it exactly); eigenvalues −0.65 ± 1.09i.
@@ -19,21 +21,6 @@ fn field(x: [f64; 2]) -> [f64; 2] {
         A[0][0] * x[0] + A[0][1] * x[1],
         A[1][0] * x[0] + A[1][1] * x[1],
     ]
-}
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_omnipilot"))
-}
-
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
 }
 
 /// Five demonstrations from a circle of radius 3, 300 samples every 0.05 s (15 s, so the

@@ -5,28 +5,15 @@
 //! corridor following with it passes `check-config`; bad input is refused naming the problem.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use omnipilot::learn::model::ModelFile;
 use omnipilot::model_file::VersionedModel;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_omnipilot"))
-}
+use crate::fixtures::{bin, ok};
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
 }
 
 fn train(init: &Path, out: &Path, extra: &[&str]) -> Output {

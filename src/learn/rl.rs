@@ -607,19 +607,45 @@ fn start_state(corridor: &Corridor, start_deg: &[f64; 3]) -> ([f64; 3], Corridor
     (s, corridor.pose_of(s[1], s[2]))
 }
 
-fn finish(
+/// One step of a rollout as its policy chooses it: the state recorded (its ω is the one
+/// executed for the step), ω of the next state, and the step's Q when there is one.
+struct Step {
+    state: [f64; 3],
+    next_omega_rad_s: f64,
+    q: Option<f64>,
+}
+
+/// Drives at most [`ROLLOUT_STEPS`] steps of [`DT_S`] from `start_deg` in `corridor`,
+/// `act` choosing each step from the state, and stops early when the robot leaves the
+/// corridor: the states and path recorded, each step's Q, the final reward and success.
+fn drive(
     corridor: &Corridor,
-    start: [f64; 3],
-    states: Vec<[f64; 3]>,
-    path_m: Vec<[f64; 2]>,
-    q: Vec<f64>,
-    left: bool,
+    start_deg: &[f64; 3],
+    mut act: impl FnMut(&[f64; 3]) -> Step,
 ) -> Rollout {
-    let last = states.last().copied().unwrap_or([0.0; 3]);
-    let final_dense_reward = Reward::Dense.of_state(&last);
-    let _ = corridor;
+    let (mut s, mut pose) = start_state(corridor, start_deg);
+    let mut states = Vec::with_capacity(ROLLOUT_STEPS + 1);
+    let mut path_m = Vec::with_capacity(ROLLOUT_STEPS + 1);
+    let mut q = Vec::with_capacity(ROLLOUT_STEPS);
+    let mut left = false;
+    for _ in 0..ROLLOUT_STEPS {
+        let step = act(&s);
+        states.push(step.state);
+        path_m.push([pose.x_m, pose.y_m]);
+        q.extend(step.q);
+        pose = corridor.step(&pose, step.state[0], DT_S);
+        let (alpha, beta) = corridor.features(&pose);
+        s = [step.next_omega_rad_s, alpha, beta];
+        if !corridor.inside(&pose) {
+            left = true;
+            break;
+        }
+    }
+    states.push(s);
+    path_m.push([pose.x_m, pose.y_m]);
+    let final_dense_reward = Reward::Dense.of_state(&s);
     Rollout {
-        start,
+        start: *start_deg,
         states,
         path_m,
         q,
@@ -659,13 +685,8 @@ pub fn rl_rollout(
     value: &ValueTable,
     rng: &mut ChaCha8Rng,
 ) -> Rollout {
-    let (mut s, mut pose) = start_state(corridor, start_deg);
     let max = OMEGA_MAX_DEG_S.to_radians();
-    let mut states = Vec::with_capacity(ROLLOUT_STEPS + 1);
-    let mut path = Vec::with_capacity(ROLLOUT_STEPS + 1);
-    let mut qs = Vec::with_capacity(ROLLOUT_STEPS);
-    let mut left = false;
-    for _ in 0..ROLLOUT_STEPS {
+    drive(corridor, start_deg, |s| {
         let z = draws(rng);
         let mut best = (f64::NEG_INFINITY, s[0]);
         let mut worst = f64::INFINITY;
@@ -683,25 +704,16 @@ pub fn rl_rollout(
             // A flat Q (a sparse reward far from the goal and from every state valued so
             // far: every Q ≈ −33.1) tells the actions nothing apart: act as the current
             // model does, its ω + ω̇ dt on the 1 °/s grid within ±3 °/s of ω.
-            let v = world.velocity(&s);
+            let v = world.velocity(s);
             let step = (v[0] * DT_S).to_degrees().round().clamp(-3.0, 3.0);
             best.1 = (s[0] + step.to_radians()).clamp(-max, max);
         }
-        s[0] = best.1;
-        states.push(s);
-        path.push([pose.x_m, pose.y_m]);
-        qs.push(best.0);
-        pose = corridor.step(&pose, s[0], DT_S);
-        let (alpha, beta) = corridor.features(&pose);
-        s = [s[0], alpha, beta];
-        if !corridor.inside(&pose) {
-            left = true;
-            break;
+        Step {
+            state: [best.1, s[1], s[2]],
+            next_omega_rad_s: best.1,
+            q: Some(best.0),
         }
-    }
-    states.push(s);
-    path.push([pose.x_m, pose.y_m]);
-    finish(corridor, *start_deg, states, path, qs, left)
+    })
 }
 
 /// The model's own behavior from `start_deg`: ω integrated by its ω row (as the run-time
@@ -713,31 +725,19 @@ pub fn imitation_rollout(
     start_deg: &[f64; 3],
     q_reward: Option<(Reward, &ValueTable, &mut ChaCha8Rng)>,
 ) -> Rollout {
-    let (mut s, mut pose) = start_state(corridor, start_deg);
-    let mut states = Vec::with_capacity(ROLLOUT_STEPS + 1);
-    let mut path = Vec::with_capacity(ROLLOUT_STEPS + 1);
-    let mut qs = Vec::new();
-    let mut left = false;
     let mut q_reward = q_reward;
-    for _ in 0..ROLLOUT_STEPS {
-        states.push(s);
-        path.push([pose.x_m, pose.y_m]);
-        if let Some((reward, value, rng)) = q_reward.as_mut() {
+    drive(corridor, start_deg, |s| {
+        let q = q_reward.as_mut().map(|(reward, value, rng)| {
             let z = draws(rng);
-            qs.push(world.q_value(&s, *reward, &z, value));
+            world.q_value(s, *reward, &z, value)
+        });
+        let v = world.behavior_velocity(s);
+        Step {
+            state: *s,
+            next_omega_rad_s: s[0] + v[0] * DT_S,
+            q,
         }
-        let v = world.behavior_velocity(&s);
-        pose = corridor.step(&pose, s[0], DT_S);
-        let (alpha, beta) = corridor.features(&pose);
-        s = [s[0] + v[0] * DT_S, alpha, beta];
-        if !corridor.inside(&pose) {
-            left = true;
-            break;
-        }
-    }
-    states.push(s);
-    path.push([pose.x_m, pose.y_m]);
-    finish(corridor, *start_deg, states, path, qs, left)
+    })
 }
 
 /// Settings of a run.
