@@ -37,14 +37,17 @@ build: deps
 run: build
 	./target/release/omnipilot run --config $(CONFIG) --out $(OUT) --duration-s $(DURATION)
 
-# Unit and integration tests on two threads, then every criterion bench once in test mode
+# Unit and integration tests on four threads, then every criterion bench once in test mode
 # (criterion's own harness takes no libtest flags, so benches run in a second invocation).
+# Four on two cores: most integration tests wait on real-time runs, which overlap (the lock
+# in tests/tests.rs keeps the CPU-heavy ones apart); the suite took 179 s on two threads,
+# 106–126 s on four, on this 2-core machine with another build running.
 # Both in the release profile, the one `make run` builds: the dependencies compile once on
 # a fresh machine (a separate test profile compiled all of them a second time: 12 of the
 # 24 minutes of `make run` + `make test`). `cargo test` alone (the dev profile) stays the
 # quicker edit-compile loop while developing.
 test: deps
-	$(CARGO) test --release --lib --bins --tests -- --test-threads=2
+	$(CARGO) test --release --lib --bins --tests -- --test-threads=4
 	$(CARGO) test --release --bench '*'
 
 # Every criterion bench. `OMNIPILOT_FRAMES=file.mcap make bench` runs the perception bench

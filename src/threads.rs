@@ -1,5 +1,12 @@
 //! Threads of a run: named spawning and the text of a panic, so that a thread that dies is
 //! reported by name and with its message instead of silently.
+//!
+//! A run watches panics ([`watch_panics`]) and stops on the first one. Its threads carry its
+//! scope: the thread that starts watching and every thread spawned from a scoped thread by
+//! [`spawn_named`]. A panic in a thread of a run stops that run; a panic in any other thread
+//! (unscoped: a library's pool, a thread spawned directly) stops every run of the process,
+//! as a bug whose owner is unknown. On the robot one run is the whole process, so any panic
+//! stops it; in a test binary two runs in one process do not stop each other.
 
 /// The text of a panic payload (`&str` or `String`; anything else says so).
 pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -10,16 +17,34 @@ pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "a panic without a message".into())
 }
 
-/// Spawns `f` on a thread called `name`.
+/// Spawns `f` on a thread called `name`, in the run scope of the calling thread.
 pub fn spawn_named<T: Send + 'static>(
     name: &str,
     f: impl FnOnce() -> T + Send + 'static,
 ) -> std::io::Result<std::thread::JoinHandle<T>> {
-    std::thread::Builder::new().name(name.into()).spawn(f)
+    let scope = RUN_SCOPE.with(Cell::get);
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            RUN_SCOPE.with(|s| s.set(scope));
+            f()
+        })
 }
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, Once, Weak};
+
+/// No run: the scope of threads no run spawned.
+const NO_RUN: u64 = 0;
+
+thread_local! {
+    /// The run this thread belongs to, or [`NO_RUN`].
+    static RUN_SCOPE: Cell<u64> = const { Cell::new(NO_RUN) };
+}
+
+/// The next run scope handed out.
+static NEXT_SCOPE: AtomicU64 = AtomicU64::new(NO_RUN + 1);
 
 /// A run's view of panics anywhere in the process: the stop flag a panic raises (before
 /// the panic message and backtrace are printed, which can take hundreds of milliseconds)
@@ -27,6 +52,8 @@ use std::sync::{Arc, Mutex, Once, Weak};
 pub struct PanicWatch {
     stop: Arc<AtomicBool>,
     first: Mutex<Option<String>>,
+    /// The run's scope (see the module doc).
+    scope: u64,
 }
 
 impl PanicWatch {
@@ -40,10 +67,12 @@ impl PanicWatch {
 static WATCHES: Mutex<Vec<Weak<PanicWatch>>> = Mutex::new(Vec::new());
 static HOOK: Once = Once::new();
 
-/// Raises `stop` on the first panic of any thread while the returned watch lives. A panic
-/// in a robot's process is a bug wherever it happens, so every run stops on it; the
-/// previous panic hook still prints the message.
-pub fn watch_panics(stop: &Arc<AtomicBool>) -> Arc<PanicWatch> {
+/// Raises `stop` on the first panic of a thread of this run, or of a thread of no run,
+/// while the returned watch lives; the previous panic hook still prints the message. A
+/// panic in a robot's process is a bug wherever it happens. Puts the calling thread into
+/// a new run scope, which the threads it spawns by [`spawn_named`] inherit, until the
+/// guard drops.
+pub fn watch_panics(stop: &Arc<AtomicBool>) -> PanicScope {
     HOOK.call_once(|| {
         let previous = std::panic::take_hook();
         std::panic::set_hook(Box::new(move |info| {
@@ -55,10 +84,14 @@ pub fn watch_panics(stop: &Arc<AtomicBool>) -> Arc<PanicWatch> {
                     .map_or_else(|| "?".into(), |l| format!("{}:{}", l.file(), l.line())),
                 panic_message(info.payload())
             );
+            let scope = RUN_SCOPE.with(Cell::get);
             let watches: Vec<Arc<PanicWatch>> = {
                 let mut w = WATCHES.lock().unwrap_or_else(|e| e.into_inner());
                 w.retain(|x| x.strong_count() > 0);
-                w.iter().filter_map(Weak::upgrade).collect()
+                w.iter()
+                    .filter_map(Weak::upgrade)
+                    .filter(|w| scope == NO_RUN || w.scope == scope)
+                    .collect()
             };
             for w in watches {
                 w.first
@@ -70,32 +103,108 @@ pub fn watch_panics(stop: &Arc<AtomicBool>) -> Arc<PanicWatch> {
             previous(info);
         }));
     });
+    let scope = NEXT_SCOPE.fetch_add(1, Ordering::Relaxed);
     let watch = Arc::new(PanicWatch {
         stop: stop.clone(),
         first: Mutex::new(None),
+        scope,
     });
     WATCHES
         .lock()
         .unwrap_or_else(|e| e.into_inner())
         .push(Arc::downgrade(&watch));
-    watch
+    PanicScope {
+        previous: RUN_SCOPE.with(|s| s.replace(scope)),
+        watch,
+        _same_thread: std::marker::PhantomData,
+    }
+}
+
+/// A run's panic watch and its scope on the thread that started it: dropping it ends the
+/// watch and gives the thread its previous scope back (so it must drop on that thread).
+pub struct PanicScope {
+    watch: Arc<PanicWatch>,
+    previous: u64,
+    /// Not `Send`: the scope was set on this thread.
+    _same_thread: std::marker::PhantomData<*const ()>,
+}
+
+impl PanicScope {
+    /// The first panic seen since the watch started (see [`PanicWatch::first`]).
+    pub fn first(&self) -> Option<String> {
+        self.watch.first()
+    }
+}
+
+impl Drop for PanicScope {
+    fn drop(&mut self) {
+        RUN_SCOPE.with(|s| s.set(self.previous));
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// One test, not three: the unowned panic it raises stops every watch of the process,
+    /// which would race with another test's own watch.
     #[test]
-    fn a_panic_in_any_thread_raises_the_watchers_stop_flag_with_its_message() {
-        let stop = Arc::new(AtomicBool::new(false));
-        let watch = watch_panics(&stop);
-        let t = spawn_named("doomed", || panic!("on purpose")).unwrap();
-        assert!(t.join().is_err());
-        assert!(stop.load(Ordering::SeqCst));
-        let first = watch.first().expect("recorded");
+    fn a_panic_stops_its_own_run_with_its_message_and_an_unowned_panic_stops_every_run() {
+        // Two runs, each started on its own thread as `run` does, each with a thread of its
+        // own spawned by `spawn_named`.
+        let start = |name: &'static str| {
+            std::thread::spawn(move || {
+                let stop = Arc::new(AtomicBool::new(false));
+                let watch = watch_panics(&stop);
+                // A worker of this run panics when told to.
+                let (tx, rx) = std::sync::mpsc::channel::<bool>();
+                let worker = spawn_named(name, move || {
+                    if rx.recv().unwrap_or(false) {
+                        panic!("{name} fails");
+                    }
+                })
+                .unwrap();
+                (stop, watch.watch.clone(), tx, worker)
+            })
+            .join()
+            .unwrap()
+        };
+        let (stop_a, watch_a, fail_a, worker_a) = start("worker-a");
+        let (stop_b, watch_b, fail_b, worker_b) = start("worker-b");
+        fail_a.send(true).unwrap();
+        assert!(worker_a.join().is_err());
         assert!(
-            first.contains("'doomed'") && first.contains("on purpose"),
+            stop_a.load(Ordering::SeqCst),
+            "run a stops on its own worker's panic"
+        );
+        assert!(!stop_b.load(Ordering::SeqCst), "run b drives on");
+        assert!(watch_b.first().is_none());
+        let first = watch_a.first().expect("recorded");
+        assert!(
+            first.contains("'worker-a'") && first.contains("worker-a fails"),
             "{first}"
         );
+        // A thread of no run (spawned directly) panics: run b stops too.
+        assert!(std::thread::spawn(|| panic!("nobody's")).join().is_err());
+        assert!(stop_b.load(Ordering::SeqCst));
+        assert!(watch_b.first().unwrap().contains("nobody's"));
+        fail_b.send(false).unwrap();
+        worker_b.join().unwrap();
+    }
+
+    #[test]
+    fn the_scope_ends_with_its_guard() {
+        let stop = Arc::new(AtomicBool::new(false));
+        let before = RUN_SCOPE.with(Cell::get);
+        {
+            let _watch = watch_panics(&stop);
+            assert_ne!(RUN_SCOPE.with(Cell::get), before);
+            let inherited = spawn_named("child", || RUN_SCOPE.with(Cell::get))
+                .unwrap()
+                .join()
+                .unwrap();
+            assert_eq!(inherited, RUN_SCOPE.with(Cell::get));
+        }
+        assert_eq!(RUN_SCOPE.with(Cell::get), before);
     }
 }

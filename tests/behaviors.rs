@@ -220,7 +220,7 @@ fn eval_config(
 /// starts in the evaluation corridors (`make eval` runs 100).
 #[test]
 fn learned_corridor_following_reaches_the_centre_line() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let s = eval_shipped(
         "corridor.toml",
@@ -254,7 +254,7 @@ fn learned_corridor_following_reaches_the_centre_line() {
 /// (truth) within 3°.
 #[test]
 fn learned_homing_reaches_the_goal_pose() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let s = eval_shipped(
         "homing.toml",
@@ -276,7 +276,7 @@ fn learned_homing_reaches_the_goal_pose() {
 /// contact or a stall (`make eval` runs 30 minutes), covering ground.
 #[test]
 fn learned_avoidance_wanders_without_contact() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let s = eval_shipped(
         "avoid.toml",
@@ -299,7 +299,7 @@ fn learned_avoidance_wanders_without_contact() {
 /// 20).
 #[test]
 fn learned_set_drives_the_course_to_the_goal() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let s = eval_shipped(
         "learned.toml",
@@ -362,7 +362,7 @@ fn learned_set_config_and_a_bad_model_are_reported() {
 /// of an obstacle (the failure of issue 13), so the handover is what makes the difference.
 #[test]
 fn learned_set_escapes_where_it_froze_without_its_escape() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let run = |config: Config, out: &str| {
         let out = dir.path().join(out);
@@ -409,7 +409,7 @@ fn learned_set_escapes_where_it_froze_without_its_escape() {
 /// with the safety layer without contact or a stall over 20 s.
 #[test]
 fn learned_rnn_set_follows_corridors_and_wanders_clutter() {
-    let _t = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _t = crate::alone();
     let config = Config::load(&root().join("models/learned_rnn.toml")).unwrap();
     let BehaviorConfig::Learned(set) = &config.behavior else {
         panic!("learned_rnn.toml is not a learned set")

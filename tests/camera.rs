@@ -64,7 +64,7 @@ fn record_drive(path: &Path, n: usize) -> (Vec<Vec<u8>>, Vec<f64>) {
 #[test]
 fn recorded_frames_replay_in_order_with_their_times_within_jpeg_tolerance() {
     // Rendering is CPU-heavy: never beside the wall-clock run tests.
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("r.mcap");
     let (frames, times) = record_drive(&path, 6);
@@ -98,7 +98,7 @@ fn recorded_frames_replay_in_order_with_their_times_within_jpeg_tolerance() {
 #[test]
 fn paced_replay_keeps_the_recorded_spacing_on_the_clock() {
     // Rendering is CPU-heavy: never beside the wall-clock run tests.
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("r.mcap");
     let (_, times) = record_drive(&path, 3);
@@ -134,7 +134,7 @@ fn paced_replay_keeps_the_recorded_spacing_on_the_clock() {
 #[test]
 fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_reason() {
     // Rendering is CPU-heavy: never beside the wall-clock run tests.
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let dir = tempfile::tempdir().unwrap();
     // No image channel: the topics it has are named.
     let plain = dir.path().join("plain.mcap");
@@ -195,7 +195,7 @@ fn recordings_without_images_of_the_wrong_size_or_corrupt_are_refused_with_the_r
 #[test]
 fn the_committed_bench_recording_has_thirty_frames_with_sonar_and_truth_masks() {
     // Rendering is CPU-heavy: never beside the wall-clock run tests.
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let path = root().join("benches/data/frames.mcap");
     let size = std::fs::metadata(&path).unwrap().len();
     assert!(

@@ -11,8 +11,6 @@ use std::process::{Command, Output};
 use omnipilot::omni::simrig::{sim_calib_results_string, SimMirrorParams};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 
-use crate::robot::PTY_LOCK;
-
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -20,7 +18,6 @@ fn root() -> &'static Path {
 /// The simulated Pioneer in the office world, served on a pty.
 fn emulator() -> PtyEmulator {
     let body = crate::fixtures::sim_body("office.toml", 1);
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     Emulator::new(body, EmulatorOptions::default())
         .spawn_pty()
         .expect("pty emulator")

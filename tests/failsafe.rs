@@ -109,7 +109,7 @@ fn assert_stopped_after(log: &[(Instant, Arcos)], fault: Instant) -> Duration {
 
 #[test]
 fn a_recording_that_cannot_be_created_never_enables_the_motors() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     std::fs::create_dir(out.path().join("run.mcap")).unwrap();
@@ -126,7 +126,7 @@ fn a_recording_that_cannot_be_created_never_enables_the_motors() {
 
 #[test]
 fn a_controller_that_cannot_be_built_never_reaches_the_robot() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let dir = tempfile::tempdir().unwrap();
     // The learned set with its corridor model replaced by a damaged file.
@@ -215,7 +215,7 @@ fn run_with_failing_camera(panic: bool) -> (anyhow::Error, Vec<(Instant, Arcos)>
 
 #[test]
 fn a_camera_that_fails_mid_run_stops_the_robot_and_names_the_camera() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let (err, log, fault) = run_with_failing_camera(false);
     let text = format!("{err:#}");
     assert!(
@@ -228,7 +228,7 @@ fn a_camera_that_fails_mid_run_stops_the_robot_and_names_the_camera() {
 
 #[test]
 fn a_panicking_grabber_thread_stops_the_robot_and_names_the_panic() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let (err, log, fault) = run_with_failing_camera(true);
     let text = format!("{err:#}");
     assert!(text.contains("injected camera panic"), "{text}");
@@ -256,7 +256,7 @@ impl Policy for PanickingPolicy {
 
 #[test]
 fn a_panicking_control_thread_stops_the_robot_and_names_the_panic() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     let when = Arc::new(Mutex::new(None));
@@ -317,7 +317,7 @@ impl Seek for FullDisk {
 
 #[test]
 fn a_disk_that_fills_mid_run_is_reported_and_the_robot_drives_on() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     let failures = Arc::new(Mutex::new(0));
@@ -362,7 +362,7 @@ fn a_disk_that_fills_mid_run_is_reported_and_the_robot_drives_on() {
 
 #[test]
 fn sigterm_stops_the_robot_within_200_ms_and_the_binary_reports_it() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))
@@ -403,7 +403,7 @@ fn sigterm_stops_the_robot_within_200_ms_and_the_binary_reports_it() {
 
 #[test]
 fn the_binary_exits_non_zero_naming_the_cause_without_enabling_the_motors() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     std::fs::create_dir(out.path().join("run.mcap")).unwrap();
@@ -428,7 +428,7 @@ fn the_binary_exits_non_zero_naming_the_cause_without_enabling_the_motors() {
 /// instead of ending "clean" with an infinite clearance.
 #[test]
 fn a_robot_that_syncs_and_goes_silent_is_a_fault() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let (port, robot) = scripted_robot(Duration::ZERO);
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
@@ -457,7 +457,7 @@ fn a_robot_that_syncs_and_goes_silent_is_a_fault() {
 /// A link that drops mid-run is counted in the report, and the run goes on after it.
 #[test]
 fn a_lost_link_is_counted_in_the_report() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     let handle = robot.handle.clone();
@@ -476,7 +476,7 @@ fn a_lost_link_is_counted_in_the_report() {
 
 #[test]
 fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let robot = TcpRobot::start();
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
@@ -496,7 +496,7 @@ fn a_joystick_that_is_not_an_input_device_is_refused_before_the_robot_moves() {
 /// it cleanly before the motors are ever enabled.
 #[test]
 fn sigterm_while_starting_ends_the_run_before_the_motors_are_enabled() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let (port, robot) = scripted_robot(Duration::from_millis(1500));
     let out = tempfile::tempdir().unwrap();
     let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))

@@ -100,7 +100,7 @@ fn rollout(model: &Path, start: &str, dt: &str, steps: &str) -> Output {
 
 #[test]
 fn train_ds_then_rollout_recovers_a_stable_linear_system() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let (model, points, stdout) = train(dir.path());
     // The report: BIC for every K, the choice, the training error, the plot.
@@ -164,7 +164,7 @@ fn train_ds_then_rollout_recovers_a_stable_linear_system() {
 
 #[test]
 fn damaged_model_files_are_refused_with_their_reason() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let (model, _, _) = train(dir.path());
     let good = std::fs::read_to_string(&model).unwrap();
@@ -250,7 +250,7 @@ fn write_function_samples(path: &Path) {
 
 #[test]
 fn train_ann_learns_a_smooth_function_through_the_binary() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("samples.csv");
     let model = dir.path().join("ann.json");

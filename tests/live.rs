@@ -17,8 +17,6 @@ use omnipilot::runtime::run::{run_with, LiveSpec, RunHooks, RunOptions};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
 
-use crate::robot::PTY_LOCK;
-
 const TOKEN: &str = "live-test-token-0123456789";
 
 fn root() -> &'static Path {
@@ -145,8 +143,7 @@ fn subscribe(ws: &mut WebSocket<TcpStream>, channels: &[u64]) {
 
 #[test]
 fn a_viewer_sees_camera_sonar_and_pose_live_and_a_stalled_viewer_slows_nothing() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let token_file = out.path().join("token");
     std::fs::write(&token_file, format!("{TOKEN}\n")).unwrap();

@@ -58,7 +58,7 @@ fn files_in(dir: &str) -> Vec<String> {
 
 #[test]
 fn the_package_installs_into_a_scratch_root_and_runs_from_there() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let tmp = tempfile::tempdir().unwrap();
     let deb = build_deb(tmp.path());
 

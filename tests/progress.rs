@@ -89,7 +89,7 @@ fn check_progress_lines(stderr: &str, label: &str) -> Vec<(String, usize)> {
 /// hidden sizes 1..=9 (40 epochs at most each, to be quick), at most 9 lines.
 #[test]
 fn progress_lines_in_a_pipe_and_none_with_quiet_and_the_same_models() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("spiral.csv");
     write_spiral_demos(&csv);

@@ -18,8 +18,6 @@ use omnipilot::perception::features::FeatureVector;
 use omnipilot::runtime::recorder::Recorder;
 use omnipilot::task::Task;
 
-use crate::robot::PTY_LOCK;
-
 /// The MCAP magic (spec: "Magic").
 const MAGIC: [u8; 8] = [0x89, b'M', b'C', b'A', b'P', b'0', b'\r', b'\n'];
 
@@ -139,8 +137,7 @@ fn root() -> PathBuf {
 
 #[test]
 fn a_run_killed_with_sigkill_leaves_a_complete_mcap_file_up_to_its_last_flush() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .current_dir(root())

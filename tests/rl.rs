@@ -39,7 +39,7 @@ fn train(init: &Path, out: &Path, extra: &[&str]) -> Output {
 
 #[test]
 fn train_rl_writes_report_plots_and_a_loadable_model() {
-    let _cpu = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _cpu = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("corridor_rl.json");
     let stdout = ok(train(&repo("models/corridor_ds.json"), &out, &[]));
@@ -142,7 +142,7 @@ fn train_rl_refuses_bad_input_naming_it() {
 /// README "Reinforcement learning"). Times are measured and reported there, not here.
 #[test]
 fn from_scratch_sparse_optimized_converges_within_ten_iterations() {
-    let _cpu = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _cpu = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("scratch.json");
     ok(bin()

@@ -16,9 +16,6 @@ use omnipilot::robot::transport::RobotEndpoint;
 use omnipilot::sim::body::{BodyLimits, BodyMotion, RobotBody, SonarEcho};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions, PtyEmulator};
 
-/// `TTYPort::pair()` is not thread-safe; every pty creation in this binary goes through here.
-pub static PTY_LOCK: Mutex<()> = Mutex::new(());
-
 /// Range the fake body reports for transducer `i`: 0.5 m + 0.25 m·i.
 fn fake_range_m(i: u8) -> f64 {
     0.5 + 0.25 * f64::from(i)
@@ -115,7 +112,6 @@ impl RobotBody for FakeBody {
 }
 
 fn spawn_pty(body: &Arc<Mutex<FakeBody>>) -> PtyEmulator {
-    let _guard = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     Emulator::new(body.clone(), EmulatorOptions::default())
         .spawn_pty()
         .expect("pty emulator")

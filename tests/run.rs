@@ -16,8 +16,6 @@ use omnipilot::runtime::run::{run, RunOptions};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions};
 use omnipilot::sim::world::World;
 
-use crate::robot::PTY_LOCK;
-
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -28,8 +26,7 @@ fn wander() -> Config {
 
 #[test]
 fn run_on_the_in_process_sim_drives_and_writes_the_report() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         record: true,
@@ -101,7 +98,7 @@ fn run_on_the_in_process_sim_drives_and_writes_the_report() {
 
 #[test]
 fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let body = crate::fixtures::sim_body("office.toml", 3);
     let start = body.lock().unwrap().pose();
     let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
@@ -138,8 +135,8 @@ fn run_over_tcp_drives_the_simulator_server_like_mobilesim() {
 
 #[test]
 fn a_panicking_robot_thread_still_disables_the_motors() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    // Its panic is in a thread of no run: it would stop every run beside it.
+    let _alone = crate::alone();
     let body = crate::fixtures::sim_body("corridor_straight.toml", 1);
     let pty = Emulator::new(body, EmulatorOptions::default())
         .spawn_pty()
@@ -186,8 +183,7 @@ fn a_panicking_robot_thread_still_disables_the_motors() {
 
 #[test]
 fn sigterm_stops_the_binary_cleanly_with_a_report() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let mut child = Process::new(env!("CARGO_BIN_EXE_omnipilot"))
         .current_dir(root())
@@ -226,8 +222,7 @@ fn topic_counts(bytes: &[u8]) -> std::collections::BTreeMap<String, u64> {
 
 #[test]
 fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_features() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         record: true,
@@ -334,8 +329,7 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
 
 #[test]
 fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     // The bench recording: 30 frames at 15 fps, i.e. 2 s of camera, then the source ends.
     let replay = root().join("benches/data/frames.mcap");
@@ -363,8 +357,7 @@ fn run_replays_a_recording_as_its_camera_and_a_stalled_camera_withholds_features
 
 #[test]
 fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let opts = |camera: &str| RunOptions {
         camera: Some(camera.into()),
@@ -386,7 +379,7 @@ fn a_bad_camera_is_refused_with_the_allowed_forms_before_the_robot_moves() {
 
 #[test]
 fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let body = crate::fixtures::sim_body("office.toml", 5);
     let emulator = Emulator::new(body.clone(), EmulatorOptions::default());
     let handle = emulator.handle();
@@ -432,8 +425,7 @@ fn run_over_tcp_renders_the_world_map_at_the_odometry_pose_with_sim_world() {
 fn teleop_joystick_drives_from_an_event_stream() {
     use omnipilot::runtime::run::{run_with, RunHooks};
     use omnipilot::teleop::input::{AxisRange, EventType, InputEvent, KeyCode, Scripted};
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let stick = |axes: Vec<(u16, AxisRange)>| Scripted {
         axes,
@@ -490,8 +482,7 @@ fn teleop_joystick_drives_from_an_event_stream() {
 fn teleop_remote_drives_while_the_station_sends_and_stops_on_silence() {
     use omnipilot::teleop::remote::encode_line;
     use std::io::{BufRead, Read, Write};
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let free_port = || {
         TcpListener::bind("127.0.0.1:0")
@@ -602,8 +593,7 @@ fn a_recorded_run_exports_as_a_demonstration_csv() {
     use omnipilot::demo::export::export;
     use omnipilot::learn::behavior::DemoTable;
     use omnipilot::task::Task;
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let out = tempfile::tempdir().unwrap();
     let opts = RunOptions {
         record: true,

@@ -12,8 +12,6 @@ use omnipilot::runtime::recorder::topics;
 use omnipilot::runtime::run::{run, RunOptions};
 use omnipilot::teleop::MAX_STREAMED_COMMAND_AGE_S;
 
-use crate::robot::PTY_LOCK;
-
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -120,8 +118,7 @@ fn probe(link: &mut TcpStream, line: &[u8], period: Duration) {
 /// the probe. Without the 300 ms bound it would drive a whole second on each.
 #[test]
 fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let text = std::fs::read_to_string(root().join("models/wander.toml"))
         .unwrap()
         .replace("max_command_age_ms = 500 ", "max_command_age_ms = 1000");
@@ -191,8 +188,7 @@ fn bad_lines_a_dribble_or_silence_stop_the_robot_within_300_ms() {
 #[test]
 fn the_station_is_obeyed_only_after_auth_with_the_token() {
     use std::os::unix::fs::PermissionsExt;
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::timing();
     let config = Config::load(&root().join("models/wander.toml")).unwrap();
     let out = tempfile::tempdir().unwrap();
     let path = out.path().join("made.token");

@@ -16,8 +16,6 @@ use omnipilot::runtime::run::{run, RunOptions};
 #[path = "support/webdriver.rs"]
 mod webdriver;
 
-use crate::robot::PTY_LOCK;
-
 const TOKEN: &str = "0123456789abcdef0123456789abcdef";
 
 /// The fake wheel: a non-standard gamepad (axis 0 the wheel, -1 full left; axis 1 the
@@ -143,8 +141,7 @@ fn wait_for(session: &webdriver::Session, script: &str, secs: f64) -> bool {
 /// - the recording exports as a demonstration (`demo-export`).
 #[test]
 fn the_browser_station_drives_with_the_token_and_only_its_driver() {
-    let _timing = crate::TIMING_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let _pty = PTY_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _timing = crate::alone();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = Config::load(&root.join("models/wander.toml")).unwrap();
     let out = tempfile::tempdir().unwrap();

@@ -152,38 +152,36 @@ impl Grabber {
         let stop = Arc::new(AtomicBool::new(false));
         let stop_t = stop.clone();
         let name = source.describe();
-        let handle = std::thread::Builder::new()
-            .name("grabber".into())
-            .spawn(move || {
-                let mut stats = GrabberStats::default();
-                let mut consecutive = 0u32;
-                while !stop_t.load(Ordering::Relaxed) {
-                    let _grab = tracing::trace_span!("grab").entered();
-                    match source.grab(writer.buffer_mut(), clock.now_s()) {
-                        Ok(Grab::Frame) => {
-                            stats.frames += 1;
-                            writer.publish_filled(clock.now_s());
-                            consecutive = 0;
-                        }
-                        Ok(Grab::Ended) => {
-                            stats.ended = true;
+        let handle = crate::threads::spawn_named("grabber", move || {
+            let mut stats = GrabberStats::default();
+            let mut consecutive = 0u32;
+            while !stop_t.load(Ordering::Relaxed) {
+                let _grab = tracing::trace_span!("grab").entered();
+                match source.grab(writer.buffer_mut(), clock.now_s()) {
+                    Ok(Grab::Frame) => {
+                        stats.frames += 1;
+                        writer.publish_filled(clock.now_s());
+                        consecutive = 0;
+                    }
+                    Ok(Grab::Ended) => {
+                        stats.ended = true;
+                        break;
+                    }
+                    Err(e) => {
+                        tracing::warn!("{name}: {e}");
+                        stats.errors += 1;
+                        stats.last_error = Some(e.to_string());
+                        consecutive += 1;
+                        if consecutive >= max_consecutive_errors.max(1) {
+                            stats.gave_up = true;
                             break;
                         }
-                        Err(e) => {
-                            tracing::warn!("{name}: {e}");
-                            stats.errors += 1;
-                            stats.last_error = Some(e.to_string());
-                            consecutive += 1;
-                            if consecutive >= max_consecutive_errors.max(1) {
-                                stats.gave_up = true;
-                                break;
-                            }
-                            std::thread::sleep(Duration::from_millis(10));
-                        }
+                        std::thread::sleep(Duration::from_millis(10));
                     }
                 }
-                stats
-            })?;
+            }
+            stats
+        })?;
         Ok((
             Grabber {
                 stop,

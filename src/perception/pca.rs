@@ -183,6 +183,80 @@ impl MaskGrid {
     }
 }
 
+/// The projection of every run-time frame onto the first k components, as
+/// [`Pca::project`] computes it but in single precision with the mean folded in:
+/// yᵢ = vᵢᵀx − vᵢᵀmean, the offsets vᵢᵀmean precomputed in f64, the weights and the image
+/// in f32 and 16 partial sums per component. Half the bytes of the f64 components and no
+/// subtraction per value: the 20 dot products of 4096 values took 4.3 % of a whole frame.
+/// On block fractions in [0, 1] and unit-norm components the result is within 1e-4 of
+/// [`Pca::project`] (|vᵢᵀx| ≤ ‖x‖ ≤ 64, f32 sums of ≤ 256 terms a lane).
+#[derive(Debug, Clone)]
+pub struct Projector {
+    dim: usize,
+    /// Row-major `k × dim`.
+    weights: Vec<f32>,
+    offsets: Vec<f64>,
+    /// The image in f32 (reused).
+    image: Vec<f32>,
+}
+
+/// Partial sums per dot product in [`Projector::project`]: four SSE registers of f32,
+/// enough independent adds to hide their latency.
+const PROJECTOR_LANES: usize = 16;
+
+impl Projector {
+    /// Components projected onto.
+    pub fn k(&self) -> usize {
+        self.offsets.len()
+    }
+
+    /// yᵢ for i < k into `out` (k values). Allocates nothing.
+    pub fn project(&mut self, x: &[f64], out: &mut [f64]) -> Result<(), PcaError> {
+        if x.len() != self.dim {
+            return Err(PcaError::Dimension {
+                what: "image".into(),
+                expected: self.dim,
+                got: x.len(),
+            });
+        }
+        if out.len() != self.k() {
+            return Err(PcaError::Dimension {
+                what: "projection".into(),
+                expected: self.k(),
+                got: out.len(),
+            });
+        }
+        for (d, &v) in self.image.iter_mut().zip(x) {
+            *d = v as f32;
+        }
+        for ((y, w), &offset) in out
+            .iter_mut()
+            .zip(self.weights.chunks_exact(self.dim))
+            .zip(&self.offsets)
+        {
+            let mut acc = [0.0f32; PROJECTOR_LANES];
+            let (xc, wc) = (
+                self.image.chunks_exact(PROJECTOR_LANES),
+                w.chunks_exact(PROJECTOR_LANES),
+            );
+            let mut s: f64 = xc
+                .remainder()
+                .iter()
+                .zip(wc.remainder())
+                .map(|(&a, &b)| f64::from(a * b))
+                .sum();
+            for (xs, ws) in xc.zip(wc) {
+                for l in 0..PROJECTOR_LANES {
+                    acc[l] += xs[l] * ws[l];
+                }
+            }
+            s += acc.iter().map(|&a| f64::from(a)).sum::<f64>();
+            *y = s - offset;
+        }
+        Ok(())
+    }
+}
+
 /// Bytes `0x01` in every lane of a `u64`.
 const LANES_01: u64 = 0x0101_0101_0101_0101;
 
@@ -376,6 +450,36 @@ impl Pca {
             *y = s;
         }
         Ok(())
+    }
+
+    /// The run-time form of [`Self::project`] onto the first `k` components
+    /// ([`Projector`]). Allocates.
+    pub fn projector(&self, k: usize) -> Result<Projector, PcaError> {
+        if k > self.n_components() {
+            return Err(PcaError::TooManyComponents {
+                k,
+                available: self.n_components(),
+            });
+        }
+        let weights = self.components[..k * self.dim]
+            .iter()
+            .map(|&v| v as f32)
+            .collect();
+        let offsets = (0..k)
+            .map(|i| {
+                self.component(i)
+                    .iter()
+                    .zip(&self.mean)
+                    .map(|(v, m)| v * m)
+                    .sum()
+            })
+            .collect();
+        Ok(Projector {
+            dim: self.dim,
+            weights,
+            offsets,
+            image: vec![0.0; self.dim],
+        })
     }
 
     /// x̂ = mean + Σᵢ yᵢ vᵢ over the given coefficients into `out`. Allocates nothing.
@@ -734,6 +838,53 @@ mod tests {
         assert!(matches!(
             pca.project(x, &mut too_many),
             Err(PcaError::TooManyComponents { .. })
+        ));
+    }
+
+    #[test]
+    fn the_projector_matches_project_within_its_stated_bound() {
+        // Block fractions in [0, 1] on the default 64 × 64 grid: random masks' fractions
+        // around a fitted mean, and an image the components were not fitted on.
+        let side = DEFAULT_GRID_SIDE;
+        let dim = side * side;
+        let image = |seed: u64| -> Vec<f64> {
+            let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+            (0..dim)
+                .map(|j| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    let noise = (state >> 11) as f64 / (1u64 << 53) as f64;
+                    // A smooth floor-like pattern plus noise, kept in [0, 1].
+                    let (r, c) = ((j / side) as f64, (j % side) as f64);
+                    (0.5 + 0.3 * (r / 9.0 + seed as f64).sin() * (c / 7.0).cos() + 0.2 * noise
+                        - 0.1)
+                        .clamp(0.0, 1.0)
+                })
+                .collect()
+        };
+        let data: Vec<Vec<f64>> = (0..30).map(image).collect();
+        let pca = Pca::fit(&data, side, 20).unwrap();
+        let k = pca.n_components().min(20);
+        let mut projector = pca.projector(k).unwrap();
+        assert_eq!(projector.k(), k);
+        let (mut exact, mut fast) = (vec![0.0; k], vec![0.0; k]);
+        let mut worst = 0.0f64;
+        for x in data.iter().take(5).chain([&image(99)]) {
+            pca.project(x, &mut exact).unwrap();
+            projector.project(x, &mut fast).unwrap();
+            for (a, b) in exact.iter().zip(&fast) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        assert!(worst <= 1e-4, "largest difference {worst}");
+        assert!(matches!(
+            pca.projector(pca.n_components() + 1),
+            Err(PcaError::TooManyComponents { .. })
+        ));
+        assert!(matches!(
+            projector.project(&data[0][1..], &mut fast),
+            Err(PcaError::Dimension { .. })
         ));
     }
 

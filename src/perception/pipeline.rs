@@ -23,7 +23,7 @@ use crate::omni::{OmniLut, OmniRig};
 use crate::perception::features::{
     FeatureError, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
-use crate::perception::pca::{MaskGrid, Pca, PcaError};
+use crate::perception::pca::{MaskGrid, Pca, PcaError, Projector};
 use crate::perception::segment::{
     FloorSeed, SegmentError, SegmentParams, Segmentation, Segmenter, SONARS,
 };
@@ -71,7 +71,7 @@ pub struct Pipeline {
 /// The optional PCA projection with its buffers.
 #[derive(Clone)]
 struct PcaStage {
-    pca: Pca,
+    projector: Projector,
     grid: MaskGrid,
     image: Vec<f64>,
     projection: Vec<f64>,
@@ -102,19 +102,13 @@ impl Pipeline {
     /// `pca` (its images are block averages over the model's grid, [`MaskGrid`], built
     /// here from this pipeline's LUT). Allocates; call it before the control loop.
     pub fn set_pca(&mut self, pca: Pca, k: usize) -> Result<(), PipelineError> {
-        if k > pca.n_components() {
-            return Err(PcaError::TooManyComponents {
-                k,
-                available: pca.n_components(),
-            }
-            .into());
-        }
+        let projector = pca.projector(k)?;
         let grid = MaskGrid::new(&self.lut, pca.grid_side())?;
         self.pca = Some(PcaStage {
             image: vec![0.0; grid.dim()],
             projection: vec![0.0; k],
             grid,
-            pca,
+            projector,
         });
         Ok(())
     }
@@ -200,7 +194,7 @@ impl Pipeline {
         if let Some(s) = &mut self.pca {
             s.grid
                 .downsample(&self.segmentation.floor_mask, &mut s.image);
-            s.pca.project(&s.image, &mut s.projection)?;
+            s.projector.project(&s.image, &mut s.projection)?;
         }
         Ok(&self.features)
     }

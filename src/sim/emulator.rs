@@ -195,26 +195,32 @@ impl<B: RobotBody + 'static> Emulator<B> {
         self.handle.clone()
     }
 
-    /// Creates a pty pair and serves its master on a new thread. Creating pty pairs is not
-    /// thread-safe in `serialport`; callers that create several must serialise the calls.
+    /// Creates a pty pair and serves its master on a new thread. `serialport` does not
+    /// promise that creating pty pairs is thread-safe (on Linux it uses `ptsname_r`, on
+    /// other systems the static buffer of `ptsname`), so every creation in the process is
+    /// serialised here and callers need no lock of their own.
     pub fn spawn_pty(self) -> io::Result<PtyEmulator> {
-        let (master, slave) = TTYPort::pair().map_err(io::Error::from)?;
+        static PAIR_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let pair = {
+            // A panic while holding it cannot leave the lock's () inconsistent.
+            let _creating = PAIR_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+            TTYPort::pair()
+        };
+        let (master, slave) = pair.map_err(io::Error::from)?;
         let slave_path = slave
             .name()
             .ok_or_else(|| io::Error::new(io::ErrorKind::NotFound, "pty slave has no name"))?;
         // `pair()` neither sets TIOCEXCL nor takes a flock on the slave, so clients can open
         // (and on reconnect reopen) it by path exclusively while this descriptor stays open.
         let handle = self.handle();
-        let join = std::thread::Builder::new()
-            .name("arcos-emulator".into())
-            .spawn(move || {
-                // Holding the slave open keeps the master readable while a client reopens it.
-                let _slave = slave;
-                let mut t = SerialTransport::from_port(master);
-                if let Err(e) = self.serve(&mut t) {
-                    tracing::warn!(error = %e, "emulator pty session ended");
-                }
-            })?;
+        let join = crate::threads::spawn_named("arcos-emulator", move || {
+            // Holding the slave open keeps the master readable while a client reopens it.
+            let _slave = slave;
+            let mut t = SerialTransport::from_port(master);
+            if let Err(e) = self.serve(&mut t) {
+                tracing::warn!(error = %e, "emulator pty session ended");
+            }
+        })?;
         Ok(PtyEmulator {
             join,
             slave_path,

@@ -247,11 +247,9 @@ impl TeleopInput {
             } => {
                 let feed = std::sync::Arc::new(remote::ViewFeed::default());
                 let (f, stop, t) = (feed.clone(), stop.clone(), token.clone());
-                threads.push(
-                    std::thread::Builder::new()
-                        .name("teleop-view".into())
-                        .spawn(move || remote::serve_view(listener, f, t, stop))?,
-                );
+                threads.push(crate::threads::spawn_named("teleop-view", move || {
+                    remote::serve_view(listener, f, t, stop)
+                })?);
                 view = Some(feed);
                 TeleopInput::Remote {
                     spec,
@@ -264,7 +262,8 @@ impl TeleopInput {
         };
         let (clock, stop, out) = (clock.clone(), stop.clone(), report.clone());
         let set = move |r: TeleopReport| *out.lock().unwrap_or_else(|e| e.into_inner()) = r;
-        threads.push(std::thread::Builder::new().name("teleop".into()).spawn(
+        threads.push(crate::threads::spawn_named(
+            "teleop",
             move || match input {
                 TeleopInput::Joystick(mapping, mut device) => {
                     let mut on_counts = |s: &joystick::TeleopStats| set(TeleopReport::Joystick(*s));

@@ -282,9 +282,7 @@ pub fn run_station(
     let state = std::sync::Arc::new(std::sync::Mutex::new((WheelState::default(), None)));
     {
         let state = state.clone();
-        std::thread::Builder::new()
-            .name("wheel".into())
-            .spawn(move || read_wheel(device, &map, &state))?;
+        crate::threads::spawn_named("wheel", move || read_wheel(device, &map, &state))?;
     }
     let mut link: Option<TcpStream> = None;
     let mut next_connect = std::time::Instant::now();

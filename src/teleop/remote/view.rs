@@ -174,11 +174,9 @@ pub fn serve_view(
         match listener.accept() {
             Ok((stream, _)) => {
                 let (feed, stop, token) = (feed.clone(), stop.clone(), token.clone());
-                let spawned = std::thread::Builder::new()
-                    .name("teleop-view".into())
-                    .spawn(move || {
-                        let _ = stream_view(stream, &feed, &token, &stop);
-                    });
+                let spawned = crate::threads::spawn_named("teleop-view", move || {
+                    let _ = stream_view(stream, &feed, &token, &stop);
+                });
                 if let Err(e) = spawned {
                     tracing::warn!("teleop view client: {e}");
                 }
