@@ -22,6 +22,12 @@ pub struct LbfgsConfig {
     /// relative, and an objective that goes to 0 (an exact fit) never meets it: each
     /// iteration still halves f, so the run ends at `max_iterations`.
     pub objective_floor_relative: f64,
+    /// Convergence over a window: stop when the last `window_iterations` iterations
+    /// together lowered f by ≤ `window_relative_decrease` · |f| (0 iterations disables).
+    /// A per-iteration test misses a run that creeps: a decrease of 1e-5·f per iteration
+    /// passes a 1e-8 test for ever, yet 20 such iterations gain only 2e-4 of f.
+    pub window_iterations: usize,
+    pub window_relative_decrease: f64,
     /// Sufficient decrease (Armijo) constant c1 = 1e-4 and curvature constant c2 = 0.9, the
     /// values Nocedal & Wright recommend for quasi-Newton methods.
     pub c1: f64,
@@ -39,6 +45,8 @@ impl Default for LbfgsConfig {
             initial_relative_gradient_tolerance: 0.0,
             relative_function_tolerance: 1e-12,
             objective_floor_relative: 0.0,
+            window_iterations: 0,
+            window_relative_decrease: 0.0,
             c1: 1e-4,
             c2: 0.9,
             max_line_search_evaluations: 40,
@@ -51,6 +59,8 @@ impl Default for LbfgsConfig {
 pub enum LbfgsStatus {
     GradientTolerance,
     FunctionTolerance,
+    /// The window test of [`LbfgsConfig::window_iterations`].
+    WindowTolerance,
     MaxIterations,
     /// No step satisfying the Wolfe conditions was found (usually: at the optimum to
     /// rounding). The best point found is returned.
@@ -115,6 +125,10 @@ where
         .gradient_tolerance
         .max(config.initial_relative_gradient_tolerance * g0);
     let f_floor = config.objective_floor_relative * f.abs();
+    // f after each of the last `window_iterations` iterations, a ring buffer indexed by
+    // iteration mod window; until the window has filled, the unwritten slots hold f(x0).
+    let window = config.window_iterations;
+    let mut f_window = vec![f; window];
     while iterations < config.max_iterations {
         if g.iter().fold(0.0f64, |a, v| a.max(v.abs())) <= g_stop {
             status = LbfgsStatus::GradientTolerance;
@@ -194,6 +208,17 @@ where
         if decrease <= config.relative_function_tolerance * scale {
             status = LbfgsStatus::FunctionTolerance;
             break;
+        }
+        if window > 0 {
+            let slot = iterations % window;
+            // The slot holds f of `window` iterations ago (iteration 0 is x0).
+            let window_decrease = f_window[slot] - f;
+            f_window[slot] = f;
+            if iterations >= window && window_decrease <= config.window_relative_decrease * f.abs()
+            {
+                status = LbfgsStatus::WindowTolerance;
+                break;
+            }
         }
     }
     LbfgsResult {
@@ -442,6 +467,51 @@ mod tests {
             "{r_floor:?} vs {r_plain:?}"
         );
         assert!(r_floor.f < 1e-6 * f0, "f {} vs f0 {f0}", r_floor.f);
+    }
+
+    #[test]
+    fn window_test_stops_on_convergence_before_the_cap() {
+        // f = 1 + Σ (x_i − 1)⁴ / 4: minimum f* = 1 at x = 1, approached only geometrically
+        // (the Hessian vanishes there), so with the gradient and per-iteration tests off the
+        // run goes on to the cap or to a failed line search at rounding. The window test
+        // (10 iterations, 1e-9 of f) must end it first, with f − f* small: while f − f*
+        // shrinks by a factor ρ per iteration the window's decrease is (f − f*)(ρ⁻¹⁰ − 1),
+        // so stopping bounds f − f* by 1e-9·f / (ρ⁻¹⁰ − 1); ρ ≤ 0.9 gives < 2e-9, and the
+        // assertion allows 1e-8.
+        let quartic = |x: &[f64], g: &mut [f64]| {
+            let mut v = 1.0;
+            for i in 0..x.len() {
+                let r = x[i] - 1.0;
+                g[i] = r * r * r;
+                v += 0.25 * r * r * r * r;
+            }
+            v
+        };
+        let x0 = [3.0, -2.0, 0.5, 4.0];
+        let plain = LbfgsConfig {
+            max_iterations: 2000,
+            gradient_tolerance: 0.0,
+            relative_function_tolerance: 0.0,
+            ..LbfgsConfig::default()
+        };
+        let windowed = LbfgsConfig {
+            window_iterations: 10,
+            window_relative_decrease: 1e-9,
+            ..plain.clone()
+        };
+        let r_plain = minimize(quartic, &x0, &plain);
+        let r_window = minimize(quartic, &x0, &windowed);
+        assert_eq!(
+            r_window.status,
+            LbfgsStatus::WindowTolerance,
+            "{r_window:?}"
+        );
+        assert!(r_window.iterations >= 10 && r_window.iterations < plain.max_iterations);
+        assert!(
+            r_window.iterations < r_plain.iterations,
+            "{r_window:?} vs {r_plain:?}"
+        );
+        assert!(r_window.f - 1.0 < 1e-8, "f − f* = {}", r_window.f - 1.0);
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //! such A_k is reachable, so V(x) = xᵀx decreases along every trajectory at a rate of at
 //! least 2ε: global asymptotic stability at the origin is a property of the representation,
 //! not of the optimiser's luck. The objective is the mean squared error of ẋ over the
-//! demonstration points, with the analytic gradient derived in `objective`.
+//! demonstration points, with the analytic gradient derived in `objective`, or
+//! ([`SedsObjective::Likelihood`]) the paper's other one, the negative log-likelihood of
+//! (x, ẋ) under the constrained joint mixture, its gradient in `likelihood_point`.
 //!
 //! Training runs in isotropically scaled units (x / s_x, ẋ / s_v with s the RMS over all
 //! coordinates) so the same tolerances and ε fit any data units; an isotropic scale keeps
@@ -236,9 +238,23 @@ impl SedsEvaluator {
     }
 }
 
+/// What SEDS minimises (Khansari-Zadeh & Billard 2011 §IV offer both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SedsObjective {
+    /// ½ mean ‖ŷ − ẋ‖² over the points (scaled units).
+    Mse,
+    /// Mean negative log-likelihood of (x, ẋ) under the joint mixture whose component k is
+    /// N(x; μ_k, Σ_k) N(ẋ; A_k x, R_k): the joint Gaussian with μ_ẋ = A_k μ_k and
+    /// Σ_ẋx = A_k Σ_k, factored into its state marginal and its conditional. R_k (the
+    /// velocity noise, a Cholesky factor with log-diagonal) is trained and then dropped:
+    /// the field Σ h_k A_k x does not use it.
+    Likelihood,
+}
+
 /// SEDS settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SedsConfig {
+    pub objective: SedsObjective,
     pub lbfgs: LbfgsConfig,
     /// ε of A = −(MMᵀ + εI) + W in scaled units (rate relative to s_v/s_x): the slowest
     /// guaranteed contraction. 1e-3 bounds the worst time constant at 1000 data time
@@ -252,6 +268,7 @@ pub struct SedsConfig {
 impl Default for SedsConfig {
     fn default() -> Self {
         Self {
+            objective: SedsObjective::Mse,
             lbfgs: LbfgsConfig {
                 max_iterations: 2000,
                 // Stop when one iteration lowers the MSE by < 1e-8 of the initial MSE. The
@@ -262,6 +279,14 @@ impl Default for SedsConfig {
                 relative_function_tolerance: 1e-8,
                 objective_floor_relative: 1.0,
                 gradient_tolerance: 1e-9,
+                // Stop when 20 iterations together lowered the objective by < 0.1 %. The
+                // per-iteration test above still let 25 of the 26 LASA shapes (`make lasa`,
+                // K = 10) run to the 2000-iteration cap; with this one they stop after
+                // 100–1250 (MSE objective), training 0.93 → 0.25 s a shape, mean swept
+                // error area 409 → 403 mm², velocity RMS error 6.7 → 6.4 mm/s (README
+                // "LASA"). 1e-4 ran longer (0.56 s) and ended worse (SEA 416 mm²).
+                window_iterations: 20,
+                window_relative_decrease: 1e-3,
                 ..LbfgsConfig::default()
             },
             min_contraction: 1e-3,
@@ -274,7 +299,8 @@ impl Default for SedsConfig {
 #[derive(Debug, Clone)]
 pub struct SedsTraining {
     pub model: SedsModel,
-    /// MSE of ẋ (mean over points and dimensions, data units) of the initial feasible model.
+    /// MSE of ẋ (mean over points and dimensions, data units) of the initial feasible model
+    /// (whatever the objective).
     pub initial_mse: f64,
     pub final_mse: f64,
     pub iterations: usize,
@@ -296,38 +322,55 @@ pub fn train(
     let mut problem = Problem::new(states, velocities, dim, init, config)?;
     let theta0 = problem.initial_theta(init, config)?;
     let mut grad = vec![0.0; theta0.len()];
-    let initial_objective = problem.objective(&theta0, &mut grad);
+    problem.objective(&theta0, &mut grad);
+    let initial_mse = problem.mse(&theta0);
     let stage = progress.stage(
         "SEDS, L-BFGS iterations",
         config.lbfgs.max_iterations as u64,
     );
     let mse_scale = 2.0 * problem.scale_v * problem.scale_v / dim as f64;
+    let objective = config.objective;
     let result = minimize_observed(
         |t, g| problem.objective(t, g),
         &theta0,
         &config.lbfgs,
         &mut |_, f| {
-            stage.set_message(format_args!("MSE {:.3e}", f * mse_scale));
+            match objective {
+                SedsObjective::Mse => stage.set_message(format_args!("MSE {:.3e}", f * mse_scale)),
+                SedsObjective::Likelihood => stage.set_message(format_args!("NLL {f:.4}")),
+            }
             stage.inc(1);
         },
     );
     stage.finish();
+    let final_mse = problem.mse(&result.x);
     let model = problem.model(&result.x);
     model.check()?;
     Ok(SedsTraining {
         model,
-        initial_mse: initial_objective * mse_scale,
-        final_mse: result.f * mse_scale,
+        initial_mse,
+        final_mse,
         iterations: result.iterations,
         evaluations: result.evaluations,
         status: result.status,
     })
 }
 
-/// Parameter vector layout per component (P = 1 + D + 2D² values):
-/// logit | μ (D) | Cholesky factor, lower triangle row by row, diagonal as ln (D(D+1)/2) |
-/// M (D×D) | W strict lower triangle (D(D−1)/2).
-fn params_per_component(d: usize) -> usize {
+/// Parameter vector layout per component (P = 1 + D + 2D² values, + D(D+1)/2 for the
+/// likelihood): logit | μ (D) | Cholesky factor, lower triangle row by row, diagonal as ln
+/// (D(D+1)/2) | M (D×D) | W strict lower triangle (D(D−1)/2) | likelihood only: the
+/// Cholesky factor of R, laid out as Σ's.
+fn params_per_component(d: usize, objective: SedsObjective) -> usize {
+    1 + d
+        + 2 * d * d
+        + match objective {
+            SedsObjective::Mse => 0,
+            SedsObjective::Likelihood => d * (d + 1) / 2,
+        }
+}
+
+/// Offset of R's factor in a component's block.
+fn r_offset(d: usize) -> usize {
     1 + d + 2 * d * d
 }
 
@@ -340,6 +383,7 @@ struct Problem {
     d: usize,
     k: usize,
     eps: f64,
+    objective: SedsObjective,
     scale_x: f64,
     scale_v: f64,
     /// Scaled states and velocities, N×D row-major.
@@ -353,10 +397,18 @@ struct Problem {
     log_norm: Vec<f64>,
     m: Vec<f64>,
     a: Vec<f64>,
+    /// Likelihood only: Cholesky factors Q_k of R_k, their inverses, Σ_i ln Q_ii.
+    r_chol: Vec<f64>,
+    r_inv_chol: Vec<f64>,
+    r_log_det_half: Vec<f64>,
     // Per-point scratch.
     ell: Vec<f64>,
+    /// ln Σ_k exp ℓ_k of the last `responsibilities` call.
+    log_total: f64,
     v: Vec<f64>,
     z: Vec<f64>,
+    /// Likelihood only: Q_k⁻¹ (ẋ − A_k x).
+    zr: Vec<f64>,
     e: Vec<f64>,
     w: Vec<f64>,
     // Gradient accumulators.
@@ -364,6 +416,7 @@ struct Problem {
     acc_l: Vec<f64>,
     acc_mu: Vec<f64>,
     acc_logit: Vec<f64>,
+    acc_r: Vec<f64>,
 }
 
 fn rms(values: &[f64]) -> f64 {
@@ -408,6 +461,7 @@ impl Problem {
             d,
             k,
             eps: config.min_contraction,
+            objective: config.objective,
             scale_x,
             scale_v,
             x: states.iter().map(|v| v / scale_x).collect(),
@@ -419,15 +473,21 @@ impl Problem {
             log_norm: vec![0.0; k],
             m: vec![0.0; k * d * d],
             a: vec![0.0; k * d * d],
+            r_chol: vec![0.0; k * d * d],
+            r_inv_chol: vec![0.0; k * d * d],
+            r_log_det_half: vec![0.0; k],
             ell: vec![0.0; k],
+            log_total: 0.0,
             v: vec![0.0; k * d],
             z: vec![0.0; k * d],
+            zr: vec![0.0; k * d],
             e: vec![0.0; d],
             w: vec![0.0; d],
             acc_a: vec![0.0; k * d * d],
             acc_l: vec![0.0; k * d * d],
             acc_mu: vec![0.0; k * d],
             acc_logit: vec![0.0; k],
+            acc_r: vec![0.0; k * d * d],
         })
     }
 
@@ -436,7 +496,7 @@ impl Problem {
     fn initial_theta(&mut self, init: &Gmm, config: &SedsConfig) -> Result<Vec<f64>, SedsError> {
         let (d, k) = (self.d, self.k);
         let dj = 2 * d;
-        let p = params_per_component(d);
+        let p = params_per_component(d, self.objective);
         let mut theta = vec![0.0; k * p];
         let mut block = vec![0.0; d * d];
         let mut l = vec![0.0; d * d];
@@ -465,7 +525,7 @@ impl Problem {
         let mut num = vec![0.0; k * d];
         let mut den = vec![0.0; k * d];
         for n in 0..self.n {
-            self.responsibilities(n);
+            self.responsibilities(n, false);
             let x = &self.x[n * d..(n + 1) * d];
             let y = &self.y[n * d..(n + 1) * d];
             for c in 0..k {
@@ -489,13 +549,62 @@ impl Problem {
                 t[1 + d + d * (d + 1) / 2 + i * d + i] = (-a_ii - self.eps).sqrt();
             }
         }
+        if self.objective == SedsObjective::Likelihood {
+            self.initial_noise(&mut theta)?;
+        }
         Ok(theta)
+    }
+
+    /// R_k of the start: the h-weighted covariance of the residuals ẋ − A_k x under the
+    /// start's A_k, plus R_FLOOR·I (scaled units, where the velocities have RMS 1).
+    fn initial_noise(&mut self, theta: &mut [f64]) -> Result<(), SedsError> {
+        const R_FLOOR: f64 = 1e-4;
+        let (d, k) = (self.d, self.k);
+        let p = params_per_component(d, self.objective);
+        self.decode(theta);
+        let mut cov = vec![0.0; k * d * d];
+        let mut weight = vec![0.0; k];
+        for n in 0..self.n {
+            self.responsibilities(n, false);
+            let y = &self.y[n * d..(n + 1) * d];
+            for c in 0..k {
+                let h = self.ell[c];
+                weight[c] += h;
+                for i in 0..d {
+                    let ei = y[i] - self.v[c * d + i];
+                    for j in 0..d {
+                        cov[c * d * d + i * d + j] += h * ei * (y[j] - self.v[c * d + j]);
+                    }
+                }
+            }
+        }
+        let mut l = vec![0.0; d * d];
+        for c in 0..k {
+            let block = &mut cov[c * d * d..(c + 1) * d * d];
+            for i in 0..d {
+                for j in 0..d {
+                    block[i * d + j] /= weight[c].max(f64::MIN_POSITIVE);
+                }
+                block[i * d + i] += R_FLOOR;
+            }
+            if !cholesky_lower(block, d, &mut l) {
+                return Err(SedsError::NotPositiveDefinite { component: c });
+            }
+            let t = &mut theta[c * p + r_offset(d)..(c + 1) * p];
+            for i in 0..d {
+                for j in 0..i {
+                    t[tri(i, j)] = l[i * d + j];
+                }
+                t[tri(i, i)] = l[i * d + i].ln();
+            }
+        }
+        Ok(())
     }
 
     /// θ → priors, means, Cholesky factors and inverses, log normalisers, M and A.
     fn decode(&mut self, theta: &[f64]) {
         let (d, k) = (self.d, self.k);
-        let p = params_per_component(d);
+        let p = params_per_component(d, self.objective);
         let max_logit = (0..k)
             .map(|c| theta[c * p])
             .fold(f64::NEG_INFINITY, f64::max);
@@ -534,14 +643,32 @@ impl Problem {
                     a[i * d + j] = -mmt - if i == j { self.eps } else { 0.0 } + skew;
                 }
             }
+            if self.objective == SedsObjective::Likelihood {
+                let q = &mut self.r_chol[c * d * d..(c + 1) * d * d];
+                q.fill(0.0);
+                let mut log_det_half = 0.0;
+                for i in 0..d {
+                    for j in 0..i {
+                        q[i * d + j] = t[r_offset(d) + tri(i, j)];
+                    }
+                    let ld = t[r_offset(d) + tri(i, i)];
+                    q[i * d + i] = ld.exp();
+                    log_det_half += ld;
+                }
+                lower_inverse(q, d, &mut self.r_inv_chol[c * d * d..(c + 1) * d * d]);
+                self.r_log_det_half[c] = log_det_half;
+            }
         }
     }
 
     /// For point n: z_k = U_k (x − μ_k) into `z`, A_k x into `v`, and the normalised
-    /// responsibilities h_k into `ell`.
-    fn responsibilities(&mut self, n: usize) {
+    /// responsibilities h_k into `ell` (ℓ_k = ln π_k N(x; μ_k, Σ_k) + const), their
+    /// log-normaliser into `log_total`. With `joint`, ℓ_k also has the velocity term
+    /// ln N(ẋ; A_k x, R_k) + const, and Q_k⁻¹ (ẋ − A_k x) goes into `zr` (likelihood only).
+    fn responsibilities(&mut self, n: usize, joint: bool) {
         let (d, k) = (self.d, self.k);
         let x = &self.x[n * d..(n + 1) * d];
+        let y = &self.y[n * d..(n + 1) * d];
         let mut max = f64::NEG_INFINITY;
         for c in 0..k {
             let u = &self.inv_chol[c * d * d..(c + 1) * d * d];
@@ -560,6 +687,18 @@ impl Problem {
                 self.v[c * d + i] = (0..d).map(|j| a[i * d + j] * x[j]).sum();
             }
             self.ell[c] = self.log_norm[c] - 0.5 * q;
+            if joint {
+                let u = &self.r_inv_chol[c * d * d..(c + 1) * d * d];
+                let mut qr = 0.0;
+                for i in 0..d {
+                    let zi: f64 = (0..=i)
+                        .map(|j| u[i * d + j] * (y[j] - self.v[c * d + j]))
+                        .sum();
+                    self.zr[c * d + i] = zi;
+                    qr += zi * zi;
+                }
+                self.ell[c] += -0.5 * qr - self.r_log_det_half[c];
+            }
             max = max.max(self.ell[c]);
         }
         let mut total = 0.0;
@@ -567,6 +706,7 @@ impl Problem {
             *l = (*l - max).exp();
             total += *l;
         }
+        self.log_total = max + total.ln();
         for l in self.ell.iter_mut() {
             *l /= total;
         }
@@ -586,9 +726,14 @@ impl Problem {
         self.acc_l.fill(0.0);
         self.acc_mu.fill(0.0);
         self.acc_logit.fill(0.0);
+        self.acc_r.fill(0.0);
         let mut j_total = 0.0;
         for n in 0..n_pts {
-            self.responsibilities(n);
+            if self.objective == SedsObjective::Likelihood {
+                j_total += self.likelihood_point(n);
+                continue;
+            }
+            self.responsibilities(n, false);
             let x = &self.x[n * d..(n + 1) * d];
             let y = &self.y[n * d..(n + 1) * d];
             for i in 0..d {
@@ -630,7 +775,7 @@ impl Problem {
             }
         }
         let inv_n = 1.0 / n_pts as f64;
-        let p = params_per_component(d);
+        let p = params_per_component(d, self.objective);
         let delta_total: f64 = self.acc_logit.iter().sum();
         for c in 0..k {
             let g = &mut grad[c * p..(c + 1) * p];
@@ -662,8 +807,78 @@ impl Problem {
                     g[w_off + i * (i - 1) / 2 + jj] = (ga[i * d + jj] - ga[jj * d + i]) * inv_n;
                 }
             }
+            if self.objective == SedsObjective::Likelihood {
+                let q = &self.r_chol[c * d * d..(c + 1) * d * d];
+                let acc = &self.acc_r[c * d * d..(c + 1) * d * d];
+                let r_off = r_offset(d);
+                for i in 0..d {
+                    for jj in 0..i {
+                        g[r_off + tri(i, jj)] = acc[i * d + jj] * inv_n;
+                    }
+                    g[r_off + tri(i, i)] =
+                        (acc[i * d + i] * q[i * d + i] - self.acc_logit[c]) * inv_n;
+                }
+            }
         }
         j_total * inv_n
+    }
+
+    /// The likelihood objective's term of point n, −ln Σ_k π_k N(x; μ_k, Σ_k) N(ẋ; A_k x, R_k),
+    /// with its gradient added to the accumulators. With γ = softmax ℓ (the joint
+    /// responsibilities), δ_k = ∂J/∂ℓ_k = −γ_k enters the logits, μ_k and L_k as in
+    /// `objective`; e = ẋ − A_k x, z_r = Q_k⁻¹ e, w_r = Q_k⁻ᵀ z_r = R_k⁻¹ e give
+    /// ∂J/∂A_k = δ_k w_r xᵀ and ∂J/∂Q_k = δ_k (w_r z_rᵀ − diag(1/Q_ii)) (lower triangle).
+    fn likelihood_point(&mut self, n: usize) -> f64 {
+        let (d, k) = (self.d, self.k);
+        self.responsibilities(n, true);
+        let x = &self.x[n * d..(n + 1) * d];
+        for c in 0..k {
+            let delta = -self.ell[c];
+            self.acc_logit[c] += delta;
+            let u = &self.inv_chol[c * d * d..(c + 1) * d * d];
+            let z = &self.z[c * d..(c + 1) * d];
+            for i in 0..d {
+                self.w[i] = (i..d).map(|q| u[q * d + i] * z[q]).sum();
+            }
+            for i in 0..d {
+                self.acc_mu[c * d + i] += delta * self.w[i];
+                for jj in 0..=i {
+                    self.acc_l[c * d * d + i * d + jj] += delta * self.w[i] * z[jj];
+                }
+            }
+            let ur = &self.r_inv_chol[c * d * d..(c + 1) * d * d];
+            let zr = &self.zr[c * d..(c + 1) * d];
+            // `e` holds w_r here.
+            for i in 0..d {
+                self.e[i] = (i..d).map(|q| ur[q * d + i] * zr[q]).sum();
+            }
+            let acc_a = &mut self.acc_a[c * d * d..(c + 1) * d * d];
+            for i in 0..d {
+                for jj in 0..d {
+                    acc_a[i * d + jj] += delta * self.e[i] * x[jj];
+                }
+                for jj in 0..=i {
+                    self.acc_r[c * d * d + i * d + jj] += delta * self.e[i] * zr[jj];
+                }
+            }
+        }
+        // Both Gaussians' (2π)^(−D/2).
+        -self.log_total + d as f64 * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    /// MSE of ẋ of θ (mean over points and dimensions, data units), whatever the objective.
+    fn mse(&mut self, theta: &[f64]) -> f64 {
+        self.decode(theta);
+        let (d, k) = (self.d, self.k);
+        let mut sse = 0.0;
+        for n in 0..self.n {
+            self.responsibilities(n, false);
+            for i in 0..d {
+                let yhat: f64 = (0..k).map(|c| self.ell[c] * self.v[c * d + i]).sum();
+                sse += (yhat - self.y[n * d + i]).powi(2);
+            }
+        }
+        sse * self.scale_v * self.scale_v / (self.n * d) as f64
     }
 
     /// The model of θ in data units: μ = s_x μ', Σ = s_x² L'L'ᵀ, A = (s_v / s_x) A'.
@@ -777,6 +992,15 @@ mod tests {
 
     #[test]
     fn analytic_gradient_matches_finite_differences() {
+        gradient_matches_finite_differences(SedsObjective::Mse);
+    }
+
+    #[test]
+    fn likelihood_gradient_matches_finite_differences() {
+        gradient_matches_finite_differences(SedsObjective::Likelihood);
+    }
+
+    fn gradient_matches_finite_differences(objective: SedsObjective) {
         let (xs, vs) = demonstrations(&circle_starts(3, 4.0), 60);
         let init = crate::learn::gmm::fit(
             &joint(&xs, &vs, 2),
@@ -788,10 +1012,18 @@ mod tests {
             },
         )
         .unwrap();
-        let config = SedsConfig::default();
+        let config = SedsConfig {
+            objective,
+            ..SedsConfig::default()
+        };
         let mut problem = Problem::new(&xs, &vs, 2, &init.gmm, &config).unwrap();
         let mut theta = problem.initial_theta(&init.gmm, &config).unwrap();
-        // Move off the diagonal start so M's off-diagonals and W enter: deterministic ±0.3.
+        assert_eq!(
+            theta.len(),
+            init.gmm.n_components() * params_per_component(2, objective)
+        );
+        // Move off the diagonal start so M's off-diagonals, W and (likelihood) R's
+        // off-diagonal enter: deterministic ±0.3.
         for (i, t) in theta.iter_mut().enumerate() {
             *t += 0.3 * ((i as f64 * 1.618).sin());
         }
@@ -811,7 +1043,7 @@ mod tests {
             let fd = (fp - fm) / (2.0 * h);
             assert!(
                 (fd - grad[i]).abs() <= 1e-6 * g_max,
-                "θ[{i}]: analytic {} vs FD {fd} (max |g| {g_max})",
+                "{objective:?} θ[{i}]: analytic {} vs FD {fd} (max |g| {g_max})",
                 grad[i]
             );
         }
