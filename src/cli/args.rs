@@ -591,9 +591,17 @@ pub struct DsArgs {
     /// Column holding the trajectory id; without it, blank lines separate trajectories.
     #[arg(long)]
     pub group: Option<String>,
-    /// Largest number of Gaussians tried by BIC.
+    /// Largest number of Gaussians tried.
     #[arg(long, default_value_t = 10)]
     pub k_max: usize,
+    /// How K is chosen: bic (lowest BIC of EM on state and velocity) or held-out (EM and
+    /// SEDS on every other trajectory, K by the reproduction of the others; README "LASA").
+    #[arg(long, value_enum, default_value = "bic")]
+    pub select_k: crate::learn::fit::KSelection,
+    /// What SEDS minimises: mse (of the velocities) or likelihood (of state and velocity
+    /// under the constrained mixture).
+    #[arg(long, value_enum, default_value = "mse")]
+    pub objective: crate::learn::seds::SedsObjective,
     /// Seed of EM's k-means++ starts (training is deterministic for a seed).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

@@ -226,8 +226,12 @@ fn train_ds(a: DsArgs, show: Show) -> anyhow::Result<()> {
         state: &a.state,
         velocity: &a.velocity,
         group: a.group.as_deref(),
-        k_max: a.k_max,
-        seed: a.seed,
+        options: crate::learn::fit::DsOptions {
+            k_max: a.k_max,
+            seed: a.seed,
+            selection: a.select_k,
+            objective: a.objective,
+        },
         out: &a.out,
     };
     let r = crate::train::train_ds_from_csv(&job, &Progress::for_stderr("train ds", show))?;

@@ -239,7 +239,7 @@ impl SedsEvaluator {
 }
 
 /// What SEDS minimises (Khansari-Zadeh & Billard 2011 §IV offer both).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SedsObjective {
     /// ½ mean ‖ŷ − ẋ‖² over the points (scaled units).
     Mse,

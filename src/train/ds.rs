@@ -10,7 +10,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 
 use crate::learn::dataset::{read_csv, Dataset};
-use crate::learn::fit::{train_ds, TrainReport};
+use crate::learn::fit::{train_ds_with, DsOptions, TrainReport};
 use crate::learn::model::ModelFile;
 use crate::model_file::VersionedModel;
 use crate::plot::DsPlot;
@@ -25,9 +25,8 @@ pub struct DsTrainJob<'a> {
     pub velocity: &'a [String],
     /// Trajectory-id column; without it, blank lines separate trajectories.
     pub group: Option<&'a str>,
-    /// Largest number of Gaussians tried by BIC.
-    pub k_max: usize,
-    pub seed: u64,
+    /// K range and choice, EM seed, SEDS objective.
+    pub options: DsOptions,
     pub out: &'a Path,
 }
 
@@ -40,12 +39,11 @@ pub fn train_ds_from_csv(job: &DsTrainJob, progress: &Progress) -> Result<TrainR
         state,
         velocity,
         group,
-        k_max,
-        seed,
+        options,
         out,
     } = *job;
     let data = read_csv(csv, state, velocity, group).context("reading the demonstrations")?;
-    let (file, report) = train_ds(&data, k_max, seed, progress)
+    let (file, report) = train_ds_with(&data, &options, progress)
         .with_context(|| format!("training on {}", csv.display()))?;
     file.save(out).context("writing the model")?;
     let mut report = report;
@@ -225,8 +223,7 @@ mod tests {
                 state: &names(&["px", "py"]),
                 velocity: &names(&["vx", "vy"]),
                 group: Some("traj"),
-                k_max: 4,
-                seed: 7,
+                options: DsOptions::bic(4, 7),
                 out: &model,
             },
             &Progress::quiet(),
@@ -280,8 +277,7 @@ mod tests {
                 state: &names(&["px", "pz"]),
                 velocity: &names(&["vx", "vy"]),
                 group: None,
-                k_max: 3,
-                seed: 0,
+                options: DsOptions::bic(3, 0),
                 out: &model,
             },
             &Progress::quiet(),
@@ -298,8 +294,7 @@ mod tests {
                 state: &names(&["px", "py"]),
                 velocity: &names(&["vx"]),
                 group: None,
-                k_max: 3,
-                seed: 0,
+                options: DsOptions::bic(3, 0),
                 out: &model,
             },
             &Progress::quiet(),
