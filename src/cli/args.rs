@@ -591,15 +591,12 @@ pub struct DsArgs {
     /// Column holding the trajectory id; without it, blank lines separate trajectories.
     #[arg(long)]
     pub group: Option<String>,
-    /// Largest number of Gaussians tried.
+    /// Largest number of Gaussians tried by BIC.
     #[arg(long, default_value_t = 10)]
     pub k_max: usize,
-    /// How K is chosen: bic (lowest BIC of EM on state and velocity) or held-out (EM and
-    /// SEDS on every other trajectory, K by the reproduction of the others; README "LASA").
-    #[arg(long, value_enum, default_value = "bic")]
-    pub select_k: crate::learn::fit::KSelection,
     /// What SEDS minimises: mse (of the velocities) or likelihood (of state and velocity
-    /// under the constrained mixture).
+    /// under the constrained mixture; on LASA it reached the attractor less often,
+    /// README "LASA").
     #[arg(long, value_enum, default_value = "mse")]
     pub objective: crate::learn::seds::SedsObjective,
     /// Seed of EM's k-means++ starts (training is deterministic for a seed).

@@ -229,7 +229,6 @@ fn train_ds(a: DsArgs, show: Show) -> anyhow::Result<()> {
         options: crate::learn::fit::DsOptions {
             k_max: a.k_max,
             seed: a.seed,
-            selection: a.select_k,
             objective: a.objective,
         },
         out: &a.out,

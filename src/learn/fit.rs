@@ -16,22 +16,11 @@ use serde::Serialize;
 
 use super::ann::{select_hidden, HiddenPoint, LmConfig, Samples};
 use super::dataset::Dataset;
-use super::gmm::{fit, select_by_bic, BicPoint, EmConfig};
-use super::holdout::{best_of, held_out_curve, HeldOutPoint};
+use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
 use super::model::{AnnFile, InputRange, ModelFile};
 use super::seds::{train, SedsConfig, SedsObjective};
 use crate::progress::Progress;
-
-/// How [`train_ds_with`] chooses the number of Gaussians.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum KSelection {
-    /// The lowest BIC of EM on (x, ẋ).
-    Bic,
-    /// The reproduction of held-out trajectories (`learn::holdout`); BIC when there is
-    /// only one trajectory.
-    HeldOut,
-}
 
 /// Settings of [`train_ds_with`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -40,17 +29,15 @@ pub struct DsOptions {
     pub k_max: usize,
     /// EM's k-means++ seed.
     pub seed: u64,
-    pub selection: KSelection,
     pub objective: SedsObjective,
 }
 
 impl DsOptions {
-    /// What [`train_ds`] and [`train_ds_at`] use: K by BIC, the MSE objective.
-    pub fn bic(k_max: usize, seed: u64) -> Self {
+    /// What [`train_ds`] and [`train_ds_at`] use: the MSE objective.
+    pub fn mse(k_max: usize, seed: u64) -> Self {
         Self {
             k_max,
             seed,
-            selection: KSelection::Bic,
             objective: SedsObjective::Mse,
         }
     }
@@ -59,11 +46,9 @@ impl DsOptions {
 /// What a training run did.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainReport {
-    /// K chosen (by BIC or by the held-out curve).
+    /// K chosen by BIC.
     pub components: usize,
     pub bic_curve: Vec<BicPoint>,
-    /// The held-out score per K when K was chosen by it, else empty.
-    pub held_out_curve: Vec<HeldOutPoint>,
     /// Points trained on (at most [`MAX_DS_POINTS`] in [`train_ds`]) of `rows_read`.
     pub points: usize,
     pub rows_read: usize,
@@ -119,10 +104,10 @@ pub fn train_ds(
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
-    train_ds_with(data, &DsOptions::bic(k_max, seed), progress)
+    train_ds_with(data, &DsOptions::mse(k_max, seed), progress)
 }
 
-/// [`train_ds`] with the choice of K and of the SEDS objective.
+/// [`train_ds`] with the choice of the SEDS objective.
 pub fn train_ds_with(
     data: &Dataset,
     options: &DsOptions,
@@ -149,10 +134,10 @@ pub fn train_ds_at(
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
-    train_ds_at_with(data, attractor, &DsOptions::bic(k_max, seed), progress)
+    train_ds_at_with(data, attractor, &DsOptions::mse(k_max, seed), progress)
 }
 
-/// [`train_ds_at`] with the choice of K and of the SEDS objective.
+/// [`train_ds_at`] with the choice of the SEDS objective.
 pub fn train_ds_at_with(
     data: &Dataset,
     attractor: Vec<f64>,
@@ -162,7 +147,6 @@ pub fn train_ds_at_with(
     let DsOptions {
         k_max,
         seed,
-        selection: k_selection,
         objective,
     } = *options;
     let started = Instant::now();
@@ -224,32 +208,17 @@ pub fn train_ds_at_with(
         objective,
         ..SedsConfig::default()
     };
-    let mut held_out = Vec::new();
-    let mut init = selection.best.gmm.clone();
-    if k_selection == KSelection::HeldOut && data.n_groups() >= 2 {
-        held_out = held_out_curve(
-            &states,
-            &data.velocities,
-            &data.groups,
-            d,
-            k_max.min(data.len()),
-            &em_config,
-            &seds_config,
-            progress,
-        )
-        .context("choosing K on held-out trajectories")?;
-        if let Some(best) = best_of(&held_out) {
-            if best.components != init.n_components() {
-                init = fit(&joint, 2 * d, best.components, &em_config)
-                    .with_context(|| format!("EM with K = {}", best.components))?
-                    .gmm;
-            }
-        }
-    }
     let em_seconds = started.elapsed().as_secs_f64();
     let seds_started = Instant::now();
-    let trained =
-        train(&states, &data.velocities, d, &init, &seds_config, progress).context("SEDS")?;
+    let trained = train(
+        &states,
+        &data.velocities,
+        d,
+        &selection.best.gmm,
+        &seds_config,
+        progress,
+    )
+    .context("SEDS")?;
     let seds_seconds = seds_started.elapsed().as_secs_f64();
     // Training error, recomputed from the final model with the metrics module.
     let mut eval = trained.model.evaluator()?;
@@ -275,7 +244,6 @@ pub fn train_ds_at_with(
     let report = TrainReport {
         components: trained.model.n_components(),
         bic_curve: selection.curve,
-        held_out_curve: held_out,
         points: data.len(),
         rows_read: data.len(),
         trajectories: data.n_groups(),
@@ -392,21 +360,6 @@ impl std::fmt::Display for TrainReport {
                 ""
             };
             writeln!(f, "{:<2} {:.2}{mark}", p.components, p.bic)?;
-        }
-        if !self.held_out_curve.is_empty() {
-            writeln!(f, "K  held-out reached  mean error")?;
-            for p in &self.held_out_curve {
-                let mark = if p.components == self.components {
-                    "  <- chosen"
-                } else {
-                    ""
-                };
-                writeln!(
-                    f,
-                    "{:<2} {:>6}/{:<8} {:.4e}{mark}",
-                    p.components, p.reached, p.trajectories, p.mean_error
-                )?;
-            }
         }
         writeln!(f, "chosen K = {}", self.components)?;
         write!(

@@ -28,7 +28,6 @@ pub mod divergence;
 pub mod fit;
 pub mod gmm;
 pub mod gmr;
-pub mod holdout;
 pub mod lbfgs;
 pub mod metrics;
 pub mod model;

@@ -25,7 +25,7 @@ pub struct DsTrainJob<'a> {
     pub velocity: &'a [String],
     /// Trajectory-id column; without it, blank lines separate trajectories.
     pub group: Option<&'a str>,
-    /// K range and choice, EM seed, SEDS objective.
+    /// Largest K tried by BIC, EM seed, SEDS objective.
     pub options: DsOptions,
     pub out: &'a Path,
 }
@@ -223,7 +223,7 @@ mod tests {
                 state: &names(&["px", "py"]),
                 velocity: &names(&["vx", "vy"]),
                 group: Some("traj"),
-                options: DsOptions::bic(4, 7),
+                options: DsOptions::mse(4, 7),
                 out: &model,
             },
             &Progress::quiet(),
@@ -277,7 +277,7 @@ mod tests {
                 state: &names(&["px", "pz"]),
                 velocity: &names(&["vx", "vy"]),
                 group: None,
-                options: DsOptions::bic(3, 0),
+                options: DsOptions::mse(3, 0),
                 out: &model,
             },
             &Progress::quiet(),
@@ -294,7 +294,7 @@ mod tests {
                 state: &names(&["px", "py"]),
                 velocity: &names(&["vx"]),
                 group: None,
-                options: DsOptions::bic(3, 0),
+                options: DsOptions::mse(3, 0),
                 out: &model,
             },
             &Progress::quiet(),
