@@ -88,12 +88,13 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
 
 /// At most this many points of a data set enter EM, BIC and SEDS in [`train_ds`], by a
 /// uniform stride over the rows (every trajectory keeps its share). Densely sampled
-/// demonstrations are strongly correlated, and SEDS's cost is linear in the points: on
-/// LASA (7 × 1000 points a shape, `make lasa`) every 7th point trains a shape in 4–9 s
-/// (dev profile, loaded machine) instead of ≈ 35 s, and the mean swept error area of the 3
-/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the
-/// largest K on the thinned data.
-pub const MAX_DS_POINTS: usize = 1000;
+/// demonstrations are strongly correlated, and SEDS's cost is linear in the points. On
+/// LASA (7 × 1000 points a shape, `make lasa`, release build, one core, README "LASA"),
+/// with SEDS's window stopping test: 1000 points trained a shape in 0.25 s, 25 of 26 shapes
+/// reached the attractor from every start, mean swept error area 403 mm²; 500 points
+/// 0.16 s, 26 of 26, 402 mm²; 300 points 0.08 s, 26 of 26, 432 mm². (Before, 7000 → 1000
+/// points took the 3 shapes then compared from 494 to 418 mm².)
+pub const MAX_DS_POINTS: usize = 500;
 
 /// Learns a stable dynamical system from `data` (at most [`MAX_DS_POINTS`] of its points,
 /// K = 1..=k_max by BIC, then SEDS) with the attractor at the mean of the trajectories'
@@ -435,7 +436,7 @@ mod tests {
 
     #[test]
     fn large_sets_are_thinned_by_a_uniform_stride_keeping_every_trajectory() {
-        // 5 spirals of 500 rows: stride ⌈2500 / 1000⌉ = 3 keeps rows 0, 3, …, 2499: 834.
+        // 5 spirals of 500 rows: stride ⌈2500 / 500⌉ = 5 keeps rows 0, 5, …, 2495: 500.
         let one = spiral(500);
         let mut data = one.clone();
         data.groups.clear();
@@ -450,15 +451,15 @@ mod tests {
         let (_, report) = train_ds(&data, 2, 1, &Progress::quiet()).unwrap();
         assert_eq!(
             (report.points, report.rows_read, report.trajectories),
-            (834, 2500, 5)
+            (500, 2500, 5)
         );
         // The attractor is the mean of the last rows of all data (row 499 of each spiral,
-        // which the stride skips: 499 is not a multiple of 3 within a group of 500).
+        // which the stride skips: g·500 + 499 is never a multiple of 5).
         let last = one.state(499);
         for (a, l) in report.attractor.iter().zip(last) {
             assert!((a - l).abs() < 1e-12, "{a} vs {l}");
         }
-        assert!(report.to_string().contains("834 of 2500 rows"));
+        assert!(report.to_string().contains("500 of 2500 rows"));
     }
 
     #[test]

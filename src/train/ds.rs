@@ -229,10 +229,9 @@ mod tests {
             &Progress::quiet(),
         )
         .unwrap();
-        assert_eq!(
-            (report.points, report.trajectories, report.bic_curve.len()),
-            (600, 5, 4)
-        );
+        // 600 rows, thinned to at most learn::fit::MAX_DS_POINTS = 500 by stride 2.
+        assert_eq!((report.points, report.rows_read), (300, 600));
+        assert_eq!((report.trajectories, report.bic_curve.len()), (5, 4));
         let best = report
             .bic_curve
             .iter()
