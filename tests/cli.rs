@@ -98,6 +98,7 @@ fn every_subcommand_help_lists_its_flags() {
                 "--velocity",
                 "--group",
                 "--k-max",
+                "--objective",
                 "--seed",
                 "--out",
             ],

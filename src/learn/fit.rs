@@ -1,5 +1,6 @@
 //! Fitting a model to a [`Dataset`]: a stable dynamical system (EM with K by BIC on
-//! (x, ẋ), then SEDS; [`train_ds`], [`train_ds_at`]) and a feedforward network
+//! (x, ẋ), then SEDS; [`train_ds`], [`train_ds_at`], and their `_with` forms that also
+//! choose SEDS's objective) and a feedforward network
 //! (Levenberg–Marquardt, the hidden size by test NMSE on a 60/20/20 split by trajectory;
 //! [`fit_ann`]), each returning the model file and a report. No files are read or written
 //! here; the commands that do are in `crate::train`. Errors rise as anyhow chains with

@@ -280,9 +280,9 @@ impl Default for SedsConfig {
                 objective_floor_relative: 1.0,
                 gradient_tolerance: 1e-9,
                 // Stop when 20 iterations together lowered the objective by < 0.1 %. The
-                // per-iteration test above still let 25 of the 26 LASA shapes (`make lasa`,
-                // K = 10) run to the 2000-iteration cap; with this one they stop after
-                // 100–1250 (MSE objective), training 0.93 → 0.25 s a shape, mean swept
+                // per-iteration test above still let 24 of the 26 LASA shapes (`make lasa`,
+                // 1000 points, K = 10) run to the 2000-iteration cap; with this one they stop
+                // after 100–1250 (MSE objective), training 0.93 → 0.25 s a shape, mean swept
                 // error area 409 → 403 mm², velocity RMS error 6.7 → 6.4 mm/s (README
                 // "LASA"). 1e-4 ran longer (0.56 s) and ended worse (SEA 416 mm²).
                 window_iterations: 20,
@@ -321,8 +321,6 @@ pub fn train(
 ) -> Result<SedsTraining, SedsError> {
     let mut problem = Problem::new(states, velocities, dim, init, config)?;
     let theta0 = problem.initial_theta(init, config)?;
-    let mut grad = vec![0.0; theta0.len()];
-    problem.objective(&theta0, &mut grad);
     let initial_mse = problem.mse(&theta0);
     let stage = progress.stage(
         "SEDS, L-BFGS iterations",
