@@ -594,6 +594,11 @@ pub struct DsArgs {
     /// Largest number of Gaussians tried by BIC.
     #[arg(long, default_value_t = 10)]
     pub k_max: usize,
+    /// What SEDS minimises: mse (of the velocities) or likelihood (of state and velocity
+    /// under the constrained mixture; on LASA it reached the attractor less often,
+    /// README "LASA").
+    #[arg(long, value_enum, default_value = "mse")]
+    pub objective: crate::learn::seds::SedsObjective,
     /// Seed of EM's k-means++ starts (training is deterministic for a seed).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

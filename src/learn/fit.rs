@@ -1,5 +1,6 @@
 //! Fitting a model to a [`Dataset`]: a stable dynamical system (EM with K by BIC on
-//! (x, ẋ), then SEDS; [`train_ds`], [`train_ds_at`]) and a feedforward network
+//! (x, ẋ), then SEDS; [`train_ds`], [`train_ds_at`], and their `_with` forms that also
+//! choose SEDS's objective) and a feedforward network
 //! (Levenberg–Marquardt, the hidden size by test NMSE on a 60/20/20 split by trajectory;
 //! [`fit_ann`]), each returning the model file and a report. No files are read or written
 //! here; the commands that do are in `crate::train`. Errors rise as anyhow chains with
@@ -19,8 +20,29 @@ use super::dataset::Dataset;
 use super::gmm::{select_by_bic, BicPoint, EmConfig};
 use super::metrics::{mse, variance};
 use super::model::{AnnFile, InputRange, ModelFile};
-use super::seds::{train, SedsConfig};
+use super::seds::{train, SedsConfig, SedsObjective};
 use crate::progress::Progress;
+
+/// Settings of [`train_ds_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DsOptions {
+    /// Largest K tried.
+    pub k_max: usize,
+    /// EM's k-means++ seed.
+    pub seed: u64,
+    pub objective: SedsObjective,
+}
+
+impl DsOptions {
+    /// What [`train_ds`] and [`train_ds_at`] use: the MSE objective.
+    pub fn mse(k_max: usize, seed: u64) -> Self {
+        Self {
+            k_max,
+            seed,
+            objective: SedsObjective::Mse,
+        }
+    }
+}
 
 /// What a training run did.
 #[derive(Debug, Clone, Serialize)]
@@ -67,12 +89,13 @@ pub fn attractor_of(data: &Dataset) -> Vec<f64> {
 
 /// At most this many points of a data set enter EM, BIC and SEDS in [`train_ds`], by a
 /// uniform stride over the rows (every trajectory keeps its share). Densely sampled
-/// demonstrations are strongly correlated, and SEDS's cost is linear in the points: on
-/// LASA (7 × 1000 points a shape, `make lasa`) every 7th point trains a shape in 4–9 s
-/// (dev profile, loaded machine) instead of ≈ 35 s, and the mean swept error area of the 3
-/// shapes compared fell from 494 to 418 mm² (README "LASA"). BIC still chooses the
-/// largest K on the thinned data.
-pub const MAX_DS_POINTS: usize = 1000;
+/// demonstrations are strongly correlated, and SEDS's cost is linear in the points. On
+/// LASA (7 × 1000 points a shape, `make lasa`, release build, one core, README "LASA"),
+/// with SEDS's window stopping test: 1000 points trained a shape in 0.25 s, 25 of 26 shapes
+/// reached the attractor from every start, mean swept error area 403 mm²; 500 points
+/// 0.16 s, 26 of 26, 402 mm²; 300 points 0.08 s, 26 of 26, 432 mm². (Before, 7000 → 1000
+/// points took the 3 shapes then compared from 494 to 418 mm².)
+pub const MAX_DS_POINTS: usize = 500;
 
 /// Learns a stable dynamical system from `data` (at most [`MAX_DS_POINTS`] of its points,
 /// K = 1..=k_max by BIC, then SEDS) with the attractor at the mean of the trajectories'
@@ -83,20 +106,29 @@ pub fn train_ds(
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
+    train_ds_with(data, &DsOptions::mse(k_max, seed), progress)
+}
+
+/// [`train_ds`] with the choice of the SEDS objective.
+pub fn train_ds_with(
+    data: &Dataset,
+    options: &DsOptions,
+    progress: &Progress,
+) -> Result<(ModelFile, TrainReport)> {
     let attractor = attractor_of(data);
     let stride = data.len().div_ceil(MAX_DS_POINTS).max(1);
     if stride == 1 {
-        return train_ds_at(data, attractor, k_max, seed, progress);
+        return train_ds_at_with(data, attractor, options, progress);
     }
     let keep: Vec<usize> = (0..data.len()).step_by(stride).collect();
     let (file, mut report) =
-        train_ds_at(&data.select_rows(&keep), attractor, k_max, seed, progress)?;
+        train_ds_at_with(&data.select_rows(&keep), attractor, options, progress)?;
     report.rows_read = data.len();
     Ok((file, report))
 }
 
 /// Learns a stable dynamical system from `data` with the attractor at `attractor` (data
-/// coordinates).
+/// coordinates), K by BIC.
 pub fn train_ds_at(
     data: &Dataset,
     attractor: Vec<f64>,
@@ -104,6 +136,21 @@ pub fn train_ds_at(
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
+    train_ds_at_with(data, attractor, &DsOptions::mse(k_max, seed), progress)
+}
+
+/// [`train_ds_at`] with the choice of the SEDS objective.
+pub fn train_ds_at_with(
+    data: &Dataset,
+    attractor: Vec<f64>,
+    options: &DsOptions,
+    progress: &Progress,
+) -> Result<(ModelFile, TrainReport)> {
+    let DsOptions {
+        k_max,
+        seed,
+        objective,
+    } = *options;
     let started = Instant::now();
     let d = data.state_names.len();
     if data.velocity_names.len() != d {
@@ -159,6 +206,10 @@ pub fn train_ds_at(
     };
     let selection = select_by_bic(&joint, 2 * d, k_max, &em_config, progress)
         .context("EM on (state, velocity)")?;
+    let seds_config = SedsConfig {
+        objective,
+        ..SedsConfig::default()
+    };
     let em_seconds = started.elapsed().as_secs_f64();
     let seds_started = Instant::now();
     let trained = train(
@@ -166,7 +217,7 @@ pub fn train_ds_at(
         &data.velocities,
         d,
         &selection.best.gmm,
-        &SedsConfig::default(),
+        &seds_config,
         progress,
     )
     .context("SEDS")?;
@@ -386,7 +437,7 @@ mod tests {
 
     #[test]
     fn large_sets_are_thinned_by_a_uniform_stride_keeping_every_trajectory() {
-        // 5 spirals of 500 rows: stride ⌈2500 / 1000⌉ = 3 keeps rows 0, 3, …, 2499: 834.
+        // 5 spirals of 500 rows: stride ⌈2500 / 500⌉ = 5 keeps rows 0, 5, …, 2495: 500.
         let one = spiral(500);
         let mut data = one.clone();
         data.groups.clear();
@@ -401,15 +452,15 @@ mod tests {
         let (_, report) = train_ds(&data, 2, 1, &Progress::quiet()).unwrap();
         assert_eq!(
             (report.points, report.rows_read, report.trajectories),
-            (834, 2500, 5)
+            (500, 2500, 5)
         );
         // The attractor is the mean of the last rows of all data (row 499 of each spiral,
-        // which the stride skips: 499 is not a multiple of 3 within a group of 500).
+        // which the stride skips: g·500 + 499 is never a multiple of 5).
         let last = one.state(499);
         for (a, l) in report.attractor.iter().zip(last) {
             assert!((a - l).abs() < 1e-12, "{a} vs {l}");
         }
-        assert!(report.to_string().contains("834 of 2500 rows"));
+        assert!(report.to_string().contains("500 of 2500 rows"));
     }
 
     #[test]
