@@ -372,6 +372,30 @@ fn r_offset(d: usize) -> usize {
     1 + d + 2 * d * d
 }
 
+/// Adds δ_k times the gradient of ln N(x; μ_k, Σ_k) in μ_k and L_k (Σ_k = L_k L_kᵀ) to one
+/// component's accumulators, with U = L_k⁻¹ (`inv_chol`) and z = U(x − μ_k): w = Uᵀz =
+/// Σ_k⁻¹(x − μ_k) into `w`, δ·w into `acc_mu` and δ·w zᵀ into the lower triangle of `acc_l`
+/// (row-major d × d). Shared by both objectives, whose δ_k differ.
+fn add_normal_gradient(
+    d: usize,
+    delta: f64,
+    inv_chol: &[f64],
+    z: &[f64],
+    w: &mut [f64],
+    acc_mu: &mut [f64],
+    acc_l: &mut [f64],
+) {
+    for i in 0..d {
+        w[i] = (i..d).map(|q| inv_chol[q * d + i] * z[q]).sum();
+    }
+    for i in 0..d {
+        acc_mu[i] += delta * w[i];
+        for jj in 0..=i {
+            acc_l[i * d + jj] += delta * w[i] * z[jj];
+        }
+    }
+}
+
 fn tri(i: usize, j: usize) -> usize {
     i * (i + 1) / 2 + j
 }
@@ -758,18 +782,15 @@ impl Problem {
                     }
                 }
                 self.acc_logit[c] += delta;
-                // w = Uᵀ z = Σ⁻¹ r.
-                let u = &self.inv_chol[c * d * d..(c + 1) * d * d];
-                let z = &self.z[c * d..(c + 1) * d];
-                for i in 0..d {
-                    self.w[i] = (i..d).map(|q| u[q * d + i] * z[q]).sum();
-                }
-                for i in 0..d {
-                    self.acc_mu[c * d + i] += delta * self.w[i];
-                    for jj in 0..=i {
-                        self.acc_l[c * d * d + i * d + jj] += delta * self.w[i] * z[jj];
-                    }
-                }
+                add_normal_gradient(
+                    d,
+                    delta,
+                    &self.inv_chol[c * d * d..(c + 1) * d * d],
+                    &self.z[c * d..(c + 1) * d],
+                    &mut self.w,
+                    &mut self.acc_mu[c * d..(c + 1) * d],
+                    &mut self.acc_l[c * d * d..(c + 1) * d * d],
+                );
             }
         }
         let inv_n = 1.0 / n_pts as f64;
@@ -833,17 +854,15 @@ impl Problem {
         for c in 0..k {
             let delta = -self.ell[c];
             self.acc_logit[c] += delta;
-            let u = &self.inv_chol[c * d * d..(c + 1) * d * d];
-            let z = &self.z[c * d..(c + 1) * d];
-            for i in 0..d {
-                self.w[i] = (i..d).map(|q| u[q * d + i] * z[q]).sum();
-            }
-            for i in 0..d {
-                self.acc_mu[c * d + i] += delta * self.w[i];
-                for jj in 0..=i {
-                    self.acc_l[c * d * d + i * d + jj] += delta * self.w[i] * z[jj];
-                }
-            }
+            add_normal_gradient(
+                d,
+                delta,
+                &self.inv_chol[c * d * d..(c + 1) * d * d],
+                &self.z[c * d..(c + 1) * d],
+                &mut self.w,
+                &mut self.acc_mu[c * d..(c + 1) * d],
+                &mut self.acc_l[c * d * d..(c + 1) * d * d],
+            );
             let ur = &self.r_inv_chol[c * d * d..(c + 1) * d * d];
             let zr = &self.zr[c * d..(c + 1) * d];
             // `e` holds w_r here.
