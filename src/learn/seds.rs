@@ -396,6 +396,47 @@ fn add_normal_gradient(
     }
 }
 
+/// A lower-triangular factor L (row-major d × d) into its d(d+1)/2 parameters `t`, row by
+/// row, the diagonal as ln L_ii (so every θ maps to a positive definite L Lᵀ). Σ_k's factor
+/// and, for the likelihood, R_k's are laid out alike.
+fn pack_cholesky(l: &[f64], d: usize, t: &mut [f64]) {
+    for i in 0..d {
+        for j in 0..i {
+            t[tri(i, j)] = l[i * d + j];
+        }
+        t[tri(i, i)] = l[i * d + i].ln();
+    }
+}
+
+/// The inverse of [`pack_cholesky`]: L into `l`, L⁻¹ into `inv`; returns ln |L| = Σ ln L_ii.
+fn unpack_cholesky(t: &[f64], d: usize, l: &mut [f64], inv: &mut [f64]) -> f64 {
+    l.fill(0.0);
+    let mut log_det = 0.0;
+    for i in 0..d {
+        for j in 0..i {
+            l[i * d + j] = t[tri(i, j)];
+        }
+        let ld = t[tri(i, i)];
+        l[i * d + i] = ld.exp();
+        log_det += ld;
+    }
+    lower_inverse(l, d, inv);
+    log_det
+}
+
+/// The gradient in a factor's parameters ([`pack_cholesky`]) from `acc` = Σ ∂J/∂L
+/// (lower triangle, row-major) and `delta_sum` = Σ δ_k of the points, each scaled by
+/// `inv_n`: θ_ij = L_ij below the diagonal; θ_ii = ln L_ii, so ∂J/∂θ_ii = L_ii·acc_ii − Σδ
+/// (the −Σδ from the normaliser's ln |L|).
+fn cholesky_gradient(acc: &[f64], l: &[f64], d: usize, delta_sum: f64, inv_n: f64, g: &mut [f64]) {
+    for i in 0..d {
+        for j in 0..i {
+            g[tri(i, j)] = acc[i * d + j] * inv_n;
+        }
+        g[tri(i, i)] = (acc[i * d + i] * l[i * d + i] - delta_sum) * inv_n;
+    }
+}
+
 fn tri(i: usize, j: usize) -> usize {
     i * (i + 1) / 2 + j
 }
@@ -535,12 +576,7 @@ impl Problem {
             if !cholesky_lower(&block, d, &mut l) {
                 return Err(SedsError::NotPositiveDefinite { component: c });
             }
-            for i in 0..d {
-                for j in 0..i {
-                    t[1 + d + tri(i, j)] = l[i * d + j];
-                }
-                t[1 + d + tri(i, i)] = l[i * d + i].ln();
-            }
+            pack_cholesky(&l, d, &mut t[1 + d..]);
         }
         // Responsibilities of the start, then the weighted diagonal slopes.
         self.decode(&theta);
@@ -612,13 +648,7 @@ impl Problem {
             if !cholesky_lower(block, d, &mut l) {
                 return Err(SedsError::NotPositiveDefinite { component: c });
             }
-            let t = &mut theta[c * p + r_offset(d)..(c + 1) * p];
-            for i in 0..d {
-                for j in 0..i {
-                    t[tri(i, j)] = l[i * d + j];
-                }
-                t[tri(i, i)] = l[i * d + i].ln();
-            }
+            pack_cholesky(&l, d, &mut theta[c * p + r_offset(d)..(c + 1) * p]);
         }
         Ok(())
     }
@@ -636,18 +666,12 @@ impl Problem {
             self.priors[c] = (t[0] - max_logit).exp() / total;
             let log_prior = t[0] - max_logit - total.ln();
             self.means[c * d..(c + 1) * d].copy_from_slice(&t[1..1 + d]);
-            let l = &mut self.chol[c * d * d..(c + 1) * d * d];
-            l.fill(0.0);
-            let mut log_det_half = 0.0;
-            for i in 0..d {
-                for j in 0..i {
-                    l[i * d + j] = t[1 + d + tri(i, j)];
-                }
-                let ld = t[1 + d + tri(i, i)];
-                l[i * d + i] = ld.exp();
-                log_det_half += ld;
-            }
-            lower_inverse(l, d, &mut self.inv_chol[c * d * d..(c + 1) * d * d]);
+            let log_det_half = unpack_cholesky(
+                &t[1 + d..],
+                d,
+                &mut self.chol[c * d * d..(c + 1) * d * d],
+                &mut self.inv_chol[c * d * d..(c + 1) * d * d],
+            );
             self.log_norm[c] = log_prior - log_det_half;
             let m_off = 1 + d + d * (d + 1) / 2;
             let w_off = m_off + d * d;
@@ -666,19 +690,12 @@ impl Problem {
                 }
             }
             if self.objective == SedsObjective::Likelihood {
-                let q = &mut self.r_chol[c * d * d..(c + 1) * d * d];
-                q.fill(0.0);
-                let mut log_det_half = 0.0;
-                for i in 0..d {
-                    for j in 0..i {
-                        q[i * d + j] = t[r_offset(d) + tri(i, j)];
-                    }
-                    let ld = t[r_offset(d) + tri(i, i)];
-                    q[i * d + i] = ld.exp();
-                    log_det_half += ld;
-                }
-                lower_inverse(q, d, &mut self.r_inv_chol[c * d * d..(c + 1) * d * d]);
-                self.r_log_det_half[c] = log_det_half;
+                self.r_log_det_half[c] = unpack_cholesky(
+                    &t[r_offset(d)..],
+                    d,
+                    &mut self.r_chol[c * d * d..(c + 1) * d * d],
+                    &mut self.r_inv_chol[c * d * d..(c + 1) * d * d],
+                );
             }
         }
     }
@@ -802,15 +819,14 @@ impl Problem {
             for i in 0..d {
                 g[1 + i] = self.acc_mu[c * d + i] * inv_n;
             }
-            let l = &self.chol[c * d * d..(c + 1) * d * d];
-            for i in 0..d {
-                for jj in 0..i {
-                    g[1 + d + tri(i, jj)] = self.acc_l[c * d * d + i * d + jj] * inv_n;
-                }
-                // θ_ii = ln L_ii: ∂J/∂θ_ii = L_ii ∂J/∂L_ii = L_ii·acc − Σδ.
-                g[1 + d + tri(i, i)] =
-                    (self.acc_l[c * d * d + i * d + i] * l[i * d + i] - self.acc_logit[c]) * inv_n;
-            }
+            cholesky_gradient(
+                &self.acc_l[c * d * d..(c + 1) * d * d],
+                &self.chol[c * d * d..(c + 1) * d * d],
+                d,
+                self.acc_logit[c],
+                inv_n,
+                &mut g[1 + d..],
+            );
             let m_off = 1 + d + d * (d + 1) / 2;
             let w_off = m_off + d * d;
             let ga = &self.acc_a[c * d * d..(c + 1) * d * d];
@@ -827,16 +843,14 @@ impl Problem {
                 }
             }
             if self.objective == SedsObjective::Likelihood {
-                let q = &self.r_chol[c * d * d..(c + 1) * d * d];
-                let acc = &self.acc_r[c * d * d..(c + 1) * d * d];
-                let r_off = r_offset(d);
-                for i in 0..d {
-                    for jj in 0..i {
-                        g[r_off + tri(i, jj)] = acc[i * d + jj] * inv_n;
-                    }
-                    g[r_off + tri(i, i)] =
-                        (acc[i * d + i] * q[i * d + i] - self.acc_logit[c]) * inv_n;
-                }
+                cholesky_gradient(
+                    &self.acc_r[c * d * d..(c + 1) * d * d],
+                    &self.r_chol[c * d * d..(c + 1) * d * d],
+                    d,
+                    self.acc_logit[c],
+                    inv_n,
+                    &mut g[r_offset(d)..],
+                );
             }
         }
         j_total * inv_n
