@@ -372,30 +372,6 @@ fn r_offset(d: usize) -> usize {
     1 + d + 2 * d * d
 }
 
-/// Adds δ_k times the gradient of ln N(x; μ_k, Σ_k) in μ_k and L_k (Σ_k = L_k L_kᵀ) to one
-/// component's accumulators, with U = L_k⁻¹ (`inv_chol`) and z = U(x − μ_k): w = Uᵀz =
-/// Σ_k⁻¹(x − μ_k) into `w`, δ·w into `acc_mu` and δ·w zᵀ into the lower triangle of `acc_l`
-/// (row-major d × d). Shared by both objectives, whose δ_k differ.
-fn add_normal_gradient(
-    d: usize,
-    delta: f64,
-    inv_chol: &[f64],
-    z: &[f64],
-    w: &mut [f64],
-    acc_mu: &mut [f64],
-    acc_l: &mut [f64],
-) {
-    for i in 0..d {
-        w[i] = (i..d).map(|q| inv_chol[q * d + i] * z[q]).sum();
-    }
-    for i in 0..d {
-        acc_mu[i] += delta * w[i];
-        for jj in 0..=i {
-            acc_l[i * d + jj] += delta * w[i] * z[jj];
-        }
-    }
-}
-
 /// A lower-triangular factor L (row-major d × d) into its d(d+1)/2 parameters `t`, row by
 /// row, the diagonal as ln L_ii (so every θ maps to a positive definite L Lᵀ). Σ_k's factor
 /// and, for the likelihood, R_k's are laid out alike.
@@ -773,11 +749,9 @@ impl Problem {
                 continue;
             }
             self.responsibilities(n, false);
-            let x = &self.x[n * d..(n + 1) * d];
-            let y = &self.y[n * d..(n + 1) * d];
             for i in 0..d {
                 let yhat: f64 = (0..k).map(|c| self.ell[c] * self.v[c * d + i]).sum();
-                self.e[i] = yhat - y[i];
+                self.e[i] = yhat - self.y[n * d + i];
             }
             j_total += 0.5 * self.e.iter().map(|v| v * v).sum::<f64>();
             let mut g_mean = 0.0;
@@ -791,6 +765,7 @@ impl Problem {
                 let h = self.ell[c];
                 let g: f64 = (0..d).map(|i| self.e[i] * self.v[c * d + i]).sum();
                 let delta = h * (g - g_mean);
+                let x = &self.x[n * d..(n + 1) * d];
                 let acc_a = &mut self.acc_a[c * d * d..(c + 1) * d * d];
                 for i in 0..d {
                     let he = h * self.e[i];
@@ -798,16 +773,7 @@ impl Problem {
                         acc_a[i * d + jj] += he * x[jj];
                     }
                 }
-                self.acc_logit[c] += delta;
-                add_normal_gradient(
-                    d,
-                    delta,
-                    &self.inv_chol[c * d * d..(c + 1) * d * d],
-                    &self.z[c * d..(c + 1) * d],
-                    &mut self.w,
-                    &mut self.acc_mu[c * d..(c + 1) * d],
-                    &mut self.acc_l[c * d * d..(c + 1) * d * d],
-                );
+                self.add_state_gradient(c, delta);
             }
         }
         let inv_n = 1.0 / n_pts as f64;
@@ -864,25 +830,16 @@ impl Problem {
     fn likelihood_point(&mut self, n: usize) -> f64 {
         let (d, k) = (self.d, self.k);
         self.responsibilities(n, true);
-        let x = &self.x[n * d..(n + 1) * d];
         for c in 0..k {
             let delta = -self.ell[c];
-            self.acc_logit[c] += delta;
-            add_normal_gradient(
-                d,
-                delta,
-                &self.inv_chol[c * d * d..(c + 1) * d * d],
-                &self.z[c * d..(c + 1) * d],
-                &mut self.w,
-                &mut self.acc_mu[c * d..(c + 1) * d],
-                &mut self.acc_l[c * d * d..(c + 1) * d * d],
-            );
+            self.add_state_gradient(c, delta);
             let ur = &self.r_inv_chol[c * d * d..(c + 1) * d * d];
             let zr = &self.zr[c * d..(c + 1) * d];
             // `e` holds w_r here.
             for i in 0..d {
                 self.e[i] = (i..d).map(|q| ur[q * d + i] * zr[q]).sum();
             }
+            let x = &self.x[n * d..(n + 1) * d];
             let acc_a = &mut self.acc_a[c * d * d..(c + 1) * d * d];
             for i in 0..d {
                 for jj in 0..d {
@@ -895,6 +852,27 @@ impl Problem {
         }
         // Both Gaussians' (2π)^(−D/2).
         -self.log_total + d as f64 * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    /// Adds δ_k to component c's logit accumulator and δ_k times the gradient of
+    /// ln N(x; μ_k, Σ_k) in μ_k and L_k (Σ_k = L_k L_kᵀ) to its accumulators, from the last
+    /// `responsibilities` call's z = U(x − μ_k) (U = L_k⁻¹): w = Uᵀz = Σ_k⁻¹(x − μ_k) into
+    /// `w`, δ·w into `acc_mu`, δ·w zᵀ into the lower triangle of `acc_l`. Both objectives'
+    /// state terms, whose δ_k differ.
+    fn add_state_gradient(&mut self, c: usize, delta: f64) {
+        let d = self.d;
+        self.acc_logit[c] += delta;
+        let u = &self.inv_chol[c * d * d..(c + 1) * d * d];
+        let z = &self.z[c * d..(c + 1) * d];
+        for i in 0..d {
+            self.w[i] = (i..d).map(|q| u[q * d + i] * z[q]).sum();
+        }
+        for i in 0..d {
+            self.acc_mu[c * d + i] += delta * self.w[i];
+            for jj in 0..=i {
+                self.acc_l[c * d * d + i * d + jj] += delta * self.w[i] * z[jj];
+            }
+        }
     }
 
     /// MSE of ẋ of θ (mean over points and dimensions, data units), whatever the objective.
