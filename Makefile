@@ -40,8 +40,9 @@ run: build
 # Unit and integration tests on four threads, then every criterion bench once in test mode
 # (criterion's own harness takes no libtest flags, so benches run in a second invocation).
 # Four on two cores: most integration tests wait on real-time runs, which overlap (the lock
-# in tests/tests.rs keeps the CPU-heavy ones apart); the suite took 179 s on two threads,
-# 106–126 s on four, on this 2-core machine with another build running.
+# in tests/tests.rs keeps the CPU-heavy ones apart). The integration suite, on this 2-core
+# machine with another build running: 179 s on two threads with the old one-at-a-time lock,
+# 141 s on two and 106–126 s on four threads with the shared one.
 # Both in the release profile, the one `make run` builds: the dependencies compile once on
 # a fresh machine (a separate test profile compiled all of them a second time: 12 of the
 # 24 minutes of `make run` + `make test`). `cargo test` alone (the dev profile) stays the

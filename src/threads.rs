@@ -46,20 +46,19 @@ thread_local! {
 /// The next run scope handed out.
 static NEXT_SCOPE: AtomicU64 = AtomicU64::new(NO_RUN + 1);
 
-/// A run's view of panics anywhere in the process: the stop flag a panic raises (before
-/// the panic message and backtrace are printed, which can take hundreds of milliseconds)
-/// and the first panic's description.
-pub struct PanicWatch {
+/// A run's view of the panics that concern it (its own threads' and unowned ones, see the
+/// module doc): the stop flag a panic raises (before the panic message and backtrace are
+/// printed, which can take hundreds of milliseconds) and the first panic's description.
+struct PanicWatch {
     stop: Arc<AtomicBool>,
+    /// `thread 'NAME' panicked at FILE:LINE: MESSAGE`.
     first: Mutex<Option<String>>,
     /// The run's scope (see the module doc).
     scope: u64,
 }
 
 impl PanicWatch {
-    /// The first panic seen since the watch started: `thread 'NAME' panicked at FILE:LINE:
-    /// MESSAGE`.
-    pub fn first(&self) -> Option<String> {
+    fn first(&self) -> Option<String> {
         self.first.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 }
@@ -130,7 +129,8 @@ pub struct PanicScope {
 }
 
 impl PanicScope {
-    /// The first panic seen since the watch started (see [`PanicWatch::first`]).
+    /// The first panic seen since the watch started: `thread 'NAME' panicked at FILE:LINE:
+    /// MESSAGE`.
     pub fn first(&self) -> Option<String> {
         self.watch.first()
     }

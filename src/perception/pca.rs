@@ -187,7 +187,8 @@ impl MaskGrid {
 /// [`Pca::project`] computes it but in single precision with the mean folded in:
 /// yᵢ = vᵢᵀx − vᵢᵀmean, the offsets vᵢᵀmean precomputed in f64, the weights and the image
 /// in f32 and 16 partial sums per component. Half the bytes of the f64 components and no
-/// subtraction per value: the 20 dot products of 4096 values took 4.3 % of a whole frame.
+/// subtraction per value: the 20 dot products of 4096 values (f64, `Pca::project`) were 3.5 %
+/// of the samples of a profile of `perception/whole_frame`, this is 0.9 %.
 /// On block fractions in [0, 1] and unit-norm components the result is within 1e-4 of
 /// [`Pca::project`] (|vᵢᵀx| ≤ ‖x‖ ≤ 64, f32 sums of ≤ 256 terms a lane).
 #[derive(Debug, Clone)]
@@ -848,13 +849,10 @@ mod tests {
         let side = DEFAULT_GRID_SIDE;
         let dim = side * side;
         let image = |seed: u64| -> Vec<f64> {
-            let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
             (0..dim)
                 .map(|j| {
-                    state ^= state << 13;
-                    state ^= state >> 7;
-                    state ^= state << 17;
-                    let noise = (state >> 11) as f64 / (1u64 << 53) as f64;
+                    let noise: f64 = rng.random_range(0.0..1.0);
                     // A smooth floor-like pattern plus noise, kept in [0, 1].
                     let (r, c) = ((j / side) as f64, (j % side) as f64);
                     (0.5 + 0.3 * (r / 9.0 + seed as f64).sin() * (c / 7.0).cos() + 0.2 * noise
