@@ -69,15 +69,19 @@ DEMO := out/demo
 MODEL_BIN := $(BIN) --plain-progress
 models: build
 	rm -f $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/homing.csv $(DEMO)/scenario.csv \
-	  $(DEMO)/escape.csv
+	  $(DEMO)/escape.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv \
+	  $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.csv
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
-	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json
+	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
+	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json
 
+# The corridor and avoid recordings carry their scenario label (--label: only the
+# `scenario` column changes) for the scenario models below.
 $(DEMO)/corridor.csv:
-	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --out $@
+	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --label corridor --out $@
 $(DEMO)/avoid.csv:
-	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --out $@
+	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --label cluttered --out $@
 $(DEMO)/homing.csv:
 	$(MODEL_BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
 # The escape teacher (drive straight, when blocked turn in place to the freer side until
@@ -98,6 +102,26 @@ $(DEMO)/scenario.csv:
 # on the 15 features mRMR ranks first (10-fold CV by trajectory and the reports beside it).
 models/scenario_rf.json: $(DEMO)/scenario.csv
 	$(MODEL_BIN) train scenario --csv $< --classifier rf --select mrmr --max-inputs 15 --seed 1 --out $@
+
+# The scenario models of models/scenario.toml (thesis §5.3, README "Scenario models"): per
+# scenario a network predicting κ from features chosen by forward chaining, on the obstacle
+# evasion teacher in two more cluttered tuning rooms, in the open halls of the scenario
+# training world (its open-labelled ticks) and in the homing training room (open, markers
+# unused), and on the corridor demonstrations.
+$(DEMO)/avoid_dense.csv:
+	$(MODEL_BIN) record --task avoid --world worlds/clutter_dev_dense.toml --episodes 8 --seed 31 --label cluttered --out $@
+$(DEMO)/avoid_partitions.csv:
+	$(MODEL_BIN) record --task avoid --world worlds/clutter_dev_partitions.toml --episodes 8 --seed 32 --label cluttered --out $@
+$(DEMO)/avoid_halls.csv:
+	$(MODEL_BIN) record --task avoid --world worlds/scenario_train.toml --episodes 24 --seed 15 --out $@
+$(DEMO)/avoid_open_room.csv:
+	$(MODEL_BIN) record --task avoid --world worlds/homing_train.toml --episodes 8 --seed 33 --label open --out $@
+models/scenario_corridor_ann.json: $(DEMO)/corridor.csv
+	$(MODEL_BIN) train scenario-model --scenario corridor --csv $^ --seed 1 --out $@
+models/scenario_open_ann.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.csv
+	$(MODEL_BIN) train scenario-model --scenario open --csv $^ --seed 1 --out $@
+models/scenario_cluttered_ann.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv
+	$(MODEL_BIN) train scenario-model --scenario cluttered --csv $^ --seed 1 --out $@
 
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@

@@ -56,6 +56,7 @@ use crate::decide::{BehaviorConfig, LearnedBehaviorConfig, LearnedSet};
 use crate::perception::features::Feature;
 use crate::robot::limits::Limits;
 use crate::robot::transport::RobotEndpoint;
+use crate::scenario::Scenario;
 use crate::task::Task;
 
 /// A complete, commented behavior set: what `--print-default-config` prints.
@@ -361,6 +362,18 @@ enum RawBehavior {
     Avoid(RawLearned),
     Homing(RawLearned),
     Escape(RawLearned),
+    Scenario(RawScenarioLearned),
+}
+
+/// A behavior chosen by the scenario label (`kind = "scenario"`, `scenario = "open"`).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenarioLearned {
+    scenario: String,
+    model: String,
+    speed_model: Option<String>,
+    #[serde(default = "default_cruise_v_m_s")]
+    cruise_v_m_s: f64,
 }
 
 impl Config {
@@ -639,6 +652,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
         }
         many => BehaviorConfig::Learned(resolve_learned(
             many,
+            raw.scenario.is_some(),
             &raw.coordination,
             &l,
             &invalid,
@@ -731,9 +745,35 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
     })
 }
 
-/// The learned behaviors and the coordination section.
+/// One learned behavior's paths and speed, checked.
+fn learned_config(
+    i: usize,
+    kind: Task,
+    r: &RawLearned,
+    l: &Limits,
+    invalid: &dyn Fn(&str, String, &str) -> ConfigError,
+    base_dir: &Path,
+) -> Result<LearnedBehaviorConfig, ConfigError> {
+    if !(r.cruise_v_m_s > 0.0 && r.cruise_v_m_s <= l.max_v_m_s) {
+        return Err(invalid(
+            &format!("behaviors[{i}].cruise_v_m_s"),
+            r.cruise_v_m_s.to_string(),
+            &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
+        ));
+    }
+    Ok(LearnedBehaviorConfig {
+        kind,
+        model: base_dir.join(&r.model),
+        speed_model: r.speed_model.as_ref().map(|m| base_dir.join(m)),
+        cruise_v_m_s: r.cruise_v_m_s,
+    })
+}
+
+/// The learned behaviors and the coordination section; `has_classifier`: the config has a
+/// `[scenario]` section (scenario behaviors need it).
 fn resolve_learned(
     raw: &[RawBehavior],
+    has_classifier: bool,
     c: &RawCoordination,
     l: &Limits,
     invalid: &dyn Fn(&str, String, &str) -> ConfigError,
@@ -741,18 +781,35 @@ fn resolve_learned(
 ) -> Result<LearnedSet, ConfigError> {
     let mut behaviors = Vec::new();
     let mut escape: Option<LearnedBehaviorConfig> = None;
+    let mut by_scenario: [Option<LearnedBehaviorConfig>; Scenario::COUNT] = [None, None, None];
     for (i, b) in raw.iter().enumerate() {
         let (kind, r) =
             match b {
                 RawBehavior::SonarWander(_) => return Err(invalid(
                     &format!("behaviors[{i}].kind"),
                     "\"sonar_wander\"".into(),
-                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing, escape",
+                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing, escape, scenario",
                 )),
                 RawBehavior::Corridor(r) => (Task::Corridor, r),
                 RawBehavior::Avoid(r) => (Task::Avoid, r),
                 RawBehavior::Homing(r) => (Task::Homing, r),
                 RawBehavior::Escape(r) => (Task::Escape, r),
+                RawBehavior::Scenario(r) => {
+                    let key = format!("behaviors[{i}].scenario");
+                    let label = Scenario::from_name(&r.scenario).ok_or_else(|| {
+                        invalid(&key, format!("{:?}", r.scenario), "corridor, open or cluttered")
+                    })?;
+                    if by_scenario[label as usize].is_some() {
+                        return Err(invalid(&key, format!("{:?}", r.scenario), "each scenario at most once"));
+                    }
+                    let raw = RawLearned {
+                        model: r.model.clone(),
+                        speed_model: r.speed_model.clone(),
+                        cruise_v_m_s: r.cruise_v_m_s,
+                    };
+                    by_scenario[label as usize] = Some(learned_config(i, Task::Scenario, &raw, l, invalid, base_dir)?);
+                    continue;
+                }
             };
         if behaviors
             .iter()
@@ -765,19 +822,7 @@ fn resolve_learned(
                 "each of corridor, avoid, homing, escape at most once",
             ));
         }
-        if !(r.cruise_v_m_s > 0.0 && r.cruise_v_m_s <= l.max_v_m_s) {
-            return Err(invalid(
-                &format!("behaviors[{i}].cruise_v_m_s"),
-                r.cruise_v_m_s.to_string(),
-                &format!("a speed in (0, limits.max_v_m_s = {}]", l.max_v_m_s),
-            ));
-        }
-        let b = LearnedBehaviorConfig {
-            kind,
-            model: base_dir.join(&r.model),
-            speed_model: r.speed_model.as_ref().map(|m| base_dir.join(m)),
-            cruise_v_m_s: r.cruise_v_m_s,
-        };
+        let b = learned_config(i, kind, r, l, invalid, base_dir)?;
         if kind == Task::Escape {
             if b.speed_model.is_none() {
                 return Err(invalid(
@@ -791,7 +836,40 @@ fn resolve_learned(
             behaviors.push(b);
         }
     }
-    if escape.is_some() && behaviors.is_empty() {
+    let by_scenario = match by_scenario {
+        [None, None, None] => None,
+        [Some(c), Some(o), Some(l)] => Some(Box::new([c, o, l])),
+        partial => {
+            let missing: Vec<&str> = Scenario::ALL
+                .iter()
+                .zip(&partial)
+                .filter(|(_, b)| b.is_none())
+                .map(|(s, _)| s.name())
+                .collect();
+            return Err(invalid(
+                "behaviors",
+                format!("no scenario behavior for {}", missing.join(", ")),
+                "one kind = \"scenario\" behavior for each of corridor, open, cluttered",
+            ));
+        }
+    };
+    if by_scenario.is_some() {
+        if !has_classifier {
+            return Err(invalid(
+                "scenario",
+                "none".into(),
+                "a [scenario] section with the classifier model: scenario behaviors are chosen by its label",
+            ));
+        }
+        if behaviors.iter().any(|b| b.kind == Task::Corridor) {
+            return Err(invalid(
+                "behaviors",
+                "corridor and scenario behaviors".into(),
+                "either a corridor behavior or scenario behaviors: the label chooses the behavior that cruises",
+            ));
+        }
+    }
+    if escape.is_some() && behaviors.is_empty() && by_scenario.is_none() {
         return Err(invalid(
             "behaviors",
             "escape only".into(),
@@ -866,6 +944,7 @@ fn resolve_learned(
     }
     Ok(LearnedSet {
         behaviors,
+        by_scenario,
         escape,
         coordination: p,
         max_feature_age_s: age / 1e3,
@@ -1018,6 +1097,56 @@ mod tests {
         ))
         .unwrap();
         assert_eq!((c.safety.max_v_m_s, c.safety.decel_m_s2), (1.2, 0.2));
+    }
+
+    /// Scenario behaviors: one per label, with the classifier, not beside a corridor
+    /// behavior; each refusal names the key and what is allowed.
+    #[test]
+    fn scenario_behaviors_need_every_label_and_the_classifier() {
+        let b = |label: &str| {
+            format!("[[behaviors]]\nkind = \"scenario\"\nscenario = \"{label}\"\nmodel = \"{label}.json\"\n")
+        };
+        let all = format!("{}{}{}", b("corridor"), b("open"), b("cluttered"));
+        let classifier = "[scenario]\nmodel = \"rf.json\"\n";
+        let c = parse(&format!("name = \"t\"\n{classifier}{all}")).unwrap();
+        match &c.behavior {
+            BehaviorConfig::Learned(set) => {
+                let by = set.by_scenario.as_ref().expect("scenario behaviors");
+                for (s, cfg) in Scenario::ALL.iter().zip(by.iter()) {
+                    assert_eq!(cfg.model, Path::new(".").join(format!("{s}.json")));
+                    assert_eq!(cfg.kind, Task::Scenario);
+                }
+                assert!(set.behaviors.is_empty());
+            }
+            other => panic!("{other:?}"),
+        }
+        let err = |text: String| parse(&text).unwrap_err().to_string();
+        let e = err(format!(
+            "name = \"t\"\n{classifier}{}{}",
+            b("corridor"),
+            b("cluttered")
+        ));
+        assert!(e.contains("no scenario behavior for open"), "{e}");
+        let e = err(format!("name = \"t\"\n{all}"));
+        assert!(e.contains("[scenario] section"), "{e}");
+        let e = err(format!("name = \"t\"\n{classifier}{all}{}", b("open")));
+        assert!(
+            e.contains("behaviors[3].scenario") && e.contains("at most once"),
+            "{e}"
+        );
+        let e = err(format!("name = \"t\"\n{classifier}{}", b("hallway")));
+        assert!(
+            e.contains("behaviors[0].scenario")
+                && e.contains("\"hallway\"")
+                && e.contains("corridor, open or cluttered"),
+            "{e}"
+        );
+        let corridor = "[[behaviors]]\nkind = \"corridor\"\nmodel = \"c.json\"\n";
+        let e = err(format!("name = \"t\"\n{classifier}{all}{corridor}"));
+        assert!(
+            e.contains("either a corridor behavior or scenario behaviors"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -209,6 +209,22 @@ pub enum TrainCmd {
     /// OUT_pca_scatter.svg; --classifier som writes the map's class counts and
     /// OUT_som_N.png (each neuron's weights as an image).
     Scenario(ScenarioArgs),
+    /// Learn a scenario model (thesis §5.3): a network predicting the curvature κ in one
+    /// scenario, from features chosen by forward chaining.
+    ///
+    /// Reads demonstration CSVs (`omnipilot record`, any task) and keeps the ticks whose
+    /// `scenario` column names --scenario (record with --label for a world of one
+    /// scenario) and, for κ, whose v ≥ 0.05 m/s; each tick's features are paired with the κ = ω/v
+    /// demonstrated 0.6 s later (ω with --command omega). The candidates are the catalog
+    /// features (but the homing ones) finite on ≥ 99 %
+    /// of those ticks; mRMR keeps the first --candidates; forward chaining adds the one
+    /// whose network has the lowest 5-fold CV test NMSE by trajectory (hidden 2 or 5),
+    /// up to --max-inputs, and keeps the shortest prefix within 0.01 of the lowest. The
+    /// final network on the kept features chooses its hidden size over 1..=9 by test NMSE
+    /// (60/20/20 by trajectory). Writes OUT (a network file with output kappa_per_m or
+    /// omega_rad_s, for a `kind = "scenario"` behavior), OUT with .chain.json (the report) and OUT with
+    /// .svg (the CV NMSE over the chain).
+    ScenarioModel(ScenarioModelArgs),
     /// Improve the corridor-following model by reinforcement learning (thesis ch. 8).
     ///
     /// Value iteration with the model (a SEDS file over omega_rad_s, alpha_rad, beta_rad)
@@ -721,6 +737,32 @@ pub struct ScenarioArgs {
     #[arg(long, default_value_t = 3)]
     pub neurons: usize,
     /// Seed of the folds, the forest and the SOM.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct ScenarioModelArgs {
+    /// Demonstration CSVs (`omnipilot record`), with a `scenario` column.
+    #[arg(long, required = true, num_args = 1..)]
+    pub csv: Vec<PathBuf>,
+    /// The scenario whose ticks train the model.
+    #[arg(long, value_enum)]
+    pub scenario: crate::scenario::Scenario,
+    /// What the network predicts: kappa (the curvature κ = ω/v, the thesis; ticks with
+    /// v < 0.05 m/s left out) or omega (ω, rad/s: a teacher that stops and turns in place).
+    #[arg(long, value_enum, default_value = "kappa")]
+    pub command: crate::learn::behavior::CommandVariable,
+    /// Features mRMR passes to the forward chaining.
+    #[arg(long, default_value_t = 12)]
+    pub candidates: usize,
+    /// Most features the network reads (at most 8, what a behavior reads at run time).
+    #[arg(long, default_value_t = 6)]
+    pub max_inputs: usize,
+    /// Seed of the folds, the splits and the weights.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).

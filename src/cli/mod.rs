@@ -26,7 +26,7 @@ use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RlArgs,
-    RolloutArgs, RunArgs, ScenarioArgs, SimArgs, TrainCmd, WheelArgs,
+    RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -107,6 +107,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Behavior(a) => train_behavior(a, show),
             TrainCmd::Ann(a) => train_ann(a, show),
             TrainCmd::Scenario(a) => train_scenario(a, show),
+            TrainCmd::ScenarioModel(a) => train_scenario_model(a, show),
             TrainCmd::Rl(a) => train_rl(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
@@ -386,6 +387,33 @@ fn train_scenario(a: ScenarioArgs, show: Show) -> anyhow::Result<()> {
         &Progress::for_stderr("train scenario", show),
     )?;
     println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
+}
+
+/// `train scenario-model`: a scenario's curvature network and its report.
+fn train_scenario_model(a: ScenarioModelArgs, show: Show) -> anyhow::Result<()> {
+    use crate::learn::behavior::scenario_model::ScenarioModelOptions;
+    let max = crate::decide::learned::MAX_NETWORK_INPUTS;
+    anyhow::ensure!(
+        (1..=max).contains(&a.max_inputs),
+        "--max-inputs {}: must be 1..={max} (what a behavior network reads at run time)",
+        a.max_inputs
+    );
+    anyhow::ensure!(a.candidates >= 1, "--candidates 0: must be at least 1");
+    let report = crate::train::train_scenario_model_files(
+        &a.csv,
+        &ScenarioModelOptions {
+            scenario: a.scenario,
+            command: a.command,
+            candidates: a.candidates,
+            max_inputs: a.max_inputs,
+            seed: a.seed,
+        },
+        &a.out,
+        &Progress::for_stderr("train scenario-model", show),
+    )?;
+    println!("{report}");
+    println!("model: {}", a.out.display());
     Ok(())
 }
 

@@ -6,7 +6,10 @@
 //! Behaviors: the sonar wander (the thesis's teacher behavior, §5.1.3, §7.2), or the learned
 //! visual behaviors (`learned`: corridor following, obstacle avoidance, homing) coordinated
 //! by arbitration or command fusion (`coordinate`), and the learned escape a blocked set
-//! hands over to (`escape`). Without fresh visual features the learned set stops the robot.
+//! hands over to (`escape`). A learned set may have scenario behaviors instead of corridor
+//! following (thesis §5.3): one per scenario label, the one of the percept's label
+//! (`scenario`, the classifier stage) cruising in the corridor behavior's place. Without
+//! fresh visual features the learned set stops the robot.
 
 pub mod coordinate;
 pub mod escape;
@@ -23,6 +26,7 @@ use crate::motion::Command;
 use crate::perception::features::FeatureVector;
 use crate::robot::limits::Limits;
 use crate::robot::state::RobotState;
+use crate::scenario::Scenario;
 use crate::task::Task;
 use coordinate::{CoordinationParams, Mode};
 use learned::{LearnedBehavior, Proposal};
@@ -64,6 +68,11 @@ pub struct LearnedBehaviorConfig {
 pub struct LearnedSet {
     /// The coordinated ones (corridor, avoid, homing).
     pub behaviors: Vec<LearnedBehaviorConfig>,
+    /// The behaviors chosen by the scenario label, in [`Scenario::ALL`] order (thesis §5.3:
+    /// one model per scenario): the one of the percept's label holds the corridor
+    /// behavior's place in the coordination (a set has one or the other). `None`: the set
+    /// has none.
+    pub by_scenario: Option<Box<[LearnedBehaviorConfig; Scenario::COUNT]>>,
     /// The escape a blocked set hands over to (`None`: the set has none, and a blocked robot
     /// stays where the safety layer holds it).
     pub escape: Option<LearnedBehaviorConfig>,
@@ -87,6 +96,8 @@ impl BehaviorConfig {
 pub struct LearnedController {
     /// Indexed corridor, avoid, homing.
     behaviors: [Option<LearnedBehavior>; 3],
+    /// Indexed by scenario: the one of the percept's label takes the corridor's index.
+    by_scenario: Option<Box<[LearnedBehavior; Scenario::COUNT]>>,
     coordination: CoordinationParams,
     max_feature_age_s: f64,
     dt_s: f64,
@@ -151,8 +162,16 @@ impl Controller {
                 for b in &set.behaviors {
                     behaviors[b.kind as usize] = Some(load(b)?);
                 }
+                let by_scenario = match &set.by_scenario {
+                    Some(b) => {
+                        let [c, o, l] = &**b;
+                        Some(Box::new([load(c)?, load(o)?, load(l)?]))
+                    }
+                    None => None,
+                };
                 Behavior::Learned(Box::new(LearnedController {
                     behaviors,
+                    by_scenario,
                     coordination: set.coordination,
                     max_feature_age_s: set.max_feature_age_s,
                     dt_s: control_period_s,
@@ -201,6 +220,23 @@ impl Controller {
 }
 
 impl LearnedController {
+    /// The behavior at coordination index `i` (corridor, avoid, homing) this tick: with
+    /// scenario behaviors, index 0 is the one of the scenario `label` (none without a label).
+    fn slot(&mut self, i: usize, label: Option<Scenario>) -> Option<&mut LearnedBehavior> {
+        match (&mut self.by_scenario, i) {
+            (Some(by), 0) => label.map(|l| &mut by[l as usize]),
+            _ => self.behaviors[i].as_mut(),
+        }
+    }
+
+    /// Every behavior of the set but the escape (the coordinated ones, every scenario one).
+    fn all_behaviors(&mut self) -> impl Iterator<Item = &mut LearnedBehavior> {
+        self.behaviors
+            .iter_mut()
+            .flatten()
+            .chain(self.by_scenario.iter_mut().flat_map(|b| b.iter_mut()))
+    }
+
     /// Without fresh features the robot stops (and the integrated state restarts from rest).
     fn step(&mut self, percept: &Percept, t_s: f64, held_s: f64, clear_ahead_m: f64) -> Command {
         let fresh = percept
@@ -211,7 +247,7 @@ impl LearnedController {
             self.weights = [0.0; 3];
             self.handover.reset();
             // A gap in the features: the recurrent behaviors' windows start again.
-            for b in self.behaviors.iter_mut().flatten() {
+            for b in self.all_behaviors() {
                 b.reset();
             }
             if let Some(e) = self.escape.as_mut() {
@@ -227,7 +263,7 @@ impl LearnedController {
                 .step(t_s, held_s, clear_ahead_m, proposal, limits)
             {
                 // Every fresh tick enters the recurrent behaviors' windows, driving or not.
-                for b in self.behaviors.iter_mut().flatten() {
+                for b in self.all_behaviors() {
                     b.observe(f);
                 }
                 self.weights = [0.0; 3];
@@ -238,28 +274,32 @@ impl LearnedController {
                 return c;
             }
         }
-        let present =
-            [0, 1, 2].map(|i| self.behaviors[i].as_ref().is_some_and(|b| b.applicable(f)));
+        let label = percept.scenario.map(|s| s.label);
+        let present = [0, 1, 2].map(|i| self.slot(i, label).is_some_and(|b| b.applicable(f)));
         self.weights = coordinate::weights(&self.coordination, f, present);
         let mut out = Proposal::default();
         let mut best = (0usize, f64::NEG_INFINITY);
         let mut proposals = [Proposal::default(); 3];
-        for (i, (behavior, proposal)) in self
-            .behaviors
-            .iter_mut()
-            .zip(proposals.iter_mut())
-            .enumerate()
-        {
+        let (last, dt_s) = (self.last, self.dt_s);
+        for (i, proposal) in proposals.iter_mut().enumerate() {
             let weight = self.weights[i];
-            match (weight > 0.0, behavior.as_mut()) {
+            match (weight > 0.0, self.slot(i, label)) {
                 (true, Some(b)) => {
-                    *proposal = b.propose(f, self.last, self.dt_s);
+                    *proposal = b.propose(f, last, dt_s);
                     if weight > best.1 {
                         best = (i, weight);
                     }
                 }
                 (false, Some(b)) => b.observe(f),
                 (_, None) => {}
+            }
+        }
+        // The scenario behaviors of the other labels keep their windows too.
+        if let Some(by) = self.by_scenario.as_mut() {
+            for (s, b) in Scenario::ALL.iter().zip(by.iter_mut()) {
+                if Some(*s) != label {
+                    b.observe(f);
+                }
             }
         }
         match self.coordination.mode {
@@ -277,5 +317,92 @@ impl LearnedController {
             v_m_s: out.v_m_s,
             w_rad_s: out.w_rad_s,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::ann::Ann;
+    use crate::learn::model::AnnFile;
+    use crate::model_file::VersionedModel;
+    use scenario::ScenarioEstimate;
+
+    /// A set of three scenario networks (ω = a constant per scenario: zero weights out of
+    /// the hidden layer, the output mean) and an avoidance network: the percept's label
+    /// chooses the one that cruises; near an obstacle avoidance subsumes it; without a
+    /// label nothing cruises and the set falls back to avoidance.
+    #[test]
+    fn the_scenario_label_chooses_the_behavior_that_cruises() {
+        let dir = tempfile::tempdir().unwrap();
+        let constant = |name: &str, omega: f64| {
+            let ann = Ann::new(
+                &[1.0, 0.0],
+                &[0.0, 0.0],
+                vec![0.0],
+                vec![1.0],
+                vec![omega],
+                vec![1.0],
+            )
+            .unwrap();
+            let path = dir.path().join(name);
+            AnnFile::from_ann(&ann, &["dc_m".into()], &["omega_rad_s".into()])
+                .unwrap()
+                .save(&path)
+                .unwrap();
+            LearnedBehaviorConfig {
+                kind: Task::Scenario,
+                model: path,
+                speed_model: None,
+                cruise_v_m_s: 0.3,
+            }
+        };
+        let (wc, wo, wl, wa) = (0.1, -0.2, 0.3, -0.4);
+        let mut avoid = constant("avoid.json", wa);
+        avoid.kind = Task::Avoid;
+        let set = LearnedSet {
+            behaviors: vec![avoid],
+            by_scenario: Some(Box::new([
+                constant("c.json", wc),
+                constant("o.json", wo),
+                constant("l.json", wl),
+            ])),
+            escape: None,
+            coordination: CoordinationParams::default(),
+            max_feature_age_s: 0.5,
+        };
+        let mut c =
+            Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
+        let percept = |dc_m: f64, label: Option<Scenario>| {
+            let mut f = FeatureVector::default();
+            f.set(crate::perception::features::Feature::Dc, dc_m);
+            Percept {
+                frame_stamp_s: Some(0.0),
+                features: Some(f),
+                scenario: label.map(|label| ScenarioEstimate {
+                    label,
+                    frame_label: label,
+                    p: [1.0 / 3.0; 3],
+                }),
+            }
+        };
+        let state = RobotState::default();
+        let w = |c: &mut Controller, p: Percept| c.step(&p, &state, 0.0, 0.0, 5.0).w_rad_s;
+        for (label, want) in [
+            (Scenario::Corridor, wc),
+            (Scenario::Open, wo),
+            (Scenario::Cluttered, wl),
+        ] {
+            let got = w(&mut c, percept(3.0, Some(label)));
+            assert!((got - want).abs() < 1e-12, "{label}: {got} vs {want}");
+            assert_eq!(c.weights(), [1.0, 0.0, 0.0]);
+            // At the critical distance avoidance takes over whatever the label.
+            let got = w(&mut c, percept(0.5, Some(label)));
+            assert!((got - wa).abs() < 1e-12, "{label} near: {got}");
+            assert_eq!(c.weights(), [0.0, 1.0, 0.0]);
+        }
+        // No label: no scenario behavior; the set falls back to the one it has.
+        let got = w(&mut c, percept(3.0, None));
+        assert!((got - wa).abs() < 1e-12, "no label: {got}");
     }
 }

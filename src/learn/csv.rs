@@ -59,6 +59,14 @@ pub enum CsvError {
         column: String,
         value: String,
     },
+    #[error("{origin}:{line}: column `{column}`: {value:?}; allowed are {allowed} or empty")]
+    NotALabel {
+        origin: String,
+        line: usize,
+        column: String,
+        value: String,
+        allowed: String,
+    },
     #[error("{origin}: more than {max_rows} rows")]
     TooManyRows { origin: String, max_rows: usize },
     #[error("{origin}: no data rows")]

@@ -73,6 +73,65 @@ pub fn train_behavior_files(
     Ok((report, law))
 }
 
+/// `omnipilot train scenario-model`: reads the CSVs, trains the scenario's curvature network
+/// (`learn::behavior::scenario_model`) on every catalog feature the files have but the
+/// homing ones (the marker pair's: they say where a goal is, not what the scenario asks
+/// for, and a training room with markers would teach a network to read them), writes
+/// `out`, its report (`out` with `.chain.json`) and the chain's CV curve (`out` with
+/// `.svg`).
+pub fn train_scenario_model_files(
+    csvs: &[PathBuf],
+    options: &crate::learn::behavior::scenario_model::ScenarioModelOptions,
+    out: &Path,
+    progress: &Progress,
+) -> Result<crate::learn::behavior::scenario_model::ScenarioModelReport> {
+    use crate::learn::behavior::scenario_model::{train_scenario_model, CHAIN_FOLDS};
+    let tables: Vec<DemoTable> = csvs
+        .iter()
+        .map(|p| DemoTable::read(p))
+        .collect::<Result<_, _>>()?;
+    use crate::perception::features::Feature;
+    const HOMING: [Feature; 6] = [
+        Feature::MarkersVisible,
+        Feature::AlphaG,
+        Feature::BetaG,
+        Feature::RhoG,
+        Feature::AlphaGScaled,
+        Feature::BetaGScaled,
+    ];
+    let features: Vec<String> = crate::perception::features::catalog()
+        .iter()
+        .filter(|f| !HOMING.contains(&f.feature))
+        .map(|f| f.name.to_string())
+        .filter(|n| tables.iter().all(|t| t.column(n).is_ok()))
+        .collect();
+    let (file, report) = train_scenario_model(&tables, &features, options, progress)?;
+    file.save(out)?;
+    let chain = out.with_extension("chain.json");
+    std::fs::write(&chain, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", chain.display()))?;
+    crate::plot::CurvePlot {
+        title: format!(
+            "{} scenario model: forward chaining ({} kept)",
+            options.scenario,
+            report.inputs.len()
+        ),
+        x_desc: "features".into(),
+        y_desc: format!("{CHAIN_FOLDS}-fold CV test NMSE by trajectory"),
+        series: vec![(
+            String::new(),
+            report
+                .chain
+                .iter()
+                .enumerate()
+                .map(|(i, s)| ((i + 1) as f64, s.cv_nmse))
+                .collect(),
+        )],
+    }
+    .write_svg(&out.with_extension("svg"))?;
+    Ok(report)
+}
+
 /// Demonstrations reproduced in the plot.
 const PLOTTED_DEMOS: usize = 3;
 

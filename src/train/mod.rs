@@ -11,5 +11,7 @@ pub mod rl;
 pub mod scenario;
 
 pub use ann::{train_ann_from_csv, AnnTrainJob};
-pub use behavior::{speed_law_path, train_behavior_files, write_behavior_plot};
+pub use behavior::{
+    speed_law_path, train_behavior_files, train_scenario_model_files, write_behavior_plot,
+};
 pub use ds::{rollout, train_ds_from_csv, write_ds_svg, DsTrainJob};

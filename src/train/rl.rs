@@ -114,12 +114,7 @@ fn initial(job: &RlJob) -> Result<RlInit> {
                 .first()
                 .cloned()
                 .with_context(|| format!("{}: no demonstration rows", csv.display()))?;
-            let mut one = table.clone();
-            let keep: Vec<usize> = (0..table.rows.len())
-                .filter(|&i| table.demo[i] == first)
-                .collect();
-            one.rows = keep.iter().map(|&i| table.rows[i].clone()).collect();
-            one.demo = keep.iter().map(|&i| table.demo[i].clone()).collect();
+            let one = table.filter_rows(|t, i| t.demo[i] == first);
             let mut spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega)?;
             // One demonstration, not mirrored: one shot.
             spec.mirror = None;

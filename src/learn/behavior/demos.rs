@@ -14,10 +14,11 @@ use anyhow::{bail, Result};
 use super::{BehaviorSpec, CommandVariable};
 use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::learn::dataset::Dataset;
+use crate::scenario::Scenario;
 
-/// Columns of the demonstration CSV that hold text (the demonstration id and the task
-/// name); their cells in [`DemoTable::rows`] are NaN.
-pub const TEXT_COLUMNS: [&str; 2] = ["demo", "task"];
+/// Columns of the demonstration CSV that hold text (the demonstration id, the task name and
+/// the scenario label); their cells in [`DemoTable::rows`] are NaN.
+pub const TEXT_COLUMNS: [&str; 3] = ["demo", "task", "scenario"];
 
 /// A demonstration CSV read into columns; missing values (empty or `NaN`) and the text
 /// columns are NaN.
@@ -30,6 +31,9 @@ pub struct DemoTable {
     pub rows: Vec<Vec<f64>>,
     /// Demonstration id per row (`file#demo`).
     pub demo: Vec<String>,
+    /// The world's scenario label at each row's pose (`scenario` column; `None` where it is
+    /// empty or the file has no such column).
+    pub scenario: Vec<Option<Scenario>>,
 }
 
 impl DemoTable {
@@ -43,6 +47,7 @@ impl DemoTable {
     pub fn parse(text: &str, origin: &str) -> Result<Self, CsvError> {
         let mut csv = CsvReader::new(text, origin)?;
         let demo_col = csv.column("demo")?;
+        let scenario_col = csv.columns().iter().position(|c| c == "scenario");
         let is_text: Vec<bool> = csv
             .columns()
             .iter()
@@ -50,8 +55,22 @@ impl DemoTable {
             .collect();
         let mut rows = Vec::new();
         let mut demo = Vec::new();
+        let mut scenario = Vec::new();
         while csv.next_row()? {
             demo.push(format!("{origin}#{}", csv.text(demo_col)));
+            let label = scenario_col.map_or("", |c| csv.text(c));
+            scenario.push(match label {
+                "" => None,
+                name => Some(
+                    Scenario::from_name(name).ok_or_else(|| CsvError::NotALabel {
+                        origin: origin.to_string(),
+                        line: csv.line(),
+                        column: "scenario".into(),
+                        value: name.to_string(),
+                        allowed: "corridor, open, cluttered".into(),
+                    })?,
+                ),
+            });
             let row = is_text
                 .iter()
                 .enumerate()
@@ -73,7 +92,22 @@ impl DemoTable {
             index,
             rows,
             demo,
+            scenario,
         })
+    }
+
+    /// The rows for which `keep(table, row index)` holds, in order (the stretches of a
+    /// demonstration break where rows are dropped, as at a gap in time).
+    pub fn filter_rows(&self, keep: impl Fn(&DemoTable, usize) -> bool) -> DemoTable {
+        let kept: Vec<usize> = (0..self.rows.len()).filter(|&i| keep(self, i)).collect();
+        DemoTable {
+            origin: self.origin.clone(),
+            columns: self.columns.clone(),
+            index: self.index.clone(),
+            rows: kept.iter().map(|&i| self.rows[i].clone()).collect(),
+            demo: kept.iter().map(|&i| self.demo[i].clone()).collect(),
+            scenario: kept.iter().map(|&i| self.scenario[i]).collect(),
+        }
     }
 
     /// The index of column `name`, refused naming the columns the file has.
@@ -89,9 +123,17 @@ impl DemoTable {
     }
 }
 
-/// The triplet data set of `spec` from `tables`: states (u, f₁, f₂), velocities by central
-/// differences, one group per contiguous stretch of a demonstration (and per mirror).
+/// The triplet data set of `spec` from `tables`: states (u, f₁, f₂) — (u, f₁, …, f_n) for a
+/// spec with n inputs, e.g. a scenario model's candidates —, velocities by central
+/// differences, one group per contiguous stretch of a demonstration (and per mirror; only a
+/// two-input spec is mirrored).
 pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Dataset> {
+    if spec.mirror.is_some() && spec.inputs.len() != 2 {
+        bail!(
+            "mirroring needs the two inputs of a triplet; the spec has {:?}",
+            spec.inputs
+        );
+    }
     let mut states = Vec::new();
     let mut velocities = Vec::new();
     let mut groups = Vec::new();
@@ -141,24 +183,31 @@ pub fn triplet_dataset(tables: &[DemoTable], spec: &BehaviorSpec) -> Result<Data
                     table.demo[stretch[0]],
                     if mirror.is_some() { " (mirrored)" } else { "" }
                 ));
-                let (sign, [s1, s2]) = match mirror {
-                    Some(m) => (-1.0, *m),
-                    None => (1.0, [1.0, 1.0]),
+                let (sign, signs) = match mirror {
+                    Some(m) => (-1.0, &m[..]),
+                    None => (1.0, &[][..]),
                 };
-                let x_of = |i: usize| -> [f64; 3] {
+                let x_of = |i: usize| -> Vec<f64> {
                     let r = &table.rows[i];
                     let u = match spec.command {
                         CommandVariable::Omega => r[w_col],
                         CommandVariable::Curvature => r[w_col] / r[v_col],
                     };
-                    [sign * u, s1 * r[in_cols[0]], s2 * r[in_cols[1]]]
+                    std::iter::once(sign * u)
+                        .chain(
+                            in_cols
+                                .iter()
+                                .enumerate()
+                                .map(|(j, &c)| signs.get(j).unwrap_or(&1.0) * r[c]),
+                        )
+                        .collect()
                 };
                 for k in 1..stretch.len() - 1 {
                     let (a, b, c) = (stretch[k - 1], stretch[k], stretch[k + 1]);
                     let dt = table.rows[c][t_col] - table.rows[a][t_col];
                     let (xa, xb, xc) = (x_of(a), x_of(b), x_of(c));
                     states.extend_from_slice(&xb);
-                    for d in 0..3 {
+                    for d in 0..xb.len() {
                         velocities.push((xc[d] - xa[d]) / dt);
                     }
                     groups.push(g);

@@ -126,6 +126,23 @@ pub fn forward_chain(
     on_step: &mut dyn FnMut(usize, f64),
 ) -> Result<Chained, ClassifyError> {
     let all_rows: Vec<usize> = (0..data.n()).collect();
+    forward_chain_by(candidates, max_inputs, tolerance, on_step, |cols| {
+        let sub = data.subset(&all_rows, cols);
+        Ok(cross_validate(method, &sub, folds, params)?.error_rate())
+    })
+}
+
+/// Forward chaining over `candidates` with any cross-validated error `error(inputs)` (a
+/// classifier's error rate, a regression's MSE; the candidates of a step are scored in
+/// parallel): adds the best candidate one at a time up to `max_inputs`, then keeps the
+/// shortest prefix within `tolerance` of the lowest error seen.
+pub fn forward_chain_by<E: Send>(
+    candidates: &[usize],
+    max_inputs: usize,
+    tolerance: f64,
+    on_step: &mut dyn FnMut(usize, f64),
+    error: impl Fn(&[usize]) -> Result<f64, E> + Sync,
+) -> Result<Chained, E> {
     let mut chosen: Vec<usize> = Vec::new();
     let mut curve = Vec::new();
     while chosen.len() < max_inputs.min(candidates.len()) {
@@ -134,13 +151,12 @@ pub fn forward_chain(
             .copied()
             .filter(|c| !chosen.contains(c))
             .collect();
-        let errors: Vec<Result<f64, ClassifyError>> = tries
+        let errors: Vec<Result<f64, E>> = tries
             .par_iter()
             .map(|&c| {
                 let mut cols = chosen.clone();
                 cols.push(c);
-                let sub = data.subset(&all_rows, &cols);
-                Ok(cross_validate(method, &sub, folds, params)?.error_rate())
+                error(&cols)
             })
             .collect();
         let mut best: Option<(usize, f64)> = None;
