@@ -209,6 +209,23 @@ pub enum TrainCmd {
     /// OUT_pca_scatter.svg; --classifier som writes the map's class counts and
     /// OUT_som_N.png (each neuron's weights as an image).
     Scenario(ScenarioArgs),
+    /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.
+    ///
+    /// Cuts every demonstration of the recordings (`omnipilot record`, any task) into
+    /// context segments: OL / OR (turning left / right with the critical distance dc_m
+    /// below 1.2 m), L / R (turning, no close obstacle), S (straight or stopped), DE (a
+    /// turn one way of at least 90° with the three front sonar sectors all below 1.2 m at
+    /// some tick); turning is |ω| ≥ 0.04 rad/s and |κ| ≥ 0.15 1/m, κ = ω/|v| clamped to
+    /// ±4 1/m; a segment is a maximal run of at least --min-ticks ticks of one label and
+    /// one scenario. Each segment's perceptual trace is its first 20 ticks of (1/rc, θc,
+    /// κ), with β for --scenario corridor. Every segment in turn is matched against all
+    /// the others by its first 1, 2, … 20 elements ("add one more"), by the least
+    /// open-end DTW distance and by the greatest LCSS similarity (standardised by the
+    /// references' std; ε = --epsilon-std, δ = --delta ticks). Prints segments and
+    /// accuracy per context at lengths 1, 5, 10, 15, 20; writes DIR/context_cv.json,
+    /// DIR/context_cv.svg (accuracy against trace length) and DIR/context_set.json (the
+    /// labelled reference set, kind context_set).
+    Context(ContextArgs),
     /// Improve the corridor-following model by reinforcement learning (thesis ch. 8).
     ///
     /// Value iteration with the model (a SEDS file over omega_rad_s, alpha_rad, beta_rad)
@@ -724,6 +741,29 @@ pub struct ScenarioArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct ContextArgs {
+    /// Recording (CSV of `omnipilot record`, any task); repeat for several.
+    #[arg(long, required = true)]
+    pub csv: Vec<PathBuf>,
+    /// Keep only the segments of this scenario (the rows' `scenario` column); corridor
+    /// adds β to the trace. Without it, every segment, no β.
+    #[arg(long, value_enum)]
+    pub scenario: Option<crate::scenario::Scenario>,
+    /// Shortest context segment (ticks; 5 = 0.5 s at 10 Hz).
+    #[arg(long, default_value_t = 5)]
+    pub min_ticks: usize,
+    /// LCSS ε in every dimension, in standard deviations of the reference set.
+    #[arg(long, default_value_t = 0.5)]
+    pub epsilon_std: f64,
+    /// LCSS δ: most ticks two matched elements may lie apart in time.
+    #[arg(long, default_value_t = 5)]
+    pub delta: usize,
+    /// Output directory (created).
     #[arg(long)]
     pub out: PathBuf,
 }

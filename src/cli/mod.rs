@@ -24,7 +24,7 @@ use crate::learn::behavior::{BehaviorSpec, BehaviorTraining, Representation};
 use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
-    AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, DemoExportArgs,
+    AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, ContextArgs, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RlArgs,
     RolloutArgs, RunArgs, ScenarioArgs, SimArgs, TrainCmd, WheelArgs,
 };
@@ -107,6 +107,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Behavior(a) => train_behavior(a, show),
             TrainCmd::Ann(a) => train_ann(a, show),
             TrainCmd::Scenario(a) => train_scenario(a, show),
+            TrainCmd::Context(a) => train_context(a),
             TrainCmd::Rl(a) => train_rl(a, show),
         },
         Cmd::Rollout(a) => rollout(a),
@@ -386,6 +387,30 @@ fn train_scenario(a: ScenarioArgs, show: Show) -> anyhow::Result<()> {
         &Progress::for_stderr("train scenario", show),
     )?;
     println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
+}
+
+/// `train context`: context segments, their "add one more" CV and the reference set.
+fn train_context(a: ContextArgs) -> anyhow::Result<()> {
+    use crate::learn::context::{LabelRule, MatchParams};
+    use crate::train::context::{format_table, train_context, ContextTrainJob};
+    let s = train_context(&ContextTrainJob {
+        csv: a.csv,
+        scenario: a.scenario,
+        rule: LabelRule {
+            min_ticks: a.min_ticks,
+            ..LabelRule::default()
+        },
+        matching: MatchParams {
+            epsilon_std_fraction: a.epsilon_std,
+            delta_ticks: a.delta,
+        },
+        out_dir: a.out,
+    })?;
+    print!("{}", format_table(&s));
+    println!("report: {}", s.report);
+    println!("plot: {}", s.plot);
+    println!("model: {}", s.model);
     Ok(())
 }
 

@@ -22,6 +22,7 @@ mod linalg;
 pub mod ann;
 pub mod behavior;
 pub mod classify;
+pub mod context;
 pub mod csv;
 pub mod dataset;
 pub mod divergence;

@@ -52,6 +52,43 @@ impl Dtw {
         }
         self.prev[m]
     }
+
+    /// Open-end DTW of every prefix of `a` against `b`: `out[i − 1]` = min_j D(i, j), the
+    /// distance of `a`'s first i elements to the best-matching prefix of `b` (the query of
+    /// an unfinished context against a whole reference). One pass gives all n values,
+    /// since row i of the recursion only needs row i − 1. Empty `b`: every value ∞.
+    pub fn open_end_prefixes(&mut self, a: &[f64], b: &[f64], dim: usize, out: &mut Vec<f64>) {
+        let (n, m) = (a.len() / dim, b.len() / dim);
+        out.clear();
+        if m == 0 {
+            out.resize(n, f64::INFINITY);
+            return;
+        }
+        self.prev.clear();
+        self.prev.resize(m + 1, f64::INFINITY);
+        self.cur.clear();
+        self.cur.resize(m + 1, f64::INFINITY);
+        self.prev[0] = 0.0;
+        for i in 1..=n {
+            self.cur[0] = f64::INFINITY;
+            let ai = &a[(i - 1) * dim..i * dim];
+            let mut row_min = f64::INFINITY;
+            for j in 1..=m {
+                let bj = &b[(j - 1) * dim..j * dim];
+                let d = ai
+                    .iter()
+                    .zip(bj)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt();
+                let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
+                self.cur[j] = d + best;
+                row_min = row_min.min(self.cur[j]);
+            }
+            out.push(row_min);
+            std::mem::swap(&mut self.prev, &mut self.cur);
+        }
+    }
 }
 
 /// LCSS with reusable rows.
@@ -91,6 +128,45 @@ impl Lcss {
             std::mem::swap(&mut self.prev, &mut self.cur);
         }
         self.prev[m]
+    }
+
+    /// LCSS length of every prefix of `a` against the whole of `b`: `out[i − 1]` = L(i, m)
+    /// (one pass: row i of the recursion only needs row i − 1).
+    pub fn prefix_lengths(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        epsilon: &[f64],
+        delta: usize,
+        out: &mut Vec<usize>,
+    ) {
+        let dim = epsilon.len();
+        let (n, m) = (a.len() / dim, b.len() / dim);
+        out.clear();
+        self.prev.clear();
+        self.prev.resize(m + 1, 0);
+        self.cur.clear();
+        self.cur.resize(m + 1, 0);
+        for i in 1..=n {
+            let ai = &a[(i - 1) * dim..i * dim];
+            self.cur[0] = 0;
+            for j in 1..=m {
+                let bj = &b[(j - 1) * dim..j * dim];
+                let close = i.abs_diff(j) <= delta
+                    && ai
+                        .iter()
+                        .zip(bj)
+                        .zip(epsilon)
+                        .all(|((x, y), e)| (x - y).abs() <= *e);
+                self.cur[j] = if close {
+                    self.prev[j - 1] + 1
+                } else {
+                    self.prev[j].max(self.cur[j - 1])
+                };
+            }
+            out.push(self.cur[m]);
+            std::mem::swap(&mut self.prev, &mut self.cur);
+        }
     }
 
     /// LCSS length / min(n, m) (0 for an empty series).
@@ -185,6 +261,33 @@ mod tests {
         assert!(dtw.distance(&fa, &stretched, 2).abs() < 1e-12);
     }
 
+    /// Open-end DTW of every prefix equals the minimum over the last row of the full
+    /// matrix of that prefix within 1e-9, and a prefix of a series has distance 0 to it.
+    #[test]
+    fn open_end_dtw_equals_the_full_matrix_row_minimum() {
+        let mut dtw = Dtw::default();
+        let mut out = Vec::new();
+        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+            let (a, b) = (series(la, 0.0), series(lb, ph));
+            let fa: Vec<f64> = a.iter().flatten().copied().collect();
+            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            dtw.open_end_prefixes(&fa, &fb, 2, &mut out);
+            assert_eq!(out.len(), la);
+            for i in 1..=la {
+                let want = (1..=lb)
+                    .map(|j| dtw_full(&a[..i], &b[..j]))
+                    .fold(f64::INFINITY, f64::min);
+                assert!((out[i - 1] - want).abs() < 1e-9, "{la}×{lb} prefix {i}");
+            }
+        }
+        let a = series(20, 0.2);
+        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        dtw.open_end_prefixes(&fa[..2 * 7], &fa, 2, &mut out);
+        assert!(out.iter().all(|d| d.abs() < 1e-12), "{out:?}");
+        dtw.open_end_prefixes(&fa, &[], 2, &mut out);
+        assert!(out.len() == 20 && out.iter().all(|d| d.is_infinite()));
+    }
+
     /// LCSS equals the memoised recursion on fixed series for several ε and δ, and a
     /// sub-trace of a reference has similarity 1.
     #[test]
@@ -207,6 +310,17 @@ mod tests {
         }
         let a = series(20, 0.0);
         let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        // Every prefix length in one pass equals the recursion on that prefix.
+        let b = series(14, 0.5);
+        let fb: Vec<f64> = b.iter().flatten().copied().collect();
+        let mut lengths = Vec::new();
+        lcss.prefix_lengths(&fa, &fb, &[0.3, 0.4], 4, &mut lengths);
+        assert_eq!(lengths.len(), 20);
+        for i in 1..=20 {
+            let mut memo = vec![vec![None; 15]; i + 1];
+            let want = lcss_rec(&a[..i], &b, i, 14, [0.3, 0.4], 4, &mut memo);
+            assert_eq!(lengths[i - 1], want, "prefix {i}");
+        }
         let part = &fa[2 * 5..2 * 15];
         assert!((lcss.similarity(part, &fa, &[1e-9, 1e-9], 20) - 1.0).abs() < 1e-12);
     }

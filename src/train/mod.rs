@@ -1,11 +1,12 @@
 //! The training commands (app layer): `omnipilot train ds`, `train ann`, `train behavior`,
-//! `train scenario`, `train rl`
+//! `train scenario`, `train context`, `train rl`
 //! and `rollout` read their files, call the pure training of `learn` and write the model
 //! files and plots. They sit above `decide` because the behavior plot runs the trained
 //! model through the run-time behavior (`decide::learned`), which `learn` may not use.
 
 mod ann;
 mod behavior;
+pub mod context;
 mod ds;
 pub mod rl;
 pub mod scenario;
