@@ -99,6 +99,22 @@ $(DEMO)/scenario.csv:
 models/scenario_rf.json: $(DEMO)/scenario.csv
 	$(MODEL_BIN) train scenario --csv $< --classifier rf --select mrmr --max-inputs 15 --seed 1 --out $@
 
+# Context by perceptual trace (thesis §5.2, README "Context by perceptual trace"): its own
+# recordings in out/context (not the models' demonstrations), then the "add one more" CV
+# per scenario and over all three. Independent of `models`.
+CTX := out/context
+.PHONY: context
+context: build
+	mkdir -p $(CTX)
+	$(MODEL_BIN) record --task scenario --world worlds/scenario_train.toml --episodes 12 --seed 21 --duration 40 --out $(CTX)/scenario.csv
+	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --label corridor --out $(CTX)/corridor.csv
+	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --label cluttered --out $(CTX)/avoid.csv
+	for s in corridor open cluttered; do \
+	  $(BIN) train context --csv $(CTX)/scenario.csv --scenario $$s --out $(CTX)/wander_$$s || exit 1; done
+	$(BIN) train context --csv $(CTX)/corridor.csv --scenario corridor --out $(CTX)/corridor
+	$(BIN) train context --csv $(CTX)/avoid.csv --scenario cluttered --out $(CTX)/avoid
+	$(BIN) train context --csv $(CTX)/scenario.csv --csv $(CTX)/corridor.csv --csv $(CTX)/avoid.csv --out $(CTX)/all
+
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
 models/avoid_ds.json: $(DEMO)/avoid.csv

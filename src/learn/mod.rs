@@ -10,8 +10,9 @@
 //! (`fit`), and the behaviors learned from recorded demonstrations (`behavior`: data set,
 //! speed law, training); `classify` the scenario classifiers (naive Bayes, CART, random
 //! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
-//! `sequence` DTW and LCSS for context matching; `par` runs independent trainings in parallel, the same for any
-//! thread count. The commands that read and write files are `crate::train`.
+//! `sequence` DTW and LCSS, `context` the context segments, traces, matcher, "add one
+//! more" CV and `context_set` file of §5.2; `par` runs independent trainings in parallel,
+//! the same for any thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
 // several parallel arrays with one loop variable, which iterator chains would obscure.

@@ -1,17 +1,20 @@
 //! Trajectory matching for context classification (thesis §5.2): dynamic time warping and
 //! the longest common subsequence of two multivariate series (the perceptual trace of
-//! 1/rc, θc, β and the path curvature κ, at most 20 elements), and the nearest labelled
-//! context of a query trace.
+//! 1/rc, θc, β and the path curvature κ, at most 20 elements); the nearest labelled
+//! context of a query trace is `learn::context`.
 //!
 //! - DTW (Sakoe & Chiba 1978, Berndt & Clifford 1994): D(i, j) = d(a_i, b_j) +
 //!   min(D(i−1, j), D(i, j−1), D(i−1, j−1)), d Euclidean, D(0, 0) = 0, borders ∞; the
 //!   distance is D(n, m). Two rows of m + 1 values, kept by the caller ([`Dtw`]), so a
-//!   match allocates nothing (NOTES.md: `dtw_rs` allocates the full matrix).
+//!   match allocates nothing (NOTES.md: `dtw_rs` allocates the full matrix). The open-end
+//!   variant min_j D(n, j) matches a query against the best prefix of a reference (an
+//!   unfinished context against a whole one); one pass yields it for every query prefix.
 //! - LCSS (Vlachos, Kollios & Gunopulos 2002): two elements match when every coordinate
 //!   differs by at most ε_k and their indices by at most δ; L(i, j) = L(i−1, j−1) + 1 on a
 //!   match, else max(L(i−1, j), L(i, j−1)). The similarity is L(n, m) / min(n, m) ∈ [0, 1],
 //!   so a trace that is a part of a longer reference matches it fully (the thesis: LCSS
-//!   "does not require a complete match"), and outliers stay unmatched.
+//!   "does not require a complete match"), and outliers stay unmatched. L(i, m) for every
+//!   query prefix i comes from the same single pass.
 //!
 //! Series are row-major: `len × dim` values.
 
