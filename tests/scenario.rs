@@ -283,3 +283,120 @@ fn bad_scenario_configs_and_models_are_refused_with_the_reason() {
         "{err}"
     );
 }
+
+/// Records 3 short scenario episodes and runs `train context` on them (thesis §5.2): the
+/// table is printed; `context_cv.json` counts every reference of `context_set.json` (which
+/// loads through the library's validating loader) once per context and once in each
+/// length-20 confusion; accuracies are 20 fractions; with `--scenario corridor` every
+/// reference is a corridor one with β in its trace. An unknown scenario value in the CSV is
+/// refused naming it, a missing column naming the column.
+#[test]
+fn record_then_train_context_and_load_the_reference_set() {
+    use omnipilot::learn::context::{ContextSetFile, MAX_TRACE};
+    use omnipilot::model_file::VersionedModel;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let csv = d.join("s.csv");
+    let world_path = root().join("worlds/scenario_train.toml");
+    omnipilot(
+        &[
+            "record",
+            "--task",
+            "scenario",
+            "--world",
+            world_path.to_str().unwrap(),
+            "--episodes",
+            "3",
+            "--seed",
+            "4",
+            "--duration",
+            "20",
+            "--out",
+            csv.to_str().unwrap(),
+        ],
+        d,
+    );
+    for (scenario, dims) in [(None, 3), (Some("corridor"), 4)] {
+        let out_dir = d.join(scenario.unwrap_or("all"));
+        let mut args = vec![
+            "train",
+            "context",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ];
+        if let Some(s) = scenario {
+            args.extend(["--scenario", s]);
+        }
+        let out = omnipilot(&args, d);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains("\nall "), "{stdout}");
+        let set = ContextSetFile::load(&out_dir.join("context_set.json")).unwrap();
+        assert_eq!(set.dim(), dims);
+        let cv: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out_dir.join("context_cv.json")).unwrap(),
+        )
+        .unwrap();
+        let n = set.references.len();
+        assert_eq!(cv["segments"].as_u64().unwrap() as usize, n);
+        for (name, count) in cv["segments_per_context"].as_object().unwrap() {
+            let want = set
+                .references
+                .iter()
+                .filter(|r| r.label.name() == name)
+                .count();
+            assert_eq!(count.as_u64().unwrap() as usize, want, "{name}");
+        }
+        for method in ["dtw", "lcss"] {
+            let acc = cv[method]["accuracy"].as_array().unwrap();
+            assert_eq!(acc.len(), MAX_TRACE);
+            assert!(acc
+                .iter()
+                .all(|a| (0.0..=1.0).contains(&a.as_f64().unwrap())));
+            let total: u64 = cv[method]["confusion_at_20"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .flat_map(|r| r.as_array().unwrap().iter().map(|c| c.as_u64().unwrap()))
+                .sum();
+            assert_eq!(total as usize, n, "{method}");
+        }
+        if scenario.is_some() {
+            assert!(set
+                .references
+                .iter()
+                .all(|r| r.scenario == Some(Scenario::Corridor)));
+        }
+        assert!(out_dir.join("context_cv.svg").exists());
+    }
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let bad = d.join("bad.csv");
+    let fail = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
+            .current_dir(root())
+            .arg("--quiet")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let train_bad = [
+        "train",
+        "context",
+        "--csv",
+        bad.to_str().unwrap(),
+        "--out",
+        d.to_str().unwrap(),
+    ];
+    std::fs::write(&bad, text.replacen(",corridor", ",hallway", 1)).unwrap();
+    let e = fail(&train_bad);
+    assert!(
+        e.contains("column `scenario`: \"hallway\" is not a scenario"),
+        "{e}"
+    );
+    std::fs::write(&bad, text.replacen(",dc_m,", ",dc,", 1)).unwrap();
+    let e = fail(&train_bad);
+    assert!(e.contains("no column named \"dc_m\""), "{e}");
+}

@@ -80,7 +80,7 @@ pub enum Cmd {
     /// ARIA-style clients (and `omnipilot run --robot tcp:...`) can drive it.
     Sim(SimArgs),
     /// Learn from demonstrations (`train ds`: a stable dynamical system from a CSV; `train
-    /// ann`: a feedforward network from a CSV).
+    /// ann`: a feedforward network from a CSV; `train context`: the context matcher of §5.2).
     Train {
         #[command(subcommand)]
         what: TrainCmd,

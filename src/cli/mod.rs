@@ -394,6 +394,16 @@ fn train_scenario(a: ScenarioArgs, show: Show) -> anyhow::Result<()> {
 fn train_context(a: ContextArgs) -> anyhow::Result<()> {
     use crate::learn::context::{LabelRule, MatchParams};
     use crate::train::context::{format_table, train_context, ContextTrainJob};
+    anyhow::ensure!(
+        a.min_ticks >= 1,
+        "--min-ticks {}: must be at least 1",
+        a.min_ticks
+    );
+    anyhow::ensure!(
+        a.epsilon_std.is_finite() && a.epsilon_std > 0.0,
+        "--epsilon-std {}: must be a positive number of standard deviations",
+        a.epsilon_std
+    );
     let s = train_context(&ContextTrainJob {
         csv: a.csv,
         scenario: a.scenario,
