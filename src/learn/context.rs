@@ -39,8 +39,9 @@
 //! **Matching**: every dimension standardised by the reference set's mean and population
 //! std (a std below 1e-12 counts as 1). DTW: the open-end distance (the query against the
 //! best-matching prefix of each reference, [`Dtw::open_end_prefixes`]: a query is the
-//! start of a context, not a whole one); the nearest reference has the minimum, ties to
-//! the first. LCSS: similarity L / min(n, m), ε = 0.5 std in every dimension (half a
+//! start of a context, not a whole one — the full DTW against whole references scored
+//! .42–.76 at length 1 against open-end's .87–.99 on the README's six recordings); the
+//! nearest reference has the minimum, ties to the first. LCSS: similarity L / min(n, m), ε = 0.5 std in every dimension (half a
 //! standard deviation: within the tick-to-tick spread of a manoeuvre, well below the gap
 //! between a left and a right turn's κ), δ = 5 ticks (a quarter of the longest trace); the
 //! maximum wins, and a tie — common for short queries, a 1-element query fully matches
