@@ -123,6 +123,20 @@ models/scenario_open_ann.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.c
 models/scenario_cluttered_ann.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv
 	$(MODEL_BIN) train scenario-model --scenario cluttered --csv $^ --seed 1 --out $@
 
+# Context by perceptual trace (thesis §5.2, README "Context by perceptual trace"): a
+# shorter scenario recording of its own in out/context and the models' labelled corridor
+# and avoid demonstrations, then the "add one more" CV per scenario and over all three.
+CTX := out/context
+.PHONY: context
+context: build $(DEMO)/corridor.csv $(DEMO)/avoid.csv
+	mkdir -p $(CTX)
+	$(MODEL_BIN) record --task scenario --world worlds/scenario_train.toml --episodes 12 --seed 21 --duration 40 --out $(CTX)/scenario.csv
+	for s in corridor open cluttered; do \
+	  $(BIN) train context --csv $(CTX)/scenario.csv --scenario $$s --out $(CTX)/wander_$$s || exit 1; done
+	$(BIN) train context --csv $(DEMO)/corridor.csv --scenario corridor --out $(CTX)/corridor
+	$(BIN) train context --csv $(DEMO)/avoid.csv --scenario cluttered --out $(CTX)/avoid
+	$(BIN) train context --csv $(CTX)/scenario.csv --csv $(DEMO)/corridor.csv --csv $(DEMO)/avoid.csv --out $(CTX)/all
+
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
 models/avoid_ds.json: $(DEMO)/avoid.csv
