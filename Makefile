@@ -173,13 +173,16 @@ models/homing_ann.json: $(DEMO)/homing.csv
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
 # (behavior metrics without the safety layer; the coordinated course with it), and the
-# scenario classifier in the three held-out scenario worlds (scenario_error_rate). Each writes
+# scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
+# scenario models' set (models/scenario.toml) in the corridor and avoidance evaluations. Each writes
 # out/eval/TASK/summary.json and trajectories.svg and prints its figures.
 eval: build
 	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
 	$(BIN) eval --config models/avoid.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid
 	$(BIN) eval --config models/homing.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing
 	$(BIN) eval --config models/learned.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course
+	$(BIN) eval --config models/scenario.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_set_corridor
+	$(BIN) eval --config models/scenario.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_set_avoid
 	for w in corridor open cluttered; do \
 	  $(BIN) eval --config models/wander_scenario.toml --world worlds/scenario_eval_$$w.toml --task scenario --episodes 6 --duration 60 --seed 1 --out out/eval/scenario_$$w || exit 1; \
 	done

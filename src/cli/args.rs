@@ -222,7 +222,7 @@ pub enum TrainCmd {
     /// up to --max-inputs, and keeps the shortest prefix within 0.01 of the lowest. The
     /// final network on the kept features chooses its hidden size over 1..=9 by test NMSE
     /// (60/20/20 by trajectory). Writes OUT (a network file with output kappa_per_m or
-    /// omega_rad_s, for a `kind = "scenario"` behavior), OUT with .chain.json (the report) and OUT with
+    /// omega_rad_s, for a `kind = "scenario"` behavior), OUT with .report.json (the report) and OUT with
     /// .svg (the CV NMSE over the chain).
     ScenarioModel(ScenarioModelArgs),
     /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.

@@ -77,7 +77,7 @@ pub fn train_behavior_files(
 /// (`learn::behavior::scenario_model`) on every catalog feature the files have but the
 /// homing ones (the marker pair's: they say where a goal is, not what the scenario asks
 /// for, and a training room with markers would teach a network to read them), writes
-/// `out`, its report (`out` with `.chain.json`) and the chain's CV curve (`out` with
+/// `out`, its report (`out` with `.report.json`) and the chain's CV curve (`out` with
 /// `.svg`).
 pub fn train_scenario_model_files(
     csvs: &[PathBuf],
@@ -107,7 +107,7 @@ pub fn train_scenario_model_files(
         .collect();
     let (file, report) = train_scenario_model(&tables, &features, options, progress)?;
     file.save(out)?;
-    let chain = out.with_extension("chain.json");
+    let chain = out.with_extension("report.json");
     std::fs::write(&chain, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", chain.display()))?;
     crate::plot::CurvePlot {
