@@ -54,7 +54,7 @@ fn implausible_calibrations_are_refused_naming_the_file_and_the_value() {
         .find(|l| l.starts_with("13 "))
         .unwrap()
         .to_string();
-    let cases: [(&str, &str, &str, &[&str]); 4] = [
+    let cases: [(&str, &str, &str, &[&str]); 5] = [
         (
             "calib_results.txt",
             "238.6 321.4",
@@ -89,6 +89,20 @@ fn implausible_calibrations_are_refused_naming_the_file_and_the_value() {
             "\n480 640\n",
             "\n640 480\n",
             &["rig.toml", "mirror_radius_px = 235", "640×480", "swapped"],
+        ),
+        // A centre inside the image but too near its top edge for the rig's mirror circle:
+        // the message names the calibration too (it holds the centre), not only the rig.
+        (
+            "calib_results.txt",
+            "238.6 321.4",
+            "38.6 321.4",
+            &[
+                "rig.toml",
+                "mirror_radius_px = 235",
+                "row 38.6",
+                "past the edge",
+                "calib_results.txt",
+            ],
         ),
     ];
     for (file, from, to, words) in cases {

@@ -15,6 +15,35 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `omnipilot record --task scenario` in `world` into `csv`.
+fn record_scenario(
+    world: &Path,
+    episodes: &str,
+    seed: &str,
+    duration_s: &str,
+    csv: &Path,
+    dir: &Path,
+) {
+    omnipilot(
+        &[
+            "record",
+            "--task",
+            "scenario",
+            "--world",
+            world.to_str().unwrap(),
+            "--episodes",
+            episodes,
+            "--seed",
+            seed,
+            "--duration",
+            duration_s,
+            "--out",
+            csv.to_str().unwrap(),
+        ],
+        dir,
+    );
+}
+
 fn omnipilot(args: &[&str], dir: &Path) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .current_dir(root())
@@ -67,24 +96,7 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     let d = dir.path();
     let csv = d.join("s.csv");
     let world_path = root().join("worlds/scenario_train.toml");
-    omnipilot(
-        &[
-            "record",
-            "--task",
-            "scenario",
-            "--world",
-            world_path.to_str().unwrap(),
-            "--episodes",
-            "6",
-            "--seed",
-            "3",
-            "--duration",
-            "5",
-            "--out",
-            csv.to_str().unwrap(),
-        ],
-        d,
-    );
+    record_scenario(&world_path, "6", "3", "5", &csv, d);
     let world = World::load(&world_path).unwrap();
     let rows = labelled_rows(&csv);
     assert!(rows.len() > 200, "{} rows", rows.len());
@@ -138,6 +150,67 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     for report in ["nb_confusion.svg", "nb_pca_scatter.svg"] {
         assert!(d.join(report).exists(), "{report} missing");
     }
+    // Two recordings (here the same one twice) train as one set whose trajectories stay
+    // apart: twice the rows and twice the trajectories, the CV counting every row once.
+    let twice = d.join("nb2.json");
+    let out = omnipilot(
+        &[
+            "train",
+            "scenario",
+            "--csv",
+            csv.to_str().unwrap(),
+            csv.to_str().unwrap(),
+            "--classifier",
+            "nb",
+            "--folds",
+            "3",
+            "--stride",
+            "1",
+            "--out",
+            twice.to_str().unwrap(),
+        ],
+        d,
+    );
+    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = per_class.iter().sum::<usize>();
+    assert_eq!(
+        printed["rows"].as_u64().unwrap() as usize,
+        2 * rows,
+        "{printed}"
+    );
+    let m2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&twice).unwrap()).unwrap();
+    let counts2 = &m2["report"]["cv_confusion"]["counts"];
+    let total2: u64 = (0..3)
+        .flat_map(|t| (0..3).map(move |p| (t, p)))
+        .map(|(t, p)| counts2[t][p].as_u64().unwrap())
+        .sum();
+    assert_eq!(total2 as usize, 2 * rows);
+    let once_trajectories = {
+        let out = omnipilot(
+            &[
+                "train",
+                "scenario",
+                "--csv",
+                csv.to_str().unwrap(),
+                "--classifier",
+                "nb",
+                "--folds",
+                "3",
+                "--stride",
+                "1",
+                "--out",
+                d.join("nb1.json").to_str().unwrap(),
+            ],
+            d,
+        );
+        let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        p["trajectories"].as_u64().unwrap()
+    };
+    assert_eq!(
+        printed["trajectories"].as_u64().unwrap(),
+        2 * once_trajectories
+    );
 
     let config = d.join("scen.toml");
     let wander = std::fs::read_to_string(root().join("models/wander.toml")).unwrap();
@@ -298,24 +371,7 @@ fn record_then_train_context_and_load_the_reference_set() {
     let d = dir.path();
     let csv = d.join("s.csv");
     let world_path = root().join("worlds/scenario_train.toml");
-    omnipilot(
-        &[
-            "record",
-            "--task",
-            "scenario",
-            "--world",
-            world_path.to_str().unwrap(),
-            "--episodes",
-            "3",
-            "--seed",
-            "4",
-            "--duration",
-            "20",
-            "--out",
-            csv.to_str().unwrap(),
-        ],
-        d,
-    );
+    record_scenario(&world_path, "3", "4", "20", &csv, d);
     for (scenario, dims) in [(None, 3), (Some("corridor"), 4)] {
         let out_dir = d.join(scenario.unwrap_or("all"));
         let mut args = vec![

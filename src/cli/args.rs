@@ -723,9 +723,10 @@ pub struct BehaviorArgs {
 
 #[derive(Args)]
 pub struct ScenarioArgs {
-    /// Scenario recording (CSV of `omnipilot record --task scenario`).
-    #[arg(long)]
-    pub csv: PathBuf,
+    /// Scenario recording (CSV of `omnipilot record --task scenario`); several after one
+    /// --csv or by repeating it (each file's trajectories kept apart).
+    #[arg(long, required = true, num_args = 1..)]
+    pub csv: Vec<PathBuf>,
     /// nb (Gaussian naive Bayes) | cart (classification tree) | pnn (probabilistic neural
     /// network, spread by CV) | rf (random forest, --trees) | lda | qda | som
     /// (unsupervised 1-D map of the floor masks, --neurons)

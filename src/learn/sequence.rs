@@ -28,32 +28,13 @@ pub struct Dtw {
 impl Dtw {
     /// DTW distance of `a` and `b` (`dim` values per element); ∞ if either is empty.
     pub fn distance(&mut self, a: &[f64], b: &[f64], dim: usize) -> f64 {
-        let (n, m) = (a.len() / dim, b.len() / dim);
-        if n == 0 || m == 0 {
+        let m = b.len() / dim;
+        if a.len() / dim == 0 || m == 0 {
             return f64::INFINITY;
         }
-        self.prev.clear();
-        self.prev.resize(m + 1, f64::INFINITY);
-        self.cur.clear();
-        self.cur.resize(m + 1, f64::INFINITY);
-        self.prev[0] = 0.0;
-        for i in 1..=n {
-            self.cur[0] = f64::INFINITY;
-            let ai = &a[(i - 1) * dim..i * dim];
-            for j in 1..=m {
-                let bj = &b[(j - 1) * dim..j * dim];
-                let d = ai
-                    .iter()
-                    .zip(bj)
-                    .map(|(x, y)| (x - y) * (x - y))
-                    .sum::<f64>()
-                    .sqrt();
-                let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
-                self.cur[j] = d + best;
-            }
-            std::mem::swap(&mut self.prev, &mut self.cur);
-        }
-        self.prev[m]
+        let mut last = f64::INFINITY;
+        self.rows(a, b, dim, |row| last = row[m]);
+        last
     }
 
     /// Open-end DTW of every prefix of `a` against `b`: `out[i − 1]` = min_j D(i, j), the
@@ -61,12 +42,20 @@ impl Dtw {
     /// an unfinished context against a whole reference). One pass gives all n values,
     /// since row i of the recursion only needs row i − 1. Empty `b`: every value ∞.
     pub fn open_end_prefixes(&mut self, a: &[f64], b: &[f64], dim: usize, out: &mut Vec<f64>) {
-        let (n, m) = (a.len() / dim, b.len() / dim);
         out.clear();
-        if m == 0 {
-            out.resize(n, f64::INFINITY);
+        if b.len() / dim == 0 {
+            out.resize(a.len() / dim, f64::INFINITY);
             return;
         }
+        self.rows(a, b, dim, |row| {
+            out.push(row[1..].iter().copied().fold(f64::INFINITY, f64::min))
+        });
+    }
+
+    /// Runs the recursion row by row (`b` not empty), giving `row_done` row i = D(i, 0..=m)
+    /// after each row i of `a`.
+    fn rows(&mut self, a: &[f64], b: &[f64], dim: usize, mut row_done: impl FnMut(&[f64])) {
+        let (n, m) = (a.len() / dim, b.len() / dim);
         self.prev.clear();
         self.prev.resize(m + 1, f64::INFINITY);
         self.cur.clear();
@@ -75,7 +64,6 @@ impl Dtw {
         for i in 1..=n {
             self.cur[0] = f64::INFINITY;
             let ai = &a[(i - 1) * dim..i * dim];
-            let mut row_min = f64::INFINITY;
             for j in 1..=m {
                 let bj = &b[(j - 1) * dim..j * dim];
                 let d = ai
@@ -86,9 +74,8 @@ impl Dtw {
                     .sqrt();
                 let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
                 self.cur[j] = d + best;
-                row_min = row_min.min(self.cur[j]);
             }
-            out.push(row_min);
+            row_done(&self.cur);
             std::mem::swap(&mut self.prev, &mut self.cur);
         }
     }
@@ -105,32 +92,9 @@ impl Lcss {
     /// LCSS length of `a` and `b`: elements match within `epsilon` (one per coordinate)
     /// and `delta` indices.
     pub fn length(&mut self, a: &[f64], b: &[f64], epsilon: &[f64], delta: usize) -> usize {
-        let dim = epsilon.len();
-        let (n, m) = (a.len() / dim, b.len() / dim);
-        self.prev.clear();
-        self.prev.resize(m + 1, 0);
-        self.cur.clear();
-        self.cur.resize(m + 1, 0);
-        for i in 1..=n {
-            let ai = &a[(i - 1) * dim..i * dim];
-            self.cur[0] = 0;
-            for j in 1..=m {
-                let bj = &b[(j - 1) * dim..j * dim];
-                let close = i.abs_diff(j) <= delta
-                    && ai
-                        .iter()
-                        .zip(bj)
-                        .zip(epsilon)
-                        .all(|((x, y), e)| (x - y).abs() <= *e);
-                self.cur[j] = if close {
-                    self.prev[j - 1] + 1
-                } else {
-                    self.prev[j].max(self.cur[j - 1])
-                };
-            }
-            std::mem::swap(&mut self.prev, &mut self.cur);
-        }
-        self.prev[m]
+        let mut last = 0;
+        self.rows(a, b, epsilon, delta, |l| last = l);
+        last
     }
 
     /// LCSS length of every prefix of `a` against the whole of `b`: `out[i − 1]` = L(i, m)
@@ -143,9 +107,22 @@ impl Lcss {
         delta: usize,
         out: &mut Vec<usize>,
     ) {
+        out.clear();
+        self.rows(a, b, epsilon, delta, |l| out.push(l));
+    }
+
+    /// Runs the recursion row by row, giving `row_done` L(i, m) after each row i (nothing
+    /// for an empty `a`; L(0, m) = 0).
+    fn rows(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        epsilon: &[f64],
+        delta: usize,
+        mut row_done: impl FnMut(usize),
+    ) {
         let dim = epsilon.len();
         let (n, m) = (a.len() / dim, b.len() / dim);
-        out.clear();
         self.prev.clear();
         self.prev.resize(m + 1, 0);
         self.cur.clear();
@@ -167,7 +144,7 @@ impl Lcss {
                     self.prev[j].max(self.cur[j - 1])
                 };
             }
-            out.push(self.cur[m]);
+            row_done(self.cur[m]);
             std::mem::swap(&mut self.prev, &mut self.cur);
         }
     }

@@ -247,8 +247,8 @@ impl OmniRig {
             path: path.to_owned(),
             source: Box::new(e),
         };
-        let model =
-            OcamModel::load(&base_dir.join(&raw.calib_results)).map_err(|e| in_file(e.into()))?;
+        let calib_path = base_dir.join(&raw.calib_results);
+        let model = OcamModel::load(&calib_path).map_err(|e| in_file(e.into()))?;
         Self::new(
             model,
             raw.camera_height_m,
@@ -256,7 +256,23 @@ impl OmniRig {
             raw.body_mask_radius_px,
             raw.mirror_radius_px,
         )
-        .map_err(in_file)
+        .map_err(|e| match e {
+            // The circle's centre and the image size come from the calibration: either
+            // file may be the wrong one, so the message names both.
+            RigError::Implausible {
+                key: "mirror_radius_px",
+                value,
+                reason,
+            } => in_file(RigError::Implausible {
+                key: "mirror_radius_px",
+                value,
+                reason: format!(
+                    "{reason} (the centre and the image size are those of {})",
+                    calib_path.display()
+                ),
+            }),
+            e => in_file(e),
+        })
     }
 
     /// Loads `rig.toml` (at most [`crate::files::RIG`]'s size) and the calibration file it

@@ -90,18 +90,10 @@ pub fn train_scenario_model_files(
         .iter()
         .map(|p| DemoTable::read(p))
         .collect::<Result<_, _>>()?;
-    use crate::perception::features::Feature;
-    const HOMING: [Feature; 6] = [
-        Feature::MarkersVisible,
-        Feature::AlphaG,
-        Feature::BetaG,
-        Feature::RhoG,
-        Feature::AlphaGScaled,
-        Feature::BetaGScaled,
-    ];
+    use crate::perception::features::homing::HOMING_FEATURES;
     let features: Vec<String> = crate::perception::features::catalog()
         .iter()
-        .filter(|f| !HOMING.contains(&f.feature))
+        .filter(|f| !HOMING_FEATURES.contains(&f.feature))
         .map(|f| f.name.to_string())
         .filter(|n| tables.iter().all(|t| t.column(n).is_ok()))
         .collect();

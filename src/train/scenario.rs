@@ -92,7 +92,9 @@ impl ClassifierKind {
 
 #[derive(Debug, Clone)]
 pub struct ScenarioTrainJob {
-    pub csv: PathBuf,
+    /// Scenario recordings; their trajectories are kept apart (each file's `demo` ids
+    /// numbered after the previous file's).
+    pub csv: Vec<PathBuf>,
     pub classifier: ClassifierKind,
     pub inputs: InputKind,
     pub select: Option<Selection>,
@@ -256,13 +258,34 @@ pub fn train_scenario(
         "--max-inputs {}: must be at least 1",
         job.max_inputs
     );
-    let table = read_table(&job.csv, job.stride)?;
-    let mut data = table.data;
+    anyhow::ensure!(!job.csv.is_empty(), "no --csv given");
+    let tables: Vec<Table> = job
+        .csv
+        .iter()
+        .map(|c| read_table(c, job.stride))
+        .collect::<anyhow::Result<_>>()?;
+    let sources = job
+        .csv
+        .iter()
+        .map(|c| c.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let mut data = Data {
+        d: tables[0].data.d,
+        x: Vec::new(),
+        y: Vec::new(),
+        group: Vec::new(),
+    };
+    for t in &tables {
+        let first = data.group.iter().max().map_or(0, |g| g + 1);
+        data.x.extend_from_slice(&t.data.x);
+        data.y.extend_from_slice(&t.data.y);
+        data.group.extend(t.data.group.iter().map(|g| g + first));
+    }
     let counts = data.class_counts();
     if let Some(c) = counts.iter().position(|&c| c == 0) {
         anyhow::bail!(
-            "{}: no row labelled {}; every scenario needs rows",
-            job.csv.display(),
+            "{sources}: no row labelled {}; every scenario needs rows",
             Scenario::ALL[c]
         );
     }
@@ -273,8 +296,16 @@ pub fn train_scenario(
         std::fs::create_dir_all(dir).ok();
     }
     let needs_masks = job.inputs == InputKind::Pca || job.classifier == ClassifierKind::Som;
-    let masks = if needs_masks || crate::demo::record::masks_path(&job.csv).exists() {
-        Some(read_masks(&job.csv, &table.csv_rows)?)
+    let all_masks = job
+        .csv
+        .iter()
+        .all(|c| crate::demo::record::masks_path(c).exists());
+    let masks = if needs_masks || all_masks {
+        let mut all = Vec::with_capacity(data.n());
+        for (c, t) in job.csv.iter().zip(&tables) {
+            all.extend(read_masks(c, &t.csv_rows)?);
+        }
+        Some(all)
     } else {
         None
     };
@@ -296,10 +327,7 @@ pub fn train_scenario(
     };
     if let Some(proj) = &projections {
         ScatterPlot {
-            title: format!(
-                "{}: first two principal components of the floor masks",
-                job.csv.display()
-            ),
+            title: format!("{sources}: first two principal components of the floor masks"),
             x_desc: "component 1".into(),
             y_desc: "component 2".into(),
             class_names: class_names(),
@@ -448,9 +476,8 @@ pub fn train_scenario(
     file.save(&job.out)?;
     // Reports.
     let title = format!(
-        "{} on {} ({} inputs)",
+        "{} on {sources} ({} inputs)",
         method.name(),
-        job.csv.display(),
         input_names.len()
     );
     ConfusionPlot {

@@ -278,7 +278,8 @@ impl HomingStage {
     }
 }
 
-const HOMING_FEATURES: &[Feature] = &[
+/// The homing features (the marker pair's), all 0 without markers.
+pub const HOMING_FEATURES: &[Feature] = &[
     Feature::MarkersVisible,
     Feature::AlphaG,
     Feature::BetaG,
