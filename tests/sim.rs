@@ -68,6 +68,7 @@ fn every_shipped_world_loads_is_closed_and_has_free_starts() {
             "clutter_eval_partitions.toml",
             "cluttered_eval.toml",
             "cluttered_room.toml",
+            "corridor_dev.toml",
             "corridor_eval.toml",
             "corridor_straight.toml",
             "corridor_train.toml",
