@@ -141,8 +141,11 @@ models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
 models/avoid_ds.json: $(DEMO)/avoid.csv
 	$(MODEL_BIN) train behavior --task avoid --csv $< --seed 1 --out $@
+# The homing dynamical system reads αg and βg themselves, as the network does (below): on
+# the scaled features it ended 4 of 50 held-out starts within 5° of the goal heading, on
+# these 50 of 50 (README "Learning").
 models/homing_ds.json: $(DEMO)/homing.csv
-	$(MODEL_BIN) train behavior --task homing --csv $< --seed 1 --out $@
+	$(MODEL_BIN) train behavior --task homing --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
 models/corridor_ann.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --representation ann --csv $< --seed 1 --out $@
 # The avoid network has 3 neurons, not the lowest-test-NMSE size: its curve is flat (test
@@ -172,7 +175,9 @@ models/homing_ann.json: $(DEMO)/homing.csv
 	$(MODEL_BIN) train behavior --task homing --representation ann --inputs alpha_g_rad,beta_g_rad --csv $< --seed 1 --out $@
 
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
-# (behavior metrics without the safety layer; the coordinated course with it), and the
+# (behavior metrics without the safety layer; the coordinated course with it), the networks
+# (models/corridor.toml …, learned.toml) and then the dynamical systems (models/*_ds.toml,
+# learned_ds.toml) the same way, and the
 # scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
 # scenario models' set (models/scenario.toml) in the corridor and avoidance evaluations. Each writes
 # out/eval/TASK/summary.json and trajectories.svg and prints its figures.
@@ -181,6 +186,10 @@ eval: build
 	$(BIN) eval --config models/avoid.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid
 	$(BIN) eval --config models/homing.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing
 	$(BIN) eval --config models/learned.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course
+	$(BIN) eval --config models/corridor_ds.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor_ds
+	$(BIN) eval --config models/avoid_ds.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid_ds
+	$(BIN) eval --config models/homing_ds.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing_ds
+	$(BIN) eval --config models/learned_ds.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_ds
 	$(BIN) eval --config models/scenario.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_set_corridor
 	$(BIN) eval --config models/scenario.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_set_avoid
 	for w in corridor open cluttered; do \
