@@ -15,6 +15,15 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The rows a classifier file's stored CV confusion counts.
+fn cv_rows(model: &serde_json::Value) -> usize {
+    let counts = &model["report"]["cv_confusion"]["counts"];
+    (0..3)
+        .flat_map(|t| (0..3).map(move |p| (t, p)))
+        .map(|(t, p)| counts[t][p].as_u64().unwrap() as usize)
+        .sum()
+}
+
 /// `omnipilot record --task scenario` in `world` into `csv`.
 fn record_scenario(
     world: &Path,
@@ -140,26 +149,17 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
     );
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
-    let counts = &m["report"]["cv_confusion"]["counts"];
-    let total: u64 = (0..3)
-        .flat_map(|t| (0..3).map(move |p| (t, p)))
-        .map(|(t, p)| counts[t][p].as_u64().unwrap())
-        .sum();
-    assert_eq!(total as usize, per_class.iter().sum::<usize>());
+    assert_eq!(cv_rows(&m), per_class.iter().sum::<usize>());
     assert_eq!(m["inputs"]["names"].as_array().unwrap().len(), 8);
     for report in ["nb_confusion.svg", "nb_pca_scatter.svg"] {
         assert!(d.join(report).exists(), "{report} missing");
     }
     // Two recordings (here the same one twice) train as one set whose trajectories stay
     // apart: twice the rows and twice the trajectories, the CV counting every row once.
-    let twice = d.join("nb2.json");
-    let out = omnipilot(
-        &[
-            "train",
-            "scenario",
-            "--csv",
-            csv.to_str().unwrap(),
-            csv.to_str().unwrap(),
+    let train_nb = |csvs: &[&Path], out: &Path| -> serde_json::Value {
+        let mut args = vec!["train", "scenario", "--csv"];
+        args.extend(csvs.iter().map(|c| c.to_str().unwrap()));
+        args.extend([
             "--classifier",
             "nb",
             "--folds",
@@ -167,50 +167,26 @@ fn record_train_perceive_and_eval_a_scenario_classifier() {
             "--stride",
             "1",
             "--out",
-            twice.to_str().unwrap(),
-        ],
-        d,
-    );
-    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        ]);
+        args.push(out.to_str().unwrap());
+        serde_json::from_slice(&omnipilot(&args, d).stdout).unwrap()
+    };
+    let once = train_nb(&[&csv], &d.join("nb1.json"));
+    let twice = train_nb(&[&csv, &csv], &d.join("nb2.json"));
     let rows = per_class.iter().sum::<usize>();
+    assert_eq!(once["rows"].as_u64().unwrap() as usize, rows, "{once}");
     assert_eq!(
-        printed["rows"].as_u64().unwrap() as usize,
+        twice["rows"].as_u64().unwrap() as usize,
         2 * rows,
-        "{printed}"
+        "{twice}"
+    );
+    assert_eq!(
+        twice["trajectories"].as_u64().unwrap(),
+        2 * once["trajectories"].as_u64().unwrap()
     );
     let m2: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&twice).unwrap()).unwrap();
-    let counts2 = &m2["report"]["cv_confusion"]["counts"];
-    let total2: u64 = (0..3)
-        .flat_map(|t| (0..3).map(move |p| (t, p)))
-        .map(|(t, p)| counts2[t][p].as_u64().unwrap())
-        .sum();
-    assert_eq!(total2 as usize, 2 * rows);
-    let once_trajectories = {
-        let out = omnipilot(
-            &[
-                "train",
-                "scenario",
-                "--csv",
-                csv.to_str().unwrap(),
-                "--classifier",
-                "nb",
-                "--folds",
-                "3",
-                "--stride",
-                "1",
-                "--out",
-                d.join("nb1.json").to_str().unwrap(),
-            ],
-            d,
-        );
-        let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        p["trajectories"].as_u64().unwrap()
-    };
-    assert_eq!(
-        printed["trajectories"].as_u64().unwrap(),
-        2 * once_trajectories
-    );
+        serde_json::from_str(&std::fs::read_to_string(d.join("nb2.json")).unwrap()).unwrap();
+    assert_eq!(cv_rows(&m2), 2 * rows);
 
     let config = d.join("scen.toml");
     let wander = std::fs::read_to_string(root().join("models/wander.toml")).unwrap();
