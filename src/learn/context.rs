@@ -53,6 +53,12 @@
 //! matched; at length k a query shorter than k contributes its whole trace. Accuracy per
 //! length is the fraction of queries whose nearest reference has the query's label; the
 //! confusion is at length 20.
+//!
+//! **Context RNNs** ([`one_step_rnns`], §5.2, Table 5.11): per context an Elman network
+//! predicting the next tick's κ from the last [`RNN_WINDOW`] elements of the trace (κ
+//! itself among them), trained by Levenberg–Marquardt with BPTT on the context's segments
+//! (60/20/20 by segment; hidden 1..=5 by test NMSE; `ann::select_hidden_elman`). Offline
+//! only: no run-time stage matches contexts yet, so nothing loads these networks.
 
 use serde::{Deserialize, Serialize};
 
@@ -893,9 +899,159 @@ impl VersionedModel for ContextSetFile {
     }
 }
 
+/// Window (elements) of the context RNNs: a quarter second before the half-second minimum
+/// segment, so every segment of 5 ticks gives windows.
+pub const RNN_WINDOW: usize = 5;
+
+/// One context's one-step κ network, as its test split scored it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ContextRnn {
+    pub context: Context,
+    pub segments: usize,
+    /// Windows (one per tick that has a next tick in its segment).
+    pub samples: usize,
+    /// The hidden size chosen; `None` when no network was trained (see `note`).
+    pub hidden: Option<usize>,
+    /// Test MSE of the next κ ((1/m)²) and test NMSE, on the segments held out for test.
+    pub test_mse: Option<f64>,
+    pub test_nmse: Option<f64>,
+    /// Why there is no network, when there is none.
+    pub note: Option<String>,
+}
+
+/// The context RNNs of `segments` (traces of `dim` values an element, κ last); see the
+/// module doc. Contexts with fewer than 3 segments (no three-way split) or a constant κ get
+/// a note instead.
+pub fn one_step_rnns(segments: &[Segment], dim: usize, seed: u64) -> Vec<ContextRnn> {
+    use crate::learn::ann::{select_hidden_elman, LmConfig, Sequences};
+    let config = LmConfig {
+        seed,
+        max_epochs: 200,
+        ..LmConfig::default()
+    };
+    Context::ALL
+        .iter()
+        .map(|&context| {
+            let of: Vec<&Segment> = segments
+                .iter()
+                .filter(|s| s.label == context && s.trace.len() / dim >= 2)
+                .collect();
+            let (mut inputs, mut first, mut ends, mut targets, mut groups) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for (g, s) in of.iter().enumerate() {
+                let n = s.trace.len() / dim;
+                let start = first.len();
+                for t in 0..n {
+                    first.push(start);
+                    if t + 1 < n {
+                        ends.push(start + t);
+                        targets.push(s.trace[(t + 1) * dim + dim - 1]);
+                        groups.push(g);
+                    }
+                }
+                inputs.extend_from_slice(&s.trace);
+            }
+            let mut out = ContextRnn {
+                context,
+                segments: of.len(),
+                samples: ends.len(),
+                hidden: None,
+                test_mse: None,
+                test_nmse: None,
+                note: None,
+            };
+            if of.len() < 3 {
+                out.note = Some(format!("{} segment(s): a 60/20/20 split needs 3", of.len()));
+                return out;
+            }
+            let fitted =
+                Sequences::new(&inputs, &first, &ends, &targets, dim, 1).and_then(|seqs| {
+                    let sel = select_hidden_elman(
+                        &seqs,
+                        &groups,
+                        RNN_WINDOW,
+                        1..=5,
+                        &config,
+                        &crate::progress::Progress::quiet(),
+                    )?;
+                    let mut se = 0.0;
+                    for &k in &sel.split.test {
+                        let mut y = [0.0];
+                        sel.best
+                            .net
+                            .predict_window(seqs.window_rows(k, RNN_WINDOW), &mut y)?;
+                        se += (y[0] - targets[k]).powi(2);
+                    }
+                    let point = sel
+                        .curve
+                        .iter()
+                        .find(|p| p.hidden == sel.best.net.n_hidden())
+                        .copied();
+                    Ok((
+                        sel.best.net.n_hidden(),
+                        se / sel.split.test.len().max(1) as f64,
+                        point,
+                    ))
+                });
+            match fitted {
+                Ok((hidden, mse, point)) => {
+                    out.hidden = Some(hidden);
+                    out.test_mse = Some(mse);
+                    out.test_nmse = point.map(|p| p.test_nmse);
+                }
+                Err(e) => out.note = Some(e.to_string()),
+            }
+            out
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Segments whose next κ is a fixed function of the current element (κ' = 0.8 κ +
+    /// 0.5 θc): the OL network predicts it nearly exactly on held-out segments; a context
+    /// with two segments gets a note and no network.
+    #[test]
+    fn context_rnns_predict_the_next_curvature_of_their_context() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let dim = 3;
+        let segment = |label: Context, rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut trace = Vec::new();
+            let mut kappa: f64 = rng.random_range(-1.0..1.0);
+            for _ in 0..MAX_TRACE {
+                let (inv_rc, theta_c) = (rng.random_range(0.3..2.0), rng.random_range(-0.5..0.5));
+                trace.extend([inv_rc, theta_c, kappa]);
+                kappa = 0.8 * kappa + 0.5 * theta_c;
+            }
+            Segment {
+                label,
+                scenario: None,
+                recording: 0,
+                demo: 0,
+                start_tick: 0,
+                start_t_s: 0.0,
+                ticks: MAX_TRACE,
+                trace,
+            }
+        };
+        let mut segments: Vec<Segment> = (0..15).map(|_| segment(Context::OL, &mut rng)).collect();
+        segments.extend((0..2).map(|_| segment(Context::S, &mut rng)));
+        let rnns = one_step_rnns(&segments, dim, 1);
+        assert_eq!(rnns.len(), Context::COUNT);
+        let ol = &rnns[Context::OL as usize];
+        assert_eq!((ol.segments, ol.samples), (15, 15 * (MAX_TRACE - 1)));
+        assert!(ol.test_nmse.unwrap() < 0.01, "{ol:?}");
+        assert!(ol.test_mse.unwrap() < 0.01, "{ol:?}");
+        let s = &rnns[Context::S as usize];
+        assert!(
+            s.hidden.is_none() && s.note.as_deref().unwrap().contains("needs 3"),
+            "{s:?}"
+        );
+        assert!(rnns[Context::DE as usize].hidden.is_none());
+    }
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

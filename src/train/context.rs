@@ -9,7 +9,9 @@
 //! run of consecutive rows with the same `demo` in one file. `--scenario S` keeps the
 //! segments whose rows carry label S, and puts β into the trace only for `corridor`.
 //!
-//! Writes `DIR/context_cv.json` (segments per context, accuracy per prefix length 1…20 for
+//! Also trains the context RNNs (`learn::context::one_step_rnns`: the next κ per context,
+//! seed 1) and reports their test MSE. Writes `DIR/context_cv.json` (segments per context,
+//! accuracy per prefix length 1…20 for
 //! DTW and LCSS, overall and per context, the confusion at length 20, the parameters),
 //! `DIR/context_cv.svg` (accuracy against prefix length, both methods) and
 //! `DIR/context_set.json` (the reference set, kind `context_set`).
@@ -69,6 +71,8 @@ pub struct ContextTrainSummary {
     pub mean_ticks_per_context: BTreeMap<String, f64>,
     pub dtw: MethodReport,
     pub lcss: MethodReport,
+    /// The context RNNs predicting the next κ (seed 1), one per context.
+    pub rnn: Vec<crate::learn::context::ContextRnn>,
     pub model: String,
     pub plot: String,
     pub report: String,
@@ -267,6 +271,7 @@ pub fn train_context(job: &ContextTrainJob) -> anyhow::Result<ContextTrainSummar
         mean_ticks_per_context,
         dtw: method_report(&cv, Method::Dtw),
         lcss: method_report(&cv, Method::Lcss),
+        rnn: crate::learn::context::one_step_rnns(&file.references, dim, 1),
         model: model.display().to_string(),
         plot: plot.display().to_string(),
         report: json.display().to_string(),
@@ -319,6 +324,40 @@ pub fn format_table(s: &ContextTrainSummary) -> String {
         row(&s.dtw.accuracy),
         row(&s.lcss.accuracy)
     );
+    out += &format!(
+        "\ncontext RNN (next κ from the last {} elements; 60/20/20 by segment)\n{:<8}{:>9}{:>9}{:>8}{:>14}{:>11}\n",
+        crate::learn::context::RNN_WINDOW,
+        "context",
+        "segments",
+        "windows",
+        "hidden",
+        "test MSE",
+        "test NMSE"
+    );
+    for r in &s.rnn {
+        match (r.hidden, r.test_mse, r.test_nmse) {
+            (Some(h), Some(mse), Some(nmse)) => {
+                out += &format!(
+                    "{:<8}{:>9}{:>9}{:>8}{:>14.4}{:>11.3}\n",
+                    r.context.name(),
+                    r.segments,
+                    r.samples,
+                    h,
+                    mse,
+                    nmse
+                )
+            }
+            _ => {
+                out += &format!(
+                    "{:<8}{:>9}{:>9}   none: {}\n",
+                    r.context.name(),
+                    r.segments,
+                    r.samples,
+                    r.note.as_deref().unwrap_or("")
+                )
+            }
+        }
+    }
     out
 }
 
