@@ -125,13 +125,18 @@ fn doctor_passes_against_the_emulator_over_a_pty() {
     ] {
         assert_eq!(status_of(&report, name), ["ok"], "{name}:\n{report}");
     }
-    assert_eq!(status_of(&report, "model"), ["ok", "ok", "ok"], "{report}");
+    // The three coordinated behaviors and the escape.
+    assert_eq!(
+        status_of(&report, "model"),
+        ["ok", "ok", "ok", "ok"],
+        "{report}"
+    );
     let robot = check_lines(&report, "robot").join("\n");
     assert!(
         robot.contains("Pioneer p3dx-sh \"omnipilot-sim\"") && robot.contains("battery"),
         "{robot}"
     );
-    assert!(report.ends_with("all 9 checks passed\n"), "{report}");
+    assert!(report.ends_with("all 10 checks passed\n"), "{report}");
     emu.handle.stop();
     // The doctor never enabled the motors.
     let log = emu.handle.command_log();
@@ -302,7 +307,7 @@ fn doctor_fails_a_calibration_for_another_resolution_with_the_recalibrate_fix() 
         "{calib}"
     );
     assert!(calib.contains("calibrate the camera at 640x480"), "{calib}");
-    assert!(report.ends_with("1 of 9 checks failed\n"), "{report}");
+    assert!(report.ends_with("1 of 10 checks failed\n"), "{report}");
     emu.handle.stop();
 }
 
@@ -318,6 +323,8 @@ fn doctor_fails_a_damaged_model_file_naming_it_with_the_reinstall_fix() {
         "avoid_ann_speed.json",
         "homing_ann.json",
         "homing_ann_speed.json",
+        "escape_ann.json",
+        "escape_ann_speed.json",
     ] {
         std::fs::copy(root().join("models").join(f), models.join(f)).unwrap();
     }
@@ -337,7 +344,7 @@ fn doctor_fails_a_damaged_model_file_naming_it_with_the_reinstall_fix() {
     assert_eq!(o.status.code(), Some(1), "{report}");
     assert_eq!(
         status_of(&report, "model"),
-        ["ok", "FAIL", "ok"],
+        ["ok", "FAIL", "ok", "ok"],
         "{report}"
     );
     let model = check_lines(&report, "model").join("\n");
@@ -346,6 +353,66 @@ fn doctor_fails_a_damaged_model_file_naming_it_with_the_reinstall_fix() {
         model.contains("the file is damaged") && model.contains("--reinstall omnipilot"),
         "{model}"
     );
-    assert!(report.ends_with("1 of 9 checks failed\n"), "{report}");
+    assert!(report.ends_with("1 of 10 checks failed\n"), "{report}");
+    emu.handle.stop();
+}
+
+/// The scenario set: every scenario behavior's model and the classifier are checked; a
+/// classifier cut in half fails naming the file, the others pass.
+#[test]
+fn doctor_checks_the_scenario_behaviors_and_the_classifier() {
+    let emu = emulator();
+    let dir = open_dir();
+    let models = dir.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    for f in [
+        "scenario_corridor_ann.json",
+        "scenario_open_ann.json",
+        "scenario_cluttered_ann.json",
+        "avoid_ann.json",
+        "avoid_ann_speed.json",
+        "escape_ann.json",
+        "escape_ann_speed.json",
+    ] {
+        std::fs::copy(root().join("models").join(f), models.join(f)).unwrap();
+    }
+    let rf = std::fs::read(root().join("models/scenario_rf.json")).unwrap();
+    std::fs::write(models.join("scenario_rf.json"), &rf[..rf.len() / 2]).unwrap();
+    let text = std::fs::read_to_string(root().join("models/scenario.toml"))
+        .unwrap()
+        .replace(
+            "world = \"../worlds/",
+            &format!("world = \"{}/worlds/", root().display()),
+        );
+    let config = models.join("scenario.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "{text}\n[camera]\ncalib = \"{}/calib/sim_omni_640x480/rig.toml\"\n",
+            root().display()
+        ),
+    )
+    .unwrap();
+    let world = format!("sim:{}/worlds/course.toml", root().display());
+    let o = doctor(
+        &config,
+        &format!("serial:{}", emu.slave_path),
+        &["--camera", &world],
+        &dir.path().join("out/run"),
+    );
+    let report = stdout(&o);
+    assert_eq!(o.status.code(), Some(1), "{report}");
+    // Avoid, the three scenario behaviors, the escape, then the classifier.
+    assert_eq!(
+        status_of(&report, "model"),
+        ["ok", "ok", "ok", "ok", "ok", "FAIL"],
+        "{report}"
+    );
+    let lines = check_lines(&report, "model").join("\n");
+    assert!(
+        lines.contains("scenario classifier") && lines.contains("scenario_rf.json"),
+        "{lines}"
+    );
+    assert!(lines.contains("train scenario"), "{lines}");
     emu.handle.stop();
 }

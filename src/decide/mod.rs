@@ -81,6 +81,16 @@ pub struct LearnedSet {
     pub max_feature_age_s: f64,
 }
 
+impl LearnedSet {
+    /// Every behavior of the set: the coordinated ones, the scenario ones, the escape.
+    pub fn all_behaviors(&self) -> impl Iterator<Item = &LearnedBehaviorConfig> {
+        self.behaviors
+            .iter()
+            .chain(self.by_scenario.iter().flat_map(|b| b.iter()))
+            .chain(self.escape.iter())
+    }
+}
+
 impl BehaviorConfig {
     /// Whether the behavior reads visual features (so a camera is needed).
     pub fn needs_vision(&self) -> bool {

@@ -760,16 +760,37 @@ fn is_simulator_calibration(rig_path: &Path) -> bool {
     })
 }
 
-/// One check per behavior: its model (and speed law) load as a run loads them.
+/// One check per behavior (the coordinated ones, the scenario ones, the escape): its model
+/// (and speed law) load as a run loads them; and one for the scenario classifier, when the
+/// config has one.
 fn model_checks(config: &Config) -> Vec<Check> {
+    let mut checks = behavior_model_checks(config);
+    if let Some(s) = &config.scenario {
+        let shown = s.model.display();
+        checks.push(
+            match crate::decide::scenario::ScenarioStage::load(&s.model, s.hysteresis_frames) {
+                Ok(_) => Check::pass("model", format!("scenario classifier: {shown}")),
+                Err(e) => Check::fail(
+                    "model",
+                    format!("scenario classifier: {e}"),
+                    "reinstall the shipped classifier (`sudo apt-get install --reinstall \
+                     omnipilot`) or train it again (`omnipilot train scenario`, README \
+                     \"Scenario classification\")",
+                ),
+            },
+        );
+    }
+    checks
+}
+
+fn behavior_model_checks(config: &Config) -> Vec<Check> {
     let set = match &config.behavior {
         BehaviorConfig::SonarWander(_) => {
             return vec![Check::pass("model", "the sonar wander reads no model file")]
         }
         BehaviorConfig::Learned(set) => set,
     };
-    set.behaviors
-        .iter()
+    set.all_behaviors()
         .map(|b| {
             let files = match &b.speed_model {
                 Some(s) => format!("{} and {}", b.model.display(), s.display()),
