@@ -57,6 +57,16 @@ fn learned_config(dir: &Path, models: &Path, camera: &str) -> PathBuf {
     path
 }
 
+/// `dir/models` with copies of the shipped model files `files`.
+fn copied_models(dir: &Path, files: &[&str]) -> PathBuf {
+    let models = dir.join("models");
+    std::fs::create_dir(&models).unwrap();
+    for f in files {
+        std::fs::copy(root().join("models").join(f), models.join(f)).unwrap();
+    }
+    models
+}
+
 fn doctor(config: &Path, robot: &str, extra: &[&str], out: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_omnipilot"))
         .arg("doctor")
@@ -315,19 +325,18 @@ fn doctor_fails_a_calibration_for_another_resolution_with_the_recalibrate_fix() 
 fn doctor_fails_a_damaged_model_file_naming_it_with_the_reinstall_fix() {
     let emu = emulator();
     let dir = open_dir();
-    let models = dir.path().join("models");
-    std::fs::create_dir(&models).unwrap();
-    for f in [
-        "corridor_ann.json",
-        "avoid_ann.json",
-        "avoid_ann_speed.json",
-        "homing_ann.json",
-        "homing_ann_speed.json",
-        "escape_ann.json",
-        "escape_ann_speed.json",
-    ] {
-        std::fs::copy(root().join("models").join(f), models.join(f)).unwrap();
-    }
+    let models = copied_models(
+        dir.path(),
+        &[
+            "corridor_ann.json",
+            "avoid_ann.json",
+            "avoid_ann_speed.json",
+            "homing_ann.json",
+            "homing_ann_speed.json",
+            "escape_ann.json",
+            "escape_ann_speed.json",
+        ],
+    );
     // Cut in half, as a failed copy or a full disk leaves it.
     let damaged = models.join("avoid_ann.json");
     let bytes = std::fs::read(&damaged).unwrap();
@@ -363,19 +372,18 @@ fn doctor_fails_a_damaged_model_file_naming_it_with_the_reinstall_fix() {
 fn doctor_checks_the_scenario_behaviors_and_the_classifier() {
     let emu = emulator();
     let dir = open_dir();
-    let models = dir.path().join("models");
-    std::fs::create_dir(&models).unwrap();
-    for f in [
-        "scenario_corridor_ann.json",
-        "scenario_open_ann.json",
-        "scenario_cluttered_ann.json",
-        "avoid_ann.json",
-        "avoid_ann_speed.json",
-        "escape_ann.json",
-        "escape_ann_speed.json",
-    ] {
-        std::fs::copy(root().join("models").join(f), models.join(f)).unwrap();
-    }
+    let models = copied_models(
+        dir.path(),
+        &[
+            "scenario_corridor_ann.json",
+            "scenario_open_ann.json",
+            "scenario_cluttered_ann.json",
+            "avoid_ann.json",
+            "avoid_ann_speed.json",
+            "escape_ann.json",
+            "escape_ann_speed.json",
+        ],
+    );
     let rf = std::fs::read(root().join("models/scenario_rf.json")).unwrap();
     std::fs::write(models.join("scenario_rf.json"), &rf[..rf.len() / 2]).unwrap();
     let text = std::fs::read_to_string(root().join("models/scenario.toml"))
