@@ -2,8 +2,9 @@
 //! cluttered space) predicting the path curvature κ = ω/v (or ω itself) from visual
 //! features chosen for that scenario by forward chaining, trained by Levenberg–Marquardt on
 //! the demonstrations recorded there (the rows whose `scenario` column names it). κ keeps
-//! the path when the speed changes (§6.2.2) but cannot turn a robot that stands: a teacher
-//! that stops and turns in place (obstacle evasion) is learned as ω.
+//! the path when the speed changes (§6.2.2) but cannot turn a robot that stands; ω is the
+//! choice for a teacher that stops and turns in place (the shipped models are κ: on ω the
+//! open and cluttered networks touched boxes, README "Scenario models").
 //!
 //! The data: every tick of the scenario with every candidate feature finite (and, for κ,
 //! v ≥ 0.05 m/s), its features paired with the command demonstrated a reaction time later
