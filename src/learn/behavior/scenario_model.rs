@@ -358,6 +358,18 @@ mod tests {
         assert_eq!(file.output_features, ["kappa_per_m"]);
         // The relation is exact and smooth: the final network explains nearly all of it.
         assert!(report.network.test_nmse < 0.02, "{report}");
+        // The same rows as ω (v is constant, so ω = 0.3 κ): the same inputs, output ω.
+        let table = DemoTable::parse(&csv, "s.csv").unwrap();
+        let omega = ScenarioModelOptions {
+            command: CommandVariable::Omega,
+            ..options.clone()
+        };
+        let (file, report) =
+            train_scenario_model(&[table], &features, &omega, &Progress::quiet()).unwrap();
+        let mut kept_omega = report.inputs.clone();
+        kept_omega.sort();
+        assert_eq!(kept_omega, ["f1", "f3"], "{report}");
+        assert_eq!(file.output_features, ["omega_rad_s"]);
         // No other scenario's rows: refused with the count.
         let options = ScenarioModelOptions {
             scenario: Scenario::Open,
