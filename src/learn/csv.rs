@@ -59,13 +59,13 @@ pub enum CsvError {
         column: String,
         value: String,
     },
-    #[error("{origin}:{line}: column `{column}`: {value:?}; allowed are {allowed} or empty")]
-    NotALabel {
+    #[error(
+        "{origin}:{line}: column `scenario`: {value:?} is not a scenario; allowed are corridor, open, cluttered or empty"
+    )]
+    NotAScenario {
         origin: String,
         line: usize,
-        column: String,
         value: String,
-        allowed: String,
     },
     #[error("{origin}: more than {max_rows} rows")]
     TooManyRows { origin: String, max_rows: usize },

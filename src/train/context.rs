@@ -25,7 +25,7 @@ use crate::learn::context::{
     add_one_more_cv, Context, ContextSetFile, CvResult, DemoTicks, LabelRule, MatchParams, Method,
     Segment, Tick, MAX_TRACE,
 };
-use crate::learn::csv::{read_csv_text, CsvReader};
+use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::model_file::VersionedModel;
 use crate::plot::CurvePlot;
 use crate::scenario::Scenario;
@@ -101,7 +101,8 @@ fn method_report(cv: &CvResult, method: Method) -> MethodReport {
     }
 }
 
-/// The demonstrations of one recording.
+/// The demonstrations of one recording. Its own reader, not `DemoTable`: a recording may
+/// carry text columns `DemoTable` does not know, and only the columns read here must parse.
 fn read_demos(csv: &Path, recording: usize, need_scenario: bool) -> anyhow::Result<Vec<DemoTicks>> {
     let text = read_csv_text(csv)?;
     let origin = csv.display().to_string();
@@ -138,12 +139,13 @@ fn read_demos(csv: &Path, recording: usize, need_scenario: bool) -> anyhow::Resu
         let label = match scenario {
             Some(c) if !r.text(c).is_empty() => {
                 let text = r.text(c);
-                Some(Scenario::from_name(text).with_context(|| {
-                    format!(
-                        "{origin}:{}: column `scenario`: {text:?} is not a scenario; allowed are corridor, open, cluttered or empty",
-                        r.line()
-                    )
-                })?)
+                Some(
+                    Scenario::from_name(text).ok_or_else(|| CsvError::NotAScenario {
+                        origin: origin.clone(),
+                        line: r.line(),
+                        value: text.to_string(),
+                    })?,
+                )
             }
             _ => None,
         };

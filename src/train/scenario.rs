@@ -31,7 +31,7 @@ use crate::learn::classify::{
     cross_validate, ClassifierFile, Confusion, Data, FitParams, Inputs, Method, Model, Report,
     Standardize, CLASSES,
 };
-use crate::learn::csv::{read_csv_text, CsvReader};
+use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::model_file::VersionedModel;
 use crate::perception::features::catalog;
 use crate::perception::pca::Pca;
@@ -154,11 +154,10 @@ fn read_table(csv: &Path, stride: usize) -> anyhow::Result<Table> {
         if text.is_empty() {
             continue;
         }
-        let class = Scenario::from_name(text).with_context(|| {
-            format!(
-                "{origin}:{}: column `scenario`: {text:?}; allowed are corridor, open, cluttered or empty",
-                r.line()
-            )
+        let class = Scenario::from_name(text).ok_or_else(|| CsvError::NotAScenario {
+            origin: origin.clone(),
+            line: r.line(),
+            value: text.to_string(),
         })?;
         labelled += 1;
         if (labelled - 1) % stride != 0 {

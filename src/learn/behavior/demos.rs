@@ -62,12 +62,10 @@ impl DemoTable {
             scenario.push(match label {
                 "" => None,
                 name => Some(
-                    Scenario::from_name(name).ok_or_else(|| CsvError::NotALabel {
+                    Scenario::from_name(name).ok_or_else(|| CsvError::NotAScenario {
                         origin: origin.to_string(),
                         line: csv.line(),
-                        column: "scenario".into(),
                         value: name.to_string(),
-                        allowed: "corridor, open, cluttered".into(),
                     })?,
                 ),
             });
