@@ -265,6 +265,8 @@ impl Default for RawCamera {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawLearned {
+    /// The label a `kind = "scenario"` behavior is chosen by (only that kind has one).
+    scenario: Option<String>,
     model: String,
     speed_model: Option<String>,
     #[serde(default = "default_cruise_v_m_s")]
@@ -362,18 +364,7 @@ enum RawBehavior {
     Avoid(RawLearned),
     Homing(RawLearned),
     Escape(RawLearned),
-    Scenario(RawScenarioLearned),
-}
-
-/// A behavior chosen by the scenario label (`kind = "scenario"`, `scenario = "open"`).
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawScenarioLearned {
-    scenario: String,
-    model: String,
-    speed_model: Option<String>,
-    #[serde(default = "default_cruise_v_m_s")]
-    cruise_v_m_s: f64,
+    Scenario(RawLearned),
 }
 
 impl Config {
@@ -796,21 +787,26 @@ fn resolve_learned(
                 RawBehavior::Escape(r) => (Task::Escape, r),
                 RawBehavior::Scenario(r) => {
                     let key = format!("behaviors[{i}].scenario");
-                    let label = Scenario::from_name(&r.scenario).ok_or_else(|| {
-                        invalid(&key, format!("{:?}", r.scenario), "corridor, open or cluttered")
+                    let name = r.scenario.as_deref().ok_or_else(|| {
+                        invalid(&key, "none".into(), "corridor, open or cluttered: the label that chooses this behavior")
+                    })?;
+                    let label = Scenario::from_name(name).ok_or_else(|| {
+                        invalid(&key, format!("{name:?}"), "corridor, open or cluttered")
                     })?;
                     if by_scenario[label as usize].is_some() {
-                        return Err(invalid(&key, format!("{:?}", r.scenario), "each scenario at most once"));
+                        return Err(invalid(&key, format!("{name:?}"), "each scenario at most once"));
                     }
-                    let raw = RawLearned {
-                        model: r.model.clone(),
-                        speed_model: r.speed_model.clone(),
-                        cruise_v_m_s: r.cruise_v_m_s,
-                    };
-                    by_scenario[label as usize] = Some(learned_config(i, Task::Scenario, &raw, l, invalid, base_dir)?);
+                    by_scenario[label as usize] = Some(learned_config(i, Task::Scenario, r, l, invalid, base_dir)?);
                     continue;
                 }
             };
+        if let Some(name) = &r.scenario {
+            return Err(invalid(
+                &format!("behaviors[{i}].scenario"),
+                format!("{name:?}"),
+                "no scenario key: only a kind = \"scenario\" behavior is chosen by a label",
+            ));
+        }
         if behaviors
             .iter()
             .chain(&escape)
@@ -1147,6 +1143,16 @@ mod tests {
             e.contains("either a corridor behavior or scenario behaviors"),
             "{e}"
         );
+        let labelled_corridor = format!("{corridor}scenario = \"open\"\n");
+        let e = err(format!("name = \"t\"\n{labelled_corridor}"));
+        assert!(
+            e.contains("behaviors[0].scenario") && e.contains("only a kind = \"scenario\""),
+            "{e}"
+        );
+        let e = err(format!(
+            "name = \"t\"\n{classifier}[[behaviors]]\nkind = \"scenario\"\nmodel = \"m.json\"\n"
+        ));
+        assert!(e.contains("behaviors[0].scenario = none"), "{e}");
     }
 
     #[test]
