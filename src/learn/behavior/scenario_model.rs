@@ -178,7 +178,7 @@ fn with_inputs(data: &Dataset, cols: &[usize]) -> Dataset {
 /// The [`CHAIN_FOLDS`]-fold CV test NMSE by trajectory of a network on `data` (the lower
 /// over [`CHAIN_HIDDEN`]); each fold's network early-stops on a fifth of its training
 /// trajectories.
-pub fn cv_nmse(data: &Dataset, seed: u64) -> Result<f64> {
+fn cv_nmse(data: &Dataset, seed: u64) -> Result<f64> {
     let samples = Samples::new(
         &data.states,
         &data.velocities,
