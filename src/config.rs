@@ -365,6 +365,7 @@ enum RawBehavior {
     Homing(RawLearned),
     Escape(RawLearned),
     Scenario(RawLearned),
+    Monolithic(RawLearned),
 }
 
 impl Config {
@@ -638,7 +639,7 @@ fn resolve(raw: RawConfig, file: &str, base_dir: &Path) -> Result<Config, Config
             return Err(invalid(
                 "behaviors",
                 "[]".into(),
-                "one sonar_wander, or one to three of corridor, avoid, homing (and an escape)",
+                "one sonar_wander, or one to three of corridor, avoid, homing, or scenario behaviors, or a monolithic one (and an escape)",
             ))
         }
         many => BehaviorConfig::Learned(resolve_learned(
@@ -772,6 +773,7 @@ fn resolve_learned(
 ) -> Result<LearnedSet, ConfigError> {
     let mut behaviors = Vec::new();
     let mut escape: Option<LearnedBehaviorConfig> = None;
+    let mut monolithic: Option<LearnedBehaviorConfig> = None;
     let mut by_scenario: [Option<LearnedBehaviorConfig>; Scenario::COUNT] = [None, None, None];
     for (i, b) in raw.iter().enumerate() {
         let (kind, r) =
@@ -779,7 +781,7 @@ fn resolve_learned(
                 RawBehavior::SonarWander(_) => return Err(invalid(
                     &format!("behaviors[{i}].kind"),
                     "\"sonar_wander\"".into(),
-                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing, escape, scenario",
+                    "sonar_wander runs alone; with learned behaviors use corridor, avoid, homing, escape, scenario, monolithic",
                 )),
                 RawBehavior::Corridor(r) => (Task::Corridor, r),
                 RawBehavior::Avoid(r) => (Task::Avoid, r),
@@ -797,6 +799,20 @@ fn resolve_learned(
                         return Err(invalid(&key, format!("{name:?}"), "each scenario at most once"));
                     }
                     by_scenario[label as usize] = Some(learned_config(i, Task::Scenario, r, l, invalid, base_dir)?);
+                    continue;
+                }
+                RawBehavior::Monolithic(r) => {
+                    if monolithic.is_some() {
+                        return Err(invalid(&format!("behaviors[{i}].kind"), "\"monolithic\"".into(), "at most one monolithic behavior"));
+                    }
+                    if let Some(name) = &r.scenario {
+                        return Err(invalid(
+                            &format!("behaviors[{i}].scenario"),
+                            format!("{name:?}"),
+                            "no scenario key: only a kind = \"scenario\" behavior is chosen by a label",
+                        ));
+                    }
+                    monolithic = Some(learned_config(i, Task::Wander, r, l, invalid, base_dir)?);
                     continue;
                 }
             };
@@ -865,7 +881,16 @@ fn resolve_learned(
             ));
         }
     }
-    if escape.is_some() && behaviors.is_empty() && by_scenario.is_none() {
+    if monolithic.is_some()
+        && (by_scenario.is_some() || behaviors.iter().any(|b| b.kind != Task::Homing))
+    {
+        return Err(invalid(
+            "behaviors",
+            "monolithic beside corridor, avoid or scenario behaviors".into(),
+            "a monolithic behavior alone (homing and escape may sit beside it): it is corridor following and avoidance in one",
+        ));
+    }
+    if escape.is_some() && behaviors.is_empty() && by_scenario.is_none() && monolithic.is_none() {
         return Err(invalid(
             "behaviors",
             "escape only".into(),
@@ -941,6 +966,7 @@ fn resolve_learned(
     Ok(LearnedSet {
         behaviors,
         by_scenario,
+        monolithic,
         escape,
         coordination: p,
         max_feature_age_s: age / 1e3,
@@ -1197,6 +1223,43 @@ mod tests {
             err.contains("coordination.blocked_after_ms") && err.contains("[100, 10000]"),
             "{err}"
         );
+    }
+
+    /// A monolithic behavior stands alone (homing and the escape beside it), once.
+    #[test]
+    fn a_monolithic_behavior_replaces_corridor_and_avoid() {
+        let mono = "[[behaviors]]\nkind = \"monolithic\"\nmodel = \"m.json\"\n";
+        let homing = "[[behaviors]]\nkind = \"homing\"\nmodel = \"h.json\"\n";
+        let escape = "[[behaviors]]\nkind = \"escape\"\nmodel = \"e.json\"\nspeed_model = \"e_speed.json\"\n";
+        let c = parse(&format!("name = \"t\"\n{mono}{homing}{escape}")).unwrap();
+        match &c.behavior {
+            BehaviorConfig::Learned(set) => {
+                let m = set.monolithic.as_ref().expect("kept apart");
+                assert_eq!(m.kind, Task::Wander);
+                assert!(m.model.ends_with("m.json"));
+                assert_eq!(set.behaviors.len(), 1);
+                assert!(set.escape.is_some());
+                assert_eq!(set.all_behaviors().count(), 3);
+            }
+            other => panic!("{other:?}"),
+        }
+        // An escape beside it alone is enough.
+        parse(&format!("name = \"t\"\n{mono}{escape}")).unwrap();
+        for other in ["corridor", "avoid"] {
+            let b = format!("[[behaviors]]\nkind = \"{other}\"\nmodel = \"x.json\"\n");
+            let err = parse(&format!("name = \"t\"\n{mono}{b}"))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("a monolithic behavior alone"), "{err}");
+        }
+        let err = parse(&format!("name = \"t\"\n{mono}{mono}"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("behaviors[1].kind") && err.contains("at most one"), "{err}");
+        let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"monolithic\"\nscenario = \"open\"\nmodel = \"m.json\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("behaviors[0].scenario"), "{err}");
     }
 
     #[test]

@@ -225,6 +225,27 @@ pub enum TrainCmd {
     /// omega_rad_s, for a `kind = "scenario"` behavior), OUT with .report.json (the report) and OUT with
     /// .svg (the CV NMSE over the chain).
     ScenarioModel(ScenarioModelArgs),
+    /// The monolithic behavior fusion (thesis §7.2.1): one instance-based model for corridor
+    /// following and obstacle avoidance together, taught by the sonar wander.
+    ///
+    /// Reads recordings of `omnipilot record --task scenario` (the sonar wander with random
+    /// heading changes, every tick labelled corridor, open or cluttered) and pairs every
+    /// labelled tick after the first turn of its demonstration with the ω demonstrated
+    /// 0.6 s later (κ = ω/v with --command kappa). The candidates are the catalog
+    /// features (but the homing ones) finite on ≥ 99 % of the ticks. Forward chaining
+    /// scores a feature subset by inter-scenario validation: for each scenario, the
+    /// distance-weighted constant model over the --k-select nearest ticks of the other two
+    /// (Manhattan distance, weights 1/range²) predicts its ticks; the mean of the three
+    /// RMSEs counts. It adds up to --max-inputs and keeps the shortest prefix within
+    /// 0.001 deg/cm (0.0005 rad/s for ω) of the lowest; k is then chosen over 1..=15 by
+    /// the same mean. The model keeps (up to 6000 of) the ticks; at run time the k
+    /// nearest answer, after their outputs are clustered (gap --cluster-gap) and only the
+    /// largest cluster kept. Writes OUT (an `instance` model file, for a
+    /// `kind = "monolithic"` behavior), OUT with .report.json (the chain, the k curve and
+    /// the validation table in the shape of thesis Table 7.2) and OUT with .svg
+    /// (the chain's RMSE). --learner network chains by locally weighted regression over the
+    /// thesis's four and writes a network file instead (Table 7.5's variants in the report).
+    Monolithic(MonolithicArgs),
     /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.
     ///
     /// Cuts every demonstration of the recordings (`omnipilot record`, any task) into
@@ -777,10 +798,46 @@ pub struct ScenarioModelArgs {
     /// Features mRMR passes to the forward chaining.
     #[arg(long, default_value_t = 12)]
     pub candidates: usize,
-    /// Most features the network reads (at most 8, what a behavior reads at run time).
+    /// Most features the network reads (at most 20, what a behavior reads at run time).
     #[arg(long, default_value_t = 6)]
     pub max_inputs: usize,
     /// Seed of the folds, the splits and the weights.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct MonolithicArgs {
+    /// Recordings of `omnipilot record --task scenario` (a `scenario` column naming the
+    /// scenario of every tick; unlabelled ticks are left out).
+    #[arg(long, required = true, num_args = 1..)]
+    pub csv: Vec<PathBuf>,
+    /// instance: the instance-based learner (§7.2.1); network: a feedforward network
+    /// (§7.2.2) on what locally weighted regression keeps of (turn_flag, centroid_x_m,
+    /// beta_rad, axis_ratio) plus the (dmin, θmin) of 0, 2, 4 or 8 frontal partitions,
+    /// the variant with the lowest validation RMSE.
+    #[arg(long, value_enum, default_value = "instance")]
+    pub learner: crate::learn::behavior::monolithic::Learner,
+    /// What the model predicts: omega (rad/s; the wander stops and turns in place, which a
+    /// curvature cannot say) or kappa (κ = ω/v, 1/m, the thesis's; ticks with v < 0.05 m/s
+    /// left out).
+    #[arg(long, value_enum, default_value = "omega")]
+    pub command: crate::learn::behavior::CommandVariable,
+    /// Most features the chaining adds (the thesis stops at 20; a behavior reads at most 20).
+    #[arg(long, default_value_t = 12)]
+    pub max_inputs: usize,
+    /// Neighbours of the constant model that scores the feature subsets.
+    #[arg(long, default_value_t = 5)]
+    pub k_select: usize,
+    /// Outputs of neighbours further apart than this (in the command's unit) fall into
+    /// different clusters; only the largest answers. 0: no clustering. Default 0.2 rad/s
+    /// for omega, 0.67 1/m for kappa.
+    #[arg(long)]
+    pub cluster_gap: Option<f64>,
+    /// Seed of the validation table's folds.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).

@@ -26,7 +26,7 @@ use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, ContextArgs, DemoExportArgs,
     DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RlArgs,
-    RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, SimArgs, TrainCmd, WheelArgs,
+    RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, MonolithicArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -108,6 +108,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Ann(a) => train_ann(a, show),
             TrainCmd::Scenario(a) => train_scenario(a, show),
             TrainCmd::ScenarioModel(a) => train_scenario_model(a, show),
+            TrainCmd::Monolithic(a) => train_monolithic(a, show),
             TrainCmd::Context(a) => train_context(a),
             TrainCmd::Rl(a) => train_rl(a, show),
         },
@@ -412,6 +413,43 @@ fn train_scenario_model(a: ScenarioModelArgs, show: Show) -> anyhow::Result<()> 
         },
         &a.out,
         &Progress::for_stderr("train scenario-model", show),
+    )?;
+    println!("{report}");
+    println!("model: {}", a.out.display());
+    Ok(())
+}
+
+/// `train monolithic`: the monolithic instance model and its report.
+fn train_monolithic(a: MonolithicArgs, show: Show) -> anyhow::Result<()> {
+    use crate::learn::behavior::monolithic::MonolithicOptions;
+    let max = crate::decide::learned::MAX_INSTANCE_INPUTS;
+    anyhow::ensure!(
+        (1..=max).contains(&a.max_inputs),
+        "--max-inputs {}: must be 1..={max} (what an instance-based behavior reads at run time)",
+        a.max_inputs
+    );
+    // 0.2 rad/s, or its curvature at the teacher's cruise speed (0.3 m/s).
+    let gap = a.cluster_gap.unwrap_or(match a.command {
+        crate::learn::behavior::CommandVariable::Omega => 0.2,
+        crate::learn::behavior::CommandVariable::Curvature => 0.2 / 0.3,
+    });
+    anyhow::ensure!(
+        gap >= 0.0 && gap.is_finite(),
+        "--cluster-gap {gap}: must be ≥ 0 (0: no clustering)"
+    );
+    let report = crate::train::train_monolithic_files(
+        &a.csv,
+        a.learner,
+        &MonolithicOptions {
+            command: a.command,
+            max_inputs: a.max_inputs,
+            k_select: a.k_select,
+            ks: (1..=15).collect(),
+            cluster_gap: (gap > 0.0).then_some(gap),
+            seed: a.seed,
+        },
+        &a.out,
+        &Progress::for_stderr("train monolithic", show),
     )?;
     println!("{report}");
     println!("model: {}", a.out.display());

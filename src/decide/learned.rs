@@ -15,7 +15,11 @@
 //!   feeds, whether the behavior drives or not ([`LearnedBehavior::observe`]), so the
 //!   window is the perceptual trace of the last L ticks as in training. It is emptied when
 //!   the features go missing or stale ([`LearnedBehavior::reset`]); until it fills, the
-//!   window is shorter, as at the start of a demonstration stretch.
+//!   window is shorter, as at the start of a demonstration stretch;
+//! - the instance-based learner (thesis §7.2.1, `learn::instance`): u = the
+//!   distance-weighted mean of the outputs of the k training instances nearest to this
+//!   tick's features (weighted Manhattan distance), after keeping the largest cluster of
+//!   their outputs; the monolithic behavior of a `kind = "monolithic"` set.
 //!
 //! κ is turned into ω = κ·v with the behavior's speed.
 //!
@@ -30,6 +34,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
+use crate::learn::instance::{InstanceModel, Neighbours};
 use crate::learn::model::{AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
 use crate::model_file::VersionedModel;
@@ -44,7 +49,9 @@ pub struct Proposal {
 }
 
 /// Most features a behavior network reads (the size of its stack input buffer).
-pub const MAX_NETWORK_INPUTS: usize = 8;
+pub const MAX_NETWORK_INPUTS: usize = 20;
+/// Most features an instance-based behavior reads (the thesis's wrapper stops at 20).
+pub const MAX_INSTANCE_INPUTS: usize = 20;
 
 /// The learned map of one behavior, with its scratch.
 #[derive(Debug, Clone)]
@@ -69,6 +76,11 @@ enum Map {
         inputs: Vec<Feature>,
         lo: Vec<f64>,
         hi: Vec<f64>,
+    },
+    Instance {
+        model: InstanceModel,
+        inputs: Vec<Feature>,
+        neighbours: Box<Neighbours>,
     },
 }
 
@@ -181,6 +193,25 @@ impl LearnedBehavior {
                 };
                 (command_of(&file.output_features[0])?, map)
             }
+            AnyModel::Instance(file) => {
+                if file.input_features.len() > MAX_INSTANCE_INPUTS {
+                    bail!(
+                        "{}: an instance-based behavior reads at most {MAX_INSTANCE_INPUTS} features; this one has {}",
+                        model.display(),
+                        file.input_features.len()
+                    );
+                }
+                let map = Map::Instance {
+                    inputs: file
+                        .input_features
+                        .iter()
+                        .map(|n| feature(n))
+                        .collect::<Result<_>>()?,
+                    model: file.to_model()?,
+                    neighbours: Box::default(),
+                };
+                (command_of(&file.output_features[0])?, map)
+            }
         };
         let speed = speed_model.map(SpeedLaw::load).transpose()?;
         let speed_input = speed.as_ref().map(|s| feature(&s.input)).transpose()?;
@@ -287,6 +318,18 @@ impl LearnedBehavior {
                     // behavior then holds the last command.
                     Err(_) => u_last,
                 }
+            }
+            Map::Instance {
+                model,
+                inputs,
+                neighbours,
+            } => {
+                let mut q = [0.0; MAX_INSTANCE_INPUTS];
+                for (i, &feature) in inputs.iter().enumerate() {
+                    q[i] = f.get(feature);
+                }
+                // NaN for a missing feature (the proposal becomes standing still).
+                model.predict(&q[..inputs.len()], neighbours)
             }
             // A missing feature emptied the window: stand still (below).
             Map::Recurrent { .. } if !recorded => f64::NAN,

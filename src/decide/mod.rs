@@ -73,6 +73,11 @@ pub struct LearnedSet {
     /// behavior's place in the coordination (a set has one or the other). `None`: the set
     /// has none.
     pub by_scenario: Option<Box<[LearnedBehaviorConfig; Scenario::COUNT]>>,
+    /// The monolithic behavior (thesis §7.2: corridor following and obstacle avoidance in
+    /// one model, learned from the sonar wander; kind `Task::Wander`, the task it
+    /// imitates): it holds the corridor behavior's place and, with no avoid behavior beside
+    /// it, drives whenever homing does not. `None`: the set has none.
+    pub monolithic: Option<LearnedBehaviorConfig>,
     /// The escape a blocked set hands over to (`None`: the set has none, and a blocked robot
     /// stays where the safety layer holds it).
     pub escape: Option<LearnedBehaviorConfig>,
@@ -87,6 +92,7 @@ impl LearnedSet {
         self.behaviors
             .iter()
             .chain(self.by_scenario.iter().flat_map(|b| b.iter()))
+            .chain(self.monolithic.iter())
             .chain(self.escape.iter())
     }
 }
@@ -108,6 +114,8 @@ pub struct LearnedController {
     behaviors: [Option<LearnedBehavior>; 3],
     /// Indexed by scenario: the one of the percept's label takes the corridor's index.
     by_scenario: Option<Box<[LearnedBehavior; Scenario::COUNT]>>,
+    /// Takes the corridor's index when present.
+    monolithic: Option<LearnedBehavior>,
     coordination: CoordinationParams,
     max_feature_age_s: f64,
     dt_s: f64,
@@ -182,6 +190,7 @@ impl Controller {
                 Behavior::Learned(Box::new(LearnedController {
                     behaviors,
                     by_scenario,
+                    monolithic: set.monolithic.as_ref().map(load).transpose()?,
                     coordination: set.coordination,
                     max_feature_age_s: set.max_feature_age_s,
                     dt_s: control_period_s,
@@ -230,9 +239,13 @@ impl Controller {
 }
 
 impl LearnedController {
-    /// The behavior at coordination index `i` (corridor, avoid, homing) this tick: with
-    /// scenario behaviors, index 0 is the one of the scenario `label` (none without a label).
+    /// The behavior at coordination index `i` (corridor, avoid, homing) this tick: index 0 is
+    /// the monolithic behavior when the set has one, with scenario behaviors the one of the
+    /// scenario `label` (none without a label).
     fn slot(&mut self, i: usize, label: Option<Scenario>) -> Option<&mut LearnedBehavior> {
+        if let (Some(m), 0) = (&mut self.monolithic, i) {
+            return Some(m);
+        }
         match (&mut self.by_scenario, i) {
             (Some(by), 0) => label.map(|l| &mut by[l as usize]),
             _ => self.behaviors[i].as_mut(),
@@ -245,6 +258,7 @@ impl LearnedController {
             .iter_mut()
             .flatten()
             .chain(self.by_scenario.iter_mut().flat_map(|b| b.iter_mut()))
+            .chain(self.monolithic.iter_mut())
     }
 
     /// Without fresh features the robot stops (and the integrated state restarts from rest).
@@ -377,6 +391,7 @@ mod tests {
                 constant("o.json", wo),
                 constant("l.json", wl),
             ])),
+            monolithic: None,
             escape: None,
             coordination: CoordinationParams::default(),
             max_feature_age_s: 0.5,
@@ -414,5 +429,63 @@ mod tests {
         // No label: no scenario behavior; the set falls back to the one it has.
         let got = w(&mut c, percept(3.0, None));
         assert!((got - wa).abs() < 1e-12, "no label: {got}");
+    }
+
+    /// A monolithic set (one instance-based model, thesis §7.2): its behavior drives at
+    /// every obstacle distance — nothing subsumes it — with the nearest instance's ω (k = 1);
+    /// without fresh features the robot stops.
+    #[test]
+    fn a_monolithic_behavior_drives_at_every_distance() {
+        use crate::learn::model::{InstanceFile, FORMAT_VERSION, KIND_INSTANCE};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        InstanceFile {
+            format_version: FORMAT_VERSION,
+            kind: KIND_INSTANCE.into(),
+            input_features: vec!["dc_m".into()],
+            output_features: vec!["omega_rad_s".into()],
+            distance_weights: vec![1.0],
+            k: 1,
+            cluster_gap: None,
+            instances: vec![vec![0.5], vec![3.0]],
+            outputs: vec![-0.3, 0.2],
+        }
+        .save(&path)
+        .unwrap();
+        let set = LearnedSet {
+            behaviors: Vec::new(),
+            by_scenario: None,
+            monolithic: Some(LearnedBehaviorConfig {
+                kind: Task::Wander,
+                model: path,
+                speed_model: None,
+                cruise_v_m_s: 0.25,
+            }),
+            escape: None,
+            coordination: CoordinationParams::default(),
+            max_feature_age_s: 0.5,
+        };
+        let mut c =
+            Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
+        let state = RobotState::default();
+        for (dc_m, want) in [(0.4, -0.3), (0.9, -0.3), (2.5, 0.2), (6.0, 0.2)] {
+            let mut f = FeatureVector::default();
+            f.set(crate::perception::features::Feature::Dc, dc_m);
+            let p = Percept {
+                frame_stamp_s: Some(0.0),
+                features: Some(f),
+                scenario: None,
+            };
+            let cmd = c.step(&p, &state, 0.0, 0.0, 5.0);
+            assert!((cmd.w_rad_s - want).abs() < 1e-9, "dc {dc_m}: {cmd:?}");
+            assert_eq!(cmd.v_m_s, 0.25);
+            assert_eq!(c.weights(), [1.0, 0.0, 0.0]);
+        }
+        let stale = Percept {
+            frame_stamp_s: Some(0.0),
+            features: Some(FeatureVector::default()),
+            scenario: None,
+        };
+        assert_eq!(c.step(&stale, &state, 1.0, 0.0, 5.0), Command::default());
     }
 }

@@ -11,7 +11,8 @@
 //! speed law, training); `classify` the scenario classifiers (naive Bayes, CART, random
 //! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
 //! `sequence` DTW and LCSS, `context` the context segments, traces, matcher, "add one
-//! more" CV and `context_set` file of §5.2; `par` runs independent trainings in parallel,
+//! more" CV and `context_set` file of §5.2; `instance` the lazy learners of the monolithic
+//! behavior fusion (§7.2: the instance-based learner, locally weighted regression); `par` runs independent trainings in parallel,
 //! the same for any thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
@@ -30,6 +31,7 @@ pub mod divergence;
 pub mod fit;
 pub mod gmm;
 pub mod gmr;
+pub mod instance;
 pub mod lbfgs;
 pub mod metrics;
 pub mod model;

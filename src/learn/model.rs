@@ -20,6 +20,12 @@
 //! that are not positive, duplicate feature names. An Elman file is an ANN file whose hidden
 //! rows also carry the H context weights (I + H + 1 values) plus its `sequence_length`
 //! (1..=32, refused outside) and the cross-validation record that chose it.
+//!
+//! An instance file ([`InstanceFile`], kind `instance`, `learn::instance`) keeps the
+//! training instances themselves: the input features, one output, the distance weights,
+//! k, the optional output-cluster gap and the instances row by row with their outputs.
+//! Loading refuses rows of the wrong width, non-finite values, negative or all-zero
+//! weights, k outside 1..=32 or above the instance count, a gap that is not positive.
 
 use std::path::Path;
 
@@ -28,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use super::ann::{
     Ann, AnnError, Elman, SequenceLengthPoint, MAX_ELMAN_INPUTS, MAX_HIDDEN, MAX_SEQUENCE,
 };
+use super::instance::InstanceModel;
 use super::seds::{SedsError, SedsModel};
 use crate::model_file::{
     read_text_limited, Header, ModelFileError, VersionedModel, MAX_FILE_BYTES,
@@ -41,6 +48,8 @@ pub const KIND_SEDS: &str = "seds_dynamical_system";
 pub const KIND_ANN: &str = "ann";
 /// `kind` of an Elman recurrent network.
 pub const KIND_ELMAN: &str = "elman";
+/// `kind` of an instance-based learner (thesis §7.2.1).
+pub const KIND_INSTANCE: &str = "instance";
 
 /// Why the content of a SEDS or network file is refused (the loader adds the file).
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -388,6 +397,30 @@ fn check_features_and_standardisation(
     output_standardisation: &Standardisation,
 ) -> Result<(), ModelError> {
     let (ni, no) = (input_features.len(), output_features.len());
+    check_feature_names(input_features, output_features)?;
+    for (what, st, n) in [
+        ("input_standardisation", input_standardisation, ni),
+        ("output_standardisation", output_standardisation, no),
+    ] {
+        dim(format!("{what}.mean"), n, st.mean.len())?;
+        dim(format!("{what}.std"), n, st.std.len())?;
+        finite(&format!("{what}.mean"), &st.mean)?;
+        finite(&format!("{what}.std"), &st.std)?;
+        if let Some(i) = st.std.iter().position(|v| !(*v > 0.0)) {
+            return Err(ModelError::NotPositive {
+                what: format!("{what}.std[{i}]"),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A model file's feature lists: neither empty, no name twice.
+fn check_feature_names(
+    input_features: &[String],
+    output_features: &[String],
+) -> Result<(), ModelError> {
+    let (ni, no) = (input_features.len(), output_features.len());
     for (what, n) in [("input_features", ni), ("output_features", no)] {
         if n == 0 {
             return Err(ModelError::Dimension {
@@ -401,20 +434,6 @@ fn check_features_and_standardisation(
         let earlier = input_features.iter().chain(output_features);
         if earlier.take(i).any(|n| n == name) {
             return Err(ModelError::DuplicateFeature { name: name.clone() });
-        }
-    }
-    for (what, st, n) in [
-        ("input_standardisation", input_standardisation, ni),
-        ("output_standardisation", output_standardisation, no),
-    ] {
-        dim(format!("{what}.mean"), n, st.mean.len())?;
-        dim(format!("{what}.std"), n, st.std.len())?;
-        finite(&format!("{what}.mean"), &st.mean)?;
-        finite(&format!("{what}.std"), &st.std)?;
-        if let Some(i) = st.std.iter().position(|v| !(*v > 0.0)) {
-            return Err(ModelError::NotPositive {
-                what: format!("{what}.std[{i}]"),
-            });
         }
     }
     Ok(())
@@ -615,12 +634,81 @@ impl VersionedModel for ElmanFile {
     }
 }
 
+/// An instance-based learner's file (kind `instance`, thesis §7.2.1; `learn::instance`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InstanceFile {
+    pub format_version: u32,
+    pub kind: String,
+    pub input_features: Vec<String>,
+    pub output_features: Vec<String>,
+    /// Per input the weight W_j of the Manhattan distance (1/range² for the scaled model).
+    pub distance_weights: Vec<f64>,
+    /// Neighbours a query reads.
+    pub k: usize,
+    /// Outputs of neighbours further apart than this split them into clusters, and the
+    /// largest answers; absent: every neighbour answers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cluster_gap: Option<f64>,
+    /// The instances, one row of the inputs each.
+    pub instances: Vec<Vec<f64>>,
+    /// The output of each instance.
+    pub outputs: Vec<f64>,
+}
+
+impl InstanceFile {
+    /// The load-time checks (those of [`InstanceModel::new`] and the feature lists).
+    pub fn validate(&self) -> Result<(), ModelError> {
+        self.to_model().map(|_| ())
+    }
+
+    /// The model, after validation.
+    pub fn to_model(&self) -> Result<InstanceModel, ModelError> {
+        let d = self.input_features.len();
+        check_feature_names(&self.input_features, &self.output_features)?;
+        dim("output_features".into(), 1, self.output_features.len())?;
+        if let Some(i) = self.instances.iter().position(|r| r.len() != d) {
+            return Err(ModelError::Dimension {
+                what: format!("instances[{i}]"),
+                expected: d,
+                got: self.instances[i].len(),
+            });
+        }
+        InstanceModel::new(
+            d,
+            self.instances.iter().flatten().copied().collect(),
+            self.outputs.clone(),
+            self.distance_weights.clone(),
+            self.k,
+            self.cluster_gap,
+        )
+        .map_err(|e| ModelError::Invalid {
+            message: e.to_string(),
+        })
+    }
+}
+
+impl VersionedModel for InstanceFile {
+    const KIND: &'static str = KIND_INSTANCE;
+    const FORMAT_VERSION: u32 = FORMAT_VERSION;
+    type Invalid = ModelError;
+
+    fn header(&self) -> (u32, &str) {
+        (self.format_version, &self.kind)
+    }
+
+    fn validate(&self) -> Result<(), ModelError> {
+        InstanceFile::validate(self)
+    }
+}
+
 /// Any model file, told apart by its `kind`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum AnyModel {
     Seds(ModelFile),
     Ann(AnnFile),
     Elman(ElmanFile),
+    Instance(InstanceFile),
 }
 
 impl AnyModel {
@@ -632,10 +720,11 @@ impl AnyModel {
             KIND_SEDS => Ok(Self::Seds(ModelFile::from_json(text, origin)?)),
             KIND_ANN => Ok(Self::Ann(AnnFile::from_json(text, origin)?)),
             KIND_ELMAN => Ok(Self::Elman(ElmanFile::from_json(text, origin)?)),
+            KIND_INSTANCE => Ok(Self::Instance(InstanceFile::from_json(text, origin)?)),
             _ => Err(ModelFileError::Kind {
                 path: origin.to_string(),
                 found: header.kind,
-                expected: "seds_dynamical_system, ann or elman",
+                expected: "seds_dynamical_system, ann, elman or instance",
             }),
         }
     }
@@ -793,6 +882,56 @@ mod tests {
         assert!(m.save(&dir.path().join("m.json")).is_err());
     }
 
+    /// An instance file round-trips and is refused, with the reason, for each kind of
+    /// damage its validation names.
+    #[test]
+    fn instance_files_round_trip_and_refuse_damage() {
+        let file = InstanceFile {
+            format_version: FORMAT_VERSION,
+            kind: KIND_INSTANCE.into(),
+            input_features: vec!["dc_m".into(), "beta_rad".into()],
+            output_features: vec!["omega_rad_s".into()],
+            distance_weights: vec![0.25, 1.0],
+            k: 2,
+            cluster_gap: Some(0.2),
+            instances: vec![vec![1.0, 0.1], vec![2.0, -0.1], vec![0.5, 0.0]],
+            outputs: vec![0.3, -0.3, 0.0],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("i.json");
+        file.save(&path).unwrap();
+        match AnyModel::load(&path).unwrap() {
+            AnyModel::Instance(back) => assert_eq!(back, file),
+            other => panic!("loaded as {other:?}"),
+        }
+        let refused = |f: InstanceFile, reason: &str| {
+            let text = serde_json::to_string(&f).unwrap();
+            let err = AnyModel::from_json(&text, "i.json").unwrap_err().to_string();
+            assert!(err.contains(reason), "{err} (wanted {reason:?})");
+        };
+        let mut f = file.clone();
+        f.instances[1].pop();
+        refused(f, "instances[1]");
+        let mut f = file.clone();
+        f.k = 4;
+        refused(f, "k = 4");
+        let mut f = file.clone();
+        f.distance_weights = vec![0.0, 0.0];
+        refused(f, "not all 0");
+        let mut f = file.clone();
+        f.distance_weights = vec![-1.0, 1.0];
+        refused(f, "≥ 0");
+        let mut f = file.clone();
+        f.cluster_gap = Some(0.0);
+        refused(f, "gap");
+        let mut f = file.clone();
+        f.outputs.pop();
+        refused(f, "instances");
+        let mut f = file.clone();
+        f.input_features[1] = "dc_m".into();
+        refused(f, "twice");
+    }
+
     /// Format compatibility: every shipped model loads, and saving it again writes the
     /// same text line for line, except that a number may come back one ulp off (serde_json
     /// parses without its `float_roundtrip` feature; see `crate::model_file`).
@@ -807,6 +946,7 @@ mod tests {
             // Speed laws and scenario classifiers are other kinds, with their own tests.
             if !name.ends_with(".json")
                 || name.ends_with("_speed.json")
+                || name.ends_with(".report.json")
                 || name.starts_with("scenario_")
             {
                 continue;
@@ -816,6 +956,7 @@ mod tests {
                 AnyModel::Seds(m) => m.save(&out).unwrap(),
                 AnyModel::Ann(m) => m.save(&out).unwrap(),
                 AnyModel::Elman(m) => m.save(&out).unwrap(),
+                AnyModel::Instance(m) => m.save(&out).unwrap(),
             }
             let (was, now) = (
                 std::fs::read_to_string(&path).unwrap(),

@@ -73,19 +73,11 @@ pub fn train_behavior_files(
     Ok((report, law))
 }
 
-/// `omnipilot train scenario-model`: reads the CSVs, trains the scenario's curvature network
-/// (`learn::behavior::scenario_model`) on every catalog feature the files have but the
-/// homing ones (the marker pair's: they say where a goal is, not what the scenario asks
-/// for, and a training room with markers would teach a network to read them), writes
-/// `out`, its report (`out` with `.report.json`) and the chain's CV curve (`out` with
-/// `.svg`).
-pub fn train_scenario_model_files(
-    csvs: &[PathBuf],
-    options: &crate::learn::behavior::scenario_model::ScenarioModelOptions,
-    out: &Path,
-    progress: &Progress,
-) -> Result<crate::learn::behavior::scenario_model::ScenarioModelReport> {
-    use crate::learn::behavior::scenario_model::{train_scenario_model, CHAIN_FOLDS};
+/// The demonstration tables of `csvs` and the catalog features every one has but the
+/// homing ones (the marker pair's: they say where a goal is, not what a scenario asks for,
+/// and a training room with markers would teach a model to read them): what the selecting
+/// trainers choose from.
+fn read_selection_tables(csvs: &[PathBuf]) -> Result<(Vec<DemoTable>, Vec<String>)> {
     let tables: Vec<DemoTable> = csvs
         .iter()
         .map(|p| DemoTable::read(p))
@@ -97,6 +89,94 @@ pub fn train_scenario_model_files(
         .map(|f| f.name.to_string())
         .filter(|n| tables.iter().all(|t| t.column(n).is_ok()))
         .collect();
+    Ok((tables, features))
+}
+
+/// `omnipilot train monolithic`: reads the CSVs, trains the monolithic behavior
+/// (`learn::behavior::monolithic`: the instance-based learner or the network), writes
+/// `out`, its report (`out` with `.report.json`) and the forward chaining's validation
+/// RMSE, the mean and each validation's (`out` with `.svg`); returns the printed report.
+pub fn train_monolithic_files(
+    csvs: &[PathBuf],
+    learner: crate::learn::behavior::monolithic::Learner,
+    options: &crate::learn::behavior::monolithic::MonolithicOptions,
+    out: &Path,
+    progress: &Progress,
+) -> Result<String> {
+    use crate::learn::behavior::monolithic::{
+        train_monolithic, train_monolithic_network, ChainStep, Learner,
+    };
+    let (tables, features) = read_selection_tables(csvs)?;
+    let (text, json, chain, validations, command): (String, String, Vec<ChainStep>, Vec<String>, String) =
+        match learner {
+            Learner::Instance => {
+                let (file, report) = train_monolithic(&tables, &features, options, progress)?;
+                file.save(out)?;
+                (
+                    report.to_string(),
+                    serde_json::to_string_pretty(&report)?,
+                    report.chain,
+                    report.validations,
+                    report.command,
+                )
+            }
+            Learner::Network => {
+                let (file, report) = train_monolithic_network(
+                    &tables,
+                    &features,
+                    options.command,
+                    options.seed,
+                    progress,
+                )?;
+                file.save(out)?;
+                (
+                    report.to_string(),
+                    serde_json::to_string_pretty(&report)?,
+                    report.chain,
+                    report.validations,
+                    report.command,
+                )
+            }
+        };
+    let path = out.with_extension("report.json");
+    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
+    let curve = |value: &dyn Fn(&ChainStep) -> f64| -> Vec<(f64, f64)> {
+        chain
+            .iter()
+            .enumerate()
+            .map(|(i, s)| ((i + 1) as f64, value(s)))
+            .collect()
+    };
+    crate::plot::CurvePlot {
+        title: format!("monolithic behavior ({learner:?}): forward chaining by inter-scenario validation"),
+        x_desc: "features".into(),
+        y_desc: format!("validation RMSE ({command})"),
+        series: std::iter::once(("mean".to_string(), curve(&|s| s.rmse)))
+            .chain(
+                validations
+                    .iter()
+                    .enumerate()
+                    .map(|(v, name)| (name.clone(), curve(&|s| s.validation_rmse[v]))),
+            )
+            .collect(),
+    }
+    .write_svg(&out.with_extension("svg"))?;
+    Ok(text)
+}
+
+/// `omnipilot train scenario-model`: reads the CSVs, trains the scenario's curvature network
+/// (`learn::behavior::scenario_model`) on every catalog feature the files have but the
+/// homing ones ([`read_selection_tables`]), writes
+/// `out`, its report (`out` with `.report.json`) and the chain's CV curve (`out` with
+/// `.svg`).
+pub fn train_scenario_model_files(
+    csvs: &[PathBuf],
+    options: &crate::learn::behavior::scenario_model::ScenarioModelOptions,
+    out: &Path,
+    progress: &Progress,
+) -> Result<crate::learn::behavior::scenario_model::ScenarioModelReport> {
+    use crate::learn::behavior::scenario_model::{train_scenario_model, CHAIN_FOLDS};
+    let (tables, features) = read_selection_tables(csvs)?;
     let (file, report) = train_scenario_model(&tables, &features, options, progress)?;
     file.save(out)?;
     let chain = out.with_extension("report.json");

@@ -38,6 +38,7 @@ use crate::progress::Progress;
 use crate::task::Task;
 
 pub mod demos;
+pub mod monolithic;
 pub mod rnn;
 pub mod scenario_model;
 pub mod speed;

@@ -63,7 +63,7 @@ pub struct ScenarioModelOptions {
     pub command: CommandVariable,
     /// Features mRMR passes to the forward chaining.
     pub candidates: usize,
-    /// Most features the network reads (the run time reads at most 8).
+    /// Most features the network reads (the run time reads at most 20).
     pub max_inputs: usize,
     /// Seed of the folds, the splits and the weights.
     pub seed: u64,
@@ -137,9 +137,32 @@ fn command_name<S: serde::Serializer>(c: &CommandVariable, s: S) -> Result<S::Ok
     s.serialize_str(c.state_name())
 }
 
+/// The features of `features` finite on at least [`MIN_FINITE_FRACTION`] of the rows of
+/// `tables` and not constant there: the candidates of a selection.
+pub(super) fn candidate_pool(tables: &[DemoTable], features: &[String]) -> Result<Vec<String>> {
+    let ticks: usize = tables.iter().map(|t| t.rows.len()).sum();
+    let mut pool = Vec::new();
+    for name in features {
+        let (mut finite, mut lo, mut hi) = (0usize, f64::INFINITY, f64::NEG_INFINITY);
+        for t in tables {
+            let c = t.column(name)?;
+            for r in &t.rows {
+                if r[c].is_finite() {
+                    finite += 1;
+                    (lo, hi) = (lo.min(r[c]), hi.max(r[c]));
+                }
+            }
+        }
+        if finite as f64 >= MIN_FINITE_FRACTION * ticks as f64 && hi - lo > 1e-9 {
+            pool.push(name.clone());
+        }
+    }
+    Ok(pool)
+}
+
 /// The scenario's rows of `tables` as the network's data set over `features`: inputs the
 /// features of a tick, output the command (κ or ω) a reaction time later.
-fn scenario_dataset(
+pub(super) fn scenario_dataset(
     tables: &[DemoTable],
     scenario: Scenario,
     command: CommandVariable,
@@ -161,7 +184,7 @@ fn scenario_dataset(
 }
 
 /// The columns `cols` of a network data set (inputs), the outputs kept.
-fn with_inputs(data: &Dataset, cols: &[usize]) -> Dataset {
+pub(super) fn with_inputs(data: &Dataset, cols: &[usize]) -> Dataset {
     let d = data.state_names.len();
     Dataset {
         state_names: cols.iter().map(|&c| data.state_names[c].clone()).collect(),
@@ -236,23 +259,7 @@ pub fn train_scenario_model(
     if ticks < 100 {
         bail!("{ticks} ticks labelled {scenario} in the demonstrations: at least 100 are needed");
     }
-    // Candidates: finite nearly everywhere and not constant in this scenario.
-    let mut pool = Vec::new();
-    for name in features {
-        let (mut finite, mut lo, mut hi) = (0usize, f64::INFINITY, f64::NEG_INFINITY);
-        for t in &tables {
-            let c = t.column(name)?;
-            for r in &t.rows {
-                if r[c].is_finite() {
-                    finite += 1;
-                    (lo, hi) = (lo.min(r[c]), hi.max(r[c]));
-                }
-            }
-        }
-        if finite as f64 >= MIN_FINITE_FRACTION * ticks as f64 && hi - lo > 1e-9 {
-            pool.push(name.clone());
-        }
-    }
+    let pool = candidate_pool(&tables, features)?;
     if pool.is_empty() {
         bail!("no feature is finite and varying on the {scenario} ticks");
     }
