@@ -74,7 +74,8 @@ models: build
 	$(MAKE) -j2 models/corridor_ds.json models/avoid_ds.json models/homing_ds.json \
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
 	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
-	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json
+	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json \
+	  models/monolithic_ibl.json models/monolithic_ann.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
@@ -102,6 +103,15 @@ $(DEMO)/scenario.csv:
 # on the 15 features mRMR ranks first (10-fold CV by trajectory and the reports beside it).
 models/scenario_rf.json: $(DEMO)/scenario.csv
 	$(MODEL_BIN) train scenario --csv $< --classifier rf --select mrmr --max-inputs 15 --seed 1 --out $@
+
+# The monolithic behavior fusion of models/monolithic.toml (the instance-based learner) and
+# models/monolithic_ann.toml (the network), thesis §7.2, README "Monolithic behavior
+# fusion": one model for corridor following and avoidance, the sonar wander of the scenario
+# data as teacher, features by forward chaining with inter-scenario validation.
+models/monolithic_ibl.json: $(DEMO)/scenario.csv
+	$(MODEL_BIN) train monolithic --learner instance --csv $< --seed 1 --out $@
+models/monolithic_ann.json: $(DEMO)/scenario.csv
+	$(MODEL_BIN) train monolithic --learner network --csv $< --seed 1 --out $@
 
 # The scenario models of models/scenario.toml (thesis §5.3, README "Scenario models"): per
 # scenario a network predicting κ from features chosen by forward chaining, on the obstacle

@@ -13,6 +13,12 @@
 //! class is a noisy function of three of them, so its trees grow as deep as on recorded
 //! frames.
 //!
+//! `control/decide_monolithic_instances` and `control/decide_monolithic_network` are the
+//! decision alone of `models/monolithic.toml` (the instance-based learner's query over its
+//! 5449 instances) and `models/monolithic_ann.toml` (an 18-input network), on a feature
+//! vector with every catalog feature set and no markers in view (so the monolithic
+//! behavior is the one that drives).
+//!
 //! `cargo bench --bench control`.
 
 use std::hint::black_box;
@@ -202,5 +208,38 @@ fn bench_scenario(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, bench, bench_scenario);
+fn bench_monolithic(c: &mut Criterion) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut f = features();
+    for info in omnipilot::perception::features::catalog() {
+        if f.get(info.feature).is_nan() {
+            f.set(info.feature, 0.5);
+        }
+    }
+    f.set(Feature::TurnFlag, 1.0);
+    // No markers: the monolithic behavior drives (homing would subsume it).
+    f.set(Feature::MarkersVisible, 0.0);
+    let state = RobotState::default();
+    for (name, set) in [
+        ("control/decide_monolithic_instances", "models/monolithic.toml"),
+        ("control/decide_monolithic_network", "models/monolithic_ann.toml"),
+    ] {
+        let config = Config::load(&root.join(set)).expect(set);
+        let mut controller = config.controller().expect("the monolithic set loads");
+        let mut t_s = 0.0;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                t_s += 0.1;
+                let percept = Percept {
+                    frame_stamp_s: Some(t_s - 0.03),
+                    features: Some(black_box(f)),
+                    scenario: None,
+                };
+                black_box(controller.step(&percept, &state, t_s, 0.0, f64::INFINITY))
+            })
+        });
+    }
+}
+
+criterion_group!(benches, bench, bench_scenario, bench_monolithic);
 criterion_main!(benches);

@@ -209,9 +209,15 @@ fn steady_state_pipeline_frame_allocates_nothing() {
 
 #[test]
 fn steady_state_control_tick_allocates_nothing() {
-    // The shipped learned set: perception, the three networks, coordination, safety; and
-    // the same with the two Elman networks and their rings.
-    for set in ["models/learned.toml", "models/learned_rnn.toml"] {
+    // The shipped learned set: perception, the three networks, coordination, safety; the
+    // same with the two Elman networks and their rings; and the monolithic sets (the
+    // instance-based learner's neighbour search, the network on 20 inputs).
+    for set in [
+        "models/learned.toml",
+        "models/learned_rnn.toml",
+        "models/monolithic.toml",
+        "models/monolithic_ann.toml",
+    ] {
         control_tick_allocates_nothing(set);
     }
 }
