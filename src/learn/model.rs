@@ -988,9 +988,9 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 9,
-            "three behaviors, each as a system and as a network, the escape network, and \
-             corridor following and avoidance as Elman networks"
+            seen, 11,
+            "three behaviors, each as a system and as a network, the escape network, corridor \
+             following and avoidance as Elman networks, and the two monolithic models"
         );
     }
 
@@ -1117,7 +1117,7 @@ mod tests {
         let e = AnyModel::from_json(&seds.replace(KIND_SEDS, "gp"), "m.json").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system, ann or elman)"
+            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system, ann, elman or instance)"
         );
         let text = serde_json::to_string(&ann_example()).unwrap();
         assert!(ModelFile::from_json(&text, "m.json").is_err());
