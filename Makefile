@@ -75,14 +75,14 @@ models: build
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
 	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
 	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json \
-	  models/monolithic_ibl.json models/monolithic_ann.json
+	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
 $(DEMO)/corridor.csv:
-	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --label corridor --out $@
+	$(MODEL_BIN) record --task corridor --world worlds/corridor_train.toml --episodes 20 --seed 11 --label corridor --masks --out $@
 $(DEMO)/avoid.csv:
-	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --label cluttered --out $@
+	$(MODEL_BIN) record --task avoid --world worlds/cluttered_room.toml --episodes 10 --seed 13 --label cluttered --masks --out $@
 $(DEMO)/homing.csv:
 	$(MODEL_BIN) record --task homing --world worlds/homing_train.toml --episodes 20 --seed 12 --duration 45 --out $@
 # The escape teacher (drive straight, when blocked turn in place to the freer side until
@@ -103,6 +103,14 @@ $(DEMO)/scenario.csv:
 # on the 15 features mRMR ranks first (10-fold CV by trajectory and the reports beside it).
 models/scenario_rf.json: $(DEMO)/scenario.csv
 	$(MODEL_BIN) train scenario --csv $< --classifier rf --select mrmr --max-inputs 15 --seed 1 --out $@
+
+# The learned arbitration of models/arbitration.toml (thesis §6.5.3, README "Learned
+# arbitration"): quadratic discriminant analysis on principal components of the floor masks
+# (forward chaining, 5-fold CV by trajectory) of the behaviors' own demonstrations, labelled
+# by their recordings (corridor following: corridor; avoidance: cluttered, open); the
+# recordings write their masks for it (--masks).
+models/arbitration_qda.json: $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv
+	$(MODEL_BIN) train scenario --csv $^ --classifier qda --inputs pca --select forward --max-inputs 15 --folds 5 --seed 1 --out $@
 
 # The monolithic behavior fusion of models/monolithic.toml (the instance-based learner) and
 # models/monolithic_ann.toml (the network), thesis §7.2, README "Monolithic behavior
@@ -125,7 +133,7 @@ $(DEMO)/avoid_partitions.csv:
 $(DEMO)/avoid_halls.csv:
 	$(MODEL_BIN) record --task avoid --world worlds/scenario_train.toml --episodes 24 --seed 15 --out $@
 $(DEMO)/avoid_open_room.csv:
-	$(MODEL_BIN) record --task avoid --world worlds/homing_train.toml --episodes 8 --seed 33 --label open --out $@
+	$(MODEL_BIN) record --task avoid --world worlds/homing_train.toml --episodes 8 --seed 33 --label open --masks --out $@
 models/scenario_corridor_ann.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train scenario-model --scenario corridor --csv $^ --seed 1 --out $@
 models/scenario_open_ann.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.csv

@@ -1,7 +1,8 @@
 //! Recording and evaluation run their episodes in parallel and give the same files and
 //! figures for any thread count: every random draw is made in episode order before the
 //! episodes run, and results are written in episode order. The same with progress shown
-//! or not: the two-thread runs report progress, and count every episode once.
+//! or not: the two-thread runs report progress, and count every episode once. Writing the
+//! floor masks beside a recording (`--masks`) leaves the recording as it is.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -57,7 +58,12 @@ fn rig() -> PathBuf {
     root().join("calib/sim_omni_640x480/rig.toml")
 }
 
-fn record_with(threads: usize, out: &Path, progress: &Progress) -> (Vec<u8>, Vec<u8>, usize) {
+fn record_with(
+    threads: usize,
+    out: &Path,
+    progress: &Progress,
+    masks: bool,
+) -> (Vec<u8>, Vec<u8>, usize) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -75,6 +81,7 @@ fn record_with(threads: usize, out: &Path, progress: &Progress) -> (Vec<u8>, Vec
                     out_csv: out.to_path_buf(),
                     config: Config::load(&root().join("models/wander.toml")).unwrap(),
                     label: None,
+                    masks,
                 },
                 progress,
             )
@@ -103,10 +110,16 @@ fn record_with(threads: usize, out: &Path, progress: &Progress) -> (Vec<u8>, Vec
 #[test]
 fn a_recording_is_the_same_on_one_thread_and_on_two() {
     let dir = tempfile::tempdir().unwrap();
-    let (csv1, mcap1, rows) = record_with(1, &dir.path().join("one.csv"), &Progress::quiet());
+    let (csv1, mcap1, rows) =
+        record_with(1, &dir.path().join("one.csv"), &Progress::quiet(), false);
     let lines = Lines::default();
     let progress = lines.progress("record avoid");
-    let (csv2, mcap2, _) = record_with(2, &dir.path().join("two.csv"), &progress);
+    // The two-thread run also writes the floor masks (`--masks`): beside the same CSV.
+    let (csv2, mcap2, _) = record_with(2, &dir.path().join("two.csv"), &progress, true);
+    let masks = std::fs::read_to_string(dir.path().join("two.masks.csv")).unwrap();
+    assert_eq!(masks.lines().count(), rows + 1, "a mask row per CSV row");
+    assert!(masks.lines().all(|l| l.split(',').count() == 2 + 400));
+    assert!(!dir.path().join("one.masks.csv").exists());
     // 3 episodes: each one a third, so a line per episode, the last at 3/3.
     assert_eq!(
         lines.positions(),

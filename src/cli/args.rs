@@ -626,6 +626,10 @@ pub struct RecordArgs {
     /// e.g. an ARIA .map), replacing its [[scenarios]] regions.
     #[arg(long)]
     pub label: Option<crate::scenario::Scenario>,
+    /// Also write each frame's floor mask downsampled to 20 × 20 into OUT with .masks.csv
+    /// (always done for --task scenario): what `train scenario --inputs pca` reads.
+    #[arg(long)]
+    pub masks: bool,
     /// CSV to write.
     #[arg(long)]
     pub out: PathBuf,

@@ -733,6 +733,7 @@ fn record(a: RecordArgs, show: Show) -> anyhow::Result<()> {
             out_csv: a.out,
             config,
             label: a.label,
+            masks: a.masks,
         },
         &Progress::for_stderr(&format!("record {}", a.task), show),
     )?;

@@ -21,7 +21,7 @@
 //! wander with a heading perturbation every [`SCENARIO_PERTURB_INTERVAL_S`] on average,
 //! starting each episode in a region of the next label in turn, and also writes the
 //! frames' floor masks downsampled to 20 × 20 into `X.masks.csv` (not in the MCAP file, so
-//! `demo-export` does not reproduce them).
+//! `demo-export` does not reproduce them); `--masks` writes them for any task.
 //!
 //! Each episode renders with its own illumination (gain 0.85–1.15, colour temperature
 //! ±0.3) and sensor noise σ = 2 grey levels, so the data covers some lighting variation.
@@ -73,6 +73,9 @@ pub struct RecordOptions {
     pub config: Config,
     /// Label the whole world with this scenario (`--label`), replacing its regions.
     pub label: Option<Scenario>,
+    /// Also write the floor masks (`X.masks.csv`) for a task other than scenario, e.g.
+    /// behavior demonstrations for the learned arbitration's principal components.
+    pub masks: bool,
 }
 
 /// Mean time between the wander's heading perturbations when recording scenarios (s).
@@ -175,9 +178,9 @@ pub fn record(opts: &RecordOptions, progress: &Progress) -> anyhow::Result<Recor
     // The renderer's and the perception's tables, built once for every episode.
     let kit = CameraKit::new(&rig, &world, &SimCameraOptions::default().render)
         .with_context(|| format!("the camera of {}", opts.rig.display()))?;
-    // Scenario recordings also keep each frame's floor mask, downsampled, for the PCA and
-    // SOM classifiers.
-    let mask_grid = if opts.task == Task::Scenario {
+    // Scenario recordings (and others with `masks`) also keep each frame's floor mask,
+    // downsampled, for the PCA and SOM classifiers.
+    let mask_grid = if opts.task == Task::Scenario || opts.masks {
         let lut = crate::omni::OmniLut::new(&rig, crate::omni::LutParams::default())?;
         Some(MaskGrid::new(&lut, SCENARIO_MASK_SIDE)?)
     } else {

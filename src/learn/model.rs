@@ -943,11 +943,13 @@ mod tests {
         for entry in std::fs::read_dir(&root).unwrap() {
             let path = entry.unwrap().path();
             let name = path.file_name().unwrap().to_str().unwrap().to_string();
-            // Speed laws and scenario classifiers are other kinds, with their own tests.
+            // Speed laws, scenario classifiers (the arbitration's too) and their PCA are
+            // other kinds, with their own tests.
             if !name.ends_with(".json")
                 || name.ends_with("_speed.json")
                 || name.ends_with(".report.json")
                 || name.starts_with("scenario_")
+                || name.starts_with("arbitration_")
             {
                 continue;
             }
