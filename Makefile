@@ -197,8 +197,9 @@ models/homing_ann.json: $(DEMO)/homing.csv
 # (models/corridor.toml …, learned.toml) and then the dynamical systems (models/*_ds.toml,
 # learned_ds.toml) the same way, and the
 # scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
-# scenario models' set (models/scenario.toml) and the two monolithic sets (models/monolithic.toml,
-# monolithic_ann.toml) in the corridor and avoidance evaluations. Each writes
+# scenario models' set (models/scenario.toml), the two monolithic sets (models/monolithic.toml,
+# monolithic_ann.toml) and the learned arbitration (models/arbitration.toml) in the corridor and
+# avoidance evaluations. Each writes
 # out/eval/TASK/summary.json and trajectories.svg and prints its figures.
 eval: build
 	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
@@ -211,7 +212,7 @@ eval: build
 	$(BIN) eval --config models/learned_ds.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_ds
 	$(BIN) eval --config models/scenario.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_set_corridor
 	$(BIN) eval --config models/scenario.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_set_avoid
-	for m in monolithic monolithic_ann; do \
+	for m in monolithic monolithic_ann arbitration; do \
 	  $(BIN) eval --config models/$$m.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/$${m}_corridor || exit 1; \
 	  $(BIN) eval --config models/$$m.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/$${m}_avoid || exit 1; \
 	done
