@@ -221,8 +221,14 @@ fn bench_monolithic(c: &mut Criterion) {
     f.set(Feature::MarkersVisible, 0.0);
     let state = RobotState::default();
     for (name, set) in [
-        ("control/decide_monolithic_instances", "models/monolithic.toml"),
-        ("control/decide_monolithic_network", "models/monolithic_ann.toml"),
+        (
+            "control/decide_monolithic_instances",
+            "models/monolithic.toml",
+        ),
+        (
+            "control/decide_monolithic_network",
+            "models/monolithic_ann.toml",
+        ),
     ] {
         let config = Config::load(&root.join(set)).expect(set);
         let mut controller = config.controller().expect("the monolithic set loads");

@@ -1255,7 +1255,10 @@ mod tests {
         let err = parse(&format!("name = \"t\"\n{mono}{mono}"))
             .unwrap_err()
             .to_string();
-        assert!(err.contains("behaviors[1].kind") && err.contains("at most one"), "{err}");
+        assert!(
+            err.contains("behaviors[1].kind") && err.contains("at most one"),
+            "{err}"
+        );
         let err = parse("name = \"t\"\n[[behaviors]]\nkind = \"monolithic\"\nscenario = \"open\"\nmodel = \"m.json\"\n")
             .unwrap_err()
             .to_string();

@@ -25,8 +25,9 @@ use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, ContextArgs, DemoExportArgs,
-    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, PerceiveArgs, RecordArgs, RlArgs,
-    RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, MonolithicArgs, SimArgs, TrainCmd, WheelArgs,
+    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, MonolithicArgs, PerceiveArgs,
+    RecordArgs, RlArgs, RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, SimArgs, TrainCmd,
+    WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up

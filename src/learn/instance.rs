@@ -436,7 +436,10 @@ mod tests {
         let x = vec![0.0, 0.0, 2.0, 10.0, 1.0, 5.0];
         let y = vec![1.0, 3.0, 2.0];
         let w = distance_weights(&x, 2, Scaling::Range);
-        assert!((w[0] - 0.25).abs() < 1e-15 && (w[1] - 0.01).abs() < 1e-15, "{w:?}");
+        assert!(
+            (w[0] - 0.25).abs() < 1e-15 && (w[1] - 0.01).abs() < 1e-15,
+            "{w:?}"
+        );
         assert_eq!(distance_weights(&x, 2, Scaling::Unit), vec![1.0, 1.0]);
         let m = InstanceModel::new(2, x, y, w, 2, None).unwrap();
         let q = [0.4, 2.0];
@@ -446,7 +449,9 @@ mod tests {
         let expected = (1.0 / d0 * 1.0 + 1.0 / d2 * 2.0) / (1.0 / d0 + 1.0 / d2);
         let got = m.predict(&q, &mut Neighbours::default());
         assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
-        assert!(m.predict(&[f64::NAN, 0.0], &mut Neighbours::default()).is_nan());
+        assert!(m
+            .predict(&[f64::NAN, 0.0], &mut Neighbours::default())
+            .is_nan());
     }
 
     /// Neighbours passing left (+1) and right (−1): without clustering the mean is near
@@ -454,7 +459,13 @@ mod tests {
     #[test]
     fn clustering_keeps_the_largest_group_of_outputs() {
         let mut n = Neighbours::default();
-        for (d, y) in [(1.0, 1.0), (1.0, -1.0), (1.0, 1.1), (1.0, -1.05), (1.0, 0.9)] {
+        for (d, y) in [
+            (1.0, 1.0),
+            (1.0, -1.0),
+            (1.0, 1.1),
+            (1.0, -1.05),
+            (1.0, 0.9),
+        ] {
             n.offer(5, d, y);
         }
         let mut plain = n.clone();
@@ -477,24 +488,18 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         let n = 400;
         let x: Vec<f64> = (0..2 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let y: Vec<f64> = (0..n).map(|i| 0.5 + 2.0 * x[2 * i] - x[2 * i + 1]).collect();
+        let y: Vec<f64> = (0..n)
+            .map(|i| 0.5 + 2.0 * x[2 * i] - x[2 * i + 1])
+            .collect();
         let w = distance_weights(&x, 2, Scaling::Range);
         let train: Vec<usize> = (0..n - 20).collect();
         let test: Vec<usize> = (n - 20..n).collect();
-        let linear = predict_rows(&x, 2, &y, &[0, 1], &w, &train, &test, Local::Linear { k: 20 });
-        let constant = predict_rows(
-            &x,
-            2,
-            &y,
-            &[0, 1],
-            &w,
-            &train,
-            &test,
-            Local::Constant {
-                k: 20,
-                cluster_gap: None,
-            },
-        );
+        let predict = |local| predict_rows(&x, 2, &y, &[0, 1], &w, &train, &test, local);
+        let linear = predict(Local::Linear { k: 20 });
+        let constant = predict(Local::Constant {
+            k: 20,
+            cluster_gap: None,
+        });
         let err = |p: &[f64]| {
             p.iter()
                 .zip(&test)

@@ -906,7 +906,9 @@ mod tests {
         }
         let refused = |f: InstanceFile, reason: &str| {
             let text = serde_json::to_string(&f).unwrap();
-            let err = AnyModel::from_json(&text, "i.json").unwrap_err().to_string();
+            let err = AnyModel::from_json(&text, "i.json")
+                .unwrap_err()
+                .to_string();
             assert!(err.contains(reason), "{err} (wanted {reason:?})");
         };
         let mut f = file.clone();

@@ -104,56 +104,55 @@ pub fn train_monolithic_files(
     progress: &Progress,
 ) -> Result<String> {
     use crate::learn::behavior::monolithic::{
-        train_monolithic, train_monolithic_network, ChainStep, Learner,
+        train_monolithic, train_monolithic_network, ChainStep, Chaining, Learner,
     };
     let (tables, features) = read_selection_tables(csvs)?;
-    let (text, json, chain, validations, command): (String, String, Vec<ChainStep>, Vec<String>, String) =
-        match learner {
-            Learner::Instance => {
-                let (file, report) = train_monolithic(&tables, &features, options, progress)?;
-                file.save(out)?;
-                (
-                    report.to_string(),
-                    serde_json::to_string_pretty(&report)?,
-                    report.chain,
-                    report.validations,
-                    report.command,
-                )
-            }
-            Learner::Network => {
-                let (file, report) = train_monolithic_network(
-                    &tables,
-                    &features,
-                    options.command,
-                    options.seed,
-                    progress,
-                )?;
-                file.save(out)?;
-                (
-                    report.to_string(),
-                    serde_json::to_string_pretty(&report)?,
-                    report.chain,
-                    report.validations,
-                    report.command,
-                )
-            }
-        };
+    let (text, json, chain): (String, String, Chaining) = match learner {
+        Learner::Instance => {
+            let (file, report) = train_monolithic(&tables, &features, options, progress)?;
+            file.save(out)?;
+            (
+                report.to_string(),
+                serde_json::to_string_pretty(&report)?,
+                report.chain,
+            )
+        }
+        Learner::Network => {
+            let (file, report) = train_monolithic_network(
+                &tables,
+                &features,
+                options.command,
+                options.seed,
+                progress,
+            )?;
+            file.save(out)?;
+            (
+                report.to_string(),
+                serde_json::to_string_pretty(&report)?,
+                report.chain,
+            )
+        }
+    };
     let path = out.with_extension("report.json");
     std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
     let curve = |value: &dyn Fn(&ChainStep) -> f64| -> Vec<(f64, f64)> {
         chain
+            .steps
             .iter()
             .enumerate()
             .map(|(i, s)| ((i + 1) as f64, value(s)))
             .collect()
     };
     crate::plot::CurvePlot {
-        title: format!("monolithic behavior ({learner:?}): forward chaining by inter-scenario validation"),
+        title: format!(
+            "monolithic behavior ({learner:?}): forward chaining by inter-scenario validation"
+        ),
         x_desc: "features".into(),
-        y_desc: format!("validation RMSE ({command})"),
+        y_desc: format!("validation RMSE ({})", options.command.state_name()),
         series: std::iter::once(("mean".to_string(), curve(&|s| s.rmse)))
             .chain(
-                validations
+                chain
+                    .validations
                     .iter()
                     .enumerate()
                     .map(|(v, name)| (name.clone(), curve(&|s| s.validation_rmse[v]))),

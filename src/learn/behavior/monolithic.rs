@@ -42,9 +42,9 @@ use super::scenario_model::{candidate_pool, scenario_dataset};
 use super::{CommandVariable, DemoTable};
 use crate::learn::classify::select::forward_chain_by;
 use crate::learn::dataset::Dataset;
+use crate::learn::fit::AnnTrainReport;
 use crate::learn::instance::{distance_weights, predict_rows, Local, Scaling, MAX_NEIGHBOURS};
 use crate::learn::metrics::k_fold_by_group;
-use crate::learn::fit::AnnTrainReport;
 use crate::learn::model::{AnnFile, InstanceFile, FORMAT_VERSION, KIND_INSTANCE};
 use crate::perception::features::Feature;
 use crate::progress::Progress;
@@ -95,8 +95,106 @@ pub struct ChainStep {
     pub feature: String,
     /// The mean of the three inter-scenario validations' RMSE with it and all before it.
     pub rmse: f64,
-    /// Each validation's RMSE, in the order of [`MonolithicReport::validations`].
+    /// Each validation's RMSE, in the order of [`Chaining::validations`].
     pub validation_rmse: Vec<f64>,
+}
+
+/// The forward chaining by inter-scenario validation, as both learners do and report it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Chaining {
+    /// The inter-scenario validations, "train -> test".
+    pub validations: Vec<String>,
+    /// Every step taken.
+    pub steps: Vec<ChainStep>,
+    /// The shortest prefix of the steps within the tolerance of their lowest mean RMSE:
+    /// the features kept.
+    pub kept: Vec<String>,
+}
+
+impl Chaining {
+    /// Chains over the columns `candidates` of `prepared` (up to `max_inputs`), scoring a
+    /// subset by the mean of `per_validation` (one RMSE per validation); returns the report
+    /// and the kept columns.
+    fn run(
+        prepared: &Prepared,
+        candidates: &[usize],
+        max_inputs: usize,
+        command: CommandVariable,
+        per_validation: &(dyn Fn(&[usize]) -> Vec<f64> + Sync),
+        progress: &Progress,
+    ) -> Result<(Self, Vec<usize>)> {
+        let tolerance = match command {
+            CommandVariable::Curvature => CHAIN_TOLERANCE_KAPPA,
+            CommandVariable::Omega => CHAIN_TOLERANCE_KAPPA * 0.3,
+        };
+        let pool = &prepared.pool;
+        let stage = progress.stage("forward chaining", max_inputs as u64);
+        let chained = forward_chain_by(
+            candidates,
+            max_inputs,
+            tolerance,
+            &mut |c, e| {
+                stage.set_message(format_args!("+ {} (mean RMSE {e:.4})", pool[c]));
+                stage.inc(1);
+            },
+            |cols| Ok::<f64, anyhow::Error>(mean(&per_validation(cols))),
+        )?;
+        stage.finish();
+        let order: Vec<usize> = chained.curve.iter().map(|&(c, _)| c).collect();
+        let steps = chained
+            .curve
+            .iter()
+            .enumerate()
+            .map(|(i, &(c, e))| ChainStep {
+                feature: pool[c].clone(),
+                rmse: e,
+                validation_rmse: per_validation(&order[..=i]),
+            })
+            .collect();
+        let chaining = Chaining {
+            validations: prepared
+                .validations
+                .iter()
+                .map(|(a, b)| format!("{} -> {}", names(a), names(&[*b])))
+                .collect(),
+            steps,
+            kept: chained.inputs.iter().map(|&c| pool[c].clone()).collect(),
+        };
+        Ok((chaining, chained.inputs))
+    }
+
+    /// The chain as the reports print it, under `scorer` (what scored the subsets).
+    fn write(&self, f: &mut std::fmt::Formatter<'_>, scorer: &str) -> std::fmt::Result {
+        writeln!(
+            f,
+            "  forward chaining ({scorer}) by the mean RMSE of {}:",
+            self.validations.join(", ")
+        )?;
+        for (i, s) in self.steps.iter().enumerate() {
+            let each: Vec<String> = s
+                .validation_rmse
+                .iter()
+                .map(|e| format!("{e:.4}"))
+                .collect();
+            let kept = if i < self.kept.len() {
+                ""
+            } else {
+                "  (dropped)"
+            };
+            writeln!(
+                f,
+                "    + {:<34} RMSE {:.4} ({}){kept}",
+                s.feature,
+                s.rmse,
+                each.join(" / ")
+            )?;
+        }
+        Ok(())
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }
 
 /// The validation RMSE of the chosen features at one k.
@@ -129,12 +227,10 @@ pub struct MonolithicReport {
     pub rows: [usize; Scenario::COUNT],
     pub trajectories: usize,
     pub candidates: Vec<String>,
-    /// The inter-scenario validations, "train -> test".
-    pub validations: Vec<String>,
-    pub chain: Vec<ChainStep>,
-    /// The shortest prefix of the chain within the tolerance of its lowest mean RMSE: the
-    /// model's inputs.
-    pub inputs: Vec<String>,
+    /// The selection; its kept features are the model's inputs.
+    pub chain: Chaining,
+    /// Neighbours of the model that scored the subsets.
+    pub k_select: usize,
     pub k_curve: Vec<KPoint>,
     pub k: usize,
     pub cluster_gap: Option<f64>,
@@ -156,28 +252,19 @@ impl std::fmt::Display for MonolithicReport {
             self.trajectories,
             self.candidates.len()
         )?;
-        writeln!(
-            f,
-            "  forward chaining by the mean RMSE of {}:",
-            self.validations.join(", ")
-        )?;
-        for (i, s) in self.chain.iter().enumerate() {
-            let each: Vec<String> = s.validation_rmse.iter().map(|e| format!("{e:.4}")).collect();
-            let kept = if i < self.inputs.len() { "" } else { "  (dropped)" };
-            writeln!(
-                f,
-                "    + {:<34} RMSE {:.4} ({}){kept}",
-                s.feature,
-                s.rmse,
-                each.join(" / ")
-            )?;
-        }
+        self.chain
+            .write(f, &format!("constant model, k = {}", self.k_select))?;
         let curve: Vec<String> = self
             .k_curve
             .iter()
             .map(|p| format!("{} {:.4}", p.k, p.rmse))
             .collect();
-        writeln!(f, "k by mean validation RMSE: {} -> k = {}", curve.join(", "), self.k)?;
+        writeln!(
+            f,
+            "k by mean validation RMSE: {} -> k = {}",
+            curve.join(", "),
+            self.k
+        )?;
         writeln!(
             f,
             "{:<28} {:<12} {:>6} {:>8} {:>9} {:>10} {:>11}",
@@ -197,11 +284,7 @@ impl std::fmt::Display for MonolithicReport {
                 opt(r.max_squared_error_clustered)
             )?;
         }
-        write!(
-            f,
-            "{} instances, {:.1} s",
-            self.instances, self.seconds
-        )
+        write!(f, "{} instances, {:.1} s", self.instances, self.seconds)
     }
 }
 
@@ -232,7 +315,14 @@ impl Labelled {
     }
 
     /// (RMSE, max squared error) of predicting `test` from `train` on columns `cols`.
-    fn errors(&self, cols: &[usize], w: &[f64], train: &[usize], test: &[usize], local: Local) -> (f64, f64) {
+    fn errors(
+        &self,
+        cols: &[usize],
+        w: &[f64],
+        train: &[usize],
+        test: &[usize],
+        local: Local,
+    ) -> (f64, f64) {
         let p = predict_rows(
             &self.data.states,
             self.d(),
@@ -255,7 +345,10 @@ impl Labelled {
 
 /// Every `stride`-th of `rows` so that at most `max` are left.
 fn at_most(rows: &[usize], max: usize) -> Vec<usize> {
-    rows.iter().step_by(rows.len().div_ceil(max).max(1)).copied().collect()
+    rows.iter()
+        .step_by(rows.len().div_ceil(max).max(1))
+        .copied()
+        .collect()
 }
 
 fn names(scenarios: &[usize]) -> String {
@@ -282,15 +375,17 @@ struct Prepared {
 
 /// Reads the labelled ticks of `tables` over the candidates among `features` (see the
 /// module doc) and cuts the inter-scenario validations.
-fn prepare(tables: &[DemoTable], features: &[String], command: CommandVariable) -> Result<Prepared> {
+fn prepare(
+    tables: &[DemoTable],
+    features: &[String],
+    command: CommandVariable,
+) -> Result<Prepared> {
     let flag = Feature::TurnFlag.info().name;
     let labelled: Vec<DemoTable> = tables
         .iter()
         .map(|t| {
             let c = t.column(flag).ok();
-            t.filter_rows(|t, i| {
-                t.scenario[i].is_some() && c.is_none_or(|c| t.rows[i][c] != 0.0)
-            })
+            t.filter_rows(|t, i| t.scenario[i].is_some() && c.is_none_or(|c| t.rows[i][c] != 0.0))
         })
         .collect();
     let pool = candidate_pool(&labelled, features)?;
@@ -359,55 +454,34 @@ pub fn train_monolithic(
     {
         bail!("every k must be 1..={MAX_NEIGHBOURS}");
     }
+    let prepared = prepare(tables, features, options.command)?;
     let Prepared {
         all,
         pool,
         rows,
-        validations,
         splits,
-    } = prepare(tables, features, options.command)?;
+        ..
+    } = &prepared;
     let w = distance_weights(&all.data.states, all.d(), Scaling::Range);
-    let tolerance = match options.command {
-        CommandVariable::Curvature => CHAIN_TOLERANCE_KAPPA,
-        CommandVariable::Omega => CHAIN_TOLERANCE_KAPPA * 0.3,
-    };
     let select = Local::Constant {
         k: options.k_select,
         cluster_gap: None,
     };
-    let candidates: Vec<usize> = (0..pool.len()).collect();
-    let max_inputs = options.max_inputs.min(pool.len());
     let per_validation = |cols: &[usize], local: Local| -> Vec<f64> {
         splits
             .iter()
             .map(|(train, test)| all.errors(cols, &w, train, test, local).0)
             .collect()
     };
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let stage = progress.stage("forward chaining", max_inputs as u64);
-    let chained = forward_chain_by(
+    let candidates: Vec<usize> = (0..pool.len()).collect();
+    let (chain, cols) = Chaining::run(
+        &prepared,
         &candidates,
-        max_inputs,
-        tolerance,
-        &mut |c, e| {
-            stage.set_message(format_args!("+ {} (mean RMSE {e:.4})", pool[c]));
-            stage.inc(1);
-        },
-        |cols| Ok::<f64, anyhow::Error>(mean(&per_validation(cols, select))),
+        options.max_inputs.min(pool.len()),
+        options.command,
+        &|cols| per_validation(cols, select),
+        progress,
     )?;
-    stage.finish();
-    let order: Vec<usize> = chained.curve.iter().map(|&(c, _)| c).collect();
-    let chain: Vec<ChainStep> = chained
-        .curve
-        .iter()
-        .enumerate()
-        .map(|(i, &(c, e))| ChainStep {
-            feature: pool[c].clone(),
-            rmse: e,
-            validation_rmse: per_validation(&order[..=i], select),
-        })
-        .collect();
-    let cols = chained.inputs.clone();
     // k by the mean validation RMSE.
     let k_curve: Vec<KPoint> = options
         .ks
@@ -447,15 +521,38 @@ pub fn train_monolithic(
             }
         }
     }
-    for ((train_s, test_s), (train, test)) in validations.iter().zip(&splits) {
-        jobs.push((names(train_s), names(&[*test_s]), train.clone(), test.clone()));
+    for ((train_s, test_s), (train, test)) in prepared.validations.iter().zip(splits) {
+        jobs.push((
+            names(train_s),
+            names(&[*test_s]),
+            train.clone(),
+            test.clone(),
+        ));
     }
     let scored: Vec<(String, String, usize, (f64, f64), Option<(f64, f64)>)> = jobs
         .par_iter()
         .map(|(a, b, train, test)| {
-            let plain = all.errors(&cols, &w, train, test, Local::Constant { k, cluster_gap: None });
+            let plain = all.errors(
+                &cols,
+                &w,
+                train,
+                test,
+                Local::Constant {
+                    k,
+                    cluster_gap: None,
+                },
+            );
             let clustered = options.cluster_gap.map(|g| {
-                all.errors(&cols, &w, train, test, Local::Constant { k, cluster_gap: Some(g) })
+                all.errors(
+                    &cols,
+                    &w,
+                    train,
+                    test,
+                    Local::Constant {
+                        k,
+                        cluster_gap: Some(g),
+                    },
+                )
             });
             (a.clone(), b.clone(), test.len(), plain, clustered)
         })
@@ -463,7 +560,9 @@ pub fn train_monolithic(
     let mut validation: Vec<ValidationRow> = Vec::new();
     // The folds as one row: RMSE over all their rows, the largest squared error.
     let folds: Vec<_> = scored.iter().take(TABLE_FOLDS).collect();
-    let pool_rows = |f: &dyn Fn(&(String, String, usize, (f64, f64), Option<(f64, f64)>)) -> Option<(f64, f64)>| {
+    let pool_rows = |f: &dyn Fn(
+        &(String, String, usize, (f64, f64), Option<(f64, f64)>),
+    ) -> Option<(f64, f64)>| {
         let n: usize = folds.iter().map(|r| r.2).sum();
         let mut sum = 0.0;
         let mut max = 0.0f64;
@@ -518,15 +617,11 @@ pub fn train_monolithic(
     file.validate()?;
     let report = MonolithicReport {
         command: options.command.state_name().to_string(),
-        rows,
+        rows: *rows,
         trajectories: all.data.group_labels.len(),
         candidates: pool.clone(),
-        validations: validations
-            .iter()
-            .map(|(a, b)| format!("{} -> {}", names(a), names(&[*b])))
-            .collect(),
         chain,
-        inputs: file.input_features.clone(),
+        k_select: options.k_select,
         k_curve,
         k,
         cluster_gap: options.cluster_gap,
@@ -556,7 +651,12 @@ pub const VARIANT_HIDDEN: usize = 5;
 /// The catalog names of the (dmin, θmin) of `n` frontal partitions.
 pub fn partition_features(n: usize) -> Vec<String> {
     (0..n)
-        .flat_map(|i| [format!("part{n}_{i}_dmin_m"), format!("part{n}_{i}_theta_min_rad")])
+        .flat_map(|i| {
+            [
+                format!("part{n}_{i}_dmin_m"),
+                format!("part{n}_{i}_theta_min_rad"),
+            ]
+        })
         .collect()
 }
 
@@ -566,7 +666,7 @@ pub struct NetworkVariant {
     /// Frontal partitions added (0: none).
     pub partitions: usize,
     pub inputs: Vec<String>,
-    /// Per validation (the order of [`NetworkFusionReport::validations`]) the training
+    /// Per validation (the order of [`Chaining::validations`]) the training
     /// and the validation RMSE.
     pub train_rmse: Vec<f64>,
     pub test_rmse: Vec<f64>,
@@ -580,11 +680,9 @@ pub struct NetworkFusionReport {
     pub command: String,
     pub rows: [usize; Scenario::COUNT],
     pub trajectories: usize,
-    pub validations: Vec<String>,
-    /// Forward chaining over [`NETWORK_CANDIDATES`] by the locally weighted regression.
-    pub chain: Vec<ChainStep>,
-    /// The chain's kept prefix.
-    pub selected: Vec<String>,
+    /// Forward chaining over [`NETWORK_CANDIDATES`] by the locally weighted regression;
+    /// its kept features lead every variant's inputs.
+    pub chain: Chaining,
     pub variants: Vec<NetworkVariant>,
     /// The partitions of the variant trained.
     pub partitions: usize,
@@ -600,22 +698,7 @@ impl std::fmt::Display for NetworkFusionReport {
             "monolithic network of {}: {} / {} / {} ticks (corridor / open / cluttered) in {} stretches",
             self.command, self.rows[0], self.rows[1], self.rows[2], self.trajectories
         )?;
-        writeln!(
-            f,
-            "  forward chaining (LWR, k = {LWR_NEIGHBOURS}) by the mean RMSE of {}:",
-            self.validations.join(", ")
-        )?;
-        for (i, s) in self.chain.iter().enumerate() {
-            let each: Vec<String> = s.validation_rmse.iter().map(|e| format!("{e:.4}")).collect();
-            let kept = if i < self.selected.len() { "" } else { "  (dropped)" };
-            writeln!(
-                f,
-                "    + {:<34} RMSE {:.4} ({}){kept}",
-                s.feature,
-                s.rmse,
-                each.join(" / ")
-            )?;
-        }
+        self.chain.write(f, &format!("LWR, k = {LWR_NEIGHBOURS}"))?;
         writeln!(
             f,
             "  variants ({VARIANT_HIDDEN} hidden), training / validation RMSE per validation:"
@@ -630,7 +713,7 @@ impl std::fmt::Display for NetworkFusionReport {
             writeln!(
                 f,
                 "    {} + {} partitions: {}  mean validation {:.4}",
-                self.selected.join(", "),
+                self.chain.kept.join(", "),
                 v.partitions,
                 each.join("  "),
                 v.rmse
@@ -672,13 +755,14 @@ pub fn train_monolithic_network(
     use crate::learn::ann::{train_lm, LmConfig, Samples};
     use crate::learn::metrics::holdout_by_group;
     let started = Instant::now();
+    let prepared = prepare(tables, features, command)?;
     let Prepared {
         all,
         pool,
         rows,
-        validations,
         splits,
-    } = prepare(tables, features, command)?;
+        ..
+    } = &prepared;
     let column = |name: &str| {
         pool.iter().position(|p| p == name).ok_or_else(|| {
             anyhow::anyhow!("{name} is not finite on 99 % of the labelled ticks (or missing): the network fusion needs it")
@@ -696,30 +780,14 @@ pub fn train_monolithic_network(
             .map(|(train, test)| all.errors(cols, &w, train, test, lwr).0)
             .collect()
     };
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let tolerance = match command {
-        CommandVariable::Curvature => CHAIN_TOLERANCE_KAPPA,
-        CommandVariable::Omega => CHAIN_TOLERANCE_KAPPA * 0.3,
-    };
-    let chained = forward_chain_by(
+    let (chain, selected) = Chaining::run(
+        &prepared,
         &candidates,
         candidates.len(),
-        tolerance,
-        &mut |_, _| {},
-        |cols| Ok::<f64, anyhow::Error>(mean(&per_validation(cols))),
+        command,
+        &per_validation,
+        progress,
     )?;
-    let order: Vec<usize> = chained.curve.iter().map(|&(c, _)| c).collect();
-    let chain: Vec<ChainStep> = chained
-        .curve
-        .iter()
-        .enumerate()
-        .map(|(i, &(c, e))| ChainStep {
-            feature: pool[c].clone(),
-            rmse: e,
-            validation_rmse: per_validation(&order[..=i]),
-        })
-        .collect();
-    let selected = chained.inputs.clone();
     let config = LmConfig {
         seed,
         max_epochs: 200,
@@ -789,14 +857,9 @@ pub fn train_monolithic_network(
     )?;
     let report = NetworkFusionReport {
         command: command.state_name().to_string(),
-        rows,
+        rows: *rows,
         trajectories: all.data.group_labels.len(),
-        validations: validations
-            .iter()
-            .map(|(a, b)| format!("{} -> {}", names(a), names(&[*b])))
-            .collect(),
         chain,
-        selected: selected.iter().map(|&c| pool[c].clone()).collect(),
         variants,
         partitions: best.partitions,
         network,
@@ -823,7 +886,13 @@ mod tests {
                 let f: Vec<f64> = names
                     .iter()
                     .map(|n| match *n {
-                        "turn_flag" => if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+                        "turn_flag" => {
+                            if rng.random_bool(0.5) {
+                                1.0
+                            } else {
+                                -1.0
+                            }
+                        }
                         _ => rng.random_range(-1.0..1.0),
                     })
                     .collect();
@@ -859,7 +928,7 @@ mod tests {
         };
         let (file, report) =
             train_monolithic(&[table], &features, &options, &Progress::quiet()).unwrap();
-        let mut kept = report.inputs.clone();
+        let mut kept = report.chain.kept.clone();
         kept.sort();
         assert_eq!(kept, ["f1", "f3"], "{report}");
         // ω spreads over ±0.7 (std ≈ 0.29); two random inputs of 1740 ticks are resolved to
@@ -877,7 +946,8 @@ mod tests {
         let want = 0.4 * 0.5 + 0.3 * 0.5;
         assert!((got - want).abs() < 0.08, "{got} vs {want}");
         // Without ticks of a scenario the validations cannot be cut: refused.
-        let open_less = demos(&names, omega).filter_rows(|t, i| t.scenario[i] != Some(Scenario::Open));
+        let open_less =
+            demos(&names, omega).filter_rows(|t, i| t.scenario[i] != Some(Scenario::Open));
         let err = train_monolithic(&[open_less], &features, &options, &Progress::quiet())
             .unwrap_err()
             .to_string();
@@ -907,10 +977,13 @@ mod tests {
             &Progress::quiet(),
         )
         .unwrap();
-        let mut first_two: Vec<&str> = report.chain[..2].iter().map(|s| s.feature.as_str()).collect();
+        let mut first_two: Vec<&str> = report.chain.steps[..2]
+            .iter()
+            .map(|s| s.feature.as_str())
+            .collect();
         first_two.sort();
         assert_eq!(first_two, ["beta_rad", "turn_flag"], "{report}");
-        let mut selected = report.selected.clone();
+        let mut selected = report.chain.kept.clone();
         selected.sort();
         assert_eq!(selected, ["beta_rad", "turn_flag"], "{report}");
         // The exact function of two inputs: every variant validates to a few hundredths
@@ -919,6 +992,6 @@ mod tests {
             assert!(v.rmse < 0.1, "{report}");
         }
         assert_eq!(file.output_features, ["omega_rad_s"]);
-        assert!(file.input_features.starts_with(&report.selected));
+        assert!(file.input_features.starts_with(&report.chain.kept));
     }
 }
