@@ -225,8 +225,9 @@ pub enum TrainCmd {
     /// omega_rad_s, for a `kind = "scenario"` behavior), OUT with .report.json (the report) and OUT with
     /// .svg (the CV NMSE over the chain).
     ScenarioModel(ScenarioModelArgs),
-    /// The monolithic behavior fusion (thesis §7.2.1): one instance-based model for corridor
-    /// following and obstacle avoidance together, taught by the sonar wander.
+    /// The monolithic behavior fusion (thesis §7.2): one model — instance-based or a
+    /// network — for corridor following and obstacle avoidance together, taught by the sonar
+    /// wander.
     ///
     /// Reads recordings of `omnipilot record --task scenario` (the sonar wander with random
     /// heading changes, every tick labelled corridor, open or cluttered) and pairs every
