@@ -680,9 +680,13 @@ pub struct NetworkFusionReport {
     pub command: String,
     pub rows: [usize; Scenario::COUNT],
     pub trajectories: usize,
+    /// Each candidate's correlation coefficient with the command (Table 7.3).
+    pub correlations: Vec<(String, f64)>,
     /// Forward chaining over [`NETWORK_CANDIDATES`] by the locally weighted regression;
     /// its kept features lead every variant's inputs.
     pub chain: Chaining,
+    /// A network on every combination of at least two candidates (Table 7.4).
+    pub combinations: Vec<NetworkVariant>,
     pub variants: Vec<NetworkVariant>,
     /// The partitions of the variant trained.
     pub partitions: usize,
@@ -698,7 +702,26 @@ impl std::fmt::Display for NetworkFusionReport {
             "monolithic network of {}: {} / {} / {} ticks (corridor / open / cluttered) in {} stretches",
             self.command, self.rows[0], self.rows[1], self.rows[2], self.trajectories
         )?;
+        let corr: Vec<String> = self
+            .correlations
+            .iter()
+            .map(|(n, r)| format!("{n} {r:+.3}"))
+            .collect();
+        writeln!(f, "  correlation with the command: {}", corr.join(", "))?;
         self.chain.write(f, &format!("LWR, k = {LWR_NEIGHBOURS}"))?;
+        writeln!(
+            f,
+            "  combinations ({VARIANT_HIDDEN} hidden), mean training / validation RMSE:"
+        )?;
+        for v in &self.combinations {
+            writeln!(
+                f,
+                "    {:<48} {:.4} / {:.4}",
+                v.inputs.join(", "),
+                mean(&v.train_rmse),
+                v.rmse
+            )?;
+        }
         writeln!(
             f,
             "  variants ({VARIANT_HIDDEN} hidden), training / validation RMSE per validation:"
@@ -724,6 +747,23 @@ impl std::fmt::Display for NetworkFusionReport {
             "network on {} partitions: hidden {} (test NMSE {:.4}), {:.1} s",
             self.partitions, self.network.hidden, self.network.test_nmse, self.seconds
         )
+    }
+}
+
+/// Pearson's correlation coefficient of two series (0 when either is constant).
+fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    if sxx > 0.0 && syy > 0.0 {
+        sxy / (sxx * syy).sqrt()
+    } else {
+        0.0
     }
 }
 
@@ -772,6 +812,17 @@ pub fn train_monolithic_network(
         .iter()
         .map(|f| column(f.info().name))
         .collect::<Result<_>>()?;
+    // Table 7.3: each candidate's correlation with the command.
+    let correlations: Vec<(String, f64)> = candidates
+        .iter()
+        .map(|&c| {
+            let d = all.d();
+            let x: Vec<f64> = (0..all.data.len())
+                .map(|i| all.data.states[i * d + c])
+                .collect();
+            (pool[c].clone(), pearson(&x, &all.data.velocities))
+        })
+        .collect();
     let w = distance_weights(&all.data.states, all.d(), Scaling::Range);
     let lwr = Local::Linear { k: LWR_NEIGHBOURS };
     let per_validation = |cols: &[usize]| -> Vec<f64> {
@@ -793,14 +844,9 @@ pub fn train_monolithic_network(
         max_epochs: 200,
         ..LmConfig::default()
     };
-    let stage = progress.stage("network variants", PARTITIONS.len() as u64);
-    let mut variants = Vec::new();
-    for &n in &PARTITIONS {
-        let mut cols = selected.clone();
-        for name in partition_features(n) {
-            cols.push(column(&name)?);
-        }
-        let data = with_inputs(&all.data, &cols);
+    // One network (VARIANT_HIDDEN neurons) per validation on the columns `cols`.
+    let score = |cols: &[usize], partitions: usize| -> Result<NetworkVariant> {
+        let data = with_inputs(&all.data, cols);
         let samples = Samples::new(&data.states, &data.velocities, cols.len(), 1)?;
         let fits: Vec<Result<(f64, f64)>> = splits
             .par_iter()
@@ -824,13 +870,34 @@ pub fn train_monolithic_network(
             .collect();
         let fits = fits.into_iter().collect::<Result<Vec<_>>>()?;
         let test_rmse: Vec<f64> = fits.iter().map(|f| f.1).collect();
-        variants.push(NetworkVariant {
-            partitions: n,
+        Ok(NetworkVariant {
+            partitions,
             inputs: cols.iter().map(|&c| pool[c].clone()).collect(),
             train_rmse: fits.iter().map(|f| f.0).collect(),
             rmse: mean(&test_rmse),
             test_rmse,
-        });
+        })
+    };
+    // Table 7.4: every combination of at least two of the candidates, no partitions.
+    let mut combinations = Vec::new();
+    for mask in 1u32..(1 << candidates.len()) {
+        if mask.count_ones() >= 2 {
+            let cols: Vec<usize> = (0..candidates.len())
+                .filter(|i| mask & (1 << i) != 0)
+                .map(|i| candidates[i])
+                .collect();
+            combinations.push(score(&cols, 0)?);
+        }
+    }
+    // Table 7.5: the chain's features plus each partitioning.
+    let stage = progress.stage("network variants", PARTITIONS.len() as u64);
+    let mut variants = Vec::new();
+    for &n in &PARTITIONS {
+        let mut cols = selected.clone();
+        for name in partition_features(n) {
+            cols.push(column(&name)?);
+        }
+        variants.push(score(&cols, n)?);
         stage.inc(1);
     }
     stage.finish();
@@ -859,7 +926,9 @@ pub fn train_monolithic_network(
         command: command.state_name().to_string(),
         rows: *rows,
         trajectories: all.data.group_labels.len(),
+        correlations,
         chain,
+        combinations,
         variants,
         partitions: best.partitions,
         network,
@@ -991,6 +1060,30 @@ mod tests {
         for v in &report.variants {
             assert!(v.rmse < 0.1, "{report}");
         }
+        // Table 7.4: the 11 combinations of two or more of the four. Those with both the
+        // previous turn and β validate to a few thousandths; those missing either stay at
+        // the spread of the missing term; and the correlations rank the previous turn and β
+        // above the two noise columns.
+        assert_eq!(report.combinations.len(), 11);
+        for v in &report.combinations {
+            let has = |n: &str| v.inputs.iter().any(|i| i == n);
+            if has("turn_flag") && has("beta_rad") {
+                assert!(v.rmse < 0.02, "{report}");
+            } else {
+                assert!(v.rmse > 0.2, "{report}");
+            }
+        }
+        let r = |name: &str| {
+            report
+                .correlations
+                .iter()
+                .find(|c| c.0 == name)
+                .unwrap()
+                .1
+                .abs()
+        };
+        assert!(r("turn_flag") > 0.3 && r("beta_rad") > 0.3, "{report}");
+        assert!(r("centroid_x_m") < 0.1 && r("axis_ratio") < 0.1, "{report}");
         assert_eq!(file.output_features, ["omega_rad_s"]);
         assert!(file.input_features.starts_with(&report.chain.kept));
     }
