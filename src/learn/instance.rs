@@ -248,22 +248,6 @@ impl InstanceModel {
         })
     }
 
-    pub fn inputs(&self) -> usize {
-        self.d
-    }
-
-    pub fn len(&self) -> usize {
-        self.y.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.y.is_empty()
-    }
-
-    pub fn k(&self) -> usize {
-        self.k
-    }
-
     /// The prediction for query `q` (d values); NaN when `q` holds a NaN. No allocation.
     pub fn predict(&self, q: &[f64], neighbours: &mut Neighbours) -> f64 {
         if q.len() != self.d || q.iter().any(|v| v.is_nan()) {

@@ -945,14 +945,16 @@ mod tests {
         for entry in std::fs::read_dir(&root).unwrap() {
             let path = entry.unwrap().path();
             let name = path.file_name().unwrap().to_str().unwrap().to_string();
-            // Speed laws, scenario classifiers (the arbitration's too) and their PCA are
-            // other kinds, with their own tests.
-            if !name.ends_with(".json")
-                || name.ends_with("_speed.json")
-                || name.ends_with(".report.json")
-                || name.starts_with("scenario_")
-                || name.starts_with("arbitration_")
-            {
+            // Only the kinds `AnyModel` reads: speed laws, scenario classifiers, PCA files
+            // and training reports are other kinds (or none), with their own tests.
+            if !name.ends_with(".json") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let kind = Header::parse::<ModelError>(&text, &name).map(|h| h.kind);
+            if !kind.is_ok_and(|k| {
+                [KIND_SEDS, KIND_ANN, KIND_ELMAN, KIND_INSTANCE].contains(&k.as_str())
+            }) {
                 continue;
             }
             let out = dir.path().join(&name);
@@ -992,9 +994,10 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 11,
+            seen, 14,
             "three behaviors, each as a system and as a network, the escape network, corridor \
-             following and avoidance as Elman networks, and the two monolithic models"
+             following and avoidance as Elman networks, the two monolithic models and the three \
+             scenario networks"
         );
     }
 

@@ -769,14 +769,9 @@ fn pearson(x: &[f64], y: &[f64]) -> f64 {
 
 /// RMSE of `ann` on `rows` of `data`.
 fn network_rmse(ann: &crate::learn::ann::Ann, data: &Dataset, rows: &[usize]) -> Result<f64> {
-    let d = data.state_names.len();
-    let mut out = [0.0];
-    let mut sum = 0.0;
-    for &i in rows {
-        ann.predict(&data.states[i * d..(i + 1) * d], &mut out)?;
-        sum += (out[0] - data.velocities[i]).powi(2);
-    }
-    Ok((sum / rows.len().max(1) as f64).sqrt())
+    let rows = data.select_rows(rows);
+    let predicted = ann.predict_rows(&rows.states)?;
+    Ok(crate::learn::metrics::rmse(&predicted, &rows.velocities)?)
 }
 
 /// Trains the monolithic network (thesis §7.2.2) on `tables`: forward chaining over
