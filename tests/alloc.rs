@@ -199,6 +199,17 @@ fn steady_state_pipeline_frame_allocates_nothing() {
     assert!(seen_markers >= 1.0, "markers seen in {seen_markers} frames");
     assert!(projected > 0.0, "the PCA projection stayed 0");
     assert_eq!(pipeline.projection().len(), k);
+    // The components are also the features pc_01…pc_k; the rest of the 20 are NaN.
+    let features = *pipeline.features();
+    for (i, &c) in omnipilot::perception::features::catalog::PC
+        .iter()
+        .enumerate()
+    {
+        match pipeline.projection().get(i) {
+            Some(&p) => assert_eq!(features.get(c), p, "{}", c.name()),
+            None => assert!(features.get(c).is_nan(), "{} beyond k = {k}", c.name()),
+        }
+    }
     assert_eq!(
         n,
         0,
@@ -211,9 +222,11 @@ fn steady_state_pipeline_frame_allocates_nothing() {
 fn steady_state_control_tick_allocates_nothing() {
     // The shipped learned set: perception, the three networks, coordination, safety; the
     // same with the two Elman networks and their rings; and the monolithic sets (the
-    // instance-based learner's neighbour search, the network on 20 inputs).
+    // instance-based learner's neighbour search, the network on 20 inputs); and the set
+    // on principal components (the projection onto 20 components every frame).
     for set in [
         "models/learned.toml",
+        "models/pcr.toml",
         "models/learned_rnn.toml",
         "models/monolithic.toml",
         "models/monolithic_ann.toml",

@@ -247,6 +247,25 @@ pub enum TrainCmd {
     /// (the chain's RMSE). --learner network chains by locally weighted regression over the
     /// thesis's four and writes a network file instead (Table 7.5's variants in the report).
     Monolithic(MonolithicArgs),
+    /// A behavior on principal components of the floor (thesis §6.5): corridor following or
+    /// obstacle avoidance as a network on `pc_` components chosen by principal component
+    /// regression.
+    ///
+    /// Reads demonstration CSVs recorded with --masks (`X.masks.csv` beside each: the
+    /// 20 × 20 floor masks) and projects every mask onto --pca (a PCA model file, e.g. the
+    /// one a --inputs pca scenario classifier was trained with, so that one projection
+    /// serves the set) or onto a PCA fitted on 5 masks of every demonstration (written as
+    /// OUT_pca.json with OUT_pca_scree.svg and OUT_eigen/). Each tick's components are
+    /// paired with the command demonstrated 0.6 s later (κ = ω/v, ticks with v < 0.05 m/s
+    /// left out; ω with --command omega). --select pcr adds, one at a time, the component
+    /// whose linear regression has the lowest 5-fold CV NMSE by trajectory, up to
+    /// --max-inputs, keeping the shortest prefix within 0.005 of the lowest; --select top
+    /// takes the first --max-inputs. The network on the kept components chooses its
+    /// hidden size over 1..=9 by test NMSE (60/20/20 by trajectory). Writes OUT (a network
+    /// file naming its PCA, for a `kind = "corridor"` or `"avoid"` behavior), OUT_speed.json
+    /// for avoid, OUT with .report.json (correlations, chain, PCR and network errors: thesis
+    /// Fig. 6.29, Tables 6.8–6.10) and OUT with .svg (the chain's CV NMSE).
+    PcaBehavior(PcaBehaviorArgs),
     /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.
     ///
     /// Cuts every demonstration of the recordings (`omnipilot record`, any task) into
@@ -807,6 +826,43 @@ pub struct ScenarioModelArgs {
     #[arg(long, default_value_t = 6)]
     pub max_inputs: usize,
     /// Seed of the folds, the splits and the weights.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct PcaBehaviorArgs {
+    /// Demonstration CSVs (`omnipilot record --masks`), each with its X.masks.csv.
+    #[arg(long, required = true, num_args = 1..)]
+    pub csv: Vec<PathBuf>,
+    /// corridor or avoid.
+    #[arg(long, value_enum)]
+    pub task: crate::task::Task,
+    /// The PCA to project onto (default: fit one on the demonstrations' masks).
+    #[arg(long)]
+    pub pca: Option<PathBuf>,
+    /// The part of the masks a fitted PCA looks at: whole, or front (the blocks whose floor
+    /// lies ahead of the robot, thesis §6.5.1's choice for obstacle avoidance; not with
+    /// --pca).
+    #[arg(long, value_enum, default_value = "whole")]
+    pub region: crate::learn::behavior::pcr::MaskRegion,
+    /// Camera rig (calibration) of the recordings: where each mask block looks (--region
+    /// front).
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub rig: PathBuf,
+    /// pcr: forward chaining by linear regression; top: the first --max-inputs components.
+    #[arg(long, value_enum, default_value = "pcr")]
+    pub select: crate::learn::behavior::pcr::ComponentSelection,
+    /// What the network predicts: kappa (κ = ω/v, the thesis) or omega (rad/s).
+    #[arg(long, value_enum, default_value = "kappa")]
+    pub command: crate::learn::behavior::CommandVariable,
+    /// Most components the chaining adds, or the count --select top takes (1..=20).
+    #[arg(long, default_value_t = 12)]
+    pub max_inputs: usize,
+    /// Seed of the folds, the split and the weights.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Model file to write (JSON).

@@ -25,9 +25,9 @@ use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, ContextArgs, DemoExportArgs,
-    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, MonolithicArgs, PerceiveArgs,
-    RecordArgs, RlArgs, RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, SimArgs, TrainCmd,
-    WheelArgs,
+    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, MonolithicArgs, PcaBehaviorArgs,
+    PerceiveArgs, RecordArgs, RlArgs, RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs,
+    SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -110,6 +110,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Scenario(a) => train_scenario(a, show),
             TrainCmd::ScenarioModel(a) => train_scenario_model(a, show),
             TrainCmd::Monolithic(a) => train_monolithic(a, show),
+            TrainCmd::PcaBehavior(a) => train_pca_behavior(a, show),
             TrainCmd::Context(a) => train_context(a),
             TrainCmd::Rl(a) => train_rl(a, show),
         },
@@ -414,6 +415,34 @@ fn train_scenario_model(a: ScenarioModelArgs, show: Show) -> anyhow::Result<()> 
         },
         &a.out,
         &Progress::for_stderr("train scenario-model", show),
+    )?;
+    println!("{report}");
+    println!("model: {}", a.out.display());
+    Ok(())
+}
+
+/// `train pca-behavior`: a behavior network on principal components and its report.
+fn train_pca_behavior(a: PcaBehaviorArgs, show: Show) -> anyhow::Result<()> {
+    use crate::learn::behavior::pcr::PcrOptions;
+    let max = crate::perception::features::catalog::PC.len();
+    anyhow::ensure!(
+        (1..=max).contains(&a.max_inputs),
+        "--max-inputs {}: must be 1..={max} (the components the run time projects)",
+        a.max_inputs
+    );
+    let report = crate::train::train_pcr_files(
+        &a.csv,
+        a.pca.as_deref(),
+        (a.region, &a.rig),
+        &PcrOptions {
+            task: a.task,
+            command: a.command,
+            select: a.select,
+            max_inputs: a.max_inputs,
+            seed: a.seed,
+        },
+        &a.out,
+        &Progress::for_stderr("train pca-behavior", show),
     )?;
     println!("{report}");
     println!("model: {}", a.out.display());

@@ -35,10 +35,11 @@ use anyhow::{bail, Context, Result};
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
 use crate::learn::instance::{InstanceModel, Neighbours};
-use crate::learn::model::{AnyModel, InputRange};
+use crate::learn::model::{is_component, AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
 use crate::model_file::VersionedModel;
-use crate::perception::features::{Feature, FeatureVector};
+use crate::perception::features::{catalog::PC, Feature, FeatureVector};
+use crate::perception::pca::Pca;
 use crate::task::Task;
 
 /// What one behavior proposes this tick.
@@ -95,6 +96,9 @@ pub struct LearnedBehavior {
     cruise_v_m_s: f64,
     v_max_m_s: f64,
     w_max_rad_s: f64,
+    /// The PCA whose components (`pc_` features) a network on principal components reads,
+    /// with how many it needs projected (the largest index read).
+    pca: Option<(Pca, usize)>,
 }
 
 impl LearnedBehavior {
@@ -110,7 +114,7 @@ impl LearnedBehavior {
     ) -> Result<Self> {
         let file = AnyModel::load(model)
             .with_context(|| format!("behavior {} model {}", kind.name(), model.display()))?;
-        let feature = |name: &str| {
+        let catalog_feature = |name: &str| {
             Feature::from_name(name).with_context(|| {
                 format!(
                     "{}: input {name:?} is not a catalog feature (`omnipilot features --list`)",
@@ -118,6 +122,18 @@ impl LearnedBehavior {
                 )
             })
         };
+        // Only a feedforward network names the PCA its components come from.
+        let feature = |name: &str| {
+            if is_component(name) {
+                bail!(
+                    "{}: input {name:?} is a principal component; only a feedforward network \
+                     (with its pca file) reads components",
+                    model.display()
+                );
+            }
+            catalog_feature(name)
+        };
+        let mut pca = None;
         let command_of = |name: &str| {
             CommandVariable::from_state_name(name).with_context(|| {
                 format!(
@@ -160,14 +176,47 @@ impl LearnedBehavior {
                     &file.output_features,
                     file.input_range.as_ref(),
                 )?;
+                let inputs: Vec<Feature> = file
+                    .input_features
+                    .iter()
+                    .map(|n| catalog_feature(n))
+                    .collect::<Result<_>>()?;
+                let reads_components = inputs.iter().any(|f| f.is_component());
+                match (&file.pca, reads_components) {
+                    (None, true) => bail!(
+                        "{}: the inputs name pc_ components but the file names no pca model",
+                        model.display()
+                    ),
+                    (Some(p), false) => bail!(
+                        "{}: pca = {p:?}, but no input is a pc_ component",
+                        model.display()
+                    ),
+                    _ => {}
+                }
+                if let Some(name) = &file.pca {
+                    let path = model.parent().unwrap_or(Path::new(".")).join(name);
+                    let loaded = Pca::load(&path).with_context(|| {
+                        format!("{}: its pca {}", model.display(), path.display())
+                    })?;
+                    let k = inputs
+                        .iter()
+                        .filter_map(|f| PC.iter().position(|c| c == f))
+                        .max()
+                        .map_or(0, |i| i + 1);
+                    if k > loaded.n_components() {
+                        bail!(
+                            "{}: reads pc_{k:02} but its pca {} holds {} components",
+                            model.display(),
+                            path.display(),
+                            loaded.n_components()
+                        );
+                    }
+                    pca = Some((loaded, k));
+                }
                 let map = Map::Network {
                     lo,
                     hi,
-                    inputs: file
-                        .input_features
-                        .iter()
-                        .map(|n| feature(n))
-                        .collect::<Result<_>>()?,
+                    inputs,
                     ann: file.to_ann()?,
                 };
                 (command_of(&file.output_features[0])?, map)
@@ -224,7 +273,14 @@ impl LearnedBehavior {
             cruise_v_m_s,
             v_max_m_s,
             w_max_rad_s,
+            pca,
         })
+    }
+
+    /// The PCA the pipeline must project every frame onto for this behavior, and how many
+    /// components (`None` unless it is a network on principal components).
+    pub fn pca(&self) -> Option<(&Pca, usize)> {
+        self.pca.as_ref().map(|(p, k)| (p, *k))
     }
 
     /// Whether the behavior can act on these features (homing needs the markers).
@@ -413,6 +469,86 @@ fn push_features(
 mod tests {
     use super::*;
     use crate::learn::model::AnnFile;
+
+    /// A network on principal components reads `pc_` features and names its PCA beside
+    /// it: loaded, it asks for as many components as its largest index; refused without
+    /// the PCA, with a PCA but no component input, and reading beyond the PCA's
+    /// components. The other representations may not read components.
+    #[test]
+    fn a_network_on_components_names_its_pca() {
+        let dir = tempfile::tempdir().unwrap();
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let images: Vec<Vec<f64>> = (0..6)
+            .map(|_| (0..4).map(|_| rng.random_range(0.0..1.0)).collect())
+            .collect();
+        Pca::fit(&images, 2, 3)
+            .unwrap()
+            .save(&dir.path().join("p.json"))
+            .unwrap();
+        let ann = Ann::new(
+            &[0.5, -1.0, 0.1, 2.0, 0.3, -0.2],
+            &[0.7, -0.4, 0.05],
+            vec![0.0; 2],
+            vec![1.0; 2],
+            vec![0.0],
+            vec![1.0],
+        )
+        .unwrap();
+        let path = dir.path().join("net.json");
+        let write = |inputs: &[&str], pca: Option<&str>| {
+            let names: Vec<String> = inputs.iter().map(|s| s.to_string()).collect();
+            let mut file = AnnFile::from_ann(&ann, &names, &["omega_rad_s".into()]).unwrap();
+            file.pca = pca.map(str::to_string);
+            file.save(&path).unwrap();
+        };
+        let load = || LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8);
+        write(&["pc_02", "alpha_rad"], Some("p.json"));
+        let mut b = load().unwrap();
+        assert_eq!(b.pca().map(|(_, k)| k), Some(2));
+        // Not projected (NaN): the behavior stands still.
+        let mut f = FeatureVector::default();
+        f.set(PC[1], f64::NAN);
+        assert_eq!(b.propose(&f, Proposal::default(), 0.1), Proposal::default());
+        f.set(PC[1], 0.2);
+        assert!(b.propose(&f, Proposal::default(), 0.1).w_rad_s != 0.0);
+        let err = |inputs: &[&str], pca: Option<&str>| {
+            write(inputs, pca);
+            format!("{:#}", load().unwrap_err())
+        };
+        let e = err(&["pc_02", "alpha_rad"], None);
+        assert!(e.contains("names no pca"), "{e}");
+        let e = err(&["beta_rad", "alpha_rad"], Some("p.json"));
+        assert!(e.contains("no input is a pc_ component"), "{e}");
+        let e = err(&["pc_04", "alpha_rad"], Some("p.json"));
+        assert!(e.contains("holds 3 components"), "{e}");
+        let e = err(&["pc_01", "alpha_rad"], Some("missing.json"));
+        assert!(e.contains("missing.json"), "{e}");
+        // A dynamical system on a component is refused by name.
+        let eye = |s: f64| {
+            (0..9)
+                .map(|i| if i % 4 == 0 { s } else { 0.0 })
+                .collect::<Vec<_>>()
+        };
+        let seds = crate::learn::seds::SedsModel {
+            dim: 3,
+            priors: vec![1.0],
+            means: vec![0.0; 3],
+            covariances: eye(1.0),
+            a_matrices: eye(-1.0),
+        };
+        let names = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        crate::learn::model::ModelFile::from_seds(
+            &seds,
+            &names(&["omega_rad_s", "pc_01", "beta_rad"]),
+            &names(&["d0", "d1", "d2"]),
+            &[0.0; 3],
+        )
+        .save(&path)
+        .unwrap();
+        let e = format!("{:#}", load().unwrap_err());
+        assert!(e.contains("only a feedforward network"), "{e}");
+    }
 
     /// A 2-input, 2-hidden network written as a model file, loaded as the corridor
     /// behavior: its ω is the closed-form network output, clamped to ω_max, and κ models

@@ -24,6 +24,7 @@ use std::path::PathBuf;
 
 use crate::motion::Command;
 use crate::perception::features::FeatureVector;
+use crate::perception::pca::Pca;
 use crate::robot::limits::Limits;
 use crate::robot::state::RobotState;
 use crate::scenario::Scenario;
@@ -126,6 +127,35 @@ pub struct LearnedController {
     handover: escape::Handover,
     v_max_m_s: f64,
     w_max_rad_s: f64,
+    /// The one PCA the set's networks on principal components read (see [`set_pca`]).
+    pca: Option<(Pca, usize)>,
+}
+
+/// The set's PCA: the pipeline projects every frame onto one PCA, so every behavior that
+/// reads components must name the same one (the same model, compared by value); the count
+/// is the most any of them reads. A second PCA is refused with both model files.
+fn set_pca(c: &LearnedController) -> anyhow::Result<Option<(Pca, usize)>> {
+    let mut found: Option<(Pca, usize, &'static str)> = None;
+    let every = c
+        .behaviors
+        .iter()
+        .flatten()
+        .chain(c.by_scenario.iter().flat_map(|b| b.iter()))
+        .chain(c.monolithic.iter())
+        .chain(c.escape.iter());
+    for b in every {
+        let Some((pca, k)) = b.pca() else { continue };
+        match &mut found {
+            None => found = Some((pca.clone(), k, b.kind.name())),
+            Some((p, n, _)) if p == pca => *n = (*n).max(k),
+            Some((_, _, first)) => anyhow::bail!(
+                "the {} behavior reads the components of another PCA than the {first} \
+                 behavior: the pipeline projects onto one PCA per behavior set",
+                b.kind.name()
+            ),
+        }
+    }
+    Ok(found.map(|(p, k, _)| (p, k)))
 }
 
 /// What decides: the sonar wander or the learned set.
@@ -187,7 +217,7 @@ impl Controller {
                     }
                     None => None,
                 };
-                Behavior::Learned(Box::new(LearnedController {
+                let controller = LearnedController {
                     behaviors,
                     by_scenario,
                     monolithic: set.monolithic.as_ref().map(load).transpose()?,
@@ -200,10 +230,23 @@ impl Controller {
                     handover: escape::Handover::new(set.coordination.blocked_after_s),
                     v_max_m_s: limits.max_v_m_s,
                     w_max_rad_s,
-                }))
+                    pca: None,
+                };
+                let mut controller = Box::new(controller);
+                controller.pca = set_pca(&controller)?;
+                Behavior::Learned(controller)
             }
         };
         Ok(Self { behavior })
+    }
+
+    /// The PCA the pipeline must project every frame onto for the set's networks on
+    /// principal components, and how many components (`None` if none reads them).
+    pub fn pca(&self) -> Option<(&Pca, usize)> {
+        match &self.behavior {
+            Behavior::Learned(c) => c.pca.as_ref().map(|(p, k)| (p, *k)),
+            Behavior::Wander(_) => None,
+        }
     }
 
     pub fn behavior_name(&self) -> &'static str {
@@ -351,6 +394,79 @@ mod tests {
     use crate::learn::model::AnnFile;
     use crate::model_file::VersionedModel;
     use scenario::ScenarioEstimate;
+
+    /// Behaviors on principal components: the controller reports the one PCA they read
+    /// and the most components any reads (the pipeline projects that many); two
+    /// behaviors on different PCAs are refused at load, naming both.
+    #[test]
+    fn behaviors_on_components_share_one_pca() {
+        let dir = tempfile::tempdir().unwrap();
+        let pca = |seed: f64, name: &str| {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.to_bits());
+            let images: Vec<Vec<f64>> = (0..6)
+                .map(|_| (0..4).map(|_| rng.random_range(0.0..1.0)).collect())
+                .collect();
+            Pca::fit(&images, 2, 3)
+                .unwrap()
+                .save(&dir.path().join(name))
+                .unwrap();
+        };
+        pca(0.7, "a_pca.json");
+        pca(1.3, "b_pca.json");
+        // The behaviors hold the file as loaded (JSON keeps 17 digits, not every last bit).
+        let a = Pca::load(&dir.path().join("a_pca.json")).unwrap();
+        let network = |name: &str, input: &str, pca_file: &str, kind: Task| {
+            let ann = Ann::new(
+                &[1.0, 0.0],
+                &[0.0, 0.0],
+                vec![0.0],
+                vec![1.0],
+                vec![0.1],
+                vec![1.0],
+            )
+            .unwrap();
+            let mut file =
+                AnnFile::from_ann(&ann, &[input.into()], &["omega_rad_s".into()]).unwrap();
+            file.pca = Some(pca_file.into());
+            let path = dir.path().join(name);
+            file.save(&path).unwrap();
+            LearnedBehaviorConfig {
+                kind,
+                model: path,
+                speed_model: None,
+                cruise_v_m_s: 0.3,
+            }
+        };
+        let set = |behaviors| {
+            BehaviorConfig::Learned(LearnedSet {
+                behaviors,
+                by_scenario: None,
+                monolithic: None,
+                escape: None,
+                coordination: CoordinationParams::default(),
+                max_feature_age_s: 0.5,
+            })
+        };
+        let shared = set(vec![
+            network("c.json", "pc_01", "a_pca.json", Task::Corridor),
+            network("o.json", "pc_03", "a_pca.json", Task::Avoid),
+        ]);
+        let c = Controller::new(&shared, &Limits::default(), 0.1, 1).unwrap();
+        let (p, k) = c.pca().unwrap();
+        assert_eq!((p, k), (&a, 3));
+        let apart = set(vec![
+            network("c.json", "pc_01", "a_pca.json", Task::Corridor),
+            network("o.json", "pc_02", "b_pca.json", Task::Avoid),
+        ]);
+        let err = Controller::new(&apart, &Limits::default(), 0.1, 1)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("another PCA") && err.contains("corridor"),
+            "{err}"
+        );
+    }
 
     /// A set of three scenario networks (ω = a constant per scenario: zero weights out of
     /// the hidden layer, the output mean) and an avoidance network: the percept's label

@@ -4,6 +4,7 @@
 
 use crate::geom::Pose2;
 use crate::motion::Command;
+use crate::perception::pca::Pca;
 use crate::robot::state::RobotState;
 
 use super::Percept;
@@ -39,6 +40,12 @@ pub trait Policy {
     fn issued_s(&self, now_s: f64) -> f64 {
         now_s
     }
+
+    /// The PCA the pipeline must project every frame onto for this policy (the `pc_`
+    /// features), with how many components; `None` for a policy that reads none.
+    fn pca(&self) -> Option<(&Pca, usize)> {
+        None
+    }
 }
 
 impl Policy for super::Controller {
@@ -51,6 +58,10 @@ impl Policy for super::Controller {
             input.clear_ahead_m,
         )
     }
+
+    fn pca(&self) -> Option<(&Pca, usize)> {
+        super::Controller::pca(self)
+    }
 }
 
 impl Policy for Box<dyn Policy + Send> {
@@ -59,6 +70,9 @@ impl Policy for Box<dyn Policy + Send> {
     }
     fn issued_s(&self, now_s: f64) -> f64 {
         (**self).issued_s(now_s)
+    }
+    fn pca(&self) -> Option<(&Pca, usize)> {
+        (**self).pca()
     }
 }
 

@@ -212,9 +212,11 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
     let kit = CameraKit::new(&rig, &world, &SimCameraOptions::default().render)
         .with_context(|| format!("the camera of {}", opts.rig.display()))?;
     // Fail on a bad model before spawning anything.
-    opts.config.controller()?;
+    let controller = opts.config.controller()?;
     let scenario_stage = crate::runtime::tick::scenario_stage(&opts.config)
         .context("loading the scenario classifier")?;
+    crate::runtime::tick::perception_pca(scenario_stage.as_ref(), controller.pca())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", opts.config.source))?;
     if opts.task == Task::Scenario {
         anyhow::ensure!(
             scenario_stage.is_some(),

@@ -275,6 +275,7 @@ pub enum Local {
 /// Predicts every row `test` of the row-major `x` (d columns `cols` of its `d_all`) from
 /// the rows `train`, with `weights` over all `d_all` columns; returns the predictions in
 /// the order of `test`.
+#[allow(clippy::too_many_arguments)]
 pub fn predict_rows(
     x: &[f64],
     d_all: usize,

@@ -270,6 +270,17 @@ pub struct AnnFile {
     /// files and `train ann` models without it are read unclamped).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_range: Option<InputRange>,
+    /// The PCA model file (a path relative to this file) whose components the `pc_` inputs
+    /// are (thesis §6.5: a network on principal components of the floor masks). A behavior
+    /// requires it when an input is a `pc_` feature and refuses it otherwise
+    /// (`decide::learned`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pca: Option<String>,
+}
+
+/// Whether a feature name is one of the principal components `pc_01`…`pc_20`.
+pub fn is_component(name: &str) -> bool {
+    crate::perception::features::Feature::from_name(name).is_some_and(|f| f.is_component())
 }
 
 /// Per-input minimum and maximum over the training rows.
@@ -317,6 +328,7 @@ impl AnnFile {
             hidden_layer: rows(ann.hidden_layer(), ann.n_inputs() + 1),
             output_layer: rows(ann.output_layer(), ann.n_hidden() + 1),
             input_range: None,
+            pca: None,
         };
         file.validate()?;
         Ok(file)
@@ -994,10 +1006,10 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 14,
+            seen, 16,
             "three behaviors, each as a system and as a network, the escape network, corridor \
-             following and avoidance as Elman networks, the two monolithic models and the three \
-             scenario networks"
+             following and avoidance as Elman networks and as networks on principal \
+             components, the two monolithic models and the three scenario networks"
         );
     }
 

@@ -151,6 +151,26 @@ impl MaskGrid {
         self.side
     }
 
+    /// The mean floor point (robot frame, m) of each block's floor-set pixels, `None` for a
+    /// block with none: where on the floor a block looks, e.g. to restrict a PCA to the
+    /// blocks ahead of the robot.
+    pub fn block_centres_m(&self, lut: &OmniLut) -> Vec<Option<(f64, f64)>> {
+        let mut point = vec![(0.0f32, 0.0f32); self.width_px * self.height_px];
+        for p in lut.floor_pixels() {
+            point[p.index as usize] = (p.x_m, p.y_m);
+        }
+        let mut sum = vec![(0.0, 0.0, 0usize); self.dim()];
+        for &(start, len, block) in &self.runs {
+            let s = &mut sum[block as usize];
+            for &(x, y) in &point[start as usize..start as usize + len as usize] {
+                (s.0, s.1, s.2) = (s.0 + x as f64, s.1 + y as f64, s.2 + 1);
+            }
+        }
+        sum.iter()
+            .map(|&(x, y, n)| (n > 0).then(|| (x / n as f64, y / n as f64)))
+            .collect()
+    }
+
     /// Values per image, `side²`.
     pub fn dim(&self) -> usize {
         self.side * self.side

@@ -1,7 +1,8 @@
 //! The run-time perception stage: one camera frame and the robot's sonar in, the feature vector
 //! out — the homing-marker masks, segmentation (SPEC §3), every catalog feature (SPEC §4) and,
 //! when a PCA model is set, the projection of the floor mask onto its first k components (SPEC
-//! §4 "PCA"). The control tick on the robot and the lockstep evaluator both call
+//! §4 "PCA"), which it also writes into the feature vector as `pc_01`…`pc_k` (the rest of
+//! the 20 `pc_` features NaN) for the behaviors that read components (thesis §6.5). The control tick on the robot and the lockstep evaluator both call
 //! [`Pipeline::process`] once per frame; `new` allocates every buffer and `process` allocates
 //! nothing. A whole frame takes 1.10–1.24 ms (release, `perception/whole_frame` on the 30 bench
 //! frames).
@@ -21,7 +22,7 @@
 use crate::camera::Frame;
 use crate::omni::{OmniLut, OmniRig};
 use crate::perception::features::{
-    FeatureError, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
+    catalog::PC, FeatureError, FeatureExtractor, FeatureInput, FeatureParams, FeatureVector,
 };
 use crate::perception::pca::{MaskGrid, Pca, PcaError, Projector};
 use crate::perception::segment::{
@@ -195,6 +196,10 @@ impl Pipeline {
             s.grid
                 .downsample(&self.segmentation.floor_mask, &mut s.image);
             s.projector.project(&s.image, &mut s.projection)?;
+            // The rest stay NaN (the extractor's "not projected").
+            for (&f, &p) in PC.iter().zip(&s.projection) {
+                self.features.set(f, p);
+            }
         }
         Ok(&self.features)
     }

@@ -3,8 +3,8 @@
 //! its command-line overrides, so a config that checks out does not then fail at `run` for
 //! a reason that was knowable beforehand.
 //!
-//! In order: the behavior set's models load (`Config::controller`; not needed to
-//! teleoperate); with the in-process simulator the world loads and has the start pose,
+//! In order: the scenario classifier loads, the behavior set's models load
+//! (`Config::controller`; not needed to teleoperate) and they read one PCA between them; with the in-process simulator the world loads and has the start pose,
 //! otherwise the robot endpoint parses; the camera the run would open (`--camera`, else
 //! `camera.source`, else `auto`) resolves, its calibration loads and its perception
 //! pipeline builds, and its source is there: the world of `sim:WORLD`, the file of
@@ -65,13 +65,15 @@ pub fn check(config: &Config, overrides: &Overrides) -> Result<Preflight, Prefli
         what: what.to_string(),
         why,
     };
+    let scenario = crate::runtime::tick::scenario_stage(config)
+        .map_err(|e| fail("scenario.model", e.to_string()))?;
     if !overrides.teleop {
-        config
+        let controller = config
             .controller()
             .map_err(|e| fail("behaviors", format!("{e:#}")))?;
+        crate::runtime::tick::perception_pca(scenario.as_ref(), controller.pca())
+            .map_err(|e| fail("scenario.model", e))?;
     }
-    crate::runtime::tick::scenario_stage(config)
-        .map_err(|e| fail("scenario.model", e.to_string()))?;
     let (connection, robot_key) = match overrides.robot {
         Some("sim") => (Connection::Sim, "--robot"),
         Some(s) => (Connection::Endpoint(s.to_string()), "--robot"),

@@ -40,6 +40,7 @@ use crate::geom::Pose2;
 use crate::motion::Command;
 use crate::omni::{LutParams, OmniLut, OmniRig};
 use crate::perception::features::FeatureParams;
+use crate::perception::pca::Pca;
 use crate::perception::pipeline::{floor_seed, Pipeline, PipelineError};
 use crate::perception::segment::SegmentParams;
 use crate::robot::state::RobotState;
@@ -155,6 +156,23 @@ pub fn scenario_stage(config: &Config) -> Result<Option<ScenarioStage>, TickErro
     }
 }
 
+/// The one PCA the pipeline projects onto for the scenario classifier and the policy, and
+/// how many components (the more either reads); refused when they name different PCAs.
+pub fn perception_pca<'a>(
+    scenario: Option<&'a ScenarioStage>,
+    policy: Option<(&'a Pca, usize)>,
+) -> Result<Option<(&'a Pca, usize)>, String> {
+    match (scenario.and_then(|s| s.pca()), policy) {
+        (Some((a, ka)), Some((b, kb))) if a == b => Ok(Some((a, ka.max(kb)))),
+        (Some(_), Some(_)) => Err(
+            "the scenario classifier and the behaviors read the components of different PCA \
+             models; the pipeline projects onto one (train both on the same PCA file)"
+                .into(),
+        ),
+        (a, b) => Ok(a.or(b)),
+    }
+}
+
 /// The perception pipeline of a run's camera, from its calibration.
 pub fn camera_pipeline(rig: &OmniRig) -> Result<Pipeline, TickError> {
     let lut = OmniLut::new(rig, LutParams::default())?;
@@ -192,7 +210,7 @@ impl<P: Policy> ControlTick<P> {
     /// A tick deciding with `policy`; `pipeline` perceives the frames of a run with a
     /// camera (`None`: no camera, the percept never has features).
     pub fn new(params: TickParams, pipeline: Option<Pipeline>, policy: P) -> Self {
-        Self {
+        let mut tick = Self {
             safety: params.safety.map(SafetyLayer::new),
             params,
             pipeline,
@@ -203,34 +221,42 @@ impl<P: Policy> ControlTick<P> {
             held_since_s: None,
             clear_ahead_m: f64::INFINITY,
             stats: TickStats::default(),
-        }
+        };
+        tick.attach_pca();
+        tick
     }
 
-    /// The same tick perceiving with `pipeline` (projecting onto the scenario
-    /// classifier's PCA when it reads components).
+    /// The same tick perceiving with `pipeline` (projecting onto the set's PCA when the
+    /// scenario classifier or a behavior reads components).
     pub fn with_pipeline(mut self, pipeline: Pipeline) -> Self {
         self.pipeline = Some(pipeline);
-        self.attach_scenario_pca();
+        self.attach_pca();
         self
     }
 
     /// The same tick classifying every perceived frame's scenario with `stage`.
     pub fn with_scenario(mut self, stage: Option<ScenarioStage>) -> Self {
         self.scenario = stage;
-        self.attach_scenario_pca();
+        self.attach_pca();
         self
     }
 
-    fn attach_scenario_pca(&mut self) {
-        if let (Some(p), Some((pca, k))) = (
-            self.pipeline.as_mut(),
-            self.scenario.as_ref().and_then(|s| s.pca()),
-        ) {
-            // The stage checked k against the model; a grid mismatch leaves the projection
-            // empty (components read as 0), which the stage's load cannot see.
-            if let Err(e) = p.set_pca(pca.clone(), k) {
-                tracing::warn!("scenario PCA not projected: {e}");
+    fn attach_pca(&mut self) {
+        let Some(p) = self.pipeline.as_mut() else {
+            return;
+        };
+        match perception_pca(self.scenario.as_ref(), self.policy.pca()) {
+            // The loads checked k against the models; a grid mismatch leaves the
+            // projection empty (components read as NaN: the networks on them stand still).
+            Ok(Some((pca, k))) => {
+                if let Err(e) = p.set_pca(pca.clone(), k) {
+                    tracing::warn!("PCA not projected: {e}");
+                }
             }
+            Ok(None) => {}
+            // The preflight refuses this before a run; a tick built anyway projects
+            // nothing, and the networks on components stand still.
+            Err(e) => tracing::error!("PCA not projected: {e}"),
         }
     }
 

@@ -83,8 +83,7 @@ fn read_selection_tables(csvs: &[PathBuf]) -> Result<(Vec<DemoTable>, Vec<String
         .map(|p| DemoTable::read(p))
         .collect::<Result<_, _>>()?;
     use crate::perception::features::homing::HOMING_FEATURES;
-    let features: Vec<String> = crate::perception::features::catalog()
-        .iter()
+    let features: Vec<String> = crate::perception::features::catalog::visual_features()
         .filter(|f| !HOMING_FEATURES.contains(&f.feature))
         .map(|f| f.name.to_string())
         .filter(|n| tables.iter().all(|t| t.column(n).is_ok()))
@@ -340,6 +339,167 @@ pub fn speed_law_path(model: &Path) -> PathBuf {
         .and_then(|s| s.to_str())
         .unwrap_or("model");
     model.with_file_name(format!("{stem}_speed.json"))
+}
+
+/// Demonstration images per demonstration the PCA of `train pca-behavior` is fitted on
+/// (thesis §6.5.1: five representative images a demonstration, spread over its length).
+pub const PCA_IMAGES_PER_DEMO: usize = 5;
+/// Components a fitted PCA keeps (the run time projects at most 20 of them).
+const PCA_COMPONENTS: usize = 20;
+
+/// `omnipilot train pca-behavior`: reads the CSVs and their floor masks (`X.masks.csv`),
+/// projects the masks onto `pca` (or a PCA fitted on [`PCA_IMAGES_PER_DEMO`] masks of
+/// every demonstration, written as `out` with `_pca.json`, its scree plot and
+/// eigen-images beside), trains the network on components
+/// (`learn::behavior::pcr`) and writes `out` (naming its PCA), its speed law when the task
+/// has one (`out` with `_speed.json`), the report (`.report.json`) and the chain's CV curve
+/// (`.svg`).
+pub fn train_pcr_files(
+    csvs: &[PathBuf],
+    pca: Option<&Path>,
+    region: (crate::learn::behavior::pcr::MaskRegion, &Path),
+    options: &crate::learn::behavior::pcr::PcrOptions,
+    out: &Path,
+    progress: &Progress,
+) -> Result<crate::learn::behavior::pcr::PcrReport> {
+    use crate::learn::behavior::pcr::MaskRegion;
+    use crate::learn::behavior::pcr::{train_pcr_behavior, PCR_FOLDS};
+    use crate::perception::features::catalog::PC;
+    use crate::perception::pca::Pca;
+    let mut tables: Vec<DemoTable> = csvs
+        .iter()
+        .map(|p| DemoTable::read(p))
+        .collect::<Result<_, _>>()?;
+    let mut masks: Vec<Vec<Vec<f64>>> = csvs
+        .iter()
+        .zip(&tables)
+        .map(|(c, t)| super::scenario::read_masks(c, &(0..t.rows.len()).collect::<Vec<_>>()))
+        .collect::<Result<_>>()?;
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let sibling = |suffix: &str| out.with_file_name(format!("{stem}{suffix}"));
+    let (region, rig) = region;
+    if region == MaskRegion::Front {
+        anyhow::ensure!(
+            pca.is_none(),
+            "--region front fits its own PCA; it cannot be combined with --pca"
+        );
+        let side = masks
+            .iter()
+            .flatten()
+            .next()
+            .map_or(0, |m| (m.len() as f64).sqrt().round() as usize);
+        let rig = crate::omni::OmniRig::load(rig)
+            .with_context(|| format!("calibration {}", rig.display()))?;
+        let lut = crate::omni::OmniLut::new(&rig, crate::omni::LutParams::default())?;
+        let grid = crate::perception::pca::MaskGrid::new(&lut, side)?;
+        let ahead: Vec<bool> = grid
+            .block_centres_m(&lut)
+            .iter()
+            .map(|c| c.is_some_and(|(x, _)| x > 0.0))
+            .collect();
+        for m in masks.iter_mut().flatten() {
+            for (v, &keep) in m.iter_mut().zip(&ahead) {
+                if !keep {
+                    *v = 0.0;
+                }
+            }
+        }
+    }
+    let (pca, pca_name) = match pca {
+        Some(p) => {
+            let loaded = Pca::load(p)?;
+            let same_dir = |a: &Path| a.parent().and_then(|d| d.canonicalize().ok());
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
+            match name.filter(|_| same_dir(p).is_some() && same_dir(p) == same_dir(out)) {
+                Some(n) => (loaded, n),
+                // Elsewhere: a copy beside the model, which names it.
+                None => {
+                    loaded.save(&sibling("_pca.json"))?;
+                    (loaded, format!("{stem}_pca.json"))
+                }
+            }
+        }
+        None => {
+            let mut images = Vec::new();
+            for (t, m) in tables.iter().zip(&masks) {
+                let mut start = 0;
+                while start < t.rows.len() {
+                    let end = (start..t.rows.len())
+                        .find(|&i| t.demo[i] != t.demo[start])
+                        .unwrap_or(t.rows.len());
+                    let n = end - start;
+                    for k in 0..PCA_IMAGES_PER_DEMO.min(n) {
+                        images.push(m[start + k * n / PCA_IMAGES_PER_DEMO.min(n)].clone());
+                    }
+                    start = end;
+                }
+            }
+            anyhow::ensure!(!images.is_empty(), "no mask rows in the recordings");
+            let side = (images[0].len() as f64).sqrt().round() as usize;
+            let fitted = Pca::fit(&images, side, PCA_COMPONENTS.min(images.len() - 1))?;
+            let path = sibling("_pca.json");
+            fitted.save(&path)?;
+            fitted.write_scree_svg(
+                &sibling("_pca_scree.svg"),
+                &format!("PCA of {} demonstration floor masks", images.len()),
+            )?;
+            let eigen = sibling("_eigen");
+            std::fs::create_dir_all(&eigen)
+                .with_context(|| format!("creating {}", eigen.display()))?;
+            fitted.write_images(&eigen, 5, 8)?;
+            (fitted, format!("{stem}_pca.json"))
+        }
+    };
+    let k = pca.n_components().min(PC.len());
+    for (t, m) in tables.iter_mut().zip(&masks) {
+        let mut columns = vec![vec![0.0; m.len()]; k];
+        let mut z = vec![0.0; pca.n_components()];
+        for (row, mask) in m.iter().enumerate() {
+            pca.project(mask, &mut z)?;
+            for c in 0..k {
+                columns[c][row] = z[c];
+            }
+        }
+        for (c, values) in columns.iter().enumerate() {
+            t.set_column(PC[c].name(), values)?;
+        }
+    }
+    let (mut file, report) = train_pcr_behavior(&tables, options, progress)?;
+    file.pca = Some(pca_name);
+    file.save(out)?;
+    let spec = BehaviorSpec::default_for(options.task, options.command)?;
+    if let Some(law) = SpeedLaw::fit(&tables, &spec)? {
+        law.save(&speed_law_path(out))?;
+    }
+    let path = out.with_extension("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    crate::plot::CurvePlot {
+        title: format!(
+            "{} on principal components: PCR forward chaining ({} kept)",
+            options.task.name(),
+            report.inputs.len()
+        ),
+        x_desc: "components".into(),
+        y_desc: format!("{PCR_FOLDS}-fold CV NMSE by trajectory (linear)"),
+        series: vec![(
+            String::new(),
+            report
+                .chain
+                .iter()
+                .enumerate()
+                .map(|(i, s)| ((i + 1) as f64, s.cv_nmse))
+                .collect(),
+        )],
+    }
+    .write_svg(&out.with_extension("svg"))?;
+    Ok(report)
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@ pub mod scenario;
 
 pub use ann::{train_ann_from_csv, AnnTrainJob};
 pub use behavior::{
-    speed_law_path, train_behavior_files, train_monolithic_files, train_scenario_model_files,
-    write_behavior_plot,
+    speed_law_path, train_behavior_files, train_monolithic_files, train_pcr_files,
+    train_scenario_model_files, write_behavior_plot,
 };
 pub use ds::{rollout, train_ds_from_csv, write_ds_svg, DsTrainJob};

@@ -33,7 +33,7 @@ use crate::learn::classify::{
 };
 use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::model_file::VersionedModel;
-use crate::perception::features::catalog;
+use crate::perception::features::catalog::visual_features;
 use crate::perception::pca::Pca;
 use crate::plot::{BarPlot, ConfusionPlot, CurvePlot, ScatterPlot};
 use crate::progress::Progress;
@@ -135,8 +135,7 @@ fn read_table(csv: &Path, stride: usize) -> anyhow::Result<Table> {
     let mut r = CsvReader::new(&text, &origin)?;
     let demo = r.column("demo")?;
     let label = r.column("scenario")?;
-    let cols: Vec<usize> = catalog()
-        .iter()
+    let cols: Vec<usize> = visual_features()
         .map(|f| r.column(f.name))
         .collect::<Result<_, _>>()?;
     let mut data = Data {
@@ -183,7 +182,7 @@ fn read_table(csv: &Path, stride: usize) -> anyhow::Result<Table> {
 }
 
 /// The masks of the rows `csv_rows` from `X.masks.csv`.
-fn read_masks(csv: &Path, csv_rows: &[usize]) -> anyhow::Result<Vec<Vec<f64>>> {
+pub(crate) fn read_masks(csv: &Path, csv_rows: &[usize]) -> anyhow::Result<Vec<Vec<f64>>> {
     let path = crate::demo::record::masks_path(csv);
     let text = read_csv_text(&path).with_context(|| {
         format!("--inputs pca and --classifier som read the masks {} (written by record --task scenario)", path.display())
@@ -348,7 +347,7 @@ pub fn train_scenario(
     };
     // The candidate columns and their names.
     let names: Vec<String> = match job.inputs {
-        InputKind::Features => catalog().iter().map(|f| f.name.to_string()).collect(),
+        InputKind::Features => visual_features().map(|f| f.name.to_string()).collect(),
         InputKind::Pca => {
             let proj = projections.as_ref().expect("read above");
             let k = proj[0].len();

@@ -108,6 +108,33 @@ impl DemoTable {
         }
     }
 
+    /// Sets column `name` to `values` (one per row), appending it when the table has no
+    /// such column: e.g. the principal components of the recorded floor masks.
+    pub fn set_column(&mut self, name: &str, values: &[f64]) -> Result<()> {
+        if values.len() != self.rows.len() {
+            bail!(
+                "{}: column {name} has {} values for {} rows",
+                self.origin,
+                values.len(),
+                self.rows.len()
+            );
+        }
+        let c = match self.index.get(name) {
+            Some(&c) => c,
+            None => {
+                let c = self.columns.len();
+                self.columns.push(name.to_string());
+                self.index.insert(name.to_string(), c);
+                self.rows.iter_mut().for_each(|r| r.push(f64::NAN));
+                c
+            }
+        };
+        for (r, &v) in self.rows.iter_mut().zip(values) {
+            r[c] = v;
+        }
+        Ok(())
+    }
+
     /// The index of column `name`, refused naming the columns the file has.
     pub fn column(&self, name: &str) -> Result<usize, CsvError> {
         self.index

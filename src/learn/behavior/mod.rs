@@ -39,6 +39,7 @@ use crate::task::Task;
 
 pub mod demos;
 pub mod monolithic;
+pub mod pcr;
 pub mod rnn;
 pub mod scenario_model;
 pub mod speed;

@@ -439,6 +439,10 @@ fn prepare(
     })
 }
 
+/// One validation of the table: train and test scenario names, test rows, the plain
+/// model's (RMSE, largest squared error) and the clustered one's.
+type ScoredValidation = (String, String, usize, (f64, f64), Option<(f64, f64)>);
+
 /// Trains the monolithic instance model on `tables` (the app layer passes every catalog
 /// feature the files have but the homing ones as `features`).
 pub fn train_monolithic(
@@ -529,7 +533,7 @@ pub fn train_monolithic(
             test.clone(),
         ));
     }
-    let scored: Vec<(String, String, usize, (f64, f64), Option<(f64, f64)>)> = jobs
+    let scored: Vec<ScoredValidation> = jobs
         .par_iter()
         .map(|(a, b, train, test)| {
             let plain = all.errors(
@@ -560,9 +564,7 @@ pub fn train_monolithic(
     let mut validation: Vec<ValidationRow> = Vec::new();
     // The folds as one row: RMSE over all their rows, the largest squared error.
     let folds: Vec<_> = scored.iter().take(TABLE_FOLDS).collect();
-    let pool_rows = |f: &dyn Fn(
-        &(String, String, usize, (f64, f64), Option<(f64, f64)>),
-    ) -> Option<(f64, f64)>| {
+    let pool_rows = |f: &dyn Fn(&ScoredValidation) -> Option<(f64, f64)>| {
         let n: usize = folds.iter().map(|r| r.2).sum();
         let mut sum = 0.0;
         let mut max = 0.0f64;

@@ -8,7 +8,9 @@
 //! "max range" is the LUT's `max_range_m` (3 m on the 16 × 20 sonar); "the grid" is the
 //! bird's-eye floor grid (0.05 m cells, the disc of max range around the robot, the robot's
 //! own body disc counted as floor); "the region" is the 8-connected floor component of the
-//! grid that contains the robot. PCA and segmentation live elsewhere.
+//! grid that contains the robot. The last 20 entries, `pc_01`…`pc_20`, are the projection of
+//! the frame's floor mask onto the behavior set's PCA (`perception::pca`), which the pipeline
+//! writes after the features; segmentation lives elsewhere.
 
 use std::fmt::Write as _;
 
@@ -181,6 +183,26 @@ catalog! {
     RhoG, "rho_g_m", "m", "distance robot centre to goal";
     AlphaGScaled, "alpha_g_scaled_rad", "rad", "alpha_g_rad * rho_g_m / homing_max_range_m";
     BetaGScaled, "beta_g_scaled_rad", "rad", "beta_g_rad * rho_g_m / homing_max_range_m";
+    Pc01, "pc_01", "1", "principal component 1 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 1, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc02, "pc_02", "1", "principal component 2 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 2, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc03, "pc_03", "1", "principal component 3 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 3, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc04, "pc_04", "1", "principal component 4 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 4, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc05, "pc_05", "1", "principal component 5 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 5, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc06, "pc_06", "1", "principal component 6 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 6, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc07, "pc_07", "1", "principal component 7 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 7, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc08, "pc_08", "1", "principal component 8 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 8, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc09, "pc_09", "1", "principal component 9 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 9, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc10, "pc_10", "1", "principal component 10 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 10, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc11, "pc_11", "1", "principal component 11 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 11, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc12, "pc_12", "1", "principal component 12 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 12, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc13, "pc_13", "1", "principal component 13 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 13, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc14, "pc_14", "1", "principal component 14 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 14, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc15, "pc_15", "1", "principal component 15 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 15, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc16, "pc_16", "1", "principal component 16 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 16, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc17, "pc_17", "1", "principal component 17 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 17, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc18, "pc_18", "1", "principal component 18 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 18, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc19, "pc_19", "1", "principal component 19 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 19, mean removed (NaN when the set has no PCA or projects fewer components)";
+    Pc20, "pc_20", "1", "principal component 20 of the behavior set's PCA: the projection of the floor mask's block average onto eigen-image 20, mean removed (NaN when the set has no PCA or projects fewer components)";
 }
 
 /// The 16 visual-sonar sectors, sector 0 straight ahead, counter-clockwise.
@@ -227,6 +249,31 @@ pub const PART8: [(Feature, Feature); 8] = [
     (Feature::Part8_7Dmin, Feature::Part8_7Theta),
 ];
 
+/// The principal components of the behavior set's PCA (`pc_01`…`pc_20`), first first:
+/// written by the pipeline after the projection, not by the feature extractor.
+pub const PC: [Feature; 20] = [
+    Feature::Pc01,
+    Feature::Pc02,
+    Feature::Pc03,
+    Feature::Pc04,
+    Feature::Pc05,
+    Feature::Pc06,
+    Feature::Pc07,
+    Feature::Pc08,
+    Feature::Pc09,
+    Feature::Pc10,
+    Feature::Pc11,
+    Feature::Pc12,
+    Feature::Pc13,
+    Feature::Pc14,
+    Feature::Pc15,
+    Feature::Pc16,
+    Feature::Pc17,
+    Feature::Pc18,
+    Feature::Pc19,
+    Feature::Pc20,
+];
+
 /// Panoramic column heights, columns 1..8 (rear-left to rear-right through ahead).
 pub const COL_HEIGHT: [Feature; 8] = [
     Feature::ColHeight1,
@@ -255,7 +302,18 @@ pub fn catalog() -> &'static [FeatureInfo] {
     &CATALOG
 }
 
+/// The catalog without the principal components: the features the extractor computes from
+/// the frame itself, which every recording holds.
+pub fn visual_features() -> impl Iterator<Item = &'static FeatureInfo> {
+    CATALOG.iter().filter(|i| !i.feature.is_component())
+}
+
 impl Feature {
+    /// Whether this is one of the principal components `pc_01`…`pc_20`.
+    pub fn is_component(self) -> bool {
+        (Feature::Pc01 as usize..=Feature::Pc20 as usize).contains(&(self as usize))
+    }
+
     /// Every feature, in index order.
     pub fn all() -> &'static [Feature] {
         ALL
@@ -269,7 +327,7 @@ impl Feature {
         self.info().name
     }
 
-    /// The feature called `name`, if any (linear scan over 132 names: for loading models,
+    /// The feature called `name`, if any (linear scan over 152 names: for loading models,
     /// not for the control loop).
     pub fn from_name(name: &str) -> Option<Feature> {
         CATALOG.iter().find(|i| i.name == name).map(|i| i.feature)
@@ -355,7 +413,7 @@ mod tests {
             assert!(!info.unit.is_empty() && !info.definition.is_empty());
             assert_eq!(Feature::from_name(info.name), Some(info.feature));
         }
-        assert_eq!(FEATURE_COUNT, 132);
+        assert_eq!(FEATURE_COUNT, 152);
         assert_eq!(Feature::from_name("no_such_feature"), None);
     }
 

@@ -184,7 +184,8 @@ impl FeatureExtractor {
         &self.pass
     }
 
-    /// Computes every feature of one frame into `out`; allocates nothing.
+    /// Computes every feature of one frame into `out` (the `pc_` components NaN: the
+    /// pipeline projects them); allocates nothing.
     pub fn process(
         &mut self,
         input: &FeatureInput,
@@ -218,6 +219,11 @@ impl FeatureExtractor {
             .process(&self.pass, self.shape.summary.perimeter_m, out);
         self.panoramic.process(&self.geom, &self.pass, out);
         self.homing.process(input.markers, out);
+        // The principal components are the pipeline's (after the projection, when the set
+        // has a PCA); the extractor leaves them "not projected".
+        for &f in &catalog::PC {
+            out.set(f, f64::NAN);
+        }
         Ok(())
     }
 }
