@@ -75,7 +75,8 @@ models: build
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
 	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
 	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json \
-	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json
+	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json \
+	  models/corridor_pcr.json models/avoid_pcr.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
@@ -111,6 +112,16 @@ models/scenario_rf.json: $(DEMO)/scenario.csv
 # recordings write their masks for it (--masks).
 models/arbitration_qda.json: $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv
 	$(MODEL_BIN) train scenario --csv $^ --classifier qda --inputs pca --select forward --max-inputs 15 --folds 5 --seed 1 --out $@
+
+# The behaviors on principal components of models/pcr.toml, corridor_pcr.toml, avoid_pcr.toml
+# and arbitration_pcr.toml (thesis §6.5.1-2, README "Behaviors on principal components"):
+# networks on the components of the learned arbitration's PCA chosen by principal component
+# regression, so one projection a frame serves the classifier and both behaviors.
+models/arbitration_qda_pca.json: models/arbitration_qda.json
+models/corridor_pcr.json: $(DEMO)/corridor.csv models/arbitration_qda_pca.json
+	$(MODEL_BIN) train pca-behavior --task corridor --csv $< --pca models/arbitration_qda_pca.json --seed 1 --out $@
+models/avoid_pcr.json: $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv models/arbitration_qda_pca.json
+	$(MODEL_BIN) train pca-behavior --task avoid --command omega --max-inputs 20 --csv $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv --pca models/arbitration_qda_pca.json --seed 1 --out $@
 
 # The monolithic behavior fusion of models/monolithic.toml (the instance-based learner) and
 # models/monolithic_ann.toml (the network), thesis §7.2, README "Monolithic behavior
@@ -198,8 +209,9 @@ models/homing_ann.json: $(DEMO)/homing.csv
 # learned_ds.toml) the same way, and the
 # scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
 # scenario models' set (models/scenario.toml), the two monolithic sets (models/monolithic.toml,
-# monolithic_ann.toml) and the learned arbitration (models/arbitration.toml) in the corridor and
-# avoidance evaluations. Each writes
+# monolithic_ann.toml), the learned arbitration (models/arbitration.toml) and the sets on
+# principal components (models/corridor_pcr.toml, avoid_pcr.toml, pcr.toml,
+# arbitration_pcr.toml) in the corridor and avoidance evaluations. Each writes
 # out/eval/TASK/summary.json and trajectories.svg and prints its figures.
 eval: build
 	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
@@ -212,7 +224,10 @@ eval: build
 	$(BIN) eval --config models/learned_ds.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_ds
 	$(BIN) eval --config models/scenario.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_set_corridor
 	$(BIN) eval --config models/scenario.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_set_avoid
-	for m in monolithic monolithic_ann arbitration; do \
+	$(BIN) eval --config models/corridor_pcr.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor_pcr
+	$(BIN) eval --config models/avoid_pcr.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid_pcr
+	$(BIN) eval --config models/pcr.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_pcr
+	for m in monolithic monolithic_ann arbitration pcr arbitration_pcr; do \
 	  $(BIN) eval --config models/$$m.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/$${m}_corridor || exit 1; \
 	  $(BIN) eval --config models/$$m.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/$${m}_avoid || exit 1; \
 	done
