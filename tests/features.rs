@@ -315,7 +315,8 @@ fn homing_is_zero_without_markers() {
     }
 }
 
-/// Every catalog value is finite on real scenes, and a wrong mask size is an error.
+/// Every catalog value is finite on real scenes (the principal components, which the
+/// pipeline writes, NaN), and a wrong mask size is an error.
 #[test]
 fn features_are_finite_and_sizes_checked() {
     let mut s = setup();
@@ -326,12 +327,13 @@ fn features_are_finite_and_sizes_checked() {
         synth.floor_mask(&w, &s.lut, &st.pose, &mut mask);
         let f = run(&mut s.fx, &mask, None);
         for info in catalog() {
-            assert!(
-                f.get(info.feature).is_finite(),
-                "{} = {}",
-                info.name,
-                f.get(info.feature)
-            );
+            // The principal components are the pipeline's: NaN from the extractor.
+            let ok = if info.feature.is_component() {
+                f.get(info.feature).is_nan()
+            } else {
+                f.get(info.feature).is_finite()
+            };
+            assert!(ok, "{} = {}", info.name, f.get(info.feature));
         }
     }
     let mut out = FeatureVector::default();
