@@ -180,26 +180,42 @@ pub fn train_scenario_model_files(
     let chain = out.with_extension("report.json");
     std::fs::write(&chain, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", chain.display()))?;
-    crate::plot::CurvePlot {
-        title: format!(
+    write_chain_svg(
+        format!(
             "{} scenario model: forward chaining ({} kept)",
             options.scenario,
             report.inputs.len()
         ),
-        x_desc: "features".into(),
-        y_desc: format!("{CHAIN_FOLDS}-fold CV test NMSE by trajectory"),
+        "features",
+        format!("{CHAIN_FOLDS}-fold CV test NMSE by trajectory"),
+        &report.chain,
+        &out.with_extension("svg"),
+    )?;
+    Ok(report)
+}
+
+/// A forward chaining's CV NMSE against the number of inputs, as SVG.
+fn write_chain_svg(
+    title: String,
+    x_desc: &str,
+    y_desc: String,
+    chain: &[crate::learn::behavior::scenario_model::ChainStep],
+    path: &Path,
+) -> Result<()> {
+    crate::plot::CurvePlot {
+        title,
+        x_desc: x_desc.into(),
+        y_desc,
         series: vec![(
             String::new(),
-            report
-                .chain
+            chain
                 .iter()
                 .enumerate()
                 .map(|(i, s)| ((i + 1) as f64, s.cv_nmse))
                 .collect(),
         )],
     }
-    .write_svg(&out.with_extension("svg"))?;
-    Ok(report)
+    .write_svg(path)
 }
 
 /// Demonstrations reproduced in the plot.
@@ -480,25 +496,17 @@ pub fn train_pcr_files(
     let path = out.with_extension("report.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    crate::plot::CurvePlot {
-        title: format!(
+    write_chain_svg(
+        format!(
             "{} on principal components: PCR forward chaining ({} kept)",
             options.task.name(),
             report.inputs.len()
         ),
-        x_desc: "components".into(),
-        y_desc: format!("{PCR_FOLDS}-fold CV NMSE by trajectory (linear)"),
-        series: vec![(
-            String::new(),
-            report
-                .chain
-                .iter()
-                .enumerate()
-                .map(|(i, s)| ((i + 1) as f64, s.cv_nmse))
-                .collect(),
-        )],
-    }
-    .write_svg(&out.with_extension("svg"))?;
+        "components",
+        format!("{PCR_FOLDS}-fold CV NMSE by trajectory (linear)"),
+        &report.chain,
+        &out.with_extension("svg"),
+    )?;
     Ok(report)
 }
 
