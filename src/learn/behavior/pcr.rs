@@ -31,13 +31,12 @@ use anyhow::{bail, Result};
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use super::scenario_model::{candidate_pool, with_inputs, ChainStep};
+use super::scenario_model::{candidate_pool, chain_steps, final_network, with_inputs, ChainStep};
 use super::{ann_dataset, median_tick_s, thin, triplet_dataset, BehaviorSpec, CommandVariable};
-use super::{DemoTable, MAX_ANN_POINTS, REACTION_DELAY_S};
-use crate::learn::ann::LmConfig;
+use super::{DemoTable, REACTION_DELAY_S};
 use crate::learn::classify::select::forward_chain_by;
 use crate::learn::dataset::Dataset;
-use crate::learn::fit::{fit_ann, AnnTrainReport};
+use crate::learn::fit::AnnTrainReport;
 use crate::learn::metrics::{k_fold_by_group, nmse};
 use crate::learn::model::AnnFile;
 use crate::perception::features::catalog::PC;
@@ -302,15 +301,7 @@ pub fn train_pcr_behavior(
                 |cols| pcr_cv_nmse(&with_inputs(&selection, cols), options.seed),
             )?;
             stage.finish();
-            let chain = chained
-                .curve
-                .iter()
-                .map(|&(c, e)| ChainStep {
-                    feature: pool[c].clone(),
-                    cv_nmse: e,
-                })
-                .collect();
-            (chained.inputs, chain)
+            (chained.inputs, chain_steps(&chained.curve, &pool))
         }
     };
     let data = with_inputs(&all, &kept);
@@ -318,12 +309,7 @@ pub fn train_pcr_behavior(
         &thin(&data, data.len().div_ceil(MAX_PCR_POINTS)),
         options.seed,
     )?;
-    let data = thin(&data, data.len().div_ceil(MAX_ANN_POINTS));
-    let config = LmConfig {
-        seed: options.seed,
-        ..LmConfig::default()
-    };
-    let (file, network) = fit_ann(&data, 1..=9, &config, progress)?;
+    let (file, network) = final_network(&data, options.seed, progress)?;
     let report = PcrReport {
         task: options.task,
         command: options.command,

@@ -230,6 +230,33 @@ fn cv_nmse(data: &Dataset, seed: u64) -> Result<f64> {
     Ok(best)
 }
 
+/// The network on the chosen inputs, trained as the behaviors' networks are: hidden size
+/// 1..=9 by test NMSE on a 60/20/20 split by trajectory, on at most
+/// [`super::MAX_ANN_POINTS`] rows by a uniform stride.
+pub(super) fn final_network(
+    data: &Dataset,
+    seed: u64,
+    progress: &Progress,
+) -> Result<(AnnFile, AnnTrainReport)> {
+    let data = thin(data, data.len().div_ceil(super::MAX_ANN_POINTS));
+    let config = LmConfig {
+        seed,
+        ..LmConfig::default()
+    };
+    fit_ann(&data, 1..=9, &config, progress)
+}
+
+/// A forward chaining's curve (candidate index, CV NMSE) by the candidates' names.
+pub(super) fn chain_steps(curve: &[(usize, f64)], names: &[String]) -> Vec<ChainStep> {
+    curve
+        .iter()
+        .map(|&(c, e)| ChainStep {
+            feature: names[c].clone(),
+            cv_nmse: e,
+        })
+        .collect()
+}
+
 /// Equal-frequency tercile (0 right turn, 1 straight, 2 left turn) of every output.
 fn terciles(values: &[f64]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..values.len()).collect();
@@ -288,27 +315,15 @@ pub fn train_scenario_model(
         |cols| cv_nmse(&with_inputs(&selection, cols), options.seed),
     )?;
     stage.finish();
-    let data = with_inputs(&all, &chained.inputs);
-    let data = thin(&data, data.len().div_ceil(super::MAX_ANN_POINTS));
-    let config = LmConfig {
-        seed: options.seed,
-        ..LmConfig::default()
-    };
-    let (file, network) = fit_ann(&data, 1..=9, &config, progress)?;
+    let (file, network) =
+        final_network(&with_inputs(&all, &chained.inputs), options.seed, progress)?;
     let report = ScenarioModelReport {
         scenario,
         command: options.command,
         rows,
         trajectories: all.n_groups(),
         candidates: ranked.iter().map(|&c| pool[c].clone()).collect(),
-        chain: chained
-            .curve
-            .iter()
-            .map(|&(c, e)| ChainStep {
-                feature: pool[c].clone(),
-                cv_nmse: e,
-            })
-            .collect(),
+        chain: chain_steps(&chained.curve, &pool),
         inputs: chained.inputs.iter().map(|&c| pool[c].clone()).collect(),
         network,
         seconds: started.elapsed().as_secs_f64(),
