@@ -150,3 +150,57 @@ fn perceive_on_a_recording_frame_matches_the_same_frame_as_an_image() {
     let err = String::from_utf8_lossy(&output.stderr);
     assert!(err.contains(&format!("has {n} frames")), "{err}");
 }
+
+/// With `--config` naming a set on principal components the features also hold its 20
+/// components: finite, of squared norm at most the 400 blocks' (an orthonormal projection
+/// of a centred image of values in [0, 1] cannot exceed it), every other feature the same
+/// as without; without a config they are null; a set with neither a classifier nor
+/// components is refused by name.
+#[test]
+fn perceive_with_a_set_on_components_adds_them() {
+    let json = |config: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_omnipilot"));
+        cmd.args(["perceive", "--world"])
+            .arg(root().join("worlds/corridor_eval.toml"))
+            .args(["--pose", "2,1.5,0.2", "--json"]);
+        if let Some(c) = config {
+            cmd.arg("--config").arg(root().join(c));
+        }
+        let out = cmd.output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let features = |text: &str| -> serde_json::Map<String, serde_json::Value> {
+        let v: serde_json::Value = serde_json::from_str(text).unwrap();
+        v["features"].as_object().unwrap().clone()
+    };
+    let (ok, plain, err) = json(None);
+    assert!(ok, "{err}");
+    let (ok, with, err) = json(Some("models/pcr.toml"));
+    assert!(ok, "{err}");
+    let (plain, with) = (features(&plain), features(&with));
+    let mut norm2 = 0.0;
+    for (name, value) in &with {
+        if name.starts_with("pc_") {
+            assert!(
+                plain[name].is_null(),
+                "{name} without a config: {}",
+                plain[name]
+            );
+            let v = value.as_f64().unwrap_or_else(|| panic!("{name} = {value}"));
+            norm2 += v * v;
+        } else {
+            assert_eq!(value, &plain[name], "{name}");
+        }
+    }
+    assert!(norm2 > 0.0 && norm2 <= 400.0, "squared norm {norm2}");
+    assert_eq!(with.keys().filter(|k| k.starts_with("pc_")).count(), 20);
+    let (ok, _, err) = json(Some("models/learned.toml"));
+    assert!(
+        !ok && err.contains("no behavior on principal components"),
+        "{err}"
+    );
+}

@@ -547,8 +547,9 @@ pub struct PerceiveArgs {
     /// model (m).
     #[arg(long, default_value_t = 0.8)]
     pub free_ahead_m: f32,
-    /// A behavior set with a [scenario] classifier: the frame's scenario (label and class
-    /// probabilities) is printed, and in --json as "scenario": {"label", "p"}.
+    /// A behavior set with a [scenario] classifier or behaviors on principal components:
+    /// the frame's scenario (label and class probabilities) is printed, and in --json as
+    /// "scenario": {"label", "p"}; the features then hold the set's components pc_01….
     #[arg(long)]
     pub config: Option<PathBuf>,
 }

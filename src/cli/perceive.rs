@@ -107,7 +107,8 @@ pub struct Perception {
     pub truth: Option<Truth>,
     /// Marker pixel counts (red, green).
     pub marker_pixels: (usize, usize),
-    /// The config's scenario classifier on this frame (with `--config`).
+    /// The config's scenario classifier on this frame (with `--config` naming a set that has
+    /// one).
     pub scenario: Option<crate::decide::scenario::ScenarioEstimate>,
 }
 
@@ -285,22 +286,37 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         iou: iou(&lut, &out.floor_mask, &mask),
         scenario: world.scenario_at(pose.position()),
     });
+    // With a behavior set: its PCA's components into the features (as the pipeline writes
+    // them) and its scenario classifier's verdict.
     let scenario = match &opts.config {
         None => None,
         Some(path) => {
             let config = Config::load(path)?;
-            let mut stage = crate::runtime::tick::scenario_stage(&config)?
-                .with_context(|| format!("{}: has no [scenario] classifier", path.display()))?;
+            let mut stage = crate::runtime::tick::scenario_stage(&config)?;
+            let controller = config.controller()?;
+            let pca = crate::runtime::tick::perception_pca(stage.as_ref(), controller.pca())
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            anyhow::ensure!(
+                stage.is_some() || pca.is_some(),
+                "{}: has no [scenario] classifier and no behavior on principal components",
+                path.display()
+            );
             let mut projection = Vec::new();
-            if let Some((pca, k)) = stage.pca() {
+            if let Some((pca, k)) = pca {
                 let mut grid = crate::perception::pca::MaskGrid::new(&lut, pca.grid_side())?;
                 let mut image = vec![0.0; grid.dim()];
                 grid.downsample(&out.floor_mask, &mut image);
                 let mut all = vec![0.0; pca.n_components()];
                 pca.project(&image, &mut all)?;
                 projection = all[..k].to_vec();
+                for (&f, &p) in crate::perception::features::catalog::PC
+                    .iter()
+                    .zip(&projection)
+                {
+                    features.set(f, p);
+                }
             }
-            Some(stage.classify(&features, &projection))
+            stage.as_mut().map(|s| s.classify(&features, &projection))
         }
     };
 
