@@ -116,11 +116,11 @@ models/arbitration_qda.json: $(DEMO)/corridor.csv $(DEMO)/avoid.csv $(DEMO)/avoi
 # The behaviors on principal components of models/pcr.toml, corridor_pcr.toml, avoid_pcr.toml
 # and arbitration_pcr.toml (thesis §6.5.1-2, README "Behaviors on principal components"):
 # networks on the components of the learned arbitration's PCA chosen by principal component
-# regression, so one projection a frame serves the classifier and both behaviors.
-models/arbitration_qda_pca.json: models/arbitration_qda.json
-models/corridor_pcr.json: $(DEMO)/corridor.csv models/arbitration_qda_pca.json
+# regression, so one projection a frame serves the classifier and both behaviors (the
+# classifier's recipe writes that PCA, models/arbitration_qda_pca.json).
+models/corridor_pcr.json: $(DEMO)/corridor.csv models/arbitration_qda.json
 	$(MODEL_BIN) train pca-behavior --task corridor --csv $< --pca models/arbitration_qda_pca.json --seed 1 --out $@
-models/avoid_pcr.json: $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv models/arbitration_qda_pca.json
+models/avoid_pcr.json: $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv models/arbitration_qda.json
 	$(MODEL_BIN) train pca-behavior --task avoid --command omega --max-inputs 20 --csv $(DEMO)/avoid.csv $(DEMO)/avoid_open_room.csv --pca models/arbitration_qda_pca.json --seed 1 --out $@
 
 # The monolithic behavior fusion of models/monolithic.toml (the instance-based learner) and
