@@ -1,5 +1,6 @@
-//! Simulation worlds: walls, box obstacles, floor appearance, homing markers, named start
-//! and goal poses, and the geometry queries the simulator runs every tick.
+//! Simulation worlds: walls, box obstacles, doorways (`world/doors.rs`: cut into the walls
+//! and boxes when loaded), floor appearance, homing markers, named start and goal poses,
+//! and the geometry queries the simulator runs every tick.
 //!
 //! Worlds come from our TOML format (`world/toml.rs`, schema in `worlds/README.md`) or from
 //! an ARIA/MobileSim `.map` file (`world/aria_map.rs`); both are converted to SI units (m, rad)
@@ -15,6 +16,7 @@
 //! obstacle), so the robot cannot drive off the map.
 
 mod aria_map;
+pub mod doors;
 mod toml;
 
 use std::path::Path;
@@ -26,6 +28,7 @@ use crate::robot::params::{footprint_corners, LENGTH_M, WIDTH_M};
 use crate::sim::edge_grid::{Edge, EdgeGrid};
 
 pub use crate::sim::edge_grid::{cone_segment_distance, point_segment_distance};
+pub use doors::Door;
 
 /// An sRGB colour, 0–255 per channel.
 pub type Rgb = [u8; 3];
@@ -225,6 +228,8 @@ pub struct World {
     scenarios: Vec<ScenarioRegion>,
     /// Bounding boxes of `boxes`, same order, for the containment tests.
     box_aabbs: Vec<(Vec2, Vec2)>,
+    /// Doorways (already cut into `walls`, their posts and leaves in `boxes`).
+    doors: Vec<Door>,
 }
 
 /// Default wall height: 1 m is taller than the P3-DX with its camera, so a wall hides
@@ -301,7 +306,20 @@ impl World {
             grid: EdgeGrid::new(edges),
             scenarios: Vec::new(),
             box_aabbs,
+            doors: Vec::new(),
         }
+    }
+
+    /// The same world with these doors recorded (their geometry must already be in the
+    /// walls and boxes: [`doors::expand`]).
+    pub fn with_doors(mut self, doors: Vec<Door>) -> Self {
+        self.doors = doors;
+        self
+    }
+
+    /// The doorways, in file order.
+    pub fn doors(&self) -> &[Door] {
+        &self.doors
     }
 
     /// The same world with these scenario regions (later ones win where they overlap).

@@ -7,6 +7,7 @@ use std::collections::HashSet;
 
 use serde::Deserialize;
 
+use super::doors::DoorSpec;
 use super::{
     check_count, Bounds, BoxObstacle, Floor, FloorRegion, FloorTexture, MarkerPair, NamedPose, Rgb,
     ScenarioRegion, Wall, World, WorldError, DEFAULT_BOX_COLOUR, DEFAULT_BOX_HEIGHT_M,
@@ -44,6 +45,29 @@ struct RawWorld {
     goals: Vec<RawPose>,
     #[serde(default)]
     scenarios: Vec<RawScenario>,
+    #[serde(default)]
+    doors: Vec<RawDoor>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDoor {
+    centre_m: [f64; 2],
+    heading_deg: f64,
+    width_m: f64,
+    post_width_m: Option<f64>,
+    post_depth_m: Option<f64>,
+    height_m: Option<f64>,
+    frame_colour: Option<Rgb>,
+    leaf: Option<RawLeaf>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLeaf {
+    hinge: String,
+    open_deg: f64,
+    colour: Option<Rgb>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -369,14 +393,92 @@ impl RawWorld {
                 label,
             });
         }
+        check_count(path, "doors", self.doors.len())?;
+        let specs = resolve_doors(&ck, &self.doors)?;
+        let (walls, door_boxes, doors) = super::doors::expand(walls, &specs)
+            .map_err(|e| ck.err(format!("doors[{}].{}", e.index, e.key), e.message))?;
+        let mut boxes = boxes;
+        boxes.extend(door_boxes);
         let starts = resolve_poses(&ck, "starts", self.starts)?;
         let goals = resolve_poses(&ck, "goals", self.goals)?;
         let name = self.name.unwrap_or_else(|| default_name.to_string());
         Ok(
             World::new(name, walls, boxes, floor, markers, starts, goals, bounds)
-                .with_scenarios(scenarios),
+                .with_scenarios(scenarios)
+                .with_doors(doors),
         )
     }
+}
+
+fn resolve_doors(ck: &Check, raw: &[RawDoor]) -> Result<Vec<DoorSpec>, WorldError> {
+    use super::doors::{
+        Hinge, LeafSpec, DEFAULT_FRAME_COLOUR, DEFAULT_LEAF_COLOUR, DEFAULT_POST_DEPTH_M,
+        DEFAULT_POST_WIDTH_M, LEAF_OPEN_RANGE_DEG, WIDTH_RANGE_M,
+    };
+    let mut out = Vec::with_capacity(raw.len());
+    for (i, d) in raw.iter().enumerate() {
+        ck.finite(|| format!("doors[{i}].centre_m"), &d.centre_m)?;
+        ck.finite(|| format!("doors[{i}].heading_deg"), &[d.heading_deg])?;
+        let (lo, hi) = WIDTH_RANGE_M;
+        if !(d.width_m >= lo && d.width_m <= hi) {
+            return Err(ck.err(
+                format!("doors[{i}].width_m"),
+                format!("is {}; allowed is a clear width of {lo}–{hi} m", d.width_m),
+            ));
+        }
+        let within = |key: &str, v: Option<f64>, default: f64, max: f64| match v {
+            None => Ok(default),
+            Some(v) if v > 0.0 && v <= max => Ok(v),
+            Some(v) => Err(ck.err(
+                format!("doors[{i}].{key}"),
+                format!("is {v}; allowed is a number > 0 and ≤ {max}"),
+            )),
+        };
+        let post_width_m = within("post_width_m", d.post_width_m, DEFAULT_POST_WIDTH_M, 0.5)?;
+        let post_depth_m = within("post_depth_m", d.post_depth_m, DEFAULT_POST_DEPTH_M, 1.0)?;
+        let height_m = match d.height_m {
+            Some(h) => Some(ck.positive(|| format!("doors[{i}].height_m"), h)?),
+            None => None,
+        };
+        let leaf = match &d.leaf {
+            None => None,
+            Some(l) => {
+                let hinge = match l.hinge.as_str() {
+                    "left" => Hinge::Left,
+                    "right" => Hinge::Right,
+                    other => {
+                        return Err(ck.err(
+                            format!("doors[{i}].leaf.hinge"),
+                            format!("is {other:?}; allowed are \"left\" and \"right\""),
+                        ))
+                    }
+                };
+                let (lo, hi) = LEAF_OPEN_RANGE_DEG;
+                if !(l.open_deg >= lo && l.open_deg <= hi) {
+                    return Err(ck.err(
+                        format!("doors[{i}].leaf.open_deg"),
+                        format!("is {}; allowed is {lo}–{hi}°", l.open_deg),
+                    ));
+                }
+                Some(LeafSpec {
+                    hinge,
+                    open_rad: l.open_deg.to_radians(),
+                    colour: l.colour.unwrap_or(DEFAULT_LEAF_COLOUR),
+                })
+            }
+        };
+        out.push(DoorSpec {
+            centre: v2(d.centre_m),
+            heading_rad: d.heading_deg.to_radians(),
+            width_m: d.width_m,
+            post_width_m,
+            post_depth_m,
+            height_m,
+            frame_colour: d.frame_colour.unwrap_or(DEFAULT_FRAME_COLOUR),
+            leaf,
+        });
+    }
+    Ok(out)
 }
 
 fn resolve_poses(ck: &Check, table: &str, raw: Vec<RawPose>) -> Result<Vec<NamedPose>, WorldError> {
@@ -438,6 +540,47 @@ mod tests {
             s.contains("scenarios[0].label") && s.contains("\"cluttered\""),
             "{s}"
         );
+    }
+
+    /// A door parses into the world's doors, cut into its wall; bad values name the key.
+    #[test]
+    fn doors_parse_and_bad_ones_name_the_key() {
+        let room = "[[walls]]\npoints_m = [[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]]\n\
+                    closed = true\n[[walls]]\npoints_m = [[3.0, 0.0], [3.0, 4.0]]\n";
+        let door = "[[doors]]\ncentre_m = [3.0, 2.0]\nheading_deg = 0.0\nwidth_m = 0.9\n";
+        let w = World::from_toml_str(&format!("{room}{door}"), "x.toml", "x").unwrap();
+        assert_eq!(w.doors().len(), 1);
+        assert_eq!(w.walls().len(), 6);
+        assert_eq!(w.boxes().len(), 2);
+        let leaf = "[doors.leaf]\nhinge = \"left\"\nopen_deg = 90.0\n";
+        let w = World::from_toml_str(&format!("{room}{door}{leaf}"), "x.toml", "x").unwrap();
+        assert_eq!(w.boxes().len(), 3);
+        for (bad, key) in [
+            (door.replace("0.9", "0.3"), "doors[0].width_m"),
+            (
+                door.replace("[3.0, 2.0]", "[2.0, 2.0]"),
+                "doors[0].centre_m",
+            ),
+            (
+                door.replace("heading_deg = 0.0", "heading_deg = 90.0"),
+                "doors[0].centre_m",
+            ),
+            (
+                format!("{door}post_width_m = -1.0\n"),
+                "doors[0].post_width_m",
+            ),
+            (
+                format!("{door}{}", leaf.replace("left", "up")),
+                "doors[0].leaf.hinge",
+            ),
+            (
+                format!("{door}{}", leaf.replace("90.0", "10.0")),
+                "doors[0].leaf.open_deg",
+            ),
+        ] {
+            let e = World::from_toml_str(&format!("{room}{bad}"), "x.toml", "x").unwrap_err();
+            assert!(e.to_string().contains(key), "{key}: {e}");
+        }
     }
 
     /// The label of a point is the last region holding it; outside every region none.
