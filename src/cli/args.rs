@@ -147,6 +147,16 @@ pub enum Cmd {
     /// offset within ±80 % of the free half width, heading ±60°; homing — 2–4 m in front of
     /// a marker pair, markers in line of sight; course — the world's start ± 0.2 m, ± 15°.
     Eval(EvalArgs),
+    /// Score the door detector (`train doors`) on rendered panoramas of worlds with doors.
+    ///
+    /// Renders --poses seeded random poses in each world (free, enclosed, any heading,
+    /// random illumination and sensor noise), runs the sliding-window detector (cumulative
+    /// probability > the model's threshold, 0.7) and matches its detections to the
+    /// world's doors within 8° of azimuth: precision and recall per world and in total,
+    /// printed as JSON and written to --out. A door counts when its opening's centre is
+    /// 1–4 m away in line of sight and seen at most 60° off its axis; a detection at a
+    /// seen door outside that rule counts neither way (README "Doors").
+    EvalDoors(EvalDoorsArgs),
     /// Record demonstrations of a scripted teacher in the simulator, with the simulated omni
     /// camera and the run-time perception, as a CSV data set.
     ///
@@ -247,6 +257,19 @@ pub enum TrainCmd {
     /// (the chain's RMSE). --learner network chains by locally weighted regression over the
     /// thesis's four and writes a network file instead (Table 7.5's variants in the report).
     Monolithic(MonolithicArgs),
+    /// The door detector of thesis App. E: HOG (8 px cells) on 32° windows of the
+    /// panorama and a random forest, trained on rendered frames of worlds with doors.
+    ///
+    /// Renders --poses seeded random poses in each world (free, enclosed, any heading,
+    /// random illumination and sensor noise), unwraps each frame into a 720 × 112
+    /// panorama and cuts it into 90 windows of 64 px (one every 8 px, wrapping). A window
+    /// is a door when the centre of a door's opening lies within its span and that door is
+    /// 1–4 m away, in line of sight and seen at most 60° off its axis; not a door when no
+    /// seen door's centre is in it (every door window is kept, a not-door window with
+    /// probability --negative-keep); the rest is left out. Fits --trees trees (leaves of at
+    /// least --min-leaf rows) and writes OUT (a `door_detector` model file) and OUT with
+    /// .report.json (the OOB error by trees, the OOB confusion matrix, precision, recall).
+    Doors(DoorsArgs),
     /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.
     ///
     /// Cuts every demonstration of the recordings (`omnipilot record`, any task) into
@@ -899,4 +922,76 @@ pub struct AnnArgs {
     /// Model file to write (JSON).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct DoorsArgs {
+    /// Training worlds (TOML with [[doors]]); several after one --world or by repeating it.
+    #[arg(long, required = true, num_args = 1..)]
+    pub world: Vec<PathBuf>,
+    /// Random poses rendered in each world.
+    #[arg(long, default_value_t = 120)]
+    pub poses: usize,
+    /// Probability of keeping a not-door window (a pose has about 80).
+    #[arg(long, default_value_t = 0.1)]
+    pub negative_keep: f64,
+    /// Trees of the random forest (the thesis's 100).
+    #[arg(long, default_value_t = 100)]
+    pub trees: usize,
+    /// Fewest training windows in a leaf.
+    #[arg(long, default_value_t = 3)]
+    pub min_leaf: usize,
+    /// Window width in HOG cells of 8 px (0.5° a px: 8 cells = 32°).
+    #[arg(long, default_value_t = crate::learn::doors::WINDOW_CELLS)]
+    pub window_cells: usize,
+    /// Centre cells of a window its door probability is added to in the cumulative
+    /// probability (window and mask differ by an even number of cells).
+    #[arg(long, default_value_t = crate::learn::doors::MASK_CELLS)]
+    pub mask_cells: usize,
+    /// Render the worlds as their files colour them (default: every 5 frames a random
+    /// appearance of the same geometry: wall, frame, box and floor colours, floor texture).
+    #[arg(long)]
+    pub no_recolour: bool,
+    /// Retrainings after adding the hard negatives: the not-door windows of the same
+    /// frames the previous forest gives a door probability ≥ 0.3.
+    #[arg(long, default_value_t = 1)]
+    pub hard_negative_rounds: usize,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub rig: PathBuf,
+    /// Seed of the poses, the lighting, the noise, the negatives and the forest.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model file to write (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct EvalDoorsArgs {
+    /// The detector (`omnipilot train doors`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Worlds with [[doors]] to score on.
+    #[arg(long, required = true, num_args = 1..)]
+    pub world: Vec<PathBuf>,
+    /// Random poses rendered in each world.
+    #[arg(long, default_value_t = 100)]
+    pub poses: usize,
+    /// Camera rig (calibration) file.
+    #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
+    pub rig: PathBuf,
+    /// Seed of the poses, the lighting and the noise.
+    #[arg(long, default_value_t = 2)]
+    pub seed: u64,
+    /// Report file to write (JSON).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Folder for the first --image-count panoramas as PNG with the cumulative
+    /// probability below them (green ticks: doors to find; yellow: seen doors outside
+    /// the rule; red: detections).
+    #[arg(long)]
+    pub images: Option<PathBuf>,
+    #[arg(long, default_value_t = 12)]
+    pub image_count: usize,
 }

@@ -25,9 +25,9 @@ use crate::progress::{Progress, Show};
 use crate::train::{speed_law_path, train_behavior_files};
 use args::{
     AnnArgs, BehaviorArgs, BenchDataArgs, CheckConfigArgs, Cli, Cmd, ContextArgs, DemoExportArgs,
-    DemoQualityArgs, DoctorArgs, DsArgs, EvalArgs, FeaturesArgs, MonolithicArgs, PerceiveArgs,
-    RecordArgs, RlArgs, RolloutArgs, RunArgs, ScenarioArgs, ScenarioModelArgs, SimArgs, TrainCmd,
-    WheelArgs,
+    DemoQualityArgs, DoctorArgs, DoorsArgs, DsArgs, EvalArgs, EvalDoorsArgs, FeaturesArgs,
+    MonolithicArgs, PerceiveArgs, RecordArgs, RlArgs, RolloutArgs, RunArgs, ScenarioArgs,
+    ScenarioModelArgs, SimArgs, TrainCmd, WheelArgs,
 };
 
 /// The whole program: parse the flags (clap exits on bad ones and on `--help`), set up
@@ -110,6 +110,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
             TrainCmd::Scenario(a) => train_scenario(a, show),
             TrainCmd::ScenarioModel(a) => train_scenario_model(a, show),
             TrainCmd::Monolithic(a) => train_monolithic(a, show),
+            TrainCmd::Doors(a) => train_doors(a, show),
             TrainCmd::Context(a) => train_context(a),
             TrainCmd::Rl(a) => train_rl(a, show),
         },
@@ -121,6 +122,7 @@ pub fn run(command: Cmd, show: Show) -> anyhow::Result<()> {
         Cmd::CheckConfig(a) => check_config(a),
         Cmd::Doctor(a) => doctor(a),
         Cmd::Eval(a) => eval(a, show),
+        Cmd::EvalDoors(a) => eval_doors(a, show),
         Cmd::Record(a) => record(a, show),
     }
 }
@@ -390,6 +392,49 @@ fn train_scenario(a: ScenarioArgs, show: Show) -> anyhow::Result<()> {
         &Progress::for_stderr("train scenario", show),
     )?;
     println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
+}
+
+/// `train doors`: the door detector and its report.
+fn train_doors(a: DoorsArgs, show: Show) -> anyhow::Result<()> {
+    use crate::train::doors::{train_doors, DoorTrainJob};
+    let r = train_doors(
+        &DoorTrainJob {
+            worlds: a.world,
+            rig: a.rig,
+            poses_per_world: a.poses,
+            negative_keep: a.negative_keep,
+            trees: a.trees,
+            min_leaf: a.min_leaf,
+            window_cells: a.window_cells,
+            mask_cells: a.mask_cells,
+            recolour: !a.no_recolour,
+            hard_negative_rounds: a.hard_negative_rounds,
+            seed: a.seed,
+            out: a.out,
+        },
+        &Progress::for_stderr("train doors", show),
+    )?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
+    Ok(())
+}
+
+/// `eval-doors`: the door detector's precision and recall on rendered panoramas.
+fn eval_doors(a: EvalDoorsArgs, show: Show) -> anyhow::Result<()> {
+    use crate::train::doors::{eval_doors, DoorEvalJob};
+    let r = eval_doors(
+        &DoorEvalJob {
+            model: a.model,
+            worlds: a.world,
+            rig: a.rig,
+            poses_per_world: a.poses,
+            seed: a.seed,
+            out: a.out,
+            images: a.images.map(|d| (d, a.image_count)),
+        },
+        &Progress::for_stderr("eval-doors", show),
+    )?;
+    println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(())
 }
 

@@ -12,7 +12,9 @@
 //! forest, PNN, LDA/QDA, the 1-D SOM, mRMR and forward chaining) and their model file;
 //! `sequence` DTW and LCSS, `context` the context segments, traces, matcher, "add one
 //! more" CV and `context_set` file of §5.2; `instance` the lazy learners of the monolithic
-//! behavior fusion (§7.2: the instance-based learner, locally weighted regression); `par` runs independent trainings in parallel,
+//! behavior fusion (§7.2: the instance-based learner, locally weighted regression); `doors`
+//! the door detector of App. E (HOG windows of the panorama, a random forest, the sliding
+//! window's cumulative probability) and its ground truth; `par` runs independent trainings in parallel,
 //! the same for any thread count. The commands that read and write files are `crate::train`.
 
 // `!(x > 0.0)` is the deliberate test that also refuses NaN; and the numeric kernels index
@@ -28,6 +30,7 @@ pub mod context;
 pub mod csv;
 pub mod dataset;
 pub mod divergence;
+pub mod doors;
 pub mod fit;
 pub mod gmm;
 pub mod gmr;

@@ -1,5 +1,5 @@
 //! The training commands (app layer): `omnipilot train ds`, `train ann`, `train behavior`,
-//! `train scenario`, `train context`, `train rl`
+//! `train scenario`, `train context`, `train rl`, `train doors` (and `eval-doors`)
 //! and `rollout` read their files, call the pure training of `learn` and write the model
 //! files and plots. They sit above `decide` because the behavior plot runs the trained
 //! model through the run-time behavior (`decide::learned`), which `learn` may not use.
@@ -7,6 +7,7 @@
 mod ann;
 mod behavior;
 pub mod context;
+pub mod doors;
 mod ds;
 pub mod rl;
 pub mod scenario;

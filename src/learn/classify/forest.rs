@@ -37,18 +37,54 @@ pub struct OobReport {
     /// OOB error after the first t trees, t = 1..=trees (rows not yet out of bag of any
     /// tree are not counted).
     pub error_by_trees: Vec<f64>,
-    /// Permutation importance per input: OOB error with the input shuffled − OOB error.
+    /// Permutation importance per input: OOB error with the input shuffled − OOB error
+    /// (empty when [`ForestOptions::importance`] is off).
     pub importance: Vec<f64>,
+    /// Per row, the summed class fractions of the trees that did not see it (all zero for
+    /// a row every tree saw): the OOB prediction is its argmax.
+    pub oob_votes: Vec<[f64; CLASSES]>,
+}
+
+/// How [`Forest::fit_with`] grows the trees and what it measures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForestOptions {
+    pub max_depth: usize,
+    /// Fewest training rows a leaf may hold (1: grown until pure).
+    pub min_leaf: usize,
+    /// Whether to compute the permutation importance: d × n × trees tree walks, 5 minutes
+    /// for a 3000-input HOG descriptor, so the door detector leaves it out.
+    pub importance: bool,
+}
+
+impl Default for ForestOptions {
+    /// Breiman's: grown until pure (depth capped at 40), importance measured.
+    fn default() -> Self {
+        Self {
+            max_depth: 40,
+            min_leaf: 1,
+            importance: true,
+        }
+    }
 }
 
 impl Forest {
     /// Fits `trees` trees on `data`; deterministic by `seed`.
     pub fn fit(data: &Data, trees: usize, seed: u64) -> (Self, OobReport) {
+        Self::fit_with(data, trees, seed, &ForestOptions::default())
+    }
+
+    /// [`Forest::fit`] with the trees' depth and leaf size and the importance chosen.
+    pub fn fit_with(
+        data: &Data,
+        trees: usize,
+        seed: u64,
+        options: &ForestOptions,
+    ) -> (Self, OobReport) {
         let n = data.n();
         let mtry = ((data.d as f64).sqrt().floor() as usize).max(1);
         let params = TreeParams {
-            max_depth: 40,
-            min_leaf: 1,
+            max_depth: options.max_depth,
+            min_leaf: options.min_leaf,
             mtry: Some(mtry),
         };
         let fitted: Vec<(Tree, Vec<bool>)> = (0..trees)
@@ -85,7 +121,8 @@ impl Forest {
         }
         let base = error_by_trees.last().copied().unwrap_or(0.0);
         // Permutation importance: shuffle one column among all rows, re-vote out of bag.
-        let importance: Vec<f64> = (0..data.d)
+        let features = if options.importance { data.d } else { 0 };
+        let importance: Vec<f64> = (0..features)
             .into_par_iter()
             .map(|j| {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(1 + j as u64));
@@ -115,6 +152,7 @@ impl Forest {
             OobReport {
                 error_by_trees,
                 importance,
+                oob_votes: votes,
             },
         )
     }

@@ -107,13 +107,19 @@ pub struct DoorError {
     pub message: String,
 }
 
-/// Cuts every door into `walls` and returns the new walls, the posts and leaves (boxes, to
-/// append to the world's) and the doors. Doors are placed in order, so two doors may share
-/// one original wall segment.
-pub fn expand(
-    mut walls: Vec<Wall>,
-    specs: &[DoorSpec],
-) -> Result<(Vec<Wall>, Vec<BoxObstacle>, Vec<Door>), DoorError> {
+/// What [`expand`] makes of a world's walls and doors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expanded {
+    /// The walls with the doors cut out.
+    pub walls: Vec<Wall>,
+    /// Posts and leaves, to append to the world's boxes.
+    pub boxes: Vec<BoxObstacle>,
+    pub doors: Vec<Door>,
+}
+
+/// Cuts every door into `walls`. Doors are placed in order, so two doors may share one
+/// original wall segment.
+pub fn expand(mut walls: Vec<Wall>, specs: &[DoorSpec]) -> Result<Expanded, DoorError> {
     let mut boxes = Vec::with_capacity(3 * specs.len());
     let mut doors = Vec::with_capacity(specs.len());
     for (index, d) in specs.iter().enumerate() {
@@ -248,7 +254,11 @@ pub fn expand(
         }
         doors.push(door);
     }
-    Ok((walls, boxes, doors))
+    Ok(Expanded {
+        walls,
+        boxes,
+        doors,
+    })
 }
 
 #[cfg(test)]
@@ -287,7 +297,11 @@ mod tests {
             wall([0.0, 4.0], [0.0, 0.0]),
             wall([5.0, 0.0], [5.0, 4.0]),
         ];
-        let (walls, boxes, doors) = expand(walls, &[door]).unwrap();
+        let Expanded {
+            walls,
+            boxes,
+            doors,
+        } = expand(walls, &[door]).unwrap();
         let w = World::new(
             "t".into(),
             walls,
@@ -404,11 +418,11 @@ mod tests {
         assert_eq!(e.key, "width_m");
         assert!(e.message.contains("does not fit"), "{}", e.message);
         // Two doors on one segment: both cut.
-        let (w, b, d) = expand(
+        let e = expand(
             walls,
             &[spec(0.8, 0.0, 90.0, 0.8), spec(2.2, 0.0, -90.0, 0.8)],
         )
         .unwrap();
-        assert_eq!((w.len(), b.len(), d.len()), (3, 4, 2));
+        assert_eq!((e.walls.len(), e.boxes.len(), e.doors.len()), (3, 4, 2));
     }
 }

@@ -395,10 +395,11 @@ impl RawWorld {
         }
         check_count(path, "doors", self.doors.len())?;
         let specs = resolve_doors(&ck, &self.doors)?;
-        let (walls, door_boxes, doors) = super::doors::expand(walls, &specs)
+        let expanded = super::doors::expand(walls, &specs)
             .map_err(|e| ck.err(format!("doors[{}].{}", e.index, e.key), e.message))?;
-        let mut boxes = boxes;
-        boxes.extend(door_boxes);
+        let walls = expanded.walls;
+        boxes.extend(expanded.boxes);
+        let doors = expanded.doors;
         let starts = resolve_poses(&ck, "starts", self.starts)?;
         let goals = resolve_poses(&ck, "goals", self.goals)?;
         let name = self.name.unwrap_or_else(|| default_name.to_string());
