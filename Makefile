@@ -13,7 +13,7 @@ DURATION ?= 90
 # test pack with dpkg-deb and compute Depends with dpkg-shlibdeps (dpkg-dev).
 APT_PACKAGES ?= libclang-dev systemd udev chromium chromium-driver dpkg-dev
 
-.PHONY: all deps build run test bench bench-data eval models lasa deb clean
+.PHONY: all deps build run test bench bench-data eval models doors lasa deb clean
 
 all: build
 
@@ -75,7 +75,8 @@ models: build
 	  models/corridor_ann.json models/avoid_ann.json models/homing_ann.json models/scenario_rf.json \
 	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
 	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json \
-	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json
+	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json \
+	  models/doors_rf.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
@@ -219,6 +220,24 @@ eval: build
 	for w in corridor open cluttered; do \
 	  $(BIN) eval --config models/wander_scenario.toml --world worlds/scenario_eval_$$w.toml --task scenario --episodes 6 --duration 60 --seed 1 --out out/eval/scenario_$$w || exit 1; \
 	done
+
+# The door detector (thesis App. E, README "Doors"): HOG windows of rendered panoramas in the
+# three door training worlds (100 poses each, a random appearance every 5 frames), a random
+# forest with two rounds of hard negatives; 40 trees keep the shipped file under 1 MB (the
+# thesis's 100 trees: out/doors/doors_rf100.json, 2.4 MB, measured the same way by `make doors`).
+DOOR_TRAIN := worlds/doors_train_a.toml worlds/doors_train_b.toml worlds/doors_train_c.toml
+DOOR_EVAL  := worlds/doors_eval_a.toml worlds/doors_eval_b.toml
+DOOR_FLAGS := --poses 100 --min-leaf 40 --hard-negative-rounds 2 --mask-cells 4 --window-cells 8 --negative-keep 0.1 --seed 1
+models/doors_rf.json: $(DOOR_TRAIN)
+	$(MODEL_BIN) train doors --world $(DOOR_TRAIN) --trees 40 $(DOOR_FLAGS) --out $@
+# Trains the shipped detector and the 100-tree one, then scores both on rendered panoramas
+# of the held-out door worlds (100 poses each, seed 2): out/doors/eval*.json and the first
+# 12 panoramas with their cumulative probability in out/doors/images/.
+doors: build
+	$(MODEL_BIN) train doors --world $(DOOR_TRAIN) --trees 40 $(DOOR_FLAGS) --out models/doors_rf.json
+	$(MODEL_BIN) train doors --world $(DOOR_TRAIN) --trees 100 $(DOOR_FLAGS) --out out/doors/doors_rf100.json
+	$(BIN) eval-doors --model models/doors_rf.json --world $(DOOR_EVAL) --poses 100 --seed 2 --out out/doors/eval.json --images out/doors/images
+	$(BIN) eval-doors --model out/doors/doors_rf100.json --world $(DOOR_EVAL) --poses 100 --seed 2 --out out/doors/eval100.json
 
 # The LASA handwriting benchmark of `train ds` (README "LASA"): 26 shapes × 7
 # demonstrations, trained and rolled out from every demonstration's start; prints reached,

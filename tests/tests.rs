@@ -32,6 +32,7 @@ mod camera;
 mod cli;
 mod config;
 mod doctor;
+mod doors;
 mod failsafe;
 mod features;
 mod fixtures;

@@ -266,9 +266,13 @@ pub enum TrainCmd {
     /// is a door when the centre of a door's opening lies within its span and that door is
     /// 1–4 m away, in line of sight and seen at most 60° off its axis; not a door when no
     /// seen door's centre is in it (every door window is kept, a not-door window with
-    /// probability --negative-keep); the rest is left out. Fits --trees trees (leaves of at
-    /// least --min-leaf rows) and writes OUT (a `door_detector` model file) and OUT with
-    /// .report.json (the OOB error by trees, the OOB confusion matrix, precision, recall).
+    /// probability --negative-keep); the rest is left out. Every 5 frames the world gets a
+    /// random appearance (wall, frame, box and floor colours, floor texture). Fits --trees
+    /// trees (leaves of at least --min-leaf rows), then --hard-negative-rounds times adds
+    /// the not-door windows of the same frames an earlier forest gives a door probability
+    /// ≥ --hard-negative-p and fits again. Writes OUT (a `door_detector` model file, compact JSON) and
+    /// OUT with .report.json (the OOB error by trees, the OOB confusion matrix, precision,
+    /// recall).
     Doors(DoorsArgs),
     /// Context classification by perceptual trace (thesis §5.2): label, match, cross-validate.
     ///
@@ -930,7 +934,7 @@ pub struct DoorsArgs {
     #[arg(long, required = true, num_args = 1..)]
     pub world: Vec<PathBuf>,
     /// Random poses rendered in each world.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 100)]
     pub poses: usize,
     /// Probability of keeping a not-door window (a pose has about 80).
     #[arg(long, default_value_t = 0.1)]
@@ -938,8 +942,8 @@ pub struct DoorsArgs {
     /// Trees of the random forest (the thesis's 100).
     #[arg(long, default_value_t = 100)]
     pub trees: usize,
-    /// Fewest training windows in a leaf.
-    #[arg(long, default_value_t = 3)]
+    /// Fewest training windows in a leaf (a node of fewer than twice this is a leaf).
+    #[arg(long, default_value_t = 40)]
     pub min_leaf: usize,
     /// Window width in HOG cells of 8 px (0.5° a px: 8 cells = 32°).
     #[arg(long, default_value_t = crate::learn::doors::WINDOW_CELLS)]
@@ -954,8 +958,11 @@ pub struct DoorsArgs {
     pub no_recolour: bool,
     /// Retrainings after adding the hard negatives: the not-door windows of the same
     /// frames the previous forest gives a door probability ≥ 0.3.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 2)]
     pub hard_negative_rounds: usize,
+    /// Door probability from which a not-door window is a hard negative.
+    #[arg(long, default_value_t = crate::train::doors::HARD_NEGATIVE_P)]
+    pub hard_negative_p: f64,
     /// Camera rig (calibration) file.
     #[arg(long, default_value = "calib/sim_omni_640x480/rig.toml")]
     pub rig: PathBuf,

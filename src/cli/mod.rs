@@ -410,6 +410,7 @@ fn train_doors(a: DoorsArgs, show: Show) -> anyhow::Result<()> {
             mask_cells: a.mask_cells,
             recolour: !a.no_recolour,
             hard_negative_rounds: a.hard_negative_rounds,
+            hard_negative_p: a.hard_negative_p,
             seed: a.seed,
             out: a.out,
         },

@@ -57,6 +57,9 @@ pub struct DoorTrainJob {
     pub recolour: bool,
     /// Retrainings with the hard negatives of the previous forest.
     pub hard_negative_rounds: usize,
+    /// A not-door window an earlier round's forest gives at least this door probability is
+    /// a hard negative, kept whatever `negative_keep` drew (Dalal & Triggs's retraining).
+    pub hard_negative_p: f64,
     pub seed: u64,
     pub out: PathBuf,
 }
@@ -258,8 +261,7 @@ pub fn recoloured(world: &World, rng: &mut ChaCha8Rng) -> World {
     .with_doors(world.doors().to_vec())
 }
 
-/// A not-door window the previous round's forest gives at least this door probability is
-/// a hard negative, kept whatever `negative_keep` drew (Dalal & Triggs's retraining).
+/// Default of [`DoorTrainJob::hard_negative_p`].
 pub const HARD_NEGATIVE_P: f64 = 0.3;
 
 /// Training rows of one pass over the frames.
@@ -319,7 +321,7 @@ fn collect_rows(
                         }
                         let is_hard = earlier.iter().any(|f| {
                             f.predict_proba(&row, &mut p);
-                            p[DOOR] >= HARD_NEGATIVE_P
+                            p[DOOR] >= job.hard_negative_p
                         });
                         if !is_hard {
                             skipped += 1;
@@ -383,8 +385,9 @@ pub struct DoorTrainReport {
     pub door_rows: usize,
     pub not_door_rows: usize,
     pub hard_negative_rounds: usize,
-    /// Not-door windows kept (in the last round) because the previous forest called them
-    /// doors with probability ≥ [`HARD_NEGATIVE_P`].
+    pub hard_negative_p: f64,
+    /// Not-door windows kept (in the last round) because an earlier forest called them
+    /// doors with probability ≥ `hard_negative_p`.
     pub hard_negative_rows: usize,
     /// Not-door windows not drawn (by `negative_keep`) and windows left out by the rule.
     pub not_door_windows_skipped: usize,
@@ -420,6 +423,14 @@ pub fn train_doors(job: &DoorTrainJob, progress: &Progress) -> anyhow::Result<Do
         job.trees
     );
     anyhow::ensure!(job.min_leaf >= 1, "--min-leaf: must be at least 1");
+    anyhow::ensure!(
+        job.hard_negative_p > 0.0 && job.hard_negative_p < 1.0,
+        "--hard-negative-p {}: allowed is 0 < p < 1",
+        job.hard_negative_p
+    );
+    if let Some(dir) = job.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let started = Instant::now();
     let rig =
         OmniRig::load(&job.rig).with_context(|| format!("calibration {}", job.rig.display()))?;
@@ -492,6 +503,7 @@ pub fn train_doors(job: &DoorTrainJob, progress: &Progress) -> anyhow::Result<Do
         door_rows,
         not_door_rows,
         hard_negative_rounds: job.hard_negative_rounds,
+        hard_negative_p: job.hard_negative_p,
         hard_negative_rows: rows.hard,
         not_door_windows_skipped: rows.skipped,
         left_out_windows: rows.left_out,
