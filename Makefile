@@ -223,11 +223,12 @@ eval: build
 
 # The door detector (thesis App. E, README "Doors"): HOG windows of rendered panoramas in the
 # three door training worlds (100 poses each, a random appearance every 5 frames), a random
-# forest with two rounds of hard negatives; 40 trees keep the shipped file under 1 MB (the
-# thesis's 100 trees: out/doors/doors_rf100.json, 2.4 MB, measured the same way by `make doors`).
+# forest with two rounds of hard negatives; 40 trees keep the shipped file under 1 MB (0.96 MB;
+# the thesis's 100 trees: out/doors/doors_rf100.json, 2.4 MB, measured the same way by
+# `make doors`).
 DOOR_TRAIN := worlds/doors_train_a.toml worlds/doors_train_b.toml worlds/doors_train_c.toml
 DOOR_EVAL  := worlds/doors_eval_a.toml worlds/doors_eval_b.toml
-DOOR_FLAGS := --poses 100 --min-leaf 40 --hard-negative-rounds 2 --mask-cells 4 --window-cells 8 --negative-keep 0.1 --seed 1
+DOOR_FLAGS := --poses 100 --min-leaf 45 --hard-negative-rounds 2 --mask-cells 4 --window-cells 8 --negative-keep 0.1 --seed 1
 models/doors_rf.json: $(DOOR_TRAIN)
 	$(MODEL_BIN) train doors --world $(DOOR_TRAIN) --trees 40 $(DOOR_FLAGS) --out $@
 # Trains the shipped detector and the 100-tree one, then scores both on rendered panoramas

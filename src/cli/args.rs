@@ -943,7 +943,7 @@ pub struct DoorsArgs {
     #[arg(long, default_value_t = 100)]
     pub trees: usize,
     /// Fewest training windows in a leaf (a node of fewer than twice this is a leaf).
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 45)]
     pub min_leaf: usize,
     /// Window width in HOG cells of 8 px (0.5° a px: 8 cells = 32°).
     #[arg(long, default_value_t = crate::learn::doors::WINDOW_CELLS)]

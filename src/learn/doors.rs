@@ -642,9 +642,9 @@ impl Score {
     }
 }
 
-/// Scores `detections` against the doors `views` of the same pose (the rule of the module
-/// doc).
-pub fn score(detections: &[Detection], views: &[DoorView]) -> Score {
+/// The matching of [`score`]: per view, the detection that found it and its azimuth error
+/// (nearest pairs first, each detection and door at most once).
+pub fn match_views(detections: &[Detection], views: &[DoorView]) -> Vec<Option<(usize, f64)>> {
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, d) in detections.iter().enumerate() {
         for (j, v) in views.iter().enumerate() {
@@ -656,15 +656,28 @@ pub fn score(detections: &[Detection], views: &[DoorView]) -> Score {
     }
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut det_used = vec![false; detections.len()];
-    let mut door_used = vec![false; views.len()];
-    let mut s = Score::default();
-    for (_, i, j) in pairs {
-        if !det_used[i] && !door_used[j] {
+    let mut found = vec![None; views.len()];
+    for (diff, i, j) in pairs {
+        if !det_used[i] && found[j].is_none() {
             det_used[i] = true;
-            door_used[j] = true;
-            s.true_positives += 1;
+            found[j] = Some((i, diff));
         }
     }
+    found
+}
+
+/// Scores `detections` against the doors `views` of the same pose (the rule of the module
+/// doc).
+pub fn score(detections: &[Detection], views: &[DoorView]) -> Score {
+    let found = match_views(detections, views);
+    let mut det_used = vec![false; detections.len()];
+    for (i, _) in found.iter().flatten() {
+        det_used[*i] = true;
+    }
+    let mut s = Score {
+        true_positives: found.iter().flatten().count(),
+        ..Score::default()
+    };
     for (i, d) in detections.iter().enumerate() {
         if det_used[i] {
             continue;
@@ -682,8 +695,8 @@ pub fn score(detections: &[Detection], views: &[DoorView]) -> Score {
     }
     s.false_negatives = views
         .iter()
-        .zip(&door_used)
-        .filter(|(v, used)| v.detectable && !**used)
+        .zip(&found)
+        .filter(|(v, f)| v.detectable && f.is_none())
         .count();
     s
 }

@@ -26,8 +26,8 @@ use crate::geom::{Pose2, Vec2};
 use crate::learn::classify::forest::{Forest, ForestOptions};
 use crate::learn::classify::{argmax, Data};
 use crate::learn::doors::{
-    doors_in_view, score, window_label, Detection, DetectorFile, DoorDetector, DoorView, LabelRule,
-    Score, WindowFeatures, WindowLabel, DOOR, MATCH_TOLERANCE_RAD, NOT_DOOR,
+    doors_in_view, match_views, score, window_label, Detection, DetectorFile, DoorDetector,
+    DoorView, LabelRule, Score, WindowFeatures, WindowLabel, DOOR, MATCH_TOLERANCE_RAD, NOT_DOOR,
 };
 use crate::model_file::VersionedModel;
 use crate::omni::OmniRig;
@@ -35,6 +35,8 @@ use crate::progress::Progress;
 use crate::sim::render::{Illumination, OmniRenderer, RenderParams, SensorNoise};
 use crate::sim::world::World;
 
+/// Width of the range bins of the evaluation's recall (m).
+const RANGE_BIN_M: f64 = 1.0;
 /// Smallest footprint clearance of a sampled pose (m).
 const POSE_CLEARANCE_M: f64 = 0.2;
 /// Sensor noise of the rendered frames (grey levels).
@@ -546,6 +548,8 @@ pub struct DoorEvalReport {
     pub total: Score,
     pub precision: f64,
     pub recall: f64,
+    /// Recall by the door's range: (from m, to m, found, detectable).
+    pub recall_by_range: Vec<(f64, f64, usize, usize)>,
     /// Mean |azimuth error| of the true positives.
     pub mean_abs_azimuth_error_deg: f64,
     /// Detection time a frame (unwrap, HOG, 90 windows through the forest), mean.
@@ -574,6 +578,11 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
     let mut worlds = Vec::new();
     let mut total = Score::default();
     let (mut err_sum, mut detect_s) = (0.0, 0.0);
+    // (found, detectable) per RANGE_BIN_M of range from the rule's minimum.
+    let bins = ((rule.max_range_m - rule.min_range_m) / RANGE_BIN_M)
+        .ceil()
+        .max(1.0) as usize;
+    let mut by_range = vec![(0usize, 0usize); bins];
     let mut images_written = 0usize;
     let stage = progress.stage("detect", (job.worlds.len() * job.poses_per_world) as u64);
     for (wi, path) in job.worlds.iter().enumerate() {
@@ -588,7 +597,18 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
             let views = doors_in_view(&frames.world, &pose, &rule);
             detectable += views.iter().filter(|v| v.detectable).count();
             let one = score(&detections, &views);
-            err_sum += matched_error_sum(&detections, &views);
+            for (v, f) in views.iter().zip(match_views(&detections, &views)) {
+                if !v.detectable {
+                    continue;
+                }
+                let bin = (((v.range_m - rule.min_range_m) / RANGE_BIN_M) as usize)
+                    .min(by_range.len() - 1);
+                by_range[bin].1 += 1;
+                if let Some((_, e)) = f {
+                    by_range[bin].0 += 1;
+                    err_sum += e;
+                }
+            }
             if let Some((dir, max)) = &job.images {
                 if images_written < *max {
                     let name = format!("{}_{images_written:03}.png", frames.world.name());
@@ -626,6 +646,14 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
             (err_sum / total.true_positives as f64).to_degrees()
         },
         total,
+        recall_by_range: by_range
+            .iter()
+            .enumerate()
+            .map(|(i, &(found, all))| {
+                let from = rule.min_range_m + i as f64 * RANGE_BIN_M;
+                (from, (from + RANGE_BIN_M).min(rule.max_range_m), found, all)
+            })
+            .collect(),
         detect_ms_per_frame: 1000.0 * detect_s / frames,
         seconds: started.elapsed().as_secs_f64(),
     };
@@ -637,30 +665,6 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
             .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(report)
-}
-
-/// The summed |azimuth error| of the matches `score` makes (the same greedy matching).
-fn matched_error_sum(detections: &[Detection], views: &[DoorView]) -> f64 {
-    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
-    for (i, d) in detections.iter().enumerate() {
-        for (j, v) in views.iter().enumerate() {
-            let e = crate::geom::wrap_angle(d.azimuth_rad - v.azimuth_rad).abs();
-            if v.detectable && e <= v.match_tolerance_rad() {
-                pairs.push((e, i, j));
-            }
-        }
-    }
-    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (mut du, mut vu) = (vec![false; detections.len()], vec![false; views.len()]);
-    let mut sum = 0.0;
-    for (e, i, j) in pairs {
-        if !du[i] && !vu[j] {
-            du[i] = true;
-            vu[j] = true;
-            sum += e;
-        }
-    }
-    sum
 }
 
 /// The grey panorama with, below it, a 48 px strip of the cumulative probability (white),
