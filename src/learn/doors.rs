@@ -1,8 +1,8 @@
 //! Door detection in the panorama (thesis App. E): HOG with 8 px cells over fixed-size
-//! windows of the unwrapped omni image, a 100-tree random forest saying "door" or "not
-//! door" per window, and the thesis's sliding window: the window's probability is added to
-//! every panorama column it covers and the columns whose cumulative probability exceeds 0.7
-//! are door regions, one detection (with an azimuth) per region.
+//! windows of the unwrapped omni image, a random forest saying "door" or "not door" per
+//! window, and the thesis's sliding window: each window's probability is added up over the
+//! panorama columns, the columns whose cumulative probability exceeds 0.7 are door regions,
+//! one detection (with an azimuth) per region.
 //!
 //! - **Panorama**: the existing unwrap (`omni::Remap::panorama`), 720 × 112 px at 0.5° a
 //!   pixel in both directions, elevations −41°…+15°: from the floor 0.52 m away (closer
@@ -18,21 +18,22 @@
 //!   pose (no wall between the robot and its centre or a post) has its centre in the span;
 //!   the rest (a far, oblique or close door in the span) is *left out* of training and of
 //!   the scores.
-//! - **Cumulative probability** ([`DoorDetector::process`]): the thesis adds the windows'
-//!   probabilities up and thresholds at 0.7 without saying how the sum is scaled; here a
-//!   column's sum is divided by the number of windows covering it (8), so 0.7 stays a
-//!   probability: a column is a door column when the windows over it say "door" with 0.7
-//!   on average. With the label rule above, a door's centre column is covered only by door
-//!   windows, so a perfect classifier gives it 1 and 0.625 three cells away: a region
-//!   5 cells (20°) wide. A region with two peaks that dip [`SPLIT_DIP`] between them is
-//!   split there (doors down a corridor lie close in azimuth). A detection's azimuth is the
-//!   cumulative-weighted circular mean of its cells' centres.
+//! - **Cumulative probability** ([`cumulate`]): the thesis adds the windows' probabilities
+//!   up and thresholds at 0.7 without saying how the sum is scaled; here every window adds
+//!   its probability to the [`MASK_CELLS`] = 4 cells (16°) at its centre and a cell's sum
+//!   is divided by the 4 windows adding to it, so 0.7 stays a probability. Over the centre
+//!   cells only, because a window whose door lies at its edge sees half the door and is
+//!   the least sure (on the development split, adding over all 8 cells found 0.70 of the
+//!   doors, over the 4 centre cells 0.78). A region with two peaks that dip [`SPLIT_DIP`]
+//!   between them is split there (doors down a corridor lie close in azimuth). A
+//!   detection's azimuth is the cumulative-weighted circular mean of its cells' centres.
 //! - **Scores** ([`score`]): a detection matches a detectable door when its azimuth lies
 //!   between the door's posts or within [`MATCH_TOLERANCE_RAD`] (8°, two cells) of the
-//!   door's, each door at most once, nearest first; unmatched detections on a seen but undetectable door (between its
-//!   posts, widened by the tolerance: a door 0.7 m away spans 70°) count neither way; the
-//!   other unmatched detections (a second detection of one door among them) are false
-//!   positives, the unmatched detectable doors false negatives.
+//!   door's, each door at most once, nearest first; unmatched detections on a seen but
+//!   undetectable door (between its posts, widened by the tolerance: a door 0.7 m away
+//!   spans 70°) count neither way; the other unmatched detections (a second detection of
+//!   one door among them) are false positives, the unmatched detectable doors false
+//!   negatives.
 
 use serde::{Deserialize, Serialize};
 
