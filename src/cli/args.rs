@@ -1001,4 +1001,10 @@ pub struct EvalDoorsArgs {
     pub images: Option<PathBuf>,
     #[arg(long, default_value_t = 12)]
     pub image_count: usize,
+    /// Door-passing episodes after the scores (`decide::door_pass`: steer at the nearest
+    /// detected door ahead, straight on when it is too close to detect), the worlds in
+    /// turn, from 1.6–2.2 m before a random door facing it ± 20°; passed, contacts and
+    /// timeouts (40 s) in the report. 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub pass_starts: usize,
 }

@@ -432,6 +432,7 @@ fn eval_doors(a: EvalDoorsArgs, show: Show) -> anyhow::Result<()> {
             seed: a.seed,
             out: a.out,
             images: a.images.map(|d| (d, a.image_count)),
+            pass_starts: a.pass_starts,
         },
         &Progress::for_stderr("eval-doors", show),
     )?;

@@ -9,9 +9,12 @@
 //! hands over to (`escape`). A learned set may have scenario behaviors instead of corridor
 //! following (thesis §5.3): one per scenario label, the one of the percept's label
 //! (`scenario`, the classifier stage) cruising in the corridor behavior's place. Without
-//! fresh visual features the learned set stops the robot.
+//! fresh visual features the learned set stops the robot. `door_pass` steers through the
+//! door the door detector finds ahead (thesis App. E; measured by `eval-doors`, not yet a
+//! behavior of the `Controller`).
 
 pub mod coordinate;
+pub mod door_pass;
 pub mod escape;
 pub mod learned;
 pub mod policy;

@@ -17,7 +17,8 @@
 //! `min_leaf` rows, which with the tree count sets the file's size) reports its
 //! out-of-bag error and confusion. Evaluation runs the sliding-window detector on every
 //! frame and scores the detections against the doors the world file places
-//! (`learn::doors::score`).
+//! (`learn::doors::score`); with `pass_starts` it then drives door-passing episodes with
+//! `decide::door_pass` ([`PassReport`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -82,6 +83,8 @@ pub struct DoorEvalJob {
     pub out: Option<PathBuf>,
     /// Write the first N panoramas with their cumulative probability as PNGs here.
     pub images: Option<(PathBuf, usize)>,
+    /// Door-passing episodes after the detection scores (0: none).
+    pub pass_starts: usize,
 }
 
 /// Renders a world's seeded random frames.
@@ -154,6 +157,12 @@ impl Frames {
     /// Renders a random frame into `self.rgb`; returns its pose.
     fn next(&mut self) -> anyhow::Result<Pose2> {
         let pose = self.pose()?;
+        self.render_at(&pose)?;
+        Ok(pose)
+    }
+
+    /// Renders the frame at `pose` (random illumination, noise) into `self.rgb`.
+    fn render_at(&mut self, pose: &Pose2) -> anyhow::Result<()> {
         let light = Illumination {
             gain: self.rng.random_range(0.8..1.2),
             colour_temperature: self.rng.random_range(-0.3..0.3),
@@ -163,9 +172,9 @@ impl Frames {
             ),
         };
         self.renderer
-            .render(&pose, &light, &mut self.clean, &mut self.mask)?;
+            .render(pose, &light, &mut self.clean, &mut self.mask)?;
         self.noise.apply(&self.clean, &mut self.rgb)?;
-        Ok(pose)
+        Ok(())
     }
 }
 
@@ -559,7 +568,136 @@ pub struct DoorEvalReport {
     pub mean_abs_azimuth_error_deg: f64,
     /// Detection time a frame (unwrap, HOG, 90 windows through the forest), mean.
     pub detect_ms_per_frame: f64,
+    /// The door-passing episodes, when asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub passing: Option<PassReport>,
     pub seconds: f64,
+}
+
+/// Door passing (`decide::door_pass`) from seeded starts before the doors of the worlds.
+#[derive(Debug, Clone, Serialize)]
+pub struct PassReport {
+    pub starts: usize,
+    pub passed: usize,
+    pub contacts: usize,
+    pub timeouts: usize,
+    pub max_time_s: f64,
+    pub episodes: Vec<PassEpisode>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PassEpisode {
+    pub world: String,
+    pub door: usize,
+    /// Start pose (x m, y m, heading deg).
+    pub start: (f64, f64, f64),
+    pub outcome: &'static str,
+    pub time_s: f64,
+}
+
+/// Control period of the door-passing episodes (the thesis's 10 Hz).
+const PASS_DT_S: f64 = 0.1;
+/// Longest episode: 2.2 m at 0.15 m/s is 15 s; turning in place adds a few.
+const PASS_MAX_S: f64 = 40.0;
+/// Past the wall by this much the door is passed.
+const PASSED_M: f64 = 0.6;
+
+/// Runs `starts` door-passing episodes, the worlds in turn: a random door, a random side;
+/// the start 1.6–2.2 m from the wall on the door's normal, up to 0.8 m to either side of
+/// it, facing the door's centre ± 20°, its footprint ≥ 0.2 m clear and the door's centre in
+/// line of sight. Each 0.1 s tick renders the frame (random illumination, noise σ 3), runs
+/// the detector and the behavior, and moves the robot kinematically by the command. An
+/// episode fails on a contact (the footprint touches a wall or box) or after 40 s; it
+/// succeeds when the robot crossed the wall line between the posts and is 0.6 m past it.
+fn pass_doors(
+    job: &DoorEvalJob,
+    rig: &OmniRig,
+    detector: &mut DoorDetector,
+    progress: &Progress,
+) -> anyhow::Result<PassReport> {
+    use crate::decide::door_pass::DoorPass;
+    use crate::sim::kinematics::integrate_twist;
+    let mut worlds = Vec::new();
+    for (wi, path) in job.worlds.iter().enumerate() {
+        worlds.push(Frames::new(
+            path,
+            rig,
+            job.seed.wrapping_add(77 + 1000 * wi as u64),
+        )?);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed.wrapping_add(4242));
+    let mut detections = Vec::with_capacity(16);
+    let mut episodes = Vec::new();
+    let stage = progress.stage("door passing", job.pass_starts as u64);
+    for s in 0..job.pass_starts {
+        let frames = &mut worlds[s % job.worlds.len()];
+        let doors = frames.world.doors().to_vec();
+        let (door_index, side, start) = 'found: {
+            for _ in 0..10_000 {
+                let di = rng.random_range(0..doors.len());
+                let d = &doors[di];
+                let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                let n = Vec2::new(d.heading_rad.cos(), d.heading_rad.sin()) * side;
+                let p = d.centre - n * rng.random_range(1.6..2.2)
+                    + d.along() * rng.random_range(-0.8..0.8);
+                let to = d.centre - p;
+                let heading = to.y.atan2(to.x) + rng.random_range(-20f64..20.0).to_radians();
+                let pose = Pose2::new(p.x, p.y, heading);
+                let in_sight = frames
+                    .world
+                    .raycast(p, to.y.atan2(to.x), to.norm())
+                    .is_none_or(|hit| hit >= to.norm() - 1e-3);
+                if in_sight && frames.world.footprint_clearance_m(&pose) >= POSE_CLEARANCE_M {
+                    break 'found (di, side, pose);
+                }
+            }
+            anyhow::bail!("world {}: no door-passing start found", frames.world.name());
+        };
+        let d = &doors[door_index];
+        let n = Vec2::new(d.heading_rad.cos(), d.heading_rad.sin()) * side;
+        let along = |p: &Pose2| (p.position() - d.centre).dot(n);
+        let mut pose = start;
+        let mut behavior = DoorPass::new();
+        let (mut crossed, mut outcome, mut t) = (false, "timeout", 0.0);
+        while t < PASS_MAX_S {
+            frames.render_at(&pose)?;
+            detector.process(&frames.rgb, &mut detections)?;
+            let (v, w) = behavior.step(&detections);
+            let next = integrate_twist(&pose, v, w, PASS_DT_S);
+            t += PASS_DT_S;
+            if frames.world.footprint_intersects(&next) {
+                outcome = "contact";
+                break;
+            }
+            if along(&pose) < 0.0 && along(&next) >= 0.0 {
+                let lateral = (next.position() - d.centre).dot(d.along());
+                crossed = lateral.abs() <= d.width_m / 2.0;
+            }
+            pose = next;
+            if crossed && along(&pose) >= PASSED_M {
+                outcome = "passed";
+                break;
+            }
+        }
+        episodes.push(PassEpisode {
+            world: frames.world.name().to_string(),
+            door: door_index,
+            start: (start.x_m, start.y_m, start.heading_rad.to_degrees()),
+            outcome,
+            time_s: t,
+        });
+        stage.inc(1);
+    }
+    stage.finish();
+    let count = |o: &str| episodes.iter().filter(|e| e.outcome == o).count();
+    Ok(PassReport {
+        starts: job.pass_starts,
+        passed: count("passed"),
+        contacts: count("contact"),
+        timeouts: count("timeout"),
+        max_time_s: PASS_MAX_S,
+        episodes,
+    })
 }
 
 /// `eval-doors`: the detector on rendered frames of `worlds`, scored against their doors.
@@ -636,6 +774,12 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
     }
     stage.finish();
     let frames = (job.worlds.len() * job.poses_per_world) as f64;
+    let detect_ms_per_frame = 1000.0 * detect_s / frames;
+    let passing = if job.pass_starts > 0 {
+        Some(pass_doors(job, &rig, &mut detector, progress)?)
+    } else {
+        None
+    };
     let report = DoorEvalReport {
         model: job.model.display().to_string(),
         seed: job.seed,
@@ -659,7 +803,8 @@ pub fn eval_doors(job: &DoorEvalJob, progress: &Progress) -> anyhow::Result<Door
                 (from, (from + RANGE_BIN_M).min(rule.max_range_m), found, all)
             })
             .collect(),
-        detect_ms_per_frame: 1000.0 * detect_s / frames,
+        detect_ms_per_frame,
+        passing,
         seconds: started.elapsed().as_secs_f64(),
     };
     if let Some(out) = &job.out {
