@@ -158,11 +158,13 @@ fn perceive_on_a_recording_frame_matches_the_same_frame_as_an_image() {
 /// components is refused by name.
 #[test]
 fn perceive_with_a_set_on_components_adds_them() {
+    let dir = tempfile::tempdir().unwrap();
     let json = |config: Option<&str>| {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_omnipilot"));
         cmd.args(["perceive", "--world"])
             .arg(root().join("worlds/corridor_eval.toml"))
-            .args(["--pose", "2,1.5,0.2", "--json"]);
+            .args(["--pose", "2,1.5,0.2", "--json", "--out"])
+            .arg(dir.path().join("overlay.png"));
         if let Some(c) = config {
             cmd.arg("--config").arg(root().join(c));
         }
