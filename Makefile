@@ -227,6 +227,8 @@ eval: build
 	$(BIN) eval --config models/corridor_pcr.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor_pcr
 	$(BIN) eval --config models/avoid_pcr.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid_pcr
 	$(BIN) eval --config models/pcr.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_pcr
+	$(BIN) eval --config models/scenario_pcr.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_pcr_corridor
+	$(BIN) eval --config models/scenario_pcr.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_pcr_avoid
 	for m in monolithic monolithic_ann arbitration pcr arbitration_pcr; do \
 	  $(BIN) eval --config models/$$m.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/$${m}_corridor || exit 1; \
 	  $(BIN) eval --config models/$$m.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/$${m}_avoid || exit 1; \
