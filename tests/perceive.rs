@@ -206,3 +206,39 @@ fn perceive_with_a_set_on_components_adds_them() {
         "{err}"
     );
 }
+
+/// `--doors` runs the shipped door detector on the frame: 2 m before the first door of the
+/// held-out `doors_eval_b.toml` (centre (1.70, 1.40), facing +y through it) a detection
+/// lies within the match tolerance of straight ahead; without the flag there is no
+/// "doors" key.
+#[test]
+fn perceive_with_the_door_detector_finds_the_door_ahead() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |doors: bool| -> serde_json::Value {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_omnipilot"));
+        cmd.args(["perceive", "--world"])
+            .arg(root().join("worlds/doors_eval_b.toml"))
+            .args(["--pose", "1.70,-0.60,90", "--json", "--out"])
+            .arg(dir.path().join("overlay.png"));
+        if doors {
+            cmd.arg("--doors").arg(root().join("models/doors_rf.json"));
+        }
+        let out = cmd.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    assert!(run(false).get("doors").is_none());
+    let with = run(true);
+    let tolerance_deg = omnipilot::learn::doors::MATCH_TOLERANCE_RAD.to_degrees();
+    let ahead = with["doors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|d| d["azimuth_deg"].as_f64().unwrap().abs() <= tolerance_deg)
+        .count();
+    assert_eq!(ahead, 1, "{}", with["doors"]);
+}

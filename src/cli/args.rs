@@ -574,6 +574,11 @@ pub struct PerceiveArgs {
     /// model (m).
     #[arg(long, default_value_t = 0.8)]
     pub free_ahead_m: f32,
+    /// A door detector (`omnipilot train doors`, e.g. models/doors_rf.json) to run on the
+    /// frame: its detections (robot-frame azimuth, cumulative probability, width) are
+    /// printed, and in --json as "doors": [{"azimuth_deg", "peak", "width_deg"}].
+    #[arg(long)]
+    pub doors: Option<PathBuf>,
     /// A behavior set with a [scenario] classifier or behaviors on principal components:
     /// the frame's scenario (label and class probabilities) is printed, and in --json as
     /// "scenario": {"label", "p"}; the features then hold the set's components pc_01….

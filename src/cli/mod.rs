@@ -713,6 +713,7 @@ fn perceive_frame(a: PerceiveArgs) -> anyhow::Result<()> {
         out: Some(a.out.clone()),
         passes: a.passes,
         free_ahead_m: a.free_ahead_m,
+        doors: a.doors,
         config: a.config,
     })?;
     if a.json {

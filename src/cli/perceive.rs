@@ -78,6 +78,8 @@ pub struct PerceiveOptions {
     pub passes: usize,
     /// Image mode: free floor assumed ahead of the robot for the floor seed (m).
     pub free_ahead_m: f32,
+    /// A door detector (`train doors`) to run on the frame.
+    pub doors: Option<PathBuf>,
     /// A behavior set whose `[scenario]` classifier labels the frame.
     pub config: Option<PathBuf>,
 }
@@ -110,6 +112,8 @@ pub struct Perception {
     /// The config's scenario classifier on this frame (with `--config` naming a set that has
     /// one).
     pub scenario: Option<crate::decide::scenario::ScenarioEstimate>,
+    /// The door detector's detections on this frame (with `doors`).
+    pub doors: Option<Vec<crate::learn::doors::Detection>>,
 }
 
 impl Perception {
@@ -131,6 +135,19 @@ impl Perception {
                 .map(|s| (s.name().to_string(), json_number(e.p[*s as usize])))
                 .collect();
             out.insert("scenario".into(), json!({"label": e.label.name(), "p": p}));
+        }
+        if let Some(doors) = &self.doors {
+            let d: Vec<Value> = doors
+                .iter()
+                .map(|d| {
+                    json!({
+                        "azimuth_deg": d.azimuth_rad.to_degrees(),
+                        "peak": d.peak,
+                        "width_deg": d.width_rad.to_degrees(),
+                    })
+                })
+                .collect();
+            out.insert("doors".into(), Value::Array(d));
         }
         if let Some(t) = &self.truth {
             let sectors: Vec<Value> = t
@@ -183,6 +200,18 @@ impl std::fmt::Display for Perception {
                 "\nscenario: {} (p corridor {:.3}, open {:.3}, cluttered {:.3})",
                 e.label, e.p[0], e.p[1], e.p[2]
             )?;
+        }
+        if let Some(doors) = &self.doors {
+            write!(f, "\ndoors: {}", doors.len())?;
+            for d in doors {
+                write!(
+                    f,
+                    "\n  at {:+.1} deg (cumulative p {:.2}, {:.1} deg wide)",
+                    d.azimuth_rad.to_degrees(),
+                    d.peak,
+                    d.width_rad.to_degrees()
+                )?;
+            }
         }
         if let Some(t) = &self.truth {
             write!(
@@ -320,6 +349,19 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         }
     };
 
+    let doors = match &opts.doors {
+        None => None,
+        Some(path) => {
+            use crate::model_file::VersionedModel;
+            let file = crate::learn::doors::DetectorFile::load(path)?;
+            let mut detector = crate::learn::doors::DoorDetector::new(file, &rig)
+                .with_context(|| format!("door detector {}", path.display()))?;
+            let mut found = Vec::new();
+            detector.process(&frame.rgb, &mut found)?;
+            Some(found)
+        }
+    };
+
     if let Some(path) = &opts.out {
         let img = overlay(&rig, &frame, &out.floor_mask, &red, &green, &features);
         img.save(path)
@@ -330,6 +372,7 @@ pub fn perceive(opts: &PerceiveOptions) -> anyhow::Result<Perception> {
         truth,
         marker_pixels,
         scenario,
+        doors,
     })
 }
 
