@@ -35,7 +35,7 @@ use anyhow::{bail, Context, Result};
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
 use crate::learn::instance::{InstanceModel, Neighbours};
-use crate::learn::model::{is_component, AnyModel, InputRange};
+use crate::learn::model::{AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
 use crate::model_file::VersionedModel;
 use crate::perception::features::{catalog::PC, Feature, FeatureVector};
@@ -124,14 +124,15 @@ impl LearnedBehavior {
         };
         // Only a feedforward network names the PCA its components come from.
         let feature = |name: &str| {
-            if is_component(name) {
+            let f = catalog_feature(name)?;
+            if f.is_component() {
                 bail!(
                     "{}: input {name:?} is a principal component; only a feedforward network \
                      (with its pca file) reads components",
                     model.display()
                 );
             }
-            catalog_feature(name)
+            Ok(f)
         };
         let mut pca = None;
         let command_of = |name: &str| {

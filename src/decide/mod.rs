@@ -130,35 +130,45 @@ pub struct LearnedController {
     handover: escape::Handover,
     v_max_m_s: f64,
     w_max_rad_s: f64,
-    /// The one PCA the set's networks on principal components read (see [`set_pca`]).
-    pca: Option<(Pca, usize)>,
 }
 
-/// The set's PCA: the pipeline projects every frame onto one PCA, so every behavior that
-/// reads components must name the same one (the same model, compared by value); the count
-/// is the most any of them reads. A second PCA is refused with both model files.
-fn set_pca(c: &LearnedController) -> anyhow::Result<Option<(Pca, usize)>> {
-    let mut found: Option<(Pca, usize, &'static str)> = None;
-    let every = c
-        .behaviors
-        .iter()
-        .flatten()
-        .chain(c.by_scenario.iter().flat_map(|b| b.iter()))
-        .chain(c.monolithic.iter())
-        .chain(c.escape.iter());
-    for b in every {
-        let Some((pca, k)) = b.pca() else { continue };
-        match &mut found {
-            None => found = Some((pca.clone(), k, b.kind.name())),
-            Some((p, n, _)) if p == pca => *n = (*n).max(k),
-            Some((_, _, first)) => anyhow::bail!(
-                "the {} behavior reads the components of another PCA than the {first} \
-                 behavior: the pipeline projects onto one PCA per behavior set",
-                b.kind.name()
-            ),
-        }
+impl LearnedController {
+    /// Every behavior of the set, the escape too.
+    fn every_behavior(&self) -> impl Iterator<Item = &LearnedBehavior> {
+        self.behaviors
+            .iter()
+            .flatten()
+            .chain(self.by_scenario.iter().flat_map(|b| b.iter()))
+            .chain(self.monolithic.iter())
+            .chain(self.escape.iter())
     }
-    Ok(found.map(|(p, k, _)| (p, k)))
+
+    /// The set's PCA: the pipeline projects each frame onto one PCA ([`Self::check_one_pca`]
+    /// holds at load), and as many components as any behavior reads.
+    fn pca(&self) -> Option<(&Pca, usize)> {
+        let mut reading = self.every_behavior().filter_map(|b| b.pca());
+        let (pca, k) = reading.next()?;
+        Some((pca, reading.fold(k, |k, (_, n)| k.max(n))))
+    }
+
+    /// Refuses a set whose behaviors read the components of two PCAs (compared by value),
+    /// naming both behaviors.
+    fn check_one_pca(&self) -> anyhow::Result<()> {
+        let mut first: Option<(&Pca, &'static str)> = None;
+        for b in self.every_behavior() {
+            let Some((pca, _)) = b.pca() else { continue };
+            match first {
+                None => first = Some((pca, b.kind.name())),
+                Some((p, _)) if p == pca => {}
+                Some((_, name)) => anyhow::bail!(
+                    "the {} behavior reads the components of another PCA than the {name} \
+                     behavior: the pipeline projects onto one PCA per behavior set",
+                    b.kind.name()
+                ),
+            }
+        }
+        Ok(())
+    }
 }
 
 /// What decides: the sonar wander or the learned set.
@@ -233,11 +243,9 @@ impl Controller {
                     handover: escape::Handover::new(set.coordination.blocked_after_s),
                     v_max_m_s: limits.max_v_m_s,
                     w_max_rad_s,
-                    pca: None,
                 };
-                let mut controller = Box::new(controller);
-                controller.pca = set_pca(&controller)?;
-                Behavior::Learned(controller)
+                controller.check_one_pca()?;
+                Behavior::Learned(Box::new(controller))
             }
         };
         Ok(Self { behavior })
@@ -247,7 +255,7 @@ impl Controller {
     /// principal components, and how many components (`None` if none reads them).
     pub fn pca(&self) -> Option<(&Pca, usize)> {
         match &self.behavior {
-            Behavior::Learned(c) => c.pca.as_ref().map(|(p, k)| (p, *k)),
+            Behavior::Learned(c) => c.pca(),
             Behavior::Wander(_) => None,
         }
     }

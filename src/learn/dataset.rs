@@ -52,6 +52,12 @@ impl Dataset {
         &self.states[row * d..(row + 1) * d]
     }
 
+    /// State column `c` over every row.
+    pub fn state_column(&self, c: usize) -> Vec<f64> {
+        let d = self.state_names.len();
+        self.states.iter().skip(c).step_by(d).copied().collect()
+    }
+
     /// The rows `keep` (in that order) as a new data set with the same columns and groups.
     pub fn select_rows(&self, keep: &[usize]) -> Dataset {
         let (d, dv) = (self.state_names.len(), self.velocity_names.len());

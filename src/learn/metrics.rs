@@ -74,6 +74,24 @@ pub fn rmse(predicted: &[f64], target: &[f64]) -> Result<f64, MetricsError> {
     Ok(mse(predicted, target)?.sqrt())
 }
 
+/// Pearson's correlation coefficient of two series of the same length (0 when either is
+/// constant).
+pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    if sxx > 0.0 && syy > 0.0 {
+        sxy / (sxx * syy).sqrt()
+    } else {
+        0.0
+    }
+}
+
 /// RMSE / std(target) = √NMSE.
 pub fn nrmse(predicted: &[f64], target: &[f64]) -> Result<f64, MetricsError> {
     Ok(nmse(predicted, target)?.sqrt())

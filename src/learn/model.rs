@@ -278,11 +278,6 @@ pub struct AnnFile {
     pub pca: Option<String>,
 }
 
-/// Whether a feature name is one of the principal components `pc_01`…`pc_20`.
-pub fn is_component(name: &str) -> bool {
-    crate::perception::features::Feature::from_name(name).is_some_and(|f| f.is_component())
-}
-
 /// Per-input minimum and maximum over the training rows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -752,23 +752,6 @@ impl std::fmt::Display for NetworkFusionReport {
     }
 }
 
-/// Pearson's correlation coefficient of two series (0 when either is constant).
-fn pearson(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in x.iter().zip(y) {
-        sxy += (a - mx) * (b - my);
-        sxx += (a - mx).powi(2);
-        syy += (b - my).powi(2);
-    }
-    if sxx > 0.0 && syy > 0.0 {
-        sxy / (sxx * syy).sqrt()
-    } else {
-        0.0
-    }
-}
-
 /// RMSE of `ann` on `rows` of `data`.
 fn network_rmse(ann: &crate::learn::ann::Ann, data: &Dataset, rows: &[usize]) -> Result<f64> {
     let rows = data.select_rows(rows);
@@ -813,11 +796,11 @@ pub fn train_monolithic_network(
     let correlations: Vec<(String, f64)> = candidates
         .iter()
         .map(|&c| {
-            let d = all.d();
-            let x: Vec<f64> = (0..all.data.len())
-                .map(|i| all.data.states[i * d + c])
-                .collect();
-            (pool[c].clone(), pearson(&x, &all.data.velocities))
+            let x = all.data.state_column(c);
+            (
+                pool[c].clone(),
+                crate::learn::metrics::pearson(&x, &all.data.velocities),
+            )
         })
         .collect();
     let w = distance_weights(&all.data.states, all.d(), Scaling::Range);

@@ -37,7 +37,7 @@ use super::{DemoTable, REACTION_DELAY_S};
 use crate::learn::classify::select::forward_chain_by;
 use crate::learn::dataset::Dataset;
 use crate::learn::fit::AnnTrainReport;
-use crate::learn::metrics::{k_fold_by_group, nmse};
+use crate::learn::metrics::{k_fold_by_group, nmse, pearson};
 use crate::learn::model::AnnFile;
 use crate::perception::features::catalog::PC;
 use crate::progress::Progress;
@@ -221,29 +221,6 @@ pub fn pcr_cv_nmse(data: &Dataset, seed: u64) -> Result<f64> {
     Ok(nmse(&predicted, &target)?)
 }
 
-/// Pearson correlation of column `c` of the states with the output.
-fn correlation(data: &Dataset, c: usize) -> f64 {
-    let d = data.state_names.len();
-    let n = data.len() as f64;
-    let x = |i: usize| data.states[i * d + c];
-    let (mx, my) = (
-        (0..data.len()).map(x).sum::<f64>() / n,
-        data.velocities.iter().sum::<f64>() / n,
-    );
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for i in 0..data.len() {
-        let (a, b) = (x(i) - mx, data.velocities[i] - my);
-        sxy += a * b;
-        sxx += a * a;
-        syy += b * b;
-    }
-    if sxx > 0.0 && syy > 0.0 {
-        sxy / (sxx * syy).sqrt()
-    } else {
-        0.0
-    }
-}
-
 /// Trains the behavior network on principal components (see the module doc); `tables` hold
 /// the `pc_` columns, and the components finite and varying on them are the candidates.
 pub fn train_pcr_behavior(
@@ -279,7 +256,12 @@ pub fn train_pcr_behavior(
     let all = ann_dataset(&triplet_dataset(tables, &spec)?, reaction_rows);
     let rows = all.len();
     let correlations: Vec<(String, f64)> = (0..pool.len())
-        .map(|c| (pool[c].clone(), correlation(&all, c)))
+        .map(|c| {
+            (
+                pool[c].clone(),
+                pearson(&all.state_column(c), &all.velocities),
+            )
+        })
         .collect();
     let max_inputs = options.max_inputs.clamp(1, pool.len());
     let selection = thin(&all, rows.div_ceil(MAX_PCR_POINTS));
