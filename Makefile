@@ -76,7 +76,8 @@ models: build
 	  models/escape_ann.json models/corridor_rnn.json models/avoid_rnn.json \
 	  models/scenario_corridor_ann.json models/scenario_open_ann.json models/scenario_cluttered_ann.json \
 	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json \
-	  models/corridor_pcr.json models/avoid_pcr.json models/doors_rf.json
+	  models/corridor_pcr.json models/avoid_pcr.json models/doors_rf.json \
+	  models/context_corridor.json models/context_open.json models/context_cluttered.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
@@ -152,6 +153,19 @@ models/scenario_open_ann.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.c
 models/scenario_cluttered_ann.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv
 	$(MODEL_BIN) train scenario-model --scenario cluttered --csv $^ --seed 1 --out $@
 
+# The context sets of models/scenario-context.toml (thesis §5.2, README "Context matching
+# at run time"): per scenario the labelled context segments of the scenario models'
+# recordings with their context RNNs (next κ from the last 5 trace elements); the
+# cross-validation report and its plot beside each.
+models/context_corridor.json: $(DEMO)/corridor.csv
+models/context_open.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.csv
+models/context_cluttered.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv
+models/context_%.json:
+	$(MODEL_BIN) train context $(addprefix --csv ,$^) --scenario $* --out out/context/model_$*
+	cp out/context/model_$*/context_set.json $@
+	cp out/context/model_$*/context_cv.json $(@:.json=.report.json)
+	cp out/context/model_$*/context_cv.svg $(@:.json=.svg)
+
 # Context by perceptual trace (thesis §5.2, README "Context by perceptual trace"): a
 # shorter scenario recording of its own in out/context and the models' labelled corridor
 # and avoid demonstrations, then the "add one more" CV per scenario and over all three.
@@ -208,7 +222,8 @@ models/homing_ann.json: $(DEMO)/homing.csv
 # (models/corridor.toml …, learned.toml) and then the dynamical systems (models/*_ds.toml,
 # learned_ds.toml) the same way, and the
 # scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
-# scenario models' set (models/scenario.toml), the two monolithic sets (models/monolithic.toml,
+# scenario models' set (models/scenario.toml) and the context matching set
+# (models/scenario-context.toml), the two monolithic sets (models/monolithic.toml,
 # monolithic_ann.toml), the learned arbitration (models/arbitration.toml) and the sets on
 # principal components (models/corridor_pcr.toml, avoid_pcr.toml, pcr.toml,
 # arbitration_pcr.toml) in the corridor and avoidance evaluations. Each writes
@@ -229,6 +244,8 @@ eval: build
 	$(BIN) eval --config models/pcr.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_pcr
 	$(BIN) eval --config models/scenario_pcr.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_pcr_corridor
 	$(BIN) eval --config models/scenario_pcr.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_pcr_avoid
+	$(BIN) eval --config models/scenario-context.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_context_corridor
+	$(BIN) eval --config models/scenario-context.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_context_avoid
 	for m in monolithic monolithic_ann arbitration pcr arbitration_pcr; do \
 	  $(BIN) eval --config models/$$m.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/$${m}_corridor || exit 1; \
 	  $(BIN) eval --config models/$$m.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/$${m}_avoid || exit 1; \

@@ -116,6 +116,43 @@ impl<E: std::error::Error + 'static> ModelFileError<E> {
             _ => None,
         }
     }
+
+    /// The same error with its validation reason converted (a loader of several kinds
+    /// reports them in one error type).
+    pub fn map_reason<F: std::error::Error + 'static>(
+        self,
+        f: impl FnOnce(E) -> F,
+    ) -> ModelFileError<F> {
+        match self {
+            Self::Read(e) => ModelFileError::Read(e),
+            Self::Write { path, source } => ModelFileError::Write { path, source },
+            Self::Parse { path, at, message } => ModelFileError::Parse { path, at, message },
+            Self::Version {
+                path,
+                found,
+                expected,
+                kind,
+            } => ModelFileError::Version {
+                path,
+                found,
+                expected,
+                kind,
+            },
+            Self::Kind {
+                path,
+                found,
+                expected,
+            } => ModelFileError::Kind {
+                path,
+                found,
+                expected,
+            },
+            Self::Invalid { path, reason } => ModelFileError::Invalid {
+                path,
+                reason: f(reason),
+            },
+        }
+    }
 }
 
 /// The two keys every model file starts with.

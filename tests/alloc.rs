@@ -223,10 +223,12 @@ fn steady_state_control_tick_allocates_nothing() {
     // The shipped learned set: perception, the three networks, coordination, safety; the
     // same with the two Elman networks and their rings; and the monolithic sets (the
     // instance-based learner's neighbour search, the network on 20 inputs); and the set
-    // on principal components (the projection onto 20 components every frame).
+    // on principal components (the projection onto 20 components every frame); and the
+    // context matching set (the DTW match of the trace, the context networks' windows).
     for set in [
         "models/learned.toml",
         "models/pcr.toml",
+        "models/scenario-context.toml",
         "models/learned_rnn.toml",
         "models/monolithic.toml",
         "models/monolithic_ann.toml",
@@ -514,4 +516,50 @@ fn mutated_worlds_calibrations_configs_and_models_load_or_are_refused_naming_the
     );
     assert!(refused > loaded / 4, "{loaded} loaded, {refused} refused");
     assert!(largest <= 1 << 30, "an allocation of {largest} bytes");
+}
+
+/// A behavior driving by context matching (a shipped context set: the open-end DTW match
+/// of the trace against every reference, the context networks' windows) allocates nothing
+/// from its first tick on, through a gap in the features and a change of context.
+#[test]
+fn context_behavior_allocates_nothing_from_its_first_tick() {
+    use omnipilot::decide::learned::{LearnedBehavior, Proposal};
+    use omnipilot::perception::features::{Feature, FeatureVector};
+    use omnipilot::task::Task;
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let mut b = LearnedBehavior::load(
+        Task::Corridor,
+        &root.join("models/context_cluttered.json"),
+        None,
+        0.3,
+        0.4,
+        0.8,
+    )
+    .unwrap();
+    let mut f = FeatureVector::default();
+    let mut last = Proposal::default();
+    let mut contexts = [false; 6];
+    reset_allocations();
+    COUNTING.with(|c| c.set(true));
+    for k in 0..80 {
+        let t = k as f64 * 0.1;
+        f.set(Feature::InvDc, 0.4 + 2.0 * (0.5 + 0.5 * (0.7 * t).sin()));
+        f.set(
+            Feature::ThetaC,
+            if k == 40 {
+                f64::NAN
+            } else {
+                0.5 * (0.3 * t).cos()
+            },
+        );
+        last = b.propose(&f, last, 0.1);
+        if let Some(c) = b.matched_context() {
+            contexts[c as usize] = true;
+        }
+    }
+    COUNTING.with(|c| c.set(false));
+    let n = allocations();
+    let matched = contexts.iter().filter(|&&c| c).count();
+    assert!(matched >= 2, "{matched} context(s) matched: {contexts:?}");
+    assert_eq!(n, 0, "{n} allocations in 80 ticks of context matching");
 }

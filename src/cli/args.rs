@@ -308,7 +308,9 @@ pub enum TrainCmd {
     /// references' std; ε = --epsilon-std, δ = --delta ticks). Prints segments and
     /// accuracy per context at lengths 1, 5, 10, 15, 20; writes DIR/context_cv.json,
     /// DIR/context_cv.svg (accuracy against trace length) and DIR/context_set.json (the
-    /// labelled reference set, kind context_set).
+    /// labelled reference set, kind context_set, with per context an Elman network
+    /// predicting the next κ from the last 5 trace elements: a behavior's `model` in a
+    /// config, which drives by matching the trace of its last --run-trace ticks).
     Context(ContextArgs),
     /// Improve the corridor-following model by reinforcement learning (thesis ch. 8).
     ///
@@ -957,6 +959,14 @@ pub struct ContextArgs {
     /// LCSS δ: most ticks two matched elements may lie apart in time.
     #[arg(long, default_value_t = 5)]
     pub delta: usize,
+    /// What the context RNNs read: the whole trace element, κ among it (the thesis), or
+    /// only its perceived dimensions (1/rc, θc, [β]); both predict the next κ.
+    #[arg(long, value_enum, default_value_t = crate::learn::context::RnnInputs::Trace)]
+    pub rnn_inputs: crate::learn::context::RnnInputs,
+    /// The trace a behavior driving by this set matches at run time: the last N ticks
+    /// (1..=20).
+    #[arg(long, default_value_t = crate::learn::context::RUN_TRACE_TICKS)]
+    pub run_trace: usize,
     /// Output directory (created).
     #[arg(long)]
     pub out: PathBuf,

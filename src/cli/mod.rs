@@ -558,6 +558,8 @@ fn train_context(a: ContextArgs) -> anyhow::Result<()> {
             epsilon_std_fraction: a.epsilon_std,
             delta_ticks: a.delta,
         },
+        rnn_inputs: a.rnn_inputs,
+        run_trace_ticks: a.run_trace,
         out_dir: a.out,
     })?;
     print!("{}", format_table(&s));

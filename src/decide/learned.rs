@@ -21,6 +21,15 @@
 //!   tick's features (weighted Manhattan distance), after keeping the largest cluster of
 //!   their outputs; the monolithic behavior of a `kind = "monolithic"` set.
 //!
+//! - context matching (thesis §5.2, `learn::context`; the model file a `context_set` with
+//!   its networks): every tick completes the last tick's trace element (1/rc, θc, [β,] κ)
+//!   with the curvature κ of the command executed on it, as the recordings pair a tick's
+//!   features with the command sent on it; the last `run_trace_ticks` elements are matched
+//!   to the nearest labelled reference by open-end DTW, and that context's Elman network
+//!   predicts κ from the last elements. Every context's window takes every element, so the
+//!   network of a newly matched context has its history. A missing feature empties the
+//!   trace; until an element is complete the behavior proposes to stand still.
+//!
 //! κ is turned into ω = κ·v with the behavior's speed.
 //!
 //! Speed: corridor following drives at its configured cruise speed; obstacle avoidance and
@@ -34,6 +43,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
+use crate::learn::context::{Context as TraceContext, LabelRule, Matcher};
 use crate::learn::instance::{InstanceModel, Neighbours};
 use crate::learn::model::{AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
@@ -83,6 +93,105 @@ enum Map {
         inputs: Vec<Feature>,
         neighbours: Box<Neighbours>,
     },
+    Context(Box<ContextMap>),
+}
+
+/// The run-time context matching of one behavior (see the module doc).
+#[derive(Debug, Clone)]
+struct ContextMap {
+    matcher: Matcher,
+    /// By context index ([`TraceContext::ALL`]): its network with its window of elements.
+    networks: [Option<ContextNet>; TraceContext::COUNT],
+    /// The perceived dimensions of an element; κ, the last dimension, is the command's.
+    perceived: Vec<Feature>,
+    /// The last ≤ `run_trace` complete elements, oldest first (`perceived.len() + 1` values
+    /// each).
+    trace: Vec<f64>,
+    run_trace: usize,
+    /// Last tick's perceived values, waiting for the command executed on it.
+    pending: Option<[f64; MAX_TRACE_DIM]>,
+    rule: LabelRule,
+    /// The context the last proposal matched.
+    matched: Option<TraceContext>,
+}
+
+/// Most dimensions of a trace element (1/rc, θc, β, κ).
+const MAX_TRACE_DIM: usize = 4;
+
+#[derive(Debug, Clone)]
+struct ContextNet {
+    net: Elman,
+    window: ElmanWindow,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+impl ContextMap {
+    fn dim(&self) -> usize {
+        self.perceived.len() + 1
+    }
+
+    fn reset(&mut self) {
+        self.trace.clear();
+        self.pending = None;
+        self.matched = None;
+        for n in self.networks.iter_mut().flatten() {
+            n.window.reset();
+        }
+    }
+
+    /// Completes last tick's element with the command executed on it, and keeps this
+    /// tick's perceived values for the next; a missing feature forgets the trace. Allocates
+    /// nothing (the trace's capacity is reserved at load).
+    fn record(&mut self, f: &FeatureVector, last: Proposal) {
+        let dim = self.dim();
+        if let Some(mut element) = self.pending.take() {
+            element[dim - 1] = self.rule.kappa_per_m(last.v_m_s, last.w_rad_s);
+            let element = &element[..dim];
+            if self.trace.len() == self.run_trace * dim {
+                self.trace.copy_within(dim.., 0);
+                self.trace.truncate(self.trace.len() - dim);
+            }
+            self.trace.extend_from_slice(element);
+            for n in self.networks.iter_mut().flatten() {
+                // A network reads the whole element or all of it but κ (its range's width).
+                let width = n.lo.len();
+                let mut x = [0.0; MAX_TRACE_DIM];
+                for k in 0..width {
+                    x[k] = element[k].clamp(n.lo[k], n.hi[k]);
+                }
+                // The width was checked at load.
+                let _ = n.window.push(&x[..width]);
+            }
+        }
+        let mut next = [0.0; MAX_TRACE_DIM];
+        for (k, &feature) in self.perceived.iter().enumerate() {
+            next[k] = f.get(feature);
+        }
+        if next[..dim - 1].iter().all(|x| x.is_finite()) {
+            self.pending = Some(next);
+        } else {
+            self.reset();
+        }
+    }
+
+    /// κ of the matched context's network after the trace; NaN before the first complete
+    /// element.
+    fn predict(&mut self) -> f64 {
+        let Some(reference) = self.matcher.nearest_dtw(&self.trace) else {
+            self.matched = None;
+            return f64::NAN;
+        };
+        let context = self.matcher.label(reference);
+        self.matched = Some(context);
+        let mut out = [0.0];
+        match &self.networks[context as usize] {
+            Some(n) if n.window.predict(&n.net, &mut out).is_ok() => out[0],
+            // The matcher holds only contexts with a network, whose windows take every
+            // element: a bug if this is reached; stand still.
+            _ => f64::NAN,
+        }
+    }
 }
 
 /// A learned behavior with its model and scratch.
@@ -262,6 +371,59 @@ impl LearnedBehavior {
                 };
                 (command_of(&file.output_features[0])?, map)
             }
+            AnyModel::ContextSet(file) => {
+                if file.networks.is_empty() {
+                    bail!(
+                        "{}: a context set without context networks cannot drive (train it \
+                         again with `omnipilot train context`, which now writes them)",
+                        model.display()
+                    );
+                }
+                let dim = file.dim();
+                if dim > MAX_TRACE_DIM {
+                    bail!("{}: {dim} trace dimensions", model.display());
+                }
+                let perceived = file.features[..dim - 1]
+                    .iter()
+                    .map(|n| feature(n))
+                    .collect::<Result<Vec<_>>>()?;
+                let nets = file
+                    .elman_networks()
+                    .with_context(|| format!("{}", model.display()))?;
+                let mut networks: [Option<ContextNet>; TraceContext::COUNT] = Default::default();
+                for ((slot, net), stored) in networks
+                    .iter_mut()
+                    .zip(nets)
+                    .zip(TraceContext::ALL.map(|c| file.networks.iter().find(|n| n.context == c)))
+                {
+                    let (Some(net), Some(stored)) = (net, stored) else {
+                        continue;
+                    };
+                    let (lo, hi) = network_io(
+                        model,
+                        &stored.network.input_features,
+                        &stored.network.output_features,
+                        stored.network.input_range.as_ref(),
+                    )?;
+                    *slot = Some(ContextNet {
+                        window: ElmanWindow::new(&net),
+                        net,
+                        lo,
+                        hi,
+                    });
+                }
+                let map = Map::Context(Box::new(ContextMap {
+                    matcher: file.driving_matcher(),
+                    networks,
+                    perceived,
+                    trace: Vec::with_capacity(file.run_trace_ticks * dim),
+                    run_trace: file.run_trace_ticks,
+                    pending: None,
+                    rule: file.rule,
+                    matched: None,
+                }));
+                (CommandVariable::Curvature, map)
+            }
         };
         let speed = speed_model.map(SpeedLaw::load).transpose()?;
         let speed_input = speed.as_ref().map(|s| feature(&s.input)).transpose()?;
@@ -289,26 +451,42 @@ impl LearnedBehavior {
         self.kind != Task::Homing || f.get(Feature::MarkersVisible) == 1.0
     }
 
-    /// Records this tick's features without proposing (a recurrent network's window; the
-    /// other maps keep no history): the controller calls it for every behavior it does not
-    /// consult on a tick with fresh features. Allocates nothing.
-    pub fn observe(&mut self, f: &FeatureVector) {
-        if let Map::Recurrent {
-            window,
-            inputs,
-            lo,
-            hi,
-            ..
-        } = &mut self.map
-        {
-            push_features(window, inputs, lo, hi, f);
+    /// Records this tick's features without proposing (a recurrent network's window, a
+    /// context trace; the other maps keep no history): the controller calls it for every behavior it does not
+    /// consult on a tick with fresh features, with the command executed last tick (a
+    /// context trace's κ). Allocates nothing.
+    pub fn observe(&mut self, f: &FeatureVector, last: Proposal) {
+        match &mut self.map {
+            Map::Recurrent {
+                window,
+                inputs,
+                lo,
+                hi,
+                ..
+            } => {
+                push_features(window, inputs, lo, hi, f);
+            }
+            Map::Context(c) => c.record(f, last),
+            _ => {}
         }
     }
 
-    /// Forgets the history (a recurrent network's window), for a gap in the features.
+    /// Forgets the history (a recurrent network's window, a context trace), for a gap in
+    /// the features.
     pub fn reset(&mut self) {
-        if let Map::Recurrent { window, .. } = &mut self.map {
-            window.reset();
+        match &mut self.map {
+            Map::Recurrent { window, .. } => window.reset(),
+            Map::Context(c) => c.reset(),
+            _ => {}
+        }
+    }
+
+    /// The context a context-matching behavior matched on its last proposal (`None` for
+    /// the other maps, and before a trace element is complete).
+    pub fn matched_context(&self) -> Option<TraceContext> {
+        match &self.map {
+            Map::Context(c) => c.matched,
+            _ => None,
         }
     }
 
@@ -324,17 +502,19 @@ impl LearnedBehavior {
     /// the control period; a recurrent behavior also records `f` (as [`Self::observe`]).
     /// Allocates nothing.
     pub fn propose(&mut self, f: &FeatureVector, last: Proposal, dt_s: f64) -> Proposal {
-        let recorded = if let Map::Recurrent {
-            window,
-            inputs,
-            lo,
-            hi,
-            ..
-        } = &mut self.map
-        {
-            push_features(window, inputs, lo, hi, f)
-        } else {
-            true
+        let recorded = match &mut self.map {
+            Map::Recurrent {
+                window,
+                inputs,
+                lo,
+                hi,
+                ..
+            } => push_features(window, inputs, lo, hi, f),
+            Map::Context(c) => {
+                c.record(f, last);
+                true
+            }
+            _ => true,
         };
         let v = match (&self.speed, self.speed_input) {
             (Some(law), Some(input)) if law.arrived(f.get(input)) => return Proposal::default(),
@@ -390,6 +570,7 @@ impl LearnedBehavior {
             }
             // A missing feature emptied the window: stand still (below).
             Map::Recurrent { .. } if !recorded => f64::NAN,
+            Map::Context(c) => c.predict(),
             Map::Recurrent { net, window, .. } => {
                 let mut out = [0.0];
                 match window.predict(net, &mut out) {
@@ -712,7 +893,7 @@ mod tests {
             }
             since_gap.extend([a, be]);
             if k % 3 == 1 {
-                b.observe(&f);
+                b.observe(&f, Proposal::default());
                 continue;
             }
             let p = b.propose(&f, Proposal::default(), 0.1);
@@ -730,5 +911,133 @@ mod tests {
         let mut y = [0.0];
         net.predict_window(&[0.2, -0.1], &mut y).unwrap();
         assert_eq!(b.propose(&f, Proposal::default(), 0.1).w_rad_s, y[0]);
+    }
+
+    /// A context set of two contexts told apart only by the executed curvature in the
+    /// trace (L: κ = 1.5 1/m, S: κ = 0; the perceived dimensions equal), each with a
+    /// constant network (L predicts κ = 2, S κ = 0): the behavior stands still until last
+    /// tick's element is complete, then matches the context of the command executed — the
+    /// trace pairs a tick's features with the command executed on it — and drives with its
+    /// network's κ, ω = κ·v; a missing feature empties the trace.
+    #[test]
+    fn context_behavior_matches_the_trace_of_the_commands_executed() {
+        use crate::learn::context::{
+            Context, ContextNetwork, ContextSetFile, LabelRule, MatchParams, Segment,
+            NEXT_KAPPA_NAME,
+        };
+        use crate::learn::model::ElmanFile;
+        let segment = |label, kappa: f64, inv_dc: f64| Segment {
+            label,
+            scenario: None,
+            recording: 0,
+            demo: 0,
+            start_tick: 0,
+            start_t_s: 0.0,
+            ticks: 6,
+            trace: (0..6).flat_map(|_| [inv_dc, 0.1, kappa]).collect(),
+        };
+        let refs = vec![
+            segment(Context::L, 1.5, 0.5),
+            segment(Context::L, 1.5, 0.6),
+            segment(Context::S, 0.0, 0.5),
+            segment(Context::S, 0.0, 0.6),
+        ];
+        let mut set = ContextSetFile::new(
+            None,
+            LabelRule::default(),
+            MatchParams::default(),
+            vec!["planted".into()],
+            refs,
+        );
+        let features = set.features.clone();
+        for (context, kappa) in [(Context::L, 2.0), (Context::S, 0.0)] {
+            // One hidden neuron, every weight 0: the output is its de-standardisation mean.
+            let net = Elman::new(
+                &[0.0; 5],
+                &[0.0, 0.0],
+                vec![0.0; 3],
+                vec![1.0; 3],
+                vec![kappa],
+                vec![1.0],
+                3,
+            )
+            .unwrap();
+            set.networks.push(ContextNetwork {
+                context,
+                network: ElmanFile::from_elman(&net, &features, &[NEXT_KAPPA_NAME.into()]).unwrap(),
+            });
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("context.json");
+        set.save(&path).unwrap();
+        let mut b = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 100.0).unwrap();
+        let mut f = FeatureVector::default();
+        f.set(Feature::InvDc, 0.55);
+        f.set(Feature::ThetaC, 0.1);
+        // No complete element yet.
+        assert_eq!(b.propose(&f, Proposal::default(), 0.1), Proposal::default());
+        assert_eq!(b.matched_context(), None);
+        let turning = Proposal {
+            v_m_s: 0.2,
+            w_rad_s: 0.3,
+        };
+        let p = b.propose(&f, turning, 0.1);
+        assert_eq!(b.matched_context(), Some(Context::L));
+        assert!(
+            (p.w_rad_s - 2.0 * 0.3).abs() < 1e-12 && p.v_m_s == 0.3,
+            "{p:?}"
+        );
+        // Straight commands for the next ticks: the last 5 elements become S's.
+        let straight = Proposal {
+            v_m_s: 0.3,
+            w_rad_s: 0.0,
+        };
+        for _ in 0..5 {
+            b.observe(&f, straight);
+        }
+        let p = b.propose(&f, straight, 0.1);
+        assert_eq!(b.matched_context(), Some(Context::S));
+        assert!(p.w_rad_s.abs() < 1e-12, "{p:?}");
+        // A missing feature: the trace starts again, standing still for a tick.
+        f.set(Feature::ThetaC, f64::NAN);
+        assert_eq!(b.propose(&f, turning, 0.1), Proposal::default());
+        f.set(Feature::ThetaC, 0.1);
+        assert_eq!(b.propose(&f, turning, 0.1), Proposal::default());
+        assert_eq!(b.matched_context(), None);
+        b.propose(&f, turning, 0.1);
+        assert_eq!(b.matched_context(), Some(Context::L));
+    }
+
+    /// A context set without networks (written before the run-time matching) cannot drive,
+    /// and says how to get one that can.
+    #[test]
+    fn context_set_without_networks_is_refused_as_a_behavior() {
+        use crate::learn::context::{Context, ContextSetFile, LabelRule, MatchParams, Segment};
+        let seg = |label| Segment {
+            label,
+            scenario: None,
+            recording: 0,
+            demo: 0,
+            start_tick: 0,
+            start_t_s: 0.0,
+            ticks: 5,
+            trace: (0..5).flat_map(|k| [0.5, 0.1 * k as f64, 0.0]).collect(),
+        };
+        let set = ContextSetFile::new(
+            None,
+            LabelRule::default(),
+            MatchParams::default(),
+            vec!["r".into()],
+            vec![seg(Context::S), seg(Context::L)],
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("set.json");
+        set.save(&path).unwrap();
+        let err = LearnedBehavior::load(Task::Corridor, &path, None, 0.3, 0.4, 0.8).unwrap_err();
+        let text = format!("{err:#}");
+        assert!(
+            text.contains("without context networks") && text.contains("train context"),
+            "{text}"
+        );
     }
 }

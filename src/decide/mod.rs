@@ -341,8 +341,9 @@ impl LearnedController {
                 .step(t_s, held_s, clear_ahead_m, proposal, limits)
             {
                 // Every fresh tick enters the recurrent behaviors' windows, driving or not.
+                let last = self.last;
                 for b in self.all_behaviors() {
-                    b.observe(f);
+                    b.observe(f, last);
                 }
                 self.weights = [0.0; 3];
                 self.last = Proposal {
@@ -368,7 +369,7 @@ impl LearnedController {
                         best = (i, weight);
                     }
                 }
-                (false, Some(b)) => b.observe(f),
+                (false, Some(b)) => b.observe(f, last),
                 (_, None) => {}
             }
         }
@@ -376,7 +377,7 @@ impl LearnedController {
         if let Some(by) = self.by_scenario.as_mut() {
             for (s, b) in Scenario::ALL.iter().zip(by.iter_mut()) {
                 if Some(*s) != label {
-                    b.observe(f);
+                    b.observe(f, last);
                 }
             }
         }

@@ -57,11 +57,17 @@
 //! **Context RNNs** ([`one_step_rnns`], §5.2, Table 5.11): per context an Elman network
 //! predicting the next tick's κ from the last [`RNN_WINDOW`] elements of the trace (κ
 //! itself among them), trained by Levenberg–Marquardt with BPTT on the context's segments
-//! (60/20/20 by segment; hidden 1..=5 by test NMSE; `ann::select_hidden_elman`). Offline
-//! only: no run-time stage matches contexts yet, so nothing loads these networks.
+//! (60/20/20 by segment; hidden 1..=5 by test NMSE; `ann::select_hidden_elman`). The
+//! context set file carries them ([`ContextNetwork`]), each clamping its inputs to the range
+//! of its context's references, and a behavior whose model is a context set drives by them
+//! (`decide::learned`): every tick the trace of the last ticks is matched
+//! ([`Matcher::nearest_dtw`], among the references of contexts that have a network) and
+//! the matched context's network predicts the curvature.
 
 use serde::{Deserialize, Serialize};
 
+use crate::learn::ann::Elman;
+use crate::learn::model::{ElmanFile, InputRange};
 use crate::learn::sequence::{Dtw, Lcss};
 use crate::model_file::VersionedModel;
 use crate::scenario::Scenario;
@@ -70,6 +76,8 @@ use crate::scenario::Scenario;
 pub const MAX_TRACE: usize = 20;
 /// Name of the curvature dimension of a trace.
 pub const KAPPA_NAME: &str = "kappa_per_m";
+/// Name of a context network's output: the next tick's κ.
+pub const NEXT_KAPPA_NAME: &str = "next_kappa_per_m";
 /// Model file kind.
 pub const KIND: &str = "context_set";
 /// Model file version.
@@ -541,6 +549,13 @@ impl Matcher {
                 z
             })
             .collect();
+        let longest = refs
+            .iter()
+            .map(|r| r.1.len() / dim.max(1))
+            .max()
+            .unwrap_or(0);
+        // Reserved for queries and references of up to MAX_TRACE elements, so the run
+        // time's matching allocates nothing from its first tick.
         Self {
             dim,
             scale,
@@ -548,10 +563,10 @@ impl Matcher {
             refs_z,
             epsilon: vec![params.epsilon_std_fraction; dim],
             delta: params.delta_ticks,
-            dtw: Dtw::default(),
+            dtw: Dtw::with_capacity(longest.max(MAX_TRACE)),
             lcss: Lcss::default(),
-            query_z: Vec::new(),
-            dtw_out: Vec::new(),
+            query_z: Vec::with_capacity(MAX_TRACE * dim),
+            dtw_out: Vec::with_capacity(MAX_TRACE),
             lcss_out: Vec::new(),
             dist: Vec::new(),
             common: Vec::new(),
@@ -568,6 +583,28 @@ impl Matcher {
 
     pub fn label(&self, reference: usize) -> Context {
         self.labels[reference]
+    }
+
+    /// The reference nearest to the whole `query` (raw, not standardised) by the open-end
+    /// DTW distance, ties to the first; `None` for an empty query or reference set. What
+    /// the run time asks every tick: allocates nothing once its buffers have grown to the
+    /// longest query and reference.
+    pub fn nearest_dtw(&mut self, query: &[f64]) -> Option<usize> {
+        let n = query.len() / self.dim;
+        if n == 0 || self.labels.is_empty() {
+            return None;
+        }
+        self.scale.apply(query, &mut self.query_z);
+        let mut best = (0, f64::INFINITY);
+        for (r, z) in self.refs_z.iter().enumerate() {
+            self.dtw
+                .open_end_prefixes(&self.query_z, z, self.dim, &mut self.dtw_out);
+            let d = self.dtw_out[n - 1];
+            if d < best.1 {
+                best = (r, d);
+            }
+        }
+        Some(best.0)
     }
 
     /// The nearest references of the query's first 1, 2, … n elements (`query` raw, not
@@ -742,6 +779,9 @@ pub struct ContextSetFile {
     /// The trace dimensions: `inv_dc_per_m`, `theta_c_rad`, [`beta_rad`,] `kappa_per_m`.
     pub features: Vec<String>,
     pub max_trace: usize,
+    /// The run time's query: the trace of the last this many ticks (1..=`max_trace`).
+    #[serde(default = "default_run_trace_ticks")]
+    pub run_trace_ticks: usize,
     pub rule: LabelRule,
     pub matching: MatchParams,
     /// Mean and std of the references' elements (the standardisation of a query).
@@ -749,6 +789,38 @@ pub struct ContextSetFile {
     /// The recordings the references came from (`Segment::recording` indexes this).
     pub recordings: Vec<String>,
     pub references: Vec<Reference>,
+    /// Per context its one-step κ network (Elman, inputs the trace's dimensions, output
+    /// `next_kappa_per_m`); a context without one is not matched at run time. Absent in the
+    /// files of before the run-time matching: such a set can be cross-validated, not driven.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub networks: Vec<ContextNetwork>,
+}
+
+/// The run time's default query length (elements): short, so a new manoeuvre takes over
+/// the match within half a second of starting (the references are whole contexts from
+/// their first tick; a query straddling two contexts matches neither well). The "add one
+/// more" CV at length 5: .81–.96 by DTW on the README's recordings.
+pub const RUN_TRACE_TICKS: usize = 5;
+
+fn default_run_trace_ticks() -> usize {
+    RUN_TRACE_TICKS
+}
+
+/// What the context networks read (`train context --rnn-inputs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RnnInputs {
+    /// The whole trace element, κ among it (the thesis's context data set).
+    Trace,
+    /// The perceived dimensions only (1/rc, θc, [β]).
+    Perceived,
+}
+
+/// One context's network as the context set file keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContextNetwork {
+    pub context: Context,
+    pub network: ElmanFile,
 }
 
 impl ContextSetFile {
@@ -768,12 +840,68 @@ impl ContextSetFile {
             scenario,
             features,
             max_trace: MAX_TRACE,
+            run_trace_ticks: RUN_TRACE_TICKS,
             rule,
             matching,
             scale,
             recordings,
             references: segments,
+            networks: Vec::new(),
         }
+    }
+
+    /// The set with the trained networks of `rnns` (those that have one), each clamping its
+    /// inputs to the range of its context's references.
+    pub fn with_networks(mut self, rnns: &[ContextRnn]) -> Result<Self, ContextError> {
+        let dim = self.dim();
+        let output = [NEXT_KAPPA_NAME.to_string()];
+        for rnn in rnns {
+            let Some(net) = &rnn.net else { continue };
+            let width = net.n_inputs().min(dim);
+            let (mut min, mut max) = (vec![f64::INFINITY; width], vec![f64::NEG_INFINITY; width]);
+            for r in self.references.iter().filter(|r| r.label == rnn.context) {
+                for e in r.trace.chunks_exact(dim) {
+                    for k in 0..width {
+                        min[k] = min[k].min(e[k]);
+                        max[k] = max[k].max(e[k]);
+                    }
+                }
+            }
+            let mut network = ElmanFile::from_elman(net, &self.features[..width], &output)
+                .map_err(|e| invalid(format!("the {} network: {e}", rnn.context)))?;
+            network.input_range = Some(InputRange { min, max });
+            self.networks.push(ContextNetwork {
+                context: rnn.context,
+                network,
+            });
+        }
+        self.validate()?;
+        Ok(self)
+    }
+
+    /// The networks by context index ([`Context::ALL`] order), converted.
+    pub fn elman_networks(&self) -> Result<[Option<Elman>; Context::COUNT], ContextError> {
+        let mut out: [Option<Elman>; Context::COUNT] = Default::default();
+        for n in &self.networks {
+            out[n.context as usize] = Some(
+                n.network
+                    .to_elman()
+                    .map_err(|e| invalid(format!("networks[{}]: {e}", n.context)))?,
+            );
+        }
+        Ok(out)
+    }
+
+    /// A matcher over the references of the contexts that have a network (what the run
+    /// time matches among), with the stored scale.
+    pub fn driving_matcher(&self) -> Matcher {
+        let refs: Vec<(Context, &[f64])> = self
+            .references
+            .iter()
+            .filter(|r| self.networks.iter().any(|n| n.context == r.label))
+            .map(|r| (r.label, r.trace.as_slice()))
+            .collect();
+        Matcher::with_scale(&refs, self.scale.clone(), &self.matching)
     }
 
     pub fn dim(&self) -> usize {
@@ -816,6 +944,12 @@ impl VersionedModel for ContextSetFile {
             return Err(invalid(format!(
                 "max_trace: {} is not 1..={MAX_TRACE}",
                 self.max_trace
+            )));
+        }
+        if !(1..=self.max_trace).contains(&self.run_trace_ticks) {
+            return Err(invalid(format!(
+                "run_trace_ticks: {} is not 1..={}",
+                self.run_trace_ticks, self.max_trace
             )));
         }
         self.rule.validate()?;
@@ -882,6 +1016,35 @@ impl VersionedModel for ContextSetFile {
                 )));
             }
         }
+        for (i, n) in self.networks.iter().enumerate() {
+            let at = format!("networks[{i}] ({})", n.context);
+            if self.networks[..i].iter().any(|m| m.context == n.context) {
+                return Err(invalid(format!("{at}: a second network of the context")));
+            }
+            if !self.references.iter().any(|r| r.label == n.context) {
+                return Err(invalid(format!(
+                    "{at}: the set has no reference of the context to match"
+                )));
+            }
+            n.network
+                .validate()
+                .map_err(|e| invalid(format!("{at}: {e}")))?;
+            let reads = &n.network.input_features;
+            if !(reads == &self.features || reads[..] == self.features[..dim - 1])
+                || n.network.output_features != [NEXT_KAPPA_NAME]
+            {
+                return Err(invalid(format!(
+                    "{at}: reads {reads:?} and predicts {:?}; a context network reads the trace {:?} (or all of it but {KAPPA_NAME}) and predicts [{NEXT_KAPPA_NAME:?}]",
+                    n.network.output_features, self.features
+                )));
+            }
+            if n.network.sequence_length > self.max_trace {
+                return Err(invalid(format!(
+                    "{at}: sequence_length {} is longer than max_trace {}",
+                    n.network.sequence_length, self.max_trace
+                )));
+            }
+        }
         let fit = TraceScale::fit(self.references.iter().map(|r| r.trace.as_slice()), dim);
         for k in 0..dim {
             for (name, a, b) in [
@@ -917,12 +1080,27 @@ pub struct ContextRnn {
     pub test_nmse: Option<f64>,
     /// Why there is no network, when there is none.
     pub note: Option<String>,
+    /// The network (in the context set file, not in the report).
+    #[serde(skip)]
+    pub net: Option<Elman>,
 }
 
 /// The context RNNs of `segments` (traces of `dim` values an element, κ last); see the
 /// module doc. Contexts with fewer than 3 segments (no three-way split) or a constant κ get
 /// a note instead.
-pub fn one_step_rnns(segments: &[Segment], dim: usize, seed: u64) -> Vec<ContextRnn> {
+///
+/// `with_kappa`: the networks read the whole trace element, κ among it (the thesis's
+/// context data set); without it they read only the perceived dimensions (1/rc, θc, [β]) of
+/// the window and still predict the next κ — in the closed loop a network reading its own
+/// κ learns mostly κ' ≈ κ (the one-step autocorrelation) and keeps turning the way it
+/// turns, whatever the trace perceives.
+pub fn one_step_rnns(
+    segments: &[Segment],
+    dim: usize,
+    with_kappa: bool,
+    seed: u64,
+) -> Vec<ContextRnn> {
+    let width = if with_kappa { dim } else { dim - 1 };
     use crate::learn::ann::{select_hidden_elman, LmConfig, Sequences};
     let config = LmConfig {
         seed,
@@ -949,7 +1127,9 @@ pub fn one_step_rnns(segments: &[Segment], dim: usize, seed: u64) -> Vec<Context
                         groups.push(g);
                     }
                 }
-                inputs.extend_from_slice(&s.trace);
+                for e in s.trace.chunks_exact(dim) {
+                    inputs.extend_from_slice(&e[..width]);
+                }
             }
             let mut out = ContextRnn {
                 context,
@@ -959,13 +1139,14 @@ pub fn one_step_rnns(segments: &[Segment], dim: usize, seed: u64) -> Vec<Context
                 test_mse: None,
                 test_nmse: None,
                 note: None,
+                net: None,
             };
             if of.len() < 3 {
                 out.note = Some(format!("{} segment(s): a 60/20/20 split needs 3", of.len()));
                 return out;
             }
             let fitted =
-                Sequences::new(&inputs, &first, &ends, &targets, dim, 1).and_then(|seqs| {
+                Sequences::new(&inputs, &first, &ends, &targets, width, 1).and_then(|seqs| {
                     let sel = select_hidden_elman(
                         &seqs,
                         &groups,
@@ -988,14 +1169,15 @@ pub fn one_step_rnns(segments: &[Segment], dim: usize, seed: u64) -> Vec<Context
                         .find(|p| p.hidden == sel.best.net.n_hidden())
                         .copied();
                     Ok((
-                        sel.best.net.n_hidden(),
+                        sel.best.net.clone(),
                         se / sel.split.test.len().max(1) as f64,
                         point,
                     ))
                 });
             match fitted {
-                Ok((hidden, mse, point)) => {
-                    out.hidden = Some(hidden);
+                Ok((net, mse, point)) => {
+                    out.hidden = Some(net.n_hidden());
+                    out.net = Some(net);
                     out.test_mse = Some(mse);
                     out.test_nmse = point.map(|p| p.test_nmse);
                 }
@@ -1039,7 +1221,7 @@ mod tests {
         };
         let mut segments: Vec<Segment> = (0..15).map(|_| segment(Context::OL, &mut rng)).collect();
         segments.extend((0..2).map(|_| segment(Context::S, &mut rng)));
-        let rnns = one_step_rnns(&segments, dim, 1);
+        let rnns = one_step_rnns(&segments, dim, true, 1);
         assert_eq!(rnns.len(), Context::COUNT);
         let ol = &rnns[Context::OL as usize];
         assert_eq!((ol.segments, ol.samples), (15, 15 * (MAX_TRACE - 1)));
@@ -1469,5 +1651,149 @@ mod tests {
             .contains("references[4].scenario: Some(Open) in a set of scenario Some(Corridor)"));
         json["kind"] = "scenario_classifier".into();
         assert!(refused(&json).contains("kind: \"scenario_classifier\" is not supported"));
+    }
+
+    /// The run time's nearest reference is the one of least open-end DTW distance, computed
+    /// here independently as the least full DTW over every prefix of each standardised
+    /// reference (ties to the first), for queries of 1 to 8 elements.
+    #[test]
+    fn nearest_dtw_equals_brute_force_over_reference_prefixes() {
+        let file = sample_file();
+        let mut matcher = file.matcher();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let z = |raw: &[f64]| -> Vec<f64> {
+            raw.iter()
+                .enumerate()
+                .map(|(i, x)| (x - file.scale.mean[i % 4]) / file.scale.std[i % 4])
+                .collect()
+        };
+        let mut dtw = Dtw::default();
+        for n in 1..=8 {
+            let query: Vec<f64> = (0..4 * n).map(|_| rng.random_range(-1.0..2.0)).collect();
+            let qz = z(&query);
+            let mut best = (usize::MAX, f64::INFINITY);
+            for (r, reference) in file.references.iter().enumerate() {
+                let rz = z(&reference.trace);
+                for j in 1..=rz.len() / 4 {
+                    let d = dtw.distance(&qz, &rz[..4 * j], 4);
+                    if d < best.1 - 1e-12 {
+                        best = (r, d);
+                    }
+                }
+            }
+            assert_eq!(matcher.nearest_dtw(&query), Some(best.0), "query of {n}");
+        }
+        assert_eq!(matcher.nearest_dtw(&[]), None);
+    }
+
+    fn constant_rnn(context: Context, kappa: f64, inputs: usize) -> ContextRnn {
+        ContextRnn {
+            context,
+            segments: 3,
+            samples: 10,
+            hidden: Some(1),
+            test_mse: Some(0.0),
+            test_nmse: Some(0.0),
+            note: None,
+            net: Some(
+                Elman::new(
+                    &vec![0.0; inputs + 2],
+                    &[0.0, 0.0],
+                    vec![0.0; inputs],
+                    vec![1.0; inputs],
+                    vec![kappa],
+                    vec![1.0],
+                    RNN_WINDOW,
+                )
+                .unwrap(),
+            ),
+        }
+    }
+
+    /// Networks enter the file with their context's input range, of the whole element or
+    /// of the perceived part; a file whose networks do not fit its set is refused naming
+    /// the network and the reason; `AnyModel` loads the set as a behavior model.
+    #[test]
+    fn context_networks_are_kept_checked_and_loaded() {
+        let file = sample_file();
+        let labels: Vec<Context> = file.references.iter().map(|r| r.label).collect();
+        let (a, b) = (
+            labels[0],
+            *labels.iter().find(|&&l| l != labels[0]).unwrap(),
+        );
+        let set = file
+            .clone()
+            .with_networks(&[constant_rnn(a, 0.5, 4), constant_rnn(b, -0.5, 3)])
+            .unwrap();
+        assert_eq!(set.networks.len(), 2);
+        assert_eq!(
+            set.networks[1].network.input_features,
+            trace_features(true)[..3]
+        );
+        let range = set.networks[0].network.input_range.as_ref().unwrap();
+        let of_a: Vec<f64> = set
+            .references
+            .iter()
+            .filter(|r| r.label == a)
+            .flat_map(|r| r.trace.chunks_exact(4).map(|e| e[0]))
+            .collect();
+        assert_eq!(
+            range.min[0],
+            of_a.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+        assert_eq!(
+            range.max[0],
+            of_a.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        );
+        let nets = set.elman_networks().unwrap();
+        assert_eq!(nets.iter().filter(|n| n.is_some()).count(), 2);
+        // The run-time matcher holds only the references of contexts with a network.
+        let with_net = labels.iter().filter(|&&l| l == a || l == b).count();
+        assert_eq!(set.driving_matcher().len(), with_net);
+
+        let without_a = ContextSetFile::new(
+            file.scenario,
+            file.rule,
+            file.matching,
+            file.recordings.clone(),
+            file.references
+                .iter()
+                .filter(|r| r.label != a)
+                .cloned()
+                .collect(),
+        );
+        let e = without_a
+            .with_networks(&[constant_rnn(a, 0.0, 4)])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no reference of the context"), "{e}");
+        let e = file
+            .clone()
+            .with_networks(&[constant_rnn(a, 0.0, 4), constant_rnn(a, 1.0, 4)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("networks[1] ({a}): a second network")),
+            "{e}"
+        );
+        let mut bad = set.clone();
+        bad.networks[0].network.input_features[1] = "alpha_rad".into();
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("networks[0]") && e.contains("reads"), "{e}");
+        let mut bad = set.clone();
+        bad.run_trace_ticks = 0;
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("run_trace_ticks: 0"));
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("set.json");
+        set.save(&path).unwrap();
+        match crate::learn::model::AnyModel::load(&path).unwrap() {
+            crate::learn::model::AnyModel::ContextSet(back) => assert_eq!(back.networks.len(), 2),
+            other => panic!("loaded as {other:?}"),
+        }
     }
 }

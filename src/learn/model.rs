@@ -1,7 +1,8 @@
 //! Versioned JSON model files (DESIGN "Formats"): learned dynamical systems
 //! ([`ModelFile`], kind `seds_dynamical_system`), feedforward networks ([`AnnFile`], kind
 //! `ann`) and Elman recurrent networks ([`ElmanFile`], kind `elman`); [`AnyModel`] loads any
-//! of them by its `kind`. A SEDS file names the state and velocity
+//! of them by its `kind`, the instance-based learner (`instance`) and the context set
+//! (`context_set`, `learn::context`) too. A SEDS file names the state and velocity
 //! features it reads, the attractor (in data coordinates; the
 //! parameters live in the frame with the attractor at the origin) and, per component, the
 //! prior, state mean, state covariance and A matrix of ẋ = Σ h_k(x) A_k (x − attractor).
@@ -716,6 +717,9 @@ pub enum AnyModel {
     Ann(AnnFile),
     Elman(ElmanFile),
     Instance(InstanceFile),
+    /// A context set with its context networks (`learn::context`): a behavior by context
+    /// matching.
+    ContextSet(super::context::ContextSetFile),
 }
 
 impl AnyModel {
@@ -728,10 +732,17 @@ impl AnyModel {
             KIND_ANN => Ok(Self::Ann(AnnFile::from_json(text, origin)?)),
             KIND_ELMAN => Ok(Self::Elman(ElmanFile::from_json(text, origin)?)),
             KIND_INSTANCE => Ok(Self::Instance(InstanceFile::from_json(text, origin)?)),
+            super::context::KIND => super::context::ContextSetFile::from_json(text, origin)
+                .map(Self::ContextSet)
+                .map_err(|e| {
+                    e.map_reason(|r| ModelError::Invalid {
+                        message: r.to_string(),
+                    })
+                }),
             _ => Err(ModelFileError::Kind {
                 path: origin.to_string(),
                 found: header.kind,
-                expected: "seds_dynamical_system, ann, elman or instance",
+                expected: "seds_dynamical_system, ann, elman, instance or context_set",
             }),
         }
     }
@@ -960,7 +971,14 @@ mod tests {
             let text = std::fs::read_to_string(&path).unwrap();
             let kind = Header::parse::<ModelError>(&text, &name).map(|h| h.kind);
             if !kind.is_ok_and(|k| {
-                [KIND_SEDS, KIND_ANN, KIND_ELMAN, KIND_INSTANCE].contains(&k.as_str())
+                [
+                    KIND_SEDS,
+                    KIND_ANN,
+                    KIND_ELMAN,
+                    KIND_INSTANCE,
+                    crate::learn::context::KIND,
+                ]
+                .contains(&k.as_str())
             }) {
                 continue;
             }
@@ -970,6 +988,7 @@ mod tests {
                 AnyModel::Ann(m) => m.save(&out).unwrap(),
                 AnyModel::Elman(m) => m.save(&out).unwrap(),
                 AnyModel::Instance(m) => m.save(&out).unwrap(),
+                AnyModel::ContextSet(m) => m.save(&out).unwrap(),
             }
             let (was, now) = (
                 std::fs::read_to_string(&path).unwrap(),
@@ -1001,10 +1020,10 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 16,
+            seen, 19,
             "three behaviors, each as a system and as a network, the escape network, corridor \
              following and avoidance as Elman networks and as networks on principal \
-             components, the two monolithic models and the three scenario networks"
+             components, the two monolithic models, the three scenario networks and the three context sets"
         );
     }
 
@@ -1131,7 +1150,7 @@ mod tests {
         let e = AnyModel::from_json(&seds.replace(KIND_SEDS, "gp"), "m.json").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system, ann, elman or instance)"
+            "m.json: kind: \"gp\" is not supported (expected seds_dynamical_system, ann, elman, instance or context_set)"
         );
         let text = serde_json::to_string(&ann_example()).unwrap();
         assert!(ModelFile::from_json(&text, "m.json").is_err());

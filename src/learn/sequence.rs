@@ -26,6 +26,15 @@ pub struct Dtw {
 }
 
 impl Dtw {
+    /// Rows reserved for references of up to `m` elements (no allocation when matching
+    /// against them).
+    pub fn with_capacity(m: usize) -> Self {
+        Self {
+            prev: Vec::with_capacity(m + 1),
+            cur: Vec::with_capacity(m + 1),
+        }
+    }
+
     /// DTW distance of `a` and `b` (`dim` values per element); ∞ if either is empty.
     pub fn distance(&mut self, a: &[f64], b: &[f64], dim: usize) -> f64 {
         let m = b.len() / dim;

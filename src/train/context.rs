@@ -10,11 +10,12 @@
 //! segments whose rows carry label S, and puts β into the trace only for `corridor`.
 //!
 //! Also trains the context RNNs (`learn::context::one_step_rnns`: the next κ per context,
-//! seed 1) and reports their test MSE. Writes `DIR/context_cv.json` (segments per context,
+//! seed 1; `--rnn-inputs` says whether they read κ too), reports their test MSE and keeps
+//! them in the set, which makes it a behavior model (`decide::learned`). Writes `DIR/context_cv.json` (segments per context,
 //! accuracy per prefix length 1…20 for
 //! DTW and LCSS, overall and per context, the confusion at length 20, the parameters),
 //! `DIR/context_cv.svg` (accuracy against prefix length, both methods) and
-//! `DIR/context_set.json` (the reference set, kind `context_set`).
+//! `DIR/context_set.json` (the reference set with its networks, kind `context_set`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,7 +24,7 @@ use anyhow::Context as _;
 
 use crate::learn::context::{
     add_one_more_cv, Context, ContextSetFile, CvResult, DemoTicks, LabelRule, MatchParams, Method,
-    Segment, Tick, MAX_TRACE,
+    RnnInputs, Segment, Tick, MAX_TRACE,
 };
 use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::model_file::VersionedModel;
@@ -39,6 +40,10 @@ pub struct ContextTrainJob {
     pub scenario: Option<Scenario>,
     pub rule: LabelRule,
     pub matching: MatchParams,
+    /// What the context networks read.
+    pub rnn_inputs: RnnInputs,
+    /// The run-time query length written into the set.
+    pub run_trace_ticks: usize,
     pub out_dir: PathBuf,
 }
 
@@ -222,6 +227,15 @@ pub fn train_context(job: &ContextTrainJob) -> anyhow::Result<ContextTrainSummar
         .map(|s| (s.label, s.trace.as_slice()))
         .collect();
     let cv = add_one_more_cv(&traces, dim, &job.matching)?;
+    let rnns = crate::learn::context::one_step_rnns(
+        &file.references,
+        dim,
+        job.rnn_inputs == RnnInputs::Trace,
+        1,
+    );
+    let mut file = file;
+    file.run_trace_ticks = job.run_trace_ticks;
+    let file = file.with_networks(&rnns)?;
     std::fs::create_dir_all(&job.out_dir)
         .with_context(|| format!("creating {}", job.out_dir.display()))?;
     let model = job.out_dir.join("context_set.json");
@@ -273,7 +287,7 @@ pub fn train_context(job: &ContextTrainJob) -> anyhow::Result<ContextTrainSummar
         mean_ticks_per_context,
         dtw: method_report(&cv, Method::Dtw),
         lcss: method_report(&cv, Method::Lcss),
-        rnn: crate::learn::context::one_step_rnns(&file.references, dim, 1),
+        rnn: rnns,
         model: model.display().to_string(),
         plot: plot.display().to_string(),
         report: json.display().to_string(),
@@ -391,6 +405,8 @@ mod tests {
             scenario,
             rule: LabelRule::default(),
             matching: MatchParams::default(),
+            rnn_inputs: RnnInputs::Trace,
+            run_trace_ticks: crate::learn::context::RUN_TRACE_TICKS,
             out_dir: dir.join("out"),
         }
     }
