@@ -160,8 +160,11 @@ models/scenario_cluttered_ann.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(
 models/context_corridor.json: $(DEMO)/corridor.csv
 models/context_open.json: $(DEMO)/avoid_halls.csv $(DEMO)/avoid_open_room.csv
 models/context_cluttered.json: $(DEMO)/avoid.csv $(DEMO)/avoid_dense.csv $(DEMO)/avoid_partitions.csv
+# The corridor's trace has α beside the thesis's (1/rc, θc, β, κ): without it the
+# straight-driving context cannot tell the centre line from a wall's side (README).
+CONTEXT_FLAGS_corridor := --trace-alpha
 models/context_%.json:
-	$(MODEL_BIN) train context $(addprefix --csv ,$^) --scenario $* --out out/context/model_$*
+	$(MODEL_BIN) train context $(addprefix --csv ,$^) --scenario $* $(CONTEXT_FLAGS_$*) --out out/context/model_$*
 	cp out/context/model_$*/context_set.json $@
 	cp out/context/model_$*/context_cv.json $(@:.json=.report.json)
 	cp out/context/model_$*/context_cv.svg $(@:.json=.svg)

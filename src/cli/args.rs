@@ -963,6 +963,11 @@ pub struct ContextArgs {
     /// only its perceived dimensions (1/rc, θc, [β]); both predict the next κ.
     #[arg(long, value_enum, default_value_t = crate::learn::context::RnnInputs::Trace)]
     pub rnn_inputs: crate::learn::context::RnnInputs,
+    /// Add the corridor's lateral offset angle alpha_rad to the trace (after θc): not in
+    /// the thesis's trace, which cannot tell a robot driving straight beside a wall from one
+    /// on the centre line.
+    #[arg(long)]
+    pub trace_alpha: bool,
     /// The trace a behavior driving by this set matches at run time: the last N ticks
     /// (1..=20).
     #[arg(long, default_value_t = crate::learn::context::RUN_TRACE_TICKS)]

@@ -559,6 +559,7 @@ fn train_context(a: ContextArgs) -> anyhow::Result<()> {
             delta_ticks: a.delta,
         },
         rnn_inputs: a.rnn_inputs,
+        trace_alpha: a.trace_alpha,
         run_trace_ticks: a.run_trace,
         out_dir: a.out,
     })?;

@@ -115,8 +115,7 @@ struct ContextMap {
     matched: Option<TraceContext>,
 }
 
-/// Most dimensions of a trace element (1/rc, θc, β, κ).
-const MAX_TRACE_DIM: usize = 4;
+use crate::learn::context::MAX_DIM as MAX_TRACE_DIM;
 
 #[derive(Debug, Clone)]
 struct ContextNet {
@@ -922,7 +921,7 @@ mod tests {
     #[test]
     fn context_behavior_matches_the_trace_of_the_commands_executed() {
         use crate::learn::context::{
-            Context, ContextNetwork, ContextSetFile, LabelRule, MatchParams, Segment,
+            Context, ContextNetwork, ContextSetFile, LabelRule, MatchParams, Segment, TraceSpec,
             NEXT_KAPPA_NAME,
         };
         use crate::learn::model::ElmanFile;
@@ -944,6 +943,7 @@ mod tests {
         ];
         let mut set = ContextSetFile::new(
             None,
+            TraceSpec::default(),
             LabelRule::default(),
             MatchParams::default(),
             vec!["planted".into()],
@@ -1012,7 +1012,9 @@ mod tests {
     /// and says how to get one that can.
     #[test]
     fn context_set_without_networks_is_refused_as_a_behavior() {
-        use crate::learn::context::{Context, ContextSetFile, LabelRule, MatchParams, Segment};
+        use crate::learn::context::{
+            Context, ContextSetFile, LabelRule, MatchParams, Segment, TraceSpec,
+        };
         let seg = |label| Segment {
             label,
             scenario: None,
@@ -1025,6 +1027,7 @@ mod tests {
         };
         let set = ContextSetFile::new(
             None,
+            TraceSpec::default(),
             LabelRule::default(),
             MatchParams::default(),
             vec!["r".into()],

@@ -34,7 +34,9 @@
 //! corridor centering behavior" and is omitted in open and cluttered scenarios; here β is
 //! in the trace exactly when the set is restricted to the corridor scenario); a segment's
 //! trace is its first [`MAX_TRACE`] = 20 ticks (the thesis's longest trace memory), so a
-//! reference holds 5 to 20 elements.
+//! reference holds 5 to 20 elements. [`TraceSpec::alpha`] adds the corridor's lateral
+//! offset angle α (`alpha_rad`) after θc, an extension: the thesis's trace cannot tell a
+//! robot driving straight on the centre line from one beside a wall.
 //!
 //! **Matching**: every dimension standardised by the reference set's mean and population
 //! std (a std below 1e-12 counts as 1). DTW: the open-end distance (the query against the
@@ -158,6 +160,8 @@ pub struct Tick {
     pub theta_c_rad: f64,
     /// `beta_rad`: corridor orientation error.
     pub beta_rad: f64,
+    /// `alpha_rad`: corridor lateral offset angle (read by a [`TraceSpec::alpha`] trace).
+    pub alpha_rad: f64,
     /// `sector_15_dmin_m`, `sector_00_dmin_m`, `sector_01_dmin_m`: the front −33.75°…+33.75°.
     pub front_dmin_m: [f64; 3],
     pub scenario: Option<Scenario>,
@@ -253,9 +257,9 @@ impl LabelRule {
         }
     }
 
-    /// The label of every tick of a demonstration (`None`: a non-finite input; β is an
-    /// input only `with_beta`).
-    pub fn tick_labels(&self, ticks: &[Tick], with_beta: bool) -> Vec<Option<Context>> {
+    /// The label of every tick of a demonstration (`None`: a non-finite input; α and β
+    /// are inputs only when the trace has them).
+    pub fn tick_labels(&self, ticks: &[Tick], spec: TraceSpec) -> Vec<Option<Context>> {
         let dt = median_step_s(ticks);
         let valid = |t: &Tick| {
             [
@@ -271,7 +275,8 @@ impl LabelRule {
             ]
             .iter()
             .all(|v| v.is_finite())
-                && (!with_beta || t.beta_rad.is_finite())
+                && (!spec.beta || t.beta_rad.is_finite())
+                && (!spec.alpha || t.alpha_rad.is_finite())
         };
         let mut labels: Vec<Option<Context>> = ticks
             .iter()
@@ -324,9 +329,9 @@ impl LabelRule {
     }
 
     /// The context segments of a demonstration (see the module doc).
-    pub fn segments(&self, demo: &DemoTicks, with_beta: bool) -> Vec<Segment> {
+    pub fn segments(&self, demo: &DemoTicks, spec: TraceSpec) -> Vec<Segment> {
         let ticks = &demo.ticks;
-        let labels = self.tick_labels(ticks, with_beta);
+        let labels = self.tick_labels(ticks, spec);
         let dt = median_step_s(ticks);
         let mut out = Vec::new();
         let mut i = 0;
@@ -344,11 +349,14 @@ impl LabelRule {
                 j += 1;
             }
             if j - i >= self.min_ticks {
-                let mut trace = Vec::with_capacity(MAX_TRACE * 4);
+                let mut trace = Vec::with_capacity(MAX_TRACE * MAX_DIM);
                 for t in &ticks[i..j.min(i + MAX_TRACE)] {
                     trace.push(t.inv_dc_per_m);
                     trace.push(t.theta_c_rad);
-                    if with_beta {
+                    if spec.alpha {
+                        trace.push(t.alpha_rad);
+                    }
+                    if spec.beta {
                         trace.push(t.beta_rad);
                     }
                     trace.push(self.kappa_per_m(t.v_m_s, t.w_rad_s));
@@ -389,10 +397,45 @@ fn gap(t0_s: f64, t1_s: f64, dt_s: f64) -> bool {
     !(t1_s - t0_s <= 1.5 * dt_s)
 }
 
+/// Most dimensions of a trace element: 1/rc, θc, α, β, κ.
+pub const MAX_DIM: usize = 5;
+
+/// Which of the optional dimensions a trace has, between θc and κ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TraceSpec {
+    /// `alpha_rad`, the corridor's lateral offset angle: not in the thesis's trace. Without
+    /// it nothing in a trace tells a robot driving straight beside a wall from one on the
+    /// centre line (`train context --trace-alpha`).
+    pub alpha: bool,
+    /// `beta_rad`, the corridor orientation error: in the thesis's corridor trace.
+    pub beta: bool,
+}
+
+impl TraceSpec {
+    /// The thesis's trace: β exactly in the corridor scenario (plus α when asked).
+    pub fn for_scenario(scenario: Option<Scenario>, alpha: bool) -> Self {
+        Self {
+            alpha,
+            beta: scenario == Some(Scenario::Corridor),
+        }
+    }
+
+    /// The spec whose dimensions are exactly `names`.
+    pub fn of_features(names: &[String]) -> Option<Self> {
+        [false, true]
+            .into_iter()
+            .flat_map(|alpha| [false, true].map(|beta| Self { alpha, beta }))
+            .find(|s| trace_features(*s) == names)
+    }
+}
+
 /// The trace dimension names, in order.
-pub fn trace_features(with_beta: bool) -> Vec<String> {
+pub fn trace_features(spec: TraceSpec) -> Vec<String> {
     let mut v = vec!["inv_dc_per_m", "theta_c_rad"];
-    if with_beta {
+    if spec.alpha {
+        v.push("alpha_rad");
+    }
+    if spec.beta {
         v.push("beta_rad");
     }
     v.push(KAPPA_NAME);
@@ -824,15 +867,16 @@ pub struct ContextNetwork {
 }
 
 impl ContextSetFile {
-    /// A set of `segments` with their scale, `scenario` deciding β (see the module doc).
+    /// A set of `segments` (traces of `spec`) with their scale.
     pub fn new(
         scenario: Option<Scenario>,
+        spec: TraceSpec,
         rule: LabelRule,
         matching: MatchParams,
         recordings: Vec<String>,
         segments: Vec<Segment>,
     ) -> Self {
-        let features = trace_features(scenario == Some(Scenario::Corridor));
+        let features = trace_features(spec);
         let scale = TraceScale::fit(segments.iter().map(|s| s.trace.as_slice()), features.len());
         Self {
             format_version: FORMAT_VERSION,
@@ -929,14 +973,11 @@ impl VersionedModel for ContextSetFile {
     }
 
     fn validate(&self) -> Result<(), ContextError> {
-        let with_beta = self.features.len() == 4;
-        let want = trace_features(with_beta);
-        if self.features != want {
+        if TraceSpec::of_features(&self.features).is_none() {
             return Err(invalid(format!(
-                "features: {:?}; a trace is {:?} or {:?}",
+                "features: {:?}; a trace is {:?} with optionally alpha_rad, then beta_rad, before {KAPPA_NAME:?}",
                 self.features,
-                trace_features(false),
-                trace_features(true)
+                trace_features(TraceSpec::default()),
             )));
         }
         let dim = self.dim();
@@ -1246,6 +1287,7 @@ mod tests {
             inv_dc_per_m: 1.0 / dc,
             theta_c_rad: 0.1,
             beta_rad: -0.05,
+            alpha_rad: 0.2,
             front_dmin_m: front,
             scenario: s,
         }
@@ -1308,7 +1350,7 @@ mod tests {
             ticks: t,
         };
         let rule = LabelRule::default();
-        let segs = rule.segments(&demo, false);
+        let segs = rule.segments(&demo, TraceSpec::default());
         assert_eq!(
             spans(&segs),
             vec![
@@ -1329,9 +1371,37 @@ mod tests {
         assert_eq!(&segs[3].trace[..3], &[2.0, 0.1, 4.0]);
         assert!((segs[1].start_t_s - 1.0).abs() < 1e-12);
         // With β: four values an element, β third.
-        let with_beta = rule.segments(&demo, true);
+        let with_beta = rule.segments(
+            &demo,
+            TraceSpec {
+                alpha: false,
+                beta: true,
+            },
+        );
         assert_eq!(spans(&with_beta), spans(&segs));
         assert_eq!(&with_beta[1].trace[..4], &[1.0 / 0.8, 0.1, -0.05, 1.0]);
+        // With α and β: five values, α after θc; the names match and name the spec back.
+        let spec = TraceSpec {
+            alpha: true,
+            beta: true,
+        };
+        let with_both = rule.segments(&demo, spec);
+        assert_eq!(spans(&with_both), spans(&segs));
+        assert_eq!(&with_both[1].trace[..5], &[1.0 / 0.8, 0.1, 0.2, -0.05, 1.0]);
+        let names = trace_features(spec);
+        assert_eq!(names[2], "alpha_rad");
+        assert_eq!(TraceSpec::of_features(&names), Some(spec));
+        assert_eq!(TraceSpec::of_features(&names[1..]), None);
+        // A tick whose α is missing is in no segment of an α trace only.
+        let mut no_alpha = demo.clone();
+        for t in &mut no_alpha.ticks {
+            t.alpha_rad = f64::NAN;
+        }
+        assert!(rule.segments(&no_alpha, spec).is_empty());
+        assert_eq!(
+            spans(&rule.segments(&no_alpha, TraceSpec::default())),
+            spans(&segs)
+        );
 
         // Short runs between equal labels are dropped, not merged; a one-side-open
         // 180° turn in place is OL; a time gap and a NaN end a run.
@@ -1351,7 +1421,7 @@ mod tests {
             ticks: t,
         };
         assert_eq!(
-            spans(&rule.segments(&demo, false)),
+            spans(&rule.segments(&demo, TraceSpec::default())),
             vec![
                 (Context::S, 0, 6, None),
                 (Context::S, 8, 6, None),
@@ -1577,6 +1647,7 @@ mod tests {
             .collect();
         ContextSetFile::new(
             Some(Scenario::Corridor),
+            TraceSpec::for_scenario(Some(Scenario::Corridor), false),
             LabelRule::default(),
             MatchParams::default(),
             vec!["a.csv".into(), "b.csv".into()],
@@ -1591,7 +1662,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("set.json");
         let file = sample_file();
-        assert_eq!(file.features, trace_features(true));
+        assert_eq!(
+            file.features,
+            trace_features(TraceSpec {
+                alpha: false,
+                beta: true
+            })
+        );
         file.save(&path).unwrap();
         let back = ContextSetFile::load(&path).unwrap();
         assert_eq!(back.references.len(), 8);
@@ -1632,9 +1709,9 @@ mod tests {
             "{e}"
         );
         let mut bad = json.clone();
-        bad["features"][2] = "alpha_rad".into();
+        bad["features"][2] = "gamma_rad".into();
         assert!(
-            refused(&bad).contains("features: [\"inv_dc_per_m\", \"theta_c_rad\", \"alpha_rad\"")
+            refused(&bad).contains("features: [\"inv_dc_per_m\", \"theta_c_rad\", \"gamma_rad\"")
         );
         let mut bad = json.clone();
         bad["scale"]["std"][1] = 0.0.into();
@@ -1728,7 +1805,10 @@ mod tests {
         assert_eq!(set.networks.len(), 2);
         assert_eq!(
             set.networks[1].network.input_features,
-            trace_features(true)[..3]
+            trace_features(TraceSpec {
+                alpha: false,
+                beta: true
+            })[..3]
         );
         let range = set.networks[0].network.input_range.as_ref().unwrap();
         let of_a: Vec<f64> = set
@@ -1753,6 +1833,7 @@ mod tests {
 
         let without_a = ContextSetFile::new(
             file.scenario,
+            TraceSpec::of_features(&file.features).unwrap(),
             file.rule,
             file.matching,
             file.recordings.clone(),

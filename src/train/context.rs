@@ -24,7 +24,7 @@ use anyhow::Context as _;
 
 use crate::learn::context::{
     add_one_more_cv, Context, ContextSetFile, CvResult, DemoTicks, LabelRule, MatchParams, Method,
-    RnnInputs, Segment, Tick, MAX_TRACE,
+    RnnInputs, Segment, Tick, TraceSpec, MAX_TRACE,
 };
 use crate::learn::csv::{read_csv_text, CsvError, CsvReader};
 use crate::model_file::VersionedModel;
@@ -42,6 +42,8 @@ pub struct ContextTrainJob {
     pub matching: MatchParams,
     /// What the context networks read.
     pub rnn_inputs: RnnInputs,
+    /// α in the trace (an extension of the thesis's trace).
+    pub trace_alpha: bool,
     /// The run-time query length written into the set.
     pub run_trace_ticks: usize,
     pub out_dir: PathBuf,
@@ -108,7 +110,12 @@ fn method_report(cv: &CvResult, method: Method) -> MethodReport {
 
 /// The demonstrations of one recording. Its own reader, not `DemoTable`: a recording may
 /// carry text columns `DemoTable` does not know, and only the columns read here must parse.
-fn read_demos(csv: &Path, recording: usize, need_scenario: bool) -> anyhow::Result<Vec<DemoTicks>> {
+fn read_demos(
+    csv: &Path,
+    recording: usize,
+    need_scenario: bool,
+    need_alpha: bool,
+) -> anyhow::Result<Vec<DemoTicks>> {
     let text = read_csv_text(csv)?;
     let origin = csv.display().to_string();
     let mut r = CsvReader::new(&text, &origin)?;
@@ -121,6 +128,11 @@ fn read_demos(csv: &Path, recording: usize, need_scenario: bool) -> anyhow::Resu
     let inv_dc = col("inv_dc_per_m")?;
     let theta_c = col("theta_c_rad")?;
     let beta = col("beta_rad")?;
+    let alpha = if need_alpha {
+        Some(col("alpha_rad")?)
+    } else {
+        None
+    };
     let front = [
         col("sector_15_dmin_m")?,
         col("sector_00_dmin_m")?,
@@ -162,6 +174,10 @@ fn read_demos(csv: &Path, recording: usize, need_scenario: bool) -> anyhow::Resu
             inv_dc_per_m: r.optional(inv_dc)?,
             theta_c_rad: r.optional(theta_c)?,
             beta_rad: r.optional(beta)?,
+            alpha_rad: alpha
+                .map(|c| r.optional(c))
+                .transpose()?
+                .unwrap_or(f64::NAN),
             front_dmin_m: [
                 r.optional(front[0])?,
                 r.optional(front[1])?,
@@ -187,16 +203,16 @@ pub fn train_context(job: &ContextTrainJob) -> anyhow::Result<ContextTrainSummar
     anyhow::ensure!(!job.csv.is_empty(), "no --csv given");
     job.rule.validate()?;
     job.matching.validate()?;
-    let with_beta = job.scenario == Some(Scenario::Corridor);
+    let spec = TraceSpec::for_scenario(job.scenario, job.trace_alpha);
     let mut segments: Vec<Segment> = Vec::new();
     let (mut rows, mut demos) = (0usize, 0usize);
     for (i, csv) in job.csv.iter().enumerate() {
-        for d in read_demos(csv, i, job.scenario.is_some())? {
+        for d in read_demos(csv, i, job.scenario.is_some(), spec.alpha)? {
             rows += d.ticks.len();
             demos += 1;
             segments.extend(
                 job.rule
-                    .segments(&d, with_beta)
+                    .segments(&d, spec)
                     .into_iter()
                     .filter(|s| job.scenario.is_none() || s.scenario == job.scenario),
             );
@@ -215,6 +231,7 @@ pub fn train_context(job: &ContextTrainJob) -> anyhow::Result<ContextTrainSummar
     );
     let file = ContextSetFile::new(
         job.scenario,
+        spec,
         job.rule,
         job.matching,
         recordings.clone(),
@@ -406,6 +423,7 @@ mod tests {
             rule: LabelRule::default(),
             matching: MatchParams::default(),
             rnn_inputs: RnnInputs::Trace,
+            trace_alpha: false,
             run_trace_ticks: crate::learn::context::RUN_TRACE_TICKS,
             out_dir: dir.join("out"),
         }
