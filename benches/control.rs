@@ -19,6 +19,14 @@
 //! vector with every catalog feature set and no markers in view (so the monolithic
 //! behavior is the one that drives).
 //!
+//! `control/propose_context_cluttered` is one proposal of a behavior driving by context
+//! matching (`models/context_cluttered.json`: the open-end DTW match of the last 5 trace
+//! elements against its 420 references, then the matched context's Elman network), the
+//! features changing every tick so the trace does. Measured 2026-12-25 (load 1.1–1.4):
+//! 259 µs, then 207 µs with the early-abandoned DTW rows (`Dtw::open_end_distance`); the
+//! recursion's cells are a chain of dependent min-plus steps, ≈ 5 ns each over 420
+//! references × 20 × 5 cells. A 10 Hz tick has 100 ms.
+//!
 //! `cargo bench --bench control`.
 
 use std::hint::black_box;
@@ -247,5 +255,38 @@ fn bench_monolithic(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench, bench_scenario, bench_monolithic);
+fn bench_context(c: &mut Criterion) {
+    use omnipilot::decide::learned::{LearnedBehavior, Proposal};
+    use omnipilot::task::Task;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut b = LearnedBehavior::load(
+        Task::Corridor,
+        &root.join("models/context_cluttered.json"),
+        None,
+        0.3,
+        0.4,
+        0.8,
+    )
+    .expect("the context set loads");
+    let mut f = FeatureVector::default();
+    let (mut k, mut last) = (0u64, Proposal::default());
+    c.bench_function("control/propose_context_cluttered", |bench| {
+        bench.iter(|| {
+            k += 1;
+            let t = k as f64 * 0.1;
+            f.set(Feature::InvDc, 0.4 + (0.5 + 0.5 * (0.7 * t).sin()) * 2.0);
+            f.set(Feature::ThetaC, 0.5 * (0.3 * t).cos());
+            last = b.propose(black_box(&f), last, 0.1);
+            black_box(last)
+        })
+    });
+}
+
+criterion_group!(
+    benches,
+    bench,
+    bench_scenario,
+    bench_monolithic,
+    bench_context
+);
 criterion_main!(benches);

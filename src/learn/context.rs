@@ -630,19 +630,20 @@ impl Matcher {
 
     /// The reference nearest to the whole `query` (raw, not standardised) by the open-end
     /// DTW distance, ties to the first; `None` for an empty query or reference set. What
-    /// the run time asks every tick: allocates nothing once its buffers have grown to the
-    /// longest query and reference.
+    /// the run time asks every tick: each reference's recursion is abandoned once a row is
+    /// past the nearest so far (exact: the costs are non-negative); allocates nothing (the
+    /// buffers are reserved for MAX_TRACE elements).
     pub fn nearest_dtw(&mut self, query: &[f64]) -> Option<usize> {
-        let n = query.len() / self.dim;
-        if n == 0 || self.labels.is_empty() {
+        if query.len() < self.dim || self.labels.is_empty() {
             return None;
         }
         self.scale.apply(query, &mut self.query_z);
         let mut best = (0, f64::INFINITY);
         for (r, z) in self.refs_z.iter().enumerate() {
-            self.dtw
-                .open_end_prefixes(&self.query_z, z, self.dim, &mut self.dtw_out);
-            let d = self.dtw_out[n - 1];
+            // Abandoned past the best so far: only a strictly nearer one replaces it.
+            let d = self
+                .dtw
+                .open_end_distance(&self.query_z, z, self.dim, best.1);
             if d < best.1 {
                 best = (r, d);
             }

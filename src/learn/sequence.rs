@@ -61,6 +61,52 @@ impl Dtw {
         });
     }
 
+    /// Open-end DTW of the whole of `a` against `b`: min_j D(n, j), the last value of
+    /// [`Self::open_end_prefixes`]. Abandoned early (returning ∞) once every value of a row
+    /// exceeds `abandon_above`: the costs are non-negative, so no later row can come back
+    /// under it. ∞ if either series is empty. Allocates nothing once the rows have grown to
+    /// `b`'s length.
+    pub fn open_end_distance(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        dim: usize,
+        abandon_above: f64,
+    ) -> f64 {
+        let (n, m) = (a.len() / dim, b.len() / dim);
+        if n == 0 || m == 0 {
+            return f64::INFINITY;
+        }
+        self.prev.clear();
+        self.prev.resize(m + 1, f64::INFINITY);
+        self.cur.clear();
+        self.cur.resize(m + 1, f64::INFINITY);
+        self.prev[0] = 0.0;
+        let mut row_min = f64::INFINITY;
+        for i in 1..=n {
+            self.cur[0] = f64::INFINITY;
+            let ai = &a[(i - 1) * dim..i * dim];
+            row_min = f64::INFINITY;
+            for j in 1..=m {
+                let bj = &b[(j - 1) * dim..j * dim];
+                let d = ai
+                    .iter()
+                    .zip(bj)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt();
+                let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
+                self.cur[j] = d + best;
+                row_min = row_min.min(self.cur[j]);
+            }
+            if row_min > abandon_above {
+                return f64::INFINITY;
+            }
+            std::mem::swap(&mut self.prev, &mut self.cur);
+        }
+        row_min
+    }
+
     /// Runs the recursion row by row (`b` not empty), giving `row_done` row i = D(i, 0..=m)
     /// after each row i of `a`.
     fn rows(&mut self, a: &[f64], b: &[f64], dim: usize, mut row_done: impl FnMut(&[f64])) {
@@ -275,6 +321,28 @@ mod tests {
         assert!(out.iter().all(|d| d.abs() < 1e-12), "{out:?}");
         dtw.open_end_prefixes(&fa, &[], 2, &mut out);
         assert!(out.len() == 20 && out.iter().all(|d| d.is_infinite()));
+    }
+
+    /// The whole query's open-end distance equals the full matrix's last-row minimum
+    /// (1e-9); abandoned only when that distance exceeds the bound, never below it.
+    #[test]
+    fn open_end_distance_equals_the_full_matrix_and_abandons_only_above_the_bound() {
+        let mut dtw = Dtw::default();
+        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+            let (a, b) = (series(la, 0.0), series(lb, ph));
+            let fa: Vec<f64> = a.iter().flatten().copied().collect();
+            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let want = (1..=lb)
+                .map(|j| dtw_full(&a, &b[..j]))
+                .fold(f64::INFINITY, f64::min);
+            let d = dtw.open_end_distance(&fa, &fb, 2, f64::INFINITY);
+            assert!((d - want).abs() < 1e-9, "{la}×{lb}: {d} against {want}");
+            assert!((dtw.open_end_distance(&fa, &fb, 2, want + 1e-9) - want).abs() < 1e-9);
+            assert!(dtw.open_end_distance(&fa, &fb, 2, 0.5 * want).is_infinite() || want == 0.0);
+        }
+        assert!(dtw
+            .open_end_distance(&[], &[1.0, 2.0], 2, 1.0)
+            .is_infinite());
     }
 
     /// LCSS equals the memoised recursion on fixed series for several ε and δ, and a
