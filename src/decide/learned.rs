@@ -925,15 +925,12 @@ mod tests {
             NEXT_KAPPA_NAME,
         };
         use crate::learn::model::ElmanFile;
-        let segment = |label, kappa: f64, inv_dc: f64| Segment {
-            label,
-            scenario: None,
-            recording: 0,
-            demo: 0,
-            start_tick: 0,
-            start_t_s: 0.0,
-            ticks: 6,
-            trace: (0..6).flat_map(|_| [inv_dc, 0.1, kappa]).collect(),
+        let segment = |label, kappa: f64, inv_dc: f64| {
+            Segment::planted(
+                label,
+                (0..6).flat_map(|_| [inv_dc, 0.1, kappa]).collect(),
+                3,
+            )
         };
         let refs = vec![
             segment(Context::L, 1.5, 0.5),
@@ -1015,15 +1012,12 @@ mod tests {
         use crate::learn::context::{
             Context, ContextSetFile, LabelRule, MatchParams, Segment, TraceSpec,
         };
-        let seg = |label| Segment {
-            label,
-            scenario: None,
-            recording: 0,
-            demo: 0,
-            start_tick: 0,
-            start_t_s: 0.0,
-            ticks: 5,
-            trace: (0..5).flat_map(|k| [0.5, 0.1 * k as f64, 0.0]).collect(),
+        let seg = |label| {
+            Segment::planted(
+                label,
+                (0..5).flat_map(|k| [0.5, 0.1 * k as f64, 0.0]).collect(),
+                3,
+            )
         };
         let set = ContextSetFile::new(
             None,

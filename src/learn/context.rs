@@ -459,6 +459,24 @@ pub struct Segment {
     pub trace: Vec<f64>,
 }
 
+#[cfg(test)]
+impl Segment {
+    /// A segment of `label` whose trace is `trace` (`dim` values an element), from
+    /// nowhere in particular: for tests that plant their references.
+    pub(crate) fn planted(label: Context, trace: Vec<f64>, dim: usize) -> Self {
+        Self {
+            label,
+            scenario: None,
+            recording: 0,
+            demo: 0,
+            start_tick: 0,
+            start_t_s: 0.0,
+            ticks: trace.len() / dim,
+            trace,
+        }
+    }
+}
+
 /// Matching parameters (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -1250,16 +1268,7 @@ mod tests {
                 trace.extend([inv_rc, theta_c, kappa]);
                 kappa = 0.8 * kappa + 0.5 * theta_c;
             }
-            Segment {
-                label,
-                scenario: None,
-                recording: 0,
-                demo: 0,
-                start_tick: 0,
-                start_t_s: 0.0,
-                ticks: MAX_TRACE,
-                trace,
-            }
+            Segment::planted(label, trace, 3)
         };
         let mut segments: Vec<Segment> = (0..15).map(|_| segment(Context::OL, &mut rng)).collect();
         segments.extend((0..2).map(|_| segment(Context::S, &mut rng)));

@@ -42,7 +42,10 @@ impl Dtw {
             return f64::INFINITY;
         }
         let mut last = f64::INFINITY;
-        self.rows(a, b, dim, |row| last = row[m]);
+        self.rows(a, b, dim, |row| {
+            last = row[m];
+            true
+        });
         last
     }
 
@@ -57,7 +60,8 @@ impl Dtw {
             return;
         }
         self.rows(a, b, dim, |row| {
-            out.push(row[1..].iter().copied().fold(f64::INFINITY, f64::min))
+            out.push(row[1..].iter().copied().fold(f64::INFINITY, f64::min));
+            true
         });
     }
 
@@ -73,43 +77,24 @@ impl Dtw {
         dim: usize,
         abandon_above: f64,
     ) -> f64 {
-        let (n, m) = (a.len() / dim, b.len() / dim);
-        if n == 0 || m == 0 {
+        if a.len() / dim == 0 || b.len() / dim == 0 {
             return f64::INFINITY;
         }
-        self.prev.clear();
-        self.prev.resize(m + 1, f64::INFINITY);
-        self.cur.clear();
-        self.cur.resize(m + 1, f64::INFINITY);
-        self.prev[0] = 0.0;
-        let mut row_min = f64::INFINITY;
-        for i in 1..=n {
-            self.cur[0] = f64::INFINITY;
-            let ai = &a[(i - 1) * dim..i * dim];
-            row_min = f64::INFINITY;
-            for j in 1..=m {
-                let bj = &b[(j - 1) * dim..j * dim];
-                let d = ai
-                    .iter()
-                    .zip(bj)
-                    .map(|(x, y)| (x - y) * (x - y))
-                    .sum::<f64>()
-                    .sqrt();
-                let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
-                self.cur[j] = d + best;
-                row_min = row_min.min(self.cur[j]);
+        let mut last = f64::INFINITY;
+        self.rows(a, b, dim, |row| {
+            last = row[1..].iter().copied().fold(f64::INFINITY, f64::min);
+            if last > abandon_above {
+                last = f64::INFINITY;
+                return false;
             }
-            if row_min > abandon_above {
-                return f64::INFINITY;
-            }
-            std::mem::swap(&mut self.prev, &mut self.cur);
-        }
-        row_min
+            true
+        });
+        last
     }
 
     /// Runs the recursion row by row (`b` not empty), giving `row_done` row i = D(i, 0..=m)
-    /// after each row i of `a`.
-    fn rows(&mut self, a: &[f64], b: &[f64], dim: usize, mut row_done: impl FnMut(&[f64])) {
+    /// after each row i of `a`; it stops when `row_done` returns false.
+    fn rows(&mut self, a: &[f64], b: &[f64], dim: usize, mut row_done: impl FnMut(&[f64]) -> bool) {
         let (n, m) = (a.len() / dim, b.len() / dim);
         self.prev.clear();
         self.prev.resize(m + 1, f64::INFINITY);
@@ -130,7 +115,9 @@ impl Dtw {
                 let best = self.prev[j].min(self.cur[j - 1]).min(self.prev[j - 1]);
                 self.cur[j] = d + best;
             }
-            row_done(&self.cur);
+            if !row_done(&self.cur) {
+                return;
+            }
             std::mem::swap(&mut self.prev, &mut self.cur);
         }
     }
