@@ -249,6 +249,7 @@ eval: build
 	$(BIN) eval --config models/scenario_pcr.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_pcr_avoid
 	$(BIN) eval --config models/scenario-context.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/scenario_context_corridor
 	$(BIN) eval --config models/scenario-context.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/scenario_context_avoid
+	$(BIN) eval --config models/scenario-context.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/scenario_context_course
 	for m in monolithic monolithic_ann arbitration pcr arbitration_pcr; do \
 	  $(BIN) eval --config models/$$m.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/$${m}_corridor || exit 1; \
 	  $(BIN) eval --config models/$$m.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/$${m}_avoid || exit 1; \
