@@ -11,6 +11,7 @@ use omnipilot::config::Config;
 use omnipilot::robot::command::Command;
 use omnipilot::robot::driver::{DriverOptions, RobotDriver};
 use omnipilot::robot::transport::RobotEndpoint;
+use omnipilot::runtime::recorder::topics;
 use omnipilot::runtime::robot_io::MotorGuard;
 use omnipilot::runtime::run::{run, RunOptions};
 use omnipilot::sim::emulator::{Emulator, EmulatorOptions};
@@ -301,6 +302,8 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     );
     assert_eq!(n("/camera/image"), cam.images_recorded);
     assert_eq!(n("/perception/floor_mask"), cam.images_recorded);
+    // The wander matches no context.
+    assert_eq!(n(topics::CONTEXT), 0);
     assert!(
         (10..=27).contains(&cam.images_recorded),
         "{} images in 5 s at 5 Hz",
@@ -325,6 +328,46 @@ fn run_with_the_sim_camera_perceives_every_tick_and_records_frames_masks_feature
     )
     .unwrap();
     assert_eq!(rec.frames.len() as u64, cam.images_recorded);
+}
+
+/// A set driving by context matching records on `/decide/context` the context matched on
+/// the command from each perceived frame: known context names, at most one a recorded
+/// feature vector, and most frames (the corridor set drives from the start of the course).
+#[test]
+fn a_context_matching_set_records_the_context_it_matched() {
+    let _timing = crate::timing();
+    let out = tempfile::tempdir().unwrap();
+    let config = Config::load(&root().join("models/scenario-context.toml")).unwrap();
+    let opts = RunOptions {
+        record: true,
+        ..crate::fixtures::run_options(out.path(), 4.0)
+    };
+    let s = run(&config, &opts).unwrap();
+    let cam = s.camera.as_ref().expect("a camera report");
+    let bytes = std::fs::read(out.path().join("run.mcap")).unwrap();
+    let mut contexts = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == topics::CONTEXT {
+            let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            contexts.push(json["context"].as_str().unwrap().to_string());
+        }
+    }
+    let names: Vec<&str> = omnipilot::learn::context::Context::ALL
+        .iter()
+        .map(|c| c.name())
+        .collect();
+    assert!(
+        contexts.iter().all(|c| names.contains(&c.as_str())),
+        "{contexts:?}"
+    );
+    assert!(
+        contexts.len() as u64 <= cam.features_recorded
+            && 2 * contexts.len() as u64 >= cam.features_recorded,
+        "{} contexts for {} perceived frames",
+        contexts.len(),
+        cam.features_recorded
+    );
 }
 
 #[test]

@@ -465,7 +465,11 @@ impl LearnedBehavior {
             } => {
                 push_features(window, inputs, lo, hi, f);
             }
-            Map::Context(c) => c.record(f, last),
+            Map::Context(c) => {
+                c.record(f, last);
+                // Only a behavior that proposed this tick has matched a context.
+                c.matched = None;
+            }
             _ => {}
         }
     }
@@ -480,8 +484,9 @@ impl LearnedBehavior {
         }
     }
 
-    /// The context a context-matching behavior matched on its last proposal (`None` for
-    /// the other maps, and before a trace element is complete).
+    /// The context a context-matching behavior matched on this tick's proposal (`None` for
+    /// the other maps, before a trace element is complete, and on a tick it only
+    /// observed).
     pub fn matched_context(&self) -> Option<TraceContext> {
         match &self.map {
             Map::Context(c) => c.matched,

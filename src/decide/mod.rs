@@ -264,6 +264,20 @@ impl Controller {
         self.behavior.name()
     }
 
+    /// The context the behavior that drove the last tick matched, if it drives by context
+    /// matching (`None` otherwise, and while the escape or no behavior drove).
+    pub fn matched_context(&self) -> Option<crate::learn::context::Context> {
+        match &self.behavior {
+            Behavior::Learned(c) => c
+                .behaviors
+                .iter()
+                .flatten()
+                .chain(c.by_scenario.iter().flat_map(|b| b.iter()))
+                .find_map(|b| b.matched_context()),
+            Behavior::Wander(_) => None,
+        }
+    }
+
     /// The coordination weights of the last tick [corridor, avoid, homing] (0 for the
     /// wander, and while the escape drives).
     pub fn weights(&self) -> [f64; 3] {

@@ -3,6 +3,7 @@
 //! demonstrations, a teacher's teleoperation input, and closures in tests and benches.
 
 use crate::geom::Pose2;
+use crate::learn::context::Context;
 use crate::motion::Command;
 use crate::perception::pca::Pca;
 use crate::robot::state::RobotState;
@@ -46,6 +47,12 @@ pub trait Policy {
     fn pca(&self) -> Option<(&Pca, usize)> {
         None
     }
+
+    /// The context a behavior driving by context matching matched on the last command
+    /// (`None` for every other policy and tick).
+    fn matched_context(&self) -> Option<Context> {
+        None
+    }
 }
 
 impl Policy for super::Controller {
@@ -62,6 +69,10 @@ impl Policy for super::Controller {
     fn pca(&self) -> Option<(&Pca, usize)> {
         super::Controller::pca(self)
     }
+
+    fn matched_context(&self) -> Option<Context> {
+        super::Controller::matched_context(self)
+    }
 }
 
 impl Policy for Box<dyn Policy + Send> {
@@ -73,6 +84,9 @@ impl Policy for Box<dyn Policy + Send> {
     }
     fn pca(&self) -> Option<(&Pca, usize)> {
         (**self).pca()
+    }
+    fn matched_context(&self) -> Option<Context> {
+        (**self).matched_context()
     }
 }
 

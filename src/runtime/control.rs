@@ -22,6 +22,7 @@ use crate::camera::Frame;
 use crate::clock::Clock;
 use crate::decide::scenario::ScenarioEstimate;
 use crate::decide::Policy;
+use crate::learn::context::Context;
 use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 use crate::slot::{QueueSender, SlotReader, SlotWriter};
@@ -72,13 +73,24 @@ impl TappedFrame {
     }
 }
 
+/// What the recorder gets of every perceived frame.
+#[derive(Debug, Clone, Copy)]
+pub struct PerceivedFrame {
+    pub stamp_s: f64,
+    pub features: FeatureVector,
+    pub scenario: Option<ScenarioEstimate>,
+    /// The context the driving behavior matched on the command from this frame (a set
+    /// driving by context matching).
+    pub context: Option<Context>,
+}
+
 /// Where the control thread hands perception results to the recorder.
 pub struct PerceptionTap {
     /// Frames and masks at `image_period_s` (by frame stamp).
     pub images: Option<Input<TappedFrame>>,
     pub image_period_s: f64,
-    /// (frame stamp, features, scenario) of every perceived frame.
-    pub features: QueueSender<(f64, FeatureVector, Option<ScenarioEstimate>)>,
+    /// Every perceived frame's features, scenario and matched context.
+    pub features: QueueSender<PerceivedFrame>,
     /// Stamp of the last frame handed to the image tap.
     pub last_image_stamp_s: f64,
 }
@@ -89,9 +101,15 @@ impl PerceptionTap {
         frame: &Frame,
         features: &FeatureVector,
         scenario: Option<ScenarioEstimate>,
+        context: Option<Context>,
         floor_mask: &[u8],
     ) {
-        self.features.send((frame.stamp_s, *features, scenario));
+        self.features.send(PerceivedFrame {
+            stamp_s: frame.stamp_s,
+            features: *features,
+            scenario,
+            context,
+        });
         let Some(images) = self.images.as_mut() else {
             return;
         };
@@ -241,6 +259,7 @@ pub fn control_loop<P: Policy>(
                 frame,
                 pipeline.features(),
                 tick.percept().scenario,
+                tick.policy().matched_context(),
                 &pipeline.segmentation().floor_mask,
             );
         }

@@ -71,6 +71,7 @@ pub mod topics {
     pub const FLOOR_MASK: &str = "/perception/floor_mask";
     pub const FEATURES: &str = "/perception/features";
     pub const SCENARIO: &str = "/perception/scenario";
+    pub const CONTEXT: &str = "/decide/context";
     pub const DEMO_EPISODE: &str = "/demo/episode";
 }
 
@@ -231,6 +232,8 @@ pub struct Recorder {
     camera: Option<CameraChannels>,
     /// The `/demo/episode` channel, registered by the first demonstration marker.
     demo: Option<u16>,
+    /// The `/decide/context` channel, registered by the first matched context.
+    context: Option<u16>,
     /// Every channel so far, for a tee attached later.
     channels: Vec<ChannelInfo>,
     tee: Option<Box<dyn MessageTee>>,
@@ -344,6 +347,7 @@ impl Recorder {
             messages: 0,
             camera: None,
             demo: None,
+            context: None,
             channels,
             tee: None,
         })
@@ -605,6 +609,42 @@ impl Recorder {
             verdict: verdict.name(),
         };
         self.write(self.command, ns, &msg)
+    }
+
+    /// Records the context the driving behavior matched (`/decide/context`, JSON
+    /// `{"timestamp", "context"}`; the channel is added with the first message, so only a
+    /// set driving by context matching has it).
+    pub fn record_context(
+        &mut self,
+        context: crate::learn::context::Context,
+        t_s: f64,
+    ) -> anyhow::Result<()> {
+        let channel = match self.context {
+            Some(c) => c,
+            None => {
+                let names: Vec<&str> = crate::learn::context::Context::ALL
+                    .iter()
+                    .map(|c| c.name())
+                    .collect();
+                let s = schema(
+                    &mut self.writer,
+                    "omnipilot.MatchedContext",
+                    json!({"type": "object", "properties": {
+                        "timestamp": time_schema(),
+                        "context": {"type": "string", "enum": names},
+                    }}),
+                )?;
+                let c = self.add_channel(&s, topics::CONTEXT)?;
+                self.context = Some(c);
+                c
+            }
+        };
+        let (ns, timestamp) = self.time(t_s);
+        self.write(
+            channel,
+            ns,
+            &json!({"timestamp": timestamp, "context": context.name()}),
+        )
     }
 
     /// Marks the start of demonstration `demo` at `t_s` (`/demo/episode`, JSON

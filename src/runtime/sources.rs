@@ -21,7 +21,6 @@ use crate::clock::Clock;
 use crate::config::Config;
 use crate::geom::Pose2;
 use crate::omni::{LutParams, OmniRig};
-use crate::perception::features::FeatureVector;
 use crate::robot::state::RobotState;
 use crate::sim::body::BodyLimits;
 use crate::sim::camera::{Pacing, PoseProvider, SimCamera, SimCameraOptions};
@@ -227,11 +226,7 @@ pub struct CameraRun {
     grabber: Option<Grabber>,
     grabber_stats: Option<GrabberStats>,
     images: Option<triple_buffer::Output<TappedFrame>>,
-    features: crossbeam_channel::Receiver<(
-        f64,
-        FeatureVector,
-        Option<crate::decide::scenario::ScenarioEstimate>,
-    )>,
+    features: crossbeam_channel::Receiver<super::control::PerceivedFrame>,
     size_px: (usize, usize),
     pub images_recorded: u64,
     pub features_recorded: u64,
@@ -257,10 +252,14 @@ impl CameraRun {
         jpeg_quality: u8,
         view: Option<(&ViewFeed, &[Option<f64>])>,
     ) -> anyhow::Result<()> {
-        while let Ok((stamp_s, features, scenario)) = self.features.try_recv() {
-            rec.record_features(&features, stamp_s - t_start)?;
-            if let Some(e) = &scenario {
-                rec.record_scenario(e, stamp_s - t_start)?;
+        while let Ok(p) = self.features.try_recv() {
+            let t_s = p.stamp_s - t_start;
+            rec.record_features(&p.features, t_s)?;
+            if let Some(e) = &p.scenario {
+                rec.record_scenario(e, t_s)?;
+            }
+            if let Some(c) = p.context {
+                rec.record_context(c, t_s)?;
             }
             self.features_recorded += 1;
         }
