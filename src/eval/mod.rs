@@ -29,6 +29,7 @@
 //! Starts come from `demo::starts` (the same samplers as the demonstrations, on other
 //! worlds). Outputs: `OUT/summary.json` (see [`EvalSummary`]) and `OUT/trajectories.svg`.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -43,6 +44,7 @@ use crate::demo::record::episode_camera;
 use crate::demo::starts::sample_start;
 use crate::geom::{wrap_angle, Pose2, Vec2};
 use crate::learn::classify::Confusion;
+use crate::learn::context::Context as TraceContext;
 use crate::omni::OmniRig;
 use crate::progress::Progress;
 use crate::runtime::lockstep::{CameraKit, Lockstep};
@@ -114,8 +116,22 @@ pub struct EpisodeResult {
     /// Scenario task: the classifier's labels against the world's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scenario: Option<ScenarioScore>,
+    /// A set driving by context matching: the ticks each context drove (by name; absent
+    /// for other sets).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub context_ticks: Option<BTreeMap<String, u64>>,
     #[serde(skip)]
     pub path: Vec<Vec2>,
+}
+
+/// Ticks by matched context, by name; `None` when no tick matched one.
+fn context_ticks(counts: &[u64; TraceContext::COUNT]) -> Option<BTreeMap<String, u64>> {
+    (counts.iter().sum::<u64>() > 0).then(|| {
+        TraceContext::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), counts[*c as usize]))
+            .collect()
+    })
 }
 
 /// The scenario classifier's frames scored against the world's labels.
@@ -195,6 +211,9 @@ pub struct EvalSummary {
     /// Scenario task: scored frames per true class.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scenario_frames_per_class: Option<std::collections::BTreeMap<String, usize>>,
+    /// A set driving by context matching: the ticks each context drove, over every episode.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub context_ticks: Option<BTreeMap<String, u64>>,
     pub results: Vec<EpisodeResult>,
 }
 
@@ -337,6 +356,17 @@ pub fn eval(opts: &EvalOptions, progress: &Progress) -> anyhow::Result<EvalSumma
         ),
         final_alpha_g_deg: mean_max(results.iter().filter_map(|r| r.final_alpha_g_deg)),
         final_beta_g_deg: mean_max(results.iter().filter_map(|r| r.final_beta_g_deg)),
+        context_ticks: {
+            let mut counts = [0u64; TraceContext::COUNT];
+            for r in &results {
+                for (name, n) in r.context_ticks.iter().flatten() {
+                    if let Some(c) = TraceContext::ALL.iter().find(|c| c.name() == name) {
+                        counts[*c as usize] += n;
+                    }
+                }
+            }
+            context_ticks(&counts)
+        },
         results,
     };
     write_outputs(&summary, &world, &opts.out)?;
@@ -406,10 +436,14 @@ fn run_episode(
     let mut longest_stall_s: f64 = 0.0;
     let mut success = false;
     let mut t_end = 0.0;
+    let mut contexts = [0u64; TraceContext::COUNT];
     for k in 0..ticks {
         let before = ls.robot().pose();
         let t_before_s = ls.time_s();
         let tick = ls.tick();
+        if let Some(c) = ls.policy().matched_context() {
+            contexts[c as usize] += 1;
+        }
         if let (Some(s), Some(e)) = (score.as_mut(), ls.percept().scenario) {
             // Scored only on the frame perceived this tick, at the pose it was taken from.
             if ls.percept().frame_stamp_s == Some(t_before_s) {
@@ -482,6 +516,7 @@ fn run_episode(
         coverage: coverage.as_ref().map(CoverageTracker::coverage),
         loops: coverage.as_ref().map(CoverageTracker::loops),
         scenario: score,
+        context_ticks: context_ticks(&contexts),
         path,
     };
     match opts.task {
