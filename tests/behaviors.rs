@@ -216,24 +216,37 @@ fn eval_config(
     .unwrap()
 }
 
-/// The context-matching set (`models/scenario-context.toml`) centres the robot from 6
-/// random starts in the evaluation corridors without a contact (`make eval` runs 100), and
-/// its summary counts the ticks each matched context drove: most ticks, none beyond them.
-#[test]
-fn the_context_matching_set_centres_and_counts_its_contexts() {
-    let _t = crate::alone();
-    let dir = tempfile::tempdir().unwrap();
+/// `config` from 6 random starts in the evaluation corridors (`make eval` runs 100),
+/// without the safety layer: no contact and at least 5 centred; the summary and its
+/// `summary.json`.
+fn centres_in_the_eval_corridors(
+    config: &str,
+    dir: &Path,
+) -> (omnipilot::eval::EvalSummary, serde_json::Value) {
     let s = eval_shipped(
-        "scenario-context.toml",
+        config,
         "corridor_eval.toml",
         Task::Corridor,
         6,
         None,
         false,
-        dir.path(),
+        dir,
     );
-    assert_eq!(s.collisions, 0, "{:#?}", s.results);
-    assert!(s.success_rate >= 5.0 / 6.0, "{:#?}", s.results);
+    assert_eq!(s.collisions, 0, "{config}: {:#?}", s.results);
+    assert!(s.success_rate >= 5.0 / 6.0, "{config}: {:#?}", s.results);
+    let json =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    (s, json)
+}
+
+/// The context-matching set (`models/scenario-context.toml`) centres the robot in the
+/// evaluation corridors, and its summary counts the ticks each matched context drove: most
+/// ticks, none beyond them.
+#[test]
+fn the_context_matching_set_centres_and_counts_its_contexts() {
+    let _t = crate::alone();
+    let dir = tempfile::tempdir().unwrap();
+    let (s, json) = centres_in_the_eval_corridors("scenario-context.toml", dir.path());
     let ticks: f64 = s.results.iter().map(|r| r.duration_s / 0.1).sum();
     let counts = s
         .context_ticks
@@ -244,34 +257,18 @@ fn the_context_matching_set_centres_and_counts_its_contexts() {
         matched as f64 <= ticks + 6.0 && matched as f64 >= 0.5 * ticks,
         "{counts:?} over {ticks} ticks"
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
-            .unwrap();
     assert_eq!(json["context_ticks"]["S"], counts["S"]);
 }
 
-/// The shipped corridor behavior, on camera features only, centres the robot from 6 random
-/// starts in the evaluation corridors (`make eval` runs 100).
+/// The shipped corridor behavior, on camera features only, centres the robot in the
+/// evaluation corridors.
 #[test]
 fn learned_corridor_following_reaches_the_centre_line() {
     let _t = crate::alone();
     let dir = tempfile::tempdir().unwrap();
-    let s = eval_shipped(
-        "corridor.toml",
-        "corridor_eval.toml",
-        Task::Corridor,
-        6,
-        None,
-        false,
-        dir.path(),
-    );
-    assert_eq!(s.collisions, 0, "{:#?}", s.results);
-    assert!(s.success_rate >= 5.0 / 6.0, "{:#?}", s.results);
+    let (s, json) = centres_in_the_eval_corridors("corridor.toml", dir.path());
     assert!(s.context_ticks.is_none(), "a network matches no context");
     assert!(dir.path().join("trajectories.svg").exists());
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
-            .unwrap();
     for key in [
         "episodes",
         "success_rate",
