@@ -43,7 +43,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::learn::ann::{Ann, Elman, ElmanWindow};
 use crate::learn::behavior::{CommandVariable, SpeedLaw};
-use crate::learn::context::{Context as TraceContext, LabelRule, Matcher};
+use crate::learn::context::{Context as TraceContext, LabelRule, Matcher, MAX_DIM};
 use crate::learn::instance::{InstanceModel, Neighbours};
 use crate::learn::model::{AnyModel, InputRange};
 use crate::learn::seds::SedsEvaluator;
@@ -109,13 +109,11 @@ struct ContextMap {
     trace: Vec<f64>,
     run_trace: usize,
     /// Last tick's perceived values, waiting for the command executed on it.
-    pending: Option<[f64; MAX_TRACE_DIM]>,
+    pending: Option<[f64; MAX_DIM]>,
     rule: LabelRule,
     /// The context the last proposal matched.
     matched: Option<TraceContext>,
 }
-
-use crate::learn::context::MAX_DIM as MAX_TRACE_DIM;
 
 #[derive(Debug, Clone)]
 struct ContextNet {
@@ -155,7 +153,7 @@ impl ContextMap {
             for n in self.networks.iter_mut().flatten() {
                 // A network reads the whole element or all of it but κ (its range's width).
                 let width = n.lo.len();
-                let mut x = [0.0; MAX_TRACE_DIM];
+                let mut x = [0.0; MAX_DIM];
                 for k in 0..width {
                     x[k] = element[k].clamp(n.lo[k], n.hi[k]);
                 }
@@ -163,7 +161,7 @@ impl ContextMap {
                 let _ = n.window.push(&x[..width]);
             }
         }
-        let mut next = [0.0; MAX_TRACE_DIM];
+        let mut next = [0.0; MAX_DIM];
         for (k, &feature) in self.perceived.iter().enumerate() {
             next[k] = f.get(feature);
         }
@@ -378,33 +376,25 @@ impl LearnedBehavior {
                         model.display()
                     );
                 }
+                // The file's checks bound the trace to MAX_DIM dimensions.
                 let dim = file.dim();
-                if dim > MAX_TRACE_DIM {
-                    bail!("{}: {dim} trace dimensions", model.display());
-                }
                 let perceived = file.features[..dim - 1]
                     .iter()
                     .map(|n| feature(n))
                     .collect::<Result<Vec<_>>>()?;
-                let nets = file
-                    .elman_networks()
-                    .with_context(|| format!("{}", model.display()))?;
                 let mut networks: [Option<ContextNet>; TraceContext::COUNT] = Default::default();
-                for ((slot, net), stored) in networks
-                    .iter_mut()
-                    .zip(nets)
-                    .zip(TraceContext::ALL.map(|c| file.networks.iter().find(|n| n.context == c)))
-                {
-                    let (Some(net), Some(stored)) = (net, stored) else {
-                        continue;
-                    };
+                for stored in &file.networks {
+                    let n = &stored.network;
                     let (lo, hi) = network_io(
                         model,
-                        &stored.network.input_features,
-                        &stored.network.output_features,
-                        stored.network.input_range.as_ref(),
+                        &n.input_features,
+                        &n.output_features,
+                        n.input_range.as_ref(),
                     )?;
-                    *slot = Some(ContextNet {
+                    let net = n.to_elman().with_context(|| {
+                        format!("{}: the {} network", model.display(), stored.context)
+                    })?;
+                    networks[stored.context as usize] = Some(ContextNet {
                         window: ElmanWindow::new(&net),
                         net,
                         lo,
@@ -465,11 +455,7 @@ impl LearnedBehavior {
             } => {
                 push_features(window, inputs, lo, hi, f);
             }
-            Map::Context(c) => {
-                c.record(f, last);
-                // Only a behavior that proposed this tick has matched a context.
-                c.matched = None;
-            }
+            Map::Context(c) => c.record(f, last),
             _ => {}
         }
     }
@@ -484,9 +470,9 @@ impl LearnedBehavior {
         }
     }
 
-    /// The context a context-matching behavior matched on this tick's proposal (`None` for
-    /// the other maps, before a trace element is complete, and on a tick it only
-    /// observed).
+    /// The context a context-matching behavior matched on its last proposal (`None` for
+    /// the other maps, and before a trace element is complete); the controller reads it
+    /// only on a tick the behavior drove.
     pub fn matched_context(&self) -> Option<TraceContext> {
         match &self.map {
             Map::Context(c) => c.matched,
@@ -925,50 +911,8 @@ mod tests {
     /// network's κ, ω = κ·v; a missing feature empties the trace.
     #[test]
     fn context_behavior_matches_the_trace_of_the_commands_executed() {
-        use crate::learn::context::{
-            Context, ContextNetwork, ContextSetFile, LabelRule, MatchParams, Segment, TraceSpec,
-            NEXT_KAPPA_NAME,
-        };
-        use crate::learn::model::ElmanFile;
-        let segment = |label, kappa: f64, inv_dc: f64| {
-            Segment::planted(
-                label,
-                (0..6).flat_map(|_| [inv_dc, 0.1, kappa]).collect(),
-                3,
-            )
-        };
-        let refs = vec![
-            segment(Context::L, 1.5, 0.5),
-            segment(Context::L, 1.5, 0.6),
-            segment(Context::S, 0.0, 0.5),
-            segment(Context::S, 0.0, 0.6),
-        ];
-        let mut set = ContextSetFile::new(
-            None,
-            TraceSpec::default(),
-            LabelRule::default(),
-            MatchParams::default(),
-            vec!["planted".into()],
-            refs,
-        );
-        let features = set.features.clone();
-        for (context, kappa) in [(Context::L, 2.0), (Context::S, 0.0)] {
-            // One hidden neuron, every weight 0: the output is its de-standardisation mean.
-            let net = Elman::new(
-                &[0.0; 5],
-                &[0.0, 0.0],
-                vec![0.0; 3],
-                vec![1.0; 3],
-                vec![kappa],
-                vec![1.0],
-                3,
-            )
-            .unwrap();
-            set.networks.push(ContextNetwork {
-                context,
-                network: ElmanFile::from_elman(&net, &features, &[NEXT_KAPPA_NAME.into()]).unwrap(),
-            });
-        }
+        use crate::learn::context::{Context, ContextSetFile};
+        let set = ContextSetFile::planted_l_and_s();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("context.json");
         set.save(&path).unwrap();

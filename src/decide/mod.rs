@@ -130,6 +130,9 @@ pub struct LearnedController {
     handover: escape::Handover,
     v_max_m_s: f64,
     w_max_rad_s: f64,
+    /// The context the corridor slot's behavior matched, on a tick whose command is its
+    /// proposal (arbitration) or holds it (fusion); `None` otherwise.
+    context: Option<crate::learn::context::Context>,
 }
 
 impl LearnedController {
@@ -243,6 +246,7 @@ impl Controller {
                     handover: escape::Handover::new(set.coordination.blocked_after_s),
                     v_max_m_s: limits.max_v_m_s,
                     w_max_rad_s,
+                    context: None,
                 };
                 controller.check_one_pca()?;
                 Behavior::Learned(Box::new(controller))
@@ -268,12 +272,7 @@ impl Controller {
     /// matching (`None` otherwise, and while the escape or no behavior drove).
     pub fn matched_context(&self) -> Option<crate::learn::context::Context> {
         match &self.behavior {
-            Behavior::Learned(c) => c
-                .behaviors
-                .iter()
-                .flatten()
-                .chain(c.by_scenario.iter().flat_map(|b| b.iter()))
-                .find_map(|b| b.matched_context()),
+            Behavior::Learned(c) => c.context,
             Behavior::Wander(_) => None,
         }
     }
@@ -334,6 +333,7 @@ impl LearnedController {
         let fresh = percept
             .frame_stamp_s
             .is_some_and(|s| t_s - s <= self.max_feature_age_s);
+        self.context = None;
         let Some(f) = percept.features.as_ref().filter(|_| fresh) else {
             self.last = Proposal::default();
             self.weights = [0.0; 3];
@@ -394,6 +394,12 @@ impl LearnedController {
                     b.observe(f, last);
                 }
             }
+        }
+        // Only a context-matching behavior in the corridor slot matches contexts.
+        let corridor_drove =
+            self.weights[0] > 0.0 && (self.coordination.mode == Mode::Fusion || best.0 == 0);
+        if corridor_drove {
+            self.context = self.slot(0, label).and_then(|b| b.matched_context());
         }
         match self.coordination.mode {
             Mode::Arbitration => out = proposals[best.0],
@@ -498,6 +504,86 @@ mod tests {
     /// the hidden layer, the output mean) and an avoidance network: the percept's label
     /// chooses the one that cruises; near an obstacle avoidance subsumes it; without a
     /// label nothing cruises and the set falls back to avoidance.
+    #[test]
+    fn a_context_is_reported_only_on_ticks_the_context_behavior_drives() {
+        use crate::learn::context::{Context, ContextSetFile};
+        let dir = tempfile::tempdir().unwrap();
+        let context_path = dir.path().join("context.json");
+        ContextSetFile::planted_l_and_s()
+            .save(&context_path)
+            .unwrap();
+        let ann = Ann::new(
+            &[1.0, 0.0],
+            &[0.0, 0.0],
+            vec![0.0],
+            vec![1.0],
+            vec![-0.4],
+            vec![1.0],
+        )
+        .unwrap();
+        let avoid_path = dir.path().join("avoid.json");
+        AnnFile::from_ann(&ann, &["dc_m".into()], &["omega_rad_s".into()])
+            .unwrap()
+            .save(&avoid_path)
+            .unwrap();
+        let behavior = |kind, model| LearnedBehaviorConfig {
+            kind,
+            model,
+            speed_model: None,
+            cruise_v_m_s: 0.3,
+        };
+        let set = LearnedSet {
+            behaviors: vec![
+                behavior(Task::Corridor, context_path),
+                behavior(Task::Avoid, avoid_path),
+            ],
+            by_scenario: None,
+            monolithic: None,
+            escape: None,
+            coordination: CoordinationParams::default(),
+            max_feature_age_s: 0.5,
+        };
+        let mut c =
+            Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
+        let state = RobotState::default();
+        let step = |c: &mut Controller, dc_m: f64| {
+            use crate::perception::features::Feature;
+            let mut f = FeatureVector::default();
+            f.set(Feature::Dc, dc_m);
+            f.set(Feature::InvDc, 0.55);
+            f.set(Feature::ThetaC, 0.1);
+            let p = Percept {
+                frame_stamp_s: Some(0.0),
+                features: Some(f),
+                scenario: None,
+            };
+            c.step(&p, &state, 0.0, 0.0, 5.0);
+            (c.weights(), c.matched_context())
+        };
+        // Far from obstacles the context behavior drives: no element yet, then S (the
+        // first command stood still).
+        assert_eq!(step(&mut c, 3.0), ([1.0, 0.0, 0.0], None));
+        assert_eq!(step(&mut c, 3.0), ([1.0, 0.0, 0.0], Some(Context::S)));
+        // Both propose, the context behavior weighs more: it drives.
+        let (w, context) = step(&mut c, 1.1);
+        assert!(w[0] > w[1] && w[1] > 0.0, "{w:?}");
+        assert_eq!(context, Some(Context::S));
+        // Both propose, avoidance weighs more: it drives, and no context is reported.
+        let (w, context) = step(&mut c, 0.8);
+        assert!(w[1] > w[0] && w[0] > 0.0, "{w:?}");
+        assert_eq!(context, None);
+        // Avoidance alone.
+        assert_eq!(step(&mut c, 0.5), ([0.0, 1.0, 0.0], None));
+        // A gap in the features: nothing drove.
+        let p = Percept {
+            frame_stamp_s: None,
+            features: None,
+            scenario: None,
+        };
+        c.step(&p, &state, 0.0, 0.0, 5.0);
+        assert_eq!(c.matched_context(), None);
+    }
+
     #[test]
     fn the_scenario_label_chooses_the_behavior_that_cruises() {
         let dir = tempfile::tempdir().unwrap();

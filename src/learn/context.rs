@@ -477,6 +477,55 @@ impl Segment {
     }
 }
 
+#[cfg(test)]
+impl ContextSetFile {
+    /// Two contexts told apart only by the executed curvature in the trace (1/rc, θc, κ):
+    /// L (κ = 1.5 1/m) and S (κ = 0), two references each with 1/rc 0.5 and 0.6, θc 0.1;
+    /// each with a constant network (every weight 0: the output is its de-standardisation
+    /// mean): L predicts κ = 2, S κ = 0.
+    pub(crate) fn planted_l_and_s() -> Self {
+        let segment = |label, kappa: f64, inv_dc: f64| {
+            Segment::planted(
+                label,
+                (0..6).flat_map(|_| [inv_dc, 0.1, kappa]).collect(),
+                3,
+            )
+        };
+        let mut set = ContextSetFile::new(
+            None,
+            TraceSpec::default(),
+            LabelRule::default(),
+            MatchParams::default(),
+            vec!["planted".into()],
+            vec![
+                segment(Context::L, 1.5, 0.5),
+                segment(Context::L, 1.5, 0.6),
+                segment(Context::S, 0.0, 0.5),
+                segment(Context::S, 0.0, 0.6),
+            ],
+        );
+        for (context, kappa) in [(Context::L, 2.0), (Context::S, 0.0)] {
+            let net = Elman::new(
+                &[0.0; 5],
+                &[0.0, 0.0],
+                vec![0.0; 3],
+                vec![1.0; 3],
+                vec![kappa],
+                vec![1.0],
+                3,
+            )
+            .unwrap();
+            set.networks.push(ContextNetwork {
+                context,
+                network: ElmanFile::from_elman(&net, &set.features, &[NEXT_KAPPA_NAME.into()])
+                    .unwrap(),
+            });
+        }
+        set.validate().unwrap();
+        set
+    }
+}
+
 /// Matching parameters (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -940,19 +989,6 @@ impl ContextSetFile {
         }
         self.validate()?;
         Ok(self)
-    }
-
-    /// The networks by context index ([`Context::ALL`] order), converted.
-    pub fn elman_networks(&self) -> Result<[Option<Elman>; Context::COUNT], ContextError> {
-        let mut out: [Option<Elman>; Context::COUNT] = Default::default();
-        for n in &self.networks {
-            out[n.context as usize] = Some(
-                n.network
-                    .to_elman()
-                    .map_err(|e| invalid(format!("networks[{}]: {e}", n.context)))?,
-            );
-        }
-        Ok(out)
     }
 
     /// A matcher over the references of the contexts that have a network (what the run
@@ -1835,8 +1871,7 @@ mod tests {
             range.max[0],
             of_a.iter().copied().fold(f64::NEG_INFINITY, f64::max)
         );
-        let nets = set.elman_networks().unwrap();
-        assert_eq!(nets.iter().filter(|n| n.is_some()).count(), 2);
+        assert!(set.networks.iter().all(|n| n.network.to_elman().is_ok()));
         // The run-time matcher holds only the references of contexts with a network.
         let with_net = labels.iter().filter(|&&l| l == a || l == b).count();
         assert_eq!(set.driving_matcher().len(), with_net);
