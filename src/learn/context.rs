@@ -1169,16 +1169,26 @@ pub struct ContextRnn {
     pub segments: usize,
     /// Windows (one per tick that has a next tick in its segment).
     pub samples: usize,
-    /// The hidden size chosen; `None` when no network was trained (see `note`).
-    pub hidden: Option<usize>,
     /// Test MSE of the next κ ((1/m)²) and test NMSE, on the segments held out for test.
     pub test_mse: Option<f64>,
     pub test_nmse: Option<f64>,
     /// Why there is no network, when there is none.
     pub note: Option<String>,
-    /// The network (in the context set file, not in the report).
-    #[serde(skip)]
+    /// The network, `None` when none was trained (see `note`); the report gives its hidden
+    /// size (`hidden`), the context set file the network.
+    #[serde(rename = "hidden", serialize_with = "hidden_size")]
     pub net: Option<Elman>,
+}
+
+impl ContextRnn {
+    /// The hidden size chosen (`None` without a network).
+    pub fn hidden(&self) -> Option<usize> {
+        self.net.as_ref().map(Elman::n_hidden)
+    }
+}
+
+fn hidden_size<S: serde::Serializer>(net: &Option<Elman>, s: S) -> Result<S::Ok, S::Error> {
+    net.as_ref().map(Elman::n_hidden).serialize(s)
 }
 
 /// The context RNNs of `segments` (traces of `dim` values an element, κ last); see the
@@ -1231,7 +1241,6 @@ pub fn one_step_rnns(
                 context,
                 segments: of.len(),
                 samples: ends.len(),
-                hidden: None,
                 test_mse: None,
                 test_nmse: None,
                 note: None,
@@ -1272,7 +1281,6 @@ pub fn one_step_rnns(
                 });
             match fitted {
                 Ok((net, mse, point)) => {
-                    out.hidden = Some(net.n_hidden());
                     out.net = Some(net);
                     out.test_mse = Some(mse);
                     out.test_nmse = point.map(|p| p.test_nmse);
@@ -1316,10 +1324,10 @@ mod tests {
         assert!(ol.test_mse.unwrap() < 0.01, "{ol:?}");
         let s = &rnns[Context::S as usize];
         assert!(
-            s.hidden.is_none() && s.note.as_deref().unwrap().contains("needs 3"),
+            s.hidden().is_none() && s.note.as_deref().unwrap().contains("needs 3"),
             "{s:?}"
         );
-        assert!(rnns[Context::DE as usize].hidden.is_none());
+        assert!(rnns[Context::DE as usize].hidden().is_none());
     }
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -1814,7 +1822,6 @@ mod tests {
             context,
             segments: 3,
             samples: 10,
-            hidden: Some(1),
             test_mse: Some(0.0),
             test_nmse: Some(0.0),
             note: None,

@@ -368,7 +368,7 @@ pub fn format_table(s: &ContextTrainSummary) -> String {
         "test NMSE"
     );
     for r in &s.rnn {
-        match (r.hidden, r.test_mse, r.test_nmse) {
+        match (r.hidden(), r.test_mse, r.test_nmse) {
             (Some(h), Some(mse), Some(nmse)) => {
                 out += &format!(
                     "{:<8}{:>9}{:>9}{:>8}{:>14.4}{:>11.3}\n",
