@@ -318,3 +318,45 @@ impl std::fmt::Display for BehaviorReportDisplay<'_> {
         }
     }
 }
+
+/// Test demonstrations with a planted command: `demos` demonstrations of `ticks` ticks at
+/// 10 Hz and v = 0.3 m/s, the features `names` drawn uniform in ±1 every tick (in column
+/// order), each tick's κ = `kappa` of the features 6 ticks (0.6 s, the behaviors'
+/// reaction time) earlier (of zeros before), and a constant column `extra` (name, value).
+/// A CSV for `DemoTable::parse`.
+#[cfg(test)]
+pub(crate) fn lagged_demo_csv(
+    rng: &mut impl rand::Rng,
+    names: &[String],
+    extra: (&str, &str),
+    demos: usize,
+    ticks: usize,
+    kappa: impl Fn(&[f64]) -> f64,
+) -> String {
+    let n = names.len();
+    let mut csv = format!("demo,t_s,v_m_s,w_rad_s,{},{}\n", extra.0, names.join(","));
+    for demo in 0..demos {
+        let mut past: Vec<Vec<f64>> = Vec::new();
+        for k in 0..ticks {
+            let f: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            past.push(f.clone());
+            let cause = if k >= 6 {
+                past[k - 6].clone()
+            } else {
+                vec![0.0; n]
+            };
+            let v = 0.3;
+            csv.push_str(&format!(
+                "{demo},{:.1},{v},{},{},{}\n",
+                k as f64 * 0.1,
+                kappa(&cause) * v,
+                extra.1,
+                f.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            ));
+        }
+    }
+    csv
+}

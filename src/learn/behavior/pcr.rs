@@ -345,29 +345,17 @@ mod tests {
     /// the first k, and the network on the pair explains nearly all of κ.
     #[test]
     fn pcr_chaining_finds_the_components_the_command_depends_on() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let pcs: Vec<String> = (1..=8).map(|i| format!("pc_{i:02}")).collect();
-        let mut csv = format!("demo,t_s,v_m_s,w_rad_s,alpha_rad,{}\n", pcs.join(","));
-        for demo in 0..20 {
-            let mut past: Vec<[f64; 8]> = Vec::new();
-            for k in 0..60 {
-                let p: [f64; 8] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-                past.push(p);
-                let cause = if k >= 6 { past[k - 6] } else { [0.0; 8] };
-                let kappa = 0.8 * cause[2] - 0.5 * cause[6];
-                let v = 0.3;
-                csv.push_str(&format!(
-                    "{demo},{:.1},{v},{},0,{}\n",
-                    k as f64 * 0.1,
-                    kappa * v,
-                    p.iter()
-                        .map(|x| x.to_string())
-                        .collect::<Vec<_>>()
-                        .join(",")
-                ));
-            }
-        }
+        let csv = crate::learn::behavior::lagged_demo_csv(
+            &mut rng,
+            &pcs,
+            ("alpha_rad", "0"),
+            20,
+            60,
+            |cause| 0.8 * cause[2] - 0.5 * cause[6],
+        );
         let table = DemoTable::parse(&csv, "pcr.csv").unwrap();
         let options = PcrOptions {
             task: Task::Corridor,

@@ -339,30 +339,17 @@ mod tests {
     /// columns: the chaining keeps those two and not the noise columns.
     #[test]
     fn forward_chaining_finds_the_features_the_curvature_depends_on() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let names = ["f0", "f1", "f2", "f3", "f4"];
-        let mut csv = format!("demo,t_s,v_m_s,w_rad_s,scenario,{}\n", names.join(","));
-        // Each tick's κ is what the features of 0.6 s (6 ticks) earlier ask for.
-        for demo in 0..24 {
-            let mut past: Vec<[f64; 5]> = Vec::new();
-            for k in 0..80 {
-                let f: [f64; 5] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-                past.push(f);
-                let cause = if k >= 6 { past[k - 6] } else { [0.0; 5] };
-                let kappa = (1.5 * cause[1]).tanh() - 0.8 * cause[3];
-                let v = 0.3;
-                csv.push_str(&format!(
-                    "{demo},{:.1},{v},{},corridor,{}\n",
-                    k as f64 * 0.1,
-                    kappa * v,
-                    f.iter()
-                        .map(|x| x.to_string())
-                        .collect::<Vec<_>>()
-                        .join(",")
-                ));
-            }
-        }
+        let names: Vec<String> = (0..5).map(|i| format!("f{i}")).collect();
+        let csv = crate::learn::behavior::lagged_demo_csv(
+            &mut rng,
+            &names,
+            ("scenario", "corridor"),
+            24,
+            80,
+            |cause| (1.5 * cause[1]).tanh() - 0.8 * cause[3],
+        );
         let table = DemoTable::parse(&csv, "s.csv").unwrap();
         let options = ScenarioModelOptions {
             scenario: Scenario::Corridor,
