@@ -78,6 +78,7 @@ models: build
 	  models/monolithic_ibl.json models/monolithic_ann.json models/arbitration_qda.json \
 	  models/corridor_pcr.json models/avoid_pcr.json models/doors_rf.json \
 	  models/context_corridor.json models/context_open.json models/context_cluttered.json
+	$(MAKE) models/corridor_ds_rl.json
 
 # The corridor and avoid recordings carry their scenario label (--label: only the
 # `scenario` column changes) for the scenario models below.
@@ -185,6 +186,10 @@ context: build $(DEMO)/corridor.csv $(DEMO)/avoid.csv
 
 models/corridor_ds.json: $(DEMO)/corridor.csv
 	$(MODEL_BIN) train behavior --task corridor --csv $< --seed 1 --out $@
+# Reinforcement learning on the corridor GMM (thesis ch. 8, README "Reinforcement
+# learning"): sparse reward, optimised update, the demonstrations kept in every refit.
+models/corridor_ds_rl.json: models/corridor_ds.json $(DEMO)/corridor.csv
+	$(MODEL_BIN) train rl --init models/corridor_ds.json --demos $(DEMO)/corridor.csv --reward sparse --update optimized --seed 1 --out $@
 models/avoid_ds.json: $(DEMO)/avoid.csv
 	$(MODEL_BIN) train behavior --task avoid --csv $< --seed 1 --out $@
 # The homing dynamical system reads αg and βg themselves, as the network does (below): on
@@ -237,6 +242,7 @@ eval: build
 	$(BIN) eval --config models/homing.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing
 	$(BIN) eval --config models/learned.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course
 	$(BIN) eval --config models/corridor_ds.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor_ds
+	$(BIN) eval --config models/corridor_ds_rl.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor_ds_rl
 	$(BIN) eval --config models/avoid_ds.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid_ds
 	$(BIN) eval --config models/homing_ds.toml --world worlds/homing_eval.toml --task homing --episodes 50 --seed 1 --no-safety --out out/eval/homing_ds
 	$(BIN) eval --config models/learned_ds.toml --world worlds/course.toml --task course --episodes 20 --seed 1 --out out/eval/course_ds

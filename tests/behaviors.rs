@@ -133,7 +133,12 @@ fn avoid_teacher_wanders_clutter_without_contact() {
 /// from the attractor within 3000 s.
 #[test]
 fn shipped_behavior_models_are_stable_and_converge() {
-    for name in ["corridor_ds.json", "avoid_ds.json", "homing_ds.json"] {
+    for name in [
+        "corridor_ds.json",
+        "corridor_ds_rl.json",
+        "avoid_ds.json",
+        "homing_ds.json",
+    ] {
         let file = ModelFile::load(&root().join("models").join(name)).unwrap();
         let seds = file.to_seds().unwrap();
         for k in 0..seds.n_components() {
@@ -258,6 +263,16 @@ fn the_context_matching_set_centres_and_counts_its_contexts() {
         "{counts:?} over {ticks} ticks"
     );
     assert_eq!(json["context_ticks"]["S"], counts["S"]);
+}
+
+/// The corridor dynamical system improved by reinforcement learning
+/// (`models/corridor_ds_rl.json`, `make models`) centres the robot in the evaluation
+/// corridors, though its value iteration only drove the straight reference corridor.
+#[test]
+fn the_rl_improved_corridor_model_centres_in_the_eval_corridors() {
+    let _t = crate::alone();
+    let dir = tempfile::tempdir().unwrap();
+    centres_in_the_eval_corridors("corridor_ds_rl.toml", dir.path());
 }
 
 /// The shipped corridor behavior, on camera features only, centres the robot in the

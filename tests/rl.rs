@@ -135,13 +135,35 @@ fn train_rl_refuses_bad_input_naming_it() {
     );
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("demo.csv"), "{e}");
+    // Missing demonstrations to keep, and a CSV without the corridor features.
+    let o = train(
+        &repo("models/corridor_ds.json"),
+        &out,
+        &["--demos", "/nonexistent/kept.csv"],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("kept.csv"), "{e}");
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "demo,t_s,w_rad_s\n1,0.0,0.1\n").unwrap();
+    let o = bin()
+        .args(["--quiet", "train", "rl", "--reward", "dense", "--init"])
+        .arg(repo("models/corridor_ds.json"))
+        .arg("--demos")
+        .arg(&bad)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("bad.csv"), "{e}");
 }
 
-/// Must-show of issue 12: from scratch with the sparse reward, every one of the 14 starts
-/// succeeds within 10 iterations (the optimised update; the new-model update does not, see
-/// README "Reinforcement learning"). Times are measured and reported there, not here.
+/// Must-show of issue 12: from scratch with the sparse reward and a new model each
+/// iteration (the thesis's Table 8.6), every one of the 14 starts succeeds within 10
+/// iterations and D_CS < 1 (the optimised update does not, see README "Reinforcement
+/// learning"). Times are measured and reported there, not here.
 #[test]
-fn from_scratch_sparse_optimized_converges_within_ten_iterations() {
+fn from_scratch_sparse_new_converges_within_ten_iterations() {
     let _cpu = crate::alone();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("scratch.json");
@@ -152,7 +174,7 @@ fn from_scratch_sparse_optimized_converges_within_ten_iterations() {
             "--reward",
             "sparse",
             "--update",
-            "optimized",
+            "new",
             "--from-scratch",
             "--max-iterations",
             "10",

@@ -745,6 +745,12 @@ pub struct RlArgs {
     /// `omnipilot record --task corridor` CSV (not mirrored).
     #[arg(long, value_name = "DEMO")]
     pub one_shot: Option<PathBuf>,
+    /// Keep the demonstrations of this `omnipilot record --task corridor` CSV (e.g. the
+    /// one the --init model was trained on) in every refit's training set, half the pairs
+    /// beside the kept rollouts': the improved model keeps the demonstrated behavior
+    /// where the value iteration's starts do not reach (large headings, bends).
+    #[arg(long, value_name = "CSV")]
+    pub demos: Option<PathBuf>,
     /// Stop after this many iterations even if not converged.
     #[arg(long, default_value_t = 15)]
     pub max_iterations: usize,

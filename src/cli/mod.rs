@@ -272,6 +272,7 @@ fn train_rl(a: RlArgs, show: Show) -> anyhow::Result<()> {
     let job = RlJob {
         init: a.init,
         start,
+        demos: a.demos,
         config: crate::learn::rl::RlConfig {
             reward: a.reward,
             update: a.update,

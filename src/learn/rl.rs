@@ -12,7 +12,10 @@
 //! γ = 0.99). This is the thesis's "Q for n time steps using the current GMM": the value
 //! function is not tabulated on a grid (the state is continuous) but evaluated by these
 //! model rollouts where it is needed. The best action is executed in a reference corridor
-//! (kinematics of the Pioneer at constant speed: β̇ = ω, ẏ = v sin β, α = atan(y / L));
+//! (kinematics of the Pioneer at constant speed: β̇ = ω, ẏ = v sin β, α = atan(y / L)),
+//! and the next state's ω is that state-action's GMR prediction a + ω̇ dt (step 2,
+//! S′ = Ṡ dt + S): the offsets perturb the model's own rotational acceleration instead of
+//! replacing it, so an action step can turn as hard as the demonstrations did;
 //! a rollout is kept if it stays in the corridor and the dense reward of its final state is
 //! above 0.55 (the thesis's threshold; the sparse reward is 0 or −1, so the filter reads the
 //! dense scale for both). Too few successes among the 14 starts (fewer than 14) add the 10
@@ -23,8 +26,10 @@
 //! Beyond the thesis's description, two choices it leaves open: the look-ahead's last state
 //! is valued by the previous iteration's V_k (the visited states' max_a Q on a grid, see
 //! [`ValueTable`]), so the effective horizon grows by one look-ahead per iteration; and a
-//! flat Q (every action within 1e-3, the sparse reward far from anything valued) acts as
-//! the model does instead of picking by rounding noise.
+//! flat Q (every action within 1e-3, the sparse reward far from anything valued) keeps ω,
+//! which is acting as the model does, instead of picking by rounding noise. Refits may
+//! keep the demonstrations the initial model was learned from beside the rollouts
+//! ([`RlInit::demonstrations`], `--demos`).
 //!
 //! The model of a SEDS file is the joint Gaussian per component over (x, ẋ):
 //! mean (μ_k, A_k μ_k), covariance [[Σ_k, Σ_k A_kᵀ], [A_k Σ_k, A_k Σ_k A_kᵀ + R_k]], whose
@@ -702,15 +707,15 @@ pub fn rl_rollout(
         }
         if best.0 - worst <= Q_TIE_TOLERANCE {
             // A flat Q (a sparse reward far from the goal and from every state valued so
-            // far: every Q ≈ −33.1) tells the actions nothing apart: act as the current
-            // model does, its ω + ω̇ dt on the 1 °/s grid within ±3 °/s of ω.
-            let v = world.velocity(s);
-            let step = (v[0] * DT_S).to_degrees().round().clamp(-3.0, 3.0);
-            best.1 = (s[0] + step.to_radians()).clamp(-max, max);
+            // far: every Q ≈ −33.1) tells the actions nothing apart: keep ω.
+            best.1 = s[0];
         }
+        // The chosen state-action's next ω is GMR's (step 2, S′ = Ṡ dt + S): the action
+        // perturbs the model's own ω̇ by at most ±3 °/s a step instead of replacing it.
+        let v = world.velocity(&[best.1, s[1], s[2]]);
         Step {
             state: [best.1, s[1], s[2]],
-            next_omega_rad_s: best.1,
+            next_omega_rad_s: (best.1 + v[0] * DT_S).clamp(-max, max),
             q: Some(best.0),
         }
     })
@@ -813,6 +818,11 @@ pub struct RlInit {
     pub data: Option<(Vec<f64>, Vec<f64>)>,
     /// The EM mixture the file was fitted from, when it was fitted here.
     pub joint: Option<Gmm>,
+    /// Demonstration pairs (x, ẋ, not mirrored) that stay in every refit's training set
+    /// beside the kept rollouts: Algorithm 1's training data starts with the
+    /// demonstrations the initial model was learned from, and the rollouts are added to
+    /// them. `None`: the refits see the rollouts alone.
+    pub demonstrations: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 /// Fits a model (attractor at the corridor centre, 0) to pairs (x, ẋ): EM — by BIC, or
@@ -959,6 +969,10 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
             (x, v)
         }
     };
+    let demonstrations = init.demonstrations.map(|(mut x, mut v)| {
+        thin_to(&mut x, &mut v, MAX_TRAINING_PAIRS / 4);
+        (x, v)
+    });
     let mut world = match init.joint {
         Some(j) => WorldModel::from_joint(init.file.clone(), j)?,
         None => WorldModel::new(init.file.clone(), &states0, &velocities0)?,
@@ -1047,7 +1061,15 @@ pub fn run(init: RlInit, config: &RlConfig, progress: &Progress) -> Result<RlRun
         } else {
             kept
         };
-        thin_to(&mut x, &mut v, MAX_TRAINING_PAIRS / 2);
+        match &demonstrations {
+            // Half the pairs from the demonstrations, half from the rollouts.
+            Some((dx, dv)) => {
+                thin_to(&mut x, &mut v, MAX_TRAINING_PAIRS / 4);
+                x.extend_from_slice(dx);
+                v.extend_from_slice(dv);
+            }
+            None => thin_to(&mut x, &mut v, MAX_TRAINING_PAIRS / 2),
+        }
         mirror(&mut x, &mut v);
         let previous = match config.update {
             Update::New => None,
@@ -1299,6 +1321,44 @@ mod tests {
     }
 
     #[test]
+    fn a_value_iteration_step_perturbs_the_models_own_omega_rate() {
+        // Each executed step: the chosen ω is the previous step's GMR next ω plus one of
+        // the seven offsets, and the next ω is that action's ω + ω̇_GMR(a, α, β) dt.
+        let mut w = world();
+        let corridor = Corridor::default();
+        let max = OMEGA_MAX_DEG_S.to_radians();
+        let mut offsets_seen = std::collections::BTreeSet::new();
+        for (i, start) in standard_starts().iter().enumerate().take(4) {
+            let r = rl_rollout(
+                &mut w,
+                &corridor,
+                start,
+                Reward::Dense,
+                &ValueTable::default(),
+                &mut rollout_rng(3, 1, i),
+            );
+            for t in 0..r.states.len() - 2 {
+                let (s, next) = (r.states[t], r.states[t + 1]);
+                let gmr_next = (s[0] + w.velocity(&s)[0] * DT_S).clamp(-max, max);
+                let off_deg_s = (next[0] - gmr_next).to_degrees();
+                let on_grid = ACTION_OFFSETS_DEG_S
+                    .iter()
+                    .any(|o| (off_deg_s - o).abs() < 1e-9);
+                // A clamped action sits at the limit instead.
+                assert!(
+                    on_grid || (next[0].abs() - max).abs() < 1e-12,
+                    "start {i} step {t}: offset {off_deg_s} °/s"
+                );
+                if on_grid {
+                    offsets_seen.insert(off_deg_s.round() as i64);
+                }
+            }
+        }
+        // Not one action throughout: value iteration chose among them.
+        assert!(offsets_seen.len() > 1, "{offsets_seen:?}");
+    }
+
+    #[test]
     fn corridor_kinematics_and_features() {
         let c = Corridor::default();
         let p = c.pose_of(45f64.to_radians(), 0.1);
@@ -1348,6 +1408,7 @@ mod tests {
                     file: model(),
                     data: None,
                     joint: None,
+                    demonstrations: None,
                 },
                 &config,
                 &Progress::quiet(),

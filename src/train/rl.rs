@@ -38,6 +38,9 @@ pub enum RlStart {
 pub struct RlJob {
     pub init: PathBuf,
     pub start: RlStart,
+    /// A `record --task corridor` CSV whose demonstrations stay in every refit's
+    /// training set (`RlInit::demonstrations`).
+    pub demos: Option<PathBuf>,
     pub config: RlConfig,
     pub out: PathBuf,
 }
@@ -106,6 +109,7 @@ fn initial(job: &RlJob) -> Result<RlInit> {
             file,
             data: None,
             joint: None,
+            demonstrations: None,
         },
         RlStart::OneShot(csv) => {
             let table = DemoTable::read(csv).context("reading the one-shot demonstration")?;
@@ -115,28 +119,16 @@ fn initial(job: &RlJob) -> Result<RlInit> {
                 .cloned()
                 .with_context(|| format!("{}: no demonstration rows", csv.display()))?;
             let one = table.filter_rows(|t, i| t.demo[i] == first);
-            let mut spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega)?;
             // One demonstration, not mirrored: one shot.
-            spec.mirror = None;
-            let data = triplet_dataset(&[one], &spec).with_context(|| {
-                format!(
-                    "{}: the corridor triplets of demonstration {first}",
-                    csv.display()
-                )
-            })?;
-            anyhow::ensure!(
-                data.len() >= 30,
-                "{}: demonstration {first} has {} usable ticks, at least 30 are needed",
-                csv.display(),
-                data.len()
-            );
+            let (states, velocities) = corridor_pairs(one, csv, &format!("demonstration {first}"))?;
             let (model, joint) =
-                crate::learn::rl::fit_model(&data.states, &data.velocities, None, &job.config)
+                crate::learn::rl::fit_model(&states, &velocities, None, &job.config)
                     .context("learning the initial model from the demonstration")?;
             RlInit {
                 file: model,
-                data: Some((data.states, data.velocities)),
+                data: Some((states, velocities)),
                 joint: Some(joint),
+                demonstrations: None,
             }
         }
         RlStart::FromScratch => {
@@ -147,9 +139,26 @@ fn initial(job: &RlJob) -> Result<RlInit> {
                 file: model,
                 data: Some((x, v)),
                 joint: Some(joint),
+                demonstrations: None,
             }
         }
     })
+}
+
+/// The corridor triplets (ω, α, β) and their rates of `table`'s rows, not mirrored (the
+/// refits mirror what they train on).
+fn corridor_pairs(table: DemoTable, csv: &Path, what: &str) -> Result<(Vec<f64>, Vec<f64>)> {
+    let mut spec = BehaviorSpec::default_for(Task::Corridor, CommandVariable::Omega)?;
+    spec.mirror = None;
+    let data = triplet_dataset(&[table], &spec)
+        .with_context(|| format!("{}: the corridor triplets of {what}", csv.display()))?;
+    anyhow::ensure!(
+        data.len() >= 30,
+        "{}: {what} has {} usable ticks, at least 30 are needed",
+        csv.display(),
+        data.len()
+    );
+    Ok((data.states, data.velocities))
 }
 
 /// `omnipilot train rl`.
@@ -158,7 +167,11 @@ pub fn train_rl(job: &RlJob, progress: &Progress) -> Result<RlOutput> {
         job.config.max_iterations >= 1,
         "--max-iterations must be at least 1"
     );
-    let init = initial(job)?;
+    let mut init = initial(job)?;
+    if let Some(csv) = &job.demos {
+        let table = DemoTable::read(csv).context("reading the demonstrations to keep")?;
+        init.demonstrations = Some(corridor_pairs(table, csv, "the demonstrations")?);
+    }
     let result = run(init, &job.config, progress)?;
     result.model.save(&job.out).context("writing the model")?;
     let report = beside(&job.out, "report.json");
