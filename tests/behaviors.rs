@@ -296,15 +296,13 @@ fn learned_corridor_following_reaches_the_centre_line() {
     }
 }
 
-/// The shipped homing behavior ends within 0.15 m and 5° of the goal pose from 6 random
-/// starts 2–4 m away in the held-out room (`make eval` runs 50), its final |αg| and |βg|
-/// (truth) within 3°.
-#[test]
-fn learned_homing_reaches_the_goal_pose() {
-    let _t = crate::alone();
+/// `config`'s homing from 6 random starts 2–4 m away in the held-out room (`make eval` runs
+/// 50): at least 5 end within 0.15 m and 5° of the goal pose, and those end with final
+/// |αg| and |βg| (truth) within `max_angle_deg`.
+fn homes_in_the_eval_room(config: &str, max_angle_deg: f64) {
     let dir = tempfile::tempdir().unwrap();
     let s = eval_shipped(
-        "homing.toml",
+        config,
         "homing_eval.toml",
         Task::Homing,
         6,
@@ -312,11 +310,34 @@ fn learned_homing_reaches_the_goal_pose() {
         false,
         dir.path(),
     );
-    assert!(s.success_rate >= 5.0 / 6.0, "{:#?}", s.results);
+    assert!(s.success_rate >= 5.0 / 6.0, "{config}: {:#?}", s.results);
     for r in s.results.iter().filter(|r| r.success) {
-        assert!(r.final_alpha_g_deg.unwrap().abs() <= 3.0, "{r:#?}");
-        assert!(r.final_beta_g_deg.unwrap().abs() <= 3.0, "{r:#?}");
+        assert!(
+            r.final_alpha_g_deg.unwrap().abs() <= max_angle_deg,
+            "{config}: {r:#?}"
+        );
+        assert!(
+            r.final_beta_g_deg.unwrap().abs() <= max_angle_deg,
+            "{config}: {r:#?}"
+        );
     }
+}
+
+/// The shipped homing network reaches the goal pose, |αg| and |βg| within 3°.
+#[test]
+fn learned_homing_reaches_the_goal_pose() {
+    let _t = crate::alone();
+    homes_in_the_eval_room("homing.toml", 3.0);
+}
+
+/// The shipped homing dynamical system, trained without the ticks its demonstrations stood
+/// still (`drop_standing`), reaches the goal pose with |αg| and |βg| within 1.5° (over
+/// `make eval`'s 49 arrivals of 50: mean 0.71° and 0.39°; it kept ±2° of βg when trained
+/// on them).
+#[test]
+fn the_homing_dynamical_system_reaches_the_goal_pose_within_a_degree_and_a_half() {
+    let _t = crate::alone();
+    homes_in_the_eval_room("homing_ds.toml", 1.5);
 }
 
 /// The shipped obstacle avoidance wanders the held-out cluttered room for 2 × 60 s without

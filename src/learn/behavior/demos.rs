@@ -311,6 +311,26 @@ pub fn drop_rest(data: &Dataset) -> Dataset {
     data.select_rows(&keep)
 }
 
+/// Below these the demonstrated command is "standing still": |v| in m/s, |ω| in rad/s.
+pub const STANDING_V_M_S: f64 = 1e-3;
+pub const STANDING_W_RAD_S: f64 = 1e-3;
+
+/// `table` without the ticks where the teacher stands still (v and ω both zero): once a
+/// homing demonstration has arrived, the features it goes on perceiving are the
+/// perception's noise at the goal (±1.7° of αg, βg in the demonstrations of `make models`,
+/// truth within 0.005°), not states the teacher acts on. Left in, those ticks (964 of
+/// 9000) taught the dynamical system that nothing near the goal needs correcting: its
+/// dominant component there had ω̇ ≈ −0.23 ω − 0.001 αg − 0.001 βg, and the held-in
+/// approaches kept a βg of ±2° from 1.4 m to the goal.
+pub fn drop_standing(table: &DemoTable) -> Result<DemoTable> {
+    let v = table.column("v_m_s")?;
+    let w = table.column("w_rad_s")?;
+    Ok(table.filter_rows(|t, i| {
+        let r = &t.rows[i];
+        !(r[v].abs() < STANDING_V_M_S && r[w].abs() < STANDING_W_RAD_S)
+    }))
+}
+
 /// The network's data set from the triplets: inputs (f₁, f₂) of one tick, output the u
 /// demonstrated `reaction_rows` ticks later in the same stretch (rows without a later tick
 /// are left out), the same groups.
@@ -426,5 +446,31 @@ mod tests {
         assert_eq!(d.groups, [0, 0, 1]);
         assert_eq!(d.states, [0.0, 0.0, 1.0, -1.0, 3.0, -3.0]);
         assert_eq!(d.velocities, [10.0, 20.0, 40.0]);
+    }
+
+    /// Only the ticks where both v and ω are below the thresholds go; a tick turning in
+    /// place (v 0, ω not) or creeping (v 2 mm/s) stays.
+    #[test]
+    fn drop_standing_removes_only_the_ticks_standing_still() {
+        let csv = "demo,t_s,v_m_s,w_rad_s\n\
+                   0,0.0,0.2,0.1\n\
+                   0,0.1,0.0,0.3\n\
+                   0,0.2,0.002,0.0\n\
+                   0,0.3,0.0,0.0\n\
+                   0,0.4,-0.0005,0.0009\n\
+                   1,0.0,0.1,-0.2\n";
+        let t = DemoTable::parse(csv, "d.csv").unwrap();
+        let kept = drop_standing(&t).unwrap();
+        let time = kept.column("t_s").unwrap();
+        assert_eq!(
+            kept.rows.iter().map(|r| r[time]).collect::<Vec<_>>(),
+            [0.0, 0.1, 0.2, 0.0]
+        );
+        assert_eq!(kept.demo, ["d.csv#0", "d.csv#0", "d.csv#0", "d.csv#1"]);
+        let no_command = DemoTable::parse("demo,t_s,v_m_s\n0,0.0,0.1\n", "e.csv").unwrap();
+        assert!(drop_standing(&no_command)
+            .unwrap_err()
+            .to_string()
+            .contains("w_rad_s"));
     }
 }

@@ -45,8 +45,8 @@ pub mod scenario_model;
 pub mod speed;
 
 pub use demos::{
-    ann_dataset, drop_rest, median_tick_s, thin, triplet_dataset, DemoTable, REST_FRACTION_OF_STD,
-    REST_KEEP_EVERY, TEXT_COLUMNS,
+    ann_dataset, drop_rest, drop_standing, median_tick_s, thin, triplet_dataset, DemoTable,
+    REST_FRACTION_OF_STD, REST_KEEP_EVERY, TEXT_COLUMNS,
 };
 pub use rnn::{
     default_sequence_lengths, rnn_dataset, train_behavior_rnn, RnnData, RnnTrainReport,
@@ -194,7 +194,8 @@ impl BehaviorSpec {
 pub const MAX_TRAINING_POINTS: usize = 4000;
 
 /// Learns the behavior's dynamical system (attractor at the origin) on at most
-/// [`MAX_TRAINING_POINTS`] triplets, most points at rest dropped.
+/// [`MAX_TRAINING_POINTS`] triplets, most points at rest dropped and, for a behavior that
+/// arrives, the ticks after its demonstrations stood still ([`drop_standing`]).
 pub fn train_behavior_ds(
     tables: &[DemoTable],
     spec: &BehaviorSpec,
@@ -202,7 +203,16 @@ pub fn train_behavior_ds(
     seed: u64,
     progress: &Progress,
 ) -> Result<(ModelFile, TrainReport)> {
-    let data = drop_rest(&triplet_dataset(tables, spec)?);
+    let data = if spec.arrives {
+        let moving = tables
+            .iter()
+            .map(drop_standing)
+            .collect::<Result<Vec<_>>>()?;
+        triplet_dataset(&moving, spec)?
+    } else {
+        triplet_dataset(tables, spec)?
+    };
+    let data = drop_rest(&data);
     let data = thin(&data, data.len().div_ceil(MAX_TRAINING_POINTS));
     train_ds_at(&data, vec![0.0; 3], k_max, seed, progress)
 }
