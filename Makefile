@@ -228,7 +228,8 @@ models/homing_ann.json: $(DEMO)/homing.csv
 # The full evaluations of the learned behaviors in worlds not used for recording or tuning
 # (behavior metrics without the safety layer; the coordinated course with it), the networks
 # (models/corridor.toml …, learned.toml) and then the dynamical systems (models/*_ds.toml,
-# learned_ds.toml) the same way, and the
+# learned_ds.toml, and corridor_ds_rl.toml, the corridor system improved by RL) the same
+# way, and the
 # scenario classifier in the three held-out scenario worlds (scenario_error_rate), and the
 # scenario models' set (models/scenario.toml) and the context matching set
 # (models/scenario-context.toml), the two monolithic sets (models/monolithic.toml,
