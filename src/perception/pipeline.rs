@@ -269,39 +269,13 @@ impl MarkerMasks {
             rgb.len() == 3 * n && red.len() == n && green.len() == n,
             "frame size"
         );
-        let (mut any_red, mut any_green) = (0u8, 0u8);
-        for &(start, len) in &self.runs {
-            let (i, len) = (start as usize, len as usize);
-            let (px, red, green) = (
-                &rgb[3 * i..3 * (i + len)],
-                &mut red[i..i + len],
-                &mut green[i..i + len],
-            );
-            // A plain index loop: at the dev profile's opt-level 1 a zip of chunk
-            // iterators is not flattened and runs 1.6× slower than a per-pixel loop.
-            for j in 0..len {
-                // u16 arithmetic (11·765 = 8415 is the largest product): twice the lanes
-                // of u32 per vector register.
-                let (r, g, b) = (px[3 * j] as u16, px[3 * j + 1] as u16, px[3 * j + 2] as u16);
-                let sum = r + g + b;
-                // `&` rather than `&&`: no branch per pixel (the tests are cheaper than a
-                // mispredicted jump, and the loop can vectorise).
-                let bright = sum >= MARKER_MIN_SUM as u16;
-                let is_red = bright & (20 * r >= 11 * sum) & (4 * g <= sum);
-                let is_green = bright & !is_red & (2 * g >= sum) & (10 * r <= 3 * sum);
-                let (red_byte, green_byte) = (255 * is_red as u8, 255 * is_green as u8);
-                red[j] = red_byte;
-                green[j] = green_byte;
-                // OR of the bytes rather than a count: a byte-wide reduction vectorises
-                // with the loop (u32 counts made the pass 30 % slower).
-                any_red |= red_byte;
-                any_green |= green_byte;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above); the function is the portable
+            // loop compiled with AVX2 enabled, and touches only the slices it is given.
+            return unsafe { write_runs_avx2(&self.runs, rgb, red, green) };
         }
-        MarkersSeen {
-            red: any_red != 0,
-            green: any_green != 0,
-        }
+        write_runs(&self.runs, rgb, red, green)
     }
 
     /// Both masks in full: zeroes the buffers, then [`Self::write_floor_pixels`].
@@ -309,6 +283,58 @@ impl MarkerMasks {
         red.fill(0);
         green.fill(0);
         self.write_floor_pixels(rgb, red, green);
+    }
+}
+
+/// [`write_runs`] compiled for AVX2 (twice SSE2's lanes for the 16-bit tests): the
+/// binary stays portable to any x86-64 and uses the wider registers where the CPU has them
+/// (`perception/marker_masks`: see README "Performance").
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn write_runs_avx2(
+    runs: &[(u32, u32)],
+    rgb: &[u8],
+    red: &mut [u8],
+    green: &mut [u8],
+) -> MarkersSeen {
+    write_runs(runs, rgb, red, green)
+}
+
+/// The marker tests at every pixel of `runs` (see [`MarkerMasks`]).
+#[inline(always)]
+fn write_runs(runs: &[(u32, u32)], rgb: &[u8], red: &mut [u8], green: &mut [u8]) -> MarkersSeen {
+    let (mut any_red, mut any_green) = (0u8, 0u8);
+    for &(start, len) in runs {
+        let (i, len) = (start as usize, len as usize);
+        let (px, red, green) = (
+            &rgb[3 * i..3 * (i + len)],
+            &mut red[i..i + len],
+            &mut green[i..i + len],
+        );
+        // A plain index loop: at the dev profile's opt-level 1 a zip of chunk
+        // iterators is not flattened and runs 1.6× slower than a per-pixel loop.
+        for j in 0..len {
+            // u16 arithmetic (11·765 = 8415 is the largest product): twice the lanes
+            // of u32 per vector register.
+            let (r, g, b) = (px[3 * j] as u16, px[3 * j + 1] as u16, px[3 * j + 2] as u16);
+            let sum = r + g + b;
+            // `&` rather than `&&`: no branch per pixel (the tests are cheaper than a
+            // mispredicted jump, and the loop can vectorise).
+            let bright = sum >= MARKER_MIN_SUM as u16;
+            let is_red = bright & (20 * r >= 11 * sum) & (4 * g <= sum);
+            let is_green = bright & !is_red & (2 * g >= sum) & (10 * r <= 3 * sum);
+            let (red_byte, green_byte) = (255 * is_red as u8, 255 * is_green as u8);
+            red[j] = red_byte;
+            green[j] = green_byte;
+            // OR of the bytes rather than a count: a byte-wide reduction vectorises
+            // with the loop (u32 counts made the pass 30 % slower).
+            any_red |= red_byte;
+            any_green |= green_byte;
+        }
+    }
+    MarkersSeen {
+        red: any_red != 0,
+        green: any_green != 0,
     }
 }
 
@@ -354,5 +380,65 @@ pub fn floor_seed(
     FloorSeed {
         free_ahead_m: free.max(0.0) as f32,
         sonar_range_m,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::omni::LutParams;
+
+    /// A frame of pseudo-random colours with many near the thresholds: dark, grey, reddish,
+    /// greenish and saturated pixels, so every branch of the tests is taken.
+    fn frame(n: usize) -> Vec<u8> {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        (0..n)
+            .flat_map(|_| {
+                let r = next();
+                let base = (r & 0xff) as u8;
+                match (r >> 8) % 4 {
+                    0 => [base, base / 4, base / 5],
+                    1 => [base / 4, base, base / 3],
+                    2 => [base, base, base],
+                    _ => [(r >> 16) as u8, (r >> 24) as u8, (r >> 32) as u8],
+                }
+            })
+            .collect()
+    }
+
+    /// The run-based masks (on this CPU AVX2 when it has it), the portable loop and the
+    /// per-pixel reference agree pixel for pixel, and report the colours they found.
+    #[test]
+    fn marker_masks_paths_agree_with_the_reference() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/sim_omni_640x480");
+        let rig = OmniRig::load(&dir.join("rig.toml")).unwrap();
+        let lut = OmniLut::new(&rig, LutParams::default()).unwrap();
+        let n = lut.width_px() * lut.height_px();
+        let rgb = frame(n);
+        let (mut red_ref, mut green_ref) = (vec![0u8; n], vec![0u8; n]);
+        marker_masks_into(&lut, &rgb, &mut red_ref, &mut green_ref);
+        let masks = MarkerMasks::new(&lut);
+        let (mut red, mut green) = (vec![0u8; n], vec![0u8; n]);
+        let seen = masks.write_floor_pixels(&rgb, &mut red, &mut green);
+        let (mut red_p, mut green_p) = (vec![0u8; n], vec![0u8; n]);
+        let seen_p = write_runs(&masks.runs, &rgb, &mut red_p, &mut green_p);
+        assert!(
+            red == red_ref && green == green_ref,
+            "dispatched masks differ"
+        );
+        assert!(
+            red_p == red_ref && green_p == green_ref,
+            "portable masks differ"
+        );
+        let count = |m: &[u8]| m.iter().filter(|&&v| v == 255).count();
+        assert!(count(&red_ref) > 1000 && count(&green_ref) > 1000);
+        assert_eq!(seen, seen_p);
+        assert!(seen.both_seen());
     }
 }
