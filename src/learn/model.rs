@@ -1020,10 +1020,11 @@ mod tests {
             seen += 1;
         }
         assert_eq!(
-            seen, 19,
-            "three behaviors, each as a system and as a network, the escape network, corridor \
-             following and avoidance as Elman networks and as networks on principal \
-             components, the two monolithic models, the three scenario networks and the three context sets"
+            seen, 20,
+            "three behaviors, each as a system and as a network, the corridor system improved \
+             by RL, the escape network, corridor following and avoidance as Elman networks \
+             and as networks on principal components, the two monolithic models, the three \
+             scenario networks and the three context sets"
         );
     }
 
