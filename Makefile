@@ -236,7 +236,8 @@ models/homing_ann.json: $(DEMO)/homing.csv
 # monolithic_ann.toml), the learned arbitration (models/arbitration.toml) and the sets on
 # principal components (models/corridor_pcr.toml, avoid_pcr.toml, pcr.toml,
 # arbitration_pcr.toml) in the corridor and avoidance evaluations. Each writes
-# out/eval/TASK/summary.json and trajectories.svg and prints its figures.
+# out/eval/TASK/summary.json and trajectories.svg and prints its figures; at the end a
+# table puts the networks and the dynamical systems side by side.
 eval: build
 	$(BIN) eval --config models/corridor.toml --world worlds/corridor_eval.toml --task corridor --episodes 100 --seed 1 --no-safety --out out/eval/corridor
 	$(BIN) eval --config models/avoid.toml --world worlds/cluttered_eval.toml --task avoid --episodes 6 --duration 300 --seed 1 --no-safety --out out/eval/avoid
@@ -264,6 +265,8 @@ eval: build
 	for w in corridor open cluttered; do \
 	  $(BIN) eval --config models/wander_scenario.toml --world worlds/scenario_eval_$$w.toml --task scenario --episodes 6 --duration 60 --seed 1 --out out/eval/scenario_$$w || exit 1; \
 	done
+	@echo "The networks and the dynamical systems side by side (scripts/eval_table.py):"
+	@python3 scripts/eval_table.py out/eval
 
 # The door detector (thesis App. E, README "Doors"): HOG windows of rendered panoramas in the
 # three door training worlds (100 poses each, a random appearance every 5 frames), a random
