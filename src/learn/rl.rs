@@ -694,21 +694,15 @@ pub fn rl_rollout(
     drive(corridor, start_deg, |s| {
         let z = draws(rng);
         let mut best = (f64::NEG_INFINITY, s[0]);
-        let mut worst = f64::INFINITY;
         for off in ACTION_OFFSETS_DEG_S {
             let a = (s[0] + off.to_radians()).clamp(-max, max);
             let q = world.q_value(&[a, s[1], s[2]], reward, &z, value);
-            worst = worst.min(q);
             // An action must beat the best so far by more than the rounding, else the
-            // earlier one stays.
+            // earlier one stays: on a flat Q (a sparse reward far from the goal and from
+            // every state valued so far, every Q ≈ −33.1) the first, ω itself, is kept.
             if q > best.0 + Q_TIE_TOLERANCE {
                 best = (q, a);
             }
-        }
-        if best.0 - worst <= Q_TIE_TOLERANCE {
-            // A flat Q (a sparse reward far from the goal and from every state valued so
-            // far: every Q ≈ −33.1) tells the actions nothing apart: keep ω.
-            best.1 = s[0];
         }
         // The chosen state-action's next ω is GMR's (step 2, S′ = Ṡ dt + S): the action
         // perturbs the model's own ω̇ by at most ±3 °/s a step instead of replacing it.
