@@ -241,6 +241,8 @@ pub struct MarkerMasks {
     height_px: usize,
     /// (first pixel index, pixel count) of each run.
     runs: Vec<(u32, u32)>,
+    /// The CPU has AVX2 (detected once, at construction): [`write_runs_avx2`] runs.
+    avx2: bool,
 }
 
 impl MarkerMasks {
@@ -256,6 +258,10 @@ impl MarkerMasks {
             width_px: lut.width_px(),
             height_px: lut.height_px(),
             runs,
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            avx2: false,
         }
     }
 
@@ -270,9 +276,10 @@ impl MarkerMasks {
             "frame size"
         );
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above); the function is the portable
-            // loop compiled with AVX2 enabled, and touches only the slices it is given.
+        if self.avx2 {
+            // SAFETY: `avx2` is true only when the CPU reported AVX2 (`new`); the function
+            // is the portable loop compiled with AVX2 enabled, and touches only the slices
+            // it is given.
             return unsafe { write_runs_avx2(&self.runs, rgb, red, green) };
         }
         write_runs(&self.runs, rgb, red, green)
@@ -288,7 +295,7 @@ impl MarkerMasks {
 
 /// [`write_runs`] compiled for AVX2 (twice SSE2's lanes for the 16-bit tests): the
 /// binary stays portable to any x86-64 and uses the wider registers where the CPU has them
-/// (`perception/marker_masks`: see README "Performance").
+/// (`perception/marker_masks`: README "The camera", the perception benches).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn write_runs_avx2(
@@ -391,22 +398,16 @@ mod tests {
     /// A frame of pseudo-random colours with many near the thresholds: dark, grey, reddish,
     /// greenish and saturated pixels, so every branch of the tests is taken.
     fn frame(n: usize) -> Vec<u8> {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         (0..n)
             .flat_map(|_| {
-                let r = next();
-                let base = (r & 0xff) as u8;
-                match (r >> 8) % 4 {
+                let base: u8 = rng.random();
+                match rng.random_range(0..4) {
                     0 => [base, base / 4, base / 5],
                     1 => [base / 4, base, base / 3],
                     2 => [base, base, base],
-                    _ => [(r >> 16) as u8, (r >> 24) as u8, (r >> 32) as u8],
+                    _ => rng.random(),
                 }
             })
             .collect()
