@@ -427,6 +427,43 @@ mod tests {
     use crate::model_file::VersionedModel;
     use scenario::ScenarioEstimate;
 
+    /// A network of one input whose ω is `omega_rad_s` whatever the input: zero weights out
+    /// of the hidden layer, the output mean ω.
+    fn constant_network(input: &str, omega_rad_s: f64) -> AnnFile {
+        let ann = Ann::new(
+            &[1.0, 0.0],
+            &[0.0, 0.0],
+            vec![0.0],
+            vec![1.0],
+            vec![omega_rad_s],
+            vec![1.0],
+        )
+        .unwrap();
+        AnnFile::from_ann(&ann, &[input.into()], &["omega_rad_s".into()]).unwrap()
+    }
+
+    /// A behavior of `kind` driving `model`, no speed law, cruising at 0.3 m/s.
+    fn behavior(kind: Task, model: std::path::PathBuf) -> LearnedBehaviorConfig {
+        LearnedBehaviorConfig {
+            kind,
+            model,
+            speed_model: None,
+            cruise_v_m_s: 0.3,
+        }
+    }
+
+    /// A set of the coordinated `behaviors` alone, default coordination.
+    fn learned_set(behaviors: Vec<LearnedBehaviorConfig>) -> LearnedSet {
+        LearnedSet {
+            behaviors,
+            by_scenario: None,
+            monolithic: None,
+            escape: None,
+            coordination: CoordinationParams::default(),
+            max_feature_age_s: 0.5,
+        }
+    }
+
     /// Behaviors on principal components: the controller reports the one PCA they read
     /// and the most components any reads (the pipeline projects that many); two
     /// behaviors on different PCAs are refused at load, naming both.
@@ -449,37 +486,13 @@ mod tests {
         // The behaviors hold the file as loaded (JSON keeps 17 digits, not every last bit).
         let a = Pca::load(&dir.path().join("a_pca.json")).unwrap();
         let network = |name: &str, input: &str, pca_file: &str, kind: Task| {
-            let ann = Ann::new(
-                &[1.0, 0.0],
-                &[0.0, 0.0],
-                vec![0.0],
-                vec![1.0],
-                vec![0.1],
-                vec![1.0],
-            )
-            .unwrap();
-            let mut file =
-                AnnFile::from_ann(&ann, &[input.into()], &["omega_rad_s".into()]).unwrap();
+            let mut file = constant_network(input, 0.1);
             file.pca = Some(pca_file.into());
             let path = dir.path().join(name);
             file.save(&path).unwrap();
-            LearnedBehaviorConfig {
-                kind,
-                model: path,
-                speed_model: None,
-                cruise_v_m_s: 0.3,
-            }
+            behavior(kind, path)
         };
-        let set = |behaviors| {
-            BehaviorConfig::Learned(LearnedSet {
-                behaviors,
-                by_scenario: None,
-                monolithic: None,
-                escape: None,
-                coordination: CoordinationParams::default(),
-                max_feature_age_s: 0.5,
-            })
-        };
+        let set = |behaviors| BehaviorConfig::Learned(learned_set(behaviors));
         let shared = set(vec![
             network("c.json", "pc_01", "a_pca.json", Task::Corridor),
             network("o.json", "pc_03", "a_pca.json", Task::Avoid),
@@ -500,10 +513,9 @@ mod tests {
         );
     }
 
-    /// A set of three scenario networks (ω = a constant per scenario: zero weights out of
-    /// the hidden layer, the output mean) and an avoidance network: the percept's label
-    /// chooses the one that cruises; near an obstacle avoidance subsumes it; without a
-    /// label nothing cruises and the set falls back to avoidance.
+    /// A context-matching corridor behavior beside a constant avoidance network, arbitrated:
+    /// the matched context is reported on the ticks the context behavior's proposal is the
+    /// command, and not when avoidance outweighs it, drives alone or nothing drives.
     #[test]
     fn a_context_is_reported_only_on_ticks_the_context_behavior_drives() {
         use crate::learn::context::{Context, ContextSetFile};
@@ -512,37 +524,12 @@ mod tests {
         ContextSetFile::planted_l_and_s()
             .save(&context_path)
             .unwrap();
-        let ann = Ann::new(
-            &[1.0, 0.0],
-            &[0.0, 0.0],
-            vec![0.0],
-            vec![1.0],
-            vec![-0.4],
-            vec![1.0],
-        )
-        .unwrap();
         let avoid_path = dir.path().join("avoid.json");
-        AnnFile::from_ann(&ann, &["dc_m".into()], &["omega_rad_s".into()])
-            .unwrap()
-            .save(&avoid_path)
-            .unwrap();
-        let behavior = |kind, model| LearnedBehaviorConfig {
-            kind,
-            model,
-            speed_model: None,
-            cruise_v_m_s: 0.3,
-        };
-        let set = LearnedSet {
-            behaviors: vec![
-                behavior(Task::Corridor, context_path),
-                behavior(Task::Avoid, avoid_path),
-            ],
-            by_scenario: None,
-            monolithic: None,
-            escape: None,
-            coordination: CoordinationParams::default(),
-            max_feature_age_s: 0.5,
-        };
+        constant_network("dc_m", -0.4).save(&avoid_path).unwrap();
+        let set = learned_set(vec![
+            behavior(Task::Corridor, context_path),
+            behavior(Task::Avoid, avoid_path),
+        ]);
         let mut c =
             Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
         let state = RobotState::default();
@@ -584,46 +571,25 @@ mod tests {
         assert_eq!(c.matched_context(), None);
     }
 
+    /// A set of three scenario networks (ω = a constant per scenario) and an avoidance
+    /// network: the percept's label chooses the one that cruises; near an obstacle
+    /// avoidance subsumes it; without a label nothing cruises and the set falls back to
+    /// avoidance.
     #[test]
     fn the_scenario_label_chooses_the_behavior_that_cruises() {
         let dir = tempfile::tempdir().unwrap();
-        let constant = |name: &str, omega: f64| {
-            let ann = Ann::new(
-                &[1.0, 0.0],
-                &[0.0, 0.0],
-                vec![0.0],
-                vec![1.0],
-                vec![omega],
-                vec![1.0],
-            )
-            .unwrap();
+        let constant = |kind: Task, name: &str, omega: f64| {
             let path = dir.path().join(name);
-            AnnFile::from_ann(&ann, &["dc_m".into()], &["omega_rad_s".into()])
-                .unwrap()
-                .save(&path)
-                .unwrap();
-            LearnedBehaviorConfig {
-                kind: Task::Scenario,
-                model: path,
-                speed_model: None,
-                cruise_v_m_s: 0.3,
-            }
+            constant_network("dc_m", omega).save(&path).unwrap();
+            behavior(kind, path)
         };
         let (wc, wo, wl, wa) = (0.1, -0.2, 0.3, -0.4);
-        let mut avoid = constant("avoid.json", wa);
-        avoid.kind = Task::Avoid;
-        let set = LearnedSet {
-            behaviors: vec![avoid],
-            by_scenario: Some(Box::new([
-                constant("c.json", wc),
-                constant("o.json", wo),
-                constant("l.json", wl),
-            ])),
-            monolithic: None,
-            escape: None,
-            coordination: CoordinationParams::default(),
-            max_feature_age_s: 0.5,
-        };
+        let mut set = learned_set(vec![constant(Task::Avoid, "avoid.json", wa)]);
+        set.by_scenario = Some(Box::new([
+            constant(Task::Scenario, "c.json", wc),
+            constant(Task::Scenario, "o.json", wo),
+            constant(Task::Scenario, "l.json", wl),
+        ]));
         let mut c =
             Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
         let percept = |dc_m: f64, label: Option<Scenario>| {
@@ -680,19 +646,11 @@ mod tests {
         }
         .save(&path)
         .unwrap();
-        let set = LearnedSet {
-            behaviors: Vec::new(),
-            by_scenario: None,
-            monolithic: Some(LearnedBehaviorConfig {
-                kind: Task::Wander,
-                model: path,
-                speed_model: None,
-                cruise_v_m_s: 0.25,
-            }),
-            escape: None,
-            coordination: CoordinationParams::default(),
-            max_feature_age_s: 0.5,
-        };
+        let mut set = learned_set(Vec::new());
+        set.monolithic = Some(LearnedBehaviorConfig {
+            cruise_v_m_s: 0.25,
+            ..behavior(Task::Wander, path)
+        });
         let mut c =
             Controller::new(&BehaviorConfig::Learned(set), &Limits::default(), 0.1, 1).unwrap();
         let state = RobotState::default();
