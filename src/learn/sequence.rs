@@ -262,16 +262,25 @@ mod tests {
             .collect()
     }
 
+    /// The (length of a, length of b, phase of b) the DTW tests compare on.
+    const CASES: [(usize, usize, f64); 4] =
+        [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)];
+
+    /// A series' elements one after the other, as the matchers read them.
+    fn flat(a: &[[f64; 2]]) -> Vec<f64> {
+        a.iter().flatten().copied().collect()
+    }
+
     /// DTW equals the full-matrix recursion within 1e-9 on fixed series of different
     /// lengths, is 0 for a series with itself, symmetric, and 0 for a time-stretched copy
     /// (each element repeated).
     #[test]
     fn dtw_equals_the_full_matrix_recursion() {
         let mut dtw = Dtw::default();
-        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+        for (la, lb, ph) in CASES {
             let (a, b) = (series(la, 0.0), series(lb, ph));
-            let fa: Vec<f64> = a.iter().flatten().copied().collect();
-            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let fa = flat(&a);
+            let fb = flat(&b);
             let got = dtw.distance(&fa, &fb, 2);
             assert!((got - dtw_full(&a, &b)).abs() < 1e-9, "{la}×{lb}: {got}");
             assert!((got - dtw.distance(&fb, &fa, 2)).abs() < 1e-9);
@@ -279,7 +288,7 @@ mod tests {
         }
         let a = series(10, 0.2);
         let stretched: Vec<f64> = a.iter().flat_map(|p| [p[0], p[1], p[0], p[1]]).collect();
-        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        let fa = flat(&a);
         assert!(dtw.distance(&fa, &stretched, 2).abs() < 1e-12);
     }
 
@@ -289,10 +298,10 @@ mod tests {
     fn open_end_dtw_equals_the_full_matrix_row_minimum() {
         let mut dtw = Dtw::default();
         let mut out = Vec::new();
-        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+        for (la, lb, ph) in CASES {
             let (a, b) = (series(la, 0.0), series(lb, ph));
-            let fa: Vec<f64> = a.iter().flatten().copied().collect();
-            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let fa = flat(&a);
+            let fb = flat(&b);
             dtw.open_end_prefixes(&fa, &fb, 2, &mut out);
             assert_eq!(out.len(), la);
             for i in 1..=la {
@@ -303,7 +312,7 @@ mod tests {
             }
         }
         let a = series(20, 0.2);
-        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        let fa = flat(&a);
         dtw.open_end_prefixes(&fa[..2 * 7], &fa, 2, &mut out);
         assert!(out.iter().all(|d| d.abs() < 1e-12), "{out:?}");
         dtw.open_end_prefixes(&fa, &[], 2, &mut out);
@@ -315,10 +324,10 @@ mod tests {
     #[test]
     fn open_end_distance_equals_the_full_matrix_and_abandons_only_above_the_bound() {
         let mut dtw = Dtw::default();
-        for (la, lb, ph) in [(20, 20, 0.3), (12, 20, 0.7), (20, 5, 1.1), (1, 7, 0.0)] {
+        for (la, lb, ph) in CASES {
             let (a, b) = (series(la, 0.0), series(lb, ph));
-            let fa: Vec<f64> = a.iter().flatten().copied().collect();
-            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let fa = flat(&a);
+            let fb = flat(&b);
             let want = (1..=lb)
                 .map(|j| dtw_full(&a, &b[..j]))
                 .fold(f64::INFINITY, f64::min);
@@ -344,8 +353,8 @@ mod tests {
             (9, 9, 2.0, [0.1, 0.1], 0),
         ] {
             let (a, b) = (series(la, 0.0), series(lb, ph));
-            let fa: Vec<f64> = a.iter().flatten().copied().collect();
-            let fb: Vec<f64> = b.iter().flatten().copied().collect();
+            let fa = flat(&a);
+            let fb = flat(&b);
             let mut memo = vec![vec![None; lb + 1]; la + 1];
             let want = lcss_rec(&a, &b, la, lb, eps, delta, &mut memo);
             assert_eq!(lcss.length(&fa, &fb, &eps, delta), want, "{la}×{lb}");
@@ -353,10 +362,10 @@ mod tests {
             assert!((s - want as f64 / la.min(lb) as f64).abs() < 1e-9);
         }
         let a = series(20, 0.0);
-        let fa: Vec<f64> = a.iter().flatten().copied().collect();
+        let fa = flat(&a);
         // Every prefix length in one pass equals the recursion on that prefix.
         let b = series(14, 0.5);
-        let fb: Vec<f64> = b.iter().flatten().copied().collect();
+        let fb = flat(&b);
         let mut lengths = Vec::new();
         lcss.prefix_lengths(&fa, &fb, &[0.3, 0.4], 4, &mut lengths);
         assert_eq!(lengths.len(), 20);

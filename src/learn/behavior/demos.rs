@@ -320,8 +320,8 @@ pub const STANDING_W_RAD_S: f64 = 1e-3;
 /// perception's noise at the goal (±1.7° of αg, βg in the demonstrations of `make models`,
 /// truth within 0.005°), not states the teacher acts on. Left in, those ticks (964 of
 /// 9000) taught the dynamical system that nothing near the goal needs correcting: its
-/// dominant component there had ω̇ ≈ −0.23 ω − 0.001 αg − 0.001 βg, and the held-in
-/// approaches kept a βg of ±2° from 1.4 m to the goal.
+/// dominant component there had ω̇ ≈ −0.23 ω − 0.001 αg − 0.001 βg, and its
+/// approaches in the training room kept a βg of ±2° from 1.4 m to the goal.
 pub fn drop_standing(table: &DemoTable) -> Result<DemoTable> {
     let v = table.column("v_m_s")?;
     let w = table.column("w_rad_s")?;
